@@ -1,0 +1,68 @@
+"""The package's exceptions.
+
+Every error that bad input, an infeasible problem or a failing external tool can cause
+is a :class:`BimodalError`. The CLI prints such an error as one line and exits non-zero;
+anything else is a bug and shows a traceback.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "BimodalError",
+    "InputError",
+    "DataError",
+    "LatencyModelError",
+    "InfeasibleError",
+    "SolverError",
+    "SumoError",
+    "CalibrationCacheError",
+]
+
+
+class BimodalError(Exception):
+    """Base class of every error the package raises on purpose."""
+
+    exit_code: int = 1
+
+
+class InputError(BimodalError, ValueError):
+    """Bad user input: a file, field or value that is not what was expected.
+
+    The message names the file (and line or field) and what was expected.
+    """
+
+    exit_code = 2
+
+
+class DataError(BimodalError):
+    """A dataset cannot be found, downloaded or verified (hash mismatch, offline)."""
+
+    exit_code = 3
+
+
+class LatencyModelError(InputError):
+    """A latency model that is malformed or violates the convexity conditions."""
+
+
+class InfeasibleError(BimodalError):
+    """The problem has no feasible point; the message says which constraint and by how much."""
+
+    exit_code = 4
+
+
+class SolverError(BimodalError):
+    """A solver backend failed, is not installed, or returned an unverified solution."""
+
+    exit_code = 5
+
+
+class SumoError(BimodalError):
+    """SUMO is missing, or a simulation failed."""
+
+    exit_code = 6
+
+
+class CalibrationCacheError(BimodalError):
+    """A record in a calibration cache is corrupt or belongs to another sweep."""
+
+    exit_code = 7
