@@ -1,0 +1,171 @@
+"""The road network model: a validated, frozen directed graph of numpy arrays.
+
+Nodes are 0-based indices ``0..n_nodes-1``; ``node_ids`` keeps the original (TNTP) node
+numbers for reports. Edges are parallel arrays ``tail``, ``head`` (node indices).
+Everything downstream (paths, problem assembly, results) trusts these arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import InputError
+
+__all__ = ["RoadNetwork", "great_circle_km", "planar_distance_km"]
+
+EARTH_RADIUS_KM = 6371.0088  # IUGG mean Earth radius
+FOOT_KM = 0.0003048
+
+
+def great_circle_km(lon_a, lat_a, lon_b, lat_b) -> np.ndarray:
+    """Haversine great-circle distance in km between lon/lat points given in degrees."""
+    lon_a, lat_a, lon_b, lat_b = (np.radians(np.asarray(v, dtype=float)) for v in (lon_a, lat_a, lon_b, lat_b))
+    h = np.sin((lat_b - lat_a) / 2) ** 2 + np.cos(lat_a) * np.cos(lat_b) * np.sin((lon_b - lon_a) / 2) ** 2
+    return 2 * EARTH_RADIUS_KM * np.arcsin(np.sqrt(np.clip(h, 0.0, 1.0)))
+
+
+def planar_distance_km(x_a, y_a, x_b, y_b, unit_km: float) -> np.ndarray:
+    """Euclidean distance in km between planar coordinates measured in units of ``unit_km`` km."""
+    dx = np.asarray(x_b, dtype=float) - np.asarray(x_a, dtype=float)
+    dy = np.asarray(y_b, dtype=float) - np.asarray(y_a, dtype=float)
+    return np.hypot(dx, dy) * unit_km
+
+
+@dataclass(frozen=True, eq=False)
+class RoadNetwork:
+    """A directed road network with per-edge length, class and nominal flow.
+
+    Parameters
+    ----------
+    name
+        Human-readable name (for reports).
+    node_ids
+        Original node numbers, shape (n_nodes,), int64, unique.
+    tail, head
+        Edge end points as node indices, shape (n_edges,), int64.
+    length_km
+        Physical edge length, km, > 0.
+    edge_class
+        Road-class index per edge into ``class_names``, int64.
+    class_names
+        Names of the road classes (for instance ``("two-lane", "three-lane")``).
+    nominal_flow_veh_h
+        Non-delivering vehicle flow per edge, veh/h, >= 0.
+    through
+        Per node: may trucks pass through it? (False for TNTP zone centroids below
+        ``<FIRST THRU NODE>``; such nodes may still be destinations.)
+    capacity_veh_h
+        Per-edge capacity (informational; used by scenario rules), or NaN.
+    xy
+        Node coordinates for plotting, shape (n_nodes, 2), or None.
+    """
+
+    name: str
+    node_ids: np.ndarray
+    tail: np.ndarray
+    head: np.ndarray
+    length_km: np.ndarray
+    edge_class: np.ndarray
+    class_names: tuple[str, ...]
+    nominal_flow_veh_h: np.ndarray
+    through: np.ndarray
+    capacity_veh_h: np.ndarray | None = None
+    xy: np.ndarray | None = None
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        def arr(name, dtype):
+            a = np.ascontiguousarray(getattr(self, name), dtype=dtype)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+            return a
+
+        node_ids = arr("node_ids", np.int64)
+        tail, head = arr("tail", np.int64), arr("head", np.int64)
+        length = arr("length_km", np.float64)
+        cls = arr("edge_class", np.int64)
+        f0 = arr("nominal_flow_veh_h", np.float64)
+        through = arr("through", bool)
+        n, m = node_ids.size, tail.size
+        where = f"network {self.name!r}"
+        if node_ids.ndim != 1 or np.unique(node_ids).size != n:
+            raise InputError(f"{where}: node ids must be unique")
+        for nm, a, size in (("head", head, m), ("length_km", length, m), ("edge_class", cls, m),
+                            ("nominal_flow_veh_h", f0, m), ("through", through, n)):
+            if a.shape != (size,):
+                raise InputError(f"{where}: {nm} has shape {a.shape}, expected ({size},)")
+        if m and (tail.min() < 0 or head.min() < 0 or tail.max() >= n or head.max() >= n):
+            raise InputError(f"{where}: edge end points must be node indices in [0, {n})")
+        if np.any(tail == head):
+            e = int(np.flatnonzero(tail == head)[0])
+            raise InputError(f"{where}: edge {self.edge_label(e)} is a self-loop")
+        if not np.all(np.isfinite(length)) or np.any(length <= 0):
+            e = int(np.flatnonzero(~(np.isfinite(length) & (length > 0)))[0])
+            raise InputError(f"{where}: edge {self.edge_label(e)} has length {length[e]!r} km, expected > 0")
+        if not np.all(np.isfinite(f0)) or np.any(f0 < 0):
+            e = int(np.flatnonzero(~(np.isfinite(f0) & (f0 >= 0)))[0])
+            raise InputError(f"{where}: edge {self.edge_label(e)} has nominal flow {f0[e]!r} veh/h, expected >= 0")
+        if m and (cls.min() < 0 or cls.max() >= len(self.class_names)):
+            raise InputError(f"{where}: edge class index outside 0..{len(self.class_names) - 1}")
+        object.__setattr__(self, "class_names", tuple(self.class_names))
+        if self.capacity_veh_h is not None:
+            arr("capacity_veh_h", np.float64)
+        if self.xy is not None:
+            xy = arr("xy", np.float64)
+            if xy.shape != (n, 2):
+                raise InputError(f"{where}: xy has shape {xy.shape}, expected ({n}, 2)")
+
+    # ------------------------------------------------------------------ sizes and lookups
+    @property
+    def n_nodes(self) -> int:
+        return int(self.node_ids.size)
+
+    @property
+    def n_edges(self) -> int:
+        return int(self.tail.size)
+
+    @cached_property
+    def node_index(self) -> dict[int, int]:
+        """Original node number -> node index."""
+        return {int(v): i for i, v in enumerate(self.node_ids)}
+
+    def index_of(self, node_id: int) -> int:
+        """Node index of an original node number (InputError if there is none)."""
+        try:
+            return self.node_index[int(node_id)]
+        except KeyError as err:
+            raise InputError(f"network {self.name!r}: no node {node_id}") from err
+
+    def edge_label(self, e: int) -> str:
+        return f"{int(self.node_ids[self.tail[e]])}->{int(self.node_ids[self.head[e]])}"
+
+    # ------------------------------------------------------------------ sparse structure
+    @cached_property
+    def incidence(self) -> sp.csr_matrix:
+        """Node-edge incidence, shape (n_nodes, n_edges): +1 at the head, -1 at the tail.
+
+        ``incidence @ x`` is inflow minus outflow at every node.
+        """
+        m = self.n_edges
+        rows = np.concatenate([self.head, self.tail])
+        cols = np.concatenate([np.arange(m), np.arange(m)])
+        vals = np.concatenate([np.ones(m), -np.ones(m)])
+        return sp.csr_matrix((vals, (rows, cols)), shape=(self.n_nodes, m))
+
+    @cached_property
+    def out_csr(self) -> tuple[np.ndarray, np.ndarray]:
+        """Outgoing adjacency in CSR form: ``(indptr, edge_ids)``; edges of node v are
+        ``edge_ids[indptr[v]:indptr[v+1]]`` sorted by head."""
+        order = np.lexsort((self.head, self.tail))
+        indptr = np.zeros(self.n_nodes + 1, dtype=np.int64)
+        np.add.at(indptr, self.tail + 1, 1)
+        return np.cumsum(indptr), order.astype(np.int64)
+
+    def adjacency(self, weights: np.ndarray | None = None) -> sp.csr_matrix:
+        """Node-by-node sparse adjacency with edge ``weights`` (default 1)."""
+        w = np.ones(self.n_edges) if weights is None else np.asarray(weights, dtype=float)
+        return sp.csr_matrix((w, (self.tail, self.head)), shape=(self.n_nodes, self.n_nodes))
