@@ -289,7 +289,7 @@ def _check_integral(where: str, values: np.ndarray, line_no: np.ndarray, name: s
     bad = values != np.round(values)
     if bad.any():
         j = int(np.flatnonzero(bad)[0])
-        raise InputError(f"{where}:{line_no[j]}: {name} {values[j]!r} is not an integer (expected a whole number)")
+        raise InputError(f"{where}:{line_no[j]}: {name} {float(values[j])!r} is not an integer (expected a whole number)")
     return values.astype(np.int64)
 
 
@@ -514,7 +514,7 @@ def _read_flows(path: StrPath) -> tuple[str, np.ndarray, np.ndarray, np.ndarray,
     cost = np.ascontiguousarray(values[:, 3])
     if np.any(volume < 0):
         j = int(np.flatnonzero(volume < 0)[0])
-        raise InputError(f"{where}:{line_no[j]}: volume {volume[j]!r} is negative (expected >= 0 veh/h)")
+        raise InputError(f"{where}:{line_no[j]}: volume {float(volume[j])!r} is negative (expected >= 0 veh/h)")
     return where, tail, head, volume, cost, line_no
 
 
@@ -644,7 +644,7 @@ def _align_flows(
         j = int(order[dup[0] + 1])
         raise InputError(
             f"{net_where}:{link_line[j]}: duplicate link {init[j]}->{term[j]} "
-            f"(expected each (tail, head) once so that flows can be aligned)"
+            f"(expected each tail-head pair once, so that flows can be aligned)"
         )
     forder = np.argsort(flow_key, kind="stable")
     fsorted = flow_key[forder]

@@ -1,0 +1,240 @@
+"""Tests of the TNTP readers on hand-written files and on every real network file."""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bimodal.errors import InputError
+from bimodal.tntp import NET_COLUMNS, TntpNetwork, load_tntp, read_flows, read_net, read_nodes
+
+DATA = Path(__file__).resolve().parent / "data" / "tntp"
+
+
+def _networks_dir() -> Path:
+    env = os.environ.get("BIMODAL_DATA")
+    return Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "networks"
+
+
+NETWORKS = _networks_dir()
+needs_networks = pytest.mark.skipif(not (NETWORKS / "SiouxFalls").is_dir(), reason=f"no networks at {NETWORKS}")
+
+# folder, net, node, flow, nodes, links, zones, first thru node (README table)
+REAL = [
+    ("SiouxFalls", "SiouxFalls_net.tntp", "SiouxFalls_node.tntp", "SiouxFalls_flow.tntp", 24, 76, 24, 1),
+    ("Anaheim", "Anaheim_net.tntp", "anaheim_nodes.geojson", "Anaheim_flow.tntp", 416, 914, 38, 39),
+    ("Chicago-Sketch", "ChicagoSketch_net.tntp", "ChicagoSketch_node.tntp", "ChicagoSketch_flow.tntp", 933, 2950, 387, 1),
+    ("chicago-regional", "ChicagoRegional_net.tntp", "ChicagoRegional_node.tntp", "ChicagoRegional_flow.tntp",
+     12982, 39018, 1790, 1791),
+]
+
+
+# ---------------------------------------------------------------------------- good tiny files
+def test_read_net_tiny():
+    meta, cols = read_net(DATA / "good_net.tntp")
+    assert meta["NUMBER OF ZONES"] == "2" and meta["FIRST THRU NODE"] == "3"
+    assert set(cols) == set(NET_COLUMNS)
+    np.testing.assert_array_equal(cols["init_node"], [1, 3, 3, 4, 2])
+    np.testing.assert_array_equal(cols["term_node"], [3, 1, 4, 2, 4])
+    np.testing.assert_allclose(cols["capacity"], [1000, 1000, 2000, 1000, 1000])
+    np.testing.assert_allclose(cols["free_flow_time"], [2, 2, 1, 1.5, 1.5])
+    np.testing.assert_array_equal(cols["link_type"], [1, 1, 2, 1, 1])
+    assert cols["init_node"].dtype == np.int64 and cols["length"].dtype == np.float64
+
+
+def test_variants_without_semicolons_spaces_crlf_read_the_same():
+    meta_a, a = read_net(DATA / "good_net.tntp")
+    meta_b, b = read_net(DATA / "good_net_nosemi.tntp")
+    for k in NET_COLUMNS:
+        np.testing.assert_array_equal(a[k], b[k])
+    assert {k: meta_b[k] for k in meta_a} == meta_a
+
+
+def test_read_nodes_tntp_sorted_with_and_without_semicolons():
+    ids, xy = read_nodes(DATA / "good_node.tntp")
+    np.testing.assert_array_equal(ids, [1, 2, 3, 4])
+    np.testing.assert_allclose(xy[:, 0], [-96.70, -96.71, -96.72, -96.73])  # rows were 1, 3, 2, 4
+    ids, xy = read_nodes(DATA / "good_node_nosemi.tntp")
+    np.testing.assert_array_equal(ids, [1, 2, 3, 4])
+    np.testing.assert_allclose(xy, [[1000, 2000], [1010, 2010], [1020, 2020], [1030, 2030]])
+
+
+def test_read_nodes_geojson():
+    ids, xy = read_nodes(DATA / "good_nodes.geojson")
+    np.testing.assert_array_equal(ids, [1, 2, 3, 4])
+    np.testing.assert_allclose(xy, [[-117.90, 33.80], [-117.91, 33.81], [-117.92, 33.82], [-117.93, 33.83]])
+
+
+def test_both_flow_layouts_align_to_links():
+    tail, head, vol, cost = read_flows(DATA / "good_flow_bare.tntp")
+    np.testing.assert_array_equal(tail, [1, 3, 3, 4, 2])
+    np.testing.assert_allclose(vol, [100.5, 110, 220, 130, 140])
+    t2, h2, v2, c2 = read_flows(DATA / "good_flow_meta.tntp")
+    np.testing.assert_array_equal(t2, [2, 4, 3, 3, 1])  # file order, reversed
+    a = load_tntp(DATA / "good_net.tntp", DATA / "good_node.tntp", DATA / "good_flow_bare.tntp")
+    b = load_tntp(DATA / "good_net.tntp", DATA / "good_node.tntp", DATA / "good_flow_meta.tntp")
+    np.testing.assert_allclose(a.flow, [100.5, 110, 220, 130, 140])
+    np.testing.assert_allclose(b.flow, a.flow)
+    np.testing.assert_allclose(b.flow_cost, [2.1, 2.2, 1.1, 1.6, 1.7])
+
+
+def test_load_tntp_fields_and_immutability():
+    net = load_tntp(DATA / "good_net.tntp", DATA / "good_nodes.geojson", DATA / "good_flow_bare.tntp")
+    assert isinstance(net, TntpNetwork)
+    assert net.name == "good" and net.n_links == 5 and net.n_nodes == 4
+    assert net.n_zones == 2 and net.first_thru_node == 3
+    assert set(net.sources) == {"net", "node", "flow"}
+    assert net.sources["node"].endswith("good_nodes.geojson")
+    with pytest.raises(ValueError):
+        net.capacity[0] = 1.0
+    with pytest.raises(TypeError):
+        net.metadata["NUMBER OF ZONES"] = "3"  # type: ignore[index]
+    assert load_tntp(DATA / "good_net.tntp", name="tiny").name == "tiny"
+    bare = load_tntp(DATA / "good_net.tntp")
+    assert bare.node_ids is None and bare.node_xy is None and bare.flow is None
+    assert bare.n_nodes == 4 and bare.links_without_flow.size == 0
+
+
+def test_links_without_flow_are_nan_and_reported():
+    with pytest.warns(UserWarning, match=r"partial_flow\.tntp: no flow for 2 of 5 links \(first: 4->2"):
+        net = load_tntp(DATA / "good_net.tntp", flows=DATA / "partial_flow.tntp")
+    np.testing.assert_array_equal(net.links_without_flow, [3, 4])
+    np.testing.assert_allclose(net.flow[:3], [100.5, 110, 220])
+    assert np.isnan(net.flow[3:]).all()
+
+
+# ---------------------------------------------------------------------------- broken files
+
+BROKEN = [
+    # (file named in the message, line, phrase, call)
+    ("bad_columns_net.tntp", 11, "9 columns", lambda: read_net(DATA / "bad_columns_net.tntp")),
+    ("bad_number_net.tntp", 12, "capacity 'lots' is not a finite number", lambda: read_net(DATA / "bad_number_net.tntp")),
+    ("bad_integer_net.tntp", 10, "term_node 1.5 is not an integer", lambda: read_net(DATA / "bad_integer_net.tntp")),
+    ("no_end_net.tntp", 8, "is not a metadata line", lambda: read_net(DATA / "no_end_net.tntp")),
+    ("meta_only_net.tntp", 4, "missing <END OF METADATA>", lambda: read_net(DATA / "meta_only_net.tntp")),
+    ("link_count_net.tntp", 4, "<NUMBER OF LINKS> is 5 but the file has 4 link rows",
+     lambda: read_net(DATA / "link_count_net.tntp")),
+    ("bad_meta_value_net.tntp", 1, "<NUMBER OF ZONES> 'two' is not an integer",
+     lambda: read_net(DATA / "bad_meta_value_net.tntp")),
+    ("missing_meta_net.tntp", 4, "missing <NUMBER OF NODES>", lambda: read_net(DATA / "missing_meta_net.tntp")),
+    ("not_meta_net.tntp", 3, "'FIRST THRU NODE 3' is not a metadata line", lambda: read_net(DATA / "not_meta_net.tntp")),
+    ("too_many_nodes_net.tntp", 2, "links use 4 distinct nodes but <NUMBER OF NODES> is 3",
+     lambda: read_net(DATA / "too_many_nodes_net.tntp")),
+    ("unknown_node_net.tntp", 12, "link 4->5 uses unknown node 5",
+     lambda: load_tntp(DATA / "unknown_node_net.tntp", DATA / "good_node.tntp")),
+    ("duplicate_link_net.tntp", 13, "duplicate link 1->3",
+     lambda: load_tntp(DATA / "duplicate_link_net.tntp", flows=DATA / "good_flow_bare.tntp")),
+    ("duplicate_node_node.tntp", 5, "duplicate node 2", lambda: read_nodes(DATA / "duplicate_node_node.tntp")),
+    ("bad_columns_node.tntp", 3, "2 columns in node row", lambda: read_nodes(DATA / "bad_columns_node.tntp")),
+    ("bad_number_node.tntp", 3, "Y 'north' is not a finite number", lambda: read_nodes(DATA / "bad_number_node.tntp")),
+    ("unknown_link_flow.tntp", 4, "flow row for link 1->4",
+     lambda: load_tntp(DATA / "good_net.tntp", flows=DATA / "unknown_link_flow.tntp")),
+    ("duplicate_flow.tntp", 5, "duplicate flow row for link 3->1",
+     lambda: load_tntp(DATA / "good_net.tntp", flows=DATA / "duplicate_flow.tntp")),
+    ("bad_columns_flow.tntp", 2, "3 columns in flow row", lambda: read_flows(DATA / "bad_columns_flow.tntp")),
+    ("negative_flow.tntp", 3, "volume -110.0 is negative", lambda: read_flows(DATA / "negative_flow.tntp")),
+    ("count_flow.tntp", 1, "<NUMBER OF LINKS> is 3 but the file has 2 flow rows",
+     lambda: read_flows(DATA / "count_flow.tntp")),
+    ("bad_id_nodes.geojson", 7, "feature 3 has node id 'x'", lambda: read_nodes(DATA / "bad_id_nodes.geojson")),
+    ("bad_geometry_nodes.geojson", 8, "node 4 has geometry", lambda: read_nodes(DATA / "bad_geometry_nodes.geojson")),
+    ("bad_json_nodes.geojson", 6, "invalid JSON", lambda: read_nodes(DATA / "bad_json_nodes.geojson")),
+    ("duplicate_node_nodes.geojson", 7, "duplicate node 1", lambda: read_nodes(DATA / "duplicate_node_nodes.geojson")),
+    ("missing_file_net.tntp", None, "cannot read file", lambda: read_net(DATA / "missing_file_net.tntp")),
+]
+
+
+@pytest.mark.parametrize("fname, line, phrase, call", BROKEN, ids=[b[0] for b in BROKEN])
+def test_broken_file_names_file_and_line(fname, line, phrase, call):
+    with pytest.raises(InputError) as info:
+        call()
+    msg = str(info.value)
+    assert "\n" not in msg
+    prefix = str(DATA / fname) + (f":{line}: " if line is not None else ": ")
+    assert msg.startswith(prefix), msg
+    assert phrase in msg, msg
+    assert re.search(r"\(expected [^)]+\)$", msg), msg
+
+
+def test_every_broken_file_is_covered():
+    """Each hand-written broken file in tests/data/tntp is exercised above."""
+    good = {"good_net.tntp", "good_net_nosemi.tntp", "good_node.tntp", "good_node_nosemi.tntp",
+            "good_nodes.geojson", "good_flow_bare.tntp", "good_flow_meta.tntp", "partial_flow.tntp"}
+    on_disk = {p.name for p in DATA.iterdir()} - good
+    assert on_disk == {b[0] for b in BROKEN} - {"missing_file_net.tntp"}
+
+
+def test_tntp_network_checks_shapes():
+    cols = read_net(DATA / "good_net.tntp")[1]
+    kw = {k: cols[k] for k in NET_COLUMNS}
+    kw["capacity"] = kw["capacity"][:3]
+    with pytest.raises(InputError, match="capacity has shape"):
+        TntpNetwork(name="x", metadata={}, n_zones=2, first_thru_node=3, **kw)
+
+
+# ---------------------------------------------------------------------------- real files
+@needs_networks
+@pytest.mark.parametrize("folder, net, node, flow, n_nodes, n_links, n_zones, ftn", REAL, ids=[r[0] for r in REAL])
+def test_real_network_counts_and_flows(folder, net, node, flow, n_nodes, n_links, n_zones, ftn):
+    d = NETWORKS / folder
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # every link must have a flow: no "no flow" warning
+        tn = load_tntp(d / net, d / node, d / flow, name=folder)
+    elapsed = time.perf_counter() - t0
+    assert (tn.n_nodes, tn.n_links, tn.n_zones, tn.first_thru_node) == (n_nodes, n_links, n_zones, ftn)
+    assert int(tn.metadata["NUMBER OF NODES"]) == n_nodes
+    assert tn.node_ids.size == n_nodes and np.all(np.diff(tn.node_ids) > 0)
+    assert tn.node_xy.shape == (n_nodes, 2) and np.isfinite(tn.node_xy).all()
+    assert tn.flow.shape == (n_links,) and np.isfinite(tn.flow).all() and (tn.flow >= 0).all()
+    assert tn.links_without_flow.size == 0
+    # every link end point is a listed node
+    assert np.isin(tn.init_node, tn.node_ids).all() and np.isin(tn.term_node, tn.node_ids).all()
+    assert (tn.capacity > 0).all()
+    assert elapsed < 1.0, f"load_tntp({folder}) took {elapsed:.2f} s"
+
+
+@needs_networks
+def test_real_flows_match_file_rows():
+    """Alignment puts each flow row's volume on the link with the same (tail, head)."""
+    d = NETWORKS / "chicago-regional"
+    tn = load_tntp(d / "ChicagoRegional_net.tntp", flows=d / "ChicagoRegional_flow.tntp")
+    tail, head, vol, _ = read_flows(d / "ChicagoRegional_flow.tntp")
+    lookup = {(int(t), int(h)): v for t, h, v in zip(tail[::997], head[::997], vol[::997])}
+    for e in range(0, tn.n_links, 101):
+        key = (int(tn.init_node[e]), int(tn.term_node[e]))
+        if key in lookup:
+            assert tn.flow[e] == lookup[key]
+    assert tn.flow[0] == pytest.approx(1380.42)  # first rows of the file: 1 -> 10293
+    assert tn.flow_cost[0] == pytest.approx(0.1125)
+
+
+@needs_networks
+def test_real_flow_layouts():
+    t, h, v, c = read_flows(NETWORKS / "SiouxFalls" / "SiouxFalls_flow.tntp")  # bare header
+    assert (t[0], h[0]) == (1, 2) and v[0] == pytest.approx(4494.6576464564205) and t.size == 76
+    t, h, v, c = read_flows(NETWORKS / "chicago-regional" / "ChicagoRegional_flow.tntp")  # metadata layout
+    assert t.size == 39018 and (t[-1], h[-1], v[-1]) == (12982, 12981, 0.0)
+
+
+@needs_networks
+def test_anaheim_geojson_is_lon_lat_near_anaheim():
+    ids, xy = read_nodes(NETWORKS / "Anaheim" / "anaheim_nodes.geojson")
+    assert ids.size == 416 and ids[0] == 1 and ids[-1] == 416
+    lon, lat = xy[:, 0], xy[:, 1]
+    assert ((lon > -118.2) & (lon < -117.6)).all()  # Anaheim, CA is at about -117.9, 33.84
+    assert ((lat > 33.6) & (lat < 34.1)).all()
+    assert xy[0] == pytest.approx([-117.880141713707729, 33.871155530597115])
+
+
+@needs_networks
+def test_node_files_without_semicolon_and_state_plane():
+    ids, xy = read_nodes(NETWORKS / "chicago-regional" / "ChicagoRegional_node.tntp")
+    assert ids.size == 12982 and tuple(xy[0]) == (712475.0, 1855780.0)
+    ids, xy = read_nodes(NETWORKS / "SiouxFalls" / "SiouxFalls_node.tntp")
+    assert tuple(xy[0]) == (-96.77041974, 43.61282792)
