@@ -1,0 +1,197 @@
+"""Tests for bimodal.paths: enumeration, counting, limits and k shortest paths."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bimodal.errors import InputError
+from bimodal.network import RoadNetwork
+from bimodal.paths import PathLimitError, PathSet, count_paths, enumerate_paths
+
+DATA = Path(os.environ.get("BIMODAL_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "networks")
+SIOUX = DATA / "SiouxFalls" / "SiouxFalls_net.tntp"
+
+
+def make_net(edges, through=None, n=None, weights=None) -> RoadNetwork:
+    """Small network from (tail, head) pairs of node indices."""
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    n = int(e.max()) + 1 if n is None else n
+    m = e.shape[0]
+    thr = np.ones(n, bool) if through is None else np.asarray(through, bool)
+    length = np.ones(m) if weights is None else np.asarray(weights, float)
+    return RoadNetwork("test", np.arange(1, n + 1), e[:, 0], e[:, 1], length, np.zeros(m, np.int64),
+                       ("road",), np.zeros(m), thr)
+
+
+def load_sioux_falls() -> RoadNetwork:
+    """Sioux Falls road graph (through the TNTP reader when present, else a tiny parser)."""
+    if not SIOUX.exists():
+        pytest.skip(f"network data not found at {SIOUX}")
+    try:
+        from bimodal.tntp import load_tntp  # written concurrently; use it once it exists
+
+        t = load_tntp(SIOUX)
+        tails, heads = np.asarray(t.init_node), np.asarray(t.term_node)
+    except ImportError:
+        rows, meta = [], True
+        for line in SIOUX.read_text().splitlines():
+            if meta:
+                meta = "<END OF METADATA>" not in line
+                continue
+            line = line.strip().rstrip(";").strip()
+            if line and not line.startswith("~"):
+                rows.append(line.split()[:2])
+        a = np.array(rows, dtype=np.int64)
+        tails, heads = a[:, 0], a[:, 1]
+    ids = np.unique(np.concatenate([tails, heads]))
+    net = RoadNetwork("SiouxFalls", ids, np.searchsorted(ids, tails), np.searchsorted(ids, heads),
+                      np.ones(tails.size), np.zeros(tails.size, np.int64), ("road",),
+                      np.zeros(tails.size), np.ones(ids.size, bool))
+    return net
+
+
+def node_lists(ps: PathSet, net: RoadNetwork) -> list[tuple[int, ...]]:
+    return sorted(tuple(int(v) for v in ps.nodes_of(p, net)) for p in range(ps.n_paths))
+
+
+# ---------------------------------------------------------------------- hand networks
+def test_diamond_exact_paths():
+    # 0 -> 1 -> 3, 0 -> 2 -> 3, 3 -> 4
+    net = make_net([(0, 1), (0, 2), (1, 3), (2, 3), (3, 4)])
+    ps = enumerate_paths(net, 0, 3)
+    assert node_lists(ps, net) == sorted([(0, 1), (0, 2), (0, 1, 3), (0, 2, 3), (0, 1, 3, 4), (0, 2, 3, 4)])
+    assert list(ps.lengths()) == sorted(ps.lengths())  # length-sorted
+    ps.validate(net)
+    assert node_lists(enumerate_paths(net, 0, 2), net) == sorted([(0, 1), (0, 2), (0, 1, 3), (0, 2, 3)])
+
+
+def test_zone_is_end_only_and_hub_zone_starts():
+    # node 1 is a zone: 0 -> 1 ends there, 0 -> 1 -> 2 is forbidden; hub 0 is a zone too
+    net = make_net([(0, 1), (1, 2), (0, 3), (3, 2), (2, 1)], through=[False, False, True, True])
+    ps = enumerate_paths(net, 0, 4)
+    assert node_lists(ps, net) == sorted([(0, 1), (0, 3), (0, 3, 2), (0, 3, 2, 1)])
+    ps.validate(net)
+
+
+def test_cycle_and_no_return_to_hub():
+    # 0 <-> 1 <-> 2 <-> 0: paths never return to 0 nor revisit nodes
+    net = make_net([(0, 1), (1, 0), (1, 2), (2, 1), (2, 0), (0, 2)])
+    ps = enumerate_paths(net, 0, 5)
+    assert node_lists(ps, net) == sorted([(0, 1), (0, 2), (0, 1, 2), (0, 2, 1)])
+
+
+def test_parallel_edges_are_distinct_paths():
+    net = make_net([(0, 1), (0, 1), (1, 2)])
+    ps = enumerate_paths(net, 0, 2)
+    assert ps.n_paths == 4
+    assert sorted(map(tuple, (ps.edges_of(p).tolist() for p in range(4)))) == [(0,), (0, 2), (1,), (1, 2)]
+
+
+def test_destinations_filter():
+    net = make_net([(0, 1), (0, 2), (1, 3), (2, 3), (3, 4)])
+    ps = enumerate_paths(net, 0, 3, destinations=np.array([3]))
+    assert node_lists(ps, net) == sorted([(0, 1, 3), (0, 2, 3)])
+    mask = np.zeros(5, bool)
+    mask[[1, 4]] = True
+    assert node_lists(enumerate_paths(net, 0, 3, destinations=mask), net) == sorted(
+        [(0, 1), (0, 1, 3, 4), (0, 2, 3, 4)])
+    assert count_paths(net, 0, 3, destinations=mask) == 3
+
+
+def test_incidences():
+    net = make_net([(0, 1), (0, 2), (1, 3), (2, 3), (3, 4)])
+    ps = enumerate_paths(net, 0, 3)
+    a, b = ps.edge_incidence(), ps.end_incidence()
+    assert a.shape == (5, ps.n_paths) and b.shape == (5, ps.n_paths)
+    dense = a.toarray()
+    for p in range(ps.n_paths):
+        assert set(np.flatnonzero(dense[:, p])) == set(ps.edges_of(p).tolist())
+        assert np.flatnonzero(b.toarray()[:, p]).tolist() == [ps.nodes_of(p, net)[-1]]
+    assert np.allclose(b.sum(axis=0), 1)
+    f = np.arange(1.0, ps.n_paths + 1)
+    # conservation: inflow - outflow at v != hub equals the flow ending at v
+    assert np.allclose((net.incidence @ (a @ f))[1:], (b @ f)[1:])
+
+
+def test_subset_and_from_edge_lists():
+    net = make_net([(0, 1), (0, 2), (1, 3), (2, 3), (3, 4)])
+    ps = enumerate_paths(net, 0, 3)
+    sub = ps.subset(ps.end_node == 3)
+    assert node_lists(sub, net) == [(0, 1, 3), (0, 2, 3)]
+    again = PathSet.from_edge_lists(net, 0, [ps.edges_of(p) for p in range(ps.n_paths)])
+    assert np.array_equal(again.edges, ps.edges) and np.array_equal(again.end_node, ps.end_node)
+
+
+def test_validate_rejects_bad_paths():
+    net = make_net([(0, 1), (1, 2), (2, 1)])
+    with pytest.raises(InputError, match="not connected"):
+        PathSet.from_edge_lists(net, 0, [[0, 2]]).validate(net)
+    with pytest.raises(InputError, match="twice"):
+        PathSet.from_edge_lists(net, 0, [[0, 1, 2]]).validate(net)
+    with pytest.raises(InputError, match="no edges"):
+        PathSet(0, 3, 3, np.array([0, 0]), np.zeros(0), np.array([1]))
+
+
+def test_bad_arguments():
+    net = make_net([(0, 1)])
+    with pytest.raises(InputError):
+        enumerate_paths(net, 5, 3)
+    with pytest.raises(InputError):
+        enumerate_paths(net, 0, 0)
+
+
+# ---------------------------------------------------------------------- Sioux Falls
+def test_sioux_falls_k8_has_1133_paths_to_all_23_nodes():
+    net = load_sioux_falls()
+    hub = net.index_of(10)
+    ps = enumerate_paths(net, hub, 8)
+    assert ps.n_paths == 1133
+    assert set(ps.end_node.tolist()) == set(range(24)) - {hub}
+    assert ps.lengths().max() == 8
+    ps.validate(net)
+    assert count_paths(net, hub, 8) == 1133 and count_paths(net, hub, 8).exact
+
+
+@pytest.mark.parametrize("k", [1, 3, 6, 9])
+def test_sioux_falls_matches_networkx(k):
+    nx = pytest.importorskip("networkx")
+    net = load_sioux_falls()
+    g = nx.DiGraph()
+    g.add_edges_from(zip(net.tail.tolist(), net.head.tolist()))
+    hub = net.index_of(10)
+    expect = sorted(tuple(p) for v in range(24) if v != hub for p in nx.all_simple_paths(g, hub, v, cutoff=k))
+    ps = enumerate_paths(net, hub, k)
+    assert node_lists(ps, net) == expect
+    assert count_paths(net, hub, k) == len(expect)
+
+
+def test_chunked_expansion_finds_the_same_paths():
+    import bimodal.paths as paths
+
+    net = load_sioux_falls()
+    hub = net.index_of(10)
+    full = enumerate_paths(net, hub, 9)
+    # tiny chunks force the stack through many partial batches
+    chunked = list(paths._expand(net, hub, 9, None, chunk_rows=7))
+    assert sum(b[1].shape[0] for b in chunked) == full.n_paths
+    got = sorted(tuple(b.tolist()) for _, _, e in chunked for b in e)
+    assert got == sorted(tuple(full.edges_of(p).tolist()) for p in range(full.n_paths))
+
+
+def test_limit_refusal():
+    net = load_sioux_falls()
+    hub = net.index_of(10)
+    with pytest.raises(PathLimitError) as info:
+        enumerate_paths(net, hub, 8, max_paths=1000)
+    err = info.value
+    assert isinstance(err, InputError)
+    assert err.limit == 1000 and err.count_at_least > 1000
+    assert "more than 1,000 paths from hub 10 with at most 8 edges" in str(err)
+    assert "--formulation link" in str(err)
+    c = count_paths(net, hub, 8, limit=1000)
+    assert not c.exact and c > 1000
+    assert count_paths(net, hub, 8, limit=1133).exact
