@@ -1,0 +1,263 @@
+"""Fits of the sweep data (SPEC section 6) and the latency-model JSON.
+
+Per class, the plane ``l = w0 + w1 * truck_flow + w2 * total_flow`` (hours, veh/h) is fitted
+by nonnegative least squares on the *fit domain*: the points whose mean latency is below
+``latency_multiple`` x the free-flow latency, that are not distorted by teleports or
+collisions and whose latency is not a lower bound (vehicles left at the simulation cap).
+The free-flow latency is the median measured latency over the ratios at the lowest total
+flow. A convex piecewise-linear model (the maximum of a few planes, every weight >= 0) is
+fitted on the same points for comparison; the planner uses the plane.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from scipy.optimize import nnls
+
+from ..errors import InputError
+from ..latency import SCHEMA, UNITS, LatencyModel
+from .road import _atomic_write_text
+
+__all__ = ["PlaneFit", "PiecewiseFit", "ClassFit", "fit_plane", "fit_max_of_planes", "fit_class", "model_document", "write_model"]
+
+
+@dataclass(frozen=True)
+class PlaneFit:
+    """A nonnegative least-squares plane ``w0 + w1 * truck + w2 * total`` (hours)."""
+
+    w: np.ndarray  # (3,)
+    r2: float
+    rmse_h: float
+    residuals_h: np.ndarray  # observed - fitted, on the points it was fitted to
+
+    def predict(self, truck_flow: np.ndarray, total_flow: np.ndarray) -> np.ndarray:
+        return self.w[0] + self.w[1] * np.asarray(truck_flow) + self.w[2] * np.asarray(total_flow)
+
+
+@dataclass(frozen=True)
+class PiecewiseFit:
+    """A convex piecewise-linear model: the maximum of ``planes`` (each weight >= 0)."""
+
+    planes: np.ndarray  # (k, 3)
+    r2: float
+    rmse_h: float
+
+    def predict(self, truck_flow: np.ndarray, total_flow: np.ndarray) -> np.ndarray:
+        X = _design(truck_flow, total_flow)
+        return (X @ self.planes.T).max(axis=1)
+
+
+def _design(truck_flow, total_flow) -> np.ndarray:
+    t = np.asarray(truck_flow, dtype=float)
+    return np.column_stack([np.ones_like(t), t, np.asarray(total_flow, dtype=float)])
+
+
+def _stats(y: np.ndarray, yhat: np.ndarray) -> tuple[float, float]:
+    res = y - yhat
+    sst = float(((y - y.mean()) ** 2).sum())
+    sse = float((res**2).sum())
+    r2 = 1.0 - sse / sst if sst > 0 else (1.0 if sse == 0 else 0.0)
+    return r2, math.sqrt(sse / len(y))
+
+
+def _nnls_scaled(X: np.ndarray, y: np.ndarray) -> np.ndarray:
+    # scale columns so the flows (~1e3) and the intercept (1) are comparable; w >= 0 is
+    # invariant under positive column scaling
+    s = np.maximum(np.abs(X).max(axis=0), 1e-12)
+    w, _ = nnls(X / s, y)
+    return w / s
+
+
+def fit_plane(truck_flow: np.ndarray, total_flow: np.ndarray, latency_h: np.ndarray) -> PlaneFit:
+    """Nonnegative least squares plane through ``latency_h`` over the two flows."""
+    y = np.asarray(latency_h, dtype=float)
+    if y.size < 3:
+        raise InputError(f"plane fit: need at least 3 points, got {y.size}")
+    X = _design(truck_flow, total_flow)
+    w = _nnls_scaled(X, y)
+    yhat = X @ w
+    r2, rmse = _stats(y, yhat)
+    return PlaneFit(w=w, r2=r2, rmse_h=rmse, residuals_h=y - yhat)
+
+
+def fit_max_of_planes(
+    truck_flow: np.ndarray, total_flow: np.ndarray, latency_h: np.ndarray, k: int = 3, iters: int = 50, restarts: int = 8, seed: int = 0
+) -> PiecewiseFit:
+    """Convex piecewise-linear fit ``max_j (w_j . [1, truck, total])`` with every ``w_j >= 0``.
+
+    Alternating minimisation (Magnani and Boyd's heuristic): assign each point to its
+    maximal plane, refit each plane by NNLS on its points, repeat; several starts (split
+    by total flow, then random partitions), the best kept. Never worse than one plane.
+    """
+    y = np.asarray(latency_h, dtype=float)
+    X = _design(truck_flow, total_flow)
+    n = len(y)
+    one = _nnls_scaled(X, y)
+    best_planes, best_sse = one[None, :], float(((X @ one - y) ** 2).sum())
+    if n < 3 * k:
+        r2, rmse = _stats(y, X @ one)
+        return PiecewiseFit(planes=best_planes, r2=r2, rmse_h=rmse)
+    rng = np.random.default_rng(seed)
+    starts = [np.minimum((np.argsort(np.argsort(X[:, 2] + 1e-9 * X[:, 1])) * k) // n, k - 1)]
+    starts += [rng.integers(0, k, n) for _ in range(restarts - 1)]
+    for labels in starts:
+        planes = None
+        for _ in range(iters):
+            ps = []
+            for j in range(k):
+                m = labels == j
+                if m.sum() >= 3:
+                    ps.append(_nnls_scaled(X[m], y[m]))
+            if not ps:
+                break
+            new_planes = np.array(ps)
+            new_labels = np.argmax(X @ new_planes.T, axis=1)
+            if planes is not None and new_planes.shape == planes.shape and np.array_equal(new_labels, labels):
+                planes = new_planes
+                break
+            planes, labels = new_planes, new_labels
+        if planes is None:
+            continue
+        sse = float((((X @ planes.T).max(axis=1) - y) ** 2).sum())
+        if sse < best_sse:
+            best_planes, best_sse = planes, sse
+    # drop planes that are never the maximum
+    active = np.unique(np.argmax(X @ best_planes.T, axis=1))
+    best_planes = best_planes[active]
+    r2, rmse = _stats(y, (X @ best_planes.T).max(axis=1))
+    return PiecewiseFit(planes=best_planes, r2=r2, rmse_h=rmse)
+
+
+@dataclass(frozen=True)
+class ClassFit:
+    """Everything fitted for one road class."""
+
+    road: str
+    length_km: float
+    ratio: np.ndarray
+    total_flow_veh_h: np.ndarray
+    truck_flow_veh_h: np.ndarray
+    latency_h: np.ndarray
+    in_domain: np.ndarray  # bool per point
+    excluded_reason: list[str]
+    free_flow_latency_h: float
+    latency_multiple: float
+    plane: PlaneFit
+    piecewise: PiecewiseFit
+    plane_all: PlaneFit  # the plane over every valid point, for comparison
+    piecewise_all: PiecewiseFit
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def domain(self) -> dict[str, float]:
+        m = self.in_domain
+        return {
+            "max_total_flow_veh_h": float(self.total_flow_veh_h[m].max()),
+            "max_truck_flow_veh_h": float(self.truck_flow_veh_h[m].max()),
+            "latency_multiple": float(self.latency_multiple),
+            "free_flow_latency_h": float(self.free_flow_latency_h),
+            "max_total_flow_veh_h_per_km": float(self.total_flow_veh_h[m].max() / self.length_km),
+            "max_truck_flow_veh_h_per_km": float(self.truck_flow_veh_h[m].max() / self.length_km),
+        }
+
+
+def fit_class(road: str, length_km: float, records: Sequence[Mapping[str, Any]], latency_multiple: float = 2.0, pieces: int = 3) -> ClassFit:
+    """Fit one class's sweep records (latencies in seconds) as described in the module docstring."""
+    if not (latency_multiple > 1):
+        raise InputError(f"latency_multiple: expected a number > 1, got {latency_multiple!r}")
+    recs = [r for r in records if r.get("latency_s") is not None]
+    if len(recs) < 3:
+        raise InputError(f"{road}: need at least 3 points with vehicles to fit, got {len(recs)}")
+    recs.sort(key=lambda r: (r["ratio"], r["total_flow_veh_h"]))
+    ratio = np.array([r["ratio"] for r in recs], dtype=float)
+    total = np.array([r["total_flow_veh_h"] for r in recs], dtype=float)
+    truck = ratio * total
+    lat_h = np.array([r["latency_s"] for r in recs], dtype=float) / 3600.0
+    lowest = total == total.min()
+    free = float(np.median(lat_h[lowest]))
+    reasons = []
+    for r, l in zip(recs, lat_h):
+        if r.get("distorted"):
+            reasons.append("distorted by teleports/collisions")
+        elif r.get("latency_lower_bound"):
+            reasons.append("vehicles unfinished at the cap (latency is a lower bound)")
+        elif not l < latency_multiple * free:
+            reasons.append(f"latency >= {latency_multiple:g} x free-flow")
+        else:
+            reasons.append("")
+    dom = np.array([not s for s in reasons])
+    if dom.sum() < 3:
+        raise InputError(f"{road}: only {int(dom.sum())} points in the fit domain; lower the flows or raise latency_multiple")
+    plane = fit_plane(truck[dom], total[dom], lat_h[dom])
+    pw = fit_max_of_planes(truck[dom], total[dom], lat_h[dom], k=pieces)
+    valid = np.array([not r.get("distorted") for r in recs])
+    plane_all = fit_plane(truck[valid], total[valid], lat_h[valid])
+    pw_all = fit_max_of_planes(truck[valid], total[valid], lat_h[valid], k=pieces)
+    return ClassFit(road, float(length_km), ratio, total, truck, lat_h, dom, reasons, free, float(latency_multiple),
+                    plane, pw, plane_all, pw_all)
+
+
+def _r(x: float, nd: int = 6) -> float:
+    return float(f"{x:.{nd}g}")
+
+
+def model_document(fits: Mapping[str, ClassFit], provenance: Mapping[str, Any]) -> dict[str, Any]:
+    """The latency-model JSON document (schema of :mod:`bimodal.latency`)."""
+    classes = {}
+    for name, f in fits.items():
+        m = f.in_domain
+        res = f.plane.residuals_h
+        classes[name] = {
+            "length_km": f.length_km,
+            "w": [float(v) for v in f.plane.w],
+            "w_s": {"w0_s": _r(f.plane.w[0] * 3600), "w1_s_per_veh_h": _r(f.plane.w[1] * 3600), "w2_s_per_veh_h": _r(f.plane.w[2] * 3600)},
+            "fit": {
+                "method": "nonnegative least squares on the fit domain",
+                "r2": float(f.plane.r2),
+                "rmse_h": float(f.plane.rmse_h),
+                "rmse_s": _r(f.plane.rmse_h * 3600),
+                "n_points": int(m.sum()),
+                "n_points_total": int(len(m)),
+                "n_excluded": {k: int(sum(1 for s in f.excluded_reason if s == k)) for k in sorted(set(f.excluded_reason)) if k},
+                "domain": f.domain,
+                "residuals": {
+                    "max_abs_h": float(np.abs(res).max()),
+                    "quantiles_h": {q: float(np.quantile(res, float(q))) for q in ("0.05", "0.5", "0.95")},
+                    "ratio": [_r(v) for v in f.ratio[m]],
+                    "total_flow_veh_h": [_r(v) for v in f.total_flow_veh_h[m]],
+                    "residual_h": [_r(v, 5) for v in res],
+                },
+                "all_points_plane": {"w": [float(v) for v in f.plane_all.w], "r2": float(f.plane_all.r2), "rmse_h": float(f.plane_all.rmse_h),
+                                     "n_points": int(len(f.plane_all.residuals_h))},
+            },
+            "piecewise": {
+                "form": "max over planes of w0 + w1*x + w2*(x + f0), every weight >= 0 (convex)",
+                "planes": [[float(v) for v in p] for p in f.piecewise.planes],
+                "r2": float(f.piecewise.r2),
+                "rmse_h": float(f.piecewise.rmse_h),
+                "fitted_on": "fit domain",
+                "all_points": {"planes": [[float(v) for v in p] for p in f.piecewise_all.planes],
+                               "r2": float(f.piecewise_all.r2), "rmse_h": float(f.piecewise_all.rmse_h)},
+            },
+        }
+    return {
+        "schema": SCHEMA,
+        "units": dict(UNITS),
+        "classes": classes,
+        "provenance": {"source": "sumo-calibration", "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                       **dict(provenance)},
+    }
+
+
+def write_model(doc: Mapping[str, Any], path: str | Path) -> LatencyModel:
+    """Validate ``doc`` as a latency model and write it atomically to ``path``."""
+    model = LatencyModel.from_dict(doc, source_path=str(path))
+    _atomic_write_text(Path(path), json.dumps(doc, indent=1) + "\n")
+    return model
