@@ -241,7 +241,10 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
 
 
 def _verify(path: Path, data_file: DataFile, origin: str) -> None:
-    actual = sha256_file(path)
+    try:
+        actual = sha256_file(path)
+    except OSError as err:
+        raise DataError(f"{path}: cannot read {data_file.path} ({origin}): {err.strerror or err}") from err
     if actual != data_file.sha256:
         raise DataError(
             f"{path}: SHA-256 mismatch for {data_file.path} ({origin}): got {actual}, "
@@ -322,7 +325,11 @@ def resolve_file(
 
     target = _cache_root(cache_dir) / rel
     if target.is_file():
-        if sha256_file(target) == data_file.sha256:
+        try:
+            cached_ok = sha256_file(target) == data_file.sha256
+        except OSError as err:
+            raise DataError(f"{target}: cannot read the cached {data_file.path}: {err.strerror or err}") from err
+        if cached_ok:
             return target
         if not download:
             _verify(target, data_file, "in the cache")
@@ -340,7 +347,10 @@ def _download(url: str, target: Path, data_file: DataFile, timeout: float) -> No
     created = _make_dirs(target.parent)
     tmp: Path | None = None
     try:
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+        try:
+            fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+        except OSError as err:
+            raise DataError(f"{target.parent}: cannot write to the cache folder ({err.strerror or err}); {_HINT}") from err
         tmp = Path(tmp_name)
         h = hashlib.sha256()
         try:
