@@ -1,0 +1,267 @@
+"""Decomposition of link-formulation flows into hub-rooted truck paths.
+
+The link formulation (SPEC section 3) yields edge flows ``x`` and per-node truck arrivals
+``y`` with ``inflow - outflow = y_v`` at every ``v != hub``. Every such flow is a sum of
+hub-rooted paths plus cycles; :func:`decompose_flows` recovers the paths, cancels the
+cycles (they carry flow that serves nobody) and reports how much it cancelled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+from .network import RoadNetwork
+from .paths import PathSet
+
+__all__ = ["PathFlows", "decompose_flows"]
+
+
+@dataclass(frozen=True, eq=False)
+class PathFlows:
+    """Hub-rooted paths with their flows.
+
+    Parameters
+    ----------
+    paths
+        The recovered paths (simple, from the hub, ending at nodes with ``y > 0``).
+    flow_veh_h
+        Flow on every path, shape (n_paths,), > 0.
+    cycle_flow_cancelled_veh_h
+        Sum over the cancelled cycles of the flow each carried (0 for acyclic input).
+    residual_max
+        ``max |A f + cycle_edge_flow_veh_h - x|`` over edges, with ``x`` after snapping:
+        floating round-off only. Without cycles this is ``max |A f - x|``.
+    cycle_edge_flow_veh_h
+        Per-edge flow of the cancelled cycles, shape (n_edges,).
+    """
+
+    paths: PathSet
+    flow_veh_h: np.ndarray
+    cycle_flow_cancelled_veh_h: float
+    residual_max: float
+    cycle_edge_flow_veh_h: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        f = np.ascontiguousarray(self.flow_veh_h, dtype=np.float64)
+        f.setflags(write=False)
+        object.__setattr__(self, "flow_veh_h", f)
+        if f.shape != (self.paths.n_paths,):
+            raise InputError(f"PathFlows: flow_veh_h has shape {f.shape}, expected ({self.paths.n_paths},)")
+        if self.cycle_edge_flow_veh_h is not None:
+            c = np.ascontiguousarray(self.cycle_edge_flow_veh_h, dtype=np.float64)
+            c.setflags(write=False)
+            object.__setattr__(self, "cycle_edge_flow_veh_h", c)
+
+    def edge_flow_veh_h(self) -> np.ndarray:
+        """``A f``: the edge flows the paths carry."""
+        return self.paths.edge_incidence() @ self.flow_veh_h
+
+    def end_flow(self) -> np.ndarray:
+        """``B f``: flow ending at every node (trucks/h)."""
+        return self.paths.end_incidence() @ self.flow_veh_h
+
+
+def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_trucks_h: np.ndarray, *,
+                    tol: float = 1e-9, conservation_tol: float = 1e-6) -> PathFlows:
+    """Decompose edge flows into hub-rooted paths, cancelling cycles.
+
+    Parameters
+    ----------
+    network
+        The road network.
+    hub
+        Node index of the hub.
+    x_veh_h
+        Truck flow per edge, shape (n_edges,), >= 0.
+    y_trucks_h
+        Trucks ending per node, shape (n_nodes,), >= 0 (the hub's entry is ignored).
+    tol
+        Values below ``tol * max(max x, max y)`` are snapped to 0 first.
+    conservation_tol
+        Largest accepted ``|inflow - outflow - y_v|``, relative to the same scale.
+
+    Returns
+    -------
+    PathFlows
+        Paths start at the hub, are simple, pass through no zone and end at nodes with
+        ``y > 0``; ``A f`` plus the cancelled cycles reproduces ``x`` to round-off.
+
+    Raises
+    ------
+    InputError
+        On wrong shapes, negative or non-finite values, flow leaving a zone node, or
+        flows that violate conservation by more than ``conservation_tol``.
+
+    Notes
+    -----
+    Depth-first path peeling with a current-arc pointer per node: the walk from the hub
+    follows positive residual edges, ends at the first node with remaining arrivals,
+    subtracts the bottleneck and retreats only to the first saturated edge, so the total
+    work is O(E + N + sum of path lengths). A walk that meets a node already on it has
+    found a cycle, which is cancelled on the spot; circulations unreachable from the hub
+    are cancelled afterwards.
+    """
+    n, m = network.n_nodes, network.n_edges
+    hub = int(hub)
+    if not 0 <= hub < n:
+        raise InputError(f"decompose_flows: hub index {hub} is not in [0, {n})")
+    x = np.array(x_veh_h, dtype=np.float64)
+    y = np.array(y_trucks_h, dtype=np.float64)
+    if x.shape != (m,):
+        raise InputError(f"decompose_flows: x_veh_h has shape {x.shape}, expected ({m},)")
+    if y.shape != (n,):
+        raise InputError(f"decompose_flows: y_trucks_h has shape {y.shape}, expected ({n},)")
+    for name, a in (("x_veh_h", x), ("y_trucks_h", y)):
+        if not np.all(np.isfinite(a)):
+            raise InputError(f"decompose_flows: {name} has non-finite values")
+    scale = max(float(np.abs(x).max(initial=0.0)), float(np.abs(y).max(initial=0.0)))
+    empty = PathSet(hub, n, m, np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64))
+    if scale == 0.0:
+        return PathFlows(empty, np.zeros(0), 0.0, 0.0, np.zeros(m))
+    snap = tol * scale
+    if x.min() < -snap:
+        e = int(np.argmin(x))
+        raise InputError(f"decompose_flows: edge {network.edge_label(e)} has flow {x[e]!r} veh/h, expected >= 0")
+    if np.delete(y, hub).min(initial=0.0) < -snap:
+        v = int(np.argmin(np.where(np.arange(n) == hub, 0.0, y)))
+        raise InputError(f"decompose_flows: node {int(network.node_ids[v])} has y = {y[v]!r} trucks/h, expected >= 0")
+    x[x < snap] = 0.0
+    y[y < snap] = 0.0
+    y[hub] = 0.0
+
+    tail, head = network.tail, network.head
+    zone_out = (x > 0) & ~network.through[tail] & (tail != hub)
+    if np.any(zone_out):
+        e = int(np.flatnonzero(zone_out)[0])
+        raise InputError(f"decompose_flows: edge {network.edge_label(e)} carries {x[e]:g} veh/h out of zone "
+                         f"node {int(network.node_ids[tail[e]])}, which trucks must not pass through")
+    balance = network.incidence @ x  # inflow - outflow
+    imbalance = np.abs(balance - y)
+    imbalance[hub] = 0.0
+    worst = int(np.argmax(imbalance))
+    if imbalance[worst] > conservation_tol * scale:
+        raise InputError(
+            f"decompose_flows: flow conservation fails at node {int(network.node_ids[worst])}: "
+            f"inflow - outflow = {balance[worst]:g} but y = {y[worst]:g} trucks/h "
+            f"(tolerance {conservation_tol * scale:g})")
+    # Arrivals consistent with x itself, so that the paths reproduce x (not the rounded y).
+    sink = np.where(y > 0, np.maximum(balance, 0.0), 0.0)
+    sink[hub] = 0.0
+
+    indptr, out_edges = network.out_csr
+    r = x.tolist()              # residual edge flow; Python lists: the walk is scalar work
+    s = sink.tolist()
+    ptr = indptr[:-1].tolist()  # current-arc pointer per node
+    end_ptr = indptr[1:].tolist()
+    oe = out_edges.tolist()
+    hd = head.tolist()
+    thr = network.through.tolist()
+    eps = snap
+    on_walk = [-1] * n          # position of a node on the current walk, or -1
+    paths: list[list[int]] = []
+    flows: list[float] = []
+    cycle_edge = np.zeros(m)
+    cancelled = 0.0
+
+    def next_edge(u: int) -> int:
+        p, q = ptr[u], end_ptr[u]
+        while p < q and r[oe[p]] <= eps:
+            p += 1
+        ptr[u] = p
+        return oe[p] if p < q else -1
+
+    def cancel(walk_edges: list[int], start: int) -> float:
+        cyc = walk_edges[start:]
+        c = min(r[e] for e in cyc)
+        for e in cyc:
+            r[e] -= c
+            cycle_edge[e] += c
+        return c
+
+    # ---- phase 1: peel hub-rooted paths
+    walk_nodes = [hub]
+    walk_edges: list[int] = []
+    on_walk[hub] = 0
+    while True:
+        u = walk_nodes[-1]
+        if u != hub and s[u] > eps:
+            b = min(min(r[e] for e in walk_edges), s[u])
+            paths.append(list(walk_edges))
+            flows.append(b)
+            s[u] -= b
+            cut = len(walk_edges)
+            for i, e in enumerate(walk_edges):
+                r[e] -= b
+                if r[e] <= eps and i < cut:
+                    cut = i
+            if s[u] <= eps:
+                s[u] = 0.0
+            # retreat to the tail of the first saturated edge (or stay at u if none)
+            for v in walk_nodes[cut + 1:]:
+                on_walk[v] = -1
+            del walk_nodes[cut + 1:]
+            del walk_edges[cut:]
+            continue
+        e = next_edge(u) if (u == hub or thr[u]) else -1
+        if e < 0:
+            if u == hub:
+                break
+            # dead end with nothing to deliver: round-off; drop the last edge's residual
+            last = walk_edges.pop()
+            r[last] = 0.0
+            on_walk[walk_nodes.pop()] = -1
+            continue
+        v = hd[e]
+        if on_walk[v] >= 0:
+            walk_edges.append(e)
+            cancelled += cancel(walk_edges, on_walk[v])
+            walk_edges.pop()
+            # retreat to the cycle's first saturated edge
+            start = on_walk[v]
+            cut = len(walk_edges)
+            for i in range(start, len(walk_edges)):
+                if r[walk_edges[i]] <= eps:
+                    cut = i
+                    break
+            for w in walk_nodes[cut + 1:]:
+                on_walk[w] = -1
+            del walk_nodes[cut + 1:]
+            del walk_edges[cut:]
+            continue
+        walk_edges.append(e)
+        walk_nodes.append(v)
+        on_walk[v] = len(walk_nodes) - 1
+
+    # ---- phase 2: circulations the hub's walks never reached
+    on_walk[hub] = -1
+    for start_node in range(n):
+        while True:
+            if next_edge(start_node) < 0:
+                break
+            walk_nodes, walk_edges = [start_node], []
+            on_walk[start_node] = 0
+            u = start_node
+            while True:
+                e = next_edge(u)
+                if e < 0:  # round-off leftovers that end nowhere
+                    if walk_edges:
+                        r[walk_edges[-1]] = 0.0
+                    break
+                v = hd[e]
+                walk_edges.append(e)
+                if on_walk[v] >= 0:
+                    cancelled += cancel(walk_edges, on_walk[v])
+                    break
+                walk_nodes.append(v)
+                on_walk[v] = len(walk_nodes) - 1
+                u = v
+            for w in walk_nodes:
+                on_walk[w] = -1
+
+    ps = PathSet.from_edge_lists(network, hub, paths) if paths else empty
+    f = np.array(flows, dtype=np.float64)
+    resid = float(np.abs(ps.edge_incidence() @ f + cycle_edge - x).max(initial=0.0)) if m else 0.0
+    return PathFlows(ps, f, float(cancelled), resid, cycle_edge)

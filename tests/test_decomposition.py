@@ -1,0 +1,177 @@
+"""Tests for bimodal.decomposition: link flows back to hub-rooted paths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bimodal.decomposition import PathFlows, decompose_flows
+from bimodal.errors import InputError
+from bimodal.network import RoadNetwork
+from bimodal.paths import enumerate_paths
+
+
+def make_net(edges, through=None, n=None) -> RoadNetwork:
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    n = int(e.max()) + 1 if n is None else n
+    m = e.shape[0]
+    thr = np.ones(n, bool) if through is None else np.asarray(through, bool)
+    return RoadNetwork("test", np.arange(1, n + 1), e[:, 0], e[:, 1], np.ones(m), np.zeros(m, np.int64),
+                       ("road",), np.zeros(m), thr)
+
+
+def grid_net(rows: int, cols: int, seed: int = 0, zones: int = 0) -> RoadNetwork:
+    """Bidirectional grid; the last ``zones`` nodes are zones."""
+    edges = []
+    idx = lambda r, c: r * cols + c  # noqa: E731
+    for r in range(rows):
+        for c in range(cols):
+            if c + 1 < cols:
+                edges += [(idx(r, c), idx(r, c + 1)), (idx(r, c + 1), idx(r, c))]
+            if r + 1 < rows:
+                edges += [(idx(r, c), idx(r + 1, c)), (idx(r + 1, c), idx(r, c))]
+    n = rows * cols
+    thr = np.ones(n, bool)
+    if zones:
+        thr[n - zones:] = False
+    return make_net(edges, thr, n)
+
+
+def check(net: RoadNetwork, hub: int, x: np.ndarray, y: np.ndarray, pf: PathFlows, cycles: bool = False):
+    ps = pf.paths
+    ps.validate(net)  # from the hub, connected, simple, no zone passed, no return to hub
+    assert np.all(pf.flow_veh_h > 0)
+    assert np.all(y[ps.end_node] > 0)
+    scale = max(x.max(), y.max())
+    assert pf.residual_max <= 1e-9 * scale
+    total = pf.edge_flow_veh_h() + pf.cycle_edge_flow_veh_h
+    np.testing.assert_allclose(total, x, atol=1e-9 * scale, rtol=0)
+    end = pf.end_flow()
+    keep = np.arange(net.n_nodes) != hub
+    np.testing.assert_allclose(end[keep], y[keep], atol=1e-9 * scale, rtol=0)
+    if not cycles:
+        assert pf.cycle_flow_cancelled_veh_h == 0.0
+        np.testing.assert_allclose(pf.edge_flow_veh_h(), x, atol=1e-9 * scale, rtol=0)
+    # no duplicate paths
+    keys = {tuple(ps.edges_of(p).tolist()) for p in range(ps.n_paths)}
+    assert len(keys) == ps.n_paths
+
+
+def random_flows(net, hub, k, rng, n_paths, acyclic=False):
+    """Edge flows and arrivals of random flows on random paths; ``acyclic`` keeps only
+    paths that climb a random node order, so that their sum has no cycle."""
+    ps = enumerate_paths(net, hub, k)
+    ok = np.arange(ps.n_paths)
+    if acyclic:
+        rank = rng.permutation(net.n_nodes)
+        rank[hub] = -1
+        ok = np.array([p for p in range(ps.n_paths) if np.all(np.diff(rank[ps.nodes_of(p, net)]) > 0)])
+    pick = rng.choice(ok, size=min(n_paths, ok.size), replace=False)
+    f = np.zeros(ps.n_paths)
+    f[pick] = rng.uniform(0.5, 20.0, pick.size)
+    return ps.edge_incidence() @ f, ps.end_incidence() @ f
+
+
+def test_diamond_exact():
+    net = make_net([(0, 1), (0, 2), (1, 3), (2, 3)])
+    x = np.array([3.0, 1.0, 3.0, 1.0])
+    y = np.array([0.0, 0.0, 0.0, 4.0])
+    pf = decompose_flows(net, 0, x, y)
+    got = sorted((tuple(pf.paths.nodes_of(p, net).tolist()), pf.flow_veh_h[p]) for p in range(pf.paths.n_paths))
+    assert got == [((0, 1, 3), 3.0), ((0, 2, 3), 1.0)]
+    check(net, 0, x, y, pf)
+
+
+def test_delivery_along_the_way():
+    # 0 -> 1 -> 2; 2 trucks stop at 1, 5 go on to 2
+    net = make_net([(0, 1), (1, 2)])
+    pf = decompose_flows(net, 0, np.array([7.0, 5.0]), np.array([0.0, 2.0, 5.0]))
+    got = sorted((tuple(pf.paths.nodes_of(p, net).tolist()), pf.flow_veh_h[p]) for p in range(pf.paths.n_paths))
+    assert got == [((0, 1), 2.0), ((0, 1, 2), 5.0)]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_acyclic_path_flows_are_reproduced_exactly(seed):
+    rng = np.random.default_rng(seed)
+    net = grid_net(4, 5, zones=3)
+    hub = int(rng.integers(0, 10))
+    x, y = random_flows(net, hub, 7, rng, 60, acyclic=True)
+    pf = decompose_flows(net, hub, x, y)
+    check(net, hub, x, y, pf)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_path_flows_with_implicit_cycles(seed):
+    # sums of path flows can hold cycles (0-1-2 plus 0-2-1 puts flow on 1-2 and 2-1)
+    rng = np.random.default_rng(50 + seed)
+    net = grid_net(4, 5, zones=3)
+    hub = int(rng.integers(0, 10))
+    x, y = random_flows(net, hub, 7, rng, 80)
+    pf = decompose_flows(net, hub, x, y)
+    check(net, hub, x, y, pf, cycles=True)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_injected_cycles_are_cancelled(seed):
+    rng = np.random.default_rng(100 + seed)
+    net = grid_net(4, 4)
+    hub = 0
+    x, y = random_flows(net, hub, 6, rng, 30, acyclic=True)
+    # a reachable 4-cycle around the square 5-6-10-9 and a far one 10-11-15-14
+    eid = {(int(t), int(h)): e for e, (t, h) in enumerate(zip(net.tail, net.head))}
+    c1 = [eid[(5, 6)], eid[(6, 10)], eid[(10, 9)], eid[(9, 5)]]
+    c2 = [eid[(10, 11)], eid[(11, 15)], eid[(15, 14)], eid[(14, 10)]]
+    x = x.copy()
+    x[c1] += 2.5
+    x[c2] += 1.25
+    pf = decompose_flows(net, hub, x, y)
+    check(net, hub, x, y, pf, cycles=True)
+    # cycle flow removed from x leaves an acyclic flow the paths carry exactly
+    assert pf.cycle_flow_cancelled_veh_h >= 1.25 - 1e-12  # which cycles are found is not unique
+    np.testing.assert_allclose(pf.edge_flow_veh_h(), x - pf.cycle_edge_flow_veh_h, atol=1e-12)
+    assert np.all(pf.cycle_edge_flow_veh_h <= x + 1e-12)
+
+
+def test_isolated_circulation_only():
+    net = make_net([(0, 1), (1, 2), (2, 3), (3, 1)])
+    x = np.array([0.0, 4.0, 4.0, 4.0])
+    pf = decompose_flows(net, 0, x, np.zeros(4))
+    assert pf.paths.n_paths == 0
+    assert pf.cycle_flow_cancelled_veh_h == pytest.approx(4.0)
+    np.testing.assert_allclose(pf.cycle_edge_flow_veh_h, x)
+
+
+def test_cycle_through_hub():
+    # 0 -> 1 -> 0 loop plus delivery 0 -> 2
+    net = make_net([(0, 1), (1, 0), (0, 2)])
+    pf = decompose_flows(net, 0, np.array([3.0, 3.0, 2.0]), np.array([0.0, 0.0, 2.0]))
+    assert pf.paths.n_paths == 1 and pf.flow_veh_h[0] == 2.0
+    assert pf.cycle_flow_cancelled_veh_h == pytest.approx(3.0)
+
+
+def test_round_off_is_snapped():
+    rng = np.random.default_rng(7)
+    net = grid_net(3, 4)
+    x, y = random_flows(net, 0, 6, rng, 20, acyclic=True)
+    noisy_x = x * (1 + 1e-13 * rng.standard_normal(x.size)) + np.where(x == 0, 1e-14, 0.0)
+    pf = decompose_flows(net, 0, noisy_x, y)
+    assert pf.residual_max <= 1e-9 * x.max()
+    assert np.all(y[pf.paths.end_node] > 0)
+
+
+def test_rejects_bad_input():
+    net = make_net([(0, 1), (1, 2), (2, 3)], through=[True, True, False, True])
+    with pytest.raises(InputError, match="shape"):
+        decompose_flows(net, 0, np.ones(2), np.zeros(4))
+    with pytest.raises(InputError, match=">= 0"):
+        decompose_flows(net, 0, np.array([-1.0, 0.0, 0.0]), np.zeros(4))
+    with pytest.raises(InputError, match="zone"):
+        decompose_flows(net, 0, np.array([1.0, 1.0, 1.0]), np.array([0.0, 0.0, 0.0, 1.0]))
+    with pytest.raises(InputError, match="conservation"):
+        decompose_flows(net, 0, np.array([2.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0, 0.0]))
+
+
+def test_zero_flow():
+    net = make_net([(0, 1)])
+    pf = decompose_flows(net, 0, np.zeros(1), np.zeros(2))
+    assert pf.paths.n_paths == 0 and pf.residual_max == 0.0
