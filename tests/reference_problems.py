@@ -128,6 +128,16 @@ def ref_mixed() -> Reference:
     return qp, z, obj
 
 
+def ref_unconstrained() -> Reference:
+    """min 1/2 z'Pz + q'z with P = [[2, 1], [1, 2]], q = (-1, -1): no constraints at all.
+
+    Stationarity P z = -q gives z* = (1/3, 1/3) and f* = 1/2 q'z* = -1/3.
+    """
+    P = sp.csc_matrix(np.array([[2.0, 1.0], [1.0, 2.0]]))
+    qp = QP(P=P, q=np.array([-1.0, -1.0]))
+    return qp, np.array([1.0, 1.0]) / 3.0, -1.0 / 3.0
+
+
 #: Known multipliers of :func:`ref_mixed` in the qpsolvers sign convention.
 MIXED_DUALS = {"dual_eq": np.array([-7.0 / 3.0]), "dual_bounds": np.array([0.0, 0.0, 10.0 / 3.0])}
 
@@ -140,6 +150,7 @@ REFERENCE_PROBLEMS: dict[str, Callable[[], Reference]] = {
     "degenerate_psd": ref_degenerate_psd,
     "fixed_variable": ref_fixed_variable,
     "mixed": ref_mixed,
+    "unconstrained": ref_unconstrained,
 }
 
 
@@ -153,6 +164,11 @@ def infeasible_qp() -> QP:
         lb=np.zeros(2),
         ub=np.ones(2),
     )
+
+
+def unbounded_qp() -> QP:
+    """LP min -z1 + z2 with z >= 0: unbounded below along z1."""
+    return QP(P=sp.csc_matrix((2, 2)), q=np.array([-1.0, 1.0]), lb=np.zeros(2))
 
 
 def random_sparse_qp(n: int = 2000, seed: int = 0) -> QP:

@@ -495,7 +495,7 @@ class _Session:
         """Replace the data by ``qp``'s (same pattern), P given as values on ``self.U``."""
         raise NotImplementedError  # pragma: no cover - abstract
 
-    def solve(self, warm_start: np.ndarray | None = None) -> QPSolution:
+    def solve(self, warm_start: np.ndarray | QPSolution | None = None) -> QPSolution:
         """One solve of the current data."""
         raise NotImplementedError  # pragma: no cover - abstract
 
@@ -588,7 +588,7 @@ class _ClarabelSession(_Session):
         except Exception as err:
             raise SolverError(f"Clarabel data update failed: {err}") from err
 
-    def solve(self, warm_start: np.ndarray | None = None) -> QPSolution:
+    def solve(self, warm_start: np.ndarray | QPSolution | None = None) -> QPSolution:
         # Interior point: no warm start.
         t0 = time.perf_counter()
         try:
@@ -699,15 +699,39 @@ class _OSQPSession(_Session):
         """Start the next solve from zero instead of the previous solution."""
         self._solver.warm_start(x=np.zeros(self.qp.n), y=np.zeros(self._m))
 
-    def solve(self, warm_start: np.ndarray | None = None) -> QPSolution:
+    def _warm_vectors(self, warm_start: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Primal (and, from a QPSolution with duals, dual) start vectors for OSQP."""
         qp = self.qp
+        if warm_start is None:
+            return None, None
+        sol = warm_start if isinstance(warm_start, QPSolution) else None
+        if sol is not None:
+            if sol.z is None:
+                return None, None
+            warm_start = sol.z
+        x0 = np.asarray(warm_start, dtype=np.float64)
+        if x0.shape != (qp.n,):
+            raise InputError(f"warm_start: expected shape ({qp.n},), got {x0.shape}")
+        y0 = None
+        if sol is not None and sol.dual_bounds is not None:
+            parts = []
+            if qp.n_eq:
+                parts.append(sol.dual_eq if sol.dual_eq is not None else np.zeros(qp.n_eq))
+            if qp.n_ineq:
+                parts.append(sol.dual_ineq if sol.dual_ineq is not None else np.zeros(qp.n_ineq))
+            parts.append(np.asarray(sol.dual_bounds)[self._bounded])
+            y0 = np.concatenate(parts)
+            if y0.shape != (self._m,):
+                y0 = None
+        return x0, y0
+
+    def solve(self, warm_start: np.ndarray | QPSolution | None = None) -> QPSolution:
+        qp = self.qp
+        x0, y0 = self._warm_vectors(warm_start)
         t0 = time.perf_counter()
         try:
-            if warm_start is not None:
-                x0 = np.asarray(warm_start, dtype=np.float64)
-                if x0.shape != (qp.n,):
-                    raise InputError(f"warm_start: expected shape ({qp.n},), got {x0.shape}")
-                self._solver.warm_start(x=x0)
+            if x0 is not None:
+                self._solver.warm_start(x=x0, y=y0)
             res = self._solver.solve(raise_error=False)
         except InputError:
             raise
@@ -862,7 +886,7 @@ class _HiGHSSession(_Session):
             raise SolverError("HiGHS rejected the model (passModel returned kError)")
         return h, time.perf_counter() - t0
 
-    def solve(self, warm_start: np.ndarray | None = None) -> QPSolution:
+    def solve(self, warm_start: np.ndarray | QPSolution | None = None) -> QPSolution:
         # warm_start is ignored: HiGHS's QP solver takes no primal start here.
         highspy = self._highspy
         qp = self.qp
@@ -960,7 +984,7 @@ class Backend:
         qp: QP,
         *,
         settings: Mapping[str, Any] | None = None,
-        warm_start: np.ndarray | None = None,
+        warm_start: np.ndarray | QPSolution | None = None,
         verbose: bool = False,
     ) -> QPSolution:
         return self.open(qp, settings=settings, verbose=verbose).solve(warm_start)
@@ -1007,7 +1031,7 @@ def solve_qp(
     solver: str = "clarabel",
     *,
     settings: Mapping[str, Any] | None = None,
-    warm_start: np.ndarray | None = None,
+    warm_start: np.ndarray | QPSolution | None = None,
     verbose: bool = False,
 ) -> QPSolution:
     """Solve ``qp`` with one backend.
@@ -1021,8 +1045,10 @@ def solve_qp(
     settings : mapping, optional
         Backend options overriding ours (Clarabel ``DefaultSettings`` attributes, OSQP
         setup keywords, HiGHS option names).
-    warm_start : array (n,), optional
-        Primal start; used by OSQP, ignored by the others.
+    warm_start : array (n,) or QPSolution, optional
+        Start for OSQP (ignored by the interior-point Clarabel and by HiGHS): a primal
+        vector, or a previous solution of a QP with the same constraints, whose duals are
+        used too (a primal start alone helps ADMM little).
     verbose : bool
         Let the backend print its log.
 
@@ -1091,7 +1117,7 @@ class QPWorkspace:
         self,
         P: sp.spmatrix | None = None,
         q: np.ndarray | None = None,
-        warm_start: bool | np.ndarray = True,
+        warm_start: bool | np.ndarray | QPSolution = True,
     ) -> QPSolution:
         """Solve with new P (full symmetric, same pattern) and/or q, else the current data.
 
@@ -1099,9 +1125,9 @@ class QPWorkspace:
         ----------
         P, q : optional
             New objective data; the constraints, bounds and constant are kept.
-        warm_start : bool or array
-            True: start from the previous solution where the backend can (OSQP); False:
-            start cold; an array: start from it.
+        warm_start : bool, array or QPSolution
+            True: start from the previous solution (primal and dual) where the backend
+            can (OSQP); False: start cold; an array or solution: start from it.
 
         Returns
         -------
@@ -1129,12 +1155,12 @@ class QPWorkspace:
             if session.qp is not new_qp:
                 session.update(new_qp, P_values, q is not None)
             self.qp = new_qp
-        x0: np.ndarray | None = None
-        if isinstance(warm_start, np.ndarray):
+        x0: np.ndarray | QPSolution | None = None
+        if isinstance(warm_start, (np.ndarray, QPSolution)):
             x0 = warm_start
         elif warm_start is True:
             if self.last is not None and self.last.found:
-                x0 = np.array(self.last.z)
+                x0 = self.last
         elif isinstance(session, _OSQPSession):
             session.reset_warm_start()
         sol = session.solve(x0)
