@@ -50,7 +50,6 @@ NET_COLUMNS: tuple[str, ...] = (
 _INT_NET_COLUMNS = ("init_node", "term_node", "link_type")
 _FLOW_COLUMNS: tuple[str, ...] = ("tail", "head", "volume", "cost")
 _REQUIRED_NET_METADATA = ("NUMBER OF ZONES", "NUMBER OF NODES", "FIRST THRU NODE", "NUMBER OF LINKS")
-_COUNT_METADATA = _REQUIRED_NET_METADATA
 _META_RE = re.compile(r"^\s*<([^<>]+)>(.*)$")
 _END_OF_METADATA = "END OF METADATA"
 
@@ -152,7 +151,9 @@ class TntpNetwork:
         """Number of nodes: from the node file if read, else ``<NUMBER OF NODES>``."""
         if self.node_ids is not None:
             return int(self.node_ids.size)
-        return int(self.metadata["NUMBER OF NODES"])
+        if "NUMBER OF NODES" in self.metadata:
+            return int(self.metadata["NUMBER OF NODES"].replace(";", " ").split()[0])
+        return int(np.unique(np.concatenate([self.init_node, self.term_node])).size)
 
     @property
     def links_without_flow(self) -> np.ndarray:
@@ -216,7 +217,7 @@ def _parse_metadata(where: str, lines: list[str], start: int = 0) -> tuple[dict[
 def _meta_int(where: str, meta: Mapping[str, str], lines: Mapping[str, int], key: str) -> int:
     value = meta[key]
     try:
-        return int(value.split()[0].rstrip(";")) if value else int(value)
+        return int(value.replace(";", " ").split()[0])  # "24", "24 ;" and "24\t\t" all occur
     except (ValueError, IndexError) as err:
         raise InputError(
             f"{where}:{lines[key]}: <{key}> {_show(value)} is not an integer (expected a whole number)"
@@ -301,7 +302,7 @@ def _read_net(path: StrPath) -> tuple[str, dict[str, str], dict[str, int], dict[
     for key in _REQUIRED_NET_METADATA:
         if key not in meta:
             raise InputError(f"{where}:{end_line}: missing <{key}> metadata (expected it before <{_END_OF_METADATA}>)")
-    counts = {key: _meta_int(where, meta, meta_line, key) for key in _COUNT_METADATA}
+    counts = {key: _meta_int(where, meta, meta_line, key) for key in _REQUIRED_NET_METADATA}
     values, line_no = _read_rows(where, lines, body, NET_COLUMNS, "link")
     n_links = values.shape[0]
     if n_links != counts["NUMBER OF LINKS"]:
