@@ -1,0 +1,156 @@
+"""The ``bimodal`` command line: a thin layer over the Python API with the same names.
+
+Errors the package raises on purpose (:class:`~bimodal.errors.BimodalError`) are printed
+as one line on stderr with a non-zero exit status; anything else is a bug and shows a
+traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from enum import Enum
+from pathlib import Path
+from typing import List, Optional
+
+import click
+import typer
+from rich.console import Console
+
+from .errors import BimodalError, InputError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Congestion-aware truck and drone parcel delivery planning.",
+    pretty_exceptions_enable=False,
+)
+networks_app = typer.Typer(no_args_is_help=True, help="The dataset catalogue of road networks.")
+app.add_typer(networks_app, name="networks")
+
+err_console = Console(stderr=True)
+
+
+class FormulationOpt(str, Enum):
+    path = "path"
+    link = "link"
+
+
+def _load_model(latency_model: Optional[Path]):
+    from .latency import LatencyModel, default_latency_model
+
+    return default_latency_model() if latency_model is None else LatencyModel.load(latency_model)
+
+
+@app.command()
+def solve(
+    scenario: str = typer.Argument("example", help="Built-in scenario name or scenario TOML file."),
+    gamma: Optional[List[float]] = typer.Option(None, "--gamma", "-g", help="Gamma in [0, 1]; repeat for several. Default: the scenario's (0, 1/2, 1)."),
+    sweep: Optional[int] = typer.Option(None, "--sweep", help="Run N gammas evenly spaced over [0, 1] instead."),
+    drones: Optional[bool] = typer.Option(None, "--drones/--no-drones", help="Only with / only without drones. Default: both."),
+    budget: Optional[float] = typer.Option(None, "--budget", help="Operating budget C0, USD per hour."),
+    formulation: Optional[FormulationOpt] = typer.Option(None, "--formulation", help="path (the paper's) or link (exact)."),
+    max_path_edges: Optional[int] = typer.Option(None, "--max-path-edges", "-K", help="Path form: longest path in edges."),
+    k_shortest: Optional[int] = typer.Option(None, "--k-shortest", help="Path form: the N shortest paths per destination."),
+    solver: str = typer.Option("clarabel", "--solver", help="QP backend: clarabel, osqp or highs."),
+    latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
+    data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write per-run JSON and CSV tables and a plot per run into DIR."),
+) -> None:
+    """Solve a scenario; by default the paper's grid (gamma 0, 1/2, 1; without and with drones)."""
+    from .planner import run_grid
+    from .report import paper_table, runs_document
+    from .scenario import load_scenario
+
+    sc = load_scenario(scenario, data_dir=data_dir)
+    model = _load_model(latency_model)
+    if sweep is not None:
+        if sweep < 2:
+            raise InputError(f"--sweep is {sweep}, expected at least 2 gammas")
+        gammas = tuple(i / (sweep - 1) for i in range(sweep))
+    else:
+        gammas = tuple(gamma) if gamma else None
+    drone_opts = (False, True) if drones is None else (drones,)
+    progress = None
+    if not as_json:
+        def progress(p):  # noqa: E306
+            err_console.print(
+                f"[dim]solved gamma={p.gamma:g} drones={'on' if p.drones else 'off'}: "
+                f"{p.status} in {p.solve_seconds * 1e3:.0f} ms[/dim]"
+            )
+    plans = run_grid(
+        sc, model, gammas=gammas, drones=drone_opts,
+        formulation=None if formulation is None else formulation.value,
+        max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=budget, solver=solver,
+        progress=progress,
+    )
+    if out is not None:
+        for p in plans:
+            p.write(out)
+            from .plotting import save_figure
+
+            ax = p.plot()
+            stem = f"{sc.name}_g{p.gamma:g}_{'drones' if p.drones else 'nodrones'}"
+            save_figure(ax.figure, out / f"{stem}.png")
+    if as_json:
+        sys.stdout.write(json.dumps(runs_document(sc.name, model, plans), indent=2) + "\n")
+        return
+    title = f"{sc.title or sc.name}\nlatency model: {model.source_path or 'built in'}"
+    print(paper_table(plans, title=title))
+    ood = sum(len(p.out_of_domain_edges()) > 0 for p in plans)
+    if ood:
+        print(f"note: {ood} run(s) put flows outside the latency fit's domain; see the per-edge tables (--out).")
+
+
+@app.command()
+def scenarios() -> None:
+    """List the built-in scenarios."""
+    from .scenario import builtin_scenarios
+
+    for name, title in builtin_scenarios().items():
+        print(f"{name:18s} {title}")
+
+
+@networks_app.command("list")
+def networks_list() -> None:
+    """List the networks in the catalogue."""
+    from .datasets import list_datasets
+
+    for ds in list_datasets():
+        print(f"{ds.name:18s} {ds.title}")
+
+
+@networks_app.command("fetch")
+def networks_fetch(
+    name: str = typer.Argument(..., help="Catalogue name, e.g. sioux-falls."),
+    data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Use this folder instead of $BIMODAL_DATA."),
+) -> None:
+    """Download (or find) a network's files, verify their SHA-256 and print their paths."""
+    from .datasets import fetch
+
+    for role, path in fetch(name, data_dir=data_dir).items():
+        print(f"{role:6s} {path}")
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Console entry point: one line and an exit status for the package's own errors."""
+    try:
+        app(args=argv, standalone_mode=False, prog_name="bimodal")
+    except BimodalError as err:
+        err_console.print(f"[bold red]error:[/bold red] {err}", highlight=False, soft_wrap=True)
+        return err.exit_code
+    except click.exceptions.Abort:
+        err_console.print("aborted")
+        return 130
+    except click.ClickException as err:
+        err.show()
+        return err.exit_code
+    except KeyboardInterrupt:
+        err_console.print("interrupted")
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

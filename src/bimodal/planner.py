@@ -1,0 +1,261 @@
+"""Problem -> solution: solve, verify, break gamma = 0 ties, and build the :class:`Plan`.
+
+:func:`solve_problem` takes an assembled :class:`~bimodal.problem.DeliveryProblem`;
+:func:`plan` builds and solves in one call. Neither modifies its inputs.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+import scipy.sparse as sp
+
+from .decomposition import PathFlows, decompose_flows
+from .errors import InfeasibleError, SolverError
+from .latency import LatencyModel
+from .paths import PathSet
+from .problem import DeliveryProblem, build_problem
+from .results import Plan, compute_metrics
+from .scenario import Scenario
+from .solvers import QP, QPSolution, solve_qp
+
+__all__ = ["plan", "solve_problem", "run_grid", "verify", "Verification", "TIE_BREAK_RTOL"]
+
+TIE_BREAK_RTOL = 1e-9  # SPEC section 5: societal latency optimal to a relative 1e-9
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Largest violations of a plan's constraints, in the constraints' own units."""
+
+    min_flow_veh_h: float        # most negative x (before clipping round-off)
+    min_truck_arrivals: float    # most negative y
+    max_over_demand_parcels_h: float  # largest m*y_v - d_v
+    max_drone_shortfall_parcels_h: float  # without drones: largest |d_v - m*y_v|
+    max_conservation_trucks_h: float  # largest |inflow - outflow - y_v| at v != hub
+    budget_excess_usd_h: float   # C - C0 (<= 0 when within budget)
+    blocked_flow_veh_h: float    # flow on edges trucks may not use
+    tolerance: float
+
+    @property
+    def ok(self) -> bool:
+        t = self.tolerance
+        return (
+            self.min_flow_veh_h >= -t
+            and self.min_truck_arrivals >= -t
+            and self.max_over_demand_parcels_h <= t * 125
+            and self.max_drone_shortfall_parcels_h <= t * 125
+            and self.max_conservation_trucks_h <= t
+            and self.budget_excess_usd_h <= t * 30
+            and self.blocked_flow_veh_h <= t
+        )
+
+    def worst(self) -> str:
+        items = {k: v for k, v in self.__dict__.items() if k != "tolerance"}
+        return ", ".join(f"{k}={v:.3g}" for k, v in items.items())
+
+
+def plan(
+    scenario: Scenario,
+    latency_model: LatencyModel,
+    *,
+    gamma: float,
+    drones: bool = True,
+    formulation: str | None = None,
+    max_path_edges: int | None = None,
+    k_shortest: int | None = None,
+    budget_usd_h: float | None = None,
+    solver: str = "clarabel",
+    settings: Mapping[str, Any] | None = None,
+    paths: PathSet | None = None,
+) -> Plan:
+    """Build and solve one instance; see :func:`~bimodal.problem.build_problem` for the arguments."""
+    problem = build_problem(
+        scenario, latency_model, gamma=gamma, drones=drones, formulation=formulation,
+        max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=budget_usd_h, paths=paths,
+    )
+    return solve_problem(problem, solver=solver, settings=settings)
+
+
+def _tolerance(problem: DeliveryProblem) -> float:
+    # absolute tolerance in trucks/h, relative to the largest possible truck flow
+    total_trucks = problem.scenario.total_demand_parcels_h / problem.scenario.parcels_per_truck
+    return 1e-5 * max(1.0, total_trucks)
+
+
+def verify(problem: DeliveryProblem, x: np.ndarray, y: np.ndarray) -> Verification:
+    """Check bounds, conservation, demand and budget of edge flows x and arrivals y."""
+    sc = problem.scenario
+    net = sc.network
+    m, d = sc.parcels_per_truck, sc.demand_parcels_h
+    keep = np.ones(net.n_nodes, dtype=bool)
+    keep[sc.hub] = False
+    cons = (net.incidence @ x - y)[keep]
+    dR = m * y
+    cost = sc.truck_cost_usd_h * y.sum() + sc.drone_cost_usd_h * (d - dR).sum()
+    blocked = (net.head == sc.hub) | (~net.through[net.tail] & (net.tail != sc.hub))
+    return Verification(
+        min_flow_veh_h=float(x.min(initial=0.0)),
+        min_truck_arrivals=float(y.min(initial=0.0)),
+        max_over_demand_parcels_h=float((dR - d).max(initial=0.0)),
+        max_drone_shortfall_parcels_h=0.0 if problem.drones else float(np.abs(d - dR).max(initial=0.0)),
+        max_conservation_trucks_h=float(np.abs(cons).max(initial=0.0)),
+        budget_excess_usd_h=float(cost - sc.budget_usd_h) if problem.drones else 0.0,
+        blocked_flow_veh_h=float(np.abs(x[blocked]).max(initial=0.0)),
+        tolerance=_tolerance(problem),
+    )
+
+
+def _solve_checked(qp: QP, solver: str, settings, what: str) -> QPSolution:
+    sol = solve_qp(qp, solver=solver, settings=settings)
+    if sol.status == "infeasible":
+        raise InfeasibleError(f"{what}: the solver {solver} reports the problem infeasible")
+    if not sol.found:
+        raise SolverError(f"{what}: solver {solver} ended with status {sol.status!r} (iterations {sol.iterations})")
+    return sol
+
+
+def solve_problem(
+    problem: DeliveryProblem,
+    *,
+    solver: str = "clarabel",
+    settings: Mapping[str, Any] | None = None,
+    tie_break: bool = True,
+) -> Plan:
+    """Solve an assembled problem, verify the solution and return the :class:`Plan`.
+
+    At gamma = 0 the optimum can be a face on which parcel latency varies; with
+    ``tie_break`` a second solve returns the least parcel latency among the solutions whose
+    societal latency is optimal to a relative :data:`TIE_BREAK_RTOL` (SPEC section 5).
+
+    Raises
+    ------
+    InfeasibleError
+        The solver proves infeasibility.
+    SolverError
+        The solver fails, or its solution fails verification.
+    """
+    what = f"gamma={problem.gamma:g}, drones={'on' if problem.drones else 'off'}, {problem.formulation} form"
+    t0 = time.perf_counter()
+    sol = _solve_checked(problem.qp, solver, settings, what)
+    solutions = [sol]
+    z = sol.z
+    if tie_break and problem.gamma == 0.0:
+        z, tb = _tie_break(problem, z, solver, settings, what)
+        if tb is not None:
+            solutions.append(tb)
+    solve_seconds = time.perf_counter() - t0
+
+    x, y = problem.split(z)
+    check = verify(problem, x, y)
+    if not check.ok:
+        raise SolverError(f"{what}: solver {solver} returned a solution that fails verification: {check.worst()}")
+    # clip round-off below the verification tolerance so that reports never show -1e-12 trucks
+    snap = check.tolerance * 1e-3
+    x = np.where(x <= snap, 0.0, x)
+    y = np.where(y <= snap, 0.0, np.minimum(y, problem.scenario.demand_parcels_h / problem.scenario.parcels_per_truck))
+    if problem.paths is not None:
+        f = np.maximum(z, 0.0)
+        used = f > check.tolerance * 1e-3
+        sub = problem.paths.subset(np.flatnonzero(used))
+        fu = f[used]
+        resid = float(np.abs(sub.edge_incidence() @ fu - x).max(initial=0.0))
+        path_flows = PathFlows(paths=sub, flow_veh_h=fu, cycle_flow_cancelled_veh_h=0.0, residual_max=resid)
+    else:
+        # decompose the arrivals implied by x itself, so that solver round-off in y cannot
+        # break conservation
+        net, hub = problem.scenario.network, problem.scenario.hub
+        y_x = np.maximum(net.incidence @ x, 0.0)
+        y_x[hub] = 0.0
+        path_flows = decompose_flows(net, hub, x, y_x)
+    metrics = compute_metrics(problem.scenario, problem.weights, x, y, gamma=problem.gamma)
+    qp_objective_h = solutions[0].objective / problem.objective_scale
+    return Plan(
+        problem=problem,
+        x_veh_h=x,
+        y_trucks_h=y,
+        metrics=metrics,
+        path_flows=path_flows,
+        solver=solver,
+        solutions=tuple(solutions),
+        verification=check,
+        qp_objective_h=qp_objective_h,
+        build_seconds=problem.build_seconds,
+        solve_seconds=solve_seconds,
+    )
+
+
+def _tie_break(problem: DeliveryProblem, z: np.ndarray, solver: str, settings, what: str):
+    """Least parcel latency subject to societal latency <= (1 + rtol) * optimum (gamma = 0)."""
+    T = problem.terms
+    x_map = problem.x_of_z
+    # LS(z) = ls_row z + ls_const  (hours)
+    ls_row = sp.csr_matrix(np.asarray(x_map.T @ T.ls_x).reshape(1, -1))
+    ls_opt = float((ls_row @ z)[0]) + T.ls_const
+    rhs = ls_opt * (1.0 + TIE_BREAK_RTOL) - T.ls_const
+    # the parcel-latency objective is J at gamma = 1; reuse the assembly
+    p1 = problem.with_gamma(1.0)
+    qp = p1.qp
+    s = problem.objective_scale
+    A_ineq = ls_row * s if qp.A_ineq is None else sp.vstack([qp.A_ineq, ls_row * s], format="csr")
+    b_ineq = np.array([rhs * s]) if qp.b_ineq is None else np.concatenate([qp.b_ineq, [rhs * s]])
+    qp2 = QP(P=qp.P, q=qp.q, constant=qp.constant, A_eq=qp.A_eq, b_eq=qp.b_eq,
+             A_ineq=A_ineq, b_ineq=b_ineq, lb=qp.lb, ub=qp.ub)
+    try:
+        sol2 = _solve_checked(qp2, solver, settings, what + " (tie-break)")
+    except (SolverError, InfeasibleError):
+        return z, None  # the first optimum stands; the tie-break is a refinement only
+    x2 = x_map @ sol2.z
+    ls2 = float(T.ls_x @ x2) + T.ls_const
+    if ls2 > ls_opt * (1.0 + 1e-6):  # numerically drifted off the optimal face: keep the first
+        return z, None
+    return sol2.z, sol2
+
+
+def run_grid(
+    scenario: Scenario,
+    latency_model: LatencyModel,
+    *,
+    gammas: tuple[float, ...] | None = None,
+    drones: tuple[bool, ...] = (False, True),
+    formulation: str | None = None,
+    max_path_edges: int | None = None,
+    k_shortest: int | None = None,
+    budget_usd_h: float | None = None,
+    solver: str = "clarabel",
+    settings: Mapping[str, Any] | None = None,
+    progress=None,
+) -> list[Plan]:
+    """Solve every (drones, gamma) combination; the path set and constraints are built once
+    per drone setting and reused across gammas.
+
+    Parameters
+    ----------
+    gammas
+        Default: the scenario's gammas.
+    progress
+        Optional callable ``progress(plan)`` called after each solve.
+    """
+    gs = tuple(scenario.gammas if gammas is None else gammas)
+    plans: list[Plan] = []
+    paths = None
+    for with_drones in drones:
+        base = None
+        for g in gs:
+            if base is None:
+                base = build_problem(
+                    scenario, latency_model, gamma=g, drones=with_drones, formulation=formulation,
+                    max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=budget_usd_h, paths=paths,
+                )
+                paths = base.paths
+                prob = base
+            else:
+                prob = base.with_gamma(g)
+            p = solve_problem(prob, solver=solver, settings=settings)
+            plans.append(p)
+            if progress is not None:
+                progress(p)
+    return plans

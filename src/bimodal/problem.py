@@ -1,0 +1,365 @@
+"""The optimisation problem of SPEC section 5, assembled in sparse form.
+
+:func:`build_problem` turns a :class:`~bimodal.scenario.Scenario`, a
+:class:`~bimodal.latency.LatencyModel`, a gamma and the drone switch into a
+:class:`DeliveryProblem`: the per-edge weights, the variable layout and the
+:class:`~bimodal.solvers.QP`. It refuses infeasible input before anything is solved.
+
+Variables
+---------
+link form: ``z = [x (n_edges); y (n_nodes)]`` with conservation ``inflow - outflow = y``
+at every node but the hub.
+path form: ``z = f (n_paths)``; ``x = A f``, ``y = B f``.
+
+The QP objective is J in **seconds** (J is in hours in SPEC; the factor 3600 keeps the
+solvers' absolute tolerances meaningful); :attr:`DeliveryProblem.objective_scale` says so.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import InfeasibleError, InputError
+from .latency import LatencyModel
+from . import paths as path_sets
+from .paths import PathSet
+from .scenario import Scenario
+from .solvers import QP
+
+__all__ = [
+    "DeliveryProblem",
+    "ObjectiveTerms",
+    "build_problem",
+    "objective_terms",
+    "cheapest_budget_usd_h",
+    "reachable_nodes",
+]
+
+Formulation = Literal["link", "path"]
+OBJECTIVE_SCALE = 3600.0  # QP objective unit: seconds (J itself is in hours)
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectiveTerms:
+    """J(x, y) = 1/2 x' diag(p_x) x + q_x' x + q_y' y + constant, in hours (SPEC section 5)."""
+
+    p_x: np.ndarray
+    q_x: np.ndarray
+    q_y: np.ndarray
+    constant: float
+    # societal latency LS = ls_x' x + ls_const, linear in x (used by the gamma = 0 tie-break)
+    ls_x: np.ndarray
+    ls_const: float
+
+
+@dataclass(frozen=True, eq=False)
+class DeliveryProblem:
+    """One assembled instance: scenario + latency weights + gamma + drones + formulation.
+
+    Attributes
+    ----------
+    weights
+        Per-edge latency weights, shape (n_edges, 3): w0 [h], w1, w2 [h per veh/h].
+    qp
+        The quadratic program over ``z`` (objective in seconds).
+    paths
+        The path set (path form only).
+    x_of_z, y_of_z
+        Sparse maps from z to edge truck flows (veh/h) and truck arrivals (trucks/h).
+    build_seconds
+        Wall time of :func:`build_problem` (path enumeration included).
+    """
+
+    scenario: Scenario
+    latency_model: LatencyModel
+    gamma: float
+    drones: bool
+    formulation: Formulation
+    weights: np.ndarray
+    terms: ObjectiveTerms
+    qp: QP
+    x_of_z: sp.csr_matrix
+    y_of_z: sp.csr_matrix
+    paths: PathSet | None
+    max_path_edges: int | None
+    k_shortest: int | None
+    reachable: np.ndarray
+    cheapest_budget_usd_h: float
+    build_seconds: float
+    objective_scale: float = OBJECTIVE_SCALE
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_variables(self) -> int:
+        return self.qp.n
+
+    @property
+    def n_paths(self) -> int | None:
+        return None if self.paths is None else self.paths.n_paths
+
+    def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Edge truck flows x (veh/h) and truck arrivals y (trucks/h) of a solution z."""
+        return self.x_of_z @ z, self.y_of_z @ z
+
+    def with_gamma(self, gamma: float) -> "DeliveryProblem":
+        """The same instance at another gamma, reusing the paths and constraint matrices."""
+        return _assemble(
+            self.scenario, self.latency_model, _check_gamma(gamma), self.drones, self.formulation,
+            self.weights, self.paths, self.max_path_edges, self.k_shortest, self.reachable, time.perf_counter(),
+            constraints=(self.qp, self.x_of_z, self.y_of_z),
+        )
+
+
+def _check_gamma(gamma: float) -> float:
+    g = float(gamma)
+    if not (np.isfinite(g) and 0.0 <= g <= 1.0):
+        raise InputError(f"gamma is {gamma!r}, expected a number in [0, 1]")
+    return g
+
+
+def objective_terms(scenario: Scenario, weights: np.ndarray, gamma: float) -> ObjectiveTerms:
+    """The coefficients of J in link space (SPEC section 5), hours."""
+    m = scenario.parcels_per_truck
+    D = scenario.total_demand_parcels_h
+    beta = scenario.beta_veh_h
+    f0 = scenario.network.nominal_flow_veh_h
+    w0, w1, w2 = weights[:, 0], weights[:, 1], weights[:, 2]
+    lA = scenario.drone_latency_h
+    d = scenario.demand_parcels_h
+    ls_x = (w1 + w2) * f0 / beta
+    ls_const = float(np.dot(f0, w0 + w2 * f0) / beta)
+    return ObjectiveTerms(
+        p_x=2.0 * gamma * m * (w1 + w2) / D,
+        q_x=gamma * m * (w0 + w2 * f0) / D + (1.0 - gamma) * ls_x,
+        q_y=-gamma * m * lA / D,
+        constant=gamma * float(np.dot(d, lA)) / D + (1.0 - gamma) * ls_const,
+        ls_x=ls_x,
+        ls_const=ls_const,
+    )
+
+
+def reachable_nodes(scenario: Scenario) -> np.ndarray:
+    """Boolean mask of nodes trucks can reach from the hub without passing through a zone."""
+    net = scenario.network
+    # edges usable by trucks: not into the hub, not out of a non-through node other than the hub
+    usable = (net.head != scenario.hub) & (net.through[net.tail] | (net.tail == scenario.hub))
+    adj = sp.csr_matrix((np.ones(int(usable.sum())), (net.tail[usable], net.head[usable])), shape=(net.n_nodes,) * 2)
+    order = sp.csgraph.breadth_first_order(adj, scenario.hub, directed=True, return_predecessors=False)
+    mask = np.zeros(net.n_nodes, dtype=bool)
+    mask[order] = True
+    mask[scenario.hub] = False
+    return mask
+
+
+def cheapest_budget_usd_h(scenario: Scenario, reachable: np.ndarray) -> float:
+    """The least budget any plan needs: the cheaper mode where trucks reach, drones elsewhere."""
+    d = scenario.demand_parcels_h
+    per_parcel_truck = scenario.truck_cost_usd_h / scenario.parcels_per_truck
+    cheap = min(per_parcel_truck, scenario.drone_cost_usd_h)
+    return float(d[reachable].sum() * cheap + d[~reachable].sum() * scenario.drone_cost_usd_h)
+
+
+def build_problem(
+    scenario: Scenario,
+    latency_model: LatencyModel,
+    *,
+    gamma: float,
+    drones: bool = True,
+    formulation: Formulation | None = None,
+    max_path_edges: int | None = None,
+    k_shortest: int | None = None,
+    budget_usd_h: float | None = None,
+    paths: PathSet | None = None,
+    max_paths: int = 2_000_000,
+) -> DeliveryProblem:
+    """Assemble the QP of SPEC section 5 and refuse infeasible input with the numbers.
+
+    Parameters
+    ----------
+    scenario
+        The delivery scenario.
+    latency_model
+        Per-class latency weights (every class of the network must be present).
+    gamma
+        Weight of parcel latency against societal latency, in [0, 1].
+    drones
+        With drones (0 <= dR_v <= d_v) or without (dR_v = d_v).
+    formulation
+        ``"path"`` or ``"link"``; default the scenario's.
+    max_path_edges, k_shortest
+        Path form: the longest path K, or k shortest paths per destination instead
+        (defaults: the scenario's).
+    budget_usd_h
+        Override the scenario's budget C0.
+    paths
+        A path set to reuse (path form), for instance across a gamma sweep.
+    max_paths
+        Path form: refuse (``PathLimitError``) rather than enumerate more paths.
+
+    Raises
+    ------
+    InputError
+        gamma outside [0, 1], a bad formulation, a path set too large.
+    InfeasibleError
+        Budget below the cheapest feasible budget, or a destination trucks cannot reach in
+        a run without drones.
+    """
+    t0 = time.perf_counter()
+    g = _check_gamma(gamma)
+    if budget_usd_h is not None:
+        scenario = scenario.replace(budget_usd_h=float(budget_usd_h))
+    form = formulation or scenario.formulation
+    if form not in ("link", "path"):
+        raise InputError(f"formulation is {form!r}, expected 'link' or 'path'")
+    net = scenario.network
+    weights = latency_model.edge_weights(net.class_names, net.edge_class, net.length_km)
+
+    K = k = None
+    if form == "path":
+        k = k_shortest if k_shortest is not None else scenario.k_shortest
+        K = None if k else (max_path_edges if max_path_edges is not None else scenario.max_path_edges)
+        if paths is None:
+            dest = scenario.demand_parcels_h > 0
+            if k:
+                paths = path_sets.k_shortest_paths(net, scenario.hub, int(k), weights[:, 0], destinations=np.flatnonzero(dest))
+            else:
+                paths = path_sets.enumerate_paths(net, scenario.hub, int(K), max_paths=max_paths, destinations=dest)
+        reachable = np.zeros(net.n_nodes, dtype=bool)
+        reachable[paths.end_node] = True
+        reachable[scenario.hub] = False
+        how = f"within {K} edges" if K else f"by the {k} shortest paths"
+    else:
+        paths = None
+        reachable = reachable_nodes(scenario)
+        how = "by road"
+    _check_feasible(scenario, drones, reachable, how)
+    return _assemble(scenario, latency_model, g, drones, form, weights, paths, K, k, reachable, t0)
+
+
+def _check_feasible(scenario: Scenario, drones: bool, reachable: np.ndarray, how: str) -> None:
+    d = scenario.demand_parcels_h
+    ids = scenario.network.node_ids
+    unreachable = np.flatnonzero((d > 0) & ~reachable)
+    if not drones and unreachable.size:
+        shown = ", ".join(str(int(ids[v])) for v in unreachable[:10]) + (" ..." if unreachable.size > 10 else "")
+        raise InfeasibleError(
+            f"infeasible without drones: {unreachable.size} destination(s) with demand cannot be reached "
+            f"from hub {int(ids[scenario.hub])} {how} (nodes {shown}; "
+            f"{d[unreachable].sum():,.0f} parcels/h); allow drones or use --formulation link"
+        )
+    m, cT, cD = scenario.parcels_per_truck, scenario.truck_cost_usd_h, scenario.drone_cost_usd_h
+    if drones:
+        need = cheapest_budget_usd_h(scenario, reachable)
+        what = "the cheapest feasible budget"
+    else:
+        need = float(d.sum() * cT / m)
+        what = "the cost of delivering every parcel by truck"
+    C0 = scenario.budget_usd_h
+    if C0 < need * (1 - 1e-12):
+        raise InfeasibleError(
+            f"infeasible: budget C0 = ${C0:,.2f}/h is below {what}, ${need:,.2f}/h "
+            f"(short by ${need - C0:,.2f}/h); raise --budget to at least {need:,.2f}"
+        )
+
+
+def _assemble(
+    scenario: Scenario,
+    latency_model: LatencyModel,
+    gamma: float,
+    drones: bool,
+    form: Formulation,
+    weights: np.ndarray,
+    paths: PathSet | None,
+    K: int | None,
+    k: int | None,
+    reachable: np.ndarray,
+    t0: float,
+    constraints: tuple[QP, sp.csr_matrix, sp.csr_matrix] | None = None,
+) -> DeliveryProblem:
+    net = scenario.network
+    n = net.n_nodes
+    T = objective_terms(scenario, weights, gamma)
+    s = OBJECTIVE_SCALE
+    if constraints is None:
+        x_of_z, y_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub = _constraints(scenario, drones, form, paths, reachable)
+    else:
+        old, x_of_z, y_of_z = constraints
+        A_eq, b_eq, A_ineq, b_ineq, lb, ub = old.A_eq, old.b_eq, old.A_ineq, old.b_ineq, old.lb, old.ub
+    if form == "link":
+        P = sp.diags(np.concatenate([T.p_x * s, np.zeros(n)]), format="csc")
+        q = np.concatenate([T.q_x, T.q_y]) * s
+    else:
+        # exact path-space Hessian A' diag(p_x) A (not diagonal: paths share edges)
+        A = x_of_z
+        P = (A.T @ sp.diags(T.p_x * s) @ A).tocsc()
+        q = (A.T @ (T.q_x * s)) + (y_of_z.T @ (T.q_y * s))
+    qp = QP(P=P, q=np.asarray(q, dtype=float), constant=T.constant * s, A_eq=A_eq, b_eq=b_eq,
+            A_ineq=A_ineq, b_ineq=b_ineq, lb=lb, ub=ub)
+    return DeliveryProblem(
+        scenario=scenario,
+        latency_model=latency_model,
+        gamma=gamma,
+        drones=drones,
+        formulation=form,
+        weights=weights,
+        terms=T,
+        qp=qp,
+        x_of_z=x_of_z,
+        y_of_z=y_of_z,
+        paths=paths,
+        max_path_edges=K,
+        k_shortest=k,
+        reachable=reachable,
+        cheapest_budget_usd_h=cheapest_budget_usd_h(scenario, reachable),
+        build_seconds=time.perf_counter() - t0,
+    )
+
+
+def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: PathSet | None, reachable: np.ndarray):
+    """Maps z -> (x, y) and the constraints over z: conservation or path ends, demand, budget."""
+    net = scenario.network
+    n, m_e = net.n_nodes, net.n_edges
+    m = scenario.parcels_per_truck
+    cap = scenario.demand_parcels_h / m  # trucks/h that deliver all of v's demand by road
+    # budget in y: (cT - m cD) sum y <= C0 - cD D
+    budget_coef = scenario.truck_cost_usd_h - m * scenario.drone_cost_usd_h
+    budget_rhs = scenario.budget_usd_h - scenario.drone_cost_usd_h * scenario.total_demand_parcels_h
+    if form == "link":
+        x_of_z = sp.eye(m_e, m_e + n, format="csr")
+        y_of_z = sp.eye(n, m_e + n, k=m_e, format="csr")
+        keep = np.ones(n, dtype=bool)
+        keep[scenario.hub] = False
+        # conservation: inflow - outflow - y = 0 at every node but the hub
+        A_eq = sp.hstack([net.incidence[keep], -sp.eye(n, format="csr")[keep]], format="csr")
+        b_eq = np.zeros(n - 1)
+        # trucks never re-enter the hub (paths are simple) nor leave a zone they did not start at
+        blocked = (net.head == scenario.hub) | (~net.through[net.tail] & (net.tail != scenario.hub))
+        lb = np.zeros(m_e + n)
+        ub = np.concatenate([np.where(blocked, 0.0, np.inf), np.where(reachable, cap, 0.0)])
+        if not drones:
+            lb[m_e:] = ub[m_e:]
+        A_ineq, b_ineq = _budget_row(budget_coef, budget_rhs, y_of_z, drones)
+        return x_of_z, y_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub
+    assert paths is not None
+    x_of_z = paths.edge_incidence().tocsr()
+    y_of_z = paths.end_incidence().tocsr()
+    lb, ub = np.zeros(paths.n_paths), np.full(paths.n_paths, np.inf)
+    dest = np.flatnonzero(reachable)
+    B = y_of_z[dest]
+    if not drones:
+        return x_of_z, y_of_z, B, cap[dest], None, None, lb, ub
+    A_b, b_b = _budget_row(budget_coef, budget_rhs, y_of_z, drones)
+    return x_of_z, y_of_z, None, None, sp.vstack([B, A_b], format="csr"), np.concatenate([cap[dest], b_b]), lb, ub
+
+
+def _budget_row(coef: float, rhs: float, y_of_z: sp.csr_matrix, drones: bool):
+    """The budget as one row over z, or None without drones (the cost is then fixed and checked)."""
+    if not drones:
+        return None, None
+    row = sp.csr_matrix(coef * np.asarray(y_of_z.sum(axis=0)).ravel())
+    return row, np.array([rhs])

@@ -1,0 +1,465 @@
+"""Scenarios: a TOML file that names a network and every parameter of SPEC section 1.
+
+A scenario file states the network (a catalogue dataset, TNTP files, or inline nodes and
+edges) and the rules that derive the model from it: edge length, road class, nominal flow,
+hub, demand, prices, budget, drone speed, gammas and formulation. :func:`load_scenario`
+validates it once into a frozen :class:`Scenario` that downstream code trusts.
+
+Built-in scenarios live in ``bimodal/scenarios/*.toml`` (``example``, ``sioux-falls``, ...).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from .errors import InputError
+from .network import FOOT_KM, RoadNetwork, great_circle_km, planar_distance_km
+
+__all__ = ["Scenario", "load_scenario", "builtin_scenarios", "scenario_from_dict"]
+
+LENGTH_UNITS_KM = {"km": 1.0, "m": 1e-3, "mi": 1.609344, "ft": FOOT_KM}
+FORMULATIONS = ("link", "path")
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A validated delivery scenario (SPEC section 1).
+
+    Attributes
+    ----------
+    name, title
+        Identifier and one-line description.
+    network
+        The road network (lengths, classes and nominal flows already derived).
+    hub
+        Node index of the delivery hub v0.
+    demand_parcels_h
+        Parcel demand per node, parcels/h, 0 at the hub, shape (n_nodes,).
+    drone_distance_km
+        Hub-to-node flight distance, km, shape (n_nodes,).
+    parcels_per_truck
+        m, parcels carried by one truck.
+    truck_cost_usd_h, drone_cost_usd_h
+        Hourly cost of one truck / one drone (one drone = one parcel), $/h.
+    budget_usd_h
+        Operating budget C0, $/h.
+    drone_speed_km_h
+        s_D, km/h.
+    beta_veh_h
+        Total nominal flow used to normalise societal latency, veh/h.
+    gammas
+        The weights run by default (``bimodal solve`` without ``--gamma``).
+    formulation
+        ``"path"`` (the paper's) or ``"link"`` (exact).
+    max_path_edges
+        K, the longest path (in edges) of the path formulation.
+    k_shortest
+        If set, the path formulation uses the k shortest paths per destination instead.
+    source
+        Where the scenario came from (file path or ``builtin:NAME``).
+    settings
+        The parsed TOML document, for provenance in reports.
+    """
+
+    name: str
+    title: str
+    network: RoadNetwork
+    hub: int
+    demand_parcels_h: np.ndarray
+    drone_distance_km: np.ndarray
+    parcels_per_truck: float
+    truck_cost_usd_h: float
+    drone_cost_usd_h: float
+    budget_usd_h: float
+    drone_speed_km_h: float
+    beta_veh_h: float
+    gammas: tuple[float, ...] = (0.0, 0.5, 1.0)
+    formulation: str = "path"
+    max_path_edges: int = 8
+    k_shortest: int | None = None
+    source: str = ""
+    settings: Mapping[str, Any] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        where = f"scenario {self.name!r}"
+        n = self.network.n_nodes
+        d = np.ascontiguousarray(self.demand_parcels_h, dtype=float)
+        dist = np.ascontiguousarray(self.drone_distance_km, dtype=float)
+        for nm, a in (("demand_parcels_h", d), ("drone_distance_km", dist)):
+            if a.shape != (n,):
+                raise InputError(f"{where}: {nm} has shape {a.shape}, expected ({n},)")
+            a.setflags(write=False)
+        object.__setattr__(self, "demand_parcels_h", d)
+        object.__setattr__(self, "drone_distance_km", dist)
+        if not 0 <= self.hub < n:
+            raise InputError(f"{where}: hub index {self.hub} outside the network's {n} nodes")
+        if not np.all(np.isfinite(d)) or np.any(d < 0):
+            v = int(np.flatnonzero(~(np.isfinite(d) & (d >= 0)))[0])
+            raise InputError(
+                f"{where}: demand of node {int(self.network.node_ids[v])} is {float(d[v])!r} parcels/h, expected >= 0"
+            )
+        if d[self.hub] != 0:
+            raise InputError(
+                f"{where}: the hub (node {int(self.network.node_ids[self.hub])}) has demand {d[self.hub]:g}, expected 0"
+            )
+        if d.sum() <= 0:
+            raise InputError(f"{where}: total demand is 0 parcels/h; at least one destination needs demand")
+        if not np.all(np.isfinite(dist)) or np.any(dist < 0):
+            raise InputError(f"{where}: drone distances must be finite and >= 0 km")
+        positive = {
+            "parcels_per_truck": self.parcels_per_truck,
+            "drone_speed_km_h": self.drone_speed_km_h,
+            "beta_veh_h": self.beta_veh_h,
+        }
+        for nm, v in positive.items():
+            if not (np.isfinite(v) and v > 0):
+                raise InputError(f"{where}: {nm} is {v!r}, expected a number > 0")
+        for nm in ("truck_cost_usd_h", "drone_cost_usd_h", "budget_usd_h"):
+            v = getattr(self, nm)
+            if not (np.isfinite(v) and v >= 0):
+                raise InputError(f"{where}: {nm} is {v!r}, expected a number >= 0")
+        for g in self.gammas:
+            if not 0.0 <= float(g) <= 1.0:
+                raise InputError(f"{where}: gamma {g!r} outside [0, 1]")
+        object.__setattr__(self, "gammas", tuple(float(g) for g in self.gammas))
+        if self.formulation not in FORMULATIONS:
+            raise InputError(f"{where}: formulation {self.formulation!r}, expected one of {FORMULATIONS}")
+        if int(self.max_path_edges) < 1:
+            raise InputError(f"{where}: max_path_edges is {self.max_path_edges!r}, expected an integer >= 1")
+        if self.k_shortest is not None and int(self.k_shortest) < 1:
+            raise InputError(f"{where}: k_shortest is {self.k_shortest!r}, expected an integer >= 1")
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def total_demand_parcels_h(self) -> float:
+        return float(self.demand_parcels_h.sum())
+
+    @property
+    def drone_latency_h(self) -> np.ndarray:
+        """lA_v = dist_km(v0, v) / s_D, hours."""
+        return self.drone_distance_km / self.drone_speed_km_h
+
+    @property
+    def destinations(self) -> np.ndarray:
+        """Indices of the nodes with positive demand."""
+        return np.flatnonzero(self.demand_parcels_h > 0)
+
+    def replace(self, **changes: Any) -> "Scenario":
+        """A copy with some fields changed, validated again."""
+        return dataclasses.replace(self, **changes)
+
+
+# ---------------------------------------------------------------------- loading
+def builtin_scenarios() -> dict[str, str]:
+    """Built-in scenario name -> title."""
+    out = {}
+    for ref in sorted(resources.files("bimodal").joinpath("scenarios").iterdir(), key=lambda r: r.name):
+        if ref.name.endswith(".toml"):
+            data = tomllib.loads(ref.read_text(encoding="utf-8"))
+            out[ref.name[:-5]] = str(data.get("title", ""))
+    return out
+
+
+def load_scenario(name_or_path: str | Path, *, data_dir: str | Path | None = None) -> Scenario:
+    """Load a built-in scenario by name, or a scenario TOML file by path.
+
+    Parameters
+    ----------
+    name_or_path
+        A built-in name (``example``, ``sioux-falls``, ...) or a path to a ``.toml`` file.
+    data_dir
+        Folder laid out like the TransportationNetworks repository, overriding
+        ``BIMODAL_DATA`` for catalogue networks.
+    """
+    s = str(name_or_path)
+    ref = resources.files("bimodal").joinpath("scenarios", f"{s}.toml")
+    if not s.endswith(".toml") and ref.is_file():
+        text, source, base = ref.read_text(encoding="utf-8"), f"builtin:{s}", None
+    else:
+        p = Path(s)
+        if not p.is_file():
+            known = ", ".join(builtin_scenarios())
+            raise InputError(f"{s}: no such scenario file or built-in scenario (built-ins: {known})")
+        try:
+            text = p.read_text(encoding="utf-8")
+        except OSError as err:
+            raise InputError(f"{p}: cannot read scenario ({err.strerror})") from err
+        source, base = str(p), p.resolve().parent
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"{source}: not valid TOML ({err})") from err
+    return scenario_from_dict(data, source=source, base_dir=base, data_dir=data_dir)
+
+
+class _Fields:
+    """Typed access to a TOML table with messages naming file and field."""
+
+    def __init__(self, data: Mapping[str, Any], source: str, prefix: str = ""):
+        if not isinstance(data, Mapping):
+            raise InputError(f"{source}: [{prefix.rstrip('.')}] must be a table")
+        self.data, self.source, self.prefix = data, source, prefix
+
+    def sub(self, key: str, required: bool = True) -> "_Fields":
+        if key not in self.data:
+            if required:
+                raise InputError(f"{self.source}: missing table [{self.prefix}{key}]")
+            return _Fields({}, self.source, f"{self.prefix}{key}.")
+        return _Fields(self.data[key], self.source, f"{self.prefix}{key}.")
+
+    def get(self, key: str, default: Any = ..., kind: type | tuple = object) -> Any:
+        if key not in self.data:
+            if default is ...:
+                raise InputError(f"{self.source}: missing field '{self.prefix}{key}'")
+            return default
+        v = self.data[key]
+        if kind is float and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if kind is not object and not isinstance(v, kind) or isinstance(v, bool) and kind in (float, int):
+            names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
+            raise InputError(f"{self.source}: field '{self.prefix}{key}' is {v!r}, expected {names}")
+        return v
+
+    def number(self, key: str, default: Any = ..., *, minimum: float | None = None) -> float:
+        v = self.get(key, default, float)
+        if v is not None and minimum is not None and v < minimum:
+            raise InputError(f"{self.source}: field '{self.prefix}{key}' is {v!r}, expected >= {minimum}")
+        return v
+
+    def choice(self, key: str, options: tuple[str, ...], default: Any = ...) -> str:
+        v = self.get(key, default, str)
+        if v not in options:
+            raise InputError(f"{self.source}: field '{self.prefix}{key}' is {v!r}, expected one of {', '.join(options)}")
+        return v
+
+    def where(self, key: str) -> str:
+        return f"{self.source}: field '{self.prefix}{key}'"
+
+
+def scenario_from_dict(
+    data: Mapping[str, Any],
+    *,
+    source: str = "<scenario>",
+    base_dir: Path | None = None,
+    data_dir: str | Path | None = None,
+) -> Scenario:
+    """Build a :class:`Scenario` from a parsed scenario document (see the built-in files)."""
+    top = _Fields(data, source)
+    name = top.get("name", kind=str)
+    net_f = top.sub("network")
+    kind = net_f.choice("kind", ("inline", "tntp"))
+    if kind == "inline":
+        network, coords_km = _inline_network(net_f, name)
+        coord_system, coord_unit_km = "planar", 1.0
+        xy = coords_km
+    else:
+        network, xy, coord_system, coord_unit_km = _tntp_network(net_f, name, base_dir, data_dir)
+
+    hub = _hub(top.sub("hub"), network, xy, coord_system, coord_unit_km, top)
+    demand = _demand(top.sub("demand"), network, hub)
+    drone_f = top.sub("drone")
+    dist = _distance_from_hub(xy, hub, coord_system, coord_unit_km)
+    costs = top.sub("costs")
+    solve = top.sub("solve", required=False)
+    f0 = network.nominal_flow_veh_h
+    beta = solve.number("beta_veh_h", None, minimum=0.0)
+    gammas = solve.get("gammas", [0.0, 0.5, 1.0], list)
+    k_short = solve.get("k_shortest", None, int)
+    return Scenario(
+        name=name,
+        title=top.get("title", "", str),
+        network=network,
+        hub=hub,
+        demand_parcels_h=demand,
+        drone_distance_km=dist,
+        parcels_per_truck=costs.number("parcels_per_truck"),
+        truck_cost_usd_h=costs.number("truck_usd_h"),
+        drone_cost_usd_h=costs.number("drone_usd_h"),
+        budget_usd_h=costs.number("budget_usd_h"),
+        drone_speed_km_h=drone_f.number("speed_km_h"),
+        beta_veh_h=float(f0.sum()) if beta is None else beta,
+        gammas=tuple(gammas),
+        formulation=solve.choice("formulation", FORMULATIONS, "path"),
+        max_path_edges=solve.get("max_path_edges", 8, int),
+        k_shortest=k_short,
+        source=source,
+        settings=dict(data),
+    )
+
+
+def _inline_network(f: _Fields, name: str) -> tuple[RoadNetwork, np.ndarray]:
+    nodes = f.get("nodes", kind=list)
+    edges = f.get("edges", kind=list)
+    classes = tuple(f.get("classes", ["two-lane", "three-lane"], list))
+    ids, xy, through = [], [], []
+    for i, nd in enumerate(nodes):
+        nf = _Fields(nd, f.source, f"network.nodes[{i}].")
+        ids.append(nf.get("id", kind=int))
+        xy.append((nf.number("x_km"), nf.number("y_km")))
+        through.append(nf.get("through", True, bool))
+    index = {v: i for i, v in enumerate(ids)}
+    tail, head, length, cls, f0 = [], [], [], [], []
+    for i, ed in enumerate(edges):
+        ef = _Fields(ed, f.source, f"network.edges[{i}].")
+        for key, lst in (("from", tail), ("to", head)):
+            v = ef.get(key, kind=int)
+            if v not in index:
+                raise InputError(f"{ef.where(key)} names node {v}, which is not in network.nodes")
+            lst.append(index[v])
+        c = ef.get("class", kind=str)
+        if c not in classes:
+            raise InputError(f"{ef.where('class')} is {c!r}, expected one of {', '.join(classes)}")
+        cls.append(classes.index(c))
+        length.append(ef.number("length_km"))
+        f0.append(ef.number("nominal_flow_veh_h", minimum=0.0))
+    net = RoadNetwork(
+        name=name,
+        node_ids=np.array(ids),
+        tail=np.array(tail, dtype=np.int64),
+        head=np.array(head, dtype=np.int64),
+        length_km=np.array(length),
+        edge_class=np.array(cls, dtype=np.int64),
+        class_names=classes,
+        nominal_flow_veh_h=np.array(f0),
+        through=np.array(through),
+        xy=np.array(xy),
+    )
+    return net, net.xy
+
+
+def _tntp_network(
+    f: _Fields, name: str, base_dir: Path | None, data_dir: str | Path | None
+) -> tuple[RoadNetwork, np.ndarray, str, float]:
+    from . import datasets, tntp  # local: only TNTP scenarios need the readers
+
+    if "dataset" in f.data:
+        raw = datasets.load_dataset(f.get("dataset", kind=str), data_dir=data_dir)
+    else:
+        files = f.sub("files")
+
+        def path(key: str, required: bool = True) -> Path | None:
+            v = files.get(key, ... if required else None, str)
+            if v is None:
+                return None
+            p = Path(v)
+            return p if p.is_absolute() or base_dir is None else base_dir / p
+
+        raw = tntp.load_tntp(path("net"), nodes=path("node", False), flows=path("flow", False), name=name)
+    if raw.node_ids is None or raw.node_xy is None:
+        raise InputError(f"{f.source}: network {name!r} needs node coordinates (a node file) for drone distances")
+    node_ids = np.asarray(raw.node_ids, dtype=np.int64)
+    index = {int(v): i for i, v in enumerate(node_ids)}
+    try:
+        tail = np.array([index[int(v)] for v in raw.init_node], dtype=np.int64)
+        head = np.array([index[int(v)] for v in raw.term_node], dtype=np.int64)
+    except KeyError as err:
+        raise InputError(f"{f.source}: link end node {err.args[0]} is not in the node file") from err
+    xy = np.asarray(raw.node_xy, dtype=float)
+
+    coords = f.sub("coordinates")
+    system = coords.choice("system", ("lonlat", "planar"))
+    unit_km = 1.0
+    if system == "planar":
+        unit_km = LENGTH_UNITS_KM[coords.choice("unit", tuple(LENGTH_UNITS_KM))]
+
+    lf = f.sub("length")
+    rule = lf.choice("rule", ("coordinates", "column"))
+    if rule == "coordinates":
+        length = _pair_distance_km(xy[tail], xy[head], system, unit_km)
+        floor = lf.number("min_km", 0.001, minimum=0.0)
+        length = np.maximum(length, floor)  # coincident coordinates would give a zero-length road
+    else:
+        length = np.asarray(raw.length, dtype=float) * LENGTH_UNITS_KM[lf.choice("unit", tuple(LENGTH_UNITS_KM))]
+
+    cf = f.sub("road_class")
+    cf.choice("rule", ("capacity-threshold",))
+    classes = (cf.get("below", "two-lane", str), cf.get("above", "three-lane", str))
+    threshold = cf.number("threshold_veh_h")
+    capacity = np.asarray(raw.capacity, dtype=float)
+    edge_class = (capacity > threshold).astype(np.int64)
+
+    ff = f.sub("nominal_flow")
+    frule = ff.choice("rule", ("flow-capacity-ratio", "best-known-flow"))
+    if raw.flow is None or np.any(~np.isfinite(raw.flow)):
+        raise InputError(f"{f.source}: network {name!r}: the nominal-flow rule needs best-known flows for every link")
+    flow = np.asarray(raw.flow, dtype=float)
+    if frule == "flow-capacity-ratio":
+        beta = ff.number("beta_veh_h", minimum=0.0)
+        ratio = np.divide(flow, capacity, out=np.zeros_like(flow), where=capacity > 0)
+        f0 = beta * ratio / ratio.sum()
+    else:
+        f0 = flow * ff.number("scale", 1.0, minimum=0.0)
+
+    first_thru = int(f.get("first_thru_node", raw.first_thru_node, int))
+    network = RoadNetwork(
+        name=name,
+        node_ids=node_ids,
+        tail=tail,
+        head=head,
+        length_km=length,
+        edge_class=edge_class,
+        class_names=classes,
+        nominal_flow_veh_h=f0,
+        through=node_ids >= first_thru,
+        capacity_veh_h=capacity,
+        xy=xy,
+    )
+    return network, xy, system, unit_km
+
+
+def _pair_distance_km(a: np.ndarray, b: np.ndarray, system: str, unit_km: float) -> np.ndarray:
+    if system == "lonlat":
+        return great_circle_km(a[..., 0], a[..., 1], b[..., 0], b[..., 1])
+    return planar_distance_km(a[..., 0], a[..., 1], b[..., 0], b[..., 1], unit_km)
+
+
+def _distance_from_hub(xy: np.ndarray, hub: int, system: str, unit_km: float) -> np.ndarray:
+    return _pair_distance_km(np.broadcast_to(xy[hub], xy.shape), xy, system, unit_km)
+
+
+def _hub(f: _Fields, network: RoadNetwork, xy, system, unit_km, top: _Fields) -> int:
+    if "node" in f.data:
+        node = f.get("node", kind=int)
+        if node not in network.node_index:
+            raise InputError(f"{f.where('node')} is {node}, which is not a node of network {network.name!r}")
+        return network.index_of(node)
+    f.choice("rule", ("nearest-demand-centroid",))
+    # The through node nearest to the demand-weighted centroid of the destinations.
+    dem = _demand(top.sub("demand"), network, hub=None)
+    centroid = (xy * dem[:, None]).sum(axis=0) / dem.sum()
+    cand = np.flatnonzero(network.through)
+    d = _pair_distance_km(np.broadcast_to(centroid, (cand.size, 2)), xy[cand], system, unit_km)
+    return int(cand[np.argmin(d)])
+
+
+def _demand(f: _Fields, network: RoadNetwork, hub: int | None) -> np.ndarray:
+    n = network.n_nodes
+    rule = f.choice("rule", ("uniform", "per-node"))
+    d = np.zeros(n)
+    if rule == "uniform":
+        rate = f.number("parcels_h", minimum=0.0)
+        which = f.choice("destinations", ("all", "zones", "through"), "all")
+        mask = {"all": np.ones(n, bool), "zones": ~network.through, "through": network.through.copy()}[which]
+        d[mask] = rate
+    else:
+        table = f.get("parcels_h", kind=dict)
+        for key, v in table.items():
+            try:
+                node = int(key)
+            except ValueError as err:
+                raise InputError(f"{f.where('parcels_h')}: key {key!r} is not a node number") from err
+            if node not in network.node_index:
+                raise InputError(f"{f.where('parcels_h')}: node {node} is not in network {network.name!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
+                raise InputError(f"{f.where('parcels_h')}: node {node} has demand {v!r}, expected a number >= 0")
+            d[network.index_of(node)] = float(v)
+    if hub is not None:
+        d[hub] = 0.0  # the hub delivers to itself at no cost
+    return d

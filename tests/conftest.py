@@ -1,0 +1,104 @@
+"""Shared fixtures: the shared network folder, latency models made in the test, small networks."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bimodal.latency import LatencyModel
+from bimodal.network import RoadNetwork
+from bimodal.scenario import Scenario
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_NETWORKS = Path(os.environ.get("BIMODAL_DATA", REPO.parent / "shared" / "networks"))
+DATA = Path(__file__).resolve().parent / "data"
+
+
+@pytest.fixture(scope="session")
+def networks_dir() -> Path:
+    if not (SHARED_NETWORKS / "SiouxFalls").is_dir():
+        pytest.fail(f"shared networks not found at {SHARED_NETWORKS}; set BIMODAL_DATA")
+    return SHARED_NETWORKS
+
+
+def test_model(w_two=(0.011, 4.4e-5, 9.4e-7), w_three=(0.025, 1.0e-5, 8.0e-7)) -> LatencyModel:
+    """A latency model with weights typed in the test (hours, hours per veh/h), *not* calibrated.
+
+    The defaults are of the size SPEC section 6 measured for the two-lane road (w0 = 39.5 s,
+    w1 = 0.159 s per truck/h, w2 = 0.0034 s per veh/h on 0.5 km).
+    """
+    return LatencyModel.from_weights(
+        {"two-lane": w_two, "three-lane": w_three},
+        {"two-lane": 0.5, "three-lane": 2.0},
+        provenance={"source": "test"},
+    )
+
+
+test_model.__test__ = False  # a helper, not a test
+
+
+@pytest.fixture
+def model() -> LatencyModel:
+    return test_model()
+
+
+def unit_model(w=(1.0, 1.0, 1.0)) -> LatencyModel:
+    """One class 'road' on a 1 km reference road: an edge of length 1 km has weights w."""
+    return LatencyModel.from_weights({"road": w}, {"road": 1.0}, provenance={"source": "test"})
+
+
+def small_scenario(
+    edges: list[tuple[int, int]],
+    *,
+    n_nodes: int,
+    demand: list[float],
+    f0: list[float] | None = None,
+    length_km: list[float] | None = None,
+    drone_km: list[float] | None = None,
+    through: list[bool] | None = None,
+    hub: int = 0,
+    m: float = 1.0,
+    truck_usd_h: float = 30.0,
+    drone_usd_h: float = 0.5,
+    budget_usd_h: float = 1e9,
+    drone_speed_km_h: float = 1.0,
+    beta: float | None = None,
+    formulation: str = "link",
+    max_path_edges: int = 8,
+) -> Scenario:
+    """A scenario over a network built in code, one road class 'road'."""
+    tail = np.array([e[0] for e in edges])
+    head = np.array([e[1] for e in edges])
+    ne = len(edges)
+    f0a = np.ones(ne) if f0 is None else np.asarray(f0, float)
+    net = RoadNetwork(
+        name="small",
+        node_ids=np.arange(n_nodes),
+        tail=tail,
+        head=head,
+        length_km=np.ones(ne) if length_km is None else np.asarray(length_km, float),
+        edge_class=np.zeros(ne, dtype=np.int64),
+        class_names=("road",),
+        nominal_flow_veh_h=f0a,
+        through=np.ones(n_nodes, bool) if through is None else np.asarray(through),
+        xy=np.c_[np.arange(n_nodes), np.zeros(n_nodes)].astype(float),
+    )
+    return Scenario(
+        name="small",
+        title="",
+        network=net,
+        hub=hub,
+        demand_parcels_h=np.asarray(demand, float),
+        drone_distance_km=np.zeros(n_nodes) if drone_km is None else np.asarray(drone_km, float),
+        parcels_per_truck=m,
+        truck_cost_usd_h=truck_usd_h,
+        drone_cost_usd_h=drone_usd_h,
+        budget_usd_h=budget_usd_h,
+        drone_speed_km_h=drone_speed_km_h,
+        beta_veh_h=float(f0a.sum()) if beta is None else beta,
+        formulation=formulation,
+        max_path_edges=max_path_edges,
+    )
