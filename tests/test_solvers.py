@@ -233,7 +233,7 @@ def test_missing_backend_is_a_solver_error_with_pip_hint(
     with pytest.raises(SolverError, match=f"pip install {module}") as info:
         solve_qp(qp, solver)
     assert isinstance(info.value.__cause__, ImportError)
-    assert solver not in available_solvers() or SOLVERS[solver].is_available()
+    assert solver not in available_solvers()
 
 
 def test_backend_exception_is_wrapped(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -361,3 +361,26 @@ def test_values_on_pattern_maps_subpatterns() -> None:
     np.testing.assert_array_equal(sp.csc_matrix((vals, U.indices, U.indptr), shape=U.shape).toarray(), np.diag([7.0, 0.0, 9.0]))
     outside = sp.csc_matrix(np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
     assert solvers._values_on_pattern(U, outside) is None
+
+
+def test_highs_holds_the_lower_triangle_of_p() -> None:
+    P = sp.csc_matrix(np.array([[2.0, 1.0, 0.0], [1.0, 2.0, 3.0], [0.0, 3.0, 5.0]]))
+    session = SOLVERS["highs"].open(QP(P=P, q=np.ones(3)))
+    highs, _ = session._build()
+    H = highs.getModel().hessian_
+    L = sp.csc_matrix((np.array(H.value_), np.array(H.index_), np.array(H.start_)), shape=(3, 3)).toarray()
+    np.testing.assert_array_equal(L, np.tril(P.toarray()))
+
+
+def test_highs_banner_is_hidden_in_a_fresh_process() -> None:
+    import subprocess
+
+    code = (
+        "import numpy as np, scipy.sparse as sp\n"
+        "from bimodal.solvers import QP, solve_qp\n"
+        "s = solve_qp(QP(P=sp.identity(2, format='csc'), q=-np.ones(2)), 'highs')\n"
+        "assert s.status == 'optimal'\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == ""

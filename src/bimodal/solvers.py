@@ -31,7 +31,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 import scipy.sparse as sp
@@ -466,9 +466,10 @@ def _import_backend(module: str, pip: str) -> Any:
 class _Session:
     """A backend's problem, set up once and solvable repeatedly with new P values / q.
 
-    Subclasses implement ``_setup`` (build solver data) and ``_run`` (one solve on the
-    current data, returning a QPSolution). ``P_values`` are the upper-triangle values on
-    ``self.U``'s pattern.
+    Subclasses implement ``_setup`` (build the backend's data from ``self.qp``),
+    ``update`` (new P values / q in place) and ``solve`` (one solve of the current data).
+    ``self.U`` is the upper triangle of P on the reserved pattern (explicit zeros kept);
+    ``P_values`` passed to ``update`` are values on that pattern.
     """
 
     name: str = ""
@@ -681,6 +682,7 @@ class _OSQPSession(_Session):
             raise SolverError(f"OSQP setup failed: {err}") from err
         self._solver = solver
         self._m = A.shape[0]
+        self._rho0 = float(solver.settings.rho)
 
     def update(self, qp: QP, P_values: np.ndarray | None, q_changed: bool) -> None:
         self.qp = qp
@@ -692,6 +694,8 @@ class _OSQPSession(_Session):
         if kw:
             try:
                 self._solver.update(**kw)
+                # rho adapted to the old data slows the new solve down: start afresh
+                self._solver.update_settings(rho=self._rho0)
             except Exception as err:
                 raise SolverError(f"OSQP data update failed: {err}") from err
 
