@@ -158,7 +158,7 @@ def solve_problem(
     x = np.where(x <= snap, 0.0, x)
     y = np.where(y <= snap, 0.0, np.minimum(y, problem.scenario.demand_parcels_h / problem.scenario.parcels_per_truck))
     if problem.paths is not None:
-        f = np.maximum(z, 0.0)
+        f = np.maximum(problem.f_of_z @ z, 0.0)
         used = f > check.tolerance * 1e-3
         sub = problem.paths.subset(np.flatnonzero(used))
         fu = f[used]

@@ -9,7 +9,11 @@ Variables
 ---------
 link form: ``z = [x (n_edges); y (n_nodes)]`` with conservation ``inflow - outflow = y``
 at every node but the hub.
-path form: ``z = f (n_paths)``; ``x = A f``, ``y = B f``.
+path form: ``z = [f (n_paths); x (n_edges)]`` with ``x = A f`` as equality rows and
+``y = B f`` ("lifted", the default), or ``z = f`` with the dense-where-paths-share-edges
+Hessian ``A' diag(p_x) A`` written out (``path_hessian="explicit"``). Both are the exact
+path formulation of SPEC section 5; the lifted one keeps the Hessian diagonal, which
+makes it much faster to solve.
 
 The QP objective is J in **seconds** (J is in hours in SPEC; the factor 3600 keeps the
 solvers' absolute tolerances meaningful); :attr:`DeliveryProblem.objective_scale` says so.
@@ -69,8 +73,9 @@ class DeliveryProblem:
         The quadratic program over ``z`` (objective in seconds).
     paths
         The path set (path form only).
-    x_of_z, y_of_z
-        Sparse maps from z to edge truck flows (veh/h) and truck arrivals (trucks/h).
+    x_of_z, y_of_z, f_of_z
+        Sparse maps from z to edge truck flows (veh/h), truck arrivals (trucks/h) and, in
+        the path form, path flows (trucks/h).
     build_seconds
         Wall time of :func:`build_problem` (path enumeration included).
     """
@@ -85,7 +90,9 @@ class DeliveryProblem:
     qp: QP
     x_of_z: sp.csr_matrix
     y_of_z: sp.csr_matrix
+    f_of_z: sp.csr_matrix | None
     paths: PathSet | None
+    path_hessian: str | None
     max_path_edges: int | None
     k_shortest: int | None
     reachable: np.ndarray
@@ -111,7 +118,7 @@ class DeliveryProblem:
         return _assemble(
             self.scenario, self.latency_model, _check_gamma(gamma), self.drones, self.formulation,
             self.weights, self.paths, self.max_path_edges, self.k_shortest, self.reachable, time.perf_counter(),
-            constraints=(self.qp, self.x_of_z, self.y_of_z),
+            self.path_hessian, constraints=(self.qp, self.x_of_z, self.y_of_z, self.f_of_z),
         )
 
 
@@ -176,6 +183,7 @@ def build_problem(
     budget_usd_h: float | None = None,
     paths: PathSet | None = None,
     max_paths: int = 2_000_000,
+    path_hessian: Literal["lifted", "explicit"] = "lifted",
 ) -> DeliveryProblem:
     """Assemble the QP of SPEC section 5 and refuse infeasible input with the numbers.
 
@@ -200,6 +208,9 @@ def build_problem(
         A path set to reuse (path form), for instance across a gamma sweep.
     max_paths
         Path form: refuse (``PathLimitError``) rather than enumerate more paths.
+    path_hessian
+        Path form: ``"lifted"`` (edge flows as extra variables, diagonal Hessian) or
+        ``"explicit"`` (``A' diag A`` in path space); the same optimum.
 
     Raises
     ------
@@ -237,8 +248,11 @@ def build_problem(
         paths = None
         reachable = reachable_nodes(scenario)
         how = "by road"
+    if path_hessian not in ("lifted", "explicit"):
+        raise InputError(f"path_hessian is {path_hessian!r}, expected 'lifted' or 'explicit'")
     _check_feasible(scenario, drones, reachable, how)
-    return _assemble(scenario, latency_model, g, drones, form, weights, paths, K, k, reachable, t0)
+    return _assemble(scenario, latency_model, g, drones, form, weights, paths, K, k, reachable, t0,
+                     path_hessian if form == "path" else None)
 
 
 def _check_feasible(scenario: Scenario, drones: bool, reachable: np.ndarray, how: str) -> None:
@@ -279,25 +293,27 @@ def _assemble(
     k: int | None,
     reachable: np.ndarray,
     t0: float,
-    constraints: tuple[QP, sp.csr_matrix, sp.csr_matrix] | None = None,
+    path_hessian: str | None,
+    constraints: tuple[QP, sp.csr_matrix, sp.csr_matrix, sp.csr_matrix | None] | None = None,
 ) -> DeliveryProblem:
     net = scenario.network
     n = net.n_nodes
     T = objective_terms(scenario, weights, gamma)
     s = OBJECTIVE_SCALE
     if constraints is None:
-        x_of_z, y_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub = _constraints(scenario, drones, form, paths, reachable)
+        x_of_z, y_of_z, f_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub = _constraints(
+            scenario, drones, form, paths, reachable, path_hessian)
     else:
-        old, x_of_z, y_of_z = constraints
+        old, x_of_z, y_of_z, f_of_z = constraints
         A_eq, b_eq, A_ineq, b_ineq, lb, ub = old.A_eq, old.b_eq, old.A_ineq, old.b_ineq, old.lb, old.ub
-    if form == "link":
-        P = sp.diags(np.concatenate([T.p_x * s, np.zeros(n)]), format="csc")
-        q = np.concatenate([T.q_x, T.q_y]) * s
-    else:
-        # exact path-space Hessian A' diag(p_x) A (not diagonal: paths share edges)
+    if path_hessian == "explicit":
+        # A' diag(p_x) A in path space: dense wherever paths share edges
         A = x_of_z
         P = (A.T @ sp.diags(T.p_x * s) @ A).tocsc()
-        q = (A.T @ (T.q_x * s)) + (y_of_z.T @ (T.q_y * s))
+    else:
+        # x is a block of z (link form, lifted path form): a diagonal Hessian on x
+        P = sp.diags(x_of_z.T @ (T.p_x * s), format="csc")
+    q = x_of_z.T @ (T.q_x * s) + y_of_z.T @ (T.q_y * s)
     qp = QP(P=P, q=np.asarray(q, dtype=float), constant=T.constant * s, A_eq=A_eq, b_eq=b_eq,
             A_ineq=A_ineq, b_ineq=b_ineq, lb=lb, ub=ub)
     return DeliveryProblem(
@@ -311,7 +327,9 @@ def _assemble(
         qp=qp,
         x_of_z=x_of_z,
         y_of_z=y_of_z,
+        f_of_z=f_of_z,
         paths=paths,
+        path_hessian=path_hessian,
         max_path_edges=K,
         k_shortest=k,
         reachable=reachable,
@@ -320,8 +338,9 @@ def _assemble(
     )
 
 
-def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: PathSet | None, reachable: np.ndarray):
-    """Maps z -> (x, y) and the constraints over z: conservation or path ends, demand, budget."""
+def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: PathSet | None,
+                 reachable: np.ndarray, path_hessian: str | None):
+    """Maps z -> (x, y, f) and the constraints over z: conservation or path ends, demand, budget."""
     net = scenario.network
     n, m_e = net.n_nodes, net.n_edges
     m = scenario.parcels_per_truck
@@ -344,17 +363,38 @@ def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: Pat
         if not drones:
             lb[m_e:] = ub[m_e:]
         A_ineq, b_ineq = _budget_row(budget_coef, budget_rhs, y_of_z, drones)
-        return x_of_z, y_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub
+        return x_of_z, y_of_z, None, A_eq, b_eq, A_ineq, b_ineq, lb, ub
     assert paths is not None
-    x_of_z = paths.edge_incidence().tocsr()
-    y_of_z = paths.end_incidence().tocsr()
-    lb, ub = np.zeros(paths.n_paths), np.full(paths.n_paths, np.inf)
+    n_p = paths.n_paths
+    A = paths.edge_incidence().tocsr()
+    B = paths.end_incidence().tocsr()
     dest = np.flatnonzero(reachable)
-    B = y_of_z[dest]
-    if not drones:
-        return x_of_z, y_of_z, B, cap[dest], None, None, lb, ub
-    A_b, b_b = _budget_row(budget_coef, budget_rhs, y_of_z, drones)
-    return x_of_z, y_of_z, None, None, sp.vstack([B, A_b], format="csr"), np.concatenate([cap[dest], b_b]), lb, ub
+    if path_hessian == "explicit":
+        n_z = n_p
+        f_of_z = sp.eye(n_p, format="csr")
+        x_of_z, y_of_z = A, B
+        link_rows, link_rhs = None, None
+    else:
+        n_z = n_p + m_e
+        f_of_z = sp.eye(n_p, n_z, format="csr")
+        x_of_z = sp.eye(m_e, n_z, k=n_p, format="csr")
+        y_of_z = sp.hstack([B, sp.csr_matrix((n, m_e))], format="csr")
+        # x = A f
+        link_rows, link_rhs = sp.hstack([A, -sp.eye(m_e, format="csr")], format="csr"), np.zeros(m_e)
+    lb, ub = np.zeros(n_z), np.full(n_z, np.inf)
+    ends = y_of_z[dest]
+    eq = [(link_rows, link_rhs)] if link_rows is not None else []
+    ineq = []
+    if drones:
+        ineq.append((ends, cap[dest]))
+        ineq.append(_budget_row(budget_coef, budget_rhs, y_of_z, drones))
+    else:
+        eq.append((ends, cap[dest]))
+    A_eq = sp.vstack([r for r, _ in eq], format="csr") if eq else None
+    b_eq = np.concatenate([b for _, b in eq]) if eq else None
+    A_ineq = sp.vstack([r for r, _ in ineq], format="csr") if ineq else None
+    b_ineq = np.concatenate([b for _, b in ineq]) if ineq else None
+    return x_of_z, y_of_z, f_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub
 
 
 def _budget_row(coef: float, rhs: float, y_of_z: sp.csr_matrix, drones: bool):
