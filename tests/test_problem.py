@@ -1,0 +1,114 @@
+"""QP assembly: link form vs path form, exact path Hessian, Sioux Falls path set, backends."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bimodal.errors import InfeasibleError
+from bimodal.paths import PathLimitError
+from bimodal.planner import plan
+from bimodal.problem import build_problem, objective_terms
+from bimodal.scenario import load_scenario
+from bimodal.solvers import available_solvers
+
+from conftest import small_scenario, test_model, unit_model
+
+
+def _random_scenario(seed: int, n: int = 6, p_edge: float = 0.45, formulation: str = "link"):
+    rng = np.random.default_rng(seed)
+    edges = [(i, j) for i in range(n) for j in range(n) if i != j and rng.random() < p_edge]
+    edges += [(0, 1)] if (0, 1) not in edges else []
+    ne = len(edges)
+    return small_scenario(
+        edges, n_nodes=n, demand=[0] + list(rng.uniform(5, 20, n - 1)),
+        f0=list(rng.uniform(0.5, 5, ne)), length_km=list(rng.uniform(0.5, 2, ne)),
+        drone_km=[0] + list(rng.uniform(1, 4, n - 1)), m=2.0, truck_usd_h=0.4, drone_usd_h=0.5,
+        budget_usd_h=0.5 * 0.8 * 60, formulation=formulation, max_path_edges=n - 1,
+        through=[True] * (n - 1) + [bool(seed % 2)],
+    )
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("gamma", [0.0, 0.3, 1.0])
+@pytest.mark.parametrize("drones", [True, False])
+def test_link_form_equals_path_form_with_all_simple_paths(seed, gamma, drones):
+    sc = _random_scenario(seed)
+    model = unit_model((0.3, 0.2, 0.05))
+    try:
+        link = plan(sc, model, gamma=gamma, drones=drones, formulation="link")
+    except InfeasibleError as err:  # an unreachable destination without drones: both must refuse
+        with pytest.raises(type(err)):
+            plan(sc, model, gamma=gamma, drones=drones, formulation="path")
+        return
+    path = plan(sc, model, gamma=gamma, drones=drones, formulation="path")  # K = n - 1: all paths
+    assert link.metrics.objective_h == pytest.approx(path.metrics.objective_h, rel=1e-6, abs=1e-9)
+    if gamma > 0:  # edge flows are unique when gamma > 0 (P positive definite on x)
+        np.testing.assert_allclose(link.x_veh_h, path.x_veh_h, atol=1e-4 * max(1, link.x_veh_h.max()))
+    # gamma = 0: the lexicographic optimum has equal parcel latency too
+    assert link.metrics.parcel_latency_h == pytest.approx(path.metrics.parcel_latency_h, rel=1e-5)
+
+
+@pytest.mark.parametrize("gamma", [0.0, 0.5, 1.0])
+def test_explicit_path_hessian_gives_the_lifted_optimum(gamma):
+    sc = _random_scenario(3, formulation="path")
+    model = unit_model((0.3, 0.2, 0.05))
+    lifted = build_problem(sc, model, gamma=gamma, path_hessian="lifted")
+    explicit = build_problem(sc, model, gamma=gamma, path_hessian="explicit")
+    # P = A' diag(p_x) A exactly, and it is not diagonal where paths share edges
+    A = explicit.paths.edge_incidence()
+    T = objective_terms(sc, explicit.weights, gamma)
+    want = (A.T @ np.diag(T.p_x * explicit.objective_scale) @ A.toarray())
+    np.testing.assert_allclose(explicit.qp.P.toarray(), want, atol=1e-12)
+    if gamma > 0:
+        assert np.count_nonzero(np.triu(want, 1)) > 0
+    from bimodal.planner import solve_problem
+
+    a, b = solve_problem(lifted), solve_problem(explicit)
+    assert a.metrics.objective_h == pytest.approx(b.metrics.objective_h, rel=1e-6)
+
+
+def test_objective_constant_and_terms_reproduce_the_metrics():
+    sc = _random_scenario(5)
+    model = unit_model((0.3, 0.2, 0.05))
+    p = plan(sc, model, gamma=0.4)
+    # the solver's objective (QP with constant) equals J recomputed from x and y
+    assert p.qp_objective_h == pytest.approx(p.metrics.objective_h, rel=1e-6)
+
+
+def test_sioux_falls_has_1133_paths_and_24_three_lane_edges(networks_dir):
+    sc = load_scenario("sioux-falls", data_dir=networks_dir)
+    assert int((sc.network.edge_class == 1).sum()) == 24
+    assert sc.network.class_names[1] == "three-lane"
+    prob = build_problem(sc, test_model(), gamma=0.5)
+    assert prob.n_paths == 1133
+    assert prob.paths.lengths().max() == 8
+    assert sc.beta_veh_h == pytest.approx(81000)
+    assert sc.network.nominal_flow_veh_h.sum() == pytest.approx(81000)
+    assert sc.total_demand_parcels_h == pytest.approx(23 * 5000)
+
+
+def test_path_count_refusal_names_the_count(networks_dir):
+    sc = load_scenario("sioux-falls", data_dir=networks_dir)
+    with pytest.raises(PathLimitError, match="more than 1,000 paths"):
+        build_problem(sc, test_model(), gamma=0.5, max_path_edges=8, max_paths=1000)
+
+
+@pytest.mark.parametrize("solver", available_solvers())
+@pytest.mark.parametrize("drones", [True, False])
+def test_backends_agree_on_sioux_falls(networks_dir, solver, drones):
+    sc = load_scenario("sioux-falls", data_dir=networks_dir)
+    ref = plan(sc, test_model(), gamma=0.5, drones=drones, solver="clarabel")
+    p = plan(sc, test_model(), gamma=0.5, drones=drones, solver=solver)
+    assert p.metrics.objective_h == pytest.approx(ref.metrics.objective_h, rel=1e-5)
+    assert p.metrics.parcel_latency_h == pytest.approx(ref.metrics.parcel_latency_h, rel=1e-4)
+    assert p.metrics.societal_latency_h == pytest.approx(ref.metrics.societal_latency_h, rel=1e-4)
+
+
+@pytest.mark.parametrize("solver", available_solvers())
+def test_backends_agree_on_the_example_link_form(solver):
+    sc = load_scenario("example")
+    for g in (0.0, 1.0):
+        ref = plan(sc, test_model(), gamma=g, solver="clarabel", formulation="link")
+        p = plan(sc, test_model(), gamma=g, solver=solver, formulation="link")
+        assert p.metrics.objective_h == pytest.approx(ref.metrics.objective_h, rel=1e-5)
