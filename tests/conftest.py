@@ -102,3 +102,8 @@ def small_scenario(
         formulation=formulation,
         max_path_edges=max_path_edges,
     )
+
+
+def pytest_configure(config):
+    # Catalogue networks resolve to the shared copy, never to a download.
+    os.environ.setdefault("BIMODAL_DATA", str(SHARED_NETWORKS))
