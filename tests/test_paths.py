@@ -10,7 +10,7 @@ import pytest
 
 from bimodal.errors import InputError
 from bimodal.network import RoadNetwork
-from bimodal.paths import PathLimitError, PathSet, count_paths, enumerate_paths
+from bimodal.paths import PathLimitError, PathSet, count_paths, enumerate_paths, k_shortest_paths
 
 DATA = Path(os.environ.get("BIMODAL_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "networks")
 SIOUX = DATA / "SiouxFalls" / "SiouxFalls_net.tntp"
@@ -195,3 +195,103 @@ def test_limit_refusal():
     c = count_paths(net, hub, 8, limit=1000)
     assert not c.exact and c > 1000
     assert count_paths(net, hub, 8, limit=1133).exact
+
+
+# ---------------------------------------------------------------------- k shortest paths
+def random_net(n: int, m: int, rng: np.random.Generator, zones: int = 0) -> RoadNetwork:
+    pairs: set[tuple[int, int]] = set()
+    while len(pairs) < m:
+        a, b = (int(v) for v in rng.integers(0, n, 2))
+        if a != b:
+            pairs.add((a, b))
+    through = np.ones(n, bool)
+    through[rng.choice(n, zones, replace=False)] = False
+    return make_net(sorted(pairs), through, n)
+
+
+def networkx_k_shortest(net, hub, k, w):
+    """Reference: networkx.shortest_simple_paths on the graph without zones' out-edges
+    (so zones can only end paths) and without edges into the hub."""
+    import itertools
+
+    nx = pytest.importorskip("networkx")
+    g = nx.DiGraph()
+    g.add_nodes_from(range(net.n_nodes))
+    for e, (a, b) in enumerate(zip(net.tail.tolist(), net.head.tolist())):
+        if (net.through[a] or a == hub) and b != hub:
+            g.add_edge(a, b, weight=float(w[e]))
+    out = {}
+    for t in range(net.n_nodes):
+        if t == hub or not nx.has_path(g, hub, t):
+            continue
+        paths = list(itertools.islice(nx.shortest_simple_paths(g, hub, t, weight="weight"), k))
+        out[t] = [(nx.path_weight(g, p, "weight"), tuple(p)) for p in paths]
+    return out
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_k_shortest_matches_networkx(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(5, 16))
+    net = random_net(n, int(rng.integers(n, 4 * n)), rng, zones=int(rng.integers(0, 4)))
+    w = rng.uniform(0.1, 5.0, net.n_edges)  # continuous weights: no ties, paths unique
+    hub, k = int(rng.integers(0, n)), int(rng.integers(1, 8))
+    ps = k_shortest_paths(net, hub, k, w)
+    ps.validate(net)
+    ref = networkx_k_shortest(net, hub, k, w)
+    assert set(ps.end_node.tolist()) == set(ref)
+    cost = ps.costs(w)
+    for t, expect in ref.items():
+        sel = np.flatnonzero(ps.end_node == t)
+        got = [(cost[p], tuple(ps.nodes_of(p, net).tolist())) for p in sel]
+        assert [g[1] for g in got] == [e[1] for e in expect]
+        np.testing.assert_allclose([g[0] for g in got], [e[0] for e in expect])
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_k_shortest_costs_match_networkx_with_ties_and_zero_weights(seed):
+    rng = np.random.default_rng(1000 + seed)
+    n = int(rng.integers(6, 14))
+    net = random_net(n, int(rng.integers(n, 4 * n)), rng, zones=int(rng.integers(0, 3)))
+    w = np.round(rng.uniform(0.0, 3.0, net.n_edges))  # many ties and zeros
+    hub, k = int(rng.integers(0, n)), int(rng.integers(2, 9))
+    ps = k_shortest_paths(net, hub, k, w)
+    ps.validate(net)
+    cost = ps.costs(w)
+    for t, expect in networkx_k_shortest(net, hub, k, w).items():
+        np.testing.assert_allclose(cost[ps.end_node == t], [e[0] for e in expect])
+    keys = [tuple(ps.edges_of(p).tolist()) for p in range(ps.n_paths)]
+    assert len(set(keys)) == len(keys)
+
+
+def test_k_shortest_equals_sorted_enumeration_on_sioux_falls():
+    # with k large enough and K unbounded the k shortest are a prefix of all paths by cost
+    net = load_sioux_falls()
+    hub = net.index_of(10)
+    rng = np.random.default_rng(3)
+    w = rng.uniform(1.0, 2.0, net.n_edges)
+    ps = k_shortest_paths(net, hub, 6, w, destinations=np.array([0, 12, 19]))
+    allp = enumerate_paths(net, hub, 23, destinations=np.array([0, 12, 19]))
+    c_all = allp.costs(w)
+    cost = ps.costs(w)
+    for t in (0, 12, 19):
+        np.testing.assert_allclose(cost[ps.end_node == t], np.sort(c_all[allp.end_node == t])[:6])
+
+
+def test_k_shortest_parallel_edges_and_zones():
+    # two parallel 0->1 edges; node 1 is a zone, so 0->1->2 is forbidden; 2 via 3
+    net = make_net([(0, 1), (0, 1), (1, 2), (0, 3), (3, 2)], through=[True, False, True, True])
+    w = np.array([1.0, 2.0, 0.1, 1.0, 1.0])
+    ps = k_shortest_paths(net, 0, 3, w)
+    got = {int(t): [ps.edges_of(p).tolist() for p in np.flatnonzero(ps.end_node == t)] for t in (1, 2, 3)}
+    assert got == {1: [[0], [1]], 2: [[3, 4]], 3: [[3]]}
+
+
+def test_k_shortest_bad_input():
+    net = make_net([(0, 1)])
+    with pytest.raises(InputError):
+        k_shortest_paths(net, 0, 0, np.ones(1))
+    with pytest.raises(InputError):
+        k_shortest_paths(net, 0, 2, -np.ones(1))
+    with pytest.raises(InputError):
+        k_shortest_paths(net, 0, 2, np.ones(3))

@@ -443,3 +443,312 @@ def count_paths(network: RoadNetwork, hub: int, max_edges: int, *, limit: int | 
         if limit is not None and count > limit:
             return PathCount(count, exact=False, limit=limit)
     return PathCount(count, exact=True, limit=limit)
+
+
+# ====================================================================== k shortest paths
+class _ShortestPathTree:
+    """Shortest-path tree from the hub over the edges trucks may use, with the Euler-tour
+    intervals that answer "does the tree path to w pass through node s?" in O(1)."""
+
+    def __init__(self, network: RoadNetwork, hub: int, w: np.ndarray) -> None:
+        n = network.n_nodes
+        tail, head = network.tail, network.head
+        allowed = (network.through[tail] | (tail == hub)) & (head != hub)
+        ids = np.flatnonzero(allowed)
+        # reduced graph: the cheapest edge of every (tail, head) pair (csr would sum parallels)
+        ids = ids[np.lexsort((w[ids], head[ids], tail[ids]))]
+        t, h = tail[ids], head[ids]
+        first = np.ones(ids.size, dtype=bool)
+        first[1:] = (t[1:] != t[:-1]) | (h[1:] != h[:-1])
+        red = ids[first]
+        self.red = red
+        self.red_key = tail[red] * n + head[red]  # sorted
+        rptr = np.zeros(n + 1, dtype=np.int64)
+        np.add.at(rptr, tail[red] + 1, 1)
+        rptr = np.cumsum(rptr)
+        graph = sp.csr_matrix((w[red].astype(float), head[red].astype(np.int32), rptr), shape=(n, n))
+        dist, pred = dijkstra(graph, directed=True, indices=hub, return_predecessors=True)
+        self.dist = dist
+        reach = np.isfinite(dist)
+        reach[hub] = False
+        v = np.flatnonzero(reach)
+        pred_edge = np.full(n, -1, dtype=np.int64)
+        pred_edge[v] = red[np.searchsorted(self.red_key, pred[v].astype(np.int64) * n + v)]
+        self.pred_edge = pred_edge
+        self.pred = np.where(reach, pred, -1).astype(np.int64)
+        # Euler tour (pre-order) of the tree
+        order = v[np.argsort(self.pred[v], kind="stable")]
+        cptr = np.zeros(n + 1, dtype=np.int64)
+        np.add.at(cptr, self.pred[v] + 1, 1)
+        cptr = np.cumsum(cptr)
+        children = order.tolist()
+        cp = cptr.tolist()
+        tin = [0] * n
+        tout = [0] * n
+        clock = 0
+        stack = [(hub, cp[hub])]
+        tin[hub] = 0
+        clock = 1
+        while stack:
+            u, j = stack[-1]
+            if j < cp[u + 1]:
+                stack[-1] = (u, j + 1)
+                c = children[j]
+                tin[c] = clock
+                clock += 1
+                stack.append((c, cp[c]))
+            else:
+                tout[u] = clock
+                stack.pop()
+        self.tin = np.array(tin, dtype=np.int64)
+        self.tout = np.array(tout, dtype=np.int64)
+        in_tree = reach.copy()
+        in_tree[hub] = True
+        self.by_tin = np.full(clock, -1, dtype=np.int64)
+        self.by_tin[self.tin[in_tree]] = np.flatnonzero(in_tree)
+        self.in_tree = in_tree
+        self._pe = pred_edge.tolist()
+        self._pr = self.pred.tolist()
+        # incoming reduced edges by head, for the restricted searches
+        ho = np.argsort(head[red], kind="stable")
+        self.rin = red[ho]
+        iptr = np.zeros(n + 1, dtype=np.int64)
+        np.add.at(iptr, head[red] + 1, 1)
+        self.rin_ptr = np.cumsum(iptr)
+
+    def tree_edges(self, v: int, hub: int) -> list[int]:
+        out = []
+        pe, pr = self._pe, self._pr
+        while v != hub:
+            out.append(pe[v])
+            v = pr[v]
+        out.reverse()
+        return out
+
+    def blocked(self, w: int, s_nodes: np.ndarray) -> bool:
+        """Does the tree path hub -> w pass through any node of ``s_nodes``?"""
+        tw = self.tin[w]
+        return bool(np.any((self.tin[s_nodes] <= tw) & (tw < self.tout[s_nodes])))
+
+
+class _Restricted:
+    """Shortest paths from the hub avoiding a node set S, computed on demand.
+
+    Only tree descendants of S change distance. They are searched by a resumable Dijkstra
+    seeded from their unaffected in-neighbours (whose tree distances stay exact); a query
+    stops as soon as its target is settled and a later query resumes from there."""
+
+    def __init__(self, spt: _ShortestPathTree, network: RoadNetwork, w: np.ndarray, s_nodes: np.ndarray,
+                 hub: int, out_lists: tuple[list, list, list, list]) -> None:
+        n = network.n_nodes
+        self.spt, self.hub, self._tail = spt, hub, network.tail
+        st, en = spt.tin[s_nodes], spt.tout[s_nodes]
+        o = np.argsort(st)
+        st, en = st[o], en[o]
+        outer = np.ones(st.size, dtype=bool)
+        outer[1:] = st[1:] >= np.maximum.accumulate(en)[:-1]  # drop nested intervals
+        st, en = st[outer], en[outer]
+        aff = spt.by_tin[_ranges(st, en - st)]
+        mark = np.zeros(n, dtype=np.int8)  # 1: affected (searched), 2: in S (removed)
+        mark[aff] = 1
+        mark[s_nodes] = 2
+        a = aff[mark[aff] == 1]
+        ce = spt.rin[_ranges(spt.rin_ptr[a], spt.rin_ptr[a + 1] - spt.rin_ptr[a])]
+        ct, ch = network.tail[ce], network.head[ce]
+        seed = (mark[ct] == 0) & np.isfinite(spt.dist[ct])
+        se, sv, sh = ce[seed], spt.dist[ct[seed]] + w[ce[seed]], ch[seed]
+        o = np.lexsort((sv, sh))
+        se, sv, sh = se[o], sv[o], sh[o]
+        firsts = np.ones(sh.size, dtype=bool)
+        firsts[1:] = sh[1:] != sh[:-1]
+        se, sv, sh = se[firsts], sv[firsts], sh[firsts]
+        o = np.argsort(sv, kind="stable")
+        self.seed = list(zip(sv[o].tolist(), sh[o].tolist(), se[o].tolist()))
+        self.sp = 0
+        self.mark = mark.tolist() if n <= 4096 else mark
+        self.heap: list = []
+        self.settled: dict[int, float] = {}
+        self.pred: dict[int, int] = {}
+        self.out = out_lists
+
+    def query(self, target: int) -> tuple[float, list[int] | None]:
+        """Restricted distance to ``target`` and the edges of a shortest path (None if none)."""
+        settled, heap, seed, mark = self.settled, self.heap, self.seed, self.mark
+        optr, oedge, ohead, ow = self.out
+        while target not in settled:
+            if self.sp < len(seed) and (not heap or seed[self.sp][0] <= heap[0][0]):
+                d, u, e = seed[self.sp]
+                self.sp += 1
+            elif heap:
+                d, u, e = heapq.heappop(heap)
+            else:
+                return float("inf"), None
+            if u in settled:
+                continue
+            settled[u] = d
+            self.pred[u] = e
+            for j in range(optr[u], optr[u + 1]):
+                z = ohead[j]
+                if mark[z] == 1 and z not in settled:
+                    heapq.heappush(heap, (d + ow[j], z, oedge[j]))
+        chain = []
+        v = target
+        tail = self._tail
+        while v in self.pred:
+            e = self.pred[v]
+            chain.append(e)
+            v = int(tail[e])
+        chain.reverse()
+        return settled[target], self.spt.tree_edges(v, self.hub) + chain
+
+
+def k_shortest_paths(network: RoadNetwork, hub: int, k: int, weights: np.ndarray, *,
+                     destinations: np.ndarray | None = None) -> PathSet:
+    """The ``k`` shortest simple paths from the hub to every destination.
+
+    Paths pass through no zone (they may end at one) and never return to the hub;
+    parallel edges give distinct paths.
+
+    Parameters
+    ----------
+    network
+        The road network.
+    hub
+        Node index of the hub.
+    k
+        Paths per destination (fewer when fewer simple paths exist).
+    weights
+        Edge weights >= 0, shape (n_edges,) (for instance free-flow latency, h).
+    destinations
+        Bool mask or index array; default every node other than the hub that trucks can
+        reach.
+
+    Returns
+    -------
+    PathSet
+        Grouped by destination (ascending), each group in order of increasing cost.
+
+    Notes
+    -----
+    A deviation-tree variant of Yen's algorithm in the manner of Martins, Pascoal and
+    Santos: one shortest-path tree from the hub gives, for every deviation "reach node
+    v_i of an accepted path through in-edge e, then follow its suffix", the lower bound
+    ``dist(tail e) + w_e + suffix cost``. Candidates are examined lazily in order of
+    bound; a bound is exact when the tree path to ``tail e`` avoids the suffix (checked in
+    O(|suffix|) with Euler-tour intervals); otherwise the exact restricted distance comes
+    from a Dijkstra over only the tree descendants of the suffix. One tree serves all
+    destinations, so the cost per destination is about k * (path length) numpy work.
+    """
+    hub = _check_hub(network, hub)
+    if int(k) != k or k < 1:
+        raise InputError(f"k must be a positive integer, got {k!r}")
+    k = int(k)
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (network.n_edges,):
+        raise InputError(f"weights have shape {w.shape}, expected ({network.n_edges},)")
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        e = int(np.flatnonzero(~(np.isfinite(w) & (w >= 0)))[0])
+        raise InputError(f"weight of edge {network.edge_label(e)} is {w[e]!r}, expected finite and >= 0")
+    n = network.n_nodes
+    spt = _ShortestPathTree(network, hub, w)
+    reachable = np.isfinite(spt.dist)
+    reachable[hub] = False
+    if destinations is None:
+        dests = np.flatnonzero(reachable)
+    else:
+        dests = np.flatnonzero(_dest_mask(network, hub, destinations) & reachable)
+
+    tail, head = network.tail, network.head
+    allowed = (network.through[tail] | (tail == hub)) & (head != hub) & np.isfinite(spt.dist[tail])
+    aid = np.flatnonzero(allowed)
+    aid = aid[np.argsort(head[aid], kind="stable")]
+    in_ptr = np.zeros(n + 1, dtype=np.int64)
+    np.add.at(in_ptr, head[aid] + 1, 1)
+    in_ptr = np.cumsum(in_ptr)
+    dist_tail_plus_w = spt.dist[tail[aid]] + w[aid]  # lower bound on reaching head via the edge
+    in_tail = tail[aid]
+    pos = np.full(n, -1, dtype=np.int64)  # scratch: position of a node on the current path
+    red = spt.red  # reduced graph as Python lists for the restricted searches
+    optr = np.zeros(n + 1, dtype=np.int64)
+    np.add.at(optr, tail[red] + 1, 1)
+    out_lists = (np.cumsum(optr).tolist(), red.tolist(), head[red].tolist(), w[red].tolist())
+
+    out_paths: list[list[int]] = []
+    for t in dests.tolist():
+        first = spt.tree_edges(t, hub)
+        found = [first]
+        if k == 1:
+            out_paths.append(first)
+            continue
+        seen = {tuple(first)}
+        # accepted path records: (nodes array, edges array, suffix costs array)
+        records: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        groups: list[tuple[int, list, list, list]] = []
+        heap: list = []
+        seq = 0
+        cache: dict[tuple[int, int], _Restricted] = {}
+
+        def add_group(edges: list[int], upto: int) -> None:
+            nonlocal seq
+            qe = np.asarray(edges, dtype=np.int64)
+            qn = np.concatenate([[hub], head[qe]])
+            cost = np.concatenate([[0.0], np.cumsum(w[qe])])
+            suffix = cost[-1] - cost  # suffix[i] = cost from v_i to the end
+            rid = len(records)
+            records.append((qn, qe, suffix))
+            if upto < 1:
+                return
+            vs = qn[1:upto + 1]
+            cnt = in_ptr[vs + 1] - in_ptr[vs]
+            sel = _ranges(in_ptr[vs], cnt)
+            ii = np.repeat(np.arange(1, upto + 1), cnt)
+            ce = aid[sel]
+            pos[qn] = np.arange(qn.size)
+            ok = (pos[in_tail[sel]] < ii) & (ce != qe[ii - 1])
+            pos[qn] = -1
+            if not ok.any():
+                return
+            ii, ce = ii[ok], ce[ok]
+            vals = dist_tail_plus_w[sel[ok]] + suffix[ii]
+            o = np.argsort(vals, kind="stable")
+            gid = len(groups)
+            groups.append((rid, vals[o].tolist(), ii[o].tolist(), ce[o].tolist()))
+            heapq.heappush(heap, (float(vals[o[0]]), seq, gid, 0, None))
+            seq += 1
+
+        add_group(first, len(first))
+        while heap and len(found) < k:
+            val, _, gid, ptr, pre = heapq.heappop(heap)
+            rid, vals, iis, ces = groups[gid]
+            qn, qe, suffix = records[rid]
+            i, e = iis[ptr], ces[ptr]
+            if pre is None:
+                if ptr + 1 < len(vals):
+                    heapq.heappush(heap, (vals[ptr + 1], seq, gid, ptr + 1, None))
+                    seq += 1
+                wn = int(tail[e])
+                s_nodes = qn[i:]
+                if spt.blocked(wn, s_nodes):
+                    r = cache.get((rid, i))
+                    if r is None:
+                        r = cache[(rid, i)] = _Restricted(spt, network, w, s_nodes, hub, out_lists)
+                    d, prefix = r.query(wn)
+                    if prefix is None:
+                        continue
+                    heapq.heappush(heap, (d + float(w[e]) + float(suffix[i]), seq, gid, ptr, prefix))
+                    seq += 1
+                    continue
+                prefix = spt.tree_edges(wn, hub)
+            else:
+                prefix = pre
+            path = prefix + [e] + qe[i:].tolist()
+            key = tuple(path)
+            if key in seen:
+                continue
+            seen.add(key)
+            found.append(path)
+            if len(found) < k:
+                add_group(path, len(prefix))
+        out_paths.extend(found)
+    return PathSet.from_edge_lists(network, hub, out_paths) if out_paths else PathSet(
+        hub, n, network.n_edges, np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64))
