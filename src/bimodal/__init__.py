@@ -1,5 +1,61 @@
-"""bimodal: congestion-aware truck and drone parcel delivery planning."""
+"""bimodal: congestion-aware truck and drone parcel delivery planning.
+
+The public API, imported lazily so that ``import bimodal`` stays cheap::
+
+    from bimodal import load_scenario, default_latency_model, plan
+"""
 
 from __future__ import annotations
 
+import importlib
+from typing import Any
+
 __version__ = "0.1.0"
+
+_EXPORTS = {
+    "BimodalError": "errors",
+    "InputError": "errors",
+    "DataError": "errors",
+    "InfeasibleError": "errors",
+    "SolverError": "errors",
+    "SumoError": "errors",
+    "LatencyModelError": "errors",
+    "RoadNetwork": "network",
+    "Scenario": "scenario",
+    "load_scenario": "scenario",
+    "builtin_scenarios": "scenario",
+    "LatencyModel": "latency",
+    "default_latency_model": "latency",
+    "DeliveryProblem": "problem",
+    "build_problem": "problem",
+    "plan": "planner",
+    "run_grid": "planner",
+    "solve_problem": "planner",
+    "Plan": "results",
+    "Metrics": "results",
+    "QP": "solvers",
+    "QPSolution": "solvers",
+    "solve_qp": "solvers",
+    "available_solvers": "solvers",
+    "PathSet": "paths",
+    "enumerate_paths": "paths",
+    "k_shortest_paths": "paths",
+    "decompose_flows": "decomposition",
+    "load_dataset": "datasets",
+    "list_datasets": "datasets",
+    "load_tntp": "tntp",
+}
+
+__all__ = sorted(_EXPORTS) + ["__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'bimodal' has no attribute {name!r}") from None
+    return getattr(importlib.import_module(f".{module}", __name__), name)
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -1,0 +1,156 @@
+"""The command line: tables, the --json document, one-line errors, the README's main job."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bimodal.cli import main
+
+from conftest import REPO, test_model
+
+BIN = Path(sys.executable).parent / "bimodal"
+
+
+@pytest.fixture
+def model_file(tmp_path) -> Path:
+    p = tmp_path / "model.json"
+    p.write_text(json.dumps(test_model().to_dict()))
+    return p
+
+
+def run(*args: str, env=None) -> subprocess.CompletedProcess:
+    return subprocess.run([str(BIN), *args], capture_output=True, text=True, timeout=300, env=env)
+
+
+def test_solve_prints_the_paper_layout(model_file):
+    r = run("solve", "example", "--latency-model", str(model_file))
+    assert r.returncode == 0, r.stderr
+    assert "without drones" in r.stdout and "with drones" in r.stdout
+    for g in ("gamma = 0 ", "gamma = 1/2", "gamma = 1 "):
+        assert g in r.stdout + " "
+    # every cell is "societal, parcel"
+    assert len(re.findall(r"\d+\.\d\d, \d+\.\d\d", r.stdout)) == 6
+
+
+def test_json_document_schema(model_file):
+    r = run("solve", "--json", "--latency-model", str(model_file), "-g", "0", "-g", "1", "--drones")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["scenario"] == "example"
+    assert set(doc["latency_model"]) == {"two-lane", "three-lane"}
+    assert set(doc["latency_model"]["two-lane"]) == {"length_km", "w"}
+    assert [(run_["gamma"], run_["drones"]) for run_ in doc["runs"]] == [(0.0, True), (1.0, True)]
+    keys = {"gamma", "drones", "formulation", "status", "societal_latency_min", "parcel_latency_min",
+            "operational_cost_usd_h", "budget_usd_h", "drone_share", "objective", "n_paths",
+            "build_seconds", "solve_seconds", "edges", "nodes"}
+    for run_ in doc["runs"]:
+        assert keys <= set(run_)
+        assert run_["status"] == "optimal"
+        assert set(run_["edges"][0]) == {"from", "to", "truck_flow_veh_h", "nominal_flow_veh_h", "latency_min"}
+        assert set(run_["nodes"][0]) == {"node", "demand_parcels_h", "truck_parcels_h", "drone_parcels_h"}
+        assert run_["operational_cost_usd_h"] <= run_["budget_usd_h"] * (1 + 1e-6)
+    link = json.loads(run("solve", "--json", "--latency-model", str(model_file), "-g", "1",
+                          "--formulation", "link").stdout)
+    assert all(r_["n_paths"] is None for r_ in link["runs"])
+
+
+def test_out_dir_has_tables_json_and_plots(model_file, tmp_path):
+    out = tmp_path / "out"
+    r = run("solve", "--latency-model", str(model_file), "-g", "1", "--drones", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted(f"example_g1_drones{s}" for s in (".json", "_edges.csv", "_nodes.csv", "_paths.csv", ".png"))
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+@pytest.mark.parametrize(
+    "args, code, pattern",
+    [
+        (["solve", "no-such-scenario"], 2, r"no-such-scenario: no such scenario file or built-in scenario"),
+        (["solve", "-g", "1.5"], 2, r"gamma 1.5 outside \[0, 1\]|gamma is 1.5"),
+        (["solve", "--budget", "1"], 4, r"budget C0 = \$1.00/h is below"),
+        (["solve", "--solver", "nope"], 2, r"nope"),
+        (["solve", "--latency-model", "/nonexistent.json"], 2, r"/nonexistent.json: cannot read latency model"),
+    ],
+)
+def test_errors_are_one_line_without_traceback(model_file, args, code, pattern):
+    if "--latency-model" not in args:
+        args = args + ["--latency-model", str(model_file)]
+    r = run(*args)
+    assert r.returncode == code, (r.stdout, r.stderr)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    assert re.search(pattern, lines[0]), lines[0]
+
+
+def test_bad_scenario_files_name_the_field(tmp_path, model_file):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((REPO / "src/bimodal/scenarios/example.toml").read_text().replace(
+        "budget_usd_h = 8500.0", 'budget_usd_h = "lots"'))
+    r = run("solve", str(bad), "--latency-model", str(model_file))
+    assert r.returncode == 2
+    assert "field 'costs.budget_usd_h' is 'lots', expected float" in r.stderr
+    broken = tmp_path / "broken.toml"
+    broken.write_text("name = [unclosed\n")
+    r = run("solve", str(broken), "--latency-model", str(model_file))
+    assert r.returncode == 2 and "not valid TOML" in r.stderr
+
+
+def test_broken_latency_model_is_refused(tmp_path):
+    p = tmp_path / "m.json"
+    doc = test_model().to_dict()
+    doc["classes"]["two-lane"]["w"] = [0.01, -1e-5, 1e-6]
+    p.write_text(json.dumps(doc))
+    r = run("solve", "--latency-model", str(p))
+    assert r.returncode == 2 and "weights must be >= 0" in r.stderr
+
+
+def test_networks_list_and_fetch(networks_dir):
+    r = run("networks", "list")
+    assert r.returncode == 0
+    for name in ("sioux-falls", "anaheim", "chicago-sketch", "chicago-regional"):
+        assert name in r.stdout
+    r = run("networks", "fetch", "sioux-falls", "--data-dir", str(networks_dir))
+    assert r.returncode == 0 and "SiouxFalls_net.tntp" in r.stdout
+
+
+def test_main_returns_exit_codes(model_file, capsys):
+    assert main(["solve", "-g", "7", "--latency-model", str(model_file)]) == 2
+    assert "error:" in capsys.readouterr().err
+
+
+def _readme_command(kind: str) -> str:
+    text = (REPO / "README.md").read_text()
+    m = re.search(rf"<!-- {kind}-command -->\s*```(?:sh|bash)?\n(.+?)\n```", text, re.S)
+    assert m, f"README has no {kind} command block"
+    return m.group(1).strip()
+
+
+def test_ci_runs_the_readme_test_command():
+    assert _readme_command("test") in (REPO / ".ci/run").read_text()
+
+
+@pytest.mark.slow
+def test_readme_main_job_from_a_fresh_clone(tmp_path):
+    """The README's first command, in a fresh clone with nothing installed, prints the table."""
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(REPO), str(clone)], check=True, timeout=120)
+    # the working tree may hold committed-but-not-yet-cloned changes only via HEAD; the clone is HEAD
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("VIRTUAL_ENV", "PYTHONPATH"))}
+    env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if ".venv" not in p and "venv/bin" not in p)
+    r = subprocess.run(["bash", "-c", _readme_command("main")], cwd=clone, capture_output=True, text=True,
+                       timeout=1200, env=env)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    assert "without drones" in r.stdout and "with drones" in r.stdout
+    assert len(re.findall(r"\d+\.\d\d, \d+\.\d\d", r.stdout)) == 6
