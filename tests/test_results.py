@@ -1,0 +1,89 @@
+"""Results: metrics recomputed independently, tables, exports, plots."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bimodal.planner import plan
+from bimodal.results import compute_metrics, edge_latency_h
+from bimodal.scenario import load_scenario
+
+from conftest import test_model
+
+
+@pytest.fixture(scope="module")
+def sioux_plans():
+    sc = load_scenario("sioux-falls")
+    return {(g, d): plan(sc, test_model(), gamma=g, drones=d) for g in (0.0, 1.0) for d in (False, True)}
+
+
+@pytest.mark.parametrize("key", [(0.0, False), (0.0, True), (1.0, False), (1.0, True)])
+def test_metrics_recomputed_from_path_flows(sioux_plans, key):
+    """LR = m sum_p f_p sum_{e in p} l_e, LA, LS and C written out independently of compute_metrics."""
+    p = sioux_plans[key]
+    sc = p.scenario
+    net = sc.network
+    lat = p.problem.weights[:, 0] + p.problem.weights[:, 1] * p.x_veh_h + p.problem.weights[:, 2] * (
+        p.x_veh_h + net.nominal_flow_veh_h)
+    pf = p.path_flows
+    LR = sc.parcels_per_truck * sum(f * lat[pf.paths.edges_of(i)].sum() for i, f in enumerate(pf.flow_veh_h))
+    d = sc.demand_parcels_h
+    truck_parcels = np.zeros(net.n_nodes)
+    np.add.at(truck_parcels, pf.paths.end_node, sc.parcels_per_truck * pf.flow_veh_h)
+    LA = sum((d[v] - truck_parcels[v]) * sc.drone_distance_km[v] / sc.drone_speed_km_h for v in range(net.n_nodes))
+    L = (LR + LA) / d.sum()
+    LS = sum(net.nominal_flow_veh_h[e] * lat[e] for e in range(net.n_edges)) / 81000.0
+    cost = 30.0 * truck_parcels.sum() / 125 + 0.5 * (d.sum() - truck_parcels.sum())
+    mt = p.metrics
+    assert mt.parcel_latency_h == pytest.approx(L, rel=1e-6)
+    assert mt.societal_latency_h == pytest.approx(LS, rel=1e-9)
+    assert mt.operational_cost_usd_h == pytest.approx(cost, rel=1e-6)
+    assert cost <= 50000 * (1 + 1e-6)
+    # and the solver's own objective agrees with J recomputed from x and y
+    assert p.qp_objective_h == pytest.approx(mt.objective_h, rel=1e-6)
+    if not key[1]:
+        np.testing.assert_allclose(truck_parcels[d > 0], d[d > 0], rtol=1e-6)
+
+
+def test_metrics_change_when_flows_change(sioux_plans):
+    p = sioux_plans[(1.0, True)]
+    x2 = p.x_veh_h * 1.1
+    m2 = compute_metrics(p.scenario, p.problem.weights, x2, p.y_trucks_h, gamma=1.0)
+    assert m2.societal_latency_h > p.metrics.societal_latency_h
+
+
+def test_tables_and_exports(sioux_plans, tmp_path):
+    p = sioux_plans[(1.0, True)]
+    edges = p.edge_table()
+    assert len(edges) == 76
+    e0 = edges[0]
+    assert {"from", "to", "truck_flow_veh_h", "nominal_flow_veh_h", "latency_min", "latency_increase_pct"} <= set(e0)
+    lat = edge_latency_h(p.problem.weights, p.x_veh_h, p.scenario.network.nominal_flow_veh_h) * 60
+    np.testing.assert_allclose([r["latency_min"] for r in edges], lat)
+    assert all(r["latency_increase_pct"] >= -1e-9 for r in edges)
+    nodes = p.node_table()
+    assert sum(r["truck_parcels_h"] + r["drone_parcels_h"] for r in nodes) == pytest.approx(115000)
+    files = p.write(tmp_path)
+    doc = json.loads(files["json"].read_text())
+    assert doc["parcel_latency_min"] == pytest.approx(p.metrics.parcel_latency_min)
+    assert files["edges"].read_text().count("\n") == 77
+    paths = p.path_table()
+    assert sum(r["flow_trucks_h"] for r in paths) == pytest.approx(p.y_trucks_h.sum(), rel=1e-6)
+    assert all(r["path"][0] == 10 for r in paths)
+    text = p.summary()
+    assert "societal latency" in text and "parcel latency" in text
+
+
+def test_plot_is_a_real_image(sioux_plans, tmp_path):
+    from bimodal.plotting import save_figure
+
+    ax = sioux_plans[(0.0, True)].plot()
+    out = save_figure(ax.figure, tmp_path / "plan.png")
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(out)
+    assert img.shape[0] > 200 and img.shape[1] > 200
+    assert img[..., :3].std() > 0.05  # not a blank canvas
