@@ -1134,7 +1134,8 @@ class QPWorkspace:
             can (OSQP); False: start cold; an array or solution: start from it. Only
             OSQP uses it, and it pays only when the data change little between solves
             (measured on a 10-step sweep of an n = 2000 QP scaling P and q by up to 2x:
-            9,500 iterations warm vs 7,900 cold); after a data update OSQP's rho is reset either way.
+            9,500 iterations warm vs 7,900 cold). After a data update OSQP's rho is
+            reset either way.
 
         Returns
         -------
