@@ -280,7 +280,7 @@ def test_k_shortest_equals_sorted_enumeration_on_sioux_falls():
 
 def test_k_shortest_parallel_edges_and_zones():
     # two parallel 0->1 edges; node 1 is a zone, so 0->1->2 is forbidden; 2 via 3
-    net = make_net([(0, 1), (0, 1), (1, 2), (0, 3), (3, 2)], through=[True, False, True, True])
+    net = make_net([(0, 1), (0, 1), (1, 2), (0, 3), (3, 2)], through=[False, False, True, True])  # hub 0 a zone too
     w = np.array([1.0, 2.0, 0.1, 1.0, 1.0])
     ps = k_shortest_paths(net, 0, 3, w)
     got = {int(t): [ps.edges_of(p).tolist() for p in np.flatnonzero(ps.end_node == t)] for t in (1, 2, 3)}

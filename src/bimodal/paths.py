@@ -36,7 +36,7 @@ __all__ = [
 
 # Rows of partial paths expanded at once; bounds the enumeration's working memory
 # (chunk * max_edges * 8 bytes per array) without costing speed on small networks.
-_CHUNK_ROWS = 1 << 17
+_CHUNK_ROWS = 1 << 15
 
 
 class PathLimitError(InputError):
