@@ -103,6 +103,48 @@ def solve(
         print(f"note: {ood} run(s) put flows outside the latency fit's domain; see the per-edge tables (--out).")
 
 
+class RoadOpt(str, Enum):
+    two_lane = "two-lane"
+    three_lane = "three-lane"
+    all = "all"
+
+
+class GridOpt(str, Enum):
+    quick = "quick"
+    default = "default"
+    paper = "paper"
+
+
+@app.command()
+def calibrate(
+    road: RoadOpt = typer.Option(RoadOpt.all, "--road", help="Which simulated road class(es)."),
+    grid: GridOpt = typer.Option(GridOpt.default, "--grid", help="quick (CI), default (the shipped model) or paper (flow step 10 veh/h)."),
+    ratios: Optional[int] = typer.Option(None, "--ratios", help="Number of log-spaced truck ratios in [0.001, 0.1]."),
+    flow_step: Optional[float] = typer.Option(None, "--flow-step", help="Total-flow step, veh/h."),
+    seed: int = typer.Option(0, "--seed", help="Sweep seed (each point's SUMO seed derives from it)."),
+    workers: int = typer.Option(2, "--workers", help="Local worker processes, one SUMO each."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS (tcp://host:port) to run the points on."),
+    cache: Optional[Path] = typer.Option(None, "--cache", help="Point cache folder (resume): one JSON record per point."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Latency-model JSON to write."),
+    plots: Optional[Path] = typer.Option(None, "--plots", help="Folder for the PNG figures."),
+) -> None:
+    """Run (or resume) the SUMO sweep of SPEC section 6, fit the latency planes, write the model."""
+    from .calibration import calibrate as run_calibration
+
+    res = run_calibration(
+        road=road.value, grid=grid.value, ratios=ratios, flow_step_veh_h=flow_step, seed=seed,
+        workers=workers, scheduler=scheduler, cache_dir=cache, out=out, plots_dir=plots,
+        progress=True,
+    )
+    for name, c in res.model.classes.items():
+        w0, w1, w2 = (v * 3600 for v in c.w)
+        r2 = c.fit.get("r2") if c.fit else None
+        print(f"{name:11s} L={c.length_km:g} km  w0={w0:.2f} s  w1={w1:.4f} s/(veh/h)  w2={w2:.5f} s/(veh/h)"
+              + (f"  R^2={r2:.3f}" if r2 is not None else ""))
+    print(f"{res.n_computed} points simulated, {res.n_cached} from the cache, {res.wall_s:.0f} s"
+          + (f"; model written to {res.out}" if res.out else ""))
+
+
 @app.command()
 def scenarios() -> None:
     """List the built-in scenarios."""
