@@ -175,3 +175,27 @@ def test_zero_flow():
     net = make_net([(0, 1)])
     pf = decompose_flows(net, 0, np.zeros(1), np.zeros(2))
     assert pf.paths.n_paths == 0 and pf.residual_max == 0.0
+
+
+def test_solver_round_off_within_conservation_tol_is_tolerated():
+    # 0 -> 1 -> 2 (zone) -> 3 ; a 1e-8 leak out of the zone and a -1e-8 flow are round-off
+    net = make_net([(0, 1), (1, 2), (2, 3), (0, 3)], through=[True, True, False, True])
+    x = np.array([5.0, 5.0, 1e-8, -1e-8])
+    y = np.array([0.0, 0.0, 5.0, 0.0])
+    pf = decompose_flows(net, 0, x, y)
+    assert [tuple(pf.paths.nodes_of(p, net).tolist()) for p in range(pf.paths.n_paths)] == [(0, 1, 2)]
+    assert pf.flow_veh_h[0] == pytest.approx(5.0)
+    assert 0 < pf.residual_max <= 1e-7  # the dropped leak is reported, not hidden
+    with pytest.raises(InputError, match="zone"):
+        decompose_flows(net, 0, x, y, conservation_tol=1e-10)
+
+
+def test_sioux_falls_sized_random_flows():
+    # planner-style call: arrivals taken from x itself
+    rng = np.random.default_rng(11)
+    net = grid_net(5, 5, zones=4)
+    x, _ = random_flows(net, 12, 8, rng, 400)
+    y_x = np.maximum(net.incidence @ x, 0.0)
+    y_x[12] = 0.0
+    pf = decompose_flows(net, 12, x, y_x)
+    check(net, 12, x, y_x, pf, cycles=True)

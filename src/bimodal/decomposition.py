@@ -81,7 +81,9 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     tol
         Values below ``tol * max(max x, max y)`` are snapped to 0 first.
     conservation_tol
-        Largest accepted ``|inflow - outflow - y_v|``, relative to the same scale.
+        Inconsistency accepted as solver round-off, relative to the same scale: the most
+        negative ``x`` or ``y``, the largest flow out of a zone node (dropped) and the
+        largest ``|inflow - outflow - y_v|``. Anything dropped shows in ``residual_max``.
 
     Returns
     -------
@@ -92,8 +94,8 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     Raises
     ------
     InputError
-        On wrong shapes, negative or non-finite values, flow leaving a zone node, or
-        flows that violate conservation by more than ``conservation_tol``.
+        On wrong shapes, non-finite values, or (beyond ``conservation_tol``) negative
+        values, flow leaving a zone node, or violated conservation.
 
     Notes
     -----
@@ -122,31 +124,35 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     if scale == 0.0:
         return PathFlows(empty, np.zeros(0), 0.0, 0.0, np.zeros(m))
     snap = tol * scale
-    if x.min() < -snap:
+    slack = conservation_tol * scale  # inconsistency accepted as solver round-off
+    if x.min() < -slack:
         e = int(np.argmin(x))
         raise InputError(f"decompose_flows: edge {network.edge_label(e)} has flow {x[e]!r} veh/h, expected >= 0")
-    if np.delete(y, hub).min(initial=0.0) < -snap:
+    if np.delete(y, hub).min(initial=0.0) < -slack:
         v = int(np.argmin(np.where(np.arange(n) == hub, 0.0, y)))
         raise InputError(f"decompose_flows: node {int(network.node_ids[v])} has y = {y[v]!r} trucks/h, expected >= 0")
-    x[x < snap] = 0.0
+    x_in = np.where(x < snap, 0.0, x)  # what the paths must reproduce
+    x = x_in.copy()
     y[y < snap] = 0.0
     y[hub] = 0.0
 
     tail, head = network.tail, network.head
     zone_out = (x > 0) & ~network.through[tail] & (tail != hub)
     if np.any(zone_out):
-        e = int(np.flatnonzero(zone_out)[0])
-        raise InputError(f"decompose_flows: edge {network.edge_label(e)} carries {x[e]:g} veh/h out of zone "
-                         f"node {int(network.node_ids[tail[e]])}, which trucks must not pass through")
+        e = int(np.flatnonzero(zone_out)[np.argmax(x[zone_out])])
+        if x[e] > slack:
+            raise InputError(f"decompose_flows: edge {network.edge_label(e)} carries {x[e]:g} veh/h out of zone "
+                             f"node {int(network.node_ids[tail[e]])}, which trucks must not pass through")
+        x[zone_out] = 0.0  # round-off; shows in residual_max
     balance = network.incidence @ x  # inflow - outflow
     imbalance = np.abs(balance - y)
     imbalance[hub] = 0.0
     worst = int(np.argmax(imbalance))
-    if imbalance[worst] > conservation_tol * scale:
+    if imbalance[worst] > slack:
         raise InputError(
             f"decompose_flows: flow conservation fails at node {int(network.node_ids[worst])}: "
             f"inflow - outflow = {balance[worst]:g} but y = {y[worst]:g} trucks/h "
-            f"(tolerance {conservation_tol * scale:g})")
+            f"(tolerance {slack:g})")
     # Arrivals consistent with x itself, so that the paths reproduce x (not the rounded y).
     sink = np.where(y > 0, np.maximum(balance, 0.0), 0.0)
     sink[hub] = 0.0
@@ -263,5 +269,5 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
 
     ps = PathSet.from_edge_lists(network, hub, paths) if paths else empty
     f = np.array(flows, dtype=np.float64)
-    resid = float(np.abs(ps.edge_incidence() @ f + cycle_edge - x).max(initial=0.0)) if m else 0.0
+    resid = float(np.abs(ps.edge_incidence() @ f + cycle_edge - x_in).max(initial=0.0)) if m else 0.0
     return PathFlows(ps, f, float(cancelled), resid, cycle_edge)
