@@ -186,8 +186,10 @@ def test_solver_round_off_within_conservation_tol_is_tolerated():
     assert [tuple(pf.paths.nodes_of(p, net).tolist()) for p in range(pf.paths.n_paths)] == [(0, 1, 2)]
     assert pf.flow_veh_h[0] == pytest.approx(5.0)
     assert 0 < pf.residual_max <= 1e-7  # the dropped leak is reported, not hidden
-    with pytest.raises(InputError, match="zone"):
+    with pytest.raises(InputError, match=">= 0"):
         decompose_flows(net, 0, x, y, conservation_tol=1e-10)
+    with pytest.raises(InputError, match="zone"):
+        decompose_flows(net, 0, np.array([5.0, 5.0, 1e-8, 0.0]), y, conservation_tol=1e-10)
 
 
 def test_sioux_falls_sized_random_flows():
