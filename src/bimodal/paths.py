@@ -485,10 +485,8 @@ class _ShortestPathTree:
         cp = cptr.tolist()
         tin = [0] * n
         tout = [0] * n
-        clock = 0
         stack = [(hub, cp[hub])]
-        tin[hub] = 0
-        clock = 1
+        clock = 1  # the hub has tin 0
         while stack:
             u, j = stack[-1]
             if j < cp[u + 1]:
@@ -506,7 +504,6 @@ class _ShortestPathTree:
         in_tree[hub] = True
         self.by_tin = np.full(clock, -1, dtype=np.int64)
         self.by_tin[self.tin[in_tree]] = np.flatnonzero(in_tree)
-        self.in_tree = in_tree
         self._pe = pred_edge.tolist()
         self._pr = self.pred.tolist()
         # incoming reduced edges by head, for the restricted searches
@@ -565,6 +562,7 @@ class _Restricted:
         o = np.argsort(sv, kind="stable")
         self.seed = list(zip(sv[o].tolist(), sh[o].tolist(), se[o].tolist()))
         self.sp = 0
+        # list indexing is faster in the Python loop; skip the conversion on big networks
         self.mark = mark.tolist() if n <= 4096 else mark
         self.heap: list = []
         self.settled: dict[int, float] = {}
