@@ -10,8 +10,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -19,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .decomposition import PathFlows
+from .fileio import atomic_write_text
 from .scenario import Scenario
 from .solvers import QPSolution
 
@@ -85,21 +84,6 @@ def compute_metrics(scenario: Scenario, weights: np.ndarray, x: np.ndarray, y: n
         drone_share=float(dA.sum()) / D,
         objective_h=gamma * L + (1.0 - gamma) * LS,
     )
-
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write text to ``path`` through a temporary file in the same folder and a rename."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p
 
 
 def _csv_text(rows: list[dict[str, Any]]) -> str:
