@@ -15,6 +15,7 @@ the hub. A :class:`PathSet` stores the paths in CSR form (``indptr``, ``edges``)
 from __future__ import annotations
 
 import heapq
+from bisect import bisect_right
 from dataclasses import dataclass, field
 from typing import Iterator
 
@@ -525,79 +526,66 @@ class _ShortestPathTree:
     def blocked(self, w: int, s_nodes: np.ndarray) -> bool:
         """Does the tree path hub -> w pass through any node of ``s_nodes``?"""
         tw = self.tin[w]
-        return bool(np.any((self.tin[s_nodes] <= tw) & (tw < self.tout[s_nodes])))
+        return bool(((self.tin[s_nodes] <= tw) & (tw < self.tout[s_nodes])).any())
 
 
 class _Restricted:
-    """Shortest paths from the hub avoiding a node set S, computed on demand.
+    """Shortest path from the hub to one node avoiding a node set S.
 
-    Only tree descendants of S change distance. They are searched by a resumable Dijkstra
-    seeded from their unaffected in-neighbours (whose tree distances stay exact); a query
-    stops as soon as its target is settled and a later query resumes from there."""
+    A* search *backwards* from the target with the tree distance from the hub as the
+    heuristic: it is consistent, and exact at every node whose tree path avoids S (a node
+    that is no tree descendant of S), so the first such node popped closes the optimum
+    (its tree path, then the backward chain to the target). Only the few nodes around the
+    detour are touched, whatever the size of the subtree below S.
+    """
 
-    def __init__(self, spt: _ShortestPathTree, network: RoadNetwork, w: np.ndarray, s_nodes: np.ndarray,
-                 hub: int, out_lists: tuple[list, list, list, list]) -> None:
-        n = network.n_nodes
-        self.spt, self.hub, self._tail = spt, hub, network.tail
+    def __init__(self, spt: _ShortestPathTree, network: RoadNetwork, w: np.ndarray, hub: int) -> None:
+        self.spt, self.hub = spt, hub
+        self.head = network.head.tolist()
+        rin = spt.rin
+        self.in_lists = (spt.rin_ptr.tolist(), rin.tolist(), network.tail[rin].tolist(), w[rin].tolist())
+        self.dist = spt.dist.tolist()
+        self.tin = spt.tin.tolist()
+
+    def query(self, target: int, s_nodes: np.ndarray) -> tuple[float, list[int] | None]:
+        """Restricted distance to ``target`` and the edges of a shortest path (None if none)."""
+        spt = self.spt
         st, en = spt.tin[s_nodes], spt.tout[s_nodes]
         o = np.argsort(st)
         st, en = st[o], en[o]
         outer = np.ones(st.size, dtype=bool)
         outer[1:] = st[1:] >= np.maximum.accumulate(en)[:-1]  # drop nested intervals
-        st, en = st[outer], en[outer]
-        aff = spt.by_tin[_ranges(st, en - st)]
-        mark = np.zeros(n, dtype=np.int8)  # 1: affected (searched), 2: in S (removed)
-        mark[aff] = 1
-        mark[s_nodes] = 2
-        a = aff[mark[aff] == 1]
-        ce = spt.rin[_ranges(spt.rin_ptr[a], spt.rin_ptr[a + 1] - spt.rin_ptr[a])]
-        ct, ch = network.tail[ce], network.head[ce]
-        seed = (mark[ct] == 0) & np.isfinite(spt.dist[ct])
-        se, sv, sh = ce[seed], spt.dist[ct[seed]] + w[ce[seed]], ch[seed]
-        o = np.lexsort((sv, sh))
-        se, sv, sh = se[o], sv[o], sh[o]
-        firsts = np.ones(sh.size, dtype=bool)
-        firsts[1:] = sh[1:] != sh[:-1]
-        se, sv, sh = se[firsts], sv[firsts], sh[firsts]
-        o = np.argsort(sv, kind="stable")
-        self.seed = list(zip(sv[o].tolist(), sh[o].tolist(), se[o].tolist()))
-        self.sp = 0
-        # list indexing is faster in the Python loop; skip the conversion on big networks
-        self.mark = mark.tolist() if n <= 4096 else mark
-        self.heap: list = []
-        self.settled: dict[int, float] = {}
-        self.pred: dict[int, int] = {}
-        self.out = out_lists
-
-    def query(self, target: int) -> tuple[float, list[int] | None]:
-        """Restricted distance to ``target`` and the edges of a shortest path (None if none)."""
-        settled, heap, seed, mark = self.settled, self.heap, self.seed, self.mark
-        optr, oedge, ohead, ow = self.out
-        while target not in settled:
-            if self.sp < len(seed) and (not heap or seed[self.sp][0] <= heap[0][0]):
-                d, u, e = seed[self.sp]
-                self.sp += 1
-            elif heap:
-                d, u, e = heapq.heappop(heap)
-            else:
-                return float("inf"), None
-            if u in settled:
+        starts, ends = st[outer].tolist(), en[outer].tolist()
+        removed = set(s_nodes.tolist())
+        iptr, iedge, itail, iw = self.in_lists
+        dist, tin = self.dist, self.tin
+        back = {target: 0.0}
+        nxt: dict[int, int] = {}
+        closed: set[int] = set()
+        heap = [(dist[target], 0.0, target)]
+        while heap:
+            key, bu, u = heapq.heappop(heap)
+            if u in closed or bu > back[u]:
                 continue
-            settled[u] = d
-            self.pred[u] = e
-            for j in range(optr[u], optr[u + 1]):
-                z = ohead[j]
-                if mark[z] == 1 and z not in settled:
-                    heapq.heappush(heap, (d + ow[j], z, oedge[j]))
-        chain = []
-        v = target
-        tail = self._tail
-        while v in self.pred:
-            e = self.pred[v]
-            chain.append(e)
-            v = int(tail[e])
-        chain.reverse()
-        return settled[target], self.spt.tree_edges(v, self.hub) + chain
+            j = bisect_right(starts, tin[u]) - 1
+            if j < 0 or tin[u] >= ends[j]:  # tree path to u avoids S: exact, optimal
+                edges = spt.tree_edges(u, self.hub)
+                while u != target:
+                    e = nxt[u]
+                    edges.append(e)
+                    u = self.head[e]
+                return key, edges
+            closed.add(u)
+            for q in range(iptr[u], iptr[u + 1]):
+                x = itail[q]
+                if x in removed or x in closed:
+                    continue
+                nb = bu + iw[q]
+                if nb < back.get(x, float("inf")) and dist[x] != float("inf"):
+                    back[x] = nb
+                    nxt[x] = iedge[q]
+                    heapq.heappush(heap, (nb + dist[x], nb, x))
+        return float("inf"), None
 
 
 def k_shortest_paths(network: RoadNetwork, hub: int, k: int, weights: np.ndarray, *,
@@ -634,8 +622,9 @@ def k_shortest_paths(network: RoadNetwork, hub: int, k: int, weights: np.ndarray
     ``dist(tail e) + w_e + suffix cost``. Candidates are examined lazily in order of
     bound; a bound is exact when the tree path to ``tail e`` avoids the suffix (checked in
     O(|suffix|) with Euler-tour intervals); otherwise the exact restricted distance comes
-    from a Dijkstra over only the tree descendants of the suffix. One tree serves all
-    destinations, so the cost per destination is about k * (path length) numpy work.
+    from a backward A* search from ``tail e`` guided by the tree distances, which stops at
+    the first node whose tree path avoids the suffix. One tree serves all destinations,
+    so the cost per destination is about k * (path length) numpy work.
     """
     hub = _check_hub(network, hub)
     if int(k) != k or k < 1:
@@ -666,10 +655,7 @@ def k_shortest_paths(network: RoadNetwork, hub: int, k: int, weights: np.ndarray
     dist_tail_plus_w = spt.dist[tail[aid]] + w[aid]  # lower bound on reaching head via the edge
     in_tail = tail[aid]
     pos = np.full(n, -1, dtype=np.int64)  # scratch: position of a node on the current path
-    red = spt.red  # reduced graph as Python lists for the restricted searches
-    optr = np.zeros(n + 1, dtype=np.int64)
-    np.add.at(optr, tail[red] + 1, 1)
-    out_lists = (np.cumsum(optr).tolist(), red.tolist(), head[red].tolist(), w[red].tolist())
+    restricted = _Restricted(spt, network, w, hub)
 
     out_paths: list[list[int]] = []
     for t in dests.tolist():
@@ -684,7 +670,6 @@ def k_shortest_paths(network: RoadNetwork, hub: int, k: int, weights: np.ndarray
         groups: list[tuple[int, list, list, list]] = []
         heap: list = []
         seq = 0
-        cache: dict[tuple[int, int], _Restricted] = {}
 
         def add_group(edges: list[int], upto: int) -> None:
             nonlocal seq
@@ -727,10 +712,7 @@ def k_shortest_paths(network: RoadNetwork, hub: int, k: int, weights: np.ndarray
                 wn = int(tail[e])
                 s_nodes = qn[i:]
                 if spt.blocked(wn, s_nodes):
-                    r = cache.get((rid, i))
-                    if r is None:
-                        r = cache[(rid, i)] = _Restricted(spt, network, w, s_nodes, hub, out_lists)
-                    d, prefix = r.query(wn)
+                    d, prefix = restricted.query(wn, s_nodes)
                     if prefix is None:
                         continue
                     heapq.heappush(heap, (d + float(w[e]) + float(suffix[i]), seq, gid, ptr, prefix))
