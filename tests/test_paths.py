@@ -295,3 +295,31 @@ def test_k_shortest_bad_input():
         k_shortest_paths(net, 0, 2, -np.ones(1))
     with pytest.raises(InputError):
         k_shortest_paths(net, 0, 2, np.ones(3))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_k_shortest_on_grids_with_many_detours(seed):
+    # two-way grids make many deviations loop back through the path (the repair search)
+    rng = np.random.default_rng(2000 + seed)
+    rows, cols = (int(v) for v in rng.integers(3, 6, 2))
+    edges = []
+    for r in range(rows):
+        for c in range(cols):
+            u = r * cols + c
+            if c + 1 < cols:
+                edges += [(u, u + 1), (u + 1, u)]
+            if r + 1 < rows:
+                edges += [(u, u + cols), (u + cols, u)]
+    n = rows * cols
+    through = np.ones(n, bool)
+    through[rng.choice(n, 2, replace=False)] = False
+    net = make_net(edges, through, n)
+    w = rng.uniform(0.5, 2.0, net.n_edges)
+    hub, k = int(rng.integers(0, n)), 8
+    ps = k_shortest_paths(net, hub, k, w)
+    ps.validate(net)
+    cost = ps.costs(w)
+    for t, expect in networkx_k_shortest(net, hub, k, w).items():
+        sel = np.flatnonzero(ps.end_node == t)
+        assert [tuple(ps.nodes_of(p, net).tolist()) for p in sel] == [e[1] for e in expect]
+        np.testing.assert_allclose(cost[sel], [e[0] for e in expect])
