@@ -155,20 +155,9 @@ def figure_size_px(fig) -> tuple[int, int]:
 
 def save_figure_exact(fig, path: str | Path) -> Path:
     """Save a figure as PNG atomically at exactly :func:`figure_size_px` pixels (no tight crop)."""
-    import os
-    import tempfile
-
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=".png", dir=p.parent)
-    os.close(fd)
-    try:
+    with atomic_output(path) as tmp:
         fig.savefig(tmp, format="png", dpi=FIGURE_DPI)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p
+    return Path(path)
 
 
 def _node_xy(scenario: "Scenario") -> np.ndarray:
