@@ -42,6 +42,16 @@ def _load_model(latency_model: Optional[Path]):
     return default_latency_model() if latency_model is None else LatencyModel.load(latency_model)
 
 
+def _model_label(model) -> str:
+    prov = model.provenance
+    if model.is_calibrated:
+        bits = [f"grid {prov['grid']}" if "grid" in prov else "", f"SUMO {prov['sumo_version']}" if "sumo_version" in prov else ""]
+        what = "SUMO calibration" + (f" ({', '.join(b for b in bits if b)})" if any(bits) else "")
+    else:
+        what = f"source {prov.get('source', 'unknown')!r}, not a SUMO calibration"
+    return f"{model.source_path or 'in memory'} [{what}]"
+
+
 @app.command()
 def solve(
     scenario: str = typer.Argument("example", help="Built-in scenario name or scenario TOML file."),
@@ -96,7 +106,7 @@ def solve(
     if as_json:
         sys.stdout.write(json.dumps(runs_document(sc.name, model, plans), indent=2) + "\n")
         return
-    title = f"{sc.title or sc.name}\nlatency model: {model.source_path or 'built in'}"
+    title = f"{sc.title or sc.name}\nlatency model: {_model_label(model)}"
     print(paper_table(plans, title=title))
     ood = sum(len(p.out_of_domain_edges()) > 0 for p in plans)
     if ood:
