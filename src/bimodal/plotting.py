@@ -214,10 +214,17 @@ def _two_graph_figure(scenario: "Scenario", aerial_labels, road_labels, *, aeria
     ax_a, ax_r = axes[0, 0], axes[1, 0]
     dests = np.array([v for v in range(net.n_nodes) if v != scenario.hub], dtype=np.int64)
     hub = np.full(dests.size, scenario.hub, dtype=np.int64)
-    _draw_arrows(ax_a, xy, hub, dests, widths=np.full(dests.size, 1.0),
+    # the star drawn schematically (hub above, destinations in a row), as in the paper:
+    # drawn at the coordinates, a destination can sit on another's flight line
+    star = np.zeros_like(xy)
+    star[scenario.hub] = ((dests.size - 1) / 2.0, 1.0)
+    star[dests, 0] = np.arange(dests.size, dtype=float)
+    star[dests, 1] = 0.0
+    _draw_arrows(ax_a, star, hub, dests, widths=np.full(dests.size, 1.0),
                  labels=[aerial_labels[v] for v in dests], color="tab:blue", label_color="tab:blue")
-    _draw_nodes(ax_a, scenario, xy)
-    _frame(ax_a, xy, aerial_title)
+    _draw_nodes(ax_a, scenario, star)
+    _frame(ax_a, star, aerial_title)
+    ax_a.set_aspect("auto")
     span = float(np.ptp(xy, axis=0).max()) or 1.0
     widths = 1.2 + 2.4 * net.edge_class  # wider = more lanes
     _draw_arrows(ax_r, xy, net.tail, net.head, widths=widths, labels=road_labels, offset=0.02 * span)
@@ -228,7 +235,7 @@ def _two_graph_figure(scenario: "Scenario", aerial_labels, road_labels, *, aeria
     handles = [Line2D([], [], color="0.35", lw=1.2 + 2.4 * c,
                       label=f"{name}" + (f" ({_class_length(net, c)})" if _class_length(net, c) else ""))
                for c, name in enumerate(net.class_names) if np.any(net.edge_class == c)]
-    ax_r.legend(handles=handles, loc="lower right", fontsize=8)
+    ax_r.legend(handles=handles, loc="upper left", fontsize=8)
     fig.suptitle(suptitle, fontsize=11)
     return fig
 
@@ -305,6 +312,8 @@ def plot_latency_increase(plan: "Plan", ax, *, vmax_pct: float | None = None, co
     inc = plan.latency_increase_pct
     vmax = float(vmax_pct) if vmax_pct is not None else max(float(inc.max(initial=0.0)), 1e-9)
     segs = _segments(xy, net.tail, net.head, offset=0.008 * span)
+    # a grey casing keeps edges with ~0 % increase (palest colour) visible on white
+    ax.add_collection(LineCollection(segs, linewidths=2.2 + 1.6 * net.edge_class, colors="0.55", zorder=0.5))
     lc = LineCollection(segs, linewidths=1.0 + 1.6 * net.edge_class, cmap="magma_r",
                         norm=Normalize(0.0, vmax), zorder=1)
     lc.set_array(inc)

@@ -734,6 +734,16 @@ def _prepare_target(out: Path) -> None:
                              "refusing to replace it (choose another --out)")
 
 
+def _publish_permissions(folder: Path) -> None:
+    """Temporary files and folders are private (0600/0700); give the output the usual
+    permissions under the process umask."""
+    umask = os.umask(0)
+    os.umask(umask)
+    folder.chmod(0o777 & ~umask)
+    for p in folder.rglob("*"):
+        p.chmod((0o777 if p.is_dir() else 0o666) & ~umask)
+
+
 def _swap_into_place(tmp: Path, out: Path) -> None:
     """Rename the finished folder ``tmp`` to ``out``, replacing an existing ``out``."""
     if not out.exists():
@@ -791,6 +801,7 @@ def write_reproduction(
         doc["files"] = sorted(files) + ["reproduction.json"]
         (tmp / "reproduction.json").write_text(json.dumps(_jsonable(doc), indent=2) + "\n", encoding="utf-8")
         files["reproduction.json"] = "reproduction.json"
+        _publish_permissions(tmp)
         _swap_into_place(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
