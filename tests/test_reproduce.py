@@ -242,6 +242,16 @@ def test_write_with_test_model(results, tmp_path):
     assert [c["holds"] for c in doc["claims"]] == [c.holds for c in claims]
     assert "Table III" in rep.summary() and "(paper 1.86, 2.02)" in rep.summary()
     assert not list(tmp_path.glob(".out.*"))  # no temporary folders left
+    # the README section is made from the run's JSON and embeds every figure
+    from bimodal.reproduce import write_docs
+
+    md = write_docs(tmp_path / "out", tmp_path / "docs" / "reproduction.md")
+    text = md.read_text(encoding="utf-8")
+    assert "## Reproducing the paper" in text and "not a SUMO calibration" in text
+    for f in doc["figures"]:
+        assert f"(reproduction/{f['file']})" in text and (tmp_path / "docs" / "reproduction" / f["file"]).is_file()
+    cell = doc["tables"]["table4"]["cells"][0]
+    assert f"{cell['computed_min']:.2f}" in text
 
 
 def test_failed_write_leaves_previous_reproduction(results, tmp_path, monkeypatch):

@@ -54,6 +54,8 @@ __all__ = [
     "write_reproduction",
     "reproduce",
     "FIGURE_SIZES_PX",
+    "readme_section",
+    "write_docs",
 ]
 
 SCHEMA = "bimodal.reproduction/1"
@@ -500,18 +502,18 @@ def _table_csv(result: StudyResult) -> str:
     return buf.getvalue()
 
 
-def _md_table(result: StudyResult) -> str:
-    cells = result.cells()
-    paper = result.study.paper
+def _md_table(cells: Sequence[Mapping[str, Any]]) -> str:
+    """Markdown: the table as computed next to the paper's, then the differences. ``cells``
+    are the ``reproduction.json`` cell entries (gamma, drones, metric, computed_min, paper_min)."""
+    by = {(float(c["gamma"]), bool(c["drones"]), c["metric"]): c for c in cells}
     head = ("| gamma | without drones (here) | without drones (paper) | with drones (here) | with drones (paper) |\n"
             "|---|---|---|---|---|")
     rows = []
     for g in TABLE_GAMMAS:
         c = [f"gamma = {gamma_label(g)}"]
         for d in (False, True):
-            s, p = cells[(g, d)]
-            ps, pp = paper[(g, d)]
-            c += [f"{s:.2f}, {p:.2f}", f"{ps:.2f}, {pp:.2f}"]
+            s_, p_ = by[(g, d, "societal")], by[(g, d, "parcel")]
+            c += [f"{s_['computed_min']:.2f}, {p_['computed_min']:.2f}", f"{s_['paper_min']:.2f}, {p_['paper_min']:.2f}"]
         rows.append("| " + " | ".join(c) + " |")
     diff_head = ("| gamma | without drones: societal | parcel | with drones: societal | parcel |\n"
                  "|---|---|---|---|---|")
@@ -519,12 +521,13 @@ def _md_table(result: StudyResult) -> str:
     for g in TABLE_GAMMAS:
         c = [f"gamma = {gamma_label(g)}"]
         for d in (False, True):
-            for i in range(2):
-                a = cells[(g, d)][i] - paper[(g, d)][i]
-                c.append(f"{a:+.2f} ({100 * a / paper[(g, d)][i]:+.0f} %)")
+            for m in METRICS:
+                x = by[(g, d, m)]
+                a = x["computed_min"] - x["paper_min"]
+                c.append(f"{a:+.2f} ({100 * a / x['paper_min']:+.0f} %)")
         drows.append("| " + " | ".join(c) + " |")
-    return (f"(societal, parcel) latency in minutes\n\n{head}\n" + "\n".join(rows)
-            + f"\n\nDifference here - paper, minutes (relative)\n\n{diff_head}\n" + "\n".join(drows))
+    return ("(societal, parcel) latency in minutes\n\n" + head + "\n" + "\n".join(rows)
+            + "\n\nDifference here - paper, minutes (relative)\n\n" + diff_head + "\n" + "\n".join(drows))
 
 
 DIFFERENCES_MD = """\
@@ -572,7 +575,7 @@ def _report_md(doc: Mapping[str, Any], results: Mapping[str, StudyResult], claim
     for sid, r in results.items():
         out += ["", f"## Table {r.study.table}: {r.study.title}", "",
                 f"Edge lengths: {r.study.edge_length_reading}." + ("" if r.study.main else " (Second reading.)"), "",
-                _md_table(r)]
+                _md_table([c.to_dict() for c in compare_tables({sid: r})[sid]])]
     n_ok = sum(c.holds for c in claims)
     out += ["", f"## The paper's claims: {n_ok} of {len(claims)} hold", ""]
     for c in claims:
@@ -857,3 +860,97 @@ def reproduce(
         progress(rep.summary())
         progress(f"wrote {len(rep.files)} files into {rep.out_dir}")
     return rep
+
+
+# ---------------------------------------------------------------------------------- README
+def _range_pct(cells: Sequence[Mapping[str, Any]], metric: str) -> str:
+    r = [100 * c["rel_diff"] for c in cells if c["metric"] == metric]
+    return f"{min(r):+.0f} % to {max(r):+.0f} %"
+
+
+def readme_section(doc: Mapping[str, Any], *, figures_dir: str = "docs/reproduction") -> str:
+    """The README's "Reproducing the paper" section, from a ``reproduction.json`` document.
+
+    Parameters
+    ----------
+    doc
+        The parsed ``reproduction.json`` of a real run.
+    figures_dir
+        Where the run's figures are, relative to the markdown file that embeds them.
+    """
+    lm = doc["latency_model"]
+    prov = lm.get("provenance") or {}
+    tabs = doc["tables"]
+    claims = doc["claims"]
+    n_ok = sum(1 for c in claims if c["holds"])
+    model_line = (
+        f"the {'package default ' if lm.get('is_package_default') else ''}latency model "
+        f"`{Path(lm['source_path']).name if lm.get('source_path') else 'in memory'}` "
+        f"(source: {prov.get('source', 'unknown')}"
+        + (f"; `{prov['command']}`" if prov.get("command") else "")
+        + (f"; SUMO {prov['sumo_version']}" if prov.get("sumo_version") else "")
+        + (f"; created {prov['created_utc']}" if prov.get("created_utc") else "")
+        + ")"
+        + ("" if lm.get("calibrated") else " -- **not a SUMO calibration: these are not the project's results**")
+    )
+    out = [
+        "## Reproducing the paper",
+        "",
+        "```",
+        "bimodal reproduce --out reproduction",
+        "```",
+        "",
+        "solves the paper's two studies (SPEC section 7) with the package's default latency model, the "
+        "project's own SUMO calibration: the example network (Table III) and Sioux Falls (Table IV) under both "
+        "edge-length readings, for gamma from 0 to 1 without and with drones. It writes, atomically, "
+        "`reproduction.json` (every table cell next to the paper's with the absolute and relative difference, "
+        "and each of the paper's claims with `holds: true|false` computed from the results), `table3.csv`, "
+        "`table4.csv`, `table4_length_column.csv`, `report.md` and the figures below, and prints the tables "
+        "side by side with the paper's.",
+        "",
+        f"The numbers below are pasted from a run at commit `{doc.get('git_commit') or 'unknown'}` "
+        f"(bimodal {doc.get('bimodal_version')}, solver {doc.get('solver')}, {doc.get('created_utc')}) with "
+        + model_line + ".",
+        "",
+        "| class | reference road km | w0 s | w1 s per truck/h | w2 s per veh/h | R^2 | RMSE s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for n, c in lm["classes_s"].items():
+        r2 = "-" if c.get("r2") is None else f"{c['r2']:.3f}"
+        rm = "-" if c.get("rmse_s") is None else f"{c['rmse_s']:.2f}"
+        out.append(f"| {n} | {c['length_km']:g} | {c['w0_s']:.3f} | {c['w1_s_per_veh_h']:.4g} | "
+                   f"{c['w2_s_per_veh_h']:.4g} | {r2} | {rm} |")
+    titles = {"table3": "Table III: example network",
+              "table4": "Table IV: Sioux Falls, great-circle edge lengths (main result)",
+              "table4_length_column": "Table IV: Sioux Falls, TNTP length column as miles (second reading)"}
+    for key, t in tabs.items():
+        out += ["", f"### {titles.get(key, key)}", "", _md_table(t["cells"])]
+    out += ["", f"### The paper's claims: {n_ok} of {len(claims)} hold", ""]
+    for c in claims:
+        out.append(f"- {'holds' if c['holds'] else '**does not hold**'}: {c['study']}, {c['text']}")
+    out += ["", "### What differs from the paper, and why", ""]
+    for key, t in tabs.items():
+        out.append(f"- {titles.get(key, key)}: societal latency {_range_pct(t['cells'], 'societal')}, "
+                   f"parcel latency {_range_pct(t['cells'], 'parcel')} relative to the paper.")
+    out += ["", DIFFERENCES_MD.rstrip(), "", "### Figures", ""]
+    for f in doc.get("figures", []):
+        out += [f"![{f['caption']}]({figures_dir}/{f['file']})", "", f"*{f['caption']}*", ""]
+    return "\n".join(out).rstrip() + "\n"
+
+
+def write_docs(reproduction_dir: str | Path, md_path: str | Path, *, figures_dir: str | Path | None = None) -> Path:
+    """Write :func:`readme_section` of a finished reproduction to ``md_path`` and copy its
+    figures next to it (into ``figures_dir``, default: ``<md_path without .md>/``)."""
+    from .fileio import atomic_write_text
+
+    src = Path(reproduction_dir)
+    doc = json.loads((src / "reproduction.json").read_text(encoding="utf-8"))
+    md = Path(md_path)
+    figs = Path(figures_dir) if figures_dir is not None else md.with_suffix("")
+    for f in doc.get("figures", []):
+        dest = figs / f["file"]
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src / f["file"], dest)
+    rel = os.path.relpath(figs.absolute(), md.absolute().parent)
+    atomic_write_text(md, readme_section(doc, figures_dir=Path(rel).as_posix()))
+    return md
