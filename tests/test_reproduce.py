@@ -333,3 +333,26 @@ def test_full_reproduce_with_shipped_model(tmp_path):
     failing = [(c["id"], c["evidence"]) for c in doc["claims"] if not c["holds"]]
     assert not failing, failing
     assert rep.all_claims_hold
+
+
+def test_calibration_figures_copied_for_the_default_model(example, tmp_path, monkeypatch):
+    """With the package's model, the calibration run's figures (bimodal/data/figures) are copied."""
+    import bimodal.reproduce as rp
+
+    shipped = tmp_path / "figures"
+    shipped.mkdir()
+    fig, _ = plotting.figure_grid(1, 1, figsize=(3.0, 2.0))
+    fig.axes[0].plot([0, 1], [0, 1])
+    plotting.save_figure_exact(fig, shipped / "sumo_3d_two-lane.png")
+    monkeypatch.setattr(rp, "_package_figures", lambda: sorted(shipped.iterdir()))
+    rep = write_reproduction({"example": example}, evaluate_claims({"example": example}), tmp_path / "o",
+                             latency_model=test_model(), is_default_model=True)
+    assert rep.document["calibration_figures"].startswith("copied")
+    copied = tmp_path / "o" / "calibration" / "sumo_3d_two-lane.png"
+    assert copied.read_bytes() == (shipped / "sumo_3d_two-lane.png").read_bytes()
+    assert "calibration/sumo_3d_two-lane.png" in (tmp_path / "o" / "report.md").read_text()
+    # not the package's model: its figures are not the model's, so they are not copied
+    rep2 = write_reproduction({"example": example}, evaluate_claims({"example": example}), tmp_path / "o2",
+                              latency_model=test_model(), is_default_model=False)
+    assert not (tmp_path / "o2" / "calibration").exists()
+    assert rep2.document["calibration_figures"].startswith("none")

@@ -369,17 +369,17 @@ def plot_tradeoff(plans: "Sequence[Plan]", *, title: str = ""):
         s = np.array([p.metrics.societal_latency_min for p in ps])
         q = np.array([p.metrics.parcel_latency_min for p in ps])
         ax.plot(s, q, style, ms=4, lw=1.2, label=f"{'with' if drones else 'without'} drones")
-        for p, x, y in zip(ps, s, q):
-            if p.gamma in (0.0, 0.5, 1.0):
-                from .report import gamma_label
-
-                ax.annotate(f"gamma={gamma_label(p.gamma)}", (x, y), textcoords="offset points", xytext=(6, 4),
-                            fontsize=7)
+        # label the ends only: at large gamma the points often coincide
+        for p, x, y in ((ps[0], s[0], q[0]), (ps[-1], s[-1], q[-1])):
+            ax.annotate(f"gamma={p.gamma:g}", (x, y), textcoords="offset points",
+                        xytext=(6, 4 if drones else -10), fontsize=7, color=ax.lines[-1].get_color())
     ax.set_xlabel("societal latency (min)")
     ax.set_ylabel("parcel latency (min)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    ax.set_title(title or "trade-off along gamma", fontsize=10)
+    gs = sorted({round(p.gamma, 6) for p in plans})
+    ax.set_title((title + "\n" if title else "") + f"trade-off over gamma ({len(gs)} values from {gs[0]:g} to {gs[-1]:g})",
+                 fontsize=9)
     return fig
 
 

@@ -662,7 +662,7 @@ def _draw_figures(results: Mapping[str, StudyResult], out: Path) -> list[dict[st
              f"{r.study.title}: solutions without and with drones at gamma = 0 and 1 (edge colour: % latency "
              "increase over no trucks; node colour: share delivered by truck)", "sioux_solutions")
     for sid, r in results.items():
-        save(pl.plot_tradeoff(r.plans, title=f"{r.study.title}: parcel vs societal latency, gamma 0 to 1"),
+        save(pl.plot_tradeoff(r.plans, title=r.study.title),
              f"tradeoff_{sid}.png", f"{r.study.title}: trade-off curve over gamma, without and with drones",
              "tradeoff")
     return entries
