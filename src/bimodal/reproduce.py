@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import os
@@ -483,6 +484,7 @@ def _model_info(model: LatencyModel, is_default: bool) -> dict[str, Any]:
                           "w2_s_per_veh_h": c.w[2] * 3600,
                           "r2": c.fit.get("r2"), "rmse_s": None if c.fit.get("rmse_h") is None else c.fit["rmse_h"] * 3600}
                       for n, c in model.classes.items()},
+        "fit_domain": {n: None if c.domain is None else dataclasses.asdict(c.domain) for n, c in model.classes.items()},
         "provenance": dict(model.provenance),
     }
 
@@ -548,6 +550,20 @@ DIFFERENCES_MD = """\
 """
 
 
+def _ood_note(tables: Mapping[str, Any], study: str, fit_domain: Mapping[str, Any] | None = None) -> str:
+    """One line naming the table runs whose flows leave the latency fit's domain, or ''."""
+    if fit_domain is not None and not any(fit_domain.values()):
+        return "The latency model records no fit domain, so extrapolation is not checked."
+    entry = next((t for t in tables.values() if t["study"] == study), None)
+    if entry is None:
+        return ""
+    bad = {k: v for k, v in entry.get("edges_outside_fit_domain", {}).items() if v}
+    if not bad:
+        return "All edge flows of these runs are inside the latency fit's domain."
+    runs = ", ".join(f"{k.replace(',', ' ')}: {v}" for k, v in bad.items())
+    return f"Edges whose flows leave the latency fit's domain (the plan extrapolates the fit there): {runs}."
+
+
 def _report_md(doc: Mapping[str, Any], results: Mapping[str, StudyResult], claims: Sequence[Claim],
                figures: Sequence[Mapping[str, Any]]) -> str:
     lm = doc["latency_model"]
@@ -576,6 +592,9 @@ def _report_md(doc: Mapping[str, Any], results: Mapping[str, StudyResult], claim
         out += ["", f"## Table {r.study.table}: {r.study.title}", "",
                 f"Edge lengths: {r.study.edge_length_reading}." + ("" if r.study.main else " (Second reading.)"), "",
                 _md_table([c.to_dict() for c in compare_tables({sid: r})[sid]])]
+        ood = _ood_note(doc["tables"], sid, lm.get("fit_domain"))
+        if ood:
+            out += ["", ood]
     n_ok = sum(c.holds for c in claims)
     out += ["", f"## The paper's claims: {n_ok} of {len(claims)} hold", ""]
     for c in claims:
@@ -925,6 +944,9 @@ def readme_section(doc: Mapping[str, Any], *, figures_dir: str = "docs/reproduct
               "table4_length_column": "Table IV: Sioux Falls, TNTP length column as miles (second reading)"}
     for key, t in tabs.items():
         out += ["", f"### {titles.get(key, key)}", "", _md_table(t["cells"])]
+        ood = _ood_note(tabs, t["study"], lm.get("fit_domain"))
+        if ood:
+            out += ["", ood]
     out += ["", f"### The paper's claims: {n_ok} of {len(claims)} hold", ""]
     for c in claims:
         out.append(f"- {'holds' if c['holds'] else '**does not hold**'}: {c['study']}, {c['text']}")
