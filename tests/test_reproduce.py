@@ -94,6 +94,10 @@ def test_drones_lower_both_fails_when_drones_raise_one_latency(example):
     assert not c.holds
     per = {row["gamma"]: row["holds"] for row in c.evidence["per_gamma"]}
     assert per[0.5] is False
+    from bimodal.reproduce import failure_detail
+
+    why = failure_detail(c.to_dict(), {})
+    assert why.startswith("gamma = 1/2: societal latency") and f"{s_without * 1.01 * 60:.2f} min with drones" in why
     # equal latencies are not "lower" either
     p_without = example.plan(1.0, False).metrics.parcel_latency_h
     tie = _replace_plan(example, 1.0, True, parcel_latency_h=p_without)

@@ -56,6 +56,7 @@ __all__ = [
     "reproduce",
     "FIGURE_SIZES_PX",
     "readme_section",
+    "failure_detail",
     "write_docs",
 ]
 
@@ -599,6 +600,8 @@ def _report_md(doc: Mapping[str, Any], results: Mapping[str, StudyResult], claim
     out += ["", f"## The paper's claims: {n_ok} of {len(claims)} hold", ""]
     for c in claims:
         out.append(f"- {'**holds**' if c.holds else '**does not hold**'} ({c.study}) {c.text} `{c.id}`")
+        if not c.holds:
+            out.append(f"  ({failure_detail(_jsonable(c.to_dict()), doc)})")
     out += ["", "## What differs from the paper, and why", "", DIFFERENCES_MD, "## Figures", ""]
     for f in figures:
         out += [f"### {f['caption']}", "", f"![{f['caption']}]({f['file']})", ""]
@@ -887,6 +890,35 @@ def _range_pct(cells: Sequence[Mapping[str, Any]], metric: str) -> str:
     return f"{min(r):+.0f} % to {max(r):+.0f} %"
 
 
+def failure_detail(claim: Mapping[str, Any], doc: Mapping[str, Any]) -> str:
+    """The numbers that make a claim fail, in words (from its ``evidence``)."""
+    ev = claim["evidence"]
+    cid = claim["id"]
+    if "drones-lower-both" in cid:
+        share = {(t["gamma"], t["drones"]): t["drone_share"] for t in doc.get("tradeoff", {}).get(claim["study"], [])}
+        bits = []
+        for row in ev["per_gamma"]:
+            if row["holds"]:
+                continue
+            for m in METRICS:
+                w, wo = row[f"{m}_min"]["with"], row[f"{m}_min"]["without"]
+                if not w < wo:
+                    sh = share.get((row["gamma"], True))
+                    bits.append(f"gamma = {gamma_label(row['gamma'])}: {m} latency {w:.2f} min with drones vs "
+                                f"{wo:.2f} without" + ("" if sh is None else f", drones carrying {100 * sh:.0f} %"))
+        return "; ".join(bits)
+    if "-with-gamma" in cid:
+        key = next(k for k in ev if k.endswith("_min") and k != "over_whole_sweep")
+        vals = ", ".join(f"{gamma_label(g)}: {v:.4f}" for g, v in zip(ev["gammas"], ev[key]))
+        return f"{key.replace('_min', ' latency').replace('_', ' ')} by gamma, min: {vals}"
+    if cid.startswith("example:gamma"):
+        dp = ev["drone_parcels_h"]
+        drones = ", ".join(f"{k} {v:,.0f}" for k, v in dp.items() if v is not None)
+        return (f"drone parcels/h at {drones}; trucks on v2 -> v3 {ev['truck_flow_v2_v3_veh_h']:.2f} veh/h; "
+                f"checks {', '.join(k for k, v in ev['checks'].items() if not v)} fail")
+    return ""
+
+
 def readme_section(doc: Mapping[str, Any], *, figures_dir: str = "docs/reproduction") -> str:
     """The README's "Reproducing the paper" section, from a ``reproduction.json`` document.
 
@@ -950,6 +982,8 @@ def readme_section(doc: Mapping[str, Any], *, figures_dir: str = "docs/reproduct
     out += ["", f"### The paper's claims: {n_ok} of {len(claims)} hold", ""]
     for c in claims:
         out.append(f"- {'holds' if c['holds'] else '**does not hold**'}: {c['study']}, {c['text']}")
+        if not c["holds"]:
+            out.append(f"  ({failure_detail(c, doc)})")
     out += ["", "### What differs from the paper, and why", ""]
     for key, t in tabs.items():
         out.append(f"- {titles.get(key, key)}: societal latency {_range_pct(t['cells'], 'societal')}, "
