@@ -22,9 +22,20 @@ from .results import Plan, compute_metrics
 from .scenario import Scenario
 from .solvers import QP, QPSolution, solve_qp
 
-__all__ = ["plan", "solve_problem", "run_grid", "verify", "Verification", "TIE_BREAK_RTOL"]
+__all__ = ["plan", "solve_problem", "run_grid", "verify", "Verification", "TIE_BREAK_RTOL", "LINK_SETTINGS"]
 
 TIE_BREAK_RTOL = 1e-9  # SPEC section 5: societal latency optimal to a relative 1e-9
+
+#: Link-form backend settings used unless the caller overrides them. Clarabel's iterative
+#: refinement of every KKT solve costs about a third of its time on the city networks and
+#: changes neither the iteration count nor the verified solution there (the tolerances stay
+#: the defaults). The path form keeps it: its fixed-flow problems need the refinement.
+LINK_SETTINGS: dict[str, dict[str, Any]] = {"clarabel": {"iterative_refinement_enable": False}}
+
+
+def _settings(solver: str, settings: Mapping[str, Any] | None, formulation: str) -> dict[str, Any]:
+    base = LINK_SETTINGS.get(solver, {}) if formulation == "link" else {}
+    return {**base, **(settings or {})}
 
 
 @dataclass(frozen=True)
@@ -140,6 +151,7 @@ def solve_problem(
     """
     what = f"gamma={problem.gamma:g}, drones={'on' if problem.drones else 'off'}, {problem.formulation} form"
     t0 = time.perf_counter()
+    settings = _settings(solver, settings, problem.formulation)
     sol = _solve_checked(problem.qp, solver, settings, what)
     solutions = [sol]
     z = sol.z

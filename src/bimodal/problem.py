@@ -42,6 +42,7 @@ __all__ = [
     "objective_terms",
     "cheapest_budget_usd_h",
     "reachable_nodes",
+    "truck_edges",
 ]
 
 Formulation = Literal["link", "path"]
@@ -75,7 +76,15 @@ class DeliveryProblem:
         The path set (path form only).
     x_of_z, y_of_z, f_of_z
         Sparse maps from z to edge truck flows (veh/h), truck arrivals (trucks/h) and, in
-        the path form, path flows (trucks/h).
+        the path form, path flows (trucks/h), all over the *full* network: the link form's
+        z holds only the free variables (see :func:`build_problem`), the maps put them
+        back in place.
+    y_offset
+        Constant part of the truck arrivals, ``y = y_of_z @ z + y_offset`` (the link form
+        without drones fixes y = d / m, which is then not a variable); None means 0.
+    info
+        Size of the reduction (link form): ``edges_kept``, ``nodes_kept``, ``y_free``,
+        ``budget_row``.
     build_seconds
         Wall time of :func:`build_problem` (path enumeration included).
     """
@@ -100,6 +109,7 @@ class DeliveryProblem:
     build_seconds: float
     objective_scale: float = OBJECTIVE_SCALE
     info: dict = field(default_factory=dict)
+    y_offset: np.ndarray | None = None
 
     @property
     def n_variables(self) -> int:
@@ -111,14 +121,15 @@ class DeliveryProblem:
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Edge truck flows x (veh/h) and truck arrivals y (trucks/h) of a solution z."""
-        return self.x_of_z @ z, self.y_of_z @ z
+        y = self.y_of_z @ z
+        return self.x_of_z @ z, y if self.y_offset is None else y + self.y_offset
 
     def with_gamma(self, gamma: float) -> "DeliveryProblem":
         """The same instance at another gamma, reusing the paths and constraint matrices."""
         return _assemble(
             self.scenario, self.latency_model, _check_gamma(gamma), self.drones, self.formulation,
             self.weights, self.paths, self.max_path_edges, self.k_shortest, self.reachable, time.perf_counter(),
-            self.path_hessian, constraints=(self.qp, self.x_of_z, self.y_of_z, self.f_of_z),
+            self.path_hessian, constraints=(self.qp, self.x_of_z, self.y_of_z, self.f_of_z, self.y_offset, self.info),
         )
 
 
@@ -294,17 +305,16 @@ def _assemble(
     reachable: np.ndarray,
     t0: float,
     path_hessian: str | None,
-    constraints: tuple[QP, sp.csr_matrix, sp.csr_matrix, sp.csr_matrix | None] | None = None,
+    constraints: tuple | None = None,
 ) -> DeliveryProblem:
     net = scenario.network
-    n = net.n_nodes
     T = objective_terms(scenario, weights, gamma)
     s = OBJECTIVE_SCALE
     if constraints is None:
-        x_of_z, y_of_z, f_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub = _constraints(
+        x_of_z, y_of_z, f_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub, y_offset, info = _constraints(
             scenario, drones, form, paths, reachable, path_hessian)
     else:
-        old, x_of_z, y_of_z, f_of_z = constraints
+        old, x_of_z, y_of_z, f_of_z, y_offset, info = constraints
         A_eq, b_eq, A_ineq, b_ineq, lb, ub = old.A_eq, old.b_eq, old.A_ineq, old.b_ineq, old.lb, old.ub
     if path_hessian == "explicit":
         # A' diag(p_x) A in path space: dense wherever paths share edges
@@ -314,7 +324,10 @@ def _assemble(
         # x is a block of z (link form, lifted path form): a diagonal Hessian on x
         P = sp.diags(x_of_z.T @ (T.p_x * s), format="csc")
     q = x_of_z.T @ (T.q_x * s) + y_of_z.T @ (T.q_y * s)
-    qp = QP(P=P, q=np.asarray(q, dtype=float), constant=T.constant * s, A_eq=A_eq, b_eq=b_eq,
+    constant = T.constant * s
+    if y_offset is not None:
+        constant += float(T.q_y @ y_offset) * s  # fixed arrivals: their term is a constant
+    qp = QP(P=P, q=np.asarray(q, dtype=float), constant=constant, A_eq=A_eq, b_eq=b_eq,
             A_ineq=A_ineq, b_ineq=b_ineq, lb=lb, ub=ub)
     return DeliveryProblem(
         scenario=scenario,
@@ -335,12 +348,44 @@ def _assemble(
         reachable=reachable,
         cheapest_budget_usd_h=cheapest_budget_usd_h(scenario, reachable),
         build_seconds=time.perf_counter() - t0,
+        info=dict(info),
+        y_offset=y_offset,
     )
+
+
+def _bfs_mask(n: int, tail: np.ndarray, head: np.ndarray, sources: np.ndarray) -> np.ndarray:
+    """Nodes reachable from any of ``sources`` along the edges ``tail -> head``."""
+    # one extra node n linked to every source makes a multi-source search one BFS
+    t = np.concatenate([tail, np.full(sources.size, n)])
+    h = np.concatenate([head, sources])
+    adj = sp.csr_matrix((np.ones(t.size, dtype=np.int8), (t, h)), shape=(n + 1, n + 1))
+    order = sp.csgraph.breadth_first_order(adj, n, directed=True, return_predecessors=False)
+    mask = np.zeros(n + 1, dtype=bool)
+    mask[order] = True
+    return mask[:n]
+
+
+def truck_edges(scenario: Scenario) -> np.ndarray:
+    """Boolean mask of the edges some delivering truck can use (the link form's variables).
+
+    An edge is kept iff trucks may drive it (it does not enter the hub and does not leave
+    a zone other than the hub), its tail is reachable from the hub along such edges, and
+    its head leads, along such edges, to a destination with demand. Every other edge has
+    x_e = 0 in every feasible cycle-free flow, so dropping it keeps the problem exact.
+    """
+    net = scenario.network
+    hub = scenario.hub
+    usable = (net.head != hub) & (net.through[net.tail] | (net.tail == hub))
+    t, h = net.tail[usable], net.head[usable]
+    fwd = _bfs_mask(net.n_nodes, t, h, np.array([hub]))
+    dest = np.flatnonzero((scenario.demand_parcels_h > 0) & fwd)
+    bwd = _bfs_mask(net.n_nodes, h, t, dest)
+    return usable & fwd[net.tail] & bwd[net.head]
 
 
 def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: PathSet | None,
                  reachable: np.ndarray, path_hessian: str | None):
-    """Maps z -> (x, y, f) and the constraints over z: conservation or path ends, demand, budget."""
+    """Maps z -> (x, y, f), the constraints over z, the fixed part of y and size info."""
     net = scenario.network
     n, m_e = net.n_nodes, net.n_edges
     m = scenario.parcels_per_truck
@@ -349,21 +394,7 @@ def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: Pat
     budget_coef = scenario.truck_cost_usd_h - m * scenario.drone_cost_usd_h
     budget_rhs = scenario.budget_usd_h - scenario.drone_cost_usd_h * scenario.total_demand_parcels_h
     if form == "link":
-        x_of_z = sp.eye(m_e, m_e + n, format="csr")
-        y_of_z = sp.eye(n, m_e + n, k=m_e, format="csr")
-        keep = np.ones(n, dtype=bool)
-        keep[scenario.hub] = False
-        # conservation: inflow - outflow - y = 0 at every node but the hub
-        A_eq = sp.hstack([net.incidence[keep], -sp.eye(n, format="csr")[keep]], format="csr")
-        b_eq = np.zeros(n - 1)
-        # trucks never re-enter the hub (paths are simple) nor leave a zone they did not start at
-        blocked = (net.head == scenario.hub) | (~net.through[net.tail] & (net.tail != scenario.hub))
-        lb = np.zeros(m_e + n)
-        ub = np.concatenate([np.where(blocked, 0.0, np.inf), np.where(reachable, cap, 0.0)])
-        if not drones:
-            lb[m_e:] = ub[m_e:]
-        A_ineq, b_ineq = _budget_row(budget_coef, budget_rhs, y_of_z, drones)
-        return x_of_z, y_of_z, None, A_eq, b_eq, A_ineq, b_ineq, lb, ub
+        return _link_constraints(scenario, drones, reachable, cap, budget_coef, budget_rhs)
     assert paths is not None
     n_p = paths.n_paths
     A = paths.edge_incidence().tocsr()
@@ -394,7 +425,70 @@ def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: Pat
     b_eq = np.concatenate([b for _, b in eq]) if eq else None
     A_ineq = sp.vstack([r for r, _ in ineq], format="csr") if ineq else None
     b_ineq = np.concatenate([b for _, b in ineq]) if ineq else None
-    return x_of_z, y_of_z, f_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub
+    return x_of_z, y_of_z, f_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub, None, {}
+
+
+def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, cap: np.ndarray,
+                      budget_coef: float, budget_rhs: float):
+    """The link form over the free variables only (exact; SPEC section 3).
+
+    z = [x_E'; y_V'] where E' are the :func:`truck_edges` and V' the destinations trucks
+    reach (with drones; without drones y = d / m is fixed and not a variable). Fixed
+    variables are eliminated rather than handed to the solver as equality rows: x_e = 0
+    on every other edge, y_v = 0 at nodes without demand or out of reach. Conservation
+    rows exist only for the nodes the kept edges touch, and the budget row only if it can
+    bind.
+    """
+    net = scenario.network
+    n, m_e, hub = net.n_nodes, net.n_edges, scenario.hub
+    keep_e = truck_edges(scenario)
+    edges = np.flatnonzero(keep_e)
+    ne = edges.size
+    dest = np.flatnonzero(reachable & (cap > 0))  # reachable excludes the hub
+    touched = np.zeros(n, dtype=bool)
+    touched[net.head[edges]] = True
+    touched[net.tail[edges]] = True
+    touched[hub] = False
+    rows = np.flatnonzero(touched)
+    # conservation: inflow - outflow (- y) = 0 (or = d/m without drones) at the touched nodes
+    A_x = net.incidence[rows].tocsc()[:, edges].tocsr()
+    row_of = np.full(n, -1, dtype=np.int64)
+    row_of[rows] = np.arange(rows.size)
+    ny = dest.size if drones else 0
+    nz = ne + ny
+    x_of_z = sp.csr_matrix((np.ones(ne), (edges, np.arange(ne))), shape=(m_e, nz))
+    y_offset = None
+    if drones:
+        y_of_z = sp.csr_matrix((np.ones(ny), (dest, ne + np.arange(ny))), shape=(n, nz))
+        A_y = sp.csr_matrix((-np.ones(ny), (row_of[dest], np.arange(ny))), shape=(rows.size, ny))
+        A_eq = sp.hstack([A_x, A_y], format="csr")
+        b_eq = np.zeros(rows.size)
+    else:
+        y_of_z = sp.csr_matrix((n, nz))
+        y_offset = np.zeros(n)
+        y_offset[dest] = cap[dest]
+        A_eq = A_x
+        b_eq = y_offset[rows]
+    lb = np.zeros(nz)
+    ub = np.concatenate([np.full(ne, np.inf), cap[dest] if drones else np.zeros(0)])
+    A_ineq = b_ineq = None
+    budget = "none"
+    if drones and ny:
+        total = float(cap[dest].sum())
+        if budget_coef < 0:  # trucks are the cheaper mode: the budget forces sum y >= y_min
+            y_min = budget_rhs / budget_coef
+            if y_min > 0:
+                A_ineq = sp.csr_matrix(np.concatenate([np.zeros(ne), -np.ones(ny)]))
+                b_ineq = np.array([-y_min])
+                budget = "min-trucks"
+        elif budget_coef > 0:  # drones are cheaper: the budget caps sum y
+            y_max = budget_rhs / budget_coef
+            if y_max < total:
+                A_ineq = sp.csr_matrix(np.concatenate([np.zeros(ne), np.ones(ny)]))
+                b_ineq = np.array([y_max])
+                budget = "max-trucks"
+    info = {"edges_kept": int(ne), "nodes_kept": int(rows.size), "y_free": int(ny), "budget_row": budget}
+    return x_of_z, y_of_z, None, A_eq, b_eq, A_ineq, b_ineq, lb, ub, y_offset, info
 
 
 def _budget_row(coef: float, rhs: float, y_of_z: sp.csr_matrix, drones: bool):
