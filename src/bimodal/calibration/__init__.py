@@ -7,11 +7,12 @@ reads (plus figures). Its parameters mirror ``bimodal calibrate``'s flags.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
-import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -135,7 +136,26 @@ def calibrate(
     points = grid_points(g, roads, seed)
     n_total = len(points)
     n_cached = sum(1 for p in points if cache.read(p) is not None)
+    started = datetime.now(timezone.utc)
+    load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    t_sweep = time.perf_counter()
     recs = run_sweep(setups, points, cache, workers=workers, scheduler=scheduler, progress=progress)
+    sweep_wall = time.perf_counter() - t_sweep
+    n_computed = n_total - n_cached
+    if n_computed:
+        _log_run(Path(cache_dir), {
+            "started_utc": started.isoformat(timespec="seconds"),
+            "wall_s": round(sweep_wall, 1),
+            "points_computed": n_computed,
+            "points_cached": n_cached,
+            "grid": g.name,
+            "roads": roads,
+            "workers": None if scheduler is not None else workers,
+            "scheduler": None if scheduler is None else str(getattr(scheduler, "scheduler_address", scheduler))[:80],
+            "cpu_count": os.cpu_count(),
+            "load_avg_1min_at_start": None if load_before is None else round(load_before, 2),
+            "load_avg_1min_at_end": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
+        })
     by_class = {r: sorted((recs[f"{p.road}/{p.key}"] for p in points if p.road == r),
                           key=lambda d: (d["ratio"], d["total_flow_veh_h"])) for r in roads}
     fits = {r: fit_class(r, ROADS[r].length_m / 1000.0, by_class[r], latency_multiple, pieces) for r in roads}
@@ -173,6 +193,7 @@ def calibrate(
         "setup": {r: setup_description(s) for r, s in setups.items()},
         "point_flags": flags,
         "simulated_seconds_of_sumo_wall_time": sim_wall,
+        "sweep_runs": _read_runs(Path(cache_dir), g.name),
     }
     doc = model_document(fits, provenance)
     if out is not None:
@@ -186,4 +207,25 @@ def calibrate(
         figures = plot_all(fits, by_class, plots_dir)
     wall = time.perf_counter() - t0
     return CalibrationResult(by_class, fits, doc, model, Path(out) if out is not None else None, tuple(figures),
-                             wall, n_total - n_cached, n_cached)
+                             wall, n_computed, n_cached)
+
+
+def _log_run(cache_dir: Path, entry: dict) -> None:
+    """Record a sweep run (one file per run, atomic) so the model's provenance can say how long it took."""
+    from .road import _atomic_write_text
+
+    name = entry["started_utc"].replace(":", "").replace("+0000", "Z")
+    _atomic_write_text(cache_dir / "runs" / f"{name}-{os.getpid()}.json", json.dumps(entry, sort_keys=True))
+
+
+def _read_runs(cache_dir: Path, grid: str) -> list[dict]:
+    """The logged runs of this cache for ``grid`` (unreadable entries are skipped: they are only a log)."""
+    out = []
+    for f in sorted((cache_dir / "runs").glob("*.json")):
+        try:
+            e = json.loads(f.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(e, dict) and e.get("grid") == grid:
+            out.append(e)
+    return out

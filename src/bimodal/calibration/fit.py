@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -259,5 +260,14 @@ def model_document(fits: Mapping[str, ClassFit], provenance: Mapping[str, Any]) 
 def write_model(doc: Mapping[str, Any], path: str | Path) -> LatencyModel:
     """Validate ``doc`` as a latency model and write it atomically to ``path``."""
     model = LatencyModel.from_dict(doc, source_path=str(path))
-    _atomic_write_text(Path(path), json.dumps(doc, indent=1) + "\n")
+    _atomic_write_text(Path(path), _dumps(doc))
     return model
+
+
+_NUM_LIST = re.compile(r"\[\s*(-?[0-9][-0-9.eE+]*(?:,\s*-?[0-9][-0-9.eE+]*)*)\s*\]")
+
+
+def _dumps(doc: Mapping[str, Any]) -> str:
+    """Indented JSON with lists of numbers on one line (residual arrays stay readable)."""
+    text = json.dumps(doc, indent=1)
+    return _NUM_LIST.sub(lambda m: "[" + ", ".join(x.strip() for x in m.group(1).split(",")) + "]", text) + "\n"

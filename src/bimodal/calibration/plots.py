@@ -17,7 +17,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .road import _atomic_write_text
+from .road import _file_mode
 
 __all__ = ["plot_all", "plot_latency", "plot_plane", "plot_residuals"]
 
@@ -40,6 +40,7 @@ def _save(fig, path: Path) -> Path:
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        os.chmod(tmp, _file_mode())
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -262,12 +262,20 @@ def _sim_api():
 
 
 # ---------------------------------------------------------------------- files
+def _file_mode() -> int:
+    """0666 minus the umask: the mode ``open()`` would give a new file."""
+    um = os.umask(0o022)
+    os.umask(um)
+    return 0o666 & ~um
+
+
 def _atomic_write_text(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
+        os.chmod(tmp, _file_mode())  # mkstemp makes 0600; outputs are ordinary files
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -449,7 +457,6 @@ def run_point(
         "--collision.action", st.collision_action,
         "--tripinfo-output", str(tri), "--tripinfo-output.write-unfinished", "true",
         "--no-step-log", "true", "--duration-log.disable", "true", "--no-warnings", "true",
-        "--device.rerouting.probability", "0",
     ]
     T = road.duration_s
     cap = T * (1 + st.drain_factor)

@@ -1,0 +1,210 @@
+"""Seconds per SUMO calibration point: the obvious pipeline vs the project's runner.
+
+Obvious pipeline, per point: write plain node/edge files, run ``netconvert``, write the
+routes, run a fresh ``sumo`` process with tripinfo output, parse the XML with ElementTree.
+Project's runner (``bimodal.calibration.road.run_point``): net built once (cached), SUMO
+in-process through libsumo, a regex over the tripinfo text. Both run the same points on a
+pool of ``--workers`` processes (default 2) and compute the same latency definition.
+
+The points are a stratified random sample of the paper grid (10 ratios, flow step 10):
+``--per-band`` points per (class, flow band), bands = thirds of the class's maximum flow.
+Per band the table shows seconds per point on the pool (batch wall time / points) for both
+pipelines; the paper-grid time is estimated as sum over bands of (points in band x
+seconds per point). The out-of-domain share is the share of the project's SUMO time spent
+on points whose latency is at or above ``latency_multiple`` x free-flow (SPEC section 6),
+from the sample, and exactly from a finished sweep's cache when ``--cache`` is given.
+
+Usage::
+
+    python benchmarks/bench_calibration.py                 # ~3-5 minutes on 2 cores
+    python benchmarks/bench_calibration.py --per-band 6    # tighter paper-grid estimate
+    python benchmarks/bench_calibration.py --cache /work/calib-cache   # exact share of a sweep
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from bimodal.calibration.road import (
+    ROADS,
+    default_setup,
+    netconvert_binary,
+    point_seed,
+    run_point,
+    sumo_binary,
+    write_routes,
+    _stops_xml,
+    KMH,
+)
+from bimodal.calibration.sweep import make_grid
+
+BANDS = ("low", "mid", "high")
+
+
+def _band(road: str, flow: float) -> str:
+    f = flow / ROADS[road].max_total_flow_veh_h
+    return BANDS[min(2, int(f * 3 - 1e-9))] if f > 0 else "low"
+
+
+def obvious_point(args: tuple[str, float, float, int]) -> tuple[float, float]:
+    """(wall seconds, mean latency s) of one point the obvious way."""
+    road_name, ratio, flow, seed = args
+    setup = default_setup(road_name)
+    road, st = setup.road, setup.settings
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        t = Path(tmp)
+        (t / "n.nod.xml").write_text(f'<nodes><node id="A" x="0" y="0"/><node id="B" x="{road.length_m:.2f}" y="0"/></nodes>')
+        (t / "e.edg.xml").write_text(f'<edges><edge id="road" from="A" to="B" numLanes="{road.lanes}" '
+                                     f'speed="{road.speed_limit_kmh * KMH:.4f}"/></edges>')
+        subprocess.run([netconvert_binary(), "--node-files", str(t / "n.nod.xml"), "--edge-files", str(t / "e.edg.xml"),
+                        "--no-turnarounds", "true", "-o", str(t / "net.xml")], check=True, capture_output=True)
+        (t / "stops.add.xml").write_text(_stops_xml(road, st))
+        write_routes(setup, ratio, flow, t / "r.rou.xml")
+        cap = road.duration_s * (1 + st.drain_factor)
+        subprocess.run([sumo_binary(), "-n", str(t / "net.xml"), "-r", str(t / "r.rou.xml"), "-a", str(t / "stops.add.xml"),
+                        "--seed", str(point_seed(seed, road_name, ratio, flow)), "--end", f"{cap:g}",
+                        "--time-to-teleport", f"{st.time_to_teleport_s:g}",
+                        "--tripinfo-output", str(t / "ti.xml"), "--tripinfo-output.write-unfinished", "true",
+                        "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true"],
+                       check=True, capture_output=True)
+        lat = [float(e.get("duration")) + float(e.get("departDelay")) for e in ET.parse(t / "ti.xml").getroot().iter("tripinfo")]
+    return time.perf_counter() - t0, float(np.mean(lat)) if lat else float("nan")
+
+
+def project_point(args: tuple[str, float, float, int]) -> tuple[float, float]:
+    road_name, ratio, flow, seed = args
+    t0 = time.perf_counter()
+    rec = run_point(default_setup(road_name), ratio, flow, seed)
+    return time.perf_counter() - t0, rec["latency_s"] if rec["latency_s"] is not None else float("nan")
+
+
+def _batch(fn, pts, workers: int) -> tuple[float, list[tuple[float, float]]]:
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        pool.map(fn, [pts[0]])  # warm the workers up (imports), not timed
+        t0 = time.perf_counter()
+        out = pool.map(fn, pts, chunksize=1)
+        return time.perf_counter() - t0, out
+
+
+def cache_share(cache: Path, multiple: float) -> None:
+    for road in ROADS:
+        recs = [json.loads(f.read_text())["point"] for f in (cache / "points" / road).glob("*.json")] if (cache / "points" / road).is_dir() else []
+        if not recs:
+            continue
+        flows = [r["total_flow_veh_h"] for r in recs]
+        fmin = min(flows)
+        free = float(np.median([r["latency_s"] for r in recs if r["total_flow_veh_h"] == fmin and r["latency_s"] is not None]))
+        wall = np.array([r["sumo_wall_s"] for r in recs])
+        out = np.array([(r["latency_s"] is None) or r["latency_s"] >= multiple * free or r.get("latency_lower_bound", False) or r.get("distorted", False) for r in recs])
+        print(f"  cache {road}: {len(recs)} points, SUMO time {wall.sum():.0f} s, "
+              f"outside the fit domain: {out.mean():.0%} of points, {wall[out].sum() / wall.sum():.0%} of time")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--per-band", type=int, default=2, help="sampled points per (class, flow band)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--latency-multiple", type=float, default=2.0)
+    ap.add_argument("--cache", type=Path, default=None, help="a finished sweep's cache: exact out-of-domain time share")
+    ap.add_argument("--skip-obvious", action="store_true", help="time only the project's runner")
+    ap.add_argument("--dask", action="store_true", help="also time a Dask LocalCluster with 1 and 2 workers")
+    a = ap.parse_args(argv)
+
+    grid = make_grid("paper")
+    rng = np.random.default_rng(a.seed)
+    sample: dict[tuple[str, str], list] = {}
+    counts: dict[tuple[str, str], int] = defaultdict(int)
+    for road in ROADS:
+        cells = [(road, float(r), float(f), 0) for r in grid.ratios() for f in grid.flows(road)]
+        for c in cells:
+            counts[(road, _band(road, c[2]))] += 1
+        for band in BANDS:
+            inb = [c for c in cells if _band(road, c[2]) == band]
+            idx = rng.choice(len(inb), size=min(a.per_band, len(inb)), replace=False)
+            sample[(road, band)] = [inb[i] for i in idx]
+    for road in ROADS:  # nets built once, outside the timing (the project's runner caches them)
+        from bimodal.calibration.road import build_net
+
+        build_net(default_setup(road))
+
+    print(f"SUMO calibration benchmark: {a.per_band} sampled paper-grid points per (class, flow band), "
+          f"{a.workers} processes, {os.cpu_count()} cores")
+    hdr = f"{'class':<11} {'band':<5} {'points':>6} | {'obvious s/pt':>12} {'project s/pt':>12} {'speed-up':>8} | {'lat diff':>8}"
+    print(hdr)
+    print("-" * len(hdr))
+    est = defaultdict(float)
+    share_num = share_den = 0.0
+    free = {road: None for road in ROADS}
+    for road in ROADS:
+        free_pts = [(road, 0.001, 10.0, 0), (road, 0.1, 10.0, 0)]
+        _, out = _batch(project_point, free_pts, 1)
+        free[road] = float(np.median([o[1] for o in out]))
+    for (road, band), pts in sample.items():
+        wp, outp = _batch(project_point, pts, a.workers)
+        spp_p = wp / len(pts)
+        if a.skip_obvious:
+            spp_o, diff = float("nan"), float("nan")
+        else:
+            wo, outo = _batch(obvious_point, pts, a.workers)
+            spp_o = wo / len(pts)
+            diff = max(abs(x[1] - y[1]) for x, y in zip(outo, outp))
+        n = counts[(road, band)]
+        est["obvious"] += n * spp_o
+        est["project"] += n * spp_p
+        # out-of-domain share of SUMO time in this band, weighted by the band's size
+        t_pt = np.array([o[0] for o in outp])
+        outside = np.array([o[1] >= a.latency_multiple * free[road] for o in outp])
+        share_num += n * t_pt[outside].sum() / len(pts)
+        share_den += n * t_pt.sum() / len(pts)
+        print(f"{road:<11} {band:<5} {len(pts):>6} | {spp_o:>12.3f} {spp_p:>12.3f} {spp_o / spp_p:>7.2f}x | {diff:>7.2f}s")
+    print("-" * len(hdr))
+    npts = sum(counts.values())
+    print(f"paper grid ({npts} points, 10 ratios, flow step 10) estimated on {a.workers} processes: "
+          f"obvious {est['obvious'] / 60:.0f} min, project {est['project'] / 60:.0f} min "
+          f"(ratio {est['project'] / est['obvious']:.2f}; target <= 0.80)")
+    print(f"share of the project's SUMO time on points outside the fit domain (latency >= {a.latency_multiple:g} x free-flow), "
+          f"paper-grid estimate: {share_num / share_den:.0%}")
+    print("'lat diff': largest |mean latency| difference between the pipelines (same seeds, same inputs: expect 0)")
+    if a.cache is not None:
+        cache_share(a.cache, a.latency_multiple)
+    if a.dask:
+        dask_speedup([p for pts in sample.values() for p in pts])
+    return 0
+
+
+def dask_speedup(pts: list) -> None:
+    """Wall time of the same points through run_sweep on a LocalCluster of 1 and of 2 workers."""
+    from distributed import LocalCluster
+
+    from bimodal.calibration.sweep import SweepPoint, run_sweep
+
+    setups = {r: default_setup(r) for r in ROADS}
+    points = [SweepPoint(r, ratio, f, s) for r, ratio, f, s in pts]
+    walls = {}
+    for n in (1, 2):
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+            run_sweep(setups, points[:2], None, scheduler=cl.scheduler_address, progress=False)  # warm-up
+            t0 = time.perf_counter()
+            run_sweep(setups, points, None, scheduler=cl.scheduler_address, progress=False)
+            walls[n] = time.perf_counter() - t0
+    print(f"Dask LocalCluster, {len(points)} points: 1 worker {walls[1]:.1f} s, 2 workers {walls[2]:.1f} s, "
+          f"speed-up {walls[1] / walls[2]:.2f}x (target >= 1.7x)")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""Fits and the latency-model document (no SUMO needed)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bimodal.calibration.fit import fit_class, fit_max_of_planes, fit_plane, model_document, write_model
+from bimodal.errors import InputError
+from bimodal.latency import LatencyModel
+
+
+def _grid(rng, n=200):
+    total = rng.uniform(10, 3000, n)
+    ratio = np.exp(rng.uniform(np.log(0.001), np.log(0.1), n))
+    return ratio, total, ratio * total
+
+
+def test_plane_recovers_known_weights():
+    rng = np.random.default_rng(1)
+    _, total, truck = _grid(rng)
+    w = np.array([0.011, 4.4e-5, 9.4e-7])
+    y = w[0] + w[1] * truck + w[2] * total + rng.normal(0, 1e-5, total.size)
+    f = fit_plane(truck, total, y)
+    assert np.allclose(f.w, w, rtol=0.05)
+    assert f.r2 > 0.99
+    assert f.rmse_h == pytest.approx(1e-5, rel=0.2)
+    assert np.allclose(f.residuals_h, y - f.predict(truck, total))
+
+
+def test_plane_weights_nonnegative_when_data_slopes_down():
+    rng = np.random.default_rng(2)
+    _, total, truck = _grid(rng)
+    y = 0.02 - 1e-6 * total + 3e-5 * truck  # latency falling with total flow
+    f = fit_plane(truck, total, y)
+    assert np.all(f.w >= 0)
+    assert f.w[2] == 0.0
+
+
+def test_max_of_planes_is_convex_nonnegative_and_beats_plane():
+    rng = np.random.default_rng(3)
+    _, total, truck = _grid(rng, 300)
+    y = np.maximum(0.011 + 1e-6 * total + 4e-5 * truck, -0.02 + 1.2e-5 * total + 4e-5 * truck)
+    pw = fit_max_of_planes(truck, total, y, k=3)
+    plane = fit_plane(truck, total, y)
+    assert np.all(pw.planes >= 0)
+    assert pw.r2 >= plane.r2
+    assert pw.r2 > 0.98
+    # a max of planes is convex along any segment
+    a, b = np.array([100.0, 200.0]), np.array([20.0, 2900.0])
+    t = np.linspace(0, 1, 11)
+    vals = pw.predict(a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]))
+    assert np.all(np.diff(vals, 2) >= -1e-12)
+
+
+def _records(latency_fn, ratios=(0.001, 0.01, 0.1), flows=(10, 500, 1000, 1500, 2000, 2500, 3000)):
+    out = []
+    for r in ratios:
+        for f in flows:
+            out.append({"ratio": r, "total_flow_veh_h": float(f), "latency_s": latency_fn(r, f), "seed": 0,
+                        "n_scheduled": 10, "teleports": 0, "collisions": 0, "distorted": False, "latency_lower_bound": False})
+    return out
+
+
+def test_fit_class_domain_excludes_congested_distorted_and_lower_bound_points():
+    def lat(r, f):
+        base = 40 + 0.003 * f + 0.16 * r * f
+        return base if r * f < 150 else 1000.0  # congested: far above 2 x free-flow
+
+    recs = _records(lat)
+    recs[3]["distorted"] = True
+    recs[4]["latency_lower_bound"] = True
+    f = fit_class("two-lane", 0.5, recs, latency_multiple=2.0)
+    assert not f.in_domain[3] and not f.in_domain[4]
+    congested = f.ratio * f.total_flow_veh_h >= 150
+    assert not np.any(f.in_domain & congested)
+    assert f.domain["max_truck_flow_veh_h"] < 150
+    w_s = f.plane.w * 3600
+    assert w_s == pytest.approx([40 + 0.0, 0.16, 0.003], rel=0.05, abs=0.5)
+    assert f.free_flow_latency_h == pytest.approx((40 + 0.03 + 0.16 * 0.01 * 10) / 3600, rel=0.01)
+
+
+def test_fit_class_rejects_empty_domain():
+    with pytest.raises(InputError, match="fit domain"):
+        fit_class("two-lane", 0.5, _records(lambda r, f: 40.0 if f == 10 else 500.0, ratios=(0.001, 0.01)))
+    with pytest.raises(InputError, match="latency_multiple"):
+        fit_class("two-lane", 0.5, _records(lambda r, f: 40.0), latency_multiple=1.0)
+
+
+def test_model_document_loads_and_carries_provenance(tmp_path):
+    recs = _records(lambda r, f: 40 + 0.003 * f + 0.16 * r * f + (0.5 if f % 1000 else -0.5))
+    f = fit_class("two-lane", 0.5, recs)
+    doc = model_document({"two-lane": f}, {"sumo_version": "x", "grid": {"name": "test"}})
+    path = tmp_path / "m.json"
+    write_model(doc, path)
+    m = LatencyModel.load(path)
+    assert m.is_calibrated
+    c = m.classes["two-lane"]
+    assert c.length_km == 0.5
+    assert np.allclose(c.w, f.plane.w)
+    assert c.domain is not None and c.domain.latency_multiple == 2.0
+    raw = json.loads(path.read_text())
+    cls = raw["classes"]["two-lane"]
+    assert len(cls["fit"]["residuals"]["residual_h"]) == cls["fit"]["n_points"]
+    assert "r2" in cls["piecewise"] and cls["piecewise"]["planes"]
+    assert raw["provenance"]["source"] == "sumo-calibration"
+    assert not list(tmp_path.glob("*.tmp"))
