@@ -17,7 +17,7 @@ from .decomposition import PathFlows, decompose_flows
 from .errors import InfeasibleError, SolverError
 from .latency import LatencyModel
 from .paths import PathSet
-from .problem import DeliveryProblem, build_problem
+from .problem import DeliveryProblem, SocietalOptimum, build_problem, least_societal_latency
 from .results import Plan, compute_metrics
 from .scenario import Scenario
 from .solvers import QP, QPSolution, solve_qp
@@ -152,11 +152,21 @@ def solve_problem(
     what = f"gamma={problem.gamma:g}, drones={'on' if problem.drones else 'off'}, {problem.formulation} form"
     t0 = time.perf_counter()
     settings = _settings(solver, settings, problem.formulation)
-    sol = _solve_checked(problem.qp, solver, settings, what)
+    if tie_break and problem.gamma == 0.0 and problem.formulation == "link":
+        # gamma = 0 is linear and, in the link form, a shortest-path problem: solve it
+        # exactly (no interior-point method, for which this degenerate LP is slow) and
+        # then the tie-break QP
+        sol, face = _exact_societal_optimum(problem)
+    else:
+        sol, face = _solve_checked(problem.qp, solver, settings, what), None
     solutions = [sol]
     z = sol.z
     if tie_break and problem.gamma == 0.0:
-        z, tb = _tie_break(problem, z, solver, settings, what)
+        tb = None
+        if face is not None:  # least parcel latency over the optimal face itself
+            z, tb = _face_tie_break(problem, z, face, solver, settings, what)
+        if tb is None:
+            z, tb = _tie_break(problem, z, solver, settings, what)
         if tb is not None:
             solutions.append(tb)
     solve_seconds = time.perf_counter() - t0
@@ -184,7 +194,7 @@ def solve_problem(
         y_x[hub] = 0.0
         path_flows = decompose_flows(net, hub, x, y_x)
     metrics = compute_metrics(problem.scenario, problem.weights, x, y, gamma=problem.gamma)
-    qp_objective_h = solutions[0].objective / problem.objective_scale
+    qp_objective_h = problem.qp.objective(z) / problem.objective_scale
     return Plan(
         problem=problem,
         x_veh_h=x,
@@ -200,8 +210,85 @@ def solve_problem(
     )
 
 
+def _exact_societal_optimum(problem: DeliveryProblem) -> tuple[QPSolution, SocietalOptimum]:
+    """The gamma = 0 optimum of the link form by shortest paths, as a :class:`QPSolution`."""
+    t0 = time.perf_counter()
+    opt = least_societal_latency(problem)
+    qp, z = problem.qp, opt.z
+    sol = QPSolution(
+        solver="shortest-paths", status="optimal", z=z, objective=qp.objective(z),
+        primal_residual=qp.primal_residual(z), dual_residual=None, duality_gap=None, iterations=None,
+        setup_seconds=0.0, solve_seconds=time.perf_counter() - t0, backend_status="exact",
+    )
+    return sol, opt
+
+
+def _restrict(qp: QP, free: np.ndarray, values: np.ndarray, extra_eq: tuple | None = None) -> QP:
+    """``qp`` with the variables outside ``free`` fixed at ``values`` and eliminated.
+
+    Rows left without a free variable are dropped (they hold at the fixed values).
+    ``extra_eq = (row, rhs)`` adds one equality row over the full z.
+    """
+    f, c = np.flatnonzero(free), np.flatnonzero(~free)
+    v = values[c]
+    P = qp.P.tocsc()
+    Pf = P[:, f].tocsr()
+    P_ff = Pf[f]
+    q = qp.q[f] + P[:, c].tocsr()[f] @ v
+    const = qp.constant + float(qp.q[c] @ v) + 0.5 * float(v @ (P[:, c].tocsr()[c] @ v))
+
+    def rows(A, b):
+        if A is None:
+            return None, None
+        Ac = A.tocsc()
+        Af = Ac[:, f].tocsr()
+        bf = b - Ac[:, c] @ v
+        keep = np.diff(Af.indptr) > 0
+        return (Af[keep], bf[keep]) if keep.any() else (None, None)
+
+    A_eq, b_eq = rows(qp.A_eq, qp.b_eq)
+    if extra_eq is not None:
+        Ae, be = rows(extra_eq[0], extra_eq[1])
+        if Ae is not None:
+            A_eq = Ae if A_eq is None else sp.vstack([A_eq, Ae], format="csr")
+            b_eq = be if b_eq is None else np.concatenate([b_eq, be])
+    A_ineq, b_ineq = rows(qp.A_ineq, qp.b_ineq)
+    return QP(P=P_ff, q=q, constant=const, A_eq=A_eq, b_eq=b_eq, A_ineq=A_ineq, b_ineq=b_ineq,
+              lb=None if qp.lb is None else qp.lb[f], ub=None if qp.ub is None else qp.ub[f])
+
+
+def _face_tie_break(problem: DeliveryProblem, z: np.ndarray, face: SocietalOptimum, solver: str, settings,
+                    what: str):
+    """Least parcel latency over the exact optimal face of the societal latency (gamma = 0).
+
+    Every point of the face has the optimal societal latency, so no LS row is needed (that
+    row makes the full tie-break QP degenerate and slow for interior-point methods).
+    Returns ``(z, solution)`` or ``(z, None)`` if the solve fails.
+    """
+    qp = problem.with_gamma(1.0).qp
+    extra = None
+    if face.budget_equality and qp.A_ineq is not None:
+        extra = (qp.A_ineq[:1], qp.b_ineq[:1])  # the budget row binds: sum y at its minimum
+    sub = _restrict(qp, face.face_free, face.face_fixed, extra)
+    try:
+        sol = _solve_checked(sub, solver, settings, what + " (tie-break on the optimal face)")
+    except (SolverError, InfeasibleError):
+        return z, None
+    z2 = np.array(face.face_fixed, dtype=float)
+    z2[face.face_free] = sol.z
+    T = problem.terms
+    ls2 = float(T.ls_x @ (problem.x_of_z @ z2)) + T.ls_const
+    if ls2 > face.ls_h * (1.0 + TIE_BREAK_RTOL) + 1e-15:
+        return z, None
+    return z2, sol
+
+
 def _tie_break(problem: DeliveryProblem, z: np.ndarray, solver: str, settings, what: str):
-    """Least parcel latency subject to societal latency <= (1 + rtol) * optimum (gamma = 0)."""
+    """Least parcel latency subject to societal latency <= (1 + rtol) * optimum (gamma = 0).
+
+    Returns ``(z, solution)``, or ``(z, None)`` when the refinement fails and the first
+    optimum stands.
+    """
     T = problem.terms
     x_map = problem.x_of_z
     # LS(z) = ls_row z + ls_const  (hours)

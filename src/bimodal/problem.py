@@ -43,6 +43,8 @@ __all__ = [
     "cheapest_budget_usd_h",
     "reachable_nodes",
     "truck_edges",
+    "least_societal_latency",
+    "SocietalOptimum",
 ]
 
 Formulation = Literal["link", "path"]
@@ -381,6 +383,135 @@ def truck_edges(scenario: Scenario) -> np.ndarray:
     dest = np.flatnonzero((scenario.demand_parcels_h > 0) & fwd)
     bwd = _bfs_mask(net.n_nodes, h, t, dest)
     return usable & fwd[net.tail] & bwd[net.head]
+
+
+@dataclass(frozen=True, eq=False)
+class SocietalOptimum:
+    """The exact gamma = 0 optimum of the link form (see :func:`least_societal_latency`).
+
+    Attributes
+    ----------
+    ls_h
+        The least societal latency, hours.
+    z
+        A minimiser over ``problem.qp`` (trucks on a shortest-path tree).
+    face_free
+        Boolean mask over z: the variables that may be nonzero on the optimal face
+        (edges of zero reduced cost, arrivals at destinations of marginal cost).
+    face_fixed
+        Values of the other variables on the face (0 for edges; 0 or d/m for arrivals).
+    budget_equality
+        Whether the face also has ``sum y`` at its minimum (the budget row binds with a
+        positive marginal cost).
+    """
+
+    ls_h: float
+    z: np.ndarray
+    face_free: np.ndarray
+    face_fixed: np.ndarray
+    budget_equality: bool
+
+
+def least_societal_latency(problem: DeliveryProblem) -> SocietalOptimum:
+    """An exact minimiser of the societal latency LS over the link form's feasible set.
+
+    LS is linear in x with costs ``ls_x >= 0`` and the link form has no edge capacities, so
+    its minimum is a shortest-path problem: every truck to destination v takes a cheapest
+    hub -> v route (cost ``dist_v``, over the :func:`truck_edges`), and the truck arrivals
+    y solve ``min sum dist_v y_v`` over ``0 <= y <= d / m`` and the budget row, which a
+    greedy fill of the cheapest destinations solves (the budget is one sum-of-y row). This
+    is the first, linear solve of the gamma = 0 tie-break (SPEC section 5), done without
+    an interior-point method, for which this degenerate LP is slow.
+
+    The shortest-path distances are the dual potentials: the optimal face is the set of
+    feasible flows on edges of zero reduced cost (``ls_x_e + dist_tail - dist_head = 0``,
+    to a relative 1e-12 of the largest distance) whose arrivals fill the destinations
+    cheaper than the marginal one, leave the dearer ones empty and split the rest freely.
+    Every point of that face has LS = ``ls_h`` (the costs telescope along conservation),
+    so the gamma = 0 tie-break can minimise parcel latency over the face alone.
+
+    Returns
+    -------
+    SocietalOptimum
+
+    Raises
+    ------
+    InputError
+        For the path form, whose path set restricts the routes.
+    """
+    if problem.formulation != "link":
+        raise InputError("least_societal_latency: only the link form has unrestricted routes")
+    sc = problem.scenario
+    net = sc.network
+    n, hub = net.n_nodes, sc.hub
+    T = problem.terms
+    e = np.flatnonzero(truck_edges(sc))
+    c = T.ls_x[e]
+    # parallel edges: keep the cheapest (a sparse matrix would add them up)
+    order = np.lexsort((c, net.head[e], net.tail[e]))
+    e, c = e[order], c[order]
+    first = np.ones(e.size, dtype=bool)
+    first[1:] = (net.tail[e][1:] != net.tail[e][:-1]) | (net.head[e][1:] != net.head[e][:-1])
+    e, c = e[first], c[first]
+    G = sp.csr_matrix((c, (net.tail[e], net.head[e])), shape=(n, n))  # explicit zeros are edges
+    dist, pred = sp.csgraph.dijkstra(G, directed=True, indices=hub, return_predecessors=True)
+    cap = sc.demand_parcels_h / sc.parcels_per_truck
+    dest = np.flatnonzero(problem.reachable & (cap > 0))
+    y = np.zeros(n)
+    finite = dist[np.isfinite(dist)]
+    tol = 1e-12 * float(finite.max(initial=0.0))
+    y_face = np.zeros(n)                 # value on the face where fixed
+    y_free = np.zeros(n, dtype=bool)
+    equality = False
+    if not problem.drones:
+        y[dest] = cap[dest]
+    else:
+        y_min = float(-problem.qp.b_ineq[0]) if problem.info.get("budget_row") == "min-trucks" else 0.0
+        by_cost = dest[np.argsort(dist[dest], kind="stable")]
+        before = np.concatenate([[0.0], np.cumsum(cap[by_cost])[:-1]])
+        y[by_cost] = np.minimum(cap[by_cost], np.maximum(y_min - before, 0.0))
+        served = by_cost[y[by_cost] > 0]
+        theta = float(dist[served].max()) if served.size else 0.0  # marginal cost per truck
+        if theta <= tol:  # free trucks: any split of the cheapest destinations, sum y >= y_min
+            y_free[dest[dist[dest] <= tol]] = True
+        else:
+            y_free[dest[np.abs(dist[dest] - theta) <= tol]] = True
+            cheap = dest[dist[dest] < theta - tol]
+            y_face[cheap] = cap[cheap]
+            equality = True
+    # route y over the tree: subtree sums, deepest level first (depth by pointer doubling)
+    in_tree = np.flatnonzero(pred >= 0)
+    parent = np.arange(n)
+    parent[in_tree] = pred[in_tree]
+    depth = (parent != np.arange(n)).astype(np.int64)
+    anc = parent.copy()
+    while True:
+        nxt = anc[anc]
+        depth = depth + depth[anc] * (anc != nxt)
+        if np.array_equal(nxt, anc):
+            break
+        anc = nxt
+    edge_id = sp.csr_matrix((e + 1.0, (net.tail[e], net.head[e])), shape=(n, n))
+    tree_edge = np.asarray(edge_id[parent[in_tree], in_tree]).ravel().astype(np.int64) - 1
+    acc = y.copy()
+    x = np.zeros(net.n_edges)
+    d_tree = depth[in_tree]
+    by_depth = np.argsort(-d_tree, kind="stable")
+    bounds = np.flatnonzero(np.diff(d_tree[by_depth])) + 1
+    for level in np.split(by_depth, bounds):
+        v = in_tree[level]
+        x[tree_edge[level]] = acc[v]
+        np.add.at(acc, parent[v], acc[v])
+    z = problem.x_of_z.T @ x + problem.y_of_z.T @ (y if problem.y_offset is None else y - problem.y_offset)
+    # the optimal face over z
+    tight = np.zeros(net.n_edges, dtype=bool)
+    ek = np.flatnonzero(truck_edges(sc))
+    rc = T.ls_x[ek] + dist[net.tail[ek]] - dist[net.head[ek]]
+    tight[ek[rc <= tol]] = True
+    free = (problem.x_of_z.T @ tight.astype(float) + problem.y_of_z.T @ y_free.astype(float)) > 0
+    fixed = problem.y_of_z.T @ y_face
+    return SocietalOptimum(ls_h=float(T.ls_const + T.ls_x @ x), z=np.asarray(z), face_free=np.asarray(free),
+                           face_fixed=np.asarray(fixed), budget_equality=equality)
 
 
 def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: PathSet | None,
