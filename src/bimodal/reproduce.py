@@ -904,8 +904,15 @@ def failure_detail(claim: Mapping[str, Any], doc: Mapping[str, Any]) -> str:
                 w, wo = row[f"{m}_min"]["with"], row[f"{m}_min"]["without"]
                 if not w < wo:
                     sh = share.get((row["gamma"], True))
+                    why = ""
+                    if row["gamma"] == 0.0 and m == "parcel":
+                        why = ("; at gamma = 0 only societal latency is minimised, so drones go wherever they "
+                               "relieve the roads most, however long their flights")
+                    elif row["gamma"] == 1.0 and m == "societal":
+                        why = "; at gamma = 1 only parcel latency is minimised"
                     bits.append(f"gamma = {gamma_label(row['gamma'])}: {m} latency {w:.2f} min with drones vs "
-                                f"{wo:.2f} without" + ("" if sh is None else f", drones carrying {100 * sh:.0f} %"))
+                                f"{wo:.2f} without" + ("" if sh is None else f", drones carrying {100 * sh:.0f} %")
+                                + why)
         return "; ".join(bits)
     if "-with-gamma" in cid:
         key = next(k for k in ev if k.endswith("_min") and k != "over_whole_sweep")
