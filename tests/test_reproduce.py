@@ -334,8 +334,10 @@ def test_full_reproduce_with_shipped_model(tmp_path):
     assert "Table IV" in lines[-2]
     doc = _check_outputs(tmp_path / "repro", expect_calibration=True)
     assert doc["latency_model"]["is_package_default"] and doc["latency_model"]["calibrated"]
-    failing = [(c["id"], c["evidence"]) for c in doc["claims"] if not c["holds"]]
-    assert not failing, failing
+    from bimodal.reproduce import failure_detail
+
+    failing = [f"{c['id']}: {failure_detail(c, doc)}" for c in doc["claims"] if not c["holds"]]
+    assert not failing, "claims that do not hold with the shipped model:\n" + "\n".join(failing)
     assert rep.all_claims_hold
 
 

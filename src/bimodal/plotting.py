@@ -313,7 +313,7 @@ def plot_latency_increase(plan: "Plan", ax, *, vmax_pct: float | None = None, co
     vmax = float(vmax_pct) if vmax_pct is not None else max(float(inc.max(initial=0.0)), 1e-9)
     segs = _segments(xy, net.tail, net.head, offset=0.008 * span)
     # a grey casing keeps edges with ~0 % increase (palest colour) visible on white
-    ax.add_collection(LineCollection(segs, linewidths=2.2 + 1.6 * net.edge_class, colors="0.55", zorder=0.5))
+    ax.add_collection(LineCollection(segs, linewidths=1.8 + 1.6 * net.edge_class, colors="0.7", zorder=0.5))
     lc = LineCollection(segs, linewidths=1.0 + 1.6 * net.edge_class, cmap="magma_r",
                         norm=Normalize(0.0, vmax), zorder=1)
     lc.set_array(inc)
