@@ -144,7 +144,8 @@ def test_gamma0_drones_to_v3_is_computed(example):
     good = _with_drones_at(example, 0.0, 3, x23=0.0)
     c = _claims(good)[cid]
     assert c.holds, c.evidence
-    assert c.evidence["drone_parcels_h"]["v3"] == pytest.approx(10000.0)
+    sc = example.scenario
+    assert c.evidence["drone_parcels_h"]["v3"] == pytest.approx(sc.demand_parcels_h[sc.network.index_of(3)])
     # drones at v2 instead
     assert not _claims(_with_drones_at(example, 0.0, 2, x23=0.0))[cid].holds
     # drones at v3 but trucks on v2 -> v3

@@ -731,6 +731,7 @@ def _build_document(results, tables, claims, model, solver, is_default) -> dict[
         "git_commit": _git_commit(),
         "solver": solver,
         "sweep_gammas": list(next(iter(results.values())).gammas) if results else [],
+        "drone_speed_km_h": {sid: r.scenario.drone_speed_km_h for sid, r in results.items()},
         "units": {"latency": "minutes", "rel_diff": "(computed - paper) / paper"},
         "latency_model": _model_info(model, is_default),
         "tables": tab,
@@ -978,6 +979,13 @@ def readme_section(doc: Mapping[str, Any], *, figures_dir: str = "docs/reproduct
         rm = "-" if c.get("rmse_s") is None else f"{c['rmse_s']:.2f}"
         out.append(f"| {n} | {c['length_km']:g} | {c['w0_s']:.3f} | {c['w1_s_per_veh_h']:.4g} | "
                    f"{c['w2_s_per_veh_h']:.4g} | {r2} | {rm} |")
+    speeds = ", ".join(f"{n} {c['length_km'] / (c['w0_s'] / 3600):.0f} km/h" for n, c in lm["classes_s"].items()
+                       if c["w0_s"] > 0)
+    if speeds:
+        ds = sorted(set((doc.get("drone_speed_km_h") or {}).values()))
+        drones = ("" if not ds else f"; drones fly at {' / '.join(f'{v:g}' for v in ds)} km/h")
+        out += ["", f"Road speeds implied by w0 alone (empty road): {speeds}{drones}. Where trucks are faster than "
+                    "drones, drones lower parcel latency only when the plan weighs it (gamma > 0)."]
     titles = {"table3": "Table III: example network",
               "table4": "Table IV: Sioux Falls, great-circle edge lengths (main result)",
               "table4_length_column": "Table IV: Sioux Falls, TNTP length column as miles (second reading)"}
