@@ -589,6 +589,9 @@ def _report_md(doc: Mapping[str, Any], results: Mapping[str, StudyResult], claim
         rm = "-" if c["rmse_s"] is None else f"{c['rmse_s']:.2f}"
         out.append(f"| {n} | {c['length_km']:g} | {c['w0_s']:.3f} | {c['w1_s_per_veh_h']:.4g} | "
                    f"{c['w2_s_per_veh_h']:.4g} | {r2} | {rm} |")
+    sp = _speeds_line(doc)
+    if sp:
+        out += ["", sp]
     for sid, r in results.items():
         out += ["", f"## Table {r.study.table}: {r.study.title}", "",
                 f"Edge lengths: {r.study.edge_length_reading}." + ("" if r.study.main else " (Second reading.)"), "",
@@ -891,6 +894,19 @@ def _range_pct(cells: Sequence[Mapping[str, Any]], metric: str) -> str:
     return f"{min(r):+.0f} % to {max(r):+.0f} %"
 
 
+def _speeds_line(doc: Mapping[str, Any]) -> str:
+    """Empty-road speeds implied by each class's w0, next to the drone speed (or '')."""
+    lm = doc["latency_model"]
+    speeds = ", ".join(f"{n} {c['length_km'] / (c['w0_s'] / 3600):.0f} km/h" for n, c in lm["classes_s"].items()
+                       if c["w0_s"] > 0)
+    if not speeds:
+        return ""
+    ds = sorted(set((doc.get("drone_speed_km_h") or {}).values()))
+    drones = "" if not ds else f"; drones fly at {' / '.join(f'{v:g}' for v in ds)} km/h"
+    return (f"Road speeds implied by w0 alone (empty road): {speeds}{drones}. Where trucks are faster than "
+            "drones, drones lower parcel latency only when the plan weighs it (gamma > 0).")
+
+
 def failure_detail(claim: Mapping[str, Any], doc: Mapping[str, Any]) -> str:
     """The numbers that make a claim fail, in words (from its ``evidence``)."""
     ev = claim["evidence"]
@@ -979,13 +995,9 @@ def readme_section(doc: Mapping[str, Any], *, figures_dir: str = "docs/reproduct
         rm = "-" if c.get("rmse_s") is None else f"{c['rmse_s']:.2f}"
         out.append(f"| {n} | {c['length_km']:g} | {c['w0_s']:.3f} | {c['w1_s_per_veh_h']:.4g} | "
                    f"{c['w2_s_per_veh_h']:.4g} | {r2} | {rm} |")
-    speeds = ", ".join(f"{n} {c['length_km'] / (c['w0_s'] / 3600):.0f} km/h" for n, c in lm["classes_s"].items()
-                       if c["w0_s"] > 0)
-    if speeds:
-        ds = sorted(set((doc.get("drone_speed_km_h") or {}).values()))
-        drones = ("" if not ds else f"; drones fly at {' / '.join(f'{v:g}' for v in ds)} km/h")
-        out += ["", f"Road speeds implied by w0 alone (empty road): {speeds}{drones}. Where trucks are faster than "
-                    "drones, drones lower parcel latency only when the plan weighs it (gamma > 0)."]
+    sp = _speeds_line(doc)
+    if sp:
+        out += ["", sp]
     titles = {"table3": "Table III: example network",
               "table4": "Table IV: Sioux Falls, great-circle edge lengths (main result)",
               "table4_length_column": "Table IV: Sioux Falls, TNTP length column as miles (second reading)"}
