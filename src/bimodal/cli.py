@@ -45,7 +45,10 @@ def _load_model(latency_model: Optional[Path]):
 def _model_label(model) -> str:
     prov = model.provenance
     if model.is_calibrated:
-        bits = [f"grid {prov['grid']}" if "grid" in prov else "", f"SUMO {prov['sumo_version']}" if "sumo_version" in prov else ""]
+        grid = prov.get("grid")
+        grid = grid.get("name") if isinstance(grid, dict) else grid
+        bits = [f"grid {grid}" if grid else "", f"SUMO {prov['sumo_version']}" if "sumo_version" in prov else "",
+                str(prov.get("created_utc", ""))[:10]]
         what = "SUMO calibration" + (f" ({', '.join(b for b in bits if b)})" if any(bits) else "")
     else:
         what = f"source {prov.get('source', 'unknown')!r}, not a SUMO calibration"
