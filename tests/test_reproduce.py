@@ -335,6 +335,7 @@ def test_full_reproduce_with_shipped_model(tmp_path):
     assert "Table IV" in lines[-2]
     doc = _check_outputs(tmp_path / "repro", expect_calibration=True)
     assert doc["latency_model"]["is_package_default"] and doc["latency_model"]["calibrated"]
+    assert doc["tables"]["table4"]["n_paths"] == doc["tables"]["table4_length_column"]["n_paths"] == 1133
     from bimodal.reproduce import failure_detail
 
     failing = [f"{c['id']}: {failure_detail(c, doc)}" for c in doc["claims"] if not c["holds"]]
