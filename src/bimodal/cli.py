@@ -159,6 +159,22 @@ def calibrate(
 
 
 @app.command()
+def reproduce(
+    out: Path = typer.Option(Path("reproduction"), "--out", help="Output folder (replaced atomically)."),
+    latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
+    data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository."),
+    solver: str = typer.Option("clarabel", "--solver", help="QP backend."),
+    sweep_points: int = typer.Option(11, "--sweep-points", help="Gammas over [0, 1] for the trade-off curves."),
+) -> None:
+    """Reproduce the paper: Tables III and IV, its claims and figures, into --out."""
+    from .reproduce import reproduce as run_reproduction
+
+    model = None if latency_model is None else _load_model(latency_model)
+    run_reproduction(out, latency_model=model, data_dir=data_dir, solver=solver, sweep_points=sweep_points,
+                     progress=print)
+
+
+@app.command()
 def scenarios() -> None:
     """List the built-in scenarios."""
     from .scenario import builtin_scenarios
