@@ -6,7 +6,10 @@
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -20,7 +23,7 @@ from .paths import PathSet
 from .problem import DeliveryProblem, SocietalOptimum, build_problem, least_societal_latency
 from .results import Plan, compute_metrics
 from .scenario import Scenario
-from .solvers import QP, QPSolution, solve_qp
+from .solvers import QP, QPSolution, QPWorkspace, solve_qp
 
 __all__ = ["plan", "solve_problem", "run_grid", "verify", "Verification", "TIE_BREAK_RTOL", "LINK_SETTINGS"]
 
@@ -120,6 +123,17 @@ def verify(problem: DeliveryProblem, x: np.ndarray, y: np.ndarray) -> Verificati
     )
 
 
+def _solve_in_workspace(problem: DeliveryProblem, ws: QPWorkspace, what: str) -> QPSolution:
+    qp = problem.qp
+    sol = ws.solve(P=qp.P, q=qp.q, warm_start=True)
+    if sol.status == "infeasible":
+        raise InfeasibleError(f"{what}: the solver {ws.solver} reports the problem infeasible")
+    if not sol.found:
+        raise SolverError(f"{what}: solver {ws.solver} ended with status {sol.status!r} (iterations {sol.iterations})")
+    # the workspace keeps the first problem's constant: report this problem's objective
+    return dataclasses.replace(sol, objective=qp.objective(sol.z))
+
+
 def _solve_checked(qp: QP, solver: str, settings, what: str) -> QPSolution:
     sol = solve_qp(qp, solver=solver, settings=settings)
     if sol.status == "infeasible":
@@ -135,12 +149,24 @@ def solve_problem(
     solver: str = "clarabel",
     settings: Mapping[str, Any] | None = None,
     tie_break: bool = True,
+    workspace: QPWorkspace | None = None,
 ) -> Plan:
     """Solve an assembled problem, verify the solution and return the :class:`Plan`.
 
     At gamma = 0 the optimum can be a face on which parcel latency varies; with
     ``tie_break`` a second solve returns the least parcel latency among the solutions whose
     societal latency is optimal to a relative :data:`TIE_BREAK_RTOL` (SPEC section 5).
+    In the link form the gamma = 0 optimum is found exactly by shortest paths
+    (:func:`~bimodal.problem.least_societal_latency`) and the tie-break minimises parcel
+    latency over its optimal face.
+
+    Parameters
+    ----------
+    workspace
+        A :class:`~bimodal.solvers.QPWorkspace` set up on a problem with the same
+        constraints (``problem`` comes from :meth:`DeliveryProblem.with_gamma` of it): the
+        main solve then updates P and q in place, keeping the backend's setup, and starts
+        from the previous solution where the backend can (OSQP).
 
     Raises
     ------
@@ -157,6 +183,8 @@ def solve_problem(
         # exactly (no interior-point method, for which this degenerate LP is slow) and
         # then the tie-break QP
         sol, face = _exact_societal_optimum(problem)
+    elif workspace is not None:
+        sol, face = _solve_in_workspace(problem, workspace, what), None
     else:
         sol, face = _solve_checked(problem.qp, solver, settings, what), None
     solutions = [sol]
@@ -193,6 +221,16 @@ def solve_problem(
         y_x = np.maximum(net.incidence @ x, 0.0)
         y_x[hub] = 0.0
         path_flows = decompose_flows(net, hub, x, y_x)
+        # Report the flows the paths carry: they differ from the solver's x and y only by
+        # its round-off (conservation holds to its tolerance, tiny cycles may be left), and
+        # then paths, x and y agree exactly and conservation holds to floating point.
+        x = path_flows.edge_flow_veh_h()
+        y = path_flows.end_flow()
+        y[hub] = 0.0
+        check = verify(problem, x, y)
+        if not check.ok:
+            raise SolverError(f"{what}: the decomposed flows fail verification: {check.worst()}")
+        path_flows = dataclasses.replace(path_flows, residual_max=0.0, cycle_edge_flow_veh_h=None)
     metrics = compute_metrics(problem.scenario, problem.weights, x, y, gamma=problem.gamma)
     qp_objective_h = problem.qp.objective(z) / problem.objective_scale
     return Plan(
@@ -327,34 +365,72 @@ def run_grid(
     solver: str = "clarabel",
     settings: Mapping[str, Any] | None = None,
     progress=None,
+    workers: int | None = None,
+    reuse_workspace: bool = True,
 ) -> list[Plan]:
     """Solve every (drones, gamma) combination; the path set and constraints are built once
     per drone setting and reused across gammas.
+
+    The gammas of one drone setting are split into ``workers`` runs of neighbouring values,
+    solved in parallel threads (the backends release the GIL while they solve). Each run
+    keeps one :class:`~bimodal.solvers.QPWorkspace`: the backend is set up once and only P
+    and q are updated from gamma to gamma; OSQP also warm-starts from the previous gamma's
+    solution (Clarabel, an interior-point method, cannot).
 
     Parameters
     ----------
     gammas
         Default: the scenario's gammas.
     progress
-        Optional callable ``progress(plan)`` called after each solve.
+        Optional callable ``progress(plan)`` called (in the calling thread) after each solve.
+    workers
+        Threads; default ``min(2, os.cpu_count())``. 1 solves in order, in this thread.
+    reuse_workspace
+        Set up the backend once per run of gammas (default) instead of once per solve.
+
+    Returns
+    -------
+    list of Plan
+        Ordered by drone setting, then by gamma as given.
     """
     gs = tuple(scenario.gammas if gammas is None else gammas)
+    n_workers = max(1, min(workers or min(2, os.cpu_count() or 1), len(gs)))
     plans: list[Plan] = []
     paths = None
     for with_drones in drones:
-        base = None
-        for g in gs:
-            if base is None:
-                base = build_problem(
-                    scenario, latency_model, gamma=g, drones=with_drones, formulation=formulation,
-                    max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=budget_usd_h, paths=paths,
-                )
-                paths = base.paths
-                prob = base
-            else:
-                prob = base.with_gamma(g)
-            p = solve_problem(prob, solver=solver, settings=settings)
-            plans.append(p)
-            if progress is not None:
-                progress(p)
+        base = build_problem(
+            scenario, latency_model, gamma=gs[0], drones=with_drones, formulation=formulation,
+            max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=budget_usd_h, paths=paths,
+        )
+        paths = base.paths
+        problems = [base] + [base.with_gamma(g) for g in gs[1:]]
+        chunks = [c for c in np.array_split(np.arange(len(gs)), n_workers) if c.size]
+
+        def run(chunk: np.ndarray) -> list[tuple[int, Plan]]:
+            ws = None
+            out = []
+            for i in chunk:
+                prob = problems[int(i)]
+                needs_qp = not (prob.gamma == 0.0 and prob.formulation == "link")
+                if reuse_workspace and needs_qp and ws is None:
+                    ws = QPWorkspace(prob.qp, solver, settings=_settings(solver, settings, prob.formulation))
+                out.append((int(i), solve_problem(prob, solver=solver, settings=settings,
+                                                  workspace=ws if needs_qp else None)))
+            return out
+
+        done: dict[int, Plan] = {}
+        if n_workers == 1:
+            for i, p in run(chunks[0]):
+                done[i] = p
+                if progress is not None:
+                    progress(p)
+        else:
+            with ThreadPoolExecutor(n_workers) as pool:
+                futures = [pool.submit(run, c) for c in chunks]
+                for fut in as_completed(futures):
+                    for i, p in fut.result():
+                        done[i] = p
+                        if progress is not None:
+                            progress(p)
+        plans.extend(done[i] for i in range(len(gs)))
     return plans
