@@ -123,8 +123,11 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=None, help="a finished sweep's cache: exact out-of-domain time share")
     ap.add_argument("--skip-obvious", action="store_true", help="time only the project's runner")
     ap.add_argument("--dask", action="store_true", help="also time a Dask LocalCluster with 1 and 2 workers")
+    ap.add_argument("--dask-only", action="store_true", help="only the Dask timing")
     a = ap.parse_args(argv)
 
+    if a.dask_only:
+        a.per_band, a.dask = 0, True
     grid = make_grid("paper")
     rng = np.random.default_rng(a.seed)
     sample: dict[tuple[str, str], list] = {}
@@ -155,6 +158,8 @@ def main(argv=None) -> int:
         _, out = _batch(project_point, free_pts, 1)
         free[road] = float(np.median([o[1] for o in out]))
     for (road, band), pts in sample.items():
+        if not pts:
+            continue
         wp, outp = _batch(project_point, pts, a.workers)
         spp_p = wp / len(pts)
         if a.skip_obvious:
@@ -174,16 +179,36 @@ def main(argv=None) -> int:
         print(f"{road:<11} {band:<5} {len(pts):>6} | {spp_o:>12.3f} {spp_p:>12.3f} {spp_o / spp_p:>7.2f}x | {diff:>7.2f}s")
     print("-" * len(hdr))
     npts = sum(counts.values())
+    if a.per_band == 0:
+        print("(no sampled points)")
+    else:
+        _summary(a, est, npts, share_num, share_den)
+    if a.cache is not None:
+        cache_share(a.cache, a.latency_multiple)
+    return _tail(a)
+
+
+def _summary(a, est, npts, share_num, share_den) -> None:
     print(f"paper grid ({npts} points, 10 ratios, flow step 10) estimated on {a.workers} processes: "
           f"obvious {est['obvious'] / 60:.0f} min, project {est['project'] / 60:.0f} min "
           f"(ratio {est['project'] / est['obvious']:.2f}; target <= 0.80)")
     print(f"share of the project's SUMO time on points outside the fit domain (latency >= {a.latency_multiple:g} x free-flow), "
           f"paper-grid estimate: {share_num / share_den:.0%}")
     print("'lat diff': largest |mean latency| difference between the pipelines (same seeds, same inputs: expect 0)")
-    if a.cache is not None:
-        cache_share(a.cache, a.latency_multiple)
+
+
+def _tail(a) -> int:
     if a.dask:
-        dask_speedup([p for pts in sample.values() for p in pts])
+        # a balanced batch (scale-out, not the load imbalance of a few heavy points):
+        # every default-grid ratio x 4 mid flows on both classes
+        g = make_grid("default")
+        pts = [(road, float(r), f, a.seed) for road, flows in (("two-lane", (1200.0, 1500.0, 1800.0, 2100.0)),
+                                                               ("three-lane", (1000.0, 2000.0)))
+               for r in g.ratios() for f in flows]
+        dask_speedup(pts)
+    if hasattr(os, "getloadavg"):
+        print(f"machine load average (1, 5, 15 min) at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
+              f"on {os.cpu_count()} cores (other jobs on the machine inflate every time above)")
     return 0
 
 
@@ -195,15 +220,20 @@ def dask_speedup(pts: list) -> None:
 
     setups = {r: default_setup(r) for r in ROADS}
     points = [SweepPoint(r, ratio, f, s) for r, ratio, f, s in pts]
-    walls = {}
+    walls, busy, sumo = {}, {}, {}
     for n in (1, 2):
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
-            run_sweep(setups, points[:2], None, scheduler=cl.scheduler_address, progress=False)  # warm-up
+            run_sweep(setups, points[:2 * n], None, scheduler=cl.scheduler_address, progress=False)  # warm-up
             t0 = time.perf_counter()
-            run_sweep(setups, points, None, scheduler=cl.scheduler_address, progress=False)
+            res = run_sweep(setups, points, None, scheduler=cl.scheduler_address, progress=False)
             walls[n] = time.perf_counter() - t0
-    print(f"Dask LocalCluster, {len(points)} points: 1 worker {walls[1]:.1f} s, 2 workers {walls[2]:.1f} s, "
+            sumo[n] = sum(r["sumo_wall_s"] for r in res.values())
+            busy[n] = sumo[n] / (n * walls[n])
+    print(f"Dask LocalCluster, {len(points)} balanced points: 1 worker {walls[1]:.1f} s, 2 workers {walls[2]:.1f} s, "
           f"speed-up {walls[1] / walls[2]:.2f}x (target >= 1.7x)")
+    print(f"  workers busy in SUMO {busy[1]:.0%} / {busy[2]:.0%} of the wall time; SUMO seconds for the same points "
+          f"{sumo[1]:.1f} (1 worker) vs {sumo[2]:.1f} (2 workers): the ratio {sumo[2] / sumo[1]:.2f} is the per-point "
+          f"slow-down from sharing the cores (1.00 on an idle machine with >= 2 free cores)")
 
 
 if __name__ == "__main__":

@@ -158,3 +158,19 @@ def test_dask_local_cluster_matches_local(tmp_path):
     assert [_stable(r) for r in dask.points["two-lane"]] == [_stable(r) for r in local.points["two-lane"]]
     assert np.array_equal(dask.fits["two-lane"].plane.w, local.fits["two-lane"].plane.w)
     assert _cached_points(tmp_path / "dask") == _cached_points(tmp_path / "local")
+
+
+def test_killed_worker_is_a_sumo_error(tmp_path, monkeypatch):
+    """A pool worker that dies mid-point (here: it kills itself) surfaces as SumoError, not a traceback."""
+    from bimodal.calibration import sweep
+    from bimodal.errors import SumoError
+
+    pts = [sweep.SweepPoint("two-lane", 0.01, 10.0, 0), sweep.SweepPoint("two-lane", 0.01, 500.0, 0)]
+    setups = {"two-lane": default_setup("two-lane")}
+    monkeypatch.setattr(sweep, "_run_one", _suicide)
+    with pytest.raises(SumoError, match="worker process died"):
+        sweep.run_sweep(setups, pts, None, workers=2, progress=False)
+
+
+def _suicide(*args):
+    os.kill(os.getpid(), signal.SIGKILL)

@@ -18,6 +18,7 @@ import multiprocessing as mp
 import os
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
@@ -311,7 +312,13 @@ def _run_pool(setups, todo, cache_root, hashes, workers, done) -> None:
             finished, _ = wait(list(by_future), return_when=FIRST_COMPLETED)
             for fut in finished:
                 p = by_future.pop(fut)
-                _, _, rec = fut.result()
+                try:
+                    _, _, rec = fut.result()
+                except BrokenProcessPool as err:
+                    raise SumoError(
+                        f"a SUMO worker process died while running {p.road} ratio={p.ratio:g} flow={p.total_flow_veh_h:g} "
+                        "(killed, or SUMO crashed); finished points are cached: rerun to resume"
+                    ) from err
                 done(p, rec)
                 nxt = next(it, None)
                 if nxt is not None:
