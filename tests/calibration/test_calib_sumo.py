@@ -174,3 +174,17 @@ def test_killed_worker_is_a_sumo_error(tmp_path, monkeypatch):
 
 def _suicide(*args):
     os.kill(os.getpid(), signal.SIGKILL)
+
+
+def test_traci_fallback_gives_the_same_point(monkeypatch):
+    """Without libsumo the runner drives a sumo subprocess through traci: same inputs, same record."""
+    import traci
+
+    from bimodal.calibration import road as road_mod
+
+    s = default_setup("two-lane")
+    a = run_point(s, 0.05, 900.0, seed=2)
+    monkeypatch.setattr(road_mod, "_sim_api", lambda: (traci, "traci"))
+    b = run_point(s, 0.05, 900.0, seed=2)
+    assert b["api"] == "traci" and a["api"] == "libsumo"
+    assert _stable(a) == _stable(b)
