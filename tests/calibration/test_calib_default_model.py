@@ -1,0 +1,39 @@
+"""The shipped default latency model is this package's own --grid default calibration."""
+
+from __future__ import annotations
+
+from importlib import resources
+
+import numpy as np
+
+from bimodal.calibration.road import ROADS, setup_description, default_setup
+from bimodal.latency import default_latency_model
+
+
+def test_default_model_is_a_default_grid_calibration():
+    m = default_latency_model()
+    assert m.is_calibrated
+    prov = m.provenance
+    g = prov["grid"]
+    assert g["name"] == "default"
+    assert len(g["ratios"]) >= 10 and min(g["ratios"]) == 0.001 and max(g["ratios"]) == 0.1
+    assert max(g["flow_step_veh_h"].values()) <= 50
+    assert set(m.classes) == set(ROADS)
+    for name, c in m.classes.items():
+        assert c.length_km == ROADS[name].length_m / 1000
+        assert np.all(np.asarray(c.w) >= 0) and c.w[1] + c.w[2] > 0
+        assert c.domain is not None and c.domain.latency_multiple == 2.0
+        fit = c.fit
+        assert fit["n_points"] >= 100 and 0 < fit["r2"] <= 1
+        assert 0 < m.raw["classes"][name]["piecewise"]["r2"] <= 1
+        # the recorded set-up is the one the code uses now (else the model is stale)
+        assert prov["setup"][name] == setup_description(default_setup(name))
+    assert prov["sumo_version"] and prov["sweep_runs"]
+
+
+def test_default_model_figures_are_shipped():
+    figs = resources.files("bimodal") / "data" / "figures"
+    names = {p.name for p in figs.iterdir()}
+    for road in ROADS:
+        for kind in ("sumo_latency", "sumo_3d", "residuals"):
+            assert f"{kind}_{road}.png" in names
