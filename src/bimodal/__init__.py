@@ -48,6 +48,8 @@ _EXPORTS = {
     "load_dataset": "datasets",
     "list_datasets": "datasets",
     "load_tntp": "tntp",
+    "reproduce": "reproduce",
+    "calibrate": "calibration",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]
