@@ -94,8 +94,10 @@ def test_errors_are_one_line_without_traceback(model_file, args, code, pattern):
 
 def test_bad_scenario_files_name_the_field(tmp_path, model_file):
     bad = tmp_path / "bad.toml"
-    bad.write_text((REPO / "src/bimodal/scenarios/example.toml").read_text().replace(
-        "budget_usd_h = 8500.0", 'budget_usd_h = "lots"'))
+    text, n = re.subn(r"budget_usd_h = [0-9.]+", 'budget_usd_h = "lots"',
+                      (REPO / "src/bimodal/scenarios/example.toml").read_text())
+    assert n == 1
+    bad.write_text(text)
     r = run("solve", str(bad), "--latency-model", str(model_file))
     assert r.returncode == 2
     assert "field 'costs.budget_usd_h' is 'lots', expected float" in r.stderr
