@@ -9,8 +9,11 @@ pool of ``--workers`` processes (default 2) and compute the same latency definit
 The points are a stratified random sample of the paper grid (10 ratios, flow step 10):
 ``--per-band`` points per (class, flow band), bands = thirds of the class's maximum flow.
 Per band the table shows seconds per point on the pool (batch wall time / points) for both
-pipelines; the paper-grid time is estimated as sum over bands of (points in band x
-seconds per point). The out-of-domain share is the share of the project's SUMO time spent
+pipelines, and CPU seconds per point (the obvious pipeline's include its netconvert and
+sumo child processes); the paper-grid and default-grid times are estimated as sum over
+bands of (points in band x seconds per point), and also from CPU time / workers, which is
+what the pool would take with that many free cores (the wall times rise with whatever else
+runs on the machine). The out-of-domain share is the share of the project's SUMO time spent
 on points whose latency is at or above ``latency_multiple`` x free-flow (SPEC section 6),
 from the sample, and exactly from a finished sweep's cache when ``--cache`` is given.
 
@@ -27,6 +30,7 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -58,12 +62,18 @@ def _band(road: str, flow: float) -> str:
     return BANDS[min(2, int(f * 3 - 1e-9))] if f > 0 else "low"
 
 
-def obvious_point(args: tuple[str, float, float, int]) -> tuple[float, float]:
-    """(wall seconds, mean latency s) of one point the obvious way."""
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def obvious_point(args: tuple[str, float, float, int]) -> tuple[float, float, float]:
+    """(wall seconds, mean latency s, CPU seconds incl. netconvert and sumo) of one point the obvious way."""
     road_name, ratio, flow, seed = args
     setup = default_setup(road_name)
     road, st = setup.road, setup.settings
     t0 = time.perf_counter()
+    c0 = time.process_time() + _children_cpu()
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
         (t / "n.nod.xml").write_text(f'<nodes><node id="A" x="0" y="0"/><node id="B" x="{road.length_m:.2f}" y="0"/></nodes>')
@@ -81,14 +91,17 @@ def obvious_point(args: tuple[str, float, float, int]) -> tuple[float, float]:
                         "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true"],
                        check=True, capture_output=True)
         lat = [float(e.get("duration")) + float(e.get("departDelay")) for e in ET.parse(t / "ti.xml").getroot().iter("tripinfo")]
-    return time.perf_counter() - t0, float(np.mean(lat)) if lat else float("nan")
+    cpu = time.process_time() + _children_cpu() - c0
+    return time.perf_counter() - t0, float(np.mean(lat)) if lat else float("nan"), cpu
 
 
-def project_point(args: tuple[str, float, float, int]) -> tuple[float, float]:
+def project_point(args: tuple[str, float, float, int]) -> tuple[float, float, float]:
     road_name, ratio, flow, seed = args
     t0 = time.perf_counter()
+    c0 = time.process_time()
     rec = run_point(default_setup(road_name), ratio, flow, seed)
-    return time.perf_counter() - t0, rec["latency_s"] if rec["latency_s"] is not None else float("nan")
+    lat = rec["latency_s"] if rec["latency_s"] is not None else float("nan")
+    return time.perf_counter() - t0, lat, time.process_time() - c0
 
 
 def _batch(fn, pts, workers: int) -> tuple[float, list[tuple[float, float]]]:
@@ -147,10 +160,16 @@ def main(argv=None) -> int:
 
     print(f"SUMO calibration benchmark: {a.per_band} sampled paper-grid points per (class, flow band), "
           f"{a.workers} processes, {os.cpu_count()} cores")
-    hdr = f"{'class':<11} {'band':<5} {'points':>6} | {'obvious s/pt':>12} {'project s/pt':>12} {'speed-up':>8} | {'lat diff':>8}"
+    hdr = (f"{'class':<11} {'band':<5} {'points':>6} | {'obvious s/pt':>12} {'project s/pt':>12} {'speed-up':>8} | "
+           f"{'obvious CPU':>11} {'project CPU':>11} | {'lat diff':>8}")
     print(hdr)
     print("-" * len(hdr))
     est = defaultdict(float)
+    default_counts: dict[tuple[str, str], int] = defaultdict(int)
+    dgrid = make_grid("default")
+    for road in ROADS:
+        for f in dgrid.flows(road):
+            default_counts[(road, _band(road, float(f)))] += len(dgrid.ratios())
     share_num = share_den = 0.0
     free = {road: None for road in ROADS}
     for road in ROADS:
@@ -162,21 +181,28 @@ def main(argv=None) -> int:
             continue
         wp, outp = _batch(project_point, pts, a.workers)
         spp_p = wp / len(pts)
+        cpu_p = float(np.mean([o[2] for o in outp]))
         if a.skip_obvious:
-            spp_o, diff = float("nan"), float("nan")
+            spp_o, diff, cpu_o = float("nan"), float("nan"), float("nan")
         else:
             wo, outo = _batch(obvious_point, pts, a.workers)
             spp_o = wo / len(pts)
+            cpu_o = float(np.mean([o[2] for o in outo]))
             diff = max(abs(x[1] - y[1]) for x, y in zip(outo, outp))
         n = counts[(road, band)]
         est["obvious"] += n * spp_o
         est["project"] += n * spp_p
+        est["obvious_cpu"] += n * cpu_o
+        est["project_cpu"] += n * cpu_p
+        est["default_cpu"] += default_counts[(road, band)] * cpu_p
+        est["default_wall"] += default_counts[(road, band)] * spp_p
         # out-of-domain share of SUMO time in this band, weighted by the band's size
         t_pt = np.array([o[0] for o in outp])
         outside = np.array([o[1] >= a.latency_multiple * free[road] for o in outp])
         share_num += n * t_pt[outside].sum() / len(pts)
         share_den += n * t_pt.sum() / len(pts)
-        print(f"{road:<11} {band:<5} {len(pts):>6} | {spp_o:>12.3f} {spp_p:>12.3f} {spp_o / spp_p:>7.2f}x | {diff:>7.2f}s")
+        print(f"{road:<11} {band:<5} {len(pts):>6} | {spp_o:>12.3f} {spp_p:>12.3f} {spp_o / spp_p:>7.2f}x | "
+              f"{cpu_o:>11.3f} {cpu_p:>11.3f} | {diff:>7.2f}s")
     print("-" * len(hdr))
     npts = sum(counts.values())
     if a.per_band == 0:
@@ -192,6 +218,11 @@ def _summary(a, est, npts, share_num, share_den) -> None:
     print(f"paper grid ({npts} points, 10 ratios, flow step 10) estimated on {a.workers} processes: "
           f"obvious {est['obvious'] / 60:.0f} min, project {est['project'] / 60:.0f} min "
           f"(ratio {est['project'] / est['obvious']:.2f}; target <= 0.80)")
+    w = a.workers
+    print(f"  from CPU time (what {w} free cores would take): obvious {est['obvious_cpu'] / w / 60:.0f} min, "
+          f"project {est['project_cpu'] / w / 60:.0f} min (ratio {est['project_cpu'] / est['obvious_cpu']:.2f})")
+    print(f"--grid default (1620 points) estimated: {est['default_wall'] / 60:.1f} min measured on {w} processes, "
+          f"{est['default_cpu'] / w / 60:.1f} min from CPU time on {w} free cores (target <= 15)")
     print(f"share of the project's SUMO time on points outside the fit domain (latency >= {a.latency_multiple:g} x free-flow), "
           f"paper-grid estimate: {share_num / share_den:.0%}")
     print("'lat diff': largest |mean latency| difference between the pipelines (same seeds, same inputs: expect 0)")

@@ -20,7 +20,7 @@ from bimodal.latency import LatencyModel
 pytestmark = pytest.mark.sumo
 
 # fields that legitimately differ between two runs of the same point
-VOLATILE = {"sumo_wall_s", "api"}
+VOLATILE = {"sumo_wall_s", "sumo_cpu_s", "api"}
 
 
 def _stable(rec: dict) -> dict:

@@ -463,6 +463,7 @@ def run_point(
     chunk = max(60.0, st.step_length_s)
     with _SIM_LOCK:
         t0 = time.perf_counter()
+        c0 = time.process_time()  # libsumo runs in this process: its CPU time, robust to other load
         try:
             api.start(args)
         except Exception as err:  # libsumo raises its own TraCIException / FatalTraCIError
@@ -495,6 +496,7 @@ def run_point(
             _cleanup(rou, tri)
             raise SumoError(f"SUMO failed to close for {road.name}: {err}") from err
         wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0 if api_name == "libsumo" else None
     try:
         ids, lat, arrived = parse_tripinfo(tri.read_text(encoding="utf-8"))
     except OSError as err:
@@ -534,6 +536,7 @@ def run_point(
         "distorted": bool(n and distorted_n > st.distortion_share * n),
         "end_time_s": end_time,
         "sumo_wall_s": wall,
+        "sumo_cpu_s": cpu,
         "api": api_name,
     }
 
