@@ -20,7 +20,7 @@ from .decomposition import PathFlows, decompose_flows
 from .errors import InfeasibleError, SolverError
 from .latency import LatencyModel
 from .paths import PathSet
-from .problem import DeliveryProblem, SocietalOptimum, build_problem, least_societal_latency
+from .problem import DeliveryProblem, SocietalOptimum, build_problem, least_societal_latency, truck_edges
 from .results import Plan, compute_metrics
 from .scenario import Scenario
 from .solvers import QP, QPSolution, QPWorkspace, solve_qp
@@ -150,6 +150,7 @@ def solve_problem(
     settings: Mapping[str, Any] | None = None,
     tie_break: bool = True,
     workspace: QPWorkspace | None = None,
+    edge_hint: np.ndarray | None = None,
 ) -> Plan:
     """Solve an assembled problem, verify the solution and return the :class:`Plan`.
 
@@ -167,6 +168,12 @@ def solve_problem(
         constraints (``problem`` comes from :meth:`DeliveryProblem.with_gamma` of it): the
         main solve then updates P and q in place, keeping the backend's setup, and starts
         from the previous solution where the backend can (OSQP).
+    edge_hint
+        Link form, gamma > 0, with drones: the edge flows of a neighbouring solution (e.g.
+        the previous gamma's), or a boolean mask of edges likely to carry trucks. The QP is solved over those edges (plus a
+        shortest-path tree) and the result proved optimal for all edges by a
+        shortest-path check of the duals (:func:`_solve_on_edges`); if the proof fails
+        after a few rounds of adding edges, the full problem is solved.
 
     Raises
     ------
@@ -183,6 +190,8 @@ def solve_problem(
         # exactly (no interior-point method, for which this degenerate LP is slow) and
         # then the tie-break QP
         sol, face = _exact_societal_optimum(problem)
+    elif edge_hint is not None and (sub := _solve_on_edges(problem, edge_hint, solver, settings, what)) is not None:
+        sol, face = sub, None
     elif workspace is not None:
         sol, face = _solve_in_workspace(problem, workspace, what), None
     else:
@@ -261,11 +270,13 @@ def _exact_societal_optimum(problem: DeliveryProblem) -> tuple[QPSolution, Socie
     return sol, opt
 
 
-def _restrict(qp: QP, free: np.ndarray, values: np.ndarray, extra_eq: tuple | None = None) -> QP:
+def _restrict(qp: QP, free: np.ndarray, values: np.ndarray, extra_eq: tuple | None = None,
+              kept_rows: list | None = None) -> QP:
     """``qp`` with the variables outside ``free`` fixed at ``values`` and eliminated.
 
     Rows left without a free variable are dropped (they hold at the fixed values).
-    ``extra_eq = (row, rhs)`` adds one equality row over the full z.
+    ``extra_eq = (row, rhs)`` adds one equality row over the full z. If ``kept_rows`` is a
+    list, the mask of the equality rows of ``qp`` that were kept is appended to it.
     """
     f, c = np.flatnonzero(free), np.flatnonzero(~free)
     v = values[c]
@@ -285,6 +296,8 @@ def _restrict(qp: QP, free: np.ndarray, values: np.ndarray, extra_eq: tuple | No
         return (Af[keep], bf[keep]) if keep.any() else (None, None)
 
     A_eq, b_eq = rows(qp.A_eq, qp.b_eq)
+    if kept_rows is not None:
+        kept_rows.append(np.diff(qp.A_eq.tocsc()[:, f].tocsr().indptr) > 0 if qp.n_eq else np.zeros(0, bool))
     if extra_eq is not None:
         Ae, be = rows(extra_eq[0], extra_eq[1])
         if Ae is not None:
@@ -293,6 +306,113 @@ def _restrict(qp: QP, free: np.ndarray, values: np.ndarray, extra_eq: tuple | No
     A_ineq, b_ineq = rows(qp.A_ineq, qp.b_ineq)
     return QP(P=P_ff, q=q, constant=const, A_eq=A_eq, b_eq=b_eq, A_ineq=A_ineq, b_ineq=b_ineq,
               lb=None if qp.lb is None else qp.lb[f], ub=None if qp.ub is None else qp.ub[f])
+
+
+#: Relative tolerance of the optimality certificate of a restricted link-form solve: a
+#: detour must lower a node's marginal cost by more than this share of the largest one.
+CERTIFICATE_RTOL = 1e-7
+
+
+def _edge_costs(problem: DeliveryProblem, z: np.ndarray) -> np.ndarray:
+    """Marginal cost of one more truck on every edge at z (QP units: seconds): p_e x_e + q_e."""
+    T, s = problem.terms, problem.objective_scale
+    x = problem.x_of_z @ z
+    return (T.p_x * x + T.q_x) * s
+
+
+def _solve_on_edges(problem: DeliveryProblem, hint: np.ndarray, solver: str, settings, what: str,
+                    max_rounds: int = 4) -> QPSolution | None:
+    """The link form solved over a subset of edges, proved optimal for all of them.
+
+    The QP is restricted to the edges of ``hint`` (for instance the previous gamma's
+    support) plus a free-flow shortest-path tree to every destination, all other x_e = 0.
+    With c_e = p_e x_e + q_e > 0 the marginal cost of one more truck on e at the
+    restricted optimum x, the shortest-path distances d_S within the subset are dual
+    potentials of the restricted problem (trucks use only cheapest marginal routes, and
+    the arrivals' conditions hold for them). If the distances d over *all* edges are no
+    smaller (to a relative :data:`CERTIFICATE_RTOL`), d is a dual for the full problem:
+    every omitted edge has reduced cost c_e + d_tail - d_head >= 0, so x satisfies the
+    full KKT conditions and is its optimum. Otherwise the cheaper routes are added and
+    the solve repeated. Returns the solution as one over ``problem.qp``, or None
+    (after ``max_rounds``, or for the path form / gamma = 0) to let the caller solve in full.
+    """
+    if problem.formulation != "link" or problem.gamma == 0.0 or not problem.drones:
+        return None
+    sc = problem.scenario
+    net = sc.network
+    n = net.n_nodes
+    usable = truck_edges(sc)
+    # a free-flow shortest-path tree keeps every destination reachable in the subset
+    e_all = np.flatnonzero(usable)
+    w = problem.weights[e_all, 0] + 1e-12
+    G = sp.csr_matrix((w, (net.tail[e_all], net.head[e_all])), shape=(n, n))
+    _, pred = sp.csgraph.dijkstra(G, indices=sc.hub, return_predecessors=True)
+    # edge lookup by (tail, head); parallel edges: any one will do for adding routes
+    key = net.tail[e_all].astype(np.int64) * n + net.head[e_all]
+    order = np.argsort(key, kind="stable")
+    skey, sedge = key[order], e_all[order]
+
+    def edges_between(t: np.ndarray, h: np.ndarray) -> np.ndarray:
+        return sedge[np.searchsorted(skey, t.astype(np.int64) * n + h)]
+
+    S = (np.asarray(hint) > 0) & usable
+
+    def add_routes(to: np.ndarray, pred: np.ndarray) -> None:
+        """Add the tree edges on the routes from the hub to the nodes ``to``."""
+        seen = np.zeros(n, dtype=bool)
+        frontier = np.unique(to)
+        while frontier.size:
+            p_ = pred[frontier]
+            frontier = frontier[p_ >= 0]
+            p_ = p_[p_ >= 0]
+            S[edges_between(p_, frontier)] = True
+            seen[frontier] = True
+            frontier = np.unique(p_[~seen[p_]])
+
+    dests = np.flatnonzero(problem.reachable & (sc.demand_parcels_h > 0))
+    add_routes(dests, pred)
+    hint_a = np.asarray(hint)
+    if hint_a.dtype != bool:
+        # flows of a neighbouring solution: also the cheapest marginal routes at those flows
+        # under this problem's costs, and the edges nearly as cheap (reduced cost below 0.1%
+        # of the median edge cost), which is where this gamma's flows move to
+        z_h = problem.x_of_z.T @ np.where(usable, hint_a, 0.0)
+        c_h = _edge_costs(problem, z_h)[e_all]
+        if np.all(c_h > 0):
+            Gh = sp.csr_matrix((c_h, (net.tail[e_all], net.head[e_all])), shape=(n, n))
+            d_h, pred_h = sp.csgraph.dijkstra(Gh, indices=sc.hub, return_predecessors=True)
+            add_routes(dests, pred_h)
+            rc = c_h + d_h[net.tail[e_all]] - d_h[net.head[e_all]]
+            S[e_all[rc <= 1e-3 * float(np.median(c_h))]] = True
+    row_nodes = problem.info["row_nodes"]
+    x_cols = np.asarray(problem.x_of_z.sum(axis=0)).ravel() > 0
+    for _ in range(max_rounds):
+        free = (problem.x_of_z.T @ S.astype(float) > 0) | ~x_cols  # chosen edges and every y
+        kept: list = []
+        sub = _restrict(problem.qp, free, np.zeros(problem.qp.n), kept_rows=kept)
+        try:
+            sol = _solve_checked(sub, solver, settings, what + " (edge subset)")
+        except (SolverError, InfeasibleError):
+            return None
+        z = np.zeros(problem.qp.n)
+        z[free] = sol.z
+        c = _edge_costs(problem, z)[e_all]
+        if np.any(c <= 0):
+            return None
+        in_S = S[e_all]
+        GS = sp.csr_matrix((c[in_S], (net.tail[e_all][in_S], net.head[e_all][in_S])), shape=(n, n))
+        GF = sp.csr_matrix((c, (net.tail[e_all], net.head[e_all])), shape=(n, n))
+        d_S = sp.csgraph.dijkstra(GS, indices=sc.hub)
+        d_F, pr = sp.csgraph.dijkstra(GF, indices=sc.hub, return_predecessors=True)
+        reached = np.flatnonzero(np.isfinite(d_S))
+        tol = CERTIFICATE_RTOL * float(d_S[reached].max(initial=0.0))
+        bad = reached[d_F[reached] < d_S[reached] - tol]
+        if bad.size == 0:
+            return dataclasses.replace(sol, z=z, objective=problem.qp.objective(z),
+                                       primal_residual=problem.qp.primal_residual(z),
+                                       dual_eq=None, dual_ineq=None, dual_bounds=None)
+        add_routes(bad, pr)  # the cheaper routes: full shortest-path tree edges to those nodes
+    return None
 
 
 def _face_tie_break(problem: DeliveryProblem, z: np.ndarray, face: SocietalOptimum, solver: str, settings,
@@ -367,26 +487,37 @@ def run_grid(
     progress=None,
     workers: int | None = None,
     reuse_workspace: bool = True,
+    warm_start: bool = True,
 ) -> list[Plan]:
     """Solve every (drones, gamma) combination; the path set and constraints are built once
     per drone setting and reused across gammas.
 
     The gammas of one drone setting are split into ``workers`` runs of neighbouring values,
-    solved in parallel threads (the backends release the GIL while they solve). Each run
-    keeps one :class:`~bimodal.solvers.QPWorkspace`: the backend is set up once and only P
-    and q are updated from gamma to gamma; OSQP also warm-starts from the previous gamma's
-    solution (Clarabel, an interior-point method, cannot).
+    solved in parallel threads (the backends release the GIL while they solve). Within a
+    run, each gamma starts from the previous one's plan:
+
+    * link form with drones (``warm_start``): the previous edge flows are the
+      ``edge_hint`` of :func:`solve_problem`, which solves over the edges they use (plus
+      the cheapest routes at their marginal costs) and proves the result optimal for all
+      edges by a shortest-path check, adding edges if needed. An interior-point method
+      such as Clarabel cannot be warm-started itself; this shrinks its problem instead.
+    * otherwise (``reuse_workspace``): one :class:`~bimodal.solvers.QPWorkspace` per run,
+      set up once, with only P and q updated from gamma to gamma; OSQP also starts from
+      the previous solution.
 
     Parameters
     ----------
     gammas
         Default: the scenario's gammas.
     progress
-        Optional callable ``progress(plan)`` called (in the calling thread) after each solve.
+        Optional callable ``progress(plan)``, called in the calling thread for every plan
+        (with several workers, as each worker's run of gammas completes).
     workers
         Threads; default ``min(2, os.cpu_count())``. 1 solves in order, in this thread.
     reuse_workspace
         Set up the backend once per run of gammas (default) instead of once per solve.
+    warm_start
+        Link form with drones: solve each gamma over the previous gamma's edges first.
 
     Returns
     -------
@@ -409,13 +540,17 @@ def run_grid(
         def run(chunk: np.ndarray) -> list[tuple[int, Plan]]:
             ws = None
             out = []
+            prev_x = None
             for i in chunk:
                 prob = problems[int(i)]
                 needs_qp = not (prob.gamma == 0.0 and prob.formulation == "link")
-                if reuse_workspace and needs_qp and ws is None:
+                hint = prev_x if (warm_start and prob.formulation == "link" and prob.drones) else None
+                if reuse_workspace and needs_qp and hint is None and ws is None:
                     ws = QPWorkspace(prob.qp, solver, settings=_settings(solver, settings, prob.formulation))
-                out.append((int(i), solve_problem(prob, solver=solver, settings=settings,
-                                                  workspace=ws if needs_qp else None)))
+                p = solve_problem(prob, solver=solver, settings=settings,
+                                  workspace=ws if needs_qp and hint is None else None, edge_hint=hint)
+                prev_x = p.x_veh_h
+                out.append((int(i), p))
             return out
 
         done: dict[int, Plan] = {}

@@ -86,7 +86,7 @@ class DeliveryProblem:
         without drones fixes y = d / m, which is then not a variable); None means 0.
     info
         Size of the reduction (link form): ``edges_kept``, ``nodes_kept``, ``y_free``,
-        ``budget_row``.
+        ``budget_row``, and ``row_nodes`` (the node of each conservation row).
     build_seconds
         Wall time of :func:`build_problem` (path enumeration included).
     """
@@ -618,7 +618,8 @@ def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, c
                 A_ineq = sp.csr_matrix(np.concatenate([np.zeros(ne), np.ones(ny)]))
                 b_ineq = np.array([y_max])
                 budget = "max-trucks"
-    info = {"edges_kept": int(ne), "nodes_kept": int(rows.size), "y_free": int(ny), "budget_row": budget}
+    info = {"edges_kept": int(ne), "nodes_kept": int(rows.size), "y_free": int(ny), "budget_row": budget,
+            "row_nodes": rows}
     return x_of_z, y_of_z, None, A_eq, b_eq, A_ineq, b_ineq, lb, ub, y_offset, info
 
 
