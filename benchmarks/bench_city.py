@@ -17,8 +17,11 @@ For every network, in one run, at gamma = 0.5 with drones (the scenario's budget
 * ``path-k5``   the path form over the k = 5 shortest paths per destination (by free-flow
                 latency), the authors' method for large networks, with its objective gap
                 to the exact link optimum;
-* ``sweep-11``  ``run_grid`` over 11 gammas 0, 0.1, ..., 1 (drones on), reusing the
-                assembled problem (threads, one solver workspace per thread).
+* ``sweep-11``  ``run_grid`` over 11 gammas 0, 0.1, ..., 1 (drones on; Chicago regional),
+                reusing the assembled problem, in 2 threads, each gamma warm-started from
+                the previous one (solved over its edges, optimality proved for all);
+                ``sweep-seq`` the same in one thread; ``sweep-cold`` one thread, every
+                gamma solved from scratch (the reference).
 
 Each case runs in its own subprocess (``python bench_city.py --case ...``), so that the
 peak memory reported is that process's peak resident set size (``resource.getrusage``,
@@ -192,10 +195,12 @@ def run_case(case: str, network: str, repeats: int, data: Path) -> dict:
             assert p.verification.ok
             rows.append((t1 - t0, t2 - t1, p.metrics.objective_h))
             extra = {"variables": prob.n_variables, "paths": prob.n_paths}
-        elif case == "sweep-11":
+        elif case.startswith("sweep"):
             gs = tuple(i / 10 for i in range(11))
+            kw = {"sweep-11": {}, "sweep-seq": {"workers": 1},
+                  "sweep-cold": {"workers": 1, "warm_start": False, "reuse_workspace": False}}[case]
             t0 = time.perf_counter()
-            plans = run_grid(sc, model, gammas=gs, drones=(True,))
+            plans = run_grid(sc, model, gammas=gs, drones=(True,), **kw)
             t1 = time.perf_counter()
             assert all(p.verification.ok for p in plans)
             rows.append((0.0, t1 - t0, plans[5].metrics.objective_h))
@@ -251,8 +256,10 @@ def table(results: list[dict]) -> str:
         elif r["case"] in ("clarabel", "cvxpy") and ref:
             note = (f"objective diff {100 * (r['objective_h'] - ref) / ref:+.1e} %; "
                     f"link form {r['total_s'] / link_t[r['network']]:.1f}x faster")
-        elif r["case"] == "sweep-11":
-            note = f"{r['gammas']} gammas, {r['total_s'] / r['gammas']:.3f} s per gamma"
+        elif r["case"].startswith("sweep"):
+            how = {"sweep-11": "2 threads, warm-started", "sweep-seq": "1 thread, warm-started",
+                   "sweep-cold": "1 thread, each gamma from scratch"}[r["case"]]
+            note = f"{r['gammas']} gammas ({how}), {r['total_s'] / r['gammas']:.3f} s per gamma"
         elif r["case"] == "link":
             note = f"{r['iterations']} iterations, {r['paths_used']:,} paths recovered"
         lines.append(f"{r['network']:17s} {r['case']:9s} {r['edges']:6d} {r['nodes']:6d} {r['variables']:9,d} "
@@ -280,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
     cases = ["link", "clarabel"] + ([] if args.no_cvxpy else ["cvxpy"]) + ["path-k5"]
     results = []
     for net in nets:
-        for case in cases + (["sweep-11"] if net == "chicago-regional" else []):
+        for case in cases + (["sweep-11", "sweep-seq", "sweep-cold"] if net == "chicago-regional" else []):
             r = in_subprocess(case, net, args.repeats, data)
             results.append(r)
             print(f"  done {net} {case}: {r.get('total_s', float('nan')):.3f} s", file=sys.stderr, flush=True)
