@@ -549,7 +549,8 @@ def run_grid(
                     ws = QPWorkspace(prob.qp, solver, settings=_settings(solver, settings, prob.formulation))
                 p = solve_problem(prob, solver=solver, settings=settings,
                                   workspace=ws if needs_qp and hint is None else None, edge_hint=hint)
-                prev_x = p.x_veh_h
+                # a gamma = 0 plan is a poor start (the tie-break packs trucks on few routes)
+                prev_x = p.x_veh_h if prob.gamma > 0 else None
                 out.append((int(i), p))
             return out
 
