@@ -362,3 +362,13 @@ def test_edge_subset_solve_is_proved_optimal_for_all_edges(city, hint):
         assert _solve_on_edges(prob, h, "clarabel", None, "test", max_rounds=1) is None
     p = solve_problem(prob, edge_hint=h)
     _check_plan(p)
+
+
+@pytest.mark.parametrize("gamma", [0.0, 0.5])
+def test_no_destination_reachable_by_road_sends_everything_by_drone(gamma):
+    from conftest import small_scenario
+
+    sc = small_scenario([(1, 2)], n_nodes=3, demand=[0, 5, 5], budget_usd_h=1e9)
+    p = plan(sc, _unit(), gamma=gamma)
+    assert p.problem.n_variables == 0 and p.verification.ok
+    assert p.metrics.drone_share == pytest.approx(1.0)

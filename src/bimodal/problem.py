@@ -491,8 +491,9 @@ def least_societal_latency(problem: DeliveryProblem) -> SocietalOptimum:
         if np.array_equal(nxt, anc):
             break
         anc = nxt
-    edge_id = sp.csr_matrix((e + 1.0, (net.tail[e], net.head[e])), shape=(n, n))
-    tree_edge = np.asarray(edge_id[parent[in_tree], in_tree]).ravel().astype(np.int64) - 1
+    # the tree edge into each node: (tail, head) keys of the deduplicated edges are sorted
+    key = net.tail[e].astype(np.int64) * n + net.head[e]
+    tree_edge = e[np.searchsorted(key, parent[in_tree].astype(np.int64) * n + in_tree)]
     acc = y.copy()
     x = np.zeros(net.n_edges)
     d_tree = depth[in_tree]
