@@ -18,9 +18,9 @@ For every network, in one run, at gamma = 0.5 with drones (the scenario's budget
                 latency), the authors' method for large networks, with its objective gap
                 to the exact link optimum;
 * ``sweep-11``  ``run_grid`` over 11 gammas 0, 0.1, ..., 1 (drones on; Chicago regional),
-                reusing the assembled problem, in 2 threads, each gamma warm-started from
-                the previous one (solved over its edges, optimality proved for all);
-                ``sweep-seq`` the same in one thread; ``sweep-cold`` one thread, every
+                reusing the assembled problem, each gamma warm-started from the previous
+                one (solved over its edges, optimality proved for all edges);
+                ``sweep-threads`` the same split over 2 threads; ``sweep-cold`` every
                 gamma solved from scratch (the reference).
 
 Each case runs in its own subprocess (``python bench_city.py --case ...``), so that the
@@ -197,7 +197,7 @@ def run_case(case: str, network: str, repeats: int, data: Path) -> dict:
             extra = {"variables": prob.n_variables, "paths": prob.n_paths}
         elif case.startswith("sweep"):
             gs = tuple(i / 10 for i in range(11))
-            kw = {"sweep-11": {}, "sweep-seq": {"workers": 1},
+            kw = {"sweep-11": {}, "sweep-threads": {"workers": 2},
                   "sweep-cold": {"workers": 1, "warm_start": False, "reuse_workspace": False}}[case]
             t0 = time.perf_counter()
             plans = run_grid(sc, model, gammas=gs, drones=(True,), **kw)
@@ -257,7 +257,7 @@ def table(results: list[dict]) -> str:
             note = (f"objective diff {100 * (r['objective_h'] - ref) / ref:+.1e} %; "
                     f"link form {r['total_s'] / link_t[r['network']]:.1f}x faster")
         elif r["case"].startswith("sweep"):
-            how = {"sweep-11": "2 threads, warm-started", "sweep-seq": "1 thread, warm-started",
+            how = {"sweep-11": "1 thread, warm-started", "sweep-threads": "2 threads, warm-started",
                    "sweep-cold": "1 thread, each gamma from scratch"}[r["case"]]
             note = f"{r['gammas']} gammas ({how}), {r['total_s'] / r['gammas']:.3f} s per gamma"
         elif r["case"] == "link":
@@ -287,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
     cases = ["link", "clarabel"] + ([] if args.no_cvxpy else ["cvxpy"]) + ["path-k5"]
     results = []
     for net in nets:
-        for case in cases + (["sweep-11", "sweep-seq", "sweep-cold"] if net == "chicago-regional" else []):
+        for case in cases + (["sweep-11", "sweep-threads", "sweep-cold"] if net == "chicago-regional" else []):
             r = in_subprocess(case, net, args.repeats, data)
             results.append(r)
             print(f"  done {net} {case}: {r.get('total_s', float('nan')):.3f} s", file=sys.stderr, flush=True)

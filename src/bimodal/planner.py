@@ -7,7 +7,6 @@
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -493,8 +492,8 @@ def run_grid(
     per drone setting and reused across gammas.
 
     The gammas of one drone setting are split into ``workers`` runs of neighbouring values,
-    solved in parallel threads (the backends release the GIL while they solve). Within a
-    run, each gamma starts from the previous one's plan:
+    solved in parallel threads if ``workers > 1`` (the backends release the GIL while they
+    solve). Within a run, each gamma starts from the previous one's plan:
 
     * link form with drones (``warm_start``): the previous edge flows are the
       ``edge_hint`` of :func:`solve_problem`, which solves over the edges they use (plus
@@ -513,7 +512,10 @@ def run_grid(
         Optional callable ``progress(plan)``, called in the calling thread for every plan
         (with several workers, as each worker's run of gammas completes).
     workers
-        Threads; default ``min(2, os.cpu_count())``. 1 solves in order, in this thread.
+        Threads (default 1: solves in order, in this thread). On the 2-core benchmark
+        machine two concurrent Clarabel solves of Chicago regional each take about twice
+        as long, so threads do not pay there; they may on machines with more memory
+        bandwidth per core.
     reuse_workspace
         Set up the backend once per run of gammas (default) instead of once per solve.
     warm_start
@@ -525,7 +527,7 @@ def run_grid(
         Ordered by drone setting, then by gamma as given.
     """
     gs = tuple(scenario.gammas if gammas is None else gammas)
-    n_workers = max(1, min(workers or min(2, os.cpu_count() or 1), len(gs)))
+    n_workers = max(1, min(workers or 1, len(gs)))
     plans: list[Plan] = []
     paths = None
     for with_drones in drones:
