@@ -140,15 +140,32 @@ def calibrate(
     cache: Optional[Path] = typer.Option(None, "--cache", help="Point cache folder (resume): one JSON record per point."),
     out: Optional[Path] = typer.Option(None, "--out", help="Latency-model JSON to write."),
     plots: Optional[Path] = typer.Option(None, "--plots", help="Folder for the PNG figures."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
 ) -> None:
-    """Run (or resume) the SUMO sweep of SPEC section 6, fit the latency planes, write the model."""
+    """Run (or resume) the SUMO sweep of SPEC section 6, fit the latency planes, write the model.
+
+    Finished points are cached as they finish; an interrupted run (Ctrl-C, SIGTERM, a killed
+    session) resumes from --cache without recomputing them.
+    """
+    import signal
+
     from .calibration import calibrate as run_calibration
 
-    res = run_calibration(
-        road=road.value, grid=grid.value, ratios=ratios, flow_step_veh_h=flow_step, seed=seed,
-        workers=workers, scheduler=scheduler, cache_dir=cache, out=out, plots_dir=plots,
-        progress=True,
-    )
+    def _term(signum, frame):  # SIGTERM -> KeyboardInterrupt: the worker pool shuts down cleanly
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, _term)
+    try:
+        res = run_calibration(
+            road=road.value, grid=grid.value, ratios=ratios, flow_step_veh_h=flow_step, seed=seed,
+            workers=workers, scheduler=scheduler, cache_dir=cache, out=out, plots_dir=plots,
+            progress=progress,
+        )
+    except KeyboardInterrupt:
+        err_console.print("interrupted; finished points are cached, rerun the same command to resume")
+        raise typer.Exit(130) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     for name, c in res.model.classes.items():
         w0, w1, w2 = (v * 3600 for v in c.w)
         r2 = c.fit.get("r2") if c.fit else None
@@ -207,7 +224,7 @@ def networks_fetch(
 def main(argv: Optional[List[str]] = None) -> int:
     """Console entry point: one line and an exit status for the package's own errors."""
     try:
-        app(args=argv, standalone_mode=False, prog_name="bimodal")
+        rc = app(args=argv, standalone_mode=False, prog_name="bimodal")
     except BimodalError as err:
         err_console.print(f"[bold red]error:[/bold red] {err}", highlight=False, soft_wrap=True)
         return err.exit_code
@@ -220,7 +237,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         err_console.print("interrupted")
         return 130
-    return 0
+    return rc if isinstance(rc, int) else 0
 
 
 if __name__ == "__main__":  # pragma: no cover
