@@ -18,6 +18,7 @@ import scipy.sparse as sp
 from .decomposition import PathFlows, decompose_flows
 from .errors import InfeasibleError, SolverError
 from .latency import LatencyModel
+from .network import RoadNetwork
 from .paths import PathSet
 from .problem import DeliveryProblem, SocietalOptimum, build_problem, least_societal_latency, truck_edges
 from .results import Plan, compute_metrics
@@ -228,7 +229,7 @@ def solve_problem(
         net, hub = problem.scenario.network, problem.scenario.hub
         y_x = np.maximum(net.incidence @ x, 0.0)
         y_x[hub] = 0.0
-        path_flows = decompose_flows(net, hub, x, y_x)
+        path_flows = _decompose_on_support(net, hub, x, y_x)
         # Report the flows the paths carry: they differ from the solver's x and y only by
         # its round-off (conservation holds to its tolerance, tiny cycles may be left), and
         # then paths, x and y agree exactly and conservation holds to floating point.
@@ -254,6 +255,26 @@ def solve_problem(
         build_seconds=problem.build_seconds,
         solve_seconds=solve_seconds,
     )
+
+
+def _decompose_on_support(net: RoadNetwork, hub: int, x: np.ndarray, y: np.ndarray) -> PathFlows:
+    """:func:`decompose_flows` on the subnetwork of edges with flow (a fifth of Chicago
+    regional's), with the paths' edge ids mapped back to the full network."""
+    s = np.flatnonzero(x > 0)
+    if s.size == net.n_edges:
+        return decompose_flows(net, hub, x, y)
+    sub = RoadNetwork(name=net.name, node_ids=net.node_ids, tail=net.tail[s], head=net.head[s],
+                      length_km=net.length_km[s], edge_class=net.edge_class[s], class_names=net.class_names,
+                      nominal_flow_veh_h=net.nominal_flow_veh_h[s], through=net.through, xy=net.xy)
+    pf = decompose_flows(sub, hub, x[s], y)
+    ps = pf.paths
+    paths = PathSet(ps.hub, ps.n_nodes, net.n_edges, ps.indptr, s[ps.edges], ps.end_node)
+    cyc = None
+    if pf.cycle_edge_flow_veh_h is not None:
+        cyc = np.zeros(net.n_edges)
+        cyc[s] = pf.cycle_edge_flow_veh_h
+    return PathFlows(paths=paths, flow_veh_h=pf.flow_veh_h, cycle_flow_cancelled_veh_h=pf.cycle_flow_cancelled_veh_h,
+                     residual_max=pf.residual_max, cycle_edge_flow_veh_h=cyc)
 
 
 def _exact_societal_optimum(problem: DeliveryProblem) -> tuple[QPSolution, SocietalOptimum]:
@@ -369,11 +390,12 @@ def _solve_on_edges(problem: DeliveryProblem, hint: np.ndarray, solver: str, set
             frontier = np.unique(p_[~seen[p_]])
 
     dests = np.flatnonzero(problem.reachable & (sc.demand_parcels_h > 0))
-    add_routes(dests, pred)
     hint_a = np.asarray(hint)
-    if hint_a.dtype != bool:
+    if hint_a.dtype == bool:
+        add_routes(dests, pred)
+    else:
         # flows of a neighbouring solution: also the cheapest marginal routes at those flows
-        # under this problem's costs, and the edges nearly as cheap (reduced cost below 0.1%
+        # under this problem's costs, and the edges nearly as cheap (reduced cost below 5%
         # of the median edge cost), which is where this gamma's flows move to
         z_h = problem.x_of_z.T @ np.where(usable, hint_a, 0.0)
         c_h = _edge_costs(problem, z_h)[e_all]
@@ -382,7 +404,9 @@ def _solve_on_edges(problem: DeliveryProblem, hint: np.ndarray, solver: str, set
             d_h, pred_h = sp.csgraph.dijkstra(Gh, indices=sc.hub, return_predecessors=True)
             add_routes(dests, pred_h)
             rc = c_h + d_h[net.tail[e_all]] - d_h[net.head[e_all]]
-            S[e_all[rc <= 1e-3 * float(np.median(c_h))]] = True
+            S[e_all[rc <= 5e-2 * float(np.median(c_h))]] = True
+        else:
+            add_routes(dests, pred)
     row_nodes = problem.info["row_nodes"]
     x_cols = np.asarray(problem.x_of_z.sum(axis=0)).ravel() > 0
     for _ in range(max_rounds):
