@@ -216,7 +216,7 @@ def solve_problem(
     snap = check.tolerance * 1e-3
     x = np.where(x <= snap, 0.0, x)
     y = np.where(y <= snap, 0.0, np.minimum(y, problem.scenario.demand_parcels_h / problem.scenario.parcels_per_truck))
-    if problem.paths is not None:
+    if problem.f_of_z is not None:
         f = np.maximum(problem.f_of_z @ z, 0.0)
         used = f > check.tolerance * 1e-3
         sub = problem.paths.subset(np.flatnonzero(used))
@@ -229,7 +229,12 @@ def solve_problem(
         net, hub = problem.scenario.network, problem.scenario.hub
         y_x = np.maximum(net.incidence @ x, 0.0)
         y_x[hub] = 0.0
-        path_flows = _decompose_on_support(net, hub, x, y_x)
+        if problem.path_hessian == "hop-layered":
+            from .hops import decompose_hop_flows
+
+            path_flows = decompose_hop_flows(problem, z)
+        else:
+            path_flows = _decompose_on_support(net, hub, x, y_x)
         # Report the flows the paths carry: they differ from the solver's x and y only by
         # its round-off (conservation holds to its tolerance, tiny cycles may be left), and
         # then paths, x and y agree exactly and conservation holds to floating point.
@@ -559,7 +564,7 @@ def run_grid(
             scenario, latency_model, gamma=gs[0], drones=with_drones, formulation=formulation,
             max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=budget_usd_h, paths=paths,
         )
-        paths = base.paths
+        paths = base.paths if base.f_of_z is not None else None  # reuse explicit path variables only
         problems = [base] + [base.with_gamma(g) for g in gs[1:]]
         chunks = [c for c in np.array_split(np.arange(len(gs)), n_workers) if c.size]
 

@@ -196,7 +196,7 @@ def build_problem(
     budget_usd_h: float | None = None,
     paths: PathSet | None = None,
     max_paths: int = 2_000_000,
-    path_hessian: Literal["lifted", "explicit"] = "lifted",
+    path_hessian: Literal["auto", "hop-layered", "lifted", "explicit"] = "auto",
 ) -> DeliveryProblem:
     """Assemble the QP of SPEC section 5 and refuse infeasible input with the numbers.
 
@@ -222,8 +222,12 @@ def build_problem(
     max_paths
         Path form: refuse (``PathLimitError``) rather than enumerate more paths.
     path_hessian
-        Path form: ``"lifted"`` (edge flows as extra variables, diagonal Hessian) or
-        ``"explicit"`` (``A' diag A`` in path space); the same optimum.
+        How the path form is written; all give the same optimum (tests check it):
+        ``"hop-layered"`` (edge flows per hop on the hop-expanded network, no path
+        variables, see :mod:`bimodal.hops`; only for the full path set P_K),
+        ``"lifted"`` (path flows f plus edge flows x = A f, diagonal Hessian) or
+        ``"explicit"`` (path flows only, Hessian ``A' diag A`` written out). ``"auto"``:
+        hop-layered for P_K, lifted for k shortest paths or a given ``paths``.
 
     Raises
     ------
@@ -244,6 +248,7 @@ def build_problem(
     weights = latency_model.edge_weights(net.class_names, net.edge_class, net.length_km)
 
     K = k = None
+    given_paths = paths
     if form == "path":
         k = k_shortest if k_shortest is not None else scenario.k_shortest
         K = None if k else (max_path_edges if max_path_edges is not None else scenario.max_path_edges)
@@ -261,8 +266,12 @@ def build_problem(
         paths = None
         reachable = reachable_nodes(scenario)
         how = "by road"
-    if path_hessian not in ("lifted", "explicit"):
-        raise InputError(f"path_hessian is {path_hessian!r}, expected 'lifted' or 'explicit'")
+    if path_hessian not in ("auto", "hop-layered", "lifted", "explicit"):
+        raise InputError(f"path_hessian is {path_hessian!r}, expected 'auto', 'hop-layered', 'lifted' or 'explicit'")
+    if form == "path" and path_hessian == "auto":
+        path_hessian = "hop-layered" if (K and given_paths is None) else "lifted"
+    if form == "path" and path_hessian == "hop-layered" and not K:
+        raise InputError("path_hessian 'hop-layered' needs the full path set (max_path_edges), not k shortest paths")
     _check_feasible(scenario, drones, reachable, how)
     return _assemble(scenario, latency_model, g, drones, form, weights, paths, K, k, reachable, t0,
                      path_hessian if form == "path" else None)
@@ -318,8 +327,9 @@ def _assemble(
     else:
         old, x_of_z, y_of_z, f_of_z, y_offset, info = constraints
         A_eq, b_eq, A_ineq, b_ineq, lb, ub = old.A_eq, old.b_eq, old.A_ineq, old.b_ineq, old.lb, old.ub
-    if path_hessian == "explicit":
-        # A' diag(p_x) A in path space: dense wherever paths share edges
+    if path_hessian in ("explicit", "hop-layered"):
+        # X' diag(p_x) X: path space (dense wherever paths share edges), or the copies of
+        # an edge across hop layers (one small block per edge)
         A = x_of_z
         P = (A.T @ sp.diags(T.p_x * s) @ A).tocsc()
     else:
@@ -527,6 +537,12 @@ def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: Pat
     budget_rhs = scenario.budget_usd_h - scenario.drone_cost_usd_h * scenario.total_demand_parcels_h
     if form == "link":
         return _link_constraints(scenario, drones, reachable, cap, budget_coef, budget_rhs)
+    if path_hessian == "hop-layered":
+        from .hops import hop_layered_constraints
+
+        # walks as long as the longest simple path of P_K cover P_K; longer ones only add cycles
+        K = int(paths.lengths().max(initial=0)) if paths is not None else 0
+        return hop_layered_constraints(scenario, drones, reachable, max(K, 1), cap, budget_coef, budget_rhs)
     assert paths is not None
     n_p = paths.n_paths
     A = paths.edge_incidence().tocsr()
