@@ -356,7 +356,8 @@ def test_edge_subset_solve_is_proved_optimal_for_all_edges(city, hint):
     sub = _solve_on_edges(prob, h, "clarabel", None, "test", max_rounds=20)
     assert sub is not None  # proved optimal after adding the cheaper routes
     assert sub.objective == pytest.approx(full.objective, rel=1e-7)
-    np.testing.assert_allclose(prob.x_of_z @ sub.z, prob.x_of_z @ full.z, atol=1e-3 * full.z.max())
+    x_full = prob.x_of_z @ full.z
+    np.testing.assert_allclose(prob.x_of_z @ sub.z, x_full, atol=1e-4 * x_full.max())
     # a subset that misses the optimum is not accepted: one round on a bare tree fails the check
     if hint == "tree-only":
         assert _solve_on_edges(prob, h, "clarabel", None, "test", max_rounds=1) is None

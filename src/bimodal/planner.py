@@ -36,6 +36,12 @@ TIE_BREAK_RTOL = 1e-9  # SPEC section 5: societal latency optimal to a relative 
 LINK_SETTINGS: dict[str, dict[str, Any]] = {"clarabel": {"iterative_refinement_enable": False}}
 
 
+def _x_unit(solver: str) -> float | None:
+    """Link-form flow unit for ``solver``: the default (total truck rate) for Clarabel, 1 veh/h
+    for backends with absolute tolerances."""
+    return None if solver == "clarabel" else 1.0
+
+
 def _settings(solver: str, settings: Mapping[str, Any] | None, formulation: str) -> dict[str, Any]:
     base = LINK_SETTINGS.get(solver, {}) if formulation == "link" else {}
     return {**base, **(settings or {})}
@@ -90,6 +96,7 @@ def plan(
     problem = build_problem(
         scenario, latency_model, gamma=gamma, drones=drones, formulation=formulation,
         max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=budget_usd_h, paths=paths,
+        x_unit_veh_h=_x_unit(solver),
     )
     return solve_problem(problem, solver=solver, settings=settings)
 
@@ -402,7 +409,7 @@ def _solve_on_edges(problem: DeliveryProblem, hint: np.ndarray, solver: str, set
         # flows of a neighbouring solution: also the cheapest marginal routes at those flows
         # under this problem's costs, and the edges nearly as cheap (reduced cost below 5%
         # of the median edge cost), which is where this gamma's flows move to
-        z_h = problem.x_of_z.T @ np.where(usable, hint_a, 0.0)
+        z_h = problem.z_of(np.where(usable, hint_a, 0.0), np.zeros(n))
         c_h = _edge_costs(problem, z_h)[e_all]
         if np.all(c_h > 0):
             Gh = sp.csr_matrix((c_h, (net.tail[e_all], net.head[e_all])), shape=(n, n))
@@ -563,6 +570,7 @@ def run_grid(
         base = build_problem(
             scenario, latency_model, gamma=gs[0], drones=with_drones, formulation=formulation,
             max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=budget_usd_h, paths=paths,
+            x_unit_veh_h=_x_unit(solver),
         )
         paths = base.paths if base.f_of_z is not None else None  # reuse explicit path variables only
         problems = [base] + [base.with_gamma(g) for g in gs[1:]]

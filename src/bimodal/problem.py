@@ -126,6 +126,20 @@ class DeliveryProblem:
         y = self.y_of_z @ z
         return self.x_of_z @ z, y if self.y_offset is None else y + self.y_offset
 
+    def z_of(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The z of edge flows x and arrivals y (link form: the inverse of :meth:`split`).
+
+        The maps are selections with one (scaled) entry per column, so each variable is read
+        off its edge or node; variables that are both (none at present) take the x value.
+        """
+        X, Y = self.x_of_z, self.y_of_z
+        xs = np.asarray(X.T.multiply(X.T).sum(axis=1)).ravel()
+        ys = np.asarray(Y.T.multiply(Y.T).sum(axis=1)).ravel()
+        yy = y if self.y_offset is None else y - self.y_offset
+        zx = np.divide(X.T @ x, xs, out=np.zeros(xs.size), where=xs > 0)
+        zy = np.divide(Y.T @ yy, ys, out=np.zeros(ys.size), where=ys > 0)
+        return np.where(xs > 0, zx, zy)
+
     def with_gamma(self, gamma: float) -> "DeliveryProblem":
         """The same instance at another gamma, reusing the paths and constraint matrices."""
         return _assemble(
@@ -197,6 +211,7 @@ def build_problem(
     paths: PathSet | None = None,
     max_paths: int = 2_000_000,
     path_hessian: Literal["auto", "hop-layered", "lifted", "explicit"] = "auto",
+    x_unit_veh_h: float | None = None,
 ) -> DeliveryProblem:
     """Assemble the QP of SPEC section 5 and refuse infeasible input with the numbers.
 
@@ -228,6 +243,12 @@ def build_problem(
         ``"lifted"`` (path flows f plus edge flows x = A f, diagonal Hessian) or
         ``"explicit"`` (path flows only, Hessian ``A' diag A`` written out). ``"auto"``:
         hop-layered for P_K, lifted for k shortest paths or a given ``paths``.
+    x_unit_veh_h
+        Link form: the unit of the edge-flow variables (z_e = x_e / unit). Default: the
+        total truck rate D/m, which makes the flows O(1) and saves Clarabel about a quarter
+        of its iterations on the city networks; use 1 for OSQP, whose tolerances are
+        absolute (:func:`~bimodal.planner.plan` and ``run_grid`` do). The optimum and
+        the maps x_of_z, y_of_z do not depend on it.
 
     Raises
     ------
@@ -274,7 +295,7 @@ def build_problem(
         raise InputError("path_hessian 'hop-layered' needs the full path set (max_path_edges), not k shortest paths")
     _check_feasible(scenario, drones, reachable, how)
     return _assemble(scenario, latency_model, g, drones, form, weights, paths, K, k, reachable, t0,
-                     path_hessian if form == "path" else None)
+                     path_hessian if form == "path" else None, x_unit=x_unit_veh_h)
 
 
 def _check_feasible(scenario: Scenario, drones: bool, reachable: np.ndarray, how: str) -> None:
@@ -317,13 +338,14 @@ def _assemble(
     t0: float,
     path_hessian: str | None,
     constraints: tuple | None = None,
+    x_unit: float | None = None,
 ) -> DeliveryProblem:
     net = scenario.network
     T = objective_terms(scenario, weights, gamma)
     s = OBJECTIVE_SCALE
     if constraints is None:
         x_of_z, y_of_z, f_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub, y_offset, info = _constraints(
-            scenario, drones, form, paths, reachable, path_hessian)
+            scenario, drones, form, paths, reachable, path_hessian, x_unit)
     else:
         old, x_of_z, y_of_z, f_of_z, y_offset, info = constraints
         A_eq, b_eq, A_ineq, b_ineq, lb, ub = old.A_eq, old.b_eq, old.A_ineq, old.b_ineq, old.lb, old.ub
@@ -334,7 +356,8 @@ def _assemble(
         P = (A.T @ sp.diags(T.p_x * s) @ A).tocsc()
     else:
         # x is a block of z (link form, lifted path form): a diagonal Hessian on x
-        P = sp.diags(x_of_z.T @ (T.p_x * s), format="csc")
+        # (x_of_z is a selection, scaled in the link form: P = X' diag(p_x) X is diagonal)
+        P = sp.diags(x_of_z.T.multiply(x_of_z.T) @ (T.p_x * s), format="csc")
     q = x_of_z.T @ (T.q_x * s) + y_of_z.T @ (T.q_y * s)
     constant = T.constant * s
     if y_offset is not None:
@@ -513,7 +536,7 @@ def least_societal_latency(problem: DeliveryProblem) -> SocietalOptimum:
         v = in_tree[level]
         x[tree_edge[level]] = acc[v]
         np.add.at(acc, parent[v], acc[v])
-    z = problem.x_of_z.T @ x + problem.y_of_z.T @ (y if problem.y_offset is None else y - problem.y_offset)
+    z = problem.z_of(x, y)
     # the optimal face over z
     tight = np.zeros(net.n_edges, dtype=bool)
     ek = np.flatnonzero(truck_edges(sc))
@@ -526,7 +549,8 @@ def least_societal_latency(problem: DeliveryProblem) -> SocietalOptimum:
 
 
 def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: PathSet | None,
-                 reachable: np.ndarray, path_hessian: str | None):
+                 reachable: np.ndarray, path_hessian: str | None,
+                 x_unit: float | None = None):
     """Maps z -> (x, y, f), the constraints over z, the fixed part of y and size info."""
     net = scenario.network
     n, m_e = net.n_nodes, net.n_edges
@@ -536,7 +560,7 @@ def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: Pat
     budget_coef = scenario.truck_cost_usd_h - m * scenario.drone_cost_usd_h
     budget_rhs = scenario.budget_usd_h - scenario.drone_cost_usd_h * scenario.total_demand_parcels_h
     if form == "link":
-        return _link_constraints(scenario, drones, reachable, cap, budget_coef, budget_rhs)
+        return _link_constraints(scenario, drones, reachable, cap, budget_coef, budget_rhs, x_unit)
     if path_hessian == "hop-layered":
         from .hops import hop_layered_constraints
 
@@ -577,7 +601,7 @@ def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: Pat
 
 
 def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, cap: np.ndarray,
-                      budget_coef: float, budget_rhs: float):
+                      budget_coef: float, budget_rhs: float, x_unit: float | None = None):
     """The link form over the free variables only (exact; SPEC section 3).
 
     z = [x_E'; y_V'] where E' are the :func:`truck_edges` and V' the destinations trucks
@@ -599,13 +623,18 @@ def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, c
     touched[hub] = False
     rows = np.flatnonzero(touched)
     # conservation: inflow - outflow (- y) = 0 (or = d/m without drones) at the touched nodes
-    A_x = net.incidence[rows].tocsc()[:, edges].tocsr()
+    A_x = net.incidence[rows].tocsc()[:, edges].tocsr()  # scaled by the x unit below
     row_of = np.full(n, -1, dtype=np.int64)
     row_of[rows] = np.arange(rows.size)
     ny = dest.size if drones else 0
     nz = ne + ny
-    x_of_z = sp.csr_matrix((np.ones(ne), (edges, np.arange(ne))), shape=(m_e, nz))
+    # x in units of the total truck rate D/m by default (z_e = x_e / unit, a share of all
+    # trucks): with flows of O(1) Clarabel needs a quarter fewer iterations on the city
+    # networks. Solvers with absolute tolerances (OSQP) want unit 1 (plan/run_grid do so).
+    unit = max(1.0, float(cap.sum())) if x_unit is None else float(x_unit)
+    x_of_z = sp.csr_matrix((np.full(ne, unit), (edges, np.arange(ne))), shape=(m_e, nz))
     y_offset = None
+    A_x = A_x * unit
     if drones:
         y_of_z = sp.csr_matrix((np.ones(ny), (dest, ne + np.arange(ny))), shape=(n, nz))
         A_y = sp.csr_matrix((-np.ones(ny), (row_of[dest], np.arange(ny))), shape=(rows.size, ny))
@@ -636,7 +665,7 @@ def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, c
                 b_ineq = np.array([y_max])
                 budget = "max-trucks"
     info = {"edges_kept": int(ne), "nodes_kept": int(rows.size), "y_free": int(ny), "budget_row": budget,
-            "row_nodes": rows}
+            "row_nodes": rows, "x_unit_veh_h": unit}
     return x_of_z, y_of_z, None, A_eq, b_eq, A_ineq, b_ineq, lb, ub, y_offset, info
 
 
