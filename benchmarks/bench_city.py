@@ -19,9 +19,9 @@ For every network, in one run, at gamma = 0.5 with drones (the scenario's budget
                 to the exact link optimum;
 * ``sweep-11``  ``run_grid`` over 11 gammas 0, 0.1, ..., 1 (drones on; Chicago regional),
                 reusing the assembled problem, each gamma warm-started from the previous
-                one (solved over its edges, optimality proved for all edges);
-                ``sweep-threads`` the same split over 2 threads; ``sweep-cold`` every
-                gamma solved from scratch (the reference).
+                one (solved over its edges, optimality proved for all edges), in 2
+                threads (the default); ``sweep-1thread`` the same in one thread;
+                ``sweep-cold`` one thread, every gamma solved from scratch (the reference).
 
 Each case runs in its own subprocess (``python bench_city.py --case ...``), so that the
 peak memory reported is that process's peak resident set size (``resource.getrusage``,
@@ -197,7 +197,7 @@ def run_case(case: str, network: str, repeats: int, data: Path) -> dict:
             extra = {"variables": prob.n_variables, "paths": prob.n_paths}
         elif case.startswith("sweep"):
             gs = tuple(i / 10 for i in range(11))
-            kw = {"sweep-11": {}, "sweep-threads": {"workers": 2},
+            kw = {"sweep-11": {}, "sweep-1thread": {"workers": 1},
                   "sweep-cold": {"workers": 1, "warm_start": False, "reuse_workspace": False}}[case]
             t0 = time.perf_counter()
             plans = run_grid(sc, model, gammas=gs, drones=(True,), **kw)
@@ -240,14 +240,14 @@ def machine() -> str:
 
 
 def table(results: list[dict]) -> str:
-    head = (f"{'network':17s} {'case':9s} {'edges':>6s} {'nodes':>6s} {'variables':>9s} {'build s':>8s} "
+    head = (f"{'network':17s} {'case':13s} {'edges':>6s} {'nodes':>6s} {'variables':>9s} {'build s':>8s} "
             f"{'solve s':>8s} {'total s':>8s} {'peak MiB':>8s} {'objective h':>13s}  note")
     lines = [head, "-" * len(head)]
     exact = {r["network"]: r["objective_h"] for r in results if r.get("case") == "link" and "error" not in r}
     link_t = {r["network"]: r["total_s"] for r in results if r.get("case") == "link" and "error" not in r}
     for r in results:
         if "error" in r:
-            lines.append(f"{r['network']:17s} {r['case']:9s} error: {r['error']}")
+            lines.append(f"{r['network']:17s} {r['case']:13s} error: {r['error']}")
             continue
         note = ""
         ref = exact.get(r["network"])
@@ -257,12 +257,12 @@ def table(results: list[dict]) -> str:
             note = (f"objective diff {100 * (r['objective_h'] - ref) / ref:+.1e} %; "
                     f"link form {r['total_s'] / link_t[r['network']]:.1f}x faster")
         elif r["case"].startswith("sweep"):
-            how = {"sweep-11": "1 thread, warm-started", "sweep-threads": "2 threads, warm-started",
+            how = {"sweep-11": "2 threads, warm-started", "sweep-1thread": "1 thread, warm-started",
                    "sweep-cold": "1 thread, each gamma from scratch"}[r["case"]]
             note = f"{r['gammas']} gammas ({how}), {r['total_s'] / r['gammas']:.3f} s per gamma"
         elif r["case"] == "link":
             note = f"{r['iterations']} iterations, {r['paths_used']:,} paths recovered"
-        lines.append(f"{r['network']:17s} {r['case']:9s} {r['edges']:6d} {r['nodes']:6d} {r['variables']:9,d} "
+        lines.append(f"{r['network']:17s} {r['case']:13s} {r['edges']:6d} {r['nodes']:6d} {r['variables']:9,d} "
                      f"{r['build_s']:8.3f} {r['solve_s']:8.3f} {r['total_s']:8.3f} {r['peak_mib']:8.0f} "
                      f"{r['objective_h']:13.9f}  {note}")
     return "\n".join(lines)
@@ -287,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
     cases = ["link", "clarabel"] + ([] if args.no_cvxpy else ["cvxpy"]) + ["path-k5"]
     results = []
     for net in nets:
-        for case in cases + (["sweep-11", "sweep-threads", "sweep-cold"] if net == "chicago-regional" else []):
+        for case in cases + (["sweep-11", "sweep-1thread", "sweep-cold"] if net == "chicago-regional" else []):
             r = in_subprocess(case, net, args.repeats, data)
             results.append(r)
             print(f"  done {net} {case}: {r.get('total_s', float('nan')):.3f} s", file=sys.stderr, flush=True)

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -548,10 +549,10 @@ def run_grid(
         Optional callable ``progress(plan)``, called in the calling thread for every plan
         (with several workers, as each worker's run of gammas completes).
     workers
-        Threads (default 1: solves in order, in this thread). On the 2-core benchmark
-        machine two concurrent Clarabel solves of Chicago regional each take about twice
-        as long, so threads do not pay there; they may on machines with more memory
-        bandwidth per core.
+        Threads; default ``min(2, os.cpu_count())``; 1 solves in order, in this thread.
+        Measured on the 2-core benchmark machine, 11 gammas on Chicago regional: 4.9 s
+        with 2 threads, 6.0 s with 1 when the machine is otherwise idle; when other
+        processes compete for the cores, 2 threads lose (each solve slows down twice).
     reuse_workspace
         Set up the backend once per run of gammas (default) instead of once per solve.
     warm_start
@@ -563,7 +564,7 @@ def run_grid(
         Ordered by drone setting, then by gamma as given.
     """
     gs = tuple(scenario.gammas if gammas is None else gammas)
-    n_workers = max(1, min(workers or 1, len(gs)))
+    n_workers = max(1, min(workers or min(2, os.cpu_count() or 1), len(gs)))
     plans: list[Plan] = []
     paths = None
     for with_drones in drones:
