@@ -132,9 +132,14 @@ def test_hop_layered_path_form_equals_path_variables(seed, gamma, drones, K):
         return
     hop = build_problem(sc, model, gamma=gamma, drones=drones, max_path_edges=K)
     assert hop.path_hessian == "hop-layered" and hop.f_of_z is None and hop.n_paths == lifted.n_paths
-    a, b = solve_problem(lifted), solve_problem(hop)
+    a, b = solve_problem(lifted), solve_problem(hop, link_certificate=False)
     assert b.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6, abs=1e-9)
     assert b.metrics.parcel_latency_h == pytest.approx(a.metrics.parcel_latency_h, rel=1e-5)
+    # the default (link form first, kept only with a certificate) gives the same optimum
+    c = solve_problem(hop)
+    assert c.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6, abs=1e-9)
+    assert c.problem is hop and c.path_flows.paths.lengths().max(initial=0) <= K
+    c.path_flows.paths.validate(sc.network)
     # the recovered paths are simple paths of P_K: at most K edges, from the hub, no zone passed
     pf = b.path_flows
     pf.paths.validate(sc.network)
@@ -150,5 +155,23 @@ def test_hop_layered_on_sioux_falls_matches_the_1133_path_variables(networks_dir
         lifted = build_problem(sc, test_model(), gamma=g, path_hessian="lifted")
         assert hop.n_paths == lifted.n_paths == 1133
         assert hop.n_variables < lifted.n_variables
-        a, b = solve_problem(lifted), solve_problem(hop)
+        a, b = solve_problem(lifted), solve_problem(hop, link_certificate=False)
         assert b.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6)
+        c = solve_problem(hop)  # certified by the link form: its paths have <= 8 edges
+        assert c.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6)
+        assert c.path_flows.paths.lengths().max() <= 8
+
+
+def test_link_certificate_is_refused_when_the_link_optimum_needs_longer_paths():
+    """A line 0 -> 1 -> 2 -> 3 with K = 2: node 3 needs 3 edges, so the link optimum (which
+    serves it by truck) is no P_2 solution; the path form must fall back and send drones."""
+    from bimodal.planner import solve_problem
+
+    sc = small_scenario([(0, 1), (1, 2), (2, 3)], n_nodes=4, demand=[0, 1, 1, 1], m=1, truck_usd_h=0.2,
+                        drone_km=[0, 50, 50, 50], formulation="path", max_path_edges=2, budget_usd_h=100)
+    prob = build_problem(sc, unit_model(), gamma=1.0)
+    p = solve_problem(prob)
+    assert p.drone_parcels_h[3] == pytest.approx(1.0, abs=1e-6)
+    assert p.path_flows.paths.lengths().max() <= 2
+    link = solve_problem(build_problem(sc, unit_model(), gamma=1.0, formulation="link"))
+    assert link.drone_parcels_h[3] == pytest.approx(0.0, abs=1e-6)  # trucks go 3 edges there
