@@ -81,27 +81,16 @@ def latency_model():
 
 # ------------------------------------------------------------------ the full link problem
 def full_link_data(problem):
-    """The link QP of SPEC section 3 over every edge and node: P, q, constant, rows, bounds.
+    """The link QP of SPEC section 3 over every edge and node (``plain_link_qp``), as the
+    pieces the peers need: P's diagonal, q, constant, rows, bounds, the budget row."""
+    from bimodal.problem import plain_link_qp
 
-    z = [x (all edges); y (all nodes)]; conservation at every node but the hub; x_e = 0 on
-    edges trucks may not use; 0 <= y <= d/m where trucks reach (0 elsewhere); the budget.
-    """
-    sc = problem.scenario
-    net = sc.network
-    n, m_e = net.n_nodes, net.n_edges
-    T = problem.terms
-    s = problem.objective_scale
-    keep = np.arange(n) != sc.hub
-    A_eq = sp.hstack([net.incidence[keep], -sp.eye(n, format="csr")[keep]], format="csr")
-    blocked = (net.head == sc.hub) | (~net.through[net.tail] & (net.tail != sc.hub))
-    cap = sc.demand_parcels_h / sc.parcels_per_truck
-    ub_x = np.where(blocked, 0.0, np.inf)
-    ub_y = np.where(problem.reachable, cap, 0.0)
-    coef = sc.truck_cost_usd_h - sc.parcels_per_truck * sc.drone_cost_usd_h
-    rhs = sc.budget_usd_h - sc.drone_cost_usd_h * sc.total_demand_parcels_h
-    return dict(p=np.concatenate([T.p_x * s, np.zeros(n)]), q=np.concatenate([T.q_x * s, T.q_y * s]),
-                constant=T.constant * s, A_eq=A_eq, n_x=m_e, n_y=n, blocked=blocked, ub_y=ub_y,
-                budget_coef=coef, budget_rhs=rhs)
+    qp = plain_link_qp(problem)
+    m_e = problem.scenario.network.n_edges
+    row = qp.A_ineq.toarray().ravel()
+    return dict(p=qp.P.diagonal(), q=qp.q, constant=qp.constant, A_eq=qp.A_eq, n_x=m_e,
+                n_y=problem.scenario.network.n_nodes, blocked=qp.ub[:m_e] == 0, ub_y=qp.ub[m_e:],
+                budget_coef=float(row[m_e]), budget_rhs=float(qp.b_ineq[0]))
 
 
 def solve_clarabel_direct(problem):

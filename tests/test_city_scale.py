@@ -14,7 +14,7 @@ from bimodal import datasets
 from bimodal.network import FOOT_KM, RoadNetwork, great_circle_km, planar_distance_km
 from bimodal.paths import PathLimitError, PathSet, count_paths
 from bimodal.planner import _tie_break, plan, run_grid, solve_problem
-from bimodal.problem import build_problem, least_societal_latency, truck_edges
+from bimodal.problem import build_problem, least_societal_latency, plain_link_qp, truck_edges
 from bimodal.results import compute_metrics
 from bimodal.scenario import Scenario, load_scenario, scenario_from_dict
 from bimodal.solvers import QP, solve_qp
@@ -140,29 +140,6 @@ def test_link_form_solves_verifies_and_decomposes(city, name, gamma, drones):
     assert p.problem.n_variables < sc.network.n_edges + sc.network.n_nodes  # fixed variables eliminated
 
 
-def _full_link_qp(problem) -> QP:
-    """The link form written out over every edge and node (SPEC section 3), no reduction."""
-    sc = problem.scenario
-    net = sc.network
-    n, m_e = net.n_nodes, net.n_edges
-    T = problem.terms
-    s = problem.objective_scale
-    keep = np.arange(n) != sc.hub
-    A_eq = sp.hstack([net.incidence[keep], -sp.eye(n, format="csr")[keep]], format="csr")
-    blocked = (net.head == sc.hub) | (~net.through[net.tail] & (net.tail != sc.hub))
-    cap = sc.demand_parcels_h / sc.parcels_per_truck
-    lb = np.zeros(m_e + n)
-    ub = np.concatenate([np.where(blocked, 0.0, np.inf), np.where(problem.reachable, cap, 0.0)])
-    A_ineq = b_ineq = None
-    if problem.drones:
-        coef = sc.truck_cost_usd_h - sc.parcels_per_truck * sc.drone_cost_usd_h
-        A_ineq = sp.csr_matrix(np.concatenate([np.zeros(m_e), np.full(n, coef)]))
-        b_ineq = np.array([sc.budget_usd_h - sc.drone_cost_usd_h * sc.total_demand_parcels_h])
-    else:
-        lb[m_e:] = ub[m_e:]
-    return QP(P=sp.diags(np.concatenate([T.p_x * s, np.zeros(n)]), format="csc"),
-              q=np.concatenate([T.q_x * s, T.q_y * s]), constant=T.constant * s,
-              A_eq=A_eq, b_eq=np.zeros(n - 1), A_ineq=A_ineq, b_ineq=b_ineq, lb=lb, ub=ub)
 
 
 @pytest.mark.parametrize("gamma", [0.0, 0.3, 1.0])
@@ -172,7 +149,7 @@ def test_reduced_link_qp_has_the_optimum_of_the_full_one(city, gamma, drones):
     if not drones:
         sc = sc.replace(budget_usd_h=0.25 * sc.total_demand_parcels_h)
     prob = build_problem(sc, test_model(), gamma=gamma, drones=drones)
-    full = solve_qp(_full_link_qp(prob), "clarabel")
+    full = solve_qp(plain_link_qp(prob), "clarabel")
     reduced = solve_qp(prob.qp, "clarabel")
     assert full.status == reduced.status == "optimal"
     assert reduced.objective == pytest.approx(full.objective, rel=1e-7)

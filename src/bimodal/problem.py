@@ -36,6 +36,7 @@ from .scenario import Scenario
 from .solvers import QP
 
 __all__ = [
+    "plain_link_qp",
     "DeliveryProblem",
     "ObjectiveTerms",
     "build_problem",
@@ -675,3 +676,35 @@ def _budget_row(coef: float, rhs: float, y_of_z: sp.csr_matrix, drones: bool):
         return None, None
     row = sp.csr_matrix(coef * np.asarray(y_of_z.sum(axis=0)).ravel())
     return row, np.array([rhs])
+
+
+def plain_link_qp(problem: DeliveryProblem) -> QP:
+    """The link QP of SPEC section 3 written out over every edge and node, unreduced.
+
+    ``z = [x (all edges); y (all nodes)]``; conservation at every node but the hub;
+    ``x_e = 0`` on edges trucks may not use; ``0 <= y <= d/m`` where trucks reach (0
+    elsewhere; ``y = d/m`` without drones); the budget row with drones. The objective is
+    ``problem``'s (same gamma and units). A reference for tests and benchmark peers: the
+    reduced QP that :func:`build_problem` hands the solver must have the same optimum.
+    """
+    sc = problem.scenario
+    net = sc.network
+    n, m_e = net.n_nodes, net.n_edges
+    T = problem.terms
+    s = problem.objective_scale
+    keep = np.arange(n) != sc.hub
+    A_eq = sp.hstack([net.incidence[keep], -sp.eye(n, format="csr")[keep]], format="csr")
+    blocked = (net.head == sc.hub) | (~net.through[net.tail] & (net.tail != sc.hub))
+    cap = sc.demand_parcels_h / sc.parcels_per_truck
+    lb = np.zeros(m_e + n)
+    ub = np.concatenate([np.where(blocked, 0.0, np.inf), np.where(problem.reachable, cap, 0.0)])
+    A_ineq = b_ineq = None
+    if problem.drones:
+        coef = sc.truck_cost_usd_h - sc.parcels_per_truck * sc.drone_cost_usd_h
+        A_ineq = sp.csr_matrix(np.concatenate([np.zeros(m_e), np.full(n, coef)]))
+        b_ineq = np.array([sc.budget_usd_h - sc.drone_cost_usd_h * sc.total_demand_parcels_h])
+    else:
+        lb[m_e:] = ub[m_e:]
+    return QP(P=sp.diags(np.concatenate([T.p_x * s, np.zeros(n)]), format="csc"),
+              q=np.concatenate([T.q_x * s, T.q_y * s]), constant=T.constant * s,
+              A_eq=A_eq, b_eq=np.zeros(n - 1), A_ineq=A_ineq, b_ineq=b_ineq, lb=lb, ub=ub)
