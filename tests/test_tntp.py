@@ -37,7 +37,7 @@ REAL = [
 
 # ---------------------------------------------------------------------------- good tiny files
 def test_read_net_tiny():
-    meta, cols = read_net(DATA / "good_net.tntp")
+    meta, cols = read_net(DATA / "good_net.tntp.txt")
     assert meta["NUMBER OF ZONES"] == "2" and meta["FIRST THRU NODE"] == "3"
     assert set(cols) == set(NET_COLUMNS)
     np.testing.assert_array_equal(cols["init_node"], [1, 3, 3, 4, 2])
@@ -49,61 +49,61 @@ def test_read_net_tiny():
 
 
 def test_variants_without_semicolons_spaces_crlf_read_the_same():
-    meta_a, a = read_net(DATA / "good_net.tntp")
-    meta_b, b = read_net(DATA / "good_net_nosemi.tntp")
+    meta_a, a = read_net(DATA / "good_net.tntp.txt")
+    meta_b, b = read_net(DATA / "good_net_nosemi.tntp.txt")
     for k in NET_COLUMNS:
         np.testing.assert_array_equal(a[k], b[k])
     assert {k: meta_b[k] for k in meta_a} == meta_a
 
 
 def test_read_nodes_tntp_sorted_with_and_without_semicolons():
-    ids, xy = read_nodes(DATA / "good_node.tntp")
+    ids, xy = read_nodes(DATA / "good_node.tntp.txt")
     np.testing.assert_array_equal(ids, [1, 2, 3, 4])
     np.testing.assert_allclose(xy[:, 0], [-96.70, -96.71, -96.72, -96.73])  # rows were 1, 3, 2, 4
-    ids, xy = read_nodes(DATA / "good_node_nosemi.tntp")
+    ids, xy = read_nodes(DATA / "good_node_nosemi.tntp.txt")
     np.testing.assert_array_equal(ids, [1, 2, 3, 4])
     np.testing.assert_allclose(xy, [[1000, 2000], [1010, 2010], [1020, 2020], [1030, 2030]])
 
 
 def test_read_nodes_geojson():
-    ids, xy = read_nodes(DATA / "good_nodes.geojson")
+    ids, xy = read_nodes(DATA / "good_nodes.geojson.txt")
     np.testing.assert_array_equal(ids, [1, 2, 3, 4])
     np.testing.assert_allclose(xy, [[-117.90, 33.80], [-117.91, 33.81], [-117.92, 33.82], [-117.93, 33.83]])
 
 
 def test_both_flow_layouts_align_to_links():
-    tail, head, vol, cost = read_flows(DATA / "good_flow_bare.tntp")
+    tail, head, vol, cost = read_flows(DATA / "good_flow_bare.tntp.txt")
     np.testing.assert_array_equal(tail, [1, 3, 3, 4, 2])
     np.testing.assert_allclose(vol, [100.5, 110, 220, 130, 140])
-    t2, h2, v2, c2 = read_flows(DATA / "good_flow_meta.tntp")
+    t2, h2, v2, c2 = read_flows(DATA / "good_flow_meta.tntp.txt")
     np.testing.assert_array_equal(t2, [2, 4, 3, 3, 1])  # file order, reversed
-    a = load_tntp(DATA / "good_net.tntp", DATA / "good_node.tntp", DATA / "good_flow_bare.tntp")
-    b = load_tntp(DATA / "good_net.tntp", DATA / "good_node.tntp", DATA / "good_flow_meta.tntp")
+    a = load_tntp(DATA / "good_net.tntp.txt", DATA / "good_node.tntp.txt", DATA / "good_flow_bare.tntp.txt")
+    b = load_tntp(DATA / "good_net.tntp.txt", DATA / "good_node.tntp.txt", DATA / "good_flow_meta.tntp.txt")
     np.testing.assert_allclose(a.flow, [100.5, 110, 220, 130, 140])
     np.testing.assert_allclose(b.flow, a.flow)
     np.testing.assert_allclose(b.flow_cost, [2.1, 2.2, 1.1, 1.6, 1.7])
 
 
 def test_load_tntp_fields_and_immutability():
-    net = load_tntp(DATA / "good_net.tntp", DATA / "good_nodes.geojson", DATA / "good_flow_bare.tntp")
+    net = load_tntp(DATA / "good_net.tntp.txt", DATA / "good_nodes.geojson.txt", DATA / "good_flow_bare.tntp.txt")
     assert isinstance(net, TntpNetwork)
     assert net.name == "good" and net.n_links == 5 and net.n_nodes == 4
     assert net.n_zones == 2 and net.first_thru_node == 3
     assert set(net.sources) == {"net", "node", "flow"}
-    assert net.sources["node"].endswith("good_nodes.geojson")
+    assert net.sources["node"].endswith("good_nodes.geojson.txt")
     with pytest.raises(ValueError):
         net.capacity[0] = 1.0
     with pytest.raises(TypeError):
         net.metadata["NUMBER OF ZONES"] = "3"  # type: ignore[index]
-    assert load_tntp(DATA / "good_net.tntp", name="tiny").name == "tiny"
-    bare = load_tntp(DATA / "good_net.tntp")
+    assert load_tntp(DATA / "good_net.tntp.txt", name="tiny").name == "tiny"
+    bare = load_tntp(DATA / "good_net.tntp.txt")
     assert bare.node_ids is None and bare.node_xy is None and bare.flow is None
     assert bare.n_nodes == 4 and bare.links_without_flow.size == 0
 
 
 def test_links_without_flow_are_nan_and_reported():
-    with pytest.warns(UserWarning, match=r"partial_flow\.tntp: no flow for 2 of 5 links \(first: 4->2"):
-        net = load_tntp(DATA / "good_net.tntp", flows=DATA / "partial_flow.tntp")
+    with pytest.warns(UserWarning, match=r"partial_flow\.tntp\.txt: no flow for 2 of 5 links \(first: 4->2"):
+        net = load_tntp(DATA / "good_net.tntp.txt", flows=DATA / "partial_flow.tntp.txt")
     np.testing.assert_array_equal(net.links_without_flow, [3, 4])
     np.testing.assert_allclose(net.flow[:3], [100.5, 110, 220])
     assert np.isnan(net.flow[3:]).all()
@@ -113,39 +113,39 @@ def test_links_without_flow_are_nan_and_reported():
 
 BROKEN = [
     # (file named in the message, line, phrase, call)
-    ("bad_columns_net.tntp", 11, "9 columns", lambda: read_net(DATA / "bad_columns_net.tntp")),
-    ("bad_number_net.tntp", 12, "capacity 'lots' is not a finite number", lambda: read_net(DATA / "bad_number_net.tntp")),
-    ("bad_integer_net.tntp", 10, "term_node 1.5 is not an integer", lambda: read_net(DATA / "bad_integer_net.tntp")),
-    ("no_end_net.tntp", 8, "is not a metadata line", lambda: read_net(DATA / "no_end_net.tntp")),
-    ("meta_only_net.tntp", 4, "missing <END OF METADATA>", lambda: read_net(DATA / "meta_only_net.tntp")),
-    ("link_count_net.tntp", 4, "<NUMBER OF LINKS> is 5 but the file has 4 link rows",
-     lambda: read_net(DATA / "link_count_net.tntp")),
-    ("bad_meta_value_net.tntp", 1, "<NUMBER OF ZONES> 'two' is not an integer",
-     lambda: read_net(DATA / "bad_meta_value_net.tntp")),
-    ("missing_meta_net.tntp", 4, "missing <NUMBER OF NODES>", lambda: read_net(DATA / "missing_meta_net.tntp")),
-    ("not_meta_net.tntp", 3, "'FIRST THRU NODE 3' is not a metadata line", lambda: read_net(DATA / "not_meta_net.tntp")),
-    ("too_many_nodes_net.tntp", 2, "links use 4 distinct nodes but <NUMBER OF NODES> is 3",
-     lambda: read_net(DATA / "too_many_nodes_net.tntp")),
-    ("unknown_node_net.tntp", 12, "link 4->5 uses unknown node 5",
-     lambda: load_tntp(DATA / "unknown_node_net.tntp", DATA / "good_node.tntp")),
-    ("duplicate_link_net.tntp", 13, "duplicate link 1->3",
-     lambda: load_tntp(DATA / "duplicate_link_net.tntp", flows=DATA / "good_flow_bare.tntp")),
-    ("duplicate_node_node.tntp", 5, "duplicate node 2", lambda: read_nodes(DATA / "duplicate_node_node.tntp")),
-    ("bad_columns_node.tntp", 3, "2 columns in node row", lambda: read_nodes(DATA / "bad_columns_node.tntp")),
-    ("bad_number_node.tntp", 3, "Y 'north' is not a finite number", lambda: read_nodes(DATA / "bad_number_node.tntp")),
-    ("unknown_link_flow.tntp", 4, "flow row for link 1->4",
-     lambda: load_tntp(DATA / "good_net.tntp", flows=DATA / "unknown_link_flow.tntp")),
-    ("duplicate_flow.tntp", 5, "duplicate flow row for link 3->1",
-     lambda: load_tntp(DATA / "good_net.tntp", flows=DATA / "duplicate_flow.tntp")),
-    ("bad_columns_flow.tntp", 2, "3 columns in flow row", lambda: read_flows(DATA / "bad_columns_flow.tntp")),
-    ("negative_flow.tntp", 3, "volume -110.0 is negative", lambda: read_flows(DATA / "negative_flow.tntp")),
-    ("count_flow.tntp", 1, "<NUMBER OF LINKS> is 3 but the file has 2 flow rows",
-     lambda: read_flows(DATA / "count_flow.tntp")),
-    ("bad_id_nodes.geojson", 7, "feature 3 has node id 'x'", lambda: read_nodes(DATA / "bad_id_nodes.geojson")),
-    ("bad_geometry_nodes.geojson", 8, "node 4 has geometry", lambda: read_nodes(DATA / "bad_geometry_nodes.geojson")),
-    ("bad_json_nodes.geojson", 6, "invalid JSON", lambda: read_nodes(DATA / "bad_json_nodes.geojson")),
-    ("duplicate_node_nodes.geojson", 7, "duplicate node 1", lambda: read_nodes(DATA / "duplicate_node_nodes.geojson")),
-    ("missing_file_net.tntp", None, "cannot read file", lambda: read_net(DATA / "missing_file_net.tntp")),
+    ("bad_columns_net.tntp.txt", 11, "9 columns", lambda: read_net(DATA / "bad_columns_net.tntp.txt")),
+    ("bad_number_net.tntp.txt", 12, "capacity 'lots' is not a finite number", lambda: read_net(DATA / "bad_number_net.tntp.txt")),
+    ("bad_integer_net.tntp.txt", 10, "term_node 1.5 is not an integer", lambda: read_net(DATA / "bad_integer_net.tntp.txt")),
+    ("no_end_net.tntp.txt", 8, "is not a metadata line", lambda: read_net(DATA / "no_end_net.tntp.txt")),
+    ("meta_only_net.tntp.txt", 4, "missing <END OF METADATA>", lambda: read_net(DATA / "meta_only_net.tntp.txt")),
+    ("link_count_net.tntp.txt", 4, "<NUMBER OF LINKS> is 5 but the file has 4 link rows",
+     lambda: read_net(DATA / "link_count_net.tntp.txt")),
+    ("bad_meta_value_net.tntp.txt", 1, "<NUMBER OF ZONES> 'two' is not an integer",
+     lambda: read_net(DATA / "bad_meta_value_net.tntp.txt")),
+    ("missing_meta_net.tntp.txt", 4, "missing <NUMBER OF NODES>", lambda: read_net(DATA / "missing_meta_net.tntp.txt")),
+    ("not_meta_net.tntp.txt", 3, "'FIRST THRU NODE 3' is not a metadata line", lambda: read_net(DATA / "not_meta_net.tntp.txt")),
+    ("too_many_nodes_net.tntp.txt", 2, "links use 4 distinct nodes but <NUMBER OF NODES> is 3",
+     lambda: read_net(DATA / "too_many_nodes_net.tntp.txt")),
+    ("unknown_node_net.tntp.txt", 12, "link 4->5 uses unknown node 5",
+     lambda: load_tntp(DATA / "unknown_node_net.tntp.txt", DATA / "good_node.tntp.txt")),
+    ("duplicate_link_net.tntp.txt", 13, "duplicate link 1->3",
+     lambda: load_tntp(DATA / "duplicate_link_net.tntp.txt", flows=DATA / "good_flow_bare.tntp.txt")),
+    ("duplicate_node_node.tntp.txt", 5, "duplicate node 2", lambda: read_nodes(DATA / "duplicate_node_node.tntp.txt")),
+    ("bad_columns_node.tntp.txt", 3, "2 columns in node row", lambda: read_nodes(DATA / "bad_columns_node.tntp.txt")),
+    ("bad_number_node.tntp.txt", 3, "Y 'north' is not a finite number", lambda: read_nodes(DATA / "bad_number_node.tntp.txt")),
+    ("unknown_link_flow.tntp.txt", 4, "flow row for link 1->4",
+     lambda: load_tntp(DATA / "good_net.tntp.txt", flows=DATA / "unknown_link_flow.tntp.txt")),
+    ("duplicate_flow.tntp.txt", 5, "duplicate flow row for link 3->1",
+     lambda: load_tntp(DATA / "good_net.tntp.txt", flows=DATA / "duplicate_flow.tntp.txt")),
+    ("bad_columns_flow.tntp.txt", 2, "3 columns in flow row", lambda: read_flows(DATA / "bad_columns_flow.tntp.txt")),
+    ("negative_flow.tntp.txt", 3, "volume -110.0 is negative", lambda: read_flows(DATA / "negative_flow.tntp.txt")),
+    ("count_flow.tntp.txt", 1, "<NUMBER OF LINKS> is 3 but the file has 2 flow rows",
+     lambda: read_flows(DATA / "count_flow.tntp.txt")),
+    ("bad_id_nodes.geojson.txt", 7, "feature 3 has node id 'x'", lambda: read_nodes(DATA / "bad_id_nodes.geojson.txt")),
+    ("bad_geometry_nodes.geojson.txt", 8, "node 4 has geometry", lambda: read_nodes(DATA / "bad_geometry_nodes.geojson.txt")),
+    ("bad_json_nodes.geojson.txt", 6, "invalid JSON", lambda: read_nodes(DATA / "bad_json_nodes.geojson.txt")),
+    ("duplicate_node_nodes.geojson.txt", 7, "duplicate node 1", lambda: read_nodes(DATA / "duplicate_node_nodes.geojson.txt")),
+    ("missing_file_net.tntp.txt", None, "cannot read file", lambda: read_net(DATA / "missing_file_net.tntp.txt")),
 ]
 
 
@@ -163,14 +163,14 @@ def test_broken_file_names_file_and_line(fname, line, phrase, call):
 
 def test_every_broken_file_is_covered():
     """Each hand-written broken file in tests/data/tntp is exercised above."""
-    good = {"good_net.tntp", "good_net_nosemi.tntp", "good_node.tntp", "good_node_nosemi.tntp",
-            "good_nodes.geojson", "good_flow_bare.tntp", "good_flow_meta.tntp", "partial_flow.tntp"}
+    good = {"good_net.tntp.txt", "good_net_nosemi.tntp.txt", "good_node.tntp.txt", "good_node_nosemi.tntp.txt",
+            "good_nodes.geojson.txt", "good_flow_bare.tntp.txt", "good_flow_meta.tntp.txt", "partial_flow.tntp.txt"}
     on_disk = {p.name for p in DATA.iterdir()} - good
-    assert on_disk == {b[0] for b in BROKEN} - {"missing_file_net.tntp"}
+    assert on_disk == {b[0] for b in BROKEN} - {"missing_file_net.tntp.txt"}
 
 
 def test_tntp_network_checks_shapes():
-    cols = read_net(DATA / "good_net.tntp")[1]
+    cols = read_net(DATA / "good_net.tntp.txt")[1]
     kw = {k: cols[k] for k in NET_COLUMNS}
     kw["capacity"] = kw["capacity"][:3]
     with pytest.raises(InputError, match="capacity has shape"):

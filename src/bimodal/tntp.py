@@ -544,7 +544,7 @@ def read_flows(path: StrPath) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
 # ---------------------------------------------------------------------------- assembly
 def _default_name(net: StrPath) -> str:
     stem = Path(net).name
-    for suffix in (".tntp", ".txt"):
+    for suffix in (".txt", ".tntp"):  # "x_net.tntp.txt" and "x_net.tntp" both name "x"
         if stem.lower().endswith(suffix):
             stem = stem[: -len(suffix)]
     return re.sub(r"_net$", "", stem, flags=re.IGNORECASE)
