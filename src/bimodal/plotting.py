@@ -348,7 +348,7 @@ def plot_plan_grid(plans: "Sequence[Plan]", *, title: str = ""):
         mt = p.metrics
         ax.set_title(f"gamma = {gamma_label(p.gamma)}, {'with' if p.drones else 'without'} drones\n"
                      f"societal {mt.societal_latency_min:.2f} min, parcel {mt.parcel_latency_min:.2f} min, "
-                     f"drones {100 * mt.drone_share:.1f} %", fontsize=9)
+                     f"drones {abs(100 * mt.drone_share):.1f} %", fontsize=9)
     for j in range(n, nrows * ncols):
         axes[j // ncols, j % ncols].set_axis_off()
     fig.colorbar(lc, ax=axes, label="edge latency increase over no trucks (%)", shrink=0.6, location="right")
