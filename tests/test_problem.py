@@ -130,15 +130,17 @@ def test_hop_layered_path_form_equals_path_variables(seed, gamma, drones, K):
         with pytest.raises(InfeasibleError):
             build_problem(sc, model, gamma=gamma, drones=drones, max_path_edges=K, path_hessian="hop-layered")
         return
-    hop = build_problem(sc, model, gamma=gamma, drones=drones, max_path_edges=K)
-    assert hop.path_hessian == "hop-layered" and hop.f_of_z is None and hop.n_paths == lifted.n_paths
-    a, b = solve_problem(lifted), solve_problem(hop, link_certificate=False)
+    hop = build_problem(sc, model, gamma=gamma, drones=drones, max_path_edges=K, path_hessian="hop-layered")
+    auto = build_problem(sc, model, gamma=gamma, drones=drones, max_path_edges=K)
+    assert auto.path_hessian == "link-relaxation" and hop.f_of_z is None
+    assert hop.n_paths == auto.n_paths == lifted.n_paths
+    a, b = solve_problem(lifted), solve_problem(hop)
     assert b.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6, abs=1e-9)
     assert b.metrics.parcel_latency_h == pytest.approx(a.metrics.parcel_latency_h, rel=1e-5)
     # the default (link form first, kept only with a certificate) gives the same optimum
-    c = solve_problem(hop)
+    c = solve_problem(auto)
     assert c.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6, abs=1e-9)
-    assert c.problem is hop and c.path_flows.paths.lengths().max(initial=0) <= K
+    assert c.problem.formulation == "path" and c.path_flows.paths.lengths().max(initial=0) <= K
     c.path_flows.paths.validate(sc.network)
     # the recovered paths are simple paths of P_K: at most K edges, from the hub, no zone passed
     pf = b.path_flows
@@ -151,13 +153,14 @@ def test_hop_layered_on_sioux_falls_matches_the_1133_path_variables(networks_dir
 
     sc = load_scenario("sioux-falls", data_dir=networks_dir)
     for g in (0.0, 0.5, 1.0):
-        hop = build_problem(sc, test_model(), gamma=g)
+        hop = build_problem(sc, test_model(), gamma=g, path_hessian="hop-layered")
         lifted = build_problem(sc, test_model(), gamma=g, path_hessian="lifted")
         assert hop.n_paths == lifted.n_paths == 1133
         assert hop.n_variables < lifted.n_variables
-        a, b = solve_problem(lifted), solve_problem(hop, link_certificate=False)
+        a, b = solve_problem(lifted), solve_problem(hop)
         assert b.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6)
-        c = solve_problem(hop)  # certified by the link form: its paths have <= 8 edges
+        c = solve_problem(build_problem(sc, test_model(), gamma=g))  # certified: its paths have <= 8 edges
+        assert c.problem is not None and c.problem.path_hessian == "link-relaxation"
         assert c.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6)
         assert c.path_flows.paths.lengths().max() <= 8
 

@@ -159,9 +159,12 @@ def solve_problem(
     tie_break: bool = True,
     workspace: QPWorkspace | None = None,
     edge_hint: np.ndarray | None = None,
-    link_certificate: bool = True,
 ) -> Plan:
     """Solve an assembled problem, verify the solution and return the :class:`Plan`.
+
+    A path form built as ``"link-relaxation"`` (the default for the full path set P_K) is
+    solved through its link relaxation and kept only with a certificate of optimality for
+    P_K (:func:`_solve_path_by_relaxation`), else in its hop-layered form.
 
     At gamma = 0 the optimum can be a face on which parcel latency varies; with
     ``tie_break`` a second solve returns the least parcel latency among the solutions whose
@@ -177,11 +180,6 @@ def solve_problem(
         constraints (``problem`` comes from :meth:`DeliveryProblem.with_gamma` of it): the
         main solve then updates P and q in place, keeping the backend's setup, and starts
         from the previous solution where the backend can (OSQP).
-    link_certificate
-        Path form over the full path set P_K: first solve the (smaller) link form and
-        return its plan if every path of its decomposition has at most K edges, which
-        proves it optimal for P_K (:func:`_certified_by_link_form`); otherwise, or with
-        False, solve the hop-layered path form.
     edge_hint
         Link form, gamma > 0, with drones: the edge flows of a neighbouring solution (e.g.
         the previous gamma's), or a boolean mask of edges likely to carry trucks. The QP is solved over those edges (plus a
@@ -196,10 +194,8 @@ def solve_problem(
     SolverError
         The solver fails, or its solution fails verification.
     """
-    if link_certificate and problem.formulation == "path" and problem.path_hessian == "hop-layered":
-        certified = _certified_by_link_form(problem, solver=solver, settings=settings, tie_break=tie_break)
-        if certified is not None:
-            return certified
+    if problem.path_hessian == "link-relaxation":
+        return _solve_path_by_relaxation(problem, solver=solver, settings=settings, tie_break=tie_break)
     what = f"gamma={problem.gamma:g}, drones={'on' if problem.drones else 'off'}, {problem.formulation} form"
     t0 = time.perf_counter()
     settings = _settings(solver, settings, problem.formulation)
@@ -280,35 +276,26 @@ def solve_problem(
     )
 
 
-def _certified_by_link_form(problem: DeliveryProblem, *, solver: str, settings, tie_break: bool) -> Plan | None:
-    """The path-form optimum over P_K from the link form, when a certificate holds.
+def _solve_path_by_relaxation(problem: DeliveryProblem, *, solver: str, settings, tie_break: bool) -> Plan:
+    """The path-form optimum over P_K through its link relaxation, with a certificate.
 
     P_K's feasible flows are a subset of the link form's, so the link optimum is a lower
     bound; if its decomposition uses only paths of at most K edges (it never passes a zone
     and starts at the hub), those paths are in P_K and carry a path-form solution with the
-    same objective: it is the path-form optimum (and, at gamma = 0, the link form's
-    least parcel latency over a face that contains the path form's is also the path
-    form's). Returns None when the certificate fails; the caller then solves the
-    hop-layered path form itself.
+    same objective: it is the path-form optimum (and, at gamma = 0, the link form's least
+    parcel latency over a face that contains the path form's is also the path form's).
+    Otherwise the hop-layered path form (same optimum as P_K's path variables) is solved.
     """
-    K = problem.max_path_edges
-    if not K:
-        return None
-    t0 = time.perf_counter()
-    try:
-        link = build_problem(problem.scenario, problem.latency_model, gamma=problem.gamma, drones=problem.drones,
-                             formulation="link")
-    except InfeasibleError:  # pragma: no cover - the link form is never less feasible
-        return None
-    lp = solve_problem(link, solver=solver, settings=settings, tie_break=tie_break)
-    if lp.path_flows.paths.lengths().max(initial=0) > K:
-        return None
-    return dataclasses.replace(
-        lp,
-        problem=problem,
-        build_seconds=problem.build_seconds + link.build_seconds,
-        solve_seconds=time.perf_counter() - t0 - link.build_seconds,
-    )
+    view = dataclasses.replace(problem, formulation="link", path_hessian=None, paths=None, max_path_edges=None)
+    lp = solve_problem(view, solver=solver, settings=settings, tie_break=tie_break)
+    if lp.path_flows.paths.lengths().max(initial=0) <= problem.max_path_edges:
+        return dataclasses.replace(lp, problem=problem)
+    hop = build_problem(problem.scenario, problem.latency_model, gamma=problem.gamma, drones=problem.drones,
+                        formulation="path", max_path_edges=problem.max_path_edges, paths=None,
+                        path_hessian="hop-layered")
+    plan_ = solve_problem(hop, solver=solver, settings=settings, tie_break=tie_break)
+    return dataclasses.replace(plan_, build_seconds=plan_.build_seconds + problem.build_seconds,
+                               solve_seconds=plan_.solve_seconds + lp.solve_seconds)
 
 
 def _decompose_on_support(net: RoadNetwork, hub: int, x: np.ndarray, y: np.ndarray) -> PathFlows:

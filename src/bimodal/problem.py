@@ -211,7 +211,7 @@ def build_problem(
     budget_usd_h: float | None = None,
     paths: PathSet | None = None,
     max_paths: int = 2_000_000,
-    path_hessian: Literal["auto", "hop-layered", "lifted", "explicit"] = "auto",
+    path_hessian: Literal["auto", "link-relaxation", "hop-layered", "lifted", "explicit"] = "auto",
     x_unit_veh_h: float | None = None,
 ) -> DeliveryProblem:
     """Assemble the QP of SPEC section 5 and refuse infeasible input with the numbers.
@@ -239,11 +239,14 @@ def build_problem(
         Path form: refuse (``PathLimitError``) rather than enumerate more paths.
     path_hessian
         How the path form is written; all give the same optimum (tests check it):
+        ``"link-relaxation"`` (the link form's QP, a relaxation of P_K; ``solve_problem``
+        keeps its solution only when every decomposed path has at most K edges, which
+        proves it optimal for P_K, and otherwise solves the hop-layered form),
         ``"hop-layered"`` (edge flows per hop on the hop-expanded network, no path
-        variables, see :mod:`bimodal.hops`; only for the full path set P_K),
+        variables, see :mod:`bimodal.hops`), both only for the full path set P_K;
         ``"lifted"`` (path flows f plus edge flows x = A f, diagonal Hessian) or
         ``"explicit"`` (path flows only, Hessian ``A' diag A`` written out). ``"auto"``:
-        hop-layered for P_K, lifted for k shortest paths or a given ``paths``.
+        link-relaxation for P_K, lifted for k shortest paths or a given ``paths``.
     x_unit_veh_h
         Link form: the unit of the edge-flow variables (z_e = x_e / unit). Default: the
         total truck rate D/m, which makes the flows O(1) and saves Clarabel about a quarter
@@ -288,12 +291,13 @@ def build_problem(
         paths = None
         reachable = reachable_nodes(scenario)
         how = "by road"
-    if path_hessian not in ("auto", "hop-layered", "lifted", "explicit"):
-        raise InputError(f"path_hessian is {path_hessian!r}, expected 'auto', 'hop-layered', 'lifted' or 'explicit'")
+    choices = ("auto", "link-relaxation", "hop-layered", "lifted", "explicit")
+    if path_hessian not in choices:
+        raise InputError(f"path_hessian is {path_hessian!r}, expected one of {', '.join(choices)}")
     if form == "path" and path_hessian == "auto":
-        path_hessian = "hop-layered" if (K and given_paths is None) else "lifted"
-    if form == "path" and path_hessian == "hop-layered" and not K:
-        raise InputError("path_hessian 'hop-layered' needs the full path set (max_path_edges), not k shortest paths")
+        path_hessian = "link-relaxation" if (K and given_paths is None) else "lifted"
+    if form == "path" and path_hessian in ("link-relaxation", "hop-layered") and not K:
+        raise InputError(f"path_hessian {path_hessian!r} needs the full path set (max_path_edges), not k shortest paths")
     _check_feasible(scenario, drones, reachable, how)
     return _assemble(scenario, latency_model, g, drones, form, weights, paths, K, k, reachable, t0,
                      path_hessian if form == "path" else None, x_unit=x_unit_veh_h)
@@ -560,7 +564,8 @@ def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: Pat
     # budget in y: (cT - m cD) sum y <= C0 - cD D
     budget_coef = scenario.truck_cost_usd_h - m * scenario.drone_cost_usd_h
     budget_rhs = scenario.budget_usd_h - scenario.drone_cost_usd_h * scenario.total_demand_parcels_h
-    if form == "link":
+    if form == "link" or path_hessian == "link-relaxation":
+        # (the relaxation uses the destinations reachable within K: still contains P_K)
         return _link_constraints(scenario, drones, reachable, cap, budget_coef, budget_rhs, x_unit)
     if path_hessian == "hop-layered":
         from .hops import hop_layered_constraints
