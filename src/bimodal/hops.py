@@ -74,7 +74,7 @@ def hop_layered_constraints(
     net = scenario.network
     n, m_e, hub, K = net.n_nodes, net.n_edges, scenario.hub, int(max_edges)
     tail, head = net.tail, net.head
-    usable = (head != hub) & (net.through[tail] | (tail == hub))
+    usable = net.truck_usable(hub)
     dest = reachable & (scenario.demand_parcels_h > 0)
 
     # at[k, v]: some walk of exactly k usable edges ends at v

@@ -165,6 +165,11 @@ class RoadNetwork:
         np.add.at(indptr, self.tail + 1, 1)
         return np.cumsum(indptr), order.astype(np.int64)
 
+    def truck_usable(self, hub: int) -> np.ndarray:
+        """Edges a hub-rooted truck path may use: never into the hub (paths are simple) and
+        never out of a non-through node (a zone) other than the hub. Boolean, (n_edges,)."""
+        return (self.head != hub) & (self.through[self.tail] | (self.tail == hub))
+
     def adjacency(self, weights: np.ndarray | None = None) -> sp.csr_matrix:
         """Node-by-node sparse adjacency with edge ``weights`` (default 1)."""
         w = np.ones(self.n_edges) if weights is None else np.asarray(weights, dtype=float)

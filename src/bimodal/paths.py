@@ -454,7 +454,7 @@ class _ShortestPathTree:
     def __init__(self, network: RoadNetwork, hub: int, w: np.ndarray) -> None:
         n = network.n_nodes
         tail, head = network.tail, network.head
-        allowed = (network.through[tail] | (tail == hub)) & (head != hub)
+        allowed = network.truck_usable(hub)
         ids = np.flatnonzero(allowed)
         # reduced graph: the cheapest edge of every (tail, head) pair (csr would sum parallels)
         ids = ids[np.lexsort((w[ids], head[ids], tail[ids]))]
@@ -646,7 +646,7 @@ def k_shortest_paths(network: RoadNetwork, hub: int, k: int, weights: np.ndarray
         dests = np.flatnonzero(_dest_mask(network, hub, destinations) & reachable)
 
     tail, head = network.tail, network.head
-    allowed = (network.through[tail] | (tail == hub)) & (head != hub) & np.isfinite(spt.dist[tail])
+    allowed = network.truck_usable(hub) & np.isfinite(spt.dist[tail])
     aid = np.flatnonzero(allowed)
     aid = aid[np.argsort(head[aid], kind="stable")]
     in_ptr = np.zeros(n + 1, dtype=np.int64)

@@ -118,7 +118,7 @@ def verify(problem: DeliveryProblem, x: np.ndarray, y: np.ndarray) -> Verificati
     cons = (net.incidence @ x - y)[keep]
     dR = m * y
     cost = sc.truck_cost_usd_h * y.sum() + sc.drone_cost_usd_h * (d - dR).sum()
-    blocked = (net.head == sc.hub) | (~net.through[net.tail] & (net.tail != sc.hub))
+    blocked = ~net.truck_usable(sc.hub)
     return Verification(
         min_flow_veh_h=float(x.min(initial=0.0)),
         min_truck_arrivals=float(y.min(initial=0.0)),

@@ -182,7 +182,7 @@ def reachable_nodes(scenario: Scenario) -> np.ndarray:
     """Boolean mask of nodes trucks can reach from the hub without passing through a zone."""
     net = scenario.network
     # edges usable by trucks: not into the hub, not out of a non-through node other than the hub
-    usable = (net.head != scenario.hub) & (net.through[net.tail] | (net.tail == scenario.hub))
+    usable = net.truck_usable(scenario.hub)
     adj = sp.csr_matrix((np.ones(int(usable.sum())), (net.tail[usable], net.head[usable])), shape=(net.n_nodes,) * 2)
     order = sp.csgraph.breadth_first_order(adj, scenario.hub, directed=True, return_predecessors=False)
     mask = np.zeros(net.n_nodes, dtype=bool)
@@ -415,7 +415,7 @@ def truck_edges(scenario: Scenario) -> np.ndarray:
     """
     net = scenario.network
     hub = scenario.hub
-    usable = (net.head != hub) & (net.through[net.tail] | (net.tail == hub))
+    usable = net.truck_usable(hub)
     t, h = net.tail[usable], net.head[usable]
     fwd = _bfs_mask(net.n_nodes, t, h, np.array([hub]))
     dest = np.flatnonzero((scenario.demand_parcels_h > 0) & fwd)
@@ -699,7 +699,7 @@ def plain_link_qp(problem: DeliveryProblem) -> QP:
     s = problem.objective_scale
     keep = np.arange(n) != sc.hub
     A_eq = sp.hstack([net.incidence[keep], -sp.eye(n, format="csr")[keep]], format="csr")
-    blocked = (net.head == sc.hub) | (~net.through[net.tail] & (net.tail != sc.hub))
+    blocked = ~net.truck_usable(sc.hub)
     cap = sc.demand_parcels_h / sc.parcels_per_truck
     lb = np.zeros(m_e + n)
     ub = np.concatenate([np.where(blocked, 0.0, np.inf), np.where(problem.reachable, cap, 0.0)])
