@@ -59,7 +59,9 @@ class Verification:
     max_conservation_trucks_h: float  # largest |inflow - outflow - y_v| at v != hub
     budget_excess_usd_h: float   # C - C0 (<= 0 when within budget)
     blocked_flow_veh_h: float    # flow on edges trucks may not use
-    tolerance: float
+    tolerance: float             # trucks/h
+    tolerance_parcels_h: float   # the same tolerance in parcels/h (x m)
+    tolerance_usd_h: float       # and in $/h (x the dearer of a truck and m drones)
 
     @property
     def ok(self) -> bool:
@@ -67,15 +69,15 @@ class Verification:
         return (
             self.min_flow_veh_h >= -t
             and self.min_truck_arrivals >= -t
-            and self.max_over_demand_parcels_h <= t * 125
-            and self.max_drone_shortfall_parcels_h <= t * 125
+            and self.max_over_demand_parcels_h <= self.tolerance_parcels_h
+            and self.max_drone_shortfall_parcels_h <= self.tolerance_parcels_h
             and self.max_conservation_trucks_h <= t
-            and self.budget_excess_usd_h <= t * 30
+            and self.budget_excess_usd_h <= self.tolerance_usd_h
             and self.blocked_flow_veh_h <= t
         )
 
     def worst(self) -> str:
-        items = {k: v for k, v in self.__dict__.items() if k != "tolerance"}
+        items = {k: v for k, v in self.__dict__.items() if not k.startswith("tolerance")}
         return ", ".join(f"{k}={v:.3g}" for k, v in items.items())
 
 
@@ -119,6 +121,7 @@ def verify(problem: DeliveryProblem, x: np.ndarray, y: np.ndarray) -> Verificati
     dR = m * y
     cost = sc.truck_cost_usd_h * y.sum() + sc.drone_cost_usd_h * (d - dR).sum()
     blocked = ~net.truck_usable(sc.hub)
+    t = _tolerance(problem)
     return Verification(
         min_flow_veh_h=float(x.min(initial=0.0)),
         min_truck_arrivals=float(y.min(initial=0.0)),
@@ -127,7 +130,9 @@ def verify(problem: DeliveryProblem, x: np.ndarray, y: np.ndarray) -> Verificati
         max_conservation_trucks_h=float(np.abs(cons).max(initial=0.0)),
         budget_excess_usd_h=float(cost - sc.budget_usd_h) if problem.drones else 0.0,
         blocked_flow_veh_h=float(np.abs(x[blocked]).max(initial=0.0)),
-        tolerance=_tolerance(problem),
+        tolerance=t,
+        tolerance_parcels_h=t * m,
+        tolerance_usd_h=t * max(sc.truck_cost_usd_h, m * sc.drone_cost_usd_h),
     )
 
 
