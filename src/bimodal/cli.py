@@ -99,10 +99,10 @@ def solve(
         progress=progress,
     )
     if out is not None:
+        from .plotting import save_figure
+
         for p in plans:
             p.write(out)
-            from .plotting import save_figure
-
             ax = p.plot()
             stem = f"{sc.name}_g{p.gamma:g}_{'drones' if p.drones else 'nodrones'}"
             save_figure(ax.figure, out / f"{stem}.png")
