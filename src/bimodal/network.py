@@ -21,6 +21,11 @@ EARTH_RADIUS_KM = 6371.0088  # IUGG mean Earth radius
 FOOT_KM = 0.0003048
 
 
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
 def great_circle_km(lon_a, lat_a, lon_b, lat_b) -> np.ndarray:
     """Haversine great-circle distance in km between lon/lat points given in degrees."""
     lon_a, lat_a, lon_b, lat_b = (np.radians(np.asarray(v, dtype=float)) for v in (lon_a, lat_a, lon_b, lat_b))
@@ -169,6 +174,51 @@ class RoadNetwork:
         """Edges a hub-rooted truck path may use: never into the hub (paths are simple) and
         never out of a non-through node (a zone) other than the hub. Boolean, (n_edges,)."""
         return (self.head != hub) & (self.through[self.tail] | (self.tail == hub))
+
+    def truck_reach(self, hub: int, sources: np.ndarray | None = None, *, reverse: bool = False) -> np.ndarray:
+        """Nodes reachable from ``sources`` along the :meth:`truck_usable` edges of ``hub``.
+
+        Parameters
+        ----------
+        hub
+            The hub whose usable edges are searched.
+        sources
+            Node indices to start from (default: the hub itself).
+        reverse
+            Follow the edges backwards: the nodes from which some source is reachable.
+
+        Returns
+        -------
+        numpy.ndarray
+            Boolean mask, shape (n_nodes,), sources included; a fresh array.
+        """
+        n = self.n_nodes
+        indptr, heads = self._truck_graph(int(hub), bool(reverse))
+        src = np.unique(np.asarray([hub] if sources is None else sources, dtype=np.int64))
+        # one virtual node n, linked to every source, makes a multi-source search one BFS;
+        # its row is the last one, so the cached rows are reused as they are (no sorting)
+        ptr = np.append(indptr, indptr[-1] + src.size)
+        graph = sp.csr_matrix((np.ones(ptr[-1]), np.concatenate([heads, src]), ptr), shape=(n + 1, n + 1))
+        order = sp.csgraph.breadth_first_order(graph, n, directed=True, return_predecessors=False)
+        mask = np.zeros(n + 1, dtype=bool)
+        mask[order] = True
+        return mask[:n]
+
+    def _truck_graph(self, hub: int, reverse: bool) -> tuple[np.ndarray, np.ndarray]:
+        """CSR rows (``indptr`` of n + 1 entries, column indices) of the usable edges of
+        ``hub``, parallel edges merged, reversed on request; cached (the network is frozen)."""
+        key = ("truck-graph", hub, reverse)
+        graph = self._cache.get(key)
+        if graph is None:
+            n = self.n_nodes
+            usable = self.truck_usable(hub)
+            t, h = (self.head, self.tail) if reverse else (self.tail, self.head)
+            pairs = np.unique(t[usable] * n + h[usable])  # sorted: canonical CSR rows
+            indptr = np.zeros(n + 1, dtype=np.int64)
+            np.cumsum(np.bincount(pairs // n, minlength=n), out=indptr[1:])
+            graph = (_readonly(indptr), _readonly(pairs % n))
+            self._cache[key] = graph
+        return graph
 
     def adjacency(self, weights: np.ndarray | None = None) -> sp.csr_matrix:
         """Node-by-node sparse adjacency with edge ``weights`` (default 1)."""

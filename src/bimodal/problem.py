@@ -180,13 +180,8 @@ def objective_terms(scenario: Scenario, weights: np.ndarray, gamma: float) -> Ob
 
 def reachable_nodes(scenario: Scenario) -> np.ndarray:
     """Boolean mask of nodes trucks can reach from the hub without passing through a zone."""
-    net = scenario.network
     # edges usable by trucks: not into the hub, not out of a non-through node other than the hub
-    usable = net.truck_usable(scenario.hub)
-    adj = sp.csr_matrix((np.ones(int(usable.sum())), (net.tail[usable], net.head[usable])), shape=(net.n_nodes,) * 2)
-    order = sp.csgraph.breadth_first_order(adj, scenario.hub, directed=True, return_predecessors=False)
-    mask = np.zeros(net.n_nodes, dtype=bool)
-    mask[order] = True
+    mask = scenario.network.truck_reach(scenario.hub)
     mask[scenario.hub] = False
     return mask
 
@@ -393,18 +388,6 @@ def _assemble(
     )
 
 
-def _bfs_mask(n: int, tail: np.ndarray, head: np.ndarray, sources: np.ndarray) -> np.ndarray:
-    """Nodes reachable from any of ``sources`` along the edges ``tail -> head``."""
-    # one extra node n linked to every source makes a multi-source search one BFS
-    t = np.concatenate([tail, np.full(sources.size, n)])
-    h = np.concatenate([head, sources])
-    adj = sp.csr_matrix((np.ones(t.size, dtype=np.int8), (t, h)), shape=(n + 1, n + 1))
-    order = sp.csgraph.breadth_first_order(adj, n, directed=True, return_predecessors=False)
-    mask = np.zeros(n + 1, dtype=bool)
-    mask[order] = True
-    return mask[:n]
-
-
 def truck_edges(scenario: Scenario) -> np.ndarray:
     """Boolean mask of the edges some delivering truck can use (the link form's variables).
 
@@ -416,10 +399,9 @@ def truck_edges(scenario: Scenario) -> np.ndarray:
     net = scenario.network
     hub = scenario.hub
     usable = net.truck_usable(hub)
-    t, h = net.tail[usable], net.head[usable]
-    fwd = _bfs_mask(net.n_nodes, t, h, np.array([hub]))
+    fwd = net.truck_reach(hub)
     dest = np.flatnonzero((scenario.demand_parcels_h > 0) & fwd)
-    bwd = _bfs_mask(net.n_nodes, h, t, dest)
+    bwd = net.truck_reach(hub, dest, reverse=True)
     return usable & fwd[net.tail] & bwd[net.head]
 
 
@@ -628,8 +610,6 @@ def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, c
     touched[net.tail[edges]] = True
     touched[hub] = False
     rows = np.flatnonzero(touched)
-    # conservation: inflow - outflow (- y) = 0 (or = d/m without drones) at the touched nodes
-    A_x = net.incidence[rows].tocsc()[:, edges].tocsr()  # scaled by the x unit below
     row_of = np.full(n, -1, dtype=np.int64)
     row_of[rows] = np.arange(rows.size)
     ny = dest.size if drones else 0
@@ -638,20 +618,28 @@ def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, c
     # trucks): with flows of O(1) Clarabel needs a quarter fewer iterations on the city
     # networks. Solvers with absolute tolerances (OSQP) want unit 1 (plan/run_grid do so).
     unit = max(1.0, float(cap.sum())) if x_unit is None else float(x_unit)
-    x_of_z = sp.csr_matrix((np.full(ne, unit), (edges, np.arange(ne))), shape=(m_e, nz))
+    x_of_z = _selection_csr(edges, m_e, 0, nz, unit)
     y_offset = None
-    A_x = A_x * unit
+    # conservation: inflow - outflow (- y) = 0 (or = d/m without drones) at the touched
+    # nodes, written entry by entry (one sort instead of slicing the incidence matrix);
+    # the hub has no row, and no kept edge enters it
+    at_tail = row_of[net.tail[edges]] >= 0
+    cols = np.arange(ne)
+    r = [row_of[net.head[edges]], row_of[net.tail[edges]][at_tail]]
+    c = [cols, cols[at_tail]]
+    v = [np.full(ne, unit), np.full(int(at_tail.sum()), -unit)]
     if drones:
-        y_of_z = sp.csr_matrix((np.ones(ny), (dest, ne + np.arange(ny))), shape=(n, nz))
-        A_y = sp.csr_matrix((-np.ones(ny), (row_of[dest], np.arange(ny))), shape=(rows.size, ny))
-        A_eq = sp.hstack([A_x, A_y], format="csr")
+        y_of_z = _selection_csr(dest, n, ne, nz, 1.0)
+        r.append(row_of[dest])
+        c.append(ne + np.arange(ny))
+        v.append(-np.ones(ny))
         b_eq = np.zeros(rows.size)
     else:
         y_of_z = sp.csr_matrix((n, nz))
         y_offset = np.zeros(n)
         y_offset[dest] = cap[dest]
-        A_eq = A_x
         b_eq = y_offset[rows]
+    A_eq = _csr(np.concatenate(r), np.concatenate(c), np.concatenate(v), (rows.size, nz))
     lb = np.zeros(nz)
     ub = np.concatenate([np.full(ne, np.inf), cap[dest] if drones else np.zeros(0)])
     A_ineq = b_ineq = None
@@ -661,18 +649,39 @@ def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, c
         if budget_coef < 0:  # trucks are the cheaper mode: the budget forces sum y >= y_min
             y_min = budget_rhs / budget_coef
             if y_min > 0:
-                A_ineq = sp.csr_matrix(np.concatenate([np.zeros(ne), -np.ones(ny)]))
+                A_ineq = _selection_csr(np.zeros(ny, dtype=np.int64), 1, ne, nz, -1.0)
                 b_ineq = np.array([-y_min])
                 budget = "min-trucks"
         elif budget_coef > 0:  # drones are cheaper: the budget caps sum y
             y_max = budget_rhs / budget_coef
             if y_max < total:
-                A_ineq = sp.csr_matrix(np.concatenate([np.zeros(ne), np.ones(ny)]))
+                A_ineq = _selection_csr(np.zeros(ny, dtype=np.int64), 1, ne, nz, 1.0)
                 b_ineq = np.array([y_max])
                 budget = "max-trucks"
     info = {"edges_kept": int(ne), "nodes_kept": int(rows.size), "y_free": int(ny), "budget_row": budget,
             "row_nodes": rows, "x_unit_veh_h": unit}
     return x_of_z, y_of_z, None, A_eq, b_eq, A_ineq, b_ineq, lb, ub, y_offset, info
+
+
+def _csr(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape: tuple[int, int]) -> sp.csr_matrix:
+    """A canonical CSR matrix from entries with distinct (row, col) pairs, in one sort.
+
+    The same matrix as ``sp.csr_matrix((vals, (rows, cols)))`` without its COO detour
+    (which costs more than the numbers on a Sioux Falls sized problem).
+    """
+    order = np.lexsort((cols, rows))
+    indptr = np.zeros(shape[0] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=shape[0]), out=indptr[1:])
+    return sp.csr_matrix((vals[order], cols[order], indptr), shape=shape)
+
+
+def _selection_csr(rows: np.ndarray, n_rows: int, col0: int, n_cols: int, value: float) -> sp.csr_matrix:
+    """The (n_rows, n_cols) matrix with ``value`` at (rows[i], col0 + i): variable i of a
+    block starting at column ``col0`` placed at row ``rows[i]`` (rows nondecreasing)."""
+    k = rows.size
+    indptr = np.zeros(n_rows + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=n_rows), out=indptr[1:])
+    return sp.csr_matrix((np.full(k, float(value)), col0 + np.arange(k), indptr), shape=(n_rows, n_cols))
 
 
 def _budget_row(coef: float, rhs: float, y_of_z: sp.csr_matrix, drones: bool):
