@@ -357,8 +357,8 @@ def _assemble(
     else:
         # x is a block of z (link form, lifted path form): a diagonal Hessian on x
         # (x_of_z is a selection, scaled in the link form: P = X' diag(p_x) X is diagonal)
-        P = sp.diags(x_of_z.T.multiply(x_of_z.T) @ (T.p_x * s), format="csc")
-    q = x_of_z.T @ (T.q_x * s) + y_of_z.T @ (T.q_y * s)
+        P = _diagonal_csc(_transpose_times(x_of_z, T.p_x * s, squared=True))
+    q = _transpose_times(x_of_z, T.q_x * s) + _transpose_times(y_of_z, T.q_y * s)
     constant = T.constant * s
     if y_offset is not None:
         constant += float(T.q_y @ y_offset) * s  # fixed arrivals: their term is a constant
@@ -661,6 +661,26 @@ def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, c
     info = {"edges_kept": int(ne), "nodes_kept": int(rows.size), "y_free": int(ny), "budget_row": budget,
             "row_nodes": rows, "x_unit_veh_h": unit}
     return x_of_z, y_of_z, None, A_eq, b_eq, A_ineq, b_ineq, lb, ub, y_offset, info
+
+
+def _transpose_times(X: sp.csr_matrix, v: np.ndarray, *, squared: bool = False) -> np.ndarray:
+    """``X' v`` (or ``(X o X)' v``, entries squared) straight from the CSR arrays.
+
+    Sums in the order of ``X.T @ v`` (row by row), so the result is the same to the last
+    bit, without building the transpose and its temporaries for every problem.
+    """
+    X = X.tocsr()  # a no-op for the CSR maps build_problem makes
+    rows = np.repeat(np.arange(X.shape[0]), np.diff(X.indptr))
+    w = X.data * X.data if squared else X.data
+    return np.bincount(X.indices, weights=w * v[rows], minlength=X.shape[1])
+
+
+def _diagonal_csc(d: np.ndarray) -> sp.csc_matrix:
+    """``diag(d)`` in CSC with the zeros left out (as ``sp.diags(d, format="csc")``)."""
+    keep = np.flatnonzero(d)
+    indptr = np.zeros(d.size + 1, dtype=np.int64)
+    indptr[keep + 1] = 1
+    return sp.csc_matrix((d[keep], keep, np.cumsum(indptr)), shape=(d.size, d.size))
 
 
 def _csr(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape: tuple[int, int]) -> sp.csr_matrix:
