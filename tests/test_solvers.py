@@ -384,3 +384,48 @@ def test_highs_banner_is_hidden_in_a_fresh_process() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout == ""
+
+
+# ---------------------------------------------------------------- array-level assembly helpers
+
+
+def _same_csc(a: sp.spmatrix, b: sp.spmatrix) -> None:
+    a, b = sp.csc_matrix(a), sp.csc_matrix(b)
+    assert a.shape == b.shape
+    np.testing.assert_array_equal(a.indptr, b.indptr)
+    np.testing.assert_array_equal(a.indices, b.indices)
+    np.testing.assert_array_equal(a.data, b.data)  # explicit zeros included
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_rows_to_csc_is_vstack_with_bound_rows(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = 12
+    A1 = sp.random(5, n, density=0.3, format="csr", random_state=seed)
+    A1.data[:2] = 0.0  # explicit zeros stay in the pattern
+    A2 = sp.random(3, n, density=0.4, format="csr", random_state=seed + 100)
+    idx = np.flatnonzero(rng.random(n) < 0.5)
+    sel = sp.csr_matrix((np.full(idx.size, -1.0), (np.arange(idx.size), idx)), shape=(idx.size, n))
+    got = solvers._rows_to_csc(n, [A1, (idx, -1.0), A2])
+    want = sp.vstack([A1, sel, A2], format="csc")
+    want.sort_indices()
+    _same_csc(got, want)
+    assert got.has_sorted_indices and got.has_canonical_format
+    assert solvers._rows_to_csc(n, []).shape == (0, n)
+
+
+def test_triu_and_transpose_products_match_scipy() -> None:
+    P = sp.random(9, 9, density=0.4, format="csc", random_state=3)
+    P = (P + P.T).tocsc()
+    P.data[0] = 0.0
+    _same_csc(solvers._triu_csc(P), sp.triu(P, format="csc"))
+    A = sp.random(6, 9, density=0.4, format="csr", random_state=4)
+    y = np.random.default_rng(5).normal(size=6)
+    np.testing.assert_array_equal(solvers._rmatvec(A, y), A.T @ y)
+
+
+def test_diagonal_p_skips_only_the_symmetry_arithmetic() -> None:
+    assert solvers._is_diagonal(sp.diags([1.0, 0.0, 2.0], format="csc"))
+    assert not solvers._is_diagonal(sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 1.0]])))
+    with pytest.raises(InputError, match="symmetric"):
+        QP(P=sp.csc_matrix(np.array([[1.0, 1.0], [0.0, 1.0]])), q=np.zeros(2))

@@ -101,15 +101,25 @@ def _matrix(value: Any, name: str, fmt: str) -> sp.csc_matrix | sp.csr_matrix:
 
     Explicit zeros are kept: they fix a sparsity pattern that later data updates can fill.
     """
-    try:
-        m = sp.csc_matrix(value, dtype=np.float64) if fmt == "csc" else sp.csr_matrix(value, dtype=np.float64)
-    except (TypeError, ValueError) as err:
-        raise InputError(f"QP.{name}: expected a 2-D (sparse) matrix, got {type(value).__name__}") from err
-    m = m.copy()
+    if sp.issparse(value) and value.format == fmt and value.dtype == np.float64:
+        m = value.copy()  # already in shape: skip the conversion's checks
+    else:
+        try:
+            m = sp.csc_matrix(value, dtype=np.float64) if fmt == "csc" else sp.csr_matrix(value, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise InputError(f"QP.{name}: expected a 2-D (sparse) matrix, got {type(value).__name__}") from err
+        m = m.copy()
     m.sum_duplicates()  # also sorts the indices
     if not np.isfinite(m.data).all():
         raise InputError(f"QP.{name}: contains non-finite entries")
     return m
+
+
+def _is_diagonal(P: sp.csc_matrix) -> bool:
+    """Whether every stored entry of the canonical CSC matrix P is on its diagonal (then P
+    is symmetric; the link forms' Hessians are, and the general check costs more)."""
+    cols = np.repeat(np.arange(P.shape[1]), np.diff(P.indptr))
+    return bool(np.array_equal(P.indices, cols))
 
 
 @dataclass(frozen=True)
@@ -156,7 +166,7 @@ class QP:
         if P.shape[0] != P.shape[1]:
             raise InputError(f"QP.P: expected a square matrix, got shape {P.shape}")
         n = P.shape[0]
-        if P.nnz:
+        if P.nnz and not _is_diagonal(P):
             # O(nnz) check; the tolerance is relative to the largest entry.
             asym = abs(P - P.T).max() if P.nnz else 0.0
             scale = max(1.0, float(np.abs(P.data).max()))
@@ -262,9 +272,9 @@ class QP:
         """``max |P z + q + A_eq' y + A_ineq' w + s|`` (stationarity of the Lagrangian)."""
         g = self.P @ z + self.q
         if self.n_eq and dual_eq is not None:
-            g = g + self.A_eq.T @ dual_eq
+            g = g + _rmatvec(self.A_eq, dual_eq)
         if self.n_ineq and dual_ineq is not None:
-            g = g + self.A_ineq.T @ dual_ineq
+            g = g + _rmatvec(self.A_ineq, dual_ineq)
         if dual_bounds is not None:
             g = g + dual_bounds
         return float(np.max(np.abs(g), initial=0.0))
@@ -394,7 +404,7 @@ def _triu_pattern(P: sp.csc_matrix, pattern: sp.spmatrix | None) -> sp.csc_matri
 
     Entries only in ``pattern`` are explicit zeros, reserved for later value updates.
     """
-    U = sp.triu(P, format="csc")
+    U = _triu_csc(P)
     if pattern is not None:
         pat = sp.triu(sp.csc_matrix(pattern, dtype=np.float64), format="csc")
         if pat.shape != P.shape:
@@ -410,6 +420,56 @@ def _triu_pattern(P: sp.csc_matrix, pattern: sp.spmatrix | None) -> sp.csc_matri
         )
     U.sum_duplicates()
     return U
+
+
+def _triu_csc(P: sp.csc_matrix) -> sp.csc_matrix:
+    """Upper triangle of a canonical CSC matrix (explicit zeros kept), sliced from its
+    arrays: what ``sp.triu(P, format="csc")`` gives, without its COO round trip."""
+    n = P.shape[1]
+    cols = np.repeat(np.arange(n), np.diff(P.indptr))
+    keep = P.indices <= cols
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(cols[keep], minlength=n), out=indptr[1:])
+    return sp.csc_matrix((P.data[keep], P.indices[keep], indptr), shape=P.shape)
+
+
+def _rows_to_csc(n: int, blocks: list[sp.csr_matrix | tuple[np.ndarray, float]]) -> sp.csc_matrix:
+    """The row blocks stacked on top of each other, as a canonical CSC matrix in one sort.
+
+    A block is a canonical CSR matrix (as :class:`QP` stores its rows) or a pair
+    ``(columns, sign)``: the rows of ``sign * I`` for those columns (bounds). The same
+    matrix as ``sp.vstack(blocks, format="csc")``, which costs far more than the solve on
+    a Sioux Falls sized problem.
+    """
+    rows, cols, vals = [], [], []
+    r0 = 0
+    for block in blocks:
+        if isinstance(block, tuple):
+            idx, sign = block
+            rows.append(r0 + np.arange(idx.size))
+            cols.append(idx)
+            vals.append(np.full(idx.size, float(sign)))
+            r0 += idx.size
+        else:
+            rows.append(r0 + np.repeat(np.arange(block.shape[0]), np.diff(block.indptr)))
+            cols.append(block.indices)
+            vals.append(block.data)
+            r0 += block.shape[0]
+    if not blocks:
+        return sp.csc_matrix((0, n))
+    r, c, v = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+    # rows never decrease along r, so a stable sort by column leaves them sorted per column
+    order = np.argsort(c, kind="stable")
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(c, minlength=n), out=indptr[1:])
+    return sp.csc_matrix((v[order], r[order], indptr), shape=(r0, n))
+
+
+def _rmatvec(A: sp.csr_matrix, y: np.ndarray) -> np.ndarray:
+    """``A' y`` for a CSR matrix from its arrays (``A.T @ y`` to the last bit, summed in
+    the same order, without building the transpose)."""
+    rows = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
+    return np.bincount(A.indices, weights=A.data * y[rows], minlength=A.shape[1])
 
 
 def _values_on_pattern(U: sp.csc_matrix, P: sp.csc_matrix) -> np.ndarray | None:
@@ -439,14 +499,6 @@ def _bound_masks(qp: QP) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
     has_lb = np.isfinite(lb) & ~fixed
     has_ub = np.isfinite(ub) & ~fixed
     return lb, ub, fixed, has_lb, has_ub
-
-
-def _selection_rows(mask: np.ndarray, sign: float = 1.0) -> sp.csr_matrix:
-    """Rows of ``sign * I`` for the True entries of ``mask``."""
-    idx = np.flatnonzero(mask)
-    return sp.csr_matrix(
-        (np.full(idx.size, sign), (np.arange(idx.size), idx)), shape=(idx.size, mask.size)
-    )
 
 
 def _import_backend(module: str, pip: str) -> Any:
@@ -524,28 +576,29 @@ class _ClarabelSession(_Session):
         n = qp.n
         lb, ub, fixed, has_lb, has_ub = _bound_masks(qp)
         self._fixed, self._has_lb, self._has_ub = fixed, has_lb, has_ub
-        zero_blocks, zero_b = [], []
+        zero_blocks: list = []
+        zero_b = []
         if qp.n_eq:
             zero_blocks.append(qp.A_eq)
             zero_b.append(qp.b_eq)
         if fixed.any():
-            zero_blocks.append(_selection_rows(fixed))
+            zero_blocks.append((np.flatnonzero(fixed), 1.0))
             zero_b.append(lb[fixed])
-        nn_blocks, nn_b = [], []
+        nn_blocks: list = []
+        nn_b = []
         if qp.n_ineq:
             nn_blocks.append(qp.A_ineq)
             nn_b.append(qp.b_ineq)
         if has_ub.any():
-            nn_blocks.append(_selection_rows(has_ub))
+            nn_blocks.append((np.flatnonzero(has_ub), 1.0))
             nn_b.append(ub[has_ub])
         if has_lb.any():
-            nn_blocks.append(_selection_rows(has_lb, -1.0))
+            nn_blocks.append((np.flatnonzero(has_lb), -1.0))
             nn_b.append(-lb[has_lb])
         self._n_zero = sum(b.size for b in zero_b)
         self._n_nn = sum(b.size for b in nn_b)
         blocks = zero_blocks + nn_blocks
-        A = sp.vstack(blocks, format="csc") if blocks else sp.csc_matrix((0, n))
-        A.sort_indices()
+        A = _rows_to_csc(n, blocks)
         b = np.concatenate(zero_b + nn_b) if blocks else np.zeros(0)
         cones = []
         if self._n_zero:
@@ -663,11 +716,10 @@ class _OSQPSession(_Session):
             lo.append(np.full(qp.n_ineq, -np.inf))
             up.append(qp.b_ineq)
         if self._bounded.any():
-            blocks.append(_selection_rows(self._bounded))
+            blocks.append((np.flatnonzero(self._bounded), 1.0))
             lo.append(lb[self._bounded])
             up.append(ub[self._bounded])
-        A = sp.vstack(blocks, format="csc") if blocks else sp.csc_matrix((0, n))
-        A.sort_indices()
+        A = _rows_to_csc(n, blocks)
         lo_v = np.concatenate(lo) if blocks else np.zeros(0)
         up_v = np.concatenate(up) if blocks else np.zeros(0)
         opts = {**self.DEFAULTS, "verbose": self.verbose, **self.settings}
@@ -858,8 +910,7 @@ class _HiGHSSession(_Session):
         m = qp.n_eq + qp.n_ineq
         lp.num_row_ = m
         if blocks:
-            A = sp.vstack(blocks, format="csc")
-            A.sort_indices()
+            A = _rows_to_csc(n, blocks)
             lp.row_lower_ = np.concatenate(lo)
             lp.row_upper_ = np.concatenate(up)
             lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
