@@ -9,6 +9,7 @@ cycles (they carry flow that serves nobody) and reports how much it cancelled.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 
@@ -57,11 +58,18 @@ class PathFlows:
 
     def edge_flow_veh_h(self) -> np.ndarray:
         """``A f``: the edge flows the paths carry."""
-        return self.paths.edge_incidence() @ self.flow_veh_h
+        return _edge_flow(self.paths, self.flow_veh_h)
 
     def end_flow(self) -> np.ndarray:
         """``B f``: flow ending at every node (trucks/h)."""
-        return self.paths.end_incidence() @ self.flow_veh_h
+        # summed path by path, as B @ f does, without building B
+        return np.bincount(self.paths.end_node, weights=self.flow_veh_h, minlength=self.paths.n_nodes)
+
+
+def _edge_flow(paths: PathSet, f: np.ndarray) -> np.ndarray:
+    """``A f`` summed path by path (the order of ``paths.edge_incidence() @ f``, so the same
+    to the last bit), without building A."""
+    return np.bincount(paths.edges, weights=np.repeat(f, paths.lengths()), minlength=paths.n_edges)
 
 
 def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_trucks_h: np.ndarray, *,
@@ -104,7 +112,9 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     subtracts the bottleneck and retreats only to the first saturated edge, so the total
     work is O(E + N + sum of path lengths). A walk that meets a node already on it has
     found a cycle, which is cancelled on the spot; circulations unreachable from the hub
-    are cancelled afterwards.
+    are cancelled afterwards. Only the edges with flow are walked (the support is
+    extracted first), so a sparse optimum on a large network costs little more than its
+    support.
     """
     n, m = network.n_nodes, network.n_edges
     hub = int(hub)
@@ -157,19 +167,25 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     sink = np.where(y > 0, np.maximum(balance, 0.0), 0.0)
     sink[hub] = 0.0
 
-    indptr, out_edges = network.out_csr
-    r = x.tolist()              # residual edge flow; Python lists: the walk is scalar work
+    # The walks follow edges with flow only, so they run on those (at an optimum a fifth
+    # of Chicago regional's edges), in local ids 0..len(s)-1 that index s.
+    s_ids = np.flatnonzero(x > 0)
+    tail_s, head_s = tail[s_ids], head[s_ids]
+    oe = np.lexsort((head_s, tail_s))  # outgoing edges by tail, then head: as network.out_csr
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(tail_s, minlength=n), out=indptr[1:])
+    r = x[s_ids].tolist()       # residual edge flow; Python lists: the walk is scalar work
     s = sink.tolist()
     ptr = indptr[:-1].tolist()  # current-arc pointer per node
     end_ptr = indptr[1:].tolist()
-    oe = out_edges.tolist()
-    hd = head.tolist()
+    oe = oe.tolist()
+    hd = head_s.tolist()
     thr = network.through.tolist()
     eps = snap
     on_walk = [-1] * n          # position of a node on the current walk, or -1
     paths: list[list[int]] = []
     flows: list[float] = []
-    cycle_edge = np.zeros(m)
+    cycle_edge = np.zeros(s_ids.size)
     cancelled = 0.0
 
     def next_edge(u: int) -> int:
@@ -267,7 +283,16 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
             for w in walk_nodes:
                 on_walk[w] = -1
 
-    ps = PathSet.from_edge_lists(network, hub, paths) if paths else empty
+    if paths:
+        lens = np.array([len(p) for p in paths], dtype=np.int64)
+        ip = np.zeros(lens.size + 1, dtype=np.int64)
+        np.cumsum(lens, out=ip[1:])
+        edges = s_ids[np.fromiter(chain.from_iterable(paths), dtype=np.int64, count=int(ip[-1]))]
+        ps = PathSet(hub, n, m, ip, edges, head[edges[ip[1:] - 1]])
+    else:
+        ps = empty
     f = np.array(flows, dtype=np.float64)
-    resid = float(np.abs(ps.edge_incidence() @ f + cycle_edge - x_in).max(initial=0.0)) if m else 0.0
-    return PathFlows(ps, f, float(cancelled), resid, cycle_edge)
+    cycles = np.zeros(m)
+    cycles[s_ids] = cycle_edge
+    resid = float(np.abs(_edge_flow(ps, f) + cycles - x_in).max(initial=0.0)) if m else 0.0
+    return PathFlows(ps, f, float(cancelled), resid, cycles)

@@ -19,7 +19,6 @@ import scipy.sparse as sp
 from .decomposition import PathFlows, decompose_flows
 from .errors import InfeasibleError, SolverError
 from .latency import LatencyModel
-from .network import RoadNetwork
 from .paths import PathSet
 from .problem import DeliveryProblem, SocietalOptimum, build_problem, least_societal_latency, truck_edges
 from .results import Plan, compute_metrics
@@ -253,7 +252,7 @@ def solve_problem(
 
             path_flows = decompose_hop_flows(problem, z)
         else:
-            path_flows = _decompose_on_support(net, hub, x, y_x)
+            path_flows = decompose_flows(net, hub, x, y_x)
         # Report the flows the paths carry: they differ from the solver's x and y only by
         # its round-off (conservation holds to its tolerance, tiny cycles may be left), and
         # then paths, x and y agree exactly and conservation holds to floating point.
@@ -301,26 +300,6 @@ def _solve_path_by_relaxation(problem: DeliveryProblem, *, solver: str, settings
     plan_ = solve_problem(hop, solver=solver, settings=settings, tie_break=tie_break)
     return dataclasses.replace(plan_, build_seconds=plan_.build_seconds + problem.build_seconds,
                                solve_seconds=plan_.solve_seconds + lp.solve_seconds)
-
-
-def _decompose_on_support(net: RoadNetwork, hub: int, x: np.ndarray, y: np.ndarray) -> PathFlows:
-    """:func:`decompose_flows` on the subnetwork of edges with flow (a fifth of Chicago
-    regional's), with the paths' edge ids mapped back to the full network."""
-    s = np.flatnonzero(x > 0)
-    if s.size == net.n_edges:
-        return decompose_flows(net, hub, x, y)
-    sub = RoadNetwork(name=net.name, node_ids=net.node_ids, tail=net.tail[s], head=net.head[s],
-                      length_km=net.length_km[s], edge_class=net.edge_class[s], class_names=net.class_names,
-                      nominal_flow_veh_h=net.nominal_flow_veh_h[s], through=net.through, xy=net.xy)
-    pf = decompose_flows(sub, hub, x[s], y)
-    ps = pf.paths
-    paths = PathSet(ps.hub, ps.n_nodes, net.n_edges, ps.indptr, s[ps.edges], ps.end_node)
-    cyc = None
-    if pf.cycle_edge_flow_veh_h is not None:
-        cyc = np.zeros(net.n_edges)
-        cyc[s] = pf.cycle_edge_flow_veh_h
-    return PathFlows(paths=paths, flow_veh_h=pf.flow_veh_h, cycle_flow_cancelled_veh_h=pf.cycle_flow_cancelled_veh_h,
-                     residual_max=pf.residual_max, cycle_edge_flow_veh_h=cyc)
 
 
 def _exact_societal_optimum(problem: DeliveryProblem) -> tuple[QPSolution, SocietalOptimum]:
