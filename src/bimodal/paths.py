@@ -309,6 +309,24 @@ def _hops_to_destination(network: RoadNetwork, hub: int, dest: np.ndarray) -> np
     return hops
 
 
+def _successor_table(network: RoadNetwork, hub: int, idt: type) -> np.ndarray:
+    """The edges a hub path may take next from every node, shape (n_nodes, max degree),
+    padded with -1, in ``network.out_csr`` order.
+
+    Only :meth:`~bimodal.network.RoadNetwork.truck_usable` edges: none into the hub
+    (paths are simple) and none out of a zone but the hub, so a path's next edges are one
+    row lookup, with no per-level checks.
+    """
+    n = network.n_nodes
+    _, out_edges = network.out_csr
+    oe = out_edges[network.truck_usable(hub)[out_edges]]
+    tail = network.tail[oe]
+    deg = np.bincount(tail, minlength=n)
+    table = np.full((n, max(int(deg.max(initial=0)), 1)), -1, dtype=idt)
+    table[tail, np.arange(oe.size) - (np.cumsum(deg) - deg)[tail]] = oe
+    return table
+
+
 def _expand(network: RoadNetwork, hub: int, max_edges: int, dest: np.ndarray | None,
             chunk_rows: int = _CHUNK_ROWS) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
     """Yield ``(L, nodes, edges)`` batches of all simple hub paths with L edges.
@@ -319,35 +337,21 @@ def _expand(network: RoadNetwork, hub: int, max_edges: int, dest: np.ndarray | N
     partial paths that cannot reach a destination within the remaining edges are pruned.
     """
     idt = np.int32 if max(network.n_nodes, network.n_edges) < 2**31 - 1 else np.int64
-    indptr, out_edges = network.out_csr
-    deg = np.diff(indptr).astype(np.int64)
+    table = _successor_table(network, hub, idt)
     ehead = network.head.astype(idt)
-    expandable = network.through.copy()
     hops = _hops_to_destination(network, hub, dest) if dest is not None else None
     stack: list[tuple[int, np.ndarray, np.ndarray]] = [
         (0, np.array([[hub]], dtype=idt), np.zeros((1, 0), dtype=idt))]
     while stack:
         level, nodes, edges = stack.pop()
-        last = nodes[:, level]
-        if level > 0:  # the hub starts paths even when it is a zone
-            ok = expandable[last]
-            if not ok.all():
-                nodes, edges, last = nodes[ok], edges[ok], last[ok]
-        if last.size == 0:
-            continue
-        d = deg[last]
-        total = int(d.sum())
-        if total == 0:
-            continue
-        parent = np.repeat(np.arange(last.size), d)
-        offs = np.arange(total) - np.repeat(np.cumsum(d) - d, d)
-        e = out_edges[indptr[last][parent] + offs].astype(idt)
+        cand = table[nodes[:, level]]
+        valid = cand >= 0
+        parent = np.nonzero(valid)[0]  # row-major: by partial path, then in out_csr order
+        e = cand[valid]
         v = ehead[e]
-        keep = v != hub
-        for j in range(level):  # simple: the new node is none of the earlier ones
-            keep &= nodes[parent, j + 1] != v
-        if hops is not None:
-            keep &= hops[v] <= max_edges - level - 1
+        keep = hops[v] <= max_edges - level - 1 if hops is not None else np.ones(v.size, dtype=bool)
+        for j in range(1, level + 1):  # simple: the new node is none of the earlier ones
+            keep &= nodes[parent, j] != v
         parent, e, v = parent[keep], e[keep], v[keep]
         if v.size == 0:
             continue
@@ -412,16 +416,12 @@ def enumerate_paths(network: RoadNetwork, hub: int, max_edges: int, *, max_paths
         if count > max_paths:
             raise PathLimitError(count, max_paths, int(network.node_ids[hub]), max_edges)
         by_len.setdefault(level, []).append(edges)
-    lens, flat = [], []
-    for level in sorted(by_len):
-        for block in by_len[level]:
-            lens.append(np.full(block.shape[0], level, dtype=np.int64))
-            flat.append(block.ravel())
-    if not flat:
+    blocks = [(level, block) for level in sorted(by_len) for block in by_len[level]]
+    if not blocks:
         return PathSet(hub, network.n_nodes, network.n_edges, np.zeros(1, np.int64),
                        np.zeros(0, np.int64), np.zeros(0, np.int64))
-    lengths = np.concatenate(lens)
-    edges = np.concatenate(flat).astype(np.int64)
+    lengths = np.repeat([level for level, _ in blocks], [block.shape[0] for _, block in blocks])
+    edges = np.concatenate([block.ravel() for _, block in blocks]).astype(np.int64)
     indptr = np.zeros(lengths.size + 1, dtype=np.int64)
     np.cumsum(lengths, out=indptr[1:])
     end = network.head[edges[indptr[1:] - 1]]
