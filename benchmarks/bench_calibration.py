@@ -3,7 +3,10 @@
 Obvious pipeline, per point: write plain node/edge files, run ``netconvert``, write the
 routes, run a fresh ``sumo`` process with tripinfo output, parse the XML with ElementTree.
 Project's runner (``bimodal.calibration.road.run_point``): net built once (cached), SUMO
-in-process through libsumo, a regex over the tripinfo text. Both run the same points on a
+in-process through libsumo, a regex over the tripinfo text, and the early stop: a point is
+stopped once a lower bound of its mean latency proves it outside the fit domain (its record
+keeps the bound; the fit does not use such points, so the fitted model is unchanged). Both
+pipelines simulate the same route file (same drawn departures, same SUMO seed). Both run the same points on a
 pool of ``--workers`` processes (default 2) and compute the same latency definition.
 
 The points are a stratified random sample of the paper grid (10 ratios, flow step 10):
@@ -82,7 +85,7 @@ def obvious_point(args: tuple[str, float, float, int]) -> tuple[float, float, fl
         subprocess.run([netconvert_binary(), "--node-files", str(t / "n.nod.xml"), "--edge-files", str(t / "e.edg.xml"),
                         "--no-turnarounds", "true", "-o", str(t / "net.xml")], check=True, capture_output=True)
         (t / "stops.add.xml").write_text(_stops_xml(road, st))
-        write_routes(setup, ratio, flow, t / "r.rou.xml")
+        write_routes(setup, ratio, flow, t / "r.rou.xml", point_seed(seed, road_name, ratio, flow))
         cap = road.duration_s * (1 + st.drain_factor)
         subprocess.run([sumo_binary(), "-n", str(t / "net.xml"), "-r", str(t / "r.rou.xml"), "-a", str(t / "stops.add.xml"),
                         "--seed", str(point_seed(seed, road_name, ratio, flow)), "--end", f"{cap:g}",
@@ -95,13 +98,14 @@ def obvious_point(args: tuple[str, float, float, int]) -> tuple[float, float, fl
     return time.perf_counter() - t0, float(np.mean(lat)) if lat else float("nan"), cpu
 
 
-def project_point(args: tuple[str, float, float, int]) -> tuple[float, float, float]:
-    road_name, ratio, flow, seed = args
+def project_point(args: tuple) -> tuple[float, float, float, bool]:
+    """(wall s, mean latency s (a lower bound if stopped early), CPU s, stopped early) of one point."""
+    road_name, ratio, flow, seed, *limit = args
     t0 = time.perf_counter()
     c0 = time.process_time()
-    rec = run_point(default_setup(road_name), ratio, flow, seed)
+    rec = run_point(default_setup(road_name), ratio, flow, seed, stop_above_s=limit[0] if limit else None)
     lat = rec["latency_s"] if rec["latency_s"] is not None else float("nan")
-    return time.perf_counter() - t0, lat, time.process_time() - c0
+    return time.perf_counter() - t0, lat, time.process_time() - c0, rec["stopped_early_s"] is not None
 
 
 def _batch(fn, pts, workers: int) -> tuple[float, list[tuple[float, float]]]:
@@ -122,7 +126,8 @@ def cache_share(cache: Path, multiple: float) -> None:
         fmin = min(flows)
         free = float(np.median([r["latency_s"] for r in recs if r["total_flow_veh_h"] == fmin and r["latency_s"] is not None]))
         wall = np.array([r["sumo_wall_s"] for r in recs])
-        out = np.array([(r["latency_s"] is None) or r["latency_s"] >= multiple * free or r.get("latency_lower_bound", False) or r.get("distorted", False) for r in recs])
+        out = np.array([(r["latency_s"] is None) or r["latency_s"] >= multiple * free or r.get("latency_lower_bound", False)
+                        or r.get("distorted", False) or r.get("stopped_early_s") is not None for r in recs])
         print(f"  cache {road}: {len(recs)} points, SUMO time {wall.sum():.0f} s, "
               f"outside the fit domain: {out.mean():.0%} of points, {wall[out].sum() / wall.sum():.0%} of time")
 
@@ -171,15 +176,18 @@ def main(argv=None) -> int:
         for f in dgrid.flows(road):
             default_counts[(road, _band(road, float(f)))] += len(dgrid.ratios())
     share_num = share_den = 0.0
+    n_early = 0
     free = {road: None for road in ROADS}
-    for road in ROADS:
-        free_pts = [(road, 0.001, 10.0, 0), (road, 0.1, 10.0, 0)]
-        _, out = _batch(project_point, free_pts, 1)
+    limit = {}
+    for road in ROADS:  # the free-flow latency as the sweep measures it: every ratio at the lowest flow
+        free_pts = [(road, float(r), float(grid.flows(road)[0]), 0) for r in grid.ratios()]
+        _, out = _batch(project_point, free_pts, a.workers)
         free[road] = float(np.median([o[1] for o in out]))
+        limit[road] = a.latency_multiple * free[road] * (1 + 1e-9)  # the early stop's limit (as in calibrate)
     for (road, band), pts in sample.items():
         if not pts:
             continue
-        wp, outp = _batch(project_point, pts, a.workers)
+        wp, outp = _batch(project_point, [(*p, limit[road]) for p in pts], a.workers)
         spp_p = wp / len(pts)
         cpu_p = float(np.mean([o[2] for o in outp]))
         if a.skip_obvious:
@@ -188,7 +196,11 @@ def main(argv=None) -> int:
             wo, outo = _batch(obvious_point, pts, a.workers)
             spp_o = wo / len(pts)
             cpu_o = float(np.mean([o[2] for o in outo]))
-            diff = max(abs(x[1] - y[1]) for x, y in zip(outo, outp))
+            # points the project stopped early carry a lower bound: it must not exceed the full run's mean
+            full = [(x[1], y[1]) for x, y in zip(outo, outp) if not y[3]]
+            diff = max((abs(a - b) for a, b in full), default=0.0)
+            if any(y[1] > x[1] + 1e-9 for x, y in zip(outo, outp) if y[3]):
+                raise SystemExit("bug: an early-stop lower bound exceeds the full run's mean latency")
         n = counts[(road, band)]
         est["obvious"] += n * spp_o
         est["project"] += n * spp_p
@@ -198,7 +210,8 @@ def main(argv=None) -> int:
         est["default_wall"] += default_counts[(road, band)] * spp_p
         # out-of-domain share of SUMO time in this band, weighted by the band's size
         t_pt = np.array([o[0] for o in outp])
-        outside = np.array([o[1] >= a.latency_multiple * free[road] for o in outp])
+        outside = np.array([o[3] or o[1] >= a.latency_multiple * free[road] for o in outp])
+        n_early += sum(o[3] for o in outp)
         share_num += n * t_pt[outside].sum() / len(pts)
         share_den += n * t_pt.sum() / len(pts)
         print(f"{road:<11} {band:<5} {len(pts):>6} | {spp_o:>12.3f} {spp_p:>12.3f} {spp_o / spp_p:>7.2f}x | "
@@ -209,6 +222,8 @@ def main(argv=None) -> int:
         print("(no sampled points)")
     else:
         _summary(a, est, npts, share_num, share_den)
+        print(f"{n_early} of {sum(len(v) for v in sample.values())} sampled points were stopped early by the project's "
+              f"runner (proven outside the fit domain); 'lat diff' compares the others")
     if a.cache is not None:
         cache_share(a.cache, a.latency_multiple)
     return _tail(a)

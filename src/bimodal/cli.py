@@ -141,6 +141,7 @@ def calibrate(
     out: Optional[Path] = typer.Option(None, "--out", help="Latency-model JSON to write."),
     plots: Optional[Path] = typer.Option(None, "--plots", help="Folder for the PNG figures."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
+    early_stop: bool = typer.Option(True, "--early-stop/--no-early-stop", help="Stop a point once its latency is proven outside the fit domain (same model, less time); --no-early-stop simulates every point to the end (full latency curves)."),
 ) -> None:
     """Run (or resume) the SUMO sweep of SPEC section 6, fit the latency planes, write the model.
 
@@ -159,7 +160,7 @@ def calibrate(
         res = run_calibration(
             road=road.value, grid=grid.value, ratios=ratios, flow_step_veh_h=flow_step, seed=seed,
             workers=workers, scheduler=scheduler, cache_dir=cache, out=out, plots_dir=plots,
-            progress=progress,
+            progress=progress, early_stop=early_stop,
         )
     except KeyboardInterrupt:
         err_console.print("interrupted; finished points are cached, rerun the same command to resume")

@@ -82,6 +82,31 @@ def test_fit_class_domain_excludes_congested_distorted_and_lower_bound_points():
     assert f.free_flow_latency_h == pytest.approx((40 + 0.03 + 0.16 * 0.01 * 10) / 3600, rel=0.01)
 
 
+def test_fit_class_stopped_early_points_are_outside_and_change_nothing():
+    def lat(r, f):
+        base = 40 + 0.003 * f + 0.16 * r * f
+        return base if r * f < 150 else 1000.0
+
+    full = _records(lat)
+    stopped = [dict(r) for r in full]
+    for r in stopped:
+        if r["latency_s"] == 1000.0:  # the runner stopped these at a lower bound above 2 x free-flow
+            r.update(latency_s=90.0, latency_lower_bound=True, stopped_early_s=1200.0)
+    a = fit_class("two-lane", 0.5, full)
+    b = fit_class("two-lane", 0.5, stopped)
+    assert np.array_equal(a.in_domain, b.in_domain)
+    assert np.array_equal(a.plane.w, b.plane.w) and a.plane.r2 == b.plane.r2
+    assert any(s.startswith("stopped early") for s in b.excluded_reason)
+
+
+def test_fit_class_refuses_a_stop_below_the_domain_limit():
+    recs = _records(lambda r, f: 40 + 0.003 * f + 0.16 * r * f)
+    recs[-1].update(latency_s=70.0, latency_lower_bound=True, stopped_early_s=600.0)  # < 2 x ~40 s: unknown
+    with pytest.raises(InputError, match=r"stopped early .* below the fit domain's limit 2 x free-flow = 8\d\.\d s"):
+        fit_class("two-lane", 0.5, recs)
+    fit_class("two-lane", 0.5, recs, latency_multiple=1.7)  # 70 s >= 1.7 x ~40 s: proven outside
+
+
 def test_fit_class_rejects_empty_domain():
     with pytest.raises(InputError, match="fit domain"):
         fit_class("two-lane", 0.5, _records(lambda r, f: 40.0 if f == 10 else 500.0, ratios=(0.001, 0.01)))

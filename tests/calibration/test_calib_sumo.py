@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from bimodal.calibration import calibrate
-from bimodal.calibration.road import ROADS, default_setup, run_point
+from bimodal.calibration.road import ROADS, SimSettings, _simulate, default_setup, draw_schedule, run_point
+from bimodal.errors import InputError
 from bimodal.latency import LatencyModel
 
 pytestmark = pytest.mark.sumo
@@ -54,10 +55,20 @@ def test_physics_sanity_quick_grid(tmp_path):
         car_low = [r["car_latency_s"] for r in recs if r["total_flow_veh_h"] == flows[0] and r["car_latency_s"] is not None]
         assert abs(np.median(car_low) / free - 1) < 0.15, (name, car_low, free)
         assert abs(np.median(lat[:, 0]) / free - 1) < 0.15
-        # non-decreasing in total flow and in ratio, within noise (10% or 5 s)
+        stopped = np.array([[next(r["stopped_early_s"] is not None for r in recs if r["ratio"] == a and r["total_flow_veh_h"] == f)
+                             for f in flows] for a in ratios])
+        # non-decreasing in total flow and in ratio, within noise (10% or 5 s); a point stopped
+        # early holds a lower bound, which keeps "earlier <= later" true when it is the
+        # earlier point, so only pairs ending in a stopped point are left out
         tol = np.maximum(0.10 * lat, 5.0)
-        assert np.all(np.diff(lat, axis=1) >= -tol[:, 1:]), (name, lat)
-        assert np.all(np.diff(lat[:, 1:], axis=0) >= -tol[1:, 1:]), (name, lat)  # lowest flow: too few vehicles
+        ok = np.diff(lat, axis=1) >= -tol[:, 1:]
+        assert np.all(ok | stopped[:, 1:]), (name, lat)
+        ok = np.diff(lat[:, 1:], axis=0) >= -tol[1:, 1:]  # lowest flow: too few vehicles
+        assert np.all(ok | stopped[1:, 1:]), (name, lat)
+        # a stopped point's bound is past the fit domain's limit (2 x the measured free flow)
+        limit = 2.0 * np.median(lat[:, 0])
+        assert stopped.any() and np.all(lat[stopped] >= limit)
+        assert all(r["stop_above_s"] == pytest.approx(limit, rel=1e-6) for r in recs if r["total_flow_veh_h"] > flows[0])
         # the highest ratio at the class maximum is far slower than free flow
         assert lat[-1, -1] > 2 * free
         c = model.classes[name]
@@ -85,6 +96,70 @@ def test_same_seed_same_result_and_seed_matters():
     assert _stable(a) == _stable(b)
     assert a["latency_s"] != c["latency_s"]
     assert a["n_scheduled"] > 1000 and a["n_trucks"] > 30
+
+
+CONGESTED = [("two-lane", 0.1, 3000.0), ("two-lane", 0.03, 2400.0), ("three-lane", 0.1, 4500.0)]
+
+
+@pytest.mark.parametrize("road,ratio,flow", CONGESTED)
+def test_latency_bound_holds_for_every_vehicle_and_early_stop_keeps_it(road, ratio, flow):
+    setup = default_setup(road)
+    rec, lat, bound = _simulate(setup, ratio, flow, 0)  # no stop limit: simulated to the end
+    assert rec["stopped_early_s"] is None and lat is not None
+    # every vehicle's final latency is at least the bound the runner kept during the run
+    assert np.all(lat >= bound.bound_s - 1e-9), float((lat - bound.bound_s).min())
+    assert bound.mean_s() > 0.9 * rec["latency_s"]  # and the bound is tight once congested
+    limit = 2.2 * ROADS[road].free_flow_latency_s
+    assert rec["latency_s"] >= 1.5 * limit  # well outside the fit domain ...
+    early = run_point(setup, ratio, flow, 0, stop_above_s=limit)
+    assert early["stopped_early_s"] is not None and early["stopped_early_s"] < ROADS[road].duration_s
+    assert early["latency_lower_bound"] and early["stop_above_s"] == limit
+    assert limit <= early["latency_s"] <= rec["latency_s"]  # ... and the stopped record is a true lower bound
+    assert early["truck_latency_s"] <= rec["truck_latency_s"] and early["car_latency_s"] <= rec["car_latency_s"]
+    assert early["n_scheduled"] == rec["n_scheduled"] and early["n_trucks"] == rec["n_trucks"]
+    assert early["sumo_wall_s"] < rec["sumo_wall_s"]
+
+
+def test_points_inside_the_domain_are_the_same_with_and_without_early_stop():
+    setup = default_setup("two-lane")
+    full = run_point(setup, 0.03, 1500.0, 5)
+    early = run_point(setup, 0.03, 1500.0, 5, stop_above_s=2.2 * ROADS["two-lane"].free_flow_latency_s)
+    assert early["stopped_early_s"] is None
+    assert {k: v for k, v in _stable(early).items() if k != "stop_above_s"} == \
+        {k: v for k, v in _stable(full).items() if k != "stop_above_s"}
+    with pytest.raises(InputError, match="early_stop"):
+        run_point(default_setup("two-lane", SimSettings(early_stop=False)), 0.03, 1500.0, 5, stop_above_s=90.0)
+
+
+def test_early_stop_gives_the_same_model_in_less_simulated_time(tmp_path):
+    kw = dict(road="two-lane", grid="quick", ratios=2, flow_step_veh_h=750.0, seed=2, progress=False, workers=2)
+    full = calibrate(early_stop=False, cache_dir=tmp_path / "full", **kw)
+    early = calibrate(early_stop=True, cache_dir=tmp_path / "early", **kw)
+    a, b = full.points["two-lane"], early.points["two-lane"]
+    stopped = [i for i, r in enumerate(b) if r["stopped_early_s"] is not None]
+    assert stopped and not any(r["stopped_early_s"] is not None for r in a)
+    for i, (x, y) in enumerate(zip(a, b)):
+        if i in stopped:
+            assert y["latency_s"] <= x["latency_s"] and y["sumo_wall_s"] < x["sumo_wall_s"]
+        else:
+            assert {k: v for k, v in _stable(x).items() if k != "stop_above_s"} == \
+                {k: v for k, v in _stable(y).items() if k != "stop_above_s"}
+    fa, fb = full.fits["two-lane"], early.fits["two-lane"]
+    assert np.array_equal(fa.in_domain, fb.in_domain) and np.array_equal(fa.plane.w, fb.plane.w)
+    assert full.model.classes["two-lane"].w == early.model.classes["two-lane"].w
+    assert "--no-early-stop" in full.document["provenance"]["command"]
+
+
+def test_schedule_is_the_drawn_poisson_departures():
+    s = default_setup("three-lane")
+    a = draw_schedule(s, 0.05, 3000.0, 7)
+    assert np.array_equal(a.depart_s, draw_schedule(s, 0.05, 3000.0, 7).depart_s)
+    assert np.all(np.diff(a.depart_s) >= 0) and a.depart_s.min() >= 0 and a.depart_s.max() < s.road.duration_s
+    assert np.array_equal(a.depart_s, np.round(a.depart_s, 2))
+    n = 3000.0 * s.road.duration_s / 3600
+    assert abs(a.n - n) < 4 * n ** 0.5  # Poisson count
+    assert abs(a.is_truck.sum() - 0.05 * n) < 4 * (0.05 * n) ** 0.5
+    assert set(a.lane[~a.is_truck]) == {0, 1, 2} and set(a.stop[a.is_truck]) <= set(range(s.road.n_stops))
 
 
 SWEEP = ["--road", "two-lane", "--grid", "quick", "--ratios", "2", "--flow-step", "300", "--seed", "1", "--no-progress"]

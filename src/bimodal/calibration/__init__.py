@@ -11,7 +11,7 @@ import json
 import os
 import platform
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Mapping
@@ -73,6 +73,7 @@ def calibrate(
     progress: bool = True,
     latency_multiple: float = 2.0,
     pieces: int = 3,
+    early_stop: bool = True,
 ) -> CalibrationResult:
     """Run (or resume) a SUMO sweep, fit it and write the latency model.
 
@@ -104,7 +105,12 @@ def calibrate(
         Fit domain: points with latency below this multiple of the free-flow latency.
     pieces
         Planes of the convex piecewise-linear comparison fit.
-
+    early_stop
+        Run the lowest-flow points first, then stop every other point's simulation as soon
+        as its mean latency is proven to be at least ``latency_multiple`` x their median
+        latency (the fit domain's limit): such a point is outside the domain, its record
+        keeps the lower bound, and the fitted model is the same as without the stop. False
+        simulates every point to the end (full latency curves in the figures).
     Raises
     ------
     InputError
@@ -114,7 +120,7 @@ def calibrate(
     CalibrationCacheError
         A cache record is corrupt or from another configuration.
     """
-    from .fit import fit_class, model_document, write_model
+    from .fit import fit_class, free_flow_latency_h, model_document, write_model
     from .road import ROADS, default_setup, setup_description, sumo_version
     from .sweep import PointCache, grid_points, make_grid, run_sweep
 
@@ -125,9 +131,16 @@ def calibrate(
         raise InputError(f"--workers {workers!r}: expected an integer >= 1")
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise InputError(f"--seed {seed!r}: expected an integer >= 0")
+    if not isinstance(early_stop, bool):
+        raise InputError(f"early_stop: expected True or False, got {early_stop!r}")
+    if not (isinstance(latency_multiple, (int, float)) and latency_multiple > 1):
+        raise InputError(f"latency_multiple: expected a number > 1, got {latency_multiple!r}")
     g = make_grid(grid, ratios, flow_step_veh_h)
     roads = list(ROADS) if road == "all" else [road]
-    setups = {r: default_setup(r) for r in roads}
+    from .road import SimSettings
+
+    settings = SimSettings(early_stop=early_stop)
+    setups = {r: default_setup(r, settings) for r in roads}
     if cache_dir is None:
         from platformdirs import user_cache_dir
 
@@ -139,6 +152,15 @@ def calibrate(
     started = datetime.now(timezone.utc)
     load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     t_sweep = time.perf_counter()
+    if early_stop:
+        # the lowest-flow points give the free-flow latency, hence the domain's limit, at
+        # which every other point may stop (a hair above it, so the fit's test agrees)
+        lowest = {r: min(p.total_flow_veh_h for p in points if p.road == r) for r in roads}
+        first = [p for p in points if p.total_flow_veh_h == lowest[p.road]]
+        recs = run_sweep(setups, first, cache, workers=workers, scheduler=scheduler, progress=False)
+        limit_s = {r: latency_multiple * free_flow_latency_h([recs[f"{p.road}/{p.key}"] for p in first if p.road == r])
+                   * 3600.0 * (1 + 1e-9) for r in roads}
+        points = [p if p.total_flow_veh_h == lowest[p.road] else replace(p, stop_above_s=limit_s[p.road]) for p in points]
     recs = run_sweep(setups, points, cache, workers=workers, scheduler=scheduler, progress=progress)
     sweep_wall = time.perf_counter() - t_sweep
     n_computed = n_total - n_cached
@@ -167,6 +189,7 @@ def calibrate(
             "with_collisions": sum(1 for d in by_class[r] if d["collisions"] > 0),
             "distorted": sum(1 for d in by_class[r] if d["distorted"]),
             "latency_lower_bound": sum(1 for d in by_class[r] if d["latency_lower_bound"]),
+            "stopped_early": sum(1 for d in by_class[r] if d.get("stopped_early_s") is not None),
         }
         for r in roads
     }
@@ -176,7 +199,8 @@ def calibrate(
         "command": f"bimodal calibrate --road {road} --grid {grid}"
         + (f" --ratios {ratios}" if ratios is not None else "")
         + (f" --flow-step {flow_step_veh_h:g}" if flow_step_veh_h is not None else "")
-        + f" --seed {seed}",
+        + f" --seed {seed}"
+        + ("" if early_stop else " --no-early-stop"),
         "sumo_version": sumo_version(),
         "sumo_api": apis,
         "python": platform.python_version(),
@@ -187,7 +211,8 @@ def calibrate(
             "latency_multiple": latency_multiple,
             "free_flow_latency": "median measured latency over ratios at the lowest total flow",
             "excluded": "points distorted by teleports/collisions (> settings.distortion_share of vehicles), "
-                        "points with unfinished vehicles at the cap, points >= latency_multiple x free-flow",
+                        "points with unfinished vehicles at the cap, points >= latency_multiple x free-flow "
+                        "(measured, or proven by an early stop)",
             "piecewise_pieces": pieces,
         },
         "setup": {r: setup_description(s) for r, s in setups.items()},

@@ -3,7 +3,9 @@
 Per class, the plane ``l = w0 + w1 * truck_flow + w2 * total_flow`` (hours, veh/h) is fitted
 by nonnegative least squares on the *fit domain*: the points whose mean latency is below
 ``latency_multiple`` x the free-flow latency, that are not distorted by teleports or
-collisions and whose latency is not a lower bound (vehicles left at the simulation cap).
+collisions and whose latency is not a lower bound (vehicles left at the simulation cap, or
+a point stopped early once its latency was proven outside the domain; such a bound must lie
+at or above the domain's limit, else the fit refuses the sweep).
 The free-flow latency is the median measured latency over the ratios at the lowest total
 flow. A convex piecewise-linear model (the maximum of a few planes, every weight >= 0) is
 fitted on the same points for comparison; the planner uses the plane.
@@ -26,7 +28,7 @@ from ..errors import InputError
 from ..latency import SCHEMA, UNITS, LatencyModel
 from .road import _atomic_write_text
 
-__all__ = ["PlaneFit", "PiecewiseFit", "ClassFit", "fit_plane", "fit_max_of_planes", "fit_class", "model_document", "write_model"]
+__all__ = ["PlaneFit", "PiecewiseFit", "ClassFit", "fit_plane", "fit_max_of_planes", "free_flow_latency_h", "fit_class", "model_document", "write_model"]
 
 
 @dataclass(frozen=True)
@@ -169,6 +171,15 @@ class ClassFit:
         }
 
 
+def free_flow_latency_h(records: Sequence[Mapping[str, Any]]) -> float:
+    """The fit's free-flow latency, hours: median measured latency over the ratios at the lowest total flow."""
+    recs = [r for r in records if r.get("latency_s") is not None]
+    if not recs:
+        raise InputError("free-flow latency: no point with vehicles")
+    fmin = min(r["total_flow_veh_h"] for r in recs)
+    return float(np.median(np.array([r["latency_s"] for r in recs if r["total_flow_veh_h"] == fmin], dtype=float) / 3600.0))
+
+
 def fit_class(road: str, length_km: float, records: Sequence[Mapping[str, Any]], latency_multiple: float = 2.0, pieces: int = 3) -> ClassFit:
     """Fit one class's sweep records (latencies in seconds) as described in the module docstring."""
     if not (latency_multiple > 1):
@@ -181,12 +192,24 @@ def fit_class(road: str, length_km: float, records: Sequence[Mapping[str, Any]],
     total = np.array([r["total_flow_veh_h"] for r in recs], dtype=float)
     truck = ratio * total
     lat_h = np.array([r["latency_s"] for r in recs], dtype=float) / 3600.0
-    lowest = total == total.min()
-    free = float(np.median(lat_h[lowest]))
+    free = free_flow_latency_h(recs)
     reasons = []
+    limit_h = latency_multiple * free
+    stopped = [r for r, l in zip(recs, lat_h) if r.get("stopped_early_s") is not None and not l >= limit_h]
+    if stopped:
+        r = stopped[0]
+        raise InputError(
+            f"{road}: {len(stopped)} point(s) were stopped early at a latency lower bound below the fit domain's limit "
+            f"{latency_multiple:g} x free-flow = {limit_h * 3600:.1f} s (e.g. ratio {r['ratio']:g}, flow "
+            f"{r['total_flow_veh_h']:g} veh/h: >= {r['latency_s']:.1f} s), so whether they belong to the domain is "
+            f"unknown (the sweep stopped them for another latency_multiple); rerun the sweep with the same "
+            f"latency_multiple, or with --no-early-stop"
+        )
     for r, l in zip(recs, lat_h):
         if r.get("distorted"):
             reasons.append("distorted by teleports/collisions")
+        elif r.get("stopped_early_s") is not None:
+            reasons.append(f"stopped early: latency lower bound >= {latency_multiple:g} x free-flow")
         elif r.get("latency_lower_bound"):
             reasons.append("vehicles unfinished at the cap (latency is a lower bound)")
         elif not l < latency_multiple * free:
@@ -198,7 +221,8 @@ def fit_class(road: str, length_km: float, records: Sequence[Mapping[str, Any]],
         raise InputError(f"{road}: only {int(dom.sum())} points in the fit domain; lower the flows or raise latency_multiple")
     plane = fit_plane(truck[dom], total[dom], lat_h[dom])
     pw = fit_max_of_planes(truck[dom], total[dom], lat_h[dom], k=pieces)
-    valid = np.array([not r.get("distorted") for r in recs])
+    # the whole-grid comparison fit: every point measured to the end (not distorted, not stopped early)
+    valid = np.array([not r.get("distorted") and r.get("stopped_early_s") is None for r in recs])
     plane_all = fit_plane(truck[valid], total[valid], lat_h[valid])
     pw_all = fit_max_of_planes(truck[valid], total[valid], lat_h[valid], k=pieces)
     return ClassFit(road, float(length_km), ratio, total, truck, lat_h, dom, reasons, free, float(latency_multiple),
@@ -236,7 +260,8 @@ def model_document(fits: Mapping[str, ClassFit], provenance: Mapping[str, Any]) 
                     "residual_h": [_r(v, 5) for v in res],
                 },
                 "all_points_plane": {"w": [float(v) for v in f.plane_all.w], "r2": float(f.plane_all.r2), "rmse_h": float(f.plane_all.rmse_h),
-                                     "n_points": int(len(f.plane_all.residuals_h))},
+                                     "n_points": int(len(f.plane_all.residuals_h)),
+                                     "on": "every point simulated to the end and not distorted"},
             },
             "piecewise": {
                 "form": "max over planes of w0 + w1*x + w2*(x + f0), every weight >= 0 (convex)",

@@ -58,10 +58,16 @@ def plot_latency(road: str, records: Sequence[Mapping[str, Any]], path: Path) ->
             rs = sorted((r for r in records if r["ratio"] == ratio and r.get(key) is not None), key=lambda r: r["total_flow_veh_h"])
             if not rs:
                 continue
-            x = [r["total_flow_veh_h"] for r in rs]
-            y = [r[key] for r in rs]
-            ax.plot(x, y, "-", lw=1.2, color=cmap(i / max(1, len(ratios) - 1)), label=f"{ratio:.3g}")
-            lb = [(r["total_flow_veh_h"], r[key]) for r in rs if r.get("latency_lower_bound") or r.get("distorted")]
+            color = cmap(i / max(1, len(ratios) - 1))
+            # the line joins measured points; a point stopped early is only a lower bound
+            full = [r for r in rs if r.get("stopped_early_s") is None]
+            if full:
+                ax.plot([r["total_flow_veh_h"] for r in full], [r[key] for r in full], "-", lw=1.2, color=color,
+                        label=f"{ratio:.3g}")
+            early = [(r["total_flow_veh_h"], r[key]) for r in rs if r.get("stopped_early_s") is not None]
+            if early:
+                ax.plot(*zip(*early), "^", color=color, ms=3, mfc="none", mew=0.8)
+            lb = [(r["total_flow_veh_h"], r[key]) for r in full if r.get("latency_lower_bound") or r.get("distorted")]
             if lb:
                 ax.plot(*zip(*lb), "x", color="red", ms=4)
         ax.set_yscale("log")
@@ -70,7 +76,8 @@ def plot_latency(road: str, records: Sequence[Mapping[str, Any]], path: Path) ->
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("mean latency (s)")
     axes[-1].legend(title="truck ratio", fontsize=7, ncol=2)
-    fig.text(0.01, -0.02, "x: point distorted by teleports/collisions or latency a lower bound (vehicles left at the cap)", fontsize=8)
+    fig.text(0.01, -0.02, "x: point distorted by teleports/collisions or latency a lower bound (vehicles left at the cap); "
+             "open triangles: stopped early once the latency was proven outside the fit domain (a lower bound)", fontsize=8)
     out = _save(fig, path)
     plt.close(fig)
     return out

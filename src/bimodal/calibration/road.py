@@ -10,17 +10,28 @@ One point = one SUMO simulation of one road class at one (truck ratio, total flo
   once per class with ``netconvert`` and cached by a hash of its content;
 * ``n_stops`` equally spaced ``busStop``s of ``stop_length_m`` in the rightmost lane
   (SUMO lane index 0);
-* cars: one Poisson flow per lane (rate ``car_flow / lanes``), so cars spread evenly;
-* trucks: one Poisson flow per stop (rate ``truck_flow / n_stops``; a sum of Poisson
-  flows is Poisson, so each truck stops once at a stop chosen uniformly), each with an
+* cars: one Poisson process per lane (rate ``car_flow / lanes``), so cars spread evenly;
+* trucks: one Poisson process per stop (rate ``truck_flow / n_stops``; a sum of Poisson
+  processes is Poisson, so each truck stops once at a stop chosen uniformly), each with an
   explicit route and its stop, departing on the best lane (``departLane="best"``). Trips
   (``from``/``to``) would let SUMO reroute waiting trucks, which then cannot reach their
   stop and abort with "no valid route";
+* the departures are drawn before the run (numpy, seeded by the point's seed; see
+  :func:`draw_schedule`) and written as one ``<vehicle>`` each, so the number of vehicles
+  and every scheduled departure are known before SUMO starts;
 * every vehicle is scheduled in ``[0, duration)``; the run continues after ``duration``
   until every scheduled vehicle has arrived, or until ``duration * (1 + drain_factor)``.
   Vehicles still on the road or not yet inserted at that cap count with their latency so
   far, so the point's latency is then a lower bound, and the record says so
-  (``latency_lower_bound``, ``n_unfinished``).
+  (``latency_lower_bound``, ``n_unfinished``);
+* early stop (``SimSettings.early_stop``, ``run_point(..., stop_above_s=...)``): every
+  ``check_interval_s`` the runner bounds the point's final mean latency from below (see
+  :class:`LatencyBound`); once that bound reaches ``stop_above_s`` (the sweep passes the fit
+  domain's limit, ``latency_multiple`` x the free-flow latency measured at the lowest flow)
+  the point is provably outside the fit domain (SPEC section 6) and the run stops there.
+  Its record carries the bound (``latency_s`` and the class means are then lower bounds,
+  ``stopped_early_s`` says when, ``stop_above_s`` the limit); the fit checks that every
+  such bound lies at or above its domain limit.
 
 Latency of a vehicle = arrival - scheduled departure = SUMO's tripinfo ``duration`` +
 ``departDelay`` (travel time plus insertion delay).
@@ -61,7 +72,11 @@ __all__ = [
     "netconvert_binary",
     "build_net",
     "point_seed",
+    "Schedule",
+    "draw_schedule",
     "write_routes",
+    "min_travel_s",
+    "LatencyBound",
     "run_point",
 ]
 
@@ -125,6 +140,10 @@ class SimSettings:
     time_to_teleport_s: float = 300.0  # SUMO's default
     collision_action: str = "teleport"  # SUMO's default
     distortion_share: float = 0.01  # flag a point when teleports + collisions exceed this share of vehicles
+    # stop a point once its mean latency is proven above the fit domain's limit (the sweep
+    # passes that limit to run_point as stop_above_s); False: simulate every point to the end
+    early_stop: bool = True
+    check_interval_s: float = 30.0  # simulated seconds between two lower-bound checks
 
     def __post_init__(self) -> None:
         for name in ("stop_duration_s", "stop_length_m", "step_length_s"):
@@ -133,6 +152,11 @@ class SimSettings:
                 raise InputError(f"SimSettings.{name}: expected a number > 0, got {v!r}")
         if not (self.drain_factor >= 0):
             raise InputError(f"SimSettings.drain_factor: expected a number >= 0, got {self.drain_factor!r}")
+        if not isinstance(self.early_stop, bool):
+            raise InputError(f"SimSettings.early_stop: expected True or False, got {self.early_stop!r}")
+        c = self.check_interval_s
+        if not (isinstance(c, (int, float)) and math.isfinite(c) and c >= self.step_length_s):
+            raise InputError(f"SimSettings.check_interval_s: expected a number >= step_length_s, got {c!r}")
 
 
 CAR = VehicleType("car", "passenger", 4.00, 160.93, 2.87, 4.33)
@@ -168,7 +192,7 @@ class ClassSetup:
 
 
 # bump when the runner's semantics change, so old cache records become foreign
-RUNNER_VERSION = 1
+RUNNER_VERSION = 2  # 2: departures drawn by numpy and written as vehicles; early stop
 
 
 def default_setup(road: str, settings: SimSettings | None = None) -> ClassSetup:
@@ -187,10 +211,17 @@ def setup_description(setup: ClassSetup) -> dict[str, Any]:
         "road.lanes": "two-lane = 2 lanes, three-lane = 3 lanes (class names)",
         "stop placement": "n_stops busStops, centres at (i + 0.5) * length / n_stops, rightmost lane",
         "truck stop choice": "each truck stops once, at a stop chosen uniformly (one Poisson flow per stop)",
-        "arrivals": "Poisson flows (SUMO period=exp(rate)), scheduled in [0, duration)",
+        "arrivals": "Poisson processes drawn by numpy (default_rng(sumo seed)): per stream a Poisson(rate x duration) "
+                    "count of uniform departures in [0, duration), rounded down to the centisecond; one <vehicle> each",
         "latency": "arrival - scheduled departure (tripinfo duration + departDelay), mean over all scheduled vehicles",
         "unfinished vehicles": "simulate until all arrived or duration*(1+drain_factor); unfinished count with "
                                "their latency so far (a lower bound, flagged)",
+        "early stop": "if settings.early_stop: the lowest-flow points run first and give the free-flow latency; "
+                      "every other point is stopped once a lower bound of its mean latency (every check_interval_s: "
+                      "vehicles waiting to be inserted: time waited + minimum travel time; on the road: time since "
+                      "scheduled departure; others: minimum travel time, (length - vehicle length) / min(max speed, "
+                      "max speed factor x limit) - one step) reaches the fit domain's limit, latency_multiple x "
+                      "free-flow; its record keeps that bound",
         "car/truck sigma": setup.car.sigma,
         "speed_factor": setup.car.speed_factor,
         "car following / lane change": "SUMO defaults (Krauss, LC2013), tau 1 s, minGap 2.5 m",
@@ -339,30 +370,133 @@ def point_seed(seed: int, road: str, ratio: float, total_flow_veh_h: float) -> i
     return int.from_bytes(hashlib.sha256(s.encode()).digest()[:4], "big") & 0x7FFFFFFF
 
 
-def write_routes(setup: ClassSetup, ratio: float, total_flow_veh_h: float, path: str | Path) -> None:
-    """Write the point's vehicle types, explicit route and Poisson flows to ``path``."""
-    road, st = setup.road, setup.settings
+@dataclass(frozen=True)
+class Schedule:
+    """The scheduled departures of one point, sorted by time.
+
+    Vehicle ``i`` is called ``car.i`` or ``truck.i`` in SUMO, so an id maps back to its row.
+
+    Attributes
+    ----------
+    depart_s
+        Scheduled departure, seconds (whole centiseconds), sorted.
+    is_truck
+        True for trucks.
+    lane
+        A car's departure lane; -1 for trucks (they take the best lane).
+    stop
+        A truck's ``busStop`` index; -1 for cars.
+    """
+
+    depart_s: np.ndarray
+    is_truck: np.ndarray
+    lane: np.ndarray
+    stop: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.depart_s.size)
+
+
+def draw_schedule(setup: ClassSetup, ratio: float, total_flow_veh_h: float, sumo_seed: int) -> Schedule:
+    """Draw the point's Poisson departures: one process per car lane and per truck stop.
+
+    Each stream gets a Poisson(rate x duration) count of uniform departures in
+    ``[0, duration)`` (the same law as exponential gaps), from ``default_rng(sumo_seed)``.
+    """
+    road = setup.road
     truck_h = total_flow_veh_h * ratio
     car_h = total_flow_veh_h - truck_h
     T = road.duration_s
-    lines = ["<routes>", "    " + setup.car.xml(), "    " + setup.truck.xml(), '    <route id="r" edges="road"/>']
-    if car_h > 0:
-        rate = car_h / road.lanes / 3600.0
-        for lane in range(road.lanes):
-            lines.append(
-                f'    <flow id="car_l{lane}" type="car" route="r" begin="0" end="{T:g}" period="exp({rate:.12g})" '
-                f'departLane="{lane}" departSpeed="{st.depart_speed}"/>'
-            )
-    if truck_h > 0:
-        rate = truck_h / road.n_stops / 3600.0
-        for i in range(road.n_stops):
-            lines.append(
-                f'    <flow id="truck_s{i}" type="truck" route="r" begin="0" end="{T:g}" period="exp({rate:.12g})" '
-                f'departLane="{st.truck_depart_lane}" departSpeed="{st.depart_speed}">'
-                f'<stop busStop="bs{i}" duration="{st.stop_duration_s:g}"/></flow>'
-            )
-    lines.append("</routes>")
-    Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    rates = np.concatenate([np.full(road.lanes, car_h / road.lanes / 3600.0),
+                            np.full(road.n_stops, truck_h / road.n_stops / 3600.0)])
+    rng = np.random.default_rng(sumo_seed)
+    counts = rng.poisson(rates * T)
+    stream = np.repeat(np.arange(rates.size), counts)
+    # whole centiseconds: SUMO reads them exactly and writes them (2 decimals) exactly
+    depart = np.floor(rng.uniform(0.0, T, stream.size) * 100.0) / 100.0
+    order = np.lexsort((stream, depart))
+    depart, stream = depart[order], stream[order]
+    is_truck = stream >= road.lanes
+    return Schedule(depart, is_truck, np.where(is_truck, -1, stream), np.where(is_truck, stream - road.lanes, -1))
+
+
+def write_routes(setup: ClassSetup, ratio: float, total_flow_veh_h: float, path: str | Path, sumo_seed: int) -> Schedule:
+    """Write the point's vehicle types, explicit route and drawn vehicles to ``path``.
+
+    Returns the :class:`Schedule` written (see :func:`draw_schedule`).
+    """
+    st = setup.settings
+    sched = draw_schedule(setup, ratio, total_flow_veh_h, sumo_seed)
+    head = ["<routes>", "    " + setup.car.xml(), "    " + setup.truck.xml(), '    <route id="r" edges="road"/>']
+    car = f'" type="car" route="r" departSpeed="{st.depart_speed}" departLane="'
+    truck = (f'" type="truck" route="r" departSpeed="{st.depart_speed}" departLane="{st.truck_depart_lane}" '
+             f'depart="')
+    stop = f'" duration="{st.stop_duration_s:g}"/></vehicle>'
+    body = [
+        f'    <vehicle id="truck.{i}{truck}{d:.2f}"><stop busStop="bs{k}{stop}' if t
+        else f'    <vehicle id="car.{i}{car}{ln}" depart="{d:.2f}"/>'
+        for i, (d, t, ln, k) in enumerate(zip(sched.depart_s.tolist(), sched.is_truck.tolist(),
+                                               sched.lane.tolist(), sched.stop.tolist()))
+    ]
+    Path(path).write_text("\n".join(head + body + ["</routes>"]) + "\n", encoding="utf-8")
+    return sched
+
+
+def _max_speed_factor(spec: str) -> float:
+    """Upper end of a ``normc(mean, dev, min, max)`` speed factor; inf if the spec has none."""
+    m = re.fullmatch(r"\s*normc\(([^)]*)\)\s*", spec)
+    if m:
+        parts = m.group(1).split(",")
+        if len(parts) == 4:
+            return float(parts[3])
+    return math.inf
+
+
+def min_travel_s(setup: ClassSetup, vtype: VehicleType) -> float:
+    """A provable minimum time on the road for ``vtype``, seconds.
+
+    From the insertion position (the vehicle's length past the start) to the end at the
+    fastest speed SUMO allows, min(max speed, max speed factor x limit), less one step for
+    the step at which insertion and arrival are recorded. Stops are not counted.
+    """
+    road, st = setup.road, setup.settings
+    vmax = min(vtype.max_speed_kmh, _max_speed_factor(vtype.speed_factor) * road.speed_limit_kmh) * KMH
+    return max(0.0, (road.length_m - vtype.length_m) / vmax - st.step_length_s)
+
+
+class LatencyBound:
+    """A running lower bound of every scheduled vehicle's latency (arrival - scheduled departure).
+
+    Starts at each vehicle's :func:`min_travel_s`; :meth:`observe` raises it with what is
+    seen at a simulated time ``t``: a vehicle still waiting to be inserted has latency
+    >= ``t - depart + min travel``, one still on the road >= ``t - depart``. Vehicles not
+    seen again (arrived) keep their last bound, so the mean is a lower bound of the
+    point's final mean latency at any time.
+    """
+
+    def __init__(self, setup: ClassSetup, schedule: Schedule):
+        self.depart_s = schedule.depart_s
+        self.is_truck = schedule.is_truck
+        self.tau_s = np.where(schedule.is_truck, min_travel_s(setup, setup.truck), min_travel_s(setup, setup.car))
+        self.bound_s = self.tau_s.copy()
+
+    @staticmethod
+    def _rows(ids: Any) -> np.ndarray:
+        return np.fromiter((int(v[v.index(".") + 1:]) for v in ids), dtype=np.int64, count=len(ids))
+
+    def observe(self, t_s: float, pending_ids: Any, running_ids: Any) -> None:
+        """Raise the bounds with the vehicles waiting (``pending_ids``) and running at ``t_s``."""
+        if len(pending_ids):
+            i = self._rows(pending_ids)
+            self.bound_s[i] = np.maximum(self.bound_s[i], t_s - self.depart_s[i] + self.tau_s[i])
+        if len(running_ids):
+            i = self._rows(running_ids)
+            self.bound_s[i] = np.maximum(self.bound_s[i], t_s - self.depart_s[i])
+
+    def mean_s(self, mask: np.ndarray | None = None) -> float | None:
+        b = self.bound_s if mask is None else self.bound_s[mask]
+        return float(b.mean()) if b.size else None
 
 
 _TRIP_RE = re.compile(
@@ -397,25 +531,20 @@ def _scratch_dir() -> Path:
     return d
 
 
-def _class_means(ids: list[str], lat: np.ndarray, prefix: str) -> tuple[int, float | None]:
-    mask = np.fromiter((i.startswith(prefix) for i in ids), dtype=bool, count=len(ids))
-    n = int(mask.sum())
-    return n, (float(lat[mask].mean()) if n else None)
-
-
 def run_point(
     setup: ClassSetup,
     ratio: float,
     total_flow_veh_h: float,
     seed: int,
     net_dir: str | Path | None = None,
+    stop_above_s: float | None = None,
 ) -> dict[str, Any]:
     """Run one sweep point in this process (libsumo, else traci) and return its record.
 
     Parameters
     ----------
     setup
-        Road, vehicles and settings.
+        Road, vehicles and settings (including the early stop).
     ratio
         Truck flow / total flow, in [0, 1].
     total_flow_veh_h
@@ -424,6 +553,9 @@ def run_point(
         The sweep seed; SUMO's seed is :func:`point_seed` of it and the point.
     net_dir
         Where the road's net is cached (see :func:`build_net`).
+    stop_above_s
+        Early stop (needs ``setup.settings.early_stop``): end the run as soon as the
+        point's mean latency is proven to be at least this many seconds; None: run to the end.
 
     Returns
     -------
@@ -435,11 +567,21 @@ def run_point(
     SumoError
         If SUMO is missing or the simulation fails.
     """
+    return _simulate(setup, ratio, total_flow_veh_h, seed, net_dir, stop_above_s)[0]
+
+
+def _simulate(
+    setup: ClassSetup, ratio: float, total_flow_veh_h: float, seed: int, net_dir: str | Path | None = None,
+    stop_above_s: float | None = None,
+) -> tuple[dict[str, Any], np.ndarray | None, LatencyBound]:
+    """:func:`run_point`, also returning each vehicle's latency (None if stopped early) and the bound."""
     if not (0 <= ratio <= 1):
         raise InputError(f"ratio: expected a number in [0, 1], got {ratio!r}")
     if not (total_flow_veh_h > 0 and math.isfinite(total_flow_veh_h)):
         raise InputError(f"total flow: expected a number > 0 veh/h, got {total_flow_veh_h!r}")
     road, st = setup.road, setup.settings
+    if stop_above_s is not None and not (st.early_stop and math.isfinite(stop_above_s) and stop_above_s > 0):
+        raise InputError(f"stop_above_s={stop_above_s!r}: needs settings.early_stop and a number of seconds > 0")
     net, add = build_net(setup, net_dir)
     api, api_name = _sim_api()
     sseed = point_seed(seed, road.name, ratio, total_flow_veh_h)
@@ -447,7 +589,8 @@ def run_point(
     tag = f"{road.name}-{ratio:.9g}-{total_flow_veh_h:.9g}-{seed}-{threading.get_ident()}"
     rou = scratch / f"{tag}.rou.xml"
     tri = scratch / f"{tag}.tripinfo.xml"
-    write_routes(setup, ratio, total_flow_veh_h, rou)
+    sched = write_routes(setup, ratio, total_flow_veh_h, rou, sseed)
+    bound = LatencyBound(setup, sched)
     args = [
         sumo_binary() if api_name == "traci" else "sumo",
         "-n", str(net), "-r", str(rou), "-a", str(add),
@@ -460,7 +603,7 @@ def run_point(
     ]
     T = road.duration_s
     cap = T * (1 + st.drain_factor)
-    chunk = max(60.0, st.step_length_s)
+    stopped_s = None
     with _SIM_LOCK:
         t0 = time.perf_counter()
         c0 = time.process_time()  # libsumo runs in this process: its CPU time, robust to other load
@@ -470,14 +613,20 @@ def run_point(
             _cleanup(rou, tri)
             raise SumoError(f"SUMO failed to start for {road.name} ratio={ratio:g} flow={total_flow_veh_h:g}: {err}") from err
         try:
-            api.simulationStep(T)
-            t = T
-            while api.simulation.getMinExpectedNumber() > 0 and t < cap:
-                t = min(t + chunk, cap)
-                api.simulationStep(t)
             sim = api.simulation
+            t = 0.0
+            # simulate in checks of check_interval_s: until duration, then until every
+            # vehicle has arrived or the cap; between checks SUMO runs uninterrupted
+            while t < T or (t < cap and sim.getMinExpectedNumber() > 0):
+                t = min(t + st.check_interval_s, T if t < T else cap)
+                api.simulationStep(t)
+                bound.observe(t, sim.getPendingVehicles(), api.vehicle.getIDList())
+                if stop_above_s is not None and bound.mean_s() >= stop_above_s:
+                    stopped_s = t
+                    break
             loaded = int(float(sim.getParameter("", "stats.vehicles.loaded")))
             inserted = int(float(sim.getParameter("", "stats.vehicles.inserted")))
+            running = int(float(sim.getParameter("", "stats.vehicles.running")))
             teleports = int(float(sim.getParameter("", "stats.teleports.total")))
             collisions = int(float(sim.getParameter("", "stats.safety.collisions")))
             pending = list(sim.getPendingVehicles())
@@ -497,6 +646,37 @@ def run_point(
             raise SumoError(f"SUMO failed to close for {road.name}: {err}") from err
         wall = time.perf_counter() - t0
         cpu = time.process_time() - c0 if api_name == "libsumo" else None
+    n = sched.n
+    common = {
+        "road": road.name,
+        "ratio": float(ratio),
+        "total_flow_veh_h": float(total_flow_veh_h),
+        "truck_flow_veh_h": float(total_flow_veh_h * ratio),
+        "seed": int(seed),
+        "sumo_seed": sseed,
+        "n_scheduled": n,
+        "n_inserted": inserted,
+        "n_cars": int((~sched.is_truck).sum()),
+        "n_trucks": int(sched.is_truck.sum()),
+    }
+    tail = {
+        "teleports": teleports,
+        "collisions": collisions,
+        "distorted": bool(n and teleports + collisions > st.distortion_share * n),
+        "stopped_early_s": stopped_s,
+        "stop_above_s": None if stop_above_s is None else float(stop_above_s),
+        "end_time_s": end_time,
+        "sumo_wall_s": wall,
+        "sumo_cpu_s": cpu,
+        "api": api_name,
+    }
+    if stopped_s is not None:
+        # provably outside the fit domain: the record carries the lower bounds
+        _cleanup(rou, tri)
+        n_arrived = inserted - running
+        return {**common, "n_arrived": n_arrived, "n_unfinished": n - n_arrived,
+                "latency_s": bound.mean_s(), "car_latency_s": bound.mean_s(~sched.is_truck),
+                "truck_latency_s": bound.mean_s(sched.is_truck), "latency_lower_bound": True, **tail}, None, bound
     try:
         ids, lat, arrived = parse_tripinfo(tri.read_text(encoding="utf-8"))
     except OSError as err:
@@ -507,38 +687,21 @@ def run_point(
     ids = ids + list(pending)
     lat = np.concatenate([lat, pend_delay])
     arrived = np.concatenate([arrived, np.zeros(len(pending), dtype=bool)])
-    n = len(ids)
-    if n != loaded:
-        raise SumoError(f"{road.name} ratio={ratio:g} flow={total_flow_veh_h:g}: {n} vehicles accounted for, SUMO loaded {loaded}")
-    n_car, car_mean = _class_means(ids, lat, "car")
-    n_truck, truck_mean = _class_means(ids, lat, "truck")
+    if len(ids) != loaded or loaded != n:
+        raise SumoError(f"{road.name} ratio={ratio:g} flow={total_flow_veh_h:g}: {len(ids)} vehicles accounted for, "
+                        f"SUMO loaded {loaded}, {n} scheduled")
+    by_row = np.empty(n)
+    by_row[LatencyBound._rows(ids)] = lat
     n_unfinished = int((~arrived).sum())
-    distorted_n = teleports + collisions
-    return {
-        "road": road.name,
-        "ratio": float(ratio),
-        "total_flow_veh_h": float(total_flow_veh_h),
-        "truck_flow_veh_h": float(total_flow_veh_h * ratio),
-        "seed": int(seed),
-        "sumo_seed": sseed,
-        "n_scheduled": n,
-        "n_inserted": inserted,
-        "n_arrived": int(arrived.sum()),
-        "n_unfinished": n_unfinished,
-        "n_cars": n_car,
-        "n_trucks": n_truck,
-        "latency_s": float(lat.mean()) if n else None,
-        "car_latency_s": car_mean,
-        "truck_latency_s": truck_mean,
-        "latency_lower_bound": n_unfinished > 0,
-        "teleports": teleports,
-        "collisions": collisions,
-        "distorted": bool(n and distorted_n > st.distortion_share * n),
-        "end_time_s": end_time,
-        "sumo_wall_s": wall,
-        "sumo_cpu_s": cpu,
-        "api": api_name,
-    }
+    return {**common, "n_arrived": int(arrived.sum()), "n_unfinished": n_unfinished,
+            "latency_s": float(lat.mean()) if n else None,
+            "car_latency_s": _mean_or_none(by_row[~sched.is_truck]),
+            "truck_latency_s": _mean_or_none(by_row[sched.is_truck]),
+            "latency_lower_bound": n_unfinished > 0, **tail}, by_row, bound
+
+
+def _mean_or_none(x: np.ndarray) -> float | None:
+    return float(x.mean()) if x.size else None
 
 
 def _cleanup(*paths: Path) -> None:

@@ -107,10 +107,13 @@ def make_grid(grid: str, ratios: int | None = None, flow_step_veh_h: float | Non
 
 @dataclass(frozen=True)
 class SweepPoint:
+    """One point to simulate; ``stop_above_s`` is its early-stop limit (not part of its key)."""
+
     road: str
     ratio: float
     total_flow_veh_h: float
     seed: int
+    stop_above_s: float | None = None
 
     @property
     def key(self) -> str:
@@ -197,7 +200,7 @@ def read_record(path: Path, config_hash: str, key: str) -> dict[str, Any]:
 # ---------------------------------------------------------------------- execution
 def _run_one(setup: ClassSetup, p: SweepPoint, cache_root: str | None, config_hash: str) -> tuple[str, str, dict]:
     """Task body (worker process or Dask worker): run a point, store it if a cache is given."""
-    rec = run_point(setup, p.ratio, p.total_flow_veh_h, p.seed)
+    rec = run_point(setup, p.ratio, p.total_flow_veh_h, p.seed, stop_above_s=p.stop_above_s)
     if cache_root is not None:
         write_record(Path(cache_root) / "points" / p.road / f"{p.key}.json", config_hash, p.key, rec)
     return p.road, p.key, rec
