@@ -66,6 +66,12 @@ class PathFlows:
         return np.bincount(self.paths.end_node, weights=self.flow_veh_h, minlength=self.paths.n_nodes)
 
 
+def _no_paths(network: RoadNetwork, hub: int) -> PathSet:
+    """The empty path set on ``network``."""
+    return PathSet(hub, network.n_nodes, network.n_edges, np.zeros(1, np.int64), np.zeros(0, np.int64),
+                   np.zeros(0, np.int64))
+
+
 def _edge_flow(paths: PathSet, f: np.ndarray) -> np.ndarray:
     """``A f`` summed path by path (the order of ``paths.edge_incidence() @ f``, so the same
     to the last bit), without building A."""
@@ -130,9 +136,8 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
         if not np.all(np.isfinite(a)):
             raise InputError(f"decompose_flows: {name} has non-finite values")
     scale = max(float(np.abs(x).max(initial=0.0)), float(np.abs(y).max(initial=0.0)))
-    empty = PathSet(hub, n, m, np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64))
     if scale == 0.0:
-        return PathFlows(empty, np.zeros(0), 0.0, 0.0, np.zeros(m))
+        return PathFlows(_no_paths(network, hub), np.zeros(0), 0.0, 0.0, np.zeros(m))
     snap = tol * scale
     slack = conservation_tol * scale  # inconsistency accepted as solver round-off
     if x.min() < -slack:
@@ -290,7 +295,7 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
         edges = s_ids[np.fromiter(chain.from_iterable(paths), dtype=np.int64, count=int(ip[-1]))]
         ps = PathSet(hub, n, m, ip, edges, head[edges[ip[1:] - 1]])
     else:
-        ps = empty
+        ps = _no_paths(network, hub)
     f = np.array(flows, dtype=np.float64)
     cycles = np.zeros(m)
     cycles[s_ids] = cycle_edge

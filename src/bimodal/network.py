@@ -13,6 +13,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 
+from ._sparse import index_dtype
 from .errors import InputError
 
 __all__ = ["RoadNetwork", "great_circle_km", "planar_distance_km"]
@@ -193,8 +194,13 @@ class RoadNetwork:
             Boolean mask, shape (n_nodes,), sources included; a fresh array.
         """
         n = self.n_nodes
+        if sources is None:  # from the hub: depends on the network alone, kept
+            key = ("truck-reach", int(hub), bool(reverse))
+            if key not in self._cache:
+                self._cache[key] = _readonly(self.truck_reach(hub, [hub], reverse=reverse))
+            return self._cache[key].copy()
         indptr, heads = self._truck_graph(int(hub), bool(reverse))
-        src = np.unique(np.asarray([hub] if sources is None else sources, dtype=np.int64))
+        src = np.unique(np.asarray(sources, dtype=index_dtype(n + 1)))
         # one virtual node n, linked to every source, makes a multi-source search one BFS;
         # its row is the last one, so the cached rows are reused as they are (no sorting)
         ptr = np.append(indptr, indptr[-1] + src.size)
@@ -216,7 +222,8 @@ class RoadNetwork:
             pairs = np.unique(t[usable] * n + h[usable])  # sorted: canonical CSR rows
             indptr = np.zeros(n + 1, dtype=np.int64)
             np.cumsum(np.bincount(pairs // n, minlength=n), out=indptr[1:])
-            graph = (_readonly(indptr), _readonly(pairs % n))
+            idx = index_dtype(n + 1, pairs.size + n)  # as scipy would store them: no conversion per search
+            graph = (_readonly(indptr.astype(idx)), _readonly((pairs % n).astype(idx)))
             self._cache[key] = graph
         return graph
 

@@ -28,6 +28,7 @@ from typing import Literal
 import numpy as np
 import scipy.sparse as sp
 
+from ._sparse import csr_from_entries, diagonal_csc, selection_csr, transpose_times
 from .errors import InfeasibleError, InputError
 from .latency import LatencyModel
 from . import paths as path_sets
@@ -357,8 +358,8 @@ def _assemble(
     else:
         # x is a block of z (link form, lifted path form): a diagonal Hessian on x
         # (x_of_z is a selection, scaled in the link form: P = X' diag(p_x) X is diagonal)
-        P = _diagonal_csc(_transpose_times(x_of_z, T.p_x * s, squared=True))
-    q = _transpose_times(x_of_z, T.q_x * s) + _transpose_times(y_of_z, T.q_y * s)
+        P = diagonal_csc(transpose_times(x_of_z, T.p_x * s, squared=True))
+    q = transpose_times(x_of_z, T.q_x * s) + transpose_times(y_of_z, T.q_y * s)
     constant = T.constant * s
     if y_offset is not None:
         constant += float(T.q_y @ y_offset) * s  # fixed arrivals: their term is a constant
@@ -618,7 +619,7 @@ def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, c
     # trucks): with flows of O(1) Clarabel needs a quarter fewer iterations on the city
     # networks. Solvers with absolute tolerances (OSQP) want unit 1 (plan/run_grid do so).
     unit = max(1.0, float(cap.sum())) if x_unit is None else float(x_unit)
-    x_of_z = _selection_csr(edges, m_e, 0, nz, unit)
+    x_of_z = selection_csr(edges, m_e, 0, nz, unit)
     y_offset = None
     # conservation: inflow - outflow (- y) = 0 (or = d/m without drones) at the touched
     # nodes, written entry by entry (one sort instead of slicing the incidence matrix);
@@ -629,7 +630,7 @@ def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, c
     c = [cols, cols[at_tail]]
     v = [np.full(ne, unit), np.full(int(at_tail.sum()), -unit)]
     if drones:
-        y_of_z = _selection_csr(dest, n, ne, nz, 1.0)
+        y_of_z = selection_csr(dest, n, ne, nz, 1.0)
         r.append(row_of[dest])
         c.append(ne + np.arange(ny))
         v.append(-np.ones(ny))
@@ -639,7 +640,7 @@ def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, c
         y_offset = np.zeros(n)
         y_offset[dest] = cap[dest]
         b_eq = y_offset[rows]
-    A_eq = _csr(np.concatenate(r), np.concatenate(c), np.concatenate(v), (rows.size, nz))
+    A_eq = csr_from_entries(np.concatenate(r), np.concatenate(c), np.concatenate(v), (rows.size, nz))
     lb = np.zeros(nz)
     ub = np.concatenate([np.full(ne, np.inf), cap[dest] if drones else np.zeros(0)])
     A_ineq = b_ineq = None
@@ -649,59 +650,18 @@ def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, c
         if budget_coef < 0:  # trucks are the cheaper mode: the budget forces sum y >= y_min
             y_min = budget_rhs / budget_coef
             if y_min > 0:
-                A_ineq = _selection_csr(np.zeros(ny, dtype=np.int64), 1, ne, nz, -1.0)
+                A_ineq = selection_csr(np.zeros(ny, dtype=np.int64), 1, ne, nz, -1.0)
                 b_ineq = np.array([-y_min])
                 budget = "min-trucks"
         elif budget_coef > 0:  # drones are cheaper: the budget caps sum y
             y_max = budget_rhs / budget_coef
             if y_max < total:
-                A_ineq = _selection_csr(np.zeros(ny, dtype=np.int64), 1, ne, nz, 1.0)
+                A_ineq = selection_csr(np.zeros(ny, dtype=np.int64), 1, ne, nz, 1.0)
                 b_ineq = np.array([y_max])
                 budget = "max-trucks"
     info = {"edges_kept": int(ne), "nodes_kept": int(rows.size), "y_free": int(ny), "budget_row": budget,
             "row_nodes": rows, "x_unit_veh_h": unit}
     return x_of_z, y_of_z, None, A_eq, b_eq, A_ineq, b_ineq, lb, ub, y_offset, info
-
-
-def _transpose_times(X: sp.csr_matrix, v: np.ndarray, *, squared: bool = False) -> np.ndarray:
-    """``X' v`` (or ``(X o X)' v``, entries squared) straight from the CSR arrays.
-
-    Sums in the order of ``X.T @ v`` (row by row), so the result is the same to the last
-    bit, without building the transpose and its temporaries for every problem.
-    """
-    X = X.tocsr()  # a no-op for the CSR maps build_problem makes
-    rows = np.repeat(np.arange(X.shape[0]), np.diff(X.indptr))
-    w = X.data * X.data if squared else X.data
-    return np.bincount(X.indices, weights=w * v[rows], minlength=X.shape[1])
-
-
-def _diagonal_csc(d: np.ndarray) -> sp.csc_matrix:
-    """``diag(d)`` in CSC with the zeros left out (as ``sp.diags(d, format="csc")``)."""
-    keep = np.flatnonzero(d)
-    indptr = np.zeros(d.size + 1, dtype=np.int64)
-    indptr[keep + 1] = 1
-    return sp.csc_matrix((d[keep], keep, np.cumsum(indptr)), shape=(d.size, d.size))
-
-
-def _csr(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape: tuple[int, int]) -> sp.csr_matrix:
-    """A canonical CSR matrix from entries with distinct (row, col) pairs, in one sort.
-
-    The same matrix as ``sp.csr_matrix((vals, (rows, cols)))`` without its COO detour
-    (which costs more than the numbers on a Sioux Falls sized problem).
-    """
-    order = np.lexsort((cols, rows))
-    indptr = np.zeros(shape[0] + 1, dtype=np.int64)
-    np.cumsum(np.bincount(rows, minlength=shape[0]), out=indptr[1:])
-    return sp.csr_matrix((vals[order], cols[order], indptr), shape=shape)
-
-
-def _selection_csr(rows: np.ndarray, n_rows: int, col0: int, n_cols: int, value: float) -> sp.csr_matrix:
-    """The (n_rows, n_cols) matrix with ``value`` at (rows[i], col0 + i): variable i of a
-    block starting at column ``col0`` placed at row ``rows[i]`` (rows nondecreasing)."""
-    k = rows.size
-    indptr = np.zeros(n_rows + 1, dtype=np.int64)
-    np.cumsum(np.bincount(rows, minlength=n_rows), out=indptr[1:])
-    return sp.csr_matrix((np.full(k, float(value)), col0 + np.arange(k), indptr), shape=(n_rows, n_cols))
 
 
 def _budget_row(coef: float, rhs: float, y_of_z: sp.csr_matrix, drones: bool):

@@ -36,6 +36,7 @@ from typing import Any, Mapping
 import numpy as np
 import scipy.sparse as sp
 
+from ._sparse import is_diagonal, rows_to_csc, transpose_times, triu_csc
 from .errors import InputError, SolverError
 
 __all__ = [
@@ -115,13 +116,6 @@ def _matrix(value: Any, name: str, fmt: str) -> sp.csc_matrix | sp.csr_matrix:
     return m
 
 
-def _is_diagonal(P: sp.csc_matrix) -> bool:
-    """Whether every stored entry of the canonical CSC matrix P is on its diagonal (then P
-    is symmetric; the link forms' Hessians are, and the general check costs more)."""
-    cols = np.repeat(np.arange(P.shape[1]), np.diff(P.indptr))
-    return bool(np.array_equal(P.indices, cols))
-
-
 @dataclass(frozen=True)
 class QP:
     """A convex quadratic program.
@@ -166,7 +160,7 @@ class QP:
         if P.shape[0] != P.shape[1]:
             raise InputError(f"QP.P: expected a square matrix, got shape {P.shape}")
         n = P.shape[0]
-        if P.nnz and not _is_diagonal(P):
+        if P.nnz and not is_diagonal(P):
             # O(nnz) check; the tolerance is relative to the largest entry.
             asym = abs(P - P.T).max() if P.nnz else 0.0
             scale = max(1.0, float(np.abs(P.data).max()))
@@ -272,9 +266,9 @@ class QP:
         """``max |P z + q + A_eq' y + A_ineq' w + s|`` (stationarity of the Lagrangian)."""
         g = self.P @ z + self.q
         if self.n_eq and dual_eq is not None:
-            g = g + _rmatvec(self.A_eq, dual_eq)
+            g = g + transpose_times(self.A_eq, dual_eq)
         if self.n_ineq and dual_ineq is not None:
-            g = g + _rmatvec(self.A_ineq, dual_ineq)
+            g = g + transpose_times(self.A_ineq, dual_ineq)
         if dual_bounds is not None:
             g = g + dual_bounds
         return float(np.max(np.abs(g), initial=0.0))
@@ -404,7 +398,7 @@ def _triu_pattern(P: sp.csc_matrix, pattern: sp.spmatrix | None) -> sp.csc_matri
 
     Entries only in ``pattern`` are explicit zeros, reserved for later value updates.
     """
-    U = _triu_csc(P)
+    U = triu_csc(P)
     if pattern is not None:
         pat = sp.triu(sp.csc_matrix(pattern, dtype=np.float64), format="csc")
         if pat.shape != P.shape:
@@ -420,56 +414,6 @@ def _triu_pattern(P: sp.csc_matrix, pattern: sp.spmatrix | None) -> sp.csc_matri
         )
     U.sum_duplicates()
     return U
-
-
-def _triu_csc(P: sp.csc_matrix) -> sp.csc_matrix:
-    """Upper triangle of a canonical CSC matrix (explicit zeros kept), sliced from its
-    arrays: what ``sp.triu(P, format="csc")`` gives, without its COO round trip."""
-    n = P.shape[1]
-    cols = np.repeat(np.arange(n), np.diff(P.indptr))
-    keep = P.indices <= cols
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(cols[keep], minlength=n), out=indptr[1:])
-    return sp.csc_matrix((P.data[keep], P.indices[keep], indptr), shape=P.shape)
-
-
-def _rows_to_csc(n: int, blocks: list[sp.csr_matrix | tuple[np.ndarray, float]]) -> sp.csc_matrix:
-    """The row blocks stacked on top of each other, as a canonical CSC matrix in one sort.
-
-    A block is a canonical CSR matrix (as :class:`QP` stores its rows) or a pair
-    ``(columns, sign)``: the rows of ``sign * I`` for those columns (bounds). The same
-    matrix as ``sp.vstack(blocks, format="csc")``, which costs far more than the solve on
-    a Sioux Falls sized problem.
-    """
-    rows, cols, vals = [], [], []
-    r0 = 0
-    for block in blocks:
-        if isinstance(block, tuple):
-            idx, sign = block
-            rows.append(r0 + np.arange(idx.size))
-            cols.append(idx)
-            vals.append(np.full(idx.size, float(sign)))
-            r0 += idx.size
-        else:
-            rows.append(r0 + np.repeat(np.arange(block.shape[0]), np.diff(block.indptr)))
-            cols.append(block.indices)
-            vals.append(block.data)
-            r0 += block.shape[0]
-    if not blocks:
-        return sp.csc_matrix((0, n))
-    r, c, v = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
-    # rows never decrease along r, so a stable sort by column leaves them sorted per column
-    order = np.argsort(c, kind="stable")
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(c, minlength=n), out=indptr[1:])
-    return sp.csc_matrix((v[order], r[order], indptr), shape=(r0, n))
-
-
-def _rmatvec(A: sp.csr_matrix, y: np.ndarray) -> np.ndarray:
-    """``A' y`` for a CSR matrix from its arrays (``A.T @ y`` to the last bit, summed in
-    the same order, without building the transpose)."""
-    rows = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
-    return np.bincount(A.indices, weights=A.data * y[rows], minlength=A.shape[1])
 
 
 def _values_on_pattern(U: sp.csc_matrix, P: sp.csc_matrix) -> np.ndarray | None:
@@ -598,7 +542,7 @@ class _ClarabelSession(_Session):
         self._n_zero = sum(b.size for b in zero_b)
         self._n_nn = sum(b.size for b in nn_b)
         blocks = zero_blocks + nn_blocks
-        A = _rows_to_csc(n, blocks)
+        A = rows_to_csc(n, blocks)
         b = np.concatenate(zero_b + nn_b) if blocks else np.zeros(0)
         cones = []
         if self._n_zero:
@@ -719,7 +663,7 @@ class _OSQPSession(_Session):
             blocks.append((np.flatnonzero(self._bounded), 1.0))
             lo.append(lb[self._bounded])
             up.append(ub[self._bounded])
-        A = _rows_to_csc(n, blocks)
+        A = rows_to_csc(n, blocks)
         lo_v = np.concatenate(lo) if blocks else np.zeros(0)
         up_v = np.concatenate(up) if blocks else np.zeros(0)
         opts = {**self.DEFAULTS, "verbose": self.verbose, **self.settings}
@@ -910,7 +854,7 @@ class _HiGHSSession(_Session):
         m = qp.n_eq + qp.n_ineq
         lp.num_row_ = m
         if blocks:
-            A = _rows_to_csc(n, blocks)
+            A = rows_to_csc(n, blocks)
             lp.row_lower_ = np.concatenate(lo)
             lp.row_upper_ = np.concatenate(up)
             lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
