@@ -79,10 +79,13 @@ def test_out_dir_has_tables_json_and_plots(model_file, tmp_path):
         (["solve", "--budget", "1"], 4, r"budget C0 = \$1.00/h is below"),
         (["solve", "--solver", "nope"], 2, r"nope"),
         (["solve", "--latency-model", "/nonexistent.json"], 2, r"/nonexistent.json: cannot read latency model"),
+        (["solve", "--bogus"], 2, r"No such option: --bogus.*see 'bimodal solve --help'"),
+        (["solve", "--max-path-edges", "many"], 2, r"Invalid value for '--max-path-edges'.*integer"),
+        (["calibrate", "--grid", "huge"], 2, r"Invalid value for '--grid'.*'huge' is not one of"),
     ],
 )
 def test_errors_are_one_line_without_traceback(model_file, args, code, pattern):
-    if "--latency-model" not in args:
+    if args[0] == "solve" and "--latency-model" not in args:
         args = args + ["--latency-model", str(model_file)]
     r = run(*args)
     assert r.returncode == code, (r.stdout, r.stderr)

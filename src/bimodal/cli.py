@@ -222,6 +222,12 @@ def networks_fetch(
         print(f"{role:6s} {path}")
 
 
+# typer >= 0.20 raises its vendored click's exceptions (typer._click), older typers click's
+# own: catch both, found through a class typer exports
+_CLICK_ERRORS = tuple({c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException"} | {click.ClickException})
+_ABORTS = tuple({c for c in typer.Abort.__mro__ if c.__name__ == "Abort"} | {click.exceptions.Abort})
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Console entry point: one line and an exit status for the package's own errors."""
     try:
@@ -229,11 +235,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     except BimodalError as err:
         err_console.print(f"[bold red]error:[/bold red] {err}", highlight=False, soft_wrap=True)
         return err.exit_code
-    except click.exceptions.Abort:
+    except _ABORTS:
         err_console.print("aborted")
         return 130
-    except click.ClickException as err:
-        err.show()
+    except _CLICK_ERRORS as err:  # bad command line: one line, like the package's own errors
+        ctx = getattr(err, "ctx", None)
+        hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+        err_console.print(f"[bold red]error:[/bold red] {err.format_message()}{hint}", highlight=False, soft_wrap=True)
         return err.exit_code
     except KeyboardInterrupt:
         err_console.print("interrupted")
