@@ -351,7 +351,7 @@ def _expand(network: RoadNetwork, hub: int, max_edges: int, dest: np.ndarray | N
         v = ehead[e]
         keep = hops[v] <= max_edges - level - 1 if hops is not None else np.ones(v.size, dtype=bool)
         for j in range(1, level + 1):  # simple: the new node is none of the earlier ones
-            keep &= nodes[parent, j] != v
+            keep &= nodes[:, j][parent] != v  # column, then take: faster than nodes[parent, j]
         parent, e, v = parent[keep], e[keep], v[keep]
         if v.size == 0:
             continue
