@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+_INT32_MAX = int(np.iinfo(np.int32).max)
+
 __all__ = [
     "index_dtype",
     "csr_from_entries",
@@ -28,7 +30,7 @@ __all__ = [
 def index_dtype(*sizes: int) -> type:
     """The index type scipy.sparse stores for matrices with these dimensions / nonzero
     counts: int32 when they fit (passing it saves scipy a content check and a copy)."""
-    return np.int32 if max(sizes, default=0) < np.iinfo(np.int32).max else np.int64
+    return np.int32 if max(sizes, default=0) < _INT32_MAX else np.int64
 
 
 def _indptr(counts: np.ndarray, idx: type) -> np.ndarray:
