@@ -342,25 +342,25 @@ def _expand(network: RoadNetwork, hub: int, max_edges: int, dest: np.ndarray | N
     hops = _hops_to_destination(network, hub, dest) if dest is not None else None
     stack: list[tuple[int, np.ndarray, np.ndarray]] = [
         (0, np.array([[hub]], dtype=idt), np.zeros((1, 0), dtype=idt))]
+    width = table.shape[1]
+    # (take rather than fancy indexing throughout: the arrays are small on city networks
+    # and take costs about half as much per call)
     while stack:
         level, nodes, edges = stack.pop()
-        cand = table[nodes[:, level]]
-        valid = cand >= 0
-        parent = np.nonzero(valid)[0]  # row-major: by partial path, then in out_csr order
-        e = cand[valid]
-        v = ehead[e]
-        keep = hops[v] <= max_edges - level - 1 if hops is not None else np.ones(v.size, dtype=bool)
+        cand = table.take(nodes[:, level], axis=0).ravel()
+        slot = np.flatnonzero(cand >= 0)  # by partial path, then in out_csr order
+        parent = slot // width
+        e = cand.take(slot)
+        v = ehead.take(e)
+        keep = hops.take(v) <= max_edges - level - 1 if hops is not None else np.ones(v.size, dtype=bool)
         for j in range(1, level + 1):  # simple: the new node is none of the earlier ones
-            keep &= nodes[:, j][parent] != v  # column, then take: faster than nodes[parent, j]
-        parent, e, v = parent[keep], e[keep], v[keep]
-        if v.size == 0:
+            keep &= nodes[:, j].take(parent) != v
+        kept = np.flatnonzero(keep)
+        if kept.size == 0:
             continue
-        new_nodes = np.empty((v.size, level + 2), dtype=idt)
-        new_nodes[:, :level + 1] = nodes[parent]
-        new_nodes[:, level + 1] = v
-        new_edges = np.empty((v.size, level + 1), dtype=idt)
-        new_edges[:, :level] = edges[parent]
-        new_edges[:, level] = e
+        parent, e, v = parent.take(kept), e.take(kept), v.take(kept)
+        new_nodes = np.column_stack((nodes.take(parent, axis=0), v))
+        new_edges = np.column_stack((edges.take(parent, axis=0), e))
         yield level + 1, new_nodes, new_edges
         if level + 1 < max_edges:
             # push in reverse so chunks pop in order (deterministic, length-sorted output)
