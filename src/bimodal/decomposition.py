@@ -173,7 +173,7 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     sink[hub] = 0.0
 
     # The walks follow edges with flow only, so they run on those (at an optimum a fifth
-    # of Chicago regional's edges), in local ids 0..len(s)-1 that index s.
+    # of Chicago regional's edges), in local ids 0..len(s_ids)-1 that index s_ids.
     s_ids = np.flatnonzero(x > 0)
     tail_s, head_s = tail[s_ids], head[s_ids]
     oe = np.lexsort((head_s, tail_s))  # outgoing edges by tail, then head: as network.out_csr
