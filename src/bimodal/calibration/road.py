@@ -572,9 +572,13 @@ def run_point(
 
 def _simulate(
     setup: ClassSetup, ratio: float, total_flow_veh_h: float, seed: int, net_dir: str | Path | None = None,
-    stop_above_s: float | None = None,
+    stop_above_s: float | None = None, observe: bool | None = None,
 ) -> tuple[dict[str, Any], np.ndarray | None, LatencyBound]:
-    """:func:`run_point`, also returning each vehicle's latency (None if stopped early) and the bound."""
+    """:func:`run_point`, also returning each vehicle's latency (None if stopped early) and the bound.
+
+    ``observe`` (default: whether there is a stop limit) keeps the bound up to date.
+    """
+    observe = stop_above_s is not None if observe is None else observe
     if not (0 <= ratio <= 1):
         raise InputError(f"ratio: expected a number in [0, 1], got {ratio!r}")
     if not (total_flow_veh_h > 0 and math.isfinite(total_flow_veh_h)):
@@ -620,10 +624,16 @@ def _simulate(
             while t < T or (t < cap and sim.getMinExpectedNumber() > 0):
                 t = min(t + st.check_interval_s, T if t < T else cap)
                 api.simulationStep(t)
-                bound.observe(t, sim.getPendingVehicles(), api.vehicle.getIDList())
-                if stop_above_s is not None and bound.mean_s() >= stop_above_s:
-                    stopped_s = t
-                    break
+                if observe:
+                    # only while an insertion queue exists (how congestion shows here): a
+                    # skipped look leaves the bound valid, just lower, and saves the
+                    # per-vehicle query on the free-flowing points
+                    waiting = sim.getPendingVehicles()
+                    if waiting:
+                        bound.observe(t, waiting, api.vehicle.getIDList())
+                        if stop_above_s is not None and bound.mean_s() >= stop_above_s:
+                            stopped_s = t
+                            break
             loaded = int(float(sim.getParameter("", "stats.vehicles.loaded")))
             inserted = int(float(sim.getParameter("", "stats.vehicles.inserted")))
             running = int(float(sim.getParameter("", "stats.vehicles.running")))
