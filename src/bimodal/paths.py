@@ -359,8 +359,8 @@ def _expand(network: RoadNetwork, hub: int, max_edges: int, dest: np.ndarray | N
         if kept.size == 0:
             continue
         parent, e, v = parent.take(kept), e.take(kept), v.take(kept)
-        new_nodes = np.column_stack((nodes.take(parent, axis=0), v))
-        new_edges = np.column_stack((edges.take(parent, axis=0), e))
+        new_nodes = np.concatenate((nodes.take(parent, axis=0), v[:, None]), axis=1)
+        new_edges = np.concatenate((edges.take(parent, axis=0), e[:, None]), axis=1)
         yield level + 1, new_nodes, new_edges
         if level + 1 < max_edges:
             # push in reverse so chunks pop in order (deterministic, length-sorted output)
@@ -408,8 +408,7 @@ def enumerate_paths(network: RoadNetwork, hub: int, max_edges: int, *, max_paths
     count = 0
     for level, nodes, edges in _expand(network, hub, max_edges, None if destinations is None else dest):
         if destinations is not None:
-            sel = dest[nodes[:, -1]]
-            edges = edges[sel]
+            edges = edges.compress(dest.take(nodes[:, -1]), axis=0)
         if edges.shape[0] == 0:
             continue
         count += edges.shape[0]
