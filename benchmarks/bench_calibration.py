@@ -5,8 +5,13 @@ routes, run a fresh ``sumo`` process with tripinfo output, parse the XML with El
 Project's runner (``bimodal.calibration.road.run_point``): net built once (cached), SUMO
 in-process through libsumo, a regex over the tripinfo text, and the early stop: a point is
 stopped once a lower bound of its mean latency proves it outside the fit domain (its record
-keeps the bound; the fit does not use such points, so the fitted model is unchanged). Both
-pipelines simulate the same route file (same drawn departures, same SUMO seed). Both run the same points on a
+keeps the bound; the fit does not use such points, so the fitted model is unchanged). The
+project draws the Poisson departures itself and writes one ``<vehicle>`` each (so the
+bound knows every scheduled vehicle); the obvious pipeline writes the natural route file,
+SUMO Poisson ``<flow>``s (``period="exp(rate)"``), which SUMO loads faster. Both use the
+same road, vehicles, rates and SUMO seed, so their latencies agree in law, not draw by
+draw: the ``lat ratio`` column is the median project / obvious mean latency over the
+points both ran to the end (expect about 1). Both run the same points on a
 pool of ``--workers`` processes (default 2) and compute the same latency definition.
 
 The points are a stratified random sample of the paper grid (10 ratios, flow step 10):
@@ -24,7 +29,8 @@ Usage::
 
     python benchmarks/bench_calibration.py                 # ~3-5 minutes on 2 cores
     python benchmarks/bench_calibration.py --per-band 6    # tighter paper-grid estimate
-    python benchmarks/bench_calibration.py --cache /work/calib-cache   # exact share of a sweep
+    python benchmarks/bench_calibration.py --cache DIR    # also the exact share of a finished sweep
+    python benchmarks/bench_calibration.py --no-early-stop   # the runner alone, without the early stop
 """
 
 from __future__ import annotations
@@ -51,7 +57,6 @@ from bimodal.calibration.road import (
     point_seed,
     run_point,
     sumo_binary,
-    write_routes,
     _stops_xml,
     KMH,
 )
@@ -70,6 +75,26 @@ def _children_cpu() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
+def write_flow_routes(setup, ratio: float, total_flow_veh_h: float, path: Path) -> None:
+    """The obvious route file: the vehicle types, an explicit route and SUMO Poisson flows."""
+    road, st = setup.road, setup.settings
+    truck_h = total_flow_veh_h * ratio
+    car_h = total_flow_veh_h - truck_h
+    T = road.duration_s
+    lines = ["<routes>", "    " + setup.car.xml(), "    " + setup.truck.xml(), '    <route id="r" edges="road"/>']
+    if car_h > 0:
+        for lane in range(road.lanes):
+            lines.append(f'    <flow id="car_l{lane}" type="car" route="r" begin="0" end="{T:g}" '
+                         f'period="exp({car_h / road.lanes / 3600.0:.12g})" departLane="{lane}" departSpeed="{st.depart_speed}"/>')
+    if truck_h > 0:
+        for i in range(road.n_stops):
+            lines.append(f'    <flow id="truck_s{i}" type="truck" route="r" begin="0" end="{T:g}" '
+                         f'period="exp({truck_h / road.n_stops / 3600.0:.12g})" departLane="{st.truck_depart_lane}" '
+                         f'departSpeed="{st.depart_speed}"><stop busStop="bs{i}" duration="{st.stop_duration_s:g}"/></flow>')
+    lines.append("</routes>")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
 def obvious_point(args: tuple[str, float, float, int]) -> tuple[float, float, float]:
     """(wall seconds, mean latency s, CPU seconds incl. netconvert and sumo) of one point the obvious way."""
     road_name, ratio, flow, seed = args
@@ -85,7 +110,7 @@ def obvious_point(args: tuple[str, float, float, int]) -> tuple[float, float, fl
         subprocess.run([netconvert_binary(), "--node-files", str(t / "n.nod.xml"), "--edge-files", str(t / "e.edg.xml"),
                         "--no-turnarounds", "true", "-o", str(t / "net.xml")], check=True, capture_output=True)
         (t / "stops.add.xml").write_text(_stops_xml(road, st))
-        write_routes(setup, ratio, flow, t / "r.rou.xml", point_seed(seed, road_name, ratio, flow))
+        write_flow_routes(setup, ratio, flow, t / "r.rou.xml")
         cap = road.duration_s * (1 + st.drain_factor)
         subprocess.run([sumo_binary(), "-n", str(t / "net.xml"), "-r", str(t / "r.rou.xml"), "-a", str(t / "stops.add.xml"),
                         "--seed", str(point_seed(seed, road_name, ratio, flow)), "--end", f"{cap:g}",
@@ -140,6 +165,7 @@ def main(argv=None) -> int:
     ap.add_argument("--latency-multiple", type=float, default=2.0)
     ap.add_argument("--cache", type=Path, default=None, help="a finished sweep's cache: exact out-of-domain time share")
     ap.add_argument("--skip-obvious", action="store_true", help="time only the project's runner")
+    ap.add_argument("--no-early-stop", action="store_true", help="the project's runner without the early stop")
     ap.add_argument("--dask", action="store_true", help="also time a Dask LocalCluster with 1 and 2 workers")
     ap.add_argument("--dask-only", action="store_true", help="only the Dask timing")
     a = ap.parse_args(argv)
@@ -164,9 +190,10 @@ def main(argv=None) -> int:
         build_net(default_setup(road))
 
     print(f"SUMO calibration benchmark: {a.per_band} sampled paper-grid points per (class, flow band), "
-          f"{a.workers} processes, {os.cpu_count()} cores")
+          f"{a.workers} processes, {os.cpu_count()} cores; project's runner "
+          + ("without the early stop" if a.no_early_stop else "with the early stop"))
     hdr = (f"{'class':<11} {'band':<5} {'points':>6} | {'obvious s/pt':>12} {'project s/pt':>12} {'speed-up':>8} | "
-           f"{'obvious CPU':>11} {'project CPU':>11} | {'lat diff':>8}")
+           f"{'obvious CPU':>11} {'project CPU':>11} | {'lat ratio':>9}")
     print(hdr)
     print("-" * len(hdr))
     est = defaultdict(float)
@@ -187,7 +214,7 @@ def main(argv=None) -> int:
     for (road, band), pts in sample.items():
         if not pts:
             continue
-        wp, outp = _batch(project_point, [(*p, limit[road]) for p in pts], a.workers)
+        wp, outp = _batch(project_point, [p if a.no_early_stop else (*p, limit[road]) for p in pts], a.workers)
         spp_p = wp / len(pts)
         cpu_p = float(np.mean([o[2] for o in outp]))
         if a.skip_obvious:
@@ -196,11 +223,9 @@ def main(argv=None) -> int:
             wo, outo = _batch(obvious_point, pts, a.workers)
             spp_o = wo / len(pts)
             cpu_o = float(np.mean([o[2] for o in outo]))
-            # points the project stopped early carry a lower bound: it must not exceed the full run's mean
-            full = [(x[1], y[1]) for x, y in zip(outo, outp) if not y[3]]
-            diff = max((abs(a - b) for a, b in full), default=0.0)
-            if any(y[1] > x[1] + 1e-9 for x, y in zip(outo, outp) if y[3]):
-                raise SystemExit("bug: an early-stop lower bound exceeds the full run's mean latency")
+            # the points the project ran to the end (a stopped point holds a lower bound)
+            full = [y[1] / x[1] for x, y in zip(outo, outp) if not y[3] and x[1] > 0]
+            diff = float(np.median(full)) if full else float("nan")
         n = counts[(road, band)]
         est["obvious"] += n * spp_o
         est["project"] += n * spp_p
@@ -215,7 +240,7 @@ def main(argv=None) -> int:
         share_num += n * t_pt[outside].sum() / len(pts)
         share_den += n * t_pt.sum() / len(pts)
         print(f"{road:<11} {band:<5} {len(pts):>6} | {spp_o:>12.3f} {spp_p:>12.3f} {spp_o / spp_p:>7.2f}x | "
-              f"{cpu_o:>11.3f} {cpu_p:>11.3f} | {diff:>7.2f}s")
+              f"{cpu_o:>11.3f} {cpu_p:>11.3f} | {diff:>9.3f}")
     print("-" * len(hdr))
     npts = sum(counts.values())
     if a.per_band == 0:
@@ -223,7 +248,7 @@ def main(argv=None) -> int:
     else:
         _summary(a, est, npts, share_num, share_den)
         print(f"{n_early} of {sum(len(v) for v in sample.values())} sampled points were stopped early by the project's "
-              f"runner (proven outside the fit domain); 'lat diff' compares the others")
+              f"runner (proven outside the fit domain); 'lat ratio' compares the others")
     if a.cache is not None:
         cache_share(a.cache, a.latency_multiple)
     return _tail(a)
@@ -240,7 +265,8 @@ def _summary(a, est, npts, share_num, share_den) -> None:
           f"{est['default_cpu'] / w / 60:.1f} min from CPU time on {w} free cores (target <= 15)")
     print(f"share of the project's SUMO time on points outside the fit domain (latency >= {a.latency_multiple:g} x free-flow), "
           f"paper-grid estimate: {share_num / share_den:.0%}")
-    print("'lat diff': largest |mean latency| difference between the pipelines (same seeds, same inputs: expect 0)")
+    print("'lat ratio': median project / obvious mean latency over the points both ran to the end "
+          "(same law, different draws: expect about 1)")
 
 
 def _tail(a) -> int:

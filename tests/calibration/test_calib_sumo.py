@@ -117,7 +117,38 @@ def test_latency_bound_holds_for_every_vehicle_and_early_stop_keeps_it(road, rat
     assert limit <= early["latency_s"] <= rec["latency_s"]  # ... and the stopped record is a true lower bound
     assert early["truck_latency_s"] <= rec["truck_latency_s"] and early["car_latency_s"] <= rec["car_latency_s"]
     assert early["n_scheduled"] == rec["n_scheduled"] and early["n_trucks"] == rec["n_trucks"]
-    assert early["sumo_wall_s"] < rec["sumo_wall_s"]
+    assert early["end_time_s"] < rec["end_time_s"]
+
+
+def test_latencies_read_per_step_equal_sumo_tripinfo(tmp_path):
+    """The runner's per-step arrivals give SUMO's own tripinfo numbers, unfinished vehicles included."""
+    libsumo = pytest.importorskip("libsumo")
+    import re
+
+    from bimodal.calibration.road import build_net, point_seed, sumo_args, write_routes
+
+    setup = default_setup("two-lane", SimSettings(drain_factor=0.0))  # stop at the duration: vehicles left over
+    ratio, flow = 0.05, 2700.0
+    rec, lat, _ = _simulate(setup, ratio, flow, 0)
+    assert rec["n_unfinished"] > 0
+    net, add = build_net(setup)
+    sseed = point_seed(0, "two-lane", ratio, flow)
+    rou, ti = tmp_path / "r.rou.xml", tmp_path / "ti.xml"
+    sched = write_routes(setup, ratio, flow, rou, sseed)
+    libsumo.start(["sumo", *sumo_args(setup, net, add, rou, sseed), "--tripinfo-output", str(ti),
+                   "--tripinfo-output.write-unfinished", "true"])
+    for _ in range(int(setup.road.duration_s)):
+        libsumo.simulationStep()
+    pending = {v: libsumo.vehicle.getDepartDelay(v) for v in libsumo.simulation.getPendingVehicles()}
+    libsumo.close()
+    ref = np.full(sched.n, np.nan)
+    for m in re.finditer(r'<tripinfo id="[a-z]+\.(\d+)"[^>]*? departDelay="([^"]+)"[^>]*? duration="([^"]+)"', ti.read_text()):
+        ref[int(m.group(1))] = float(m.group(3)) + float(m.group(2))
+    for v, d in pending.items():
+        ref[int(v.split(".")[1])] = d
+    known = ~np.isnan(ref)
+    assert known.sum() >= sched.n - 2
+    assert np.allclose(lat[known], ref[known], rtol=0, atol=1e-9)
 
 
 def test_points_inside_the_domain_are_the_same_with_and_without_early_stop():
@@ -140,7 +171,7 @@ def test_early_stop_gives_the_same_model_in_less_simulated_time(tmp_path):
     assert stopped and not any(r["stopped_early_s"] is not None for r in a)
     for i, (x, y) in enumerate(zip(a, b)):
         if i in stopped:
-            assert y["latency_s"] <= x["latency_s"] and y["sumo_wall_s"] < x["sumo_wall_s"]
+            assert y["latency_s"] <= x["latency_s"] and y["end_time_s"] < x["end_time_s"]  # fewer simulated seconds
         else:
             assert {k: v for k, v in _stable(x).items() if k != "stop_above_s"} == \
                 {k: v for k, v in _stable(y).items() if k != "stop_above_s"}

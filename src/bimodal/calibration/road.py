@@ -33,8 +33,10 @@ One point = one SUMO simulation of one road class at one (truck ratio, total flo
   ``stopped_early_s`` says when, ``stop_above_s`` the limit); the fit checks that every
   such bound lies at or above its domain limit.
 
-Latency of a vehicle = arrival - scheduled departure = SUMO's tripinfo ``duration`` +
-``departDelay`` (travel time plus insertion delay).
+Latency of a vehicle = arrival - scheduled departure (travel time plus insertion delay),
+the same number as SUMO's tripinfo ``duration`` + ``departDelay``; the runner reads each
+arrival step by step (``simulation.getArrivedIDList``) instead of attaching SUMO's tripinfo
+device, which costs a large share of the stepping at high flow.
 """
 
 from __future__ import annotations
@@ -77,6 +79,7 @@ __all__ = [
     "write_routes",
     "min_travel_s",
     "LatencyBound",
+    "sumo_args",
     "run_point",
 ]
 
@@ -192,7 +195,7 @@ class ClassSetup:
 
 
 # bump when the runner's semantics change, so old cache records become foreign
-RUNNER_VERSION = 2  # 2: departures drawn by numpy and written as vehicles; early stop
+RUNNER_VERSION = 3  # 3: departures drawn by numpy, written as vehicles; arrivals read per step; early stop
 
 
 def default_setup(road: str, settings: SimSettings | None = None) -> ClassSetup:
@@ -213,7 +216,8 @@ def setup_description(setup: ClassSetup) -> dict[str, Any]:
         "truck stop choice": "each truck stops once, at a stop chosen uniformly (one Poisson flow per stop)",
         "arrivals": "Poisson processes drawn by numpy (default_rng(sumo seed)): per stream a Poisson(rate x duration) "
                     "count of uniform departures in [0, duration), rounded down to the centisecond; one <vehicle> each",
-        "latency": "arrival - scheduled departure (tripinfo duration + departDelay), mean over all scheduled vehicles",
+        "latency": "arrival - scheduled departure (= tripinfo duration + departDelay; arrivals read every step), "
+                   "mean over all scheduled vehicles",
         "unfinished vehicles": "simulate until all arrived or duration*(1+drain_factor); unfinished count with "
                                "their latency so far (a lower bound, flagged)",
         "early stop": "if settings.early_stop: the lowest-flow points run first and give the free-flow latency; "
@@ -468,11 +472,11 @@ def min_travel_s(setup: ClassSetup, vtype: VehicleType) -> float:
 class LatencyBound:
     """A running lower bound of every scheduled vehicle's latency (arrival - scheduled departure).
 
-    Starts at each vehicle's :func:`min_travel_s`; :meth:`observe` raises it with what is
-    seen at a simulated time ``t``: a vehicle still waiting to be inserted has latency
-    >= ``t - depart + min travel``, one still on the road >= ``t - depart``. Vehicles not
-    seen again (arrived) keep their last bound, so the mean is a lower bound of the
-    point's final mean latency at any time.
+    Starts at each vehicle's :func:`min_travel_s`; :meth:`arrive` sets an arrived vehicle's
+    bound to its latency, and :meth:`observe` raises the others with what is seen at a
+    simulated time ``t``: a vehicle still waiting to be inserted has latency
+    >= ``t - depart + min travel``, one still on the road >= ``t - depart``. So the mean is
+    a lower bound of the point's final mean latency at any time.
     """
 
     def __init__(self, setup: ClassSetup, schedule: Schedule):
@@ -484,6 +488,10 @@ class LatencyBound:
     @staticmethod
     def _rows(ids: Any) -> np.ndarray:
         return np.fromiter((int(v[v.index(".") + 1:]) for v in ids), dtype=np.int64, count=len(ids))
+
+    def arrive(self, rows: np.ndarray, arrival_s: float) -> None:
+        """Vehicles ``rows`` arrived at ``arrival_s``: their bound is their latency."""
+        self.bound_s[rows] = arrival_s - self.depart_s[rows]
 
     def observe(self, t_s: float, pending_ids: Any, running_ids: Any) -> None:
         """Raise the bounds with the vehicles waiting (``pending_ids``) and running at ``t_s``."""
@@ -499,25 +507,6 @@ class LatencyBound:
         return float(b.mean()) if b.size else None
 
 
-_TRIP_RE = re.compile(
-    r'<tripinfo id="([^"]+)" depart="[^"]*" departLane="[^"]*" departPos="[^"]*" departSpeed="[^"]*" '
-    r'departDelay="([^"]+)" arrival="([^"]+)"[^>]*? duration="([^"]+)"'
-)
-
-
-def parse_tripinfo(text: str) -> tuple[list[str], np.ndarray, np.ndarray]:
-    """(ids, latency_s, arrived) from a tripinfo file's text (with write-unfinished)."""
-    ids, lat, arrived = [], [], []
-    for m in _TRIP_RE.finditer(text):
-        ids.append(m.group(1))
-        lat.append(float(m.group(4)) + float(m.group(2)))
-        arrived.append(float(m.group(3)) >= 0)
-    n_tags = text.count("<tripinfo ")
-    if n_tags != len(ids):
-        raise SumoError(f"tripinfo output: parsed {len(ids)} of {n_tags} records (unexpected format)")
-    return ids, np.asarray(lat, dtype=float), np.asarray(arrived, dtype=bool)
-
-
 # libsumo is one simulation per process: serialise runs from threads (Dask workers with
 # several threads) in this process.
 _SIM_LOCK = threading.Lock()
@@ -529,6 +518,19 @@ def _scratch_dir() -> Path:
     d = base / f"bimodal-sumo-{os.getpid()}"
     d.mkdir(parents=True, exist_ok=True)
     return d
+
+
+def sumo_args(setup: ClassSetup, net: Path, add: Path, routes: Path, sumo_seed: int) -> list[str]:
+    """SUMO's command-line options for one point (without the binary)."""
+    st = setup.settings
+    return [
+        "-n", str(net), "-r", str(routes), "-a", str(add),
+        "--seed", str(sumo_seed),
+        "--step-length", f"{st.step_length_s:g}",
+        "--time-to-teleport", f"{st.time_to_teleport_s:g}",
+        "--collision.action", st.collision_action,
+        "--no-step-log", "true", "--duration-log.disable", "true", "--no-warnings", "true",
+    ]
 
 
 def run_point(
@@ -592,21 +594,17 @@ def _simulate(
     scratch = _scratch_dir()
     tag = f"{road.name}-{ratio:.9g}-{total_flow_veh_h:.9g}-{seed}-{threading.get_ident()}"
     rou = scratch / f"{tag}.rou.xml"
-    tri = scratch / f"{tag}.tripinfo.xml"
     sched = write_routes(setup, ratio, total_flow_veh_h, rou, sseed)
     bound = LatencyBound(setup, sched)
-    args = [
-        sumo_binary() if api_name == "traci" else "sumo",
-        "-n", str(net), "-r", str(rou), "-a", str(add),
-        "--seed", str(sseed),
-        "--step-length", f"{st.step_length_s:g}",
-        "--time-to-teleport", f"{st.time_to_teleport_s:g}",
-        "--collision.action", st.collision_action,
-        "--tripinfo-output", str(tri), "--tripinfo-output.write-unfinished", "true",
-        "--no-step-log", "true", "--duration-log.disable", "true", "--no-warnings", "true",
-    ]
+    args = [sumo_binary() if api_name == "traci" else "sumo", *sumo_args(setup, net, add, rou, sseed)]
     T = road.duration_s
     cap = T * (1 + st.drain_factor)
+    dt = st.step_length_s
+    check_every = max(1, int(round(st.check_interval_s / dt)))
+    n = sched.n
+    # arrival time of each vehicle, read step by step: SUMO's tripinfo device would give
+    # the same numbers but costs up to a third of the stepping at high flow
+    arrival_s = np.full(n, np.nan)
     stopped_s = None
     with _SIM_LOCK:
         t0 = time.perf_counter()
@@ -614,17 +612,22 @@ def _simulate(
         try:
             api.start(args)
         except Exception as err:  # libsumo raises its own TraCIException / FatalTraCIError
-            _cleanup(rou, tri)
+            _cleanup(rou)
             raise SumoError(f"SUMO failed to start for {road.name} ratio={ratio:g} flow={total_flow_veh_h:g}: {err}") from err
         try:
-            sim = api.simulation
+            sim, step = api.simulation, api.simulationStep
+            k = 0
             t = 0.0
-            # simulate in checks of check_interval_s: until duration, then until every
-            # vehicle has arrived or the cap; between checks SUMO runs uninterrupted
             while t < T or (t < cap and sim.getMinExpectedNumber() > 0):
-                t = min(t + st.check_interval_s, T if t < T else cap)
-                api.simulationStep(t)
-                if observe:
+                step()
+                k += 1
+                t = k * dt
+                arrived = sim.getArrivedIDList()
+                if arrived:  # they arrived during the step that began at t - dt (SUMO's arrival time)
+                    rows = LatencyBound._rows(arrived)
+                    arrival_s[rows] = t - dt
+                    bound.arrive(rows, t - dt)
+                if observe and k % check_every == 0:
                     # only while an insertion queue exists (how congestion shows here): a
                     # skipped look leaves the bound valid, just lower, and saves the
                     # per-vehicle query on the free-flowing points
@@ -636,27 +639,28 @@ def _simulate(
                             break
             loaded = int(float(sim.getParameter("", "stats.vehicles.loaded")))
             inserted = int(float(sim.getParameter("", "stats.vehicles.inserted")))
-            running = int(float(sim.getParameter("", "stats.vehicles.running")))
             teleports = int(float(sim.getParameter("", "stats.teleports.total")))
             collisions = int(float(sim.getParameter("", "stats.safety.collisions")))
-            pending = list(sim.getPendingVehicles())
-            pend_delay = np.asarray([api.vehicle.getDepartDelay(v) for v in pending], dtype=float)
             end_time = float(sim.getTime())
         except Exception as err:
             try:
                 api.close()
             except Exception:
                 pass
-            _cleanup(rou, tri)
+            _cleanup(rou)
             raise SumoError(f"SUMO failed for {road.name} ratio={ratio:g} flow={total_flow_veh_h:g}: {err}") from err
         try:
-            api.close()  # flushes the tripinfo output (including unfinished vehicles)
+            api.close()
         except Exception as err:
-            _cleanup(rou, tri)
+            _cleanup(rou)
             raise SumoError(f"SUMO failed to close for {road.name}: {err}") from err
         wall = time.perf_counter() - t0
         cpu = time.process_time() - c0 if api_name == "libsumo" else None
-    n = sched.n
+    _cleanup(rou)
+    if abs(end_time - t) > 1e-6:
+        raise SumoError(f"{road.name}: SUMO's clock reads {end_time:g} s after {k} steps of {dt:g} s")
+    done = ~np.isnan(arrival_s)
+    n_arrived = int(done.sum())
     common = {
         "road": road.name,
         "ratio": float(ratio),
@@ -666,6 +670,8 @@ def _simulate(
         "sumo_seed": sseed,
         "n_scheduled": n,
         "n_inserted": inserted,
+        "n_arrived": n_arrived,
+        "n_unfinished": n - n_arrived,
         "n_cars": int((~sched.is_truck).sum()),
         "n_trucks": int(sched.is_truck.sum()),
     }
@@ -682,32 +688,17 @@ def _simulate(
     }
     if stopped_s is not None:
         # provably outside the fit domain: the record carries the lower bounds
-        _cleanup(rou, tri)
-        n_arrived = inserted - running
-        return {**common, "n_arrived": n_arrived, "n_unfinished": n - n_arrived,
-                "latency_s": bound.mean_s(), "car_latency_s": bound.mean_s(~sched.is_truck),
+        return {**common, "latency_s": bound.mean_s(), "car_latency_s": bound.mean_s(~sched.is_truck),
                 "truck_latency_s": bound.mean_s(sched.is_truck), "latency_lower_bound": True, **tail}, None, bound
-    try:
-        ids, lat, arrived = parse_tripinfo(tri.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise SumoError(f"SUMO wrote no tripinfo output for {road.name} ratio={ratio:g} flow={total_flow_veh_h:g}") from err
-    finally:
-        _cleanup(rou, tri)
-    # vehicles never inserted: latency so far = their current depart delay
-    ids = ids + list(pending)
-    lat = np.concatenate([lat, pend_delay])
-    arrived = np.concatenate([arrived, np.zeros(len(pending), dtype=bool)])
-    if len(ids) != loaded or loaded != n:
-        raise SumoError(f"{road.name} ratio={ratio:g} flow={total_flow_veh_h:g}: {len(ids)} vehicles accounted for, "
-                        f"SUMO loaded {loaded}, {n} scheduled")
-    by_row = np.empty(n)
-    by_row[LatencyBound._rows(ids)] = lat
-    n_unfinished = int((~arrived).sum())
-    return {**common, "n_arrived": int(arrived.sum()), "n_unfinished": n_unfinished,
-            "latency_s": float(lat.mean()) if n else None,
-            "car_latency_s": _mean_or_none(by_row[~sched.is_truck]),
-            "truck_latency_s": _mean_or_none(by_row[sched.is_truck]),
-            "latency_lower_bound": n_unfinished > 0, **tail}, by_row, bound
+    if loaded != n:
+        raise SumoError(f"{road.name} ratio={ratio:g} flow={total_flow_veh_h:g}: SUMO loaded {loaded} vehicles, "
+                        f"{n} scheduled")
+    # a vehicle still on the road or never inserted at the cap counts with its latency so far
+    lat = np.where(done, arrival_s, end_time) - sched.depart_s
+    return {**common, "latency_s": float(lat.mean()) if n else None,
+            "car_latency_s": _mean_or_none(lat[~sched.is_truck]),
+            "truck_latency_s": _mean_or_none(lat[sched.is_truck]),
+            "latency_lower_bound": n_arrived < n, **tail}, lat, bound
 
 
 def _mean_or_none(x: np.ndarray) -> float | None:
