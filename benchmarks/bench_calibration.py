@@ -16,8 +16,10 @@ pool of ``--workers`` processes (default 2) and compute the same latency definit
 
 The points are a stratified random sample of the paper grid (10 ratios, flow step 10):
 ``--per-band`` points per (class, flow band), bands = thirds of the class's maximum flow.
-Per band the table shows seconds per point on the pool (batch wall time / points) for both
-pipelines, and CPU seconds per point (the obvious pipeline's include its netconvert and
+The two pipelines' points run interleaved on one pool (obvious, project, obvious, ...), so
+that both see the same machine (its speed drifts). Per band the table shows seconds per
+point on the pool (each task's wall time / processes) for both pipelines, and CPU seconds
+per point (the obvious pipeline's include its netconvert and
 sumo child processes); the paper-grid and default-grid times are estimated as sum over
 bands of (points in band x seconds per point), and also from CPU time / workers, which is
 what the pool would take with that many free cores (the wall times rise with whatever else
@@ -133,6 +135,21 @@ def project_point(args: tuple) -> tuple[float, float, float, bool]:
     return time.perf_counter() - t0, lat, time.process_time() - c0, rec["stopped_early_s"] is not None
 
 
+def _task(job: tuple) -> tuple:
+    kind, args = job
+    return (obvious_point if kind == "obvious" else project_point)(args)
+
+
+def _interleaved(obvious: list, project: list, workers: int) -> tuple[list, list]:
+    """Both pipelines' points on one pool, alternating, so that both see the same machine."""
+    jobs = [j for pair in zip((("obvious", a) for a in obvious), (("project", b) for b in project)) for j in pair]
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        pool.map(_task, jobs[:2])  # warm the workers up (imports), not timed
+        out = pool.map(_task, jobs, chunksize=1)
+    return out[0::2], out[1::2]
+
+
 def _batch(fn, pts, workers: int) -> tuple[float, list[tuple[float, float]]]:
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers) as pool:
@@ -214,18 +231,21 @@ def main(argv=None) -> int:
     for (road, band), pts in sample.items():
         if not pts:
             continue
-        wp, outp = _batch(project_point, [p if a.no_early_stop else (*p, limit[road]) for p in pts], a.workers)
-        spp_p = wp / len(pts)
-        cpu_p = float(np.mean([o[2] for o in outp]))
+        proj = [p if a.no_early_stop else (*p, limit[road]) for p in pts]
         if a.skip_obvious:
+            wp, outp = _batch(project_point, proj, a.workers)
+            spp_p = wp / len(pts)
             spp_o, diff, cpu_o = float("nan"), float("nan"), float("nan")
         else:
-            wo, outo = _batch(obvious_point, pts, a.workers)
-            spp_o = wo / len(pts)
+            outo, outp = _interleaved(pts, proj, a.workers)
+            # pool seconds per point: task wall time / processes (the pool is kept full)
+            spp_o = float(np.mean([o[0] for o in outo])) / a.workers
+            spp_p = float(np.mean([o[0] for o in outp])) / a.workers
             cpu_o = float(np.mean([o[2] for o in outo]))
             # the points the project ran to the end (a stopped point holds a lower bound)
             full = [y[1] / x[1] for x, y in zip(outo, outp) if not y[3] and x[1] > 0]
             diff = float(np.median(full)) if full else float("nan")
+        cpu_p = float(np.mean([o[2] for o in outp]))
         n = counts[(road, band)]
         est["obvious"] += n * spp_o
         est["project"] += n * spp_p

@@ -363,6 +363,22 @@ KNOWN_DIFFERENCES = {
 }
 
 
+@pytest.mark.parametrize("cls", ["two-lane", "three-lane", "both"])
+@pytest.mark.parametrize("weight, factor", [(1, 1.2), (1, 0.8), (2, 1.2), (2, 0.8)])
+def test_example_design_survives_a_recalibration(cls, weight, factor):
+    """Every example claim holds with the shipped model's w1 (or w2) 20% higher or lower, in one
+    class or both: the design (scenarios/example.toml) does not hang on the last digit of a fit."""
+    from bimodal.latency import default_latency_model
+
+    doc = json.loads(json.dumps(default_latency_model().raw))
+    for name in (("two-lane", "three-lane") if cls == "both" else (cls,)):
+        doc["classes"][name]["w"][weight] *= factor
+    model = LatencyModel.from_dict(doc)
+    claims = evaluate_claims(run_studies(model, sweep_points=3, studies=(EXAMPLE,)))
+    assert len(claims) == 7
+    assert [c.id for c in claims if not c.holds] == []
+
+
 def test_calibration_figures_copied_for_the_default_model(example, tmp_path, monkeypatch):
     """With the package's model, the calibration run's figures (bimodal/data/figures) are copied."""
     import bimodal.reproduce as rp
