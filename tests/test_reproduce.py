@@ -358,7 +358,7 @@ KNOWN_DIFFERENCES = {
     "sioux-falls:drones-lower-both-latencies": (
         "great-circle reading, gamma = 0 only: the societal optimum sends drones up to the budget "
         "(75% of parcels); at 25 km/h they are slower than trucks on roads whose calibrated free "
-        "speed is 48-83 km/h, so parcel latency rises by 0.12 min while societal latency falls"
+        "speed is 48-83 km/h, so parcel latency rises by 0.16 min while societal latency falls"
     ),
 }
 
