@@ -385,3 +385,35 @@ def test_highs_banner_is_hidden_in_a_fresh_process() -> None:
     assert out.returncode == 0, out.stderr
     assert out.stdout == ""
 
+
+
+# ------------------------------------------------------------------ a Clarabel stall
+def _stall_qp() -> QP:
+    import json
+    from pathlib import Path
+
+    doc = json.loads((Path(__file__).parent / "data" / "qp" / "clarabel_equilibration_stall.json").read_text())
+
+    def mat(m):
+        return None if m is None else sp.coo_matrix((m["data"], (m["row"], m["col"])), shape=m["shape"])
+
+    def vec(v):
+        return None if v is None else np.asarray(v, dtype=float)
+
+    return QP(P=mat(doc["P"]).tocsc(), q=vec(doc["q"]), constant=doc["constant"], A_eq=mat(doc["A_eq"]),
+              b_eq=vec(doc["b_eq"]), A_ineq=mat(doc["A_ineq"]), b_ineq=vec(doc["b_ineq"]), lb=vec(doc["lb"]), ub=vec(doc["ub"]))
+
+
+def test_clarabel_retries_without_equilibration_when_it_stalls():
+    qp = _stall_qp()
+    # the stall itself, with the retry turned off by asking for equilibration explicitly
+    stalled = solve_qp(qp, "clarabel", settings={"equilibrate_enable": True})
+    assert stalled.status == "max_iterations"
+    sol = solve_qp(qp, "clarabel")
+    assert sol.status == "optimal" and "without equilibration" in sol.backend_status
+    ref = solve_qp(qp, "highs")
+    assert sol.objective == pytest.approx(ref.objective, rel=1e-7)
+    # a workspace retries on its current data too
+    ws = QPWorkspace(qp, "clarabel")
+    assert ws.solve().status == "optimal"
+    assert ws.solve(P=qp.P, q=qp.q * 1.0).status == "optimal"

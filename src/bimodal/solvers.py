@@ -561,6 +561,7 @@ class _ClarabelSession(_Session):
                 setattr(s, key, value)
             except (TypeError, ValueError) as err:
                 raise InputError(f"settings: bad value for Clarabel setting '{key}': {value!r}") from err
+        self._A, self._b, self._cones, self._s = A, b, cones, s
         try:
             self._solver = clarabel.DefaultSolver(self.U, np.array(qp.q), A, b, cones, s)
         except Exception as err:  # the Rust side raises plain Python exceptions
@@ -575,6 +576,9 @@ class _ClarabelSession(_Session):
             kw["q"] = np.array(qp.q)
         if not kw:
             return
+        if P_values is not None:  # kept for a retry with other settings (see solve)
+            self.U = self.U.copy()
+            self.U.data[:] = P_values
         if not self._solver.is_data_update_allowed():
             self.U = _triu_pattern(qp.P, self.U)
             t0 = time.perf_counter()
@@ -586,6 +590,9 @@ class _ClarabelSession(_Session):
         except Exception as err:
             raise SolverError(f"Clarabel data update failed: {err}") from err
 
+    #: Clarabel statuses after which one retry without equilibration is made.
+    _RETRY = ("MaxIterations", "InsufficientProgress", "NumericalError")
+
     def solve(self, warm_start: np.ndarray | QPSolution | None = None) -> QPSolution:
         # Interior point: no warm start.
         t0 = time.perf_counter()
@@ -593,9 +600,20 @@ class _ClarabelSession(_Session):
             sol = self._solver.solve()
         except Exception as err:
             raise SolverError(f"Clarabel solve failed: {err}") from err
+        final = backend_status = str(sol.status)
+        iterations = int(sol.iterations)
+        if final in self._RETRY and self._s.equilibrate_enable and "equilibrate_enable" not in self.settings:
+            # Measured: on some small problems with purely linear variables (zero P
+            # diagonal) Clarabel's Ruiz equilibration stalls the iterations (200 without
+            # progress), while the same problem without it solves in about 10. Retry once.
+            again = self._solve_unequilibrated()
+            if again is not None:
+                iterations += int(again.iterations)
+                if str(again.status) in ("Solved", "AlmostSolved"):
+                    sol, final = again, str(again.status)
+                    backend_status = f"{backend_status}, then {final} without equilibration"
         solve_s = time.perf_counter() - t0
-        backend_status = str(sol.status)
-        status = self._STATUS.get(backend_status, "error")
+        status = self._STATUS.get(final, "error")
         qp = self.qp
         zdual = np.asarray(sol.z, dtype=np.float64)
         duals = None
@@ -621,13 +639,29 @@ class _ClarabelSession(_Session):
             status,
             sol.x,
             duals=duals,
-            iterations=int(sol.iterations),
+            iterations=iterations,
             setup_seconds=self.setup_seconds,
             solve_seconds=solve_s,
             raw=sol,
             backend_status=backend_status,
             reported_dual_residual=float(sol.r_dual),
         )
+
+    def _solve_unequilibrated(self) -> Any:
+        """The current data solved again with equilibration off (None if that fails to run)."""
+        clarabel = self._clarabel
+        s = clarabel.DefaultSettings()
+        for key in dir(self._s):
+            if not key.startswith("_"):
+                try:
+                    setattr(s, key, getattr(self._s, key))
+                except (AttributeError, TypeError, ValueError):
+                    pass
+        s.equilibrate_enable = False
+        try:
+            return clarabel.DefaultSolver(self.U, np.array(self.qp.q), self._A, self._b, self._cones, s).solve()
+        except Exception:  # the caller reports the first solve's status
+            return None
 
 
 class _OSQPSession(_Session):
