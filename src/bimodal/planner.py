@@ -135,24 +135,24 @@ def verify(problem: DeliveryProblem, x: np.ndarray, y: np.ndarray) -> Verificati
     )
 
 
-def _solve_in_workspace(problem: DeliveryProblem, ws: QPWorkspace, what: str) -> QPSolution:
-    qp = problem.qp
-    sol = ws.solve(P=qp.P, q=qp.q, warm_start=True)
-    if sol.status == "infeasible":
-        raise InfeasibleError(f"{what}: the solver {ws.solver} reports the problem infeasible")
-    if not sol.found:
-        raise SolverError(f"{what}: solver {ws.solver} ended with status {sol.status!r} (iterations {sol.iterations})")
-    # the workspace keeps the first problem's constant: report this problem's objective
-    return dataclasses.replace(sol, objective=qp.objective(sol.z))
-
-
-def _solve_checked(qp: QP, solver: str, settings, what: str) -> QPSolution:
-    sol = solve_qp(qp, solver=solver, settings=settings)
+def _found(sol: QPSolution, solver: str, what: str) -> QPSolution:
+    """``sol`` if the solver found a solution, else the matching error."""
     if sol.status == "infeasible":
         raise InfeasibleError(f"{what}: the solver {solver} reports the problem infeasible")
     if not sol.found:
         raise SolverError(f"{what}: solver {solver} ended with status {sol.status!r} (iterations {sol.iterations})")
     return sol
+
+
+def _solve_in_workspace(problem: DeliveryProblem, ws: QPWorkspace, what: str) -> QPSolution:
+    qp = problem.qp
+    sol = _found(ws.solve(P=qp.P, q=qp.q, warm_start=True), ws.solver, what)
+    # the workspace keeps the first problem's constant: report this problem's objective
+    return dataclasses.replace(sol, objective=qp.objective(sol.z))
+
+
+def _solve_checked(qp: QP, solver: str, settings, what: str) -> QPSolution:
+    return _found(solve_qp(qp, solver=solver, settings=settings), solver, what)
 
 
 def solve_problem(

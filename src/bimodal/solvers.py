@@ -549,7 +549,16 @@ class _ClarabelSession(_Session):
             cones.append(clarabel.ZeroConeT(self._n_zero))
         if self._n_nn:
             cones.append(clarabel.NonnegativeConeT(self._n_nn))
-        s = clarabel.DefaultSettings()
+        s = self._clarabel_settings()
+        self._A, self._b, self._cones, self._s = A, b, cones, s
+        try:
+            self._solver = clarabel.DefaultSolver(self.U, np.array(qp.q), A, b, cones, s)
+        except Exception as err:  # the Rust side raises plain Python exceptions
+            raise SolverError(f"Clarabel setup failed: {err}") from err
+
+    def _clarabel_settings(self, **overrides: Any) -> Any:
+        """Clarabel's settings object: our defaults, then the caller's, then ``overrides``."""
+        s = self._clarabel.DefaultSettings()
         s.verbose = self.verbose
         # Presolve only drops rows with huge b (we never build those) and forbids updates.
         s.presolve_enable = False
@@ -561,11 +570,9 @@ class _ClarabelSession(_Session):
                 setattr(s, key, value)
             except (TypeError, ValueError) as err:
                 raise InputError(f"settings: bad value for Clarabel setting '{key}': {value!r}") from err
-        self._A, self._b, self._cones, self._s = A, b, cones, s
-        try:
-            self._solver = clarabel.DefaultSolver(self.U, np.array(qp.q), A, b, cones, s)
-        except Exception as err:  # the Rust side raises plain Python exceptions
-            raise SolverError(f"Clarabel setup failed: {err}") from err
+        for key, value in overrides.items():
+            setattr(s, key, value)
+        return s
 
     def update(self, qp: QP, P_values: np.ndarray | None, q_changed: bool) -> None:
         self.qp = qp
@@ -576,9 +583,6 @@ class _ClarabelSession(_Session):
             kw["q"] = np.array(qp.q)
         if not kw:
             return
-        if P_values is not None:  # kept for a retry with other settings (see solve)
-            self.U = self.U.copy()
-            self.U.data[:] = P_values
         if not self._solver.is_data_update_allowed():
             self.U = _triu_pattern(qp.P, self.U)
             t0 = time.perf_counter()
@@ -649,17 +653,10 @@ class _ClarabelSession(_Session):
 
     def _solve_unequilibrated(self) -> Any:
         """The current data solved again with equilibration off (None if that fails to run)."""
-        clarabel = self._clarabel
-        s = clarabel.DefaultSettings()
-        for key in dir(self._s):
-            if not key.startswith("_"):
-                try:
-                    setattr(s, key, getattr(self._s, key))
-                except (AttributeError, TypeError, ValueError):
-                    pass
-        s.equilibrate_enable = False
+        U = _triu_pattern(self.qp.P, self.U)  # self.qp is the current data (see update)
+        s = self._clarabel_settings(equilibrate_enable=False)
         try:
-            return clarabel.DefaultSolver(self.U, np.array(self.qp.q), self._A, self._b, self._cones, s).solve()
+            return self._clarabel.DefaultSolver(U, np.array(self.qp.q), self._A, self._b, self._cones, s).solve()
         except Exception:  # the caller reports the first solve's status
             return None
 

@@ -120,7 +120,7 @@ def calibrate(
     CalibrationCacheError
         A cache record is corrupt or from another configuration.
     """
-    from .fit import fit_class, free_flow_latency_h, model_document, write_model
+    from .fit import check_latency_multiple, fit_class, free_flow_latency_h, model_document, write_model
     from .road import ROADS, default_setup, setup_description, sumo_version
     from .sweep import PointCache, grid_points, make_grid, run_sweep
 
@@ -133,8 +133,7 @@ def calibrate(
         raise InputError(f"--seed {seed!r}: expected an integer >= 0")
     if not isinstance(early_stop, bool):
         raise InputError(f"early_stop: expected True or False, got {early_stop!r}")
-    if not (isinstance(latency_multiple, (int, float)) and latency_multiple > 1):
-        raise InputError(f"latency_multiple: expected a number > 1, got {latency_multiple!r}")
+    check_latency_multiple(latency_multiple)  # before the sweep, not after it
     g = make_grid(grid, ratios, flow_step_veh_h)
     roads = list(ROADS) if road == "all" else [road]
     from .road import SimSettings

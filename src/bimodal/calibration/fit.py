@@ -28,7 +28,7 @@ from ..errors import InputError
 from ..latency import SCHEMA, UNITS, LatencyModel
 from .road import _atomic_write_text
 
-__all__ = ["PlaneFit", "PiecewiseFit", "ClassFit", "fit_plane", "fit_max_of_planes", "free_flow_latency_h", "fit_class", "model_document", "write_model"]
+__all__ = ["PlaneFit", "PiecewiseFit", "ClassFit", "fit_plane", "fit_max_of_planes", "check_latency_multiple", "free_flow_latency_h", "fit_class", "model_document", "write_model"]
 
 
 @dataclass(frozen=True)
@@ -171,6 +171,13 @@ class ClassFit:
         }
 
 
+def check_latency_multiple(latency_multiple: float) -> float:
+    """The fit domain's multiple of the free-flow latency, validated (a number > 1)."""
+    if not (isinstance(latency_multiple, (int, float)) and latency_multiple > 1):
+        raise InputError(f"latency_multiple: expected a number > 1, got {latency_multiple!r}")
+    return float(latency_multiple)
+
+
 def free_flow_latency_h(records: Sequence[Mapping[str, Any]]) -> float:
     """The fit's free-flow latency, hours: median measured latency over the ratios at the lowest total flow."""
     recs = [r for r in records if r.get("latency_s") is not None]
@@ -182,8 +189,7 @@ def free_flow_latency_h(records: Sequence[Mapping[str, Any]]) -> float:
 
 def fit_class(road: str, length_km: float, records: Sequence[Mapping[str, Any]], latency_multiple: float = 2.0, pieces: int = 3) -> ClassFit:
     """Fit one class's sweep records (latencies in seconds) as described in the module docstring."""
-    if not (latency_multiple > 1):
-        raise InputError(f"latency_multiple: expected a number > 1, got {latency_multiple!r}")
+    check_latency_multiple(latency_multiple)
     recs = [r for r in records if r.get("latency_s") is not None]
     if len(recs) < 3:
         raise InputError(f"{road}: need at least 3 points with vehicles to fit, got {len(recs)}")
