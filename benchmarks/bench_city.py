@@ -142,11 +142,20 @@ def solve_cvxpy(problem):
             d["budget_coef"] * cp.sum(y) <= d["budget_rhs"]]
     prob = cp.Problem(cp.Minimize(obj), cons)
     t1 = time.perf_counter()
+    value, t_solve = cvxpy_solve(prob)
+    return value / problem.objective_scale, d["n_x"] + d["n_y"], t1 - t0, t_solve
+
+
+def cvxpy_solve(prob) -> tuple[float, float]:
+    """Solve a CVXPY problem with Clarabel: (optimal value, seconds)."""
+    import cvxpy as cp
+
+    t = time.perf_counter()
     prob.solve(solver=cp.CLARABEL)
-    t2 = time.perf_counter()
+    t = time.perf_counter() - t
     if prob.status != "optimal":
         raise RuntimeError(f"CVXPY: {prob.status}")
-    return float(prob.value) / problem.objective_scale, d["n_x"] + d["n_y"], t1 - t0, t2 - t1
+    return float(prob.value), t
 
 
 # ------------------------------------------------------------------ one case, in-process

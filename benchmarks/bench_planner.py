@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_city import GAMMA, data_dir, latency_model, machine, solve_cvxpy  # noqa: E402
+from bench_city import GAMMA, cvxpy_solve, data_dir, latency_model, machine, solve_cvxpy  # noqa: E402
 
 CASES = ("path", "path-cvxpy", "link", "link-cvxpy")
 
@@ -62,11 +62,8 @@ def path_cvxpy(problem):
     cons = [y[dest] <= cap[dest], coef * cp.sum(y) <= rhs]
     prob = cp.Problem(cp.Minimize(obj), cons)
     t1 = time.perf_counter()
-    prob.solve(solver=cp.CLARABEL)
-    t2 = time.perf_counter()
-    if prob.status != "optimal":
-        raise RuntimeError(f"CVXPY: {prob.status}")
-    return float(prob.value) / s, problem.paths.n_paths, t1 - t0, t2 - t1
+    value, t_solve = cvxpy_solve(prob)
+    return value / s, problem.paths.n_paths, t1 - t0, t_solve
 
 
 def run_case(case: str, repeats: int, data: Path) -> dict:
