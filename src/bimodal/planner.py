@@ -562,8 +562,8 @@ def run_grid(
         (with several workers, as each worker's run of gammas completes).
     workers
         Threads; default ``min(2, os.cpu_count())``; 1 solves in order, in this thread.
-        Measured on the 2-core benchmark machine, 11 gammas on Chicago regional: 4.9 s
-        with 2 threads, 6.0 s with 1 when the machine is otherwise idle; when other
+        Measured on the 2-core benchmark machine, 11 gammas on Chicago regional: 2.4 s
+        with 2 threads, 2.7 s with 1 when the machine is otherwise idle; when other
         processes compete for the cores, 2 threads lose (each solve slows down twice).
     reuse_workspace
         Set up the backend once per run of gammas (default) instead of once per solve.
