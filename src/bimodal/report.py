@@ -1,12 +1,19 @@
-"""Reports over several plans: the paper's table layout and the ``--json`` document."""
+"""Reports over several plans: the paper's table layout and the ``--json`` document.
+
+Data flows one way, scenario -> problem -> solver -> plan (:mod:`bimodal.results`) ->
+report / plotting: this module reads plans and is read by :mod:`bimodal.plotting` (for
+:func:`gamma_label`); it imports no other module of the package at run time, and neither
+:mod:`bimodal.results` nor anything below it imports this one.
+"""
 
 from __future__ import annotations
 
 from fractions import Fraction
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
-from .latency import LatencyModel
-from .results import Plan
+if TYPE_CHECKING:  # pragma: no cover - annotations only
+    from .latency import LatencyModel
+    from .results import Plan
 
 __all__ = ["gamma_label", "grid_cells", "paper_table", "runs_document", "latency_model_summary"]
 
