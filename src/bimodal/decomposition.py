@@ -122,8 +122,28 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     extracted first), so a sparse optimum on a large network costs little more than its
     support.
     """
-    n, m = network.n_nodes, network.n_edges
+    n = network.n_nodes
     hub = int(hub)
+    x_in, x, y, snap, slack = _checked_flows(network, hub, x_veh_h, y_trucks_h, tol, conservation_tol)
+    if x_in is None:
+        return PathFlows(_no_paths(network, hub), np.zeros(0), 0.0, 0.0, np.zeros(network.n_edges))
+    sink = _sinks(network, hub, x, y, slack)
+    sup = _Support(network, x, sink, snap)
+    paths, flows, cancelled = _peel_paths(sup, hub)
+    cancelled = _cancel_circulations(sup, n, cancelled)
+    return _path_flows(network, hub, sup, paths, flows, cancelled, x_in)
+
+
+def _checked_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_trucks_h: np.ndarray, tol: float,
+                   conservation_tol: float) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, float, float]:
+    """Check shapes, finiteness and signs of ``x`` and ``y``, and snap tiny values to 0.
+
+    Returns ``(x_in, x, y, snap, slack)``: ``x_in`` is the snapped ``x`` the paths must
+    reproduce, ``x`` a copy of it that the later steps may clean, ``y`` the snapped
+    arrivals with the hub's entry 0, ``snap`` the snapping threshold and ``slack`` the
+    inconsistency accepted as solver round-off. ``x_in`` is None when every value is 0.
+    """
+    n, m = network.n_nodes, network.n_edges
     if not 0 <= hub < n:
         raise InputError(f"decompose_flows: hub index {hub} is not in [0, {n})")
     x = np.array(x_veh_h, dtype=np.float64)
@@ -137,7 +157,7 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
             raise InputError(f"decompose_flows: {name} has non-finite values")
     scale = max(float(np.abs(x).max(initial=0.0)), float(np.abs(y).max(initial=0.0)))
     if scale == 0.0:
-        return PathFlows(_no_paths(network, hub), np.zeros(0), 0.0, 0.0, np.zeros(m))
+        return None, x, y, 0.0, 0.0
     snap = tol * scale
     slack = conservation_tol * scale  # inconsistency accepted as solver round-off
     if x.min() < -slack:
@@ -150,8 +170,14 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     x = x_in.copy()
     y[y < snap] = 0.0
     y[hub] = 0.0
+    return x_in, x, y, snap, slack
 
-    tail, head = network.tail, network.head
+
+def _sinks(network: RoadNetwork, hub: int, x: np.ndarray, y: np.ndarray, slack: float) -> np.ndarray:
+    """Drop round-off flow out of zone nodes (in place in ``x``), check flow conservation,
+    and return the arrivals the paths deliver: per node with ``y > 0``, its net inflow
+    under ``x`` itself, so that the paths reproduce ``x`` (not the rounded ``y``)."""
+    tail = network.tail
     zone_out = (x > 0) & ~network.through[tail] & (tail != hub)
     if np.any(zone_out):
         e = int(np.flatnonzero(zone_out)[np.argmax(x[zone_out])])
@@ -168,47 +194,97 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
             f"decompose_flows: flow conservation fails at node {int(network.node_ids[worst])}: "
             f"inflow - outflow = {balance[worst]:g} but y = {y[worst]:g} trucks/h "
             f"(tolerance {slack:g})")
-    # Arrivals consistent with x itself, so that the paths reproduce x (not the rounded y).
     sink = np.where(y > 0, np.maximum(balance, 0.0), 0.0)
     sink[hub] = 0.0
+    return sink
 
-    # The walks follow edges with flow only, so they run on those (at an optimum a fifth
-    # of Chicago regional's edges), in local ids 0..len(s_ids)-1 that index s_ids.
-    s_ids = np.flatnonzero(x > 0)
-    tail_s, head_s = tail[s_ids], head[s_ids]
-    oe = np.lexsort((head_s, tail_s))  # outgoing edges by tail, then head: as network.out_csr
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(tail_s, minlength=n), out=indptr[1:])
-    r = x[s_ids].tolist()       # residual edge flow; Python lists: the walk is scalar work
-    s = sink.tolist()
-    ptr = indptr[:-1].tolist()  # current-arc pointer per node
-    end_ptr = indptr[1:].tolist()
-    oe = oe.tolist()
-    hd = head_s.tolist()
-    thr = network.through.tolist()
-    eps = snap
-    on_walk = [-1] * n          # position of a node on the current walk, or -1
+
+class _Support:
+    """The edges with flow and the residuals the walks consume.
+
+    The walks follow edges with flow only, so they run on those (at an optimum a fifth of
+    Chicago regional's edges), in local ids ``0..len(s_ids)-1`` that index ``s_ids``. The
+    residuals are Python lists: the walk is scalar work.
+
+    Attributes
+    ----------
+    s_ids
+        Network edge id of every local edge.
+    r
+        Residual flow per local edge.
+    s
+        Remaining arrivals per node.
+    ptr, end_ptr, oe
+        Current-arc pointer and end of every node's outgoing local edges in ``oe``
+        (sorted by tail, then head, as ``network.out_csr``).
+    hd, thr
+        Head of every local edge; whether trucks may pass through each node.
+    eps
+        Residuals at or below it count as 0.
+    on_walk
+        Position of a node on the current walk, or -1.
+    cycle_edge
+        Flow cancelled on cycles, per local edge.
+    """
+
+    def __init__(self, network: RoadNetwork, x: np.ndarray, sink: np.ndarray, snap: float) -> None:
+        n = network.n_nodes
+        s_ids = np.flatnonzero(x > 0)
+        tail_s, head_s = network.tail[s_ids], network.head[s_ids]
+        oe = np.lexsort((head_s, tail_s))  # outgoing edges by tail, then head: as network.out_csr
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(tail_s, minlength=n), out=indptr[1:])
+        self.s_ids = s_ids
+        self.r: list[float] = x[s_ids].tolist()
+        self.s: list[float] = sink.tolist()
+        self.ptr: list[int] = indptr[:-1].tolist()
+        self.end_ptr: list[int] = indptr[1:].tolist()
+        self.oe: list[int] = oe.tolist()
+        self.hd: list[int] = head_s.tolist()
+        self.thr: list[bool] = network.through.tolist()
+        self.eps = snap
+        self.on_walk = [-1] * n
+        self.cycle_edge = np.zeros(s_ids.size)
+
+    def steps(self):
+        """``(next_edge, cancel)``, closures over the residuals (the walks' inner loop).
+
+        ``next_edge(u)`` advances ``u``'s current-arc pointer past saturated edges and
+        returns the edge it points to (-1 when none is left). ``cancel(walk_edges, start)``
+        cancels the cycle ``walk_edges[start:]`` by its bottleneck and returns it.
+        """
+        r, ptr, end_ptr, oe, eps, cycle_edge = self.r, self.ptr, self.end_ptr, self.oe, self.eps, self.cycle_edge
+
+        def next_edge(u: int) -> int:
+            p, q = ptr[u], end_ptr[u]
+            while p < q and r[oe[p]] <= eps:
+                p += 1
+            ptr[u] = p
+            return oe[p] if p < q else -1
+
+        def cancel(walk_edges: list[int], start: int) -> float:
+            cyc = walk_edges[start:]
+            c = min(r[e] for e in cyc)
+            for e in cyc:
+                r[e] -= c
+                cycle_edge[e] += c
+            return c
+
+        return next_edge, cancel
+
+
+def _peel_paths(sup: _Support, hub: int) -> tuple[list[list[int]], list[float], float]:
+    """Phase 1: peel hub-rooted paths off the residuals, cancelling the cycles met on the way.
+
+    The walk from the hub follows positive residual edges, ends at the first node with
+    remaining arrivals, subtracts the bottleneck and retreats only to the first saturated
+    edge. Returns the paths (local edge ids), their flows and the cycle flow cancelled.
+    """
+    next_edge, cancel = sup.steps()
+    r, s, hd, thr, eps, on_walk = sup.r, sup.s, sup.hd, sup.thr, sup.eps, sup.on_walk
     paths: list[list[int]] = []
     flows: list[float] = []
-    cycle_edge = np.zeros(s_ids.size)
     cancelled = 0.0
-
-    def next_edge(u: int) -> int:
-        p, q = ptr[u], end_ptr[u]
-        while p < q and r[oe[p]] <= eps:
-            p += 1
-        ptr[u] = p
-        return oe[p] if p < q else -1
-
-    def cancel(walk_edges: list[int], start: int) -> float:
-        cyc = walk_edges[start:]
-        c = min(r[e] for e in cyc)
-        for e in cyc:
-            r[e] -= c
-            cycle_edge[e] += c
-        return c
-
-    # ---- phase 1: peel hub-rooted paths
     walk_nodes = [hub]
     walk_edges: list[int] = []
     on_walk[hub] = 0
@@ -226,11 +302,7 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
                     cut = i
             if s[u] <= eps:
                 s[u] = 0.0
-            # retreat to the tail of the first saturated edge (or stay at u if none)
-            for v in walk_nodes[cut + 1:]:
-                on_walk[v] = -1
-            del walk_nodes[cut + 1:]
-            del walk_edges[cut:]
+            _retreat(walk_nodes, walk_edges, on_walk, cut)  # to the first saturated edge (or stay at u)
             continue
         e = next_edge(u) if (u == hub or thr[u]) else -1
         if e < 0:
@@ -253,17 +325,32 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
                 if r[walk_edges[i]] <= eps:
                     cut = i
                     break
-            for w in walk_nodes[cut + 1:]:
-                on_walk[w] = -1
-            del walk_nodes[cut + 1:]
-            del walk_edges[cut:]
+            _retreat(walk_nodes, walk_edges, on_walk, cut)
             continue
         walk_edges.append(e)
         walk_nodes.append(v)
         on_walk[v] = len(walk_nodes) - 1
-
-    # ---- phase 2: circulations the hub's walks never reached
     on_walk[hub] = -1
+    return paths, flows, cancelled
+
+
+def _retreat(walk_nodes: list[int], walk_edges: list[int], on_walk: list[int], cut: int) -> None:
+    """Shorten the walk to its first ``cut`` edges (it then ends at the tail of edge ``cut``)."""
+    for v in walk_nodes[cut + 1:]:
+        on_walk[v] = -1
+    del walk_nodes[cut + 1:]
+    del walk_edges[cut:]
+
+
+def _cancel_circulations(sup: _Support, n: int, cancelled: float) -> float:
+    """Phase 2: cancel the circulations the hub's walks never reached.
+
+    From every node, walk residual edges until the walk closes a cycle (cancelled) or ends
+    nowhere (round-off, dropped). Returns ``cancelled`` plus the flow cancelled here,
+    summed in that order.
+    """
+    next_edge, cancel = sup.steps()
+    r, hd, on_walk = sup.r, sup.hd, sup.on_walk
     for start_node in range(n):
         while True:
             if next_edge(start_node) < 0:
@@ -287,17 +374,25 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
                 u = v
             for w in walk_nodes:
                 on_walk[w] = -1
+    return cancelled
 
+
+def _path_flows(network: RoadNetwork, hub: int, sup: _Support, paths: list[list[int]], flows: list[float],
+                cancelled: float, x_in: np.ndarray) -> PathFlows:
+    """Assemble the :class:`PathFlows`: paths in network edge ids, the cycles' edge flows,
+    and the residual ``max |A f + cycles - x_in|``."""
+    n, m = network.n_nodes, network.n_edges
+    s_ids = sup.s_ids
     if paths:
         lens = np.array([len(p) for p in paths], dtype=np.int64)
         ip = np.zeros(lens.size + 1, dtype=np.int64)
         np.cumsum(lens, out=ip[1:])
         edges = s_ids[np.fromiter(chain.from_iterable(paths), dtype=np.int64, count=int(ip[-1]))]
-        ps = PathSet(hub, n, m, ip, edges, head[edges[ip[1:] - 1]])
+        ps = PathSet(hub, n, m, ip, edges, network.head[edges[ip[1:] - 1]])
     else:
         ps = _no_paths(network, hub)
     f = np.array(flows, dtype=np.float64)
     cycles = np.zeros(m)
-    cycles[s_ids] = cycle_edge
+    cycles[s_ids] = sup.cycle_edge
     resid = float(np.abs(_edge_flow(ps, f) + cycles - x_in).max(initial=0.0)) if m else 0.0
     return PathFlows(ps, f, float(cancelled), resid, cycles)
