@@ -626,108 +626,161 @@ def k_shortest_paths(network: RoadNetwork, hub: int, k: int, weights: np.ndarray
     so the cost per destination is about k * (path length) numpy work.
     """
     hub = _check_hub(network, hub)
+    k, w = _check_k_and_weights(network, k, weights)
+    spt = _ShortestPathTree(network, hub, w)
+    dests = _reachable_destinations(network, hub, spt, destinations)
+    deviations = _Deviations(network, hub, spt, w)
+    out_paths: list[list[int]] = []
+    for t in dests.tolist():
+        out_paths.extend(_k_paths_to(deviations, t, k))
+    return PathSet.from_edge_lists(network, hub, out_paths) if out_paths else PathSet(
+        hub, network.n_nodes, network.n_edges, np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64))
+
+
+def _check_k_and_weights(network: RoadNetwork, k: int, weights: np.ndarray) -> tuple[int, np.ndarray]:
+    """``k`` as an int >= 1 and the weights as a float array of finite values >= 0."""
     if int(k) != k or k < 1:
         raise InputError(f"k must be a positive integer, got {k!r}")
-    k = int(k)
     w = np.asarray(weights, dtype=np.float64)
     if w.shape != (network.n_edges,):
         raise InputError(f"weights have shape {w.shape}, expected ({network.n_edges},)")
     if not np.all(np.isfinite(w)) or np.any(w < 0):
         e = int(np.flatnonzero(~(np.isfinite(w) & (w >= 0)))[0])
         raise InputError(f"weight of edge {network.edge_label(e)} is {w[e]!r}, expected finite and >= 0")
-    n = network.n_nodes
-    spt = _ShortestPathTree(network, hub, w)
+    return int(k), w
+
+
+def _reachable_destinations(network: RoadNetwork, hub: int, spt: _ShortestPathTree, destinations) -> np.ndarray:
+    """Ascending node indices of the destinations (default: every node but the hub) that
+    the tree reaches."""
     reachable = np.isfinite(spt.dist)
     reachable[hub] = False
     if destinations is None:
-        dests = np.flatnonzero(reachable)
-    else:
-        dests = np.flatnonzero(_dest_mask(network, hub, destinations) & reachable)
+        return np.flatnonzero(reachable)
+    return np.flatnonzero(_dest_mask(network, hub, destinations) & reachable)
 
-    tail, head = network.tail, network.head
-    allowed = network.truck_usable(hub) & np.isfinite(spt.dist[tail])
-    aid = np.flatnonzero(allowed)
-    aid = aid[np.argsort(head[aid], kind="stable")]
-    in_ptr = np.zeros(n + 1, dtype=np.int64)
-    np.add.at(in_ptr, head[aid] + 1, 1)
-    in_ptr = np.cumsum(in_ptr)
-    dist_tail_plus_w = spt.dist[tail[aid]] + w[aid]  # lower bound on reaching head via the edge
-    in_tail = tail[aid]
-    pos = np.full(n, -1, dtype=np.int64)  # scratch: position of a node on the current path
-    restricted = _Restricted(spt, network, w, hub)
 
-    out_paths: list[list[int]] = []
-    for t in dests.tolist():
-        first = spt.tree_edges(t, hub)
-        found = [first]
-        if k == 1:
-            out_paths.append(first)
+class _Deviations:
+    """What every destination's search shares: the tree, the restricted search, and the
+    in-edges trucks may use, with the lower bound ``dist(tail e) + w_e`` on reaching each
+    edge's head through it."""
+
+    def __init__(self, network: RoadNetwork, hub: int, spt: _ShortestPathTree, w: np.ndarray) -> None:
+        n = network.n_nodes
+        tail, head = network.tail, network.head
+        allowed = network.truck_usable(hub) & np.isfinite(spt.dist[tail])
+        aid = np.flatnonzero(allowed)
+        aid = aid[np.argsort(head[aid], kind="stable")]
+        in_ptr = np.zeros(n + 1, dtype=np.int64)
+        np.add.at(in_ptr, head[aid] + 1, 1)
+        self.hub, self.spt, self.w, self.tail, self.head = hub, spt, w, tail, head
+        self.aid = aid                                   # allowed edges by head
+        self.in_ptr = np.cumsum(in_ptr)                  # their ranges per head
+        self.dist_tail_plus_w = spt.dist[tail[aid]] + w[aid]  # lower bound on reaching head via the edge
+        self.in_tail = tail[aid]
+        self.pos = np.full(n, -1, dtype=np.int64)        # scratch: position of a node on the current path
+        self.restricted = _Restricted(spt, network, w, hub)
+
+
+def _k_paths_to(dev: _Deviations, t: int, k: int) -> list[list[int]]:
+    """The ``k`` shortest simple paths to ``t`` (fewer if there are fewer), cheapest first."""
+    first = dev.spt.tree_edges(t, dev.hub)
+    if k == 1:
+        return [first]
+    found = [first]
+    seen = {tuple(first)}
+    search = _DeviationSearch(dev)
+    search.add_group(first, len(first))
+    while len(found) < k:
+        cand = search.next_candidate()
+        if cand is None:
+            break
+        path, n_prefix = cand
+        key = tuple(path)
+        if key in seen:
             continue
-        seen = {tuple(first)}
+        seen.add(key)
+        found.append(path)
+        if len(found) < k:
+            search.add_group(path, n_prefix)
+    return found
+
+
+class _DeviationSearch:
+    """The deviations from the accepted paths to one destination, examined lazily by bound.
+
+    Every accepted path contributes one *group*: its deviations "reach node v_i of the path
+    through another in-edge e, then follow the path's suffix", sorted by their lower bound.
+    The heap holds, per group, its next deviation by bound, and deviations whose bound
+    turned out inexact with their exact cost and prefix.
+    """
+
+    def __init__(self, dev: _Deviations) -> None:
+        self.dev = dev
         # accepted path records: (nodes array, edges array, suffix costs array)
-        records: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        groups: list[tuple[int, list, list, list]] = []
-        heap: list = []
-        seq = 0
+        self.records: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.groups: list[tuple[int, list, list, list]] = []
+        self.heap: list = []
+        self.seq = 0
 
-        def add_group(edges: list[int], upto: int) -> None:
-            nonlocal seq
-            qe = np.asarray(edges, dtype=np.int64)
-            qn = np.concatenate([[hub], head[qe]])
-            cost = np.concatenate([[0.0], np.cumsum(w[qe])])
-            suffix = cost[-1] - cost  # suffix[i] = cost from v_i to the end
-            rid = len(records)
-            records.append((qn, qe, suffix))
-            if upto < 1:
-                return
-            vs = qn[1:upto + 1]
-            cnt = in_ptr[vs + 1] - in_ptr[vs]
-            sel = _ranges(in_ptr[vs], cnt)
-            ii = np.repeat(np.arange(1, upto + 1), cnt)
-            ce = aid[sel]
-            pos[qn] = np.arange(qn.size)
-            ok = (pos[in_tail[sel]] < ii) & (ce != qe[ii - 1])
-            pos[qn] = -1
-            if not ok.any():
-                return
-            ii, ce = ii[ok], ce[ok]
-            vals = dist_tail_plus_w[sel[ok]] + suffix[ii]
-            o = np.argsort(vals, kind="stable")
-            gid = len(groups)
-            groups.append((rid, vals[o].tolist(), ii[o].tolist(), ce[o].tolist()))
-            heapq.heappush(heap, (float(vals[o[0]]), seq, gid, 0, None))
-            seq += 1
+    def _push(self, key: float, gid: int, ptr: int, prefix: list[int] | None) -> None:
+        heapq.heappush(self.heap, (key, self.seq, gid, ptr, prefix))
+        self.seq += 1
 
-        add_group(first, len(first))
-        while heap and len(found) < k:
-            val, _, gid, ptr, pre = heapq.heappop(heap)
+    def add_group(self, edges: list[int], upto: int) -> None:
+        """Record an accepted path and queue its deviations at nodes ``v_1 .. v_upto`` (the
+        nodes of its own deviation prefix; later nodes were deviated from already)."""
+        d = self.dev
+        hub, head, w, in_ptr, pos = d.hub, d.head, d.w, d.in_ptr, d.pos
+        qe = np.asarray(edges, dtype=np.int64)
+        qn = np.concatenate([[hub], head[qe]])
+        cost = np.concatenate([[0.0], np.cumsum(w[qe])])
+        suffix = cost[-1] - cost  # suffix[i] = cost from v_i to the end
+        rid = len(self.records)
+        self.records.append((qn, qe, suffix))
+        if upto < 1:
+            return
+        vs = qn[1:upto + 1]
+        cnt = in_ptr[vs + 1] - in_ptr[vs]
+        sel = _ranges(in_ptr[vs], cnt)
+        ii = np.repeat(np.arange(1, upto + 1), cnt)
+        ce = d.aid[sel]
+        pos[qn] = np.arange(qn.size)
+        ok = (pos[d.in_tail[sel]] < ii) & (ce != qe[ii - 1])
+        pos[qn] = -1
+        if not ok.any():
+            return
+        ii, ce = ii[ok], ce[ok]
+        vals = d.dist_tail_plus_w[sel[ok]] + suffix[ii]
+        o = np.argsort(vals, kind="stable")
+        gid = len(self.groups)
+        self.groups.append((rid, vals[o].tolist(), ii[o].tolist(), ce[o].tolist()))
+        self._push(float(vals[o[0]]), gid, 0, None)
+
+    def next_candidate(self) -> tuple[list[int], int] | None:
+        """The cheapest deviation path not examined yet and the length of its prefix (None
+        when none is left). A deviation whose bound is inexact (the tree path to ``tail e``
+        meets the suffix) is queued again with its exact cost from the restricted search."""
+        d = self.dev
+        spt, hub, tail, w = d.spt, d.hub, d.tail, d.w
+        heap, groups, records = self.heap, self.groups, self.records
+        while heap:
+            _, _, gid, ptr, pre = heapq.heappop(heap)
             rid, vals, iis, ces = groups[gid]
             qn, qe, suffix = records[rid]
             i, e = iis[ptr], ces[ptr]
             if pre is None:
                 if ptr + 1 < len(vals):
-                    heapq.heappush(heap, (vals[ptr + 1], seq, gid, ptr + 1, None))
-                    seq += 1
+                    self._push(vals[ptr + 1], gid, ptr + 1, None)
                 wn = int(tail[e])
                 s_nodes = qn[i:]
                 if spt.blocked(wn, s_nodes):
-                    d, prefix = restricted.query(wn, s_nodes)
-                    if prefix is None:
-                        continue
-                    heapq.heappush(heap, (d + float(w[e]) + float(suffix[i]), seq, gid, ptr, prefix))
-                    seq += 1
+                    dist, prefix = d.restricted.query(wn, s_nodes)
+                    if prefix is not None:
+                        self._push(dist + float(w[e]) + float(suffix[i]), gid, ptr, prefix)
                     continue
                 prefix = spt.tree_edges(wn, hub)
             else:
                 prefix = pre
-            path = prefix + [e] + qe[i:].tolist()
-            key = tuple(path)
-            if key in seen:
-                continue
-            seen.add(key)
-            found.append(path)
-            if len(found) < k:
-                add_group(path, len(prefix))
-        out_paths.extend(found)
-    return PathSet.from_edge_lists(network, hub, out_paths) if out_paths else PathSet(
-        hub, n, network.n_edges, np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64))
+            return prefix + [e] + qe[i:].tolist(), len(prefix)
+        return None
