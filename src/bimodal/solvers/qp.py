@@ -1,0 +1,317 @@
+"""The convex quadratic program and the solution every backend returns.
+
+A :class:`QP` is
+
+    minimise    1/2 z'Pz + q'z + constant
+    subject to  A_eq z = b_eq,   A_ineq z <= b_ineq,   lb <= z <= ub
+
+validated and normalised on construction (sparse formats, read-only float64 vectors). Its
+methods compute the objective and the residuals that a :class:`QPSolution` reports, from
+``z`` itself, never from a backend, so that solutions of different backends can be
+compared and verified.
+
+Dual sign convention (as in qpsolvers): at a KKT point
+
+    P z + q + A_eq' dual_eq + A_ineq' dual_ineq + dual_bounds = 0,
+
+with ``dual_ineq >= 0``, and ``dual_bounds`` negative where a lower bound is active and
+positive where an upper bound is active.
+
+Notes
+-----
+This module imports no backend; the backends' conversions are in
+:mod:`bimodal.solvers._convert`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from .._sparse import is_diagonal, transpose_times
+from ..errors import InputError
+
+__all__ = ["QP", "QPSolution", "STATUSES", "FOUND_STATUSES"]
+
+#: Every status a :class:`QPSolution` can have.
+STATUSES = (
+    "optimal",
+    "inaccurate",
+    "infeasible",
+    "unbounded",
+    "max_iterations",
+    "time_limit",
+    "error",
+)
+#: Statuses for which ``z`` is a usable (approximate) optimum.
+FOUND_STATUSES = frozenset({"optimal", "inaccurate"})
+
+# Relative tolerance of the cheap symmetry check of P.
+_SYMMETRY_RTOL = 1e-10
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+def _vector(value: Any, name: str, length: int | None, *, allow_inf: bool = False) -> np.ndarray:
+    """A validated read-only 1-D float64 copy of ``value``; raises InputError naming ``name``."""
+    try:
+        a = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"QP.{name}: expected a vector of numbers, got {type(value).__name__}") from err
+    if a.ndim > 1:
+        raise InputError(f"QP.{name}: expected a 1-D vector, got shape {a.shape}")
+    a = a.reshape(-1)
+    if length is not None and a.shape[0] != length:
+        raise InputError(f"QP.{name}: expected length {length}, got {a.shape[0]}")
+    if allow_inf and np.isnan(a).any():
+        raise InputError(f"QP.{name}: contains NaN at index {int(np.flatnonzero(np.isnan(a))[0])}")
+    if not allow_inf and not np.isfinite(a).all():
+        i = int(np.flatnonzero(~np.isfinite(a))[0])
+        raise InputError(f"QP.{name}: expected finite values, got {a[i]} at index {i}")
+    return _readonly(a)
+
+
+def _matrix(value: Any, name: str, fmt: str) -> sp.csc_matrix | sp.csr_matrix:
+    """A float64 sparse copy of ``value`` in format ``fmt`` with sorted, summed indices.
+
+    Explicit zeros are kept: they fix a sparsity pattern that later data updates can fill.
+    """
+    if sp.issparse(value) and value.format == fmt and value.dtype == np.float64:
+        m = value.copy()  # already in shape: skip the conversion's checks
+    else:
+        try:
+            m = sp.csc_matrix(value, dtype=np.float64) if fmt == "csc" else sp.csr_matrix(value, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise InputError(f"QP.{name}: expected a 2-D (sparse) matrix, got {type(value).__name__}") from err
+        m = m.copy()
+    m.sum_duplicates()  # also sorts the indices
+    if not np.isfinite(m.data).all():
+        raise InputError(f"QP.{name}: contains non-finite entries")
+    return m
+
+
+@dataclass(frozen=True)
+class QP:
+    """A convex quadratic program.
+
+    minimise ``1/2 z'Pz + q'z + constant`` subject to ``A_eq z = b_eq``,
+    ``A_ineq z <= b_ineq`` and ``lb <= z <= ub``.
+
+    Parameters
+    ----------
+    P : scipy.sparse matrix, shape (n, n)
+        Symmetric positive semidefinite, both triangles stored. Stored as CSC; explicit
+        zeros are kept (they reserve pattern entries for :class:`QPWorkspace` updates).
+        Symmetry is checked; positive semidefiniteness is not (too expensive).
+    q : array, shape (n,)
+    constant : float
+        Added to the objective.
+    A_eq, b_eq : sparse (n_eq, n) stored as CSR, and array (n_eq,), or both None.
+    A_ineq, b_ineq : sparse (n_ineq, n) stored as CSR, and array (n_ineq,), or both None.
+    lb, ub : array (n,) or None
+        Bounds; ``-inf`` / ``+inf`` entries mean unbounded. None means no bound at all.
+
+    Raises
+    ------
+    InputError
+        On a shape mismatch, non-finite data, asymmetric P or ``lb > ub``.
+    """
+
+    P: sp.csc_matrix
+    q: np.ndarray
+    constant: float = 0.0
+    A_eq: sp.csr_matrix | None = None
+    b_eq: np.ndarray | None = None
+    A_ineq: sp.csr_matrix | None = None
+    b_ineq: np.ndarray | None = None
+    lb: np.ndarray | None = None
+    ub: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if not (sp.issparse(self.P) or isinstance(self.P, np.ndarray)):
+            raise InputError(f"QP.P: expected a sparse matrix, got {type(self.P).__name__}")
+        P = _matrix(self.P, "P", "csc")
+        if P.shape[0] != P.shape[1]:
+            raise InputError(f"QP.P: expected a square matrix, got shape {P.shape}")
+        n = P.shape[0]
+        if P.nnz and not is_diagonal(P):
+            # O(nnz) check; the tolerance is relative to the largest entry.
+            asym = abs(P - P.T).max() if P.nnz else 0.0
+            scale = max(1.0, float(np.abs(P.data).max()))
+            if asym > _SYMMETRY_RTOL * scale:
+                raise InputError(
+                    f"QP.P: expected a symmetric matrix (both triangles), max |P - P'| = {asym:.3g}"
+                )
+        object.__setattr__(self, "P", P)
+        object.__setattr__(self, "q", _vector(self.q, "q", n))
+        c = float(self.constant)
+        if not np.isfinite(c):
+            raise InputError(f"QP.constant: expected a finite number, got {self.constant}")
+        object.__setattr__(self, "constant", c)
+        for a_name, b_name in (("A_eq", "b_eq"), ("A_ineq", "b_ineq")):
+            A, b = getattr(self, a_name), getattr(self, b_name)
+            if (A is None) != (b is None):
+                raise InputError(f"QP.{a_name} and QP.{b_name}: give both or neither")
+            if A is None:
+                continue
+            A = _matrix(A, a_name, "csr")
+            if A.shape[1] != n:
+                raise InputError(f"QP.{a_name}: expected {n} columns (len(q)), got shape {A.shape}")
+            object.__setattr__(self, a_name, A)
+            object.__setattr__(self, b_name, _vector(b, b_name, A.shape[0]))
+        for name in ("lb", "ub"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, _vector(v, name, n, allow_inf=True))
+        lb, ub = self.lb, self.ub
+        if lb is not None and (lb == np.inf).any():
+            i = int(np.flatnonzero(lb == np.inf)[0])
+            raise InputError(f"QP.lb: expected lb < +inf, got +inf at index {i}")
+        if ub is not None and (ub == -np.inf).any():
+            i = int(np.flatnonzero(ub == -np.inf)[0])
+            raise InputError(f"QP.ub: expected ub > -inf, got -inf at index {i}")
+        if lb is not None and ub is not None and (lb > ub).any():
+            i = int(np.flatnonzero(lb > ub)[0])
+            raise InputError(f"QP.lb/ub: expected lb <= ub, got lb[{i}] = {lb[i]} > ub[{i}] = {ub[i]}")
+
+    @property
+    def n(self) -> int:
+        """Number of variables."""
+        return int(self.q.shape[0])
+
+    @property
+    def n_eq(self) -> int:
+        """Number of equality rows."""
+        return 0 if self.A_eq is None else int(self.A_eq.shape[0])
+
+    @property
+    def n_ineq(self) -> int:
+        """Number of inequality rows."""
+        return 0 if self.A_ineq is None else int(self.A_ineq.shape[0])
+
+    @property
+    def lb_full(self) -> np.ndarray:
+        """Lower bounds with ``-inf`` where there is none."""
+        return self.lb if self.lb is not None else np.full(self.n, -np.inf)
+
+    @property
+    def ub_full(self) -> np.ndarray:
+        """Upper bounds with ``+inf`` where there is none."""
+        return self.ub if self.ub is not None else np.full(self.n, np.inf)
+
+    def _check_z(self, z: Any) -> np.ndarray:
+        z = np.asarray(z, dtype=np.float64)
+        if z.shape != (self.n,):
+            raise InputError(f"z: expected shape ({self.n},), got {z.shape}")
+        return z
+
+    def objective(self, z: np.ndarray) -> float:
+        """``1/2 z'Pz + q'z + constant`` at ``z``."""
+        z = self._check_z(z)
+        return float(0.5 * z @ (self.P @ z) + self.q @ z + self.constant)
+
+    def residuals(self, z: np.ndarray) -> tuple[float, float, float]:
+        """Largest violations at ``z``: ``(equality, inequality, bound)``, each >= 0.
+
+        Equality: ``max |A_eq z - b_eq|``; inequality: ``max(A_ineq z - b_ineq)^+``;
+        bound: ``max(lb - z, z - ub)^+``. Zero where there are no such constraints.
+        """
+        z = self._check_z(z)
+        eq = float(np.max(np.abs(self.A_eq @ z - self.b_eq), initial=0.0)) if self.n_eq else 0.0
+        ineq = float(np.max(self.A_ineq @ z - self.b_ineq, initial=0.0)) if self.n_ineq else 0.0
+        bound = 0.0
+        if self.lb is not None:
+            bound = max(bound, float(np.max(self.lb - z, initial=0.0)))
+        if self.ub is not None:
+            bound = max(bound, float(np.max(z - self.ub, initial=0.0)))
+        return eq, ineq, bound
+
+    def primal_residual(self, z: np.ndarray) -> float:
+        """Largest constraint or bound violation at ``z``."""
+        return max(self.residuals(z))
+
+    def dual_residual(
+        self,
+        z: np.ndarray,
+        dual_eq: np.ndarray | None,
+        dual_ineq: np.ndarray | None,
+        dual_bounds: np.ndarray | None,
+    ) -> float:
+        """``max |P z + q + A_eq' y + A_ineq' w + s|`` (stationarity of the Lagrangian)."""
+        g = self.P @ z + self.q
+        if self.n_eq and dual_eq is not None:
+            g = g + transpose_times(self.A_eq, dual_eq)
+        if self.n_ineq and dual_ineq is not None:
+            g = g + transpose_times(self.A_ineq, dual_ineq)
+        if dual_bounds is not None:
+            g = g + dual_bounds
+        return float(np.max(np.abs(g), initial=0.0))
+
+    def duality_gap(
+        self,
+        z: np.ndarray,
+        dual_eq: np.ndarray | None,
+        dual_ineq: np.ndarray | None,
+        dual_bounds: np.ndarray | None,
+    ) -> float:
+        """``|z'Pz + q'z + b_eq'y + b_ineq'w + ub's+ + lb's-|`` as in qpsolvers.
+
+        Bound multipliers on the side of an infinite bound are ignored (they should be zero
+        and are numerical noise in backends that give a free side to a bound row).
+        """
+        gap = float(z @ (self.P @ z) + self.q @ z)
+        if self.n_eq and dual_eq is not None:
+            gap += float(self.b_eq @ dual_eq)
+        if self.n_ineq and dual_ineq is not None:
+            gap += float(self.b_ineq @ dual_ineq)
+        if dual_bounds is not None:
+            ub, lb = self.ub_full, self.lb_full
+            up = np.isfinite(ub)
+            lo = np.isfinite(lb)
+            gap += float(ub[up] @ np.maximum(dual_bounds[up], 0.0))
+            gap += float(lb[lo] @ np.minimum(dual_bounds[lo], 0.0))
+        return abs(gap)
+
+
+@dataclass(frozen=True)
+class QPSolution:
+    """The result of one solve.
+
+    ``objective`` (including the constant) and ``primal_residual`` are computed here from
+    ``z``; ``dual_residual`` and ``duality_gap`` too where the backend gives duals (else as
+    the backend reports them, or None). ``raw`` is the backend's own result object.
+    """
+
+    solver: str
+    status: str
+    z: np.ndarray | None
+    objective: float | None
+    primal_residual: float
+    dual_residual: float | None
+    duality_gap: float | None
+    iterations: int | None
+    setup_seconds: float
+    solve_seconds: float
+    raw: Any = field(default=None, repr=False, compare=False)
+    dual_eq: np.ndarray | None = field(default=None, repr=False)
+    dual_ineq: np.ndarray | None = field(default=None, repr=False)
+    dual_bounds: np.ndarray | None = field(default=None, repr=False)
+    backend_status: str = ""
+
+    @property
+    def found(self) -> bool:
+        """Whether ``z`` is an (approximate) optimum: status optimal or inaccurate."""
+        return self.status in FOUND_STATUSES
+
+
+def _check_qp(qp: Any) -> QP:
+    """``qp`` itself if it is a :class:`QP`; raises InputError naming ``qp`` otherwise."""
+    if not isinstance(qp, QP):
+        raise InputError(f"qp: expected a bimodal.solvers.QP, got {type(qp).__name__}")
+    return qp
