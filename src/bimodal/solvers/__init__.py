@@ -11,7 +11,7 @@ backends can be compared and verified. The design follows ``qpsolvers.solve_prob
 its ``Solution``, but calls the backends directly so that settings, warm starts and data
 updates are under our control. :class:`QPWorkspace` keeps a backend's
 factorisation-ready data for sweeps in which only the values of P (same sparsity) and q
-change, e.g. over gamma.
+change, e.g. over gamma; :func:`restrict_qp` fixes some variables and eliminates them.
 
 Modules
 -------
@@ -24,6 +24,8 @@ clarabel, osqp, highs
 registry
     :data:`SOLVERS` (the one registry) and the look-ups :func:`backend`,
     :func:`available_solvers`, :func:`network_flow_settings`, :func:`flow_unit_veh_h`.
+restrict
+    :func:`restrict_qp` and :class:`RestrictedQP`.
 workspace
     :class:`QPWorkspace`.
 
@@ -44,6 +46,7 @@ import numpy as np
 from ._convert import Backend
 from .qp import FOUND_STATUSES, QP, STATUSES, QPSolution, _check_qp
 from .registry import SOLVERS, available_solvers, backend, flow_unit_veh_h, network_flow_settings
+from .restrict import RestrictedQP, restrict_qp
 from .workspace import QPWorkspace
 
 __all__ = [
@@ -54,10 +57,12 @@ __all__ = [
     "SOLVERS",
     "STATUSES",
     "FOUND_STATUSES",
+    "RestrictedQP",
     "available_solvers",
     "backend",
     "flow_unit_veh_h",
     "network_flow_settings",
+    "restrict_qp",
     "solve_qp",
 ]
 
