@@ -25,8 +25,8 @@ import numpy as np
 from scipy.optimize import nnls
 
 from ..errors import InputError
+from ..fileio import atomic_write_text
 from ..latency import SCHEMA, UNITS, LatencyModel
-from .road import _atomic_write_text
 
 __all__ = ["PlaneFit", "PiecewiseFit", "ClassFit", "fit_plane", "fit_max_of_planes", "check_latency_multiple", "free_flow_latency_h", "fit_class", "model_document", "write_model"]
 
@@ -291,7 +291,7 @@ def model_document(fits: Mapping[str, ClassFit], provenance: Mapping[str, Any]) 
 def write_model(doc: Mapping[str, Any], path: str | Path) -> LatencyModel:
     """Validate ``doc`` as a latency model and write it atomically to ``path``."""
     model = LatencyModel.from_dict(doc, source_path=str(path))
-    _atomic_write_text(Path(path), _dumps(doc))
+    atomic_write_text(path, _dumps(doc), parameter="out")
     return model
 
 

@@ -17,7 +17,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .road import _file_mode
+from ..fileio import atomic_output
 
 __all__ = ["plot_all", "plot_latency", "plot_plane", "plot_residuals"]
 
@@ -32,19 +32,9 @@ def _plt():
 
 
 def _save(fig, path: Path) -> Path:
-    import os
-    import tempfile
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.chmod(tmp, _file_mode())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    """Write ``fig`` as PNG to ``path`` atomically."""
+    with atomic_output(path, parameter="plots_dir") as tmp:
+        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
     return path
 
 

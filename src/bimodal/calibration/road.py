@@ -57,6 +57,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import InputError, SumoError
+from ..fileio import atomic_write_text
 
 __all__ = [
     "INSTALL_HINT",
@@ -297,27 +298,6 @@ def _sim_api():
 
 
 # ---------------------------------------------------------------------- files
-def _file_mode() -> int:
-    """0666 minus the umask: the mode ``open()`` would give a new file."""
-    um = os.umask(0o022)
-    os.umask(um)
-    return 0o666 & ~um
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.chmod(tmp, _file_mode())  # mkstemp makes 0600; outputs are ordinary files
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _stops_xml(road: RoadClass, settings: SimSettings) -> str:
     spacing = road.length_m / road.n_stops
     half = min(settings.stop_length_m, spacing) / 2
@@ -364,7 +344,7 @@ def build_net(setup: ClassSetup, net_dir: str | Path | None = None) -> tuple[Pat
         if proc.returncode != 0:
             raise SumoError(f"netconvert failed for road {road.name!r}: {proc.stderr.strip()[-500:]}")
         os.replace(t / "out.net.xml", net)
-    _atomic_write_text(add, stops)
+    atomic_write_text(add, stops, parameter="net_dir")
     return net, add
 
 

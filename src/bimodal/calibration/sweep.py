@@ -26,7 +26,8 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from ..errors import CalibrationCacheError, InputError, SumoError
-from .road import ROADS, ClassSetup, _atomic_write_text, build_net, record_is_valid, run_point
+from ..fileio import atomic_write_text
+from .road import ROADS, ClassSetup, build_net, record_is_valid, run_point
 
 __all__ = [
     "GRIDS",
@@ -173,7 +174,7 @@ class PointCache:
 
 def write_record(path: Path, config_hash: str, key: str, point: Mapping[str, Any]) -> None:
     doc = {"schema": RECORD_SCHEMA, "config_hash": config_hash, "key": key, "checksum": _checksum(point), "point": point}
-    _atomic_write_text(path, json.dumps(doc, sort_keys=True))
+    atomic_write_text(path, json.dumps(doc, sort_keys=True), parameter="cache_dir")
 
 
 def read_record(path: Path, config_hash: str, key: str) -> dict[str, Any]:
