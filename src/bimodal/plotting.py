@@ -1,30 +1,57 @@
-"""Matplotlib figures of networks and plans (Agg backend; nothing is shown on screen)."""
+"""Matplotlib figures of networks and plans (Agg backend; nothing is shown on screen).
+
+Data flows one way: scenario -> problem -> solver -> plan (:mod:`bimodal.results`) ->
+report / plotting. This module draws scenarios and solved plans and is imported by nothing
+below it; of a :class:`~bimodal.results.Plan` it reads only ``scenario``, ``gamma``,
+``drones``, ``x_veh_h``, ``metrics``, ``truck_parcels_h``, ``drone_parcels_h``,
+``latency_increase_pct`` and ``out_of_domain_edges()``.
+
+Legibility rules of the network figures (:func:`plot_network`, :func:`plot_plan`):
+
+* every share (of a node's demand delivered by truck) is drawn on a fixed [0, 1] colour
+  scale with ticks 0, 0.25, ..., 1, whatever the data (a plan without drones is all 1);
+* the figure grows with the network (:func:`network_style`: 7 to 18 inches on the long
+  side), and line widths and node sizes shrink on large networks;
+* node labels (up to :data:`MAX_LABELLED_NODES` nodes) are placed around their node where
+  they overlap no other label, node or road, as far as the room allows.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
 from .fileio import atomic_output
+from .report import gamma_label
 
 if TYPE_CHECKING:  # pragma: no cover
+    from .network import RoadNetwork
     from .results import Plan
     from .scenario import Scenario
 
 __all__ = [
-    "plot_plan", "plot_network", "save_figure", "new_figure",
+    "plot_plan", "plot_network", "save_figure", "new_figure", "network_style", "NetworkStyle", "SHARE_TICKS",
     "figure_grid", "figure_size_px", "save_figure_exact", "plot_example_setup", "plot_example_solution",
     "plot_hub_network", "plot_latency_increase", "plot_plan_grid", "plot_tradeoff", "plot_calibration_points",
 ]
 
+SHARE_TICKS = (0.0, 0.25, 0.5, 0.75, 1.0)
+MAX_LABELLED_NODES = 300   # node numbers drawn up to this many nodes
+MAX_ANNOTATED_NODES = 60   # per-node drone parcels written up to this many nodes
+MAX_LABELLED_EDGES = 30    # per-edge truck flows written up to this many edges
+FIGURE_LONG_SIDE_IN = (7.0, 18.0)
+
 
 def new_figure(figsize=(7.0, 6.0)):
     """A figure and axes on the Agg canvas (no display needed)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=figsize, dpi=100)
+    FigureCanvasAgg(fig)
     return fig, fig.add_subplot(1, 1, 1)
 
 
@@ -35,6 +62,76 @@ def save_figure(fig, path: str | Path) -> Path:
     return Path(path)
 
 
+# ---------------------------------------------------------------------------------------
+# Sizes that keep a network legible
+
+
+@dataclass(frozen=True)
+class NetworkStyle:
+    """How big a network figure is and how heavily it is drawn (see :func:`network_style`)."""
+
+    map_inches: tuple[float, float]  # the map's width and height
+    line_scale: float              # multiplies the per-class line widths (1 up to ~300 edges)
+    node_size: float               # scatter marker area, points^2
+    node_edge_width: float         # marker outline, points (0 on large networks)
+    font_size: float               # labels, points
+    label_nodes: bool              # write node numbers
+    annotate_nodes: bool           # write per-node extra text (drone parcels)
+    label_edges: bool              # write per-edge values
+    all_nodes: bool                # draw every node (else only the destinations and the hub)
+
+    @property
+    def figsize(self) -> tuple[float, float]:
+        """Inches: the map plus room for two colour bars (right), the title and the legend."""
+        return (round(self.map_inches[0] + 2.6, 2), round(self.map_inches[1] + 1.2, 2))
+
+    @property
+    def edge_offset(self) -> float:
+        """Sideways shift of an edge, as a fraction of the network's extent, that keeps the
+        two directions of a road apart at this line width."""
+        return 0.008 * self.line_scale
+
+
+def _xy(network: "RoadNetwork") -> np.ndarray:
+    n = network.n_nodes
+    return network.xy if network.xy is not None else np.c_[np.arange(n), np.zeros(n)].astype(float)
+
+
+def _span(xy: np.ndarray) -> float:
+    """The larger side of the nodes' bounding box (1 for a single point)."""
+    return (float(np.ptp(xy, axis=0).max()) if len(xy) else 0.0) or 1.0
+
+
+def network_style(network: "RoadNetwork") -> NetworkStyle:
+    """The figure size and drawing weights for a network of this size and shape.
+
+    The long side of the map grows with the square root of the node count, from 7 inches
+    (up to ~25 nodes) to 18 inches (~13,000 nodes, Chicago regional); the short side follows
+    the network's extent (aspect clipped to 1:2). Lines thin out as the edge count grows
+    (x1 up to 300 edges, x0.2 from ~17,000 edges), nodes shrink (30 pt^2 to 3 pt^2), and
+    labels are written only while there is room for them.
+    """
+    n, m = network.n_nodes, network.n_edges
+    ext = np.ptp(_xy(network), axis=0) if n else np.zeros(2)
+    w, h = float(ext[0]), float(ext[1])
+    aspect = 1.0 if w <= 0 and h <= 0 else float(np.clip(h / w if w > 0 else np.inf, 0.5, 2.0))
+    lo, hi = FIGURE_LONG_SIDE_IN
+    long_side = float(np.clip(6.5 + 0.1 * np.sqrt(n), lo, hi))
+    map_w, map_h = (long_side, long_side * aspect) if aspect <= 1 else (long_side / aspect, long_side)
+    big = n > 2000
+    return NetworkStyle(
+        map_inches=(round(map_w, 2), round(map_h, 2)),
+        line_scale=float(np.clip((300.0 / max(m, 1)) ** 0.4, 0.2, 1.0)),
+        node_size=float(np.clip(30.0 * np.sqrt(300.0 / max(n, 1)), 3.0, 30.0)),
+        node_edge_width=0.0 if big else (0.4 if n <= 300 else 0.2),
+        font_size=8.0 if n <= MAX_ANNOTATED_NODES else 6.0,
+        label_nodes=n <= MAX_LABELLED_NODES,
+        annotate_nodes=n <= MAX_ANNOTATED_NODES,
+        label_edges=m <= MAX_LABELLED_EDGES,
+        all_nodes=not big,
+    )
+
+
 def _segments(xy: np.ndarray, tail: np.ndarray, head: np.ndarray, offset: float) -> np.ndarray:
     """Edge segments shifted sideways so that the two directions of a road do not overlap."""
     a, b = xy[tail], xy[head]
@@ -42,6 +139,71 @@ def _segments(xy: np.ndarray, tail: np.ndarray, head: np.ndarray, offset: float)
     norm = np.hypot(d[:, 0], d[:, 1])[:, None]
     nrm = np.divide(np.stack([d[:, 1], -d[:, 0]], axis=1), norm, out=np.zeros_like(d), where=norm > 0)
     return np.stack([a + offset * nrm, b + offset * nrm], axis=1)
+
+
+def _plain_colorbar(cb, ticks=None):
+    """Tick labels as plain numbers: no offset ("1e-14+1") and no scientific notation."""
+    from matplotlib.ticker import FuncFormatter, ScalarFormatter
+
+    if ticks is not None:
+        cb.set_ticks(list(ticks))
+        cb.formatter = FuncFormatter(lambda v, _: f"{v:g}")
+    else:
+        fmt = ScalarFormatter(useOffset=False)
+        fmt.set_scientific(False)
+        cb.formatter = fmt
+    cb.update_ticks()
+    return cb
+
+
+def _colorbar_size(ax, pad_in: float = 0.15) -> dict:
+    """Colour-bar keywords that keep the bar about 5 inches long and 0.2 inch wide on any map,
+    ``pad_in`` inches right of the axes (a second bar drawn later sits in that gap: then it
+    must hold the second bar's ticks and label, ~0.9 inch)."""
+    w_in, h_in = ax.figure.get_size_inches()
+    pos = ax.get_position()
+    h = pos.height * h_in
+    return dict(shrink=float(min(0.8, 5.0 / max(h, 1e-9))), aspect=25, fraction=0.05,
+                pad=float(pad_in / max(pos.width * w_in, 1e-9)))
+
+
+def _share_colorbar(fig, mappable, *, label: str, **kwargs):
+    """A colour bar for a share: the scale is [0, 1] and the ticks 0, 0.25, ..., 1."""
+    mappable.set_norm(_share_norm())
+    cb = fig.colorbar(mappable, label=label, **kwargs)
+    return _plain_colorbar(cb, SHARE_TICKS)
+
+
+def _share_norm():
+    from matplotlib.colors import Normalize
+
+    return Normalize(0.0, 1.0)
+
+
+def _truck_share(plan: "Plan") -> np.ndarray:
+    """Share of each node's demand delivered by truck, in [0, 1]; NaN where there is no demand."""
+    d = plan.scenario.demand_parcels_h
+    share = np.divide(plan.truck_parcels_h, d, out=np.full_like(d, np.nan), where=d > 0)
+    return np.clip(share, 0.0, 1.0)  # solver round-off (1 + 1e-14) is not a share above 1
+
+
+def _value_norm(values: np.ndarray, value_range):
+    """A colour norm over ``value_range``, or over the finite values (widened when constant)."""
+    from matplotlib.colors import Normalize
+
+    if value_range is not None:
+        lo, hi = (float(v) for v in value_range)
+    else:
+        fin = values[np.isfinite(values)]
+        lo, hi = (float(fin.min()), float(fin.max())) if fin.size else (0.0, 1.0)
+    if not hi > lo:  # a constant field: an honest scale around it instead of "1e-14+x"
+        pad = max(abs(lo), 1.0) * 0.5
+        lo, hi = lo - pad, hi + pad
+    return Normalize(lo, hi)
+
+
+# ---------------------------------------------------------------------------------------
+# Network figures
 
 
 def plot_network(
@@ -58,77 +220,292 @@ def plot_network(
     node_cmap: str = "coolwarm_r",
     title: str | None = None,
     width_by_class: bool = True,
+    edge_range: tuple[float, float] | None = None,
+    node_range: tuple[float, float] | None = None,
+    node_ticks: Sequence[float] | None = None,
+    hide_zero_edges: bool = False,
+    marked_edges: np.ndarray | None = None,
+    marked_label: str = "",
+    style: NetworkStyle | None = None,
 ):
     """Draw the road network: edges coloured by ``edge_values``, nodes by ``node_values``.
 
     Edge line width shows the road class (wider = more lanes); the hub is a black square.
+    Without ``ax`` the figure is sized for the network (:func:`network_style`).
+
+    Parameters
+    ----------
+    edge_range, node_range
+        Fixed colour scales (default: the data's range, widened when it is constant).
+    node_ticks
+        Colour-bar ticks of the node scale.
+    hide_zero_edges
+        Draw edges whose value is 0 thin and grey underneath the coloured ones.
+    marked_edges
+        Edge indices drawn with a red dashed overlay, labelled ``marked_label`` in the legend.
+    node_text, edge_text
+        Labels ('' for none), placed clear of each other, of the nodes and of the roads.
     """
     from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
 
-    if ax is None:
-        fig, ax = new_figure()
     net = scenario.network
-    xy = net.xy if net.xy is not None else np.c_[np.arange(net.n_nodes), np.zeros(net.n_nodes)]
-    span = float(np.ptp(xy, axis=0).max()) or 1.0
-    segs = _segments(xy, net.tail, net.head, offset=0.008 * span)
-    widths = (1.0 + 1.5 * net.edge_class) if width_by_class else np.ones(net.n_edges)
-    if net.n_edges > 3000:
-        widths = widths * 0.3
-    lc = LineCollection(segs, linewidths=widths, cmap=cmap if edge_values is not None else None,
-                        colors=None if edge_values is not None else "0.6")
-    if edge_values is not None:
-        lc.set_array(np.asarray(edge_values, dtype=float))
-    ax.add_collection(lc)
-    if edge_values is not None:
-        ax.figure.colorbar(lc, ax=ax, label=edge_label, shrink=0.8)
-    size = 30 if net.n_nodes < 200 else 4
-    if node_values is not None:
-        sc = ax.scatter(xy[:, 0], xy[:, 1], c=node_values, s=size, cmap=node_cmap, zorder=3, edgecolors="k",
-                        linewidths=0.3)
-        ax.figure.colorbar(sc, ax=ax, label=node_label, shrink=0.8)
+    st = style or network_style(net)
+    if ax is None:
+        fig, ax = new_figure(st.figsize)
+    fig = ax.figure
+    xy = _xy(net)
+    span = _span(xy)
+    segs = _segments(xy, net.tail, net.head, offset=st.edge_offset * span)
+    widths = st.line_scale * ((1.0 + 1.5 * net.edge_class) if width_by_class else np.ones(net.n_edges))
+    if edge_values is None:
+        ax.add_collection(LineCollection(segs, linewidths=widths, colors="0.6", zorder=1))
     else:
-        ax.scatter(xy[:, 0], xy[:, 1], s=size, color="0.2", zorder=3)
-    h = scenario.hub
-    ax.scatter([xy[h, 0]], [xy[h, 1]], marker="s", s=size * 3, color="k", zorder=4, label="hub")
-    if node_text is not None:
-        for v, t in enumerate(node_text):
-            if t:
-                ax.annotate(t, xy[v], textcoords="offset points", xytext=(5, 5), fontsize=8, zorder=5)
-    if edge_text is not None:
-        mid = segs.mean(axis=1)
-        for e, t in enumerate(edge_text):
-            if t:
-                ax.annotate(t, mid[e], fontsize=7, color="C3", ha="center", va="center", zorder=5)
-    ax.autoscale_view()
-    ax.set_aspect("equal", adjustable="datalim")
+        vals = np.asarray(edge_values, dtype=float)
+        norm = _value_norm(vals, edge_range)
+        on = np.ones(net.n_edges, dtype=bool)
+        if hide_zero_edges:
+            on = np.abs(vals) > 1e-9 * max(abs(norm.vmax), 1.0)
+            ax.add_collection(LineCollection(segs[~on], linewidths=0.7 * widths[~on], colors="0.75", zorder=1))
+        order = np.flatnonzero(on)[np.argsort(vals[on], kind="stable")]  # the largest drawn on top
+        lc = LineCollection(segs[order], linewidths=widths[order] * (1.4 if hide_zero_edges else 1.0),
+                            cmap=cmap, norm=norm, zorder=2)
+        lc.set_array(vals[order])
+        ax.add_collection(lc)
+        _plain_colorbar(fig.colorbar(lc, ax=ax, label=edge_label,
+                                     **_colorbar_size(ax, 0.95 if node_values is not None else 0.15)))
+    handles = []
+    if marked_edges is not None and len(marked_edges):
+        # a dashed red casing under the edge: the edge's own colour stays readable
+        me = np.asarray(marked_edges, dtype=np.int64)
+        ax.add_collection(LineCollection(segs[me], linewidths=1.4 * widths[me] + 2.6 * st.line_scale,
+                                         colors="red", linestyles=(0, (2, 1.5)), zorder=1.5))
+        handles.append(Line2D([], [], color="red", ls=(0, (2, 1.5)), lw=2, label=marked_label or "marked edges"))
+
+    hub = scenario.hub
+    shown = np.ones(net.n_nodes, dtype=bool) if st.all_nodes else scenario.demand_parcels_h > 0
+    shown[hub] = False
+    if node_values is not None:
+        nv = np.asarray(node_values, dtype=float)
+        norm = _value_norm(nv, node_range)
+        if node_range is not None:
+            nv = np.clip(nv, norm.vmin, norm.vmax)
+        valued = shown & np.isfinite(nv)
+        bare = shown & ~np.isfinite(nv)
+        if bare.any():
+            ax.scatter(xy[bare, 0], xy[bare, 1], s=0.4 * st.node_size, color="0.35", zorder=3, linewidths=0)
+        sc = ax.scatter(xy[valued, 0], xy[valued, 1], c=nv[valued], s=st.node_size, cmap=node_cmap, norm=norm,
+                        zorder=3, edgecolors="k", linewidths=st.node_edge_width)
+        _plain_colorbar(fig.colorbar(sc, ax=ax, label=node_label, **_colorbar_size(ax)), node_ticks)
+    else:
+        ax.scatter(xy[shown, 0], xy[shown, 1], s=st.node_size, color="0.2", zorder=3, linewidths=0)
+    hub_size = max(3.0 * st.node_size, 25.0)
+    ax.scatter([xy[hub, 0]], [xy[hub, 1]], marker="s", s=hub_size, color="k", zorder=4)
+    handles.insert(0, Line2D([], [], marker="s", ls="", color="k", ms=np.sqrt(hub_size),
+                             label=f"hub (node {int(net.node_ids[hub])})"))
+
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    pad = 0.04 * span
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xticks([])
     ax.set_yticks([])
-    ax.legend(loc="best", fontsize=8)
+    # below the map, where it covers nothing
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=len(handles), fontsize=8,
+              frameon=False)
     if title:
         ax.set_title(title, fontsize=10)
+    if node_text is not None or edge_text is not None:
+        _place_labels(ax, xy, segs, node_text, edge_text, font_size=st.font_size,
+                      node_size=st.node_size, hub=hub, hub_size=hub_size)
     return ax
 
 
 def plot_plan(plan: "Plan", ax=None, *, title: str | None = None):
-    """A plan on its network: edge colour = truck flow (veh/h), node colour = share by truck."""
+    """A plan on its network: edge colour = truck flow (veh/h; grey = none), node colour =
+    share of the node's demand delivered by truck (fixed scale 0..1). Edges whose flows
+    leave the latency fit's domain are dashed red. Returns the axes; the figure (when
+    ``ax`` is not given) is sized for the network."""
     sc = plan.scenario
-    d = sc.demand_parcels_h
-    share = np.divide(plan.truck_parcels_h, d, out=np.full_like(d, np.nan), where=d > 0)
-    small = sc.network.n_nodes <= 30
+    net = sc.network
+    st = network_style(net)
+    dp = np.maximum(plan.drone_parcels_h, 0.0)
     node_text = None
-    if small:
+    if st.label_nodes:
         node_text = [
-            f"{int(sc.network.node_ids[v])}" + (f"\ndrone {plan.drone_parcels_h[v]:,.0f}" if plan.drone_parcels_h[v] > 0.5 else "")
-            for v in range(sc.network.n_nodes)
+            f"{int(net.node_ids[v])}" + (f" (drone {dp[v]:,.0f})" if st.annotate_nodes and dp[v] > 0.5 else "")
+            for v in range(net.n_nodes)
         ]
-    edge_text = [f"{x:.1f}" if x > 1e-6 else "" for x in plan.x_veh_h] if sc.network.n_edges <= 30 else None
+    x = np.maximum(np.asarray(plan.x_veh_h, dtype=float), 0.0)
+    edge_text = [f"{v:.1f}" if v > 1e-6 else "" for v in x] if st.label_edges else None
+    ood = np.asarray(plan.out_of_domain_edges(), dtype=np.int64)
+    mt = plan.metrics
+    if title is None:
+        title = (f"{sc.name}: gamma = {gamma_label(plan.gamma)}, drones {'on' if plan.drones else 'off'}\n"
+                 f"societal {mt.societal_latency_min:.2f} min, parcel {mt.parcel_latency_min:.2f} min, "
+                 f"{abs(100 * mt.drone_share):.1f} % of parcels by drone")
     return plot_network(
         sc, ax,
-        edge_values=plan.x_veh_h, edge_label="truck flow (veh/h)",
-        node_values=share, node_label="share delivered by truck",
+        edge_values=x, edge_label="truck flow (veh/h)", edge_range=(0.0, max(float(x.max(initial=0.0)), 1.0)),
+        hide_zero_edges=True,
+        node_values=_truck_share(plan), node_label="share delivered by truck",
+        node_range=(0.0, 1.0), node_ticks=SHARE_TICKS,
         node_text=node_text, edge_text=edge_text,
-        title=title or f"{sc.name}: gamma={plan.gamma:g}, drones {'on' if plan.drones else 'off'}",
+        marked_edges=ood, marked_label=f"outside the latency fit's domain ({ood.size} edges)",
+        title=title, style=st,
     )
+
+
+# ---------------------------------------------------------------------------------------
+# Label placement
+
+
+def _renderer(fig):
+    get = getattr(fig.canvas, "get_renderer", None)
+    if get is None:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        get = FigureCanvasAgg(fig).get_renderer
+    return get()
+
+
+def _overlap_area(box: np.ndarray, boxes: np.ndarray) -> float:
+    """Total overlap area (px^2) of ``box`` (x0, y0, x1, y1) with each row of ``boxes``."""
+    if boxes.size == 0:
+        return 0.0
+    w = np.minimum(box[2], boxes[:, 2]) - np.maximum(box[0], boxes[:, 0])
+    h = np.minimum(box[3], boxes[:, 3]) - np.maximum(box[1], boxes[:, 1])
+    return float((np.clip(w, 0, None) * np.clip(h, 0, None)).sum())
+
+
+def _crossings(box: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """Which segments p0->p1 pass through ``box`` (Liang-Barsky clipping, vectorised)."""
+    d = p1 - p0
+    t0 = np.zeros(len(p0))
+    t1 = np.ones(len(p0))
+    ok = np.ones(len(p0), dtype=bool)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for p, q in ((-d[:, 0], p0[:, 0] - box[0]), (d[:, 0], box[2] - p0[:, 0]),
+                     (-d[:, 1], p0[:, 1] - box[1]), (d[:, 1], box[3] - p0[:, 1])):
+            par = p == 0
+            ok &= ~(par & (q < 0))
+            r = q / np.where(par, 1.0, p)
+            t0 = np.where(~par & (p < 0), np.maximum(t0, r), t0)
+            t1 = np.where(~par & (p > 0), np.minimum(t1, r), t1)
+    return ok & (t0 <= t1)
+
+
+def _aligned_box(x: float, y: float, w: float, h: float, ha: str, va: str) -> np.ndarray:
+    x0 = x if ha == "left" else x - w if ha == "right" else x - w / 2
+    y0 = y if va == "bottom" else y - h if va == "top" else y - h / 2
+    return np.array([x0, y0, x0 + w, y0 + h])
+
+
+_DIRECTIONS = [(1, 1), (-1, 1), (1, -1), (-1, -1), (1, 0), (-1, 0), (0, 1), (0, -1)]
+_RINGS = (1.0, 1.6, 2.4, 3.5, 5.0)
+
+
+def _place_labels(ax, xy, segs, node_text, edge_text, *, font_size, node_size, hub, hub_size):
+    """Write node and edge labels where they overlap no other label and, as far as the
+    room allows, no node marker, no road and nothing outside the axes.
+
+    Greedy: the most crowded nodes first, each label tried at 8 directions on rings of
+    growing radius around its node (edge labels: along their edge, on its side), scored by
+    overlap with the labels placed so far (forbidden in practice), with node markers, with
+    the area outside the axes, by roads crossed and by distance. Far labels get a leader.
+    """
+    fig = ax.figure
+    renderer = _renderer(fig)
+    ax.apply_aspect()
+    to_px = ax.transData.transform
+    pt = fig.dpi / 72.0
+    px = to_px(xy)
+    seg_px = to_px(segs.reshape(-1, 2)).reshape(-1, 2, 2)
+    p0, p1 = seg_px[:, 0], seg_px[:, 1]
+    r_node = 0.5 * np.sqrt(node_size) * pt
+    r = np.full(len(xy), r_node)
+    r[hub] = 0.5 * np.sqrt(hub_size) * pt
+    markers = np.c_[px - r[:, None], px + r[:, None]]
+    axbox = ax.bbox.extents
+    margin = 2.0  # px kept free around each label (its white backing reaches ~1.5 px out)
+    bbox_style = dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.85)
+
+    def measure(text: str) -> tuple[float, float]:
+        tmp = ax.text(0.0, 0.0, text, fontsize=font_size)
+        bb = tmp.get_window_extent(renderer)
+        tmp.remove()
+        return bb.width, bb.height
+
+    placed: list[np.ndarray] = []
+
+    def score(box: np.ndarray, own_node: int | None, own_edge: int | None, dist_rank: float) -> float:
+        big = box + np.array([-margin, -margin, margin, margin])
+        s = 1e4 * _overlap_area(big, np.array(placed).reshape(-1, 4))
+        keep = np.ones(len(markers), dtype=bool)
+        if own_node is not None:
+            keep[own_node] = False
+        s += 1e3 * _overlap_area(big, markers[keep])
+        outside = (box[2] - box[0]) * (box[3] - box[1]) - _overlap_area(box, np.array([axbox]))
+        s += 1e2 * outside
+        hits = _crossings(box, p0, p1)
+        if own_edge is not None:
+            hits[own_edge] = False
+        return s + 300.0 * float(hits.sum()) + dist_rank
+
+    if node_text is not None:
+        # crowded nodes first: they have the fewest good spots
+        dist = np.hypot(*(px[:, None, :] - px[None, :, :]).transpose(2, 0, 1))
+        crowd = (dist < 60.0 * pt).sum(axis=1)
+        for v in sorted(range(len(xy)), key=lambda v: (-crowd[v], v)):
+            text = node_text[v]
+            if not text:
+                continue
+            w, h = measure(text)
+            best = None
+            for k, ring in enumerate(_RINGS):
+                rad = r[v] + 2.0 * pt + (ring - 1.0) * (r_node + 6.0 * pt)
+                for j, (cx, cy) in enumerate(_DIRECTIONS):
+                    u = np.array([cx, cy], dtype=float) / np.hypot(cx, cy)
+                    ha = "left" if cx > 0 else "right" if cx < 0 else "center"
+                    va = "bottom" if cy > 0 else "top" if cy < 0 else "center"
+                    at = px[v] + rad * u
+                    box = _aligned_box(at[0], at[1], w, h, ha, va)
+                    s = score(box, v, None, 200.0 * (ring - 1.0) + 0.1 * j)
+                    if best is None or s < best[0]:
+                        best = (s, box, rad * u, ha, va, k)
+            _, box, off, ha, va, k = best
+            placed.append(box)
+            leader = dict(arrowstyle="-", lw=0.5, color="0.4", shrinkA=0.0, shrinkB=r[v] / pt) if k >= 2 else None
+            ann = ax.annotate(text, xy=tuple(xy[v]), xytext=tuple(off / pt), textcoords="offset points",
+                              ha=ha, va=va, fontsize=font_size, zorder=6, bbox=bbox_style, arrowprops=leader,
+                              annotation_clip=False)
+            ann.set_gid("node-label")
+
+    if edge_text is not None:
+        for e, text in enumerate(edge_text):
+            if not text:
+                continue
+            w, h = measure(text)
+            a, b = p0[e], p1[e]
+            d = b - a
+            length = float(np.hypot(*d)) or 1.0
+            n = np.array([d[1], -d[0]]) / length  # the side the edge is drawn on (see _segments)
+            reach = 0.5 * (abs(n[0]) * w + abs(n[1]) * h) + 2.0 * pt
+            best = None
+            for i, t in enumerate((0.5, 0.4, 0.6, 0.3, 0.7)):
+                for k, extra in enumerate((0.0, 4.0, 10.0)):
+                    at = a + t * d + (reach + extra * pt) * n
+                    box = _aligned_box(at[0], at[1], w, h, "center", "center")
+                    s = score(box, None, e, 50.0 * i + 100.0 * k)
+                    if best is None or s < best[0]:
+                        best = (s, box, at)
+            _, box, at = best
+            placed.append(box)
+            pos = ax.transData.inverted().transform(at)
+            txt = ax.text(pos[0], pos[1], text, fontsize=font_size - 1, color="C3", ha="center", va="center",
+                          zorder=5, bbox=bbox_style)
+            txt.set_gid("edge-label")
 
 
 # ---------------------------------------------------------------------------------------
@@ -140,9 +517,11 @@ FIGURE_DPI = 100
 
 def figure_grid(nrows: int = 1, ncols: int = 1, figsize=(7.0, 6.0), **kwargs):
     """A fixed-size figure (constrained layout, Agg canvas) and its array of axes."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=figsize, dpi=FIGURE_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, ncols, squeeze=False, **kwargs)
     return fig, axes
 
@@ -161,8 +540,7 @@ def save_figure_exact(fig, path: str | Path) -> Path:
 
 
 def _node_xy(scenario: "Scenario") -> np.ndarray:
-    net = scenario.network
-    return net.xy if net.xy is not None else np.c_[np.arange(net.n_nodes), np.zeros(net.n_nodes)].astype(float)
+    return _xy(scenario.network)
 
 
 def _node_name(scenario: "Scenario", v: int) -> str:
@@ -263,12 +641,10 @@ def plot_example_setup(scenario: "Scenario"):
 def plot_example_solution(plan: "Plan"):
     """Paper Fig. toy_sol: drone flows on the aerial edges, truck flows on the road edges."""
     sc = plan.scenario
-    dp = plan.drone_parcels_h
+    dp = np.maximum(plan.drone_parcels_h, 0.0)  # solver round-off is not "-0 drones/h"
     aerial = [f"{dp[v]:,.0f} drones/h" for v in range(sc.network.n_nodes)]
-    road = [f"{x:,.1f} trucks/h" for x in plan.x_veh_h]
+    road = [f"{x:,.1f} trucks/h" for x in np.maximum(plan.x_veh_h, 0.0)]
     mt = plan.metrics
-    from .report import gamma_label
-
     return _two_graph_figure(
         sc, aerial, road,
         aerial_title="aerial network: drone flow (one parcel per drone)",
@@ -307,35 +683,36 @@ def plot_latency_increase(plan: "Plan", ax, *, vmax_pct: float | None = None, co
 
     sc = plan.scenario
     net = sc.network
+    st = network_style(net)  # the panel's size is the caller's; line and node weights follow the network
     xy = _node_xy(sc)
-    span = float(np.ptp(xy, axis=0).max()) or 1.0
+    span = _span(xy)
     inc = plan.latency_increase_pct
     vmax = float(vmax_pct) if vmax_pct is not None else max(float(inc.max(initial=0.0)), 1e-9)
-    segs = _segments(xy, net.tail, net.head, offset=0.008 * span)
+    segs = _segments(xy, net.tail, net.head, offset=st.edge_offset * span)
     # a grey casing keeps edges with ~0 % increase (palest colour) visible on white
-    ax.add_collection(LineCollection(segs, linewidths=1.8 + 1.6 * net.edge_class, colors="0.7", zorder=0.5))
-    lc = LineCollection(segs, linewidths=1.0 + 1.6 * net.edge_class, cmap="magma_r",
+    ax.add_collection(LineCollection(segs, linewidths=st.line_scale * (1.8 + 1.6 * net.edge_class), colors="0.7",
+                                     zorder=0.5))
+    lc = LineCollection(segs, linewidths=st.line_scale * (1.0 + 1.6 * net.edge_class), cmap="magma_r",
                         norm=Normalize(0.0, vmax), zorder=1)
     lc.set_array(inc)
     ax.add_collection(lc)
-    d = sc.demand_parcels_h
-    share = np.divide(plan.truck_parcels_h, d, out=np.full_like(d, np.nan), where=d > 0)
-    dest = d > 0
-    pts = ax.scatter(xy[dest, 0], xy[dest, 1], c=share[dest], cmap="coolwarm_r", norm=Normalize(0.0, 1.0),
-                     s=70, edgecolors="k", linewidths=0.5, zorder=3)
+    share = _truck_share(plan)
+    dest = sc.demand_parcels_h > 0
+    s = 70.0 * st.node_size / 30.0
+    pts = ax.scatter(xy[dest, 0], xy[dest, 1], c=share[dest], cmap="coolwarm_r", norm=_share_norm(),
+                     s=s, edgecolors="k", linewidths=min(0.5, st.node_edge_width), zorder=3)
     h = sc.hub
-    ax.scatter([xy[h, 0]], [xy[h, 1]], marker="s", s=90, color="tab:green", edgecolors="k", zorder=4)
+    ax.scatter([xy[h, 0]], [xy[h, 1]], marker="s", s=max(90.0 * st.node_size / 30.0, 25.0), color="tab:green",
+               edgecolors="k", zorder=4)
     if colorbars:
-        ax.figure.colorbar(lc, ax=ax, label="latency increase (%)", shrink=0.8)
-        ax.figure.colorbar(pts, ax=ax, label="share delivered by truck", shrink=0.8)
+        _plain_colorbar(ax.figure.colorbar(lc, ax=ax, label="latency increase (%)", shrink=0.8))
+        _share_colorbar(ax.figure, pts, ax=ax, label="share delivered by truck", shrink=0.8)
     _frame(ax, xy, "")
     return lc, pts
 
 
 def plot_plan_grid(plans: "Sequence[Plan]", *, title: str = ""):
     """Plans side by side (one panel each) with one shared colour scale for the latency increase."""
-    from .report import gamma_label
-
     n = len(plans)
     ncols = 2 if n > 1 else 1
     nrows = int(np.ceil(n / ncols))
@@ -351,8 +728,10 @@ def plot_plan_grid(plans: "Sequence[Plan]", *, title: str = ""):
                      f"drones {abs(100 * mt.drone_share):.1f} %", fontsize=9)
     for j in range(n, nrows * ncols):
         axes[j // ncols, j % ncols].set_axis_off()
-    fig.colorbar(lc, ax=axes, label="edge latency increase over no trucks (%)", shrink=0.6, location="right")
-    fig.colorbar(pts, ax=axes, label="share of the node's demand delivered by truck", shrink=0.6, location="right")
+    _plain_colorbar(fig.colorbar(lc, ax=axes, label="edge latency increase over no trucks (%)", shrink=0.6,
+                                 location="right"))
+    _share_colorbar(fig, pts, ax=axes, label="share of the node's demand delivered by truck", shrink=0.6,
+                    location="right")
     if title:
         fig.suptitle(title, fontsize=11)
     return fig
@@ -371,7 +750,7 @@ def plot_tradeoff(plans: "Sequence[Plan]", *, title: str = ""):
         ax.plot(s, q, style, ms=4, lw=1.2, label=f"{'with' if drones else 'without'} drones")
         # label the ends only: at large gamma the points often coincide
         for p, x, y in ((ps[0], s[0], q[0]), (ps[-1], s[-1], q[-1])):
-            ax.annotate(f"gamma={p.gamma:g}", (x, y), textcoords="offset points",
+            ax.annotate(f"gamma={gamma_label(p.gamma)}", (x, y), textcoords="offset points",
                         xytext=(6, 4 if drones else -10), fontsize=7, color=ax.lines[-1].get_color())
     ax.set_xlabel("societal latency (min)")
     ax.set_ylabel("parcel latency (min)")
