@@ -33,6 +33,7 @@ the planner flag edges whose flows leave the fitted regime.
 from __future__ import annotations
 
 import json
+import numbers
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -118,11 +119,11 @@ class LatencyModel:
                 raise LatencyModelError(f"{where}: class {name!r}: w must be 3 finite numbers, got {c.w!r}")
             if np.any(w < 0):
                 raise LatencyModelError(
-                    f"{where}: class {name!r}: weights must be >= 0 (latency cannot fall with flow), got w={list(w)}"
+                    f"{where}: class {name!r}: weights must be >= 0 (latency cannot fall with flow), got w={w.tolist()}"
                 )
             if w[1] + w[2] <= 0:
                 raise LatencyModelError(
-                    f"{where}: class {name!r}: w1 + w2 must be > 0 for a convex problem, got w={list(w)}"
+                    f"{where}: class {name!r}: w1 + w2 must be > 0 for a convex problem, got w={w.tolist()}"
                 )
             if not (np.isfinite(c.length_km) and c.length_km > 0):
                 raise LatencyModelError(f"{where}: class {name!r}: length_km must be > 0, got {c.length_km!r}")
@@ -157,18 +158,28 @@ class LatencyModel:
         for name, c in raw_classes.items():
             if not isinstance(c, Mapping):
                 raise LatencyModelError(f"{where}: classes.{name} must be an object")
-            try:
-                length_km = float(c["length_km"])
-                w = tuple(float(v) for v in c["w"])
-            except KeyError as err:
-                raise LatencyModelError(f"{where}: classes.{name}: missing field {err.args[0]!r}") from err
-            except (TypeError, ValueError) as err:
-                raise LatencyModelError(f"{where}: classes.{name}: 'length_km' and 'w' must be numbers") from err
+            for key in ("length_km", "w"):
+                if key not in c:
+                    raise LatencyModelError(f"{where}: classes.{name}: missing field {key!r}")
+            raw_w = c["w"]
+            # a string is iterable ("123" would read as [1, 2, 3]) and a bool is a number to float()
+            if not isinstance(raw_w, (list, tuple, np.ndarray)) or not all(_is_number(v) for v in raw_w) \
+                    or not _is_number(c["length_km"]):
+                raise LatencyModelError(
+                    f"{where}: classes.{name}: 'length_km' must be a number and 'w' a list of numbers, "
+                    f"got length_km={c['length_km']!r}, w={raw_w!r}"
+                )
+            length_km = float(c["length_km"])
+            w = tuple(float(v) for v in raw_w)
             if len(w) != 3:
                 raise LatencyModelError(f"{where}: classes.{name}.w must have 3 numbers [w0, w1, w2], got {len(w)}")
             fit = c.get("fit") or {}
+            if not isinstance(fit, Mapping):
+                raise LatencyModelError(f"{where}: classes.{name}.fit must be an object, got {fit!r}")
             domain = None
-            dom = fit.get("domain") if isinstance(fit, Mapping) else None
+            dom = fit.get("domain")
+            if dom is not None and not isinstance(dom, Mapping):
+                raise LatencyModelError(f"{where}: classes.{name}.fit.domain must be an object, got {dom!r}")
             if isinstance(dom, Mapping):
                 try:
                     domain = FitDomain(
@@ -246,6 +257,11 @@ class LatencyModel:
             },
             "provenance": dict(self.provenance),
         }
+
+
+def _is_number(v: Any) -> bool:
+    """A real number (JSON int or float, or a numpy scalar), not a bool or a string."""
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
 
 
 def default_latency_model() -> LatencyModel:
