@@ -85,7 +85,9 @@ class RoadNetwork:
 
     def __post_init__(self) -> None:
         def arr(name, dtype):
-            a = np.ascontiguousarray(getattr(self, name), dtype=dtype)
+            # a copy: the caller's array stays writable, and writing to it (or to a view of
+            # it) later cannot change the validated network
+            a = np.array(getattr(self, name), dtype=dtype, order="C", copy=True)
             a.setflags(write=False)
             object.__setattr__(self, name, a)
             return a
@@ -111,10 +113,10 @@ class RoadNetwork:
             raise InputError(f"{where}: edge {self.edge_label(e)} is a self-loop")
         if not np.all(np.isfinite(length)) or np.any(length <= 0):
             e = int(np.flatnonzero(~(np.isfinite(length) & (length > 0)))[0])
-            raise InputError(f"{where}: edge {self.edge_label(e)} has length {length[e]!r} km, expected > 0")
+            raise InputError(f"{where}: edge {self.edge_label(e)} has length {float(length[e])!r} km, expected > 0")
         if not np.all(np.isfinite(f0)) or np.any(f0 < 0):
             e = int(np.flatnonzero(~(np.isfinite(f0) & (f0 >= 0)))[0])
-            raise InputError(f"{where}: edge {self.edge_label(e)} has nominal flow {f0[e]!r} veh/h, expected >= 0")
+            raise InputError(f"{where}: edge {self.edge_label(e)} has nominal flow {float(f0[e])!r} veh/h, expected >= 0")
         if m and (cls.min() < 0 or cls.max() >= len(self.class_names)):
             raise InputError(f"{where}: edge class index outside 0..{len(self.class_names) - 1}")
         object.__setattr__(self, "class_names", tuple(self.class_names))
