@@ -13,9 +13,12 @@ import scipy.sparse as sp
 from bimodal import datasets
 from bimodal.network import FOOT_KM, RoadNetwork, great_circle_km, planar_distance_km
 from bimodal.paths import PathLimitError, PathSet, count_paths
-from bimodal.planner import _tie_break, plan, run_grid, solve_problem
-from bimodal.problem import build_problem, least_societal_latency, plain_link_qp, truck_edges
-from bimodal.results import compute_metrics
+from bimodal.planner import plan, run_grid, solve_problem
+from bimodal.problem import build_problem, plain_link_qp
+from bimodal.reach import truck_edges
+from bimodal.strategies import SolveContext, least_societal_latency
+from bimodal.strategies.tie_break import constrained_tie_break
+from bimodal.metrics import compute_metrics
 from bimodal.scenario import Scenario, load_scenario, scenario_from_dict
 from bimodal.solvers import QP, solve_qp
 
@@ -110,7 +113,7 @@ def _check_plan(p):
     sc = p.scenario
     net = sc.network
     assert p.verification.ok, p.verification.worst()
-    m = compute_metrics(sc, p.problem.weights, p.x_veh_h, p.y_trucks_h, gamma=p.gamma)
+    m = compute_metrics(sc, p.weights, p.x_veh_h, p.y_trucks_h, gamma=p.gamma)
     assert m.objective_h == pytest.approx(p.metrics.objective_h, rel=1e-12)
     assert p.qp_objective_h == pytest.approx(p.metrics.objective_h, rel=1e-6)
     pf = p.path_flows
@@ -137,7 +140,7 @@ def test_link_form_solves_verifies_and_decomposes(city, name, gamma, drones):
     p = plan(sc, test_model(), gamma=gamma, drones=drones)
     assert p.status == "optimal"
     _check_plan(p)
-    assert p.problem.n_variables < sc.network.n_edges + sc.network.n_nodes  # fixed variables eliminated
+    assert p.n_variables < sc.network.n_edges + sc.network.n_nodes  # fixed variables eliminated
 
 
 
@@ -167,7 +170,7 @@ def test_truck_edges_drop_only_edges_no_truck_can_use():
     # starts where no truck gets
     np.testing.assert_array_equal(keep, [True, False, True, False, False, False])
     p = plan(sc, _unit(), gamma=0.5)
-    assert p.verification.ok and p.problem.n_variables == 2 + 2  # x01, x02, y1, y2
+    assert p.verification.ok and p.n_variables == 2 + 2  # x01, x02, y1, y2
 
 
 def _unit():
@@ -191,10 +194,10 @@ def test_exact_societal_optimum_is_the_lp_optimum(city, name):
 def test_face_tie_break_matches_the_constrained_tie_break(city, name):
     prob = build_problem(city(name), test_model(), gamma=0.0)
     fast = solve_problem(prob)
-    assert fast.solutions[0].solver == "shortest-paths" and len(fast.solutions) == 2
+    assert fast.solver_runs[0].solver == "shortest-paths" and len(fast.solver_runs) == 2
     # SPEC's recipe: solve the LP, then least parcel latency subject to LS <= (1 + 1e-9) LS*
     lp = solve_qp(prob.qp, "clarabel")
-    z, tb = _tie_break(prob, lp.z, "clarabel", None, "test")
+    z, tb = constrained_tie_break(prob, lp.z, SolveContext())
     assert tb is not None
     x, y = prob.split(z)
     slow = compute_metrics(prob.scenario, prob.weights, x, y, gamma=0.0)
@@ -241,7 +244,7 @@ def test_link_equals_path_form_with_all_simple_paths_of_an_anaheim_subnetwork(ci
     assert count.exact and 1000 < count < 10_000  # K = n - 1: every simple path
     link = plan(sc, test_model(), gamma=gamma)
     path = plan(sc, test_model(), gamma=gamma, formulation="path", max_path_edges=n - 1)
-    assert path.problem.n_paths == count
+    assert path.n_paths == count
     assert link.metrics.objective_h == pytest.approx(path.metrics.objective_h, rel=1e-6)
     assert link.metrics.parcel_latency_h == pytest.approx(path.metrics.parcel_latency_h, rel=1e-4)
     short = plan(sc, test_model(), gamma=gamma, formulation="path", max_path_edges=4)
@@ -253,11 +256,12 @@ def test_link_form_is_a_lower_bound_and_exact_when_k_covers_the_optimum(city):
     model = test_model()
     link = plan(sc, model, gamma=0.5)
     k5 = plan(sc, model, gamma=0.5, formulation="path", k_shortest=5)
-    assert k5.problem.n_paths <= 5 * sc.destinations.size
+    assert k5.n_paths <= 5 * sc.destinations.size
     assert link.metrics.objective_h <= k5.metrics.objective_h * (1 + 1e-7)
     # add the paths the link optimum uses to the k shortest: the path form reaches it
     net = sc.network
-    lists = {tuple(k5.problem.paths.edges_of(p)) for p in range(k5.problem.n_paths)}
+    k5_paths = build_problem(sc, model, gamma=0.5, formulation="path", k_shortest=5).paths
+    lists = {tuple(k5_paths.edges_of(p)) for p in range(k5_paths.n_paths)}
     used = link.path_flows.paths
     lists |= {tuple(used.edges_of(p)) for p in range(used.n_paths)}
     covering = PathSet.from_edge_lists(net, sc.hub, sorted(lists))
@@ -323,21 +327,22 @@ def test_chicago_regional_link_form(city):
 
 @pytest.mark.parametrize("hint", ["previous", "tree-only"])
 def test_edge_subset_solve_is_proved_optimal_for_all_edges(city, hint):
-    from bimodal.planner import _solve_on_edges
+    from bimodal.strategies import SolveContext
+    from bimodal.strategies.edge_subset import solve_on_edges
 
     sc = city("chicago-sketch")
     prev = plan(sc, test_model(), gamma=0.4)
     prob = build_problem(sc, test_model(), gamma=0.6)
     full = solve_qp(prob.qp, "clarabel")
     h = prev.x_veh_h if hint == "previous" else np.zeros(sc.network.n_edges, bool)
-    sub = _solve_on_edges(prob, h, "clarabel", None, "test", max_rounds=20)
+    sub = solve_on_edges(prob, h, SolveContext(), max_rounds=20)
     assert sub is not None  # proved optimal after adding the cheaper routes
     assert sub.objective == pytest.approx(full.objective, rel=1e-7)
-    x_full = prob.x_of_z @ full.z
-    np.testing.assert_allclose(prob.x_of_z @ sub.z, x_full, atol=1e-4 * x_full.max())
+    x_full = prob.layout.x_of_z @ full.z
+    np.testing.assert_allclose(prob.layout.x_of_z @ sub.z, x_full, atol=1e-4 * x_full.max())
     # a subset that misses the optimum is not accepted: one round on a bare tree fails the check
     if hint == "tree-only":
-        assert _solve_on_edges(prob, h, "clarabel", None, "test", max_rounds=1) is None
+        assert solve_on_edges(prob, h, SolveContext(), max_rounds=1) is None
     p = solve_problem(prob, edge_hint=h)
     _check_plan(p)
 
@@ -348,5 +353,5 @@ def test_no_destination_reachable_by_road_sends_everything_by_drone(gamma):
 
     sc = small_scenario([(1, 2)], n_nodes=3, demand=[0, 5, 5], budget_usd_h=1e9)
     p = plan(sc, _unit(), gamma=gamma)
-    assert p.problem.n_variables == 0 and p.verification.ok
+    assert p.n_variables == 0 and p.verification.ok
     assert p.metrics.drone_share == pytest.approx(1.0)

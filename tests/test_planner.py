@@ -8,7 +8,8 @@ import pytest
 from bimodal.errors import InfeasibleError, InputError, LatencyModelError
 from bimodal.latency import LatencyModel
 from bimodal.planner import plan, run_grid
-from bimodal.problem import build_problem
+from bimodal.problem import build_problem, cheapest_budget_usd_h
+from bimodal.reach import reachable_nodes
 
 from conftest import small_scenario, unit_model
 
@@ -78,7 +79,7 @@ def test_gamma0_tie_break_takes_least_parcel_latency(formulation):
     assert p.metrics.societal_latency_h == pytest.approx(4.0, rel=1e-7)
     np.testing.assert_allclose(p.y_trucks_h, [0, 3, 2], atol=1e-4)
     assert p.metrics.parcel_latency_h == pytest.approx(4.35, rel=1e-5)
-    assert len(p.solutions) == 2
+    assert len(p.solver_runs) == 2
 
 
 def test_budget_below_cheapest_is_refused_with_numbers():
@@ -104,7 +105,7 @@ def test_unreachable_destination_without_drones_is_refused(formulation):
     # with drones node 2 is served by air; the cheapest budget counts it at the drone price
     p = plan(sc, unit_model(), gamma=0.5, drones=True)
     assert p.drone_parcels_h[2] == pytest.approx(10, abs=1e-6)
-    assert p.problem.cheapest_budget_usd_h == pytest.approx(10 * 0.2 + 10 * 0.5)
+    assert cheapest_budget_usd_h(p.scenario, reachable_nodes(p.scenario)) == pytest.approx(10 * 0.2 + 10 * 0.5)
 
 
 def test_path_form_unreachable_within_K():
@@ -147,7 +148,7 @@ def test_run_grid_reuses_paths_and_matches_single_solves(model):
     plans = run_grid(sc, model, gammas=(0.0, 0.5, 1.0), drones=(False, True))
     assert [(p.gamma, p.drones) for p in plans] == [(0.0, False), (0.5, False), (1.0, False),
                                                      (0.0, True), (0.5, True), (1.0, True)]
-    assert plans[0].problem.n_paths == plans[-1].problem.n_paths == 6
+    assert plans[0].n_paths == plans[-1].n_paths == 6
     for p in plans:
         single = plan(sc, model, gamma=p.gamma, drones=p.drones)
         assert single.metrics.objective_h == pytest.approx(p.metrics.objective_h, rel=1e-6)
@@ -159,13 +160,13 @@ def test_verification_tolerances_follow_the_scenario_prices():
     from bimodal.planner import verify
 
     p = plan(_star([1, 1]), unit_model((1.0, 0.5, 0.5)), gamma=1.0)
-    assert verify(p.problem, p.x_veh_h, p.y_trucks_h).ok
+    assert verify(p.scenario, p.drones, p.x_veh_h, p.y_trucks_h).ok
     y = p.y_trucks_h.copy()
     y[1] -= 0.003 / 0.3  # fewer trucks: $0.003/h more spent on drones
     x = p.x_veh_h.copy()
     x[0] -= 0.003 / 0.3
-    assert not verify(p.problem, x, y).ok
+    assert not verify(p.scenario, p.drones, x, y).ok
     y2, x2 = p.y_trucks_h.copy(), p.x_veh_h.copy()
     y2[1] = 10.003  # demand at node 1 is 10 parcels/h, m = 1
     x2[0] = 10.003
-    assert not verify(p.problem, x2, y2).ok
+    assert not verify(p.scenario, p.drones, x2, y2).ok

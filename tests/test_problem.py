@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from bimodal.errors import InfeasibleError
+from bimodal.layouts import HopLayout
 from bimodal.paths import PathLimitError
 from bimodal.planner import plan
 from bimodal.problem import build_problem, objective_terms
@@ -132,7 +133,7 @@ def test_hop_layered_path_form_equals_path_variables(seed, gamma, drones, K):
         return
     hop = build_problem(sc, model, gamma=gamma, drones=drones, max_path_edges=K, path_hessian="hop-layered")
     auto = build_problem(sc, model, gamma=gamma, drones=drones, max_path_edges=K)
-    assert auto.path_hessian == "link-relaxation" and hop.f_of_z is None
+    assert auto.is_relaxation and isinstance(hop.layout, HopLayout) and not hop.is_relaxation
     assert hop.n_paths == auto.n_paths == lifted.n_paths
     a, b = solve_problem(lifted), solve_problem(hop)
     assert b.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6, abs=1e-9)
@@ -140,7 +141,8 @@ def test_hop_layered_path_form_equals_path_variables(seed, gamma, drones, K):
     # the default (link form first, kept only with a certificate) gives the same optimum
     c = solve_problem(auto)
     assert c.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6, abs=1e-9)
-    assert c.problem.formulation == "path" and c.path_flows.paths.lengths().max(initial=0) <= K
+    assert c.formulation == "path" and c.path_flows.paths.lengths().max(initial=0) <= K
+    assert c.strategy.startswith("link-relaxation")
     c.path_flows.paths.validate(sc.network)
     # the recovered paths are simple paths of P_K: at most K edges, from the hub, no zone passed
     pf = b.path_flows
@@ -160,7 +162,7 @@ def test_hop_layered_on_sioux_falls_matches_the_1133_path_variables(networks_dir
         a, b = solve_problem(lifted), solve_problem(hop)
         assert b.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6)
         c = solve_problem(build_problem(sc, test_model(), gamma=g))  # certified: its paths have <= 8 edges
-        assert c.problem is not None and c.problem.path_hessian == "link-relaxation"
+        assert c.strategy.startswith("link-relaxation (certified)") and c.formulation == "path"
         assert c.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6)
         assert c.path_flows.paths.lengths().max() <= 8
 

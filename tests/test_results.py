@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from bimodal.planner import plan
-from bimodal.results import compute_metrics, edge_latency_h
+from bimodal.metrics import compute_metrics, edge_latency_h
 from bimodal.scenario import load_scenario
 
 from conftest import test_model
@@ -26,7 +26,7 @@ def test_metrics_recomputed_from_path_flows(sioux_plans, key):
     p = sioux_plans[key]
     sc = p.scenario
     net = sc.network
-    lat = p.problem.weights[:, 0] + p.problem.weights[:, 1] * p.x_veh_h + p.problem.weights[:, 2] * (
+    lat = p.weights[:, 0] + p.weights[:, 1] * p.x_veh_h + p.weights[:, 2] * (
         p.x_veh_h + net.nominal_flow_veh_h)
     pf = p.path_flows
     LR = sc.parcels_per_truck * sum(f * lat[pf.paths.edges_of(i)].sum() for i, f in enumerate(pf.flow_veh_h))
@@ -51,7 +51,7 @@ def test_metrics_recomputed_from_path_flows(sioux_plans, key):
 def test_metrics_change_when_flows_change(sioux_plans):
     p = sioux_plans[(1.0, True)]
     x2 = p.x_veh_h * 1.1
-    m2 = compute_metrics(p.scenario, p.problem.weights, x2, p.y_trucks_h, gamma=1.0)
+    m2 = compute_metrics(p.scenario, p.weights, x2, p.y_trucks_h, gamma=1.0)
     assert m2.societal_latency_h > p.metrics.societal_latency_h
 
 
@@ -61,7 +61,7 @@ def test_tables_and_exports(sioux_plans, tmp_path):
     assert len(edges) == 76
     e0 = edges[0]
     assert {"from", "to", "truck_flow_veh_h", "nominal_flow_veh_h", "latency_min", "latency_increase_pct"} <= set(e0)
-    lat = edge_latency_h(p.problem.weights, p.x_veh_h, p.scenario.network.nominal_flow_veh_h) * 60
+    lat = edge_latency_h(p.weights, p.x_veh_h, p.scenario.network.nominal_flow_veh_h) * 60
     np.testing.assert_allclose([r["latency_min"] for r in edges], lat)
     assert all(r["latency_increase_pct"] >= -1e-9 for r in edges)
     nodes = p.node_table()
@@ -78,9 +78,9 @@ def test_tables_and_exports(sioux_plans, tmp_path):
 
 
 def test_plot_is_a_real_image(sioux_plans, tmp_path):
-    from bimodal.plotting import save_figure
+    from bimodal.plotting import plot_plan, save_figure
 
-    ax = sioux_plans[(0.0, True)].plot()
+    ax = plot_plan(sioux_plans[(0.0, True)])
     out = save_figure(ax.figure, tmp_path / "plan.png")
     import matplotlib.image as mpimg
 

@@ -76,11 +76,15 @@ def solve(
     from .report import paper_table, runs_document
     from .scenario import load_scenario
 
+    if out is not None:  # before the work: a bad --out fails now, not after the solve
+        from .fileio import check_replaceable_dir
+
+        check_replaceable_dir(out, parameter="out")
     sc = load_scenario(scenario, data_dir=data_dir)
     model = _load_model(latency_model)
     if sweep is not None:
         if sweep < 2:
-            raise InputError(f"--sweep is {sweep}, expected at least 2 gammas")
+            raise InputError(f"sweep is {sweep}, expected at least 2 gammas", parameter="sweep", value=sweep)
         gammas = tuple(i / (sweep - 1) for i in range(sweep))
     else:
         gammas = tuple(gamma) if gamma else None
@@ -99,13 +103,7 @@ def solve(
         progress=progress,
     )
     if out is not None:
-        from .plotting import save_figure
-
-        for p in plans:
-            p.write(out)
-            ax = p.plot()
-            stem = f"{sc.name}_g{p.gamma:g}_{'drones' if p.drones else 'nodrones'}"
-            save_figure(ax.figure, out / f"{stem}.png")
+        _write_plans(plans, out)
     if as_json:
         sys.stdout.write(json.dumps(runs_document(sc.name, model, plans), indent=2) + "\n")
         return
@@ -114,6 +112,17 @@ def solve(
     ood = sum(len(p.out_of_domain_edges()) > 0 for p in plans)
     if ood:
         print(f"note: {ood} run(s) put flows outside the latency fit's domain; see the per-edge tables (--out).")
+
+
+def _write_plans(plans, out: Path) -> None:
+    """Each plan's JSON, CSV tables and PNG into ``out``, replaced as a whole (old or new, never mixed)."""
+    from .fileio import atomic_directory
+    from .plotting import plot_plan, save_figure
+
+    with atomic_directory(out, parameter="out") as stage:
+        for p in plans:
+            p.write(stage)
+            save_figure(plot_plan(p).figure, stage / f"{p.default_stem()}.png")
 
 
 class RoadOpt(str, Enum):
@@ -228,12 +237,41 @@ _CLICK_ERRORS = tuple({c for c in typer.BadParameter.__mro__ if c.__name__ == "C
 _ABORTS = tuple({c for c in typer.Abort.__mro__ if c.__name__ == "Abort"} | {click.exceptions.Abort})
 
 
+#: Python parameter (or scenario field) -> the flag that sets it, for error messages.
+FLAGS = {
+    "gamma": "--gamma", "gammas": "--gamma", "sweep": "--sweep", "drones": "--drones/--no-drones",
+    "budget_usd_h": "--budget", "formulation": "--formulation", "max_path_edges": "--max-path-edges",
+    "k_shortest": "--k-shortest", "solver": "--solver", "latency_model": "--latency-model",
+    "data_dir": "--data-dir", "out": "--out", "out_dir": "--out", "cache_dir": "--cache", "plots_dir": "--plots",
+    "flow_step_veh_h": "--flow-step", "ratios": "--ratios", "workers": "--workers", "scheduler": "--scheduler",
+    "sweep_points": "--sweep-points",
+}
+
+
+def cli_message(err: BimodalError) -> str:
+    """The error's message with the Python parameters it names replaced by their flags."""
+    import re
+
+    msg = str(err)
+    names = {err.parameter, *re.findall(r"\b[a-z][a-z0-9_]*\b", msg)} & FLAGS.keys()
+    for name in sorted(names, key=len, reverse=True):
+        msg = re.sub(rf"(?<![\w.-]){re.escape(name)}(?![\w.-])", FLAGS[name], msg)
+    return msg
+
+
+def _print_error(message: str) -> None:
+    """``error: <message>`` on stderr, the message printed verbatim (no markup)."""
+    from rich.text import Text
+
+    err_console.print(Text.assemble(("error:", "bold red"), " ", message), highlight=False, soft_wrap=True)
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Console entry point: one line and an exit status for the package's own errors."""
     try:
         rc = app(args=argv, standalone_mode=False, prog_name="bimodal")
     except BimodalError as err:
-        err_console.print(f"[bold red]error:[/bold red] {err}", highlight=False, soft_wrap=True)
+        _print_error(cli_message(err))
         return err.exit_code
     except _ABORTS:
         err_console.print("aborted")
@@ -241,7 +279,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     except _CLICK_ERRORS as err:  # bad command line: one line, like the package's own errors
         ctx = getattr(err, "ctx", None)
         hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
-        err_console.print(f"[bold red]error:[/bold red] {err.format_message()}{hint}", highlight=False, soft_wrap=True)
+        _print_error(f"{err.format_message()}{hint}")
         return err.exit_code
     except KeyboardInterrupt:
         err_console.print("interrupted")

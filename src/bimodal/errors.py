@@ -20,9 +20,25 @@ __all__ = [
 
 
 class BimodalError(Exception):
-    """Base class of every error the package raises on purpose."""
+    """Base class of every error the package raises on purpose.
+
+    Parameters
+    ----------
+    message
+        One line: what is wrong, with the values, naming Python parameters (never CLI flags).
+    parameter
+        The Python parameter (or scenario field) at fault, if one is; the CLI translates it
+        into its flag.
+    **values
+        The values involved, kept as attributes in :attr:`values` for callers.
+    """
 
     exit_code: int = 1
+
+    def __init__(self, message: str = "", *, parameter: str | None = None, **values: object) -> None:
+        super().__init__(message)
+        self.parameter = parameter
+        self.values = dict(values)
 
 
 class InputError(BimodalError, ValueError):

@@ -1,19 +1,10 @@
 """The optimisation problem of SPEC section 5, assembled in sparse form.
 
 :func:`build_problem` turns a :class:`~bimodal.scenario.Scenario`, a
-:class:`~bimodal.latency.LatencyModel`, a gamma and the drone switch into a
-:class:`DeliveryProblem`: the per-edge weights, the variable layout and the
-:class:`~bimodal.solvers.QP`. It refuses infeasible input before anything is solved.
-
-Variables
----------
-link form: ``z = [x (n_edges); y (n_nodes)]`` with conservation ``inflow - outflow = y``
-at every node but the hub.
-path form: ``z = [f (n_paths); x (n_edges)]`` with ``x = A f`` as equality rows and
-``y = B f`` ("lifted", the default), or ``z = f`` with the dense-where-paths-share-edges
-Hessian ``A' diag(p_x) A`` written out (``path_hessian="explicit"``). Both are the exact
-path formulation of SPEC section 5; the lifted one keeps the Hessian diagonal, which
-makes it much faster to solve.
+:class:`~bimodal.latency.LatencyModel`, a gamma, the drone switch and a
+:mod:`~bimodal.formulation` into a :class:`DeliveryProblem`: exactly one QP, its
+variables' :mod:`~bimodal.layouts` layout and the per-edge weights. It refuses infeasible
+input before anything is solved. How a problem is solved is :mod:`bimodal.strategies`'.
 
 The QP objective is J in **seconds** (J is in hours in SPEC; the factor 3600 keeps the
 solvers' absolute tolerances meaningful); :attr:`DeliveryProblem.objective_scale` says so.
@@ -22,17 +13,21 @@ solvers' absolute tolerances meaningful); :attr:`DeliveryProblem.objective_scale
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
-from typing import Literal
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
-from ._sparse import csr_from_entries, diagonal_csc, selection_csr, transpose_times
+from ._sparse import diagonal_csc, transpose_times
 from .errors import InfeasibleError, InputError
+from .formulation import (AllPaths, Formulation, GivenPaths, KShortestPaths, LinkForm, PathWriting,
+                          resolve_formulation)
 from .latency import LatencyModel
+from .layouts import (ExplicitPathLayout, HopLayout, Layout, LiftedPathLayout, LinkLayout, QPRows,
+                      build_hop_layout, build_link_layout, build_path_layout)
 from . import paths as path_sets
 from .paths import PathSet
+from .reach import reachable_nodes, truck_capacity_trucks_h
 from .scenario import Scenario
 from .solvers import QP
 
@@ -40,16 +35,15 @@ __all__ = [
     "plain_link_qp",
     "DeliveryProblem",
     "ObjectiveTerms",
+    "PathScope",
     "build_problem",
+    "layout_for",
     "objective_terms",
     "cheapest_budget_usd_h",
-    "reachable_nodes",
-    "truck_edges",
-    "least_societal_latency",
-    "SocietalOptimum",
+    "check_gamma",
+    "OBJECTIVE_SCALE",
 ]
 
-Formulation = Literal["link", "path"]
 OBJECTIVE_SCALE = 3600.0  # QP objective unit: seconds (J itself is in hours)
 
 
@@ -67,28 +61,46 @@ class ObjectiveTerms:
 
 
 @dataclass(frozen=True, eq=False)
-class DeliveryProblem:
-    """One assembled instance: scenario + latency weights + gamma + drones + formulation.
+class PathScope:
+    """Which destinations a formulation's trucks can reach, and over which path set.
 
     Attributes
     ----------
+    reachable
+        Nodes (the hub excluded) some truck route of the formulation ends at.
+    paths
+        The path set (path forms; for P_K its enumeration), None for the link form.
+    how
+        "by road", "within K edges", "by the k shortest paths": for messages.
+    """
+
+    reachable: np.ndarray
+    paths: PathSet | None
+    how: str
+
+    @property
+    def n_paths(self) -> int | None:
+        return None if self.paths is None else self.paths.n_paths
+
+
+@dataclass(frozen=True, eq=False)
+class DeliveryProblem:
+    """One QP: scenario + latency weights + gamma + drones, a formulation and its layout.
+
+    Attributes
+    ----------
+    form
+        The formulation asked for (:mod:`bimodal.formulation`).
+    layout
+        The QP's variables (:mod:`bimodal.layouts`): a :class:`~bimodal.layouts.LinkLayout`
+        for the link form, or for the link relaxation of P_K (``is_relaxation``), a
+        :class:`~bimodal.layouts.HopLayout` or a path-variable layout for a path form.
     weights
         Per-edge latency weights, shape (n_edges, 3): w0 [h], w1, w2 [h per veh/h].
     qp
         The quadratic program over ``z`` (objective in seconds).
-    paths
-        The path set (path form only).
-    x_of_z, y_of_z, f_of_z
-        Sparse maps from z to edge truck flows (veh/h), truck arrivals (trucks/h) and, in
-        the path form, path flows (trucks/h), all over the *full* network: the link form's
-        z holds only the free variables (see :func:`build_problem`), the maps put them
-        back in place.
-    y_offset
-        Constant part of the truck arrivals, ``y = y_of_z @ z + y_offset`` (the link form
-        without drones fixes y = d / m, which is then not a variable); None means 0.
-    info
-        Size of the reduction (link form): ``edges_kept``, ``nodes_kept``, ``y_free``,
-        ``budget_row``, and ``row_nodes`` (the node of each conservation row).
+    scope
+        The destinations the formulation reaches and its path set.
     build_seconds
         Wall time of :func:`build_problem` (path enumeration included).
     """
@@ -97,23 +109,29 @@ class DeliveryProblem:
     latency_model: LatencyModel
     gamma: float
     drones: bool
-    formulation: Formulation
+    form: Formulation
+    layout: Layout
     weights: np.ndarray
     terms: ObjectiveTerms
     qp: QP
-    x_of_z: sp.csr_matrix
-    y_of_z: sp.csr_matrix
-    f_of_z: sp.csr_matrix | None
-    paths: PathSet | None
-    path_hessian: str | None
-    max_path_edges: int | None
-    k_shortest: int | None
-    reachable: np.ndarray
+    scope: PathScope
     cheapest_budget_usd_h: float
     build_seconds: float
     objective_scale: float = OBJECTIVE_SCALE
-    info: dict = field(default_factory=dict)
-    y_offset: np.ndarray | None = None
+
+    @property
+    def formulation(self) -> str:
+        """"link" or "path": the formulation the QP writes (the layout's)."""
+        return self.layout.formulation
+
+    @property
+    def is_relaxation(self) -> bool:
+        """Whether this is the link QP standing in for a path form (its relaxation)."""
+        return isinstance(self.layout, LinkLayout) and not isinstance(self.form, LinkForm)
+
+    @property
+    def reachable(self) -> np.ndarray:
+        return self.scope.reachable
 
     @property
     def n_variables(self) -> int:
@@ -121,40 +139,42 @@ class DeliveryProblem:
 
     @property
     def n_paths(self) -> int | None:
-        return None if self.paths is None else self.paths.n_paths
+        """Size of the formulation's path set (None for the link form)."""
+        return self.scope.n_paths
+
+    @property
+    def paths(self) -> PathSet | None:
+        """The formulation's path set (None for the link form)."""
+        return self.scope.paths
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Edge truck flows x (veh/h) and truck arrivals y (trucks/h) of a solution z."""
-        y = self.y_of_z @ z
-        return self.x_of_z @ z, y if self.y_offset is None else y + self.y_offset
-
-    def z_of(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """The z of edge flows x and arrivals y (link form: the inverse of :meth:`split`).
-
-        The maps are selections with one (scaled) entry per column, so each variable is read
-        off its edge or node; variables that are both (none at present) take the x value.
-        """
-        X, Y = self.x_of_z, self.y_of_z
-        xs = np.asarray(X.T.multiply(X.T).sum(axis=1)).ravel()
-        ys = np.asarray(Y.T.multiply(Y.T).sum(axis=1)).ravel()
-        yy = y if self.y_offset is None else y - self.y_offset
-        zx = np.divide(X.T @ x, xs, out=np.zeros(xs.size), where=xs > 0)
-        zy = np.divide(Y.T @ yy, ys, out=np.zeros(ys.size), where=ys > 0)
-        return np.where(xs > 0, zx, zy)
+        return self.layout.split(z)
 
     def with_gamma(self, gamma: float) -> "DeliveryProblem":
-        """The same instance at another gamma, reusing the paths and constraint matrices."""
-        return _assemble(
-            self.scenario, self.latency_model, _check_gamma(gamma), self.drones, self.formulation,
-            self.weights, self.paths, self.max_path_edges, self.k_shortest, self.reachable, time.perf_counter(),
-            self.path_hessian, constraints=(self.qp, self.x_of_z, self.y_of_z, self.f_of_z, self.y_offset, self.info),
+        """The same instance at another gamma, reusing the layout and constraint rows."""
+        t0 = time.perf_counter()
+        g = check_gamma(gamma)
+        T = objective_terms(self.scenario, self.weights, g)
+        old = self.qp
+        rows = QPRows(A_eq=old.A_eq, b_eq=old.b_eq, A_ineq=old.A_ineq, b_ineq=old.b_ineq)
+        qp = _qp(self.layout, rows, T)
+        return DeliveryProblem(
+            scenario=self.scenario, latency_model=self.latency_model, gamma=g, drones=self.drones, form=self.form,
+            layout=self.layout, weights=self.weights, terms=T, qp=qp, scope=self.scope,
+            cheapest_budget_usd_h=self.cheapest_budget_usd_h, build_seconds=time.perf_counter() - t0,
         )
 
 
-def _check_gamma(gamma: float) -> float:
-    g = float(gamma)
+def check_gamma(gamma: float) -> float:
+    """``gamma`` as a float in [0, 1], or an :class:`InputError` naming it."""
+    try:
+        g = float(gamma)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"gamma is {gamma!r}, expected a number in [0, 1]", parameter="gamma",
+                         value=gamma) from err
     if not (np.isfinite(g) and 0.0 <= g <= 1.0):
-        raise InputError(f"gamma is {gamma!r}, expected a number in [0, 1]")
+        raise InputError(f"gamma is {gamma!r}, expected a number in [0, 1]", parameter="gamma", value=gamma)
     return g
 
 
@@ -179,14 +199,6 @@ def objective_terms(scenario: Scenario, weights: np.ndarray, gamma: float) -> Ob
     )
 
 
-def reachable_nodes(scenario: Scenario) -> np.ndarray:
-    """Boolean mask of nodes trucks can reach from the hub without passing through a zone."""
-    # edges usable by trucks: not into the hub, not out of a non-through node other than the hub
-    mask = scenario.network.truck_reach(scenario.hub)
-    mask[scenario.hub] = False
-    return mask
-
-
 def cheapest_budget_usd_h(scenario: Scenario, reachable: np.ndarray) -> float:
     """The least budget any plan needs: the cheaper mode where trucks reach, drones elsewhere."""
     d = scenario.demand_parcels_h
@@ -195,19 +207,65 @@ def cheapest_budget_usd_h(scenario: Scenario, reachable: np.ndarray) -> float:
     return float(d[reachable].sum() * cheap + d[~reachable].sum() * scenario.drone_cost_usd_h)
 
 
+def budget_in_trucks(scenario: Scenario) -> tuple[float, float]:
+    """The budget as a row in y: ``coef * sum(y) <= rhs`` with (cT - m cD) and C0 - cD D."""
+    coef = scenario.truck_cost_usd_h - scenario.parcels_per_truck * scenario.drone_cost_usd_h
+    rhs = scenario.budget_usd_h - scenario.drone_cost_usd_h * scenario.total_demand_parcels_h
+    return coef, rhs
+
+
+def layout_for(form: Formulation) -> type[Layout]:
+    """The layout of ``form``'s QP.
+
+    P_K written ``AUTO`` gets its link relaxation (a :class:`LinkLayout` over the
+    destinations P_K reaches), which the link-relaxation strategy solves and certifies,
+    or replaces by the hop-layered QP (:mod:`bimodal.strategies.relaxation`).
+    """
+    if isinstance(form, LinkForm):
+        return LinkLayout
+    if form.writing is PathWriting.EXPLICIT:
+        return ExplicitPathLayout
+    if isinstance(form, AllPaths):
+        return {PathWriting.AUTO: LinkLayout, PathWriting.HOP_LAYERED: HopLayout}.get(form.writing,
+                                                                                      LiftedPathLayout)
+    return LiftedPathLayout
+
+
+def path_scope(scenario: Scenario, weights: np.ndarray, form: Formulation) -> PathScope:
+    """The path set and reachable destinations of ``form`` (enumerating P_K or k shortest)."""
+    net = scenario.network
+    if isinstance(form, LinkForm):
+        return PathScope(reachable=reachable_nodes(scenario), paths=None, how="by road")
+    dest = scenario.demand_parcels_h > 0
+    if isinstance(form, GivenPaths):
+        paths, how = form.paths, "by the given paths"
+    elif isinstance(form, KShortestPaths):
+        paths = path_sets.k_shortest_paths(net, scenario.hub, form.k, weights[:, 0], destinations=np.flatnonzero(dest))
+        how = f"by the {form.k} shortest paths"
+    else:
+        paths = path_sets.enumerate_paths(net, scenario.hub, form.max_edges, max_paths=form.max_paths,
+                                          destinations=dest)
+        how = f"within {form.max_edges} edges"
+    reachable = np.zeros(net.n_nodes, dtype=bool)
+    reachable[paths.end_node] = True
+    reachable[scenario.hub] = False
+    return PathScope(reachable=reachable, paths=paths, how=how)
+
+
 def build_problem(
     scenario: Scenario,
     latency_model: LatencyModel,
     *,
     gamma: float,
     drones: bool = True,
-    formulation: Formulation | None = None,
+    formulation: str | Formulation | None = None,
     max_path_edges: int | None = None,
     k_shortest: int | None = None,
     budget_usd_h: float | None = None,
     paths: PathSet | None = None,
     max_paths: int = 2_000_000,
-    path_hessian: Literal["auto", "link-relaxation", "hop-layered", "lifted", "explicit"] = "auto",
+    path_hessian: str | PathWriting = PathWriting.AUTO,
+    layout: type[Layout] | None = None,
     x_unit_veh_h: float | None = None,
 ) -> DeliveryProblem:
     """Assemble the QP of SPEC section 5 and refuse infeasible input with the numbers.
@@ -223,32 +281,21 @@ def build_problem(
     drones
         With drones (0 <= dR_v <= d_v) or without (dR_v = d_v).
     formulation
-        ``"path"`` or ``"link"``; default the scenario's.
-    max_path_edges, k_shortest
-        Path form: the longest path K, or k shortest paths per destination instead
-        (defaults: the scenario's).
+        A :mod:`~bimodal.formulation` object, or ``"path"`` / ``"link"`` (default: the
+        scenario's), then read with ``max_path_edges``, ``k_shortest``, ``paths``,
+        ``path_hessian`` and ``max_paths`` (see
+        :func:`~bimodal.formulation.resolve_formulation`).
     budget_usd_h
         Override the scenario's budget C0.
-    paths
-        A path set to reuse (path form), for instance across a gamma sweep.
-    max_paths
-        Path form: refuse (``PathLimitError``) rather than enumerate more paths.
-    path_hessian
-        How the path form is written; all give the same optimum (tests check it):
-        ``"link-relaxation"`` (the link form's QP, a relaxation of P_K; ``solve_problem``
-        keeps its solution only when every decomposed path has at most K edges, which
-        proves it optimal for P_K, and otherwise solves the hop-layered form),
-        ``"hop-layered"`` (edge flows per hop on the hop-expanded network, no path
-        variables, see :mod:`bimodal.hops`), both only for the full path set P_K;
-        ``"lifted"`` (path flows f plus edge flows x = A f, diagonal Hessian) or
-        ``"explicit"`` (path flows only, Hessian ``A' diag A`` written out). ``"auto"``:
-        link-relaxation for P_K, lifted for k shortest paths or a given ``paths``.
+    layout
+        Write the formulation with this layout instead of its own: ``LinkLayout`` for a
+        path form gives its link relaxation (the link QP over the destinations the path
+        set reaches; a lower bound, see :mod:`bimodal.strategies.relaxation`).
     x_unit_veh_h
-        Link form: the unit of the edge-flow variables (z_e = x_e / unit). Default: the
-        total truck rate D/m, which makes the flows O(1) and saves Clarabel about a quarter
-        of its iterations on the city networks; use 1 for OSQP, whose tolerances are
-        absolute (:func:`~bimodal.planner.plan` and ``run_grid`` do). The optimum and
-        the maps x_of_z, y_of_z do not depend on it.
+        Link layout: the unit of the edge-flow variables (z_e = x_e / unit). Default: the
+        total truck rate D/m, which makes the flows O(1) (for Clarabel);
+        :func:`~bimodal.solvers.flow_unit_veh_h` gives each backend's. The optimum does
+        not depend on it.
 
     Raises
     ------
@@ -259,44 +306,65 @@ def build_problem(
         a run without drones.
     """
     t0 = time.perf_counter()
-    g = _check_gamma(gamma)
+    g = check_gamma(gamma)
     if budget_usd_h is not None:
         scenario = scenario.replace(budget_usd_h=float(budget_usd_h))
-    form = formulation or scenario.formulation
-    if form not in ("link", "path"):
-        raise InputError(f"formulation is {form!r}, expected 'link' or 'path'")
+    if isinstance(formulation, (LinkForm, AllPaths, KShortestPaths, GivenPaths)):
+        form = formulation
+    else:
+        form = resolve_formulation(formulation, default=scenario.formulation, max_path_edges=max_path_edges,
+                                   k_shortest=k_shortest, default_max_path_edges=scenario.max_path_edges,
+                                   default_k_shortest=scenario.k_shortest, paths=paths,
+                                   path_hessian=path_hessian, max_paths=max_paths)
     net = scenario.network
     weights = latency_model.edge_weights(net.class_names, net.edge_class, net.length_km)
-
-    K = k = None
-    given_paths = paths
-    if form == "path":
-        k = k_shortest if k_shortest is not None else scenario.k_shortest
-        K = None if k else (max_path_edges if max_path_edges is not None else scenario.max_path_edges)
-        if paths is None:
-            dest = scenario.demand_parcels_h > 0
-            if k:
-                paths = path_sets.k_shortest_paths(net, scenario.hub, int(k), weights[:, 0], destinations=np.flatnonzero(dest))
-            else:
-                paths = path_sets.enumerate_paths(net, scenario.hub, int(K), max_paths=max_paths, destinations=dest)
-        reachable = np.zeros(net.n_nodes, dtype=bool)
-        reachable[paths.end_node] = True
-        reachable[scenario.hub] = False
-        how = f"within {K} edges" if K else f"by the {k} shortest paths"
+    scope = path_scope(scenario, weights, form)
+    kind = layout or layout_for(form)
+    _check_feasible(scenario, drones, scope.reachable, scope.how)
+    cap = truck_capacity_trucks_h(scenario)
+    coef, rhs = budget_in_trucks(scenario)
+    if kind is LinkLayout:
+        # (the relaxation of a path form uses the destinations it reaches: still contains it)
+        lay, rows = build_link_layout(scenario, drones, scope.reachable, cap, coef, rhs, x_unit_veh_h)
+    elif kind is HopLayout:
+        if not isinstance(form, AllPaths):
+            raise InputError("layout: the hop-layered QP needs the full path set P_K (max_path_edges)",
+                             parameter="path_hessian", value=kind.__name__)
+        # walks as long as the longest simple path of P_K cover P_K; longer ones only add cycles
+        K = int(scope.paths.lengths().max(initial=0))
+        lay, rows = build_hop_layout(scenario, drones, scope.reachable, max(K, 1), cap, coef, rhs,
+                                     scope.paths.n_paths)
+    elif kind in (LiftedPathLayout, ExplicitPathLayout):
+        lay, rows = build_path_layout(scope.paths, net.n_nodes, net.n_edges, drones, scope.reachable, cap, coef,
+                                      rhs, lifted=kind is LiftedPathLayout)
     else:
-        paths = None
-        reachable = reachable_nodes(scenario)
-        how = "by road"
-    choices = ("auto", "link-relaxation", "hop-layered", "lifted", "explicit")
-    if path_hessian not in choices:
-        raise InputError(f"path_hessian is {path_hessian!r}, expected one of {', '.join(choices)}")
-    if form == "path" and path_hessian == "auto":
-        path_hessian = "link-relaxation" if (K and given_paths is None) else "lifted"
-    if form == "path" and path_hessian in ("link-relaxation", "hop-layered") and not K:
-        raise InputError(f"path_hessian {path_hessian!r} needs the full path set (max_path_edges), not k shortest paths")
-    _check_feasible(scenario, drones, reachable, how)
-    return _assemble(scenario, latency_model, g, drones, form, weights, paths, K, k, reachable, t0,
-                     path_hessian if form == "path" else None, x_unit=x_unit_veh_h)
+        raise InputError(f"layout: unknown layout {kind!r}", parameter="layout", value=kind)
+    T = objective_terms(scenario, weights, g)
+    return DeliveryProblem(
+        scenario=scenario, latency_model=latency_model, gamma=g, drones=drones, form=form, layout=lay,
+        weights=weights, terms=T, qp=_qp(lay, rows, T), scope=scope,
+        cheapest_budget_usd_h=cheapest_budget_usd_h(scenario, scope.reachable),
+        build_seconds=time.perf_counter() - t0,
+    )
+
+
+def _qp(layout: Layout, rows: QPRows, T: ObjectiveTerms) -> QP:
+    """The QP over the layout's z: J's terms mapped through x_of_z and y_of_z, in seconds."""
+    s = OBJECTIVE_SCALE
+    X, Y = layout.x_of_z, layout.y_of_z
+    if layout.diagonal_hessian:
+        # x is a (scaled) block of z: P = X' diag(p_x) X is diagonal
+        P = diagonal_csc(transpose_times(X, T.p_x * s, squared=True))
+    else:
+        # path space (dense wherever paths share edges), or the copies of an edge across
+        # hop layers (one small block per edge)
+        P = (X.T @ sp.diags(T.p_x * s) @ X).tocsc()
+    q = transpose_times(X, T.q_x * s) + transpose_times(Y, T.q_y * s)
+    constant = T.constant * s
+    if layout.y_offset is not None:
+        constant += float(T.q_y @ layout.y_offset) * s  # fixed arrivals: their term is a constant
+    return QP(P=P, q=np.asarray(q, dtype=float), constant=constant, A_eq=rows.A_eq, b_eq=rows.b_eq,
+              A_ineq=rows.A_ineq, b_ineq=rows.b_ineq, lb=layout.lb, ub=layout.ub)
 
 
 def _check_feasible(scenario: Scenario, drones: bool, reachable: np.ndarray, how: str) -> None:
@@ -305,12 +373,14 @@ def _check_feasible(scenario: Scenario, drones: bool, reachable: np.ndarray, how
     unreachable = np.flatnonzero((d > 0) & ~reachable)
     if not drones and unreachable.size:
         shown = ", ".join(str(int(ids[v])) for v in unreachable[:10]) + (" ..." if unreachable.size > 10 else "")
+        hint = "allow drones" + ("" if how == "by road" else " or use the link formulation")
         raise InfeasibleError(
             f"infeasible without drones: {unreachable.size} destination(s) with demand cannot be reached "
             f"from hub {int(ids[scenario.hub])} {how} (nodes {shown}; "
-            f"{d[unreachable].sum():,.0f} parcels/h); allow drones or use --formulation link"
+            f"{d[unreachable].sum():,.0f} parcels/h); {hint}",
+            parameter="drones", unreachable_nodes=[int(ids[v]) for v in unreachable],
         )
-    m, cT, cD = scenario.parcels_per_truck, scenario.truck_cost_usd_h, scenario.drone_cost_usd_h
+    m, cT = scenario.parcels_per_truck, scenario.truck_cost_usd_h
     if drones:
         need = cheapest_budget_usd_h(scenario, reachable)
         what = "the cheapest feasible budget"
@@ -321,355 +391,9 @@ def _check_feasible(scenario: Scenario, drones: bool, reachable: np.ndarray, how
     if C0 < need * (1 - 1e-12):
         raise InfeasibleError(
             f"infeasible: budget C0 = ${C0:,.2f}/h is below {what}, ${need:,.2f}/h "
-            f"(short by ${need - C0:,.2f}/h); raise --budget to at least {need:,.2f}"
+            f"(short by ${need - C0:,.2f}/h); raise budget_usd_h to at least {need:,.2f}",
+            parameter="budget_usd_h", value=C0, needed=need,
         )
-
-
-def _assemble(
-    scenario: Scenario,
-    latency_model: LatencyModel,
-    gamma: float,
-    drones: bool,
-    form: Formulation,
-    weights: np.ndarray,
-    paths: PathSet | None,
-    K: int | None,
-    k: int | None,
-    reachable: np.ndarray,
-    t0: float,
-    path_hessian: str | None,
-    constraints: tuple | None = None,
-    x_unit: float | None = None,
-) -> DeliveryProblem:
-    net = scenario.network
-    T = objective_terms(scenario, weights, gamma)
-    s = OBJECTIVE_SCALE
-    if constraints is None:
-        x_of_z, y_of_z, f_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub, y_offset, info = _constraints(
-            scenario, drones, form, paths, reachable, path_hessian, x_unit)
-    else:
-        old, x_of_z, y_of_z, f_of_z, y_offset, info = constraints
-        A_eq, b_eq, A_ineq, b_ineq, lb, ub = old.A_eq, old.b_eq, old.A_ineq, old.b_ineq, old.lb, old.ub
-    if path_hessian in ("explicit", "hop-layered"):
-        # X' diag(p_x) X: path space (dense wherever paths share edges), or the copies of
-        # an edge across hop layers (one small block per edge)
-        A = x_of_z
-        P = (A.T @ sp.diags(T.p_x * s) @ A).tocsc()
-    else:
-        # x is a block of z (link form, lifted path form): a diagonal Hessian on x
-        # (x_of_z is a selection, scaled in the link form: P = X' diag(p_x) X is diagonal)
-        P = diagonal_csc(transpose_times(x_of_z, T.p_x * s, squared=True))
-    q = transpose_times(x_of_z, T.q_x * s) + transpose_times(y_of_z, T.q_y * s)
-    constant = T.constant * s
-    if y_offset is not None:
-        constant += float(T.q_y @ y_offset) * s  # fixed arrivals: their term is a constant
-    qp = QP(P=P, q=np.asarray(q, dtype=float), constant=constant, A_eq=A_eq, b_eq=b_eq,
-            A_ineq=A_ineq, b_ineq=b_ineq, lb=lb, ub=ub)
-    return DeliveryProblem(
-        scenario=scenario,
-        latency_model=latency_model,
-        gamma=gamma,
-        drones=drones,
-        formulation=form,
-        weights=weights,
-        terms=T,
-        qp=qp,
-        x_of_z=x_of_z,
-        y_of_z=y_of_z,
-        f_of_z=f_of_z,
-        paths=paths,
-        path_hessian=path_hessian,
-        max_path_edges=K,
-        k_shortest=k,
-        reachable=reachable,
-        cheapest_budget_usd_h=cheapest_budget_usd_h(scenario, reachable),
-        build_seconds=time.perf_counter() - t0,
-        info=dict(info),
-        y_offset=y_offset,
-    )
-
-
-def truck_edges(scenario: Scenario) -> np.ndarray:
-    """Boolean mask of the edges some delivering truck can use (the link form's variables).
-
-    An edge is kept iff trucks may drive it (it does not enter the hub and does not leave
-    a zone other than the hub), its tail is reachable from the hub along such edges, and
-    its head leads, along such edges, to a destination with demand. Every other edge has
-    x_e = 0 in every feasible cycle-free flow, so dropping it keeps the problem exact.
-    """
-    net = scenario.network
-    hub = scenario.hub
-    usable = net.truck_usable(hub)
-    fwd = net.truck_reach(hub)
-    dest = np.flatnonzero((scenario.demand_parcels_h > 0) & fwd)
-    bwd = net.truck_reach(hub, dest, reverse=True)
-    return usable & fwd[net.tail] & bwd[net.head]
-
-
-@dataclass(frozen=True, eq=False)
-class SocietalOptimum:
-    """The exact gamma = 0 optimum of the link form (see :func:`least_societal_latency`).
-
-    Attributes
-    ----------
-    ls_h
-        The least societal latency, hours.
-    z
-        A minimiser over ``problem.qp`` (trucks on a shortest-path tree).
-    face_free
-        Boolean mask over z: the variables that may be nonzero on the optimal face
-        (edges of zero reduced cost, arrivals at destinations of marginal cost).
-    face_fixed
-        Values of the other variables on the face (0 for edges; 0 or d/m for arrivals).
-    budget_equality
-        Whether the face also has ``sum y`` at its minimum (the budget row binds with a
-        positive marginal cost).
-    """
-
-    ls_h: float
-    z: np.ndarray
-    face_free: np.ndarray
-    face_fixed: np.ndarray
-    budget_equality: bool
-
-
-def least_societal_latency(problem: DeliveryProblem) -> SocietalOptimum:
-    """An exact minimiser of the societal latency LS over the link form's feasible set.
-
-    LS is linear in x with costs ``ls_x >= 0`` and the link form has no edge capacities, so
-    its minimum is a shortest-path problem: every truck to destination v takes a cheapest
-    hub -> v route (cost ``dist_v``, over the :func:`truck_edges`), and the truck arrivals
-    y solve ``min sum dist_v y_v`` over ``0 <= y <= d / m`` and the budget row, which a
-    greedy fill of the cheapest destinations solves (the budget is one sum-of-y row). This
-    is the first, linear solve of the gamma = 0 tie-break (SPEC section 5), done without
-    an interior-point method, for which this degenerate LP is slow.
-
-    The shortest-path distances are the dual potentials: the optimal face is the set of
-    feasible flows on edges of zero reduced cost (``ls_x_e + dist_tail - dist_head = 0``,
-    to a relative 1e-12 of the largest distance) whose arrivals fill the destinations
-    cheaper than the marginal one, leave the dearer ones empty and split the rest freely.
-    Every point of that face has LS = ``ls_h`` (the costs telescope along conservation),
-    so the gamma = 0 tie-break can minimise parcel latency over the face alone.
-
-    Returns
-    -------
-    SocietalOptimum
-
-    Raises
-    ------
-    InputError
-        For the path form, whose path set restricts the routes.
-    """
-    if problem.formulation != "link":
-        raise InputError("least_societal_latency: only the link form has unrestricted routes")
-    sc = problem.scenario
-    net = sc.network
-    n, hub = net.n_nodes, sc.hub
-    T = problem.terms
-    e = np.flatnonzero(truck_edges(sc))
-    c = T.ls_x[e]
-    # parallel edges: keep the cheapest (a sparse matrix would add them up)
-    order = np.lexsort((c, net.head[e], net.tail[e]))
-    e, c = e[order], c[order]
-    first = np.ones(e.size, dtype=bool)
-    first[1:] = (net.tail[e][1:] != net.tail[e][:-1]) | (net.head[e][1:] != net.head[e][:-1])
-    e, c = e[first], c[first]
-    G = sp.csr_matrix((c, (net.tail[e], net.head[e])), shape=(n, n))  # explicit zeros are edges
-    dist, pred = sp.csgraph.dijkstra(G, directed=True, indices=hub, return_predecessors=True)
-    cap = sc.demand_parcels_h / sc.parcels_per_truck
-    dest = np.flatnonzero(problem.reachable & (cap > 0))
-    y = np.zeros(n)
-    finite = dist[np.isfinite(dist)]
-    tol = 1e-12 * float(finite.max(initial=0.0))
-    y_face = np.zeros(n)                 # value on the face where fixed
-    y_free = np.zeros(n, dtype=bool)
-    equality = False
-    if not problem.drones:
-        y[dest] = cap[dest]
-    else:
-        y_min = float(-problem.qp.b_ineq[0]) if problem.info.get("budget_row") == "min-trucks" else 0.0
-        by_cost = dest[np.argsort(dist[dest], kind="stable")]
-        before = np.concatenate([[0.0], np.cumsum(cap[by_cost])[:-1]])
-        y[by_cost] = np.minimum(cap[by_cost], np.maximum(y_min - before, 0.0))
-        served = by_cost[y[by_cost] > 0]
-        theta = float(dist[served].max()) if served.size else 0.0  # marginal cost per truck
-        if theta <= tol:  # free trucks: any split of the cheapest destinations, sum y >= y_min
-            y_free[dest[dist[dest] <= tol]] = True
-        else:
-            y_free[dest[np.abs(dist[dest] - theta) <= tol]] = True
-            cheap = dest[dist[dest] < theta - tol]
-            y_face[cheap] = cap[cheap]
-            equality = True
-    # route y over the tree: subtree sums, deepest level first (depth by pointer doubling)
-    in_tree = np.flatnonzero(pred >= 0)
-    parent = np.arange(n)
-    parent[in_tree] = pred[in_tree]
-    depth = (parent != np.arange(n)).astype(np.int64)
-    anc = parent.copy()
-    while True:
-        nxt = anc[anc]
-        depth = depth + depth[anc] * (anc != nxt)
-        if np.array_equal(nxt, anc):
-            break
-        anc = nxt
-    # the tree edge into each node: (tail, head) keys of the deduplicated edges are sorted
-    key = net.tail[e].astype(np.int64) * n + net.head[e]
-    tree_edge = e[np.searchsorted(key, parent[in_tree].astype(np.int64) * n + in_tree)]
-    acc = y.copy()
-    x = np.zeros(net.n_edges)
-    d_tree = depth[in_tree]
-    by_depth = np.argsort(-d_tree, kind="stable")
-    bounds = np.flatnonzero(np.diff(d_tree[by_depth])) + 1
-    for level in np.split(by_depth, bounds):
-        v = in_tree[level]
-        x[tree_edge[level]] = acc[v]
-        np.add.at(acc, parent[v], acc[v])
-    z = problem.z_of(x, y)
-    # the optimal face over z
-    tight = np.zeros(net.n_edges, dtype=bool)
-    ek = np.flatnonzero(truck_edges(sc))
-    rc = T.ls_x[ek] + dist[net.tail[ek]] - dist[net.head[ek]]
-    tight[ek[rc <= tol]] = True
-    free = (problem.x_of_z.T @ tight.astype(float) + problem.y_of_z.T @ y_free.astype(float)) > 0
-    fixed = problem.y_of_z.T @ y_face
-    return SocietalOptimum(ls_h=float(T.ls_const + T.ls_x @ x), z=np.asarray(z), face_free=np.asarray(free),
-                           face_fixed=np.asarray(fixed), budget_equality=equality)
-
-
-def _constraints(scenario: Scenario, drones: bool, form: Formulation, paths: PathSet | None,
-                 reachable: np.ndarray, path_hessian: str | None,
-                 x_unit: float | None = None):
-    """Maps z -> (x, y, f), the constraints over z, the fixed part of y and size info."""
-    net = scenario.network
-    n, m_e = net.n_nodes, net.n_edges
-    m = scenario.parcels_per_truck
-    cap = scenario.demand_parcels_h / m  # trucks/h that deliver all of v's demand by road
-    # budget in y: (cT - m cD) sum y <= C0 - cD D
-    budget_coef = scenario.truck_cost_usd_h - m * scenario.drone_cost_usd_h
-    budget_rhs = scenario.budget_usd_h - scenario.drone_cost_usd_h * scenario.total_demand_parcels_h
-    if form == "link" or path_hessian == "link-relaxation":
-        # (the relaxation uses the destinations reachable within K: still contains P_K)
-        return _link_constraints(scenario, drones, reachable, cap, budget_coef, budget_rhs, x_unit)
-    if path_hessian == "hop-layered":
-        from .hops import hop_layered_constraints
-
-        # walks as long as the longest simple path of P_K cover P_K; longer ones only add cycles
-        K = int(paths.lengths().max(initial=0)) if paths is not None else 0
-        return hop_layered_constraints(scenario, drones, reachable, max(K, 1), cap, budget_coef, budget_rhs)
-    assert paths is not None
-    n_p = paths.n_paths
-    A = paths.edge_incidence().tocsr()
-    B = paths.end_incidence().tocsr()
-    dest = np.flatnonzero(reachable)
-    if path_hessian == "explicit":
-        n_z = n_p
-        f_of_z = sp.eye(n_p, format="csr")
-        x_of_z, y_of_z = A, B
-        link_rows, link_rhs = None, None
-    else:
-        n_z = n_p + m_e
-        f_of_z = sp.eye(n_p, n_z, format="csr")
-        x_of_z = sp.eye(m_e, n_z, k=n_p, format="csr")
-        y_of_z = sp.hstack([B, sp.csr_matrix((n, m_e))], format="csr")
-        # x = A f
-        link_rows, link_rhs = sp.hstack([A, -sp.eye(m_e, format="csr")], format="csr"), np.zeros(m_e)
-    lb, ub = np.zeros(n_z), np.full(n_z, np.inf)
-    ends = y_of_z[dest]
-    eq = [(link_rows, link_rhs)] if link_rows is not None else []
-    ineq = []
-    if drones:
-        ineq.append((ends, cap[dest]))
-        ineq.append(_budget_row(budget_coef, budget_rhs, y_of_z, drones))
-    else:
-        eq.append((ends, cap[dest]))
-    A_eq = sp.vstack([r for r, _ in eq], format="csr") if eq else None
-    b_eq = np.concatenate([b for _, b in eq]) if eq else None
-    A_ineq = sp.vstack([r for r, _ in ineq], format="csr") if ineq else None
-    b_ineq = np.concatenate([b for _, b in ineq]) if ineq else None
-    return x_of_z, y_of_z, f_of_z, A_eq, b_eq, A_ineq, b_ineq, lb, ub, None, {}
-
-
-def _link_constraints(scenario: Scenario, drones: bool, reachable: np.ndarray, cap: np.ndarray,
-                      budget_coef: float, budget_rhs: float, x_unit: float | None = None):
-    """The link form over the free variables only (exact; SPEC section 3).
-
-    z = [x_E'; y_V'] where E' are the :func:`truck_edges` and V' the destinations trucks
-    reach (with drones; without drones y = d / m is fixed and not a variable). Fixed
-    variables are eliminated rather than handed to the solver as equality rows: x_e = 0
-    on every other edge, y_v = 0 at nodes without demand or out of reach. Conservation
-    rows exist only for the nodes the kept edges touch, and the budget row only if it can
-    bind.
-    """
-    net = scenario.network
-    n, m_e, hub = net.n_nodes, net.n_edges, scenario.hub
-    keep_e = truck_edges(scenario)
-    edges = np.flatnonzero(keep_e)
-    ne = edges.size
-    dest = np.flatnonzero(reachable & (cap > 0))  # reachable excludes the hub
-    touched = np.zeros(n, dtype=bool)
-    touched[net.head[edges]] = True
-    touched[net.tail[edges]] = True
-    touched[hub] = False
-    rows = np.flatnonzero(touched)
-    row_of = np.full(n, -1, dtype=np.int64)
-    row_of[rows] = np.arange(rows.size)
-    ny = dest.size if drones else 0
-    nz = ne + ny
-    # x in units of the total truck rate D/m by default (z_e = x_e / unit, a share of all
-    # trucks): with flows of O(1) Clarabel needs a quarter fewer iterations on the city
-    # networks. Solvers with absolute tolerances (OSQP) want unit 1 (plan/run_grid do so).
-    unit = max(1.0, float(cap.sum())) if x_unit is None else float(x_unit)
-    x_of_z = selection_csr(edges, m_e, 0, nz, unit)
-    y_offset = None
-    # conservation: inflow - outflow (- y) = 0 (or = d/m without drones) at the touched
-    # nodes, written entry by entry (one sort instead of slicing the incidence matrix);
-    # the hub has no row, and no kept edge enters it
-    at_tail = row_of[net.tail[edges]] >= 0
-    cols = np.arange(ne)
-    r = [row_of[net.head[edges]], row_of[net.tail[edges]][at_tail]]
-    c = [cols, cols[at_tail]]
-    v = [np.full(ne, unit), np.full(int(at_tail.sum()), -unit)]
-    if drones:
-        y_of_z = selection_csr(dest, n, ne, nz, 1.0)
-        r.append(row_of[dest])
-        c.append(ne + np.arange(ny))
-        v.append(-np.ones(ny))
-        b_eq = np.zeros(rows.size)
-    else:
-        y_of_z = sp.csr_matrix((n, nz))
-        y_offset = np.zeros(n)
-        y_offset[dest] = cap[dest]
-        b_eq = y_offset[rows]
-    A_eq = csr_from_entries(np.concatenate(r), np.concatenate(c), np.concatenate(v), (rows.size, nz))
-    lb = np.zeros(nz)
-    ub = np.concatenate([np.full(ne, np.inf), cap[dest] if drones else np.zeros(0)])
-    A_ineq = b_ineq = None
-    budget = "none"
-    if drones and ny:
-        total = float(cap[dest].sum())
-        if budget_coef < 0:  # trucks are the cheaper mode: the budget forces sum y >= y_min
-            y_min = budget_rhs / budget_coef
-            if y_min > 0:
-                A_ineq = selection_csr(np.zeros(ny, dtype=np.int64), 1, ne, nz, -1.0)
-                b_ineq = np.array([-y_min])
-                budget = "min-trucks"
-        elif budget_coef > 0:  # drones are cheaper: the budget caps sum y
-            y_max = budget_rhs / budget_coef
-            if y_max < total:
-                A_ineq = selection_csr(np.zeros(ny, dtype=np.int64), 1, ne, nz, 1.0)
-                b_ineq = np.array([y_max])
-                budget = "max-trucks"
-    info = {"edges_kept": int(ne), "nodes_kept": int(rows.size), "y_free": int(ny), "budget_row": budget,
-            "row_nodes": rows, "x_unit_veh_h": unit}
-    return x_of_z, y_of_z, None, A_eq, b_eq, A_ineq, b_ineq, lb, ub, y_offset, info
-
-
-def _budget_row(coef: float, rhs: float, y_of_z: sp.csr_matrix, drones: bool):
-    """The budget as one row over z, or None without drones (the cost is then fixed and checked)."""
-    if not drones:
-        return None, None
-    row = sp.csr_matrix(coef * np.asarray(y_of_z.sum(axis=0)).ravel())
-    return row, np.array([rhs])
 
 
 def plain_link_qp(problem: DeliveryProblem) -> QP:

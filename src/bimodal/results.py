@@ -1,89 +1,58 @@
-"""Results: a solved plan's metrics, per-edge and per-node tables, paths, exports, plots.
+"""A solved plan: flows, metrics, verification, tables; written to disk and read back.
 
-A :class:`Plan` holds a solution; it never re-solves. Its metrics are recomputed from the
-edge flows x and truck arrivals y alone (:func:`compute_metrics`), independently of the
-QP objective, and the two are cross-checked.
+A :class:`Plan` is thin: the scenario and latency model it came from, the flows and truck
+paths, the metrics (recomputed from x and y alone, :mod:`bimodal.metrics`), the
+verification and a summary of each backend run. It holds no QP and never re-solves: a
+plan written with :meth:`Plan.write` is read back with :meth:`Plan.read`, its metrics and
+verification recomputed from its flows and checked against the recorded ones.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from .decomposition import PathFlows
+from .errors import InputError
 from .fileio import atomic_write_text
-from .scenario import Scenario
-from .solvers import QPSolution
+from .latency import LatencyModel
+from .metrics import MIN_PER_H, Metrics, compute_metrics, edge_latency_h
+from .paths import PathSet
+from .scenario import Scenario, load_scenario
+from .verification import Verification, verify
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .planner import Verification
-    from .problem import DeliveryProblem
+__all__ = ["Plan", "SolverRun", "PLAN_SCHEMA", "scenario_fingerprint"]
 
-__all__ = ["Metrics", "Plan", "compute_metrics", "atomic_write_text", "edge_latency_h"]
-
-MIN_PER_H = 60.0
+#: Version of the plan JSON written by :meth:`Plan.write` (read back by :meth:`Plan.read`).
+PLAN_SCHEMA = "bimodal.plan/1"
 
 
 @dataclass(frozen=True)
-class Metrics:
-    """SPEC section 4, all computed from x and y. Latencies in hours, cost in $/h."""
+class SolverRun:
+    """What one backend run reported (no solution vectors): status, iterations, residuals, times."""
 
-    societal_latency_h: float
-    parcel_latency_h: float
-    truck_latency_total_h: float   # LR, parcel-hours per hour by road
-    drone_latency_total_h: float   # LA, parcel-hours per hour by air
-    operational_cost_usd_h: float
-    truck_parcels_h: float
-    drone_parcels_h: float
-    drone_share: float
-    objective_h: float             # J = gamma L + (1 - gamma) LS
+    solver: str
+    status: str
+    iterations: int | None
+    objective: float | None
+    primal_residual: float | None
+    dual_residual: float | None
+    duality_gap: float | None
+    setup_seconds: float
+    solve_seconds: float
+    backend_status: str = ""
 
-    @property
-    def societal_latency_min(self) -> float:
-        return self.societal_latency_h * MIN_PER_H
-
-    @property
-    def parcel_latency_min(self) -> float:
-        return self.parcel_latency_h * MIN_PER_H
-
-
-def edge_latency_h(weights: np.ndarray, x_veh_h: np.ndarray, f0_veh_h: np.ndarray) -> np.ndarray:
-    """l_e(x_e) = w0 + w1 x + w2 (x + f0), hours."""
-    return weights[:, 0] + weights[:, 1] * x_veh_h + weights[:, 2] * (x_veh_h + f0_veh_h)
-
-
-def compute_metrics(scenario: Scenario, weights: np.ndarray, x: np.ndarray, y: np.ndarray, *, gamma: float) -> Metrics:
-    """The metrics of SPEC section 4 from edge truck flows x (veh/h) and arrivals y (trucks/h)."""
-    net = scenario.network
-    m = scenario.parcels_per_truck
-    d = scenario.demand_parcels_h
-    f0 = net.nominal_flow_veh_h
-    lat = edge_latency_h(weights, x, f0)
-    dR = m * y
-    dA = d - dR
-    LR = m * float(x @ lat)
-    LA = float(dA @ scenario.drone_latency_h)
-    D = float(d.sum())
-    L = (LR + LA) / D
-    LS = float(f0 @ lat) / scenario.beta_veh_h
-    cost = scenario.truck_cost_usd_h * float(y.sum()) + scenario.drone_cost_usd_h * float(dA.sum())
-    return Metrics(
-        societal_latency_h=LS,
-        parcel_latency_h=L,
-        truck_latency_total_h=LR,
-        drone_latency_total_h=LA,
-        operational_cost_usd_h=cost,
-        truck_parcels_h=float(dR.sum()),
-        drone_parcels_h=float(dA.sum()),
-        drone_share=float(dA.sum()) / D,
-        objective_h=gamma * L + (1.0 - gamma) * LS,
-    )
+    @classmethod
+    def of(cls, sol: Any) -> "SolverRun":
+        """The summary of a :class:`~bimodal.solvers.QPSolution`."""
+        return cls(**{f.name: getattr(sol, f.name) for f in fields(cls)})
 
 
 def _csv_text(rows: list[dict[str, Any]]) -> str:
@@ -95,14 +64,41 @@ def _csv_text(rows: list[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
+def scenario_fingerprint(scenario: Scenario) -> str:
+    """SHA-256 of everything in a scenario that a plan's numbers depend on."""
+    net = scenario.network
+    h = hashlib.sha256()
+    for a in (net.node_ids, net.tail, net.head, net.length_km, net.edge_class, net.nominal_flow_veh_h, net.through,
+              scenario.demand_parcels_h, scenario.drone_distance_km):
+        arr = np.ascontiguousarray(a)
+        h.update(str(arr.dtype).encode() + str(arr.shape).encode())
+        h.update(arr.tobytes())
+    h.update(json.dumps([list(net.class_names), int(scenario.hub), scenario.parcels_per_truck,
+                         scenario.truck_cost_usd_h, scenario.drone_cost_usd_h, scenario.budget_usd_h,
+                         scenario.drone_speed_km_h, scenario.beta_veh_h]).encode())
+    return h.hexdigest()
+
+
 @dataclass(frozen=True, eq=False)
 class Plan:
     """A solved truck/drone plan.
 
     Attributes
     ----------
-    problem
-        The instance that was solved (scenario, weights, gamma, drones, formulation).
+    scenario, latency_model
+        What the plan was made from.
+    gamma, drones
+        The weight of parcel latency and the drone switch.
+    formulation
+        ``"link"`` or ``"path"``: the formulation asked for.
+    n_paths
+        Size of the path form's path set (None for the link form).
+    strategy
+        How it was solved (:mod:`bimodal.strategies`), outermost first.
+    solver
+        The backend asked for.
+    solver_runs
+        Each backend run (two at gamma = 0: the optimum and the tie-break).
     x_veh_h
         Truck flow per edge, veh/h.
     y_trucks_h
@@ -111,42 +107,43 @@ class Plan:
         SPEC section 4, recomputed from x and y.
     path_flows
         Truck paths with flows (path form: the used paths; link form: by decomposition).
-    solutions
-        The backend solutions (two at gamma = 0: the optimum and the tie-break).
     verification
         Constraint violations of (x, y).
     qp_objective_h
         The solver's objective, hours (cross-check of ``metrics.objective_h``).
+    n_variables
+        Number of variables of the QP solved last.
     """
 
-    problem: "DeliveryProblem"
+    scenario: Scenario
+    latency_model: LatencyModel
+    gamma: float
+    drones: bool
+    formulation: str
+    n_paths: int | None
+    strategy: str
+    solver: str
+    solver_runs: tuple[SolverRun, ...]
     x_veh_h: np.ndarray
     y_trucks_h: np.ndarray
     metrics: Metrics
     path_flows: PathFlows
-    solver: str
-    solutions: tuple[QPSolution, ...]
-    verification: "Verification"
-    qp_objective_h: float
+    verification: Verification
+    qp_objective_h: float | None
+    n_variables: int
     build_seconds: float
     solve_seconds: float
 
     # ------------------------------------------------------------------ convenience
     @property
-    def scenario(self) -> Scenario:
-        return self.problem.scenario
-
-    @property
-    def gamma(self) -> float:
-        return self.problem.gamma
-
-    @property
-    def drones(self) -> bool:
-        return self.problem.drones
-
-    @property
     def status(self) -> str:
-        return self.solutions[0].status
+        return self.solver_runs[0].status if self.solver_runs else "read"
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Per-edge latency weights (n_edges, 3): w0 [h], w1, w2 [h per veh/h]."""
+        net = self.scenario.network
+        return self.latency_model.edge_weights(net.class_names, net.edge_class, net.length_km)
 
     @property
     def truck_parcels_h(self) -> np.ndarray:
@@ -158,12 +155,12 @@ class Plan:
 
     @property
     def latency_h(self) -> np.ndarray:
-        return edge_latency_h(self.problem.weights, self.x_veh_h, self.scenario.network.nominal_flow_veh_h)
+        return edge_latency_h(self.weights, self.x_veh_h, self.scenario.network.nominal_flow_veh_h)
 
     @property
     def free_latency_h(self) -> np.ndarray:
         """Edge latency with no delivery trucks, hours."""
-        return edge_latency_h(self.problem.weights, np.zeros_like(self.x_veh_h), self.scenario.network.nominal_flow_veh_h)
+        return edge_latency_h(self.weights, np.zeros_like(self.x_veh_h), self.scenario.network.nominal_flow_veh_h)
 
     @property
     def latency_increase_pct(self) -> np.ndarray:
@@ -172,7 +169,7 @@ class Plan:
     def out_of_domain_edges(self) -> np.ndarray:
         """Edges whose flows leave the latency fit's domain (the plan extrapolates there)."""
         net = self.scenario.network
-        model = self.problem.latency_model
+        model = self.latency_model
         out = np.zeros(net.n_edges, dtype=bool)
         total = self.x_veh_h + net.nominal_flow_veh_h
         for c, name in enumerate(net.class_names):
@@ -243,7 +240,7 @@ class Plan:
         doc: dict[str, Any] = {
             "gamma": self.gamma,
             "drones": self.drones,
-            "formulation": self.problem.formulation,
+            "formulation": self.formulation,
             "solver": self.solver,
             "status": self.status,
             "societal_latency_min": mt.societal_latency_min,
@@ -252,7 +249,8 @@ class Plan:
             "budget_usd_h": self.scenario.budget_usd_h,
             "drone_share": mt.drone_share,
             "objective": mt.objective_h,
-            "n_paths": self.problem.n_paths,
+            "n_paths": self.n_paths,
+            "strategy": self.strategy,
             "build_seconds": self.build_seconds,
             "solve_seconds": self.solve_seconds,
             "edges_outside_fit_domain": len(self.out_of_domain_edges()),
@@ -268,22 +266,45 @@ class Plan:
             ]
         return doc
 
+    def to_document(self) -> dict[str, Any]:
+        """Everything :meth:`read` needs, in the versioned plan schema (:data:`PLAN_SCHEMA`)."""
+        sc = self.scenario
+        pf = self.path_flows
+        return {
+            "schema": PLAN_SCHEMA,
+            **self.to_dict(),
+            "scenario": {"name": sc.name, "source": sc.source, "budget_usd_h": sc.budget_usd_h,
+                         "fingerprint_sha256": scenario_fingerprint(sc)},
+            "latency_model": self.latency_model.to_dict(),
+            "metrics": self.metrics.to_dict(),
+            "verification": self.verification.to_dict(),
+            "solver_runs": [asdict(r) for r in self.solver_runs],
+            "qp_objective_h": self.qp_objective_h,
+            "n_variables": self.n_variables,
+            "x_veh_h": self.x_veh_h.tolist(),
+            "y_trucks_h": self.y_trucks_h.tolist(),
+            "paths": {"edges": [pf.paths.edges_of(p).tolist() for p in range(pf.paths.n_paths)],
+                      "flow_trucks_h": pf.flow_veh_h.tolist(),
+                      "cycle_flow_cancelled_veh_h": pf.cycle_flow_cancelled_veh_h,
+                      "residual_max": pf.residual_max},
+        }
+
     def summary(self) -> str:
         """A short human-readable report."""
         mt = self.metrics
         sc = self.scenario
-        sol = self.solutions[0]
+        run = self.solver_runs[0]
         lines = [
             f"{sc.name}: gamma={self.gamma:g}, drones={'on' if self.drones else 'off'}, "
-            f"{self.problem.formulation} form"
-            + (f" ({self.problem.n_paths:,} paths)" if self.problem.n_paths is not None else ""),
+            f"{self.formulation} form"
+            + (f" ({self.n_paths:,} paths)" if self.n_paths is not None else ""),
             f"  societal latency  {mt.societal_latency_min:8.3f} min",
             f"  parcel latency    {mt.parcel_latency_min:8.3f} min",
             f"  operating cost    {mt.operational_cost_usd_h:12,.2f} $/h (budget {sc.budget_usd_h:,.2f})",
             f"  drone share       {100 * mt.drone_share:8.2f} %  ({mt.drone_parcels_h:,.0f} of "
             f"{sc.total_demand_parcels_h:,.0f} parcels/h)",
             f"  truck paths used  {self.path_flows.paths.n_paths}",
-            f"  solver            {self.solver}: {sol.status}, {sol.iterations} iterations, "
+            f"  solver            {self.solver}: {run.status}, {run.iterations} iterations, "
             f"build {self.build_seconds * 1e3:.1f} ms, solve {self.solve_seconds * 1e3:.1f} ms",
         ]
         ood = self.out_of_domain_edges()
@@ -293,24 +314,99 @@ class Plan:
         return "\n".join(lines)
 
     def write(self, out_dir: str | Path, *, stem: str | None = None) -> dict[str, Path]:
-        """Write ``<stem>.json``, ``<stem>_edges.csv``, ``<stem>_nodes.csv``, ``<stem>_paths.csv`` atomically."""
+        """Write ``<stem>.json`` (readable by :meth:`read`) and ``<stem>_edges.csv``,
+        ``<stem>_nodes.csv``, ``<stem>_paths.csv``, each atomically."""
         out = Path(out_dir)
-        stem = stem or f"{self.scenario.name}_g{self.gamma:g}_{'drones' if self.drones else 'nodrones'}"
+        stem = stem or self.default_stem()
         paths_rows = [{"path": "-".join(map(str, r["path"])), "flow_trucks_h": r["flow_trucks_h"]}
                       for r in self.path_table()]
-        files = {
-            "json": atomic_write_text(out / f"{stem}.json", json.dumps(self.to_dict(), indent=2) + "\n"),
+        return {
+            "json": atomic_write_text(out / f"{stem}.json", json.dumps(self.to_document(), indent=1) + "\n"),
             "edges": atomic_write_text(out / f"{stem}_edges.csv", _csv_text(self.edge_table())),
             "nodes": atomic_write_text(out / f"{stem}_nodes.csv", _csv_text(self.node_table())),
             "paths": atomic_write_text(out / f"{stem}_paths.csv", _csv_text(paths_rows)),
         }
-        return files
 
-    def plot(self, ax=None, *, title: str | None = None):
-        """Network with truck flows (edge width and colour) and drone allocations (node size)."""
-        from .plotting import plot_plan
+    def default_stem(self) -> str:
+        """``<scenario>_g<gamma>_<drones|nodrones>``."""
+        return f"{self.scenario.name}_g{self.gamma:g}_{'drones' if self.drones else 'nodrones'}"
 
-        return plot_plan(self, ax=ax, title=title)
+    @classmethod
+    def read(cls, path: str | Path, *, scenario: Scenario | None = None,
+             data_dir: str | Path | None = None) -> "Plan":
+        """A plan written by :meth:`write`, without re-solving.
+
+        The scenario is loaded again from the source recorded in the file (a built-in
+        name or a TOML path; catalogue networks from ``data_dir``) unless ``scenario`` is
+        given, and must have the recorded fingerprint. Metrics and verification are
+        recomputed from the recorded flows and must match the recorded ones.
+
+        Raises
+        ------
+        InputError
+            Not a plan file of this schema, a scenario that differs from the plan's, or
+            flows that do not give the recorded metrics. The message names the file.
+        """
+        p = Path(path)
+        try:
+            doc = json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise InputError(f"{p}: cannot read plan JSON ({err})", parameter="path", value=str(p)) from err
+        if not isinstance(doc, dict) or doc.get("schema") != PLAN_SCHEMA:
+            got = doc.get("schema") if isinstance(doc, dict) else type(doc).__name__
+            raise InputError(f"{p}: schema is {got!r}, expected {PLAN_SCHEMA!r} (a plan written by "
+                             "Plan.write or bimodal solve --out)", parameter="path", value=str(p))
+        try:
+            return _plan_from_document(doc, p, scenario, data_dir)
+        except (KeyError, TypeError, ValueError) as err:
+            if isinstance(err, InputError):
+                raise
+            raise InputError(f"{p}: malformed plan file ({type(err).__name__}: {err})", parameter="path",
+                             value=str(p)) from err
 
     def metrics_dict(self) -> dict[str, float]:
         return asdict(self.metrics)
+
+
+def _plan_from_document(doc: dict[str, Any], p: Path, scenario: Scenario | None,
+                        data_dir: str | Path | None) -> Plan:
+    rec = doc["scenario"]
+    if scenario is None:
+        src = str(rec["source"])
+        if not src or src.startswith("<"):
+            raise InputError(f"{p}: the plan's scenario was not read from a file ({src!r}); pass scenario=",
+                             parameter="scenario")
+        scenario = load_scenario(src.removeprefix("builtin:"), data_dir=data_dir)
+        scenario = scenario.replace(budget_usd_h=float(rec["budget_usd_h"]))
+    if scenario_fingerprint(scenario) != rec["fingerprint_sha256"]:
+        raise InputError(f"{p}: scenario {scenario.name!r} ({scenario.source}) differs from the one the plan was "
+                         "made from (fingerprint mismatch)", parameter="scenario")
+    net = scenario.network
+    model = LatencyModel.from_dict(doc["latency_model"], source_path=str(p))
+    x = np.asarray(doc["x_veh_h"], dtype=float)
+    y = np.asarray(doc["y_trucks_h"], dtype=float)
+    if x.shape != (net.n_edges,) or y.shape != (net.n_nodes,):
+        raise InputError(f"{p}: {x.size} edge flows and {y.size} node arrivals, expected {net.n_edges} and "
+                         f"{net.n_nodes}", parameter="path")
+    paths = PathSet.from_edge_lists(net, scenario.hub, [list(map(int, e)) for e in doc["paths"]["edges"]])
+    pf = PathFlows(paths=paths, flow_veh_h=np.asarray(doc["paths"]["flow_trucks_h"], dtype=float),
+                   cycle_flow_cancelled_veh_h=float(doc["paths"]["cycle_flow_cancelled_veh_h"]),
+                   residual_max=float(doc["paths"]["residual_max"]))
+    gamma, drones = float(doc["gamma"]), bool(doc["drones"])
+    metrics = compute_metrics(scenario, model.edge_weights(net.class_names, net.edge_class, net.length_km), x, y,
+                              gamma=gamma)
+    for k, v in doc["metrics"].items():
+        got = getattr(metrics, k)
+        if not np.isclose(got, v, rtol=1e-9, atol=1e-12):
+            raise InputError(f"{p}: metric {k} is {v!r} in the file but {got!r} from its flows", parameter="path")
+    xs = np.frombuffer(x.tobytes()).copy()
+    ys = np.frombuffer(y.tobytes()).copy()
+    xs.flags.writeable = ys.flags.writeable = False
+    return Plan(
+        scenario=scenario, latency_model=model, gamma=gamma, drones=drones, formulation=str(doc["formulation"]),
+        n_paths=doc["n_paths"], strategy=str(doc["strategy"]), solver=str(doc["solver"]),
+        solver_runs=tuple(SolverRun(**r) for r in doc["solver_runs"]), x_veh_h=xs, y_trucks_h=ys, metrics=metrics,
+        path_flows=pf, verification=verify(scenario, drones, x, y), qp_objective_h=doc["qp_objective_h"],
+        n_variables=int(doc["n_variables"]), build_seconds=float(doc["build_seconds"]),
+        solve_seconds=float(doc["solve_seconds"]),
+    )

@@ -1,4 +1,4 @@
-"""The path formulation over the hop-expanded network: exact, without path variables.
+"""The path form P_K over the hop-expanded network: exact, without path variables.
 
 The paper's path set P_K is every simple road path from the hub with at most K edges. Its
 optimum can be found on a layered copy of the network instead of over |P_K| path flows:
@@ -23,23 +23,61 @@ from which no destination can be reached within the edges left, are pruned.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import scipy.sparse as sp
 
-from .decomposition import PathFlows, decompose_flows
-from .network import RoadNetwork
-from .paths import PathSet
-from .scenario import Scenario
+from ..decomposition import PathFlows, decompose_flows
+from ..network import RoadNetwork
+from ..paths import PathSet
+from ..scenario import Scenario
+from .base import Layout, QPRows, freeze
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .problem import DeliveryProblem
-
-__all__ = ["hop_layered_constraints", "decompose_hop_flows"]
+__all__ = ["HopLayout", "build_hop_layout"]
 
 
-def hop_layered_constraints(
+@dataclass(frozen=True, eq=False)
+class HopLayout(Layout):
+    """Hop-layered variables: z = [edge copies (e, k); arrivals (v, k)].
+
+    Attributes
+    ----------
+    max_edges
+        K, the number of layers.
+    copy_edge, copy_layer
+        The road edge e and hop k of each edge copy (edge e taken as the k+1-th edge).
+    arrival_node, arrival_layer
+        The node v and hop k >= 1 of each arrival variable.
+    n_paths_pk
+        |P_K|, the size of the path set this QP stands for.
+    """
+
+    formulation: ClassVar[str] = "path"
+    diagonal_hessian: ClassVar[bool] = False
+
+    max_edges: int
+    copy_edge: np.ndarray
+    copy_layer: np.ndarray
+    arrival_node: np.ndarray
+    arrival_layer: np.ndarray
+    n_paths_pk: int
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        freeze(self.copy_edge, self.copy_layer, self.arrival_node, self.arrival_layer)
+
+    @property
+    def n_paths(self) -> int:
+        return self.n_paths_pk
+
+    def path_flows(self, network: RoadNetwork, hub: int, z: np.ndarray, x: np.ndarray,
+                   tolerance: float) -> PathFlows:
+        return decompose_hop_flows(self, network, hub, z)
+
+
+def build_hop_layout(
     scenario: Scenario,
     drones: bool,
     reachable: np.ndarray,
@@ -47,7 +85,8 @@ def hop_layered_constraints(
     cap: np.ndarray,
     budget_coef: float,
     budget_rhs: float,
-):
+    n_paths: int,
+) -> tuple[HopLayout, QPRows]:
     """Variables and constraints of the hop-expanded path formulation.
 
     Parameters
@@ -64,12 +103,8 @@ def hop_layered_constraints(
         Trucks/h that deliver each node's whole demand (d / m).
     budget_coef, budget_rhs
         The budget row in y: ``budget_coef * sum(y) <= budget_rhs``.
-
-    Returns
-    -------
-    tuple
-        ``(x_of_z, y_of_z, f_of_z=None, A_eq, b_eq, A_ineq, b_ineq, lb, ub, y_offset=None, info)``
-        with z = [edge copies; arrivals per layer].
+    n_paths
+        |P_K| (recorded in the layout).
     """
     net = scenario.network
     n, m_e, hub, K = net.n_nodes, net.n_edges, scenario.hub, int(max_edges)
@@ -121,13 +156,13 @@ def hop_layered_constraints(
     A_ineq = sp.vstack(ineq_rows, format="csr") if ineq_rows else None
     b_ineq = np.concatenate(ineq_rhs) if ineq_rows else None
     lb, ub = np.zeros(n_z), np.full(n_z, np.inf)
-    info = {"hop_layers": K, "hop_edge_copies": int(n_x), "hop_arrivals": int(n_y),
-            # the layout of z, for decompose_hop_flows
-            "hop_layout": (xe, xk, yv, yk)}
-    return x_of_z, y_of_z, None, A_eq, b_eq, A_ineq, b_ineq, lb, ub, None, info
+    layout = HopLayout(x_of_z=x_of_z, y_of_z=y_of_z, y_offset=None, lb=lb, ub=ub, max_edges=K, copy_edge=xe,
+                       copy_layer=xk, arrival_node=yv, arrival_layer=yk, n_paths_pk=int(n_paths))
+    return layout, QPRows(A_eq=A_eq, b_eq=b_eq, A_ineq=A_ineq, b_ineq=b_ineq)
 
 
-def decompose_hop_flows(problem: "DeliveryProblem", z: np.ndarray, *, tol: float = 1e-9) -> PathFlows:
+def decompose_hop_flows(layout: HopLayout, net: RoadNetwork, hub: int, z: np.ndarray, *,
+                        tol: float = 1e-9) -> PathFlows:
     """Paths of P_K with flows from a hop-layered solution z.
 
     The layered flows are decomposed on the layered network itself, so every walk keeps
@@ -135,9 +170,9 @@ def decompose_hop_flows(problem: "DeliveryProblem", z: np.ndarray, *, tol: float
     path to the same node, still in P_K) and equal paths are merged. Decomposing the
     aggregated edge flows instead could produce paths longer than K.
     """
-    sc = problem.scenario
-    net, hub, n = sc.network, sc.hub, sc.network.n_nodes
-    xe, xk, yv, yk = problem.info["hop_layout"]
+    n = net.n_nodes
+    xe, xk = layout.copy_edge, layout.copy_layer
+    yv, yk = layout.arrival_node, layout.arrival_layer
     n_x = xe.size
     zx = np.maximum(z[:n_x], 0.0)
     zy = np.maximum(z[n_x:], 0.0)
@@ -165,7 +200,7 @@ def decompose_hop_flows(problem: "DeliveryProblem", z: np.ndarray, *, tol: float
         merged[path] = merged.get(path, 0.0) + float(pf.flow_veh_h[p])
     paths = PathSet.from_edge_lists(net, hub, [list(k) for k in merged])
     flows = np.fromiter(merged.values(), dtype=float, count=len(merged))
-    x = problem.x_of_z @ z
+    x = layout.x_of_z @ z
     resid = float(np.abs(paths.edge_incidence() @ flows - x).max(initial=0.0))
     return PathFlows(paths=paths, flow_veh_h=flows, cycle_flow_cancelled_veh_h=erased + pf.cycle_flow_cancelled_veh_h,
                      residual_max=resid)

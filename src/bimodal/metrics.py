@@ -1,0 +1,76 @@
+"""The metrics of SPEC section 4, computed from edge flows x and truck arrivals y alone.
+
+Independent of any QP objective, so that a plan's numbers can be cross-checked against its
+solver's, and recomputed for a plan read back from disk.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scenario import Scenario
+
+__all__ = ["Metrics", "compute_metrics", "edge_latency_h", "MIN_PER_H"]
+
+MIN_PER_H = 60.0
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """SPEC section 4, all computed from x and y. Latencies in hours, cost in $/h."""
+
+    societal_latency_h: float
+    parcel_latency_h: float
+    truck_latency_total_h: float   # LR, parcel-hours per hour by road
+    drone_latency_total_h: float   # LA, parcel-hours per hour by air
+    operational_cost_usd_h: float
+    truck_parcels_h: float
+    drone_parcels_h: float
+    drone_share: float
+    objective_h: float             # J = gamma L + (1 - gamma) LS
+
+    @property
+    def societal_latency_min(self) -> float:
+        return self.societal_latency_h * MIN_PER_H
+
+    @property
+    def parcel_latency_min(self) -> float:
+        return self.parcel_latency_h * MIN_PER_H
+
+    def to_dict(self) -> dict[str, float]:
+        return {k: float(v) for k, v in self.__dict__.items()}
+
+
+def edge_latency_h(weights: np.ndarray, x_veh_h: np.ndarray, f0_veh_h: np.ndarray) -> np.ndarray:
+    """l_e(x_e) = w0 + w1 x + w2 (x + f0), hours."""
+    return weights[:, 0] + weights[:, 1] * x_veh_h + weights[:, 2] * (x_veh_h + f0_veh_h)
+
+
+def compute_metrics(scenario: Scenario, weights: np.ndarray, x: np.ndarray, y: np.ndarray, *, gamma: float) -> Metrics:
+    """The metrics of SPEC section 4 from edge truck flows x (veh/h) and arrivals y (trucks/h)."""
+    net = scenario.network
+    m = scenario.parcels_per_truck
+    d = scenario.demand_parcels_h
+    f0 = net.nominal_flow_veh_h
+    lat = edge_latency_h(weights, x, f0)
+    dR = m * y
+    dA = d - dR
+    LR = m * float(x @ lat)
+    LA = float(dA @ scenario.drone_latency_h)
+    D = float(d.sum())
+    L = (LR + LA) / D
+    LS = float(f0 @ lat) / scenario.beta_veh_h
+    cost = scenario.truck_cost_usd_h * float(y.sum()) + scenario.drone_cost_usd_h * float(dA.sum())
+    return Metrics(
+        societal_latency_h=LS,
+        parcel_latency_h=L,
+        truck_latency_total_h=LR,
+        drone_latency_total_h=LA,
+        operational_cost_usd_h=cost,
+        truck_parcels_h=float(dR.sum()),
+        drone_parcels_h=float(dA.sum()),
+        drone_share=float(dA.sum()) / D,
+        objective_h=gamma * L + (1.0 - gamma) * LS,
+    )

@@ -1,0 +1,64 @@
+"""From a QP solution z to verified flows: check, snap round-off, decompose into paths.
+
+Every strategy's z goes through :func:`verified_flows` before it becomes a plan (and the
+link relaxation of a path form reads its certificate off the same paths).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .decomposition import PathFlows
+from .errors import SolverError
+from .problem import DeliveryProblem
+from .verification import Verification, verify
+
+__all__ = ["VerifiedFlows", "verified_flows"]
+
+
+@dataclass(frozen=True, eq=False)
+class VerifiedFlows:
+    """Edge flows x (veh/h), arrivals y (trucks/h) and the truck paths that carry them."""
+
+    x_veh_h: np.ndarray
+    y_trucks_h: np.ndarray
+    path_flows: PathFlows
+    verification: Verification
+
+
+def verified_flows(problem: DeliveryProblem, z: np.ndarray, *, what: str, solver: str) -> VerifiedFlows:
+    """The flows of z, verified against every constraint, with their truck paths.
+
+    Round-off below the verification tolerance is clipped (reports never show -1e-12
+    trucks). Where the layout decomposes z into paths, x and y are then re-derived from
+    the paths: they differ from the solver's only by its round-off (conservation holds to
+    its tolerance, tiny cycles may be left), and then paths, x and y agree exactly.
+
+    Raises
+    ------
+    SolverError
+        The solution, or its decomposition, fails verification.
+    """
+    sc = problem.scenario
+    x, y = problem.split(z)
+    check = verify(sc, problem.drones, x, y)
+    if not check.ok:
+        raise SolverError(f"{what}: solver {solver} returned a solution that fails verification: {check.worst()}",
+                          solver=solver)
+    snap = check.tolerance * 1e-3
+    x = np.where(x <= snap, 0.0, x)
+    y = np.where(y <= snap, 0.0, np.minimum(y, sc.demand_parcels_h / sc.parcels_per_truck))
+    layout = problem.layout
+    path_flows = layout.path_flows(sc.network, sc.hub, z, x, check.tolerance)
+    if layout.decomposes:
+        x = path_flows.edge_flow_veh_h()
+        y = path_flows.end_flow()
+        y[sc.hub] = 0.0
+        check = verify(sc, problem.drones, x, y)
+        if not check.ok:
+            raise SolverError(f"{what}: the decomposed flows fail verification: {check.worst()}", solver=solver)
+        path_flows = dataclasses.replace(path_flows, residual_max=0.0, cycle_edge_flow_veh_h=None)
+    return VerifiedFlows(x_veh_h=x, y_trucks_h=y, path_flows=path_flows, verification=check)

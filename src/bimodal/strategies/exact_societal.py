@@ -1,0 +1,210 @@
+"""The exact gamma = 0 optimum of the link form by shortest paths, and its tie-break.
+
+At gamma = 0 the objective is the societal latency LS, linear in x: in the link form a
+shortest-path problem (:func:`least_societal_latency`), solved without an interior-point
+method (for which this degenerate LP is slow). The tie-break of SPEC section 5 then
+minimises parcel latency over the exact optimal face (:func:`face_tie_break`), falling back
+to the constrained tie-break of :mod:`.tie_break`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import InfeasibleError, InputError, SolverError
+from ..layouts import BudgetRow, LinkLayout
+from ..problem import DeliveryProblem
+from ..reach import truck_edges
+from ..solvers import QPSolution, restrict_qp, solve_qp
+from .base import Inner, SolveContext, Solved, checked
+from .tie_break import TIE_BREAK_RTOL, constrained_tie_break
+
+__all__ = ["ExactSocietalOptimum", "SocietalOptimum", "least_societal_latency", "face_tie_break"]
+
+
+class ExactSocietalOptimum:
+    """gamma = 0 in a link layout, with the tie-break: shortest paths, then the face's least parcel latency."""
+
+    name = "exact-societal"
+
+    def applies(self, problem: DeliveryProblem, ctx: SolveContext) -> bool:
+        return ctx.tie_break and problem.gamma == 0.0 and isinstance(problem.layout, LinkLayout)
+
+    def solve(self, problem: DeliveryProblem, ctx: SolveContext, inner: Inner) -> Solved:
+        t0 = time.perf_counter()
+        opt = least_societal_latency(problem)
+        qp, z = problem.qp, opt.z
+        first = QPSolution(
+            solver="shortest-paths", status="optimal", z=z, objective=qp.objective(z),
+            primal_residual=qp.primal_residual(z), dual_residual=None, duality_gap=None, iterations=None,
+            setup_seconds=0.0, solve_seconds=time.perf_counter() - t0, backend_status="exact",
+        )
+        z, tb = face_tie_break(problem, z, opt, ctx)
+        if tb is None:
+            z, tb = constrained_tie_break(problem, z, ctx)
+        runs = (first,) if tb is None else (first, tb)
+        return Solved(problem=problem, z=z, runs=runs, strategy=self.name, seconds=time.perf_counter() - t0,
+                      tie_broken=True)
+
+
+@dataclass(frozen=True, eq=False)
+class SocietalOptimum:
+    """The exact gamma = 0 optimum of the link form (see :func:`least_societal_latency`).
+
+    Attributes
+    ----------
+    ls_h
+        The least societal latency, hours.
+    z
+        A minimiser over ``problem.qp`` (trucks on a shortest-path tree).
+    face_free
+        Boolean mask over z: the variables that may be nonzero on the optimal face
+        (edges of zero reduced cost, arrivals at destinations of marginal cost).
+    face_fixed
+        Values of the other variables on the face (0 for edges; 0 or d/m for arrivals).
+    budget_equality
+        Whether the face also has ``sum y`` at its minimum (the budget row binds with a
+        positive marginal cost).
+    """
+
+    ls_h: float
+    z: np.ndarray
+    face_free: np.ndarray
+    face_fixed: np.ndarray
+    budget_equality: bool
+
+
+def least_societal_latency(problem: DeliveryProblem) -> SocietalOptimum:
+    """An exact minimiser of the societal latency LS over the link form's feasible set.
+
+    LS is linear in x with costs ``ls_x >= 0`` and the link form has no edge capacities, so
+    its minimum is a shortest-path problem: every truck to destination v takes a cheapest
+    hub -> v route (cost ``dist_v``, over the :func:`truck_edges`), and the truck arrivals
+    y solve ``min sum dist_v y_v`` over ``0 <= y <= d / m`` and the budget row, which a
+    greedy fill of the cheapest destinations solves (the budget is one sum-of-y row). This
+    is the first, linear solve of the gamma = 0 tie-break (SPEC section 5), done without
+    an interior-point method, for which this degenerate LP is slow.
+
+    The shortest-path distances are the dual potentials: the optimal face is the set of
+    feasible flows on edges of zero reduced cost (``ls_x_e + dist_tail - dist_head = 0``,
+    to a relative 1e-12 of the largest distance) whose arrivals fill the destinations
+    cheaper than the marginal one, leave the dearer ones empty and split the rest freely.
+    Every point of that face has LS = ``ls_h`` (the costs telescope along conservation),
+    so the gamma = 0 tie-break can minimise parcel latency over the face alone.
+
+    Returns
+    -------
+    SocietalOptimum
+
+    Raises
+    ------
+    InputError
+        For the path form, whose path set restricts the routes.
+    """
+    layout = problem.layout
+    if not isinstance(layout, LinkLayout):
+        raise InputError("problem: least_societal_latency needs a link layout (only the link form has "
+                         "unrestricted routes)", parameter="problem", layout=type(layout).__name__)
+    sc = problem.scenario
+    net = sc.network
+    n, hub = net.n_nodes, sc.hub
+    T = problem.terms
+    e = np.flatnonzero(truck_edges(sc))
+    c = T.ls_x[e]
+    # parallel edges: keep the cheapest (a sparse matrix would add them up)
+    order = np.lexsort((c, net.head[e], net.tail[e]))
+    e, c = e[order], c[order]
+    first = np.ones(e.size, dtype=bool)
+    first[1:] = (net.tail[e][1:] != net.tail[e][:-1]) | (net.head[e][1:] != net.head[e][:-1])
+    e, c = e[first], c[first]
+    G = sp.csr_matrix((c, (net.tail[e], net.head[e])), shape=(n, n))  # explicit zeros are edges
+    dist, pred = sp.csgraph.dijkstra(G, directed=True, indices=hub, return_predecessors=True)
+    cap = sc.demand_parcels_h / sc.parcels_per_truck
+    dest = np.flatnonzero(problem.reachable & (cap > 0))
+    y = np.zeros(n)
+    finite = dist[np.isfinite(dist)]
+    tol = 1e-12 * float(finite.max(initial=0.0))
+    y_face = np.zeros(n)                 # value on the face where fixed
+    y_free = np.zeros(n, dtype=bool)
+    equality = False
+    if not problem.drones:
+        y[dest] = cap[dest]
+    else:
+        y_min = float(-problem.qp.b_ineq[0]) if layout.budget is BudgetRow.MIN_TRUCKS else 0.0
+        by_cost = dest[np.argsort(dist[dest], kind="stable")]
+        before = np.concatenate([[0.0], np.cumsum(cap[by_cost])[:-1]])
+        y[by_cost] = np.minimum(cap[by_cost], np.maximum(y_min - before, 0.0))
+        served = by_cost[y[by_cost] > 0]
+        theta = float(dist[served].max()) if served.size else 0.0  # marginal cost per truck
+        if theta <= tol:  # free trucks: any split of the cheapest destinations, sum y >= y_min
+            y_free[dest[dist[dest] <= tol]] = True
+        else:
+            y_free[dest[np.abs(dist[dest] - theta) <= tol]] = True
+            cheap = dest[dist[dest] < theta - tol]
+            y_face[cheap] = cap[cheap]
+            equality = True
+    # route y over the tree: subtree sums, deepest level first (depth by pointer doubling)
+    in_tree = np.flatnonzero(pred >= 0)
+    parent = np.arange(n)
+    parent[in_tree] = pred[in_tree]
+    depth = (parent != np.arange(n)).astype(np.int64)
+    anc = parent.copy()
+    while True:
+        nxt = anc[anc]
+        depth = depth + depth[anc] * (anc != nxt)
+        if np.array_equal(nxt, anc):
+            break
+        anc = nxt
+    # the tree edge into each node: (tail, head) keys of the deduplicated edges are sorted
+    key = net.tail[e].astype(np.int64) * n + net.head[e]
+    tree_edge = e[np.searchsorted(key, parent[in_tree].astype(np.int64) * n + in_tree)]
+    acc = y.copy()
+    x = np.zeros(net.n_edges)
+    d_tree = depth[in_tree]
+    by_depth = np.argsort(-d_tree, kind="stable")
+    bounds = np.flatnonzero(np.diff(d_tree[by_depth])) + 1
+    for level in np.split(by_depth, bounds):
+        v = in_tree[level]
+        x[tree_edge[level]] = acc[v]
+        np.add.at(acc, parent[v], acc[v])
+    z = layout.z_of(x, y)
+    # the optimal face over z
+    tight = np.zeros(net.n_edges, dtype=bool)
+    ek = np.flatnonzero(truck_edges(sc))
+    rc = T.ls_x[ek] + dist[net.tail[ek]] - dist[net.head[ek]]
+    tight[ek[rc <= tol]] = True
+    free = (layout.x_of_z.T @ tight.astype(float) + layout.y_of_z.T @ y_free.astype(float)) > 0
+    fixed = layout.y_of_z.T @ y_face
+    return SocietalOptimum(ls_h=float(T.ls_const + T.ls_x @ x), z=np.asarray(z), face_free=np.asarray(free),
+                           face_fixed=np.asarray(fixed), budget_equality=equality)
+
+
+def face_tie_break(problem: DeliveryProblem, z: np.ndarray, face: SocietalOptimum,
+                   ctx: SolveContext) -> tuple[np.ndarray, QPSolution | None]:
+    """Least parcel latency over the exact optimal face of the societal latency (gamma = 0).
+
+    Every point of the face has the optimal societal latency, so no LS row is needed (that
+    row makes the full tie-break QP degenerate and slow for interior-point methods).
+    Returns ``(z, solution)`` or ``(z, None)`` if the solve fails.
+    """
+    qp = problem.with_gamma(1.0).qp
+    extra = None
+    if face.budget_equality and qp.A_ineq is not None:
+        extra = (qp.A_ineq[:1], qp.b_ineq[:1])  # the budget row binds: sum y at its minimum
+    sub = restrict_qp(qp, face.face_free, face.face_fixed, extra)
+    try:
+        sol = checked(solve_qp(sub.qp, solver=ctx.solver, settings=ctx.settings_for(problem)), ctx.solver,
+                      ctx.describe(problem) + " (tie-break on the optimal face)")
+    except (SolverError, InfeasibleError):
+        return z, None
+    z2 = np.array(face.face_fixed, dtype=float)
+    z2[face.face_free] = sol.z
+    T = problem.terms
+    ls2 = float(T.ls_x @ (problem.layout.x_of_z @ z2)) + T.ls_const
+    if ls2 > face.ls_h * (1.0 + TIE_BREAK_RTOL) + 1e-15:
+        return z, None
+    return z2, sol

@@ -1,0 +1,53 @@
+"""The gamma = 0 tie-break of SPEC section 5, with a constraint on societal latency.
+
+At gamma = 0 the optimum can be a face on which parcel latency varies; the tie-break
+returns the least parcel latency among the solutions whose societal latency is optimal to
+a relative :data:`TIE_BREAK_RTOL`. The link form has an exact, cheaper route to the same
+end (:mod:`.exact_societal`); this one works for every layout.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import InfeasibleError, SolverError
+from ..problem import DeliveryProblem
+from ..solvers import QP, QPSolution, solve_qp
+from .base import SolveContext, checked
+
+__all__ = ["TIE_BREAK_RTOL", "constrained_tie_break"]
+
+TIE_BREAK_RTOL = 1e-9  # SPEC section 5: societal latency optimal to a relative 1e-9
+
+
+def constrained_tie_break(problem: DeliveryProblem, z: np.ndarray,
+                          ctx: SolveContext) -> tuple[np.ndarray, QPSolution | None]:
+    """Least parcel latency subject to societal latency <= (1 + rtol) * optimum (gamma = 0).
+
+    Returns ``(z, solution)``, or ``(z, None)`` when the refinement fails and the first
+    optimum stands.
+    """
+    T = problem.terms
+    x_map = problem.layout.x_of_z
+    # LS(z) = ls_row z + ls_const  (hours)
+    ls_row = sp.csr_matrix(np.asarray(x_map.T @ T.ls_x).reshape(1, -1))
+    ls_opt = float((ls_row @ z)[0]) + T.ls_const
+    rhs = ls_opt * (1.0 + TIE_BREAK_RTOL) - T.ls_const
+    # the parcel-latency objective is J at gamma = 1; reuse the assembly
+    qp = problem.with_gamma(1.0).qp
+    s = problem.objective_scale
+    A_ineq = ls_row * s if qp.A_ineq is None else sp.vstack([qp.A_ineq, ls_row * s], format="csr")
+    b_ineq = np.array([rhs * s]) if qp.b_ineq is None else np.concatenate([qp.b_ineq, [rhs * s]])
+    qp2 = QP(P=qp.P, q=qp.q, constant=qp.constant, A_eq=qp.A_eq, b_eq=qp.b_eq,
+             A_ineq=A_ineq, b_ineq=b_ineq, lb=qp.lb, ub=qp.ub)
+    try:
+        sol2 = checked(solve_qp(qp2, solver=ctx.solver, settings=ctx.settings_for(problem)), ctx.solver,
+                       ctx.describe(problem) + " (tie-break)")
+    except (SolverError, InfeasibleError):
+        return z, None  # the first optimum stands; the tie-break is a refinement only
+    x2 = x_map @ sol2.z
+    ls2 = float(T.ls_x @ x2) + T.ls_const
+    if ls2 > ls_opt * (1.0 + 1e-6):  # numerically drifted off the optimal face: keep the first
+        return z, None
+    return sol2.z, sol2
