@@ -298,6 +298,40 @@ def test_refuses_to_replace_a_foreign_folder(results, tmp_path):
         write_reproduction(results, evaluate_claims(results), a_file, latency_model=test_model())
 
 
+def test_unwritable_targets_are_refused_before_solving(tmp_path, monkeypatch):
+    import bimodal.reproduce.pipeline as pipeline
+
+    def no_solving(*a, **k):
+        raise AssertionError("solved before checking out_dir")
+
+    monkeypatch.setattr(pipeline, "run_studies", no_solving)
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    with pytest.raises(InputError, match=r"^out_dir: cannot create .*file/out: .*file is not a folder"):
+        reproduce(a_file / "out", latency_model=test_model(), progress=None)
+    with pytest.raises(InputError, match=r"^out_dir: .*file exists and is not a folder"):
+        reproduce(a_file, latency_model=test_model(), progress=None)
+    if Path("/proc/self").is_dir():
+        with pytest.raises(InputError, match=r"^out_dir: cannot create /proc/bimodal-x/out"):
+            reproduce("/proc/bimodal-x/out", latency_model=test_model(), progress=None)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_outputs_get_the_umask_modes(example, tmp_path):
+    import os
+    import stat
+
+    saved = os.umask(0o027)
+    try:
+        write_reproduction({"example": example}, evaluate_claims({"example": example}), tmp_path / "o",
+                           latency_model=test_model(), is_default_model=False)
+    finally:
+        os.umask(saved)
+    modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in [tmp_path / "o", *(tmp_path / "o").rglob("*")]}
+    assert modes.pop("o") == 0o750
+    assert modes and set(modes.values()) == {0o640}, modes
+
+
 def test_calibration_figures_redrawn_from_fit_points(example, tmp_path):
     base = test_model().to_dict()
     two = base["classes"]["two-lane"]
@@ -381,7 +415,7 @@ def test_example_design_survives_a_recalibration(cls, weight, factor):
 
 def test_calibration_figures_copied_for_the_default_model(example, tmp_path, monkeypatch):
     """With the package's model, the calibration run's figures (bimodal/data/figures) are copied."""
-    import bimodal.reproduce as rp
+    import bimodal.reproduce.figures as rp
 
     shipped = tmp_path / "figures"
     shipped.mkdir()
