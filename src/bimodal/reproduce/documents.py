@@ -13,7 +13,6 @@ import dataclasses
 import io
 import json
 import os
-import shutil
 import subprocess
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -22,7 +21,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from ..errors import InputError
-from ..fileio import atomic_directory, atomic_write_text, check_replaceable_dir
+from ..fileio import atomic_directory, atomic_write_bytes, atomic_write_text, check_replaceable_dir
 from ..latency import DEFAULT_MODEL_RESOURCE, LatencyModel
 from ..report import gamma_label, latency_model_summary, paper_table
 from .claims import MONOTONE_RTOL, Claim, TableCell, _jsonable, compare_tables, failure_detail
@@ -467,15 +466,14 @@ def readme_section(doc: Mapping[str, Any], *, figures_dir: str = "docs/reproduct
 
 def write_docs(reproduction_dir: str | Path, md_path: str | Path, *, figures_dir: str | Path | None = None) -> Path:
     """Write :func:`readme_section` of a finished reproduction to ``md_path`` and copy its
-    figures next to it (into ``figures_dir``, default: ``<md_path without .md>/``)."""
+    figures next to it (into ``figures_dir``, default: ``<md_path without .md>/``), each
+    file atomically."""
     src = Path(reproduction_dir)
     doc = json.loads((src / "reproduction.json").read_text(encoding="utf-8"))
     md = Path(md_path)
     figs = Path(figures_dir) if figures_dir is not None else md.with_suffix("")
     for f in doc.get("figures", []):
-        dest = figs / f["file"]
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(src / f["file"], dest)
+        atomic_write_bytes(figs / f["file"], (src / f["file"]).read_bytes(), parameter="figures_dir")
     rel = os.path.relpath(figs.absolute(), md.absolute().parent)
-    atomic_write_text(md, readme_section(doc, figures_dir=Path(rel).as_posix()))
+    atomic_write_text(md, readme_section(doc, figures_dir=Path(rel).as_posix()), parameter="md_path")
     return md
