@@ -177,7 +177,7 @@ def run_case(case: str, network: str, repeats: int, data: Path) -> dict:
             t2 = time.perf_counter()
             assert p.verification.ok
             rows.append((t1 - t0, t2 - t1, p.metrics.objective_h))
-            extra = {"variables": prob.n_variables, "iterations": p.solutions[0].iterations,
+            extra = {"variables": prob.n_variables, "iterations": p.solver_runs[0].iterations,
                      "paths_used": p.path_flows.paths.n_paths}
         elif case in ("clarabel", "cvxpy"):
             prob = build_problem(sc, model, gamma=GAMMA)  # only for the terms; not timed
@@ -202,7 +202,7 @@ def run_case(case: str, network: str, repeats: int, data: Path) -> dict:
             t1 = time.perf_counter()
             assert all(p.verification.ok for p in plans)
             rows.append((0.0, t1 - t0, plans[5].metrics.objective_h))
-            extra = {"variables": plans[0].problem.n_variables, "gammas": len(gs)}
+            extra = {"variables": plans[0].n_variables, "gammas": len(gs)}
         else:
             raise SystemExit(f"unknown case {case!r}")
     build = statistics.median(r[0] for r in rows)

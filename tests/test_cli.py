@@ -76,7 +76,8 @@ def test_out_dir_has_tables_json_and_plots(model_file, tmp_path):
     [
         (["solve", "no-such-scenario"], 2, r"no-such-scenario: no such scenario file or built-in scenario"),
         (["solve", "-g", "1.5"], 2, r"gamma 1.5 outside \[0, 1\]|gamma is 1.5"),
-        (["solve", "--budget", "1"], 4, r"budget C0 = \$1.00/h is below"),
+        (["solve", "--budget", "1"], 4, r"budget C0 = \$1.00/h is below.*raise --budget to at least"),
+        (["solve", "--sweep", "1"], 2, r"--sweep is 1, expected at least 2"),
         (["solve", "--solver", "nope"], 2, r"nope"),
         (["solve", "--latency-model", "/nonexistent.json"], 2, r"/nonexistent.json: cannot read latency model"),
         (["solve", "--bogus"], 2, r"No such option: --bogus.*see 'bimodal solve --help'"),
@@ -159,3 +160,51 @@ def test_readme_main_job_from_a_fresh_clone(tmp_path):
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
     assert "without drones" in r.stdout and "with drones" in r.stdout
     assert len(re.findall(r"\d+\.\d\d, \d+\.\d\d", r.stdout)) == 6
+
+
+def test_out_that_cannot_be_a_folder_is_refused_before_the_work(model_file, tmp_path):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    for out in (a_file, a_file / "under", Path("/proc/x")):
+        r = run("solve", "sioux-falls", "--latency-model", str(model_file), "--out", str(out))
+        assert r.returncode == 2, (out, r.stderr)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("error: --out"), r.stderr
+        assert "solved" not in r.stderr  # refused before any gamma was solved
+    assert a_file.read_text() == "x"
+
+
+def test_out_is_replaced_as_a_whole(model_file, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "old_run.json").write_text("{}")
+    r = run("solve", "--latency-model", str(model_file), "-g", "1", "--drones", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    names = sorted(p.name for p in out.iterdir())
+    assert "old_run.json" not in names and "example_g1_drones.json" in names  # the new run, not a mix
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left
+
+
+def test_plans_written_by_solve_read_back(model_file, tmp_path):
+    from bimodal.results import Plan
+
+    out = tmp_path / "out"
+    r = run("solve", "sioux-falls", "--latency-model", str(model_file), "-g", "0.5", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    for f in sorted(out.glob("*.json")):
+        p = Plan.read(f)
+        assert p.verification.ok and p.scenario.name == "sioux-falls" and p.gamma == 0.5
+
+
+def test_error_text_is_printed_verbatim(capsys):
+    """Messages keep their brackets (no rich markup) and name flags, not Python parameters."""
+    from bimodal.cli import _print_error, cli_message
+    from bimodal.errors import InfeasibleError, InputError
+
+    _print_error("missing table [hub] and got w=[1, 2]")
+    assert capsys.readouterr().err.strip() == "error: missing table [hub] and got w=[1, 2]"
+    err = InfeasibleError("infeasible: raise budget_usd_h to at least 5", parameter="budget_usd_h", needed=5.0)
+    assert cli_message(err) == "infeasible: raise --budget to at least 5"
+    assert err.values == {"needed": 5.0}
+    # a parameter name inside a longer word or a field path is left alone
+    assert cli_message(InputError("costs.budget_usd_h: bad; gammas_x")) == "costs.budget_usd_h: bad; gammas_x"

@@ -87,3 +87,88 @@ def test_plot_is_a_real_image(sioux_plans, tmp_path):
     img = mpimg.imread(out)
     assert img.shape[0] > 200 and img.shape[1] > 200
     assert img[..., :3].std() > 0.05  # not a blank canvas
+
+
+# ---------------------------------------------------------------------- written and read back
+def _same_plan(a, b):
+    assert a.gamma == b.gamma and a.drones == b.drones and a.formulation == b.formulation
+    assert a.n_paths == b.n_paths and a.strategy == b.strategy and a.solver == b.solver
+    np.testing.assert_array_equal(a.x_veh_h, b.x_veh_h)
+    np.testing.assert_array_equal(a.y_trucks_h, b.y_trucks_h)
+    for k, v in a.metrics.to_dict().items():
+        assert getattr(b.metrics, k) == pytest.approx(v, rel=1e-12, abs=1e-15), k
+    assert a.edge_table() == b.edge_table()
+    assert a.node_table() == b.node_table()
+    assert a.path_table() == b.path_table()
+    assert b.verification.ok and a.solver_runs == b.solver_runs
+
+
+@pytest.mark.parametrize("key", [(0.0, False), (1.0, True)])
+def test_plan_written_is_read_back_without_solving(sioux_plans, key, tmp_path):
+    from bimodal.results import PLAN_SCHEMA, Plan
+
+    p = sioux_plans[key]
+    files = p.write(tmp_path)
+    doc = json.loads(files["json"].read_text())
+    assert doc["schema"] == PLAN_SCHEMA == "bimodal.plan/1"
+    back = Plan.read(files["json"])
+    _same_plan(p, back)
+    assert back.summary().splitlines()[:6] == p.summary().splitlines()[:6]
+
+
+def test_link_plan_with_budget_override_round_trips(tmp_path):
+    from bimodal.results import Plan
+
+    sc = load_scenario("example")
+    p = plan(sc, test_model(), gamma=0.5, drones=True, formulation="link", budget_usd_h=sc.budget_usd_h * 2)
+    back = Plan.read(p.write(tmp_path)["json"])
+    _same_plan(p, back)
+    assert back.scenario.budget_usd_h == sc.budget_usd_h * 2
+
+
+def test_plan_read_refuses_other_files_and_other_scenarios(sioux_plans, tmp_path):
+    from bimodal.errors import InputError
+    from bimodal.results import Plan
+
+    path = sioux_plans[(1.0, True)].write(tmp_path)["json"]
+    doc = json.loads(path.read_text())
+    bad = tmp_path / "bad.json"
+    for broken, words in [
+        ({**doc, "schema": "bimodal.plan/0"}, "schema"),
+        ({**doc, "metrics": {**doc["metrics"], "parcel_latency_h": 1.0}}, "parcel_latency_h"),
+        ({**doc, "x_veh_h": doc["x_veh_h"][:-1]}, "edge flows"),
+        ({k: v for k, v in doc.items() if k != "paths"}, "malformed"),
+    ]:
+        bad.write_text(json.dumps(broken))
+        with pytest.raises(InputError, match=words):
+            Plan.read(bad)
+    bad.write_text("{not json")
+    with pytest.raises(InputError, match="cannot read plan JSON"):
+        Plan.read(bad)
+    with pytest.raises(InputError, match="fingerprint"):
+        Plan.read(path, scenario=load_scenario("sioux-falls-length-column"))
+
+
+def test_written_files_get_the_umask(sioux_plans, tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        files = sioux_plans[(1.0, True)].write(tmp_path / "out")
+    finally:
+        os.umask(old)
+    assert {stat.S_IMODE(f.stat().st_mode) for f in files.values()} == {0o644}
+
+
+def test_reading_a_plan_loads_no_solver(sioux_plans, tmp_path):
+    """A fresh process reads a plan and uses its tables without importing a solver or strategy."""
+    import subprocess
+    import sys
+
+    path = sioux_plans[(1.0, True)].write(tmp_path)["json"]
+    code = ("import sys; from bimodal.results import Plan; p = Plan.read(sys.argv[1]); p.edge_table(); "
+            "p.summary(); bad = [m for m in sys.modules if m.startswith(('bimodal.solvers', 'bimodal.strategies', "
+            "'bimodal.planner', 'clarabel', 'osqp', 'highspy'))]; assert not bad, bad; print(p.verification.ok)")
+    out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True"
