@@ -92,7 +92,7 @@ def check_writable_dir(path: str | Path, parameter: str = "out_dir") -> Path:
         ``path`` and what was expected.
     """
     p = Path(path)
-    _check_folder(p, parameter, p, probe=True)
+    _check_folder(p.absolute(), parameter, p.absolute(), probe=True)
     return p
 
 
@@ -206,7 +206,7 @@ def atomic_directory(path: str | Path, *, parameter: str = "out_dir") -> Iterato
         Writing failed for another reason (disk full, I/O error).
     """
     target = Path(path).absolute()
-    check_replaceable_dir(target, parameter)
+    check_replaceable_dir(path, parameter)
     with _os_errors(parameter, path):
         target.parent.mkdir(parents=True, exist_ok=True)
         _remove_debris(target)
