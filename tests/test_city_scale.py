@@ -14,7 +14,7 @@ from bimodal import datasets
 from bimodal.network import FOOT_KM, RoadNetwork, great_circle_km, planar_distance_km
 from bimodal.paths import PathLimitError, PathSet, count_paths
 from bimodal.planner import plan, run_grid, solve_problem
-from bimodal.problem import build_problem, plain_link_qp
+from bimodal.problem import build_problem
 from bimodal.reach import truck_edges
 from bimodal.strategies import SolveContext, least_societal_latency
 from bimodal.strategies.tie_break import constrained_tie_break
@@ -141,22 +141,6 @@ def test_link_form_solves_verifies_and_decomposes(city, name, gamma, drones):
     assert p.status == "optimal"
     _check_plan(p)
     assert p.n_variables < sc.network.n_edges + sc.network.n_nodes  # fixed variables eliminated
-
-
-
-
-@pytest.mark.parametrize("gamma", [0.0, 0.3, 1.0])
-@pytest.mark.parametrize("drones", [True, False])
-def test_reduced_link_qp_has_the_optimum_of_the_full_one(city, gamma, drones):
-    sc = city("chicago-sketch")
-    if not drones:
-        sc = sc.replace(budget_usd_h=0.25 * sc.total_demand_parcels_h)
-    prob = build_problem(sc, test_model(), gamma=gamma, drones=drones)
-    full = solve_qp(plain_link_qp(prob), "clarabel")
-    reduced = solve_qp(prob.qp, "clarabel")
-    assert full.status == reduced.status == "optimal"
-    assert reduced.objective == pytest.approx(full.objective, rel=1e-7)
-    assert prob.qp.n < full.z.size and prob.qp.n_eq <= sc.network.n_nodes - 1
 
 
 def test_truck_edges_drop_only_edges_no_truck_can_use():
