@@ -11,6 +11,7 @@ Built-in scenarios live in ``bimodal/scenarios/*.toml`` (``example``, ``sioux-fa
 from __future__ import annotations
 
 import dataclasses
+import numbers
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -90,8 +91,9 @@ class Scenario:
     def __post_init__(self) -> None:
         where = f"scenario {self.name!r}"
         n = self.network.n_nodes
-        d = np.ascontiguousarray(self.demand_parcels_h, dtype=float)
-        dist = np.ascontiguousarray(self.drone_distance_km, dtype=float)
+        # copies: the caller's arrays stay writable and cannot change the validated scenario
+        d = np.array(self.demand_parcels_h, dtype=float, order="C", copy=True)
+        dist = np.array(self.drone_distance_km, dtype=float, order="C", copy=True)
         for nm, a in (("demand_parcels_h", d), ("drone_distance_km", dist)):
             if a.shape != (n,):
                 raise InputError(f"{where}: {nm} has shape {a.shape}, expected ({n},)")
@@ -119,15 +121,17 @@ class Scenario:
             "beta_veh_h": self.beta_veh_h,
         }
         for nm, v in positive.items():
-            if not (np.isfinite(v) and v > 0):
-                raise InputError(f"{where}: {nm} is {v!r}, expected a number > 0")
+            if not (_is_number(v) and np.isfinite(v) and v > 0):
+                raise InputError(f"{where}: {nm} is {_show(v)}, expected a number > 0")
         for nm in ("truck_cost_usd_h", "drone_cost_usd_h", "budget_usd_h"):
             v = getattr(self, nm)
-            if not (np.isfinite(v) and v >= 0):
-                raise InputError(f"{where}: {nm} is {v!r}, expected a number >= 0")
+            if not (_is_number(v) and np.isfinite(v) and v >= 0):
+                raise InputError(f"{where}: {nm} is {_show(v)}, expected a number >= 0")
+        if not self.gammas:
+            raise InputError(f"{where}: no gammas; expected at least one weight in [0, 1]")
         for g in self.gammas:
-            if not 0.0 <= float(g) <= 1.0:
-                raise InputError(f"{where}: gamma {g!r} outside [0, 1]")
+            if not (_is_number(g) and 0.0 <= float(g) <= 1.0):
+                raise InputError(f"{where}: gamma {_show(g)} outside [0, 1]")
         object.__setattr__(self, "gammas", tuple(float(g) for g in self.gammas))
         if self.formulation not in FORMULATIONS:
             raise InputError(f"{where}: formulation {self.formulation!r}, expected one of {FORMULATIONS}")
@@ -154,6 +158,16 @@ class Scenario:
     def replace(self, **changes: Any) -> "Scenario":
         """A copy with some fields changed, validated again."""
         return dataclasses.replace(self, **changes)
+
+
+def _is_number(v: Any) -> bool:
+    """A real number (int, float or numpy scalar), not a bool or a string."""
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+
+def _show(v: Any) -> str:
+    """A value for a message: numbers plainly (``0.5``, not ``np.float64(0.5)``)."""
+    return repr(float(v)) if _is_number(v) else repr(v)
 
 
 # ---------------------------------------------------------------------- loading
@@ -191,6 +205,8 @@ def load_scenario(name_or_path: str | Path, *, data_dir: str | Path | None = Non
             text = p.read_text(encoding="utf-8")
         except OSError as err:
             raise InputError(f"{p}: cannot read scenario ({err.strerror})") from err
+        except UnicodeDecodeError as err:
+            raise InputError(f"{p}: not UTF-8 text (byte {err.start}: {err.reason}); TOML files are UTF-8") from err
         source, base = str(p), p.resolve().parent
     try:
         data = tomllib.loads(text)
@@ -229,6 +245,8 @@ class _Fields:
 
     def number(self, key: str, default: Any = ..., *, minimum: float | None = None) -> float:
         v = self.get(key, default, float)
+        if v is not None and not np.isfinite(v):
+            raise InputError(f"{self.source}: field '{self.prefix}{key}' is {v!r}, expected a finite number")
         if v is not None and minimum is not None and v < minimum:
             raise InputError(f"{self.source}: field '{self.prefix}{key}' is {v!r}, expected >= {minimum}")
         return v
@@ -271,8 +289,10 @@ def scenario_from_dict(
     f0 = network.nominal_flow_veh_h
     beta = solve.number("beta_veh_h", None, minimum=0.0)
     gammas = solve.get("gammas", [0.0, 0.5, 1.0], list)
+    if not gammas or not all(_is_number(g) and 0.0 <= g <= 1.0 for g in gammas):
+        raise InputError(f"{solve.where('gammas')} is {gammas!r}, expected a non-empty list of numbers in [0, 1]")
     k_short = solve.get("k_shortest", None, int)
-    return Scenario(
+    return _named(source, lambda: Scenario(
         name=name,
         title=top.get("title", "", str),
         network=network,
@@ -291,13 +311,28 @@ def scenario_from_dict(
         k_shortest=k_short,
         source=source,
         settings=dict(data),
-    )
+    ))
+
+
+def _named(source: str, build):
+    """``build()``, with an InputError of the model layer (network, scenario) prefixed by the
+    file it came from."""
+    try:
+        return build()
+    except InputError as err:
+        if str(err).startswith(f"{source}:"):
+            raise
+        raise InputError(f"{source}: {err}") from err
 
 
 def _inline_network(f: _Fields, name: str) -> tuple[RoadNetwork, np.ndarray]:
     nodes = f.get("nodes", kind=list)
     edges = f.get("edges", kind=list)
     classes = tuple(f.get("classes", ["two-lane", "three-lane"], list))
+    if not classes or not all(isinstance(c, str) and c for c in classes) or len(set(classes)) != len(classes):
+        raise InputError(f"{f.where('classes')} is {list(classes)!r}, expected a list of distinct class names")
+    if not nodes:
+        raise InputError(f"{f.where('nodes')} is empty; expected at least one node")
     ids, xy, through = [], [], []
     for i, nd in enumerate(nodes):
         nf = _Fields(nd, f.source, f"network.nodes[{i}].")
@@ -319,7 +354,7 @@ def _inline_network(f: _Fields, name: str) -> tuple[RoadNetwork, np.ndarray]:
         cls.append(classes.index(c))
         length.append(ef.number("length_km"))
         f0.append(ef.number("nominal_flow_veh_h", minimum=0.0))
-    net = RoadNetwork(
+    net = _named(f.source, lambda: RoadNetwork(
         name=name,
         node_ids=np.array(ids),
         tail=np.array(tail, dtype=np.int64),
@@ -330,7 +365,7 @@ def _inline_network(f: _Fields, name: str) -> tuple[RoadNetwork, np.ndarray]:
         nominal_flow_veh_h=np.array(f0),
         through=np.array(through),
         xy=np.array(xy),
-    )
+    ))
     return net, net.xy
 
 
@@ -340,7 +375,12 @@ def _tntp_network(
     from . import datasets, tntp  # local: only TNTP scenarios need the readers
 
     if "dataset" in f.data:
-        raw = datasets.load_dataset(f.get("dataset", kind=str), data_dir=data_dir)
+        ds = f.get("dataset", kind=str)
+        try:
+            ds = datasets.get_dataset(ds)
+        except InputError as err:
+            raise InputError(f"{f.where('dataset')}: {err}") from err
+        raw = datasets.load_dataset(ds, data_dir=data_dir)
     else:
         files = f.sub("files")
 
@@ -393,12 +433,15 @@ def _tntp_network(
     if frule == "flow-capacity-ratio":
         beta = ff.number("beta_veh_h", minimum=0.0)
         ratio = np.divide(flow, capacity, out=np.zeros_like(flow), where=capacity > 0)
+        if not ratio.sum() > 0:
+            raise InputError(f"{f.source}: network {name!r}: the flow-capacity-ratio rule needs a positive flow "
+                             "on a link of positive capacity")
         f0 = beta * ratio / ratio.sum()
     else:
         f0 = flow * ff.number("scale", 1.0, minimum=0.0)
 
     first_thru = int(f.get("first_thru_node", raw.first_thru_node, int))
-    network = RoadNetwork(
+    network = _named(f.source, lambda: RoadNetwork(
         name=name,
         node_ids=node_ids,
         tail=tail,
@@ -410,7 +453,7 @@ def _tntp_network(
         through=node_ids >= first_thru,
         capacity_veh_h=capacity,
         xy=xy,
-    )
+    ))
     return network, xy, system, unit_km
 
 
@@ -433,8 +476,14 @@ def _hub(f: _Fields, network: RoadNetwork, xy, system, unit_km, top: _Fields) ->
     f.choice("rule", ("nearest-demand-centroid",))
     # The through node nearest to the demand-weighted centroid of the destinations.
     dem = _demand(top.sub("demand"), network, hub=None)
-    centroid = (xy * dem[:, None]).sum(axis=0) / dem.sum()
     cand = np.flatnonzero(network.through)
+    if cand.size == 0:
+        raise InputError(f"{f.where('rule')}: network {network.name!r} has no through node to put the hub on; "
+                         "name one with 'hub.node'")
+    if not dem.sum() > 0:
+        raise InputError(f"{f.where('rule')}: the demand is 0 everywhere, so it has no centroid; "
+                         "name the hub with 'hub.node'")
+    centroid = (xy * dem[:, None]).sum(axis=0) / dem.sum()
     d = _pair_distance_km(np.broadcast_to(centroid, (cand.size, 2)), xy[cand], system, unit_km)
     return int(cand[np.argmin(d)])
 
@@ -457,7 +506,7 @@ def _demand(f: _Fields, network: RoadNetwork, hub: int | None) -> np.ndarray:
                 raise InputError(f"{f.where('parcels_h')}: key {key!r} is not a node number") from err
             if node not in network.node_index:
                 raise InputError(f"{f.where('parcels_h')}: node {node} is not in network {network.name!r}")
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v >= 0):
                 raise InputError(f"{f.where('parcels_h')}: node {node} has demand {v!r}, expected a number >= 0")
             d[network.index_of(node)] = float(v)
     if hub is not None:

@@ -1,0 +1,533 @@
+"""Scenarios: every validation branch of bimodal.scenario, the built-ins, frozenness.
+
+Broken inputs are the good files of tests/data/scenario/ with one thing changed, written
+to ``tmp_path`` as TOML and read with :func:`load_scenario`: each error must be an
+InputError whose message names the file, the field and the offending value.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import re
+import tomllib
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from bimodal import tntp
+from bimodal.errors import InputError
+from bimodal.network import great_circle_km
+from bimodal.scenario import Scenario, builtin_scenarios, load_scenario, scenario_from_dict
+
+DATA = Path(__file__).resolve().parent / "data" / "scenario"
+BUILTINS = ("anaheim", "chicago-regional", "chicago-sketch", "example", "sioux-falls", "sioux-falls-length-column")
+
+
+# ------------------------------------------------------------------------------ TOML writing
+def _key(k: str) -> str:
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
+
+
+def _value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(v)
+
+
+def to_toml(data: dict, prefix: str = "") -> str:
+    """A TOML document of ``data`` (tables as [sections], everything else inline)."""
+    lines = [f"{_key(k)} = {_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{prefix}{_key(k)}]", to_toml(v, f"{prefix}{_key(k)}.")]
+    return "\n".join(lines)
+
+
+def base(name: str) -> dict:
+    return tomllib.loads((DATA / f"{name}.toml").read_text(encoding="utf-8"))
+
+
+def write(tmp_path: Path, data: dict, name: str = "case") -> Path:
+    p = tmp_path / f"{name}.toml"
+    text = to_toml(data)
+    same = lambda x: json.dumps(x, sort_keys=True)  # noqa: E731 - NaN == NaN, key order aside
+    assert same(tomllib.loads(text)) == same(data)  # the writer is faithful
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def load_broken(tmp_path: Path, data: dict, match: str) -> str:
+    """Write ``data`` next to the tiny TNTP files' copies and load it: an InputError naming the file."""
+    for f in DATA.glob("tiny_*.tntp"):
+        (tmp_path / f.name).write_bytes(f.read_bytes())
+    p = write(tmp_path, data)
+    with pytest.raises(InputError) as info:
+        load_scenario(p)
+    msg = str(info.value)
+    assert re.search(match, msg), f"{match!r} not in {msg!r}"
+    assert str(p) in msg, f"the message does not name the file: {msg!r}"
+    return msg
+
+
+# ------------------------------------------------------------------------------ good files
+def test_good_inline_file():
+    sc = load_scenario(DATA / "good_inline.toml")
+    net = sc.network
+    assert (sc.name, sc.title) == ("tiny", "A 4-node inline network")
+    assert sc.source == str(DATA / "good_inline.toml")
+    assert net.node_ids.tolist() == [1, 2, 3, 4] and net.through.tolist() == [True, True, False, True]
+    assert net.class_names == ("two-lane", "three-lane")
+    assert net.tail.tolist() == [0, 1, 0] and net.head.tolist() == [1, 2, 3]
+    assert net.edge_class.tolist() == [0, 1, 0]
+    np.testing.assert_array_equal(net.length_km, [5.0, 1.5, 1.0])
+    np.testing.assert_array_equal(net.nominal_flow_veh_h, [100.0, 200.0, 300.0])
+    np.testing.assert_array_equal(net.xy, [[0, 0], [3, 4], [0, 1], [1, 0]])
+    assert sc.hub == 0
+    np.testing.assert_array_equal(sc.demand_parcels_h, [0, 10, 20.5, 0])
+    np.testing.assert_allclose(sc.drone_distance_km, [0, 5, 1, 1])
+    np.testing.assert_allclose(sc.drone_latency_h, [0, 0.2, 0.04, 0.04])
+    assert sc.total_demand_parcels_h == 30.5 and sc.destinations.tolist() == [1, 2]
+    assert (sc.parcels_per_truck, sc.truck_cost_usd_h, sc.drone_cost_usd_h, sc.budget_usd_h) == (125, 30, 0.5, 1000)
+    assert sc.drone_speed_km_h == 25.0 and sc.beta_veh_h == 600.0
+    assert sc.gammas == (0.0, 1.0) and sc.formulation == "link" and sc.max_path_edges == 3 and sc.k_shortest is None
+    assert sc.settings == base("good_inline")
+
+
+def test_good_tntp_file():
+    sc = load_scenario(DATA / "good_tntp.toml")
+    net = sc.network
+    assert net.node_ids.tolist() == [1, 2, 3, 4] and net.through.tolist() == [False, False, True, True]
+    np.testing.assert_allclose(net.length_km, [1, 1, math.sqrt(2), math.sqrt(20), math.sqrt(20)])
+    assert net.class_names == ("two-lane", "three-lane") and net.edge_class.tolist() == [0, 0, 1, 0, 0]
+    np.testing.assert_array_equal(net.nominal_flow_veh_h, [200, 220, 440, 260, 280])
+    np.testing.assert_array_equal(net.capacity_veh_h, [1000, 1000, 4000, 1000, 1000])
+    np.testing.assert_array_equal(sc.demand_parcels_h, [50, 50, 0, 0])
+    assert sc.hub == 2  # node 3: 1.80 km from the centroid (1.5, 2) km; node 4 is 2.06 km away
+    np.testing.assert_allclose(sc.drone_distance_km, [1, math.sqrt(18), 0, math.sqrt(2)])
+    assert sc.beta_veh_h == 1400.0
+    assert sc.gammas == (0.0, 0.5, 1.0) and sc.formulation == "path" and sc.max_path_edges == 8  # [solve] defaults
+
+
+def test_tntp_variants(tmp_path):
+    for f in DATA.glob("tiny_*.tntp"):
+        (tmp_path / f.name).write_bytes(f.read_bytes())
+    d = base("good_tntp")
+    # lengths from the length column, in miles; flows as a share of beta by flow/capacity
+    d["network"]["length"] = {"rule": "column", "unit": "mi"}
+    d["network"]["nominal_flow"] = {"rule": "flow-capacity-ratio", "beta_veh_h": 1000}
+    d["network"]["first_thru_node"] = 1
+    d["hub"] = {"node": 4}
+    d["demand"] = {"rule": "uniform", "parcels_h": 5, "destinations": "through"}
+    d["solve"] = {"beta_veh_h": 123.0, "k_shortest": 2, "gammas": [0.5]}
+    sc = load_scenario(write(tmp_path, d))
+    net = sc.network
+    np.testing.assert_allclose(net.length_km, np.array([1.5, 1.5, 0.5, 2.0, 2.0]) * 1.609344)
+    ratio = np.array([100, 110, 220, 130, 140]) / np.array([1000, 1000, 4000, 1000, 1000])
+    np.testing.assert_allclose(net.nominal_flow_veh_h, 1000 * ratio / ratio.sum())
+    assert net.through.all()
+    assert sc.hub == 3 and sc.demand_parcels_h.tolist() == [5, 5, 5, 0]  # the hub gets none
+    assert sc.beta_veh_h == 123.0 and sc.k_shortest == 2 and sc.gammas == (0.5,)
+    # lon/lat coordinates: great-circle lengths and drone distances; a floor on short links
+    d = base("good_tntp")
+    d["network"]["files"]["node"] = "tiny_node_lonlat.tntp"
+    d["network"]["coordinates"] = {"system": "lonlat"}
+    d["network"]["length"] = {"rule": "coordinates", "min_km": 2.0}
+    sc = load_scenario(write(tmp_path, d, "lonlat"))
+    gc_13 = float(great_circle_km(10.0, 50.0, 10.0, 50.01))
+    assert gc_13 < 2.0
+    np.testing.assert_allclose(sc.network.length_km[:3], 2.0)  # 1->3, 3->1, 3->4 are under 2 km
+    assert sc.network.length_km[3] == pytest.approx(float(great_circle_km(10.01, 50.0, 10.0, 50.1)))
+    np.testing.assert_allclose(sc.drone_distance_km[sc.hub], 0.0)
+    assert sc.drone_distance_km[0] == pytest.approx(float(great_circle_km(*np.r_[[10.0, 50.0], sc.network.xy[sc.hub]])))
+
+
+def test_inline_defaults_and_rules(tmp_path):
+    d = base("good_inline")
+    del d["solve"]
+    del d["network"]["classes"]
+    d["hub"] = {"rule": "nearest-demand-centroid"}
+    d["demand"] = {"rule": "per-node", "parcels_h": {"2": 10, "3": 20.5}}
+    sc = load_scenario(write(tmp_path, d))
+    assert sc.gammas == (0.0, 0.5, 1.0) and sc.formulation == "path" and sc.max_path_edges == 8
+    assert sc.network.class_names == ("two-lane", "three-lane")
+    # centroid (10 (3, 4) + 20.5 (0, 1)) / 30.5 = (0.98, 1.98) km: node 4 at (1, 0) is nearest
+    assert int(sc.network.node_ids[sc.hub]) == 4
+    d["demand"] = {"rule": "uniform", "parcels_h": 7, "destinations": "zones"}
+    d["hub"] = {"node": 1}
+    sc = load_scenario(write(tmp_path, d))
+    assert sc.demand_parcels_h.tolist() == [0, 0, 7, 0]
+    d["demand"] = {"rule": "uniform", "parcels_h": 7}  # destinations = "all": every node but the hub
+    assert load_scenario(write(tmp_path, d)).demand_parcels_h.tolist() == [0, 7, 7, 7]
+
+
+# ------------------------------------------------------------------------------ broken files
+def _set(path: str, value):
+    """A change: set ``a.b[2].c`` to ``value`` (``DELETE`` removes it)."""
+    def change(d):
+        *head, last = re.findall(r"[^.\[\]]+", path)
+        node = d
+        for k in head:
+            node = node[int(k)] if k.isdigit() else node[k]
+        key = int(last) if last.isdigit() else last
+        if value is DELETE:
+            del node[key]
+        elif isinstance(key, int) and key == len(node):
+            node.append(copy.deepcopy(value))
+        else:
+            node[key] = copy.deepcopy(value)
+    return change
+
+
+DELETE = object()
+NO_THROUGH = [{"id": i, "x_km": float(i), "y_km": 0.0, "through": False} for i in (1, 2, 3, 4)]
+
+INLINE_CASES = [
+    # top level
+    ("name", DELETE, r"missing field 'name'"),
+    ("name", 5, r"field 'name' is 5, expected str"),
+    ("title", 3, r"field 'title' is 3, expected str"),
+    ("network", DELETE, r"missing table \[network\]"),
+    ("network", 5, r"\[network\] must be a table"),
+    ("network.kind", "osm", r"field 'network.kind' is 'osm', expected one of inline, tntp"),
+    ("network.kind", DELETE, r"missing field 'network.kind'"),
+    # inline network
+    ("network.nodes", DELETE, r"missing field 'network.nodes'"),
+    ("network.nodes", 5, r"field 'network.nodes' is 5, expected list"),
+    ("network.nodes", [], r"field 'network.nodes' is empty; expected at least one node"),
+    ("network.edges", DELETE, r"missing field 'network.edges'"),
+    ("network.classes", "two-lane", r"field 'network.classes' is 'two-lane', expected list"),
+    ("network.classes", [1, 2], r"field 'network.classes' is \[1, 2\], expected a list of distinct class names"),
+    ("network.classes", ["a", "a"], r"field 'network.classes' is \['a', 'a'\], expected a list of distinct"),
+    ("network.nodes[0]", 5, r"\[network.nodes\[0\]\] must be a table"),
+    ("network.nodes[1].id", "2", r"field 'network.nodes\[1\].id' is '2', expected int"),
+    ("network.nodes[4]", {"id": 2, "x_km": 9.0, "y_km": 9.0}, r"network 'tiny': node ids must be unique"),
+    ("network.nodes[1].x_km", DELETE, r"missing field 'network.nodes\[1\].x_km'"),
+    ("network.nodes[1].y_km", True, r"field 'network.nodes\[1\].y_km' is True, expected float"),
+    ("network.nodes[1].x_km", math.inf, r"field 'network.nodes\[1\].x_km' is inf, expected a finite number"),
+    ("network.nodes[2].through", "no", r"field 'network.nodes\[2\].through' is 'no', expected bool"),
+    ("network.edges[0]", [1, 2], r"\[network.edges\[0\]\] must be a table"),
+    ("network.edges[0].from", DELETE, r"missing field 'network.edges\[0\].from'"),
+    ("network.edges[1].from", 9, r"field 'network.edges\[1\].from' names node 9, which is not in network.nodes"),
+    ("network.edges[0].to", 99, r"field 'network.edges\[0\].to' names node 99, which is not in network.nodes"),
+    ("network.edges[0].to", 1, r"network 'tiny': edge 1->1 is a self-loop"),
+    ("network.edges[1].class", "dirt", r"field 'network.edges\[1\].class' is 'dirt', expected one of two-lane, three"),
+    ("network.edges[1].class", 2, r"field 'network.edges\[1\].class' is 2, expected str"),
+    ("network.edges[0].length_km", "5", r"field 'network.edges\[0\].length_km' is '5', expected float"),
+    ("network.edges[0].length_km", 0, r"network 'tiny': edge 1->2 has length 0.0 km, expected > 0"),
+    ("network.edges[2].length_km", math.nan, r"field 'network.edges\[2\].length_km' is nan, expected a finite"),
+    ("network.edges[0].nominal_flow_veh_h", -1,
+     r"field 'network.edges\[0\].nominal_flow_veh_h' is -1.0, expected >= 0.0"),
+    # hub
+    ("hub", DELETE, r"missing table \[hub\]"),
+    ("hub.node", 7, r"field 'hub.node' is 7, which is not a node of network 'tiny'"),
+    ("hub.node", "1", r"field 'hub.node' is '1', expected int"),
+    ("hub", {}, r"missing field 'hub.rule'"),
+    ("hub", {"rule": "center"}, r"field 'hub.rule' is 'center', expected one of nearest-demand-centroid"),
+    # demand
+    ("demand", DELETE, r"missing table \[demand\]"),
+    ("demand.rule", "poisson", r"field 'demand.rule' is 'poisson', expected one of uniform, per-node"),
+    ("demand.parcels_h", 5, r"field 'demand.parcels_h' is 5, expected dict"),
+    ("demand.parcels_h", {"x": 1}, r"field 'demand.parcels_h': key 'x' is not a node number"),
+    ("demand.parcels_h", {"9": 1}, r"field 'demand.parcels_h': node 9 is not in network 'tiny'"),
+    ("demand.parcels_h", {"2": -1}, r"field 'demand.parcels_h': node 2 has demand -1, expected a number >= 0"),
+    ("demand.parcels_h", {"2": "ten"}, r"field 'demand.parcels_h': node 2 has demand 'ten', expected a number"),
+    ("demand.parcels_h", {"2": True}, r"field 'demand.parcels_h': node 2 has demand True, expected a number"),
+    ("demand.parcels_h", {"2": math.nan}, r"field 'demand.parcels_h': node 2 has demand nan, expected a number >= 0"),
+    ("demand.parcels_h", {"3": math.inf}, r"field 'demand.parcels_h': node 3 has demand inf, expected a number >= 0"),
+    ("demand.parcels_h", {"2": 0}, r"scenario 'tiny': total demand is 0 parcels/h"),
+    ("demand", {"rule": "uniform"}, r"missing field 'demand.parcels_h'"),
+    ("demand", {"rule": "uniform", "parcels_h": -1}, r"field 'demand.parcels_h' is -1.0, expected >= 0.0"),
+    ("demand", {"rule": "uniform", "parcels_h": 1, "destinations": "some"},
+     r"field 'demand.destinations' is 'some', expected one of all, zones, through"),
+    ("demand", {"rule": "uniform", "parcels_h": 0}, r"scenario 'tiny': total demand is 0 parcels/h"),
+    # costs and drone
+    ("costs", DELETE, r"missing table \[costs\]"),
+    ("costs.truck_usd_h", DELETE, r"missing field 'costs.truck_usd_h'"),
+    ("costs.drone_usd_h", "cheap", r"field 'costs.drone_usd_h' is 'cheap', expected float"),
+    ("costs.parcels_per_truck", 0, r"scenario 'tiny': parcels_per_truck is 0.0, expected a number > 0"),
+    ("costs.budget_usd_h", -5, r"scenario 'tiny': budget_usd_h is -5.0, expected a number >= 0"),
+    ("costs.truck_usd_h", -1, r"scenario 'tiny': truck_cost_usd_h is -1.0, expected a number >= 0"),
+    ("drone", DELETE, r"missing table \[drone\]"),
+    ("drone.speed_km_h", 0, r"scenario 'tiny': drone_speed_km_h is 0.0, expected a number > 0"),
+    # solve
+    ("solve", 5, r"\[solve\] must be a table"),
+    ("solve.gammas", 0.5, r"field 'solve.gammas' is 0.5, expected list"),
+    ("solve.gammas", [0, 2], r"field 'solve.gammas' is \[0, 2\], expected a non-empty list of numbers in \[0, 1\]"),
+    ("solve.gammas", [], r"field 'solve.gammas' is \[\], expected a non-empty list"),
+    ("solve.gammas", ["a"], r"field 'solve.gammas' is \['a'\], expected a non-empty list"),
+    ("solve.gammas", [True], r"field 'solve.gammas' is \[True\], expected a non-empty list"),
+    ("solve.formulation", "tree", r"field 'solve.formulation' is 'tree', expected one of link, path"),
+    ("solve.max_path_edges", 0, r"scenario 'tiny': max_path_edges is 0, expected an integer >= 1"),
+    ("solve.max_path_edges", 2.5, r"field 'solve.max_path_edges' is 2.5, expected int"),
+    ("solve.k_shortest", 0, r"scenario 'tiny': k_shortest is 0, expected an integer >= 1"),
+    ("solve.beta_veh_h", -1, r"field 'solve.beta_veh_h' is -1.0, expected >= 0.0"),
+    ("solve.beta_veh_h", 0, r"scenario 'tiny': beta_veh_h is 0.0, expected a number > 0"),
+]
+
+
+@pytest.mark.parametrize("path, value, match", INLINE_CASES, ids=[f"{c[0]}={c[1]!r:.20}" for c in INLINE_CASES])
+def test_broken_inline(tmp_path, path, value, match):
+    d = base("good_inline")
+    _set(path, value)(d)
+    load_broken(tmp_path, d, match)
+
+
+def test_hub_rule_needs_a_through_node_and_demand(tmp_path):
+    d = base("good_inline")
+    d["network"]["nodes"] = NO_THROUGH
+    d["hub"] = {"rule": "nearest-demand-centroid"}
+    load_broken(tmp_path, d, r"field 'hub.rule': network 'tiny' has no through node to put the hub on")
+    d = base("good_inline")
+    d["hub"] = {"rule": "nearest-demand-centroid"}
+    d["demand"]["parcels_h"] = {"2": 0}
+    load_broken(tmp_path, d, r"field 'hub.rule': the demand is 0 everywhere, so it has no centroid")
+
+
+TNTP_CASES = [
+    ("network.files", DELETE, r"missing table \[network.files\]"),
+    ("network.files.net", DELETE, r"missing field 'network.files.net'"),
+    ("network.files.net", 3, r"field 'network.files.net' is 3, expected str"),
+    ("network.files.node", DELETE, r"network 'tiny-tntp' needs node coordinates \(a node file\) for drone distances"),
+    ("network.files.flow", DELETE, r"network 'tiny-tntp': the nominal-flow rule needs best-known flows for every link"),
+    ("network.coordinates", DELETE, r"missing table \[network.coordinates\]"),
+    ("network.coordinates.system", "utm", r"field 'network.coordinates.system' is 'utm', expected one of lonlat, planar"),
+    ("network.coordinates.unit", "yd", r"field 'network.coordinates.unit' is 'yd', expected one of km, m, mi, ft"),
+    ("network.length", DELETE, r"missing table \[network.length\]"),
+    ("network.length.rule", "guess", r"field 'network.length.rule' is 'guess', expected one of coordinates, column"),
+    ("network.length.min_km", -1, r"field 'network.length.min_km' is -1.0, expected >= 0.0"),
+    ("network.length", {"rule": "column"}, r"missing field 'network.length.unit'"),
+    ("network.length", {"rule": "column", "unit": "furlong"}, r"field 'network.length.unit' is 'furlong', expected"),
+    ("network.road_class", DELETE, r"missing table \[network.road_class\]"),
+    ("network.road_class.rule", "lanes", r"field 'network.road_class.rule' is 'lanes', expected one of capacity-thr"),
+    ("network.road_class.threshold_veh_h", DELETE, r"missing field 'network.road_class.threshold_veh_h'"),
+    ("network.road_class.below", 2, r"field 'network.road_class.below' is 2, expected str"),
+    ("network.nominal_flow", DELETE, r"missing table \[network.nominal_flow\]"),
+    ("network.nominal_flow.rule", "zero", r"field 'network.nominal_flow.rule' is 'zero', expected one of flow-capa"),
+    ("network.nominal_flow.scale", -1, r"field 'network.nominal_flow.scale' is -1.0, expected >= 0.0"),
+    ("network.nominal_flow", {"rule": "flow-capacity-ratio"}, r"missing field 'network.nominal_flow.beta_veh_h'"),
+    ("network.nominal_flow", {"rule": "flow-capacity-ratio", "beta_veh_h": -3},
+     r"field 'network.nominal_flow.beta_veh_h' is -3.0, expected >= 0.0"),
+    ("network.first_thru_node", "3", r"field 'network.first_thru_node' is '3', expected int"),
+    ("network.dataset", "nowhere", r"field 'network.dataset': unknown dataset 'nowhere' \(expected one of .*sioux"),
+    ("network.dataset", 7, r"field 'network.dataset' is 7, expected str"),
+]
+
+
+@pytest.mark.parametrize("path, value, match", TNTP_CASES, ids=[f"{c[0]}={c[1]!r:.20}" for c in TNTP_CASES])
+def test_broken_tntp(tmp_path, path, value, match):
+    d = base("good_tntp")
+    _set(path, value)(d)
+    load_broken(tmp_path, d, match)
+
+
+def test_broken_tntp_flows(tmp_path):
+    d = base("good_tntp")
+    d["network"]["files"]["flow"] = "tiny_flow_partial.tntp"  # link 2->4 has no flow
+    with pytest.warns(UserWarning):
+        load_broken(tmp_path, d, r"the nominal-flow rule needs best-known flows for every link")
+    d = base("good_tntp")
+    d["network"]["files"]["flow"] = "tiny_flow_zero.tntp"
+    d["network"]["nominal_flow"] = {"rule": "flow-capacity-ratio", "beta_veh_h": 1000}
+    load_broken(tmp_path, d, r"the flow-capacity-ratio rule needs a positive flow on a link of positive capacity")
+    # the TNTP readers name the TNTP file that is wrong
+    d = base("good_tntp")
+    d["network"]["files"]["net"] = "missing_net.tntp"
+    for f in DATA.glob("tiny_*.tntp"):
+        (tmp_path / f.name).write_bytes(f.read_bytes())
+    with pytest.raises(InputError, match="missing_net.tntp"):
+        load_scenario(write(tmp_path, d))
+
+
+def test_link_end_missing_from_the_node_file(tmp_path, monkeypatch):
+    # load_tntp refuses this itself; the scenario layer checks again for readers that do not
+    real = tntp.load_tntp
+
+    def without_node_4(*args, **kwargs):
+        raw = real(*args, **kwargs)
+        keep = raw.node_ids != 4
+        return SimpleNamespace(**{f: getattr(raw, f) for f in ("init_node", "term_node", "length", "capacity",
+                                                                 "flow", "first_thru_node")},
+                               node_ids=raw.node_ids[keep], node_xy=raw.node_xy[keep])
+
+    monkeypatch.setattr(tntp, "load_tntp", without_node_4)
+    load_broken(tmp_path, base("good_tntp"), r"link end node 4 is not in the node file")
+
+
+# ------------------------------------------------------------------------------ reading files
+def test_no_such_scenario(tmp_path):
+    with pytest.raises(InputError, match=r"^nonesuch: no such scenario file or built-in scenario \(built-ins: "
+                                         r"anaheim, chicago-regional, .*sioux-falls") as info:
+        load_scenario("nonesuch")
+    assert "example" in str(info.value)
+    for p in (tmp_path / "missing.toml", tmp_path):
+        with pytest.raises(InputError, match=f"^{re.escape(str(p))}: no such scenario file"):
+            load_scenario(p)
+
+
+def test_not_toml():
+    with pytest.raises(InputError, match=rf"^{re.escape(str(DATA / 'not_toml.toml'))}: not valid TOML \(.*line 2"):
+        load_scenario(DATA / "not_toml.toml")
+
+
+def test_not_utf8(tmp_path):
+    p = tmp_path / "latin1.toml"
+    p.write_bytes('name = "Zürich"\n'.encode("latin-1"))
+    with pytest.raises(InputError, match=rf"^{re.escape(str(p))}: not UTF-8 text \(byte 9: "):
+        load_scenario(p)
+
+
+def test_unreadable(tmp_path, monkeypatch):
+    p = write(tmp_path, base("good_inline"))
+
+    def refuse(self, *a, **k):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(Path, "read_text", refuse)
+    with pytest.raises(InputError, match=rf"^{re.escape(str(p))}: cannot read scenario \(Permission denied\)"):
+        load_scenario(p)
+
+
+def test_relative_files_resolve_next_to_the_scenario(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # not the folder of the TNTP files
+    assert load_scenario(DATA / "good_tntp.toml").network.n_edges == 5
+    d = base("good_tntp")
+    for role in ("net", "node", "flow"):
+        d["network"]["files"][role] = str(DATA / d["network"]["files"][role])  # absolute paths
+    assert load_scenario(write(tmp_path, d)).network.n_edges == 5
+
+
+def test_scenario_from_dict_names_its_source():
+    d = base("good_inline")
+    d["costs"]["budget_usd_h"] = -1.0
+    with pytest.raises(InputError, match=r"^doc: scenario 'tiny': budget_usd_h is -1.0"):
+        scenario_from_dict(d, source="doc")
+    with pytest.raises(InputError, match=r"^<scenario>: missing field 'name'"):
+        scenario_from_dict({})
+    with pytest.raises(InputError, match=r"must be a table"):
+        scenario_from_dict([1, 2])
+
+
+# ------------------------------------------------------------------------------ Scenario itself
+@pytest.fixture
+def tiny() -> Scenario:
+    return load_scenario(DATA / "good_inline.toml")
+
+
+@pytest.mark.parametrize("changes, match", [
+    (dict(demand_parcels_h=np.zeros(3)), r"demand_parcels_h has shape \(3,\), expected \(4,\)"),
+    (dict(drone_distance_km=np.zeros((4, 1))), r"drone_distance_km has shape \(4, 1\), expected \(4,\)"),
+    (dict(hub=4), r"hub index 4 outside the network's 4 nodes"),
+    (dict(hub=-1), r"hub index -1 outside the network's 4 nodes"),
+    (dict(demand_parcels_h=np.array([0, 1, -2, 0.0])), r"demand of node 3 is -2.0 parcels/h, expected >= 0"),
+    (dict(demand_parcels_h=np.array([0, np.inf, 1, 0])), r"demand of node 2 is inf parcels/h, expected >= 0"),
+    (dict(demand_parcels_h=np.array([3, 1, 1, 0.0])), r"the hub \(node 1\) has demand 3, expected 0"),
+    (dict(demand_parcels_h=np.zeros(4)), r"total demand is 0 parcels/h; at least one destination needs demand"),
+    (dict(drone_distance_km=np.array([0, -1, 1, 1.0])), r"drone distances must be finite and >= 0 km"),
+    (dict(drone_distance_km=np.array([0, np.nan, 1, 1.0])), r"drone distances must be finite and >= 0 km"),
+    (dict(parcels_per_truck=0.0), r"parcels_per_truck is 0.0, expected a number > 0"),
+    (dict(drone_speed_km_h=math.nan), r"drone_speed_km_h is nan, expected a number > 0"),
+    (dict(beta_veh_h=np.float64(-1.0)), r"beta_veh_h is -1.0, expected a number > 0"),
+    (dict(beta_veh_h="many"), r"beta_veh_h is 'many', expected a number > 0"),
+    (dict(truck_cost_usd_h=-1.0), r"truck_cost_usd_h is -1.0, expected a number >= 0"),
+    (dict(drone_cost_usd_h=math.inf), r"drone_cost_usd_h is inf, expected a number >= 0"),
+    (dict(budget_usd_h=math.nan), r"budget_usd_h is nan, expected a number >= 0"),
+    (dict(gammas=(0.0, 1.5)), r"gamma 1.5 outside \[0, 1\]"),
+    (dict(gammas=(-0.1,)), r"gamma -0.1 outside \[0, 1\]"),
+    (dict(gammas=(math.nan,)), r"gamma nan outside \[0, 1\]"),
+    (dict(gammas=("half",)), r"gamma 'half' outside \[0, 1\]"),
+    (dict(gammas=()), r"no gammas; expected at least one weight in \[0, 1\]"),
+    (dict(formulation="tree"), r"formulation 'tree', expected one of \('link', 'path'\)"),
+    (dict(max_path_edges=0), r"max_path_edges is 0, expected an integer >= 1"),
+    (dict(k_shortest=0), r"k_shortest is 0, expected an integer >= 1"),
+])
+def test_scenario_validation(tiny, changes, match):
+    with pytest.raises(InputError, match=r"^scenario 'tiny': " + match):
+        tiny.replace(**changes)
+
+
+def test_scenario_is_frozen(tiny):
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tiny.hub = 1
+    for a in (tiny.demand_parcels_h, tiny.drone_distance_km):
+        assert not a.flags.writeable
+        with pytest.raises(ValueError):
+            a[1] = 5.0
+    assert isinstance(tiny.gammas, tuple)
+
+
+def test_scenario_copies_the_callers_arrays(tiny):
+    d = np.array([0.0, 1.0, 2.0, 3.0])
+    dist = np.array([0.0, 1.0, 1.0, 1.0])
+    sc = tiny.replace(demand_parcels_h=d, drone_distance_km=dist)
+    assert d.flags.writeable and dist.flags.writeable
+    d[1] = -5.0
+    dist[1] = 9.0
+    assert sc.demand_parcels_h[1] == 1.0 and sc.drone_distance_km[1] == 1.0
+
+
+def test_replace_validates_again_and_keeps_the_rest(tiny):
+    sc = tiny.replace(budget_usd_h=5.0, gammas=[0, 1 / 2])
+    assert sc.budget_usd_h == 5.0 and sc.gammas == (0.0, 0.5)
+    assert sc.network is tiny.network and sc.hub == tiny.hub
+    assert tiny.budget_usd_h == 1000.0
+
+
+# ------------------------------------------------------------------------------ built-ins
+def test_builtin_names_and_titles():
+    names = builtin_scenarios()
+    assert sorted(names) == sorted(BUILTINS)
+    assert all(names.values())
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_builtin_loads(name, networks_dir):
+    sc = load_scenario(name, data_dir=networks_dir)
+    net = sc.network
+    assert sc.name == name and sc.source == f"builtin:{name}" and sc.title == builtin_scenarios()[name]
+    assert sc.demand_parcels_h[sc.hub] == 0 and sc.total_demand_parcels_h > 0
+    assert net.through[sc.hub] or net.n_nodes == 4
+    assert sc.drone_distance_km[sc.hub] == 0 and np.all(sc.drone_distance_km >= 0)
+    assert np.all(net.length_km > 0) and np.all(net.nominal_flow_veh_h >= 0)
+    assert set(net.class_names) == {"two-lane", "three-lane"}
+    assert sc.formulation in ("link", "path") and all(0 <= g <= 1 for g in sc.gammas)
+    assert sc.settings["name"] == name
+    # frozen all the way down
+    for a in (sc.demand_parcels_h, sc.drone_distance_km, net.tail, net.head, net.length_km, net.nominal_flow_veh_h,
+              net.edge_class, net.through, net.node_ids, net.xy):
+        assert not a.flags.writeable
+
+
+def test_builtin_sizes(networks_dir):
+    sizes = {n: (s.network.n_nodes, s.network.n_edges, int(s.destinations.size))
+             for n in BUILTINS for s in [load_scenario(n, data_dir=networks_dir)]}
+    assert sizes["example"] == (4, 5, 3)
+    assert sizes["sioux-falls"][:2] == sizes["sioux-falls-length-column"][:2] == (24, 76)
+    assert sizes["anaheim"] == (416, 914, 38)
+    assert sizes["chicago-regional"] == (12982, 39018, 1790)
+
+
+def test_builtin_by_file_path_is_the_same_scenario(networks_dir):
+    from importlib import resources
+
+    ref = resources.files("bimodal").joinpath("scenarios", "example.toml")
+    with resources.as_file(ref) as p:
+        by_path = load_scenario(p, data_dir=networks_dir)
+    by_name = load_scenario("example")
+    assert by_path.source == str(p) and by_name.source == "builtin:example"
+    np.testing.assert_array_equal(by_path.demand_parcels_h, by_name.demand_parcels_h)
+    np.testing.assert_array_equal(by_path.network.length_km, by_name.network.length_km)
