@@ -117,11 +117,13 @@ def _sha(path: Path) -> str:
 
 # ---------------------------------------------------------------------------- catalogue
 def test_catalogue_names_and_aliases():
-    assert list(CATALOGUE) == ["sioux-falls", "anaheim", "chicago-sketch", "chicago-regional"]
+    assert list(CATALOGUE) == ["sioux-falls", "anaheim", "chicago-sketch", "chicago-regional",
+                               "berlin-friedrichshain", "winnipeg"]
     assert [d.name for d in list_datasets()] == list(CATALOGUE)
     for alias, name in [("SiouxFalls", "sioux-falls"), ("sioux falls", "sioux-falls"), ("ANAHEIM", "anaheim"),
                         ("Chicago-Sketch", "chicago-sketch"), ("ChicagoSketch", "chicago-sketch"),
-                        ("chicago-regional", "chicago-regional"), ("ChicagoRegional", "chicago-regional")]:
+                        ("chicago-regional", "chicago-regional"), ("ChicagoRegional", "chicago-regional"),
+                        ("Berlin-Friedrichshain", "berlin-friedrichshain"), ("Winnipeg", "winnipeg")]:
         assert get_dataset(alias).name == name
     ds = get_dataset("anaheim")
     assert isinstance(ds, Dataset) and get_dataset(ds) is ds
@@ -133,8 +135,8 @@ def test_catalogue_names_and_aliases():
 def test_unknown_dataset_and_role_list_the_known_names():
     with pytest.raises(InputError, match="unknown dataset 'berlin' .*sioux-falls, anaheim, chicago-sketch, chicago-regional"):
         get_dataset("berlin")
-    with pytest.raises(InputError, match="no file with role 'trips' .*net, node, flow"):
-        resolve_file("anaheim", "trips", data_dir=NETWORKS)
+    with pytest.raises(InputError, match="no file with role 'node' .*net, flow, trips"):
+        resolve_file("winnipeg", "node", data_dir=NETWORKS)
 
 
 @needs_networks

@@ -165,6 +165,7 @@ _DATASETS = (
             "net": ("Anaheim_net.tntp", "99933b415e9500b13907829c37a43cfa9141714fad5af279081e28e5f9356f9a"),
             "node": ("anaheim_nodes.geojson", "09467725693e40b1aad64dbb27520c78967271cf0000bce01eb607b0dda63161"),
             "flow": ("Anaheim_flow.tntp", "eecd21c2a908b6a1c6729045ea260e96df1de026f05281d341fc281f2552cebe"),
+            "trips": ("Anaheim_trips.tntp", "906893854cd0db4479c0b5f07678ce5616fa8e42e2b997f918c378309c66a94e"),
         },
         "416 nodes, 914 links, 38 zones (first thru node 39). Lengths in feet; node "
         "coordinates (GeoJSON) are lon/lat degrees.",
@@ -177,6 +178,7 @@ _DATASETS = (
             "net": ("ChicagoSketch_net.tntp", "4396bff6101cb5ad3edaf0eb5b9aec051055cb7f0d85be907d24b43f98bf0027"),
             "node": ("ChicagoSketch_node.tntp", "21e7f3a0f033ad731ba9e7424607fcddea105c0fb3571410307839d3972393f1"),
             "flow": ("ChicagoSketch_flow.tntp", "068ee541d0e4d06e1e829bebc629ecf18c0f1eaf3b8239aff82de7ac3631370b"),
+            "trips": ("ChicagoSketch_trips.tntp", "efe68abffc4af09e344cf1e175cfc048c08f4cd8f1f5454f74371b40e8245edc"),
         },
         "933 nodes, 2950 links, 387 zones (first thru node 1). Lengths in miles; node "
         "coordinates in Illinois State Plane feet.",
@@ -194,6 +196,30 @@ _DATASETS = (
         "node coordinates in Illinois State Plane feet.",
         _REPOSITORY_CITATION,
         ("ChicagoRegional", "Chicago-Regional", "chicago_regional"),
+    ),
+    _ds(
+        "berlin-friedrichshain", "Berlin Friedrichshain (centre)", "Berlin-Friedrichshain",
+        {
+            "net": ("friedrichshain-center_net.tntp", "dd195025dbaff8ef749201fa128f797fbe6ac833a75b9225018d2402961f175f"),
+            "node": ("friedrichshain-center_node.tntp", "a16290623325c5a2ece08322273e2ff32f2ef22aa5b066625784ab770efe52e1"),
+            "trips": ("friedrichshain-center_trips.tntp", "015fabbe78cd274a698e478b56ce72e1b7cfd48b0dab8e248ca8e529b4220474"),
+        },
+        "224 nodes, 523 links, 23 zones (first thru node 24). Planar node coordinates (unit "
+        "unstated); no best-known flows (a trip table instead).",
+        _REPOSITORY_CITATION,
+        ("Berlin-Friedrichshain", "friedrichshain", "berlin_friedrichshain"),
+    ),
+    _ds(
+        "winnipeg", "Winnipeg, Manitoba", "Winnipeg",
+        {
+            "net": ("Winnipeg_net.tntp", "b7958f3a25f3d80890b2a4d5c534dc0820d1b4c8e8debb8ddbb5f9eb6f0fb593"),
+            "flow": ("Winnipeg_flow.tntp", "6656dd38647f00879c31eeda533df8f34007e82cbbec03421457dfde2bae81a5"),
+            "trips": ("Winnipeg_trips.tntp", "b5b8b08ca486b6213227401695fd8066db98821696513d512ddc4d9220d7397b"),
+        },
+        "1,052 nodes, 2,836 links, 147 zones (first thru node 148). No node file: no "
+        "coordinates (drones need drone distances from elsewhere).",
+        _REPOSITORY_CITATION,
+        ("Winnipeg",),
     ),
 )
 

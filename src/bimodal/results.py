@@ -304,6 +304,7 @@ class Plan:
             f"  drone share       {100 * mt.drone_share:8.2f} %  ({mt.drone_parcels_h:,.0f} of "
             f"{sc.total_demand_parcels_h:,.0f} parcels/h)",
             f"  truck paths used  {self.path_flows.paths.n_paths}",
+            f"  strategy          {self.strategy}",
             f"  solver            {self.solver}: {run.status}, {run.iterations} iterations, "
             f"build {self.build_seconds * 1e3:.1f} ms, solve {self.solve_seconds * 1e3:.1f} ms",
         ]
