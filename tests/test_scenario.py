@@ -73,7 +73,7 @@ def write(tmp_path: Path, data: dict, name: str = "case") -> Path:
 
 def load_broken(tmp_path: Path, data: dict, match: str) -> str:
     """Write ``data`` next to the tiny TNTP files' copies and load it: an InputError naming the file."""
-    for f in DATA.glob("tiny_*.tntp"):
+    for f in DATA.glob("tiny_*.tntp.txt"):
         (tmp_path / f.name).write_bytes(f.read_bytes())
     p = write(tmp_path, data)
     with pytest.raises(InputError) as info:
@@ -124,7 +124,7 @@ def test_good_tntp_file():
 
 
 def test_tntp_variants(tmp_path):
-    for f in DATA.glob("tiny_*.tntp"):
+    for f in DATA.glob("tiny_*.tntp.txt"):
         (tmp_path / f.name).write_bytes(f.read_bytes())
     d = base("good_tntp")
     # lengths from the length column, in miles; flows as a share of beta by flow/capacity
@@ -144,7 +144,7 @@ def test_tntp_variants(tmp_path):
     assert sc.beta_veh_h == 123.0 and sc.k_shortest == 2 and sc.gammas == (0.5,)
     # lon/lat coordinates: great-circle lengths and drone distances; a floor on short links
     d = base("good_tntp")
-    d["network"]["files"]["node"] = "tiny_node_lonlat.tntp"
+    d["network"]["files"]["node"] = "tiny_node_lonlat.tntp.txt"
     d["network"]["coordinates"] = {"system": "lonlat"}
     d["network"]["length"] = {"rule": "coordinates", "min_km": 2.0}
     sc = load_scenario(write(tmp_path, d, "lonlat"))
@@ -337,17 +337,17 @@ def test_broken_tntp(tmp_path, path, value, match):
 
 def test_broken_tntp_flows(tmp_path):
     d = base("good_tntp")
-    d["network"]["files"]["flow"] = "tiny_flow_partial.tntp"  # link 2->4 has no flow
+    d["network"]["files"]["flow"] = "tiny_flow_partial.tntp.txt"  # link 2->4 has no flow
     with pytest.warns(UserWarning):
         load_broken(tmp_path, d, r"the nominal-flow rule needs best-known flows for every link")
     d = base("good_tntp")
-    d["network"]["files"]["flow"] = "tiny_flow_zero.tntp"
+    d["network"]["files"]["flow"] = "tiny_flow_zero.tntp.txt"
     d["network"]["nominal_flow"] = {"rule": "flow-capacity-ratio", "beta_veh_h": 1000}
     load_broken(tmp_path, d, r"the flow-capacity-ratio rule needs a positive flow on a link of positive capacity")
     # the TNTP readers name the TNTP file that is wrong
     d = base("good_tntp")
     d["network"]["files"]["net"] = "missing_net.tntp"
-    for f in DATA.glob("tiny_*.tntp"):
+    for f in DATA.glob("tiny_*.tntp.txt"):
         (tmp_path / f.name).write_bytes(f.read_bytes())
     with pytest.raises(InputError, match="missing_net.tntp"):
         load_scenario(write(tmp_path, d))
