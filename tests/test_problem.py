@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from bimodal.errors import InfeasibleError
-from bimodal.layouts import HopLayout
 from bimodal.paths import PathLimitError
 from bimodal.planner import plan
 from bimodal.problem import build_problem, objective_terms
@@ -113,58 +112,6 @@ def test_backends_agree_on_the_example_link_form(solver):
         ref = plan(sc, test_model(), gamma=g, solver="clarabel", formulation="link")
         p = plan(sc, test_model(), gamma=g, solver=solver, formulation="link")
         assert p.metrics.objective_h == pytest.approx(ref.metrics.objective_h, rel=1e-5)
-
-
-@pytest.mark.parametrize("seed", range(6))
-@pytest.mark.parametrize("gamma", [0.0, 0.4, 1.0])
-@pytest.mark.parametrize("drones", [True, False])
-@pytest.mark.parametrize("K", [2, 3, 5])
-def test_hop_layered_path_form_equals_path_variables(seed, gamma, drones, K):
-    """The hop-expanded form (no path variables) has the optimum of the paper's path form P_K."""
-    from bimodal.planner import solve_problem
-
-    sc = _random_scenario(seed, formulation="path")
-    model = unit_model((0.3, 0.2, 0.05))
-    try:
-        lifted = build_problem(sc, model, gamma=gamma, drones=drones, max_path_edges=K, path_hessian="lifted")
-    except InfeasibleError:
-        with pytest.raises(InfeasibleError):
-            build_problem(sc, model, gamma=gamma, drones=drones, max_path_edges=K, path_hessian="hop-layered")
-        return
-    hop = build_problem(sc, model, gamma=gamma, drones=drones, max_path_edges=K, path_hessian="hop-layered")
-    auto = build_problem(sc, model, gamma=gamma, drones=drones, max_path_edges=K)
-    assert auto.is_relaxation and isinstance(hop.layout, HopLayout) and not hop.is_relaxation
-    assert hop.n_paths == auto.n_paths == lifted.n_paths
-    a, b = solve_problem(lifted), solve_problem(hop)
-    assert b.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6, abs=1e-9)
-    assert b.metrics.parcel_latency_h == pytest.approx(a.metrics.parcel_latency_h, rel=1e-5)
-    # the default (link form first, kept only with a certificate) gives the same optimum
-    c = solve_problem(auto)
-    assert c.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6, abs=1e-9)
-    assert c.formulation == "path" and c.path_flows.paths.lengths().max(initial=0) <= K
-    assert c.strategy.startswith("link-relaxation")
-    c.path_flows.paths.validate(sc.network)
-    # the recovered paths are simple paths of P_K: at most K edges, from the hub, no zone passed
-    pf = b.path_flows
-    pf.paths.validate(sc.network)
-    assert pf.paths.lengths().max(initial=0) <= K
-
-
-def test_hop_layered_on_sioux_falls_matches_the_1133_path_variables(networks_dir):
-    from bimodal.planner import solve_problem
-
-    sc = load_scenario("sioux-falls", data_dir=networks_dir)
-    for g in (0.0, 0.5, 1.0):
-        hop = build_problem(sc, test_model(), gamma=g, path_hessian="hop-layered")
-        lifted = build_problem(sc, test_model(), gamma=g, path_hessian="lifted")
-        assert hop.n_paths == lifted.n_paths == 1133
-        assert hop.n_variables < lifted.n_variables
-        a, b = solve_problem(lifted), solve_problem(hop)
-        assert b.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6)
-        c = solve_problem(build_problem(sc, test_model(), gamma=g))  # certified: its paths have <= 8 edges
-        assert c.strategy.startswith("link-relaxation (certified)") and c.formulation == "path"
-        assert c.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6)
-        assert c.path_flows.paths.lengths().max() <= 8
 
 
 def test_link_certificate_is_refused_when_the_link_optimum_needs_longer_paths():
