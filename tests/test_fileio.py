@@ -290,8 +290,9 @@ def test_a_file_is_refused_as_a_folder(tmp_path):
     for check in (check_writable_dir, check_replaceable_dir):
         with pytest.raises(InputError, match=r"^out_dir: .*out exists and is not a folder; expected a folder"):
             check(f)
-    with pytest.raises(InputError, match=r"^results_dir: .*not a folder"):
+    with pytest.raises(InputError, match=r"^results_dir: .*not a folder") as info:
         check_writable_dir(f, parameter="results_dir")
+    assert info.value.parameter == "results_dir"  # the CLI maps it to its flag
     with pytest.raises(InputError, match="not a folder"):
         with atomic_directory(f) as tmp:  # refused before the block runs
             pytest.fail(f"atomic_directory yielded {tmp}")
@@ -335,6 +336,7 @@ def test_a_folder_that_cannot_be_created_is_refused():
     with pytest.raises(InputError) as info:
         atomic_write_text("/proc/bimodal-x.txt", "x")
     assert isinstance(info.value.__cause__, OSError) and "/proc/bimodal-x.txt" in str(info.value)
+    assert info.value.parameter == "path"
 
 
 @pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="permissions do not bind root")

@@ -112,7 +112,8 @@ def check_replaceable_dir(path: str | Path, parameter: str = "out_dir") -> Path:
     target = p.absolute()
     if target.is_symlink():
         raise InputError(f"{parameter}: {path} is a symbolic link, not a folder; expected a folder "
-                         "(or a path where one can be created), which is replaced as a whole")
+                         "(or a path where one can be created), which is replaced as a whole",
+                         parameter=parameter)
     if target.is_dir():
         _check_folder(target.parent, parameter, target, probe=True)
     else:
@@ -144,7 +145,7 @@ def atomic_output(path: str | Path, *, parameter: str = "path") -> Iterator[Path
     """
     target = Path(path).absolute()
     if target.is_dir():
-        raise InputError(f"{parameter}: {path} is a folder; expected the path of a file")
+        raise InputError(f"{parameter}: {path} is a folder; expected the path of a file", parameter=parameter)
     _check_folder(target.parent, parameter, target, probe=False)
     with _os_errors(parameter, path):
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -233,13 +234,14 @@ def _check_folder(folder: Path, parameter: str, target: Path, *, probe: bool) ->
     if os.path.lexists(folder) and not folder.is_dir():
         if folder == target:
             raise InputError(f"{parameter}: {target} exists and is not a folder; expected a folder, "
-                             "or a path where one can be created")
-        raise InputError(f"{parameter}: cannot write {target}: {folder} is not a folder; expected a folder there")
+                             "or a path where one can be created", parameter=parameter)
+        raise InputError(f"{parameter}: cannot write {target}: {folder} is not a folder; expected a folder there",
+                         parameter=parameter)
     existing = folder
     while not existing.is_dir():
         if os.path.lexists(existing):
             raise InputError(f"{parameter}: cannot create {target}: {existing} is not a folder; "
-                             "expected a folder there")
+                             "expected a folder there", parameter=parameter)
         if existing.parent == existing:
             break
         existing = existing.parent
@@ -251,7 +253,8 @@ def _check_folder(folder: Path, parameter: str, target: Path, *, probe: bool) ->
     except OSError as err:
         what = "write into" if existing == folder else "create"
         raise InputError(f"{parameter}: cannot {what} {target}: creating an entry in {existing} fails "
-                         f"({err.strerror or err}); expected a folder this process can write into") from err
+                         f"({err.strerror or err}); expected a folder this process can write into",
+                         parameter=parameter) from err
     with contextlib.suppress(OSError):
         os.rmdir(trial)
 
@@ -264,7 +267,7 @@ def _os_errors(parameter: str, path: str | Path) -> Iterator[None]:
     except OSError as err:
         cls = InputError if err.errno in _TARGET_ERRNOS else BimodalError
         where = f" ({err.filename})" if err.filename else ""
-        raise cls(f"{parameter}: writing {path} failed: {err.strerror or err}{where}") from err
+        raise cls(f"{parameter}: writing {path} failed: {err.strerror or err}{where}", parameter=parameter) from err
 
 
 # ------------------------------------------------------------------------------ debris
