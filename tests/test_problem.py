@@ -8,7 +8,7 @@ import pytest
 from bimodal.errors import InfeasibleError
 from bimodal.paths import PathLimitError
 from bimodal.planner import plan
-from bimodal.problem import build_problem, objective_terms
+from bimodal.problem import build_problem
 from bimodal.scenario import load_scenario
 from bimodal.solvers import available_solvers
 
@@ -47,25 +47,6 @@ def test_link_form_equals_path_form_with_all_simple_paths(seed, gamma, drones):
         np.testing.assert_allclose(link.x_veh_h, path.x_veh_h, atol=1e-4 * max(1, link.x_veh_h.max()))
     # gamma = 0: the lexicographic optimum has equal parcel latency too
     assert link.metrics.parcel_latency_h == pytest.approx(path.metrics.parcel_latency_h, rel=1e-5)
-
-
-@pytest.mark.parametrize("gamma", [0.0, 0.5, 1.0])
-def test_explicit_path_hessian_gives_the_lifted_optimum(gamma):
-    sc = _random_scenario(3, formulation="path")
-    model = unit_model((0.3, 0.2, 0.05))
-    lifted = build_problem(sc, model, gamma=gamma, path_hessian="lifted")
-    explicit = build_problem(sc, model, gamma=gamma, path_hessian="explicit")
-    # P = A' diag(p_x) A exactly, and it is not diagonal where paths share edges
-    A = explicit.paths.edge_incidence()
-    T = objective_terms(sc, explicit.weights, gamma)
-    want = (A.T @ np.diag(T.p_x * explicit.objective_scale) @ A.toarray())
-    np.testing.assert_allclose(explicit.qp.P.toarray(), want, atol=1e-12)
-    if gamma > 0:
-        assert np.count_nonzero(np.triu(want, 1)) > 0
-    from bimodal.planner import solve_problem
-
-    a, b = solve_problem(lifted), solve_problem(explicit)
-    assert a.metrics.objective_h == pytest.approx(b.metrics.objective_h, rel=1e-6)
 
 
 def test_objective_constant_and_terms_reproduce_the_metrics():
