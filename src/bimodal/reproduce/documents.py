@@ -266,7 +266,7 @@ def _build_document(results, tables, claims, model, solver, is_default) -> dict[
             "scenario_source": r.scenario.source,
             "edge_length_reading": r.study.edge_length_reading,
             "main": r.study.main,
-            "n_paths": r.plans[0].problem.n_paths,
+            "n_paths": r.plans[0].n_paths,
             "cells": [c.to_dict() for c in cells],
             "max_abs_diff_min": max(abs(c.abs_diff_min) for c in cells),
             "max_rel_diff": max(abs(c.rel_diff) for c in cells),

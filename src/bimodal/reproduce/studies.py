@@ -155,7 +155,7 @@ def run_studies(
         res = StudyResult(study=st, plans=tuple(plans), seconds=time.perf_counter() - t0)
         out[st.id] = res
         if progress is not None:
-            n_paths = plans[0].problem.n_paths
+            n_paths = plans[0].n_paths
             progress(
                 f"{st.id}: solved {len(plans)} plans ({len(gammas)} gammas x without/with drones"
                 + (f", {n_paths:,} paths" if n_paths is not None else "")
