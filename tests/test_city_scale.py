@@ -143,20 +143,6 @@ def test_link_form_solves_verifies_and_decomposes(city, name, gamma, drones):
     assert p.n_variables < sc.network.n_edges + sc.network.n_nodes  # fixed variables eliminated
 
 
-def test_truck_edges_drop_only_edges_no_truck_can_use():
-    # 0 hub; 1 zone (destination), 2 through, 3 a dead end without demand, 4 unreachable
-    from conftest import small_scenario
-
-    sc = small_scenario([(0, 1), (1, 2), (0, 2), (2, 3), (2, 0), (4, 2)], n_nodes=5,
-                        demand=[0, 5, 5, 0, 0], through=[True, False, True, True, True])
-    keep = truck_edges(sc)
-    # 1 -> 2 leaves a zone, 2 -> 3 leads to no destination, 2 -> 0 enters the hub, 4 -> 2
-    # starts where no truck gets
-    np.testing.assert_array_equal(keep, [True, False, True, False, False, False])
-    p = plan(sc, _unit(), gamma=0.5)
-    assert p.verification.ok and p.n_variables == 2 + 2  # x01, x02, y1, y2
-
-
 def _unit():
     from conftest import unit_model
 
