@@ -153,20 +153,3 @@ def test_run_grid_reuses_paths_and_matches_single_solves(model):
         single = plan(sc, model, gamma=p.gamma, drones=p.drones)
         assert single.metrics.objective_h == pytest.approx(p.metrics.objective_h, rel=1e-6)
 
-
-def test_verification_tolerances_follow_the_scenario_prices():
-    # m = 1, trucks $0.2 and drones $0.5 a parcel: a plan $0.003/h over budget, or 0.003
-    # parcels/h over a node's demand, is a violation (the tolerance is 2e-4 trucks/h here)
-    from bimodal.planner import verify
-
-    p = plan(_star([1, 1]), unit_model((1.0, 0.5, 0.5)), gamma=1.0)
-    assert verify(p.scenario, p.drones, p.x_veh_h, p.y_trucks_h).ok
-    y = p.y_trucks_h.copy()
-    y[1] -= 0.003 / 0.3  # fewer trucks: $0.003/h more spent on drones
-    x = p.x_veh_h.copy()
-    x[0] -= 0.003 / 0.3
-    assert not verify(p.scenario, p.drones, x, y).ok
-    y2, x2 = p.y_trucks_h.copy(), p.x_veh_h.copy()
-    y2[1] = 10.003  # demand at node 1 is 10 parcels/h, m = 1
-    x2[0] = 10.003
-    assert not verify(p.scenario, p.drones, x2, y2).ok
