@@ -1,0 +1,120 @@
+"""Tests of bimodal.metrics: SPEC section 4's numbers, computed by hand on a 2-edge line.
+
+The line 0 -> 1 -> 2 (1 km roads, w = (1, 0.1, 0.01) per km), nominal flows f0 = (4, 6)
+veh/h (beta = 10), m = 10 parcels per truck, demand 10 and 40 parcels/h, drones 2 and 4 km
+away at 1 km/h, trucks $30/h and drones $0.5 a parcel.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from bimodal.metrics import MIN_PER_H, Metrics, compute_metrics, edge_latency_h
+from bimodal.planner import plan
+from bimodal.problem import objective_terms
+
+from conftest import small_scenario, unit_model
+
+W = (1.0, 0.1, 0.01)
+
+
+def _scenario():
+    return small_scenario([(0, 1), (1, 2)], n_nodes=3, demand=[0, 10, 40], f0=[4, 6], m=10, truck_usd_h=30,
+                          drone_usd_h=0.5, budget_usd_h=1e6, drone_km=[0, 2, 4], drone_speed_km_h=1.0)
+
+
+def _weights(sc):
+    return unit_model(W).edge_weights(sc.network.class_names, sc.network.edge_class, sc.network.length_km)
+
+
+def test_edge_latency():
+    # l = w0 + w1 x + w2 (x + f0), per edge
+    w = np.array([[1.0, 0.1, 0.01], [2.0, 0.0, 0.5]])
+    np.testing.assert_allclose(edge_latency_h(w, np.array([5.0, 2.0]), np.array([4.0, 6.0])),
+                               [1 + 0.5 + 0.09, 2 + 0 + 4.0])
+
+
+def test_all_by_truck():
+    # x = (5, 4) trucks/h, y = (0, 1, 4): l01 = 1 + 0.5 + 0.01 * 9 = 1.59, l12 = 1 + 0.4 + 0.1 = 1.5
+    # LR = m (5 * 1.59 + 4 * 1.5) = 139.5, LA = 0, L = 139.5 / 50 = 2.79
+    # LS = (4 * 1.59 + 6 * 1.5) / 10 = 1.536; cost = 30 * 5 = 150
+    sc = _scenario()
+    m = compute_metrics(sc, _weights(sc), np.array([5.0, 4.0]), np.array([0.0, 1.0, 4.0]), gamma=0.5)
+    assert m.truck_latency_total_h == pytest.approx(139.5)
+    assert m.drone_latency_total_h == pytest.approx(0.0)
+    assert m.parcel_latency_h == pytest.approx(2.79)
+    assert m.societal_latency_h == pytest.approx(1.536)
+    assert m.operational_cost_usd_h == pytest.approx(150.0)
+    assert (m.truck_parcels_h, m.drone_parcels_h, m.drone_share) == (pytest.approx(50.0), pytest.approx(0.0),
+                                                                     pytest.approx(0.0))
+    assert m.objective_h == pytest.approx(0.5 * 2.79 + 0.5 * 1.536)
+
+
+def test_with_drones():
+    # x = (4, 3), y = (0, 1, 3): 10 parcels/h of node 2 by drone (4 h away), node 1 by truck
+    # l01 = 1 + 0.4 + 0.08 = 1.48, l12 = 1.39; LR = 10 (4 * 1.48 + 3 * 1.39) = 100.9
+    # LA = 10 * 4 = 40; L = (100.9 + 40) / 50 = 2.818; LS = (4 * 1.48 + 6 * 1.39) / 10 = 1.426
+    # cost = 30 * 4 + 0.5 * 10 = 125; J(0.3) = 0.3 * 2.818 + 0.7 * 1.426
+    sc = _scenario()
+    m = compute_metrics(sc, _weights(sc), np.array([4.0, 3.0]), np.array([0.0, 1.0, 3.0]), gamma=0.3)
+    assert m.truck_latency_total_h == pytest.approx(100.9)
+    assert m.drone_latency_total_h == pytest.approx(40.0)
+    assert m.parcel_latency_h == pytest.approx(2.818)
+    assert m.societal_latency_h == pytest.approx(1.426)
+    assert m.operational_cost_usd_h == pytest.approx(125.0)
+    assert m.truck_parcels_h == pytest.approx(40.0) and m.drone_parcels_h == pytest.approx(10.0)
+    assert m.drone_share == pytest.approx(0.2)
+    assert m.objective_h == pytest.approx(0.3 * 2.818 + 0.7 * 1.426)
+
+
+def test_all_by_drone():
+    # no trucks: LS is the cars' free latency (4 (1 + 0.04) + 6 (1 + 0.06)) / 10 = 1.052
+    # L = (10 * 2 + 40 * 4) / 50 = 3.6; cost = 0.5 * 50
+    sc = _scenario()
+    m = compute_metrics(sc, _weights(sc), np.zeros(2), np.zeros(3), gamma=1.0)
+    assert m.parcel_latency_h == pytest.approx(3.6) and m.objective_h == pytest.approx(3.6)
+    assert m.societal_latency_h == pytest.approx(1.052)
+    assert m.operational_cost_usd_h == pytest.approx(25.0) and m.drone_share == pytest.approx(1.0)
+    assert compute_metrics(sc, _weights(sc), np.zeros(2), np.zeros(3), gamma=0.0).objective_h == pytest.approx(1.052)
+
+
+def test_minutes_and_dict():
+    sc = _scenario()
+    m = compute_metrics(sc, _weights(sc), np.array([4.0, 3.0]), np.array([0.0, 1.0, 3.0]), gamma=0.3)
+    assert MIN_PER_H == 60.0
+    assert m.parcel_latency_min == pytest.approx(60 * 2.818)
+    assert m.societal_latency_min == pytest.approx(60 * 1.426)
+    d = m.to_dict()
+    assert set(d) == {f.name for f in dataclasses.fields(Metrics)}
+    assert all(type(v) is float for v in d.values())
+    assert d["drone_share"] == pytest.approx(0.2)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.drone_share = 0.0
+
+
+def test_a_plans_metrics_are_those_of_its_flows():
+    sc = _scenario()
+    p = plan(sc, unit_model(W), gamma=0.4)
+    again = compute_metrics(sc, p.weights, p.x_veh_h, p.y_trucks_h, gamma=0.4)
+    assert again == p.metrics
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(0, 50), min_size=2, max_size=2), st.lists(st.floats(0, 5), min_size=3, max_size=3),
+       st.floats(0, 1))
+def test_objective_is_J_of_the_QP_terms(x, y, gamma):
+    # J = 1/2 x' diag(p_x) x + q_x' x + q_y' y + constant for any x and y (SPEC section 5)
+    sc = _scenario()
+    w = _weights(sc)
+    x, y = np.array(x), np.array(y)
+    y[0] = 0.0
+    T = objective_terms(sc, w, gamma)
+    J = 0.5 * x @ (T.p_x * x) + T.q_x @ x + T.q_y @ y + T.constant
+    m = compute_metrics(sc, w, x, y, gamma=gamma)
+    assert m.objective_h == pytest.approx(J, rel=1e-10, abs=1e-12)
+    # and the societal latency is linear in x with the tie-break's coefficients
+    assert m.societal_latency_h == pytest.approx(T.ls_x @ x + T.ls_const, rel=1e-12)
