@@ -48,8 +48,16 @@ def edge_latency_h(weights: np.ndarray, x_veh_h: np.ndarray, f0_veh_h: np.ndarra
     return weights[:, 0] + weights[:, 1] * x_veh_h + weights[:, 2] * (x_veh_h + f0_veh_h)
 
 
-def compute_metrics(scenario: Scenario, weights: np.ndarray, x: np.ndarray, y: np.ndarray, *, gamma: float) -> Metrics:
-    """The metrics of SPEC section 4 from edge truck flows x (veh/h) and arrivals y (trucks/h)."""
+def compute_metrics(scenario: Scenario, weights: np.ndarray, x: np.ndarray, y: np.ndarray, *, gamma: float,
+                    drone_parcels_h: np.ndarray | None = None) -> Metrics:
+    """The metrics of SPEC section 4 from edge truck flows x (veh/h) and arrivals y (trucks/h).
+
+    With several hubs or drone limits (SPEC section 8), ``drone_parcels_h`` gives the parcels
+    on every drone edge of ``scenario.ops``: LA and the cost are then summed over the drone
+    edges and hubs with their own latencies and prices.
+    """
+    if not scenario.is_paper_case:
+        return _operations_metrics(scenario, weights, x, y, gamma, drone_parcels_h)
     net = scenario.network
     m = scenario.parcels_per_truck
     d = scenario.demand_parcels_h
@@ -72,5 +80,36 @@ def compute_metrics(scenario: Scenario, weights: np.ndarray, x: np.ndarray, y: n
         truck_parcels_h=float(dR.sum()),
         drone_parcels_h=float(dA.sum()),
         drone_share=float(dA.sum()) / D,
+        objective_h=gamma * L + (1.0 - gamma) * LS,
+    )
+
+
+def _operations_metrics(scenario: Scenario, weights: np.ndarray, x: np.ndarray, y: np.ndarray, gamma: float,
+                        a: np.ndarray | None) -> Metrics:
+    net = scenario.network
+    ops = scenario.ops
+    H, de = ops.hubs, ops.drone_edges
+    m = scenario.parcels_per_truck
+    d = scenario.demand_parcels_h
+    a = np.zeros(de.n_edges) if a is None else np.asarray(a, dtype=float)
+    f0 = net.nominal_flow_veh_h
+    lat = edge_latency_h(weights, x, f0)
+    LR = m * float(x @ lat)
+    LA = float(a @ de.latency_h)
+    D = float(d.sum())
+    L = (LR + LA) / D
+    LS = float(f0 @ lat) / scenario.beta_veh_h
+    t = -(net.incidence @ x)[H.node]
+    cost = float(H.truck_cost_usd_h @ t + de.cost_usd_parcel @ a)
+    flown = float(a.sum())
+    return Metrics(
+        societal_latency_h=LS,
+        parcel_latency_h=L,
+        truck_latency_total_h=LR,
+        drone_latency_total_h=LA,
+        operational_cost_usd_h=cost,
+        truck_parcels_h=float(m * y.sum()),
+        drone_parcels_h=flown,
+        drone_share=flown / D,
         objective_h=gamma * L + (1.0 - gamma) * LS,
     )

@@ -185,9 +185,14 @@ class PathSet:
         return self._cache["B"]
 
     # ------------------------------------------------------------------ checks and subsets
-    def validate(self, network: RoadNetwork) -> None:
-        """Check against ``network``: paths start at the hub, are connected, simple, end at
-        ``end_node``, never return to the hub and pass through no zone.
+    def start_node(self, network: RoadNetwork) -> np.ndarray:
+        """The node every path starts at (the hub; with several hubs, each path's own)."""
+        return network.tail[self.edges[self.indptr[:-1]]]
+
+    def validate(self, network: RoadNetwork, hubs: np.ndarray | None = None) -> None:
+        """Check against ``network``: paths start at the hub (or at one of ``hubs``), are
+        connected, simple, end at ``end_node``, never return to their hub and pass through
+        no zone (other hubs may be passed through).
 
         Raises
         ------
@@ -210,10 +215,14 @@ class PathSet:
                 p = int(pid[np.flatnonzero(mask)[0]])
                 raise InputError(f"PathSet: path {p} {what}")
 
-        fail(first & (tail != self.hub), "does not start at the hub")
+        hub_set = np.array([self.hub]) if hubs is None else np.asarray(hubs)
+        is_hub = np.zeros(network.n_nodes, dtype=bool)
+        is_hub[hub_set] = True
+        start = np.repeat(tail[first], self.lengths())
+        fail(first & ~is_hub[tail], "does not start at the hub" if hubs is None else "does not start at a hub")
         fail(~first & (tail != np.roll(head, 1)), "is not connected")
-        fail(head == self.hub, "returns to the hub")
-        fail(~first & ~network.through[tail], "passes through a zone node")
+        fail(head == start, "returns to the hub")
+        fail(~first & ~network.through[tail] & ~is_hub[tail], "passes through a zone node")
         bad_end = head[ip[1:] - 1] != self.end_node
         if np.any(bad_end):
             raise InputError(f"PathSet: path {int(np.flatnonzero(bad_end)[0])} does not end at its end_node")

@@ -17,7 +17,7 @@ import numpy as np
 
 from .formulation import Formulation
 from .latency import LatencyModel
-from .layouts import PathLayout
+from .layouts import LinkLayout, PathLayout
 from .metrics import compute_metrics
 from .paths import PathSet
 from .problem import DeliveryProblem, build_problem
@@ -118,7 +118,9 @@ def plan_of(problem: DeliveryProblem, solved: Solved, ctx: SolveContext) -> Plan
         solver_runs=tuple(SolverRun.of(s) for s in solved.runs),
         x_veh_h=flows.x_veh_h,
         y_trucks_h=flows.y_trucks_h,
-        metrics=compute_metrics(sc, problem.weights, flows.x_veh_h, flows.y_trucks_h, gamma=problem.gamma),
+        metrics=compute_metrics(sc, problem.weights, flows.x_veh_h, flows.y_trucks_h, gamma=problem.gamma,
+                                drone_parcels_h=flows.drone_parcels_h),
+        drone_flow_parcels_h=flows.drone_parcels_h,
         path_flows=flows.path_flows,
         verification=flows.verification,
         qp_objective_h=qp_problem.qp.objective(solved.z) / qp_problem.objective_scale,
@@ -230,4 +232,4 @@ def run_grid(
 
 def _warm_startable(problem: DeliveryProblem) -> bool:
     """Whether the next problem of a sweep can start from this one's edge flows (link form, drones)."""
-    return problem.formulation == "link" and not problem.is_relaxation and problem.drones
+    return isinstance(problem.layout, LinkLayout) and not problem.is_relaxation and problem.drones

@@ -25,6 +25,7 @@ from .formulation import (AllPaths, Formulation, GivenPaths, KShortestPaths, Lin
 from .latency import LatencyModel
 from .layouts import (ExplicitPathLayout, HopLayout, Layout, LiftedPathLayout, LinkLayout, QPRows,
                       build_hop_layout, build_link_layout, build_path_layout)
+from .layouts.hubs import HubLinkLayout, build_hub_link_layout
 from . import paths as path_sets
 from .paths import PathSet
 from .reach import reachable_nodes, truck_capacity_trucks_h
@@ -58,6 +59,7 @@ class ObjectiveTerms:
     # societal latency LS = ls_x' x + ls_const, linear in x (used by the gamma = 0 tie-break)
     ls_x: np.ndarray
     ls_const: float
+    gamma: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,6 +198,7 @@ def objective_terms(scenario: Scenario, weights: np.ndarray, gamma: float) -> Ob
         constant=gamma * float(np.dot(d, lA)) / D + (1.0 - gamma) * ls_const,
         ls_x=ls_x,
         ls_const=ls_const,
+        gamma=float(gamma),
     )
 
 
@@ -290,7 +293,10 @@ def build_problem(
     layout
         Write the formulation with this layout instead of its own: ``LinkLayout`` for a
         path form gives its link relaxation (the link QP over the destinations the path
-        set reaches; a lower bound, see :mod:`bimodal.strategies.relaxation`).
+        set reaches; a lower bound, see :mod:`bimodal.strategies.relaxation`);
+        ``HubLinkLayout`` writes the link form of SPEC section 8 (hubs, drone edges) also
+        for the paper's one-hub set-up, which it then solves to the same optimum. Scenarios
+        with several hubs or drone limits always get ``HubLinkLayout``.
     x_unit_veh_h
         Link layout: the unit of the edge-flow variables (z_e = x_e / unit). Default: the
         total truck rate D/m, which makes the flows O(1) (for Clarabel);
@@ -318,6 +324,8 @@ def build_problem(
                                    path_hessian=path_hessian, max_paths=max_paths)
     net = scenario.network
     weights = latency_model.edge_weights(net.class_names, net.edge_class, net.length_km)
+    if not scenario.is_paper_case or layout is HubLinkLayout:
+        return _build_operations_problem(scenario, latency_model, g, drones, form, weights, t0, x_unit_veh_h)
     scope = path_scope(scenario, weights, form)
     kind = layout or layout_for(form)
     _check_feasible(scenario, drones, scope.reachable, scope.how)
@@ -348,6 +356,48 @@ def build_problem(
     )
 
 
+def _build_operations_problem(scenario: Scenario, latency_model: LatencyModel, gamma: float, drones: bool,
+                              form: Formulation, weights: np.ndarray, t0: float,
+                              x_unit: float | None) -> DeliveryProblem:
+    """Several hubs or drone limits (SPEC section 8): the link form over hubs and drone edges."""
+    if not isinstance(form, LinkForm):
+        raise InputError("formulation: a scenario with several hubs or drone limits is solved in the link form "
+                         "(exact); the path form covers the paper's one-hub set-up only", parameter="formulation",
+                         value="path")
+    ops = scenario.ops
+    _check_fleets(scenario, drones)
+    lay, rows = build_hub_link_layout(scenario, ops, drones, x_unit)
+    reachable = np.zeros(scenario.network.n_nodes, dtype=bool)
+    reachable[lay.destinations] = True
+    T = objective_terms(scenario, weights, gamma)
+    return DeliveryProblem(
+        scenario=scenario, latency_model=latency_model, gamma=gamma, drones=drones, form=form, layout=lay,
+        weights=weights, terms=T, qp=_qp(lay, rows, T), scope=PathScope(reachable=reachable, paths=None, how="by road"),
+        cheapest_budget_usd_h=float("nan"), build_seconds=time.perf_counter() - t0,
+    )
+
+
+def _check_fleets(scenario: Scenario, drones: bool) -> None:
+    """Refuse fleets too small for the demand they must carry, with the shortfall."""
+    ops = scenario.ops
+    H = ops.hubs
+    d = scenario.demand_parcels_h
+    de = ops.drone_edges
+    flyable = np.zeros(d.size, dtype=bool)
+    if drones:
+        flyable[de.node] = True
+    # parcels that must go by truck: the share drones may not carry, and every parcel of a
+    # destination with no drone edge
+    by_truck = float(np.sum(np.where(flyable, (1.0 - ops.payload_share) * d, d)))
+    truck_cap = float(np.sum(H.truck_fleet_trucks_h)) * scenario.parcels_per_truck
+    if by_truck > truck_cap * (1 + 1e-9):
+        raise InfeasibleError(
+            f"infeasible: the truck fleets carry at most {truck_cap:,.0f} parcels/h, but {by_truck:,.0f} parcels/h "
+            f"must go by truck (payload shares, destinations no drone may serve): short by "
+            f"{(by_truck - truck_cap) / scenario.parcels_per_truck:,.1f} trucks/h",
+            parameter="truck_fleet_trucks_h", capacity_parcels_h=truck_cap, needed_parcels_h=by_truck)
+
+
 def _qp(layout: Layout, rows: QPRows, T: ObjectiveTerms) -> QP:
     """The QP over the layout's z: J's terms mapped through x_of_z and y_of_z, in seconds."""
     s = OBJECTIVE_SCALE
@@ -359,10 +409,7 @@ def _qp(layout: Layout, rows: QPRows, T: ObjectiveTerms) -> QP:
         # path space (dense wherever paths share edges), or the copies of an edge across
         # hop layers (one small block per edge)
         P = (X.T @ sp.diags(T.p_x * s) @ X).tocsc()
-    q = transpose_times(X, T.q_x * s) + transpose_times(Y, T.q_y * s)
-    constant = T.constant * s
-    if layout.y_offset is not None:
-        constant += float(T.q_y @ layout.y_offset) * s  # fixed arrivals: their term is a constant
+    q, constant = layout.linear_and_constant(T, s)
     return QP(P=P, q=np.asarray(q, dtype=float), constant=constant, A_eq=rows.A_eq, b_eq=rows.b_eq,
               A_ineq=rows.A_ineq, b_ineq=rows.b_ineq, lb=layout.lb, ub=layout.ub)
 

@@ -133,6 +133,7 @@ class Plan:
     n_variables: int
     build_seconds: float
     solve_seconds: float
+    drone_flow_parcels_h: np.ndarray | None = None
 
     # ------------------------------------------------------------------ convenience
     @property

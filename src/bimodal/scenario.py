@@ -22,6 +22,7 @@ import numpy as np
 
 from .errors import InputError
 from .network import FOOT_KM, RoadNetwork, great_circle_km, planar_distance_km
+from .operations import Hubs, Operations, drone_edges
 
 __all__ = ["Scenario", "load_scenario", "builtin_scenarios", "scenario_from_dict"]
 
@@ -67,6 +68,10 @@ class Scenario:
         Where the scenario came from (file path or ``builtin:NAME``).
     settings
         The parsed TOML document, for provenance in reports.
+    operations
+        Several hubs, drone limits, payload shares, no-fly zones (SPEC section 8), or None
+        for the paper's set-up (one hub at ``hub``, no limits); :attr:`ops` gives either.
+        With operations, ``hub`` is the first hub.
     """
 
     name: str
@@ -87,6 +92,7 @@ class Scenario:
     k_shortest: int | None = None
     source: str = ""
     settings: Mapping[str, Any] = field(default_factory=dict, repr=False)
+    operations: Operations | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         where = f"scenario {self.name!r}"
@@ -139,6 +145,17 @@ class Scenario:
             raise InputError(f"{where}: max_path_edges is {self.max_path_edges!r}, expected an integer >= 1")
         if self.k_shortest is not None and int(self.k_shortest) < 1:
             raise InputError(f"{where}: k_shortest is {self.k_shortest!r}, expected an integer >= 1")
+        ops = self.operations
+        if ops is not None:
+            if int(ops.hubs.node[0]) != self.hub:
+                raise InputError(f"{where}: hub is node index {self.hub}, but the first of the operations' hubs "
+                                 f"is {int(ops.hubs.node[0])}")
+            if ops.payload_share.shape != (n,):
+                raise InputError(f"{where}: payload_share has shape {ops.payload_share.shape}, expected ({n},)")
+            busy = ops.hubs.node[d[ops.hubs.node] != 0]
+            if busy.size:
+                raise InputError(f"{where}: hub node {int(self.network.node_ids[busy[0]])} has demand "
+                                 f"{d[busy[0]]:g}, expected 0 (hubs have no demand)")
 
     # ------------------------------------------------------------------ derived
     @property
@@ -154,6 +171,23 @@ class Scenario:
     def destinations(self) -> np.ndarray:
         """Indices of the nodes with positive demand."""
         return np.flatnonzero(self.demand_parcels_h > 0)
+
+    @property
+    def ops(self) -> Operations:
+        """The operations: :attr:`operations`, or the paper's one hub with no limits."""
+        if self.operations is not None:
+            return self.operations
+        hubs = Hubs.single(self.hub, drone_speed_km_h=self.drone_speed_km_h, truck_cost_usd_h=self.truck_cost_usd_h,
+                           drone_cost_usd_h=self.drone_cost_usd_h)
+        dist = np.broadcast_to(self.drone_distance_km, (1, self.network.n_nodes))
+        edges, far, zone = drone_edges(None, "planar", 1.0, hubs, self.destinations, distance_km=dist)
+        return Operations(hubs=hubs, payload_share=np.ones(self.network.n_nodes), drone_edges=edges,
+                          out_of_range=far, behind_zone=zone)
+
+    @property
+    def is_paper_case(self) -> bool:
+        """One hub and no limits: SPEC sections 3-5 exactly."""
+        return self.operations is None or self.operations.is_paper_case
 
     def replace(self, **changes: Any) -> "Scenario":
         """A copy with some fields changed, validated again."""
@@ -280,8 +314,19 @@ def scenario_from_dict(
     else:
         network, xy, coord_system, coord_unit_km = _tntp_network(net_f, name, base_dir, data_dir)
 
-    hub = _hub(top.sub("hub"), network, xy, coord_system, coord_unit_km, top)
+    if "hubs" in top.data:
+        if "hub" in top.data:
+            raise InputError(f"{source}: both [hub] and [[hubs]]; give one (several hubs: [[hubs]] tables)",
+                             parameter="hubs")
+        hub_tables = top.get("hubs", kind=list)
+        hub_nodes = _hub_nodes(top, hub_tables, network)
+        hub = int(hub_nodes[0])
+    else:
+        hub_tables, hub_nodes = None, None
+        hub = _hub(top.sub("hub"), network, xy, coord_system, coord_unit_km, top)
     demand = _demand(top.sub("demand"), network, hub)
+    if hub_nodes is not None:
+        demand[hub_nodes] = 0.0  # hubs have no demand
     drone_f = top.sub("drone")
     dist = _distance_from_hub(xy, hub, coord_system, coord_unit_km)
     costs = top.sub("costs")
@@ -292,6 +337,12 @@ def scenario_from_dict(
     if not gammas or not all(_is_number(g) and 0.0 <= g <= 1.0 for g in gammas):
         raise InputError(f"{solve.where('gammas')} is {gammas!r}, expected a non-empty list of numbers in [0, 1]")
     k_short = solve.get("k_shortest", None, int)
+    operations = None
+    if hub_tables is not None or "payload" in top.data or "zones" in top.data:
+        operations = _named(source, lambda: _operations(
+            top, hub_tables, hub, network, xy, coord_system, coord_unit_km, demand, base_dir,
+            speed=drone_f.number("speed_km_h"), truck_usd=costs.number("truck_usd_h"),
+            drone_usd=costs.number("drone_usd_h")))
     return _named(source, lambda: Scenario(
         name=name,
         title=top.get("title", "", str),
@@ -311,7 +362,132 @@ def scenario_from_dict(
         k_shortest=k_short,
         source=source,
         settings=dict(data),
+        operations=operations,
     ))
+
+
+HUB_KEYS = ("node", "truck_fleet_trucks_h", "drone_fleet_parcels_h", "drone_range_km", "drone_speed_km_h",
+            "truck_usd_h", "drone_usd_h")
+
+
+def _hub_nodes(top: _Fields, tables: list, network: RoadNetwork) -> np.ndarray:
+    if not tables:
+        raise InputError(f"{top.where('hubs')} is empty; expected at least one [[hubs]] table", parameter="hubs")
+    out = []
+    for i, t in enumerate(tables):
+        if not isinstance(t, dict):
+            raise InputError(f"{top.where('hubs')}[{i}] is {t!r}, expected a table", parameter="hubs")
+        f = _Fields(t, top.source, f"hubs[{i}].")
+        node = f.get("node", kind=int)
+        if node not in network.node_index:
+            raise InputError(f"{f.where('node')} is {node}, which is not a node of network {network.name!r}")
+        out.append(network.index_of(node))
+    if len(set(out)) != len(out):
+        raise InputError(f"{top.where('hubs')}: hub nodes repeat ({[int(network.node_ids[v]) for v in out]})")
+    return np.array(out, dtype=np.int64)
+
+
+def _operations(top: _Fields, hub_tables: list | None, hub: int, network: RoadNetwork, xy, system: str,
+                unit_km: float, demand: np.ndarray, base_dir: Path | None, *, speed: float, truck_usd: float,
+                drone_usd: float) -> Operations:
+    """[[hubs]], [payload] and [zones] into :class:`~bimodal.operations.Operations`."""
+    tables = hub_tables if hub_tables is not None else [{"node": int(network.node_ids[hub])}]
+    cols: dict[str, list[float]] = {k: [] for k in HUB_KEYS[1:]}
+    defaults = {"truck_fleet_trucks_h": np.inf, "drone_fleet_parcels_h": np.inf, "drone_range_km": np.inf,
+                "drone_speed_km_h": speed, "truck_usd_h": truck_usd, "drone_usd_h": drone_usd}
+    for i, t in enumerate(tables):
+        f = _Fields(t, top.source, f"hubs[{i}].")
+        for k in cols:
+            cols[k].append(f.number(k, defaults[k], minimum=0.0))
+    nodes = _hub_nodes(top, tables, network)
+    hubs = Hubs(node=nodes, truck_fleet_trucks_h=np.array(cols["truck_fleet_trucks_h"]),
+                drone_fleet_parcels_h=np.array(cols["drone_fleet_parcels_h"]),
+                drone_range_km=np.array(cols["drone_range_km"]), drone_speed_km_h=np.array(cols["drone_speed_km_h"]),
+                truck_cost_usd_h=np.array(cols["truck_usd_h"]), drone_cost_usd_h=np.array(cols["drone_usd_h"]))
+    payload = _payload(top.sub("payload", required=False), network, base_dir)
+    zones = _zones(top.sub("zones", required=False), base_dir)
+    dests = np.flatnonzero(demand > 0)
+    edges, far, zone = drone_edges(xy, system, unit_km, hubs, dests, zones)
+    return Operations(hubs=hubs, payload_share=payload, drone_edges=edges, zones=zones, out_of_range=far,
+                      behind_zone=zone)
+
+
+def _payload(f: _Fields, network: RoadNetwork, base_dir: Path | None) -> np.ndarray:
+    """pi_v: ``share`` (uniform), ``[payload.nodes]`` (per node id) and/or ``file`` (CSV node,share)."""
+    pi = np.full(network.n_nodes, f.number("share", 1.0, minimum=0.0))
+    if pi[0] > 1.0:
+        raise InputError(f"{f.where('share')} is {pi[0]:g}, expected a share in [0, 1]")
+    rows: list[tuple[str, Any, str]] = []
+    if "nodes" in f.data:
+        rows += [(str(k), v, f.where("nodes")) for k, v in f.get("nodes", kind=dict).items()]
+    if "file" in f.data:
+        import csv
+
+        path = Path(f.get("file", kind=str))
+        path = path if path.is_absolute() or base_dir is None else base_dir / path
+        try:
+            with open(path, newline="", encoding="utf-8") as fh:
+                reader = csv.DictReader(fh)
+                if reader.fieldnames is None or not {"node", "share"} <= set(reader.fieldnames):
+                    raise InputError(f"{path}: expected a CSV with columns node,share (got {reader.fieldnames})")
+                rows += [(r["node"], r["share"], f"{path}: line {i + 2}") for i, r in enumerate(reader)]
+        except (OSError, UnicodeDecodeError) as err:
+            raise InputError(f"{f.where('file')}: cannot read {path} ({err})") from err
+    for key, v, where in rows:
+        try:
+            node, share = int(key), float(v)
+        except (TypeError, ValueError) as err:
+            raise InputError(f"{where}: node {key!r} share {v!r}, expected a node number and a share") from err
+        if node not in network.node_index:
+            raise InputError(f"{where}: node {node} is not in network {network.name!r}")
+        if not (0.0 <= share <= 1.0):
+            raise InputError(f"{where}: node {node} has payload share {share!r}, expected a number in [0, 1]")
+        pi[network.index_of(node)] = share
+    return pi
+
+
+def _zones(f: _Fields, base_dir: Path | None) -> tuple:
+    """No-fly zones: ``polygons`` (inline rings of [x, y] in the network's coordinates) and/or
+    ``file`` (GeoJSON Polygons / MultiPolygons, same coordinates)."""
+    if not f.data:
+        return ()
+    import shapely
+    from shapely.geometry import Polygon, shape
+
+    out = []
+    for i, ring in enumerate(f.get("polygons", [], list)):
+        try:
+            poly = Polygon([(float(x), float(y)) for x, y in ring])
+        except (TypeError, ValueError) as err:
+            raise InputError(f"{f.where('polygons')}[{i}]: expected a list of [x, y] points ({err})") from err
+        if not poly.is_valid or poly.area <= 0:
+            raise InputError(f"{f.where('polygons')}[{i}]: not a valid polygon with an area")
+        out.append(poly)
+    if "file" in f.data:
+        import json
+
+        path = Path(f.get("file", kind=str))
+        path = path if path.is_absolute() or base_dir is None else base_dir / path
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise InputError(f"{f.where('file')}: cannot read GeoJSON {path} ({err})") from err
+        feats = doc.get("features", [doc]) if isinstance(doc, dict) else None
+        if not isinstance(feats, list):
+            raise InputError(f"{path}: expected a GeoJSON FeatureCollection, Feature or geometry")
+        for i, ft in enumerate(feats):
+            geom = ft.get("geometry", ft) if isinstance(ft, dict) else None
+            if not isinstance(geom, dict) or geom.get("type") not in ("Polygon", "MultiPolygon"):
+                raise InputError(f"{path}: feature {i} is not a Polygon or MultiPolygon")
+            try:
+                g = shape(geom)
+            except Exception as err:  # shapely raises several kinds for malformed coordinates
+                raise InputError(f"{path}: feature {i}: malformed coordinates ({err})") from err
+            if not g.is_valid or g.area <= 0:
+                raise InputError(f"{path}: feature {i}: not a valid polygon with an area "
+                                 f"({shapely.is_valid_reason(g)})")
+            out.append(g)
+    return tuple(out)
 
 
 def _named(source: str, build):

@@ -13,6 +13,7 @@ import numpy as np
 
 from .decomposition import PathFlows
 from .errors import SolverError
+from .layouts.hubs import HubLinkLayout
 from .problem import DeliveryProblem
 from .verification import Verification, verify
 
@@ -27,6 +28,8 @@ class VerifiedFlows:
     y_trucks_h: np.ndarray
     path_flows: PathFlows
     verification: Verification
+    #: Parcels/h on every drone edge of ``scenario.ops`` (several hubs or drone limits), else None.
+    drone_parcels_h: np.ndarray | None = None
 
 
 def verified_flows(problem: DeliveryProblem, z: np.ndarray, *, what: str, solver: str) -> VerifiedFlows:
@@ -44,21 +47,24 @@ def verified_flows(problem: DeliveryProblem, z: np.ndarray, *, what: str, solver
     """
     sc = problem.scenario
     x, y = problem.split(z)
-    check = verify(sc, problem.drones, x, y)
+    layout = problem.layout
+    a = layout.drone_flows(z) if isinstance(layout, HubLinkLayout) else None
+    check = verify(sc, problem.drones, x, y, a)
     if not check.ok:
         raise SolverError(f"{what}: solver {solver} returned a solution that fails verification: {check.worst()}",
                           solver=solver)
     snap = check.tolerance * 1e-3
     x = np.where(x <= snap, 0.0, x)
     y = np.where(y <= snap, 0.0, np.minimum(y, sc.demand_parcels_h / sc.parcels_per_truck))
-    layout = problem.layout
+    if a is not None:
+        a = np.where(a <= snap * sc.parcels_per_truck, 0.0, a)
     path_flows = layout.path_flows(sc.network, sc.hub, z, x, check.tolerance)
     if layout.decomposes:
         x = path_flows.edge_flow_veh_h()
         y = path_flows.end_flow()
         y[sc.hub] = 0.0
-        check = verify(sc, problem.drones, x, y)
+        check = verify(sc, problem.drones, x, y, a)
         if not check.ok:
             raise SolverError(f"{what}: the decomposed flows fail verification: {check.worst()}", solver=solver)
         path_flows = dataclasses.replace(path_flows, residual_max=0.0, cycle_edge_flow_veh_h=None)
-    return VerifiedFlows(x_veh_h=x, y_trucks_h=y, path_flows=path_flows, verification=check)
+    return VerifiedFlows(x_veh_h=x, y_trucks_h=y, path_flows=path_flows, verification=check, drone_parcels_h=a)

@@ -102,6 +102,18 @@ class Layout(ABC):
         tolerance below which a path flow is round-off.
         """
 
+    def linear_and_constant(self, T, scale: float) -> tuple[np.ndarray, float]:
+        """The QP's linear term over z and its constant, in units of ``scale`` per hour of J:
+        ``X' q_x + Y' q_y`` and J's constant (plus the fixed arrivals' term). ``T`` is the
+        problem's :class:`~bimodal.problem.ObjectiveTerms`."""
+        from .._sparse import transpose_times
+
+        q = transpose_times(self.x_of_z, T.q_x * scale) + transpose_times(self.y_of_z, T.q_y * scale)
+        constant = T.constant * scale
+        if self.y_offset is not None:
+            constant += float(T.q_y @ self.y_offset) * scale  # fixed arrivals: their term is a constant
+        return np.asarray(q, dtype=float), constant
+
     #: Whether :meth:`path_flows` re-derives x and y from the paths (decompositions do;
     #: path variables carry the paths themselves).
     decomposes: ClassVar[bool] = True

@@ -76,6 +76,7 @@ def solve(problem: DeliveryProblem, ctx: SolveContext, *, start: int = 0) -> Sol
             z, tb = constrained_tie_break(out.problem, out.z, ctx)
             out = dataclasses.replace(out, z=z, runs=out.runs + ((tb,) if tb is not None else ()),
                                       tie_broken=True, flows=None if tb is not None else out.flows,
+                                      strategy=out.strategy + (" + constrained tie-break" if tb is not None else ""),
                                       seconds=out.seconds + time.perf_counter() - t0)
         return out
     raise AssertionError("the direct strategy applies to every problem")  # pragma: no cover
