@@ -135,7 +135,18 @@ FIELDS = {
     "max_conservation_trucks_h": (1, 1),
     "budget_excess_usd_h": (1, 1),
     "blocked_flow_veh_h": (1, 1),
+    # several hubs and drone limits (SPEC section 8)
+    "min_departures_trucks_h": (-1, 1),
+    "truck_fleet_excess_trucks_h": (1, 1),
+    "drone_fleet_excess_parcels_h": (1, 2),
+    "payload_excess_parcels_h": (1, 2),
+    "min_drone_flow_parcels_h": (-1, 2),
 }
+
+
+def test_every_violation_field_has_its_tolerance_pinned_here():
+    names = {f.name for f in dataclasses.fields(Verification) if not f.name.startswith("tolerance")}
+    assert names == set(FIELDS)
 
 
 @pytest.mark.parametrize("field", list(FIELDS))
@@ -171,7 +182,7 @@ def test_worst_and_to_dict():
     v = verify(_scenario(budget_usd_h=100.0), True, x, y)
     w = v.worst()
     assert "max_conservation_trucks_h=0.5" in w and "tolerance" not in w
-    assert w.count("=") == 7
+    assert w.count("=") == len(FIELDS)
     d = v.to_dict()
     assert d["ok"] is False and d["max_conservation_trucks_h"] == 0.5 and d["tolerance"] == pytest.approx(TOL)
     assert set(d) == {f.name for f in dataclasses.fields(Verification)} | {"ok"}
