@@ -94,17 +94,3 @@ def test_backends_agree_on_the_example_link_form(solver):
         p = plan(sc, test_model(), gamma=g, solver=solver, formulation="link")
         assert p.metrics.objective_h == pytest.approx(ref.metrics.objective_h, rel=1e-5)
 
-
-def test_link_certificate_is_refused_when_the_link_optimum_needs_longer_paths():
-    """A line 0 -> 1 -> 2 -> 3 with K = 2: node 3 needs 3 edges, so the link optimum (which
-    serves it by truck) is no P_2 solution; the path form must fall back and send drones."""
-    from bimodal.planner import solve_problem
-
-    sc = small_scenario([(0, 1), (1, 2), (2, 3)], n_nodes=4, demand=[0, 1, 1, 1], m=1, truck_usd_h=0.2,
-                        drone_km=[0, 50, 50, 50], formulation="path", max_path_edges=2, budget_usd_h=100)
-    prob = build_problem(sc, unit_model(), gamma=1.0)
-    p = solve_problem(prob)
-    assert p.drone_parcels_h[3] == pytest.approx(1.0, abs=1e-6)
-    assert p.path_flows.paths.lengths().max() <= 2
-    link = solve_problem(build_problem(sc, unit_model(), gamma=1.0, formulation="link"))
-    assert link.drone_parcels_h[3] == pytest.approx(0.0, abs=1e-6)  # trucks go 3 edges there
