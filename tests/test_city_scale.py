@@ -16,8 +16,6 @@ from bimodal.paths import PathLimitError, PathSet, count_paths
 from bimodal.planner import plan, run_grid, solve_problem
 from bimodal.problem import build_problem
 from bimodal.reach import truck_edges
-from bimodal.strategies import SolveContext, least_societal_latency
-from bimodal.strategies.tie_break import constrained_tie_break
 from bimodal.metrics import compute_metrics
 from bimodal.scenario import Scenario, load_scenario, scenario_from_dict
 from bimodal.solvers import QP, solve_qp
@@ -147,38 +145,6 @@ def _unit():
     from conftest import unit_model
 
     return unit_model((1.0, 0.5, 0.5))
-
-
-# ---------------------------------------------------------------------------- gamma = 0
-@pytest.mark.parametrize("name", ["anaheim", "chicago-sketch"])
-def test_exact_societal_optimum_is_the_lp_optimum(city, name):
-    prob = build_problem(city(name), test_model(), gamma=0.0)
-    opt = least_societal_latency(prob)
-    lp = solve_qp(prob.qp, "clarabel")
-    assert opt.ls_h * prob.objective_scale == pytest.approx(lp.objective, rel=1e-7)
-    assert prob.qp.objective(opt.z) == pytest.approx(lp.objective, rel=1e-7)
-    assert prob.qp.primal_residual(opt.z) < 1e-9
-
-
-@pytest.mark.parametrize("name", ["anaheim", "chicago-sketch"])
-def test_face_tie_break_matches_the_constrained_tie_break(city, name):
-    prob = build_problem(city(name), test_model(), gamma=0.0)
-    fast = solve_problem(prob)
-    assert fast.solver_runs[0].solver == "shortest-paths" and len(fast.solver_runs) == 2
-    # SPEC's recipe: solve the LP, then least parcel latency subject to LS <= (1 + 1e-9) LS*
-    lp = solve_qp(prob.qp, "clarabel")
-    z, tb = constrained_tie_break(prob, lp.z, SolveContext())
-    assert tb is not None
-    x, y = prob.split(z)
-    slow = compute_metrics(prob.scenario, prob.weights, x, y, gamma=0.0)
-    # the face is the exact optimal set: societal latency no higher ...
-    assert fast.metrics.societal_latency_h <= slow.societal_latency_h * (1 + 1e-12)
-    assert slow.societal_latency_h <= fast.metrics.societal_latency_h * (1 + 2e-9)
-    # ... and parcel latency no lower than over the relaxed set LS <= (1 + 1e-9) LS*, which
-    # contains the face; close to it (the relaxation is relative to all of LS, mostly the
-    # cars' latency, so it lets trucks trade a little societal latency for parcel latency)
-    assert fast.metrics.parcel_latency_h >= slow.parcel_latency_h * (1 - 1e-6)
-    assert fast.metrics.parcel_latency_h == pytest.approx(slow.parcel_latency_h, rel=1e-3)
 
 
 # ---------------------------------------------------------------------------- path form

@@ -1,0 +1,271 @@
+"""Tests of bimodal.strategies.exact_societal: the gamma = 0 optimum by shortest paths and the
+least parcel latency over its optimal face.
+
+The star of most tests: hub 0, roads 0 -> 1 and 0 -> 2 (1 km, w = (1, 0.5, 0.5)), m = 1,
+demand 10 at each, trucks $0.2 and drones $0.5 a parcel; beta = sum f0. The societal
+latency is LS = (1/beta) sum_e f0_e (1 + x_e + 0.5 f0_e), so one more truck on e costs
+ls_e = f0_e / beta. With C0 = 8.5 the budget needs S = y1 + y2 >= 5.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from bimodal.errors import InputError
+from bimodal.layouts import BudgetRow
+from bimodal.metrics import compute_metrics
+from bimodal.planner import plan_of, solve_problem
+from bimodal.problem import build_problem
+from bimodal.scenario import load_scenario
+from bimodal.solvers import solve_qp
+from bimodal.strategies import SolveContext, least_societal_latency, solve
+from bimodal.strategies.exact_societal import ExactSocietalOptimum, face_tie_break
+from bimodal.strategies.tie_break import constrained_tie_break
+
+from conftest import small_scenario, test_model, unit_model
+
+W = (1.0, 0.5, 0.5)
+DIRECT = 4  # index of the direct strategy in STRATEGIES
+
+
+def _star(f0=(1, 1), budget=8.5, **kw):
+    return small_scenario([(0, 1), (0, 2)], n_nodes=3, demand=[0, 10, 10], f0=list(f0), m=1, truck_usd_h=0.2,
+                          drone_usd_h=0.5, budget_usd_h=budget, drone_km=[0, 5.5, 3.5], **kw)
+
+
+def _prob(sc, gamma=0.0, **kw):
+    return build_problem(sc, unit_model(W), gamma=gamma, **kw)
+
+
+# ---------------------------------------------------------------------------- applies
+@pytest.mark.parametrize("gamma, tie_break, how, applies", [
+    (0.0, True, dict(), True),
+    (0.0, False, dict(), False),
+    (0.3, True, dict(), False),
+    (0.0, True, dict(formulation="path"), True),                       # the link relaxation of P_K
+    (0.0, True, dict(formulation="path", path_hessian="lifted"), False),
+    (0.0, True, dict(formulation="path", path_hessian="hop-layered"), False),
+])
+def test_applies(gamma, tie_break, how, applies):
+    prob = _prob(_star(), gamma=gamma, **how)
+    assert ExactSocietalOptimum().applies(prob, SolveContext(tie_break=tie_break)) is applies
+
+
+# ---------------------------------------------------------------------------- the optimum and its face
+def test_equal_roads_any_split_of_the_budgets_trucks():
+    # ls = (1/2, 1/2): every truck costs the same; the budget's 5 trucks go to the first
+    # destination in the greedy fill, and the face leaves every split of S = 5 free
+    prob = _prob(_star())
+    assert prob.layout.budget is BudgetRow.MIN_TRUCKS
+    opt = least_societal_latency(prob)
+    assert opt.ls_h == pytest.approx(4.0)  # (1/2) (2 (1 + 0.5) + 5)
+    x, y = prob.split(opt.z)
+    np.testing.assert_allclose(x, [5, 0])
+    np.testing.assert_allclose(y, [0, 5, 0])
+    np.testing.assert_array_equal(opt.face_free, [True, True, True, True])
+    np.testing.assert_array_equal(opt.face_fixed, np.zeros(4))
+    assert opt.budget_equality
+
+
+def test_a_quieter_road_takes_every_truck():
+    # f0 = (1, 3), beta = 4: ls = (1/4, 3/4); the 5 trucks go to node 1; y2 is fixed at 0
+    opt = least_societal_latency(_prob(_star((1, 3))))
+    assert opt.ls_h == pytest.approx(3.5)  # (1/4) (1 (1 + 5 + 0.5) + 3 (1 + 1.5))
+    np.testing.assert_array_equal(opt.face_free, [True, True, True, False])
+    np.testing.assert_array_equal(opt.face_fixed, np.zeros(4))
+    assert opt.budget_equality
+
+
+def test_cheap_destinations_are_filled_and_fixed():
+    # C0 = 4.5: S >= (4.5 - 10) / (-0.3) = 55/3. Node 1 (ls 1/4) is filled with 10, node 2
+    # (ls 3/4, the marginal one) takes 25/3 and stays free; LS = (11.5 + 3 * 32.5 / 3) / 4 = 11
+    prob = _prob(_star((1, 3), budget=4.5))
+    opt = least_societal_latency(prob)
+    x, y = prob.split(opt.z)
+    np.testing.assert_allclose(y, [0, 10, 25 / 3])
+    np.testing.assert_allclose(x, [10, 25 / 3])
+    assert opt.ls_h == pytest.approx(11.0)
+    np.testing.assert_array_equal(opt.face_free, [True, True, False, True])
+    np.testing.assert_allclose(opt.face_fixed, [0, 0, 10, 0])
+    assert opt.budget_equality
+
+
+def test_a_slack_budget_sends_no_truck():
+    # C0 = 10 pays for all drones: S >= 0; trucks only add LS, so y = 0 and no y is free
+    opt = least_societal_latency(_prob(_star(budget=10.0)))
+    assert opt.ls_h == pytest.approx(1.5)
+    np.testing.assert_array_equal(opt.z, np.zeros(4))
+    np.testing.assert_array_equal(opt.face_free, [True, True, False, False])
+    assert not opt.budget_equality
+
+
+def test_without_drones_every_parcel_by_truck():
+    prob = _prob(_star(budget=100.0), drones=False)
+    opt = least_societal_latency(prob)
+    assert opt.ls_h == pytest.approx(11.5)  # (1/2) 2 (1 + 10 + 0.5)
+    x, _ = prob.split(opt.z)
+    np.testing.assert_allclose(x, [10, 10])
+    assert not opt.budget_equality
+
+
+def test_free_trucks_leave_the_cheapest_destinations_free():
+    # no cars at all (f0 = 0): trucks cost no societal latency, any y with S >= 5 is optimal
+    sc = _star((0, 0), beta=1.0)
+    opt = least_societal_latency(_prob(sc))
+    assert opt.ls_h == pytest.approx(0.0)
+    np.testing.assert_array_equal(opt.face_free, [True, True, True, True])
+    assert not opt.budget_equality
+
+
+def test_shortest_paths_through_the_tree():
+    # 0 -> 1 -> 2 and 0 -> 2 with f0 making the detour cheaper: node 2 is served via node 1
+    sc = small_scenario([(0, 1), (1, 2), (0, 2)], n_nodes=3, demand=[0, 10, 10], f0=[1, 1, 5], m=1,
+                        truck_usd_h=0.2, budget_usd_h=100)
+    prob = _prob(sc, drones=False)
+    opt = least_societal_latency(prob)
+    x, _ = prob.split(opt.z)
+    np.testing.assert_allclose(x, [20, 10, 0])
+    # the direct road is not tight: ls = 5/7 > 1/7 + 1/7
+    np.testing.assert_array_equal(opt.face_free, [True, True, False])
+    assert prob.qp.primal_residual(opt.z) < 1e-12
+
+
+def test_path_layouts_are_refused():
+    prob = _prob(_star(formulation="path"), path_hessian="lifted")
+    with pytest.raises(InputError, match="needs a link layout") as info:
+        least_societal_latency(prob)
+    assert info.value.parameter == "problem" and info.value.values["layout"] == "LiftedPathLayout"
+
+
+@st.composite
+def small_networks(draw):
+    n = draw(st.integers(3, 6))
+    pairs = [(i, j) for i in range(n) for j in range(n) if i != j]
+    edges = draw(st.lists(st.sampled_from(pairs), min_size=2, max_size=12, unique=True))
+    edges = edges if (0, 1) in edges else edges + [(0, 1)]
+    demand = [0.0, 5.0] + [draw(st.sampled_from([0.0, 5.0, 10.0])) for _ in range(n - 2)]
+    f0 = [draw(st.sampled_from([0.5, 1.0, 4.0])) for _ in edges]
+    truck = draw(st.sampled_from([0.2, 1.0]))  # trucks cheaper, or dearer, than drones
+    # a budget between the cheapest and one that allows any mix
+    budget = draw(st.floats(0.5, 1.5)) * sum(demand) * 0.5
+    return small_scenario(edges, n_nodes=n, demand=demand, f0=f0, m=1, truck_usd_h=truck, drone_usd_h=0.5,
+                          budget_usd_h=budget, drone_km=[0] + [2.0] * (n - 1))
+
+
+@settings(max_examples=40, deadline=None)
+@given(small_networks(), st.booleans())
+def test_the_exact_optimum_is_the_lp_optimum(sc, drones):
+    from bimodal.errors import InfeasibleError
+
+    try:
+        prob = _prob(sc, drones=drones)
+    except InfeasibleError:
+        return
+    opt = least_societal_latency(prob)
+    lp = solve_qp(prob.qp, "clarabel")
+    assert lp.status == "optimal"
+    assert opt.ls_h * prob.objective_scale == pytest.approx(lp.objective, rel=1e-7, abs=1e-7)
+    assert prob.qp.objective(opt.z) == pytest.approx(lp.objective, rel=1e-7, abs=1e-7)
+    assert prob.qp.primal_residual(opt.z) < 1e-9
+    # the LP's optimum lies on the face: its free part may move, its fixed part is the face's
+    assert np.allclose(lp.z[~opt.face_free], opt.face_fixed[~opt.face_free], atol=1e-5)
+
+
+# ---------------------------------------------------------------------------- the strategy
+def test_solve_returns_the_tie_broken_optimum():
+    # every split of S = 5 has LS = 4; the least parcel latency is the gamma = 1 split y = (3, 2)
+    prob = _prob(_star())
+    out = ExactSocietalOptimum().solve(prob, SolveContext(), inner=None)
+    assert out.strategy == "exact-societal" and out.tie_broken and out.problem is prob
+    assert [r.solver for r in out.runs] == ["shortest-paths", "clarabel"]
+    first = out.runs[0]
+    assert first.status == "optimal" and first.backend_status == "exact" and first.iterations is None
+    assert first.objective == pytest.approx(4.0 * prob.objective_scale)
+    p = plan_of(prob, out, SolveContext())
+    np.testing.assert_allclose(p.y_trucks_h, [0, 3, 2], atol=1e-5)
+    assert p.metrics.societal_latency_h == pytest.approx(4.0, rel=1e-9)
+    assert p.metrics.parcel_latency_h == pytest.approx(4.35, rel=1e-6)
+
+
+def test_the_dispatcher_does_not_tie_break_again():
+    prob = _prob(_star())
+    out = solve(prob, SolveContext())
+    assert out.strategy == "exact-societal" and len(out.runs) == 2
+
+
+def test_a_failing_tie_break_keeps_the_shortest_path_optimum():
+    # one iteration is too few for both the face and the constrained tie-break: the first optimum stands
+    prob = _prob(_star((1, 3)))
+    out = ExactSocietalOptimum().solve(prob, SolveContext(settings={"max_iter": 1}), inner=None)
+    assert out.tie_broken and len(out.runs) == 1 and out.runs[0].solver == "shortest-paths"
+    np.testing.assert_allclose(prob.split(out.z)[1], [0, 5, 0])
+
+
+def test_face_tie_break_reports_failure_as_none():
+    prob = _prob(_star())
+    opt = least_societal_latency(prob)
+    z, sol = face_tie_break(prob, opt.z, opt, SolveContext(settings={"max_iter": 1}))
+    assert sol is None and z is opt.z
+    z, sol = face_tie_break(prob, opt.z, opt, SolveContext())
+    assert sol is not None and sol.status == "optimal"
+    np.testing.assert_allclose(prob.split(z)[1], [0, 3, 2], atol=1e-5)
+
+
+@pytest.mark.parametrize("f0, budget, drones", [((1, 1), 8.5, True), ((1, 3), 8.5, True), ((1, 3), 4.5, True),
+                                               ((1, 1), 10.0, True), ((2, 1), 100.0, False)])
+def test_exact_agrees_with_direct_and_the_constrained_tie_break(f0, budget, drones):
+    prob = _prob(_star(f0, budget), drones=drones)
+    fast = plan_of(prob, solve(prob, SolveContext()), SolveContext())
+    slow_solved = solve(prob, SolveContext(), start=DIRECT)
+    assert slow_solved.strategy.startswith("direct") and slow_solved.tie_broken
+    slow = plan_of(prob, slow_solved, SolveContext())
+    assert fast.strategy == "exact-societal"
+    # (the interior-point solve meets the budget row to its tolerance only: LS within 1e-7)
+    assert fast.metrics.societal_latency_h == pytest.approx(slow.metrics.societal_latency_h, rel=1e-7)
+    assert fast.metrics.parcel_latency_h == pytest.approx(slow.metrics.parcel_latency_h, rel=1e-5)
+
+
+# ---------------------------------------------------------------------------- moved from test_city_scale.py
+@pytest.fixture(scope="module")
+def city(networks_dir):
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = load_scenario(name, data_dir=networks_dir)
+        return cache[name]
+
+    return get
+
+
+@pytest.mark.parametrize("name", ["anaheim", "chicago-sketch"])
+def test_exact_societal_optimum_is_the_lp_optimum(city, name):
+    prob = build_problem(city(name), test_model(), gamma=0.0)
+    opt = least_societal_latency(prob)
+    lp = solve_qp(prob.qp, "clarabel")
+    assert opt.ls_h * prob.objective_scale == pytest.approx(lp.objective, rel=1e-7)
+    assert prob.qp.objective(opt.z) == pytest.approx(lp.objective, rel=1e-7)
+    assert prob.qp.primal_residual(opt.z) < 1e-9
+
+
+@pytest.mark.parametrize("name", ["anaheim", "chicago-sketch"])
+def test_face_tie_break_matches_the_constrained_tie_break(city, name):
+    prob = build_problem(city(name), test_model(), gamma=0.0)
+    fast = solve_problem(prob)
+    assert fast.solver_runs[0].solver == "shortest-paths" and len(fast.solver_runs) == 2
+    # SPEC's recipe: solve the LP, then least parcel latency subject to LS <= (1 + 1e-9) LS*
+    lp = solve_qp(prob.qp, "clarabel")
+    z, tb = constrained_tie_break(prob, lp.z, SolveContext())
+    assert tb is not None
+    x, y = prob.split(z)
+    slow = compute_metrics(prob.scenario, prob.weights, x, y, gamma=0.0)
+    # the face is the exact optimal set: societal latency no higher ...
+    assert fast.metrics.societal_latency_h <= slow.societal_latency_h * (1 + 1e-12)
+    assert slow.societal_latency_h <= fast.metrics.societal_latency_h * (1 + 2e-9)
+    # ... and parcel latency no lower than over the relaxed set LS <= (1 + 1e-9) LS*, which
+    # contains the face; close to it (the relaxation is relative to all of LS, mostly the
+    # cars' latency, so it lets trucks trade a little societal latency for parcel latency)
+    assert fast.metrics.parcel_latency_h >= slow.parcel_latency_h * (1 - 1e-6)
+    assert fast.metrics.parcel_latency_h == pytest.approx(slow.parcel_latency_h, rel=1e-3)
