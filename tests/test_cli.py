@@ -67,7 +67,8 @@ def test_out_dir_has_tables_json_and_plots(model_file, tmp_path):
     r = run("solve", "--latency-model", str(model_file), "-g", "1", "--drones", "--out", str(out))
     assert r.returncode == 0, r.stderr
     names = sorted(p.name for p in out.iterdir())
-    assert names == sorted(f"example_g1_drones{s}" for s in (".json", "_edges.csv", "_nodes.csv", "_paths.csv", ".png"))
+    want = {f"example_g1_drones{s}" for s in (".json", "_edges.csv", "_nodes.csv", "_paths.csv", "_hubs.csv", ".png")}
+    assert want <= set(names) <= want | {"example_g1_drones_limits.csv"}
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
 
 

@@ -76,7 +76,7 @@ class Hubs:
             if bad.any():
                 i = int(np.flatnonzero(bad)[0])
                 rel = ">" if strict else ">="
-                raise InputError(f"hubs[{i}].{name} is {a[i]!r}, expected a number {rel} {low:g}",
+                raise InputError(f"hubs[{i}].{name} is {float(a[i])!r}, expected a number {rel} {low:g}",
                                  parameter=f"hubs[{i}].{name}", value=float(a[i]))
             object.__setattr__(self, name, _frozen(a))
 

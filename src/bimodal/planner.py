@@ -17,6 +17,7 @@ import numpy as np
 
 from .formulation import Formulation
 from .latency import LatencyModel
+from .limits import limit_values
 from .layouts import LinkLayout, PathLayout
 from .metrics import compute_metrics
 from .paths import PathSet
@@ -106,6 +107,8 @@ def plan_of(problem: DeliveryProblem, solved: Solved, ctx: SolveContext) -> Plan
     qp_problem = solved.problem
     flows = solved.flows or verified_flows(qp_problem, solved.z, what=ctx.describe(problem), solver=ctx.solver)
     sc = problem.scenario
+    metrics = compute_metrics(sc, problem.weights, flows.x_veh_h, flows.y_trucks_h, gamma=problem.gamma,
+                              drone_parcels_h=flows.drone_parcels_h)
     return Plan(
         scenario=sc,
         latency_model=problem.latency_model,
@@ -118,9 +121,9 @@ def plan_of(problem: DeliveryProblem, solved: Solved, ctx: SolveContext) -> Plan
         solver_runs=tuple(SolverRun.of(s) for s in solved.runs),
         x_veh_h=flows.x_veh_h,
         y_trucks_h=flows.y_trucks_h,
-        metrics=compute_metrics(sc, problem.weights, flows.x_veh_h, flows.y_trucks_h, gamma=problem.gamma,
-                                drone_parcels_h=flows.drone_parcels_h),
+        metrics=metrics,
         drone_flow_parcels_h=flows.drone_parcels_h,
+        limits=limit_values(qp_problem, solved.runs[0], metrics.operational_cost_usd_h) if solved.runs else (),
         path_flows=flows.path_flows,
         verification=flows.verification,
         qp_objective_h=qp_problem.qp.objective(solved.z) / qp_problem.objective_scale,

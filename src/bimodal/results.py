@@ -23,6 +23,7 @@ from .decomposition import PathFlows
 from .errors import InputError
 from .fileio import atomic_write_text
 from .latency import LatencyModel
+from .limits import LimitValue
 from .metrics import MIN_PER_H, Metrics, compute_metrics, edge_latency_h
 from .paths import PathSet
 from .scenario import Scenario, load_scenario
@@ -134,6 +135,7 @@ class Plan:
     build_seconds: float
     solve_seconds: float
     drone_flow_parcels_h: np.ndarray | None = None
+    limits: tuple[LimitValue, ...] = ()
 
     # ------------------------------------------------------------------ convenience
     @property
@@ -208,20 +210,101 @@ class Plan:
         ]
 
     def node_table(self) -> list[dict[str, Any]]:
-        """One row per node: demand, truck parcels, drone parcels (parcels/h)."""
+        """One row per node: demand, truck parcels, drone parcels (parcels/h).
+
+        With several hubs or drone limits also which hubs serve the node by truck and by
+        drone, and the drone latency is the parcel-weighted mean over its flights.
+        """
         sc = self.scenario
         tp, dp = self.truck_parcels_h, self.drone_parcels_h
+        if sc.is_paper_case:
+            return [
+                {
+                    "node": int(sc.network.node_ids[v]),
+                    "hub": v == sc.hub,
+                    "demand_parcels_h": float(sc.demand_parcels_h[v]),
+                    "truck_parcels_h": float(tp[v]),
+                    "drone_parcels_h": float(dp[v]),
+                    "drone_latency_min": float(sc.drone_latency_h[v] * MIN_PER_H),
+                }
+                for v in range(sc.network.n_nodes)
+            ]
+        ids = sc.network.node_ids
+        by_truck, by_drone = self._served_by()
+        hubs = set(sc.ops.hubs.node.tolist())
+        de = sc.ops.drone_edges
+        a = self.drone_flow_parcels_h if self.drone_flow_parcels_h is not None else np.zeros(de.n_edges)
+        flown = np.bincount(de.node, weights=a, minlength=sc.network.n_nodes)
+        lat = np.bincount(de.node, weights=a * de.latency_h, minlength=sc.network.n_nodes)
+        mean_lat = np.divide(lat, flown, out=np.zeros_like(lat), where=flown > 0)
         return [
             {
-                "node": int(sc.network.node_ids[v]),
-                "hub": v == sc.hub,
+                "node": int(ids[v]),
+                "hub": v in hubs,
                 "demand_parcels_h": float(sc.demand_parcels_h[v]),
                 "truck_parcels_h": float(tp[v]),
                 "drone_parcels_h": float(dp[v]),
-                "drone_latency_min": float(sc.drone_latency_h[v] * MIN_PER_H),
+                "drone_latency_min": float(mean_lat[v] * MIN_PER_H),
+                "truck_hubs": " ".join(str(int(ids[h])) for h in sorted(by_truck.get(v, ()))),
+                "drone_hubs": " ".join(str(int(ids[h])) for h in sorted(by_drone.get(v, ()))),
             }
             for v in range(sc.network.n_nodes)
         ]
+
+    def _served_by(self) -> tuple[dict[int, set[int]], dict[int, set[int]]]:
+        """node -> hubs (node indices) whose trucks / drones deliver there."""
+        net = self.scenario.network
+        pf = self.path_flows
+        by_truck: dict[int, set[int]] = {}
+        if pf.paths.n_paths:
+            starts = pf.paths.start_node(net)
+            for s, e in zip(starts.tolist(), pf.paths.end_node.tolist()):
+                by_truck.setdefault(e, set()).add(s)
+        by_drone: dict[int, set[int]] = {}
+        if self.drone_flow_parcels_h is not None:
+            de = self.scenario.ops.drone_edges
+            hub_nodes = self.scenario.ops.hubs.node
+            for i in np.flatnonzero(self.drone_flow_parcels_h > 0):
+                by_drone.setdefault(int(de.node[i]), set()).add(int(hub_nodes[de.hub[i]]))
+        else:
+            for v in np.flatnonzero(self.drone_parcels_h > 1e-9):
+                by_drone.setdefault(int(v), set()).add(int(self.scenario.hub))
+        return by_truck, by_drone
+
+    def hub_table(self) -> list[dict[str, Any]]:
+        """One row per hub: trucks/h leaving it, drone parcels/h, cost $/h, nodes served by each mode."""
+        sc = self.scenario
+        net = sc.network
+        ops = sc.ops
+        H, de = ops.hubs, ops.drone_edges
+        ids = net.node_ids
+        t = -(net.incidence @ self.x_veh_h)[H.node]
+        if self.drone_flow_parcels_h is not None:
+            a = self.drone_flow_parcels_h
+        else:  # the paper's one hub: every drone parcel flies from it
+            a = np.asarray(self.drone_parcels_h[de.node], dtype=float)
+        flown = np.bincount(de.hub, weights=a, minlength=H.n_hubs)
+        cost_d = np.bincount(de.hub, weights=a * de.cost_usd_parcel, minlength=H.n_hubs)
+        by_truck, by_drone = self._served_by()
+        rows = []
+        for i, h in enumerate(H.node.tolist()):
+            truck_nodes = sorted(v for v, hs in by_truck.items() if h in hs)
+            drone_nodes = sorted(v for v, hs in by_drone.items() if h in hs)
+            rows.append({
+                "hub": int(ids[h]),
+                "trucks_h": float(t[i]),
+                "drone_parcels_h": float(flown[i]),
+                "cost_usd_h": float(H.truck_cost_usd_h[i] * t[i] + cost_d[i]),
+                "truck_fleet_trucks_h": float(H.truck_fleet_trucks_h[i]),
+                "drone_fleet_parcels_h": float(H.drone_fleet_parcels_h[i]),
+                "nodes_by_truck": " ".join(str(int(ids[v])) for v in truck_nodes),
+                "nodes_by_drone": " ".join(str(int(ids[v])) for v in drone_nodes),
+            })
+        return rows
+
+    def limit_table(self) -> list[dict[str, Any]]:
+        """Every limit with its use and marginal value (see :mod:`bimodal.limits` for the sign)."""
+        return [lv.to_dict() for lv in self.limits]
 
     def path_table(self) -> list[dict[str, Any]]:
         """Truck paths (original node numbers) with their flows, trucks/h."""
@@ -255,7 +338,10 @@ class Plan:
             "build_seconds": self.build_seconds,
             "solve_seconds": self.solve_seconds,
             "edges_outside_fit_domain": len(self.out_of_domain_edges()),
+            "limits": self.limit_table(),
         }
+        if not self.scenario.is_paper_case:
+            doc["hubs"] = self.hub_table()
         if tables:
             doc["edges"] = [
                 {k: r[k] for k in ("from", "to", "truck_flow_veh_h", "nominal_flow_veh_h", "latency_min")}
@@ -284,6 +370,7 @@ class Plan:
             "n_variables": self.n_variables,
             "x_veh_h": self.x_veh_h.tolist(),
             "y_trucks_h": self.y_trucks_h.tolist(),
+            "drone_flow_parcels_h": None if self.drone_flow_parcels_h is None else self.drone_flow_parcels_h.tolist(),
             "paths": {"edges": [pf.paths.edges_of(p).tolist() for p in range(pf.paths.n_paths)],
                       "flow_trucks_h": pf.flow_veh_h.tolist(),
                       "cycle_flow_cancelled_veh_h": pf.cycle_flow_cancelled_veh_h,
@@ -327,6 +414,9 @@ class Plan:
             "edges": atomic_write_text(out / f"{stem}_edges.csv", _csv_text(self.edge_table())),
             "nodes": atomic_write_text(out / f"{stem}_nodes.csv", _csv_text(self.node_table())),
             "paths": atomic_write_text(out / f"{stem}_paths.csv", _csv_text(paths_rows)),
+            "hubs": atomic_write_text(out / f"{stem}_hubs.csv", _csv_text(self.hub_table())),
+            **({"limits": atomic_write_text(out / f"{stem}_limits.csv", _csv_text(self.limit_table()))}
+               if self.limits else {}),
         }
 
     def default_stem(self) -> str:
@@ -395,8 +485,13 @@ def _plan_from_document(doc: dict[str, Any], p: Path, scenario: Scenario | None,
                    cycle_flow_cancelled_veh_h=float(doc["paths"]["cycle_flow_cancelled_veh_h"]),
                    residual_max=float(doc["paths"]["residual_max"]))
     gamma, drones = float(doc["gamma"]), bool(doc["drones"])
+    a = doc.get("drone_flow_parcels_h")
+    a = None if a is None else np.asarray(a, dtype=float)
+    if a is not None and a.shape != (scenario.ops.drone_edges.n_edges,):
+        raise InputError(f"{p}: {a.size} drone-edge flows, expected {scenario.ops.drone_edges.n_edges}",
+                         parameter="path")
     metrics = compute_metrics(scenario, model.edge_weights(net.class_names, net.edge_class, net.length_km), x, y,
-                              gamma=gamma)
+                              gamma=gamma, drone_parcels_h=a)
     for k, v in doc["metrics"].items():
         got = getattr(metrics, k)
         if not np.isclose(got, v, rtol=1e-9, atol=1e-12):
@@ -408,7 +503,8 @@ def _plan_from_document(doc: dict[str, Any], p: Path, scenario: Scenario | None,
         scenario=scenario, latency_model=model, gamma=gamma, drones=drones, formulation=str(doc["formulation"]),
         n_paths=doc["n_paths"], strategy=str(doc["strategy"]), solver=str(doc["solver"]),
         solver_runs=tuple(SolverRun(**r) for r in doc["solver_runs"]), x_veh_h=xs, y_trucks_h=ys, metrics=metrics,
-        path_flows=pf, verification=verify(scenario, drones, x, y), qp_objective_h=doc["qp_objective_h"],
+        path_flows=pf, verification=verify(scenario, drones, x, y, a), qp_objective_h=doc["qp_objective_h"],
+        drone_flow_parcels_h=a, limits=tuple(LimitValue(**lv) for lv in doc.get("limits", [])),
         n_variables=int(doc["n_variables"]), build_seconds=float(doc["build_seconds"]),
         solve_seconds=float(doc["solve_seconds"]),
     )

@@ -398,7 +398,8 @@ def _operations(top: _Fields, hub_tables: list | None, hub: int, network: RoadNe
     for i, t in enumerate(tables):
         f = _Fields(t, top.source, f"hubs[{i}].")
         for k in cols:
-            cols[k].append(f.number(k, defaults[k], minimum=0.0))
+            v = f.number(k, None, minimum=0.0)  # absent: no limit, or the scenario-wide value
+            cols[k].append(defaults[k] if v is None else v)
     nodes = _hub_nodes(top, tables, network)
     hubs = Hubs(node=nodes, truck_fleet_trucks_h=np.array(cols["truck_fleet_trucks_h"]),
                 drone_fleet_parcels_h=np.array(cols["drone_fleet_parcels_h"]),

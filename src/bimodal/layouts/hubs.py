@@ -167,7 +167,8 @@ def decompose_from_hubs(network: RoadNetwork, hub_nodes: np.ndarray, x: np.ndarr
     # each path's first edge is super-source -> its hub: drop it (one slice of the CSR arrays)
     keep = np.ones(pf.paths.edges.size, dtype=bool)
     keep[pf.paths.indptr[:-1]] = False
-    lists = np.split(pf.paths.edges[keep], pf.paths.indptr[1:-1] - np.arange(1, pf.paths.n_paths))
+    lists = np.split(pf.paths.edges[keep], pf.paths.indptr[1:-1] - np.arange(1, pf.paths.n_paths)) \
+        if pf.paths.n_paths else []
     paths = PathSet.from_edge_lists(net, int(hub_nodes[0]), [e.tolist() for e in lists])
     return PathFlows(paths=paths, flow_veh_h=pf.flow_veh_h, cycle_flow_cancelled_veh_h=pf.cycle_flow_cancelled_veh_h,
                      residual_max=float(np.abs(paths.edge_incidence() @ pf.flow_veh_h - x).max(initial=0.0)))
@@ -287,7 +288,7 @@ def build_hub_link_layout(scenario: Scenario, operations: Operations, drones: bo
     ub = np.full(nz, np.inf)
     ub[t_cols] = H.truck_fleet_trucks_h[hubs_t]
     ub[y_cols] = cap[y_nodes]
-    ub[a_cols] = cap[de.node[a_ids]] * ops.payload_share[de.node[a_ids]]
+    ub[a_cols] = cap[de.node[a_ids]]  # (the payload share is a row, whose dual is reported)
     tf = np.flatnonzero(np.isfinite(H.truck_fleet_trucks_h[hubs_t]))
     x_of_z = sp.csr_matrix((np.full(ne, unit), (edges, cols)), shape=(m_e, nz))
     y_of_z = sp.csr_matrix((np.ones(ny), (y_nodes, y_cols)), shape=(n, nz))

@@ -1,0 +1,119 @@
+"""The marginal value of every limit of a plan: the budget, each fleet, each payload share.
+
+Read off the duals of the solve that produced the plan (SPEC section 8). **Sign
+convention**: ``value_min_per_unit`` is the decrease of J, in minutes, for one more unit
+of the limit (one more $/h of budget, truck/h of fleet, parcel/h of drone fleet or of
+payload); it is >= 0, and 0 (to the solver's tolerance) where the limit does not bind.
+Only solves over the full QP have duals: where the plan came from the exact gamma = 0
+solve or an edge subset, no values are reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .layouts import BudgetRow, HopLayout, LinkLayout, PathLayout
+from .layouts.hubs import HubLinkLayout
+
+if TYPE_CHECKING:  # annotations only: reading a plan back must not load the solvers
+    from .problem import DeliveryProblem
+    from .solvers import QPSolution
+
+__all__ = ["LimitValue", "limit_values", "BINDING_RTOL"]
+
+#: A limit binds when its slack is below this share of the limit (or of 1).
+BINDING_RTOL = 1e-6
+
+
+@dataclass(frozen=True)
+class LimitValue:
+    """One limit: what it is, its value, how much of it the plan uses, and its marginal value."""
+
+    kind: str                 # "budget", "truck-fleet", "drone-fleet", "payload"
+    node: int | None          # the hub (fleets) or destination (payload), original node number
+    limit: float
+    used: float
+    unit: str                 # "usd_h", "trucks_h", "parcels_h"
+    binding: bool
+    value_min_per_unit: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _binding(limit: float, used: float) -> bool:
+    return bool(limit - used <= BINDING_RTOL * max(1.0, abs(limit)))
+
+
+def limit_values(problem: "DeliveryProblem", solution: "QPSolution", cost_usd_h: float) -> tuple[LimitValue, ...]:
+    """The limits of ``problem`` with their marginal values from ``solution``'s duals.
+
+    ``cost_usd_h`` is the plan's operating cost (the budget's use). Empty when the solution
+    has no duals.
+    """
+    lam = solution.dual_ineq
+    if solution.z is None or (lam is None and solution.dual_bounds is None):
+        return ()
+    per_s = 1.0 / 60.0  # the QP objective is J in seconds; values are in minutes of J
+    sc = problem.scenario
+    lay = problem.layout
+    out: list[LimitValue] = []
+    row, db_dC0 = _budget_row(problem)
+    if row is not None and lam is not None:
+        out.append(LimitValue("budget", None, sc.budget_usd_h, cost_usd_h, "usd_h",
+                              _binding(sc.budget_usd_h, cost_usd_h), float(lam[row]) * db_dC0 * per_s))
+    if isinstance(lay, HubLinkLayout):
+        out += _hub_limits(problem, lay, solution, per_s)
+    return tuple(out)
+
+
+def _budget_row(problem: "DeliveryProblem") -> tuple[int | None, float]:
+    """The budget's row in A_ineq and d(b_row)/d(C0)."""
+    lay, sc = problem.layout, problem.scenario
+    if isinstance(lay, HubLinkLayout):
+        return lay.rows.budget, 1.0
+    if not problem.drones:
+        return None, 0.0
+    coef = sc.truck_cost_usd_h - sc.parcels_per_truck * sc.drone_cost_usd_h
+    if isinstance(lay, LinkLayout):
+        if lay.budget is BudgetRow.NONE or coef == 0:
+            return None, 0.0
+        # MAX: sum y <= (C0 - cD D) / coef; MIN: -sum y <= -(C0 - cD D) / coef
+        return 0, (1.0 / coef) if lay.budget is BudgetRow.MAX_TRUCKS else (-1.0 / coef)
+    if isinstance(lay, (PathLayout, HopLayout)) and problem.qp.n_ineq:
+        return problem.qp.n_ineq - 1, 1.0  # the last row: coef * sum y <= C0 - cD D
+    return None, 0.0
+
+
+def _hub_limits(problem: "DeliveryProblem", lay: HubLinkLayout, sol: "QPSolution", per_s: float) -> list[LimitValue]:
+    sc = problem.scenario
+    ops = sc.ops
+    H = ops.hubs
+    ids = sc.network.node_ids
+    m = sc.parcels_per_truck
+    z = sol.z
+    lam = sol.dual_ineq
+    mu = sol.dual_bounds
+    out: list[LimitValue] = []
+    a = lay.drone_flows(z)
+    if mu is not None:
+        for col, h in zip(lay.rows.truck_fleet_var, lay.rows.truck_fleet_hub):
+            lim, used = float(H.truck_fleet_trucks_h[h]), float(z[col])
+            out.append(LimitValue("truck-fleet", int(ids[H.node[h]]), lim, used, "trucks_h", _binding(lim, used),
+                                  max(float(mu[col]), 0.0) * per_s))
+    if lam is not None:
+        per_hub = np.bincount(ops.drone_edges.hub, weights=a, minlength=H.n_hubs)
+        for r, h in zip(lay.rows.drone_fleet, lay.rows.drone_fleet_hub):
+            lim, used = float(H.drone_fleet_parcels_h[h]), float(per_hub[h])
+            out.append(LimitValue("drone-fleet", int(ids[H.node[h]]), lim, used, "parcels_h", _binding(lim, used),
+                                  float(lam[r]) / m * per_s))
+        flown = np.bincount(ops.drone_edges.node, weights=a, minlength=sc.network.n_nodes)
+        d = sc.demand_parcels_h
+        for r, v in zip(lay.rows.payload, lay.rows.payload_node):
+            lim, used = float(ops.payload_share[v] * d[v]), float(flown[v])
+            out.append(LimitValue("payload", int(ids[v]), lim, used, "parcels_h", _binding(lim, used),
+                                  float(lam[r]) / m * per_s))
+    return out

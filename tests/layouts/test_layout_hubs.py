@@ -1,0 +1,179 @@
+"""The several-hub link layout (SPEC section 8): hand-derived optima, limits binding and not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bimodal import plan
+from bimodal.errors import InfeasibleError, InputError
+from bimodal.layouts.hubs import HubLinkLayout
+from bimodal.problem import build_problem
+from bimodal.scenario import load_scenario, scenario_from_dict
+from bimodal.verification import verify
+
+from conftest import test_model, unit_model
+from test_operations import OPS, line_doc
+
+MODEL = unit_model((0.1, 0.01, 0.001))
+
+
+def sc_of(**change):
+    return scenario_from_dict(line_doc(**change), source="line.toml")
+
+
+def edge(sc, a, b):
+    net = sc.network
+    return int(np.flatnonzero((net.tail == net.index_of(a)) & (net.head == net.index_of(b)))[0])
+
+
+def test_two_hubs_split_the_demand_by_truck():
+    sc = sc_of()
+    p = plan(sc, MODEL, gamma=1.0, drones=False)
+    x = p.x_veh_h
+    assert x[edge(sc, 0, 1)] == pytest.approx(10.0, abs=1e-6)
+    assert x[edge(sc, 3, 2)] == pytest.approx(10.0, abs=1e-6)
+    assert x.sum() == pytest.approx(20.0, abs=1e-5)  # nobody drives past a destination
+    hubs = {r["hub"]: r for r in p.hub_table()}
+    assert hubs[0]["trucks_h"] == pytest.approx(10.0, abs=1e-6) and hubs[0]["nodes_by_truck"] == "1"
+    assert hubs[3]["trucks_h"] == pytest.approx(10.0, abs=1e-6) and hubs[3]["nodes_by_truck"] == "2"
+    assert hubs[0]["cost_usd_h"] == pytest.approx(10.0, abs=1e-5)
+    starts = sorted(p.path_flows.paths.start_node(sc.network).tolist())
+    assert starts == [0, 3]
+    p.path_flows.paths.validate(sc.network, hubs=sc.ops.hubs.node)
+    assert p.verification.ok and p.metrics.drone_parcels_h == 0.0
+
+
+def test_range_cuts_a_node_off_from_the_drones():
+    # one hub at 0 with a 1.5 km range, drones fast and cheap: node 1 (1 km) flies, node 2 (2 km) drives
+    sc = sc_of(hubs=[{"node": 0, "drone_range_km": 1.5, "drone_speed_km_h": 1000.0}])
+    p = plan(sc, MODEL, gamma=1.0, drones=True)
+    assert p.drone_parcels_h[1] == pytest.approx(10.0, abs=1e-5)
+    assert p.truck_parcels_h[2] == pytest.approx(10.0, abs=1e-5)
+    assert p.node_table()[2]["drone_hubs"] == "" and p.node_table()[1]["drone_hubs"] == "0"
+    # without the range limit both fly
+    q = plan(sc_of(hubs=[{"node": 0, "drone_speed_km_h": 1000.0}]), MODEL, gamma=1.0, drones=True)
+    assert q.metrics.drone_parcels_h == pytest.approx(20.0, abs=1e-5)
+
+
+def test_a_zone_removes_the_drone_edge():
+    sc = sc_of(hubs=[{"node": 0, "drone_speed_km_h": 1000.0}], zones={"file": str(OPS / "zone.geojson")})
+    p = plan(sc, MODEL, gamma=1.0, drones=True)
+    assert p.drone_parcels_h[1] == pytest.approx(10.0, abs=1e-5)   # in front of the wall
+    assert p.truck_parcels_h[2] == pytest.approx(10.0, abs=1e-5)   # behind it
+
+
+def test_payload_share_caps_the_drone_parcels():
+    sc = sc_of(hubs=[{"node": 0, "drone_speed_km_h": 1000.0}], payload={"nodes": {"1": 0.3}})
+    p = plan(sc, MODEL, gamma=1.0, drones=True)
+    assert p.drone_parcels_h[1] == pytest.approx(3.0, abs=1e-5)
+    (pay,) = [lv for lv in p.limits if lv.kind == "payload"]
+    assert pay.node == 1 and pay.binding and pay.value_min_per_unit > 0
+
+
+def _J_min(sc, **kw):
+    return plan(sc, MODEL, **kw).metrics.objective_h * 60.0
+
+
+@pytest.mark.parametrize("kind, table, h", [
+    ("drone-fleet", {"drone_fleet_parcels_h": 5.0, "drone_speed_km_h": 1000.0}, 0.05),
+    ("truck-fleet", {"truck_fleet_trucks_h": 5.0}, 0.05),
+])
+def test_a_binding_fleet_has_the_finite_difference_marginal_value(kind, table, h):
+    key = "drone_fleet_parcels_h" if kind == "drone-fleet" else "truck_fleet_trucks_h"
+    drones = kind == "drone-fleet"
+    hubs = [{"node": 0, **table}, {"node": 3}]
+    p = plan(sc_of(hubs=hubs), MODEL, gamma=0.7, drones=drones)
+    (lv,) = [v for v in p.limits if v.kind == kind]
+    assert lv.node == 0 and lv.binding and lv.used == pytest.approx(5.0, abs=1e-5)
+    more = [{"node": 0, **{**table, key: 5.0 + h}}, {"node": 3}]
+    less = [{"node": 0, **{**table, key: 5.0 - h}}, {"node": 3}]
+    fd = (_J_min(sc_of(hubs=less), gamma=0.7, drones=drones) - _J_min(sc_of(hubs=more), gamma=0.7, drones=drones)) / (2 * h)
+    assert fd > 0
+    assert lv.value_min_per_unit == pytest.approx(fd, rel=2e-3)
+    # a loose fleet does not bind and is worth nothing
+    loose = [{"node": 0, **{**table, key: 500.0}}, {"node": 3}]
+    (lv2,) = [v for v in plan(sc_of(hubs=loose), MODEL, gamma=0.7, drones=drones).limits if v.kind == kind]
+    assert not lv2.binding and lv2.value_min_per_unit == pytest.approx(0.0, abs=1e-6)
+
+
+def test_binding_budget_value_by_finite_differences():
+    hubs = [{"node": 0, "drone_speed_km_h": 1000.0, "drone_usd_h": 2.0}, {"node": 3}]
+    base = line_doc(hubs=hubs)
+    def with_budget(b):
+        doc = line_doc(hubs=hubs)
+        doc["costs"] = {**base["costs"], "budget_usd_h": b}
+        return scenario_from_dict(doc, source="x.toml")
+    p = plan(with_budget(30.0), MODEL, gamma=1.0)
+    (lv,) = [v for v in p.limits if v.kind == "budget"]
+    assert lv.binding and lv.used == pytest.approx(30.0, rel=1e-6)
+    fd = (_J_min(with_budget(29.9), gamma=1.0) - _J_min(with_budget(30.1), gamma=1.0)) / 0.2
+    assert lv.value_min_per_unit == pytest.approx(fd, rel=2e-3)
+
+
+def test_paper_case_budget_value_on_sioux_falls(networks_dir):
+    sc = load_scenario("sioux-falls", data_dir=networks_dir)
+    b = 30_000.0
+    p = plan(sc, test_model(), gamma=0.5, drones=True, formulation="link", budget_usd_h=b)
+    (lv,) = [v for v in p.limits if v.kind == "budget"]
+    assert lv.binding
+    f = lambda c: plan(sc, test_model(), gamma=0.5, formulation="link", budget_usd_h=c).metrics.objective_h * 60
+    fd = (f(b - 20.0) - f(b + 20.0)) / 40.0
+    assert lv.value_min_per_unit == pytest.approx(fd, rel=5e-3)
+
+
+@pytest.mark.parametrize("change, drones, words", [
+    ({"hubs": [{"node": 0, "drone_range_km": 0.5}], "network": None}, True, "out of every hub's drone range"),
+    ({"hubs": [{"node": 0}], "zones": {"file": str(OPS / "zone.geojson")}, "network": None}, True,
+     "crosses a no-fly zone"),
+    ({"hubs": [{"node": 0}], "payload": {"share": 0.5}, "network": None}, True, "payload share 0.5"),
+    ({"hubs": [{"node": 0}, {"node": 3}], "network": None}, False, "drones are off"),
+])
+def test_destinations_no_mode_may_serve_are_named(change, drones, words):
+    doc = line_doc(**{k: v for k, v in change.items() if k != "network"})
+    # cut the roads into node 2: no truck reaches it
+    doc["network"]["edges"] = [e for e in doc["network"]["edges"] if e["to"] != 2]
+    sc = scenario_from_dict(doc, source="x.toml")
+    with pytest.raises(InfeasibleError, match=r"cannot be served: 2 \(no truck route.*" + words) as err:
+        plan(sc, MODEL, gamma=0.5, drones=drones)
+    assert err.value.values["nodes"] == [2]
+
+
+def test_truck_fleet_too_small_says_by_how_much():
+    sc = sc_of(hubs=[{"node": 0, "truck_fleet_trucks_h": 4.0}, {"node": 3, "truck_fleet_trucks_h": 6.0}])
+    with pytest.raises(InfeasibleError, match="short by 10.0 trucks/h"):
+        plan(sc, MODEL, gamma=0.5, drones=False)
+
+
+def test_path_form_refused_with_the_parameter():
+    with pytest.raises(InputError, match="link form") as err:
+        build_problem(sc_of(), MODEL, gamma=0.5, formulation="path")
+    assert err.value.parameter == "formulation"
+
+
+@pytest.mark.parametrize("name", ["example", "sioux-falls", "anaheim", "chicago-sketch"])
+@pytest.mark.parametrize("drones", [False, True])
+def test_one_hub_without_limits_equals_the_paper_model(name, drones, networks_dir):
+    sc = load_scenario(name, data_dir=networks_dir)
+    for g in (0.5, 1.0):
+        a = plan(sc, test_model(), gamma=g, drones=drones, formulation="link")
+        from bimodal.planner import solve_problem
+
+        b = solve_problem(build_problem(sc, test_model(), gamma=g, drones=drones, formulation="link",
+                                        layout=HubLinkLayout))
+        assert b.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-6)
+        np.testing.assert_allclose(b.x_veh_h, a.x_veh_h, atol=1e-4 * max(1.0, a.x_veh_h.max()))
+        assert verify(sc, drones, b.x_veh_h, b.y_trucks_h).ok
+
+
+def test_hub_plan_round_trips(tmp_path):
+    from bimodal.results import Plan
+
+    sc = sc_of(hubs=[{"node": 0, "drone_fleet_parcels_h": 5.0, "drone_speed_km_h": 1000.0}, {"node": 3}])
+    p = plan(sc, MODEL, gamma=0.7)
+    files = p.write(tmp_path)
+    assert {"hubs", "limits"} <= set(files)
+    back = Plan.read(files["json"], scenario=sc)
+    np.testing.assert_array_equal(back.drone_flow_parcels_h, p.drone_flow_parcels_h)
+    assert back.limits == p.limits and back.hub_table() == p.hub_table() and back.verification.ok
+    assert back.metrics.objective_h == pytest.approx(p.metrics.objective_h, rel=1e-12)
