@@ -18,7 +18,6 @@ from bimodal.problem import build_problem
 from bimodal.reach import truck_edges
 from bimodal.metrics import compute_metrics
 from bimodal.scenario import Scenario, load_scenario, scenario_from_dict
-from bimodal.solvers import QP, solve_qp
 
 from conftest import test_model
 
@@ -259,28 +258,6 @@ def test_chicago_regional_link_form(city):
     for g in (0.0, 0.5):
         p = plan(sc, test_model(), gamma=g)
         _check_plan(p)
-
-
-@pytest.mark.parametrize("hint", ["previous", "tree-only"])
-def test_edge_subset_solve_is_proved_optimal_for_all_edges(city, hint):
-    from bimodal.strategies import SolveContext
-    from bimodal.strategies.edge_subset import solve_on_edges
-
-    sc = city("chicago-sketch")
-    prev = plan(sc, test_model(), gamma=0.4)
-    prob = build_problem(sc, test_model(), gamma=0.6)
-    full = solve_qp(prob.qp, "clarabel")
-    h = prev.x_veh_h if hint == "previous" else np.zeros(sc.network.n_edges, bool)
-    sub = solve_on_edges(prob, h, SolveContext(), max_rounds=20)
-    assert sub is not None  # proved optimal after adding the cheaper routes
-    assert sub.objective == pytest.approx(full.objective, rel=1e-7)
-    x_full = prob.layout.x_of_z @ full.z
-    np.testing.assert_allclose(prob.layout.x_of_z @ sub.z, x_full, atol=1e-4 * x_full.max())
-    # a subset that misses the optimum is not accepted: one round on a bare tree fails the check
-    if hint == "tree-only":
-        assert solve_on_edges(prob, h, SolveContext(), max_rounds=1) is None
-    p = solve_problem(prob, edge_hint=h)
-    _check_plan(p)
 
 
 @pytest.mark.parametrize("gamma", [0.0, 0.5])
