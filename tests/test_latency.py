@@ -195,3 +195,12 @@ def test_default_model_loads():
         # a free-flow latency of seconds to a minute per simulated road: hours are hours
         assert 1.0 < w[0] * 3600.0 < 120.0
     assert m.to_dict()["schema"] == SCHEMA
+
+
+def test_missing_default_model_says_how_to_make_it(monkeypatch):
+    import bimodal.latency as latency
+
+    monkeypatch.setattr(latency, "DEFAULT_MODEL_RESOURCE", "no-such-model.json")
+    with pytest.raises(LatencyModelError, match=r"default latency model .* is missing; run 'bimodal calibrate "
+                                                r"--grid default .*or pass --latency-model FILE"):
+        default_latency_model()

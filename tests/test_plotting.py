@@ -386,8 +386,9 @@ def test_network_style_sizes(tiny, networks_dir):
     sizes = [plotting.network_style(load_scenario(n, data_dir=networks_dir).network)
              for n in ("example", "sioux-falls", "anaheim", "chicago-sketch")]
     longs = [max(s.map_inches) for s in sizes]
-    assert longs == sorted(longs)
-    assert [s.line_scale for s in sizes] == sorted((s.line_scale for s in sizes), reverse=True)
+    assert longs[0] == longs[1] == lo < longs[2] < longs[3] < hi  # 4, 24, 416, 933 nodes
+    scales = [s.line_scale for s in sizes]
+    assert scales[0] == scales[1] == 1.0 > scales[2] > scales[3]  # 5, 76, 914, 2,950 edges
     assert not sizes[2].label_nodes  # 416 nodes: no labels
 
 
