@@ -25,7 +25,8 @@ from bimodal.network import great_circle_km
 from bimodal.scenario import Scenario, builtin_scenarios, load_scenario, scenario_from_dict
 
 DATA = Path(__file__).resolve().parent / "data" / "scenario"
-BUILTINS = ("anaheim", "chicago-regional", "chicago-sketch", "example", "sioux-falls", "sioux-falls-length-column")
+KNOWN_BUILTINS = ("anaheim", "chicago-regional", "chicago-sketch", "example", "sioux-falls", "sioux-falls-length-column")
+BUILTINS = tuple(builtin_scenarios())  # every shipped file is checked, including ones added later
 
 
 # ------------------------------------------------------------------------------ TOML writing
@@ -490,8 +491,8 @@ def test_replace_validates_again_and_keeps_the_rest(tiny):
 # ------------------------------------------------------------------------------ built-ins
 def test_builtin_names_and_titles():
     names = builtin_scenarios()
-    assert sorted(names) == sorted(BUILTINS)
-    assert all(names.values())
+    assert set(KNOWN_BUILTINS) <= set(names)
+    assert all(names.values())  # every built-in has a title
 
 
 @pytest.mark.parametrize("name", BUILTINS)
@@ -514,7 +515,7 @@ def test_builtin_loads(name, networks_dir):
 
 def test_builtin_sizes(networks_dir):
     sizes = {n: (s.network.n_nodes, s.network.n_edges, int(s.destinations.size))
-             for n in BUILTINS for s in [load_scenario(n, data_dir=networks_dir)]}
+             for n in KNOWN_BUILTINS for s in [load_scenario(n, data_dir=networks_dir)]}
     assert sizes["example"] == (4, 5, 3)
     assert sizes["sioux-falls"][:2] == sizes["sioux-falls-length-column"][:2] == (24, 76)
     assert sizes["anaheim"] == (416, 914, 38)
