@@ -52,7 +52,12 @@ def test_from_an_lp_optimum_to_the_least_parcel_latency(how):
     m, y = _metrics(prob, z)
     np.testing.assert_allclose(y, [0, 3, 2], atol=1e-4)
     assert m.parcel_latency_h == pytest.approx(4.35, rel=1e-5)
-    assert m.societal_latency_h <= 4.0 * (1 + TIE_BREAK_RTOL) + 1e-12
+    # LS stays optimal: to the row's 1e-9 where the solve is accurate, and never beyond the 1e-6
+    # drift the function accepts (the link layouts' network-flow settings are looser)
+    ls0 = _metrics(prob, lp.z)[0].societal_latency_h
+    assert ls0 == pytest.approx(4.0, rel=1e-9)
+    assert m.societal_latency_h <= ls0 * (1 + 1e-6)
+    assert m.societal_latency_h == pytest.approx(4.0, rel=1e-8 if sol.status == "optimal" else 1e-6)
 
 
 def test_from_the_shortest_path_optimum():
