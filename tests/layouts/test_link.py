@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from bimodal.layouts import BudgetRow, LinkLayout, build_link_layout
-from bimodal.planner import plan, solve_problem
+from bimodal.planner import solve_problem
 from bimodal.problem import budget_in_trucks, build_problem, plain_link_qp
 from bimodal.reach import reachable_nodes, truck_capacity_trucks_h
 from bimodal.scenario import load_scenario
