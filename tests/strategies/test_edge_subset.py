@@ -68,7 +68,9 @@ def test_the_tree_alone_fails_the_certificate_and_one_more_round_passes():
     assert sol.objective == pytest.approx(full.objective, rel=1e-9)
     assert sol.objective == pytest.approx(prob.qp.objective(sol.z), rel=1e-15)
     assert sol.primal_residual == pytest.approx(prob.qp.primal_residual(sol.z))
-    assert sol.dual_eq is None and sol.dual_ineq is None and sol.dual_bounds is None
+    # the restricted QP's equality and bound multipliers are not the full problem's: not reported
+    assert sol.dual_eq is None and sol.dual_bounds is None
+    assert sol.dual_ineq is None or sol.dual_ineq.shape == (prob.qp.n_ineq,)
 
 
 def test_a_hint_with_the_detour_passes_at_once():
