@@ -532,3 +532,103 @@ def test_builtin_by_file_path_is_the_same_scenario(networks_dir):
     assert by_path.source == str(p) and by_name.source == "builtin:example"
     np.testing.assert_array_equal(by_path.demand_parcels_h, by_name.demand_parcels_h)
     np.testing.assert_array_equal(by_path.network.length_km, by_name.network.length_km)
+
+
+# ------------------------------------------------------------------------------ operations tables
+# [[hubs]], [payload] and [zones] (SPEC section 8; tests/test_operations.py checks what they
+# mean): the branches of their reading not exercised there.
+def _two_hubs() -> dict:
+    d = base("good_inline")
+    del d["hub"]
+    d["hubs"] = [{"node": 1}, {"node": 4, "drone_range_km": 10.0}]
+    return d
+
+
+def test_two_hubs_read(tmp_path):
+    sc = load_scenario(write(tmp_path, _two_hubs()))
+    assert sc.hub == 0 and sc.ops.hubs.node.tolist() == [0, 3] and not sc.is_paper_case
+    assert sc.demand_parcels_h.tolist() == [0, 10, 20.5, 0]
+
+
+def test_operations_must_agree_with_the_scenario(tmp_path):
+    sc = load_scenario(write(tmp_path, _two_hubs()))
+    with pytest.raises(InputError, match=r"^scenario 'tiny': hub is node index 3, but the first of the operations' "
+                                         r"hubs is 0"):
+        sc.replace(hub=3)
+    with pytest.raises(InputError, match=r"^scenario 'tiny': hub node 4 has demand 3, expected 0"):
+        sc.replace(demand_parcels_h=np.array([0, 1, 1, 3.0]))
+    small = dataclasses.replace(sc.ops, payload_share=np.ones(3))
+    with pytest.raises(InputError, match=r"^scenario 'tiny': payload_share has shape \(3,\), expected \(4,\)"):
+        sc.replace(operations=small)
+
+
+def _payload_file(tmp_path, text):
+    (tmp_path / "payload.csv").write_text(text, encoding="utf-8")
+    return {"file": "payload.csv"}
+
+
+@pytest.mark.parametrize("csv_text, match", [
+    ("id,fraction\n2,0.5\n", r"payload.csv: expected a CSV with columns node,share \(got \['id', 'fraction'\]\)"),
+    ("node,share\n2,half\n", r"payload.csv: line 2: node '2' share 'half', expected a node number and a share"),
+    ("node,share\n2,0.5\nx,0.5\n", r"payload.csv: line 3: node 'x' share '0.5', expected a node number"),
+])
+def test_broken_payload_file(tmp_path, csv_text, match):
+    d = _two_hubs()
+    d["payload"] = _payload_file(tmp_path, csv_text)
+    with pytest.raises(InputError, match=match):
+        load_scenario(write(tmp_path, d))
+
+
+def _zones_file(tmp_path, doc) -> dict:
+    (tmp_path / "zones.geojson").write_text(doc if isinstance(doc, str) else json.dumps(doc), encoding="utf-8")
+    return {"file": "zones.geojson"}
+
+
+SQUARE = [[[0.2, 0.2], [0.8, 0.2], [0.8, 0.8], [0.2, 0.8], [0.2, 0.2]]]
+BOWTIE = [[[0.0, 0.0], [1.0, 1.0], [1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]]
+
+
+@pytest.mark.parametrize("doc, match", [
+    ("{ not json", r"field 'zones.file': cannot read GeoJSON .*zones.geojson"),
+    ([1, 2], r"zones.geojson: expected a GeoJSON FeatureCollection, Feature or geometry"),
+    ({"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": {"type": "Point",
+                                                                                 "coordinates": [0, 0]}}]},
+     r"zones.geojson: feature 0 is not a Polygon or MultiPolygon"),
+    ({"type": "Polygon", "coordinates": [[["a", 0]]]}, r"zones.geojson: feature 0: malformed coordinates"),
+    ({"type": "Polygon", "coordinates": BOWTIE}, r"zones.geojson: feature 0: not a valid polygon with an area"),
+])
+def test_broken_zones_file(tmp_path, doc, match):
+    d = _two_hubs()
+    d["zones"] = _zones_file(tmp_path, doc)
+    with pytest.raises(InputError, match=match):
+        load_scenario(write(tmp_path, d))
+
+
+def test_good_zones_file(tmp_path):
+    d = _two_hubs()
+    d["zones"] = _zones_file(tmp_path, {"type": "Polygon", "coordinates": SQUARE})
+    assert len(load_scenario(write(tmp_path, d)).ops.zones) == 1
+
+
+OPERATION_CASES = [
+    ("hub", {"node": 1}, r"both \[hub\] and \[\[hubs\]\]; give one"),
+    ("hubs", [], r"field 'hubs' is empty; expected at least one \[\[hubs\]\] table"),
+    ("hubs", [{"node": 1}, 4], r"field 'hubs'\[1\] is 4, expected a table"),
+    ("hubs", [{"node": 1}, {"node": 9}], r"field 'hubs\[1\].node' is 9, which is not a node of network 'tiny'"),
+    ("hubs", [{"node": 1}, {"node": 1}], r"field 'hubs': hub nodes repeat \(\[1, 1\]\)"),
+    ("hubs", [{"node": 1}, {"node": 4, "drone_range_km": -1}], r"field 'hubs\[1\].drone_range_km' is -1.0, expected >= 0"),
+    ("payload", {"share": 1.5}, r"field 'payload.share' is 1.5, expected a share in \[0, 1\]"),
+    ("payload", {"nodes": {"9": 0.5}}, r"field 'payload.nodes': node 9 is not in network 'tiny'"),
+    ("payload", {"nodes": {"2": 1.5}}, r"field 'payload.nodes': node 2 has payload share 1.5, expected a number in"),
+    ("payload", {"file": "missing.csv"}, r"field 'payload.file': cannot read .*missing.csv"),
+    ("zones", {"polygons": [[[0, 0], [1]]]}, r"field 'zones.polygons'\[0\]: expected a list of \[x, y\] points"),
+    ("zones", {"polygons": [[[0, 0], [1, 1], [2, 2]]]}, r"field 'zones.polygons'\[0\]: not a valid polygon with an area"),
+    ("zones", {"polygons": [BOWTIE[0]]}, r"field 'zones.polygons'\[0\]: not a valid polygon"),
+]
+
+
+@pytest.mark.parametrize("path, value, match", OPERATION_CASES, ids=[f"{c[0]}={c[1]!r:.24}" for c in OPERATION_CASES])
+def test_broken_operations(tmp_path, path, value, match):
+    d = _two_hubs()
+    _set(path, value)(d)
+    load_broken(tmp_path, d, match)
