@@ -79,6 +79,12 @@ def test_out_dir_has_tables_json_and_plots(model_file, tmp_path):
         (["solve", "-g", "1.5"], 2, r"gamma 1.5 outside \[0, 1\]|gamma is 1.5"),
         (["solve", "--budget", "1"], 4, r"budget C0 = \$1.00/h is below.*raise --budget to at least"),
         (["solve", "--sweep", "1"], 2, r"--sweep is 1, expected at least 2"),
+        (["solve", "--sweep", "3", "-g", "0.5"], 2, r"--sweep and --gamma both choose the gammas"),
+        (["solve", "--formulation", "link", "--k-shortest", "3"], 2, r"--k-shortest sets the path form's paths"),
+        (["solve", "--k-shortest", "0"], 2, r"--k-shortest is 0, expected at least 1"),
+        (["solve", "--budgets", "1:2"], 2, r"--budgets is '1:2', expected A:B:N"),
+        (["solve", "--budgets", "1:2:3", "--budget", "5"], 2, r"--budgets sweeps the budget that --budget sets"),
+        (["solve", "sioux-falls-hubs", "--formulation", "path"], 2, r"--formulation: a scenario with several hubs"),
         (["solve", "--solver", "nope"], 2, r"nope"),
         (["solve", "--latency-model", "/nonexistent.json"], 2, r"/nonexistent.json: cannot read latency model"),
         (["solve", "--bogus"], 2, r"No such option: --bogus.*see 'bimodal solve --help'"),
@@ -209,3 +215,28 @@ def test_error_text_is_printed_verbatim(capsys):
     assert err.values == {"needed": 5.0}
     # a parameter name inside a longer word or a field path is left alone
     assert cli_message(InputError("costs.budget_usd_h: bad; gammas_x")) == "costs.budget_usd_h: bad; gammas_x"
+
+
+def test_budget_sweep_prints_writes_and_marks_binding_limits(model_file, tmp_path):
+    out = tmp_path / "b"
+    r = run("solve", "example", "--latency-model", str(model_file), "--formulation", "link", "-g", "1",
+            "--budgets", "7330:20000:4", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "budget sweep at gamma = 1 (example)" in r.stdout and "binding limits" in r.stdout
+    names = {p.name for p in out.iterdir()}
+    assert {"example_budgets.csv", "example_budgets.png"} <= names
+    assert sum(n.endswith(".json") for n in names) == 4
+    doc = json.loads(run("solve", "example", "--latency-model", str(model_file), "--formulation", "link", "-g", "1",
+                         "--budgets", "7330:20000:4", "--json").stdout)
+    runs = doc["budget_sweeps"][0]["runs"]
+    assert [r_["budget_usd_h"] for r_ in runs] == pytest.approx([7330, 11553.33, 15776.67, 20000], rel=1e-5)
+    assert all(r_["operational_cost_usd_h"] <= r_["budget_usd_h"] * (1 + 1e-6) for r_ in runs)
+
+
+def test_hubs_scenario_reports_hubs_and_limits(model_file):
+    doc = json.loads(run("solve", "sioux-falls-hubs", "--latency-model", str(model_file), "-g", "0.5", "--drones",
+                         "--json").stdout)
+    (run_,) = doc["runs"]
+    assert [h["hub"] for h in run_["hubs"]] == [10, 2, 13]
+    kinds = {(lv["kind"], lv["node"]) for lv in run_["limits"]}
+    assert {("budget", None), ("truck-fleet", 10), ("drone-fleet", 2), ("drone-fleet", 13)} <= kinds

@@ -10,8 +10,9 @@ from bimodal.latency import LatencyModel
 from bimodal.planner import plan, run_grid
 from bimodal.problem import build_problem, cheapest_budget_usd_h
 from bimodal.reach import reachable_nodes
+from bimodal.scenario import load_scenario
 
-from conftest import small_scenario, unit_model
+from conftest import small_scenario, test_model, unit_model
 
 FORMS = ["link", "path"]
 
@@ -153,3 +154,25 @@ def test_run_grid_reuses_paths_and_matches_single_solves(model):
         single = plan(sc, model, gamma=p.gamma, drones=p.drones)
         assert single.metrics.objective_h == pytest.approx(p.metrics.objective_h, rel=1e-6)
 
+
+
+def test_budget_sweep_is_warm_started_and_equals_cold_solves(networks_dir):
+    from bimodal.planner import run_budgets
+
+    sc = load_scenario("sioux-falls", data_dir=networks_dir)
+    budgets = (27_600.0, 30_000.0, 34_000.0, 40_000.0)
+    sweep = run_budgets(sc, test_model(), gamma=0.5, budgets_usd_h=budgets, formulation="link")
+    assert [p.scenario.budget_usd_h for p in sweep] == list(budgets)
+    assert any(p.strategy == "edge-subset" for p in sweep[1:])  # started from the previous budget
+    for p in sweep:
+        cold = plan(sc, test_model(), gamma=0.5, formulation="link", budget_usd_h=p.scenario.budget_usd_h)
+        assert p.metrics.objective_h == pytest.approx(cold.metrics.objective_h, rel=1e-7)
+        (b,) = [lv for lv in p.limits if lv.kind == "budget"] or [None]
+        (c,) = [lv for lv in cold.limits if lv.kind == "budget"] or [None]
+        assert (b is None) == (c is None)
+        if b is not None:
+            assert b.binding == c.binding
+            assert b.value_min_per_unit == pytest.approx(c.value_min_per_unit, rel=1e-3, abs=1e-9)
+    # more money never makes J worse
+    J = [p.metrics.objective_h for p in sweep]
+    assert all(a >= b - 1e-12 for a, b in zip(J, J[1:]))

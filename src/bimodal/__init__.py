@@ -30,6 +30,7 @@ _EXPORTS = {
     "build_problem": "problem",
     "plan": "planner",
     "run_grid": "planner",
+    "run_budgets": "planner",
     "solve_problem": "planner",
     "Plan": "results",
     "Metrics": "metrics",

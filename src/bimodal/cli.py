@@ -62,6 +62,7 @@ def solve(
     sweep: Optional[int] = typer.Option(None, "--sweep", help="Run N gammas evenly spaced over [0, 1] instead."),
     drones: Optional[bool] = typer.Option(None, "--drones/--no-drones", help="Only with / only without drones. Default: both."),
     budget: Optional[float] = typer.Option(None, "--budget", help="Operating budget C0, USD per hour."),
+    budgets: Optional[str] = typer.Option(None, "--budgets", help="Sweep the budget: A:B:N, N budgets from A to B USD per hour (drones on), at each gamma; the trade-off of latency against money and where each limit binds."),
     formulation: Optional[FormulationOpt] = typer.Option(None, "--formulation", help="path (the paper's) or link (exact)."),
     max_path_edges: Optional[int] = typer.Option(None, "--max-path-edges", "-K", help="Path form: longest path in edges."),
     k_shortest: Optional[int] = typer.Option(None, "--k-shortest", help="Path form: the N shortest paths per destination."),
@@ -76,6 +77,7 @@ def solve(
     from .report import paper_table, runs_document
     from .scenario import load_scenario
 
+    _check_solve_options(gamma, sweep, budget, budgets, formulation, max_path_edges, k_shortest, drones)
     if out is not None:  # before the work: a bad --out fails now, not after the solve
         from .fileio import check_replaceable_dir
 
@@ -93,9 +95,14 @@ def solve(
     if not as_json:
         def progress(p):  # noqa: E306
             err_console.print(
-                f"[dim]solved gamma={p.gamma:g} drones={'on' if p.drones else 'off'}: "
-                f"{p.status} in {p.solve_seconds * 1e3:.0f} ms[/dim]"
+                f"[dim]solved gamma={p.gamma:g} drones={'on' if p.drones else 'off'}"
+                + (f" budget={p.scenario.budget_usd_h:,.0f}" if budgets else "")
+                + f": {p.status} in {p.solve_seconds * 1e3:.0f} ms[/dim]"
             )
+    if budgets is not None:
+        _solve_budgets(sc, model, _parse_budgets(budgets), gammas or sc.gammas, formulation, max_path_edges,
+                       k_shortest, solver, progress, as_json, out)
+        return
     plans = run_grid(
         sc, model, gammas=gammas, drones=drone_opts,
         formulation=None if formulation is None else formulation.value,
@@ -112,6 +119,73 @@ def solve(
     ood = sum(len(p.out_of_domain_edges()) > 0 for p in plans)
     if ood:
         print(f"note: {ood} run(s) put flows outside the latency fit's domain; see the per-edge tables (--out).")
+
+
+def _check_solve_options(gamma, sweep, budget, budgets, formulation, max_path_edges, k_shortest, drones) -> None:
+    """Refuse options that contradict each other (instead of silently preferring one)."""
+    if sweep is not None and gamma:
+        raise InputError("--sweep and --gamma both choose the gammas; give one")
+    if budgets is not None and budget is not None:
+        raise InputError("--budgets sweeps the budget that --budget sets; give one")
+    if budgets is not None and sweep is not None:
+        raise InputError("--budgets and --sweep both sweep; give one (--budgets runs at each --gamma)")
+    if budgets is not None and drones is False:
+        raise InputError("--budgets needs drones (without drones every parcel goes by truck and the cost is fixed)")
+    if formulation is not None and formulation.value == "link" and (max_path_edges is not None or k_shortest is not None):
+        flag = "--max-path-edges" if max_path_edges is not None else "--k-shortest"
+        raise InputError(f"{flag} sets the path form's paths, but --formulation link has none; drop one")
+    if k_shortest is not None and k_shortest < 1:
+        raise InputError(f"--k-shortest is {k_shortest}, expected at least 1 (all paths: --max-path-edges)")
+    if max_path_edges is not None and max_path_edges < 1:
+        raise InputError(f"--max-path-edges is {max_path_edges}, expected at least 1")
+    if k_shortest is not None and max_path_edges is not None:
+        raise InputError("--k-shortest and --max-path-edges choose different path sets; give one")
+
+
+def _parse_budgets(text: str) -> tuple[float, ...]:
+    """``A:B:N`` -> N budgets from A to B ($/h)."""
+    import numpy as np
+
+    parts = text.split(":")
+    try:
+        a, b, n = float(parts[0]), float(parts[1]), int(parts[2])
+        if len(parts) != 3:
+            raise ValueError
+    except (ValueError, IndexError):
+        raise InputError(f"--budgets is {text!r}, expected A:B:N (from A to B USD/h in N steps, e.g. 30000:50000:11)") from None
+    if not (np.isfinite(a) and np.isfinite(b) and 0 <= a < b and n >= 2):
+        raise InputError(f"--budgets is {text!r}, expected 0 <= A < B and N >= 2")
+    return tuple(float(v) for v in np.linspace(a, b, n))
+
+
+def _solve_budgets(sc, model, budgets, gammas, formulation, max_path_edges, k_shortest, solver, progress, as_json,
+                   out) -> None:
+    """``solve --budgets``: one budget sweep per gamma; a table, JSON, or files with a trade-off figure."""
+    from .planner import run_budgets
+    from .report import budget_table, budget_document
+
+    sweeps = [run_budgets(sc, model, gamma=g, budgets_usd_h=budgets,
+                          formulation=None if formulation is None else formulation.value,
+                          max_path_edges=max_path_edges, k_shortest=k_shortest, solver=solver, progress=progress)
+              for g in gammas]
+    if out is not None:
+        from .fileio import atomic_directory, atomic_write_csv
+        from .plotting import plot_budget_tradeoff, save_figure
+
+        with atomic_directory(out, parameter="out") as stage:
+            for plans in sweeps:
+                for p in plans:
+                    p.write(stage, stem=f"{p.default_stem()}_b{p.scenario.budget_usd_h:.0f}")
+            rows = [r for plans in sweeps for r in budget_document(plans)["runs"]]
+            atomic_write_csv(stage / f"{sc.name}_budgets.csv", rows)
+            save_figure(plot_budget_tradeoff(sweeps).figure, stage / f"{sc.name}_budgets.png")
+    if as_json:
+        doc = {"scenario": sc.name, "budget_sweeps": [budget_document(plans) for plans in sweeps]}
+        sys.stdout.write(json.dumps(doc, indent=2) + "\n")
+        return
+    for plans in sweeps:
+        print(budget_table(plans))
+        print()
 
 
 def _write_plans(plans, out: Path) -> None:
@@ -147,15 +221,16 @@ def calibrate(
     workers: int = typer.Option(2, "--workers", help="Local worker processes, one SUMO each."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS (tcp://host:port) to run the points on."),
     cache: Optional[Path] = typer.Option(None, "--cache", help="Point cache folder (resume): one JSON record per point."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Latency-model JSON to write."),
-    plots: Optional[Path] = typer.Option(None, "--plots", help="Folder for the PNG figures."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Latency-model JSON to write (replaced atomically)."),
+    plots: Optional[Path] = typer.Option(None, "--plots", help="Folder for the PNG figures, replaced as a whole (new, empty or a previous --plots folder)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
     early_stop: bool = typer.Option(True, "--early-stop/--no-early-stop", help="Stop a point once its latency is proven outside the fit domain (same model, less time); --no-early-stop simulates every point to the end (full latency curves)."),
 ) -> None:
     """Run (or resume) the SUMO sweep of SPEC section 6, fit the latency planes, write the model.
 
     Finished points are cached as they finish; an interrupted run (Ctrl-C, SIGTERM, a killed
-    session) resumes from --cache without recomputing them.
+    session) resumes from --cache without recomputing them. --out, --plots and --cache are
+    checked before anything is simulated; the worker processes end with this one.
     """
     import signal
 
@@ -244,7 +319,7 @@ FLAGS = {
     "k_shortest": "--k-shortest", "solver": "--solver", "latency_model": "--latency-model",
     "data_dir": "--data-dir", "out": "--out", "out_dir": "--out", "cache_dir": "--cache", "plots_dir": "--plots",
     "flow_step_veh_h": "--flow-step", "ratios": "--ratios", "workers": "--workers", "scheduler": "--scheduler",
-    "sweep_points": "--sweep-points",
+    "sweep_points": "--sweep-points", "seed": "--seed", "early_stop": "--early-stop/--no-early-stop",
 }
 
 
@@ -253,9 +328,14 @@ def cli_message(err: BimodalError) -> str:
     import re
 
     msg = str(err)
-    names = {err.parameter, *re.findall(r"\b[a-z][a-z0-9_]*\b", msg)} & FLAGS.keys()
-    for name in sorted(names, key=len, reverse=True):
+    # identifiers (with an underscore) anywhere; the error's own parameter where it is named
+    # as one ("gamma is 1.5", "formulation: ..."), not where the word is plain English
+    for name in sorted({n for n in re.findall(r"\b[a-z][a-z0-9]*_[a-z0-9_]+\b", msg) if n in FLAGS}, key=len,
+                       reverse=True):
         msg = re.sub(rf"(?<![\w.-]){re.escape(name)}(?![\w.-])", FLAGS[name], msg)
+    name = err.parameter
+    if name in FLAGS:
+        msg = re.sub(rf"(?<![\w.-]){re.escape(name)}(?=( is |: |\[))", FLAGS[name], msg)
     return msg
 
 

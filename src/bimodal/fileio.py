@@ -49,6 +49,7 @@ __all__ = [
     "atomic_output",
     "atomic_write_text",
     "atomic_write_bytes",
+    "atomic_write_csv",
     "atomic_directory",
     "check_writable_dir",
     "check_replaceable_dir",
@@ -175,6 +176,19 @@ def atomic_write_bytes(path: str | Path, data: bytes, *, parameter: str = "path"
 def atomic_write_text(path: str | Path, text: str, *, parameter: str = "path") -> Path:
     """Write ``text`` as UTF-8, newlines untranslated, to ``path`` atomically; return ``Path(path)``."""
     return atomic_write_bytes(path, text.encode("utf-8"), parameter=parameter)
+
+
+def atomic_write_csv(path: str | Path, rows: list[dict], *, parameter: str = "path") -> Path:
+    """Write ``rows`` (dicts with the same keys, the first row's order) as CSV to ``path`` atomically."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return atomic_write_text(path, buf.getvalue(), parameter=parameter)
 
 
 @contextlib.contextmanager

@@ -30,7 +30,7 @@ from .solvers import QPWorkspace, flow_unit_veh_h
 from .strategies import TIE_BREAK_RTOL, SolveContext, Solved, WarmStart, solve
 from .verification import Verification, verify
 
-__all__ = ["plan", "solve_problem", "run_grid", "plan_of", "verify", "Verification", "TIE_BREAK_RTOL"]
+__all__ = ["plan", "solve_problem", "run_grid", "run_budgets", "plan_of", "verify", "Verification", "TIE_BREAK_RTOL"]
 
 
 def _x_unit(scenario: Scenario, solver: str) -> float:
@@ -236,3 +236,45 @@ def run_grid(
 def _warm_startable(problem: DeliveryProblem) -> bool:
     """Whether the next problem of a sweep can start from this one's edge flows (link form, drones)."""
     return isinstance(problem.layout, LinkLayout) and not problem.is_relaxation and problem.drones
+
+
+def run_budgets(
+    scenario: Scenario,
+    latency_model: LatencyModel,
+    *,
+    gamma: float,
+    budgets_usd_h: tuple[float, ...],
+    drones: bool = True,
+    formulation: str | Formulation | None = None,
+    max_path_edges: int | None = None,
+    k_shortest: int | None = None,
+    solver: str = "clarabel",
+    settings: Mapping[str, Any] | None = None,
+    progress: Callable[[Plan], None] | None = None,
+    warm_start: bool = True,
+) -> list[Plan]:
+    """Plans over a range of budgets C0 at one gamma: the trade-off of latency against money.
+
+    The budget changes which constraint rows exist (a budget that cannot bind has no row),
+    so each budget gets its own problem (a few milliseconds); in the link form each solve
+    starts from the previous budget's edge flows (the edge-subset strategy, certified for all
+    edges). Each plan's :attr:`~bimodal.results.Plan.limits` says which limits bind there.
+
+    Raises
+    ------
+    InfeasibleError
+        At the first budget no plan meets (below the cheapest feasible budget).
+    """
+    plans: list[Plan] = []
+    warm = WarmStart()
+    for b in budgets_usd_h:
+        prob = build_problem(scenario, latency_model, gamma=gamma, drones=drones, formulation=formulation,
+                             max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=float(b),
+                             x_unit_veh_h=_x_unit(scenario, solver))
+        ctx = SolveContext(solver=solver, settings=settings, warm=warm)
+        p = plan_of(prob, solve(prob, ctx), ctx)
+        warm.edge_hint = p.x_veh_h if (warm_start and prob.gamma > 0 and _warm_startable(prob)) else None
+        plans.append(p)
+        if progress is not None:
+            progress(p)
+    return plans

@@ -283,8 +283,9 @@ def plot_network(
         handles.append(Line2D([], [], color="red", ls=(0, (2, 1.5)), lw=2, label=marked_label or "marked edges"))
 
     hub = scenario.hub
+    hubs = scenario.ops.hubs.node
     shown = np.ones(net.n_nodes, dtype=bool) if st.all_nodes else scenario.demand_parcels_h > 0
-    shown[hub] = False
+    shown[hubs] = False
     if node_values is not None:
         nv = np.asarray(node_values, dtype=float)
         norm = _value_norm(nv, node_range)
@@ -300,9 +301,10 @@ def plot_network(
     else:
         ax.scatter(xy[shown, 0], xy[shown, 1], s=st.node_size, color="0.2", zorder=3, linewidths=0)
     hub_size = max(3.0 * st.node_size, 25.0)
-    ax.scatter([xy[hub, 0]], [xy[hub, 1]], marker="s", s=hub_size, color="k", zorder=4)
+    ax.scatter(xy[hubs, 0], xy[hubs, 1], marker="s", s=hub_size, color="k", zorder=4)
+    names = ", ".join(str(int(net.node_ids[h])) for h in hubs[:6]) + (" ..." if hubs.size > 6 else "")
     handles.insert(0, Line2D([], [], marker="s", ls="", color="k", ms=np.sqrt(hub_size),
-                             label=f"hub (node {int(net.node_ids[hub])})"))
+                             label=f"hub{'s' if hubs.size > 1 else ''} (node{'s' if hubs.size > 1 else ''} {names})"))
 
     lo, hi = xy.min(axis=0), xy.max(axis=0)
     pad = 0.04 * span
@@ -345,7 +347,7 @@ def plot_plan(plan: "Plan", ax=None, *, title: str | None = None):
         title = (f"{sc.name}: gamma = {gamma_label(plan.gamma)}, drones {'on' if plan.drones else 'off'}\n"
                  f"societal {mt.societal_latency_min:.2f} min, parcel {mt.parcel_latency_min:.2f} min, "
                  f"{abs(100 * mt.drone_share):.1f} % of parcels by drone")
-    return plot_network(
+    ax = plot_network(
         sc, ax,
         edge_values=x, edge_label="truck flow (veh/h)", edge_range=(0.0, max(float(x.max(initial=0.0)), 1.0)),
         hide_zero_edges=True,
@@ -355,6 +357,43 @@ def plot_plan(plan: "Plan", ax=None, *, title: str | None = None):
         marked_edges=ood, marked_label=f"outside the latency fit's domain ({ood.size} edges)",
         title=title, style=st,
     )
+    if not sc.is_paper_case:
+        _draw_operations(ax, plan, st)
+    return ax
+
+
+def _draw_operations(ax, plan: "Plan", st: NetworkStyle) -> None:
+    """No-fly zones (hatched) and the drone edges in use (dotted, width by parcels/h), added to the legend."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    sc = plan.scenario
+    ops = sc.ops
+    xy = _xy(sc.network)
+    extra = []
+    for z in ops.zones:
+        for poly in getattr(z, "geoms", [z]):
+            x, y = poly.exterior.xy
+            ax.fill(x, y, facecolor="tab:red", alpha=0.12, edgecolor="tab:red", hatch="//", lw=0.8, zorder=0.5)
+    if ops.zones:
+        extra.append(Patch(facecolor="tab:red", alpha=0.25, edgecolor="tab:red", hatch="//",
+                           label=f"no-fly zone{'s' if len(ops.zones) > 1 else ''}"))
+    a = plan.drone_flow_parcels_h
+    if a is not None and np.any(a > 0):
+        de = ops.drone_edges
+        used = np.flatnonzero(a > 1e-9 * max(1.0, float(a.max())))
+        segs = np.stack([xy[ops.hubs.node[de.hub[used]]], xy[de.node[used]]], axis=1)
+        w = 0.6 + 2.4 * a[used] / float(a[used].max())
+        ax.add_collection(LineCollection(segs, linewidths=w * st.line_scale, colors="tab:purple",
+                                         linestyles=(0, (1, 1.5)), zorder=2.5, alpha=0.9))
+        extra.append(Line2D([], [], color="tab:purple", ls=(0, (1, 1.5)), lw=2,
+                            label=f"drone flights in use ({used.size})"))
+    if extra:
+        leg = ax.get_legend()
+        handles = list(leg.legend_handles) if leg is not None else []
+        ax.legend(handles=handles + extra, loc="upper center", bbox_to_anchor=(0.5, 0.0),
+                  ncol=min(len(handles) + len(extra), 4), fontsize=8, frameon=False)
 
 
 # ---------------------------------------------------------------------------------------
@@ -759,6 +798,39 @@ def plot_tradeoff(plans: "Sequence[Plan]", *, title: str = ""):
     gs = sorted({round(p.gamma, 6) for p in plans})
     ax.set_title((title + "\n" if title else "") + f"trade-off over gamma ({len(gs)} values from {gs[0]:g} to {gs[-1]:g})",
                  fontsize=9)
+    return fig
+
+
+def plot_budget_tradeoff(sweeps: "Sequence[Sequence[Plan]]", *, title: str = ""):
+    """Parcel and societal latency (min) against the operating cost ($/h) over budget sweeps,
+    one line per gamma; a marker where each limit starts or stops binding."""
+    fig, axes = figure_grid(1, 2, figsize=(11.0, 4.4))
+    ax_p, ax_s = axes[0, 0], axes[0, 1]
+    for plans in sweeps:
+        if not plans:
+            continue
+        b = np.array([p.scenario.budget_usd_h for p in plans])
+        parcel = np.array([p.metrics.parcel_latency_min for p in plans])
+        soc = np.array([p.metrics.societal_latency_min for p in plans])
+        lbl = f"gamma = {gamma_label(plans[0].gamma)}"
+        (lp,) = ax_p.plot(b, parcel, "o-", ms=3, lw=1.2, label=lbl)
+        ax_s.plot(b, soc, "o-", ms=3, lw=1.2, color=lp.get_color(), label=lbl)
+        binding = [{(lv.kind, lv.node) for lv in p.limits if lv.binding} for p in plans]
+        for i in range(1, len(plans)):
+            for kind, node in sorted(binding[i] ^ binding[i - 1], key=str):
+                state = "binds" if (kind, node) in binding[i] else "free"
+                for ax, yv in ((ax_p, parcel), (ax_s, soc)):
+                    ax.axvline(b[i], color=lp.get_color(), lw=0.6, ls=":", alpha=0.8)
+                ax_p.annotate(f"{kind}{'' if node is None else f' {node}'} {state}", (b[i], parcel[i]),
+                              textcoords="offset points", xytext=(4, 6), fontsize=7, color=lp.get_color(),
+                              rotation=30)
+    for ax, what in ((ax_p, "parcel latency (min)"), (ax_s, "societal latency (min)")):
+        ax.set_xlabel("budget C0 ($/h)")
+        ax.set_ylabel(what)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle((title + ": " if title else "") + "latency against money (dotted: a limit starts or stops binding)",
+                 fontsize=10)
     return fig
 
 

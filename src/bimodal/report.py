@@ -15,7 +15,8 @@ if TYPE_CHECKING:  # pragma: no cover - annotations only
     from .latency import LatencyModel
     from .results import Plan
 
-__all__ = ["gamma_label", "grid_cells", "paper_table", "runs_document", "latency_model_summary"]
+__all__ = ["gamma_label", "grid_cells", "paper_table", "runs_document", "latency_model_summary", "budget_table",
+           "budget_document"]
 
 
 def gamma_label(gamma: float) -> str:
@@ -77,3 +78,43 @@ def runs_document(scenario_name: str, model: LatencyModel, plans: Sequence[Plan]
         "latency_model": latency_model_summary(model),
         "runs": [p.to_dict() for p in plans],
     }
+
+
+def _binding(p: "Plan") -> str:
+    return ", ".join(f"{lv.kind}" + (f" {lv.node}" if lv.node is not None else "") for lv in p.limits if lv.binding)
+
+
+def budget_document(plans: Sequence["Plan"]) -> dict[str, Any]:
+    """One budget sweep (same gamma): per budget the cost, both latencies, the drone share and
+    every limit's marginal value (minutes of J per unit; see :mod:`bimodal.limits`)."""
+    return {
+        "gamma": plans[0].gamma if plans else None,
+        "runs": [
+            {
+                "gamma": p.gamma,
+                "budget_usd_h": p.scenario.budget_usd_h,
+                "operational_cost_usd_h": p.metrics.operational_cost_usd_h,
+                "societal_latency_min": p.metrics.societal_latency_min,
+                "parcel_latency_min": p.metrics.parcel_latency_min,
+                "drone_share": p.metrics.drone_share,
+                "binding_limits": _binding(p),
+                "budget_value_min_per_usd_h": next((lv.value_min_per_unit for lv in p.limits if lv.kind == "budget"),
+                                                   0.0),
+            }
+            for p in plans
+        ],
+    }
+
+
+def budget_table(plans: Sequence["Plan"]) -> str:
+    """A budget sweep as a text table: budget, cost, latencies, drone share, binding limits."""
+    if not plans:
+        return ""
+    head = ["budget $/h", "cost $/h", "societal min", "parcel min", "drone %", "binding limits"]
+    rows = [[f"{p.scenario.budget_usd_h:,.0f}", f"{p.metrics.operational_cost_usd_h:,.0f}",
+             f"{p.metrics.societal_latency_min:.3f}", f"{p.metrics.parcel_latency_min:.3f}",
+             f"{max(0.0, 100 * p.metrics.drone_share):.1f}", _binding(p) or "-"] for p in plans]
+    widths = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
+    line = lambda r: "  ".join(c.rjust(w) if i < 5 else c for i, (c, w) in enumerate(zip(r, widths))).rstrip()  # noqa: E731
+    title = f"budget sweep at gamma = {gamma_label(plans[0].gamma)} ({plans[0].scenario.name})"
+    return "\n".join([title, line(head), line(["-" * w for w in widths])] + [line(r) for r in rows])

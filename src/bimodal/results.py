@@ -9,9 +9,7 @@ verification recomputed from its flows and checked against the recorded ones.
 
 from __future__ import annotations
 
-import csv
 import hashlib
-import io
 import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -21,7 +19,7 @@ import numpy as np
 
 from .decomposition import PathFlows
 from .errors import InputError
-from .fileio import atomic_write_text
+from .fileio import atomic_write_csv, atomic_write_text
 from .latency import LatencyModel
 from .limits import LimitValue
 from .metrics import MIN_PER_H, Metrics, compute_metrics, edge_latency_h
@@ -54,15 +52,6 @@ class SolverRun:
     def of(cls, sol: Any) -> "SolverRun":
         """The summary of a :class:`~bimodal.solvers.QPSolution`."""
         return cls(**{f.name: getattr(sol, f.name) for f in fields(cls)})
-
-
-def _csv_text(rows: list[dict[str, Any]]) -> str:
-    buf = io.StringIO()
-    if rows:
-        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    return buf.getvalue()
 
 
 def scenario_fingerprint(scenario: Scenario) -> str:
@@ -411,11 +400,11 @@ class Plan:
                       for r in self.path_table()]
         return {
             "json": atomic_write_text(out / f"{stem}.json", json.dumps(self.to_document(), indent=1) + "\n"),
-            "edges": atomic_write_text(out / f"{stem}_edges.csv", _csv_text(self.edge_table())),
-            "nodes": atomic_write_text(out / f"{stem}_nodes.csv", _csv_text(self.node_table())),
-            "paths": atomic_write_text(out / f"{stem}_paths.csv", _csv_text(paths_rows)),
-            "hubs": atomic_write_text(out / f"{stem}_hubs.csv", _csv_text(self.hub_table())),
-            **({"limits": atomic_write_text(out / f"{stem}_limits.csv", _csv_text(self.limit_table()))}
+            "edges": atomic_write_csv(out / f"{stem}_edges.csv", self.edge_table()),
+            "nodes": atomic_write_csv(out / f"{stem}_nodes.csv", self.node_table()),
+            "paths": atomic_write_csv(out / f"{stem}_paths.csv", paths_rows),
+            "hubs": atomic_write_csv(out / f"{stem}_hubs.csv", self.hub_table()),
+            **({"limits": atomic_write_csv(out / f"{stem}_limits.csv", self.limit_table())}
                if self.limits else {}),
         }
 

@@ -148,8 +148,12 @@ def solve_on_edges(problem: DeliveryProblem, hint: np.ndarray, ctx: SolveContext
         tol = CERTIFICATE_RTOL * float(d_S[reached].max(initial=0.0))
         bad = reached[d_F[reached] < d_S[reached] - tol]
         if bad.size == 0:
+            # the certificate makes the subset's multipliers those of the full problem; the
+            # inequality rows (the budget) are all kept (every arrival is free), so their
+            # duals carry over; equality rows and bounds were cut down and are not reported
+            same_rows = sub.n_ineq == problem.qp.n_ineq
             return dataclasses.replace(sol, z=z, objective=problem.qp.objective(z),
-                                       primal_residual=problem.qp.primal_residual(z),
-                                       dual_eq=None, dual_ineq=None, dual_bounds=None)
+                                       primal_residual=problem.qp.primal_residual(z), dual_eq=None,
+                                       dual_ineq=sol.dual_ineq if same_rows else None, dual_bounds=None)
         add_routes(bad, pr)  # the cheaper routes: full shortest-path tree edges to those nodes
     return None
