@@ -74,9 +74,11 @@ def test_settings_network_flow_defaults_only_for_link_layouts(monkeypatch, how, 
 
     monkeypatch.setattr(direct_module, "solve_qp", fake)
     prob = build_problem(_scenario(), unit_model(W), gamma=0.5, **how)
-    Direct().solve(prob, SolveContext(solver="osqp", settings={"max_iter": 50_000}), inner=None)
-    want = network_flow_settings("osqp", {"max_iter": 50_000}) if link else {"max_iter": 50_000}
-    assert seen == {"settings": want, "solver": "osqp"}
+    Direct().solve(prob, SolveContext(solver="clarabel", settings={"max_iter": 500}), inner=None)
+    want = network_flow_settings("clarabel", {"max_iter": 500}) if link else {"max_iter": 500}
+    assert seen == {"settings": want, "solver": "clarabel"}
+    # Clarabel's network-flow default (off for the path layouts)
+    assert ("iterative_refinement_enable" in seen["settings"]) is link
 
 
 def test_settings_for_returns_a_fresh_dict():
