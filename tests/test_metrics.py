@@ -82,6 +82,14 @@ def test_all_by_drone():
     assert compute_metrics(sc, _weights(sc), np.zeros(2), np.zeros(3), gamma=0.0).objective_h == pytest.approx(1.052)
 
 
+def test_societal_latency_is_over_beta_not_the_nominal_flows():
+    # beta = 40 instead of sum f0 = 10: LS is a quarter of the all-by-drone 1.052; L is unchanged
+    sc = _scenario().replace(beta_veh_h=40.0)
+    m = compute_metrics(sc, _weights(sc), np.zeros(2), np.zeros(3), gamma=0.5)
+    assert m.societal_latency_h == pytest.approx(1.052 / 4)
+    assert m.parcel_latency_h == pytest.approx(3.6)
+
+
 def test_minutes_and_dict():
     sc = _scenario()
     m = compute_metrics(sc, _weights(sc), np.array([4.0, 3.0]), np.array([0.0, 1.0, 3.0]), gamma=0.3)
