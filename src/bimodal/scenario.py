@@ -22,7 +22,7 @@ import numpy as np
 
 from .errors import InputError
 from .network import FOOT_KM, RoadNetwork, great_circle_km, planar_distance_km
-from .operations import Hubs, Operations, drone_edges
+from .operations import Hubs, Operations, drone_edges, pair_distance_km
 
 __all__ = ["Scenario", "load_scenario", "builtin_scenarios", "scenario_from_dict"]
 
@@ -72,6 +72,9 @@ class Scenario:
         Several hubs, drone limits, payload shares, no-fly zones (SPEC section 8), or None
         for the paper's set-up (one hub at ``hub``, no limits); :attr:`ops` gives either.
         With operations, ``hub`` is the first hub.
+    coord_system, coord_unit_km
+        How ``network.xy`` is read: ``"lonlat"`` degrees, or ``"planar"`` in units of
+        ``coord_unit_km`` km (for drone distances to hubs placed later, e.g. by siting).
     """
 
     name: str
@@ -93,6 +96,8 @@ class Scenario:
     source: str = ""
     settings: Mapping[str, Any] = field(default_factory=dict, repr=False)
     operations: Operations | None = field(default=None, repr=False)
+    coord_system: str = "planar"
+    coord_unit_km: float = 1.0
 
     def __post_init__(self) -> None:
         where = f"scenario {self.name!r}"
@@ -183,6 +188,45 @@ class Scenario:
         edges, far, zone = drone_edges(None, "planar", 1.0, hubs, self.destinations, distance_km=dist)
         return Operations(hubs=hubs, payload_share=np.ones(self.network.n_nodes), drone_edges=edges,
                           out_of_range=far, behind_zone=zone)
+
+    def with_hubs(self, nodes) -> "Scenario":
+        """This scenario with its hubs at ``nodes`` (node indices), for hub siting.
+
+        Every new hub takes the limits and prices of the scenario's first hub (none and the
+        scenario's prices in the paper's set-up); payload shares and zones stay; the demand
+        of a node that becomes a hub is dropped (hubs have no demand).
+
+        Raises
+        ------
+        InputError
+            No coordinates to fly from, or nodes that are not distinct node indices.
+        """
+        nodes = np.asarray(nodes, dtype=np.int64)
+        n = self.network.n_nodes
+        if nodes.ndim != 1 or nodes.size == 0 or np.unique(nodes).size != nodes.size or nodes.min() < 0 \
+                or nodes.max() >= n:
+            raise InputError(f"hubs: expected distinct node indices in [0, {n}), got {nodes.tolist()}",
+                             parameter="hubs")
+        if self.network.xy is None:
+            raise InputError(f"scenario {self.name!r}: placing hubs needs node coordinates", parameter="hubs")
+        base = self.ops
+        H = base.hubs
+        k = nodes.size
+        rep = lambda a: np.full(k, float(a[0]))  # noqa: E731
+        hubs = Hubs(node=nodes, truck_fleet_trucks_h=rep(H.truck_fleet_trucks_h),
+                    drone_fleet_parcels_h=rep(H.drone_fleet_parcels_h), drone_range_km=rep(H.drone_range_km),
+                    drone_speed_km_h=rep(H.drone_speed_km_h), truck_cost_usd_h=rep(H.truck_cost_usd_h),
+                    drone_cost_usd_h=rep(H.drone_cost_usd_h))
+        d = np.array(self.demand_parcels_h, dtype=float)
+        d[nodes] = 0.0
+        edges, far, zone = drone_edges(self.network.xy, self.coord_system, self.coord_unit_km, hubs,
+                                       np.flatnonzero(d > 0), base.zones)
+        ops = Operations(hubs=hubs, payload_share=base.payload_share, drone_edges=edges, zones=base.zones,
+                         out_of_range=far, behind_zone=zone)
+        dist = pair_distance_km(np.broadcast_to(self.network.xy[nodes[0]], self.network.xy.shape), self.network.xy,
+                                self.coord_system, self.coord_unit_km)
+        return dataclasses.replace(self, hub=int(nodes[0]), demand_parcels_h=d, drone_distance_km=dist,
+                                   operations=ops)
 
     @property
     def is_paper_case(self) -> bool:
@@ -363,6 +407,8 @@ def scenario_from_dict(
         source=source,
         settings=dict(data),
         operations=operations,
+        coord_system=coord_system,
+        coord_unit_km=coord_unit_km,
     ))
 
 
