@@ -372,7 +372,7 @@ def test_link_end_missing_from_the_node_file(tmp_path, monkeypatch):
 # ------------------------------------------------------------------------------ reading files
 def test_no_such_scenario(tmp_path):
     with pytest.raises(InputError, match=r"^nonesuch: no such scenario file or built-in scenario \(built-ins: "
-                                         r"anaheim, chicago-regional, .*sioux-falls") as info:
+                                         r"anaheim, chicago-regional-hubs, chicago-regional, .*sioux-falls") as info:
         load_scenario("nonesuch")
     assert "example" in str(info.value)
     for p in (tmp_path / "missing.toml", tmp_path):
