@@ -74,7 +74,7 @@ def solve(
 ) -> None:
     """Solve a scenario; by default the paper's grid (gamma 0, 1/2, 1; without and with drones)."""
     from .planner import run_grid
-    from .report import paper_table, runs_document
+    from .report import gamma_label, paper_table, runs_document
     from .scenario import load_scenario
 
     _check_solve_options(gamma, sweep, budget, budgets, formulation, max_path_edges, k_shortest, drones)
@@ -116,6 +116,14 @@ def solve(
         return
     title = f"{sc.title or sc.name}\nlatency model: {_model_label(model)}"
     print(paper_table(plans, title=title))
+    units = {"usd_h": "$/h", "trucks_h": "truck/h", "parcels_h": "parcel/h"}
+    for p in plans:
+        bind = [lv for lv in p.limits if lv.binding]
+        if bind:
+            shown = ", ".join(f"{lv.kind}{'' if lv.node is None else f' {lv.node}'} "
+                              f"({lv.value_min_per_unit:.3g} min per {units[lv.unit]})" for lv in bind[:6])
+            more = f" and {len(bind) - 6} more" if len(bind) > 6 else ""
+            print(f"binding at gamma={gamma_label(p.gamma)} drones={'on' if p.drones else 'off'}: {shown}{more}")
     ood = sum(len(p.out_of_domain_edges()) > 0 for p in plans)
     if ood:
         print(f"note: {ood} run(s) put flows outside the latency fit's domain; see the per-edge tables (--out).")

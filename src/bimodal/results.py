@@ -54,6 +54,10 @@ class SolverRun:
         return cls(**{f.name: getattr(sol, f.name) for f in fields(cls)})
 
 
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None
+
+
 def scenario_fingerprint(scenario: Scenario) -> str:
     """SHA-256 of everything in a scenario that a plan's numbers depend on."""
     net = scenario.network
@@ -284,8 +288,9 @@ class Plan:
                 "trucks_h": float(t[i]),
                 "drone_parcels_h": float(flown[i]),
                 "cost_usd_h": float(H.truck_cost_usd_h[i] * t[i] + cost_d[i]),
-                "truck_fleet_trucks_h": float(H.truck_fleet_trucks_h[i]),
-                "drone_fleet_parcels_h": float(H.drone_fleet_parcels_h[i]),
+                # None: no limit (JSON has no infinity)
+                "truck_fleet_trucks_h": _finite_or_none(H.truck_fleet_trucks_h[i]),
+                "drone_fleet_parcels_h": _finite_or_none(H.drone_fleet_parcels_h[i]),
                 "nodes_by_truck": " ".join(str(int(ids[v])) for v in truck_nodes),
                 "nodes_by_drone": " ".join(str(int(ids[v])) for v in drone_nodes),
             })
