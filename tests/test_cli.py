@@ -84,7 +84,6 @@ def test_out_dir_has_tables_json_and_plots(model_file, tmp_path):
         (["solve", "--k-shortest", "0"], 2, r"--k-shortest is 0, expected at least 1"),
         (["solve", "--budgets", "1:2"], 2, r"--budgets is '1:2', expected A:B:N"),
         (["solve", "--budgets", "1:2:3", "--budget", "5"], 2, r"--budgets sweeps the budget that --budget sets"),
-        (["solve", "sioux-falls-hubs", "--formulation", "path"], 2, r"--formulation: a scenario with several hubs"),
         (["solve", "--solver", "nope"], 2, r"nope"),
         (["solve", "--latency-model", "/nonexistent.json"], 2, r"/nonexistent.json: cannot read latency model"),
         (["solve", "--bogus"], 2, r"No such option: --bogus.*see 'bimodal solve --help'"),

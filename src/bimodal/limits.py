@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .layouts import BudgetRow, HopLayout, LinkLayout, PathLayout
-from .layouts.hubs import HubLinkLayout
+from .layouts.hubs import OperationsLayout
 
 if TYPE_CHECKING:  # annotations only: reading a plan back must not load the solvers
     from .problem import DeliveryProblem
@@ -65,7 +65,7 @@ def limit_values(problem: "DeliveryProblem", solution: "QPSolution", cost_usd_h:
     if row is not None and lam is not None:
         out.append(LimitValue("budget", None, sc.budget_usd_h, cost_usd_h, "usd_h",
                               _binding(sc.budget_usd_h, cost_usd_h), float(lam[row]) * db_dC0 * per_s))
-    if isinstance(lay, HubLinkLayout):
+    if isinstance(lay, OperationsLayout):
         out += _hub_limits(problem, lay, solution, per_s)
     return tuple(out)
 
@@ -73,7 +73,7 @@ def limit_values(problem: "DeliveryProblem", solution: "QPSolution", cost_usd_h:
 def _budget_row(problem: "DeliveryProblem") -> tuple[int | None, float]:
     """The budget's row in A_ineq and d(b_row)/d(C0)."""
     lay, sc = problem.layout, problem.scenario
-    if isinstance(lay, HubLinkLayout):
+    if isinstance(lay, OperationsLayout):
         return lay.rows.budget, 1.0
     if not problem.drones:
         return None, 0.0
@@ -88,7 +88,7 @@ def _budget_row(problem: "DeliveryProblem") -> tuple[int | None, float]:
     return None, 0.0
 
 
-def _hub_limits(problem: "DeliveryProblem", lay: HubLinkLayout, sol: "QPSolution", per_s: float) -> list[LimitValue]:
+def _hub_limits(problem: "DeliveryProblem", lay: OperationsLayout, sol: "QPSolution", per_s: float) -> list[LimitValue]:
     sc = problem.scenario
     ops = sc.ops
     H = ops.hubs
@@ -99,11 +99,15 @@ def _hub_limits(problem: "DeliveryProblem", lay: HubLinkLayout, sol: "QPSolution
     mu = sol.dual_bounds
     out: list[LimitValue] = []
     a = lay.drone_flows(z)
-    if mu is not None:
-        for col, h in zip(lay.rows.truck_fleet_var, lay.rows.truck_fleet_hub):
-            lim, used = float(H.truck_fleet_trucks_h[h]), float(z[col])
-            out.append(LimitValue("truck-fleet", int(ids[H.node[h]]), lim, used, "trucks_h", _binding(lim, used),
-                                  max(float(mu[col]), 0.0) * per_s))
+    t = lay.departures(z, H.n_hubs)
+    if lay.rows.truck_fleet_row.size:  # fleets as rows (path form)
+        duals = [] if lam is None else [float(lam[r]) for r in lay.rows.truck_fleet_row]
+    else:  # fleets as bounds on t_h (link form)
+        duals = [] if mu is None else [max(float(mu[c]), 0.0) for c in lay.rows.truck_fleet_var]
+    for value, h in zip(duals, lay.rows.truck_fleet_hub):
+        lim, used = float(H.truck_fleet_trucks_h[h]), float(t[h])
+        out.append(LimitValue("truck-fleet", int(ids[H.node[h]]), lim, used, "trucks_h", _binding(lim, used),
+                              value * per_s))
     if lam is not None:
         per_hub = np.bincount(ops.drone_edges.hub, weights=a, minlength=H.n_hubs)
         for r, h in zip(lay.rows.drone_fleet, lay.rows.drone_fleet_hub):

@@ -25,6 +25,7 @@ from .formulation import (AllPaths, Formulation, GivenPaths, KShortestPaths, Lin
 from .latency import LatencyModel
 from .layouts import (ExplicitPathLayout, HopLayout, Layout, LiftedPathLayout, LinkLayout, QPRows,
                       build_hop_layout, build_link_layout, build_path_layout)
+from .layouts.hub_paths import build_hub_path_layout
 from .layouts.hubs import HubLinkLayout, build_hub_link_layout
 from . import paths as path_sets
 from .paths import PathSet
@@ -360,21 +361,59 @@ def _build_operations_problem(scenario: Scenario, latency_model: LatencyModel, g
                               form: Formulation, weights: np.ndarray, t0: float,
                               x_unit: float | None) -> DeliveryProblem:
     """Several hubs or drone limits (SPEC section 8): the link form over hubs and drone edges."""
-    if not isinstance(form, LinkForm):
-        raise InputError("formulation: a scenario with several hubs or drone limits is solved in the link form "
-                         "(exact); the path form covers the paper's one-hub set-up only", parameter="formulation",
-                         value="path")
     ops = scenario.ops
     _check_fleets(scenario, drones)
-    lay, rows = build_hub_link_layout(scenario, ops, drones, x_unit)
-    reachable = np.zeros(scenario.network.n_nodes, dtype=bool)
-    reachable[lay.destinations] = True
+    net = scenario.network
+    reachable = np.zeros(net.n_nodes, dtype=bool)
+    paths = None
+    if isinstance(form, LinkForm):
+        lay, rows = build_hub_link_layout(scenario, ops, drones, x_unit)
+        reachable[lay.destinations] = True
+        how = "by road"
+    else:
+        paths, path_hub, how = _paths_from_every_hub(scenario, weights, form)
+        lay, rows = build_hub_path_layout(scenario, ops, drones, paths, path_hub)
+        reachable[paths.end_node] = True
     T = objective_terms(scenario, weights, gamma)
     return DeliveryProblem(
         scenario=scenario, latency_model=latency_model, gamma=gamma, drones=drones, form=form, layout=lay,
-        weights=weights, terms=T, qp=_qp(lay, rows, T), scope=PathScope(reachable=reachable, paths=None, how="by road"),
+        weights=weights, terms=T, qp=_qp(lay, rows, T), scope=PathScope(reachable=reachable, paths=paths, how=how),
         cheapest_budget_usd_h=float("nan"), build_seconds=time.perf_counter() - t0,
     )
+
+
+def _paths_from_every_hub(scenario: Scenario, weights: np.ndarray,
+                          form: Formulation) -> tuple[PathSet, np.ndarray, str]:
+    """The path form's paths from every hub (each hub's P_K or k shortest), and each path's hub."""
+    from .layouts.hub_paths import concat_path_sets
+
+    if form.writing not in (PathWriting.AUTO, PathWriting.LIFTED):
+        raise InputError(f"path_hessian: several hubs are written with path variables (lifted), not "
+                         f"{form.writing.value!r}", parameter="path_hessian", value=form.writing.value)
+    net = scenario.network
+    hubs = scenario.ops.hubs.node
+    dest = scenario.demand_parcels_h > 0
+    if isinstance(form, GivenPaths):
+        start = form.paths.start_node(net) if form.paths.n_paths else np.zeros(0, np.int64)
+        hub_of = np.full(net.n_nodes, -1, dtype=np.int64)
+        hub_of[hubs] = np.arange(hubs.size)
+        if np.any(hub_of[start] < 0):
+            p = int(np.flatnonzero(hub_of[start] < 0)[0])
+            raise InputError(f"paths: path {p} starts at node {int(net.node_ids[start[p]])}, which is not a hub",
+                             parameter="paths")
+        return form.paths, hub_of[start], "by the given paths"
+    sets = []
+    for h in hubs:
+        if isinstance(form, KShortestPaths):
+            sets.append(path_sets.k_shortest_paths(net, int(h), form.k, weights[:, 0],
+                                                   destinations=np.flatnonzero(dest)))
+        else:
+            sets.append(path_sets.enumerate_paths(net, int(h), form.max_edges, max_paths=form.max_paths,
+                                                  destinations=dest))
+    path_hub = np.repeat(np.arange(hubs.size), [s.n_paths for s in sets])
+    how = (f"by the {form.k} shortest paths from each hub" if isinstance(form, KShortestPaths)
+           else f"within {form.max_edges} edges of a hub")
+    return concat_path_sets(net, sets), path_hub, how
 
 
 def _check_fleets(scenario: Scenario, drones: bool) -> None:

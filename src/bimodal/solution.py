@@ -13,7 +13,7 @@ import numpy as np
 
 from .decomposition import PathFlows
 from .errors import SolverError
-from .layouts.hubs import HubLinkLayout
+from .layouts.hubs import OperationsLayout
 from .problem import DeliveryProblem
 from .verification import Verification, verify
 
@@ -48,7 +48,7 @@ def verified_flows(problem: DeliveryProblem, z: np.ndarray, *, what: str, solver
     sc = problem.scenario
     x, y = problem.split(z)
     layout = problem.layout
-    a = layout.drone_flows(z) if isinstance(layout, HubLinkLayout) else None
+    a = layout.drone_flows(z) if isinstance(layout, OperationsLayout) else None
     check = verify(sc, problem.drones, x, y, a)
     if not check.ok:
         raise SolverError(f"{what}: solver {solver} returned a solution that fails verification: {check.worst()}",

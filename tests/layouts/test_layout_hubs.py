@@ -145,10 +145,49 @@ def test_truck_fleet_too_small_says_by_how_much():
         plan(sc, MODEL, gamma=0.5, drones=False)
 
 
-def test_path_form_refused_with_the_parameter():
-    with pytest.raises(InputError, match="link form") as err:
-        build_problem(sc_of(), MODEL, gamma=0.5, formulation="path")
-    assert err.value.parameter == "formulation"
+@pytest.mark.parametrize("gamma", [0.0, 0.5, 1.0])
+@pytest.mark.parametrize("drones", [False, True])
+def test_path_form_from_every_hub_equals_the_link_form_when_k_covers_it(gamma, drones):
+    from bimodal.layouts.hub_paths import HubPathLayout
+
+    sc = sc_of(hubs=[{"node": 0, "drone_fleet_parcels_h": 5.0, "drone_speed_km_h": 1000.0},
+                     {"node": 3, "truck_fleet_trucks_h": 8.0}], payload={"nodes": {"2": 0.6}})
+    link = plan(sc, MODEL, gamma=gamma, drones=drones, formulation="link")
+    path = plan(sc, MODEL, gamma=gamma, drones=drones, formulation="path", max_path_edges=3)
+    assert isinstance(build_problem(sc, MODEL, gamma=gamma, drones=drones, formulation="path",
+                                    max_path_edges=3).layout, HubPathLayout)
+    assert path.formulation == "path" and path.n_paths == 4  # 0-1, 0-1-2, 3-2, 3-2-1
+    assert path.metrics.objective_h == pytest.approx(link.metrics.objective_h, rel=1e-6, abs=1e-9)
+    assert path.metrics.parcel_latency_h == pytest.approx(link.metrics.parcel_latency_h, rel=1e-5)
+    np.testing.assert_allclose(path.drone_flow_parcels_h, link.drone_flow_parcels_h, atol=1e-4)
+    assert starts_ok(path, sc)
+    if gamma > 0:  # unique edge flows and multipliers
+        np.testing.assert_allclose(path.x_veh_h, link.x_veh_h, atol=1e-4)
+        by = {(lv.kind, lv.node): lv for lv in link.limits}
+        for lv in path.limits:
+            assert lv.binding == by[(lv.kind, lv.node)].binding
+            assert lv.value_min_per_unit == pytest.approx(by[(lv.kind, lv.node)].value_min_per_unit, rel=1e-3,
+                                                          abs=1e-7)
+
+
+def starts_ok(p, sc) -> bool:
+    p.path_flows.paths.validate(sc.network, hubs=sc.ops.hubs.node)
+    return bool(np.isin(p.path_flows.paths.start_node(sc.network), sc.ops.hubs.node).all())
+
+
+def test_k_shortest_from_every_hub_is_an_upper_bound(networks_dir):
+    sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
+    link = plan(sc, test_model(), gamma=0.5, formulation="link")
+    k2 = plan(sc, test_model(), gamma=0.5, formulation="path", k_shortest=2)
+    assert k2.n_paths <= 2 * 3 * 23
+    assert k2.metrics.objective_h >= link.metrics.objective_h * (1 - 1e-7)
+    assert k2.verification.ok and starts_ok(k2, sc)
+
+
+def test_several_hubs_need_path_variables():
+    with pytest.raises(InputError, match="lifted") as err:
+        build_problem(sc_of(), MODEL, gamma=0.5, formulation="path", path_hessian="hop-layered")
+    assert err.value.parameter == "path_hessian"
 
 
 @pytest.mark.parametrize("name", ["example", "sioux-falls", "anaheim", "chicago-sketch"])

@@ -15,7 +15,7 @@ there are no a variables and y = d / m is fixed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
@@ -30,7 +30,8 @@ from ..operations import Operations
 from ..scenario import Scenario
 from .base import Layout, QPRows, freeze
 
-__all__ = ["HubLinkLayout", "build_hub_link_layout", "hub_truck_edges", "HubRows"]
+__all__ = ["OperationsLayout", "HubLinkLayout", "build_hub_link_layout", "hub_truck_edges", "HubRows",
+           "check_served", "drone_rows"]
 
 
 def _reach(n: int, tail: np.ndarray, head: np.ndarray, sources: np.ndarray) -> np.ndarray:
@@ -70,12 +71,63 @@ class HubRows:
     drone_fleet_hub: np.ndarray   # their hub indices
     payload: np.ndarray           # rows, one per destination with pi_v < 1 and drone edges
     payload_node: np.ndarray      # their nodes
-    truck_fleet_var: np.ndarray   # z indices of t_h with a finite truck fleet
+    truck_fleet_var: np.ndarray   # z indices of t_h with a finite truck fleet (a bound), or empty
     truck_fleet_hub: np.ndarray   # their hub indices
+    truck_fleet_row: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # or A_ineq rows
 
 
 @dataclass(frozen=True, eq=False)
-class HubLinkLayout(Layout):
+class OperationsLayout(Layout):
+    """What the several-hub layouts share: drone-edge variables (a / m) and the limit rows.
+
+    Attributes
+    ----------
+    parcels_per_truck
+        m (a = m z on the drone columns).
+    hub_nodes
+        The hubs' nodes.
+    drone_edge_ids, a_cols
+        The drone edges (indices into ``operations.drone_edges``) with a variable, and
+        their columns.
+    n_drone_edges
+        Number of drone edges of the operations.
+    q_a_per_gamma
+        Objective coefficient of each a column divided by gamma (hours per column unit).
+    rows
+        :class:`HubRows`.
+    """
+
+    parcels_per_truck: float
+    hub_nodes: np.ndarray
+    drone_edge_ids: np.ndarray
+    a_cols: np.ndarray
+    n_drone_edges: int
+    q_a_per_gamma: np.ndarray
+    rows: HubRows
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        freeze(self.hub_nodes, self.drone_edge_ids, self.a_cols, self.q_a_per_gamma)
+
+    def drone_flows(self, z: np.ndarray) -> np.ndarray:
+        """Parcels/h on every drone edge of the operations (0 where it has no variable)."""
+        out = np.zeros(self.n_drone_edges)
+        out[self.drone_edge_ids] = self.parcels_per_truck * z[self.a_cols]
+        return out
+
+    def departures(self, z: np.ndarray, n_hubs: int) -> np.ndarray:  # pragma: no cover - abstract
+        """Trucks/h leaving each hub."""
+        raise NotImplementedError
+
+    def linear_and_constant(self, T, scale: float) -> tuple[np.ndarray, float]:
+        # no q_y: drone parcels are variables of their own, their latency is on a
+        q = np.asarray(self.x_of_z.T @ (T.q_x * scale), dtype=float)
+        q[self.a_cols] += T.gamma * self.q_a_per_gamma * scale
+        return q, (1.0 - T.gamma) * T.ls_const * scale
+
+
+@dataclass(frozen=True, eq=False)
+class HubLinkLayout(OperationsLayout):
     """Variables of the several-hub link form.
 
     Attributes
@@ -99,42 +151,22 @@ class HubLinkLayout(Layout):
     formulation: ClassVar[str] = "link"
     diagonal_hessian: ClassVar[bool] = True
 
-    edges: np.ndarray
-    x_unit_veh_h: float
-    parcels_per_truck: float
-    hub_nodes: np.ndarray
-    hubs_with_t: np.ndarray
-    t_cols: np.ndarray
-    destinations: np.ndarray
-    y_cols: np.ndarray
-    drone_edge_ids: np.ndarray
-    a_cols: np.ndarray
-    n_drone_edges: int
-    q_a_per_gamma: np.ndarray
-    rows: HubRows
+    edges: np.ndarray = None
+    x_unit_veh_h: float = 1.0
+    hubs_with_t: np.ndarray = None
+    t_cols: np.ndarray = None
+    destinations: np.ndarray = None
+    y_cols: np.ndarray = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        freeze(self.edges, self.hub_nodes, self.hubs_with_t, self.t_cols, self.destinations, self.y_cols,
-               self.drone_edge_ids, self.a_cols, self.q_a_per_gamma)
-
-    def drone_flows(self, z: np.ndarray) -> np.ndarray:
-        """Parcels/h on every drone edge of the operations (0 where it has no variable)."""
-        out = np.zeros(self.n_drone_edges)
-        out[self.drone_edge_ids] = self.parcels_per_truck * z[self.a_cols]
-        return out
+        freeze(self.edges, self.hubs_with_t, self.t_cols, self.destinations, self.y_cols)
 
     def departures(self, z: np.ndarray, n_hubs: int) -> np.ndarray:
         """Trucks/h leaving each hub (t_h)."""
         out = np.zeros(n_hubs)
         out[self.hubs_with_t] = z[self.t_cols]
         return out
-
-    def linear_and_constant(self, T, scale: float) -> tuple[np.ndarray, float]:
-        # no q_y: drone parcels are variables of their own, their latency is on a
-        q = np.asarray(self.x_of_z.T @ (T.q_x * scale), dtype=float)
-        q[self.a_cols] += T.gamma * self.q_a_per_gamma * scale
-        return q, (1.0 - T.gamma) * T.ls_const * scale
 
     def path_flows(self, network: RoadNetwork, hub: int, z: np.ndarray, x: np.ndarray,
                    tolerance: float) -> PathFlows:
@@ -204,7 +236,7 @@ def build_hub_link_layout(scenario: Scenario, operations: Operations, drones: bo
         a_ids = np.flatnonzero((d[de.node] > 0) & (ops.payload_share[de.node] > 0))
     else:
         a_ids = np.zeros(0, dtype=np.int64)
-    _check_served(scenario, ops, dests, reached, a_ids, drones)
+    check_served(scenario, ops, dests, reached, a_ids, drones)
     # hubs with a departure variable: those with a kept outgoing edge
     has_out = np.zeros(n, dtype=bool)
     has_out[net.tail[edges]] = True
@@ -243,47 +275,11 @@ def build_hub_link_layout(scenario: Scenario, operations: Operations, drones: bo
         eq_blocks.append(A_dem)
         eq_rhs.append(cap[dests])
     # inequalities: payload, drone fleets, budget
-    ineq_r, ineq_c, ineq_v, ineq_b = [], [], [], []
-    n_rows = 0
-    pay_nodes = np.zeros(0, dtype=np.int64)
-    fleet_hubs = np.zeros(0, dtype=np.int64)
-    if na:
-        an = de.node[a_ids]
-        pay_nodes = np.unique(an[ops.payload_share[an] < 1.0])
-        if pay_nodes.size:
-            prow = np.full(n, -1, dtype=np.int64)
-            prow[pay_nodes] = np.arange(pay_nodes.size)
-            sel = prow[an] >= 0
-            ineq_r.append(n_rows + prow[an[sel]])
-            ineq_c.append(a_cols[sel])
-            ineq_v.append(np.ones(int(sel.sum())))
-            ineq_b.append(ops.payload_share[pay_nodes] * cap[pay_nodes])
-            n_rows += pay_nodes.size
-        ah = de.hub[a_ids]
-        fleet_hubs = np.unique(ah[np.isfinite(H.drone_fleet_parcels_h[ah])])
-        if fleet_hubs.size:
-            frow = np.full(nh, -1, dtype=np.int64)
-            frow[fleet_hubs] = np.arange(fleet_hubs.size)
-            sel = frow[ah] >= 0
-            ineq_r.append(n_rows + frow[ah[sel]])
-            ineq_c.append(a_cols[sel])
-            ineq_v.append(np.ones(int(sel.sum())))
-            ineq_b.append(H.drone_fleet_parcels_h[fleet_hubs] / m)
-            n_rows += fleet_hubs.size
-    budget_row = None
-    coef_t = H.truck_cost_usd_h[hubs_t]
-    coef_a = m * de.cost_usd_parcel[a_ids]
-    if nt + na:
-        budget_row = n_rows
-        ineq_r.append(np.full(nt + na, n_rows))
-        ineq_c.append(np.concatenate([t_cols, a_cols]))
-        ineq_v.append(np.concatenate([coef_t, coef_a]))
-        ineq_b.append(np.array([scenario.budget_usd_h]))
-        n_rows += 1
-    A_ineq = b_ineq = None
-    if n_rows:
-        A_ineq = csr_from_entries(np.concatenate(ineq_r), np.concatenate(ineq_c), np.concatenate(ineq_v), (n_rows, nz))
-        b_ineq = np.concatenate(ineq_b)
+    T_sel = csr_from_entries(hubs_t, t_cols, np.ones(nt), (nh, nz))
+    blocks, rhs, pay_nodes, fleet_hubs, budget_row = drone_rows(
+        scenario, ops, a_ids, a_cols, nz, 0, departures=T_sel, truck_cost=H.truck_cost_usd_h)
+    A_ineq = sp.vstack(blocks, format="csr") if blocks else None
+    b_ineq = np.concatenate(rhs) if rhs else None
     lb = np.zeros(nz)
     ub = np.full(nz, np.inf)
     ub[t_cols] = H.truck_fleet_trucks_h[hubs_t]
@@ -293,22 +289,61 @@ def build_hub_link_layout(scenario: Scenario, operations: Operations, drones: bo
     x_of_z = sp.csr_matrix((np.full(ne, unit), (edges, cols)), shape=(m_e, nz))
     y_of_z = sp.csr_matrix((np.ones(ny), (y_nodes, y_cols)), shape=(n, nz))
     D = float(d.sum())
-    rows = HubRows(budget=budget_row, drone_fleet=np.arange(fleet_hubs.size) + (pay_nodes.size),
+    rows = HubRows(budget=budget_row, drone_fleet=np.arange(fleet_hubs.size) + pay_nodes.size,
                    drone_fleet_hub=fleet_hubs, payload=np.arange(pay_nodes.size), payload_node=pay_nodes,
                    truck_fleet_var=t_cols[tf], truck_fleet_hub=hubs_t[tf])
     layout = HubLinkLayout(
-        x_of_z=x_of_z, y_of_z=y_of_z, y_offset=y_offset, lb=lb, ub=ub, edges=edges, x_unit_veh_h=unit,
-        parcels_per_truck=m, hub_nodes=H.node, hubs_with_t=hubs_t, t_cols=t_cols, destinations=y_nodes,
-        y_cols=y_cols, drone_edge_ids=a_ids, a_cols=a_cols, n_drone_edges=de.n_edges,
-        q_a_per_gamma=m * de.latency_h[a_ids] / D, rows=rows,
+        x_of_z=x_of_z, y_of_z=y_of_z, y_offset=y_offset, lb=lb, ub=ub, parcels_per_truck=m, hub_nodes=H.node,
+        drone_edge_ids=a_ids, a_cols=a_cols, n_drone_edges=de.n_edges, q_a_per_gamma=m * de.latency_h[a_ids] / D,
+        rows=rows, edges=edges, x_unit_veh_h=unit, hubs_with_t=hubs_t, t_cols=t_cols, destinations=y_nodes,
+        y_cols=y_cols,
     )
     qp_rows = QPRows(A_eq=sp.vstack(eq_blocks, format="csr"), b_eq=np.concatenate(eq_rhs), A_ineq=A_ineq,
                      b_ineq=b_ineq)
     return layout, qp_rows
 
 
-def _check_served(scenario: Scenario, ops: Operations, dests: np.ndarray, reached: np.ndarray,
-                  a_ids: np.ndarray, drones: bool) -> None:
+def drone_rows(scenario: Scenario, ops: Operations, a_ids: np.ndarray, a_cols: np.ndarray, nz: int, r0: int, *,
+               departures: sp.csr_matrix, truck_cost: np.ndarray):
+    """Payload, drone-fleet and budget rows over z (numbered from ``r0``, in that order).
+
+    ``departures`` (n_hubs x nz) gives each hub's trucks/h from z. Returns
+    ``(blocks, rhs, payload_nodes, fleet_hubs, budget_row)``.
+    """
+    H, de = ops.hubs, ops.drone_edges
+    m = scenario.parcels_per_truck
+    cap = scenario.demand_parcels_h / m
+    n, nh, na = scenario.network.n_nodes, H.n_hubs, a_ids.size
+    blocks, rhs = [], []
+    pay_nodes = fleet_hubs = np.zeros(0, dtype=np.int64)
+    if na:
+        an, ah = de.node[a_ids], de.hub[a_ids]
+        pay_nodes = np.unique(an[ops.payload_share[an] < 1.0])
+        if pay_nodes.size:
+            prow = np.full(n, -1, dtype=np.int64)
+            prow[pay_nodes] = np.arange(pay_nodes.size)
+            sel = prow[an] >= 0
+            blocks.append(csr_from_entries(prow[an[sel]], a_cols[sel], np.ones(int(sel.sum())), (pay_nodes.size, nz)))
+            rhs.append(ops.payload_share[pay_nodes] * cap[pay_nodes])
+        fleet_hubs = np.unique(ah[np.isfinite(H.drone_fleet_parcels_h[ah])])
+        if fleet_hubs.size:
+            frow = np.full(nh, -1, dtype=np.int64)
+            frow[fleet_hubs] = np.arange(fleet_hubs.size)
+            sel = frow[ah] >= 0
+            blocks.append(csr_from_entries(frow[ah[sel]], a_cols[sel], np.ones(int(sel.sum())), (fleet_hubs.size, nz)))
+            rhs.append(H.drone_fleet_parcels_h[fleet_hubs] / m)
+    budget = (sp.csr_matrix(np.asarray(truck_cost, dtype=float)[None, :]) @ departures).tocsr()
+    budget = budget + csr_from_entries(np.zeros(na, dtype=np.int64), a_cols, m * de.cost_usd_parcel[a_ids], (1, nz))
+    budget_row = None
+    if budget.nnz:
+        budget_row = r0 + pay_nodes.size + fleet_hubs.size
+        blocks.append(budget.tocsr())
+        rhs.append(np.array([scenario.budget_usd_h]))
+    return blocks, rhs, pay_nodes, fleet_hubs, budget_row
+
+
+def check_served(scenario: Scenario, ops: Operations, dests: np.ndarray, reached: np.ndarray,
+                 a_ids: np.ndarray, drones: bool, how: str = "from any hub") -> None:
     """Name every destination that no truck reaches and no drone may serve, with the reason."""
     ids = scenario.network.node_ids
     flown = np.zeros(scenario.network.n_nodes, dtype=bool)
@@ -319,7 +354,7 @@ def _check_served(scenario: Scenario, ops: Operations, dests: np.ndarray, reache
     why = []
     for v in bad[:10]:
         if not drones:
-            why.append(f"{int(ids[v])} (no truck route from any hub; drones are off)")
+            why.append(f"{int(ids[v])} (no truck route {how}; drones are off)")
         elif ops.out_of_range[v]:
             why.append(f"{int(ids[v])} (no truck route; out of every hub's drone range)")
         elif ops.behind_zone[v]:

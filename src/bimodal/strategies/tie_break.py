@@ -16,9 +16,11 @@ from ..problem import DeliveryProblem
 from ..solvers import QP, QPSolution, solve_qp
 from .base import SolveContext, checked
 
-__all__ = ["TIE_BREAK_RTOL", "constrained_tie_break"]
+__all__ = ["TIE_BREAK_RTOL", "RETRY_RTOLS", "constrained_tie_break"]
 
 TIE_BREAK_RTOL = 1e-9  # SPEC section 5: societal latency optimal to a relative 1e-9
+#: The LS row's relative slack, tried in order while the tie-break QP is infeasible.
+RETRY_RTOLS = (TIE_BREAK_RTOL, 1e-8, 1e-7)
 
 
 def constrained_tie_break(problem: DeliveryProblem, z: np.ndarray,
@@ -33,19 +35,29 @@ def constrained_tie_break(problem: DeliveryProblem, z: np.ndarray,
     # LS(z) = ls_row z + ls_const  (hours)
     ls_row = sp.csr_matrix(np.asarray(x_map.T @ T.ls_x).reshape(1, -1))
     ls_opt = float((ls_row @ z)[0]) + T.ls_const
-    rhs = ls_opt * (1.0 + TIE_BREAK_RTOL) - T.ls_const
     # the parcel-latency objective is J at gamma = 1; reuse the assembly
     qp = problem.with_gamma(1.0).qp
     s = problem.objective_scale
     A_ineq = ls_row * s if qp.A_ineq is None else sp.vstack([qp.A_ineq, ls_row * s], format="csr")
-    b_ineq = np.array([rhs * s]) if qp.b_ineq is None else np.concatenate([qp.b_ineq, [rhs * s]])
-    qp2 = QP(P=qp.P, q=qp.q, constant=qp.constant, A_eq=qp.A_eq, b_eq=qp.b_eq,
-             A_ineq=A_ineq, b_ineq=b_ineq, lb=qp.lb, ub=qp.ub)
-    try:
-        sol2 = checked(solve_qp(qp2, solver=ctx.solver, settings=ctx.settings_for(problem)), ctx.solver,
-                       ctx.describe(problem) + " (tie-break)")
-    except (SolverError, InfeasibleError):
-        return z, None  # the first optimum stands; the tie-break is a refinement only
+    sol2 = None
+    # The first optimum holds its rows only to the solver's tolerance, so LS* may sit a hair
+    # below the true optimum and the LS row at SPEC's relative 1e-9 can be infeasible; the
+    # row is then widened step by step, never past the 1e-6 at which a result is refused.
+    for rtol in RETRY_RTOLS:
+        rhs = ls_opt * (1.0 + rtol) - T.ls_const
+        b_ineq = np.array([rhs * s]) if qp.b_ineq is None else np.concatenate([qp.b_ineq, [rhs * s]])
+        qp2 = QP(P=qp.P, q=qp.q, constant=qp.constant, A_eq=qp.A_eq, b_eq=qp.b_eq,
+                 A_ineq=A_ineq, b_ineq=b_ineq, lb=qp.lb, ub=qp.ub)
+        try:
+            sol2 = checked(solve_qp(qp2, solver=ctx.solver, settings=ctx.settings_for(problem)), ctx.solver,
+                           ctx.describe(problem) + " (tie-break)")
+            break
+        except InfeasibleError:
+            continue
+        except SolverError:
+            return z, None  # the first optimum stands; the tie-break is a refinement only
+    if sol2 is None:
+        return z, None
     x2 = x_map @ sol2.z
     ls2 = float(T.ls_x @ x2) + T.ls_const
     if ls2 > ls_opt * (1.0 + 1e-6):  # numerically drifted off the optimal face: keep the first
