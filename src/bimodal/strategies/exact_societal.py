@@ -111,10 +111,34 @@ def least_societal_latency(problem: DeliveryProblem) -> SocietalOptimum:
                          "unrestricted routes)", parameter="problem", layout=type(layout).__name__)
     sc = problem.scenario
     net = sc.network
-    n, hub = net.n_nodes, sc.hub
     T = problem.terms
+    e, dist, pred = _cheapest_routes(sc, T.ls_x)
+    cap = sc.demand_parcels_h / sc.parcels_per_truck
+    dest = np.flatnonzero(problem.reachable & (cap > 0))
+    finite = dist[np.isfinite(dist)]
+    tol = 1e-12 * float(finite.max(initial=0.0))
+    y_min = float(-problem.qp.b_ineq[0]) if (problem.drones and layout.budget is BudgetRow.MIN_TRUCKS) else 0.0
+    y, y_free, y_face, equality = _fill_arrivals(dist, dest, cap, problem.drones, y_min, tol)
+    x = _route_over_tree(net, e, pred, y)
+    z = layout.z_of(x, y)
+    # the optimal face over z: edges of zero reduced cost, the arrivals left free
+    tight = np.zeros(net.n_edges, dtype=bool)
+    ek = np.flatnonzero(truck_edges(sc))
+    rc = T.ls_x[ek] + dist[net.tail[ek]] - dist[net.head[ek]]
+    tight[ek[rc <= tol]] = True
+    free = (layout.x_of_z.T @ tight.astype(float) + layout.y_of_z.T @ y_free.astype(float)) > 0
+    fixed = layout.y_of_z.T @ y_face
+    return SocietalOptimum(ls_h=float(T.ls_const + T.ls_x @ x), z=np.asarray(z), face_free=np.asarray(free),
+                           face_fixed=np.asarray(fixed), budget_equality=equality)
+
+
+def _cheapest_routes(sc, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shortest-path tree from the hub over the truck edges by ``cost``: the deduplicated edges
+    (sorted by (tail, head); of parallel edges the cheapest), distances and predecessors."""
+    net = sc.network
+    n = net.n_nodes
     e = np.flatnonzero(truck_edges(sc))
-    c = T.ls_x[e]
+    c = cost[e]
     # parallel edges: keep the cheapest (a sparse matrix would add them up)
     order = np.lexsort((c, net.head[e], net.tail[e]))
     e, c = e[order], c[order]
@@ -122,32 +146,42 @@ def least_societal_latency(problem: DeliveryProblem) -> SocietalOptimum:
     first[1:] = (net.tail[e][1:] != net.tail[e][:-1]) | (net.head[e][1:] != net.head[e][:-1])
     e, c = e[first], c[first]
     G = sp.csr_matrix((c, (net.tail[e], net.head[e])), shape=(n, n))  # explicit zeros are edges
-    dist, pred = sp.csgraph.dijkstra(G, directed=True, indices=hub, return_predecessors=True)
-    cap = sc.demand_parcels_h / sc.parcels_per_truck
-    dest = np.flatnonzero(problem.reachable & (cap > 0))
+    dist, pred = sp.csgraph.dijkstra(G, directed=True, indices=sc.hub, return_predecessors=True)
+    return e, dist, pred
+
+
+def _fill_arrivals(dist: np.ndarray, dest: np.ndarray, cap: np.ndarray, drones: bool, y_min: float,
+                   tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Arrivals y minimising sum dist_v y_v over 0 <= y <= cap, sum y >= y_min: the cheapest
+    destinations filled first. Also the face: which arrivals are free, the fixed values,
+    and whether sum y is pinned (the budget binds with a positive marginal cost)."""
+    n = dist.size
     y = np.zeros(n)
-    finite = dist[np.isfinite(dist)]
-    tol = 1e-12 * float(finite.max(initial=0.0))
     y_face = np.zeros(n)                 # value on the face where fixed
     y_free = np.zeros(n, dtype=bool)
     equality = False
-    if not problem.drones:
+    if not drones:
         y[dest] = cap[dest]
+        return y, y_free, y_face, equality
+    by_cost = dest[np.argsort(dist[dest], kind="stable")]
+    before = np.concatenate([[0.0], np.cumsum(cap[by_cost])[:-1]])
+    y[by_cost] = np.minimum(cap[by_cost], np.maximum(y_min - before, 0.0))
+    served = by_cost[y[by_cost] > 0]
+    theta = float(dist[served].max()) if served.size else 0.0  # marginal cost per truck
+    if theta <= tol:  # free trucks: any split of the cheapest destinations, sum y >= y_min
+        y_free[dest[dist[dest] <= tol]] = True
     else:
-        y_min = float(-problem.qp.b_ineq[0]) if layout.budget is BudgetRow.MIN_TRUCKS else 0.0
-        by_cost = dest[np.argsort(dist[dest], kind="stable")]
-        before = np.concatenate([[0.0], np.cumsum(cap[by_cost])[:-1]])
-        y[by_cost] = np.minimum(cap[by_cost], np.maximum(y_min - before, 0.0))
-        served = by_cost[y[by_cost] > 0]
-        theta = float(dist[served].max()) if served.size else 0.0  # marginal cost per truck
-        if theta <= tol:  # free trucks: any split of the cheapest destinations, sum y >= y_min
-            y_free[dest[dist[dest] <= tol]] = True
-        else:
-            y_free[dest[np.abs(dist[dest] - theta) <= tol]] = True
-            cheap = dest[dist[dest] < theta - tol]
-            y_face[cheap] = cap[cheap]
-            equality = True
-    # route y over the tree: subtree sums, deepest level first (depth by pointer doubling)
+        y_free[dest[np.abs(dist[dest] - theta) <= tol]] = True
+        cheap = dest[dist[dest] < theta - tol]
+        y_face[cheap] = cap[cheap]
+        equality = True
+    return y, y_free, y_face, equality
+
+
+def _route_over_tree(net, e: np.ndarray, pred: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Edge flows that carry the arrivals y along the shortest-path tree: subtree sums, deepest
+    level first (depth by pointer doubling, one vectorised step per level)."""
+    n = net.n_nodes
     in_tree = np.flatnonzero(pred >= 0)
     parent = np.arange(n)
     parent[in_tree] = pred[in_tree]
@@ -171,16 +205,7 @@ def least_societal_latency(problem: DeliveryProblem) -> SocietalOptimum:
         v = in_tree[level]
         x[tree_edge[level]] = acc[v]
         np.add.at(acc, parent[v], acc[v])
-    z = layout.z_of(x, y)
-    # the optimal face over z
-    tight = np.zeros(net.n_edges, dtype=bool)
-    ek = np.flatnonzero(truck_edges(sc))
-    rc = T.ls_x[ek] + dist[net.tail[ek]] - dist[net.head[ek]]
-    tight[ek[rc <= tol]] = True
-    free = (layout.x_of_z.T @ tight.astype(float) + layout.y_of_z.T @ y_free.astype(float)) > 0
-    fixed = layout.y_of_z.T @ y_face
-    return SocietalOptimum(ls_h=float(T.ls_const + T.ls_x @ x), z=np.asarray(z), face_free=np.asarray(free),
-                           face_fixed=np.asarray(fixed), budget_equality=equality)
+    return x
 
 
 def face_tie_break(problem: DeliveryProblem, z: np.ndarray, face: SocietalOptimum,
