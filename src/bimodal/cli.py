@@ -269,6 +269,119 @@ def calibrate(
 
 
 @app.command()
+def site(
+    scenario: str = typer.Argument(..., help="Built-in scenario name or scenario TOML file."),
+    candidates: str = typer.Option(..., "--candidates", help="Candidate hub nodes: comma-separated node numbers, or all-through (every through node; zone centroids are never hubs)."),
+    hubs: int = typer.Option(..., "--hubs", help="k, the number of hubs to place."),
+    gamma: float = typer.Option(0.5, "--gamma", "-g", help="Gamma in [0, 1] of J = gamma L + (1 - gamma) LS."),
+    drones: bool = typer.Option(True, "--drones/--no-drones", help="With drones (default) or trucks only."),
+    exhaustive_limit: int = typer.Option(5000, "--exhaustive-limit", help="Evaluate every k-subset when there are at most N of them, else greedy then swaps (a heuristic)."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Local processes solving the sets (default: one per CPU; 1: this process)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS (tcp://host:port) to solve the sets on."),
+    cache: Optional[Path] = typer.Option(None, "--cache", help="Cache folder (resume): one JSON record per evaluated set."),
+    latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
+    data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write the ranking CSV, the search's JSON, and the best set's plan (JSON, CSV tables, PNG) into DIR (replaced as a whole)."),
+    top: int = typer.Option(10, "--top", help="How many evaluated sets to print, best first."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
+) -> None:
+    """Site k hubs (SPEC section 8): the set of candidates with the least J, one QP per set.
+
+    Exhaustive when C(candidates, k) <= --exhaustive-limit, else greedy (one hub at a time)
+    then single swaps until none improves; the output says which. Every new hub takes the
+    limits and prices of the scenario's first hub. Evaluated sets are cached as they finish
+    (--cache): an interrupted run resumes without solving them again.
+    """
+    import signal
+
+    from .scenario import load_scenario
+    from .siting import parse_candidates, site_hubs
+
+    if top < 0:
+        raise InputError(f"--top is {top}, expected at least 0")
+    if out is not None:  # before the work: a bad --out fails now, not after the search
+        from .fileio import check_replaceable_dir
+
+        check_replaceable_dir(out, parameter="out")
+    sc = load_scenario(scenario, data_dir=data_dir)
+    model = _load_model(latency_model)
+    cand = parse_candidates(sc, candidates)
+
+    def _term(signum, frame):  # SIGTERM -> KeyboardInterrupt: the worker pool shuts down cleanly
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, _term)
+    try:
+        res = site_hubs(sc, model, k=hubs, candidates=cand, gamma=gamma, drones=drones,
+                        exhaustive_limit=exhaustive_limit, workers=workers, scheduler=scheduler, cache_dir=cache,
+                        progress=progress)
+    except KeyboardInterrupt:
+        err_console.print("interrupted; " + ("evaluated sets are cached, rerun the same command to resume"
+                                             if cache is not None else "nothing kept (no --cache)"))
+        raise typer.Exit(130) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if out is not None:
+        _write_site(res, out)
+    if as_json:
+        sys.stdout.write(json.dumps(res.to_dict(), indent=2, allow_nan=False) + "\n")
+        return
+    print(_site_report(res, top))
+
+
+def _site_report(res, top: int) -> str:
+    """``bimodal site``'s text: the search, the best set and J, the top evaluated sets."""
+    hubs = lambda h: ", ".join(map(str, h))  # noqa: E731
+    sc = res.scenario
+    lines = [f"{sc.title or sc.name}",
+             f"{res.k} hub(s) among {len(res.candidates)} candidates, gamma = {res.gamma:g}, "
+             f"drones {'on' if res.drones else 'off'}, link form; J in minutes"]
+    if res.method == "exhaustive":
+        lines.append(f"method: exhaustive, all {res.n_subsets:,} sets (limit {res.exhaustive_limit:,}): the optimum")
+    else:
+        gj = res.greedy_objective_min
+        lines.append(f"method: greedy+swaps, a heuristic ({res.n_subsets:,} sets > limit {res.exhaustive_limit:,}): "
+                     f"greedy chose {hubs(res.greedy)} (J = "
+                     + (f"{gj:.4f}" if gj != float("inf") else "inf, infeasible")
+                     + f"), then {res.n_swaps} improving swap(s)")
+    m = res.best_metrics
+    lines.append(f"best: hubs {hubs(res.best)}  J = {res.best_objective_min:.4f} min  (societal "
+                 f"{m.societal_latency_min:.4f} min, parcel {m.parcel_latency_min:.4f} min)")
+    where = f"on {res.scheduler}" if res.scheduler else f"{res.workers} process(es)"
+    lines.append(f"{len(res.evaluations):,} sets evaluated: {res.n_qps:,} QPs solved, {res.n_cached:,} from the cache, "
+                 f"{res.n_infeasible:,} infeasible (J = inf), {res.wall_s:.2f} s, {where}")
+    if res.n_failed:
+        lines.append(f"warning: {res.n_failed} set(s) failed to solve (counted as J = inf, not cached)")
+    ranked = res.ranking()[:top]
+    if ranked:
+        w = max(len("hubs"), *(len(hubs(e.hubs)) for e in ranked))
+        lines.append(f"{'rank':>4}  {'hubs':<{w}}  {'J':>8}  {'societal':>8}  {'parcel':>8}  {'drones':>6}")
+        for i, e in enumerate(ranked, 1):
+            if e.feasible:
+                em = e.metrics
+                lines.append(f"{i:>4}  {hubs(e.hubs):<{w}}  {e.objective_min:8.4f}  {em.societal_latency_min:8.4f}  "
+                             f"{em.parcel_latency_min:8.4f}  {100 * em.drone_share:5.1f}%")
+            else:
+                lines.append(f"{i:>4}  {hubs(e.hubs):<{w}}  {e.status:>8}  {e.reason or ''}")
+    return "\n".join(lines)
+
+
+def _write_site(res, out: Path) -> None:
+    """The ranking CSV, the search's JSON and the best set's plan with its plot, into ``out`` as a whole."""
+    from .fileio import atomic_directory, atomic_write_csv, atomic_write_text
+    from .plotting import plot_plan, save_figure
+
+    stem = f"{res.scenario.name}_site_k{res.k}_g{res.gamma:g}"
+    best = res.best_plan()
+    with atomic_directory(out, parameter="out") as stage:
+        atomic_write_csv(stage / f"{stem}.csv", res.ranking_rows())
+        atomic_write_text(stage / f"{stem}.json", json.dumps(res.to_dict(), indent=1, allow_nan=False) + "\n")
+        best.write(stage, stem=f"{stem}_best")
+        save_figure(plot_plan(best).figure, stage / f"{stem}_best.png")
+
+
+@app.command()
 def reproduce(
     out: Path = typer.Option(Path("reproduction"), "--out", help="Output folder (replaced atomically)."),
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
@@ -322,6 +435,7 @@ _ABORTS = tuple({c for c in typer.Abort.__mro__ if c.__name__ == "Abort"} | {cli
 
 #: Python parameter (or scenario field) -> the flag that sets it, for error messages.
 FLAGS = {
+    "k": "--hubs", "candidates": "--candidates", "exhaustive_limit": "--exhaustive-limit",
     "gamma": "--gamma", "gammas": "--gamma", "sweep": "--sweep", "drones": "--drones/--no-drones",
     "budget_usd_h": "--budget", "formulation": "--formulation", "max_path_edges": "--max-path-edges",
     "k_shortest": "--k-shortest", "solver": "--solver", "latency_model": "--latency-model",
