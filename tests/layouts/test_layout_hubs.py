@@ -139,6 +139,17 @@ def test_destinations_no_mode_may_serve_are_named(change, drones, words):
     assert err.value.values["nodes"] == [2]
 
 
+@pytest.mark.parametrize("form", ["link", "path"])
+def test_drone_fleet_too_small_for_drone_only_nodes_says_by_how_much(form):
+    doc = line_doc(hubs=[{"node": 0, "drone_fleet_parcels_h": 4.0}, {"node": 3, "drone_fleet_parcels_h": 2.0}])
+    doc["network"]["edges"] = [e for e in doc["network"]["edges"] if e["to"] != 2]  # node 2: drones only
+    sc = scenario_from_dict(doc, source="x.toml")
+    with pytest.raises(InfeasibleError, match=r"destinations 2 have no truck route and need 10 parcels/h by drone.*"
+                                              r"hubs that reach them \(0, 3\) fly at most 6: short by 4") as err:
+        plan(sc, MODEL, gamma=0.5, formulation=form, max_path_edges=3 if form == "path" else None)
+    assert err.value.parameter == "drone_fleet_parcels_h"
+
+
 def test_truck_fleet_too_small_says_by_how_much():
     sc = sc_of(hubs=[{"node": 0, "truck_fleet_trucks_h": 4.0}, {"node": 3, "truck_fleet_trucks_h": 6.0}])
     with pytest.raises(InfeasibleError, match="short by 10.0 trucks/h"):

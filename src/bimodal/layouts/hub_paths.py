@@ -22,7 +22,7 @@ from ..operations import Operations
 from ..paths import PathSet
 from ..scenario import Scenario
 from .base import QPRows, freeze
-from .hubs import HubRows, OperationsLayout, check_served, drone_rows
+from .hubs import HubRows, OperationsLayout, check_drone_fleets, check_served, drone_rows
 
 __all__ = ["HubPathLayout", "build_hub_path_layout", "concat_path_sets"]
 
@@ -94,6 +94,8 @@ def build_hub_path_layout(scenario: Scenario, operations: Operations, drones: bo
     a_ids = (np.flatnonzero((d[de.node] > 0) & (ops.payload_share[de.node] > 0)) if drones
              else np.zeros(0, dtype=np.int64))
     check_served(scenario, ops, dests, reached, a_ids, drones, how="by the paths of any hub")
+    if drones:
+        check_drone_fleets(scenario, ops, dests[~reached[dests]], a_ids)
     n_p, na = paths.n_paths, a_ids.size
     f0, x0, a0 = 0, n_p, n_p + m_e
     nz = a0 + na

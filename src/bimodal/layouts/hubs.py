@@ -31,7 +31,7 @@ from ..scenario import Scenario
 from .base import Layout, QPRows, freeze
 
 __all__ = ["OperationsLayout", "HubLinkLayout", "build_hub_link_layout", "hub_truck_edges", "HubRows",
-           "check_served", "drone_rows"]
+           "check_served", "check_drone_fleets", "drone_rows"]
 
 
 def _reach(n: int, tail: np.ndarray, head: np.ndarray, sources: np.ndarray) -> np.ndarray:
@@ -237,6 +237,8 @@ def build_hub_link_layout(scenario: Scenario, operations: Operations, drones: bo
     else:
         a_ids = np.zeros(0, dtype=np.int64)
     check_served(scenario, ops, dests, reached, a_ids, drones)
+    if drones:
+        check_drone_fleets(scenario, ops, dests[~reached[dests]], a_ids)
     # hubs with a departure variable: those with a kept outgoing edge
     has_out = np.zeros(n, dtype=bool)
     has_out[net.tail[edges]] = True
@@ -340,6 +342,27 @@ def drone_rows(scenario: Scenario, ops: Operations, a_ids: np.ndarray, a_cols: n
         blocks.append(budget.tocsr())
         rhs.append(np.array([scenario.budget_usd_h]))
     return blocks, rhs, pay_nodes, fleet_hubs, budget_row
+
+
+def check_drone_fleets(scenario: Scenario, ops: Operations, drone_only: np.ndarray, a_ids: np.ndarray) -> None:
+    """Refuse drone fleets too small for the destinations only drones can serve, with the shortfall."""
+    if not drone_only.size:
+        return
+    H, de = ops.hubs, ops.drone_edges
+    d = scenario.demand_parcels_h
+    need = float(d[drone_only].sum())
+    flies = np.zeros(scenario.network.n_nodes, dtype=bool)
+    flies[drone_only] = True
+    serving = np.unique(de.hub[a_ids][flies[de.node[a_ids]]])
+    cap = float(H.drone_fleet_parcels_h[serving].sum())
+    if need > cap * (1 + 1e-9):
+        ids = scenario.network.node_ids
+        shown = ", ".join(str(int(ids[v])) for v in drone_only[:10]) + (" ..." if drone_only.size > 10 else "")
+        hubs = ", ".join(str(int(ids[H.node[h]])) for h in serving)
+        raise InfeasibleError(
+            f"infeasible: destinations {shown} have no truck route and need {need:,.0f} parcels/h by drone, but the "
+            f"drone fleets of the hubs that reach them ({hubs}) fly at most {cap:,.0f}: short by {need - cap:,.0f} "
+            "parcels/h", parameter="drone_fleet_parcels_h", needed_parcels_h=need, capacity_parcels_h=cap)
 
 
 def check_served(scenario: Scenario, ops: Operations, dests: np.ndarray, reached: np.ndarray,
