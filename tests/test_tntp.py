@@ -124,12 +124,23 @@ BROKEN = [
      lambda: read_net(DATA / "bad_meta_value_net.tntp.txt")),
     ("missing_meta_net.tntp.txt", 4, "missing <NUMBER OF NODES>", lambda: read_net(DATA / "missing_meta_net.tntp.txt")),
     ("not_meta_net.tntp.txt", 3, "'FIRST THRU NODE 3' is not a metadata line", lambda: read_net(DATA / "not_meta_net.tntp.txt")),
-    ("too_many_nodes_net.tntp.txt", 2, "links use 4 distinct nodes but <NUMBER OF NODES> is 3",
+    ("too_many_nodes_net.tntp.txt", 12, "link 4->2: links use more than the 3 distinct nodes of <NUMBER OF NODES>",
      lambda: read_net(DATA / "too_many_nodes_net.tntp.txt")),
     ("unknown_node_net.tntp.txt", 12, "link 4->5 uses unknown node 5",
      lambda: load_tntp(DATA / "unknown_node_net.tntp.txt", DATA / "good_node.tntp.txt")),
-    ("duplicate_link_net.tntp.txt", 13, "duplicate link 1->3",
-     lambda: load_tntp(DATA / "duplicate_link_net.tntp.txt", flows=DATA / "good_flow_bare.tntp.txt")),
+    ("parallel_extra_flow.tntp.txt", 5, "flow row 3 for link 1->3, but ",
+     lambda: load_tntp(DATA / "parallel_net.tntp.txt", flows=DATA / "parallel_extra_flow.tntp.txt")),
+    ("zero_capacity_net.tntp.txt", 10, "capacity 0.0 is out of range (expected a number > 0)",
+     lambda: read_net(DATA / "zero_capacity_net.tntp.txt")),
+    ("negative_capacity_net.tntp.txt", 11, "capacity -2000.0 is out of range",
+     lambda: load_tntp(DATA / "negative_capacity_net.tntp.txt", DATA / "good_node.tntp.txt")),
+    ("negative_length_net.tntp.txt", 12, "length -1.0 is out of range (expected a number >= 0)",
+     lambda: read_net(DATA / "negative_length_net.tntp.txt")),
+    ("self_loop_net.tntp.txt", 12, "link 4->4 is a self-loop", lambda: read_net(DATA / "self_loop_net.tntp.txt")),
+    ("huge_node_net.tntp.txt", 13, "term_node 1000000000000 is out of range (expected a node number from 0 to 2147483647)",
+     lambda: read_net(DATA / "huge_node_net.tntp.txt")),
+    ("too_many_rows_net.tntp.txt", 14, "link row 6, but <NUMBER OF LINKS> is 5 at line 4",
+     lambda: read_net(DATA / "too_many_rows_net.tntp.txt")),
     ("duplicate_node_node.tntp.txt", 5, "duplicate node 2", lambda: read_nodes(DATA / "duplicate_node_node.tntp.txt")),
     ("bad_columns_node.tntp.txt", 3, "2 columns in node row", lambda: read_nodes(DATA / "bad_columns_node.tntp.txt")),
     ("bad_number_node.tntp.txt", 3, "Y 'north' is not a finite number", lambda: read_nodes(DATA / "bad_number_node.tntp.txt")),
@@ -164,7 +175,8 @@ def test_broken_file_names_file_and_line(fname, line, phrase, call):
 def test_every_broken_file_is_covered():
     """Each hand-written broken file in tests/data/tntp is exercised above."""
     good = {"good_net.tntp.txt", "good_net_nosemi.tntp.txt", "good_node.tntp.txt", "good_node_nosemi.tntp.txt",
-            "good_nodes.geojson.txt", "good_flow_bare.tntp.txt", "good_flow_meta.tntp.txt", "partial_flow.tntp.txt"}
+            "good_nodes.geojson.txt", "good_flow_bare.tntp.txt", "good_flow_meta.tntp.txt", "partial_flow.tntp.txt",
+            "parallel_net.tntp.txt", "parallel_flow.tntp.txt"}
     on_disk = {p.name for p in DATA.iterdir()} - good
     assert on_disk == {b[0] for b in BROKEN} - {"missing_file_net.tntp.txt"}
 
@@ -240,3 +252,141 @@ def test_node_files_without_semicolon_and_state_plane():
     assert ids.size == 12982 and tuple(xy[0]) == (712475.0, 1855780.0)
     ids, xy = read_nodes(NETWORKS / "SiouxFalls" / "SiouxFalls_node.tntp")
     assert tuple(xy[0]) == (-96.77041974, 43.61282792)
+
+
+# ---------------------------------------------------------------------------- parallel links
+def test_parallel_links_are_kept_and_flow_rows_map_onto_them_in_file_order():
+    net = load_tntp(DATA / "parallel_net.tntp.txt", DATA / "good_node.tntp.txt", DATA / "parallel_flow.tntp.txt")
+    assert net.n_links == 5
+    np.testing.assert_array_equal(net.init_node, [1, 3, 3, 4, 1])
+    np.testing.assert_array_equal(net.term_node, [3, 1, 4, 2, 3])
+    np.testing.assert_allclose(net.capacity, [1000, 1000, 2000, 1000, 2000])  # two distinct links 1->3
+    # the first flow row 1->3 goes to the first link 1->3, the second to the second
+    np.testing.assert_allclose(net.flow, [100.5, 110, 220, 130, 150])
+    np.testing.assert_allclose(net.flow_cost, [2.1, 2.2, 1.1, 1.6, 2.5])
+
+
+def test_parallel_links_with_fewer_flow_rows_leave_the_later_link_without_flow(tmp_path):
+    p = tmp_path / "one_row_flow.tntp"
+    p.write_text("From To Volume Cost\n1 3 100.5 2.1\n3 1 110 2.2\n3 4 220 1.1\n4 2 130 1.6\n")
+    with pytest.warns(UserWarning, match=r"no flow for 1 of 5 links \(first: 1->3, .*parallel_net\.tntp\.txt:13\)"):
+        net = load_tntp(DATA / "parallel_net.tntp.txt", flows=p)
+    assert net.flow[0] == 100.5 and np.isnan(net.flow[4])
+
+
+def test_parallel_links_without_flows_load_as_they_are():
+    net = load_tntp(DATA / "parallel_net.tntp.txt", DATA / "good_node.tntp.txt")
+    assert net.n_links == 5 and net.flow is None
+
+
+# ---------------------------------------------------------------------------- hostile files
+def _net_text(rows: int, declared: int, row: str = "\t1\t3\t1000\t1.5\t2\t0.15\t4\t30\t0\t1\t;\n") -> str:
+    head = (DATA / "good_net.tntp.txt").read_text().split("~")[0]
+    return head.replace("<NUMBER OF LINKS> 5", f"<NUMBER OF LINKS> {declared}") + row * rows
+
+
+def _peak_mib(call) -> tuple[float, float, BaseException | None]:
+    """(seconds, peak traced MiB, the exception raised) of ``call()``."""
+    import tracemalloc
+
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    err = None
+    try:
+        call()
+    except BaseException as e:  # noqa: BLE001 - returned to the test
+        err = e
+    elapsed = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1] / 2**20
+    tracemalloc.stop()
+    return elapsed, peak, err
+
+
+def test_a_huge_net_file_with_more_rows_than_declared_is_refused_at_once(tmp_path):
+    p = tmp_path / "hostile_net.tntp"
+    with open(p, "w") as f:  # 20 MB of rows for a network that declares 5 links
+        f.write(_net_text(5, 5))
+        block = "\t1\t3\t1000\t1.5\t2\t0.15\t4\t30\t0\t1\t;\n" * 10_000
+        for _ in range(21_000_000 // len(block)):
+            f.write(block)
+    assert p.stat().st_size > 20_000_000
+    elapsed, peak, err = _peak_mib(lambda: load_tntp(p))
+    assert isinstance(err, InputError), err
+    assert str(err).startswith(f"{p}:13: link row 6, but <NUMBER OF LINKS> is 5 at line 4")
+    assert elapsed < 1.0 and peak < 8, (elapsed, peak)
+
+
+def test_a_huge_file_stops_at_its_first_bad_value(tmp_path):
+    p = tmp_path / "bad_net.tntp"
+    with open(p, "w") as f:  # declared right, but row 3 is not a number: the rest is never read
+        f.write(_net_text(2, 1_000_000) + "\t1\t3\tlots\t1.5\t2\t0.15\t4\t30\t0\t1\t;\n")
+        f.write("\t1\t3\t1000\t1.5\t2\t0.15\t4\t30\t0\t1\t;\n" * 400_000)
+    elapsed, peak, err = _peak_mib(lambda: read_net(p))
+    assert isinstance(err, InputError) and "capacity 'lots' is not a finite number" in str(err), err
+    assert elapsed < 1.0 and peak < 8, (elapsed, peak)
+
+
+def test_memory_is_a_small_multiple_of_the_rows_kept(tmp_path):
+    n = 30_000
+    p = tmp_path / "big_net.tntp"
+    p.write_text(_net_text(n, n))
+    elapsed, peak, err = _peak_mib(lambda: load_tntp(p))
+    assert err is None, err
+    kept = n * len(NET_COLUMNS) * 8 / 2**20  # the ten columns as 8-byte numbers
+    assert peak < 4 * kept + 4, (peak, kept)
+
+
+def test_a_file_without_line_breaks_is_refused_without_reading_it_whole(tmp_path):
+    p = tmp_path / "one_line_net.tntp"
+    p.write_bytes(b"<NUMBER OF ZONES> 2" + b" 1" * 3_000_000)
+    elapsed, peak, err = _peak_mib(lambda: read_net(p))
+    assert isinstance(err, InputError) and str(err).startswith(f"{p}:1: line longer than"), err
+    assert peak < 16, peak
+
+
+def test_endless_metadata_is_refused(tmp_path):
+    p = tmp_path / "meta_net.tntp"
+    p.write_text("".join(f"<KEY {i}> {i}\n" for i in range(5000)))
+    with pytest.raises(InputError, match=r":1001: more than 1000 metadata lines"):
+        read_net(p)
+
+
+def test_a_node_file_longer_than_the_network_is_refused(tmp_path):
+    p = tmp_path / "many_node.tntp"
+    p.write_text("Node X Y\n" + "".join(f"{i} 0 0\n" for i in range(1, 10_000)))
+    with pytest.raises(InputError, match=r"many_node\.tntp:6: node row 5, more than <NUMBER OF NODES> 4 of .*"
+                                         r"\(expected at most 4 nodes\)$"):
+        load_tntp(DATA / "good_net.tntp.txt", p)
+    assert read_nodes(p)[0].size == 9999  # on its own, a node file has no limit
+
+
+def test_a_flow_file_far_longer_than_the_network_is_refused(tmp_path):
+    p = tmp_path / "many_flow.tntp"
+    p.write_text("From To Volume Cost\n" + "1 3 10 1\n" * 100_000)
+    elapsed, peak, err = _peak_mib(lambda: load_tntp(DATA / "good_net.tntp.txt", flows=p))
+    assert isinstance(err, InputError) and re.search(r"many_flow\.tntp:3: duplicate flow row for link 1->3", str(err))
+    assert peak < 4 and elapsed < 0.5, (peak, elapsed)  # reading stopped after 6 rows
+    p.write_text("From To Volume Cost\n1 3 10 1\n" + "".join(f"{i} {i + 1} 10 1\n" for i in range(5, 100_000)))
+    with pytest.raises(InputError, match=r"many_flow\.tntp:3: flow row for link 5->6 and 4 more rows, not a link"):
+        load_tntp(DATA / "good_net.tntp.txt", flows=p)
+
+
+def test_line_ends_and_encodings(tmp_path):
+    text = (DATA / "good_net.tntp.txt").read_bytes()
+    ref = read_net(DATA / "good_net.tntp.txt")[1]
+    for name, data in (("cr", text.replace(b"\n", b"\r")), ("crlf", text.replace(b"\n", b"\r\n")),
+                       ("bom", b"\xef\xbb\xbf" + text), ("noend", text.rstrip(b"\n")),
+                       ("latin1", text.replace(b"<NUMBER OF ZONES>", b"~ caf\xe9\n<NUMBER OF ZONES>"))):
+        p = tmp_path / f"{name}_net.tntp"
+        p.write_bytes(data)
+        cols = read_net(p)[1]
+        for k in NET_COLUMNS:
+            np.testing.assert_array_equal(cols[k], ref[k], err_msg=name)
+    p = tmp_path / "garbage_net.tntp"
+    p.write_bytes(text.replace(b"\t2000\t", b"\t2\xff\xfe0\t"))
+    with pytest.raises(InputError, match=r"garbage_net\.tntp:11: capacity '2\xff\xfe0' is not a finite number"):
+        read_net(p)
+    with pytest.raises(InputError, match=r"cr_net\.tntp:11: link 3->4 uses unknown node 4"):  # the first row
+        p = tmp_path / "cr_node.tntp"
+        p.write_bytes(b"Node X Y\r1 0 0\r2 0 0\r3 0 0\r")
+        load_tntp(tmp_path / "cr_net.tntp", p)
