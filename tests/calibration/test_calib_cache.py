@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import pytest
 
 from bimodal.calibration import calibrate
 from bimodal.calibration import road as road_mod
+from bimodal.calibration import runner
 from bimodal.calibration.road import default_setup
 from bimodal.calibration.sweep import PointCache, SweepPoint, make_grid, read_record, write_record
 from bimodal.errors import CalibrationCacheError, InputError, SumoError
@@ -88,19 +90,132 @@ def test_calibrate_reports_corrupt_and_foreign_records(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "kw, match",
+    "kw, parameter",
     [
-        ({"road": "four-lane"}, "--road"),
-        ({"grid": "huge"}, "--grid"),
-        ({"ratios": 0}, "--ratios"),
-        ({"flow_step_veh_h": -5.0}, "--flow-step"),
-        ({"workers": 0}, "--workers"),
-        ({"seed": -1}, "--seed"),
+        ({"road": "four-lane"}, "road"),
+        ({"grid": "huge"}, "grid"),
+        ({"ratios": 0}, "ratios"),
+        ({"flow_step_veh_h": -5.0}, "flow_step_veh_h"),
+        ({"workers": 0}, "workers"),
+        ({"workers": True}, "workers"),
+        ({"seed": -1}, "seed"),
+        ({"early_stop": "yes"}, "early_stop"),
+        ({"latency_multiple": 1.0}, "latency_multiple"),
+        ({"pieces": 0}, "pieces"),
     ],
 )
-def test_bad_arguments(tmp_path, kw, match):
-    with pytest.raises(InputError, match=match):
+def test_bad_arguments(tmp_path, kw, parameter, monkeypatch):
+    """Refused before anything runs, the message naming the Python parameter (never a CLI flag)."""
+    monkeypatch.setattr(runner, "_run_sweep", _no_sweep)
+    with pytest.raises(InputError) as info:
         calibrate(**{"cache_dir": tmp_path, "progress": False, **kw})
+    assert info.value.parameter == parameter
+    assert str(info.value).startswith(f"{parameter}: ") and "--" not in str(info.value)
+    assert not list(tmp_path.iterdir())
+
+
+def _no_sweep(*args, **kwargs):
+    raise AssertionError("the sweep started before the arguments were checked")
+
+
+def _bad_targets(tmp_path):
+    """(keyword arguments, parameter at fault, text of the message) for targets that cannot be written."""
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    folder = tmp_path / "a_folder"
+    folder.mkdir()
+    foreign = tmp_path / "figures_and_notes"
+    foreign.mkdir()
+    (foreign / "sumo_3d_two-lane.png").write_bytes(b"png")
+    (foreign / "notes.txt").write_text("mine")
+    cache_with_file = tmp_path / "cache_with_file"
+    (cache_with_file / "points").mkdir(parents=True)
+    (cache_with_file / "points" / "two-lane").write_text("x")
+    link = tmp_path / "link"
+    link.symlink_to(folder)
+    return [
+        ({"out": folder}, "out", "is a folder; expected the path of a file"),
+        ({"out": a_file / "m.json"}, "out", "a_file exists and is not a folder"),
+        ({"out": "/proc/bimodal-x/m.json"}, "out", "cannot create /proc/bimodal-x"),
+        ({"out": "/proc/bimodal-x"}, "out", "cannot write into /proc"),
+        ({"plots_dir": a_file}, "plots_dir", "exists and is not a folder"),
+        ({"plots_dir": a_file / "figs"}, "plots_dir", "a_file is not a folder"),
+        ({"plots_dir": "/proc/bimodal-x/figs"}, "plots_dir", "cannot create /proc/bimodal-x/figs"),
+        ({"plots_dir": foreign}, "plots_dir", "holds 'notes.txt', which is not a calibration figure"),
+        ({"plots_dir": link}, "plots_dir", "is a symbolic link"),
+        ({"plots_dir": folder, "out": folder / "m.json"}, "out", "lies inside plots_dir"),
+        ({"plots_dir": tmp_path / "new", "cache_dir": tmp_path / "new" / "cache"}, "cache_dir", "lies inside plots_dir"),
+        ({"cache_dir": a_file}, "cache_dir", "a_file exists and is not a folder"),
+        ({"cache_dir": a_file / "cache"}, "cache_dir", "a_file is not a folder"),
+        ({"cache_dir": "/proc/bimodal-x"}, "cache_dir", "cannot create /proc/bimodal-x"),
+        ({"cache_dir": cache_with_file}, "cache_dir", "two-lane exists and is not a folder"),
+    ]
+
+
+def test_unwritable_targets_are_refused_before_simulating(tmp_path, monkeypatch):
+    monkeypatch.setattr(runner, "_run_sweep", _no_sweep)
+    cases = _bad_targets(tmp_path)
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    for kw, parameter, text in cases:
+        kw = {"cache_dir": tmp_path / "cache", **kw}
+        with pytest.raises(InputError) as info:
+            calibrate(road="two-lane", grid="quick", progress=False, **kw)
+        msg = str(info.value)
+        assert info.value.parameter == parameter, (kw, msg)
+        assert msg.startswith(f"{parameter}: ") and text in msg and "\n" not in msg, (kw, msg)
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # nothing made, no probe left
+
+
+def test_cli_refuses_unwritable_targets_in_one_line_before_simulating(tmp_path, monkeypatch, capsys):
+    from bimodal.cli import main
+
+    monkeypatch.setattr(runner, "_run_sweep", _no_sweep)
+    flags = {"out": "--out", "plots_dir": "--plots", "cache_dir": "--cache"}
+    for kw, parameter, text in _bad_targets(tmp_path):
+        kw = {"cache_dir": tmp_path / "cache", **kw}
+        args = ["calibrate", "--road", "two-lane", "--grid", "quick", "--no-progress"]
+        for k, v in kw.items():
+            args += [flags[k], str(v)]
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"error: {flags[parameter]}: "), (args, err)
+        assert "Traceback" not in err and text.replace("plots_dir", "--plots") in lines[0], (args, err)
+    for args, flag in ((["--seed", "-1"], "--seed"), (["--workers", "0"], "--workers"),
+                       (["--ratios", "0"], "--ratios"), (["--flow-step", "-1"], "--flow-step")):
+        assert main(["calibrate", "--cache", str(tmp_path / "cache"), "--no-progress", *args]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"error: {flag}: expected") and "\n" not in err, err
+
+
+def test_plots_dir_is_replaced_as_a_whole(tmp_path, monkeypatch):
+    """A previous figures folder is replaced by this run's figures only; no staging debris is left."""
+    from bimodal.calibration import plots as plots_mod
+
+    plots = tmp_path / "figs"
+    plots.mkdir()
+    (plots / "sumo_3d_three-lane.png").write_bytes(b"old")  # a previous --road all run
+    (plots / ".residuals_two-lane.png.tmp-999999999-0123abcd").write_bytes(b"")  # a killed run's leftover
+    drawn = []
+
+    def fake_plot_all(fits, by_class, folder):
+        for name in ("sumo_latency_two-lane.png", "sumo_3d_two-lane.png", "residuals_two-lane.png"):
+            (Path(folder) / name).write_bytes(b"new")
+            drawn.append(Path(folder) / name)
+        return drawn
+
+    monkeypatch.setattr(plots_mod, "plot_all", fake_plot_all)
+    doc_model, figures = runner._write_outputs(_model_doc(), {}, {}, None, plots)
+    assert sorted(p.name for p in plots.iterdir()) == ["residuals_two-lane.png", "sumo_3d_two-lane.png",
+                                                       "sumo_latency_two-lane.png"]
+    assert [p.parent for p in figures] == [plots] * 3 and all(p.read_bytes() == b"new" for p in figures)
+    assert [p.name for p in tmp_path.iterdir()] == ["figs"]  # no staging or moved-aside folder
+
+
+def _model_doc():
+    from conftest import test_model
+
+    return test_model().to_dict()
 
 
 def test_missing_sumo_gives_install_command(monkeypatch, tmp_path):

@@ -1,13 +1,14 @@
-"""Real SUMO runs: physics sanity at --grid quick, resume after a real kill, determinism, Dask."""
+"""Real SUMO runs: physics sanity at --grid quick, determinism, the early stop, Dask, dying workers.
+
+Kills of a real ``calibrate`` at many moments, and the resume to the uninterrupted result,
+are in tests/test_kill.py.
+"""
 
 from __future__ import annotations
 
 import json
 import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -193,63 +194,6 @@ def test_schedule_is_the_drawn_poisson_departures():
     assert set(a.lane[~a.is_truck]) == {0, 1, 2} and set(a.stop[a.is_truck]) <= set(range(s.road.n_stops))
 
 
-SWEEP = ["--road", "two-lane", "--grid", "quick", "--ratios", "2", "--flow-step", "300", "--seed", "1", "--no-progress"]
-
-
-def _sweep_cmd(cache: Path, workers: int) -> list[str]:
-    return [sys.executable, "-m", "bimodal.calibration", *SWEEP, "--workers", str(workers), "--cache", str(cache)]
-
-
-def _wait_group_gone(pgid: int, timeout_s: float = 60.0) -> None:
-    deadline = time.time() + timeout_s
-    while time.time() < deadline:
-        try:
-            os.killpg(pgid, 0)
-        except ProcessLookupError:
-            return
-        time.sleep(0.05)
-    raise AssertionError("sweep workers still running after the kill")
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
-def test_resume_after_real_kill(tmp_path, sig):
-    n_expected = 2 * 11  # 2 ratios x flows 10, 300, ..., 3000
-    full = tmp_path / "full"
-    subprocess.run(_sweep_cmd(full, 1), check=True, capture_output=True, timeout=300)
-    reference = _cached_points(full)
-    assert len(reference) == n_expected
-
-    part = tmp_path / "part"
-    proc = subprocess.Popen(_sweep_cmd(part, 2), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-    try:
-        deadline = time.time() + 120
-        while time.time() < deadline:
-            n = len(list((part / "points").rglob("*.json"))) if part.exists() else 0
-            if n >= 3:
-                break
-            time.sleep(0.05)
-        if sig == signal.SIGKILL:
-            os.killpg(proc.pid, sig)  # everything at once: main process and its SUMO workers
-        else:
-            os.kill(proc.pid, sig)  # the sweep's main process, which stops its workers
-        proc.wait(timeout=60)
-        _wait_group_gone(proc.pid)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode != 0
-    partial = _cached_points(part)
-    assert 3 <= len(partial) < n_expected
-    done = subprocess.run(_sweep_cmd(part, 2), check=True, capture_output=True, text=True, timeout=300)
-    assert f"{n_expected - len(partial)} points simulated" in done.stdout or "points simulated" in done.stdout
-    resumed = _cached_points(part)
-    assert resumed.keys() == reference.keys()
-    assert resumed == reference  # no lost, duplicated or changed point
-    # a kill leaves no half-written record behind that a reader would take
-    assert not [p for p in (part / "points").rglob("*.json") if p.name.startswith(".")]
-
-
 @pytest.mark.slow
 def test_dask_local_cluster_matches_local(tmp_path):
     distributed = pytest.importorskip("distributed")
@@ -294,3 +238,98 @@ def test_traci_fallback_gives_the_same_point(monkeypatch):
     b = run_point(s, 0.05, 900.0, seed=2)
     assert b["api"] == "traci" and a["api"] == "libsumo"
     assert _stable(a) == _stable(b)
+
+
+def _children() -> list[int]:
+    """Live processes whose parent is this one (from /proc)."""
+    me, out = os.getpid(), []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                stat = Path(f"/proc/{d}/stat").read_text()
+            except OSError:
+                continue
+            state, ppid = stat[stat.rindex(")") + 2:].split()[:2]
+            if int(ppid) == me and state not in ("Z", "X"):
+                out.append(int(d))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_an_interrupted_sweep_stops_its_workers_at_once(tmp_path):
+    """Ctrl-C (or the CLI's SIGTERM) mid-sweep: the running points are abandoned, the workers
+    terminated before the interrupt propagates, and their leftovers removed by the next sweep."""
+    import time
+
+    from bimodal.calibration import road as road_mod
+    from bimodal.calibration import sweep
+
+    setups = {"three-lane": default_setup("three-lane", SimSettings(early_stop=False))}
+    pts = [sweep.SweepPoint("three-lane", 0.1, f, 0) for f in (5000.0, 4900.0, 4800.0)]  # seconds each
+    cache = sweep.PointCache(tmp_path, {"three-lane": setups["three-lane"].config_hash()})
+    before = set(_children())
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGALRM, interrupt)
+    signal.setitimer(signal.ITIMER_REAL, 2.5)  # the workers have started their first points
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            sweep.run_sweep(setups, pts, cache, workers=2, progress=False)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    waited = time.monotonic() - t0
+    assert set(_children()) <= before, "worker processes outlived the interrupted sweep"
+    assert waited < 5.0, waited  # not the points' time: nothing waited for them to finish
+    assert not list((tmp_path / "points").rglob("*.json"))
+    # the terminated workers could not remove their route files: the next sweep does
+    stale = [d for d in road_mod._scratch_base().glob("bimodal-sumo-*") if not road_mod._pid_alive(int(d.name[13:]))]
+    road_mod.remove_stale_temporaries()
+    assert not any(d.exists() for d in stale)
+
+
+def _dead_pid() -> int:
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_leftovers_of_dead_processes_are_removed(tmp_path):
+    """Record temporaries, netconvert work folders and scratch folders of a dead process are
+    removed by the next sweep; those of a live process are left alone."""
+    from bimodal.calibration import road as road_mod
+    from bimodal.calibration import sweep
+
+    dead, live = _dead_pid(), os.getppid()
+    cache = sweep.PointCache(tmp_path / "cache", {"two-lane": "a" * 64})
+    folder = tmp_path / "cache" / "points" / "two-lane"
+    folder.mkdir(parents=True)
+    (tmp_path / "cache" / "runs").mkdir()
+    gone = [folder / f".r0.1_f10_s0.json.tmp-{dead}-0123abcd", tmp_path / "cache" / "runs" / f".x.json.tmp-{dead}-0123abcd"]
+    kept = [folder / f".r0.1_f20_s0.json.tmp-{live}-0123abcd", folder / "r0.1_f10_s0.json", folder / ".notes"]
+    for p in gone + kept:
+        p.write_text("{")
+    cache.remove_debris()
+    assert [p.exists() for p in gone] == [False, False] and all(p.exists() for p in kept)
+
+    nets = tmp_path / "nets"
+    (nets / f".build-{dead}-0123abcd").mkdir(parents=True)
+    (nets / f".build-{live}-0123abcd").mkdir()
+    scratch = road_mod._scratch_base() / f"bimodal-sumo-{dead}"
+    (scratch / "x.rou.xml").parent.mkdir(exist_ok=True)
+    (scratch / "x.rou.xml").write_text("<routes/>")
+    net, add = road_mod.build_net(default_setup("two-lane"), net_dir=nets)
+    assert sorted(p.name for p in nets.iterdir()) == sorted([f".build-{live}-0123abcd", net.name, add.name])
+    road_mod.remove_stale_temporaries(nets)
+    assert not scratch.exists()
+    # this process's own scratch folder goes when it exits (here: by its exit hook)
+    own = road_mod._scratch_dir()
+    assert own.name == f"bimodal-sumo-{os.getpid()}"
+    road_mod._remove_own_scratch(own, os.getpid())
+    assert not own.exists()

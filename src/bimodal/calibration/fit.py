@@ -173,8 +173,10 @@ class ClassFit:
 
 def check_latency_multiple(latency_multiple: float) -> float:
     """The fit domain's multiple of the free-flow latency, validated (a number > 1)."""
-    if not (isinstance(latency_multiple, (int, float)) and latency_multiple > 1):
-        raise InputError(f"latency_multiple: expected a number > 1, got {latency_multiple!r}")
+    if not (isinstance(latency_multiple, (int, float)) and not isinstance(latency_multiple, bool)
+            and math.isfinite(latency_multiple) and latency_multiple > 1):
+        raise InputError(f"latency_multiple: expected a number > 1, got {latency_multiple!r}",
+                         parameter="latency_multiple", value=latency_multiple)
     return float(latency_multiple)
 
 

@@ -41,12 +41,15 @@ device, which costs a large share of the stepping at high flow.
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import json
 import math
 import os
 import re
+import secrets
 import shutil
+import sys
 import tempfile
 import threading
 import time
@@ -82,6 +85,7 @@ __all__ = [
     "LatencyBound",
     "sumo_args",
     "run_point",
+    "remove_stale_temporaries",
 ]
 
 INSTALL_HINT = "pip install 'bimodal[sumo]'  (or: pip install eclipse-sumo libsumo)"
@@ -309,11 +313,19 @@ def _stops_xml(road: RoadClass, settings: SimSettings) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _net_base(net_dir: str | Path | None) -> Path:
+    """Where :func:`build_net` keeps the nets: ``net_dir``, else a folder in the system temp dir."""
+    return Path(net_dir) if net_dir is not None else Path(tempfile.gettempdir()) / "bimodal-sumo-nets"
+
+
 def build_net(setup: ClassSetup, net_dir: str | Path | None = None) -> tuple[Path, Path]:
     """Build (once) the road's ``.net.xml`` and its busStop file; return both paths.
 
     The files are cached in ``net_dir`` (default: a folder in the system temp dir) under a
-    hash of their content, so concurrent builders and reruns reuse them.
+    hash of their content, so concurrent builders and reruns reuse them. netconvert works
+    in a folder ``.build-<pid>-<random>`` there, and the net is renamed into place when it
+    is complete; such a folder left by a killed process is removed by the next build or
+    sweep (:func:`remove_stale_temporaries`).
     """
     road = setup.road
     nod = f'<nodes>\n    <node id="A" x="0" y="0"/>\n    <node id="B" x="{road.length_m:.2f}" y="0"/>\n</nodes>\n'
@@ -323,16 +335,18 @@ def build_net(setup: ClassSetup, net_dir: str | Path | None = None) -> tuple[Pat
     )
     stops = _stops_xml(road, setup.settings)
     key = hashlib.sha256((nod + edg + stops + sumo_version()).encode()).hexdigest()[:16]
-    base = Path(net_dir) if net_dir is not None else Path(tempfile.gettempdir()) / "bimodal-sumo-nets"
+    base = _net_base(net_dir)
     net = base / f"{road.name}-{key}.net.xml"
     add = base / f"{road.name}-{key}.stops.add.xml"
     if net.is_file() and add.is_file():
         return net, add
     base.mkdir(parents=True, exist_ok=True)
+    _remove_dead_entries(base, _BUILD_DIR)
     import subprocess
 
-    with tempfile.TemporaryDirectory(dir=base) as tmp:
-        t = Path(tmp)
+    t = base / f".build-{os.getpid()}-{secrets.token_hex(4)}"
+    t.mkdir()
+    try:
         (t / "n.nod.xml").write_text(nod)
         (t / "e.edg.xml").write_text(edg)
         cmd = [netconvert_binary(), "--node-files", str(t / "n.nod.xml"), "--edge-files", str(t / "e.edg.xml"),
@@ -344,8 +358,59 @@ def build_net(setup: ClassSetup, net_dir: str | Path | None = None) -> tuple[Pat
         if proc.returncode != 0:
             raise SumoError(f"netconvert failed for road {road.name!r}: {proc.stderr.strip()[-500:]}")
         os.replace(t / "out.net.xml", net)
+    finally:
+        shutil.rmtree(t, ignore_errors=True)
     atomic_write_text(add, stops, parameter="net_dir")
     return net, add
+
+
+# ---------------------------------------------------------------------- temporaries
+# A process's temporaries carry its process id: netconvert's work folder next to the nets
+# (``.build-<pid>-<random>``) and the per-process scratch folder of route files
+# (``bimodal-sumo-<pid>``). A process killed with SIGKILL cannot remove them, so every
+# build and sweep removes those whose process is no longer running.
+_BUILD_DIR = re.compile(r"\.build-(\d+)-[0-9a-f]{8}")
+_SCRATCH_DIR = re.compile(r"bimodal-sumo-(\d+)")
+
+
+def _pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs on this machine (True when that cannot be told)."""
+    if pid <= 0 or sys.platform == "win32":
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # it runs, as another user
+        return True
+    return True
+
+
+def _remove_dead_entries(folder: Path, pattern: re.Pattern[str]) -> None:
+    """Remove the entries of ``folder`` named by ``pattern`` (group 1: a pid) whose process is gone."""
+    try:
+        names = [e.name for e in os.scandir(folder)]
+    except OSError:
+        return
+    me = os.getpid()
+    for name in names:
+        m = pattern.fullmatch(name)
+        if m is None or int(m.group(1)) == me or _pid_alive(int(m.group(1))):
+            continue
+        p = folder / name
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            try:
+                p.unlink()
+            except OSError:
+                pass
+
+
+def remove_stale_temporaries(net_dir: str | Path | None = None) -> None:
+    """Remove the netconvert work folders and route-file scratch folders of dead processes."""
+    _remove_dead_entries(_net_base(net_dir), _BUILD_DIR)
+    _remove_dead_entries(_scratch_base(), _SCRATCH_DIR)
 
 
 def point_seed(seed: int, road: str, ratio: float, total_flow_veh_h: float) -> int:
@@ -492,12 +557,36 @@ class LatencyBound:
 _SIM_LOCK = threading.Lock()
 
 
-def _scratch_dir() -> Path:
+def _scratch_base() -> Path:
+    """/dev/shm where it can be written (route files never touch a disk), else the temp dir."""
     shm = Path("/dev/shm")
-    base = shm if shm.is_dir() and os.access(shm, os.W_OK) else Path(tempfile.gettempdir())
-    d = base / f"bimodal-sumo-{os.getpid()}"
+    return shm if shm.is_dir() and os.access(shm, os.W_OK) else Path(tempfile.gettempdir())
+
+
+_SCRATCH: dict[int, Path] = {}
+
+
+def _scratch_dir() -> Path:
+    """This process's folder for route files, ``bimodal-sumo-<pid>``, removed when it exits.
+
+    The first call in a process also removes the folders of processes that are gone (a
+    worker killed mid-point cannot remove its own).
+    """
+    pid = os.getpid()
+    d = _SCRATCH.get(pid)
+    if d is None:
+        base = _scratch_base()
+        _remove_dead_entries(base, _SCRATCH_DIR)
+        d = base / f"bimodal-sumo-{pid}"
+        _SCRATCH[pid] = d
+        atexit.register(_remove_own_scratch, d, pid)
     d.mkdir(parents=True, exist_ok=True)
     return d
+
+
+def _remove_own_scratch(d: Path, pid: int) -> None:
+    if os.getpid() == pid:  # not in a forked child that inherited the hook
+        shutil.rmtree(d, ignore_errors=True)
 
 
 def sumo_args(setup: ClassSetup, net: Path, add: Path, routes: Path, sumo_seed: int) -> list[str]:
@@ -622,12 +711,14 @@ def _simulate(
             teleports = int(float(sim.getParameter("", "stats.teleports.total")))
             collisions = int(float(sim.getParameter("", "stats.safety.collisions")))
             end_time = float(sim.getTime())
-        except Exception as err:
+        except BaseException as err:  # an interrupt (Ctrl-C, SIGTERM) too: close SUMO, remove the routes
             try:
                 api.close()
             except Exception:
                 pass
             _cleanup(rou)
+            if not isinstance(err, Exception):
+                raise
             raise SumoError(f"SUMO failed for {road.name} ratio={ratio:g} flow={total_flow_veh_h:g}: {err}") from err
         try:
             api.close()

@@ -9,6 +9,11 @@
 3. :func:`_fit_classes`: the latency plane per class on its fit domain;
 4. :func:`_provenance`, :func:`_write_outputs`: the latency-model document, written (and
    validated) with its figures.
+
+Every argument, and every place the run writes to (``out``, ``plots_dir``, ``cache_dir``),
+is checked before anything is simulated (:func:`_check_arguments`, :func:`_check_outputs`).
+The model file and the figures folder are each replaced as a whole (the old one or the new
+one, complete, whenever the run is killed).
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import time
 from dataclasses import dataclass, replace
 from datetime import datetime, timezone
@@ -23,7 +29,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ..errors import InputError
-from ..fileio import atomic_write_text
+from ..fileio import atomic_directory, atomic_write_text, check_replaceable_dir, check_writable_dir
 from ..latency import LatencyModel
 from .fit import check_latency_multiple, fit_class, free_flow_latency_h, model_document, write_model
 from .road import ROADS, ClassSetup, SimSettings, default_setup, setup_description, sumo_version
@@ -106,9 +112,11 @@ def calibrate(
     cache_dir
         Folder of the per-point cache (resume); default: the user cache folder.
     out
-        Latency-model JSON to write (None: not written).
+        Latency-model JSON to write (None: not written); an existing file is replaced
+        atomically.
     plots_dir
-        Folder for the PNG figures (None: none).
+        Folder for the PNG figures (None: none). It is replaced as a whole by a folder of
+        this run's figures, so it must be new, empty or a previous run's figures folder.
     progress
         Show a progress bar.
     latency_multiple
@@ -121,18 +129,22 @@ def calibrate(
         latency (the fit domain's limit): such a point is outside the domain, its record
         keeps the lower bound, and the fitted model is the same as without the stop. False
         simulates every point to the end (full latency curves in the figures).
+
     Raises
     ------
     InputError
-        Bad arguments.
+        Bad arguments, or ``out``, ``plots_dir`` or ``cache_dir`` cannot be written (all
+        checked before anything is simulated; the messages name the parameter).
     SumoError
         SUMO missing or a simulation failed.
     CalibrationCacheError
         A cache record is corrupt or from another configuration.
     """
     t0 = time.perf_counter()
-    _check_arguments(road, workers, seed, early_stop, latency_multiple)
-    plan = _plan_sweep(road, grid, ratios, flow_step_veh_h, seed, early_stop, cache_dir)
+    _check_arguments(road, workers, seed, early_stop, latency_multiple, pieces)
+    g = make_grid(grid, ratios, flow_step_veh_h)
+    cache_dir = _check_outputs(road, out, plots_dir, cache_dir)
+    plan = _plan_sweep(road, g, seed, early_stop, cache_dir)
     sweep = _run_sweep(plan, workers, scheduler, progress, latency_multiple, early_stop)
     fits = _fit_classes(plan.roads, sweep.by_class, latency_multiple, pieces)
     provenance = _provenance(plan, sweep, road=road, grid=grid, ratios=ratios, flow_step_veh_h=flow_step_veh_h,
@@ -145,17 +157,95 @@ def calibrate(
 
 
 # ------------------------------------------------------------------------------ plan
-def _check_arguments(road: str, workers: int, seed: int, early_stop: bool, latency_multiple: float) -> None:
-    """Refuse bad arguments before anything is simulated."""
+def _check_arguments(road: str, workers: int, seed: int, early_stop: bool, latency_multiple: float,
+                     pieces: int) -> None:
+    """Refuse bad arguments before anything is simulated (messages name the parameter)."""
     if road not in ROAD_CHOICES:
-        raise InputError(f"--road {road!r}: expected one of {', '.join(ROAD_CHOICES)}")
-    if not (isinstance(workers, int) and workers >= 1):
-        raise InputError(f"--workers {workers!r}: expected an integer >= 1")
+        raise InputError(f"road: expected one of {', '.join(ROAD_CHOICES)}, got {road!r}", parameter="road", value=road)
+    if not (isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1):
+        raise InputError(f"workers: expected an integer >= 1, got {workers!r}", parameter="workers", value=workers)
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise InputError(f"--seed {seed!r}: expected an integer >= 0")
+        raise InputError(f"seed: expected an integer >= 0, got {seed!r}", parameter="seed", value=seed)
     if not isinstance(early_stop, bool):
-        raise InputError(f"early_stop: expected True or False, got {early_stop!r}")
+        raise InputError(f"early_stop: expected True or False, got {early_stop!r}", parameter="early_stop",
+                         value=early_stop)
     check_latency_multiple(latency_multiple)  # before the sweep, not after it
+    if not (isinstance(pieces, int) and not isinstance(pieces, bool) and pieces >= 1):
+        raise InputError(f"pieces: expected an integer >= 1, got {pieces!r}", parameter="pieces", value=pieces)
+
+
+#: the names of the figures a run writes into ``plots_dir`` (see :func:`.plots.plot_all`)
+_FIGURE = re.compile(r"(sumo_latency|sumo_3d|residuals)_[A-Za-z0-9-]+\.png")
+#: an unfinished figure of a killed run (bimodal.fileio.atomic_output's temporary name)
+_FIGURE_TMP = re.compile(r"\.(sumo_latency|sumo_3d|residuals)_[A-Za-z0-9-]+\.png\.tmp-\d+-[0-9a-f]{8}")
+
+
+def _check_outputs(road: str, out: str | Path | None, plots_dir: str | Path | None,
+                   cache_dir: str | Path | None) -> Path:
+    """Refuse, before anything is simulated, an ``out``, ``plots_dir`` or ``cache_dir`` that
+    cannot be written; return the cache folder (default: the user cache's ``calibration``).
+
+    ``out`` must be a file that can be created or replaced; ``plots_dir`` a folder that can
+    be replaced as a whole and holds nothing but figures of a previous run; ``cache_dir``
+    (and the folders the cache keeps in it) a folder that can be written into. Neither
+    ``out`` nor ``cache_dir`` may lie inside ``plots_dir`` (it is replaced).
+    """
+    if cache_dir is None:
+        from platformdirs import user_cache_dir
+
+        cache_dir = Path(user_cache_dir("bimodal")) / "calibration"
+    cache = Path(cache_dir)
+    if out is not None:
+        _check_file_target(out, "out")
+    if plots_dir is not None:
+        _check_plots_dir(plots_dir)
+        plots = Path(plots_dir).absolute()
+        for value, name in ((out, "out"), (cache, "cache_dir")):
+            if value is not None and _inside(Path(value).absolute(), plots):
+                raise InputError(f"{name}: {Path(value).absolute()} lies inside plots_dir {plots}, which is replaced "
+                                 "as a whole by the figures; expected a path outside it", parameter=name,
+                                 value=str(value))
+    check_writable_dir(cache, parameter="cache_dir")
+    roads = list(ROADS) if road == "all" else [road]
+    for sub in (cache / "points", *(cache / "points" / r for r in roads), cache / "runs"):
+        if os.path.lexists(sub):
+            check_writable_dir(sub, parameter="cache_dir")
+    return cache
+
+
+def _check_file_target(path: str | Path, parameter: str) -> None:
+    """Refuse a file path that is a folder or whose folder cannot be created or written."""
+    target = Path(path).absolute()
+    if target.is_dir():
+        raise InputError(f"{parameter}: {target} is a folder; expected the path of a file", parameter=parameter,
+                         value=str(path))
+    try:
+        check_writable_dir(target.parent, parameter=parameter)
+    except InputError as err:
+        reason = str(err).removeprefix(f"{parameter}: ")
+        raise InputError(f"{parameter}: {target}: {reason}", parameter=parameter,
+                         value=str(path)) from err
+
+
+def _check_plots_dir(plots_dir: str | Path) -> None:
+    """Refuse a ``plots_dir`` that cannot be replaced, or that holds anything but figures."""
+    check_replaceable_dir(plots_dir, parameter="plots_dir")
+    p = Path(plots_dir).absolute()
+    if not p.is_dir():
+        return
+    foreign = sorted(e.name for e in os.scandir(p)
+                     if not ((_FIGURE.fullmatch(e.name) or _FIGURE_TMP.fullmatch(e.name)) and e.is_file(follow_symlinks=False)))
+    if foreign:
+        more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+        raise InputError(f"plots_dir: {p} holds {foreign[0]!r}{more}, which is not a calibration figure; refusing to "
+                         "replace it (expected a new path, an empty folder or a previous run's figures folder)",
+                         parameter="plots_dir", value=str(plots_dir))
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    """Whether ``path`` is ``folder`` or lies under it (compared after resolving symbolic links)."""
+    a, b = path.resolve(), folder.resolve()
+    return a == b or b in a.parents
 
 
 @dataclass(frozen=True)
@@ -170,18 +260,11 @@ class _SweepPlan:
     points: list[SweepPoint]
 
 
-def _plan_sweep(road: str, grid: str, ratios: int | None, flow_step_veh_h: float | None, seed: int,
-                early_stop: bool, cache_dir: str | Path | None) -> _SweepPlan:
-    """The grid's points per road class, the class set-ups and the cache they are kept in
-    (default folder: the user cache's ``calibration``)."""
-    g = make_grid(grid, ratios, flow_step_veh_h)
+def _plan_sweep(road: str, g: Grid, seed: int, early_stop: bool, cache_dir: Path) -> _SweepPlan:
+    """The grid's points per road class, the class set-ups and the cache they are kept in."""
     roads = list(ROADS) if road == "all" else [road]
     settings = SimSettings(early_stop=early_stop)
     setups = {r: default_setup(r, settings) for r in roads}
-    if cache_dir is None:
-        from platformdirs import user_cache_dir
-
-        cache_dir = Path(user_cache_dir("bimodal")) / "calibration"
     cache = PointCache(cache_dir, {r: s.config_hash() for r, s in setups.items()})
     return _SweepPlan(g, roads, setups, Path(cache_dir), cache, grid_points(g, roads, seed))
 
@@ -318,8 +401,8 @@ def _provenance(plan: _SweepPlan, sweep: _SweepOutcome, *, road: str, grid: str,
 # ------------------------------------------------------------------------------ write
 def _write_outputs(doc: Mapping[str, Any], fits: Mapping[str, Any], by_class: Mapping[str, list],
                    out: str | Path | None, plots_dir: str | Path | None) -> tuple[LatencyModel, list[Path]]:
-    """Validate the document as a latency model, write it to ``out`` (if given) and the
-    figures into ``plots_dir`` (if given)."""
+    """Validate the document as a latency model, write it to ``out`` (if given, atomically)
+    and the figures as the new ``plots_dir`` (if given, replacing the folder as a whole)."""
     if out is not None:
         model = write_model(doc, out)
     else:
@@ -328,5 +411,7 @@ def _write_outputs(doc: Mapping[str, Any], fits: Mapping[str, Any], by_class: Ma
     if plots_dir is not None:
         from .plots import plot_all
 
-        figures = plot_all(fits, by_class, plots_dir)
+        _check_plots_dir(plots_dir)  # again: the folder may have changed during the sweep
+        with atomic_directory(plots_dir, parameter="plots_dir") as stage:
+            figures = [Path(plots_dir) / p.name for p in plot_all(fits, by_class, stage)]
     return model, figures

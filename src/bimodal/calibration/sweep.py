@@ -6,7 +6,14 @@ carries the hash of the full class set-up and SUMO version (:meth:`ClassSetup.co
 and a checksum of its content, so a record from another configuration ("foreign") or a
 damaged one is detected and reported with :class:`CalibrationCacheError`, never used. A
 sweep killed at any moment therefore resumes: finished points are read back, unfinished
-ones rerun, and no point can appear twice (one file per key).
+ones rerun, and no point can appear twice (one file per key). The temporary file of a
+record whose writer was killed is removed by the next sweep on the cache.
+
+Local worker processes end with the sweep's process, however it ends: an exception or an
+interrupt (KeyboardInterrupt, which the CLI makes of SIGTERM) terminates them before it
+propagates, and each worker dies with its parent even when the parent is killed with
+SIGKILL (Linux: ``prctl(PR_SET_PDEATHSIG)``; everywhere: a thread that polls the parent
+process id). Dask workers belong to their cluster and are left running.
 """
 
 from __future__ import annotations
@@ -15,6 +22,12 @@ import hashlib
 import json
 import math
 import multiprocessing as mp
+import os
+import re
+import signal
+import sys
+import threading
+import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -25,7 +38,7 @@ import numpy as np
 
 from ..errors import CalibrationCacheError, InputError, SumoError
 from ..fileio import atomic_write_text
-from .road import ROADS, ClassSetup, build_net, record_is_valid, run_point
+from .road import ROADS, ClassSetup, _pid_alive, _remove_dead_entries, build_net, record_is_valid, remove_stale_temporaries, run_point
 
 __all__ = [
     "GRIDS",
@@ -39,6 +52,9 @@ __all__ = [
 ]
 
 RECORD_SCHEMA = "bimodal.calibration-point/1"
+
+#: the temporary file of a record being written (bimodal.fileio.atomic_output's name)
+_RECORD_TMP = re.compile(r"\..+\.json\.tmp-(\d+)-[0-9a-f]{8}")
 
 
 @dataclass(frozen=True)
@@ -90,15 +106,16 @@ GRIDS: dict[str, Grid] = {
 def make_grid(grid: str, ratios: int | None = None, flow_step_veh_h: float | None = None) -> Grid:
     """A named grid, optionally with another number of ratios or flow step (all classes)."""
     if grid not in GRIDS:
-        raise InputError(f"--grid {grid!r}: expected one of {sorted(GRIDS)}")
+        raise InputError(f"grid: expected one of {', '.join(sorted(GRIDS))}, got {grid!r}", parameter="grid", value=grid)
     g = GRIDS[grid]
     if ratios is not None:
         if not (isinstance(ratios, (int, np.integer)) and ratios >= 1):
-            raise InputError(f"--ratios {ratios!r}: expected an integer >= 1")
+            raise InputError(f"ratios: expected an integer >= 1, got {ratios!r}", parameter="ratios", value=ratios)
         g = Grid(g.name, int(ratios), g.ratio_min, g.ratio_max, g.flow_step_veh_h, g.min_flow_veh_h)
     if flow_step_veh_h is not None:
         if not (isinstance(flow_step_veh_h, (int, float)) and math.isfinite(flow_step_veh_h) and flow_step_veh_h > 0):
-            raise InputError(f"--flow-step {flow_step_veh_h!r}: expected a number of veh/h > 0")
+            raise InputError(f"flow_step_veh_h: expected a number of veh/h > 0, got {flow_step_veh_h!r}",
+                             parameter="flow_step_veh_h", value=flow_step_veh_h)
         g = Grid(g.name, g.n_ratios, g.ratio_min, g.ratio_max,
                  {r: float(flow_step_veh_h) for r in g.flow_step_veh_h}, g.min_flow_veh_h)
     return g
@@ -156,6 +173,16 @@ class PointCache:
     def write(self, p: SweepPoint, point: Mapping[str, Any]) -> None:
         write_record(self.path(p), self.config_hashes[p.road], p.key, point)
 
+    def remove_debris(self) -> None:
+        """Remove the temporary files of records (and run logs) whose writing process is gone."""
+        folders = [self.root / "runs"]
+        try:
+            folders += [e.path for e in os.scandir(self.root / "points") if e.is_dir(follow_symlinks=False)]
+        except OSError:
+            pass
+        for folder in folders:
+            _remove_dead_entries(Path(folder), _RECORD_TMP)
+
     def read(self, p: SweepPoint) -> dict[str, Any] | None:
         """The cached record of ``p``, None if absent.
 
@@ -176,7 +203,7 @@ def write_record(path: Path, config_hash: str, key: str, point: Mapping[str, Any
 
 
 def read_record(path: Path, config_hash: str, key: str) -> dict[str, Any]:
-    hint = "delete it (or use another --cache folder) to recompute the point"
+    hint = "delete it (or use another cache_dir) to recompute the point"
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -250,6 +277,9 @@ def run_sweep(
     progress
         Show a rich progress bar.
     """
+    remove_stale_temporaries()
+    if cache is not None:
+        cache.remove_debris()
     results: dict[str, dict] = {}
     todo: list[SweepPoint] = []
     seen: set[str] = set()
@@ -302,7 +332,8 @@ def _run_pool(setups, todo, cache_root, hashes, workers, done) -> None:
     # spawn: the parent never touches libsumo, and each child gets its own singleton
     ctx = mp.get_context("spawn")
     by_future = {}
-    pool = ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx)
+    pool = ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_die_with_parent,
+                               initargs=(os.getpid(),))
     try:
         it = iter(todo)
         # keep a bounded queue in flight so a kill loses at most the running points
@@ -326,21 +357,95 @@ def _run_pool(setups, todo, cache_root, hashes, workers, done) -> None:
                 if nxt is not None:
                     by_future[pool.submit(_run_one, setups[nxt.road], nxt, cache_root, hashes[nxt.road])] = nxt
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        _stop_pool(pool)
         raise
     pool.shutdown(wait=True)
+
+
+def _stop_pool(pool: ProcessPoolExecutor, grace_s: float = 5.0) -> None:
+    """Shut ``pool`` down now: cancel what is queued and terminate the running workers.
+
+    ``shutdown(wait=False)`` alone leaves the workers to finish their points, and the
+    interpreter waits for them at exit; an interrupted sweep stops at once instead (the
+    points they were running are not cached and run again on resume).
+    """
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        try:
+            proc.terminate()
+        except (OSError, ValueError, AttributeError):
+            pass
+    deadline = time.monotonic() + grace_s
+    for proc in procs:
+        try:
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.kill()
+                proc.join(1.0)
+        except (OSError, ValueError, AssertionError, AttributeError):
+            pass
+
+
+# ---------------------------------------------------------------------- workers die with us
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent_pid: int, poll_s: float = 1.0) -> None:
+    """Pool initializer: end this worker process when ``parent_pid`` (its parent) ends.
+
+    Linux sends the worker SIGKILL when its parent dies (``prctl(PR_SET_PDEATHSIG)``);
+    everywhere, a daemon thread polls the parent process id and exits the worker once it
+    has changed (the worker was reparented), the fallback where prctl is missing. Ctrl-C
+    is ignored here: the parent handles it and terminates its workers.
+    """
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except (ValueError, OSError):  # not the main thread: leave it
+        pass
+    _set_parent_death_signal()
+    if os.getppid() != parent_pid:  # the parent died before the death signal was set
+        os._exit(1)
+    _start_parent_watchdog(parent_pid, poll_s)
+
+
+def _set_parent_death_signal() -> bool:
+    """``prctl(PR_SET_PDEATHSIG, SIGKILL)`` on Linux; False where it is not available."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _start_parent_watchdog(parent_pid: int, poll_s: float) -> threading.Thread:
+    """A daemon thread that exits this process (``os._exit``) once its parent is not ``parent_pid``."""
+    def watch() -> None:
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent_pid or not _pid_alive(parent_pid):
+                os._exit(1)
+
+    t = threading.Thread(target=watch, name="bimodal-parent-watchdog", daemon=True)
+    t.start()
+    return t
 
 
 def _run_dask(setups, todo, cache, cache_root, hashes, scheduler, done) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError as err:
-        raise InputError("--scheduler needs Dask: pip install 'bimodal[dask]'") from err
+        raise InputError("scheduler: needs Dask: pip install 'bimodal[dask]'", parameter="scheduler") from err
     own = not isinstance(scheduler, Client)
     try:
         client = Client(scheduler, timeout="30s") if own else scheduler
     except (OSError, TimeoutError, ValueError) as err:
-        raise InputError(f"--scheduler {scheduler!r}: cannot connect to a Dask scheduler ({err})") from err
+        raise InputError(f"scheduler: cannot connect to Dask at {scheduler!r} ({err})",
+                         parameter="scheduler", value=str(scheduler)) from err
     try:
         futs = {}
         for p in todo:
