@@ -13,7 +13,10 @@ import os
 import shutil
 import socket
 import stat
+import subprocess
+import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -282,3 +285,99 @@ def test_default_cache_is_the_platform_user_cache(monkeypatch, tmp_path):
     assert datasets.DEFAULT_BASE_URL == (
         f"https://raw.githubusercontent.com/bstabler/TransportationNetworks/{PINNED_COMMIT}/"
     )
+
+
+# ---------------------------------------------------------------------------- cache files
+@needs_networks
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_downloaded_files_take_the_umask(tmp_path, serve, umask):
+    server = serve(_copy_networks(tmp_path / "srv", ("SiouxFalls",)))
+    old = os.umask(umask)
+    try:
+        p = resolve_file("sioux-falls", "node", cache_dir=tmp_path / "cache", base_url=server.url)
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~umask
+
+
+class _Stalling(_Quiet):
+    """Sends the headers and the first bytes of a file, then hangs until released (a download to kill)."""
+
+    release = threading.Event()
+
+    def do_GET(self):  # noqa: N802
+        path = Path(self.directory) / self.path.lstrip("/")
+        data = path.read_bytes()
+        self.send_response(200)
+        self.send_header("Content-Length", str(len(data)))
+        self.end_headers()
+        self.wfile.write(data[:1000])
+        self.wfile.flush()
+        self.release.wait(30)
+
+
+@needs_networks
+def test_a_killed_download_leaves_no_debris_after_the_next(tmp_path, serve):
+    """SIGKILL mid-download leaves a temporary file; the next download of the file removes it."""
+    srv = _copy_networks(tmp_path / "srv", ("SiouxFalls",))
+    stalling = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_Stalling, directory=str(srv)))
+    stalling.daemon_threads = True
+    threading.Thread(target=stalling.serve_forever, daemon=True).start()
+    cache = tmp_path / "cache"
+    folder = cache / "networks" / PINNED_COMMIT / "SiouxFalls"
+    code = ("import sys; from bimodal.datasets import resolve_file; "
+            "resolve_file('sioux-falls', 'net', cache_dir=sys.argv[1], base_url=sys.argv[2])")
+    url = f"http://127.0.0.1:{stalling.server_address[1]}/"
+    proc = subprocess.Popen([sys.executable, "-c", code, str(cache), url], stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (folder.is_dir() and any(
+                p.name.startswith(".SiouxFalls_net.tntp.tmp-") for p in folder.iterdir())):
+            time.sleep(0.02)
+        time.sleep(0.3)  # receiving (the server stalls after the first bytes)
+        assert proc.poll() is None
+        proc.kill()
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        _Stalling.release.set()
+        stalling.shutdown()
+        stalling.server_close()
+    left = [p.name for p in folder.iterdir()]
+    assert len(left) == 1 and left[0].startswith(f".SiouxFalls_net.tntp.tmp-{proc.pid}-"), left
+    server = serve(srv)
+    p = resolve_file("sioux-falls", "net", cache_dir=cache, base_url=server.url)
+    assert [q.name for q in folder.iterdir()] == [p.name]  # the dead download's file is gone
+    assert _sha(p) == get_dataset("sioux-falls").file("net").sha256
+
+
+@needs_networks
+def test_an_interrupted_download_leaves_nothing(tmp_path, serve, monkeypatch):
+    server = serve(_copy_networks(tmp_path / "srv", ("SiouxFalls",)))
+
+    class _Interrupt:
+        def __init__(self, *args):
+            pass
+
+        def __enter__(self):
+            def advance(n):
+                raise KeyboardInterrupt
+
+            return advance
+
+        def __exit__(self, *exc):
+            return None
+
+    monkeypatch.setattr(datasets, "_progress", _Interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        resolve_file("sioux-falls", "net", cache_dir=tmp_path / "cache", base_url=server.url)
+    assert _files(tmp_path / "cache") == []
+
+
+def test_an_unwritable_cache_is_a_data_error(tmp_path):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    with pytest.raises(DataError, match=r"cannot create the cache folder .*set BIMODAL_DATA") as info:
+        resolve_file("sioux-falls", "net", cache_dir=a_file / "cache", base_url="http://127.0.0.1:9/")
+    assert "\n" not in str(info.value) and "cache_dir" not in str(info.value)

@@ -12,7 +12,8 @@ resolved, in this order, from
 3. a download from ``<base_url>/<path>`` (``base_url`` argument, else
    ``BIMODAL_DATA_URL``, else the raw GitHub URL of the pinned commit), streamed into a
    temporary file in the cache folder, checked against the pinned SHA-256 and only then
-   renamed into place.
+   renamed into place (:func:`bimodal.fileio.atomic_output`: the file takes the user's
+   umask, and a killed download's temporary file is removed by the next download).
 
 Every file, wherever it was found, is checked against its pin; a mismatch is a
 :class:`bimodal.errors.DataError` naming the file and both hashes. The data is donated
@@ -26,7 +27,6 @@ import http.client
 import os
 import socket
 import sys
-import tempfile
 import urllib.error
 import urllib.parse
 import urllib.request
@@ -36,6 +36,7 @@ from types import MappingProxyType
 from typing import Mapping
 
 from .errors import DataError, InputError
+from .fileio import atomic_output
 from .tntp import TntpNetwork, load_tntp
 
 __all__ = [
@@ -369,43 +370,53 @@ def resolve_file(
 
 
 def _download(url: str, target: Path, data_file: DataFile, timeout: float) -> None:
-    """Stream ``url`` into a temp file next to ``target``, verify, then rename into place."""
+    """Stream ``url`` into a temporary file next to ``target``, verify it, then rename it into place.
+
+    The file is written through :func:`bimodal.fileio.atomic_output`: it gets the user's
+    umask (``0o666 & ~umask``), a failed or interrupted download leaves nothing, and the
+    temporary file of a process killed mid-download is removed by the next download of
+    the same file.
+    """
     created = _make_dirs(target.parent)
-    tmp: Path | None = None
+    ok = False
     try:
         try:
-            fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
-        except OSError as err:
-            raise DataError(f"{target.parent}: cannot write to the cache folder ({err.strerror or err}); {_HINT}") from err
-        tmp = Path(tmp_name)
-        h = hashlib.sha256()
-        try:
-            with os.fdopen(fd, "wb") as out, urllib.request.urlopen(url, timeout=timeout) as resp:
-                total = int(resp.headers.get("Content-Length") or 0) or None
-                with _progress(data_file.path, total) as advance:
-                    for chunk in iter(lambda: resp.read(_CHUNK), b""):
-                        out.write(chunk)
-                        h.update(chunk)
-                        advance(len(chunk))
-        except (urllib.error.URLError, http.client.HTTPException, socket.timeout, OSError, ValueError) as err:
-            reason = err if isinstance(err, urllib.error.HTTPError) else (getattr(err, "reason", None) or err)
-            raise DataError(f"download of {url} failed ({reason}); {_HINT}") from err
-        actual = h.hexdigest()
-        if actual != data_file.sha256:
-            raise DataError(
-                f"{url}: SHA-256 mismatch for {data_file.path} (download refused): got {actual}, "
-                f"expected {data_file.sha256} (pinned at commit {PINNED_COMMIT})"
-            )
-        os.replace(tmp, target)
-        tmp = None
+            with atomic_output(target, parameter="cache_dir") as tmp:
+                _stream(url, tmp, data_file, timeout)
+        except InputError as err:  # the cache folder cannot be written
+            cause = err.__cause__
+            reason = (cause.strerror or cause) if isinstance(cause, OSError) else str(err).partition(": ")[2]
+            raise DataError(f"{target.parent}: cannot write to the cache folder ({reason}); {_HINT}") from err
+        ok = True
     finally:
-        if tmp is not None:
-            tmp.unlink(missing_ok=True)
+        if not ok:
             for d in reversed(created):  # leave no empty folders behind after a failure
                 try:
                     d.rmdir()
                 except OSError:
                     break
+
+
+def _stream(url: str, path: Path, data_file: DataFile, timeout: float) -> None:
+    """Download ``url`` into ``path``; raise DataError unless it has the pinned SHA-256."""
+    h = hashlib.sha256()
+    try:
+        with open(path, "wb") as out, urllib.request.urlopen(url, timeout=timeout) as resp:
+            total = int(resp.headers.get("Content-Length") or 0) or None
+            with _progress(data_file.path, total) as advance:
+                for chunk in iter(lambda: resp.read(_CHUNK), b""):
+                    out.write(chunk)
+                    h.update(chunk)
+                    advance(len(chunk))
+    except (urllib.error.URLError, http.client.HTTPException, socket.timeout, OSError, ValueError) as err:
+        reason = err if isinstance(err, urllib.error.HTTPError) else (getattr(err, "reason", None) or err)
+        raise DataError(f"download of {url} failed ({reason}); {_HINT}") from err
+    actual = h.hexdigest()
+    if actual != data_file.sha256:
+        raise DataError(
+            f"{url}: SHA-256 mismatch for {data_file.path} (download refused): got {actual}, "
+            f"expected {data_file.sha256} (pinned at commit {PINNED_COMMIT})"
+        )
 
 
 def _make_dirs(folder: Path) -> list[Path]:
