@@ -202,5 +202,110 @@ def test_missing_default_model_says_how_to_make_it(monkeypatch):
 
     monkeypatch.setattr(latency, "DEFAULT_MODEL_RESOURCE", "no-such-model.json")
     with pytest.raises(LatencyModelError, match=r"default latency model .* is missing; run 'bimodal calibrate "
-                                                r"--grid default .*or pass --latency-model FILE"):
+                                                r"--grid default .*or pass latency_model$"):
         default_latency_model()
+
+
+# ------------------------------------------------------------------------------ strict schema
+def _road(**extra):
+    return {"length_km": 1.0, "w": [1.0, 0.1, 0.01], **extra}
+
+
+@pytest.mark.parametrize("data, match", [
+    ({**_doc(), "clases": {}}, r"unknown field 'clases' \(did you mean 'classes'\? expected schema, units, classes"),
+    ({**_doc(), "comment": "x"}, r"unknown field 'comment' \(expected schema, units, classes, provenance\)"),
+    (_doc(road={"lenght_km": 1.0, "w": [1.0, 0.1, 0.01]}),
+     r"unknown field 'classes.road.lenght_km' \(did you mean 'length_km'\?"),
+    (_doc(road=_road(fit={"domain": {"max_total_flow_veh_h": 1, "max_truck_flow_veh_h": 1, "max_trucks": 3}})),
+     r"unknown field 'classes.road.fit.domain.max_trucks'"),
+    ({**_doc(), "units": {"w0": "s"}}, r"field 'units.w0' is 's', expected 'h'"),
+    ({**_doc(), "units": {"w3": "h"}}, r"unknown field 'units.w3'"),
+    ({**_doc(), "units": [1]}, r"field 'units' must be an object"),
+    (_doc(road=_road(w_s={"w0_s": 3600.0, "w1_s_per_veh_h": 360.0, "w2_s_per_veh_h": 99.0})),
+     r"field 'classes.road.w_s.w2_s_per_veh_h' is 99.0 s but w gives 36.0 s"),
+    (_doc(road=_road(w_s=[1, 2, 3])), r"field 'classes.road.w_s' must be an object"),
+    (_doc(road=_road(piecewise={"planes": [[1, 2]]})), r"field 'classes.road.piecewise.planes' must be a list"),
+    (_doc(road=_road(piecewise=[1])), r"field 'classes.road.piecewise' must be an object"),
+    (_doc(road=_road(fit={"r2": "good"})), r"field 'classes.road.fit.r2' is 'good', expected a finite number"),
+    (_doc(road=_road(fit={"rmse_h": -1})), r"field 'classes.road.fit.rmse_h' is -1, expected a finite number >= 0"),
+    (_doc(road=_road(fit={"n_points": 2.5})), r"field 'classes.road.fit.n_points' is 2.5, expected an integer"),
+    (_doc(road=_road(fit={"domain": {"max_total_flow_veh_h": -1, "max_truck_flow_veh_h": 1}})),
+     r"field 'classes.road.fit.domain.max_total_flow_veh_h' is -1, expected a finite number > 0"),
+    (_doc(road=_road(fit={"domain": {"max_total_flow_veh_h": 1, "max_truck_flow_veh_h": 1,
+                                     "latency_multiple": math.nan}})),
+     r"field 'classes.road.fit.domain.latency_multiple' is nan"),
+    (_doc(road=_road(fit={"domain": {"max_total_flow_veh_h": True, "max_truck_flow_veh_h": 1}})),
+     r"classes.road.fit.domain needs numbers max_total_flow_veh_h and max_truck_flow_veh_h, got True"),
+    ({"schema": SCHEMA, "classes": {"": _road()}}, r"class name '' must be a non-empty string"),
+    (_doc(road=_road(fit=[1, 2])), r"classes.road.fit must be an object, got \[1, 2\]"),
+])
+def test_strict_schema(data, match):
+    msg = _raises(match, LatencyModel.from_dict, data, source_path="model.json")
+    assert msg.startswith("model.json: ") and "\n" not in msg
+
+
+def test_w_s_that_agrees_with_w_is_accepted():
+    m = LatencyModel.from_dict(_doc(road=_road(w_s={"w0_s": 3600.0, "w1_s_per_veh_h": 360.0,
+                                                    "w2_s_per_veh_h": 36.0})))
+    assert m.classes["road"].w == (1.0, 0.1, 0.01)
+
+
+def test_binary_file_is_refused(tmp_path):
+    p = tmp_path / "model.json"
+    p.write_bytes(b"\xff\xfe\x00{")
+    _raises(r"model.json: not UTF-8 text \(byte 0", LatencyModel.load, p)
+
+
+# ------------------------------------------------------------------------------ frozen
+def test_a_loaded_model_is_frozen_deeply():
+    m = LatencyModel.load(DATA / "good_model.json")
+    bad = ClassLatency.__new__(ClassLatency)  # a class that skipped its checks
+    with pytest.raises(TypeError):
+        m.classes["road"] = bad  # type: ignore[index]
+    with pytest.raises(TypeError):
+        del m.classes["two-lane"]  # type: ignore[attr-defined]
+    with pytest.raises(TypeError):
+        m.provenance["source"] = "sumo-calibration"  # type: ignore[index]
+    with pytest.raises(TypeError):
+        m.classes["two-lane"].fit["domain"]["max_total_flow_veh_h"] = 1e9  # type: ignore[index]
+    with pytest.raises(TypeError):
+        m.raw["classes"]["two-lane"]["w"][0] = -1.0  # a tuple
+    assert not m.is_calibrated and m.classes["two-lane"].w == (0.011, 4.4e-05, 9.4e-07)
+    # to_dict is a plain copy: changing it changes nothing in the model
+    doc = m.to_dict()
+    doc["classes"]["two-lane"]["w"][1] = -5.0
+    doc["provenance"]["source"] = "sumo-calibration"
+    assert m.to_dict()["classes"]["two-lane"]["w"][1] == 4.4e-05 and not m.is_calibrated
+    json.dumps(m.provenance)  # still JSON
+    assert isinstance(m.provenance, dict) and dict(m.provenance) == m.provenance
+
+
+def test_a_class_with_negative_weights_cannot_be_made_or_slipped_in():
+    with pytest.raises(LatencyModelError, match=r"class 'road': weights must be >= 0"):
+        ClassLatency("road", 1.0, (1.0, -0.1, 0.1))
+    bad = ClassLatency.__new__(ClassLatency)
+    for k, v in (("name", "road"), ("length_km", 1.0), ("w", (1.0, -0.1, 0.1)), ("domain", None), ("fit", {})):
+        object.__setattr__(bad, k, v)
+    with pytest.raises(LatencyModelError, match=r"^latency model: class 'road': weights must be >= 0"):
+        LatencyModel(classes={"road": bad})
+    with pytest.raises(LatencyModelError, match=r"class 'road' holds the weights of class 'other'"):
+        LatencyModel(classes={"road": ClassLatency("other", 1.0, (1.0, 0.1, 0.1))})
+    with pytest.raises(LatencyModelError, match=r"class 'road' is tuple, expected a ClassLatency"):
+        LatencyModel(classes={"road": (1.0, 0.1, 0.1)})
+    with pytest.raises(LatencyModelError, match=r"w must be 3 finite numbers, got '123'"):
+        LatencyModel.from_weights({"road": "123"}, {"road": 1.0})
+    with pytest.raises(LatencyModelError, match=r"no length_km for class\(es\) \['road'\]"):
+        LatencyModel.from_weights({"road": (1, 1, 1)}, {})
+    with pytest.raises(LatencyModelError, match=r"fit domain: max_truck_flow_veh_h is -1"):
+        FitDomain(1.0, -1)
+
+
+def test_a_model_survives_pickle_and_deepcopy_frozen():
+    import copy
+    import pickle
+
+    m = LatencyModel.load(DATA / "good_model.json")
+    for m2 in (pickle.loads(pickle.dumps(m)), copy.deepcopy(m)):
+        assert m2.classes == m.classes and m2.to_dict() == m.to_dict()
+        with pytest.raises(TypeError):
+            m2.provenance["x"] = 1  # type: ignore[index]

@@ -32,16 +32,20 @@ the planner flag edges whose flows leave the fitted regime.
 
 from __future__ import annotations
 
+import difflib
 import json
+import math
 import numbers
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Mapping
 
 import numpy as np
 
 from .errors import LatencyModelError
+from .network import FrozenDict, freeze, thaw
 
 __all__ = [
     "SCHEMA",
@@ -63,19 +67,50 @@ UNITS = {
 }
 
 
+DOMAIN_KEYS = ("max_total_flow_veh_h", "max_truck_flow_veh_h", "latency_multiple", "free_flow_latency_h",
+               "max_total_flow_veh_h_per_km", "max_truck_flow_veh_h_per_km")
+#: Fields of the document, of a class and of a class's fit that have a meaning (a fit may
+#: hold further diagnostics of the calibration, kept as they are).
+TOP_KEYS = ("schema", "units", "classes", "provenance")
+CLASS_KEYS = ("length_km", "w", "w_s", "fit", "piecewise")
+W_S_KEYS = ("w0_s", "w1_s_per_veh_h", "w2_s_per_veh_h")
+
+
 @dataclass(frozen=True)
 class FitDomain:
-    """The flows a class's fit was made on; outside it the plan extrapolates the fit."""
+    """The flows a class's fit was made on; outside it the plan extrapolates the fit.
+
+    Flows are numbers > 0 (veh/h on the simulated road), the latency multiple > 0 and the
+    free-flow latency >= 0 (h), each finite; checked on construction.
+    """
 
     max_total_flow_veh_h: float
     max_truck_flow_veh_h: float
     latency_multiple: float | None = None
     free_flow_latency_h: float | None = None
 
+    def __post_init__(self) -> None:
+        for name, optional, lo, strict in (("max_total_flow_veh_h", False, 0.0, True),
+                                           ("max_truck_flow_veh_h", False, 0.0, True),
+                                           ("latency_multiple", True, 0.0, True),
+                                           ("free_flow_latency_h", True, 0.0, False)):
+            v = getattr(self, name)
+            if v is None and optional:
+                continue
+            if not (_is_number(v) and math.isfinite(v) and (v > lo if strict else v >= lo)):
+                raise LatencyModelError(f"fit domain: {name} is {v!r}, expected a finite number "
+                                        f"{'>' if strict else '>='} {lo:g}")
+            object.__setattr__(self, name, float(v))
+
 
 @dataclass(frozen=True)
 class ClassLatency:
-    """Affine latency weights of one road class on a simulated road of ``length_km``."""
+    """Affine latency weights of one road class on a simulated road of ``length_km``.
+
+    Validated on construction (``w`` three finite numbers >= 0 with ``w1 + w2 > 0``,
+    ``length_km`` finite and > 0); ``w`` is kept as a tuple of floats and ``fit`` deeply
+    frozen.
+    """
 
     name: str
     length_km: float
@@ -83,15 +118,50 @@ class ClassLatency:
     domain: FitDomain | None = None
     fit: Mapping[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        problem = _class_problem(self)
+        if problem:
+            raise LatencyModelError(f"class {self.name!r}: {problem}")
+        object.__setattr__(self, "length_km", float(self.length_km))
+        object.__setattr__(self, "w", tuple(float(v) for v in self.w))
+        object.__setattr__(self, "fit", freeze(dict(self.fit or {})))
+
     @property
     def w_per_km(self) -> np.ndarray:
         """Weights per km of road: ``w / length_km``."""
         return np.asarray(self.w, dtype=float) / self.length_km
 
 
+def _class_problem(c: Any) -> str:
+    """What is wrong with a class's weights ("" if nothing)."""
+    if not isinstance(c.name, str) or not c.name:
+        return f"the name must be a non-empty string, got {c.name!r}"
+    raw_w = c.w
+    if isinstance(raw_w, (str, bytes)) or not hasattr(raw_w, "__len__") or len(raw_w) != 3 \
+            or not all(_is_number(v) and math.isfinite(v) for v in raw_w):
+        return f"w must be 3 finite numbers, got {raw_w!r}"
+    w = [float(v) for v in raw_w]
+    if min(w) < 0:
+        return f"weights must be >= 0 (latency cannot fall with flow), got w={w}"
+    if w[1] + w[2] <= 0:
+        return f"w1 + w2 must be > 0 for a convex problem, got w={w}"
+    if not (_is_number(c.length_km) and math.isfinite(c.length_km) and c.length_km > 0):
+        return f"length_km must be > 0, got {c.length_km!r}"
+    if c.domain is not None and not isinstance(c.domain, FitDomain):
+        return f"domain must be a FitDomain or None, got {c.domain!r}"
+    if c.fit is not None and not isinstance(c.fit, Mapping):
+        return f"fit must be a mapping, got {c.fit!r}"
+    return ""
+
+
 @dataclass(frozen=True)
 class LatencyModel:
     """Per-class latency weights, validated on construction.
+
+    The model is deeply frozen: ``classes`` is a read-only mapping of (frozen, validated)
+    :class:`ClassLatency`, ``provenance`` and ``raw`` read-only copies (:func:`thaw` gives
+    plain ones; :meth:`to_dict` the JSON document). A class can therefore not be replaced
+    by one that was never checked (negative weights, say).
 
     Parameters
     ----------
@@ -111,22 +181,21 @@ class LatencyModel:
 
     def __post_init__(self) -> None:
         where = self.source_path or "latency model"
-        if not self.classes:
+        if not isinstance(self.classes, Mapping) or not self.classes:
             raise LatencyModelError(f"{where}: no road classes")
         for name, c in self.classes.items():
-            w = np.asarray(c.w, dtype=float)
-            if w.shape != (3,) or not np.all(np.isfinite(w)):
-                raise LatencyModelError(f"{where}: class {name!r}: w must be 3 finite numbers, got {c.w!r}")
-            if np.any(w < 0):
-                raise LatencyModelError(
-                    f"{where}: class {name!r}: weights must be >= 0 (latency cannot fall with flow), got w={w.tolist()}"
-                )
-            if w[1] + w[2] <= 0:
-                raise LatencyModelError(
-                    f"{where}: class {name!r}: w1 + w2 must be > 0 for a convex problem, got w={w.tolist()}"
-                )
-            if not (np.isfinite(c.length_km) and c.length_km > 0):
-                raise LatencyModelError(f"{where}: class {name!r}: length_km must be > 0, got {c.length_km!r}")
+            if not isinstance(c, ClassLatency):
+                raise LatencyModelError(f"{where}: class {name!r} is {type(c).__name__}, expected a ClassLatency")
+            problem = _class_problem(c)  # a ClassLatency checks itself; this names the file too
+            if problem:
+                raise LatencyModelError(f"{where}: class {name!r}: {problem}")
+            if c.name != name:
+                raise LatencyModelError(f"{where}: class {name!r} holds the weights of class {c.name!r}")
+        if not isinstance(self.provenance, Mapping):
+            raise LatencyModelError(f"{where}: provenance must be a mapping, got {self.provenance!r}")
+        object.__setattr__(self, "classes", FrozenDict(self.classes))
+        object.__setattr__(self, "provenance", freeze(self.provenance))
+        object.__setattr__(self, "raw", freeze(self.raw or {}))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -137,64 +206,45 @@ class LatencyModel:
         provenance: Mapping[str, Any] | None = None,
     ) -> "LatencyModel":
         """Build a model from plain weights (tests, what-if studies)."""
+        missing = [n for n in weights if n not in lengths_km]
+        if missing:
+            raise LatencyModelError(f"latency model: no length_km for class(es) {missing}")
         classes = {
-            name: ClassLatency(name=name, length_km=float(lengths_km[name]), w=tuple(float(v) for v in w))
+            name: ClassLatency(name=name, length_km=lengths_km[name],
+                               w=tuple(w) if isinstance(w, (list, tuple, np.ndarray)) else w)
             for name, w in weights.items()
         }
         return cls(classes=classes, provenance=dict(provenance or {"source": "user"}))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source_path: str | None = None) -> "LatencyModel":
-        """Validate a parsed latency-model document."""
+        """Validate a parsed latency-model document (the schema in this module's docstring).
+
+        Every field is checked for its type and range, unknown fields are refused (with the
+        nearest valid name), and ``w_s`` (the weights in seconds, if given) must agree
+        with ``w``. The message names the file and the field.
+        """
         where = source_path or "latency model"
         if not isinstance(data, Mapping):
             raise LatencyModelError(f"{where}: expected a JSON object")
+        _known(where, "", data, TOP_KEYS)
         if data.get("schema") != SCHEMA:
             raise LatencyModelError(f"{where}: field 'schema' must be {SCHEMA!r}, got {data.get('schema')!r}")
+        units = data.get("units")
+        if units is not None:
+            if not isinstance(units, Mapping):
+                raise LatencyModelError(f"{where}: field 'units' must be an object, got {units!r}")
+            _known(where, "units.", units, tuple(UNITS))
+            for k, v in units.items():
+                if v != UNITS[k]:
+                    raise LatencyModelError(f"{where}: field 'units.{k}' is {v!r}, expected {UNITS[k]!r} "
+                                            "(the schema's only unit)")
         raw_classes = data.get("classes")
         if not isinstance(raw_classes, Mapping) or not raw_classes:
             raise LatencyModelError(f"{where}: field 'classes' must be a non-empty object")
         classes: dict[str, ClassLatency] = {}
         for name, c in raw_classes.items():
-            if not isinstance(c, Mapping):
-                raise LatencyModelError(f"{where}: classes.{name} must be an object")
-            for key in ("length_km", "w"):
-                if key not in c:
-                    raise LatencyModelError(f"{where}: classes.{name}: missing field {key!r}")
-            raw_w = c["w"]
-            # a string is iterable ("123" would read as [1, 2, 3]) and a bool is a number to float()
-            if not isinstance(raw_w, (list, tuple, np.ndarray)) or not all(_is_number(v) for v in raw_w) \
-                    or not _is_number(c["length_km"]):
-                raise LatencyModelError(
-                    f"{where}: classes.{name}: 'length_km' must be a number and 'w' a list of numbers, "
-                    f"got length_km={c['length_km']!r}, w={raw_w!r}"
-                )
-            length_km = float(c["length_km"])
-            w = tuple(float(v) for v in raw_w)
-            if len(w) != 3:
-                raise LatencyModelError(f"{where}: classes.{name}.w must have 3 numbers [w0, w1, w2], got {len(w)}")
-            fit = c.get("fit") or {}
-            if not isinstance(fit, Mapping):
-                raise LatencyModelError(f"{where}: classes.{name}.fit must be an object, got {fit!r}")
-            domain = None
-            dom = fit.get("domain")
-            if dom is not None and not isinstance(dom, Mapping):
-                raise LatencyModelError(f"{where}: classes.{name}.fit.domain must be an object, got {dom!r}")
-            if isinstance(dom, Mapping):
-                try:
-                    domain = FitDomain(
-                        max_total_flow_veh_h=float(dom["max_total_flow_veh_h"]),
-                        max_truck_flow_veh_h=float(dom["max_truck_flow_veh_h"]),
-                        latency_multiple=None if dom.get("latency_multiple") is None else float(dom["latency_multiple"]),
-                        free_flow_latency_h=None
-                        if dom.get("free_flow_latency_h") is None
-                        else float(dom["free_flow_latency_h"]),
-                    )
-                except (KeyError, TypeError, ValueError) as err:
-                    raise LatencyModelError(
-                        f"{where}: classes.{name}.fit.domain needs numbers max_total_flow_veh_h and max_truck_flow_veh_h"
-                    ) from err
-            classes[name] = ClassLatency(name=name, length_km=length_km, w=w, domain=domain, fit=dict(fit))
+            classes[name] = _class_from_dict(where, name, c)
         prov = data.get("provenance") or {}
         if not isinstance(prov, Mapping):
             raise LatencyModelError(f"{where}: field 'provenance' must be an object")
@@ -208,10 +258,15 @@ class LatencyModel:
             text = p.read_text(encoding="utf-8")
         except OSError as err:
             raise LatencyModelError(f"{p}: cannot read latency model ({err.strerror})") from err
+        except UnicodeDecodeError as err:
+            raise LatencyModelError(f"{p}: not UTF-8 text (byte {err.start}: {err.reason}); "
+                                    "a latency model is a UTF-8 JSON file") from err
         try:
             data = json.loads(text)
         except json.JSONDecodeError as err:
             raise LatencyModelError(f"{p}: line {err.lineno}: not valid JSON ({err.msg})") from err
+        except RecursionError as err:
+            raise LatencyModelError(f"{p}: not a latency model (JSON nested too deeply)") from err
         return cls.from_dict(data, source_path=str(p))
 
     # ------------------------------------------------------------------ use
@@ -245,23 +300,128 @@ class LatencyModel:
         return per_km[edge_class] * np.asarray(length_km, dtype=float)[:, None]
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON document (the original one when read from file, else rebuilt)."""
+        """The JSON document (the original one when read from file, else rebuilt): a plain,
+        mutable copy."""
         if self.raw:
-            return dict(self.raw)
+            return thaw(self.raw)
         return {
             "schema": SCHEMA,
-            "units": UNITS,
+            "units": dict(UNITS),
             "classes": {
-                n: {"length_km": c.length_km, "w": list(c.w), **({"fit": dict(c.fit)} if c.fit else {})}
+                n: {"length_km": c.length_km, "w": list(c.w), **({"fit": thaw(c.fit)} if c.fit else {})}
                 for n, c in self.classes.items()
             },
-            "provenance": dict(self.provenance),
+            "provenance": thaw(self.provenance),
         }
 
 
 def _is_number(v: Any) -> bool:
     """A real number (JSON int or float, or a numpy scalar), not a bool or a string."""
     return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+
+def _known(where: str, prefix: str, data: Mapping[str, Any], keys: tuple[str, ...]) -> None:
+    """Refuse a field of ``data`` that is not one of ``keys``, suggesting the nearest."""
+    for k in data:
+        if k not in keys:
+            near = difflib.get_close_matches(str(k), keys, n=1)
+            hint = f"did you mean {near[0]!r}? " if near else ""
+            raise LatencyModelError(f"{where}: unknown field {prefix + str(k)!r} ({hint}expected {', '.join(keys)})")
+
+
+def _number(where: str, field_name: str, v: Any, *, minimum: float | None = None, strict: bool = False,
+            optional: bool = False) -> float | None:
+    if v is None and optional:
+        return None
+    if not (_is_number(v) and math.isfinite(v)) or minimum is not None and (v <= minimum if strict else v < minimum):
+        bound = "" if minimum is None else f" {'>' if strict else '>='} {minimum:g}"
+        raise LatencyModelError(f"{where}: field {field_name!r} is {v!r}, expected a finite number{bound}")
+    return float(v)
+
+
+def _class_from_dict(where: str, name: Any, c: Any) -> ClassLatency:
+    """One entry of ``classes``, checked field by field."""
+    if not isinstance(name, str) or not name:
+        raise LatencyModelError(f"{where}: class name {name!r} must be a non-empty string")
+    if not isinstance(c, Mapping):
+        raise LatencyModelError(f"{where}: classes.{name} must be an object")
+    _known(where, f"classes.{name}.", c, CLASS_KEYS)
+    for key in ("length_km", "w"):
+        if key not in c:
+            raise LatencyModelError(f"{where}: classes.{name}: missing field {key!r}")
+    raw_w = c["w"]
+    # a string is iterable ("123" would read as [1, 2, 3]) and a bool is a number to float()
+    if not isinstance(raw_w, (list, tuple)) or not all(_is_number(v) for v in raw_w) \
+            or not _is_number(c["length_km"]):
+        raise LatencyModelError(
+            f"{where}: classes.{name}: 'length_km' must be a number and 'w' a list of numbers, "
+            f"got length_km={c['length_km']!r}, w={raw_w!r}"
+        )
+    if len(raw_w) != 3:
+        raise LatencyModelError(f"{where}: classes.{name}.w must have 3 numbers [w0, w1, w2], got {len(raw_w)}")
+    w = tuple(float(v) for v in raw_w)
+    length_km = float(c["length_km"])
+    # the checks of a ClassLatency, with the file named
+    problem = _class_problem(SimpleNamespace(name=name, length_km=length_km, w=w, domain=None, fit={}))
+    if problem:
+        raise LatencyModelError(f"{where}: class {name!r}: {problem}")
+    if c.get("w_s") is not None:
+        _check_w_s(where, name, c["w_s"], w)
+    if c.get("piecewise") is not None:
+        _check_piecewise(where, name, c["piecewise"])
+    fit = c.get("fit") or {}
+    if not isinstance(fit, Mapping):
+        raise LatencyModelError(f"{where}: classes.{name}.fit must be an object, got {fit!r}")
+    f = f"classes.{name}.fit."
+    _number(where, f + "r2", fit.get("r2"), optional=True)
+    _number(where, f + "rmse_h", fit.get("rmse_h"), minimum=0.0, optional=True)
+    n_points = fit.get("n_points")
+    if n_points is not None and (not isinstance(n_points, int) or isinstance(n_points, bool) or n_points < 0):
+        raise LatencyModelError(f"{where}: field {f + 'n_points'!r} is {n_points!r}, expected an integer >= 0")
+    domain = None
+    dom = fit.get("domain")
+    if dom is not None and not isinstance(dom, Mapping):
+        raise LatencyModelError(f"{where}: classes.{name}.fit.domain must be an object, got {dom!r}")
+    if isinstance(dom, Mapping):
+        d = f + "domain."
+        _known(where, d, dom, DOMAIN_KEYS)
+        if not all(_is_number(dom.get(k)) for k in DOMAIN_KEYS[:2]):
+            raise LatencyModelError(
+                f"{where}: classes.{name}.fit.domain needs numbers max_total_flow_veh_h and max_truck_flow_veh_h, "
+                f"got {dom.get('max_total_flow_veh_h')!r} and {dom.get('max_truck_flow_veh_h')!r}")
+        vals = {k: _number(where, d + k, dom.get(k), minimum=0.0, strict=k != "free_flow_latency_h",
+                           optional=k not in DOMAIN_KEYS[:2]) for k in DOMAIN_KEYS}
+        domain = FitDomain(max_total_flow_veh_h=vals["max_total_flow_veh_h"],
+                           max_truck_flow_veh_h=vals["max_truck_flow_veh_h"],
+                           latency_multiple=vals["latency_multiple"],
+                           free_flow_latency_h=vals["free_flow_latency_h"])
+    return ClassLatency(name=name, length_km=length_km, w=w, domain=domain, fit=dict(fit))
+
+
+def _check_w_s(where: str, name: str, w_s: Any, w: tuple[float, float, float]) -> None:
+    """``w_s`` (the weights in seconds, rounded) must be an object that agrees with ``w``."""
+    f = f"classes.{name}.w_s"
+    if not isinstance(w_s, Mapping):
+        raise LatencyModelError(f"{where}: field {f!r} must be an object of {', '.join(W_S_KEYS)}, got {w_s!r}")
+    _known(where, f + ".", w_s, W_S_KEYS)
+    for key, wi in zip(W_S_KEYS, w):
+        if key not in w_s:
+            continue
+        v = _number(where, f"{f}.{key}", w_s[key], minimum=0.0)
+        if not math.isclose(v, wi * 3600.0, rel_tol=1e-4, abs_tol=1e-9):
+            raise LatencyModelError(f"{where}: field '{f}.{key}' is {v!r} s but w gives {wi * 3600.0!r} s "
+                                    "(expected the two to agree; w is in hours)")
+
+
+def _check_piecewise(where: str, name: str, pw: Any) -> None:
+    f = f"classes.{name}.piecewise"
+    if not isinstance(pw, Mapping):
+        raise LatencyModelError(f"{where}: field {f!r} must be an object, got {pw!r}")
+    planes = pw.get("planes")
+    if planes is not None and (not isinstance(planes, list) or not all(
+            isinstance(p, list) and len(p) == 3 and all(_is_number(v) and math.isfinite(v) and v >= 0 for v in p)
+            for p in planes)):
+        raise LatencyModelError(f"{where}: field '{f}.planes' must be a list of [w0, w1, w2] of finite numbers >= 0")
 
 
 def default_latency_model() -> LatencyModel:
@@ -276,7 +436,7 @@ def default_latency_model() -> LatencyModel:
     if not ref.is_file():
         raise LatencyModelError(
             "the package's default latency model (bimodal/data/latency-model.json) is missing; "
-            "run 'bimodal calibrate --grid default --out src/bimodal/data/latency-model.json' or pass --latency-model FILE"
+            "run 'bimodal calibrate --grid default --out src/bimodal/data/latency-model.json' or pass latency_model"
         )
     with resources.as_file(ref) as p:
         return LatencyModel.load(p)

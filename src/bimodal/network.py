@@ -7,6 +7,7 @@ Everything downstream (paths, problem assembly, results) trusts these arrays.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -16,7 +17,7 @@ import scipy.sparse as sp
 from ._sparse import index_dtype
 from .errors import InputError
 
-__all__ = ["RoadNetwork", "great_circle_km", "planar_distance_km"]
+__all__ = ["RoadNetwork", "great_circle_km", "planar_distance_km", "FrozenDict", "freeze", "thaw"]
 
 EARTH_RADIUS_KM = 6371.0088  # IUGG mean Earth radius
 FOOT_KM = 0.0003048
@@ -25,6 +26,73 @@ FOOT_KM = 0.0003048
 def _readonly(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a
+
+
+# ---------------------------------------------------------------------- frozen values
+class FrozenDict(dict):
+    """A ``dict`` that refuses every change: the mapping of a deeply frozen value.
+
+    It is a ``dict`` (``isinstance`` checks, ``json.dumps``, ``dict(...)`` and equality
+    with plain dicts work as before) whose mutating methods raise ``TypeError``; copying,
+    pickling and ``copy.deepcopy`` keep it frozen. Build one with :func:`freeze`.
+    """
+
+    __slots__ = ()
+
+    def _read_only(self, *args, **kwargs):
+        raise TypeError(f"{type(self).__name__} is read-only; thaw() gives a plain copy to change")
+
+    __setitem__ = __delitem__ = __ior__ = _read_only
+    clear = pop = popitem = setdefault = update = _read_only
+
+    def __reduce__(self):
+        return (type(self), (dict(self),))
+
+    def __copy__(self) -> "FrozenDict":
+        return self
+
+    def __deepcopy__(self, memo) -> "FrozenDict":
+        return self
+
+
+def freeze(value):
+    """A deeply read-only copy of ``value``: mappings become :class:`FrozenDict`, lists and
+    tuples tuples, sets frozensets, numpy arrays read-only copies; scalars stay as they are."""
+    if isinstance(value, FrozenDict):
+        return value if all(_is_frozen(v) for v in value.values()) else FrozenDict(
+            {k: freeze(v) for k, v in value.items()})
+    if isinstance(value, Mapping):
+        return FrozenDict({k: freeze(v) for k, v in value.items()})
+    if isinstance(value, (list, tuple)):
+        return tuple(freeze(v) for v in value)
+    if isinstance(value, (set, frozenset)):
+        return frozenset(freeze(v) for v in value)
+    if isinstance(value, np.ndarray):
+        return _readonly(np.array(value, copy=True))
+    return value
+
+
+def _is_frozen(value) -> bool:
+    if isinstance(value, FrozenDict):
+        return all(_is_frozen(v) for v in value.values())
+    if isinstance(value, tuple):
+        return all(_is_frozen(v) for v in value)
+    if isinstance(value, (dict, list, set, np.ndarray)):
+        return False
+    return True
+
+
+def thaw(value):
+    """A plain, mutable deep copy of a frozen value: dicts and lists (for JSON or editing)."""
+    if isinstance(value, Mapping):
+        return {k: thaw(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [thaw(v) for v in value]
+    if isinstance(value, frozenset):
+        return {thaw(v) for v in value}
+    if isinstance(value, np.ndarray):
+        return value.copy()
+    return value
 
 
 def great_circle_km(lon_a, lat_a, lon_b, lat_b) -> np.ndarray:
