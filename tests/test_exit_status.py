@@ -1,0 +1,178 @@
+"""Every exit status the CLI can return is in the README's list, and a test here produces each.
+
+The statuses the CLI can return are read from the code: the ``exit_code`` of every
+:class:`~bimodal.errors.BimodalError` class, click's for a bad command line, and the
+literal statuses of ``bimodal.cli`` (``return N`` in ``main``, ``typer.Exit(N)``). Each
+documented status is then produced by a real command: one line on stderr, no traceback.
+"""
+
+from __future__ import annotations
+
+import errno
+import inspect
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import click
+import pytest
+
+import bimodal.cli as cli
+import bimodal.errors as errors
+from bimodal.cli import main
+
+from conftest import REPO, test_model
+
+BIN = Path(sys.executable).parent / "bimodal"
+
+
+def documented_statuses() -> dict[int, str]:
+    """The README's list of exit statuses: status -> what it means."""
+    text = " ".join((REPO / "README.md").read_text(encoding="utf-8").split())
+    found = re.findall(r"non-zero exit status \(([^)]*)\)", text)
+    assert len(found) == 1, found
+    items = [item.strip() for item in found[0].split(",")]
+    out = {}
+    for item in items:
+        m = re.fullmatch(r"(\d+) (.+)", item)
+        assert m, item
+        out[int(m.group(1))] = m.group(2)
+    return out
+
+
+def possible_statuses() -> set[int]:
+    """Every non-zero status the CLI can return, read from the code."""
+    codes: set[int] = set()
+    stack = [errors.BimodalError]
+    while stack:
+        cls = stack.pop()
+        codes.add(cls.exit_code)
+        stack.extend(cls.__subclasses__())
+    codes |= {click.UsageError.exit_code, click.ClickException.exit_code}  # bad command line, click's own
+    src = inspect.getsource(cli)
+    codes |= {int(n) for n in re.findall(r"typer\.Exit\((\d+)\)", src)}
+    codes |= {int(n) for n in re.findall(r"return (\d+)\b", inspect.getsource(cli.main))}
+    return codes - {0}
+
+
+# ------------------------------------------------------------------------------ one case per status
+@pytest.fixture
+def model_file(tmp_path) -> Path:
+    p = tmp_path / "model.json"
+    p.write_text(json.dumps(test_model().to_dict()))
+    return p
+
+
+def _io_error(tmp_path, model_file, monkeypatch):
+    """1: writing fails for a reason that is not the target's (here: EIO while syncing)."""
+    import bimodal.fileio as fileio
+
+    def broken(path):
+        raise OSError(errno.EIO, "Input/output error", str(path))
+
+    monkeypatch.setattr(fileio, "_fsync_file", broken)
+    return ["solve", "--latency-model", str(model_file), "-g", "1", "--drones", "--out", str(tmp_path / "out")]
+
+
+def _bad_input(tmp_path, model_file, monkeypatch):
+    return ["solve", "--latency-model", str(model_file), "-g", "1.5"]
+
+
+def _data(tmp_path, model_file, monkeypatch):
+    return ["solve", "sioux-falls", "--latency-model", str(model_file), "--data-dir", str(tmp_path / "nowhere")]
+
+
+def _infeasible(tmp_path, model_file, monkeypatch):
+    return ["solve", "--latency-model", str(model_file), "--budget", "1"]
+
+
+def _solver(tmp_path, model_file, monkeypatch):
+    monkeypatch.setitem(sys.modules, "osqp", None)  # the backend is not installed
+    return ["solve", "--latency-model", str(model_file), "-g", "1", "--drones", "--solver", "osqp"]
+
+
+QUICK = ["calibrate", "--road", "two-lane", "--grid", "quick", "--ratios", "1", "--flow-step", "1500", "--no-progress",
+         "--workers", "1"]
+
+
+def _sumo(tmp_path, model_file, monkeypatch):
+    for module in ("sumo", "libsumo", "traci"):  # SUMO is not installed
+        monkeypatch.setitem(sys.modules, module, None)
+    return [*QUICK, "--cache", str(tmp_path / "cache")]
+
+
+def _calibration_cache(tmp_path, model_file, monkeypatch):
+    from bimodal.calibration.sweep import grid_points, make_grid
+
+    cache = tmp_path / "cache"
+    p = grid_points(make_grid("quick", 1, 1500.0), ["two-lane"], 0)[0]
+    (cache / "points" / "two-lane").mkdir(parents=True)
+    (cache / "points" / "two-lane" / f"{p.key}.json").write_text("{ truncated")
+    return [*QUICK, "--cache", str(cache)]
+
+
+CASES = {
+    1: (_io_error, r"writing .* failed: Input/output error"),
+    2: (_bad_input, r"gamma"),
+    3: (_data, r"nowhere.*not found"),
+    4: (_infeasible, r"budget"),
+    5: (_solver, r"pip install osqp"),
+    6: (_sumo, r"install .*eclipse-sumo"),
+    7: (_calibration_cache, r"corrupt calibration record"),
+}
+
+
+@pytest.mark.parametrize("status", sorted(CASES))
+def test_each_status_is_produced_in_one_line(status, tmp_path, model_file, monkeypatch, capsys):
+    make, pattern = CASES[status]
+    args = make(tmp_path, model_file, monkeypatch)
+    capsys.readouterr()
+    assert main(args) == status
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("solved gamma")]
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "Traceback" not in err and re.search(pattern, lines[0]), lines[0]
+
+
+def test_a_bad_command_line_is_status_2(capsys):
+    assert main(["solve", "--bogus"]) == click.UsageError.exit_code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: No such option: --bogus") and "\n" not in err
+
+
+@pytest.mark.sumo
+def test_interrupted_is_status_130(tmp_path):
+    """Ctrl-C (SIGINT) mid-sweep: status 130 and one line saying how to resume."""
+    cache = tmp_path / "cache"
+    args = [str(BIN), "calibrate", "--road", "two-lane", "--grid", "quick", "--ratios", "2", "--flow-step", "500",
+            "--no-progress", "--workers", "2", "--cache", str(cache)]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not list((cache / "points").rglob("[!.]*.json")) and proc.poll() is None:
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines == ["interrupted; finished points are cached, rerun the same command to resume"], err
+
+
+# ------------------------------------------------------------------------------ the list
+def test_every_status_the_cli_can_return_is_documented():
+    documented = documented_statuses()
+    assert set(documented) == possible_statuses(), (documented, possible_statuses())
+    assert 0 not in documented
+
+
+def test_every_documented_status_is_produced_by_a_test():
+    produced = set(CASES) | {2, 130}  # 2 also by test_a_bad_command_line..., 130 by test_interrupted...
+    assert set(documented_statuses()) == produced
