@@ -382,6 +382,40 @@ def _write_site(res, out: Path) -> None:
 
 
 @app.command()
+def explore(
+    target: str = typer.Argument("example", help="Built-in scenario name, scenario TOML file, or plan JSON (written by solve --out)."),
+    port: int = typer.Option(5006, "--port", help="TCP port (0: a free one)."),
+    host: str = typer.Option("127.0.0.1", "--host", help="Address to listen on; 127.0.0.1 (this machine only) unless you say otherwise."),
+    data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
+    latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration; a plan JSON carries its own)."),
+) -> None:
+    """Explore a plan in the browser: the map, the metrics and the trade-off, re-planned as
+    gamma, the budget, the drone speed, the drone switch or the formulation change.
+
+    Serves only the scenario or plan given; prints its address and runs until Ctrl+C.
+    Offline: Bokeh serves its own JavaScript from the installed package.
+    """
+    try:
+        import bokeh  # noqa: F401
+
+        from .explorer.server import ExplorerServer, build_app, load_target
+    except ImportError as err:  # bokeh is the optional extra "explore"
+        raise InputError(f"explore needs Bokeh ({err}); install it with pip install 'bimodal[explore]'") from err
+
+    if not 0 <= port <= 65535:
+        raise InputError(f"port is {port}, expected 0..65535", parameter="port", value=port)
+    tgt = load_target(target, data_dir=data_dir, latency_model=latency_model)
+    server = ExplorerServer(build_app(tgt), host=host, port=port).bind()
+    print(f"bimodal explore: {tgt.scenario.name} ({tgt.scenario.network.n_edges:,} roads) at {server.url}"
+          + ("" if host in ("127.0.0.1", "localhost", "::1") else f" (listening on {host}: reachable from other machines)")
+          + "; Ctrl+C stops", flush=True)
+    try:
+        server.run()
+    except KeyboardInterrupt:
+        err_console.print("stopped")
+
+
+@app.command()
 def reproduce(
     out: Path = typer.Option(Path("reproduction"), "--out", help="Output folder (replaced atomically)."),
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
@@ -443,6 +477,7 @@ FLAGS = {
     "flow_step_veh_h": "--flow-step", "ratios": "--ratios", "workers": "--workers", "scheduler": "--scheduler",
     "sweep_points": "--sweep-points", "seed": "--seed", "early_stop": "--early-stop/--no-early-stop",
     "road": "--road", "grid": "--grid",
+    "port": "--port", "host": "--host",
 }
 
 

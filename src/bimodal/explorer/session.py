@@ -1,0 +1,332 @@
+"""The explorer's data layer: settings -> plan, solved in a worker thread, stale results dropped.
+
+Nothing here knows about the browser. A :class:`PlanSession` belongs to one browser
+session; :meth:`PlanSession.request` records the newest :class:`Settings` and returns its
+generation number. One worker thread solves the newest request only (a burst of slider
+moves is coalesced: requests that arrive while a solve is in flight replace each other and
+only the last is solved next), and a result whose generation is no longer the newest is
+dropped, never shown. A setting the planner refuses gives an :class:`Outcome` with the
+planner's one-line message (``str`` of the :class:`~bimodal.errors.BimodalError`) and no
+plan; the last good plan stays on the page.
+
+After the current plan, the worker computes the trade-off curve over gamma (without and
+with drones) for the settings other than gamma; a new request interrupts that sweep between
+two gammas.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ..errors import BimodalError, InputError
+from ..latency import LatencyModel
+from ..planner import plan as make_plan
+from ..planner import run_grid
+from ..results import Plan
+from ..scenario import Scenario
+
+__all__ = ["Settings", "Outcome", "Curve", "PlanSession", "PlanCache", "scenario_for", "CURVE_GAMMAS",
+           "SOLVE_TIME_LIMIT_S", "FORMULATIONS"]
+
+#: The gammas of the trade-off curve.
+CURVE_GAMMAS = tuple(round(i / 10, 1) for i in range(11))
+#: Each backend solve is stopped after this many seconds (Clarabel's ``time_limit``).
+SOLVE_TIME_LIMIT_S = 30.0
+FORMULATIONS = ("link", "path")
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What the controls set: one plan is solved for each."""
+
+    gamma: float
+    drones: bool
+    budget_usd_h: float
+    drone_speed_km_h: float
+    formulation: str
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "gamma", round(float(self.gamma), 6))
+        object.__setattr__(self, "budget_usd_h", round(float(self.budget_usd_h), 6))
+        object.__setattr__(self, "drone_speed_km_h", round(float(self.drone_speed_km_h), 6))
+        object.__setattr__(self, "drones", bool(self.drones))
+        if self.formulation not in FORMULATIONS:
+            raise InputError(f"formulation {self.formulation!r}, expected one of {FORMULATIONS}",
+                             parameter="formulation")
+
+    @classmethod
+    def of_scenario(cls, sc: Scenario, *, gamma: float | None = None, drones: bool = True) -> "Settings":
+        return cls(gamma=sc.gammas[len(sc.gammas) // 2] if gamma is None else gamma, drones=drones,
+                   budget_usd_h=sc.budget_usd_h, drone_speed_km_h=sc.drone_speed_km_h, formulation=sc.formulation)
+
+    @classmethod
+    def of_plan(cls, p: Plan) -> "Settings":
+        return cls(gamma=p.gamma, drones=p.drones, budget_usd_h=p.scenario.budget_usd_h,
+                   drone_speed_km_h=p.scenario.drone_speed_km_h, formulation=p.formulation)
+
+    def replace(self, **changes) -> "Settings":
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def curve_key(self) -> "Settings":
+        """The settings the trade-off curve depends on (gamma and the drone switch left out)."""
+        return self.replace(gamma=0.0, drones=True)
+
+
+def scenario_for(base: Scenario, s: Settings) -> Scenario:
+    """``base`` with the drone speed of ``s`` (every hub's, with several hubs); the budget and
+    the formulation are passed to the planner as arguments."""
+    if s.drone_speed_km_h == round(base.drone_speed_km_h, 6):
+        return base
+    speed = float(s.drone_speed_km_h)
+    if not (np.isfinite(speed) and speed > 0):
+        raise InputError(f"drone_speed_km_h is {speed!r}, expected a number > 0", parameter="drone_speed_km_h")
+    ops = base.operations
+    if ops is None:
+        return base.replace(drone_speed_km_h=speed)
+    hubs = dataclasses.replace(ops.hubs, drone_speed_km_h=np.full(ops.hubs.n_hubs, speed))
+    de = ops.drone_edges
+    edges = dataclasses.replace(de, latency_h=np.asarray(de.distance_km) / speed)
+    return base.replace(drone_speed_km_h=speed, operations=dataclasses.replace(ops, hubs=hubs, drone_edges=edges))
+
+
+def _solve(base: Scenario, model: LatencyModel, s: Settings, solver: str, time_limit_s: float) -> Plan:
+    sc = scenario_for(base, s)
+    settings = {"time_limit": float(time_limit_s)} if solver == "clarabel" else None
+    return make_plan(sc, model, gamma=s.gamma, drones=s.drones,
+                     formulation=None if s.formulation == base.formulation else s.formulation,
+                     budget_usd_h=s.budget_usd_h, solver=solver, settings=settings)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The answer to one request: a plan, or the planner's one-line message."""
+
+    generation: int
+    settings: Settings
+    plan: Plan | None
+    error: str | None
+    seconds: float
+
+
+@dataclass(frozen=True)
+class Curve:
+    """The trade-off over :data:`CURVE_GAMMAS`: (gamma, societal min, parcel min) per drone setting."""
+
+    key: Settings
+    points: dict[bool, list[tuple[float, float, float]]]
+    error: str | None = None
+
+
+class PlanCache:
+    """Solved plans and curves by settings, shared by all sessions of one server (thread-safe, LRU)."""
+
+    def __init__(self, size: int = 48) -> None:
+        self._size = size
+        self._lock = threading.Lock()
+        self._items: OrderedDict = OrderedDict()
+
+    def get(self, key):
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
+        return None
+
+    def put(self, key, value) -> None:
+        with self._lock:
+            self._items[key] = value
+            self._items.move_to_end(key)
+            while len(self._items) > self._size:
+                self._items.popitem(last=False)
+
+
+class _Superseded(Exception):
+    """A newer request arrived while the curve was being swept."""
+
+
+class PlanSession:
+    """One browser session's plans: requests in, outcomes out (see the module docstring).
+
+    Parameters
+    ----------
+    on_result
+        Called in the worker thread with every :class:`Outcome` that is still current.
+    on_curve
+        Called in the worker thread with each new :class:`Curve`.
+    on_busy
+        Called in the worker thread with the settings a solve starts on.
+    """
+
+    def __init__(self, base: Scenario, model: LatencyModel, *, solver: str = "clarabel",
+                 time_limit_s: float = SOLVE_TIME_LIMIT_S, cache: PlanCache | None = None,
+                 on_result: Callable[[Outcome], None] | None = None,
+                 on_curve: Callable[[Curve], None] | None = None,
+                 on_busy: Callable[[Settings], None] | None = None,
+                 curve: bool = True, curve_gammas: tuple[float, ...] = CURVE_GAMMAS) -> None:
+        self.base, self.model, self.solver, self.time_limit_s = base, model, solver, time_limit_s
+        self.cache = cache if cache is not None else PlanCache()
+        self.on_result, self.on_curve, self.on_busy = on_result, on_curve, on_busy
+        self.want_curve, self.curve_gammas = curve, tuple(curve_gammas)
+        self._cv = threading.Condition()
+        self._generation = 0
+        self._pending: tuple[int, Settings] | None = None
+        self._delivered = -1                    # the newest generation handed to on_result
+        self._closed = False
+        self._curve_done: Settings | None = None
+        self._last_settings: Settings | None = None
+        self.current: Outcome | None = None    # the newest outcome with a plan
+        self.latest: Outcome | None = None     # the newest outcome, plan or message
+        self.curve: Curve | None = None
+        self.dropped = 0                        # stale results thrown away
+        self.solved = 0                         # solves run (not cache hits)
+        self._thread = threading.Thread(target=self._run, name="bimodal-explorer-solver", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ API
+    @property
+    def generation(self) -> int:
+        return self._generation
+
+    def request(self, settings: Settings) -> int:
+        """Ask for the plan of ``settings``; returns its generation. Earlier requests not yet
+        solved are dropped; a solve in flight finishes but its result is dropped."""
+        with self._cv:
+            self._generation += 1
+            self._pending = (self._generation, settings)
+            self._cv.notify_all()
+            return self._generation
+
+    def wait(self, generation: int | None = None, timeout: float = 60.0) -> Outcome | None:
+        """Block until the outcome of ``generation`` (default: the newest), or of a newer request,
+        has been handed to ``on_result``; return the newest outcome. For tests and scripts."""
+        g = self._generation if generation is None else generation
+        end = time.monotonic() + timeout
+        with self._cv:
+            while self._delivered < g:
+                left = end - time.monotonic()
+                if left <= 0 or self._closed:
+                    return None
+                self._cv.wait(left)
+            return self.latest
+
+    def wait_curve(self, timeout: float = 120.0) -> Curve | None:
+        end = time.monotonic() + timeout
+        with self._cv:
+            while self.curve is None or self._pending is not None or self.curve.key != self._curve_target():
+                left = end - time.monotonic()
+                if left <= 0 or self._closed:
+                    return self.curve
+                self._cv.wait(left)
+            return self.curve
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+
+    def start(self, settings: Settings) -> Outcome:
+        """Solve the first settings in this thread, show them as current and start the curve."""
+        out = self.solve_now(settings)
+        with self._cv:
+            self.latest = out
+            if out.plan is not None:
+                self.current = out
+                self._last_settings = settings
+            self._delivered = max(self._delivered, 0)
+            self._cv.notify_all()
+        return out
+
+    def solve_now(self, settings: Settings) -> Outcome:
+        """Solve ``settings`` in this thread (no generation check): the synchronous form."""
+        t0 = time.perf_counter()
+        key = ("plan", settings)
+        p = self.cache.get(key)
+        try:
+            if p is None:
+                self.solved += 1
+                p = _solve(self.base, self.model, settings, self.solver, self.time_limit_s)
+                self.cache.put(key, p)
+            return Outcome(0, settings, p, None, time.perf_counter() - t0)
+        except BimodalError as err:
+            return Outcome(0, settings, None, _one_line(err), time.perf_counter() - t0)
+
+    # ------------------------------------------------------------------ worker
+    def _curve_target(self) -> Settings | None:
+        s = self._last_settings
+        return None if s is None or not self.want_curve else s.curve_key
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while self._pending is None and not self._closed and (
+                        self._curve_target() is None or self._curve_target() == self._curve_done):
+                    self._cv.wait()
+                if self._closed:
+                    return
+                job = self._pending
+                self._pending = None
+            if job is not None:
+                self._do_plan(*job)
+            else:
+                self._do_curve(self._curve_target())
+
+    def _do_plan(self, generation: int, settings: Settings) -> None:
+        if self.on_busy is not None:
+            self.on_busy(settings)
+        out = self.solve_now(settings)
+        out = dataclasses.replace(out, generation=generation)
+        with self._cv:
+            if generation != self._generation:  # a newer request exists: this one is stale
+                self.dropped += 1
+                self._cv.notify_all()
+                return
+            self.latest = out
+            if out.plan is not None:
+                self.current = out
+                self._last_settings = settings
+        if self.on_result is not None:
+            self.on_result(out)
+        with self._cv:
+            self._delivered = max(self._delivered, generation)
+            self._cv.notify_all()
+
+    def _do_curve(self, key: Settings) -> None:
+        cached = self.cache.get(("curve", key))
+        if cached is None:
+            def abort(_p):
+                if self._pending is not None or self._closed:
+                    raise _Superseded
+
+            try:
+                sc = scenario_for(self.base, key)
+                settings = {"time_limit": float(self.time_limit_s)} if self.solver == "clarabel" else None
+                plans = run_grid(sc, self.model, gammas=self.curve_gammas, drones=(False, True),
+                                 formulation=None if key.formulation == self.base.formulation else key.formulation,
+                                 budget_usd_h=key.budget_usd_h, solver=self.solver, settings=settings,
+                                 progress=abort, workers=1)
+                pts = {d: [(p.gamma, p.metrics.societal_latency_min, p.metrics.parcel_latency_min)
+                           for p in plans if p.drones == d] for d in (False, True)}
+                cached = Curve(key, pts)
+            except _Superseded:
+                return
+            except BimodalError as err:
+                cached = Curve(key, {False: [], True: []}, _one_line(err))
+            self.cache.put(("curve", key), cached)
+        with self._cv:
+            self._curve_done = key
+            self.curve = cached
+            self._cv.notify_all()
+        if self.on_curve is not None:
+            self.on_curve(cached)
+
+
+def _one_line(err: BimodalError) -> str:
+    return " ".join(str(err).split())

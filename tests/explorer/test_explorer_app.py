@@ -1,0 +1,164 @@
+"""The page's models and callbacks, driven from Python (no browser), and what it shows of a plan."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("bokeh")
+
+from bokeh.document import Document  # noqa: E402
+
+from bimodal import Plan, default_latency_model, load_scenario, plan  # noqa: E402
+from bimodal.explorer import views  # noqa: E402
+from bimodal.explorer.app import ExplorerApp, SessionView  # noqa: E402
+from bimodal.explorer.downloads import download_bytes, download_name  # noqa: E402
+from bimodal.explorer.session import Settings  # noqa: E402
+from bimodal.plotting import plot_plan, save_figure  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def lm():
+    return default_latency_model()
+
+
+@pytest.fixture(scope="module")
+def sioux(networks_dir):
+    return load_scenario("sioux-falls", data_dir=networks_dir)
+
+
+def _view(sc, lm, **kw):
+    app = ExplorerApp(sc, lm, Settings.of_scenario(sc), curve=kw.pop("curve", False), **kw)
+    v = app.make_document(Document())
+    v._later = lambda fn, arg: fn(arg)   # no server loop here: apply results at once (in the worker thread)
+    return v
+
+
+def test_moving_gamma_replans_and_the_metrics_change(sioux, lm):
+    v = _view(sioux, lm)
+    try:
+        before = v.metrics.text
+        v.gamma.value = 0.9                      # the slider's on_change callback runs
+        out = v.session.wait(timeout=60)
+        assert out.plan.gamma == 0.9 and v.plan is out.plan
+        want = plan(sioux, lm, gamma=0.9, drones=True)
+        assert v.metrics.text != before
+        assert f"{want.metrics.parcel_latency_min:.4f} min" in v.metrics.text
+        assert v.status.text.startswith(f"plan {out.generation}:")
+        assert np.allclose(v.edges.data["truck_flow_veh_h"], np.where(want.x_veh_h > 1e-6, want.x_veh_h, 0), atol=1e-6)
+        assert v.point.data["y"] == [out.plan.metrics.parcel_latency_min]
+        assert f"?g={out.generation}" in v.downloads.text
+    finally:
+        v.session.close()
+
+
+def test_an_infeasible_budget_shows_the_message_and_nothing_else_changes(sioux, lm):
+    v = _view(sioux, lm)
+    try:
+        metrics, flows = v.metrics.text, list(v.edges.data["truck_flow_veh_h"])
+        v.budget.value = 0.0
+        out = v.session.wait(timeout=60)
+        assert out.plan is None
+        assert v.message.text == out.error and "cheapest feasible budget" in v.message.text
+        assert v.metrics.text == metrics and list(v.edges.data["truck_flow_veh_h"]) == flows
+        v.budget.value = sioux.budget_usd_h      # back to a feasible budget: the message goes
+        v.session.wait(timeout=60)
+        assert v.message.text == ""
+    finally:
+        v.session.close()
+
+
+def test_the_drone_switch_formulation_and_colour_switch(sioux, lm):
+    v = _view(sioux, lm)
+    try:
+        v.drones.active = False
+        out = v.session.wait(timeout=60)
+        assert out.plan.drones is False and out.plan.metrics.drone_share == pytest.approx(0.0, abs=1e-9)
+        assert "drone share</td><td class='v' data-metric='drone share'>0.00 %" in v.metrics.text
+        assert v.flights.data["xs"] == []
+        v.form.active = 0
+        out = v.session.wait(timeout=60)
+        assert out.plan.formulation == "link"
+        v.colour_by.active = 1
+        assert v.edge_r.glyph.line_color["field"] == "latency_increase_pct"
+        assert v.edge_bar.color_mapper is v.mappers["latency_increase_pct"]
+        assert "latency increase" in v.edge_bar.title
+    finally:
+        v.session.close()
+
+
+def test_two_sessions_keep_their_own_settings(sioux, lm):
+    a, b = _view(sioux, lm), _view(sioux, lm)
+    try:
+        a.gamma.value = 1.0
+        a.session.wait(timeout=60)
+        assert a.plan.gamma == 1.0 and b.plan.gamma == 0.5 and b.gamma.value == 0.5
+        assert a.token != b.token
+    finally:
+        a.session.close()
+        b.session.close()
+
+
+def test_the_map_draws_every_edge_and_the_destinations(networks_dir, lm):
+    sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
+    v = _view(sc, lm)
+    try:
+        assert len(v.edges.data["xs"]) == sc.network.n_edges
+        assert len(v.nodes.data["x"]) == sc.destinations.size
+        assert len(v.hubs.data["x"]) == sc.ops.hubs.n_hubs == 3
+        share = np.asarray(v.nodes.data["truck_share"])
+        assert np.all((share >= 0) & (share <= 1))
+        assert v.mappers["truck_flow_veh_h"].high >= float(np.max(v.plan.x_veh_h))
+        assert len(v.flights.data["xs"]) == int(np.sum(v.plan.drone_flow_parcels_h > 1e-9 *
+                                                       max(1.0, v.plan.drone_flow_parcels_h.max())))
+    finally:
+        v.session.close()
+
+
+def test_geometry_is_to_scale(sioux):
+    geo = views.geometry(sioux)
+    net = sioux.network
+    e = int(np.argmax(net.length_km))
+    d = float(np.hypot(*(geo.xy_km[net.head[e]] - geo.xy_km[net.tail[e]])))
+    from bimodal.network import great_circle_km
+    a, b = net.xy[net.tail[e]], net.xy[net.head[e]]
+    assert d == pytest.approx(float(great_circle_km(a[0], a[1], b[0], b[1])), rel=0.01)
+
+
+def test_fit_domain_warnings_are_listed_and_drawn(sioux, lm):
+    p = plan(sioux, lm, gamma=0.0, drones=False)     # the README: 2 edges outside the fit's domain
+    ood = p.out_of_domain_edges()
+    assert ood.size > 0
+    lines = views.warnings_list(p)
+    assert len(lines) == ood.size and sioux.network.edge_label(int(ood[0])) in lines[0]
+    cols = views.ood_columns(p, views.edge_static_columns(sioux, views.geometry(sioux)))
+    assert len(cols["xs"]) == ood.size
+    labels = dict(views.metrics_rows(p))
+    assert labels["edges outside fit"] == str(ood.size)
+    assert labels["parcel latency"] == f"{p.metrics.parcel_latency_min:.4f} min"
+
+
+def test_downloads_are_the_apis_files(sioux, lm, tmp_path):
+    p = plan(sioux, lm, gamma=0.5, drones=True)
+    files = p.write(tmp_path)
+    assert download_bytes(p, "plan.json") == files["json"].read_bytes()
+    assert download_bytes(p, "edges.csv") == files["edges"].read_bytes()
+    assert download_name(p, "plan.json") == files["json"].name
+    assert download_name(p, "edges.csv") == files["edges"].name
+    q = Plan.read(files["json"])
+    assert json.loads(download_bytes(q, "plan.json"))["parcel_latency_min"] == p.metrics.parcel_latency_min
+    rows = list(csv.DictReader(io.StringIO(download_bytes(p, "edges.csv").decode())))
+    assert len(rows) == sioux.network.n_edges
+    png = download_bytes(p, "plan.png")
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    save_figure(plot_plan(p).figure, tmp_path / "api.png")
+    assert abs(len(png) - (tmp_path / "api.png").stat().st_size) < 0.02 * len(png)
+
+
+def test_nice_ceiling():
+    assert [views.nice_ceiling(v) for v in (0, 0.7, 1, 1.1, 2.2, 3, 7, 10.5, 260)] == \
+        [1.0, 1.0, 1.0, 2.0, 2.5, 5.0, 10.0, 20.0, 500.0]

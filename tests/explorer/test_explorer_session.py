@@ -1,0 +1,165 @@
+"""The explorer's data layer without a browser: re-planning, stale results, messages."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from bimodal import default_latency_model, load_scenario, plan
+from bimodal.errors import BimodalError
+from bimodal.explorer import session as session_mod
+from bimodal.explorer.session import CURVE_GAMMAS, PlanSession, Settings, scenario_for
+
+
+@pytest.fixture(scope="module")
+def sioux(networks_dir):
+    return load_scenario("sioux-falls", data_dir=networks_dir)
+
+
+@pytest.fixture(scope="module")
+def lm():
+    return default_latency_model()
+
+
+def _session(sc, lm, **kw):
+    kw.setdefault("curve", False)
+    return PlanSession(sc, lm, **kw)
+
+
+def test_settings_of_scenario_are_the_scenario_defaults(sioux):
+    s = Settings.of_scenario(sioux)
+    assert (s.gamma, s.drones, s.budget_usd_h, s.drone_speed_km_h, s.formulation) == (
+        0.5, True, sioux.budget_usd_h, sioux.drone_speed_km_h, sioux.formulation)
+    with pytest.raises(BimodalError, match="formulation"):
+        s.replace(formulation="nope")
+
+
+def test_a_request_gives_the_apis_plan(sioux, lm):
+    s = _session(sioux, lm)
+    try:
+        want = plan(sioux, lm, gamma=0.8, drones=True)
+        g = s.request(Settings.of_scenario(sioux, gamma=0.8))
+        out = s.wait(g)
+        assert out is not None and out.error is None and out.generation == g
+        assert out.plan.metrics.parcel_latency_min == pytest.approx(want.metrics.parcel_latency_min, rel=1e-12)
+        assert out.plan.metrics.societal_latency_min == pytest.approx(want.metrics.societal_latency_min, rel=1e-12)
+        np.testing.assert_allclose(out.plan.x_veh_h, want.x_veh_h, rtol=1e-9, atol=1e-9)
+        assert s.current is out
+    finally:
+        s.close()
+
+
+def test_budget_drone_speed_and_formulation_reach_the_planner(sioux, lm):
+    s = _session(sioux, lm)
+    try:
+        base = Settings.of_scenario(sioux)
+        st = base.replace(budget_usd_h=30_700.0, drone_speed_km_h=40.0, formulation="link", gamma=0.5)
+        out = s.wait(s.request(st))
+        want = plan(sioux.replace(drone_speed_km_h=40.0), lm, gamma=0.5, formulation="link", budget_usd_h=30_700.0)
+        assert out.plan.formulation == "link"
+        assert out.plan.scenario.budget_usd_h == 30_700.0
+        assert out.plan.metrics.objective_h == pytest.approx(want.metrics.objective_h, rel=1e-9)
+    finally:
+        s.close()
+
+
+def test_an_infeasible_setting_gives_the_planners_message_and_keeps_the_last_plan(sioux, lm):
+    s = _session(sioux, lm)
+    try:
+        first = s.wait(s.request(Settings.of_scenario(sioux)))
+        assert first.plan is not None
+        with pytest.raises(BimodalError) as err:
+            plan(sioux, lm, gamma=0.5, drones=True, budget_usd_h=0.0)
+        out = s.wait(s.request(Settings.of_scenario(sioux).replace(budget_usd_h=0.0)))
+        assert out.plan is None
+        assert out.error == " ".join(str(err.value).split())
+        assert "\n" not in out.error and "budget" in out.error
+        assert s.current is first and s.latest is out
+        # and the next good setting is solved as usual
+        again = s.wait(s.request(Settings.of_scenario(sioux, gamma=1.0)))
+        assert again.plan is not None and again.plan.gamma == 1.0
+    finally:
+        s.close()
+
+
+def test_a_burst_of_changes_ends_with_the_last_ones_plan_and_stale_results_are_dropped(sioux, lm, monkeypatch):
+    gate = threading.Event()
+    started = threading.Event()
+    calls = []
+    real = session_mod._solve
+
+    def slow(base, model, st, solver, limit):
+        calls.append(st.gamma)
+        if len(calls) == 1:
+            started.set()
+            assert gate.wait(30)
+        return real(base, model, st, solver, limit)
+
+    monkeypatch.setattr(session_mod, "_solve", slow)
+    shown = []
+    s = _session(sioux, lm, on_result=shown.append)
+    try:
+        s.request(Settings.of_scenario(sioux, gamma=0.1))     # in flight, will be stale
+        assert started.wait(30)
+        for g in (0.2, 0.3, 0.4, 0.7):                       # a burst while it solves
+            last = s.request(Settings.of_scenario(sioux, gamma=g))
+        gate.set()
+        out = s.wait(last)
+        assert out.generation == last and out.plan.gamma == 0.7
+        assert calls == [0.1, 0.7]                           # 0.2 .. 0.4 were never solved
+        assert s.dropped == 1                                # 0.1's result was thrown away
+        assert [o.plan.gamma for o in shown] == [0.7]        # nothing stale reached the page
+    finally:
+        gate.set()
+        s.close()
+
+
+def test_the_curve_covers_gamma_without_and_with_drones(sioux, lm):
+    s = PlanSession(sioux, lm, curve=True, curve_gammas=(0.0, 0.5, 1.0))
+    try:
+        s.start(Settings.of_scenario(sioux))
+        c = s.wait_curve(120)
+        assert c is not None and c.error is None
+        for d in (False, True):
+            assert [q[0] for q in c.points[d]] == [0.0, 0.5, 1.0]
+            want = plan(sioux, lm, gamma=0.5, drones=d)
+            assert c.points[d][1][2] == pytest.approx(want.metrics.parcel_latency_min, rel=1e-6)
+    finally:
+        s.close()
+    assert CURVE_GAMMAS[0] == 0.0 and CURVE_GAMMAS[-1] == 1.0 and len(CURVE_GAMMAS) == 11
+
+
+def test_a_new_request_interrupts_the_curve(sioux, lm, monkeypatch):
+    s = PlanSession(sioux, lm, curve=True)
+    seen = []
+    real = session_mod.run_grid
+
+    def grid(*a, progress=None, **kw):
+        def prog(p):
+            seen.append(p.gamma)
+            if len(seen) == 2:
+                s.request(Settings.of_scenario(sioux, gamma=0.3))
+            progress(p)
+        return real(*a, progress=prog, **kw)
+
+    monkeypatch.setattr(session_mod, "run_grid", grid)
+    try:
+        s.start(Settings.of_scenario(sioux))
+        out = s.wait(1, timeout=120)
+        assert out is not None and out.plan.gamma == 0.3
+        assert len(seen) >= 2 and seen[:2] == [0.0, 0.1]     # stopped after two gammas, then started again
+    finally:
+        s.close()
+
+
+def test_drone_speed_changes_every_hubs_flights(networks_dir, lm):
+    sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
+    st = Settings.of_scenario(sc).replace(drone_speed_km_h=50.0)
+    fast = scenario_for(sc, st)
+    assert np.all(fast.ops.hubs.drone_speed_km_h == 50.0)
+    np.testing.assert_allclose(fast.ops.drone_edges.latency_h, sc.ops.drone_edges.distance_km / 50.0)
+    assert scenario_for(sc, Settings.of_scenario(sc)) is sc
+    paper = load_scenario("sioux-falls", data_dir=networks_dir)
+    assert scenario_for(paper, Settings.of_scenario(paper).replace(drone_speed_km_h=50.0)).drone_speed_km_h == 50.0
