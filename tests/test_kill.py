@@ -7,7 +7,9 @@ an uninterrupted one.
 
 Each command runs in its own session (``start_new_session``), so every process it starts
 (SUMO pool workers, the multiprocessing resource tracker) shares its session id, and only
-the command's own process is signalled: the others must end by themselves.
+the command's own process is signalled: the others must end by themselves. With
+``--scheduler`` the points run on the user's Dask cluster, whose workers are not ours and
+stay.
 """
 
 from __future__ import annotations
@@ -353,6 +355,32 @@ def test_calibrate_killed_at_many_moments_resumes_to_the_uninterrupted_result(tm
     nets = _net_base(None)
     stale = [e for e in os.listdir(nets) if (m := _BUILD_DIR.fullmatch(e)) and int(m.group(1)) in workers_seen]
     assert stale == []
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_calibrate_on_a_users_scheduler_killed_leaves_nothing_of_ours(tmp_path):
+    """With --scheduler the points run on the user's Dask cluster: a killed calibrate leaves no
+    process of its own, whole records only, and the cluster's workers running (they are not ours)."""
+    distributed = pytest.importorskip("distributed")
+    cache = tmp_path / "cache"
+    assert SWEEP[-2:] == ["--workers", "2"]
+    args = SWEEP[:-2]
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with distributed.Client(cluster) as client:
+            workers = set(client.scheduler_info()["workers"])
+        for sig in (signal.SIGKILL, signal.SIGTERM):
+            start = len(list((cache / "points").rglob("[!.]*.json"))) if cache.exists() else 0
+            run = Run([sys.executable, "-m", "bimodal.calibration", *args, "--scheduler", cluster.scheduler_address,
+                       "--cache", cache])
+            run.wait_for(lambda: cache.exists() and len(list((cache / "points").rglob("[!.]*.json"))) > start)
+            rc = run.kill(sig)  # and its session is empty
+            assert expected_rc(sig, rc), (rc, run.stderr[-2000:])
+            assert set(run.seen) == {run.proc.pid}, run.seen  # it started no process of its own
+        with distributed.Client(cluster) as client:
+            assert set(client.scheduler_info()["workers"]) == workers  # the cluster's workers still serve
+    records = _records(cache)
+    assert 2 <= len(records) < N_POINTS
 
 
 # ------------------------------------------------------------------------------ workers die with their parent
