@@ -74,7 +74,18 @@ class Scenario:
         With operations, ``hub`` is the first hub.
     coord_system, coord_unit_km
         How ``network.xy`` is read: ``"lonlat"`` degrees, or ``"planar"`` in units of
-        ``coord_unit_km`` km (for drone distances to hubs placed later, e.g. by siting).
+        ``coord_unit_km`` km (for drone distances to hubs placed later, e.g. by siting);
+        ``"none"`` for a network without node coordinates (``network.xy`` is None).
+    coord_epsg
+        The EPSG code of the coordinates if the scenario states one (``[network.coordinates]
+        epsg``), for writing them out in lon/lat (GeoJSON), else None.
+    assumptions
+        What the scenario assumed rather than read (nominal flows as a share of capacity,
+        flows from a trip table's user equilibrium and its gap, drones off for want of
+        coordinates), one sentence each, for the plan's summary and JSON.
+    drones_unavailable
+        Why drones cannot fly in this scenario ("" if they can): a network without node
+        coordinates and no ``[drone] distances`` file. Its operations then let no parcel fly.
     """
 
     name: str
@@ -98,6 +109,9 @@ class Scenario:
     operations: Operations | None = field(default=None, repr=False)
     coord_system: str = "planar"
     coord_unit_km: float = 1.0
+    coord_epsg: int | None = None
+    assumptions: tuple[str, ...] = ()
+    drones_unavailable: str = ""
 
     def __post_init__(self) -> None:
         where = f"scenario {self.name!r}"
@@ -350,13 +364,14 @@ def scenario_from_dict(
     top = _Fields(data, source)
     name = top.get("name", kind=str)
     net_f = top.sub("network")
-    kind = net_f.choice("kind", ("inline", "tntp"))
+    kind = net_f.choice("kind", ("inline", "tntp", "gmns"))
+    extra: dict = {"epsg": None, "assumptions": []}
     if kind == "inline":
         network, coords_km = _inline_network(net_f, name)
         coord_system, coord_unit_km = "planar", 1.0
         xy = coords_km
     else:
-        network, xy, coord_system, coord_unit_km = _tntp_network(net_f, name, base_dir, data_dir)
+        network, xy, coord_system, coord_unit_km, extra = _tntp_network(net_f, name, base_dir, data_dir, kind)
 
     if "hubs" in top.data:
         if "hub" in top.data:
@@ -372,7 +387,17 @@ def scenario_from_dict(
     if hub_nodes is not None:
         demand[hub_nodes] = 0.0  # hubs have no demand
     drone_f = top.sub("drone")
-    dist = _distance_from_hub(xy, hub, coord_system, coord_unit_km)
+    no_drones = ""
+    if "distances" in drone_f.data:  # [drone] distances = "file.csv": node,km from the hub
+        dist = _drone_distances(drone_f, network, hub, base_dir, demand)
+        extra["assumptions"].append(f"drone distances from the hub are read from {drone_f.data['distances']}")
+    elif xy is None:
+        dist = np.zeros(network.n_nodes)  # no parcel may fly (operations below): never used
+        no_drones = (f"network {network.name!r} has no node coordinates, so no drone distances: drones are off "
+                     "(give [drone] distances = \"file.csv\" with columns node,km, or a node file)")
+        extra["assumptions"].append(no_drones)
+    else:
+        dist = _distance_from_hub(xy, hub, coord_system, coord_unit_km)
     costs = top.sub("costs")
     solve = top.sub("solve", required=False)
     f0 = network.nominal_flow_veh_h
@@ -382,7 +407,13 @@ def scenario_from_dict(
         raise InputError(f"{solve.where('gammas')} is {gammas!r}, expected a non-empty list of numbers in [0, 1]")
     k_short = solve.get("k_shortest", None, int)
     operations = None
-    if hub_tables is not None or "payload" in top.data or "zones" in top.data:
+    if no_drones and (hub_tables is not None or "payload" in top.data or "zones" in top.data):
+        raise InputError(f"{source}: [[hubs]], [payload] and [zones] need node coordinates; {no_drones}")
+    if no_drones:
+        operations = _named(source, lambda: _grounded(network, hub, demand, speed=drone_f.number("speed_km_h"),
+                                                      truck_usd=costs.number("truck_usd_h"),
+                                                      drone_usd=costs.number("drone_usd_h")))
+    elif hub_tables is not None or "payload" in top.data or "zones" in top.data:
         operations = _named(source, lambda: _operations(
             top, hub_tables, hub, network, xy, coord_system, coord_unit_km, demand, base_dir,
             speed=drone_f.number("speed_km_h"), truck_usd=costs.number("truck_usd_h"),
@@ -409,7 +440,55 @@ def scenario_from_dict(
         operations=operations,
         coord_system=coord_system,
         coord_unit_km=coord_unit_km,
+        coord_epsg=extra["epsg"],
+        assumptions=tuple(extra["assumptions"]),
+        drones_unavailable=no_drones,
     ))
+
+
+def _grounded(network: RoadNetwork, hub: int, demand: np.ndarray, *, speed: float, truck_usd: float,
+              drone_usd: float) -> Operations:
+    """The one hub with no parcel allowed to fly (payload share 0): drones off for want of distances."""
+    hubs = Hubs.single(hub, drone_speed_km_h=speed, truck_cost_usd_h=truck_usd, drone_cost_usd_h=drone_usd)
+    n = network.n_nodes
+    edges, far, zone = drone_edges(None, "planar", 1.0, hubs, np.flatnonzero(demand > 0),
+                                   distance_km=np.zeros((1, n)))
+    return Operations(hubs=hubs, payload_share=np.zeros(n), drone_edges=edges, out_of_range=far, behind_zone=zone)
+
+
+def _drone_distances(f: _Fields, network: RoadNetwork, hub: int, base_dir: Path | None,
+                     demand: np.ndarray) -> np.ndarray:
+    """``[drone] distances``: a CSV with columns node,km (hub-to-node flight distance); every
+    node with demand must be listed (others are never flown to: 0), the hub is 0."""
+    import csv
+
+    path = Path(f.get("distances", kind=str))
+    path = path if path.is_absolute() or base_dir is None else base_dir / path
+    dist = np.full(network.n_nodes, np.nan)
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            if reader.fieldnames is None or not {"node", "km"} <= set(reader.fieldnames):
+                raise InputError(f"{path}: expected a CSV with columns node,km (got {reader.fieldnames})")
+            for i, r in enumerate(reader):
+                try:
+                    node, km = int(r["node"]), float(r["km"])
+                except (TypeError, ValueError) as err:
+                    raise InputError(f"{path}: line {i + 2}: node {r['node']!r} km {r['km']!r}, expected a node "
+                                     "number and a distance") from err
+                if node not in network.node_index:
+                    raise InputError(f"{path}: line {i + 2}: node {node} is not in network {network.name!r}")
+                if not (np.isfinite(km) and km >= 0):
+                    raise InputError(f"{path}: line {i + 2}: node {node} has distance {km!r}, expected km >= 0")
+                dist[network.index_of(node)] = km
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"{f.where('distances')}: cannot read {path} ({err})") from err
+    dist[hub] = 0.0
+    missing = np.flatnonzero(np.isnan(dist) & (demand > 0))
+    if missing.size:
+        raise InputError(f"{path}: no distance for node {int(network.node_ids[missing[0]])} (and "
+                         f"{missing.size - 1} more); expected every node with demand")
+    return np.nan_to_num(dist, nan=0.0)
 
 
 HUB_KEYS = ("node", "truck_fleet_trucks_h", "drone_fleet_parcels_h", "drone_range_km", "drone_speed_km_h",
@@ -593,17 +672,31 @@ def _inline_network(f: _Fields, name: str) -> tuple[RoadNetwork, np.ndarray]:
 
 
 def _tntp_network(
-    f: _Fields, name: str, base_dir: Path | None, data_dir: str | Path | None
-) -> tuple[RoadNetwork, np.ndarray, str, float]:
+    f: _Fields, name: str, base_dir: Path | None, data_dir: str | Path | None, kind: str = "tntp"
+) -> tuple[RoadNetwork, np.ndarray | None, str, float, dict]:
+    """A TNTP (or GMNS, read into the same raw tables) network with its derived lengths,
+    classes and nominal flows; also returns the coordinates' system, unit, EPSG code and
+    the assumptions made."""
     from . import datasets, tntp  # local: only TNTP scenarios need the readers
 
-    if "dataset" in f.data:
+    trips_path: Path | None = None
+    if kind == "gmns":
+        from . import gmns
+
+        files = f.sub("files")
+        where = lambda k: (lambda p: p if p.is_absolute() or base_dir is None else base_dir / p)(  # noqa: E731
+            Path(files.get(k, kind=str)))
+        raw = gmns.read_gmns(where("node") if "node" in files.data else None, where("link"), name=name)
+        trips_path = where("trips") if "trips" in files.data else None
+    elif "dataset" in f.data:
         ds = f.get("dataset", kind=str)
         try:
             ds = datasets.get_dataset(ds)
         except InputError as err:
             raise InputError(f"{f.where('dataset')}: {err}") from err
         raw = datasets.load_dataset(ds, data_dir=data_dir)
+        if "trips" in ds.roles:
+            trips_path = lambda: datasets.resolve_file(ds, "trips", data_dir=data_dir)  # noqa: E731 (only if used)
     else:
         files = f.sub("files")
 
@@ -615,53 +708,69 @@ def _tntp_network(
             return p if p.is_absolute() or base_dir is None else base_dir / p
 
         raw = tntp.load_tntp(path("net"), nodes=path("node", False), flows=path("flow", False), name=name)
+        trips_path = path("trips", False)
     if raw.node_ids is None or raw.node_xy is None:
-        raise InputError(f"{f.source}: network {name!r} needs node coordinates (a node file) for drone distances")
-    node_ids = np.asarray(raw.node_ids, dtype=np.int64)
+        node_ids = np.unique(np.concatenate([raw.init_node, raw.term_node]))  # no node file: no coordinates
+        xy = None
+    else:
+        node_ids = np.asarray(raw.node_ids, dtype=np.int64)
+        xy = np.asarray(raw.node_xy, dtype=float)
     index = {int(v): i for i, v in enumerate(node_ids)}
     try:
         tail = np.array([index[int(v)] for v in raw.init_node], dtype=np.int64)
         head = np.array([index[int(v)] for v in raw.term_node], dtype=np.int64)
     except KeyError as err:
         raise InputError(f"{f.source}: link end node {err.args[0]} is not in the node file") from err
-    xy = np.asarray(raw.node_xy, dtype=float)
-
-    coords = f.sub("coordinates")
-    system = coords.choice("system", ("lonlat", "planar"))
-    unit_km = 1.0
-    if system == "planar":
-        unit_km = LENGTH_UNITS_KM[coords.choice("unit", tuple(LENGTH_UNITS_KM))]
+    system, unit_km, epsg = _coordinates(f, xy, name)
+    period = f.number("capacity_period_h", 1.0, minimum=0.0)
+    if not period > 0:
+        raise InputError(f"{f.where('capacity_period_h')} is {period!r}, expected hours > 0")
 
     lf = f.sub("length")
     rule = lf.choice("rule", ("coordinates", "column"))
     if rule == "coordinates":
+        if xy is None:
+            raise InputError(f"{lf.where('rule')} is 'coordinates', but network {name!r} has no node coordinates; "
+                             "use rule = \"column\" with its unit")
         length = _pair_distance_km(xy[tail], xy[head], system, unit_km)
         floor = lf.number("min_km", 0.001, minimum=0.0)
         length = np.maximum(length, floor)  # coincident coordinates would give a zero-length road
     else:
-        length = np.asarray(raw.length, dtype=float) * LENGTH_UNITS_KM[lf.choice("unit", tuple(LENGTH_UNITS_KM))]
+        length = np.asarray(raw.length, dtype=float) * _unit_km(lf)
 
-    cf = f.sub("road_class")
-    cf.choice("rule", ("capacity-threshold",))
-    classes = (cf.get("below", "two-lane", str), cf.get("above", "three-lane", str))
-    threshold = cf.number("threshold_veh_h")
-    capacity = np.asarray(raw.capacity, dtype=float)
-    edge_class = (capacity > threshold).astype(np.int64)
+    capacity = np.asarray(raw.capacity, dtype=float) / period  # veh per stated period -> veh/h
+    edge_class, classes = _road_class(f.sub("road_class"), capacity)
 
-    ff = f.sub("nominal_flow")
-    frule = ff.choice("rule", ("flow-capacity-ratio", "best-known-flow"))
-    if raw.flow is None or np.any(~np.isfinite(raw.flow)):
-        raise InputError(f"{f.source}: network {name!r}: the nominal-flow rule needs best-known flows for every link")
-    flow = np.asarray(raw.flow, dtype=float)
-    if frule == "flow-capacity-ratio":
-        beta = ff.number("beta_veh_h", minimum=0.0)
-        ratio = np.divide(flow, capacity, out=np.zeros_like(flow), where=capacity > 0)
-        if not ratio.sum() > 0:
-            raise InputError(f"{f.source}: network {name!r}: the flow-capacity-ratio rule needs a positive flow "
-                             "on a link of positive capacity")
-        f0 = beta * ratio / ratio.sum()
-    else:
-        f0 = flow * ff.number("scale", 1.0, minimum=0.0)
+    def best_known() -> np.ndarray:
+        if raw.flow is None or np.any(~np.isfinite(raw.flow)):
+            raise InputError(f"{f.source}: network {name!r}: the nominal-flow rule needs best-known flows for "
+                             "every link (no flow file? rule = \"user-equilibrium\" assigns a trip table, "
+                             "rule = \"capacity-share\" assumes a share of capacity)")
+        return np.asarray(raw.flow, dtype=float) / period
+
+    def equilibrium(ff: _Fields) -> tuple[np.ndarray, str]:
+        from . import assignment
+
+        tp = ff.get("trips", None, str)
+        if tp is not None:
+            tp = Path(tp) if Path(tp).is_absolute() or base_dir is None else base_dir / tp
+        elif trips_path is None:
+            raise InputError(f"{ff.where('rule')} is 'user-equilibrium', but network {name!r} has no trip table; "
+                             "give one: trips = \"file_trips.tntp\" (or an origin,destination,trips CSV)")
+        else:
+            tp = trips_path() if callable(trips_path) else trips_path
+        table = assignment.read_trips(tp)
+        first = ff.get("first_thru_node", raw.first_thru_node, int)  # the trip table's model's, not the trucks'
+        res = _named(f.source, lambda: assignment.user_equilibrium(
+            raw.init_node, raw.term_node, raw.free_flow_time, raw.capacity, raw.b, raw.power, table,
+            block_through_zones=first > 1,
+            relative_gap=ff.number("relative_gap", assignment.DEFAULT_RELATIVE_GAP, minimum=0.0),
+            max_iterations=ff.get("max_iterations", assignment.DEFAULT_MAX_ITERATIONS, int)))
+        note = (f"nominal flows are the user-equilibrium flows of {Path(tp).name} ({table.total:,.0f} trips"
+                + (f" per {period:g} h" if period != 1 else "") + f"), {res.describe()}")
+        return res.flow / period, note
+
+    f0, notes = _nominal_flow(f.sub("nominal_flow"), name, capacity, classes, edge_class, best_known, equilibrium)
 
     first_thru = int(f.get("first_thru_node", raw.first_thru_node, int))
     network = _named(f.source, lambda: RoadNetwork(
@@ -677,7 +786,121 @@ def _tntp_network(
         capacity_veh_h=capacity,
         xy=xy,
     ))
-    return network, xy, system, unit_km
+    return network, xy, system, unit_km, {"epsg": epsg, "assumptions": notes}
+
+
+def _unit_km(f: _Fields, unit_key: str = "unit") -> float:
+    """A length unit: ``unit = "ft"`` / ``"0.01 mi"`` (a number times a unit), or ``scale_km = x``."""
+    if "scale_km" in f.data:
+        if unit_key in f.data:
+            raise InputError(f"{f.where('scale_km')}: give either {unit_key!r} or 'scale_km', not both")
+        v = f.number("scale_km")
+        if not v > 0:
+            raise InputError(f"{f.where('scale_km')} is {v!r}, expected km per unit > 0")
+        return v
+    text = f.get(unit_key, kind=str).strip()
+    parts = text.split()
+    try:
+        factor = float(parts[0]) if len(parts) == 2 else 1.0
+    except ValueError:
+        factor = float("nan")
+    unit = parts[-1] if parts else ""
+    if len(parts) not in (1, 2) or unit not in LENGTH_UNITS_KM or not (factor > 0 and np.isfinite(factor)):
+        raise InputError(f"{f.where(unit_key)} is {text!r}, expected one of {', '.join(LENGTH_UNITS_KM)}, "
+                         "optionally after a positive number (\"0.01 mi\"), or scale_km = km per unit")
+    return factor * LENGTH_UNITS_KM[unit]
+
+
+def _coordinates(f: _Fields, xy: np.ndarray | None, name: str) -> tuple[str, float, int | None]:
+    """[network.coordinates]: ``system`` lonlat/planar with ``unit`` or ``scale_km``, or
+    ``epsg = N`` (pyproj: geographic -> lonlat, projected -> planar in the CRS's unit)."""
+    if xy is None:
+        if "coordinates" in f.data and f.sub("coordinates").data.get("system", "none") != "none":
+            raise InputError(f"{f.source}: network {name!r} needs node coordinates (a node file) for drone distances "
+                             "and the [network.coordinates] it states; give the node file, or drop "
+                             "[network.coordinates] to plan without drones")
+        return "none", 1.0, None
+    coords = f.sub("coordinates")
+    if "epsg" in coords.data:
+        code = coords.get("epsg", kind=int)
+        for k in ("system", "unit", "scale_km"):
+            if k in coords.data and not (k == "system" and coords.data[k] in ("lonlat", "planar")):
+                raise InputError(f"{coords.where(k)}: epsg = {code} fixes the coordinates' system and unit; "
+                                 f"drop {k!r}")
+        try:
+            import pyproj
+
+            crs = pyproj.CRS.from_epsg(code)
+        except Exception as err:  # pyproj raises CRSError for unknown codes
+            raise InputError(f"{coords.where('epsg')} is {code}, not a known EPSG code ({err})") from err
+        if crs.is_geographic:
+            system, unit_km = "lonlat", 1.0
+        else:
+            axis = crs.axis_info[0] if crs.axis_info else None
+            if axis is None or not axis.unit_conversion_factor:
+                raise InputError(f"{coords.where('epsg')}: EPSG:{code} ({crs.name}) states no linear unit")
+            system, unit_km = "planar", float(axis.unit_conversion_factor) / 1000.0
+        stated = coords.data.get("system")
+        if stated is not None and stated != system:
+            raise InputError(f"{coords.where('system')} is {stated!r}, but EPSG:{code} ({crs.name}) is {system}")
+        return system, unit_km, code
+    system = coords.choice("system", ("lonlat", "planar"))
+    return system, (_unit_km(coords) if system == "planar" else 1.0), None
+
+
+def _road_class(cf: _Fields, capacity_veh_h: np.ndarray) -> tuple[np.ndarray, tuple[str, str]]:
+    cf.choice("rule", ("capacity-threshold",))
+    classes = (cf.get("below", "two-lane", str), cf.get("above", "three-lane", str))
+    threshold = cf.number("threshold_veh_h")
+    return (capacity_veh_h > threshold).astype(np.int64), classes
+
+
+NOMINAL_FLOW_RULES = ("flow-capacity-ratio", "best-known-flow", "user-equilibrium", "capacity-share")
+
+
+def _nominal_flow(ff: _Fields, name: str, capacity: np.ndarray, classes: tuple[str, ...], edge_class: np.ndarray,
+                  best_known, equilibrium) -> tuple[np.ndarray, list[str]]:
+    """[network.nominal_flow] -> (f0 veh/h per edge, assumption notes).
+
+    ``best-known-flow`` (flow x scale) and ``flow-capacity-ratio`` (beta r / sum r, r = flow /
+    capacity) use the flow file; ``user-equilibrium`` assigns a trip table first and then
+    uses its flows as ``use`` says (``"flow"``, the default, or ``"flow-capacity-ratio"``);
+    ``capacity-share`` assumes f0 = share x capacity, per road class or one share.
+    """
+    frule = ff.choice("rule", NOMINAL_FLOW_RULES)
+    notes: list[str] = []
+    if frule == "capacity-share":
+        share = ff.data.get("share")
+        if isinstance(share, Mapping):
+            sf = ff.sub("share")
+            unknown = set(share) - set(classes)
+            if unknown:
+                raise InputError(f"{ff.where('share')}: classes {sorted(unknown)} not in {list(classes)}")
+            per = np.array([sf.number(c, minimum=0.0) for c in classes])
+        else:
+            per = np.full(len(classes), ff.number("share", minimum=0.0))
+        if np.any(per > 1):
+            raise InputError(f"{ff.where('share')} is {share!r}, expected shares of capacity in [0, 1]")
+        f0 = per[edge_class] * capacity
+        stated = ", ".join(f"{100 * per[i]:g} % of capacity on {c} roads" for i, c in enumerate(classes))
+        notes.append(f"ASSUMPTION: network {name!r} has no flows or trips; its nominal flows are assumed to be "
+                     f"{stated} (rule capacity-share), not measured")
+        return f0, notes
+    if frule == "user-equilibrium":
+        flow, note = equilibrium(ff)
+        notes.append(note)
+        how = ff.choice("use", ("flow", "flow-capacity-ratio"), "flow")
+    else:
+        flow = best_known()
+        how = "flow" if frule == "best-known-flow" else "flow-capacity-ratio"
+    if how == "flow-capacity-ratio":
+        beta = ff.number("beta_veh_h", minimum=0.0)
+        ratio = np.divide(flow, capacity, out=np.zeros_like(flow), where=capacity > 0)
+        if not ratio.sum() > 0:
+            raise InputError(f"{ff.source}: network {name!r}: the flow-capacity-ratio rule needs a positive flow "
+                             "on a link of positive capacity")
+        return beta * ratio / ratio.sum(), notes
+    return flow * ff.number("scale", 1.0, minimum=0.0), notes
 
 
 def _pair_distance_km(a: np.ndarray, b: np.ndarray, system: str, unit_km: float) -> np.ndarray:
@@ -697,6 +920,9 @@ def _hub(f: _Fields, network: RoadNetwork, xy, system, unit_km, top: _Fields) ->
             raise InputError(f"{f.where('node')} is {node}, which is not a node of network {network.name!r}")
         return network.index_of(node)
     f.choice("rule", ("nearest-demand-centroid",))
+    if xy is None:
+        raise InputError(f"{f.where('rule')}: network {network.name!r} has no node coordinates, so no demand "
+                         "centroid; name the hub with 'hub.node'")
     # The through node nearest to the demand-weighted centroid of the destinations.
     dem = _demand(top.sub("demand"), network, hub=None)
     cand = np.flatnonzero(network.through)
