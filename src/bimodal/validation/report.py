@@ -1,0 +1,360 @@
+"""The validation report: predicted vs simulated, intervals over seeds, run health (SPEC section 10).
+
+Per plan, from its seeds' records:
+
+* per edge: the predicted latency (``Plan.latency_h``, the model's plane; the predicted
+  truck latency is the same plane) next to the simulated mean edge time of all vehicles,
+  of cars and of trucks, averaged over the seeds that are not gridlocked;
+* per road class and vehicle type (all, car, truck): bias (predicted - simulated, seconds
+  and % of simulated), MAPE and R^2 (1 - SS_res / SS_tot around the simulated mean) over
+  the edges with a measurement;
+* societal latency simulated = sum_e f0_e t_e(cars) / beta (the nominal traffic is the
+  cars; an edge with f0 > 0 but no car measured makes it unknown), parcel latency simulated
+  = (m sum_p f_p T_p + LA) / D with T_p the mean trip (scheduled departure to arrival) of
+  the path's trucks scheduled in the measured window and LA the plan's drone latency
+  (drones are not simulated); each with a 95 % t-interval over the seeds that are not
+  gridlocked (a gridlocked seed is listed, never averaged);
+* the drones comparison: for a drones and a no-drones plan of the same scenario and gamma,
+  whether the simulated societal latency is lower with drones, as predicted (the per-seed
+  differences with their t-interval).
+
+:func:`write_report` writes ``validation.json``, ``edges.csv``, ``seeds.csv``,
+``report.md`` and ``scatter.png`` into a folder replaced as a whole
+(:func:`bimodal.fileio.atomic_directory`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..fileio import atomic_directory, atomic_write_csv, atomic_write_text
+from ..metrics import MIN_PER_H
+from .demand import geh
+
+__all__ = ["t_interval", "accuracy", "plan_report", "drone_comparisons", "build_document", "write_report",
+           "VEHICLE_TYPES"]
+
+VEHICLE_TYPES = ("all", "car", "truck")
+
+
+def t_interval(values: Sequence[float], level: float = 0.95) -> dict[str, Any]:
+    """Mean and the half-width of the two-sided Student-t interval over ``values`` (None when n < 2)."""
+    from scipy.stats import t as student
+
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    n = int(v.size)
+    if n == 0:
+        return {"n": 0, "mean": None, "half_width": None, "low": None, "high": None}
+    mean = float(v.mean())
+    if n < 2:
+        return {"n": 1, "mean": mean, "half_width": None, "low": None, "high": None}
+    hw = float(student.ppf(0.5 + level / 2, n - 1) * v.std(ddof=1) / math.sqrt(n))
+    return {"n": n, "mean": mean, "half_width": hw, "low": mean - hw, "high": mean + hw}
+
+
+def accuracy(pred: np.ndarray, sim: np.ndarray) -> dict[str, Any]:
+    """Bias (s, %), MAPE (%) and R^2 of ``pred`` against ``sim`` over the finite pairs."""
+    p, s = np.asarray(pred, dtype=float), np.asarray(sim, dtype=float)
+    ok = np.isfinite(p) & np.isfinite(s) & (s > 0)
+    p, s = p[ok], s[ok]
+    if p.size == 0:
+        return {"n_edges": 0, "bias_s": None, "bias_pct": None, "mape_pct": None, "r2": None}
+    ss_tot = float(((s - s.mean()) ** 2).sum())
+    ss_res = float(((p - s) ** 2).sum())
+    return {"n_edges": int(p.size), "bias_s": float((p - s).mean()),
+            "bias_pct": float(100 * (p - s).sum() / s.sum()),
+            "mape_pct": float(100 * np.mean(np.abs(p - s) / s)),
+            "r2": float(1 - ss_res / ss_tot) if ss_tot > 0 else None}
+
+
+def _arr(values: Sequence[float | None]) -> np.ndarray:
+    return np.array([np.nan if v is None else float(v) for v in values], dtype=float)
+
+
+def _seed_latencies(plan, rec: Mapping[str, Any], measure_h: float, stop_s: float) -> dict[str, Any]:
+    sc = plan.scenario
+    net = sc.network
+    f0 = np.asarray(net.nominal_flow_veh_h, dtype=float)
+    car = _arr(rec["edges"]["car"]["traveltime_s"])
+    alltt = _arr(rec["edges"]["all"]["traveltime_s"])
+    need = f0 > 0
+    societal = None if np.isnan(car[need]).any() else float((f0[need] * car[need]).sum() / sc.beta_veh_h / 60.0)
+    societal_all = None if np.isnan(alltt[need]).any() else float((f0[need] * alltt[need]).sum() / sc.beta_veh_h / 60.0)
+    pf = plan.path_flows
+    used = [p for p in range(pf.paths.n_paths) if pf.flow_veh_h[p] > 1e-9]  # the simulated paths, in order
+    truck_tt = _arr(rec["edges"]["truck"]["traveltime_s"])
+    trips = []
+    n_estimated = 0
+    for p, row in zip(used, rec["trucks"]["per_path"]):
+        t = row["mean_trip_s"] if row["mean_trip_s"] is not None else row["mean_trip_all_s"]
+        if t is None:
+            # no truck of this (small) path in the run: its edges' simulated truck times,
+            # else all vehicles' time plus the stop
+            edges = pf.paths.edges_of(p)
+            per = np.where(np.isnan(truck_tt[edges]), alltt[edges] + stop_s, truck_tt[edges])
+            t = float(per.sum())
+            n_estimated += 1
+        trips.append(t)
+    trips = np.asarray(trips, dtype=float)
+    flows = pf.flow_veh_h[used]
+    D = sc.total_demand_parcels_h
+    la = plan.metrics.drone_latency_total_h
+    if trips.size and np.isnan(trips).any():
+        parcel = None
+    else:
+        lr = sc.parcels_per_truck * float((flows * trips).sum()) / 3600.0
+        parcel = float((lr + la) / D * MIN_PER_H) if D > 0 else None
+    counts = np.asarray(rec["edges"]["car"]["count"], dtype=float) / measure_h
+    g = geh(counts, f0)
+    return {"societal_min": societal, "societal_all_vehicles_min": societal_all, "parcel_min": parcel,
+            "paths_estimated_from_edges": n_estimated,
+            "realised_count_veh_h": counts, "realised_geh": g}
+
+
+def plan_report(plan, records: Sequence[Mapping[str, Any]], measure_h: float, background=None,
+                stop_s: float = 60.0) -> dict[str, Any]:
+    """One plan's part of the document (see the module docstring)."""
+    sc = plan.scenario
+    net = sc.network
+    pred_s = np.asarray(plan.latency_h, dtype=float) * 3600.0
+    seeds = []
+    ok_recs = []
+    for rec in sorted(records, key=lambda r: r["seed"]):
+        lat = _seed_latencies(plan, rec, measure_h, stop_s)
+        h = rec["health"]
+        g = lat["realised_geh"]
+        seeds.append({
+            "seed": rec["seed"], "status": "gridlocked" if h["gridlocked"] else "ok", "health": h,
+            "truck_stops": rec["truck_stops"],
+            "societal_min": None if h["gridlocked"] else lat["societal_min"],
+            "parcel_min": None if h["gridlocked"] else lat["parcel_min"],
+            "societal_if_averaged_min": lat["societal_min"],
+            "societal_all_vehicles_min": lat["societal_all_vehicles_min"],
+            "parcel_paths_estimated_from_edges": lat["paths_estimated_from_edges"],
+            "realised_geh_max": float(g.max()) if g.size else 0.0,
+            "realised_geh_share_below_5": float((g < 5).mean()) if g.size else 1.0,
+            "sumo_wall_s": rec["sumo_wall_s"], "api": rec.get("api"),
+            "_counts": lat["realised_count_veh_h"], "_geh": g,
+        })
+        if not h["gridlocked"]:
+            ok_recs.append(rec)
+    sim = {}
+    for vt in VEHICLE_TYPES:
+        if ok_recs:
+            stack = np.vstack([_arr(r["edges"][vt]["traveltime_s"]) for r in ok_recs])
+            import warnings
+
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                sim[vt] = np.where(np.isnan(stack).all(axis=0), np.nan, np.nanmean(stack, axis=0))
+        else:
+            sim[vt] = np.full(net.n_edges, np.nan)
+    classes = {}
+    for c, cname in enumerate(net.class_names):
+        sel = net.edge_class == c
+        if sel.any():
+            classes[cname] = {vt: accuracy(pred_s[sel], sim[vt][sel]) for vt in VEHICLE_TYPES}
+    classes["all classes"] = {vt: accuracy(pred_s, sim[vt]) for vt in VEHICLE_TYPES}
+    counts = np.mean([s["_counts"] for s in seeds], axis=0) if seeds else np.zeros(net.n_edges)
+    ids = net.node_ids
+    edges = []
+    for e in range(net.n_edges):
+        edges.append({
+            "edge": f"e{e}", "from": int(ids[net.tail[e]]), "to": int(ids[net.head[e]]),
+            "class": net.class_names[int(net.edge_class[e])], "length_km": float(net.length_km[e]),
+            "nominal_flow_veh_h": float(net.nominal_flow_veh_h[e]), "truck_flow_veh_h": float(plan.x_veh_h[e]),
+            "predicted_s": float(pred_s[e]),
+            **{f"simulated_{vt}_s": (None if np.isnan(sim[vt][e]) else float(sim[vt][e])) for vt in VEHICLE_TYPES},
+            "sampled_count_veh_h": None if background is None else float(background.sampled_veh_h[e]),
+            "realised_count_veh_h": float(counts[e]),
+            "realised_geh": float(geh(np.array([counts[e]]), np.array([net.nominal_flow_veh_h[e]]))[0]),
+        })
+    for s in seeds:
+        s.pop("_counts")
+        s.pop("_geh")
+    n_grid = sum(1 for s in seeds if s["status"] == "gridlocked")
+    return {
+        "label": plan_label(plan), "scenario": sc.name, "gamma": plan.gamma, "drones": plan.drones,
+        "status": "gridlocked" if seeds and n_grid == len(seeds) else ("partly gridlocked" if n_grid else "ok"),
+        "n_seeds": len(seeds), "n_gridlocked": n_grid,
+        "predicted": {"societal_min": plan.metrics.societal_latency_min, "parcel_min": plan.metrics.parcel_latency_min},
+        "simulated": {"societal_min": t_interval([s["societal_min"] for s in seeds]),
+                      "parcel_min": t_interval([s["parcel_min"] for s in seeds])},
+        "edge_accuracy": classes,
+        "seeds": seeds,
+        "edges": edges,
+    }
+
+
+def plan_label(plan) -> str:
+    return f"{plan.scenario.name} gamma={plan.gamma:g} {'drones' if plan.drones else 'no drones'}"
+
+
+def drone_comparisons(plans: Sequence, reports: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """For every drones / no-drones pair of the same scenario and gamma: do drones lower
+    societal latency in simulation as predicted?"""
+    out = []
+    for i, (p, r) in enumerate(zip(plans, reports)):
+        if not p.drones:
+            continue
+        for q, s in zip(plans, reports):
+            if q.drones or q.scenario.name != p.scenario.name or q.gamma != p.gamma:
+                continue
+            pred = r["predicted"]["societal_min"] - s["predicted"]["societal_min"]
+            a = {x["seed"]: x["societal_min"] for x in r["seeds"]}
+            b = {x["seed"]: x["societal_min"] for x in s["seeds"]}
+            diffs = [a[k] - b[k] for k in sorted(set(a) & set(b)) if a[k] is not None and b[k] is not None]
+            iv = t_interval(diffs)
+            holds = None if not diffs else bool(all(d < 0 for d in diffs) if pred < 0 else all(d >= 0 for d in diffs))
+            out.append({"scenario": p.scenario.name, "gamma": p.gamma,
+                        "predicted_change_min": pred, "simulated_change_min": iv,
+                        "simulated_change_per_seed_min": diffs,
+                        "drones_lower_societal_predicted": bool(pred < 0),
+                        "drones_lower_societal_simulated": None if not diffs else bool(all(d < 0 for d in diffs)),
+                        "holds_in_every_seed": holds})
+    return out
+
+
+def build_document(plans: Sequence, records: Sequence[Sequence[Mapping[str, Any]]], *, settings: Mapping[str, Any],
+                   backgrounds: Sequence = (), nets: Sequence = (), extra: Mapping[str, Any] | None = None) -> dict:
+    """The whole validation document (JSON-ready)."""
+    measure_h = float(settings["measure_s"]) / 3600.0
+    bgs = list(backgrounds) or [None] * len(plans)
+    stop_s = float(settings.get("stop_duration_s", 60.0))
+    reports = [plan_report(p, recs, measure_h, bg, stop_s) for p, recs, bg in zip(plans, records, bgs)]
+    doc = {
+        "schema": "bimodal.validation/1",
+        "settings": dict(settings),
+        "network": [n.describe() for n in nets][:1][0] if nets else None,
+        "background": [b.describe() for b in bgs if b is not None][:1][0] if any(b is not None for b in bgs) else None,
+        "plans": reports,
+        "drones_comparison": drone_comparisons(plans, reports),
+        **(dict(extra) if extra else {}),
+    }
+    return json.loads(json.dumps(doc, allow_nan=False, default=_jsonable))
+
+
+def _jsonable(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+# ------------------------------------------------------------------------------ writing
+def _fmt(iv: Mapping[str, Any]) -> str:
+    if iv["mean"] is None:
+        return "n/a (no seed that is not gridlocked)"
+    if iv["half_width"] is None:
+        return f"{iv['mean']:.3f} (1 seed)"
+    return f"{iv['mean']:.3f} +/- {iv['half_width']:.3f} (95% t, {iv['n']} seeds)"
+
+
+def markdown(doc: Mapping[str, Any]) -> str:
+    st = doc["settings"]
+    lines = ["# Validation in SUMO", "",
+             f"Junction mode **{st['junctions']}** (SUMO `{(doc.get('network') or {}).get('sumo_node_type', '?')}`), "
+             f"warm-up {st['warmup_s'] / 60:g} min, measured {st['measure_s'] / 60:g} min, {st['seeds']} seed(s), "
+             f"SUMO {st.get('sumo_version', '?')}.", ""]
+    for r in doc["plans"]:
+        lines += [f"## {r['label']}: {r['status']}", "",
+                  "| latency, min | predicted | simulated |", "|---|---|---|",
+                  f"| societal | {r['predicted']['societal_min']:.3f} | {_fmt(r['simulated']['societal_min'])} |",
+                  f"| parcel | {r['predicted']['parcel_min']:.3f} | {_fmt(r['simulated']['parcel_min'])} |", "",
+                  "| class | vehicles | edges | bias s | bias % | MAPE % | R^2 |", "|---|---|---|---|---|---|---|"]
+        for c, per in r["edge_accuracy"].items():
+            for vt, a in per.items():
+                if a["n_edges"]:
+                    r2 = "n/a" if a["r2"] is None else f"{a['r2']:.3f}"
+                    lines.append(f"| {c} | {vt} | {a['n_edges']} | {a['bias_s']:+.1f} | {a['bias_pct']:+.1f} | "
+                                 f"{a['mape_pct']:.1f} | {r2} |")
+        lines += ["", "| seed | status | f0 inserted | backlog start -> end | teleports jam/yield/lane | collisions | "
+                  "trucks unfinished | stops made/expected | GEH<5 | SUMO s |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for s in r["seeds"]:
+            h = s["health"]
+            tp = h["teleports"]
+            lines.append(f"| {s['seed']} | {s['status']} | {100 * h['share_inserted']:.1f}% | "
+                         f"{h['backlog_at_measure_start']} -> {h['backlog_at_end']} | {tp['jam']}/{tp['yield']}/"
+                         f"{tp['wrong_lane']} | {h['collisions']} | {h['trucks_unfinished']} of {h['trucks_measured']} | "
+                         f"{s['truck_stops']['made']}/{s['truck_stops']['expected']} | "
+                         f"{100 * s['realised_geh_share_below_5']:.0f}% | {s['sumo_wall_s']:.1f} |")
+        lines.append("")
+    for c in doc["drones_comparison"]:
+        sim = c["simulated_change_min"]
+        lines.append(f"Drones, {c['scenario']} gamma={c['gamma']:g}: societal latency change predicted "
+                     f"{c['predicted_change_min']:+.4f} min, simulated {_fmt(sim) if sim['mean'] is not None else 'n/a'}"
+                     f"; holds in every seed: {c['holds_in_every_seed']}.")
+    return "\n".join(lines) + "\n"
+
+
+def scatter_figure(doc: Mapping[str, Any]):
+    """Predicted vs simulated edge time per plan (one panel each), markers per class, colours per vehicle type."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    plans = doc["plans"]
+    n = max(1, len(plans))
+    cols = min(n, 2)
+    rows = math.ceil(n / cols)
+    fig = Figure(figsize=(5.5 * cols, 5.0 * rows), dpi=100)
+    FigureCanvasAgg(fig)
+    colours = {"all": "tab:blue", "car": "tab:green", "truck": "tab:red"}
+    markers = ["o", "s", "^", "D"]
+    for i, r in enumerate(plans):
+        ax = fig.add_subplot(rows, cols, i + 1)
+        classes = sorted({e["class"] for e in r["edges"]})
+        hi = 1.0
+        for vt in VEHICLE_TYPES:
+            for k, c in enumerate(classes):
+                pts = [(e["predicted_s"], e[f"simulated_{vt}_s"]) for e in r["edges"]
+                       if e["class"] == c and e[f"simulated_{vt}_s"] is not None]
+                if pts:
+                    x, y = np.array(pts).T
+                    hi = max(hi, float(x.max()), float(y.max()))
+                    ax.scatter(x, y, s=18, c=colours[vt], marker=markers[k % 4], alpha=0.7, label=f"{vt}, {c}")
+        ax.plot([0, hi * 1.05], [0, hi * 1.05], color="0.5", lw=0.8, ls="--")
+        ax.set_xlabel("predicted edge latency, s")
+        ax.set_ylabel("simulated mean edge time, s")
+        ax.set_title(f"{r['label']} ({r['status']})", fontsize=9)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "no edge measured\n(every seed gridlocked)", ha="center", va="center",
+                    transform=ax.transAxes)
+    return fig
+
+
+def write_report(doc: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
+    """Write the document, its tables, ``report.md`` and the figure into ``out`` (replaced as a whole)."""
+    from ..plotting import save_figure
+
+    out = Path(out)
+    edge_rows = [{"plan": r["label"], **e} for r in doc["plans"] for e in r["edges"]]
+    seed_rows = []
+    for r in doc["plans"]:
+        for s in r["seeds"]:
+            h = s["health"]
+            seed_rows.append({"plan": r["label"], "seed": s["seed"], "status": s["status"],
+                              "societal_min": s["societal_min"], "parcel_min": s["parcel_min"],
+                              "share_inserted": h["share_inserted"], "backlog_at_measure_start": h["backlog_at_measure_start"],
+                              "backlog_at_end": h["backlog_at_end"], "teleports_jam": h["teleports"]["jam"],
+                              "teleports_yield": h["teleports"]["yield"],
+                              "teleports_wrong_lane": h["teleports"]["wrong_lane"], "collisions": h["collisions"],
+                              "trucks_measured": h["trucks_measured"], "trucks_unfinished": h["trucks_unfinished"],
+                              "stops_made": s["truck_stops"]["made"], "stops_expected": s["truck_stops"]["expected"],
+                              "realised_geh_share_below_5": s["realised_geh_share_below_5"],
+                              "sumo_wall_s": s["sumo_wall_s"]})
+    with atomic_directory(out, parameter="out") as stage:
+        atomic_write_text(stage / "validation.json", json.dumps(doc, indent=1) + "\n")
+        atomic_write_csv(stage / "edges.csv", edge_rows)
+        atomic_write_csv(stage / "seeds.csv", seed_rows)
+        atomic_write_text(stage / "report.md", markdown(doc))
+        save_figure(scatter_figure(doc), stage / "scatter.png")
+    return {k: out / f for k, f in (("json", "validation.json"), ("edges", "edges.csv"), ("seeds", "seeds.csv"),
+                                     ("markdown", "report.md"), ("scatter", "scatter.png"))}
