@@ -201,3 +201,34 @@ def test_sioux_falls_sized_random_flows():
     y_x[12] = 0.0
     pf = decompose_flows(net, 12, x, y_x)
     check(net, 12, x, y_x, pf, cycles=True)
+
+
+def test_path_flows_copy_the_callers_arrays():
+    net = make_net([(0, 1), (1, 2)])
+    ps = enumerate_paths(net, 0, 2)
+    f = np.array([1.0, 2.0])
+    cyc = np.zeros(2)
+    pf = PathFlows(ps, f, 0.0, 0.0, cyc)
+    assert f.flags.writeable and cyc.flags.writeable  # not frozen in place
+    f[:][0] = -5.0  # through a view
+    cyc[1] = 3.0
+    assert pf.flow_veh_h.tolist() == [1.0, 2.0] and pf.cycle_edge_flow_veh_h.tolist() == [0.0, 0.0]
+    with pytest.raises(ValueError):
+        pf.flow_veh_h[0] = 0.0
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(flow_veh_h=[1.0, -1.0]), r"flow_veh_h must be finite and >= 0"),
+    (dict(flow_veh_h=[1.0, np.nan]), r"flow_veh_h must be finite and >= 0"),
+    (dict(flow_veh_h=[1.0]), r"flow_veh_h has shape \(1,\), expected \(2,\)"),
+    (dict(cycle_edge_flow_veh_h=np.zeros(3)), r"cycle_edge_flow_veh_h has shape \(3,\), expected \(2,\)"),
+    (dict(residual_max="0"), r"residual_max is '0', expected a number"),
+    (dict(paths="paths"), r"paths is str, expected a PathSet"),
+])
+def test_path_flows_refuse_bad_values(kw, match):
+    net = make_net([(0, 1), (1, 2)])
+    args = dict(paths=enumerate_paths(net, 0, 2), flow_veh_h=[1.0, 2.0], cycle_flow_cancelled_veh_h=0.0,
+                residual_max=0.0, cycle_edge_flow_veh_h=None)
+    args.update(kw)
+    with pytest.raises(InputError, match=match):
+        PathFlows(**args)

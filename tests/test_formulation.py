@@ -23,13 +23,26 @@ def _paths() -> PathSet:
 # ---------------------------------------------------------------------------- link
 @pytest.mark.parametrize("formulation, default", [("link", "path"), (None, "link"), ("", "link")])
 def test_link_form(formulation, default):
-    out = resolve_formulation(formulation, default=default, max_path_edges=3, k_shortest=2)
+    out = resolve_formulation(formulation, default=default, default_max_path_edges=3, default_k_shortest=2)
     assert out == LinkForm() and type(out) is LinkForm
     assert out.name == "link"
 
 
-def test_link_form_ignores_path_options_but_still_checks_the_writing():
-    assert resolve_formulation("link", default="link", paths=_paths(), path_hessian="explicit") == LinkForm()
+@pytest.mark.parametrize("formulation, whose", [("link", ""), (None, r" \(the scenario's\)")])
+@pytest.mark.parametrize("option", [dict(max_path_edges=3), dict(k_shortest=2), dict(paths="paths")])
+def test_link_form_refuses_path_options(formulation, whose, option):
+    """The link form has no path set: K, k or paths with it are a conflict, not ignored."""
+    if "paths" in option:
+        option = dict(paths=_paths())
+    name = next(iter(option))
+    with pytest.raises(InputError, match=rf"^{name} is .*, but the formulation is 'link'{whose}, which has no "
+                                         rf"path set; ask for formulation 'path' or drop {name}$") as info:
+        resolve_formulation(formulation, default="link", **option)
+    assert info.value.parameter == name
+
+
+def test_link_form_still_checks_the_writing():
+    assert resolve_formulation("link", default="link", path_hessian="explicit") == LinkForm()
     with pytest.raises(InputError, match="path_hessian is 'nope'"):
         resolve_formulation("link", default="link", path_hessian="nope")
 
@@ -54,7 +67,7 @@ def test_K_is_made_an_int():
 
 
 def test_k_shortest():
-    out = resolve_formulation("path", default="link", max_path_edges=3, k_shortest=4)
+    out = resolve_formulation("path", default="link", k_shortest=4, default_max_path_edges=3)
     assert out == KShortestPaths(4, PathWriting.AUTO)
     assert out.name == "path"
 
@@ -62,24 +75,35 @@ def test_k_shortest():
 def test_k_shortest_default_of_the_scenario_and_override():
     assert resolve_formulation("path", default="link", default_k_shortest=6) == KShortestPaths(6)
     assert resolve_formulation("path", default="link", k_shortest=2, default_k_shortest=6) == KShortestPaths(2)
+    # an explicit K overrides the scenario's k too: the caller asked for P_K
+    assert resolve_formulation("path", default="link", max_path_edges=3, default_k_shortest=6) == AllPaths(3)
 
 
-@pytest.mark.parametrize("k", [0, None])
-def test_k_shortest_zero_or_none_means_all_paths_within_K(k):
-    # today's behaviour, pinned: k = 0 is "no k", i.e. every simple path of at most K edges
-    out = resolve_formulation("path", default="link", max_path_edges=3, k_shortest=k)
-    assert out == AllPaths(3)
+def test_k_shortest_none_means_all_paths_within_K():
+    assert resolve_formulation("path", default="link", max_path_edges=3, k_shortest=None) == AllPaths(3)
 
 
-def test_k_shortest_zero_overrides_a_scenario_default_only_through_falsiness():
-    # k_shortest=0 is not None, so it is taken over the scenario's k, and then means P_K
-    out = resolve_formulation("path", default="link", max_path_edges=3, k_shortest=0, default_k_shortest=5)
-    assert out == AllPaths(3)
+@pytest.mark.parametrize("name", ["k_shortest", "max_path_edges", "max_paths"])
+@pytest.mark.parametrize("bad", [0, -1, 2.5, True, "3", np.int64(0)])
+def test_counts_must_be_integers_of_at_least_one(name, bad):
+    """k_shortest=0 used to mean "all paths"; now every count is an integer >= 1 or None."""
+    with pytest.raises(InputError, match=rf"^{name} is .*, expected an integer >= 1") as info:
+        resolve_formulation("path", default="path", **{name: bad})
+    assert info.value.parameter == name
+
+
+def test_K_and_k_together_are_a_conflict():
+    with pytest.raises(InputError, match=r"k_shortest is 4 and max_path_edges is 3: they choose different path "
+                                         r"sets; give one") as info:
+        resolve_formulation("path", default="link", max_path_edges=3, k_shortest=4)
+    assert info.value.parameter == "k_shortest"
 
 
 def test_given_paths_override_K_and_k():
     ps = _paths()
-    out = resolve_formulation("path", default="link", max_path_edges=3, k_shortest=4, paths=ps,
+    out = resolve_formulation("path", default="link", k_shortest=4, paths=ps, path_hessian="explicit")
+    assert isinstance(out, GivenPaths) and out.paths is ps and out.writing is PathWriting.EXPLICIT
+    out = resolve_formulation("path", default="link", max_path_edges=3, paths=ps,
                               path_hessian="explicit")
     assert isinstance(out, GivenPaths) and out.paths is ps and out.writing is PathWriting.EXPLICIT
     assert out.name == "path"
@@ -181,3 +205,17 @@ def test_defaults():
     assert KShortestPaths(3).writing is PathWriting.AUTO
     assert GivenPaths(_paths()).writing is PathWriting.AUTO
     assert [w.value for w in PathWriting] == ["auto", "hop-layered", "lifted", "explicit"]
+
+
+@pytest.mark.parametrize("call", ["plan", "build_problem"])
+def test_the_api_refuses_k_shortest_zero(call):
+    """``plan(k_shortest=0)`` used to mean "all paths"; it is refused, naming the parameter."""
+    import bimodal.planner
+    import bimodal.problem
+    from conftest import unit_model
+
+    sc = small_scenario([(0, 1), (1, 2)], n_nodes=3, demand=[0, 1, 1])
+    fn = getattr(bimodal.planner if call == "plan" else bimodal.problem, call)
+    with pytest.raises(InputError, match=r"^k_shortest is 0, expected an integer >= 1") as info:
+        fn(sc, unit_model(), gamma=0.5, formulation="path", k_shortest=0)
+    assert info.value.parameter == "k_shortest"

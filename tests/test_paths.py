@@ -191,7 +191,7 @@ def test_limit_refusal():
     assert isinstance(err, InputError)
     assert err.limit == 1000 and err.count_at_least > 1000
     assert "more than 1,000 paths from hub 10 with at most 8 edges" in str(err)
-    assert "--formulation link" in str(err)
+    assert "formulation='link'" in str(err) and "k_shortest" in str(err) and "--" not in str(err)
     c = count_paths(net, hub, 8, limit=1000)
     assert not c.exact and c > 1000
     assert count_paths(net, hub, 8, limit=1133).exact
@@ -323,3 +323,43 @@ def test_k_shortest_on_grids_with_many_detours(seed):
         sel = np.flatnonzero(ps.end_node == t)
         assert [tuple(ps.nodes_of(p, net).tolist()) for p in sel] == [e[1] for e in expect]
         np.testing.assert_allclose(cost[sel], [e[0] for e in expect])
+
+
+# ---------------------------------------------------------------------- frozen copies
+def test_path_set_copies_the_callers_arrays():
+    net = make_net([(0, 1), (1, 2), (0, 2)])
+    indptr, edges, end = np.array([0, 1, 3]), np.array([2, 0, 1]), np.array([2, 2])
+    ps = PathSet(0, 3, 3, indptr, edges, end)
+    assert indptr.flags.writeable and edges.flags.writeable  # the caller's arrays are not frozen in place
+    view = edges[:]
+    view[0] = 1  # writing through a view of the caller's array
+    edges[1] = 2
+    assert ps.edges.tolist() == [2, 0, 1] and ps.edges_of(0).tolist() == [2]
+    with pytest.raises(ValueError):
+        ps.edges[0] = 0
+    ps.validate(net)
+
+
+@pytest.mark.parametrize("change, match", [
+    (dict(edges=np.array([2.5, 0, 1])), r"edges has dtype float64 \(or values that are not whole numbers\)"),
+    (dict(end_node=np.array([True, True])), r"end_node has dtype bool"),
+    (dict(indptr=np.array([[0, 1, 3]])), r"indptr has shape \(1, 3\), expected one dimension"),
+    (dict(hub=1.0), r"hub is 1.0, expected an integer"),
+    (dict(n_nodes=True), r"n_nodes is True, expected an integer"),
+    (dict(n_edges=-1), r"must be >= 0"),
+])
+def test_path_set_refuses_what_is_not_integers(change, match):
+    args = dict(hub=0, n_nodes=3, n_edges=3, indptr=np.array([0, 1, 3]), edges=np.array([2, 0, 1]),
+                end_node=np.array([2, 2]))
+    args.update(change)
+    with pytest.raises(InputError, match=match):
+        PathSet(**args)
+
+
+def test_path_limit_error_names_parameters_not_flags():
+    net = load_sioux_falls()
+    with pytest.raises(PathLimitError) as info:
+        enumerate_paths(net, net.index_of(10), 8, max_paths=10)
+    msg = str(info.value)
+    assert "max_path_edges" in msg and "k_shortest" in msg and "formulation='link'" in msg
+    assert "--" not in msg and info.value.parameter == "max_path_edges"

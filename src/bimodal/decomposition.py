@@ -46,14 +46,27 @@ class PathFlows:
     cycle_edge_flow_veh_h: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        f = np.ascontiguousarray(self.flow_veh_h, dtype=np.float64)
+        if not isinstance(self.paths, PathSet):
+            raise InputError(f"PathFlows: paths is {type(self.paths).__name__}, expected a PathSet")
+        # private copies: the caller's arrays (or views of them) cannot change the flows later
+        f = np.array(self.flow_veh_h, dtype=np.float64, order="C", copy=True)
         f.setflags(write=False)
         object.__setattr__(self, "flow_veh_h", f)
         if f.shape != (self.paths.n_paths,):
             raise InputError(f"PathFlows: flow_veh_h has shape {f.shape}, expected ({self.paths.n_paths},)")
+        if not np.all(np.isfinite(f)) or np.any(f < 0):
+            raise InputError("PathFlows: flow_veh_h must be finite and >= 0")
+        for name in ("cycle_flow_cancelled_veh_h", "residual_max"):
+            v = getattr(self, name)
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise InputError(f"PathFlows: {name} is {v!r}, expected a number")
+            object.__setattr__(self, name, float(v))
         if self.cycle_edge_flow_veh_h is not None:
-            c = np.ascontiguousarray(self.cycle_edge_flow_veh_h, dtype=np.float64)
+            c = np.array(self.cycle_edge_flow_veh_h, dtype=np.float64, order="C", copy=True)
             c.setflags(write=False)
+            if c.shape != (self.paths.n_edges,):
+                raise InputError(f"PathFlows: cycle_edge_flow_veh_h has shape {c.shape}, "
+                                 f"expected ({self.paths.n_edges},)")
             object.__setattr__(self, "cycle_edge_flow_veh_h", c)
 
     def edge_flow_veh_h(self) -> np.ndarray:

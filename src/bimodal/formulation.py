@@ -102,39 +102,73 @@ def resolve_formulation(
     formulation
         ``"link"``, ``"path"`` or None (then ``default``, the scenario's).
     max_path_edges, k_shortest
-        Path form: K, or k shortest paths per destination instead (defaults: the
-        scenario's, ``default_max_path_edges`` and ``default_k_shortest``).
+        Path form: K (every simple path of at most K edges), or the k shortest paths per
+        destination instead; each an integer >= 1 or None. Given explicitly they override
+        the scenario's defaults ``default_max_path_edges`` and ``default_k_shortest`` (an
+        explicit K also overrides a scenario's k); giving both is a conflict.
     paths
         Path form: a given path set (overrides K and k).
     path_hessian
         A :class:`PathWriting` or its value.
+    max_paths
+        P_K: refuse (:class:`~bimodal.paths.PathLimitError`) rather than enumerate more
+        paths; an integer >= 1.
 
     Raises
     ------
     InputError
-        An unknown formulation or writing, or a hop-layered writing of a path set that is
-        not P_K. The message names the parameter.
+        An unknown formulation or writing; a K, k or path limit that is not an integer
+        >= 1 (``k_shortest=0`` does not mean "all paths": that is ``k_shortest=None``);
+        both K and k; K, k or paths with the link form (which has no path set); a
+        hop-layered writing of a path set that is not P_K. The message names the parameter.
     """
+    import numbers
+
+    def _count(name: str, value) -> int | None:
+        """``value`` as an int >= 1 (None stays None); InputError naming ``name`` otherwise."""
+        if value is None:
+            return None
+        ok = isinstance(value, numbers.Integral) or isinstance(value, numbers.Real) and float(value).is_integer()
+        if isinstance(value, bool) or getattr(value, "dtype", None) == bool or not ok or value < 1:
+            hint = " (None for every path of at most max_path_edges edges)" if name == "k_shortest" else ""
+            raise InputError(f"{name} is {value!r}, expected an integer >= 1{hint}", parameter=name)
+        return int(value)
+
     form = formulation or default
     if form not in ("link", "path"):
-        raise InputError(f"formulation is {form!r}, expected 'link' or 'path'")
+        raise InputError(f"formulation is {form!r}, expected 'link' or 'path'", parameter="formulation")
     try:
         writing = PathWriting(path_hessian)
     except ValueError as err:
         choices = ", ".join(w.value for w in PathWriting)
-        raise InputError(f"path_hessian is {path_hessian!r}, expected one of {choices}") from err
+        raise InputError(f"path_hessian is {path_hessian!r}, expected one of {choices}",
+                         parameter="path_hessian") from err
+    K = _count("max_path_edges", max_path_edges)
+    k = _count("k_shortest", k_shortest)
+    limit = _count("max_paths", max_paths)
     if form == "link":
+        given = [(n, v) for n, v in (("max_path_edges", K), ("k_shortest", k)) if v is not None]
+        if given or paths is not None:
+            name, value = given[0] if given else ("paths", "a path set")
+            whose = "" if formulation else " (the scenario's)"
+            raise InputError(f"{name} is {value}, but the formulation is 'link'{whose}, which has no path set; "
+                             f"ask for formulation 'path' or drop {name}", parameter=name)
         return LinkForm()
     if paths is not None:
         out: Formulation = GivenPaths(paths, writing)
     else:
-        k = k_shortest if k_shortest is not None else default_k_shortest
-        if k:
-            out = KShortestPaths(int(k), writing)
+        if K is not None and k is not None:
+            raise InputError(f"k_shortest is {k} and max_path_edges is {K}: they choose different path sets; "
+                             "give one", parameter="k_shortest")
+        if k is None and K is None:
+            k = _count("k_shortest", default_k_shortest)
+        if k is not None:
+            out = KShortestPaths(k, writing)
         else:
-            K = max_path_edges if max_path_edges is not None else default_max_path_edges
-            out = AllPaths(int(K), writing, int(max_paths))
+            K = K if K is not None else _count("max_path_edges", default_max_path_edges)
+            out = AllPaths(K, writing, 2_000_000 if limit is None else limit)
     if writing is PathWriting.HOP_LAYERED and not isinstance(out, AllPaths):
         raise InputError(f"path_hessian {writing.value!r} needs the full path set (max_path_edges), "
-                         "not k shortest or given paths")
+                         "not k shortest or given paths", parameter="path_hessian")
     return out
+

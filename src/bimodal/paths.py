@@ -55,10 +55,14 @@ class PathLimitError(InputError):
                  what: str = "paths") -> None:
         self.count_at_least = int(count_at_least)
         self.limit = int(limit)
+        # the Python parameters, never CLI flags (the CLI translates max_path_edges and
+        # k_shortest into its flags)
         super().__init__(
             f"the path formulation needs more than {self.limit:,} {what} from hub {hub_label} "
             f"with at most {max_edges} edges (counted {self.count_at_least:,} before stopping); "
-            "use --formulation link (exact, no path limit) or --k-shortest N"
+            "lower max_path_edges, take the k_shortest paths per destination, or solve the link form "
+            "(formulation='link': exact, no path limit)",
+            parameter="max_path_edges", limit=self.limit, count_at_least=self.count_at_least,
         )
 
 
@@ -110,8 +114,23 @@ class PathSet:
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        for name in ("hub", "n_nodes", "n_edges"):
+            v = getattr(self, name)
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+                raise InputError(f"PathSet: {name} is {v!r}, expected an integer")
+            object.__setattr__(self, name, int(v))
+        if self.n_nodes < 0 or self.n_edges < 0:
+            raise InputError(f"PathSet: n_nodes {self.n_nodes} and n_edges {self.n_edges} must be >= 0")
         for name in ("indptr", "edges", "end_node"):
-            a = np.ascontiguousarray(getattr(self, name), dtype=np.int64)
+            # a private copy: the caller's array (or a view of it) cannot change the set later
+            raw = np.asarray(getattr(self, name))
+            if not (raw.dtype.kind in "iu" or raw.dtype.kind == "f" and np.all(np.abs(raw) < 2**62)
+                    and np.all(raw == np.round(raw))):
+                raise InputError(f"PathSet: {name} has dtype {raw.dtype} (or values that are not whole "
+                                 "numbers), expected integers")
+            if raw.ndim != 1:
+                raise InputError(f"PathSet: {name} has shape {raw.shape}, expected one dimension")
+            a = np.array(raw, dtype=np.int64, order="C", copy=True)
             a.setflags(write=False)
             object.__setattr__(self, name, a)
         ip, ed, end = self.indptr, self.edges, self.end_node
