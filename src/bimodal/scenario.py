@@ -680,6 +680,7 @@ def _tntp_network(
     from . import datasets, tntp  # local: only TNTP scenarios need the readers
 
     trips_path: Path | None = None
+    centroid_ids = None  # GMNS: node_type "centroid" (TNTP: the nodes below <FIRST THRU NODE>)
     if kind == "gmns":
         from . import gmns
 
@@ -687,6 +688,7 @@ def _tntp_network(
         where = lambda k: (lambda p: p if p.is_absolute() or base_dir is None else base_dir / p)(  # noqa: E731
             Path(files.get(k, kind=str)))
         raw = gmns.read_gmns(where("node") if "node" in files.data else None, where("link"), name=name)
+        centroid_ids = gmns.centroids(where("node") if "node" in files.data else None)
         trips_path = where("trips") if "trips" in files.data else None
     elif "dataset" in f.data:
         ds = f.get("dataset", kind=str)
@@ -761,9 +763,10 @@ def _tntp_network(
             tp = trips_path() if callable(trips_path) else trips_path
         table = assignment.read_trips(tp)
         first = ff.get("first_thru_node", raw.first_thru_node, int)  # the trip table's model's, not the trucks'
+        block = bool(centroid_ids.size) if centroid_ids is not None else bool(np.any(node_ids < first))
         res = _named(f.source, lambda: assignment.user_equilibrium(
             raw.init_node, raw.term_node, raw.free_flow_time, raw.capacity, raw.b, raw.power, table,
-            block_through_zones=first > 1,
+            block_through_zones=block,
             relative_gap=ff.number("relative_gap", assignment.DEFAULT_RELATIVE_GAP, minimum=0.0),
             max_iterations=ff.get("max_iterations", assignment.DEFAULT_MAX_ITERATIONS, int)))
         note = (f"nominal flows are the user-equilibrium flows of {Path(tp).name} ({table.total:,.0f} trips"
@@ -782,7 +785,7 @@ def _tntp_network(
         edge_class=edge_class,
         class_names=classes,
         nominal_flow_veh_h=f0,
-        through=node_ids >= first_thru,
+        through=node_ids >= first_thru if centroid_ids is None else ~np.isin(node_ids, centroid_ids),
         capacity_veh_h=capacity,
         xy=xy,
     ))

@@ -1,0 +1,247 @@
+"""GMNS (the General Modeling Network Specification, zephyr-data-specs/GMNS): ``node.csv`` and
+``link.csv`` in and out.
+
+Reading (:func:`read_gmns`) gives the same raw tables as a TNTP network
+(:class:`bimodal.tntp.TntpNetwork`, file units kept), so a scenario with
+``[network] kind = "gmns"`` derives lengths, road classes and nominal flows by the very
+rules of a TNTP one. Columns read:
+
+``node.csv``
+    ``node_id`` (integer), ``x_coord``, ``y_coord`` (in the CRS the scenario states in
+    ``[network.coordinates]``; all empty: no coordinates), optional ``node_type``: nodes of
+    type ``centroid`` are zone centroids that traffic does not pass through (:func:`centroids`).
+``link.csv``
+    ``from_node_id``, ``to_node_id``, ``length`` (the unit the scenario's
+    ``[network.length]`` states; GMNS tools write metres); optional ``link_id``, ``dir_flag``
+    (1 from->to, -1 to->from, 0 both ways: two links), ``lanes`` (default 1), ``capacity``
+    (GMNS: veh/h **per lane**; the link's capacity is capacity x lanes), ``free_speed``,
+    ``link_type``, the delay function ``vdf_fftt`` / ``vdf_alpha`` / ``vdf_beta`` (also
+    spelled ``VDF_fftt1`` ..., as path4gmns does; default free-flow time length /
+    free_speed, alpha 0.15, beta 4), and a flow column for ``best-known-flow`` rules:
+    ``nominal_flow_veh_h`` (what :func:`write_gmns` writes), else ``ref_volume`` or ``volume``.
+
+Writing (:func:`write_gmns`) puts a :class:`~bimodal.results.Plan` into a folder
+``node.csv`` + ``link.csv`` with the plan's results as extra fields (GMNS allows any):
+per link the truck flow, nominal flow, latency, its increase and whether the latency fit
+was extrapolated; per node the demand, the parcels by truck and by drone, the drone
+latency and whether it is a hub. Reading that folder back gives the plan's network again
+(tests/test_gmns.py).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .fileio import atomic_directory
+from .tntp import TntpNetwork
+
+__all__ = ["read_gmns", "centroids", "write_gmns", "LINK_RESULT_FIELDS", "NODE_RESULT_FIELDS"]
+
+#: Plan results written as extra link fields.
+LINK_RESULT_FIELDS = ("road_class", "nominal_flow_veh_h", "truck_flow_veh_h", "latency_min", "latency_increase_pct",
+                      "outside_fit_domain")
+#: Plan results written as extra node fields.
+NODE_RESULT_FIELDS = ("hub", "demand_parcels_h", "truck_parcels_h", "drone_parcels_h", "drone_latency_min")
+
+_FLOW_COLUMNS = ("nominal_flow_veh_h", "ref_volume", "volume")
+_ALIASES = {"vdf_fftt": ("vdf_fftt", "vdf_fftt1"), "vdf_alpha": ("vdf_alpha", "vdf_alpha1"),
+            "vdf_beta": ("vdf_beta", "vdf_beta1")}
+
+
+def _rows(path: Path, required: tuple[str, ...], what: str) -> tuple[list[str], list[dict[str, str]]]:
+    try:
+        text = path.read_bytes().decode("utf-8-sig")
+    except OSError as err:
+        raise InputError(f"{path}: cannot read GMNS {what} file ({err.strerror or err})") from err
+    except UnicodeDecodeError as err:
+        raise InputError(f"{path}: not UTF-8 text (byte {err.start}); GMNS files are UTF-8 CSV") from err
+    reader = csv.DictReader(io.StringIO(text))
+    header = [h.strip() for h in (reader.fieldnames or [])]
+    missing = [c for c in required if c not in {h.lower() for h in header}]
+    if missing:
+        raise InputError(f"{path}:1: GMNS {what} file lacks column(s) {', '.join(missing)} (has: {', '.join(header)})")
+    rows = [{(k or "").strip().lower(): (v or "").strip() for k, v in r.items()} for r in reader]
+    if not rows:
+        raise InputError(f"{path}: no {what} rows")
+    return [h.lower() for h in header], rows
+
+
+def _column(path: Path, rows: list[dict[str, str]], names: tuple[str, ...], kind: type, default: Any = None,
+            line0: int = 2) -> np.ndarray | None:
+    """The first of ``names`` present, as an array of ``kind`` (``default`` for empty cells);
+    None if no such column and no default."""
+    name = next((n for n in names if n in rows[0]), None)
+    if name is None:
+        return None if default is None else np.full(len(rows), default, dtype=float if kind is float else np.int64)
+    out = []
+    for i, r in enumerate(rows):
+        v = r.get(name, "")
+        if v == "" and default is not None:
+            out.append(default)
+            continue
+        try:
+            x = float(v)
+            if kind is int:
+                if x != round(x):
+                    raise ValueError(v)
+                x = int(round(x))
+            elif not np.isfinite(x):
+                raise ValueError(v)
+        except ValueError:
+            raise InputError(f"{path}:{line0 + i}: {name} {v!r} is not {'an integer' if kind is int else 'a number'}") \
+                from None
+        out.append(x)
+    return np.asarray(out, dtype=float if kind is float else np.int64)
+
+
+def read_gmns(node: str | os.PathLike[str] | None, link: str | os.PathLike[str], *, name: str = "gmns") -> TntpNetwork:
+    """Read GMNS ``node.csv`` (optional: without it, no coordinates) and ``link.csv``.
+
+    Returns the raw tables as a :class:`~bimodal.tntp.TntpNetwork` (the link's capacity is
+    GMNS' per-lane capacity x lanes; links with ``dir_flag`` 0 become two links, the
+    reverse one right after its row; no zones: every node may be passed through).
+
+    Raises
+    ------
+    InputError
+        ``"<file>:<line>: ..."`` for a missing column, a value that is not a number, a
+        duplicate node, a link end that is not in the node file, a negative length,
+        capacity or lane count.
+    """
+    lpath = Path(link)
+    _, rows = _rows(lpath, ("from_node_id", "to_node_id", "length"), "link")
+    a = _column(lpath, rows, ("from_node_id",), int)
+    b = _column(lpath, rows, ("to_node_id",), int)
+    length = _column(lpath, rows, ("length",), float)
+    lanes = _column(lpath, rows, ("lanes",), float, 1.0)
+    cap_lane = _column(lpath, rows, ("capacity",), float, np.nan)
+    speed = _column(lpath, rows, ("free_speed",), float, np.nan)
+    ltype = _column(lpath, rows, ("link_type",), int, 1)
+    direction = _column(lpath, rows, ("dir_flag",), int, 1)
+    fft = _column(lpath, rows, _ALIASES["vdf_fftt"], float, np.nan)
+    alpha = _column(lpath, rows, _ALIASES["vdf_alpha"], float, 0.15)
+    beta = _column(lpath, rows, _ALIASES["vdf_beta"], float, 4.0)
+    flow = _column(lpath, rows, _FLOW_COLUMNS, float, None)
+    for nm, arr in (("length", length), ("lanes", lanes), ("capacity", cap_lane)):
+        bad = np.flatnonzero(arr < 0)
+        if bad.size:
+            raise InputError(f"{lpath}:{int(bad[0]) + 2}: {nm} {float(arr[bad[0]])!r} is negative (expected >= 0)")
+    bad = np.flatnonzero(~np.isin(direction, (-1, 0, 1)))
+    if bad.size:
+        raise InputError(f"{lpath}:{int(bad[0]) + 2}: dir_flag {int(direction[bad[0]])} (expected 1, -1 or 0)")
+    fft = np.where(np.isnan(fft), np.divide(length, speed, out=np.full_like(length, np.nan), where=speed > 0), fft)
+    capacity = cap_lane * np.where(lanes > 0, lanes, 1.0)
+    tail = np.where(direction == -1, b, a)
+    head = np.where(direction == -1, a, b)
+    # dir_flag 0: the reverse link right after its row
+    rep = np.where(direction == 0, 2, 1)
+    idx = np.repeat(np.arange(len(rows)), rep)
+    second = np.zeros(idx.size, dtype=bool)
+    second[1:] = idx[1:] == idx[:-1]
+    cols = {k: v[idx] for k, v in dict(length=length, capacity=capacity, fft=fft, alpha=alpha, beta=beta,
+                                           speed=speed, ltype=ltype).items()}
+    t, h = tail[idx].copy(), head[idx].copy()
+    t[second], h[second] = head[idx][second], tail[idx][second]
+    f = None if flow is None else flow[idx]
+
+    node_ids = node_xy = None
+    sources = {"link": str(lpath)}
+    if node is not None:
+        npath = Path(node)
+        _, nrows = _rows(npath, ("node_id", "x_coord", "y_coord"), "node")
+        ids = _column(npath, nrows, ("node_id",), int)
+        if all(r["x_coord"] == "" and r["y_coord"] == "" for r in nrows):
+            xy = np.full((ids.size, 2), np.nan)  # a node file without coordinates (written for such a network)
+        else:
+            xy = np.column_stack([_column(npath, nrows, ("x_coord",), float),
+                                  _column(npath, nrows, ("y_coord",), float)])
+        order = np.argsort(ids, kind="stable")
+        dup = np.flatnonzero(ids[order][1:] == ids[order][:-1])
+        if dup.size:
+            j = int(order[dup[0] + 1])
+            raise InputError(f"{npath}:{j + 2}: duplicate node {int(ids[j])} (expected each node_id once)")
+        node_ids, node_xy = ids[order], xy[order]
+        ends = np.concatenate([a, b])
+        known = np.isin(ends, node_ids)
+        if not known.all():
+            j = int(np.flatnonzero(~known)[0])
+            raise InputError(f"{lpath}:{j % len(rows) + 2}: link {int(a[j % len(rows)])}->{int(b[j % len(rows)])} "
+                             f"uses node {int(ends[j])}, which is not in {npath}")
+        sources["node"] = str(npath)
+        if np.isnan(node_xy).all():
+            node_ids = node_xy = None
+    all_nodes = node_ids if node_ids is not None else np.unique(np.concatenate([t, h]))
+    return TntpNetwork(
+        name=name, metadata={"FORMAT": "GMNS"}, n_zones=0, first_thru_node=int(all_nodes.min()),
+        init_node=t, term_node=h, capacity=cols["capacity"], length=cols["length"], free_flow_time=cols["fft"],
+        b=cols["alpha"], power=cols["beta"], speed=cols["speed"], toll=np.zeros(idx.size),
+        link_type=cols["ltype"], node_ids=node_ids, node_xy=node_xy, flow=f, sources=sources)
+
+
+def centroids(node: str | os.PathLike[str] | None) -> np.ndarray:
+    """Node ids of ``node_type`` ``centroid`` in a GMNS node file (empty without the column or file)."""
+    if node is None:
+        return np.zeros(0, dtype=np.int64)
+    npath = Path(node)
+    _, rows = _rows(npath, ("node_id",), "node")
+    if "node_type" not in rows[0]:
+        return np.zeros(0, dtype=np.int64)
+    ids = _column(npath, rows, ("node_id",), int)
+    return ids[np.array([r["node_type"].lower() == "centroid" for r in rows], dtype=bool)]
+
+
+def _csv(rows: list[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (int(v) if isinstance(v, (bool, np.bool_)) else repr(v) if isinstance(v, float) else v)
+                    for k, v in r.items()})
+    return buf.getvalue()
+
+
+def write_gmns(plan, out_dir: str | os.PathLike[str], *, folder: str | None = None) -> Path:
+    """Write ``plan`` (a :class:`~bimodal.results.Plan`) as GMNS: ``<out_dir>/<folder>/node.csv``
+    and ``link.csv`` (folder default ``<plan stem>_gmns``), the folder replaced atomically.
+
+    ``length`` is in metres, ``capacity`` in veh/h per lane with ``lanes`` 1 (the link's
+    capacity), ``x_coord``/``y_coord`` in the scenario's coordinates (none without them);
+    the results are the fields :data:`LINK_RESULT_FIELDS` and :data:`NODE_RESULT_FIELDS`.
+    Returns the folder.
+    """
+    sc = plan.scenario
+    net = sc.network
+    folder = folder or f"{plan.default_stem()}_gmns"
+    edges = plan.edge_table()
+    nodes = plan.node_table()
+    cap = net.capacity_veh_h
+    links = []
+    for e, r in enumerate(edges):
+        row = {"link_id": e + 1, "from_node_id": r["from"], "to_node_id": r["to"], "dir_flag": 1,
+               "length": float(net.length_km[e] * 1000.0), "lanes": 1,
+               "capacity": float(cap[e]) if cap is not None else "", "link_type": int(net.edge_class[e]) + 1,
+               "road_class": r["class"]}
+        row.update({k: r[k] for k in LINK_RESULT_FIELDS if k in r})
+        links.append(row)
+    out_nodes = []
+    for v, r in enumerate(nodes):
+        row: dict[str, Any] = {"node_id": r["node"]}
+        if net.xy is not None:
+            row["x_coord"], row["y_coord"] = float(net.xy[v, 0]), float(net.xy[v, 1])
+        else:
+            row["x_coord"] = row["y_coord"] = ""
+        row["node_type"] = "" if net.through[v] else "centroid"
+        row.update({k: r[k] for k in NODE_RESULT_FIELDS})
+        out_nodes.append(row)
+    target = Path(out_dir) / folder
+    with atomic_directory(target, parameter="out_dir") as tmp:
+        (tmp / "node.csv").write_text(_csv(out_nodes), encoding="utf-8")
+        (tmp / "link.csv").write_text(_csv(links), encoding="utf-8")
+    return target

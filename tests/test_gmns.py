@@ -1,0 +1,159 @@
+"""GMNS in and out (issue 12, item 3): read node.csv + link.csv into a scenario network,
+write a plan as GMNS with its results as link and node fields, and read it back."""
+
+from __future__ import annotations
+
+import copy
+import csv
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bimodal import gmns, plan
+from bimodal.errors import InputError
+from bimodal.scenario import load_scenario, scenario_from_dict
+
+DATA = Path(__file__).resolve().parent / "data" / "gmns"
+
+
+def _read_csv(p: Path) -> list[dict[str, str]]:
+    with open(p, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+# ------------------------------------------------------------------------------ reading
+def test_read_gmns_tables():
+    raw = gmns.read_gmns(DATA / "node.csv", DATA / "link.csv", name="sq")
+    # dir_flag 0 rows become two links (the reverse right after), dir_flag -1 is reversed
+    pairs = list(zip(raw.init_node.tolist(), raw.term_node.tolist()))
+    assert pairs == [(1, 2), (1, 2), (2, 3), (3, 2), (3, 4), (1, 4), (4, 1), (4, 5), (5, 4), (3, 5)]
+    # capacity = per-lane capacity x lanes
+    assert raw.capacity.tolist() == [3600, 900, 1200, 1200, 5400, 1000, 1000, 900, 900, 900]
+    # free-flow time = length / free_speed where no vdf_fftt; defaults alpha 0.15, beta 4
+    assert raw.free_flow_time[1] == pytest.approx(1100 / 30)
+    assert raw.b[4] == 0.2 and raw.b[1] == 0.15 and raw.power[1] == 4.0
+    assert raw.flow.tolist() == [1200, 300, 500, 500, 2000, 400, 400, 50, 50, 50]  # ref_volume
+    assert raw.node_ids.tolist() == [1, 2, 3, 4, 5] and raw.node_xy[2].tolist() == [501000.0, 5801000.0]
+    assert gmns.centroids(DATA / "node.csv").tolist() == [5]
+
+
+def test_gmns_scenario_keeps_parallel_links_and_units():
+    sc = load_scenario(DATA / "scenario.toml")
+    net = sc.network
+    assert net.n_edges == 10 and (net.tail[0], net.head[0]) == (net.tail[1], net.head[1])  # parallel, both kept
+    np.testing.assert_allclose(net.length_km[:3], [1.0, 1.1, 1.0])
+    assert net.edge_class.tolist() == [1, 0, 0, 0, 1, 0, 0, 0, 0, 0]  # 3,600 and 5,400 veh/h > 3,000
+    assert net.through.tolist() == [True, True, True, True, False]  # node_type centroid
+    assert sc.coord_epsg == 32633 and sc.coord_unit_km == 0.001
+    np.testing.assert_allclose(sc.drone_distance_km[[1, 2]], [1.0, 2 ** 0.5])
+
+
+def test_gmns_parallel_links_through_the_pipeline(model):
+    """The parallel pair 1->2 are two edges in the plan: flows, latencies, tables, GMNS out."""
+    sc = load_scenario(DATA / "scenario.toml")
+    p = plan(sc, model, gamma=1.0, drones=False)
+    rows = p.edge_table()
+    assert len(rows) == 10 and (rows[0]["from"], rows[0]["to"]) == (rows[1]["from"], rows[1]["to"]) == (1, 2)
+    assert rows[0]["latency_min"] != rows[1]["latency_min"]  # different roads, different latencies
+    assert p.verification.ok
+
+
+@pytest.mark.parametrize("table, text, match", [
+    ("link", "from_node_id,to_node_id\n1,2\n", r"link.csv:1: GMNS link file lacks column\(s\) length"),
+    ("link", "from_node_id,to_node_id,length\n1,x,3\n", r"link.csv:2: to_node_id 'x' is not an integer"),
+    ("link", "from_node_id,to_node_id,length\n1,2,-3\n", r"link.csv:2: length -3.0 is negative"),
+    ("link", "from_node_id,to_node_id,length,dir_flag\n1,2,3,2\n", r"link.csv:2: dir_flag 2 \(expected 1, -1 or 0\)"),
+    ("link", "from_node_id,to_node_id,length\n1,9,3\n", r"link.csv:2: link 1->9 uses node 9, which is not in"),
+    ("link", "from_node_id,to_node_id,length\n", r"link.csv: no link rows"),
+    ("node", "node_id,x_coord,y_coord\n1,0,0\n2,1,0\n1,2,2\n", r"node.csv:4: duplicate node 1"),
+    ("node", "node_id,x_coord\n1,0\n", r"node.csv:1: GMNS node file lacks column\(s\) y_coord"),
+    ("node", "node_id,x_coord,y_coord\n1,0,inf\n2,1,0\n", r"node.csv:2: y_coord 'inf' is not a number"),
+])
+def test_read_gmns_errors(tmp_path, table, text, match):
+    (tmp_path / "node.csv").write_text("node_id,x_coord,y_coord\n1,0,0\n2,1,0\n")
+    (tmp_path / "link.csv").write_text("from_node_id,to_node_id,length\n1,2,3\n")
+    (tmp_path / f"{table}.csv").write_text(text)
+    with pytest.raises(InputError, match=match):
+        gmns.read_gmns(tmp_path / "node.csv", tmp_path / "link.csv")
+
+
+def test_gmns_without_node_file(tmp_path):
+    doc = tomllib.loads((DATA / "scenario.toml").read_text())
+    doc["network"]["files"] = {"link": str(DATA / "link.csv")}
+    del doc["network"]["coordinates"]
+    sc = scenario_from_dict(doc, source="x", base_dir=tmp_path)
+    assert sc.network.xy is None and sc.drones_unavailable and sc.network.n_edges == 10
+
+
+# ------------------------------------------------------------------------------ writing and reading back
+def _sioux_round_trip_doc(folder: Path, written) -> dict:
+    doc = tomllib.loads(resources.files("bimodal").joinpath("scenarios", "sioux-falls.toml").read_text())
+    nodes = _read_csv(folder / "node.csv")
+    doc["network"] = {
+        "kind": "gmns", "files": {"node": str(folder / "node.csv"), "link": str(folder / "link.csv")},
+        "coordinates": {"system": "lonlat"}, "length": {"rule": "column", "unit": "m"},
+        "road_class": doc["network"]["road_class"], "nominal_flow": {"rule": "best-known-flow"},
+    }
+    doc["demand"] = {"rule": "per-node", "parcels_h": {r["node_id"]: float(r["demand_parcels_h"]) for r in nodes}}
+    return doc
+
+
+def test_plan_as_gmns_round_trip(tmp_path, networks_dir, model):
+    sc = load_scenario("sioux-falls", data_dir=networks_dir)
+    p = plan(sc, model, gamma=0.5, drones=True, formulation="link")
+    folder = gmns.write_gmns(p, tmp_path)
+    assert folder == tmp_path / "sioux-falls_g0.5_drones_gmns"
+    links, nodes = _read_csv(folder / "link.csv"), _read_csv(folder / "node.csv")
+    assert len(links) == 76 and len(nodes) == 24
+    assert set(gmns.LINK_RESULT_FIELDS) <= set(links[0]) and set(gmns.NODE_RESULT_FIELDS) <= set(nodes[0])
+    x = np.array([float(r["truck_flow_veh_h"]) for r in links])
+    np.testing.assert_array_equal(x, p.x_veh_h)
+    assert [float(r["drone_parcels_h"]) for r in nodes] == pytest.approx(p.drone_parcels_h.tolist(), abs=0)
+    assert [r["hub"] for r in nodes].count("1") == 1 and nodes[9]["hub"] == "1"  # node 10
+    # read back as a scenario network: the same network, the same plan
+    back = scenario_from_dict(_sioux_round_trip_doc(folder, p), source="back")
+    a, b = sc.network, back.network
+    np.testing.assert_array_equal(b.node_ids, a.node_ids)
+    np.testing.assert_array_equal(b.tail, a.tail)
+    np.testing.assert_array_equal(b.head, a.head)
+    np.testing.assert_array_equal(b.edge_class, a.edge_class)
+    np.testing.assert_array_equal(b.nominal_flow_veh_h, a.nominal_flow_veh_h)
+    np.testing.assert_allclose(b.length_km, a.length_km, rtol=1e-15)
+    np.testing.assert_array_equal(b.xy, a.xy)
+    np.testing.assert_allclose(back.drone_distance_km, sc.drone_distance_km, rtol=1e-15)
+    q = plan(back, model, gamma=0.5, drones=True, formulation="link")
+    for k in ("objective_h", "societal_latency_h", "parcel_latency_h", "operational_cost_usd_h", "drone_share"):
+        assert getattr(q.metrics, k) == pytest.approx(getattr(p.metrics, k), rel=1e-9), k
+
+
+def test_write_gmns_replaces_the_folder_whole(tmp_path, networks_dir, model):
+    sc = load_scenario("example")
+    p = plan(sc, model, gamma=1.0, drones=False)
+    folder = gmns.write_gmns(p, tmp_path, folder="out")
+    (folder / "stale.txt").write_text("old")
+    gmns.write_gmns(p, tmp_path, folder="out")
+    assert sorted(f.name for f in folder.iterdir()) == ["link.csv", "node.csv"]
+    links = _read_csv(folder / "link.csv")
+    assert links[0]["capacity"] == "" or float(links[0]["capacity"]) > 0
+    assert [r["node_type"] for r in _read_csv(folder / "node.csv")].count("centroid") == int((~sc.network.through).sum())
+
+
+def test_write_gmns_of_a_network_without_coordinates(tmp_path, model):
+    doc = tomllib.loads((DATA / "scenario.toml").read_text())
+    doc["network"]["files"] = {"link": str(DATA / "link.csv")}
+    del doc["network"]["coordinates"]
+    sc = scenario_from_dict(doc, source="x", base_dir=tmp_path)
+    p = plan(sc, model, gamma=1.0, drones=False)
+    folder = gmns.write_gmns(p, tmp_path)
+    nodes = _read_csv(folder / "node.csv")
+    assert {r["x_coord"] for r in nodes} == {""}
+    raw = gmns.read_gmns(folder / "node.csv", folder / "link.csv")
+    assert raw.node_xy is None and raw.n_links == 10
+    doc2 = copy.deepcopy(doc)
+    doc2["network"]["files"] = {"node": str(folder / "node.csv"), "link": str(folder / "link.csv")}
+    doc2["network"]["nominal_flow"] = {"rule": "best-known-flow"}
+    back = scenario_from_dict(doc2, source="y")
+    np.testing.assert_array_equal(back.network.nominal_flow_veh_h, sc.network.nominal_flow_veh_h)
