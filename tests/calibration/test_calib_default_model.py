@@ -26,8 +26,9 @@ def test_default_model_is_a_default_grid_calibration():
         fit = c.fit
         assert fit["n_points"] >= 100 and 0 < fit["r2"] <= 1
         assert 0 < m.raw["classes"][name]["piecewise"]["r2"] <= 1
-        # the recorded set-up is the one the code uses now (else the model is stale)
-        assert prov["setup"][name] == setup_description(default_setup(name))
+        # the recorded set-up is the one the code uses now (else the model is stale); the
+        # model's provenance is frozen (tuples, read-only mappings): compare its plain copy
+        assert m.to_dict()["provenance"]["setup"][name] == setup_description(default_setup(name))
     assert prov["sumo_version"] and prov["sweep_runs"]
 
 
