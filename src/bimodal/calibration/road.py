@@ -374,7 +374,10 @@ _SCRATCH_DIR = re.compile(r"bimodal-sumo-(\d+)")
 
 
 def _pid_alive(pid: int) -> bool:
-    """Whether process ``pid`` runs on this machine (True when that cannot be told)."""
+    """Whether process ``pid`` runs on this machine (True when that cannot be told).
+
+    A zombie (ended, not yet reaped by its parent) does not run.
+    """
     if pid <= 0 or sys.platform == "win32":
         return True
     try:
@@ -383,7 +386,11 @@ def _pid_alive(pid: int) -> bool:
         return False
     except OSError:  # it runs, as another user
         return True
-    return True
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:  # no /proc (macOS), or it has just ended
+        return True
+    return stat[stat.rindex(")") + 2:][:1] not in ("Z", "X")
 
 
 def _remove_dead_entries(folder: Path, pattern: re.Pattern[str]) -> None:
