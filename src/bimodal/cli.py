@@ -197,14 +197,16 @@ def _solve_budgets(sc, model, budgets, gammas, formulation, max_path_edges, k_sh
 
 
 def _write_plans(plans, out: Path) -> None:
-    """Each plan's JSON, CSV tables and PNG into ``out``, replaced as a whole (old or new, never mixed)."""
+    """Each plan's JSON, CSV tables, PNG and GeoJSON into ``out``, replaced as a whole (old or new, never mixed)."""
     from .fileio import atomic_directory
+    from .geojson import write_plan_geojson
     from .plotting import plot_plan, save_figure
 
     with atomic_directory(out, parameter="out") as stage:
         for p in plans:
             p.write(stage)
             save_figure(plot_plan(p).figure, stage / f"{p.default_stem()}.png")
+            write_plan_geojson(p, stage / f"{p.default_stem()}.geojson")  # only where located on the earth
 
 
 class RoadOpt(str, Enum):
