@@ -95,6 +95,8 @@ def test_calibrate_reports_corrupt_and_foreign_records(tmp_path):
         ({"road": "four-lane"}, "road"),
         ({"grid": "huge"}, "grid"),
         ({"ratios": 0}, "ratios"),
+        ({"ratios": True}, "ratios"),
+        ({"flow_step_veh_h": float("nan")}, "flow_step_veh_h"),
         ({"flow_step_veh_h": -5.0}, "flow_step_veh_h"),
         ({"workers": 0}, "workers"),
         ({"workers": True}, "workers"),

@@ -109,11 +109,12 @@ def make_grid(grid: str, ratios: int | None = None, flow_step_veh_h: float | Non
         raise InputError(f"grid: expected one of {', '.join(sorted(GRIDS))}, got {grid!r}", parameter="grid", value=grid)
     g = GRIDS[grid]
     if ratios is not None:
-        if not (isinstance(ratios, (int, np.integer)) and ratios >= 1):
+        if not (isinstance(ratios, (int, np.integer)) and not isinstance(ratios, bool) and ratios >= 1):
             raise InputError(f"ratios: expected an integer >= 1, got {ratios!r}", parameter="ratios", value=ratios)
         g = Grid(g.name, int(ratios), g.ratio_min, g.ratio_max, g.flow_step_veh_h, g.min_flow_veh_h)
     if flow_step_veh_h is not None:
-        if not (isinstance(flow_step_veh_h, (int, float)) and math.isfinite(flow_step_veh_h) and flow_step_veh_h > 0):
+        if not (isinstance(flow_step_veh_h, (int, float)) and not isinstance(flow_step_veh_h, bool)
+                and math.isfinite(flow_step_veh_h) and flow_step_veh_h > 0):
             raise InputError(f"flow_step_veh_h: expected a number of veh/h > 0, got {flow_step_veh_h!r}",
                              parameter="flow_step_veh_h", value=flow_step_veh_h)
         g = Grid(g.name, g.n_ratios, g.ratio_min, g.ratio_max,
