@@ -433,6 +433,75 @@ def reproduce(
                      progress=print)
 
 
+class JunctionOpt(str, Enum):
+    links = "links"
+    priority = "priority"
+
+
+@app.command()
+def validate(
+    target: List[str] = typer.Argument(..., help="A scenario (built-in name or TOML file), or plan JSON files (bimodal solve --out)."),
+    gamma: Optional[List[float]] = typer.Option(None, "--gamma", "-g", help="Gamma of the plans to make for a scenario (repeat for several; default 0.5)."),
+    drones: Optional[bool] = typer.Option(None, "--drones/--no-drones", help="Plans with drones or trucks only (default for a scenario: both, and whether drones lower societal latency in simulation)."),
+    seeds: int = typer.Option(2, "--seeds", help="Seeds per plan, simulated in parallel."),
+    junctions: JunctionOpt = typer.Option(JunctionOpt.links, "--junctions", help="links (SUMO unregulated: no junction conflicts, the link model's world) or priority (priority junctions, no signals)."),
+    warmup_min: float = typer.Option(15.0, "--warmup-min", help="Warm-up before the measured window, minutes."),
+    measure_min: float = typer.Option(60.0, "--measure-min", help="Measured window, minutes."),
+    drain_max_min: float = typer.Option(30.0, "--drain-max-min", help="After the window, simulate at most this long for its trucks to arrive, minutes."),
+    workers: int = typer.Option(2, "--workers", help="Local worker processes, one SUMO each."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS (tcp://host:port) to run the seeds on (its workers must see --cache's nets)."),
+    cache: Optional[Path] = typer.Option(None, "--cache", help="Cache folder (resume): one JSON record per simulated seed."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write validation.json, edges.csv, seeds.csv, report.md and scatter.png into DIR (replaced as a whole)."),
+    latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON for planning a scenario (default: the shipped SUMO calibration)."),
+    data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the validation JSON document on stdout."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
+) -> None:
+    """Simulate plans in SUMO on the whole network (SPEC section 10) and compare with the predictions.
+
+    Per plan and seed: the run's health (share of f0 inserted, insertion backlog, teleports,
+    trucks unfinished; a growing backlog is reported as gridlocked, never averaged); per road
+    class and vehicle type bias, MAPE and R^2 of predicted vs simulated edge times; societal
+    and parcel latency predicted vs simulated with 95% intervals over seeds. Finished seeds
+    are cached: an interrupted run (Ctrl-C, SIGTERM) resumes from --cache.
+    """
+    import signal
+
+    from .validation import validate as run_validation
+    from .validation.report import markdown
+
+    plan_files = [t.lower().endswith(".json") for t in target]
+    if len(target) > 1 and not all(plan_files):
+        raise InputError(f"target: several targets must all be plan JSON files, got {' '.join(target)}",
+                         parameter="target")
+    if plan_files[0] and (gamma or drones is not None or latency_model is not None):
+        raise InputError("target: --gamma, --drones/--no-drones and --latency-model make plans for a scenario; "
+                         "a PLAN.json is validated as it is", parameter="target")
+
+    def _term(signum, frame):  # SIGTERM -> KeyboardInterrupt: the worker pool shuts down cleanly
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, _term)
+    try:
+        res = run_validation(
+            target if len(target) > 1 else target[0], gammas=gamma or [0.5], drones=drones, seeds=seeds,
+            junctions=junctions.value, warmup_min=warmup_min, measure_min=measure_min, drain_max_min=drain_max_min,
+            workers=workers, scheduler=scheduler, cache_dir=cache, out=out, latency_model=latency_model,
+            data_dir=data_dir, progress=progress,
+        )
+    except KeyboardInterrupt:
+        err_console.print("interrupted; finished seeds are cached, rerun the same command to resume")
+        raise typer.Exit(130) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if as_json:
+        sys.stdout.write(json.dumps(res.document, indent=1, allow_nan=False) + "\n")
+        return
+    print(markdown(res.document), end="")
+    print(f"{res.n_simulated} seed(s) simulated, {res.n_cached} from the cache, {res.wall_s:.0f} s"
+          + (f"; report written to {res.out}" if res.out else ""))
+
+
 @app.command()
 def scenarios() -> None:
     """List the built-in scenarios."""
@@ -479,6 +548,8 @@ FLAGS = {
     "flow_step_veh_h": "--flow-step", "ratios": "--ratios", "workers": "--workers", "scheduler": "--scheduler",
     "sweep_points": "--sweep-points", "seed": "--seed", "early_stop": "--early-stop/--no-early-stop",
     "road": "--road", "grid": "--grid",
+    "seeds": "--seeds", "junctions": "--junctions", "warmup_min": "--warmup-min", "measure_min": "--measure-min",
+    "drain_max_min": "--drain-max-min", "target": "TARGET",
     "port": "--port", "host": "--host",
 }
 
