@@ -36,6 +36,9 @@ from ..errors import InputError, SumoError
 from ..network import RoadNetwork
 from .network import SumoNet, sumo_env
 
+#: bump when the candidates or the sampling change (cached backgrounds become stale)
+BACKGROUND_VERSION = 1
+
 __all__ = ["candidate_routes", "geh", "Background", "sample_background", "draw_departures", "draw_truck_stops"]
 
 

@@ -87,6 +87,36 @@ def _check(gammas, seeds, junctions, warmup_min, measure_min, drain_max_min, wor
         raise InputError(f"workers: expected an integer >= 1, got {workers!r}", parameter="workers", value=workers)
 
 
+def _background(scenario, net: SumoNet, folder: Path) -> Background:
+    """routeSampler's match of f0 for ``net``, kept next to the net (it depends on nothing else)."""
+    import json
+
+    import numpy as np
+
+    from ..fileio import atomic_write_text
+    from .demand import BACKGROUND_VERSION
+
+    f0 = np.round(np.asarray(scenario.network.nominal_flow_veh_h, dtype=float))
+    import hashlib
+
+    key = hashlib.sha256(json.dumps([net.content_hash, f0.tolist(), BACKGROUND_VERSION]).encode()).hexdigest()[:16]
+    path = folder / f"{scenario.name}-{key}.background.json"
+    if path.is_file():
+        try:
+            d = json.loads(path.read_text(encoding="utf-8"))
+            return Background(tuple(tuple(r) for r in d["routes"]), np.asarray(d["rate_veh_h"], dtype=float),
+                              np.asarray(d["target_veh_h"], dtype=float), np.asarray(d["sampled_veh_h"], dtype=float),
+                              int(d["n_candidates"]))
+        except (OSError, ValueError, KeyError, TypeError):
+            pass  # unreadable: sample again and replace it
+    bg = sample_background(scenario.network, net)
+    atomic_write_text(path, json.dumps({"routes": [list(r) for r in bg.routes], "rate_veh_h": bg.rate_veh_h.tolist(),
+                                        "target_veh_h": bg.target_veh_h.tolist(),
+                                        "sampled_veh_h": bg.sampled_veh_h.tolist(),
+                                        "n_candidates": bg.n_candidates}), parameter="cache_dir")
+    return bg
+
+
 def seed_setup(plan, net: SumoNet, background: Background, settings: RunSettings) -> SeedSetup:
     """The simulation set-up of one plan."""
     pf = plan.path_flows
@@ -160,7 +190,7 @@ def validate(
         key = p.scenario.name
         if key not in nets:
             nets[key] = export_network(p.scenario, junctions, Path(cache_dir) / "validation-nets")
-            bgs[key] = sample_background(p.scenario.network, nets[key])
+            bgs[key] = _background(p.scenario, nets[key], Path(cache_dir) / "validation-nets")
         setups.append(seed_setup(p, nets[key], bgs[key], settings))
     cache = SeedCache(cache_dir)
     tasks = [Task(s, k) for s in setups for k in range(seeds)]
