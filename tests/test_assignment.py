@@ -62,6 +62,13 @@ def test_read_trips_tntp_every_catalogue_table(networks_dir):
     for rel, zones in files.items():
         t = A.read_trips(networks_dir / rel)
         assert t.zones.max() <= zones and t.total > 0
+        # the vectorised reader (used) and the line-by-line one (for messages) agree
+        lines = A._lines(networks_dir / rel)
+        body = next(i for i, ln in enumerate(lines) if "END OF METADATA" in ln) + 1
+        assert A._trips_fast(lines[body:], zones) is not None
+        slow = A._trips_slow(str(rel), lines, body, zones)
+        for nm in ("origin", "destination", "trips"):
+            np.testing.assert_array_equal(getattr(t, nm), getattr(slow, nm))
 
 
 def _write(tmp_path, name, text):
@@ -134,6 +141,7 @@ def test_cache_is_used_and_keyed_by_every_input(sioux, sioux_ue, cache):
     args = (raw.init_node, raw.term_node, raw.free_flow_time, raw.capacity, raw.b, raw.power)
     again = A.user_equilibrium(*args, trips, cache_dir=cache)
     assert again.cached and again.key == sioux_ue.key
+    assert again.describe() == sioux_ue.describe()  # what goes into a scenario's assumptions
     np.testing.assert_array_equal(again.flow, sioux_ue.flow)
     assert (cache / "assignments" / f"{sioux_ue.key}.npz").is_file()
     assert not list((cache / "assignments").glob(".*"))  # no temporary files left (atomic writes)
@@ -141,6 +149,14 @@ def test_cache_is_used_and_keyed_by_every_input(sioux, sioux_ue, cache):
     assert A._key({"t": scaled.trips}, []) != A._key({"t": trips.trips}, [])
     other = A.user_equilibrium(*args, trips, relative_gap=1e-2, cache_dir=cache)
     assert not other.cached and other.key != sioux_ue.key and other.relative_gap <= 1e-2
+
+
+def test_gap_not_reached_is_said(sioux, tmp_path):
+    raw, trips = sioux
+    with pytest.warns(UserWarning, match=r"NOT reaching the target 1e-06\) after 3 iterations; raise max_iterations"):
+        r = A.user_equilibrium(raw.init_node, raw.term_node, raw.free_flow_time, raw.capacity, raw.b, raw.power,
+                               trips, relative_gap=1e-6, max_iterations=3, cache_dir=tmp_path)
+    assert not r.converged and r.iterations == 3 and r.relative_gap > 1e-6
 
 
 def test_damaged_cache_entry_is_replaced(tmp_path):

@@ -115,7 +115,7 @@ class Assignment:
     iterations
         Iterations run.
     seconds
-        Wall time of the assignment itself (0 when read from the cache... see ``cached``).
+        Wall time of the AequilibraE run (for a cached result: the original run's).
     method
         ``"aequilibrae <version> bfw"``.
     cached
@@ -139,11 +139,11 @@ class Assignment:
         return bool(self.relative_gap <= self.target_gap)
 
     def describe(self) -> str:
-        """One line: how the flows were made and how close to equilibrium they are."""
+        """One line: how the flows were made and how close to equilibrium they are (the same
+        whether computed or read from the cache: it goes into the scenario's assumptions)."""
         return (f"user equilibrium by {self.method}: relative gap {self.relative_gap:.2e} "
                 f"({'target' if self.converged else 'NOT reaching the target'} {self.target_gap:g}) "
-                f"after {self.iterations} iterations, {self.seconds:.1f} s"
-                + (" (cached)" if self.cached else ""))
+                f"after {self.iterations} iterations")
 
 
 # ---------------------------------------------------------------------- readers
@@ -210,6 +210,56 @@ def read_trips_tntp(path: str | os.PathLike[str]) -> TripTable:
         raise InputError(f"{where}:{body}: missing <NUMBER OF ZONES> metadata") from err
     except (ValueError, IndexError) as err:
         raise InputError(f"{where}: <NUMBER OF ZONES> {meta['NUMBER OF ZONES']!r} is not an integer") from err
+    fast = _trips_fast(lines[body:], n_zones)
+    if fast is not None:
+        o, d, t = fast
+        return _table(where, o, d, t, [0] * o.size) if not _has_duplicates(o, d) else \
+            _trips_slow(where, lines, body, n_zones)
+    return _trips_slow(where, lines, body, n_zones)
+
+
+def _has_duplicates(o: np.ndarray, d: np.ndarray) -> bool:
+    if not o.size:
+        return False
+    key = np.sort(o * (int(max(o.max(), d.max())) + 1) + d)
+    return bool(np.any(key[1:] == key[:-1]))
+
+
+def _trips_fast(lines: list[str], n_zones: int):
+    """The whole body split into words and checked with numpy ("Origin k", then "d : v"
+    triples); None if anything is irregular (the line-by-line reader then finds and names it)."""
+    text = "\n".join(ln for ln in lines if not ln.lstrip().startswith("~"))
+    words = np.array(text.replace(";", " ").replace(":", " : ").split())
+    if not words.size:
+        return None
+    is_origin = (words == "Origin") | (words == "origin") | (words == "ORIGIN")  # other spellings: slow path
+    starts = np.flatnonzero(is_origin)
+    if not starts.size or starts[0] != 0:
+        return None
+    ends = np.append(starts[1:], words.size)
+    n_entries = (ends - starts - 2) / 3  # "Origin k" then "d : v" triples
+    if np.any(n_entries != np.floor(n_entries)) or np.any(n_entries < 0):
+        return None
+    n_entries = n_entries.astype(np.int64)
+    body = np.ones(words.size, dtype=bool)
+    body[starts] = body[starts + 1] = False
+    triples = words[body].reshape(-1, 3) if body.any() else np.zeros((0, 3), dtype=words.dtype)
+    if triples.shape[0] != n_entries.sum() or np.any(triples[:, 1] != ":"):
+        return None
+    try:
+        origins = words[starts + 1].astype(np.int64)
+        d = triples[:, 0].astype(np.int64)
+        t = triples[:, 2].astype(np.float64)
+    except ValueError:
+        return None
+    o = np.repeat(origins, n_entries)
+    if not (np.all(np.isfinite(t)) and np.all(t >= 0) and np.all((origins >= 1) & (origins <= n_zones))
+            and np.all((d >= 1) & (d <= n_zones))):
+        return None
+    return o, d, t
+
+
+def _trips_slow(where: str, lines: list[str], body: int, n_zones: int) -> TripTable:
     orig: list[int] = []
     dest: list[int] = []
     vals: list[float] = []
@@ -444,6 +494,11 @@ def user_equilibrium(
 
 def _run_aequilibrae(tail, head, arrays, trips: TripTable, block: bool, gap: float, max_iter: int):
     os.environ.setdefault("AEQ_SHOW_PROGRESS", "FALSE")  # no tqdm bars (read when AequilibraE is imported)
+    # AequilibraE's OpenMP loops spin while they wait; on a busy machine (more runnable
+    # threads than cores) that made Sioux Falls 18x slower (9 s instead of 0.5 s for 60
+    # iterations). Passive waiting, unless the user chose otherwise; it is read when the
+    # OpenMP runtime starts, i.e. on the first AequilibraE import.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import pandas as pd
     from aequilibrae.matrix import AequilibraeMatrix
     from aequilibrae.paths import Graph, TrafficAssignment, TrafficClass
@@ -472,7 +527,7 @@ def _run_aequilibrae(tail, head, arrays, trips: TripTable, block: bool, gap: flo
         warnings.simplefilter("ignore", DeprecationWarning)
         g.prepare_graph(np.arange(1, k + 1, dtype=np.int64), remove_dead_ends=False)
     g.set_graph("free_flow_time")
-    g.set_skimming(["free_flow_time"])
+    g.set_skimming([])
     g.set_blocked_centroid_flows(bool(block))
     zi = np.searchsorted(zones, trips.origin)
     zj = np.searchsorted(zones, trips.destination)
