@@ -40,6 +40,17 @@ class BimodalError(Exception):
         self.parameter = parameter
         self.values = dict(values)
 
+    def __reduce__(self):
+        # keep parameter and values across processes (pool workers send errors back pickled)
+        return (_rebuild, (type(self), self.args, self.__dict__))
+
+
+def _rebuild(cls: type, args: tuple, state: dict) -> "BimodalError":
+    err = cls.__new__(cls)
+    Exception.__init__(err, *args)
+    err.__dict__.update(state)
+    return err
+
 
 class InputError(BimodalError, ValueError):
     """Bad user input: a file, field or value that is not what was expected.
