@@ -79,12 +79,18 @@ def test_the_drone_switch_formulation_and_colour_switch(sioux, lm):
         out = v.session.wait(timeout=60)
         assert out.plan.drones is False and out.plan.metrics.drone_share == pytest.approx(0.0, abs=1e-9)
         assert "drone share</td><td class='v' data-metric='drone share'>0.00 %" in v.metrics.text
-        assert v.flights.data["xs"] == []
+        assert len(v.flights.data["x"]) == 0
         v.form.active = 0
         out = v.session.wait(timeout=60)
         assert out.plan.formulation == "link"
         v.colour_by.active = 1
-        assert v.edge_r.glyph.line_color["field"] == "latency_increase_pct"
+        assert v.mode == "latency_increase_pct"
+        used = v.edges.data["truck_flow_veh_h"] > 0
+        inc = v.edges.data["latency_increase_pct"]
+        lo, hi, _ = v.scales["latency_increase_pct"]
+        want = views.colour_bins(inc, used, lo, hi, v.n_bins, log=False)
+        for k, src in enumerate(v.bin_sources):
+            assert sorted(set(src.data["e"].tolist())) == np.flatnonzero(want == k - 1).tolist()
         assert v.edge_bar.color_mapper is v.mappers["latency_increase_pct"]
         assert "latency increase" in v.edge_bar.title
     finally:
@@ -107,14 +113,17 @@ def test_the_map_draws_every_edge_and_the_destinations(networks_dir, lm):
     sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
     v = _view(sc, lm)
     try:
-        assert len(v.edges.data["xs"]) == sc.network.n_edges
+        assert len(v.edges.data["from"]) == sc.network.n_edges
+        assert sum(len(src.data["e"]) for src in v.bin_sources) == 3 * sc.network.n_edges   # every edge drawn once
+        drawn = np.concatenate([src.data["e"][::3] for src in v.bin_sources])
+        assert sorted(drawn.tolist()) == list(range(sc.network.n_edges))
         assert len(v.nodes.data["x"]) == sc.destinations.size
         assert len(v.hubs.data["x"]) == sc.ops.hubs.n_hubs == 3
         share = np.asarray(v.nodes.data["truck_share"])
         assert np.all((share >= 0) & (share <= 1))
         assert v.mappers["truck_flow_veh_h"].high >= float(np.max(v.plan.x_veh_h))
-        assert len(v.flights.data["xs"]) == int(np.sum(v.plan.drone_flow_parcels_h > 1e-9 *
-                                                       max(1.0, v.plan.drone_flow_parcels_h.max())))
+        assert len(v.flights.data["x"]) == 3 * int(np.sum(v.plan.drone_flow_parcels_h > 1e-9 *
+                                                          max(1.0, v.plan.drone_flow_parcels_h.max())))
     finally:
         v.session.close()
 
@@ -135,8 +144,15 @@ def test_fit_domain_warnings_are_listed_and_drawn(sioux, lm):
     assert ood.size > 0
     lines = views.warnings_list(p)
     assert len(lines) == ood.size and sioux.network.edge_label(int(ood[0])) in lines[0]
-    cols = views.ood_columns(p, views.edge_static_columns(sioux, views.geometry(sioux)))
-    assert len(cols["xs"]) == ood.size
+    v = _view(sioux, lm)
+    try:
+        v._apply(v.session.solve_now(Settings.of_scenario(sioux, gamma=0.0, drones=False)).__class__(
+            1, Settings.of_scenario(sioux, gamma=0.0, drones=False), p, None, 0.0))
+        assert len(v.ood.data["x"]) == 3 * ood.size            # drawn: one dashed segment per edge
+        assert sorted(set(v.ood.data["e"].tolist())) == sorted(ood.tolist())
+        assert "Outside the latency fit's domain" in v.warnings.text
+    finally:
+        v.session.close()
     labels = dict(views.metrics_rows(p))
     assert labels["edges outside fit"] == str(ood.size)
     assert labels["parcel latency"] == f"{p.metrics.parcel_latency_min:.4f} min"
@@ -157,6 +173,17 @@ def test_downloads_are_the_apis_files(sioux, lm, tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     save_figure(plot_plan(p).figure, tmp_path / "api.png")
     assert abs(len(png) - (tmp_path / "api.png").stat().st_size) < 0.02 * len(png)
+
+
+def test_colour_bins_follow_the_fixed_scale():
+    v = np.array([0.0, 0.05, 1.0, 10.0, 99.0, 100.0, 150.0])
+    used = v > 0
+    assert views.colour_bins(v, used, 0.1, 100.0, 3, log=True).tolist() == [-1, 0, 1, 2, 2, 2, 3]
+    assert views.colour_bins(v, used, 0.0, 100.0, 4, log=False).tolist() == [-1, 0, 0, 0, 3, 3, 4]
+    segs = np.arange(16, dtype=float).reshape(4, 2, 2)
+    lines = views.binned_lines(segs, np.array([-1, 0, 0, 1]), 1)
+    assert [ln["e"][::3].tolist() for ln in lines] == [[0], [1, 2], [3]]   # grey, the one step, above
+    assert np.isnan(lines[1]["x"][2]) and lines[1]["x"][:2].tolist() == [4.0, 6.0]
 
 
 def test_nice_ceiling():

@@ -25,6 +25,22 @@ __all__ = ["ExplorerApp", "SessionView"]
 NONE_COLOUR = "#cfcfcf"
 OOD_COLOUR = "#1f5fbf"
 DRONE_COLOUR = "#7b2fa6"
+HIGH_COLOUR = "#3d0000"
+
+#: The edge hover: ``@e{road}`` etc. look the edge up in the per-edge source ``s``.
+EDGE_HOVER_JS = """
+const d = s.data, i = value;
+const f = (v, n) => Number(v).toLocaleString('en-US', {minimumFractionDigits: n, maximumFractionDigits: n});
+switch (format) {
+  case 'road': return d['from'][i] + ' -> ' + d['to'][i] + ' (' + names[d.road_class[i]] + ', ' + f(d.length_km[i], 3) + ' km)';
+  case 'flow': return f(d.truck_flow_veh_h[i], 1) + ' veh/h';
+  case 'nominal': return f(d.nominal_flow_veh_h[i], 0) + ' veh/h';
+  case 'latency': return f(d.latency_min[i], 3) + ' min';
+  case 'increase': return f(d.latency_increase_pct[i], 2) + ' %';
+  case 'domain': return d.outside_fit_domain[i] ? 'outside the latency fit (extrapolated)' : 'inside the latency fit';
+}
+return String(value);
+"""
 
 
 def _palettes():
@@ -75,7 +91,8 @@ class SessionView:
 
     def __init__(self, app: ExplorerApp, doc) -> None:
         from bokeh.layouts import column, row
-        from bokeh.models import (ColorBar, ColumnDataSource, Div, FixedTicker, HoverTool, LinearColorMapper,
+        from bokeh.models import (ColorBar, ColumnDataSource, CustomJSHover, Div, FixedTicker, HoverTool,
+                                  LinearColorMapper, LogColorMapper,
                                   RadioButtonGroup, Slider, Toggle)
         from bokeh.plotting import figure
 
@@ -96,24 +113,30 @@ class SessionView:
         flow_hi = views.nice_ceiling(float(np.max(p0.x_veh_h, initial=0.0)) * 1.25)
         inc_hi = views.nice_ceiling(float(np.max(np.where(p0.x_veh_h > 1e-6, p0.latency_increase_pct, 0.0),
                                                  initial=0.0)) * 1.25)
+        flow_lo = flow_hi / 1000.0
+        self.scales = {"truck_flow_veh_h": (flow_lo, flow_hi, True), "latency_increase_pct": (0.0, inc_hi, False)}
         self.mappers = {
-            "truck_flow_veh_h": LinearColorMapper(palette=edge_pal, low=1e-9, high=flow_hi, low_color=NONE_COLOUR,
-                                                  high_color="#4a0000"),
-            "latency_increase_pct": LinearColorMapper(palette=edge_pal, low=1e-9, high=inc_hi,
-                                                      low_color=NONE_COLOUR, high_color="#4a0000"),
+            "truck_flow_veh_h": LogColorMapper(palette=edge_pal, low=flow_lo, high=flow_hi, high_color=HIGH_COLOUR),
+            "latency_increase_pct": LinearColorMapper(palette=edge_pal, low=0.0, high=inc_hi, high_color=HIGH_COLOUR),
         }
-        self.mode_titles = {"truck_flow_veh_h": f"truck flow, veh/h (fixed scale 0-{flow_hi:g}; grey: none)",
-                            "latency_increase_pct": f"latency increase, % (fixed scale 0-{inc_hi:g}; grey: none)"}
+        self.mode_titles = {
+            "truck_flow_veh_h": f"truck flow, veh/h (fixed log scale {flow_lo:g}-{flow_hi:g}; grey: no trucks)",
+            "latency_increase_pct": f"latency increase, % (fixed scale 0-{inc_hi:g}; grey: no trucks)"}
+        self.mode = "truck_flow_veh_h"
+        self.n_bins = len(edge_pal)
         node_mapper = LinearColorMapper(palette=node_pal, low=0.0, high=1.0)
 
         # ---------------------------------------------------------------- sources
-        self.edge_static = views.edge_static_columns(sc, self.geo)
-        self.edges = ColumnDataSource({**self.edge_static, **views.edge_columns(p0)}, name="edges")
+        self.segs = views.edge_segments(sc, self.geo)
+        # one row per edge: what the hover shows (the lines below refer to it by edge index)
+        self.edges = ColumnDataSource({**views.edge_info_static(sc), **views.edge_columns(p0)}, name="edges")
+        self.bin_sources = [ColumnDataSource(c, name=f"edges_bin_{k - 1}")
+                            for k, c in enumerate(self._binned(p0))]
         self.nodes = ColumnDataSource({**views.node_static_columns(sc, self.geo), **views.node_columns(p0)},
                                       name="nodes")
         self.hubs = ColumnDataSource(views.hub_columns(sc, self.geo, p0), name="hubs")
-        self.flights = ColumnDataSource(views.drone_columns(p0, self.geo), name="flights")
-        self.ood = ColumnDataSource(views.ood_columns(p0, self.edge_static), name="ood")
+        self.flights = ColumnDataSource(self._flight_cols(p0), name="flights")
+        self.ood = ColumnDataSource(self._ood_cols(p0), name="ood")
         self.curve_src = {d: ColumnDataSource({"x": [], "y": [], "gamma": []}, name=f"curve_{int(d)}")
                           for d in (False, True)}
         self.point = ColumnDataSource({"x": [p0.metrics.societal_latency_min], "y": [p0.metrics.parcel_latency_min],
@@ -129,13 +152,18 @@ class SessionView:
         if zones["xs"]:
             fig.patches("xs", "ys", source=ColumnDataSource(zones), fill_color="#d62728", fill_alpha=0.10,
                         line_color="#d62728", line_alpha=0.6, legend_label="no-fly zone")
-        self.edge_r = fig.multi_line("xs", "ys", source=self.edges, line_width="width",
-                                     line_color={"field": "truck_flow_veh_h",
-                                                 "transform": self.mappers["truck_flow_veh_h"]})
-        self.ood_r = fig.multi_line("xs", "ys", source=self.ood, line_color=OOD_COLOUR, line_width=4,
-                                    line_dash="dashed", line_alpha=0.9, legend_label="outside the latency fit's domain")
-        flights_r = fig.multi_line("xs", "ys", source=self.flights, line_color=DRONE_COLOUR, line_alpha=0.45,
-                                   line_width=1, legend_label="drone flights in use")
+        # a few NaN-separated lines, one per colour step: one WebGL draw call each, however many edges
+        colours = [NONE_COLOUR] + list(edge_pal) + [HIGH_COLOUR]
+        self.bin_renderers = []
+        for k, (src, col) in enumerate(zip(self.bin_sources, colours)):
+            kw = {"legend_label": "no trucks"} if k == 0 else {}
+            self.bin_renderers.append(fig.line("x", "y", source=src, line_color=col,
+                                               line_width=1.0 if k == 0 else 2.5, **kw))
+        self.ood_r = fig.line("x", "y", source=self.ood, line_color=OOD_COLOUR, line_width=4, line_dash="dashed",
+                              line_alpha=0.9, legend_label="outside the latency fit's domain")
+        flights_r = fig.line("x", "y", source=self.flights, line_color=DRONE_COLOUR, line_alpha=0.45, line_width=1,
+                             legend_label="drone flights in use")
+        edge_fmt = CustomJSHover(args={"s": self.edges, "names": list(sc.network.class_names)}, code=EDGE_HOVER_JS)
         node_size = float(np.clip(14 * np.sqrt(300 / max(sc.destinations.size, 1)), 3, 12))
         nodes_r = fig.scatter("x", "y", source=self.nodes, size=node_size, line_color="#333333", line_width=0.3,
                               fill_color={"field": "truck_share", "transform": node_mapper})
@@ -145,10 +173,13 @@ class SessionView:
         fig.legend.background_fill_alpha = 0.7
         fig.legend.label_text_font_size = "9pt"
         fig.add_tools(
-            HoverTool(renderers=[self.edge_r], tooltips=[
-                ("road", "@edge (@road_class, @length_km{0.000} km)"), ("truck flow", "@truck_flow_veh_h{0,0.0} veh/h"),
-                ("nominal flow", "@nominal_flow_veh_h{0,0} veh/h"), ("latency", "@latency_min{0.000} min"),
-                ("latency increase", "@latency_increase_pct{0.00} %")], line_policy="nearest"),
+            HoverTool(renderers=self.bin_renderers[1:] + [self.ood_r], tooltips=[
+                ("road", "@e{road}"), ("truck flow", "@e{flow}"), ("nominal flow", "@e{nominal}"),
+                ("latency", "@e{latency}"), ("latency increase", "@e{increase}"), ("fit domain", "@e{domain}")],
+                formatters={"@e": edge_fmt}, line_policy="nearest"),
+            HoverTool(renderers=[self.bin_renderers[0]], tooltips=[
+                ("road", "@e{road}"), ("truck flow", "@e{flow}"), ("nominal flow", "@e{nominal}"),
+                ("latency", "@e{latency}")], formatters={"@e": edge_fmt}, line_policy="nearest"),
             HoverTool(renderers=[nodes_r], tooltips=[
                 ("node", "@node"), ("demand", "@demand_parcels_h{0,0.0} parcels/h"),
                 ("by truck", "@truck_parcels_h{0,0.0} parcels/h"), ("by drone", "@drone_parcels_h{0,0.0} parcels/h"),
@@ -156,11 +187,9 @@ class SessionView:
             HoverTool(renderers=[hubs_r], tooltips=[
                 ("hub", "@node"), ("trucks", "@trucks_h{0,0.0} trucks/h"),
                 ("drones", "@drone_parcels_h{0,0.0} parcels/h"), ("cost", "@cost_usd_h{0,0.00} $/h")]),
-            HoverTool(renderers=[self.ood_r], tooltips=[
-                ("outside the fit", "@edge"), ("truck flow", "@truck_flow_veh_h{0,0.0} veh/h"),
-                ("total flow", "@total_flow_veh_h{0,0} veh/h")]),
-            HoverTool(renderers=[flights_r], tooltips=[("flight", "@flight"),
-                                                       ("drones", "@drone_parcels_h{0,0.0} parcels/h")]),
+            HoverTool(renderers=[flights_r], tooltips=[("drone flight", "hub @hub -> @node"),
+                                                       ("drones", "@drone_parcels_h{0,0.0} parcels/h"),
+                                                       ("flight", "@flight_min{0.00} min")], line_policy="nearest"),
         )
         self.edge_bar = ColorBar(color_mapper=self.mappers["truck_flow_veh_h"], title=self.mode_titles["truck_flow_veh_h"],
                                  location=(0, 0), orientation="horizontal", height=10, width=420, padding=6,
@@ -237,6 +266,25 @@ class SessionView:
             self._apply_curve(s.curve)
 
     # ------------------------------------------------------------------ helpers
+    def _binned(self, p) -> list[dict]:
+        cols = views.edge_columns(p)
+        used = cols["truck_flow_veh_h"] > 0
+        lo, hi, log = self.scales[self.mode]
+        bins = views.colour_bins(cols[self.mode], used, lo, hi, self.n_bins, log=log)
+        return views.binned_lines(self.segs, bins, self.n_bins)
+
+    def _ood_cols(self, p) -> dict:
+        e = p.out_of_domain_edges()
+        return views.nan_lines(self.segs[e, 0], self.segs[e, 1], e=e.astype(np.int32))
+
+    def _flight_cols(self, p) -> dict:
+        f = views.drone_flights(p)
+        xy = self.geo.xy_km
+        ids = p.scenario.network.node_ids
+        return views.nan_lines(xy[f["hub"]], xy[f["node"]], hub=ids[f["hub"]].astype(np.int64),
+                               node=ids[f["node"]].astype(np.int64), drone_parcels_h=f["drone_parcels_h"],
+                               flight_min=f["flight_min"])
+
     def _later(self, fn, arg) -> None:
         """Run ``fn(arg)`` on the document's thread (thread-safe; a closed session ignores it)."""
         try:
@@ -284,7 +332,9 @@ class SessionView:
 
     def _recolour(self, _attr, _old, new) -> None:
         key = "truck_flow_veh_h" if new == 0 else "latency_increase_pct"
-        self.edge_r.glyph.line_color = {"field": key, "transform": self.mappers[key]}
+        self.mode = key
+        for src, cols in zip(self.bin_sources, self._binned(self.plan)):
+            src.data = cols
         self.edge_bar.color_mapper = self.mappers[key]
         self.edge_bar.title = self.mode_titles[key]
 
@@ -300,10 +350,12 @@ class SessionView:
         self.plan = p
         self.message.text = ""
         self.edges.data.update(views.edge_columns(p))
+        for src, cols in zip(self.bin_sources, self._binned(p)):
+            src.data = cols
         self.nodes.data.update(views.node_columns(p))
         self.hubs.data = views.hub_columns(p.scenario, self.geo, p)
-        self.flights.data = views.drone_columns(p, self.geo)
-        self.ood.data = views.ood_columns(p, self.edge_static)
+        self.flights.data = self._flight_cols(p)
+        self.ood.data = self._ood_cols(p)
         self.point.data = {"x": [p.metrics.societal_latency_min], "y": [p.metrics.parcel_latency_min],
                            "gamma": [p.gamma]}
         self.metrics.text = views.metrics_html(p)

@@ -16,9 +16,9 @@ from ..metrics import MIN_PER_H
 from ..results import Plan
 from ..scenario import Scenario
 
-__all__ = ["Geometry", "geometry", "edge_columns", "node_columns", "hub_columns", "drone_columns",
-           "ood_columns", "metrics_rows", "metrics_html", "warnings_list", "nice_ceiling", "zone_columns",
-           "truck_share", "KM_PER_DEG_LAT"]
+__all__ = ["Geometry", "geometry", "edge_columns", "node_columns", "hub_columns", "drone_flights", "metrics_rows",
+           "metrics_html", "warnings_list", "nice_ceiling", "zone_columns", "truck_share", "edge_segments",
+           "edge_info_static", "colour_bins", "binned_lines", "nan_lines", "KM_PER_DEG_LAT"]
 
 KM_PER_DEG_LAT = 110.574
 KM_PER_DEG_LON_EQUATOR = 111.320
@@ -66,21 +66,6 @@ def _shifted(xy: np.ndarray, tail: np.ndarray, head: np.ndarray, offset: float) 
     return a + offset * nrm, b + offset * nrm
 
 
-def edge_static_columns(sc: Scenario, geo: Geometry) -> dict[str, list]:
-    """The columns of the edge source that do not change with the plan."""
-    net = sc.network
-    a, b = _shifted(geo.xy_km, net.tail, net.head, geo.offset_km)
-    ids = net.node_ids
-    return {
-        "xs": np.stack([a[:, 0], b[:, 0]], axis=1).tolist(),
-        "ys": np.stack([a[:, 1], b[:, 1]], axis=1).tolist(),
-        "edge": [f"{int(ids[t])} -> {int(ids[h])}" for t, h in zip(net.tail.tolist(), net.head.tolist())],
-        "road_class": [net.class_names[c] for c in net.edge_class.tolist()],
-        "length_km": net.length_km.tolist(),
-        "nominal_flow_veh_h": net.nominal_flow_veh_h.tolist(),
-    }
-
-
 def edge_columns(p: Plan) -> dict[str, list]:
     """The per-plan edge columns: truck flow (veh/h), latency (min), % latency increase,
     outside the fit domain, line width."""
@@ -94,7 +79,7 @@ def edge_columns(p: Plan) -> dict[str, list]:
         "truck_flow_veh_h": x,
         "latency_min": np.asarray(p.latency_h * MIN_PER_H, dtype=float),
         "latency_increase_pct": np.where(used, inc, 0.0),
-        "width": np.where(used, 2.5, 1.0) + np.where(ood, 1.0, 0.0),
+        "outside_fit_domain": ood.astype(np.int8),
     }
 
 
@@ -140,34 +125,19 @@ def hub_columns(sc: Scenario, geo: Geometry, p: Plan | None = None) -> dict[str,
     return cols
 
 
-def drone_columns(p: Plan, geo: Geometry) -> dict[str, list]:
-    """The drone flights in use: hub -> node, parcels/h."""
+def drone_flights(p: Plan) -> dict[str, np.ndarray]:
+    """The drone flights in use: hub and node indices, parcels/h, flight minutes."""
     sc = p.scenario
     if p.drone_flow_parcels_h is not None:
         de = sc.ops.drone_edges
         a = np.asarray(p.drone_flow_parcels_h, dtype=float)
         used = np.flatnonzero(a > 1e-9 * max(1.0, float(a.max(initial=0.0))))
-        hubs, nodes, flow = sc.ops.hubs.node[de.hub[used]], de.node[used], a[used]
-    else:
-        dp = np.asarray(p.drone_parcels_h, dtype=float)
-        nodes = np.flatnonzero(dp > 1e-6)
-        hubs, flow = np.full(nodes.size, sc.hub), dp[nodes]
-    xy = geo.xy_km
-    ids = sc.network.node_ids
-    return {"xs": np.stack([xy[hubs, 0], xy[nodes, 0]], axis=1).tolist(),
-            "ys": np.stack([xy[hubs, 1], xy[nodes, 1]], axis=1).tolist(),
-            "flight": [f"hub {int(ids[h])} -> {int(ids[v])}" for h, v in zip(hubs.tolist(), nodes.tolist())],
-            "drone_parcels_h": flow.tolist()}
-
-
-def ood_columns(p: Plan, static: dict[str, list]) -> dict[str, list]:
-    """The edges whose flows leave the latency fit's domain (drawn on top, dashed)."""
-    e = p.out_of_domain_edges().tolist()
-    x = p.x_veh_h
-    f0 = p.scenario.network.nominal_flow_veh_h
-    return {"xs": [static["xs"][i] for i in e], "ys": [static["ys"][i] for i in e],
-            "edge": [static["edge"][i] for i in e], "truck_flow_veh_h": [float(x[i]) for i in e],
-            "total_flow_veh_h": [float(x[i] + f0[i]) for i in e]}
+        return {"hub": sc.ops.hubs.node[de.hub[used]], "node": de.node[used], "drone_parcels_h": a[used],
+                "flight_min": de.latency_h[used] * MIN_PER_H}
+    dp = np.asarray(p.drone_parcels_h, dtype=float)
+    nodes = np.flatnonzero(dp > 1e-6)
+    return {"hub": np.full(nodes.size, sc.hub), "node": nodes, "drone_parcels_h": dp[nodes],
+            "flight_min": sc.drone_latency_h[nodes] * MIN_PER_H}
 
 
 def zone_columns(sc: Scenario, geo: Geometry) -> dict[str, list]:
@@ -233,3 +203,59 @@ def nice_ceiling(v: float) -> float:
         if m * 10 ** k >= v * (1 - 1e-12):
             return m * 10 ** k
     return 10.0 ** (k + 1)
+
+
+# ---------------------------------------------------------------------------------------
+# Edges as a few NaN-separated lines (one WebGL draw call each) instead of one line per edge
+
+def edge_segments(sc: Scenario, geo: Geometry) -> np.ndarray:
+    """(n_edges, 2, 2): each edge's two end points in km, shifted sideways off the road's axis."""
+    net = sc.network
+    a, b = _shifted(geo.xy_km, net.tail, net.head, geo.offset_km)
+    return np.stack([a, b], axis=1)
+
+
+def edge_info_static(sc: Scenario) -> dict[str, np.ndarray]:
+    """Per edge, what the hover shows that the plan does not change."""
+    net = sc.network
+    ids = net.node_ids
+    return {"from": ids[net.tail].astype(np.int64), "to": ids[net.head].astype(np.int64),
+            "road_class": net.edge_class.astype(np.int32), "length_km": np.asarray(net.length_km, dtype=float),
+            "nominal_flow_veh_h": np.asarray(net.nominal_flow_veh_h, dtype=float)}
+
+
+def colour_bins(values: np.ndarray, used: np.ndarray, low: float, high: float, n: int, *, log: bool) -> np.ndarray:
+    """The colour of each edge on a fixed scale: -1 unused (grey), 0..n-1 the palette's n
+    equal steps from ``low`` to ``high`` (in log space if ``log``; below ``low`` -> 0),
+    n above ``high``. The same steps as Bokeh's linear / log colour mappers."""
+    v = np.asarray(values, dtype=float)
+    if log:
+        t = (np.log(np.maximum(v, low)) - math.log(low)) / (math.log(high) - math.log(low))
+    else:
+        t = (v - low) / (high - low)
+    k = np.clip(np.floor(t * n), 0, n - 1).astype(np.int64)
+    k[v > high * (1 + 1e-12)] = n
+    return np.where(used, k, -1)
+
+
+def binned_lines(segs: np.ndarray, bins: np.ndarray, n_bins: int) -> list[dict[str, np.ndarray]]:
+    """For each bin -1..n_bins, the columns of one line glyph: x, y with a NaN row after every
+    edge (a gap), and ``e``, the edge index of each row (for the hover)."""
+    out = []
+    for b in range(-1, n_bins + 1):
+        e = np.flatnonzero(bins == b)
+        pts = np.full((e.size, 3, 2), np.nan)
+        pts[:, :2, :] = segs[e]
+        out.append({"x": pts[:, :, 0].ravel(), "y": pts[:, :, 1].ravel(), "e": np.repeat(e, 3).astype(np.int32)})
+    return out
+
+
+def nan_lines(a: np.ndarray, b: np.ndarray, **columns: np.ndarray) -> dict[str, np.ndarray]:
+    """Segments a[i] -> b[i] as one NaN-separated line; ``columns`` repeated per row (for the hover)."""
+    pts = np.full((len(a), 3, 2), np.nan)
+    if len(a):
+        pts[:, 0, :], pts[:, 1, :] = a, b
+    cols = {"x": pts[:, :, 0].ravel(), "y": pts[:, :, 1].ravel()}
+    for k, v in columns.items():
+        cols[k] = np.repeat(np.asarray(v), 3)
+    return cols
