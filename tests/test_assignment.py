@@ -151,6 +151,16 @@ def test_cache_is_used_and_keyed_by_every_input(sioux, sioux_ue, cache):
     assert not other.cached and other.key != sioux_ue.key and other.relative_gap <= 1e-2
 
 
+def test_assignment_is_deterministic(sioux):
+    """One thread: the same flows bit for bit (a plan's scenario fingerprint includes them)."""
+    raw, trips = sioux
+    args = (raw.init_node, raw.term_node, raw.free_flow_time, raw.capacity, raw.b, raw.power, trips)
+    a = A.user_equilibrium(*args, relative_gap=1e-3, cache=False)
+    b = A.user_equilibrium(*args, relative_gap=1e-3, cache=False)
+    np.testing.assert_array_equal(a.flow, b.flow)
+    assert a.iterations == b.iterations and a.relative_gap == b.relative_gap
+
+
 def test_gap_not_reached_is_said(sioux, tmp_path):
     raw, trips = sioux
     with pytest.warns(UserWarning, match=r"NOT reaching the target 1e-06\) after 3 iterations; raise max_iterations"):
