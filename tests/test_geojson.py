@@ -99,6 +99,9 @@ def test_epsg_network_is_transformed_and_parallel_edges_distinct(model):
     assert 14.9 < lon < 15.1 and 52.3 < lat < 52.4  # 500,000 E 5,800,000 N of zone 33
     par = [f["properties"] for f in kinds["edge"] if (f["properties"]["from"], f["properties"]["to"]) == (1, 2)]
     assert [q["parallel_index"] for q in par] == [0, 1] and par[0]["edge"] != par[1]["edge"]
+    lines = [f["geometry"]["coordinates"] for f in kinds["edge"] if f["properties"]["edge"] in (0, 1)]
+    assert len(lines[0]) == 2 and len(lines[1]) == 3  # the second bends: both seen on a map
+    assert lines[1][0] == lines[0][0] and lines[1][-1] == lines[0][-1]
     assert par[0]["latency_min"] != par[1]["latency_min"]
 
 

@@ -246,3 +246,15 @@ def test_drone_distances_from_a_csv(tmp_path, model):
         (tmp_path / "dist.csv").write_text(text)
         with pytest.raises(InputError, match=match):
             _load(tmp_path, copy.deepcopy(doc))
+
+
+def test_drone_distances_file_is_for_one_hub(tmp_path):
+    _net(tmp_path)
+    _nodes(tmp_path, SQUARE)
+    (tmp_path / "dist.csv").write_text("node,km\n2,1.0\n3,1.5\n4,1.0\n")
+    doc = _doc({"system": "planar", "unit": "km"})
+    doc["drone"]["distances"] = "dist.csv"
+    assert _load(tmp_path, copy.deepcopy(doc)).drone_distance_km.tolist() == [0.0, 1.0, 1.5, 1.0]  # over the coordinates
+    doc["payload"] = {"share": 0.5}
+    with pytest.raises(InputError, match="drone distances from a file are for the one-hub set-up"):
+        _load(tmp_path, doc)

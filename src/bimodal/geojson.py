@@ -6,7 +6,8 @@ writes ``<stem>.geojson`` next to the plan's other files). Every feature has a g
 a ``kind`` property:
 
 ``edge`` (LineString tail -> head, one per edge: parallel edges are distinct features,
-    told apart by ``edge``, the edge index, and ``parallel_index``)
+    told apart by ``edge``, the edge index, and ``parallel_index``; the k-th parallel edge
+    bends sideways through a middle vertex so that it is seen on a map)
     ``edge``, ``from``, ``to``, ``class``, ``length_km``, ``truck_flow_veh_h``,
     ``nominal_flow_veh_h``, ``latency_min``, ``latency_increase_pct``,
     ``outside_fit_domain`` (the latency fit is extrapolated there), ``parallel_index``.
@@ -86,6 +87,17 @@ def _pt(p: np.ndarray) -> list[float]:
     return [float(p[0]), float(p[1])]
 
 
+def _bend(a: np.ndarray, b: np.ndarray, k: int, how: str) -> list[float]:
+    """The middle vertex of the k-th parallel edge a -> b: bent sideways by 8 % of its length
+    per rank, so that parallel edges are told apart on a map (in a local equirectangular
+    frame for lon/lat)."""
+    sx = math.cos(math.radians(float(a[1] + b[1]) / 2)) if how != "planar, not WGS 84" else 1.0
+    dx, dy = (float(b[0] - a[0])) * sx, float(b[1] - a[1])
+    mid = (a + b) / 2
+    off = 0.08 * k
+    return [float(mid[0] - dy * off / max(sx, 1e-12)), float(mid[1] + dx * off)]
+
+
 def plan_feature_collection(plan, *, allow_planar: bool = False) -> dict[str, Any] | None:
     """The plan as a GeoJSON FeatureCollection (a dict); None for a network without
     coordinates, or with planar ones and no EPSG code (unless ``allow_planar``)."""
@@ -110,8 +122,10 @@ def plan_feature_collection(plan, *, allow_planar: bool = False) -> dict[str, An
                  "nominal_flow_veh_h": _num(r["nominal_flow_veh_h"]), "latency_min": _num(r["latency_min"]),
                  "latency_increase_pct": _num(r["latency_increase_pct"]),
                  "outside_fit_domain": bool(r["outside_fit_domain"]), "parallel_index": int(rank[e])}
-        feats.append({"type": "Feature", "geometry": {"type": "LineString", "coordinates": [
-            _pt(ll[net.tail[e]]), _pt(ll[net.head[e]])]}, "properties": props})
+        a, b = ll[net.tail[e]], ll[net.head[e]]
+        line = [_pt(a), _pt(b)] if rank[e] == 0 else [_pt(a), _bend(a, b, int(rank[e]), how), _pt(b)]
+        feats.append({"type": "Feature", "geometry": {"type": "LineString", "coordinates": line},
+                      "properties": props})
     for v, r in enumerate(plan.node_table()):
         d = r["demand_parcels_h"]
         props = {"kind": "node", "node": r["node"], "hub": bool(r["hub"]), "through": bool(net.through[v]),

@@ -409,6 +409,9 @@ def scenario_from_dict(
     operations = None
     if no_drones and (hub_tables is not None or "payload" in top.data or "zones" in top.data):
         raise InputError(f"{source}: [[hubs]], [payload] and [zones] need node coordinates; {no_drones}")
+    if "distances" in drone_f.data and (hub_tables is not None or "payload" in top.data or "zones" in top.data):
+        raise InputError(f"{drone_f.where('distances')}: drone distances from a file are for the one-hub set-up; "
+                         "[[hubs]], [payload] and [zones] take their flights from the node coordinates")
     if no_drones:
         operations = _named(source, lambda: _grounded(network, hub, demand, speed=drone_f.number("speed_km_h"),
                                                       truck_usd=costs.number("truck_usd_h"),
