@@ -79,7 +79,7 @@ def test_the_drone_switch_formulation_and_colour_switch(sioux, lm):
         out = v.session.wait(timeout=60)
         assert out.plan.drones is False and out.plan.metrics.drone_share == pytest.approx(0.0, abs=1e-9)
         assert "drone share</td><td class='v' data-metric='drone share'>0.00 %" in v.metrics.text
-        assert len(v.flights.data["x"]) == 0
+        assert len(v.flights.data["x"]) == 0 and v.drones.label == "drones off"
         v.form.active = 0
         out = v.session.wait(timeout=60)
         assert out.plan.formulation == "link"

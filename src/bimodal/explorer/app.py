@@ -226,7 +226,7 @@ class SessionView:
         vmax = views.nice_ceiling(max(4.0 * sc.drone_speed_km_h, s0.drone_speed_km_h, 10.0))
         self.speed = Slider(title="drone speed (km/h" + (", every hub" if sc.ops.hubs.n_hubs > 1 else "") + ")",
                             start=1.0, end=vmax, step=0.5, value=s0.drone_speed_km_h, name="drone_speed", width=360)
-        self.drones = Toggle(label="drones on", active=s0.drones, button_type="primary", name="drones", width=120)
+        self.drones = Toggle(label="drones on" if s0.drones else "drones off", active=s0.drones, button_type="primary", name="drones", width=120)
         no_drones = str(getattr(sc, "drones_unavailable", "") or "")
         if no_drones:  # e.g. a network without coordinates: no parcel can fly
             self.drones.disabled = self.speed.disabled = True
@@ -323,6 +323,8 @@ class SessionView:
 
     # ------------------------------------------------------------------ callbacks (document thread)
     def _changed(self, _attr, _old, _new) -> None:
+        if not self.drones.disabled:
+            self.drones.label = "drones on" if self.drones.active else "drones off"
         g = self.session.request(self.settings())
         self.status.text = f"solving (request {g}) ..."
 

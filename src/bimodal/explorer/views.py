@@ -135,7 +135,8 @@ def drone_flights(p: Plan) -> dict[str, np.ndarray]:
         return {"hub": sc.ops.hubs.node[de.hub[used]], "node": de.node[used], "drone_parcels_h": a[used],
                 "flight_min": de.latency_h[used] * MIN_PER_H}
     dp = np.asarray(p.drone_parcels_h, dtype=float)
-    nodes = np.flatnonzero(dp > 1e-6)
+    # the solver's round-off (a few 1e-5 parcels/h of 5,000) is not a flight
+    nodes = np.flatnonzero(dp > 1e-6 * np.maximum(sc.demand_parcels_h, 1.0)) if p.drones else np.zeros(0, np.int64)
     return {"hub": np.full(nodes.size, sc.hub), "node": nodes, "drone_parcels_h": dp[nodes],
             "flight_min": sc.drone_latency_h[nodes] * MIN_PER_H}
 

@@ -1,0 +1,219 @@
+"""The explorer in a real browser: Debian's headless Chromium driven through chromedriver.
+
+Skipped (with the reason) where Chromium or chromedriver is missing: ``.ci/run`` installs
+Debian's ``chromium`` and ``chromium-driver`` before the tests. Screenshots of each state are
+kept in the test's tmp_path (and copied to $BIMODAL_SCREENSHOTS if set).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+from urllib.parse import urlparse
+
+import numpy as np
+import pytest
+
+pytest.importorskip("bokeh")
+webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (pip install -e '.[test]')")
+
+from bimodal import load_scenario, plan  # noqa: E402
+from bimodal.errors import BimodalError  # noqa: E402
+from bimodal.explorer.server import ExplorerServer, build_app, free_port, load_target  # noqa: E402
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+DRIVER = shutil.which("chromedriver")
+if not (CHROMIUM and DRIVER):
+    pytest.skip(f"browser tests need Debian's chromium and chromium-driver (found chromium={CHROMIUM}, "
+                f"chromedriver={DRIVER}); apt-get install chromium chromium-driver", allow_module_level=True)
+
+DOC = "Bokeh.documents[0]"
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM
+    profile = tmp_path_factory.mktemp("chromium-profile")
+    for a in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+              "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-default-apps",
+              "--disable-extensions", f"--user-data-dir={profile}", "--window-size=1400,1000"):
+        opts.add_argument(a)
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL", "performance": "ALL"})
+    drv = webdriver.Chrome(service=Service(DRIVER), options=opts)
+    drv.set_script_timeout(60)
+    drv.set_page_load_timeout(120)
+    yield drv
+    drv.quit()
+
+
+def _serve(name, networks_dir, **kw):
+    app = build_app(load_target(name, data_dir=networks_dir), **kw)
+    return ExplorerServer(app, port=free_port()).start_in_thread()
+
+
+def _js(drv, expr):
+    return drv.execute_script(f"return {expr}")
+
+
+def _wait(drv, expr, timeout=90.0, what=""):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = _js(drv, expr)
+        if v:
+            return v
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what or expr}")
+
+
+def _model(name, attr="text"):
+    return f"{DOC}.get_model_by_name('{name}').{attr}"
+
+
+def _open(drv, url):
+    drv.get("about:blank")
+    drv.get_log("browser")
+    drv.get_log("performance")
+    drv.get(url)
+    _wait(drv, f"window.Bokeh && Bokeh.documents.length > 0 && {DOC}.get_model_by_name('metrics') != null",
+          what="the page's Bokeh document")
+    # rendered: the map's canvas exists in the page (inside Bokeh's shadow roots)
+    _wait(drv, "(() => { const walk = (r) => { for (const el of r.querySelectorAll('*')) { "
+               "if (el.tagName === 'CANVAS' && el.width > 100) return true; "
+               "if (el.shadowRoot && walk(el.shadowRoot)) return true; } return false; }; return walk(document); })()",
+          what="a drawn canvas")
+
+
+def _page_text(drv) -> str:
+    """The visible text of the page, through Bokeh's shadow roots."""
+    return _js(drv, "(() => { let out = []; const walk = (r) => { for (const el of r.querySelectorAll('*')) { "
+                    "if (el.shadowRoot) walk(el.shadowRoot); if (el.children.length === 0 && el.textContent) "
+                    "out.push(el.textContent); } }; walk(document); return out.join('\\n'); })()")
+
+
+def _shot(drv, path: Path) -> Path:
+    drv.save_screenshot(str(path))
+    keep = os.environ.get("BIMODAL_SCREENSHOTS")
+    if keep:
+        Path(keep).mkdir(parents=True, exist_ok=True)
+        shutil.copy(path, Path(keep) / path.name)
+    return path
+
+
+def _assert_png_not_blank(path: Path) -> None:
+    from PIL import Image
+
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    img = np.asarray(Image.open(path).convert("RGB"))
+    assert img.shape[0] >= 500 and img.shape[1] >= 800
+    colours = np.unique(img.reshape(-1, 3)[::7], axis=0)
+    assert len(colours) > 50, f"{path} looks blank ({len(colours)} colours)"
+    assert (img.std(axis=(0, 1)) > 10).all()
+
+
+def _console_errors(drv) -> list[str]:
+    return [e["message"] for e in drv.get_log("browser") if e["level"] == "SEVERE"]
+
+
+def _requested_hosts(drv) -> set[str]:
+    hosts = set()
+    for e in drv.get_log("performance"):
+        msg = json.loads(e["message"])["message"]
+        if msg.get("method") == "Network.requestWillBeSent":
+            u = urlparse(msg["params"]["request"]["url"])
+            if u.scheme in ("http", "https", "ws", "wss"):
+                hosts.add(u.hostname)
+    return hosts
+
+
+def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
+    srv = _serve("sioux-falls", networks_dir)
+    try:
+        sc = load_scenario("sioux-falls", data_dir=networks_dir)
+        model = srv.app.model
+        _open(browser, srv.url)
+        _wait(browser, f"{_model('tradeoff', 'title.text')}.startsWith('trade-off over gamma (0 to 1')",
+              what="the trade-off curve")
+        assert _js(browser, f"{_model('edges', 'data')}['from'].length") == sc.network.n_edges
+        drawn = _js(browser, f"[...Array({srv.app.scenario.network.n_edges and 9}).keys()].reduce((a, k) => a + "
+                             f"({DOC}.get_model_by_name('edges_bin_' + (k - 1)).data.e.length), 0)")
+        assert drawn == 3 * sc.network.n_edges                 # every edge in exactly one colour step
+        before = _js(browser, _model("metrics"))
+        p05 = plan(sc, model, gamma=0.5, drones=True)
+        assert f"{p05.metrics.parcel_latency_min:.4f} min" in before
+        _assert_png_not_blank(_shot(browser, tmp_path / "explore_sioux_falls_start.png"))
+
+        # move the gamma slider: the readout becomes exactly what the API gives for that gamma
+        want = plan(sc, model, gamma=0.9, drones=True)
+        t0 = time.perf_counter()
+        browser.execute_script(f"{_model('gamma', 'value')} = 0.9")
+        _wait(browser, f"{_model('metrics')} !== {json.dumps(before)}", what="new metrics")
+        seconds = time.perf_counter() - t0
+        after = _js(browser, _model("metrics"))
+        assert f"{want.metrics.parcel_latency_min:.4f} min" in after
+        assert f"{want.metrics.societal_latency_min:.4f} min" in after and "gamma = 0.9" in after
+        _wait(browser, f"{_model('current_point', 'data')}.y[0] === {want.metrics.parcel_latency_min!r}",
+              what="the current point on the trade-off curve")
+        assert f"{want.metrics.parcel_latency_min:.4f} min" in _page_text(browser)   # drawn, not only synced
+        print(f"sioux-falls: slider to new readout in the browser {seconds:.3f} s")
+        assert seconds < 5.0
+        _assert_png_not_blank(_shot(browser, tmp_path / "explore_sioux_falls_gamma09.png"))
+
+        # a download gives the API's plan for the current settings
+        href = _js(browser, f"{_model('downloads')}.match(/href='([^']+plan.json[^']*)'/)[1]")
+        doc = json.loads(browser.execute_async_script(
+            "const done = arguments[arguments.length - 1]; fetch(arguments[0]).then(r => r.text()).then(done);", href))
+        assert doc["schema"] == "bimodal.plan/1" and doc["gamma"] == 0.9
+        assert doc["parcel_latency_min"] == want.metrics.parcel_latency_min
+        np.testing.assert_allclose(doc["x_veh_h"], want.x_veh_h, rtol=1e-9, atol=1e-9)
+
+        # an infeasible budget shows the planner's message next to the controls; the plan stays
+        with pytest.raises(BimodalError) as err:
+            plan(sc, model, gamma=0.9, drones=True, budget_usd_h=0.0)
+        browser.execute_script(f"{_model('budget', 'value')} = 0")
+        msg = _wait(browser, f"{_model('message')}", what="the planner's message")
+        assert msg == " ".join(str(err.value).split())
+        assert _js(browser, _model("metrics")) == after
+        assert "cheapest feasible budget" in _page_text(browser)
+        _assert_png_not_blank(_shot(browser, tmp_path / "explore_sioux_falls_infeasible.png"))
+
+        # the colour switch and the drone switch
+        browser.execute_script(f"{_model('colour_by', 'active')} = 1")
+        _wait(browser, f"{_model('edge_colour_bar', 'title')}.startsWith('latency increase')", what="recolour")
+        browser.execute_script(f"{_model('budget', 'value')} = {sc.budget_usd_h}; {_model('drones', 'active')} = false")
+        _wait(browser, f"{_model('metrics')}.includes('drones off')", what="the plan without drones")
+        assert _js(browser, _model("message")) == ""
+        _assert_png_not_blank(_shot(browser, tmp_path / "explore_sioux_falls_nodrones_latency.png"))
+
+        assert _console_errors(browser) == []
+        hosts = _requested_hosts(browser)
+        assert hosts and hosts <= {"127.0.0.1"}, hosts        # nothing fetched from anywhere else
+    finally:
+        srv.stop()
+
+
+@pytest.mark.parametrize("name", ["example", "sioux-falls-hubs", "anaheim", "chicago-sketch"])
+def test_each_scenario_loads_and_draws_every_edge(browser, networks_dir, tmp_path, name):
+    srv = _serve(name, networks_dir, curve=False)
+    try:
+        sc = srv.app.scenario
+        _open(browser, srv.url)
+        n_steps = len(srv.app.sessions[next(iter(srv.app.sessions))].bin_sources)
+        drawn = _js(browser, f"[...Array({n_steps}).keys()].reduce((a, k) => a + "
+                             f"({DOC}.get_model_by_name('edges_bin_' + (k - 1)).data.e.length), 0)")
+        assert drawn == 3 * sc.network.n_edges
+        before = _js(browser, _model("metrics"))
+        t0 = time.perf_counter()
+        browser.execute_script(f"{_model('gamma', 'value')} = 0.8")
+        _wait(browser, f"{_model('metrics')} !== {json.dumps(before)}", what="new metrics")
+        print(f"{name}: slider to new readout in the browser {time.perf_counter() - t0:.3f} s")
+        _assert_png_not_blank(_shot(browser, tmp_path / f"explore_{name}.png"))
+        assert _console_errors(browser) == []
+    finally:
+        srv.stop()
