@@ -204,6 +204,12 @@ def test_blocked_zones_are_not_passed_through():
     blocked = A.user_equilibrium(*args, block_through_zones=True, **kw)
     assert free.flow[0] == pytest.approx(10.0) and blocked.flow[0] == pytest.approx(0.0)
     assert blocked.flow[2] == pytest.approx(10.0)
+    # a zone without trips of its own is not passed through either, once it is named a zone
+    only_13 = A.TripTable(np.array([1]), np.array([3]), np.array([10.0]))
+    args13 = (*args[:-1], only_13)
+    assert A.user_equilibrium(*args13, block_through_zones=True, **kw).flow[0] == pytest.approx(10.0)
+    named = A.user_equilibrium(*args13, block_through_zones=True, zones=np.array([1, 2, 3]), **kw)
+    assert named.flow[0] == pytest.approx(0.0) and named.flow[2] == pytest.approx(10.0)
 
 
 def test_user_equilibrium_refuses_bad_input():

@@ -392,6 +392,7 @@ def user_equilibrium(
     trips: TripTable,
     *,
     block_through_zones: bool = False,
+    zones: np.ndarray | None = None,
     relative_gap: float = DEFAULT_RELATIVE_GAP,
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     cache: bool = True,
@@ -410,8 +411,10 @@ def user_equilibrium(
     trips
         The demand.
     block_through_zones
-        Traffic may not pass through a zone (an origin or destination node): TNTP's
-        ``<FIRST THRU NODE>`` > 1.
+        Traffic may not pass through a zone: TNTP's ``<FIRST THRU NODE>`` > 1.
+    zones
+        Node numbers of every zone (default: the trip table's origins and destinations);
+        give them all, so that a zone without trips is not passed through either.
     relative_gap
         Target relative gap (AequilibraE's: total cost over shortest-path cost, minus 1).
     max_iterations
@@ -451,7 +454,7 @@ def user_equilibrium(
         raise InputError(f"user_equilibrium: link {tail[j]}->{head[j]} has b {float(arrays['b'][j])!r} and power "
                          f"{float(arrays['power'][j])!r}; expected b >= 0 and power >= 1 (AequilibraE's BPR)")
     nodes = np.unique(np.concatenate([tail, head]))
-    zones = trips.zones
+    zones = trips.zones if zones is None else np.union1d(trips.zones, np.asarray(zones, dtype=np.int64))
     missing = zones[~np.isin(zones, nodes)]
     if missing.size:
         raise InputError(f"{trips.source or 'trip table'}: zone {int(missing[0])} is not a node of the network"
@@ -461,7 +464,7 @@ def user_equilibrium(
     version = _aequilibrae_version()
     settings = [version, "bfw", float(relative_gap), int(max_iterations), bool(block_through_zones)]
     key = _key({"tail": tail, "head": head, **arrays, "origin": trips.origin, "destination": trips.destination,
-                "trips": trips.trips}, settings)
+                "trips": trips.trips, "zones": zones}, settings)
     path = _cache_dir(cache_dir) / f"{key}.npz"
     if cache and path.is_file():
         try:
@@ -474,7 +477,7 @@ def user_equilibrium(
                                       cached=True, key=key)
         except (OSError, ValueError, KeyError):
             pass  # a damaged cache entry: computed again and replaced
-    res = _run_aequilibrae(tail, head, arrays, trips, block_through_zones, relative_gap, max_iterations)
+    res = _run_aequilibrae(tail, head, arrays, trips, zones, block_through_zones, relative_gap, max_iterations)
     flow, cost, gap, iters, secs = res
     out = Assignment(flow=flow, cost=cost, relative_gap=gap, target_gap=float(relative_gap), iterations=iters,
                      seconds=secs, method=f"aequilibrae {version} bfw", cached=False, key=key)
@@ -492,7 +495,8 @@ def user_equilibrium(
     return out
 
 
-def _run_aequilibrae(tail, head, arrays, trips: TripTable, block: bool, gap: float, max_iter: int):
+def _run_aequilibrae(tail, head, arrays, trips: TripTable, zones: np.ndarray, block: bool, gap: float,
+                     max_iter: int):
     os.environ.setdefault("AEQ_SHOW_PROGRESS", "FALSE")  # no tqdm bars (read when AequilibraE is imported)
     # AequilibraE's OpenMP loops spin while they wait; on a busy machine (more runnable
     # threads than cores) that made Sioux Falls 18x slower (9 s instead of 0.5 s for 60
@@ -506,7 +510,6 @@ def _run_aequilibrae(tail, head, arrays, trips: TripTable, block: bool, gap: flo
 
     python_signal.show_status = False
     m = tail.size
-    zones = trips.zones
     # AequilibraE numbers nodes from 1; the network's numbers may be anything: renumber,
     # zones first (AequilibraE's centroids are 1..k of its own matrix index).
     nodes = np.unique(np.concatenate([tail, head, zones]))

@@ -412,6 +412,9 @@ def scenario_from_dict(
     if "distances" in drone_f.data and (hub_tables is not None or "payload" in top.data or "zones" in top.data):
         raise InputError(f"{drone_f.where('distances')}: drone distances from a file are for the one-hub set-up; "
                          "[[hubs]], [payload] and [zones] take their flights from the node coordinates")
+    if "distances" in drone_f.data and (hub_tables is not None or "payload" in top.data or "zones" in top.data):
+        raise InputError(f"{drone_f.where('distances')}: drone distances from a file are for the one-hub set-up; "
+                         "[[hubs]], [payload] and [zones] take their flights from the node coordinates")
     if no_drones:
         operations = _named(source, lambda: _grounded(network, hub, demand, speed=drone_f.number("speed_km_h"),
                                                       truck_usd=costs.number("truck_usd_h"),
@@ -766,10 +769,10 @@ def _tntp_network(
             tp = trips_path() if callable(trips_path) else trips_path
         table = assignment.read_trips(tp)
         first = ff.get("first_thru_node", raw.first_thru_node, int)  # the trip table's model's, not the trucks'
-        block = bool(centroid_ids.size) if centroid_ids is not None else bool(np.any(node_ids < first))
+        zones = centroid_ids if centroid_ids is not None else node_ids[node_ids < first]
         res = _named(f.source, lambda: assignment.user_equilibrium(
             raw.init_node, raw.term_node, raw.free_flow_time, raw.capacity, raw.b, raw.power, table,
-            block_through_zones=block,
+            block_through_zones=bool(zones.size), zones=zones,
             relative_gap=ff.number("relative_gap", assignment.DEFAULT_RELATIVE_GAP, minimum=0.0),
             max_iterations=ff.get("max_iterations", assignment.DEFAULT_MAX_ITERATIONS, int)))
         note = (f"nominal flows are the user-equilibrium flows of {Path(tp).name} ({table.total:,.0f} trips"
