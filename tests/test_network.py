@@ -220,3 +220,27 @@ def test_great_circle_km():
 def test_planar_distance_km():
     assert float(planar_distance_km(0, 0, 3, 4, 1.0)) == 5.0
     assert float(planar_distance_km(0, 0, 3000, 4000, 0.0003048)) == pytest.approx(5000 * 0.0003048)
+
+
+@pytest.mark.parametrize("changes, match", [
+    (dict(tail=np.array(["a"] * 9)), r"tail is not an array of integers"),
+    (dict(edge_class=np.r_[0.5, np.zeros(8)]), r"edge_class is not an array of integers \(not whole numbers\)"),
+    (dict(edge_class=np.zeros(9, bool)), r"edge_class is not an array of integers"),
+    (dict(node_ids=np.r_[np.arange(10.0, 15.0), np.nan]), r"node_ids is not an array of integers"),
+    (dict(length_km=[object()] * 9), r"length_km is not an array of numbers"),
+    (dict(through=np.array(["yes"] * 6)), r"through is not an array of booleans"),
+    (dict(tail=np.zeros((9, 1), int)), r"tail has shape \(9, 1\), expected one dimension"),
+    (dict(class_names="two-lane"), r"class_names is 'two-lane', expected distinct non-empty class names"),
+    (dict(class_names=["a", "a"]), r"class_names is \['a', 'a'\], expected distinct"),
+    (dict(class_names=[1, 2]), r"class_names is \[1, 2\]"),
+    (dict(capacity_veh_h=np.ones(3)), r"capacity_veh_h has shape \(3,\), expected \(9,\)"),
+    (dict(name=5), r"the name must be a string"),
+])
+def test_values_of_the_wrong_type_are_refused(changes, match):
+    with pytest.raises(InputError, match=match):
+        network(**changes)
+
+
+def test_integral_floats_are_accepted_as_ids():
+    net = network(node_ids=np.arange(10.0, 16.0), tail=[float(e[0]) for e in EDGES])
+    assert net.node_ids.dtype == np.int64 and net.tail.tolist() == [e[0] for e in EDGES]

@@ -21,7 +21,7 @@ import pytest
 
 from bimodal import tntp
 from bimodal.errors import InputError
-from bimodal.network import great_circle_km
+from bimodal.network import great_circle_km, thaw
 from bimodal.scenario import Scenario, builtin_scenarios, load_scenario, scenario_from_dict
 
 DATA = Path(__file__).resolve().parent / "data" / "scenario"
@@ -106,7 +106,7 @@ def test_good_inline_file():
     assert (sc.parcels_per_truck, sc.truck_cost_usd_h, sc.drone_cost_usd_h, sc.budget_usd_h) == (125, 30, 0.5, 1000)
     assert sc.drone_speed_km_h == 25.0 and sc.beta_veh_h == 600.0
     assert sc.gammas == (0.0, 1.0) and sc.formulation == "link" and sc.max_path_edges == 3 and sc.k_shortest is None
-    assert sc.settings == base("good_inline")
+    assert thaw(sc.settings) == base("good_inline")
 
 
 def test_good_tntp_file():
@@ -372,7 +372,7 @@ def test_link_end_missing_from_the_node_file(tmp_path, monkeypatch):
 # ------------------------------------------------------------------------------ reading files
 def test_no_such_scenario(tmp_path):
     with pytest.raises(InputError, match=r"^nonesuch: no such scenario file or built-in scenario \(built-ins: "
-                                         r"anaheim, chicago-regional-hubs, chicago-regional, .*sioux-falls") as info:
+                                         r"anaheim, .*chicago-regional-hubs, chicago-regional, .*sioux-falls") as info:
         load_scenario("nonesuch")
     assert "example" in str(info.value)
     for p in (tmp_path / "missing.toml", tmp_path):
@@ -510,7 +510,7 @@ def test_builtin_loads(name, networks_dir):
     # frozen all the way down
     for a in (sc.demand_parcels_h, sc.drone_distance_km, net.tail, net.head, net.length_km, net.nominal_flow_veh_h,
               net.edge_class, net.through, net.node_ids, net.xy):
-        assert not a.flags.writeable
+        assert a is None or not a.flags.writeable  # (xy is None for a network without coordinates)
 
 
 def test_builtin_sizes(networks_dir):
@@ -632,3 +632,128 @@ def test_broken_operations(tmp_path, path, value, match):
     d = _two_hubs()
     _set(path, value)(d)
     load_broken(tmp_path, d, match)
+
+
+# ------------------------------------------------------------------------------ unknown fields
+# A field nothing reads is refused (naming the file and the field, with the nearest field of
+# its table), never silently ignored with the default used instead.
+UNKNOWN_CASES = [
+    # (document, change path, value, the message's field and hint)
+    ("good_inline", "solve.formulaton", "link", r"unknown field 'solve.formulaton' \(did you mean 'solve.formulation'\?"),
+    ("good_inline", "solve.max_path_edge", 20, r"unknown field 'solve.max_path_edge' \(did you mean "
+                                               r"'solve.max_path_edges'\?"),
+    ("good_inline", "solv", {"gammas": [0.5]}, r"unknown field 'solv' \(did you mean 'solve'\?"),
+    ("good_inline", "titel", "x", r"unknown field 'titel' \(did you mean 'title'\?"),
+    ("good_inline", "costs.budget", 5.0, r"unknown field 'costs.budget' \(did you mean 'costs.budget_usd_h'\?"),
+    ("good_inline", "network.nodes[1].through_", False, r"unknown field 'network.nodes\[1\].through_' \(did you mean "
+                                                        r"'network.nodes\[1\].through'\?"),
+    ("good_inline", "network.edges[0].lenght_km", 1.0, r"unknown field 'network.edges\[0\].lenght_km'"),
+    ("good_inline", "network.dataset", "sioux-falls", r"unknown field 'network.dataset' \(\[network\] has "),
+    ("good_inline", "demand.destinations", "zones", r"unknown field 'demand.destinations'"),  # per-node: unused
+    ("good_inline", "hub.rule", "nearest-demand-centroid", r"unknown field 'hub.rule'"),  # hub.node given
+    ("good_tntp", "network.coordinates.unit", "km", None),  # planar: read
+    ("good_tntp", "network.length.unit", "km", r"unknown field 'network.length.unit'"),  # rule coordinates
+    ("good_tntp", "network.nominal_flow.beta_veh_h", 100.0, r"unknown field 'network.nominal_flow.beta_veh_h'"),
+    ("good_tntp", "network.files.flows", "x.txt", r"unknown field 'network.files.flows' \(did you mean "
+                                                  r"'network.files.flow'\?"),
+    ("good_tntp", "network.road_class.treshold_veh_h", 5, r"did you mean 'network.road_class.threshold_veh_h'\?"),
+]
+
+
+@pytest.mark.parametrize("doc, path, value, match", UNKNOWN_CASES, ids=[c[1] for c in UNKNOWN_CASES])
+def test_unknown_fields_are_refused_with_the_nearest(tmp_path, doc, path, value, match):
+    d = base(doc)
+    _set(path, value)(d)
+    if match is None:
+        for f in DATA.glob("tiny_*.tntp.txt"):
+            (tmp_path / f.name).write_bytes(f.read_bytes())
+        load_scenario(write(tmp_path, d))
+        return
+    msg = load_broken(tmp_path, d, match)
+    assert msg.endswith("a field this scenario does not read is refused, not ignored)")
+
+
+@pytest.mark.parametrize("path, value, match", [
+    ("hubs[1].drone_rang_km", 5.0, r"unknown field 'hubs\[1\].drone_rang_km' \(did you mean 'hubs\[1\].drone_range_km'"),
+    ("hubs[0].fleet", 5.0, r"unknown field 'hubs\[0\].fleet'"),
+    ("payload", {"shares": 0.5}, r"unknown field 'payload.shares' \(did you mean 'payload.share'\?"),
+    ("zones", {"polygon": [[[0, 0], [1, 0], [1, 1]]]}, r"unknown field 'zones.polygon' \(did you mean 'zones.polygons'"),
+])
+def test_unknown_fields_in_operations_tables(tmp_path, path, value, match):
+    d = _two_hubs()
+    _set(path, value)(d)
+    load_broken(tmp_path, d, match)
+
+
+def test_a_misspelt_required_field_is_named_in_the_missing_field_error(tmp_path):
+    d = base("good_inline")
+    d["costs"]["parcels_per_truk"] = d["costs"].pop("parcels_per_truck")
+    load_broken(tmp_path, d, r"missing field 'costs.parcels_per_truck' \(is 'costs.parcels_per_truk' a misspelling")
+    d = base("good_inline")
+    d["drones"] = d.pop("drone")
+    load_broken(tmp_path, d, r"missing table \[drone\] \(is 'drones' a misspelling of it\?\)")
+
+
+def test_k_shortest_and_max_path_edges_in_one_scenario_conflict(tmp_path):
+    d = base("good_inline")
+    d["solve"]["k_shortest"] = 2  # max_path_edges = 3 is there already
+    load_broken(tmp_path, d, r"field 'solve.k_shortest' and 'solve.max_path_edges' both choose the path form's paths")
+
+
+def test_every_builtin_reads_every_field(networks_dir):
+    """The built-in files hold no field the reader ignores (they load under the strict check)."""
+    for name in BUILTINS:
+        assert load_scenario(name, data_dir=networks_dir).name == name
+
+
+def test_deeply_nested_toml_is_refused(tmp_path):
+    p = tmp_path / "deep.toml"
+    p.write_text("x = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(InputError, match=r"deep.toml: (not a scenario \(TOML nested too deeply\)|not valid TOML)"):
+        load_scenario(p)
+
+
+# ------------------------------------------------------------------------------ frozen settings
+def test_settings_are_frozen_deeply(tmp_path):
+    sc = load_scenario(DATA / "good_inline.toml")
+    with pytest.raises(TypeError):
+        sc.settings["solve"]["formulation"] = "link"  # type: ignore[index]
+    with pytest.raises(TypeError):
+        sc.settings["network"]["nodes"][0]["id"] = 9  # type: ignore[index]
+    with pytest.raises((TypeError, AttributeError)):
+        sc.settings["solve"]["gammas"].append(0.25)  # type: ignore[union-attr]
+    json.dumps(sc.settings)  # still a JSON document
+    assert isinstance(sc.settings, dict) and sc.settings["solve"]["gammas"] == (0.0, 1.0)
+    # the caller's document is not frozen or shared
+    d = base("good_inline")
+    sc = scenario_from_dict(d, source="doc")
+    d["solve"]["gammas"].append(0.25)
+    assert sc.settings["solve"]["gammas"] == (0.0, 1.0)
+    import pickle
+
+    again = pickle.loads(pickle.dumps(sc.settings))
+    with pytest.raises(TypeError):
+        again["name"] = "x"
+
+
+@pytest.mark.parametrize("changes, match", [
+    (dict(hub=1.5), r"hub is 1.5, expected an integer"),
+    (dict(hub=True), r"hub is True, expected an integer"),
+    (dict(max_path_edges="8"), r"max_path_edges is '8', expected an integer >= 1"),
+    (dict(k_shortest=2.5), r"k_shortest is 2.5, expected an integer >= 1"),
+    (dict(gammas=0.5), r"gammas is 0.5, expected a sequence of weights"),
+    (dict(gammas=np.array([0.0, 1.0])), None),
+    (dict(title=5), r"title is 5, expected a string"),
+    (dict(settings=[1]), r"settings is list, expected a mapping"),
+    (dict(network="net"), r"network is str, expected a RoadNetwork"),
+    (dict(operations="ops"), r"operations is str, expected Operations or None"),
+    (dict(coord_system="utm"), r"coord_system is 'utm'"),
+    (dict(coord_unit_km=0.0), r"coord_unit_km is 0.0, expected a number > 0"),
+])
+def test_scenario_refuses_values_of_the_wrong_type(changes, match):
+    sc = load_scenario(DATA / "good_inline.toml")
+    if match is None:
+        assert sc.replace(**changes).gammas == (0.0, 1.0)
+        return
+    with pytest.raises(InputError, match=r"^scenario 'tiny': " + match):
+        sc.replace(**changes)

@@ -222,8 +222,16 @@ class LatencyModel:
 
         Every field is checked for its type and range, unknown fields are refused (with the
         nearest valid name), and ``w_s`` (the weights in seconds, if given) must agree
-        with ``w``. The message names the file and the field.
+        with ``w``. The message names the file and the field, on one line.
         """
+        try:
+            return cls._from_dict(data, source_path)
+        except LatencyModelError as err:
+            one_line(err)
+            raise
+
+    @classmethod
+    def _from_dict(cls, data: Mapping[str, Any], source_path: str | None) -> "LatencyModel":
         where = source_path or "latency model"
         if not isinstance(data, Mapping):
             raise LatencyModelError(f"{where}: expected a JSON object")
@@ -253,6 +261,14 @@ class LatencyModel:
     @classmethod
     def load(cls, path: str | Path) -> "LatencyModel":
         """Read and validate a latency-model JSON file."""
+        try:
+            return cls._load(path)
+        except LatencyModelError as err:
+            one_line(err)
+            raise
+
+    @classmethod
+    def _load(cls, path: str | Path) -> "LatencyModel":
         p = Path(path)
         try:
             text = p.read_text(encoding="utf-8")
@@ -313,6 +329,21 @@ class LatencyModel:
             },
             "provenance": thaw(self.provenance),
         }
+
+
+#: What ``str.splitlines`` breaks lines at.
+_LINE_BREAKS = "\r\n\v\f\x1c\x1d\x1e\x85\u2028\u2029"
+
+
+def one_line(err: BaseException) -> None:
+    """Escape the line breaks in ``err``'s message in place (a file name or a key read from a
+    file may hold them), so that the message stays one line."""
+    msg = str(err)
+    breaks = [c for c in _LINE_BREAKS if c in msg]
+    if breaks:
+        for c in breaks:
+            msg = msg.replace(c, repr(c)[1:-1])
+        err.args = (msg,)
 
 
 def _is_number(v: Any) -> bool:

@@ -55,9 +55,19 @@ class FrozenDict(dict):
         return self
 
 
+_SCALAR_TYPES = frozenset({int, float, str, bool, type(None), bytes, complex})
+
+
 def freeze(value):
     """A deeply read-only copy of ``value``: mappings become :class:`FrozenDict`, lists and
     tuples tuples, sets frozensets, numpy arrays read-only copies; scalars stay as they are."""
+    t = type(value)
+    if t in _SCALAR_TYPES:
+        return value
+    if t is list or t is tuple:
+        if all(type(v) in _SCALAR_TYPES for v in value):  # the common case: a list of numbers
+            return value if t is tuple else tuple(value)
+        return tuple(freeze(v) for v in value)
     if isinstance(value, FrozenDict):
         return value if all(_is_frozen(v) for v in value.values()) else FrozenDict(
             {k: freeze(v) for k, v in value.items()})
@@ -73,6 +83,8 @@ def freeze(value):
 
 
 def _is_frozen(value) -> bool:
+    if type(value) in _SCALAR_TYPES:
+        return True
     if isinstance(value, FrozenDict):
         return all(_is_frozen(v) for v in value.values())
     if isinstance(value, tuple):
@@ -152,10 +164,26 @@ class RoadNetwork:
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        where = f"network {self.name!r}"
+        if not isinstance(self.name, str):
+            raise InputError(f"{where}: the name must be a string")
+
         def arr(name, dtype):
             # a copy: the caller's array stays writable, and writing to it (or to a view of
             # it) later cannot change the validated network
-            a = np.array(getattr(self, name), dtype=dtype, order="C", copy=True)
+            raw = getattr(self, name)
+            try:
+                src = np.asarray(raw)
+                if src.dtype.kind in "OSUV" or dtype is bool and src.dtype.kind not in "bi" \
+                        or dtype is np.int64 and src.dtype.kind == "b":
+                    raise TypeError(src.dtype)
+                if dtype is np.int64 and src.dtype.kind == "f" and not (
+                        np.all(np.isfinite(src)) and np.all(src == np.round(src)) and np.all(np.abs(src) < 2**62)):
+                    raise TypeError("not whole numbers")
+                a = np.array(src, dtype=dtype, order="C", copy=True)
+            except (TypeError, ValueError, OverflowError) as err:
+                what = {np.int64: "integers", np.float64: "numbers", bool: "booleans"}[dtype]
+                raise InputError(f"{where}: {name} is not an array of {what} ({err})") from err
             a.setflags(write=False)
             object.__setattr__(self, name, a)
             return a
@@ -167,7 +195,8 @@ class RoadNetwork:
         f0 = arr("nominal_flow_veh_h", np.float64)
         through = arr("through", bool)
         n, m = node_ids.size, tail.size
-        where = f"network {self.name!r}"
+        if tail.ndim != 1:
+            raise InputError(f"{where}: tail has shape {tail.shape}, expected one dimension")
         if node_ids.ndim != 1 or np.unique(node_ids).size != n:
             raise InputError(f"{where}: node ids must be unique")
         for nm, a, size in (("head", head, m), ("length_km", length, m), ("edge_class", cls, m),
@@ -185,11 +214,17 @@ class RoadNetwork:
         if not np.all(np.isfinite(f0)) or np.any(f0 < 0):
             e = int(np.flatnonzero(~(np.isfinite(f0) & (f0 >= 0)))[0])
             raise InputError(f"{where}: edge {self.edge_label(e)} has nominal flow {float(f0[e])!r} veh/h, expected >= 0")
+        names = self.class_names
+        if isinstance(names, str) or not all(isinstance(c, str) and c for c in names) \
+                or len(set(names)) != len(names):
+            raise InputError(f"{where}: class_names is {names!r}, expected distinct non-empty class names")
+        object.__setattr__(self, "class_names", tuple(names))
         if m and (cls.min() < 0 or cls.max() >= len(self.class_names)):
             raise InputError(f"{where}: edge class index outside 0..{len(self.class_names) - 1}")
-        object.__setattr__(self, "class_names", tuple(self.class_names))
         if self.capacity_veh_h is not None:
-            arr("capacity_veh_h", np.float64)
+            cap = arr("capacity_veh_h", np.float64)
+            if cap.shape != (m,):
+                raise InputError(f"{where}: capacity_veh_h has shape {cap.shape}, expected ({m},)")
         if self.xy is not None:
             xy = arr("xy", np.float64)
             if xy.shape != (n, 2):

@@ -10,7 +10,9 @@ Built-in scenarios live in ``bimodal/scenarios/*.toml`` (``example``, ``sioux-fa
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
+import difflib
 import numbers
 import tomllib
 from dataclasses import dataclass, field
@@ -20,8 +22,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .errors import InputError
-from .network import FOOT_KM, RoadNetwork, great_circle_km, planar_distance_km
+from .errors import BimodalError, InputError
+from .latency import one_line
+from .network import FOOT_KM, RoadNetwork, freeze, great_circle_km, planar_distance_km
 from .operations import Hubs, Operations, drone_edges, pair_distance_km
 
 __all__ = ["Scenario", "load_scenario", "builtin_scenarios", "scenario_from_dict"]
@@ -115,6 +118,20 @@ class Scenario:
 
     def __post_init__(self) -> None:
         where = f"scenario {self.name!r}"
+        if not isinstance(self.network, RoadNetwork):
+            raise InputError(f"{where}: network is {type(self.network).__name__}, expected a RoadNetwork")
+        for nm in ("name", "title", "source", "drones_unavailable"):
+            if not isinstance(getattr(self, nm), str):
+                raise InputError(f"{where}: {nm} is {getattr(self, nm)!r}, expected a string")
+        for nm, optional in (("hub", False), ("max_path_edges", False), ("k_shortest", True),
+                             ("coord_epsg", True)):
+            v = getattr(self, nm)
+            if v is None and optional:
+                continue
+            if not _is_integer(v) or nm in ("max_path_edges", "k_shortest") and v < 1:
+                expected = "an integer >= 1" if nm in ("max_path_edges", "k_shortest") else "an integer"
+                raise InputError(f"{where}: {nm} is {v!r}, expected {expected}")
+            object.__setattr__(self, nm, int(v))
         n = self.network.n_nodes
         # copies: the caller's arrays stay writable and cannot change the validated scenario
         d = np.array(self.demand_parcels_h, dtype=float, order="C", copy=True)
@@ -152,19 +169,30 @@ class Scenario:
             v = getattr(self, nm)
             if not (_is_number(v) and np.isfinite(v) and v >= 0):
                 raise InputError(f"{where}: {nm} is {_show(v)}, expected a number >= 0")
+        if isinstance(self.gammas, (str, bytes, Mapping)) or not hasattr(self.gammas, "__iter__"):
+            raise InputError(f"{where}: gammas is {self.gammas!r}, expected a sequence of weights in [0, 1]")
+        object.__setattr__(self, "gammas", tuple(self.gammas))
         if not self.gammas:
             raise InputError(f"{where}: no gammas; expected at least one weight in [0, 1]")
         for g in self.gammas:
             if not (_is_number(g) and 0.0 <= float(g) <= 1.0):
                 raise InputError(f"{where}: gamma {_show(g)} outside [0, 1]")
         object.__setattr__(self, "gammas", tuple(float(g) for g in self.gammas))
-        if self.formulation not in FORMULATIONS:
+        if not isinstance(self.formulation, str) or self.formulation not in FORMULATIONS:
             raise InputError(f"{where}: formulation {self.formulation!r}, expected one of {FORMULATIONS}")
-        if int(self.max_path_edges) < 1:
-            raise InputError(f"{where}: max_path_edges is {self.max_path_edges!r}, expected an integer >= 1")
-        if self.k_shortest is not None and int(self.k_shortest) < 1:
-            raise InputError(f"{where}: k_shortest is {self.k_shortest!r}, expected an integer >= 1")
+        if not isinstance(self.settings, Mapping):
+            raise InputError(f"{where}: settings is {type(self.settings).__name__}, expected a mapping")
+        object.__setattr__(self, "settings", freeze(self.settings))  # deeply read-only (FrozenDict, tuples)
+        if not (isinstance(self.assumptions, (list, tuple)) and all(isinstance(a, str) for a in self.assumptions)):
+            raise InputError(f"{where}: assumptions is {self.assumptions!r}, expected a sequence of strings")
+        object.__setattr__(self, "assumptions", tuple(self.assumptions))
+        if self.coord_system not in ("planar", "lonlat", "none"):
+            raise InputError(f"{where}: coord_system is {self.coord_system!r}, expected planar, lonlat or none")
+        if not (_is_number(self.coord_unit_km) and np.isfinite(self.coord_unit_km) and self.coord_unit_km > 0):
+            raise InputError(f"{where}: coord_unit_km is {_show(self.coord_unit_km)}, expected a number > 0")
         ops = self.operations
+        if ops is not None and not isinstance(ops, Operations):
+            raise InputError(f"{where}: operations is {type(ops).__name__}, expected Operations or None")
         if ops is not None:
             if int(ops.hubs.node[0]) != self.hub:
                 raise InputError(f"{where}: hub is node index {self.hub}, but the first of the operations' hubs "
@@ -257,6 +285,13 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
 
 
+def _is_integer(v: Any) -> bool:
+    """An integer (int or numpy integer, or a float with an integral value), not a bool."""
+    if isinstance(v, (bool, np.bool_)):
+        return False
+    return isinstance(v, numbers.Integral) or isinstance(v, numbers.Real) and float(v).is_integer()
+
+
 def _show(v: Any) -> str:
     """A value for a message: numbers plainly (``0.5``, not ``np.float64(0.5)``)."""
     return repr(float(v)) if _is_number(v) else repr(v)
@@ -284,6 +319,14 @@ def load_scenario(name_or_path: str | Path, *, data_dir: str | Path | None = Non
         Folder laid out like the TransportationNetworks repository, overriding
         ``BIMODAL_DATA`` for catalogue networks.
     """
+    try:
+        return _load_scenario(name_or_path, data_dir=data_dir)
+    except BimodalError as err:
+        one_line(err)  # a file name may hold a line break
+        raise
+
+
+def _load_scenario(name_or_path: str | Path, *, data_dir: str | Path | None) -> Scenario:
     s = str(name_or_path)
     ref = resources.files("bimodal").joinpath("scenarios", f"{s}.toml")
     if not s.endswith(".toml") and ref.is_file():
@@ -304,28 +347,83 @@ def load_scenario(name_or_path: str | Path, *, data_dir: str | Path | None = Non
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise InputError(f"{source}: not valid TOML ({err})") from err
+    except RecursionError as err:  # arrays or inline tables nested thousands deep
+        raise InputError(f"{source}: not a scenario (TOML nested too deeply)") from err
     return scenario_from_dict(data, source=source, base_dir=base, data_dir=data_dir)
 
 
+#: While :func:`scenario_from_dict` reads a document: id of every table read -> (the table,
+#: source, prefix, the keys looked up in it). What is in a table but was never looked up is
+#: refused (a misspelt or misplaced field must not be silently ignored).
+_TABLES: contextvars.ContextVar[dict | None] = contextvars.ContextVar("bimodal_scenario_tables", default=None)
+
+
+class _Tracked(Mapping):
+    """A read-only view of a table that records every key looked up (``in``, ``[]``, ``get``;
+    iterating counts as looking at every key)."""
+
+    __slots__ = ("raw", "read")
+
+    def __init__(self, raw: Mapping[str, Any], read: set) -> None:
+        self.raw, self.read = raw, read
+
+    def __getitem__(self, key):
+        self.read.add(key)
+        return self.raw[key]
+
+    def __contains__(self, key) -> bool:
+        self.read.add(key)
+        return key in self.raw
+
+    def get(self, key, default=None):
+        self.read.add(key)
+        return self.raw.get(key, default)
+
+    def __iter__(self):
+        self.read.update(self.raw)
+        return iter(self.raw)
+
+    def __len__(self) -> int:
+        return len(self.raw)
+
+    def __repr__(self) -> str:
+        return repr(self.raw)
+
+
 class _Fields:
-    """Typed access to a TOML table with messages naming file and field."""
+    """Typed access to a TOML table with messages naming file and field.
+
+    Inside :func:`scenario_from_dict` every key looked up is recorded, so that the fields
+    nobody read can be refused at the end (:func:`_refuse_unread`).
+    """
 
     def __init__(self, data: Mapping[str, Any], source: str, prefix: str = ""):
+        if isinstance(data, _Tracked):
+            data = data.raw
         if not isinstance(data, Mapping):
             raise InputError(f"{source}: [{prefix.rstrip('.')}] must be a table")
-        self.data, self.source, self.prefix = data, source, prefix
+        tables = _TABLES.get()
+        read: set = set()
+        if tables is not None:
+            read = tables.setdefault(id(data), (data, source, prefix, set()))[3]
+        self.data, self.source, self.prefix = _Tracked(data, read), source, prefix
+
+    def _misspelt(self, key: str) -> str:
+        """`` (is 'x' a misspelling of it?)`` for an unread key of this table close to ``key``."""
+        near = difflib.get_close_matches(key, [k for k in self.data.raw if isinstance(k, str) and k != key], n=1)
+        return f" (is '{self.prefix}{near[0]}' a misspelling of it?)" if near else ""
 
     def sub(self, key: str, required: bool = True) -> "_Fields":
         if key not in self.data:
             if required:
-                raise InputError(f"{self.source}: missing table [{self.prefix}{key}]")
+                raise InputError(f"{self.source}: missing table [{self.prefix}{key}]{self._misspelt(key)}")
             return _Fields({}, self.source, f"{self.prefix}{key}.")
         return _Fields(self.data[key], self.source, f"{self.prefix}{key}.")
 
     def get(self, key: str, default: Any = ..., kind: type | tuple = object) -> Any:
         if key not in self.data:
             if default is ...:
-                raise InputError(f"{self.source}: missing field '{self.prefix}{key}'")
+                raise InputError(f"{self.source}: missing field '{self.prefix}{key}'{self._misspelt(key)}")
             return default
         v = self.data[key]
         if kind is float and isinstance(v, int) and not isinstance(v, bool):
@@ -360,7 +458,55 @@ def scenario_from_dict(
     base_dir: Path | None = None,
     data_dir: str | Path | None = None,
 ) -> Scenario:
-    """Build a :class:`Scenario` from a parsed scenario document (see the built-in files)."""
+    """Build a :class:`Scenario` from a parsed scenario document (see the built-in files).
+
+    The document is checked strictly: types, ranges and conflicts where each field is read,
+    and at the end every field that nothing read (a misspelt ``formulaton``, a ``[solv]``
+    table, ``unit`` for lon/lat coordinates) is refused naming the file and the field, with
+    the nearest field the table does have.
+
+    Raises
+    ------
+    InputError
+        Naming ``source``, the field and the value.
+    """
+    tables: dict = {}
+    token = _TABLES.set(tables)
+    try:
+        sc = _scenario_from_dict(data, source=source, base_dir=base_dir, data_dir=data_dir)
+        _refuse_unread(tables)
+    except BimodalError as err:
+        one_line(err)
+        raise
+    finally:
+        _TABLES.reset(token)
+    return sc
+
+
+def _refuse_unread(tables: dict) -> None:
+    """Refuse the first field of a table read by :func:`scenario_from_dict` that nothing read."""
+    for data, source, prefix, read in tables.values():
+        for key in data:
+            if key in read:
+                continue
+            known = sorted(k for k in read if isinstance(k, str))
+            near = difflib.get_close_matches(str(key), known, n=1, cutoff=0.6)
+            table = f"[{prefix.rstrip('.')}]" if prefix else "the top level"
+            if near:
+                hint = f"did you mean {prefix + near[0]!r}?"
+            else:
+                hint = f"{table} has {', '.join(repr(prefix + k) for k in known) or 'no fields here'}"
+            raise InputError(f"{source}: unknown field {prefix + str(key)!r} ({hint}; a field this scenario does "
+                             "not read is refused, not ignored)")
+
+
+def _scenario_from_dict(
+    data: Mapping[str, Any],
+    *,
+    source: str,
+    base_dir: Path | None,
+    data_dir: str | Path | None,
+) -> Scenario:
     top = _Fields(data, source)
     name = top.get("name", kind=str)
     net_f = top.sub("network")
@@ -371,7 +517,9 @@ def scenario_from_dict(
         coord_system, coord_unit_km = "planar", 1.0
         xy = coords_km
     else:
-        network, xy, coord_system, coord_unit_km, extra = _tntp_network(net_f, name, base_dir, data_dir, kind)
+        # (a reader's message names its file and line; this names the scenario too)
+        network, xy, coord_system, coord_unit_km, extra = _named(
+            source, lambda: _tntp_network(net_f, name, base_dir, data_dir, kind))
 
     if "hubs" in top.data:
         if "hub" in top.data:
@@ -406,12 +554,12 @@ def scenario_from_dict(
     if not gammas or not all(_is_number(g) and 0.0 <= g <= 1.0 for g in gammas):
         raise InputError(f"{solve.where('gammas')} is {gammas!r}, expected a non-empty list of numbers in [0, 1]")
     k_short = solve.get("k_shortest", None, int)
+    if k_short is not None and k_short >= 1 and "max_path_edges" in solve.data:
+        raise InputError(f"{solve.where('k_shortest')} and 'solve.max_path_edges' both choose the path form's "
+                         "paths (the k shortest per destination, or all within K edges); give one")
     operations = None
     if no_drones and (hub_tables is not None or "payload" in top.data or "zones" in top.data):
         raise InputError(f"{source}: [[hubs]], [payload] and [zones] need node coordinates; {no_drones}")
-    if "distances" in drone_f.data and (hub_tables is not None or "payload" in top.data or "zones" in top.data):
-        raise InputError(f"{drone_f.where('distances')}: drone distances from a file are for the one-hub set-up; "
-                         "[[hubs]], [payload] and [zones] take their flights from the node coordinates")
     if "distances" in drone_f.data and (hub_tables is not None or "payload" in top.data or "zones" in top.data):
         raise InputError(f"{drone_f.where('distances')}: drone distances from a file are for the one-hub set-up; "
                          "[[hubs]], [payload] and [zones] take their flights from the node coordinates")
@@ -602,7 +750,7 @@ def _zones(f: _Fields, base_dir: Path | None) -> tuple:
         path = path if path.is_absolute() or base_dir is None else base_dir / path
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
             raise InputError(f"{f.where('file')}: cannot read GeoJSON {path} ({err})") from err
         feats = doc.get("features", [doc]) if isinstance(doc, dict) else None
         if not isinstance(feats, list):
@@ -712,6 +860,8 @@ def _tntp_network(
             v = files.get(key, ... if required else None, str)
             if v is None:
                 return None
+            if not v.strip():
+                raise InputError(f"{files.where(key)} is {v!r}, expected a file name")
             p = Path(v)
             return p if p.is_absolute() or base_dir is None else base_dir / p
 
