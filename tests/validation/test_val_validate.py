@@ -22,6 +22,7 @@ def _stable(doc: dict) -> dict:
     for p in d["plans"]:
         for s in p["seeds"]:
             s.pop("sumo_wall_s")
+            s.pop("sumo_cpu_s")
     return d
 
 

@@ -138,7 +138,7 @@ def plan_report(plan, records: Sequence[Mapping[str, Any]], measure_h: float, ba
             "parcel_paths_estimated_from_edges": lat["paths_estimated_from_edges"],
             "realised_geh_max": float(g.max()) if g.size else 0.0,
             "realised_geh_share_below_5": float((g < 5).mean()) if g.size else 1.0,
-            "sumo_wall_s": rec["sumo_wall_s"], "api": rec.get("api"),
+            "sumo_wall_s": rec["sumo_wall_s"], "sumo_cpu_s": rec.get("sumo_cpu_s"), "api": rec.get("api"),
             "_counts": lat["realised_count_veh_h"], "_geh": g,
         })
         if not h["gridlocked"]:
@@ -275,7 +275,7 @@ def markdown(doc: Mapping[str, Any]) -> str:
                     lines.append(f"| {c} | {vt} | {a['n_edges']} | {a['bias_s']:+.1f} | {a['bias_pct']:+.1f} | "
                                  f"{a['mape_pct']:.1f} | {r2} |")
         lines += ["", "| seed | status | f0 inserted | backlog start -> end | teleports jam/yield/lane | collisions | "
-                  "trucks unfinished | stops made/expected | GEH<5 | SUMO s |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  "trucks unfinished | stops made/expected | GEH<5 | SUMO wall / CPU s |", "|---|---|---|---|---|---|---|---|---|---|"]
         for s in r["seeds"]:
             h = s["health"]
             tp = h["teleports"]
@@ -283,7 +283,8 @@ def markdown(doc: Mapping[str, Any]) -> str:
                          f"{h['backlog_at_measure_start']} -> {h['backlog_at_end']} | {tp['jam']}/{tp['yield']}/"
                          f"{tp['wrong_lane']} | {h['collisions']} | {h['trucks_unfinished']} of {h['trucks_measured']} | "
                          f"{s['truck_stops']['made']}/{s['truck_stops']['expected']} | "
-                         f"{100 * s['realised_geh_share_below_5']:.0f}% | {s['sumo_wall_s']:.1f} |")
+                         f"{100 * s['realised_geh_share_below_5']:.0f}% | {s['sumo_wall_s']:.1f} / "
+                         f"{'n/a' if s.get('sumo_cpu_s') is None else format(s['sumo_cpu_s'], '.1f')} |")
         lines.append("")
     for c in doc["drones_comparison"]:
         sim = c["simulated_change_min"]
@@ -349,7 +350,7 @@ def write_report(doc: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
                               "trucks_measured": h["trucks_measured"], "trucks_unfinished": h["trucks_unfinished"],
                               "stops_made": s["truck_stops"]["made"], "stops_expected": s["truck_stops"]["expected"],
                               "realised_geh_share_below_5": s["realised_geh_share_below_5"],
-                              "sumo_wall_s": s["sumo_wall_s"]})
+                              "sumo_wall_s": s["sumo_wall_s"], "sumo_cpu_s": s.get("sumo_cpu_s")})
     with atomic_directory(out, parameter="out") as stage:
         atomic_write_text(stage / "validation.json", json.dumps(doc, indent=1) + "\n")
         atomic_write_csv(stage / "edges.csv", edge_rows)
