@@ -157,3 +157,42 @@ def test_write_gmns_of_a_network_without_coordinates(tmp_path, model):
     doc2["network"]["nominal_flow"] = {"rule": "best-known-flow"}
     back = scenario_from_dict(doc2, source="y")
     np.testing.assert_array_equal(back.network.nominal_flow_veh_h, sc.network.nominal_flow_veh_h)
+
+
+def test_gmns_demand_by_zone(tmp_path, monkeypatch):
+    """A GMNS demand.csv (o_zone_id, d_zone_id, volume) onto the zones' nodes by node.zone_id,
+    assigned by the user-equilibrium rule."""
+    pytest.importorskip("aequilibrae")
+    monkeypatch.setenv("BIMODAL_CACHE", str(tmp_path / "cache"))
+    nodes = (DATA / "node.csv").read_text().splitlines()
+    zone = {"1": "101", "5": "100", "2": "102", "3": "102"}  # zone 102 has two nodes, 3 its centroid
+    out = [nodes[0] + ",zone_id"]
+    for ln in nodes[1:]:
+        nid = ln.split(",")[0]
+        if nid == "3":
+            ln = ln.replace(",,", ",centroid,", 1)
+        out.append(ln + "," + zone.get(nid, ""))
+    (tmp_path / "node.csv").write_text("\n".join(out) + "\n")
+    (tmp_path / "link.csv").write_text((DATA / "link.csv").read_text())
+    (tmp_path / "demand.csv").write_text("o_zone_id,d_zone_id,volume\n101,100,500\n101,102,100\n")
+    from bimodal import assignment
+
+    t = assignment.read_trips(tmp_path / "demand.csv")
+    assert t.by_zone and gmns.zone_nodes(tmp_path / "node.csv") == {101: 1, 100: 5, 102: 3}
+    mapped = gmns.trips_to_nodes(t, tmp_path / "node.csv")
+    assert not mapped.by_zone and mapped.origin.tolist() == [1, 1] and mapped.destination.tolist() == [5, 3]
+    doc = tomllib.loads((DATA / "scenario.toml").read_text())
+    doc["network"]["files"]["trips"] = "demand.csv"
+    doc["network"]["nominal_flow"] = {"rule": "user-equilibrium", "relative_gap": 1e-6}
+    sc = scenario_from_dict(doc, source="x", base_dir=tmp_path)
+    net = sc.network
+    out_of_1 = net.nominal_flow_veh_h[net.tail == net.index_of(1)].sum()
+    assert out_of_1 == pytest.approx(600.0, rel=1e-6)  # every trip leaves node 1
+    into_5 = net.nominal_flow_veh_h[net.head == net.index_of(5)].sum()
+    assert into_5 == pytest.approx(500.0, rel=1e-6)
+    (tmp_path / "demand.csv").write_text("o_zone_id,d_zone_id,volume\n101,999,5\n")
+    with pytest.raises(InputError, match="zone 999 has no node in"):
+        scenario_from_dict(doc, source="x", base_dir=tmp_path)
+    (tmp_path / "node.csv").write_text("\n".join(x.replace(",centroid,", ",,") for x in out) + "\n")
+    with pytest.raises(InputError, match=r"zone 102 has nodes \[2, 3\]; mark the one that stands for it"):
+        gmns.zone_nodes(tmp_path / "node.csv")

@@ -67,12 +67,16 @@ class TripTable:
         Trips per entry, vehicles per the table's period (as the capacities).
     source
         The file read (for messages and provenance).
+    by_zone
+        ``origin``/``destination`` are zone ids (a GMNS ``demand.csv``), not node numbers;
+        :func:`bimodal.gmns.trips_to_nodes` maps them to the zones' nodes.
     """
 
     origin: np.ndarray
     destination: np.ndarray
     trips: np.ndarray
     source: str = ""
+    by_zone: bool = False
 
     def __post_init__(self) -> None:
         o = np.array(self.origin, dtype=np.int64)
@@ -303,7 +307,9 @@ def _trips_slow(where: str, lines: list[str], body: int, n_zones: int) -> TripTa
 
 
 def read_trips_csv(path: str | os.PathLike[str]) -> TripTable:
-    """Read an OD CSV: columns ``origin,destination,trips`` (node numbers; other columns ignored).
+    """Read an OD CSV: columns ``origin,destination,trips`` (node numbers), or a GMNS
+    ``demand.csv``: ``o_zone_id,d_zone_id,volume`` (zone ids: ``by_zone``); other columns
+    are ignored.
 
     Raises
     ------
@@ -314,24 +320,28 @@ def read_trips_csv(path: str | os.PathLike[str]) -> TripTable:
     p = Path(path)
     text = "\n".join(_lines(p))
     reader = csv.DictReader(io.StringIO(text))
-    need = ("origin", "destination", "trips")
-    if reader.fieldnames is None or not set(need) <= {f.strip() for f in reader.fieldnames}:
-        raise InputError(f"{p}: expected a CSV with columns origin,destination,trips (got {reader.fieldnames})")
+    have = {f.strip() for f in reader.fieldnames or ()}
+    gmns = {"o_zone_id", "d_zone_id", "volume"} <= have and not {"origin", "destination", "trips"} <= have
+    if not ({"origin", "destination", "trips"} <= have or gmns):
+        raise InputError(f"{p}: expected a CSV with columns origin,destination,trips (node numbers) or "
+                         f"o_zone_id,d_zone_id,volume (GMNS zones) (got {reader.fieldnames})")
+    ko, kd, kt = ("o_zone_id", "d_zone_id", "volume") if gmns else ("origin", "destination", "trips")
     orig, dest, vals, at = [], [], [], []
     for i, row in enumerate(reader):
         row = {k.strip(): v for k, v in row.items() if k is not None}
         try:
-            o, d, v = int(row["origin"]), int(row["destination"]), float(row["trips"])
+            o, d, v = int(row[ko]), int(row[kd]), float(row[kt])
         except (TypeError, ValueError) as err:
-            raise InputError(f"{p}:{i + 2}: origin {row.get('origin')!r} destination {row.get('destination')!r} "
-                             f"trips {row.get('trips')!r} (expected two node numbers and a number)") from err
+            raise InputError(f"{p}:{i + 2}: {ko} {row.get(ko)!r} {kd} {row.get(kd)!r} {kt} {row.get(kt)!r} "
+                             f"(expected two {'zone ids' if gmns else 'node numbers'} and a number)") from err
         if not np.isfinite(v) or v < 0:
             raise InputError(f"{p}:{i + 2}: trips {v!r} (expected a number >= 0)")
         orig.append(o)
         dest.append(d)
         vals.append(v)
         at.append(i + 2)
-    return _table(str(p), np.asarray(orig, np.int64), np.asarray(dest, np.int64), np.asarray(vals, float), at)
+    t = _table(str(p), np.asarray(orig, np.int64), np.asarray(dest, np.int64), np.asarray(vals, float), at)
+    return TripTable(t.origin, t.destination, t.trips, source=t.source, by_zone=gmns)
 
 
 def _table(where: str, o: np.ndarray, d: np.ndarray, t: np.ndarray, at: list[int]) -> TripTable:

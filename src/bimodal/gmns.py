@@ -42,7 +42,8 @@ from .errors import InputError
 from .fileio import atomic_directory
 from .tntp import TntpNetwork
 
-__all__ = ["read_gmns", "centroids", "write_gmns", "LINK_RESULT_FIELDS", "NODE_RESULT_FIELDS"]
+__all__ = ["read_gmns", "centroids", "zone_nodes", "trips_to_nodes", "write_gmns", "LINK_RESULT_FIELDS",
+           "NODE_RESULT_FIELDS"]
 
 #: Plan results written as extra link fields.
 LINK_RESULT_FIELDS = ("road_class", "nominal_flow_veh_h", "truck_flow_veh_h", "latency_min", "latency_increase_pct",
@@ -195,6 +196,65 @@ def centroids(node: str | os.PathLike[str] | None) -> np.ndarray:
         return np.zeros(0, dtype=np.int64)
     ids = _column(npath, rows, ("node_id",), int)
     return ids[np.array([r["node_type"].lower() == "centroid" for r in rows], dtype=bool)]
+
+
+def zone_nodes(node: str | os.PathLike[str]) -> dict[int, int]:
+    """Zone id -> the node that stands for it, from a GMNS node file's ``zone_id`` column: the
+    zone's one node, or, of several, the one of ``node_type`` ``centroid``.
+
+    Raises
+    ------
+    InputError
+        No ``zone_id`` column, or a zone with several nodes and not exactly one centroid.
+    """
+    npath = Path(node)
+    _, rows = _rows(npath, ("node_id",), "node")
+    if "zone_id" not in rows[0]:
+        raise InputError(f"{npath}:1: no zone_id column; a demand by zone (o_zone_id, d_zone_id) needs the "
+                         "nodes' zone_id")
+    ids = _column(npath, rows, ("node_id",), int)
+    members: dict[int, list[int]] = {}
+    cent: dict[int, list[int]] = {}
+    for i, r in enumerate(rows):
+        if r["zone_id"] == "":
+            continue
+        try:
+            z = int(float(r["zone_id"]))
+        except ValueError:
+            raise InputError(f"{npath}:{i + 2}: zone_id {r['zone_id']!r} is not an integer") from None
+        members.setdefault(z, []).append(int(ids[i]))
+        if r.get("node_type", "").lower() == "centroid":
+            cent.setdefault(z, []).append(int(ids[i]))
+    out = {}
+    for z, nodes in members.items():
+        if len(nodes) == 1:
+            out[z] = nodes[0]
+        elif len(cent.get(z, [])) == 1:
+            out[z] = cent[z][0]
+        else:
+            raise InputError(f"{npath}: zone {z} has nodes {nodes[:6]}{' ...' if len(nodes) > 6 else ''}; mark the "
+                             "one that stands for it with node_type centroid")
+    return out
+
+
+def trips_to_nodes(trips, node: str | os.PathLike[str] | None):
+    """A trip table by zone (GMNS ``demand.csv``) onto the zones' nodes (:func:`zone_nodes`);
+    a table by node is returned as it is."""
+    from .assignment import TripTable
+
+    if not trips.by_zone:
+        return trips
+    if node is None:
+        raise InputError(f"{trips.source}: a demand by zone needs the GMNS node file (its zone_id column)")
+    zmap = zone_nodes(node)
+    zones = np.unique(np.concatenate([trips.origin, trips.destination]))
+    missing = [int(z) for z in zones if int(z) not in zmap]
+    if missing:
+        raise InputError(f"{trips.source}: zone {missing[0]} has no node in {node} (zone_id)"
+                         + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
+    o = np.array([zmap[int(z)] for z in trips.origin], dtype=np.int64)
+    d = np.array([zmap[int(z)] for z in trips.destination], dtype=np.int64)
+    return TripTable(o, d, trips.trips, source=trips.source)
 
 
 def _csv(rows: list[dict[str, Any]]) -> str:

@@ -843,6 +843,7 @@ def _tntp_network(
             Path(files.get(k, kind=str)))
         raw = gmns.read_gmns(where("node") if "node" in files.data else None, where("link"), name=name)
         centroid_ids = gmns.centroids(where("node") if "node" in files.data else None)
+        gmns_node = where("node") if "node" in files.data else None
         trips_path = where("trips") if "trips" in files.data else None
     elif "dataset" in f.data:
         ds = f.get("dataset", kind=str)
@@ -918,6 +919,11 @@ def _tntp_network(
         else:
             tp = trips_path() if callable(trips_path) else trips_path
         table = assignment.read_trips(tp)
+        if table.by_zone:  # GMNS demand.csv: zone ids onto the zones' nodes (TNTP zones are nodes 1..n)
+            from . import gmns
+
+            table = gmns.trips_to_nodes(table, gmns_node) if kind == "gmns" else \
+                dataclasses.replace(table, by_zone=False)
         first = ff.get("first_thru_node", raw.first_thru_node, int)  # the trip table's model's, not the trucks'
         zones = centroid_ids if centroid_ids is not None else node_ids[node_ids < first]
         res = _named(f.source, lambda: assignment.user_equilibrium(
