@@ -436,6 +436,7 @@ def reproduce(
 class JunctionOpt(str, Enum):
     links = "links"
     priority = "priority"
+    signals = "signals"
 
 
 @app.command()
@@ -444,7 +445,7 @@ def validate(
     gamma: Optional[List[float]] = typer.Option(None, "--gamma", "-g", help="Gamma of the plans to make for a scenario (repeat for several; default 0.5)."),
     drones: Optional[bool] = typer.Option(None, "--drones/--no-drones", help="Plans with drones or trucks only (default for a scenario: both, and whether drones lower societal latency in simulation)."),
     seeds: int = typer.Option(2, "--seeds", help="Seeds per plan, simulated in parallel."),
-    junctions: JunctionOpt = typer.Option(JunctionOpt.links, "--junctions", help="links (SUMO unregulated: no junction conflicts, the link model's world) or priority (priority junctions, no signals)."),
+    junctions: JunctionOpt = typer.Option(JunctionOpt.links, "--junctions", help="links (SUMO unregulated: no junction conflicts, the link model's world), priority (priority junctions, no signals) or signals (traffic lights, netconvert's static programmes)."),
     warmup_min: float = typer.Option(15.0, "--warmup-min", help="Warm-up before the measured window, minutes."),
     measure_min: float = typer.Option(60.0, "--measure-min", help="Measured window, minutes."),
     drain_max_min: float = typer.Option(30.0, "--drain-max-min", help="After the window, simulate at most this long for its trucks to arrive, minutes."),

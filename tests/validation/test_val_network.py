@@ -29,7 +29,8 @@ def _check_net(sc, net):
     return n
 
 
-@pytest.mark.parametrize("junctions,ntype", [("links", "unregulated"), ("priority", "priority")])
+@pytest.mark.parametrize("junctions,ntype", [("links", "unregulated"), ("priority", "priority"),
+                                             ("signals", "traffic_light")])
 def test_example_net(tmp_path, junctions, ntype):
     sc = load_scenario("example")
     net = export_network(sc, junctions, tmp_path)
@@ -60,5 +61,5 @@ def test_planar_unit(tmp_path):
 
 
 def test_bad_junction_mode():
-    with pytest.raises(InputError, match="junctions: expected one of links, priority"):
-        plain_xml(load_scenario("example"), "signals")
+    with pytest.raises(InputError, match="junctions: expected one of links, priority, signals, got 'roundabouts'"):
+        plain_xml(load_scenario("example"), "roundabouts")

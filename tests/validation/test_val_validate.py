@@ -109,7 +109,7 @@ def test_cli_json_and_plan_file_from_the_cache(example_run, tmp_path, capsys):
     (["example", "--measure-min", "0"], "--measure-min: expected a number of minutes > 0"),
     (["example", "--warmup-min", "-1"], "--warmup-min: expected a number of minutes >= 0"),
     (["example", "--workers", "0"], "--workers: expected an integer >= 1"),
-    (["example", "--junctions", "signals"], "'signals' is not one of"),
+    (["example", "--junctions", "roundabouts"], "'roundabouts' is not one of"),
     (["p.json", "--gamma", "0.5"], "TARGET: --gamma, --drones/--no-drones and --latency-model make plans"),
     (["example", "p.json"], "TARGET: several targets must all be plan JSON files"),
     (["missing.json"], "missing.json: cannot read plan JSON"),

@@ -13,9 +13,11 @@ under a hash of that content:
   and a priority (three-lane 2, two-lane 1: priority junctions favour arterials);
 * the junction mode, stated in the export: ``links`` = every node SUMO ``unregulated``
   (no conflicts at junctions: the link latency model's world; SUMO detects the collisions
-  this causes past the junction and teleports them, which the health of a run counts), or
+  this causes past the junction and teleports them, which the health of a run counts),
   ``priority`` = every node a SUMO ``priority`` junction (right of way from the edge
-  priorities, no signals);
+  priorities, no signals), or ``signals`` = every node a SUMO ``traffic_light`` with
+  netconvert's default static programme (90 s cycle split over the phases it builds);
+  netconvert makes nodes with roads only in or only out ``dead_end``s in every mode;
 * ``--no-turnarounds``: vehicles never U-turn at a node.
 """
 
@@ -40,7 +42,7 @@ from ..scenario import Scenario
 __all__ = ["JUNCTION_MODES", "SumoNet", "project_xy_m", "export_network", "sumo_env"]
 
 #: junction mode -> SUMO node type
-JUNCTION_MODES: dict[str, str] = {"links": "unregulated", "priority": "priority"}
+JUNCTION_MODES: dict[str, str] = {"links": "unregulated", "priority": "priority", "signals": "traffic_light"}
 
 #: edge priority per class (priority junctions give way to the higher one)
 CLASS_PRIORITY = {"two-lane": 1, "three-lane": 2}

@@ -36,7 +36,8 @@ from ..fileio import atomic_directory, atomic_write_csv, atomic_write_text
 from ..metrics import MIN_PER_H
 from .demand import geh
 
-__all__ = ["t_interval", "accuracy", "plan_report", "drone_comparisons", "build_document", "write_report",
+__all__ = ["t_interval", "accuracy", "plan_report", "drone_comparisons", "gamma_orderings", "build_document",
+           "write_report",
            "VEHICLE_TYPES"]
 
 VEHICLE_TYPES = ("all", "car", "truck")
@@ -161,6 +162,8 @@ def plan_report(plan, records: Sequence[Mapping[str, Any]], measure_h: float, ba
             classes[cname] = {vt: accuracy(pred_s[sel], sim[vt][sel]) for vt in VEHICLE_TYPES}
     classes["all classes"] = {vt: accuracy(pred_s, sim[vt]) for vt in VEHICLE_TYPES}
     counts = np.mean([s["_counts"] for s in seeds], axis=0) if seeds else np.zeros(net.n_edges)
+    # every seed's edge times, gridlocked ones included (the seeds' status says which)
+    per_seed = [_arr(r["edges"]["all"]["traveltime_s"]) for r in sorted(records, key=lambda r: r["seed"])]
     ids = net.node_ids
     edges = []
     for e in range(net.n_edges):
@@ -170,6 +173,7 @@ def plan_report(plan, records: Sequence[Mapping[str, Any]], measure_h: float, ba
             "nominal_flow_veh_h": float(net.nominal_flow_veh_h[e]), "truck_flow_veh_h": float(plan.x_veh_h[e]),
             "predicted_s": float(pred_s[e]),
             **{f"simulated_{vt}_s": (None if np.isnan(sim[vt][e]) else float(sim[vt][e])) for vt in VEHICLE_TYPES},
+            "simulated_all_s_per_seed": [None if np.isnan(v[e]) else float(v[e]) for v in per_seed],
             "sampled_count_veh_h": None if background is None else float(background.sampled_veh_h[e]),
             "realised_count_veh_h": float(counts[e]),
             "realised_geh": float(geh(np.array([counts[e]]), np.array([net.nominal_flow_veh_h[e]]))[0]),
@@ -220,6 +224,39 @@ def drone_comparisons(plans: Sequence, reports: Sequence[Mapping[str, Any]]) -> 
     return out
 
 
+def gamma_orderings(plans: Sequence, reports: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """For plans of one scenario and drone switch at several gammas: does parcel latency fall
+    and societal latency rise with gamma, predicted and in simulation (seed means; None
+    where a plan has no seed that is not gridlocked)?"""
+    groups: dict[tuple[str, bool], list[tuple[float, Mapping[str, Any]]]] = {}
+    for p, r in zip(plans, reports):
+        groups.setdefault((p.scenario.name, bool(p.drones)), []).append((float(p.gamma), r))
+    out = []
+    for (name, drones), items in sorted(groups.items()):
+        items = sorted({g: r for g, r in items}.items())
+        if len(items) < 2:
+            continue
+
+        def monotone(v: list, rising: bool, tol: float = 0.0):
+            if any(x is None for x in v):
+                return None
+            d = np.diff(np.asarray(v, dtype=float))
+            return bool(np.all(d >= -tol) if rising else np.all(d <= tol))
+
+        pred_p = [r["predicted"]["parcel_min"] for _, r in items]
+        pred_s = [r["predicted"]["societal_min"] for _, r in items]
+        sim_p = [r["simulated"]["parcel_min"]["mean"] for _, r in items]
+        sim_s = [r["simulated"]["societal_min"]["mean"] for _, r in items]
+        out.append({"scenario": name, "drones": drones, "gammas": [g for g, _ in items],
+                    "predicted": {"parcel_min": pred_p, "societal_min": pred_s},
+                    "simulated_mean": {"parcel_min": sim_p, "societal_min": sim_s},
+                    "parcel_falls_with_gamma": {"predicted": monotone(pred_p, False, 1e-9),
+                                                "simulated": monotone(sim_p, False)},
+                    "societal_rises_with_gamma": {"predicted": monotone(pred_s, True, 1e-9),
+                                                  "simulated": monotone(sim_s, True)}})
+    return out
+
+
 def build_document(plans: Sequence, records: Sequence[Sequence[Mapping[str, Any]]], *, settings: Mapping[str, Any],
                    backgrounds: Sequence = (), nets: Sequence = (), extra: Mapping[str, Any] | None = None) -> dict:
     """The whole validation document (JSON-ready)."""
@@ -234,6 +271,7 @@ def build_document(plans: Sequence, records: Sequence[Sequence[Mapping[str, Any]
         "background": [b.describe() for b in bgs if b is not None][:1][0] if any(b is not None for b in bgs) else None,
         "plans": reports,
         "drones_comparison": drone_comparisons(plans, reports),
+        "gamma_orderings": gamma_orderings(plans, reports),
         **(dict(extra) if extra else {}),
     }
     return json.loads(json.dumps(doc, allow_nan=False, default=_jsonable))
@@ -291,6 +329,12 @@ def markdown(doc: Mapping[str, Any]) -> str:
         lines.append(f"Drones, {c['scenario']} gamma={c['gamma']:g}: societal latency change predicted "
                      f"{c['predicted_change_min']:+.4f} min, simulated {_fmt(sim) if sim['mean'] is not None else 'n/a'}"
                      f"; holds in every seed: {c['holds_in_every_seed']}.")
+    for o in doc.get("gamma_orderings", []):
+        pf, sr = o["parcel_falls_with_gamma"], o["societal_rises_with_gamma"]
+        lines.append(f"Gamma {', '.join(f'{g:g}' for g in o['gammas'])}, {o['scenario']}, "
+                     f"{'drones' if o['drones'] else 'no drones'}: parcel latency falls with gamma: predicted "
+                     f"{pf['predicted']}, simulated {pf['simulated']}; societal latency rises: predicted "
+                     f"{sr['predicted']}, simulated {sr['simulated']}.")
     return "\n".join(lines) + "\n"
 
 
