@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import io
+import logging
 import os
 import re
 import time
@@ -562,10 +563,16 @@ def _run_aequilibrae(tail, head, arrays, trips: TripTable, zones: np.ndarray, bl
     ta.rgap_target = float(gap)
     ta.set_cores(1)  # deterministic sums: the same flows, bit for bit, on every run
     t0 = time.perf_counter()
-    with warnings.catch_warnings():  # AequilibraE's own pandas deprecations are not the user's business
-        warnings.simplefilter("ignore", FutureWarning)
-        warnings.simplefilter("ignore", DeprecationWarning)
-        ta.execute()
+    log = logging.getLogger("aequilibrae")  # its DEBUG/INFO lines per iteration: only warnings pass
+    level = log.level
+    log.setLevel(logging.WARNING)
+    try:
+        with warnings.catch_warnings():  # AequilibraE's own pandas deprecations are not the user's business
+            warnings.simplefilter("ignore", FutureWarning)
+            warnings.simplefilter("ignore", DeprecationWarning)
+            ta.execute()
+    finally:
+        log.setLevel(level)
     secs = time.perf_counter() - t0
     res = ta.results()
     flow = res["trips_ab"].reindex(np.arange(1, m + 1)).to_numpy(dtype=float)
