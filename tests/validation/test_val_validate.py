@@ -49,7 +49,7 @@ def test_example_end_to_end(example_run):
             assert s["societal_min"] is None and s["parcel_min"] is None
         assert s["truck_stops"]["made"] == s["truck_stops"]["expected"] > 0
     assert len(plan["edges"]) == 5
-    for name in ("validation.json", "edges.csv", "seeds.csv", "report.md", "scatter.png"):
+    for name in ("validation.json", "edges.csv", "seeds.csv", "report.md", "scatter.png", "map_0.png"):
         assert (base / "out" / name).is_file()
     assert json.loads((base / "out" / "validation.json").read_text()) == doc
     assert "# Validation in SUMO" in (base / "out" / "report.md").read_text()

@@ -211,7 +211,7 @@ def validate(
                                 "latency_model": plans[0].latency_model.source_path if plans else None})
     files: dict[str, Path] = {}
     if out is not None:
-        files = write_report(doc, out)
+        files = write_report(doc, out, plans)
     wall = time.perf_counter() - t0
     return ValidationResult(doc, tuple(plans), Path(out) if out is not None else None, files, wall,
                             len(tasks) - n_cached, n_cached)

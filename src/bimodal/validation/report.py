@@ -19,7 +19,8 @@ Per plan, from its seeds' records:
   differences with their t-interval).
 
 :func:`write_report` writes ``validation.json``, ``edges.csv``, ``seeds.csv``,
-``report.md`` and ``scatter.png`` into a folder replaced as a whole
+``report.md``, ``scatter.png`` and a map of edge errors per plan (``map_<k>.png``) into a
+folder replaced as a whole
 (:func:`bimodal.fileio.atomic_directory`).
 """
 
@@ -41,6 +42,9 @@ __all__ = ["t_interval", "accuracy", "plan_report", "drone_comparisons", "gamma_
            "VEHICLE_TYPES"]
 
 VEHICLE_TYPES = ("all", "car", "truck")
+
+#: an edge is marked on the error map when at least this many vehicles wait to enter it at the end
+MAP_BACKLOG = 10
 
 
 def t_interval(values: Sequence[float], level: float = 0.95) -> dict[str, Any]:
@@ -375,8 +379,39 @@ def scatter_figure(doc: Mapping[str, Any]):
     return fig
 
 
-def write_report(doc: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
-    """Write the document, its tables, ``report.md`` and the figure into ``out`` (replaced as a whole)."""
+def error_map(plan, r: Mapping[str, Any]):
+    """The plan's network, each edge coloured by (predicted - simulated) / simulated edge time
+    of all vehicles, %; the edges where vehicles wait to be inserted at the end are marked.
+
+    Seeds that are not gridlocked are averaged; when every seed is gridlocked, seed 0's
+    times are drawn and the title says so.
+    """
+    from ..plotting import plot_network
+
+    pred = np.array([e["predicted_s"] for e in r["edges"]])
+    sim = _arr([e["simulated_all_s"] for e in r["edges"]])
+    note = ""
+    if np.isnan(sim).all() and r["edges"] and r["edges"][0]["simulated_all_s_per_seed"]:
+        sim = _arr([e["simulated_all_s_per_seed"][0] for e in r["edges"]])
+        note = ", seed 0 (gridlocked)"
+    with np.errstate(all="ignore"):
+        err = 100.0 * (pred - sim) / sim
+    waiting = set()
+    for s in r["seeds"]:
+        waiting |= {int(e[1:]) for e, n in s["health"]["backlog_at_end_by_edge"].items() if n >= MAP_BACKLOG}
+    ax = plot_network(plan.scenario, edge_values=np.where(np.isfinite(err), err, 0.0),
+                      edge_label="(predicted - simulated) / simulated edge time, %", cmap="coolwarm",
+                      edge_range=(-50.0, 50.0), marked_edges=np.array(sorted(waiting), dtype=np.int64),
+                      marked_label=f"{MAP_BACKLOG} or more vehicles waiting to enter at the end (a seed)",
+                      title=f"{r['label']}: edge errors ({r['status']}{note})")
+    return ax.figure
+
+
+def write_report(doc: Mapping[str, Any], out: str | Path, plans: Sequence = ()) -> dict[str, Path]:
+    """Write the document, its tables, ``report.md`` and the figures into ``out`` (replaced as a whole).
+
+    With ``plans`` (the document's, in order) also ``map_<k>.png``: each plan's edge errors
+    on its network (:func:`error_map`)."""
     from ..plotting import save_figure
 
     out = Path(out)
@@ -401,5 +436,9 @@ def write_report(doc: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
         atomic_write_csv(stage / "seeds.csv", seed_rows)
         atomic_write_text(stage / "report.md", markdown(doc))
         save_figure(scatter_figure(doc), stage / "scatter.png")
+        maps = []
+        for k, (plan, r) in enumerate(zip(plans, doc["plans"])):
+            save_figure(error_map(plan, r), stage / f"map_{k}.png")
+            maps.append((f"map_{k}", f"map_{k}.png"))
     return {k: out / f for k, f in (("json", "validation.json"), ("edges", "edges.csv"), ("seeds", "seeds.csv"),
-                                     ("markdown", "report.md"), ("scatter", "scatter.png"))}
+                                     ("markdown", "report.md"), ("scatter", "scatter.png"), *maps)}
