@@ -390,6 +390,7 @@ def explore(
     host: str = typer.Option("127.0.0.1", "--host", help="Address to listen on; 127.0.0.1 (this machine only) unless you say otherwise."),
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration; a plan JSON carries its own)."),
+    render: str = typer.Option("canvas", "--render", help="How the browser draws the map: canvas (fast everywhere) or webgl (for a browser with a GPU)."),
 ) -> None:
     """Explore a plan in the browser: the map, the metrics and the trade-off, re-planned as
     gamma, the budget, the drone speed, the drone switch or the formulation change.
@@ -407,7 +408,7 @@ def explore(
     if not 0 <= port <= 65535:
         raise InputError(f"port is {port}, expected 0..65535", parameter="port", value=port)
     tgt = load_target(target, data_dir=data_dir, latency_model=latency_model)
-    server = ExplorerServer(build_app(tgt), host=host, port=port).bind()
+    server = ExplorerServer(build_app(tgt, render=render), host=host, port=port).bind()
     print(f"bimodal explore: {tgt.scenario.name} ({tgt.scenario.network.n_edges:,} roads) at {server.url}"
           + ("" if host in ("127.0.0.1", "localhost", "::1") else f" (listening on {host}: reachable from other machines)")
           + "; Ctrl+C stops", flush=True)
@@ -551,7 +552,7 @@ FLAGS = {
     "road": "--road", "grid": "--grid",
     "seeds": "--seeds", "junctions": "--junctions", "warmup_min": "--warmup-min", "measure_min": "--measure-min",
     "drain_max_min": "--drain-max-min", "target": "TARGET",
-    "port": "--port", "host": "--host",
+    "port": "--port", "host": "--host", "render": "--render",
 }
 
 

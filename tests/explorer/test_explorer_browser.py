@@ -198,22 +198,34 @@ def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
         srv.stop()
 
 
-@pytest.mark.parametrize("name", ["example", "sioux-falls-hubs", "anaheim", "chicago-sketch"])
-def test_each_scenario_loads_and_draws_every_edge(browser, networks_dir, tmp_path, name):
-    srv = _serve(name, networks_dir, curve=False)
+SPEED = {}  # scenario -> seconds from the slider's change to the new readout in the browser
+
+
+@pytest.mark.parametrize("name,render", [("example", "canvas"), ("sioux-falls", "webgl"), ("sioux-falls-hubs", "canvas"),
+                                         ("anaheim", "canvas"), ("chicago-sketch", "canvas"),
+                                         ("chicago-regional", "canvas"), ("chicago-regional-hubs", "canvas")])
+def test_each_scenario_loads_draws_every_edge_and_replans(browser, networks_dir, tmp_path, name, render):
+    srv = _serve(name, networks_dir, curve=False, render=render)
     try:
         sc = srv.app.scenario
         _open(browser, srv.url)
+        assert _js(browser, f"{_model('map', 'output_backend')}") == render
         n_steps = len(srv.app.sessions[next(iter(srv.app.sessions))].bin_sources)
         drawn = _js(browser, f"[...Array({n_steps}).keys()].reduce((a, k) => a + "
                              f"({DOC}.get_model_by_name('edges_bin_' + (k - 1)).data.e.length), 0)")
         assert drawn == 3 * sc.network.n_edges
+        want = plan(sc, srv.app.model, gamma=0.8, drones=True,
+                    formulation=None if srv.app.initial.formulation == sc.formulation else srv.app.initial.formulation)
         before = _js(browser, _model("metrics"))
         t0 = time.perf_counter()
         browser.execute_script(f"{_model('gamma', 'value')} = 0.8")
         _wait(browser, f"{_model('metrics')} !== {json.dumps(before)}", what="new metrics")
-        print(f"{name}: slider to new readout in the browser {time.perf_counter() - t0:.3f} s")
-        _assert_png_not_blank(_shot(browser, tmp_path / f"explore_{name}.png"))
+        SPEED[name] = seconds = time.perf_counter() - t0
+        assert f"{want.metrics.parcel_latency_min:.4f} min" in _js(browser, _model("metrics"))
+        print(f"{name} ({render}): slider to new readout in the browser {seconds:.3f} s "
+              f"(the plan's build + solve {want.build_seconds + want.solve_seconds:.3f} s)")
+        assert seconds < 15.0
+        _assert_png_not_blank(_shot(browser, tmp_path / f"explore_{name}_{render}.png"))
         assert _console_errors(browser) == []
     finally:
         srv.stop()

@@ -87,6 +87,8 @@ def test_load_target_reads_scenarios_and_plans(networks_dir, tmp_path):
     assert app.initial.gamma == 1.0 and app.initial.drones is False
     with pytest.raises(InputError, match="latency_model"):
         load_target(str(files["json"]), latency_model=tmp_path / "m.json")
+    with pytest.raises(InputError, match="render is 'svg'"):
+        build_app(t, render="svg")
     with pytest.raises(InputError, match="no such scenario"):
         load_target("no-such-scenario")
 

@@ -67,6 +67,7 @@ class ExplorerApp:
     cache: PlanCache = field(default_factory=PlanCache)
     sessions: dict[str, "SessionView"] = field(default_factory=dict)
     curve: bool = True
+    render: str = "canvas"
 
     def new_session(self) -> PlanSession:
         return PlanSession(self.scenario, self.model, solver=self.solver, time_limit_s=self.time_limit_s,
@@ -143,7 +144,7 @@ class SessionView:
                                        "gamma": [p0.gamma]}, name="current_point")
 
         # ---------------------------------------------------------------- the map
-        fig = figure(width=920, height=720, output_backend="webgl", match_aspect=True,
+        fig = figure(width=920, height=720, output_backend=app.render, match_aspect=True,
                      tools="pan,wheel_zoom,box_zoom,reset,save", active_scroll="wheel_zoom",
                      title=f"{sc.name}: {sc.network.n_edges:,} roads, {sc.network.n_nodes:,} nodes (km, to scale)",
                      x_axis_label="km", y_axis_label="km", name="map")
@@ -152,7 +153,8 @@ class SessionView:
         if zones["xs"]:
             fig.patches("xs", "ys", source=ColumnDataSource(zones), fill_color="#d62728", fill_alpha=0.10,
                         line_color="#d62728", line_alpha=0.6, legend_label="no-fly zone")
-        # a few NaN-separated lines, one per colour step: one WebGL draw call each, however many edges
+        # a few NaN-separated lines, one per colour step: one path (canvas) or draw call (WebGL) each,
+        # however many edges; one line per edge (MultiLine) is drawn line by line, far slower
         colours = [NONE_COLOUR] + list(edge_pal) + [HIGH_COLOUR]
         self.bin_renderers = []
         for k, (src, col) in enumerate(zip(self.bin_sources, colours)):

@@ -53,15 +53,25 @@ def load_target(target: str | Path | None, *, data_dir: str | Path | None = None
     return Target(sc, model, None)
 
 
+RENDERERS = ("canvas", "webgl")
+
+
 def build_app(target: Target, *, solver: str = "clarabel", time_limit_s: float = SOLVE_TIME_LIMIT_S,
-              curve: bool = True) -> ExplorerApp:
+              curve: bool = True, render: str = "canvas") -> ExplorerApp:
     """The application with its first plan solved (and cached), so every page opens at once.
+
+    ``render`` is how the browser draws the map: ``"canvas"`` (2D canvas, the default: fast
+    everywhere, also where WebGL is emulated in software) or ``"webgl"`` (for a browser with
+    a GPU).
 
     Raises
     ------
     BimodalError
         The scenario's own settings have no plan (the message says why).
     """
+    if render not in RENDERERS:
+        raise InputError(f"render is {render!r}, expected one of {', '.join(RENDERERS)}", parameter="render",
+                         value=render)
     cache = PlanCache()
     if target.plan is not None:
         initial = Settings.of_plan(target.plan)
@@ -69,7 +79,7 @@ def build_app(target: Target, *, solver: str = "clarabel", time_limit_s: float =
     else:
         initial = Settings.of_scenario(target.scenario)
     app = ExplorerApp(target.scenario, target.model, initial, solver=solver, time_limit_s=time_limit_s, cache=cache,
-                      curve=curve)
+                      curve=curve, render=render)
     s = app.new_session()
     try:
         first: Outcome = s.solve_now(initial)
