@@ -144,6 +144,17 @@ def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
         drawn = _js(browser, f"[...Array({srv.app.scenario.network.n_edges and 9}).keys()].reduce((a, k) => a + "
                              f"({DOC}.get_model_by_name('edges_bin_' + (k - 1)).data.e.length), 0)")
         assert drawn == 3 * sc.network.n_edges                 # every edge in exactly one colour step
+        # the hover's formatter (BokehJS runs it) gives an edge's numbers with units
+        row = srv.app.first_plan.edge_table()[3]
+        hover = _js(browser, f"(() => {{ for (const m of {DOC}.all_models) if (m.type === 'CustomJSHover') return "
+                             "['road', 'flow', 'nominal', 'latency', 'increase', 'domain'].map(f => m.format(3, f, {}));"
+                             " })()")
+        assert hover == [f"{row['from']} -> {row['to']} ({row['class']}, {row['length_km']:.3f} km)",
+                         f"{row['truck_flow_veh_h']:,.1f} veh/h", f"{row['nominal_flow_veh_h']:,.0f} veh/h",
+                         f"{row['latency_min']:.3f} min",
+                         f"{(row['latency_increase_pct'] if row['truck_flow_veh_h'] > 1e-6 else 0.0):.2f} %",
+                         "outside the latency fit (extrapolated)" if row["outside_fit_domain"]
+                         else "inside the latency fit"]
         before = _js(browser, _model("metrics"))
         p05 = plan(sc, model, gamma=0.5, drones=True)
         assert f"{p05.metrics.parcel_latency_min:.4f} min" in before

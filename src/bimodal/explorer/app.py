@@ -15,6 +15,7 @@ from functools import partial
 import numpy as np
 
 from ..latency import LatencyModel
+from ..results import Plan
 from ..scenario import Scenario
 from . import views
 from .downloads import DOWNLOADS, download_name
@@ -68,6 +69,7 @@ class ExplorerApp:
     sessions: dict[str, "SessionView"] = field(default_factory=dict)
     curve: bool = True
     render: str = "canvas"
+    first_plan: Plan | None = None   # the plan of ``initial``, solved once for every session
 
     def new_session(self) -> PlanSession:
         return PlanSession(self.scenario, self.model, solver=self.solver, time_limit_s=self.time_limit_s,
@@ -102,7 +104,7 @@ class SessionView:
         sc = app.scenario
         self.geo = views.geometry(sc)
         self.session = app.new_session()
-        first = self.session.start(app.initial)
+        first = self.session.start(app.initial, app.first_plan)
         if first.plan is None:  # the server checked the first settings; this is a bug
             raise RuntimeError(first.error)
         p0 = first.plan

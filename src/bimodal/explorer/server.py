@@ -87,6 +87,7 @@ def build_app(target: Target, *, solver: str = "clarabel", time_limit_s: float =
         s.close()
     if first.plan is None:
         raise InfeasibleError(f"the first settings have no plan: {first.error}")
+    app.first_plan = first.plan
     return app
 
 

@@ -232,9 +232,10 @@ class PlanSession:
             self._closed = True
             self._cv.notify_all()
 
-    def start(self, settings: Settings) -> Outcome:
-        """Solve the first settings in this thread, show them as current and start the curve."""
-        out = self.solve_now(settings)
+    def start(self, settings: Settings, plan: Plan | None = None) -> Outcome:
+        """Solve the first settings in this thread (or take ``plan``, already solved for them),
+        show them as current and start the curve."""
+        out = self.solve_now(settings) if plan is None else Outcome(0, settings, plan, None, 0.0)
         with self._cv:
             self.latest = out
             if out.plan is not None:
