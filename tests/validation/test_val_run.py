@@ -62,12 +62,15 @@ def test_health_fields(tmp_path):
     rec = simulate_seed(su, 0)
     h = rec["health"]
     for k in ("background_scheduled", "background_inserted", "share_inserted", "backlog_at_measure_start",
-              "backlog_at_end", "backlog_growth", "backlog_at_end_by_edge", "gridlocked", "teleports", "collisions",
+              "backlog_at_end", "backlog_growth", "backlog_at_end_by_edge", "running_at_measure_start",
+              "running_at_end", "in_system_growth", "vehicles_due_in_window", "gridlocked", "gridlock_reasons",
+              "teleports", "collisions",
               "trucks_measured", "trucks_unfinished"):
         assert k in h, k
     assert set(h["teleports"]) == {"jam", "yield", "wrong_lane", "total"}
     assert 0.99 <= h["share_inserted"] <= 1.0 and h["trucks_unfinished"] == 0
-    assert rec["backlog"] and all(n >= 0 for _, n in rec["backlog"])
+    assert rec["backlog"] and all(n >= 0 and r >= 0 for _, n, r in rec["backlog"])
+    assert h["gridlock_reasons"] == [] and h["running_at_end"] > 0
     assert rec["sumo_wall_s"] > 0 and rec["api"] in ("libsumo", "traci")
 
 
@@ -81,6 +84,7 @@ def test_gridlock_detected(tmp_path):
     assert h["backlog_at_end"] > h["backlog_at_measure_start"] + 100
     assert h["share_inserted"] < 0.9
     assert h["backlog_at_end_by_edge"].get("e0", 0) > 100
+    assert any("insertion backlog grew" in r for r in h["gridlock_reasons"])
 
 
 def test_seeds_change_results_same_seed_does_not(tmp_path):

@@ -201,7 +201,7 @@ def validate(
 
     doc_settings = {"junctions": junctions, "seeds": seeds, "warmup_s": settings.warmup_s,
                     "measure_s": settings.measure_s, "drain_max_s": settings.drain_max_s,
-                    "stop_duration_s": settings.stop_duration_s, "gridlock_share": settings.gridlock_share,
+                    "stop_duration_s": settings.stop_duration_s, "gridlock_share": settings.gridlock_share, "filling_share": settings.filling_share, "gridlock_min_vehicles": settings.gridlock_min_vehicles,
                     "depart_lane": settings.depart_lane, "depart_speed": settings.depart_speed,
                     "time_to_teleport_s": settings.time_to_teleport_s, "collision_action": settings.collision_action,
                     "sumo_version": sumo_version()}

@@ -138,6 +138,7 @@ def plan_report(plan, records: Sequence[Mapping[str, Any]], measure_h: float, ba
             "truck_stops": rec["truck_stops"],
             "societal_min": None if h["gridlocked"] else lat["societal_min"],
             "parcel_min": None if h["gridlocked"] else lat["parcel_min"],
+            "parcel_lower_bound": bool(h["trucks_unfinished"] > 0),
             "societal_if_averaged_min": lat["societal_min"],
             "societal_all_vehicles_min": lat["societal_all_vehicles_min"],
             "parcel_paths_estimated_from_edges": lat["paths_estimated_from_edges"],
@@ -317,16 +318,26 @@ def markdown(doc: Mapping[str, Any]) -> str:
                     lines.append(f"| {c} | {vt} | {a['n_edges']} | {a['bias_s']:+.1f} | {a['bias_pct']:+.1f} | "
                                  f"{a['mape_pct']:.1f} | {r2} |")
         lines += ["", "| seed | status | f0 inserted | backlog start -> end | teleports jam/yield/lane | collisions | "
-                  "trucks unfinished | stops made/expected | GEH<5 | SUMO wall / CPU s |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  "on the road start -> end | trucks unfinished | stops made/expected | GEH<5 | SUMO wall / CPU s |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for s in r["seeds"]:
             h = s["health"]
             tp = h["teleports"]
             lines.append(f"| {s['seed']} | {s['status']} | {100 * h['share_inserted']:.1f}% | "
                          f"{h['backlog_at_measure_start']} -> {h['backlog_at_end']} | {tp['jam']}/{tp['yield']}/"
-                         f"{tp['wrong_lane']} | {h['collisions']} | {h['trucks_unfinished']} of {h['trucks_measured']} | "
+                         f"{tp['wrong_lane']} | {h['collisions']} | {h.get('running_at_measure_start', '?')} -> "
+                         f"{h.get('running_at_end', '?')} | {h['trucks_unfinished']} of {h['trucks_measured']} | "
                          f"{s['truck_stops']['made']}/{s['truck_stops']['expected']} | "
                          f"{100 * s['realised_geh_share_below_5']:.0f}% | {s['sumo_wall_s']:.1f} / "
                          f"{'n/a' if s.get('sumo_cpu_s') is None else format(s['sumo_cpu_s'], '.1f')} |")
+        lines.append("")
+        for s in r["seeds"]:
+            for why in s["health"].get("gridlock_reasons", []):
+                lines.append(f"Seed {s['seed']} gridlocked: {why}.")
+            if s["parcel_lower_bound"] and s["parcel_min"] is not None:
+                lines.append(f"Seed {s['seed']}: {s['health']['trucks_unfinished']} trucks of the window had not "
+                             "arrived at the end; their trips count with their time so far (parcel latency is a "
+                             "lower bound).")
         lines.append("")
     for c in doc["drones_comparison"]:
         sim = c["simulated_change_min"]

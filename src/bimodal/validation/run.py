@@ -15,9 +15,13 @@ with the background demand and the plan's trucks drawn for that seed:
 * health: the share of the background scheduled before the window's end that SUMO
   inserted by then, the insertion backlog (vehicles waiting to enter, sampled every
   ``backlog_sample_s``) at the window's start and end, teleports by kind (jam, yield,
-  wrong lane) and collisions, trucks unfinished, truck stops made; a run whose backlog
-  grows over the measured window by more than ``gridlock_share`` of the vehicles scheduled
-  in it is **gridlocked** (its edge times are reported, never averaged as a latency).
+  wrong lane) and collisions, trucks unfinished, truck stops made; a run whose insertion
+  backlog grows over the measured window by more than ``gridlock_share`` of the vehicles
+  due in it, or whose vehicles in the system (waiting + on the road: queues inside the
+  network, as at priority junctions) grow by more than ``filling_share`` of them (either
+  by at least ``gridlock_min_vehicles``), is
+  **gridlocked** (its edge times are reported, never averaged as a latency; the record
+  says which criterion).
 
 Cache: one JSON record per (set-up, seed), ``<cache>/validation/<setup hash[:16]>/seed-<k>.json``,
 written atomically with the full set-up hash and a checksum; a killed run resumes without
@@ -55,7 +59,7 @@ __all__ = ["RunSettings", "SeedSetup", "simulate_seed", "SeedCache", "Validation
            "RECORD_SCHEMA"]
 
 RECORD_SCHEMA = "bimodal.validation-seed/1"
-RUNNER_VERSION = 1
+RUNNER_VERSION = 2  # 2: vehicles on the road sampled; gridlock also when the system fills up
 
 
 class ValidationCacheError(BimodalError):
@@ -79,7 +83,9 @@ class RunSettings:
     depart_lane: str = "best"
     depart_speed: str = "max"
     backlog_sample_s: float = 60.0
-    gridlock_share: float = 0.01
+    gridlock_share: float = 0.01  # insertion backlog growth over the window, share of the vehicles due in it
+    filling_share: float = 0.03  # growth of the vehicles in the system (waiting + on the road), same share
+    gridlock_min_vehicles: int = 25  # and by at least this many vehicles (small runs fluctuate)
 
     def __post_init__(self) -> None:
         for name in ("warmup_s", "drain_max_s"):
@@ -253,7 +259,7 @@ def _step(api, api_name: str, args: list[str], setup: SeedSetup, sched: dict, fo
     n_measured = int(measured.sum())
     arrival = np.full(tr_dep.size, np.nan)
     sample_every = max(1, int(round(st.backlog_sample_s / dt)))
-    backlog: list[tuple[float, int]] = []
+    backlog: list[tuple[float, int, int]] = []  # (time, waiting to enter, on the road)
     trucks_inserted_by_end = 0
     inserted_by_end = None
     t0, c0 = time.perf_counter(), time.process_time()
@@ -280,15 +286,17 @@ def _step(api, api_name: str, args: list[str], setup: SeedSetup, sched: dict, fo
                     if measured[i]:
                         left -= 1
             if k % sample_every == 0:
-                backlog.append((t, len(sim.getPendingVehicles())))
+                backlog.append((t, len(sim.getPendingVehicles()), api.vehicle.getIDCount()))
             if inserted_by_end is None and t >= end_measure:
                 inserted_by_end = _stat(sim, "stats.vehicles.inserted")
                 trucks_inserted_by_end = trucks_departed
                 pending = sim.getPendingVehicles()
                 backlog_end = len(pending)
+                running_end = api.vehicle.getIDCount()
                 backlog_by_edge = _first_edges(pending, setup, sched)
         if inserted_by_end is None:  # cannot happen: the loop runs to end_measure
             inserted_by_end, trucks_inserted_by_end, backlog_end = _stat(sim, "stats.vehicles.inserted"), trucks_departed, 0
+            running_end = 0
             backlog_by_edge = {}
         tele = {kind: _stat(sim, f"stats.teleports.{kind}") for kind in ("total", "jam", "yield", "wrongLane")}
         collisions = _stat(sim, "stats.safety.collisions")
@@ -311,10 +319,19 @@ def _step(api, api_name: str, args: list[str], setup: SeedSetup, sched: dict, fo
     bg_sched = int((bg_dep < end_measure).sum())
     bg_in_window = int(((bg_dep >= W) & (bg_dep < end_measure)).sum())
     bg_inserted = inserted_by_end - trucks_inserted_by_end
-    backlog_start = _backlog_at(backlog, W)
+    backlog_start, running_start = _backlog_at(backlog, W)
     growth = backlog_end - backlog_start
+    filling = (backlog_end + running_end) - (backlog_start + running_start)
     scheduled_in_window = bg_in_window + n_measured
-    gridlocked = bool(growth > st.gridlock_share * max(scheduled_in_window, 1))
+    due = max(scheduled_in_window, 1)
+    reasons = []
+    if growth > max(st.gridlock_share * due, st.gridlock_min_vehicles):
+        reasons.append(f"insertion backlog grew by {growth} ({100 * growth / due:.1f}% of the {due} vehicles due "
+                       f"in the window; limit {100 * st.gridlock_share:g}%, at least {st.gridlock_min_vehicles})")
+    if filling > max(st.filling_share * due, st.gridlock_min_vehicles):
+        reasons.append(f"vehicles in the system grew by {filling} ({100 * filling / due:.1f}% of the {due} due; "
+                       f"limit {100 * st.filling_share:g}%, at least {st.gridlock_min_vehicles})")
+    gridlocked = bool(reasons)
     done = ~np.isnan(arrival)
     sched["truck_done"] = done
     trip = np.where(done, arrival, end_time) - tr_dep
@@ -336,7 +353,12 @@ def _step(api, api_name: str, args: list[str], setup: SeedSetup, sched: dict, fo
             "backlog_at_end": int(backlog_end),
             "backlog_growth": int(growth),
             "backlog_at_end_by_edge": backlog_by_edge,
+            "running_at_measure_start": int(running_start),
+            "running_at_end": int(running_end),
+            "in_system_growth": int(filling),
+            "vehicles_due_in_window": int(scheduled_in_window),
             "gridlocked": gridlocked,
+            "gridlock_reasons": reasons,
             "teleports": {"jam": tele["jam"], "yield": tele["yield"], "wrong_lane": tele["wrongLane"],
                           "total": tele["total"]},
             "collisions": collisions,
@@ -367,9 +389,10 @@ def _first_edges(pending: Sequence[str], setup: SeedSetup, sched: dict) -> dict[
     return dict(sorted(out.items()))
 
 
-def _backlog_at(samples: list[tuple[float, int]], t: float) -> int:
-    before = [n for s, n in samples if s <= t + 1e-9]
-    return before[-1] if before else 0
+def _backlog_at(samples: list[tuple[float, int, int]], t: float) -> tuple[int, int]:
+    """(waiting to enter, on the road) at the last sample at or before ``t``; (0, 0) before any."""
+    before = [(n, r) for s, n, r in samples if s <= t + 1e-9]
+    return before[-1] if before else (0, 0)
 
 
 def _read_outputs(setup: SeedSetup, sched: dict, folder: Path, rec: dict, stop_output: bool) -> dict[str, Any]:
