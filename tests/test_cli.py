@@ -239,3 +239,12 @@ def test_hubs_scenario_reports_hubs_and_limits(model_file):
     assert [h["hub"] for h in run_["hubs"]] == [10, 2, 13]
     kinds = {(lv["kind"], lv["node"]) for lv in run_["limits"]}
     assert {("budget", None), ("truck-fleet", 10), ("drone-fleet", 2), ("drone-fleet", 13)} <= kinds
+
+
+def test_a_scenario_without_coordinates_runs_without_drones_and_says_so(model_file):
+    r = run("solve", "winnipeg", "--latency-model", str(model_file), "-g", "0.5")
+    assert r.returncode == 0, r.stderr
+    assert "note: drones are off for winnipeg" in r.stderr and "with drones" not in r.stdout
+    r = run("solve", "winnipeg", "--latency-model", str(model_file), "-g", "0.5", "--drones")
+    assert r.returncode == 2 and "has no drones to plan with" in r.stderr
+    assert len([ln for ln in r.stderr.splitlines() if ln.strip()]) == 1

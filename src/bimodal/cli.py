@@ -91,6 +91,13 @@ def solve(
     else:
         gammas = tuple(gamma) if gamma else None
     drone_opts = (False, True) if drones is None else (drones,)
+    notes = [f"note: {a}" for a in sc.assumptions]
+    if drones is None and sc.drones_unavailable:  # the default grid: only what the scenario can do
+        drone_opts = (False,)
+        notes.insert(0, f"note: drones are off for {sc.name}: {sc.drones_unavailable}")
+    elif drones and sc.drones_unavailable:
+        raise InputError(f"scenario {sc.name!r} has no drones to plan with ({sc.drones_unavailable}); "
+                         "use --no-drones")
     progress = None
     if not as_json:
         def progress(p):  # noqa: E306
@@ -116,6 +123,8 @@ def solve(
         return
     title = f"{sc.title or sc.name}\nlatency model: {_model_label(model)}"
     print(paper_table(plans, title=title))
+    for note in notes:  # after the work: an error stays one line
+        err_console.print(note, highlight=False, markup=False, soft_wrap=True)
     units = {"usd_h": "$/h", "trucks_h": "truck/h", "parcels_h": "parcel/h"}
     for p in plans:
         bind = [lv for lv in p.limits if lv.binding]

@@ -314,6 +314,9 @@ def build_problem(
     """
     t0 = time.perf_counter()
     g = check_gamma(gamma)
+    if drones and scenario.drones_unavailable:
+        raise InputError(f"scenario {scenario.name!r} has no drones to plan with ({scenario.drones_unavailable}); "
+                         "plan without drones", parameter="drones")
     if budget_usd_h is not None:
         scenario = scenario.replace(budget_usd_h=float(budget_usd_h))
     if isinstance(formulation, (LinkForm, AllPaths, KShortestPaths, GivenPaths)):

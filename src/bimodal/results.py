@@ -333,6 +333,7 @@ class Plan:
             "solve_seconds": self.solve_seconds,
             "edges_outside_fit_domain": len(self.out_of_domain_edges()),
             "limits": self.limit_table(),
+            "assumptions": list(self.scenario.assumptions),
         }
         if not self.scenario.is_paper_case:
             doc["hubs"] = self.hub_table()
@@ -390,6 +391,8 @@ class Plan:
             f"  solver            {self.solver}: {run.status}, {run.iterations} iterations, "
             f"build {self.build_seconds * 1e3:.1f} ms, solve {self.solve_seconds * 1e3:.1f} ms",
         ]
+        for a in sc.assumptions:
+            lines.append(f"  note: {a}")
         ood = self.out_of_domain_edges()
         if ood.size:
             labels = ", ".join(sc.network.edge_label(int(e)) for e in ood[:8]) + (" ..." if ood.size > 8 else "")
