@@ -20,6 +20,8 @@ import pytest
 pytest.importorskip("bokeh")
 webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (pip install -e '.[test]')")
 
+from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
+
 from bimodal import load_scenario, plan  # noqa: E402
 from bimodal.errors import BimodalError  # noqa: E402
 from bimodal.explorer.server import ExplorerServer, build_app, free_port, load_target  # noqa: E402
@@ -160,7 +162,21 @@ def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
         assert f"{p05.metrics.parcel_latency_min:.4f} min" in before
         _assert_png_not_blank(_shot(browser, tmp_path / "explore_sioux_falls_start.png"))
 
-        # move the gamma slider: the readout becomes exactly what the API gives for that gamma
+        # drag the gamma slider with the mouse: it re-plans as it moves and ends on the last position
+        handle = _js(browser, "(() => { const out = []; const walk = (r) => { for (const el of r.querySelectorAll('*')) "
+                              "{ if (el.classList && el.classList.contains('noUi-handle')) out.push(el); "
+                              "if (el.shadowRoot) walk(el.shadowRoot); } }; walk(document); return out; })()")[0]
+        ActionChains(browser).click_and_hold(handle).move_by_offset(25, 0).move_by_offset(25, 0) \
+            .move_by_offset(20, 0).release().perform()
+        dragged = _js(browser, _model("gamma", "value"))
+        assert 0.6 <= dragged <= 0.8
+        want = plan(sc, model, gamma=dragged, drones=True)
+        _wait(browser, f"{_model('metrics')}.includes('gamma = {dragged:g},')", what="the dragged gamma's plan")
+        assert f"{want.metrics.parcel_latency_min:.4f} min" in _js(browser, _model("metrics"))
+        _shot(browser, tmp_path / "explore_sioux_falls_dragged.png")
+        before = _js(browser, _model("metrics"))
+
+        # set the gamma slider: the readout becomes exactly what the API gives for that gamma
         want = plan(sc, model, gamma=0.9, drones=True)
         t0 = time.perf_counter()
         browser.execute_script(f"{_model('gamma', 'value')} = 0.9")
@@ -229,13 +245,16 @@ def test_each_scenario_loads_draws_every_edge_and_replans(browser, networks_dir,
                     formulation=None if srv.app.initial.formulation == sc.formulation else srv.app.initial.formulation)
         before = _js(browser, _model("metrics"))
         t0 = time.perf_counter()
-        browser.execute_script(f"{_model('gamma', 'value')} = 0.8")
+        # as a release of the slider does (large networks re-plan on release, small ones as it moves)
+        browser.execute_script(f"{_model('gamma', 'value')} = 0.8; {_model('gamma', 'value_throttled')} = 0.8")
         _wait(browser, f"{_model('metrics')} !== {json.dumps(before)}", what="new metrics")
         SPEED[name] = seconds = time.perf_counter() - t0
         assert f"{want.metrics.parcel_latency_min:.4f} min" in _js(browser, _model("metrics"))
         print(f"{name} ({render}): slider to new readout in the browser {seconds:.3f} s "
               f"(the plan's build + solve {want.build_seconds + want.solve_seconds:.3f} s)")
         assert seconds < 15.0
+        live = srv.app.first_plan.build_seconds + srv.app.first_plan.solve_seconds < 0.25
+        assert ("while a slider moves" if live else "when a slider is released") in _js(browser, _model("header"))
         _assert_png_not_blank(_shot(browser, tmp_path / f"explore_{name}_{render}.png"))
         assert _console_errors(browser) == []
     finally:

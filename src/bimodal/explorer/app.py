@@ -27,6 +27,8 @@ NONE_COLOUR = "#cfcfcf"
 OOD_COLOUR = "#1f5fbf"
 DRONE_COLOUR = "#7b2fa6"
 HIGH_COLOUR = "#3d0000"
+#: Sliders re-plan while they move when a plan takes less than this (build + solve), else on release.
+LIVE_SOLVE_S = 0.25
 
 #: The edge hover: ``@e{road}`` etc. look the edge up in the per-edge source ``s``.
 EDGE_HOVER_JS = """
@@ -151,10 +153,6 @@ class SessionView:
                      title=f"{sc.name}: {sc.network.n_edges:,} roads, {sc.network.n_nodes:,} nodes (km, to scale)",
                      x_axis_label="km", y_axis_label="km", name="map")
         fig.grid.visible = False
-        zones = views.zone_columns(sc, self.geo)
-        if zones["xs"]:
-            fig.patches("xs", "ys", source=ColumnDataSource(zones), fill_color="#d62728", fill_alpha=0.10,
-                        line_color="#d62728", line_alpha=0.6, legend_label="no-fly zone")
         # a few NaN-separated lines, one per colour step: one path (canvas) or draw call (WebGL) each,
         # however many edges; one line per edge (MultiLine) is drawn line by line, far slower
         colours = [NONE_COLOUR] + list(edge_pal) + [HIGH_COLOUR]
@@ -168,11 +166,16 @@ class SessionView:
         flights_r = fig.line("x", "y", source=self.flights, line_color=DRONE_COLOUR, line_alpha=0.45, line_width=1,
                              legend_label="drone flights in use")
         edge_fmt = CustomJSHover(args={"s": self.edges, "names": list(sc.network.class_names)}, code=EDGE_HOVER_JS)
-        node_size = float(np.clip(14 * np.sqrt(300 / max(sc.destinations.size, 1)), 3, 12))
+        node_size = float(np.clip(10 * np.sqrt(300 / max(sc.destinations.size, 1)), 3, 12))
         nodes_r = fig.scatter("x", "y", source=self.nodes, size=node_size, line_color="#333333", line_width=0.3,
                               fill_color={"field": "truck_share", "transform": node_mapper})
         hubs_r = fig.scatter("x", "y", source=self.hubs, marker="star", size=18, fill_color="black",
                              line_color="white", legend_label="hub" + ("s" if sc.ops.hubs.n_hubs > 1 else ""))
+        zones = views.zone_columns(sc, self.geo)
+        if zones["xs"]:  # on top of the nodes, so that a zone in a dense area stays visible
+            fig.patches("xs", "ys", source=ColumnDataSource(zones, name="zones"), fill_color="#d62728",
+                        fill_alpha=0.12, line_color="#d62728", line_width=2.5, line_alpha=0.9,
+                        legend_label="no-fly zone")
         fig.legend.location = "top_left"
         fig.legend.background_fill_alpha = 0.7
         fig.legend.label_text_font_size = "9pt"
@@ -247,15 +250,21 @@ class SessionView:
         self.metrics = Div(text=views.metrics_html(p0), name="metrics", width=380)
         self.downloads = Div(text=self._downloads_html(), name="downloads", width=380)
         self.warnings = Div(text=self._warnings_html(p0), name="warnings", width=380)
+        # small networks re-plan while a slider moves; large ones when it is released (a drag
+        # would otherwise queue a solve of about a second behind every move)
+        self.live = (p0.build_seconds + p0.solve_seconds) < LIVE_SOLVE_S
         for w in (self.gamma, self.budget, self.speed):
-            w.on_change("value", self._changed)
+            w.on_change("value" if self.live else "value_throttled", self._changed)
         self.drones.on_change("active", self._changed)
         self.form.on_change("active", self._changed)
         self.colour_by.on_change("active", self._recolour)
 
         style = Div(text="<style>.bimodal-metrics table{border-collapse:collapse;font-size:12px}"
                          ".bimodal-metrics td{padding:1px 6px}.bimodal-metrics td.v{text-align:right}</style>")
-        controls = column(Div(text=f"<b>{html.escape(sc.title or sc.name)}</b>", width=380), self.gamma,
+        when = "while a slider moves" if self.live else "when a slider is released"
+        head = Div(text=f"<b>{html.escape(sc.title or sc.name)}</b><br><span style='color:#555'>re-plans {when}"
+                        f"</span>", width=380, name="header")
+        controls = column(head, self.gamma,
                           self.budget, self.speed, row(self.drones, Div(text="", width=10)), self.form,
                           self.message, self.status, self.metrics, self.downloads, self.tradeoff, self.warnings,
                           self.colour_by, width=390)
