@@ -221,6 +221,23 @@ def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
         assert _console_errors(browser) == []
         hosts = _requested_hosts(browser)
         assert hosts and hosts <= {"127.0.0.1"}, hosts        # nothing fetched from anywhere else
+
+        # a second browser session starts from the scenario's settings, not from the first one's
+        first_tab = browser.current_window_handle
+        mine = _js(browser, _model("metrics"))
+        browser.switch_to.new_window("tab")
+        try:
+            _open(browser, srv.url)
+            assert _js(browser, _model("gamma", "value")) == 0.5
+            assert _js(browser, _model("drones", "active")) is True
+            assert f"{p05.metrics.parcel_latency_min:.4f} min" in _js(browser, _model("metrics"))
+            browser.execute_script(f"{_model('gamma', 'value')} = 0.2")
+            _wait(browser, f"{_model('metrics')}.includes('gamma = 0.2,')", what="the second session's plan")
+        finally:
+            browser.close()
+            browser.switch_to.window(first_tab)
+        assert _js(browser, _model("metrics")) == mine      # the first session did not move
+        assert len(srv.app.sessions) >= 2
     finally:
         srv.stop()
 
