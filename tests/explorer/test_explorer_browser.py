@@ -26,6 +26,7 @@ from bimodal import load_scenario, plan  # noqa: E402
 from bimodal.errors import BimodalError  # noqa: E402
 from bimodal.explorer.server import ExplorerServer, build_app, free_port, load_target  # noqa: E402
 
+os.environ.setdefault("SE_AVOID_STATS", "true")  # Selenium Manager (not used: the driver is given) sends nothing
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 DRIVER = shutil.which("chromedriver")
 if not (CHROMIUM and DRIVER):
