@@ -172,3 +172,20 @@ def test_reading_a_plan_loads_no_solver(sioux_plans, tmp_path):
             "'bimodal.planner', 'clarabel', 'osqp', 'highspy'))]; assert not bad, bad; print(p.verification.ok)")
     out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "True"
+
+
+def test_hub_plan_without_any_drone_edge_has_tables(networks_dir):
+    """Both hubs inside the no-fly zone: no drone edge at all, the tables still build."""
+    sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir).with_hubs([9, 15])  # nodes 10 and 16
+    assert sc.ops.drone_edges.n_edges == 0
+    p = plan(sc, test_model(), gamma=0.5)
+    assert {r["drone_parcels_h"] for r in p.node_table()} == {0.0}
+    assert [r["hub"] for r in p.hub_table()] == [10, 16] and p.hub_table()[0]["drone_parcels_h"] == 0.0
+
+
+def test_fingerprint_sees_the_operations(networks_dir):
+    from bimodal.results import scenario_fingerprint
+
+    sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
+    assert scenario_fingerprint(sc) != scenario_fingerprint(sc.with_hubs([9, 1, 12]))
+    assert scenario_fingerprint(sc) == scenario_fingerprint(load_scenario("sioux-falls-hubs", data_dir=networks_dir))

@@ -31,6 +31,7 @@ _EXPORTS = {
     "plan": "planner",
     "run_grid": "planner",
     "run_budgets": "planner",
+    "site_hubs": "siting",
     "solve_problem": "planner",
     "Plan": "results",
     "Metrics": "metrics",

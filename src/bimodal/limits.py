@@ -109,12 +109,12 @@ def _hub_limits(problem: "DeliveryProblem", lay: OperationsLayout, sol: "QPSolut
         out.append(LimitValue("truck-fleet", int(ids[H.node[h]]), lim, used, "trucks_h", _binding(lim, used),
                               value * per_s))
     if lam is not None:
-        per_hub = np.bincount(ops.drone_edges.hub, weights=a, minlength=H.n_hubs)
+        per_hub = np.bincount(ops.drone_edges.hub, weights=a, minlength=H.n_hubs).astype(float)
         for r, h in zip(lay.rows.drone_fleet, lay.rows.drone_fleet_hub):
             lim, used = float(H.drone_fleet_parcels_h[h]), float(per_hub[h])
             out.append(LimitValue("drone-fleet", int(ids[H.node[h]]), lim, used, "parcels_h", _binding(lim, used),
                                   float(lam[r]) / m * per_s))
-        flown = np.bincount(ops.drone_edges.node, weights=a, minlength=sc.network.n_nodes)
+        flown = np.bincount(ops.drone_edges.node, weights=a, minlength=sc.network.n_nodes).astype(float)
         d = sc.demand_parcels_h
         for r, v in zip(lay.rows.payload, lay.rows.payload_node):
             lim, used = float(ops.payload_share[v] * d[v]), float(flown[v])

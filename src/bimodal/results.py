@@ -70,6 +70,13 @@ def scenario_fingerprint(scenario: Scenario) -> str:
     h.update(json.dumps([list(net.class_names), int(scenario.hub), scenario.parcels_per_truck,
                          scenario.truck_cost_usd_h, scenario.drone_cost_usd_h, scenario.budget_usd_h,
                          scenario.drone_speed_km_h, scenario.beta_veh_h]).encode())
+    if scenario.operations is not None:  # hubs, their limits and prices, payload, zones, drone edges
+        ops = scenario.operations
+        H, de = ops.hubs, ops.drone_edges
+        for a in (H.node, H.truck_fleet_trucks_h, H.drone_fleet_parcels_h, H.drone_range_km, H.drone_speed_km_h,
+                  H.truck_cost_usd_h, H.drone_cost_usd_h, ops.payload_share, de.hub, de.node, de.distance_km):
+            h.update(np.ascontiguousarray(a).tobytes())
+        h.update("|".join(z.wkt for z in ops.zones).encode())
     return h.hexdigest()
 
 
@@ -227,8 +234,8 @@ class Plan:
         hubs = set(sc.ops.hubs.node.tolist())
         de = sc.ops.drone_edges
         a = self.drone_flow_parcels_h if self.drone_flow_parcels_h is not None else np.zeros(de.n_edges)
-        flown = np.bincount(de.node, weights=a, minlength=sc.network.n_nodes)
-        lat = np.bincount(de.node, weights=a * de.latency_h, minlength=sc.network.n_nodes)
+        flown = np.bincount(de.node, weights=a, minlength=sc.network.n_nodes).astype(float)
+        lat = np.bincount(de.node, weights=a * de.latency_h, minlength=sc.network.n_nodes).astype(float)
         mean_lat = np.divide(lat, flown, out=np.zeros_like(lat), where=flown > 0)
         return [
             {
@@ -276,8 +283,8 @@ class Plan:
             a = self.drone_flow_parcels_h
         else:  # the paper's one hub: every drone parcel flies from it
             a = np.asarray(self.drone_parcels_h[de.node], dtype=float)
-        flown = np.bincount(de.hub, weights=a, minlength=H.n_hubs)
-        cost_d = np.bincount(de.hub, weights=a * de.cost_usd_parcel, minlength=H.n_hubs)
+        flown = np.bincount(de.hub, weights=a, minlength=H.n_hubs).astype(float)
+        cost_d = np.bincount(de.hub, weights=a * de.cost_usd_parcel, minlength=H.n_hubs).astype(float)
         by_truck, by_drone = self._served_by()
         rows = []
         for i, h in enumerate(H.node.tolist()):

@@ -119,8 +119,8 @@ def _verify_operations(scenario: Scenario, drones: bool, x: np.ndarray, y: np.nd
     is_hub[H.node] = True
     cons = (net.incidence @ x - y)[~is_hub]
     t = departures_trucks_h(sc, x)
-    flown = np.bincount(de.node, weights=a, minlength=net.n_nodes)
-    per_hub = np.bincount(de.hub, weights=a, minlength=H.n_hubs)
+    flown = np.bincount(de.node, weights=a, minlength=net.n_nodes).astype(float)
+    per_hub = np.bincount(de.hub, weights=a, minlength=H.n_hubs).astype(float)
     cost = float(H.truck_cost_usd_h @ np.maximum(t, 0.0) + de.cost_usd_parcel @ a)
     blocked = ~(net.through[net.tail] | is_hub[net.tail])
     tol = tolerance_trucks_h(sc)
