@@ -68,12 +68,31 @@ def test_downloads_are_the_sessions_plan_and_nothing_else_is_served(server, netw
     assert q.metrics.parcel_latency_min == pytest.approx(api.metrics.parcel_latency_min, rel=1e-9)
     st, body, _ = _get(base + "edges.csv")
     assert st == 200 and body == download_bytes(v.plan, "edges.csv")
+    st, body, headers = _get(base + "plan.geojson")       # Sioux Falls is in lon/lat
+    assert st == 200 and headers["Content-Type"] == "application/geo+json"
+    from bimodal.geojson import write_plan_geojson
+    assert body == write_plan_geojson(v.plan, tmp_path / "api.geojson").read_bytes()
+    assert "attachment" in headers["Content-Disposition"] and ".geojson" in headers["Content-Disposition"]
     st, body, headers = _get(base + "plan.png")
     assert st == 200 and body[:8] == b"\x89PNG\r\n\x1a\n" and headers["Content-Type"] == "image/png"
     for bad in (f"download/{v.token}/../../pyproject.toml", f"download/{v.token}/paths.csv",
                 "download/not-a-session-token/plan.json", f"download/{v.token}%2F..%2F/plan.json",
                 "download/../../etc/passwd", "static/../../../../etc/passwd"):
         assert _get(server.url + bad)[0] in (403, 404), bad
+
+
+def test_no_geojson_where_the_network_is_not_on_the_earth():
+    t = load_target("example")                       # planar coordinates without an EPSG code
+    app = build_app(t, curve=False)
+    srv = ExplorerServer(app, port=free_port()).start_in_thread()
+    try:
+        assert _get(srv.url)[0] == 200
+        v = list(app.sessions.values())[-1]
+        assert "plan.geojson" not in v.downloads.text
+        assert _get(srv.url + f"download/{v.token}/plan.geojson")[0] == 404
+        assert _get(srv.url + f"download/{v.token}/plan.json")[0] == 200
+    finally:
+        srv.stop()
 
 
 def test_load_target_reads_scenarios_and_plans(networks_dir, tmp_path):

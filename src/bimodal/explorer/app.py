@@ -18,7 +18,7 @@ from ..latency import LatencyModel
 from ..results import Plan
 from ..scenario import Scenario
 from . import views
-from .downloads import DOWNLOADS, download_name
+from .downloads import download_name, geojson_available
 from .session import Curve, Outcome, PlanCache, PlanSession, Settings
 
 __all__ = ["ExplorerApp", "SessionView"]
@@ -112,6 +112,9 @@ class SessionView:
         p0 = first.plan
         self.plan = p0
         self.applied_generation = 0
+        self.kinds = [("plan.json", "JSON"), ("edges.csv", "CSV (edges)"), ("plan.png", "PNG")]
+        if geojson_available(sc):
+            self.kinds.append(("plan.geojson", "GeoJSON"))
         edge_pal, node_pal = _palettes()
 
         # ---------------------------------------------------------------- fixed colour scales
@@ -322,7 +325,7 @@ class SessionView:
         links = " · ".join(
             f"<a href='/download/{self.token}/{k}?g={g}' download='{html.escape(download_name(p, k))}' "
             f"data-kind='{k}'>{label}</a>"
-            for k, label in (("plan.json", "JSON"), ("edges.csv", "CSV (edges)"), ("plan.png", "PNG")))
+            for k, label in self.kinds)
         return f"<div class='bimodal-downloads'>download this plan: {links}</div>"
 
     @staticmethod

@@ -105,11 +105,14 @@ def _download_handler(app: ExplorerApp):
 
         async def get(self, token: str, kind: str) -> None:
             view = app.sessions.get(token) if _TOKEN.match(token) else None
-            if view is None or kind not in DOWNLOADS:
+            if view is None or kind not in DOWNLOADS or kind not in dict(view.kinds):
                 raise HTTPError(404)
             p = view.plan
             loop = asyncio.get_running_loop()
-            data = await loop.run_in_executor(None, download_bytes, p, kind)
+            try:
+                data = await loop.run_in_executor(None, download_bytes, p, kind)
+            except KeyError:
+                raise HTTPError(404) from None
             self.set_header("Content-Type", DOWNLOADS[kind][1])
             self.set_header("Content-Disposition", f'attachment; filename="{download_name(p, kind)}"')
             self.set_header("Cache-Control", "no-store")
