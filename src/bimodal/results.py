@@ -154,6 +154,12 @@ class Plan:
 
     @property
     def drone_parcels_h(self) -> np.ndarray:
+        """Parcels/h delivered by drone at each node: d - m y, or, with several hubs or drone
+        limits, the sum of the node's drone-edge flows."""
+        if self.drone_flow_parcels_h is not None:
+            de = self.scenario.ops.drone_edges
+            return np.bincount(de.node, weights=self.drone_flow_parcels_h,
+                               minlength=self.scenario.network.n_nodes).astype(float)
         return self.scenario.demand_parcels_h - self.truck_parcels_h
 
     @property
