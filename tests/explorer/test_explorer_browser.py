@@ -99,6 +99,24 @@ def _page_text(drv) -> str:
                     "out.push(el.textContent); } }; walk(document); return out.join('\\n'); })()")
 
 
+def _hover(drv, x: float, y: float) -> str:
+    """Move the mouse to the map's data point (x, y) (km) and return the page's text there after."""
+    pos = drv.execute_script("""
+      const idx = Bokeh.index; const roots = idx instanceof Map ? [...idx.values()] : Object.values(idx);
+      const find = (w) => { if (w.model && w.model.name === 'map') return w;
+                            for (const c of (w.child_views || [])) { const r = find(c); if (r) return r; } return null; };
+      let pv = null; for (const r of roots) { pv = find(r); if (pv) break; }
+      const b = pv.canvas_view.el.getBoundingClientRect();
+      return [b.left + pv.frame.x_scale.compute(arguments[0]), b.top + pv.frame.y_scale.compute(arguments[1])];
+    """, float(x), float(y))
+    ActionChains(drv).move_to_element_with_offset(drv.find_element("tag name", "body"), 0, 0).perform()
+    body = drv.find_element("tag name", "body").rect
+    ActionChains(drv).move_to_element_with_offset(drv.find_element("tag name", "body"),
+                                                  int(pos[0] - body["width"] / 2), int(pos[1] - body["height"] / 2)).perform()
+    time.sleep(0.5)
+    return _page_text(drv)
+
+
 def _shot(drv, path: Path) -> Path:
     drv.save_screenshot(str(path))
     keep = os.environ.get("BIMODAL_SCREENSHOTS")
@@ -158,6 +176,16 @@ def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
                          f"{(row['latency_increase_pct'] if row['truck_flow_veh_h'] > 1e-6 else 0.0):.2f} %",
                          "outside the latency fit (extrapolated)" if row["outside_fit_domain"]
                          else "inside the latency fit"]
+        # real mouse hovers: a destination, then the middle of the busiest road
+        v = srv.app.sessions[next(iter(srv.app.sessions))]
+        text = _hover(browser, v.nodes.data["x"][0], v.nodes.data["y"][0])
+        assert f"{v.nodes.data['demand_parcels_h'][0]:,.1f} parcels/h" in text and "share by truck" in text
+        e = int(np.argmax(srv.app.first_plan.x_veh_h))
+        mid = v.segs[e].mean(axis=0)
+        text = _hover(browser, mid[0], mid[1])
+        assert f"{srv.app.first_plan.x_veh_h[e]:,.1f} veh/h" in text and " km)" in text
+        _shot(browser, tmp_path / "explore_sioux_falls_hover.png")
+        ActionChains(browser).move_to_element_with_offset(browser.find_element("tag name", "body"), -600, -400).perform()
         before = _js(browser, _model("metrics"))
         p05 = plan(sc, model, gamma=0.5, drones=True)
         assert f"{p05.metrics.parcel_latency_min:.4f} min" in before
