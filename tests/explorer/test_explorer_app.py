@@ -15,7 +15,7 @@ from bokeh.document import Document  # noqa: E402
 
 from bimodal import Plan, default_latency_model, load_scenario, plan  # noqa: E402
 from bimodal.explorer import views  # noqa: E402
-from bimodal.explorer.app import ExplorerApp, SessionView  # noqa: E402
+from bimodal.explorer.app import ExplorerApp  # noqa: E402
 from bimodal.explorer.downloads import download_bytes, download_name  # noqa: E402
 from bimodal.explorer.session import Settings  # noqa: E402
 from bimodal.plotting import plot_plan, save_figure  # noqa: E402

@@ -1,9 +1,13 @@
 """The explorer page: one Bokeh document per browser session over a :class:`PlanSession`.
 
-Every model the tests look at has a ``name`` (``gamma``, ``budget``, ``drone_speed``,
-``drones``, ``formulation``, ``colour_by``, ``metrics``, ``message``, ``status``,
-``downloads``, ``warnings``, ``edges``, ``nodes``), so a browser test can read them with
-``Bokeh.documents[0].get_model_by_name(...)``.
+Every model the tests look at has a ``name``: the controls ``gamma``, ``budget``,
+``drone_speed``, ``drones``, ``formulation``, ``colour_by``; the texts ``header``,
+``metrics``, ``message``, ``status``, ``downloads``, ``warnings``; the figures ``map`` and
+``tradeoff``; the sources ``edges`` (one row per edge, what the hover shows),
+``edges_bin_-1`` .. ``edges_bin_7`` (the edges of each colour step as one NaN-separated
+line: -1 no trucks, 7 above the scale), ``nodes``, ``hubs``, ``flights``, ``ood`` and
+``current_point``; the colour bars ``edge_colour_bar`` and ``node_colour_bar``. A browser
+test reads them with ``Bokeh.documents[0].get_model_by_name(...)``.
 """
 
 from __future__ import annotations
