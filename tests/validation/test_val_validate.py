@@ -75,7 +75,7 @@ def test_cache_refuses_damaged_and_foreign_records(example_run, tmp_path):
     shutil.copytree(base / "cache", cache)
     rec = sorted((cache / "validation").glob("*/seed-0.json"))[0]
     doc = json.loads(rec.read_text())
-    doc["record"]["health"]["gridlocked"] = not doc["record"]["health"]["gridlocked"]
+    doc["record"]["health"]["backlog_at_end"] += 1
     rec.write_text(json.dumps(doc))
     with pytest.raises(ValidationCacheError, match="checksum mismatch"):
         validate("example", gammas=[0.5], drones=True, seeds=1, cache_dir=cache, progress=False, **SHORT)

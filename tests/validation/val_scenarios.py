@@ -54,9 +54,9 @@ def line_scenario(folder: Path, f0: float = 30.0, cls: str = "two-lane", length_
 
 
 def line_setup(folder: Path, *, car_veh_h: float, truck_veh_h: float, settings: RunSettings,
-               cls: str = "two-lane", junctions: str = "links") -> SeedSetup:
+               cls: str = "two-lane", junctions: str = "links", length_km: float = 0.5) -> SeedSetup:
     """A hand-made set-up on :func:`line_scenario`: cars and trucks along both edges."""
-    sc = line_scenario(folder, car_veh_h, cls)
+    sc = line_scenario(folder, car_veh_h, cls, length_km)
     net = export_network(sc, junctions, folder / "nets")
     bg = Background(((0, 1),), np.array([car_veh_h]), np.array([car_veh_h] * 2), np.array([car_veh_h] * 2), 1)
     return SeedSetup("line", str(net.path), net.content_hash, net.edge_ids, net.length_m, bg.routes,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -17,7 +17,7 @@ from ..fileio import check_replaceable_dir, check_writable_dir
 from .demand import Background, sample_background
 from .network import JUNCTION_MODES, SumoNet, export_network
 from .report import build_document, write_report
-from .run import RunSettings, SeedCache, SeedSetup, Task, run_seeds
+from .run import GridlockRule, RunSettings, SeedCache, SeedSetup, Task, run_seeds
 
 __all__ = ["validate", "ValidationResult", "plans_for", "seed_setup"]
 
@@ -147,6 +147,7 @@ def validate(
     latency_model=None,
     data_dir: str | Path | None = None,
     progress: bool = True,
+    gridlock: GridlockRule | None = None,
 ) -> ValidationResult:
     """Simulate plans in SUMO (SPEC section 10) and compare them with their predictions.
 
@@ -170,8 +171,11 @@ def validate(
         Per-seed cache (resume); default: the user cache's ``validation`` folder.
     out
         Folder for the report (replaced as a whole); None: not written.
+    gridlock
+        When a run counts as gridlocked (default :class:`~bimodal.validation.run.GridlockRule`).
     """
     t0 = time.perf_counter()
+    gridlock = gridlock or GridlockRule()
     gammas = [gammas] if isinstance(gammas, (int, float)) else list(gammas)
     _check(gammas, seeds, junctions, warmup_min, measure_min, drain_max_min, workers)
     if out is not None:
@@ -201,7 +205,7 @@ def validate(
 
     doc_settings = {"junctions": junctions, "seeds": seeds, "warmup_s": settings.warmup_s,
                     "measure_s": settings.measure_s, "drain_max_s": settings.drain_max_s,
-                    "stop_duration_s": settings.stop_duration_s, "gridlock_share": settings.gridlock_share, "filling_share": settings.filling_share, "gridlock_min_vehicles": settings.gridlock_min_vehicles,
+                    "stop_duration_s": settings.stop_duration_s, "gridlock": asdict(gridlock),
                     "depart_lane": settings.depart_lane, "depart_speed": settings.depart_speed,
                     "time_to_teleport_s": settings.time_to_teleport_s, "collision_action": settings.collision_action,
                     "sumo_version": sumo_version()}

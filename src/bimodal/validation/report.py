@@ -36,6 +36,7 @@ import numpy as np
 from ..fileio import atomic_directory, atomic_write_csv, atomic_write_text
 from ..metrics import MIN_PER_H
 from .demand import geh
+from .run import GridlockRule
 
 __all__ = ["t_interval", "accuracy", "plan_report", "drone_comparisons", "gamma_orderings", "build_document",
            "write_report",
@@ -122,8 +123,9 @@ def _seed_latencies(plan, rec: Mapping[str, Any], measure_h: float, stop_s: floa
 
 
 def plan_report(plan, records: Sequence[Mapping[str, Any]], measure_h: float, background=None,
-                stop_s: float = 60.0) -> dict[str, Any]:
-    """One plan's part of the document (see the module docstring)."""
+                stop_s: float = 60.0, rule: GridlockRule | None = None) -> dict[str, Any]:
+    """One plan's part of the document (see the module docstring); ``rule`` judges gridlock."""
+    rule = rule or GridlockRule()
     sc = plan.scenario
     net = sc.network
     pred_s = np.asarray(plan.latency_h, dtype=float) * 3600.0
@@ -131,7 +133,8 @@ def plan_report(plan, records: Sequence[Mapping[str, Any]], measure_h: float, ba
     ok_recs = []
     for rec in sorted(records, key=lambda r: r["seed"]):
         lat = _seed_latencies(plan, rec, measure_h, stop_s)
-        h = rec["health"]
+        gl, why = rule.judge(rec["health"])
+        h = {**rec["health"], "gridlocked": gl, "gridlock_reasons": why}
         g = lat["realised_geh"]
         seeds.append({
             "seed": rec["seed"], "status": "gridlocked" if h["gridlocked"] else "ok", "health": h,
@@ -147,7 +150,7 @@ def plan_report(plan, records: Sequence[Mapping[str, Any]], measure_h: float, ba
             "sumo_wall_s": rec["sumo_wall_s"], "sumo_cpu_s": rec.get("sumo_cpu_s"), "api": rec.get("api"),
             "_counts": lat["realised_count_veh_h"], "_geh": g,
         })
-        if not h["gridlocked"]:
+        if not gl:
             ok_recs.append(rec)
     sim = {}
     for vt in VEHICLE_TYPES:
@@ -268,7 +271,9 @@ def build_document(plans: Sequence, records: Sequence[Sequence[Mapping[str, Any]
     measure_h = float(settings["measure_s"]) / 3600.0
     bgs = list(backgrounds) or [None] * len(plans)
     stop_s = float(settings.get("stop_duration_s", 60.0))
-    reports = [plan_report(p, recs, measure_h, bg, stop_s) for p, recs, bg in zip(plans, records, bgs)]
+    g = settings.get("gridlock") or {}
+    rule = GridlockRule(**g)
+    reports = [plan_report(p, recs, measure_h, bg, stop_s, rule) for p, recs, bg in zip(plans, records, bgs)]
     doc = {
         "schema": "bimodal.validation/1",
         "settings": dict(settings),

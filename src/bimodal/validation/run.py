@@ -15,13 +15,14 @@ with the background demand and the plan's trucks drawn for that seed:
 * health: the share of the background scheduled before the window's end that SUMO
   inserted by then, the insertion backlog (vehicles waiting to enter, sampled every
   ``backlog_sample_s``) at the window's start and end, teleports by kind (jam, yield,
-  wrong lane) and collisions, trucks unfinished, truck stops made; a run whose insertion
-  backlog grows over the measured window by more than ``gridlock_share`` of the vehicles
-  due in it, or whose vehicles in the system (waiting + on the road: queues inside the
-  network, as at priority junctions) grow by more than ``filling_share`` of them (either
-  by at least ``gridlock_min_vehicles``), is
-  **gridlocked** (its edge times are reported, never averaged as a latency; the record
-  says which criterion).
+  wrong lane) and collisions, trucks unfinished, truck stops made, the vehicles on the
+  road at the window's start and end. Whether a run is **gridlocked** is judged from these
+  by a :class:`GridlockRule` when it is reported (not part of the record: the rule can
+  change without simulating again): its insertion backlog grows over the window by more
+  than ``backlog_share`` of the vehicles due in it, or the vehicles in the system (waiting
+  + on the road: queues inside the network, as at priority junctions) grow by more than
+  ``filling_share`` of them, either by at least ``min_vehicles``. A gridlocked run's edge
+  times are reported, never averaged as a latency.
 
 Cache: one JSON record per (set-up, seed), ``<cache>/validation/<setup hash[:16]>/seed-<k>.json``,
 written atomically with the full set-up hash and a checksum; a killed run resumes without
@@ -55,11 +56,35 @@ from ..errors import BimodalError, InputError, SumoError
 from ..fileio import atomic_write_text
 from .demand import draw_departures, draw_truck_stops
 
-__all__ = ["RunSettings", "SeedSetup", "simulate_seed", "SeedCache", "ValidationCacheError", "run_seeds",
+__all__ = ["RunSettings", "GridlockRule", "SeedSetup", "simulate_seed", "SeedCache", "ValidationCacheError", "run_seeds",
            "RECORD_SCHEMA"]
 
 RECORD_SCHEMA = "bimodal.validation-seed/1"
-RUNNER_VERSION = 2  # 2: vehicles on the road sampled; gridlock also when the system fills up
+RUNNER_VERSION = 3  # 2: vehicles on the road sampled; 3: gridlock judged at report time
+
+
+@dataclass(frozen=True)
+class GridlockRule:
+    """When a run counts as gridlocked (see the module docstring)."""
+
+    backlog_share: float = 0.01
+    # a 10-minute warm-up leaves Sioux Falls in links mode still filling by 3-7 % of the
+    # window's vehicles over a 20-minute window; priority junctions grow it by ~65 %
+    filling_share: float = 0.10
+    min_vehicles: int = 25
+
+    def judge(self, health: Mapping[str, Any]) -> tuple[bool, list[str]]:
+        """(gridlocked, the reasons) of one run's health."""
+        due = max(int(health["vehicles_due_in_window"]), 1)
+        grow, fill = int(health["backlog_growth"]), int(health["in_system_growth"])
+        reasons = []
+        if grow > max(self.backlog_share * due, self.min_vehicles):
+            reasons.append(f"insertion backlog grew by {grow} ({100 * grow / due:.1f}% of the {due} vehicles due in "
+                           f"the window; limit {100 * self.backlog_share:g}%, at least {self.min_vehicles})")
+        if fill > max(self.filling_share * due, self.min_vehicles):
+            reasons.append(f"vehicles in the system grew by {fill} ({100 * fill / due:.1f}% of the {due} due; "
+                           f"limit {100 * self.filling_share:g}%, at least {self.min_vehicles})")
+        return bool(reasons), reasons
 
 
 class ValidationCacheError(BimodalError):
@@ -83,9 +108,6 @@ class RunSettings:
     depart_lane: str = "best"
     depart_speed: str = "max"
     backlog_sample_s: float = 60.0
-    gridlock_share: float = 0.01  # insertion backlog growth over the window, share of the vehicles due in it
-    filling_share: float = 0.03  # growth of the vehicles in the system (waiting + on the road), same share
-    gridlock_min_vehicles: int = 25  # and by at least this many vehicles (small runs fluctuate)
 
     def __post_init__(self) -> None:
         for name in ("warmup_s", "drain_max_s"):
@@ -323,15 +345,6 @@ def _step(api, api_name: str, args: list[str], setup: SeedSetup, sched: dict, fo
     growth = backlog_end - backlog_start
     filling = (backlog_end + running_end) - (backlog_start + running_start)
     scheduled_in_window = bg_in_window + n_measured
-    due = max(scheduled_in_window, 1)
-    reasons = []
-    if growth > max(st.gridlock_share * due, st.gridlock_min_vehicles):
-        reasons.append(f"insertion backlog grew by {growth} ({100 * growth / due:.1f}% of the {due} vehicles due "
-                       f"in the window; limit {100 * st.gridlock_share:g}%, at least {st.gridlock_min_vehicles})")
-    if filling > max(st.filling_share * due, st.gridlock_min_vehicles):
-        reasons.append(f"vehicles in the system grew by {filling} ({100 * filling / due:.1f}% of the {due} due; "
-                       f"limit {100 * st.filling_share:g}%, at least {st.gridlock_min_vehicles})")
-    gridlocked = bool(reasons)
     done = ~np.isnan(arrival)
     sched["truck_done"] = done
     trip = np.where(done, arrival, end_time) - tr_dep
@@ -357,8 +370,6 @@ def _step(api, api_name: str, args: list[str], setup: SeedSetup, sched: dict, fo
             "running_at_end": int(running_end),
             "in_system_growth": int(filling),
             "vehicles_due_in_window": int(scheduled_in_window),
-            "gridlocked": gridlocked,
-            "gridlock_reasons": reasons,
             "teleports": {"jam": tele["jam"], "yield": tele["yield"], "wrong_lane": tele["wrongLane"],
                           "total": tele["total"]},
             "collisions": collisions,
