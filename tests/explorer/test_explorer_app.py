@@ -128,6 +128,26 @@ def test_the_map_draws_every_edge_and_the_destinations(networks_dir, lm):
         v.session.close()
 
 
+def test_the_range_slider_exists_with_operations_only(networks_dir, sioux, lm):
+    sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
+    v = _view(sc, lm)
+    try:
+        assert v.range is not None and v.range.value == 10.0 and "every hub" in v.range.title
+        share = v.plan.metrics.drone_share
+        v.range.value = 3.0
+        out = v.session.wait(timeout=60)
+        assert out.plan is not None and out.plan.metrics.drone_share < share
+        assert len(v.flights.data["x"]) == 3 * int(np.sum(out.plan.drone_flow_parcels_h > 1e-9 * max(
+            1.0, out.plan.drone_flow_parcels_h.max())))
+    finally:
+        v.session.close()
+    w = _view(sioux, lm)
+    try:
+        assert w.range is None and w.settings().drone_range_km is None
+    finally:
+        w.session.close()
+
+
 def test_geometry_is_to_scale(sioux):
     geo = views.geometry(sioux)
     net = sioux.network

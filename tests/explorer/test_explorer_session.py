@@ -163,3 +163,26 @@ def test_drone_speed_changes_every_hubs_flights(networks_dir, lm):
     assert scenario_for(sc, Settings.of_scenario(sc)) is sc
     paper = load_scenario("sioux-falls", data_dir=networks_dir)
     assert scenario_for(paper, Settings.of_scenario(paper).replace(drone_speed_km_h=50.0)).drone_speed_km_h == 50.0
+
+
+def test_drone_range_rebuilds_every_hubs_flights(networks_dir, lm):
+    sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
+    s0 = Settings.of_scenario(sc)
+    assert s0.drone_range_km == 10.0
+    short = scenario_for(sc, s0.replace(drone_range_km=3.0))
+    assert np.all(short.ops.hubs.drone_range_km == 3.0)
+    assert short.ops.drone_edges.n_edges < sc.ops.drone_edges.n_edges
+    assert np.all(short.ops.drone_edges.distance_km <= 3.0 + 1e-9)
+    both = scenario_for(sc, s0.replace(drone_range_km=3.0, drone_speed_km_h=50.0))
+    np.testing.assert_allclose(both.ops.drone_edges.latency_h, both.ops.drone_edges.distance_km / 50.0)
+    s = _session(sc, lm)
+    try:
+        far = s.wait(s.request(s0))
+        near = s.wait(s.request(s0.replace(drone_range_km=3.0)))
+        assert near.plan is not None and far.plan is not None
+        assert near.plan.metrics.drone_share < far.plan.metrics.drone_share
+        assert np.all(near.plan.scenario.ops.hubs.drone_range_km == 3.0)
+    finally:
+        s.close()
+    paper = load_scenario("sioux-falls", data_dir=networks_dir)
+    assert Settings.of_scenario(paper).drone_range_km is None            # no range control there

@@ -240,10 +240,18 @@ class SessionView:
         vmax = views.nice_ceiling(max(4.0 * sc.drone_speed_km_h, s0.drone_speed_km_h, 10.0))
         self.speed = Slider(title="drone speed (km/h" + (", every hub" if sc.ops.hubs.n_hubs > 1 else "") + ")",
                             start=1.0, end=vmax, step=0.5, value=s0.drone_speed_km_h, name="drone_speed", width=360)
+        self.range = None
+        if s0.drone_range_km is not None:  # real operations with a finite drone range
+            rmax = views.nice_ceiling(max(3.0 * s0.drone_range_km, 10.0))
+            self.range = Slider(title="drone range (km" + (", every hub" if sc.ops.hubs.n_hubs > 1 else "") + ")",
+                                start=0.5, end=rmax, step=0.5, value=s0.drone_range_km, name="drone_range",
+                                width=360)
         self.drones = Toggle(label="drones on" if s0.drones else "drones off", active=s0.drones, button_type="primary", name="drones", width=120)
         no_drones = str(getattr(sc, "drones_unavailable", "") or "")
         if no_drones:  # e.g. a network without coordinates: no parcel can fly
             self.drones.disabled = self.speed.disabled = True
+            if self.range is not None:
+                self.range.disabled = True
             self.drones.label = "drones unavailable"
         self.form = RadioButtonGroup(labels=["link (exact)", f"path (K = {sc.max_path_edges}"
                                              + (f", k = {sc.k_shortest} shortest" if sc.k_shortest else "") + ")"],
@@ -260,7 +268,7 @@ class SessionView:
         # small networks re-plan while a slider moves; large ones when it is released (a drag
         # would otherwise queue a solve of about a second behind every move)
         self.live = (p0.build_seconds + p0.solve_seconds) < LIVE_SOLVE_S
-        for w in (self.gamma, self.budget, self.speed):
+        for w in (self.gamma, self.budget, self.speed) + ((self.range,) if self.range is not None else ()):
             w.on_change("value" if self.live else "value_throttled", self._changed)
         self.drones.on_change("active", self._changed)
         self.form.on_change("active", self._changed)
@@ -271,9 +279,8 @@ class SessionView:
         when = "while a slider moves" if self.live else "when a slider is released"
         head = Div(text=f"<b>{html.escape(sc.title or sc.name)}</b><br><span style='color:#555'>re-plans {when}"
                         f"</span>", width=380, name="header")
-        controls = column(head, self.gamma,
-                          self.budget, self.speed, row(self.drones, Div(text="", width=10)), self.form,
-                          self.message, self.status, self.metrics, self.downloads, self.tradeoff, self.warnings,
+        sliders = [self.gamma, self.budget, self.speed] + ([self.range] if self.range is not None else [])
+        controls = column(head, *sliders, row(self.drones, Div(text="", width=10)), self.form, self.message, self.status, self.metrics, self.downloads, self.tradeoff, self.warnings,
                           self.colour_by, width=390)
         doc.add_root(row(column(style, controls), column(fig)))
         doc.title = f"bimodal explore: {sc.name}"
@@ -314,7 +321,8 @@ class SessionView:
 
     def settings(self) -> Settings:
         return Settings(gamma=self.gamma.value, drones=bool(self.drones.active), budget_usd_h=self.budget.value,
-                        drone_speed_km_h=self.speed.value, formulation="link" if self.form.active == 0 else "path")
+                        drone_speed_km_h=self.speed.value, formulation="link" if self.form.active == 0 else "path",
+                        drone_range_km=None if self.range is None else self.range.value)
 
     def _status_text(self, out: Outcome) -> str:
         p = out.plan

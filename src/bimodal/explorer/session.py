@@ -27,6 +27,7 @@ import numpy as np
 
 from ..errors import BimodalError, InputError
 from ..latency import LatencyModel
+from ..operations import drone_edges
 from ..planner import plan as make_plan
 from ..planner import run_grid
 from ..results import Plan
@@ -51,12 +52,15 @@ class Settings:
     budget_usd_h: float
     drone_speed_km_h: float
     formulation: str
+    drone_range_km: float | None = None   # every hub's range (several hubs); None: the scenario's
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "gamma", round(float(self.gamma), 6))
         object.__setattr__(self, "budget_usd_h", round(float(self.budget_usd_h), 6))
         object.__setattr__(self, "drone_speed_km_h", round(float(self.drone_speed_km_h), 6))
         object.__setattr__(self, "drones", bool(self.drones))
+        if self.drone_range_km is not None:
+            object.__setattr__(self, "drone_range_km", round(float(self.drone_range_km), 6))
         if self.formulation not in FORMULATIONS:
             raise InputError(f"formulation {self.formulation!r}, expected one of {FORMULATIONS}",
                              parameter="formulation")
@@ -64,12 +68,14 @@ class Settings:
     @classmethod
     def of_scenario(cls, sc: Scenario, *, gamma: float | None = None, drones: bool = True) -> "Settings":
         return cls(gamma=sc.gammas[len(sc.gammas) // 2] if gamma is None else gamma, drones=drones,
-                   budget_usd_h=sc.budget_usd_h, drone_speed_km_h=sc.drone_speed_km_h, formulation=sc.formulation)
+                   budget_usd_h=sc.budget_usd_h, drone_speed_km_h=sc.drone_speed_km_h, formulation=sc.formulation,
+                   drone_range_km=scenario_range_km(sc))
 
     @classmethod
     def of_plan(cls, p: Plan) -> "Settings":
         return cls(gamma=p.gamma, drones=p.drones, budget_usd_h=p.scenario.budget_usd_h,
-                   drone_speed_km_h=p.scenario.drone_speed_km_h, formulation=p.formulation)
+                   drone_speed_km_h=p.scenario.drone_speed_km_h, formulation=p.formulation,
+                   drone_range_km=scenario_range_km(p.scenario))
 
     def replace(self, **changes) -> "Settings":
         return dataclasses.replace(self, **changes)
@@ -80,11 +86,34 @@ class Settings:
         return self.replace(gamma=0.0, drones=True)
 
 
+def scenario_range_km(sc: Scenario) -> float | None:
+    """The drone range the range control starts at: the first hub's, where the scenario has
+    real operations with a finite range and node coordinates to fly between; else None (no
+    range control)."""
+    ops = sc.operations
+    if ops is None or sc.network.xy is None:
+        return None
+    r = float(ops.hubs.drone_range_km[0])
+    return round(r, 6) if np.isfinite(r) else None
+
+
 def scenario_for(base: Scenario, s: Settings) -> Scenario:
-    """``base`` with the drone speed of ``s`` (every hub's, with several hubs); the budget and
-    the formulation are passed to the planner as arguments."""
+    """``base`` with the drone range and speed of ``s`` (every hub's, with several hubs); the
+    budget and the formulation are passed to the planner as arguments."""
+    sc = base
+    if s.drone_range_km is not None and s.drone_range_km != scenario_range_km(base) and base.operations is not None:
+        r = float(s.drone_range_km)
+        if not (np.isfinite(r) and r > 0):
+            raise InputError(f"drone_range_km is {r!r}, expected a number > 0", parameter="drone_range_km")
+        ops = base.operations
+        hubs = dataclasses.replace(ops.hubs, drone_range_km=np.full(ops.hubs.n_hubs, r))
+        edges, far, zone = drone_edges(base.network.xy, base.coord_system, base.coord_unit_km, hubs,
+                                       base.destinations, ops.zones)
+        sc = base.replace(operations=dataclasses.replace(ops, hubs=hubs, drone_edges=edges, out_of_range=far,
+                                                         behind_zone=zone))
     if s.drone_speed_km_h == round(base.drone_speed_km_h, 6):
-        return base
+        return sc
+    base = sc
     speed = float(s.drone_speed_km_h)
     if not (np.isfinite(speed) and speed > 0):
         raise InputError(f"drone_speed_km_h is {speed!r}, expected a number > 0", parameter="drone_speed_km_h")
