@@ -39,7 +39,7 @@ def _prob(sc=None, gamma=0.0, **kw):
 
 # ---------------------------------------------------------------------------- the registry
 def test_order():
-    assert strategy_names() == ["link-relaxation", "exact-societal", "edge-subset", "workspace", "direct"]
+    assert strategy_names() == ["link-relaxation", "exact-societal", "network", "edge-subset", "workspace", "direct"]
     assert [s.name for s in STRATEGIES] == strategy_names()
     assert isinstance(STRATEGIES[-1], Direct)
     assert len({s.name for s in STRATEGIES}) == len(STRATEGIES)

@@ -26,6 +26,13 @@ from .osqp import BACKEND as _OSQP
 
 __all__ = ["SOLVERS", "backend", "available_solvers", "network_flow_settings", "flow_unit_veh_h"]
 
+#: Solver names that are not QP backends, and the backend each stands for wherever a QP
+#: backend is needed: ``"network"`` is the link form's network solver, a solve strategy
+#: (:mod:`bimodal.strategies.network`); what it does not solve itself (other layouts,
+#: gamma = 0's tie-break, its fallback) goes to Clarabel, with Clarabel's settings and
+#: flow unit. :func:`backend` resolves them; they are not listed in :data:`SOLVERS`.
+SOLVER_ALIASES: dict[str, str] = {"network": "clarabel"}
+
 #: Every registered backend, in order of preference (the first is the default solver).
 SOLVERS: tuple[Backend, ...] = (
     _CLARABEL,
@@ -45,7 +52,8 @@ def backend(name: str) -> Backend:
     Parameters
     ----------
     name : str
-        A backend name, e.g. ``"clarabel"``.
+        A backend name, e.g. ``"clarabel"``, or an alias of :data:`SOLVER_ALIASES`
+        (``"network"`` gives Clarabel).
 
     Returns
     -------
@@ -58,6 +66,7 @@ def backend(name: str) -> Backend:
         the registered and the installed backends.
     """
     if isinstance(name, str):
+        name = SOLVER_ALIASES.get(name, name)
         for b in SOLVERS:
             if b.name == name:
                 return b

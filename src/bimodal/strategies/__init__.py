@@ -9,6 +9,7 @@ strategy               applies to                                               
 =====================  ========================================================  ==================
 link-relaxation        the link relaxation of P_K (the default path form)        :mod:`.relaxation`
 exact-societal         gamma = 0 in a link layout, with the tie-break            :mod:`.exact_societal`
+network                ``solver="network"``: link layout, gamma > 0 (else on)    :mod:`.network`
 edge-subset            link layout, gamma > 0, drones, an edge hint (sweeps)     :mod:`.edge_subset`
 workspace              a sweep that reuses one backend set-up                    :mod:`.workspace`
 direct                 everything: one backend solve                             :mod:`.direct`
@@ -32,6 +33,7 @@ from .base import SolveContext, Solved, Strategy, WarmStart
 from .direct import Direct
 from .edge_subset import CERTIFICATE_RTOL, EdgeSubset
 from .exact_societal import ExactSocietalOptimum, SocietalOptimum, least_societal_latency
+from .network import NetworkSolver
 from .relaxation import LinkRelaxation
 from .tie_break import TIE_BREAK_RTOL, constrained_tie_break
 from .workspace import InWorkspace
@@ -51,7 +53,8 @@ __all__ = [
 ]
 
 #: Every strategy, in the order tried. The one place to add one.
-STRATEGIES: tuple[Strategy, ...] = (LinkRelaxation(), ExactSocietalOptimum(), EdgeSubset(), InWorkspace(), Direct())
+STRATEGIES: tuple[Strategy, ...] = (LinkRelaxation(), ExactSocietalOptimum(), NetworkSolver(), EdgeSubset(), InWorkspace(),
+                                    Direct())
 
 
 def strategy_names() -> list[str]:

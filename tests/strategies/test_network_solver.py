@@ -1,0 +1,300 @@
+"""Tests of bimodal.strategies.network: the link form solved by its network structure.
+
+The network solver must reach Clarabel's optimum (relative 1e-7 in the objective, the
+unique edge flows close) on every built-in scenario and on hundreds of seeded random
+networks, certify it by KKT residuals computed from its primal and dual alone (and that
+certificate must fail on a perturbed solution), and hand what it does not solve to
+Clarabel, saying so.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bimodal.errors import InfeasibleError
+from bimodal.latency import default_latency_model
+from bimodal.layouts import BudgetRow
+from bimodal.planner import plan, run_grid, solve_problem
+from bimodal.problem import build_problem
+from bimodal.scenario import builtin_scenarios, load_scenario
+from bimodal.solvers import backend, network_flow_settings, solve_qp
+from bimodal.strategies import STRATEGIES, SolveContext, least_societal_latency, strategy_names
+from bimodal.strategies.network import CERTIFICATE_TOL, NetworkSolver, certificate, handles, solve_network
+
+from conftest import small_scenario, unit_model
+
+OBJ_RTOL = 1e-7
+
+
+def _clarabel(prob):
+    return solve_qp(prob.qp, "clarabel", settings=network_flow_settings("clarabel"))
+
+
+def _assert_same(prob, sol, ref, x_atol=None):
+    assert sol.solver == "network"
+    assert sol.status == "optimal", sol.backend_status
+    assert ref.found
+    assert abs(sol.objective - ref.objective) <= OBJ_RTOL * max(1.0, abs(ref.objective))
+    ne = prob.layout.edges.size
+    scale = max(1.0, float(np.abs(ref.z[:ne]).max(initial=0.0)))
+    tol = (1e-5 if x_atol is None else x_atol) * scale
+    assert np.abs(sol.z[:ne] - ref.z[:ne]).max(initial=0.0) <= tol
+    # the certificate, recomputed here from z and the duals alone
+    cert = certificate(prob.qp, sol.z, sol.dual_eq, sol.dual_ineq)
+    assert cert.ok, cert.relative
+
+
+# ---------------------------------------------------------------------------- registration
+def test_registered_before_edge_subset_and_applies_only_when_asked():
+    names = strategy_names()
+    assert names.index("network") == names.index("edge-subset") - 1
+    s = STRATEGIES[names.index("network")]
+    assert isinstance(s, NetworkSolver)
+    prob = build_problem(load_scenario("example"), default_latency_model(), gamma=0.5, formulation="link")
+    assert s.applies(prob, SolveContext(solver="network"))
+    assert not s.applies(prob, SolveContext())
+    assert handles(prob)
+    assert not handles(prob.with_gamma(0.0))
+
+
+def test_network_is_a_solver_name_that_stands_for_clarabel_for_qp_backends():
+    assert backend("network").name == "clarabel"
+    assert network_flow_settings("network") == network_flow_settings("clarabel")
+
+
+# ---------------------------------------------------------------------------- built-in scenarios
+PAPER_CASES = [n for n in builtin_scenarios() if load_scenario(n).is_paper_case]
+OPERATIONS_CASES = [n for n in builtin_scenarios() if not load_scenario(n).is_paper_case]
+
+
+@pytest.mark.parametrize("name", PAPER_CASES)
+@pytest.mark.parametrize("gamma", [0.5, 1.0])
+@pytest.mark.parametrize("drones", [True, False])
+def test_equals_clarabel_on_every_builtin_scenario(name, gamma, drones):
+    sc = load_scenario(name)
+    if drones and sc.drones_unavailable:
+        pytest.skip(sc.drones_unavailable)
+    prob = build_problem(sc, default_latency_model(), gamma=gamma, drones=drones, formulation="link")
+    sol = solve_network(prob)
+    _assert_same(prob, sol, _clarabel(prob))
+
+
+@pytest.mark.parametrize("name", OPERATIONS_CASES)
+def test_other_layouts_fall_back_to_clarabel_and_say_so(name):
+    sc = load_scenario(name)
+    m = default_latency_model()
+    drones = not sc.drones_unavailable
+    a = plan(sc, m, gamma=0.5, drones=drones, formulation="link", solver="network")
+    b = plan(sc, m, gamma=0.5, drones=drones, formulation="link")
+    assert a.strategy.startswith("network (not for HubLinkLayout: clarabel) > ")
+    assert a.solver_runs[0].solver == "clarabel"
+    assert a.qp_objective_h == pytest.approx(b.qp_objective_h, rel=1e-9)
+
+
+def test_plan_with_the_network_solver_in_every_formulation():
+    sc = load_scenario("sioux-falls")
+    m = default_latency_model()
+    for form in ("link", "path"):
+        for g in (0.0, 0.5, 1.0):
+            a = plan(sc, m, gamma=g, formulation=form, solver="network")
+            b = plan(sc, m, gamma=g, formulation=form)
+            assert a.qp_objective_h == pytest.approx(b.qp_objective_h, rel=OBJ_RTOL)
+            assert np.allclose(a.x_veh_h, b.x_veh_h, rtol=1e-5, atol=1e-5 * max(1.0, b.x_veh_h.max()))
+            if g > 0:
+                assert a.strategy.endswith("network")
+                assert a.solver_runs[0].solver == "network"
+            else:
+                assert "exact-societal" in a.strategy  # gamma = 0: the exact shortest-path strategy
+
+
+def test_sweep_with_the_network_solver_equals_clarabel():
+    sc = load_scenario("sioux-falls")
+    m = default_latency_model()
+    gs = (0.0, 0.25, 0.5, 0.75, 1.0)
+    a = run_grid(sc, m, gammas=gs, solver="network", formulation="link")
+    b = run_grid(sc, m, gammas=gs, formulation="link")
+    for pa, pb in zip(a, b):
+        assert pa.qp_objective_h == pytest.approx(pb.qp_objective_h, rel=OBJ_RTOL)
+        if pa.gamma > 0:
+            assert pa.strategy == "network"
+
+
+def test_the_cli_accepts_the_network_solver():
+    from typer.testing import CliRunner
+
+    from bimodal.cli import app
+
+    res = CliRunner().invoke(app, ["solve", "sioux-falls", "--solver", "network", "--gamma", "0.5", "--json"])
+    assert res.exit_code == 0, res.output
+    assert '"network"' in res.output
+
+
+# ---------------------------------------------------------------------------- random networks
+def _random_instance(rng: np.random.Generator):
+    """A random small network: zones, a node reachable only by drone, parallel edges, budgets."""
+    n = int(rng.integers(3, 16))
+    k = int(rng.integers(n, 4 * n))
+    tail = rng.integers(0, n, size=k)
+    head = rng.integers(0, n, size=k)
+    keep = tail != head
+    tail, head = tail[keep], head[keep]
+    # a spanning arborescence from the hub over most nodes keeps most destinations reachable
+    order = rng.permutation(np.arange(1, n))
+    drone_only = int(order[-1]) if rng.random() < 0.5 and n > 3 else -1
+    prev = [0]
+    tree = []
+    for v in order:
+        if v == drone_only:
+            continue
+        tree.append((int(rng.choice(prev)), int(v)))
+        prev.append(int(v))
+    edges = tree + [(int(a), int(b)) for a, b in zip(tail, head) if b != drone_only]
+    if rng.random() < 0.3 and edges:
+        edges.append(edges[int(rng.integers(len(edges)))])  # a parallel edge
+    ne = len(edges)
+    demand = np.where(rng.random(n) < 0.7, rng.uniform(1.0, 40.0, n), 0.0)
+    demand[0] = 0.0
+    demand[int(rng.integers(1, n))] += 10.0  # some demand
+    through = rng.random(n) > 0.15  # zones: destinations trucks never pass through
+    through[0] = True
+    f0 = np.where(rng.random(ne) < 0.1, 0.0, rng.uniform(0.0, 50.0, ne))
+    m = float(rng.choice([1.0, 2.0, 5.0]))
+    # prices: trucks cheaper per parcel (the budget forces a minimum truck share) or dearer
+    truck = float(rng.uniform(0.2, 3.0)) * m
+    drone = float(rng.uniform(0.2, 3.0))
+    total = float(demand.sum())
+    lo, hi = total * min(truck / m, drone), total * max(truck / m, drone)
+    budget = float(lo + rng.uniform(-0.05, 1.2) * (hi - lo))
+    sc = small_scenario(edges, n_nodes=n, demand=list(demand), f0=list(f0),
+                        length_km=list(rng.uniform(0.2, 2.0, ne)), drone_km=list(rng.uniform(0.5, 6.0, n)),
+                        through=list(through), m=m, truck_usd_h=truck, drone_usd_h=drone, budget_usd_h=budget)
+    w = (float(rng.choice([0.0, rng.uniform(0.1, 2.0)])), float(rng.uniform(0.0, 1.0)), float(rng.uniform(0.01, 1.0)))
+    return sc, unit_model(w)
+
+
+def test_equals_clarabel_on_hundreds_of_random_networks():
+    rng = np.random.default_rng(20261215)
+    solved = binding = drone_only = no_drones = zones = 0
+    kinds = set()
+    for _ in range(400):
+        sc, model = _random_instance(rng)
+        gamma = float(rng.choice([0.5, 1.0, rng.uniform(0.05, 1.0)]))
+        drones = bool(rng.random() < 0.75)
+        try:
+            prob = build_problem(sc, model, gamma=gamma, drones=drones, formulation="link")
+        except InfeasibleError:
+            continue
+        ref = _clarabel(prob)
+        if not ref.found:
+            continue
+        sol = solve_network(prob)
+        _assert_same(prob, sol, ref, x_atol=1e-4)
+        solved += 1
+        kinds.add(prob.layout.budget)
+        if sol.dual_ineq is not None and sol.dual_ineq[0] > 1e-9:
+            binding += 1
+        no_drones += not drones
+        zones += bool((~sc.network.through).any())
+        d = sc.demand_parcels_h > 0
+        drone_only += bool(drones and np.any(d & ~prob.reachable & (np.arange(d.size) != sc.hub)))
+    assert solved >= 250
+    assert binding >= 20 and no_drones >= 25 and zones >= 100 and drone_only >= 20
+    assert {BudgetRow.NONE, BudgetRow.MIN_TRUCKS, BudgetRow.MAX_TRUCKS} <= kinds
+
+
+def test_binding_budget_dual_equals_clarabel():
+    rng = np.random.default_rng(7)
+    seen = 0
+    for _ in range(200):
+        sc, model = _random_instance(rng)
+        try:
+            prob = build_problem(sc, model, gamma=0.5, drones=True, formulation="link")
+        except InfeasibleError:
+            continue
+        if prob.layout.budget is BudgetRow.NONE:
+            continue
+        ref = _clarabel(prob)
+        sol = solve_network(prob)
+        if ref.dual_ineq is None or ref.dual_ineq[0] < 1e-6 * (1 + np.abs(prob.qp.q).max()):
+            continue
+        assert sol.dual_ineq[0] == pytest.approx(ref.dual_ineq[0], rel=1e-4)
+        seen += 1
+    assert seen >= 10
+
+
+# ---------------------------------------------------------------------------- degenerate cases
+def test_zero_cost_edges():
+    # w0 = 0 and f0 = 0: q_e = 0 on every edge; two parallel routes of zero free-flow cost
+    sc = small_scenario([(0, 1), (0, 2), (2, 1), (1, 3), (2, 3)], n_nodes=4, demand=[0, 10, 0, 5],
+                        f0=[0, 0, 0, 0, 0], m=1, drone_km=[0, 3, 2, 1], budget_usd_h=1e9, beta=1.0)
+    for drones in (True, False):
+        prob = build_problem(sc, unit_model((0.0, 1.0, 0.0)), gamma=0.7, drones=drones, formulation="link")
+        assert np.all(prob.qp.q[:prob.layout.edges.size] == 0.0)
+        _assert_same(prob, solve_network(prob), _clarabel(prob))
+
+
+def test_a_node_reachable_only_by_drone():
+    sc = small_scenario([(0, 1), (1, 2)], n_nodes=4, demand=[0, 10, 10, 10], m=1, drone_km=[0, 3, 2, 1],
+                        truck_usd_h=0.2, drone_usd_h=0.5, budget_usd_h=11.0)
+    prob = build_problem(sc, unit_model((1.0, 0.5, 0.5)), gamma=0.5, formulation="link")
+    assert not prob.reachable[3]
+    sol = solve_network(prob)
+    _assert_same(prob, sol, _clarabel(prob))
+    p = solve_problem(prob, solver="network")
+    assert p.y_trucks_h[3] == 0.0 and p.strategy == "network"
+
+
+def test_no_demand_reachable_by_truck():
+    sc = small_scenario([(0, 1)], n_nodes=3, demand=[0, 0, 10], m=1, drone_km=[0, 3, 2])
+    prob = build_problem(sc, unit_model((1.0, 0.5, 0.5)), gamma=0.5, formulation="link")
+    _assert_same(prob, solve_network(prob), _clarabel(prob))
+
+
+# ---------------------------------------------------------------------------- the certificate
+def _solved_sioux(drones=True):
+    prob = build_problem(load_scenario("sioux-falls"), default_latency_model(), gamma=0.5, drones=drones,
+                         formulation="link")
+    return prob, solve_network(prob)
+
+
+def test_the_certificate_passes_on_clarabels_solution_too():
+    prob, _ = _solved_sioux()
+    ref = _clarabel(prob)
+    # (an interior-point solution: its flows are 1e-11 off the bounds, its duals less exact)
+    assert certificate(prob.qp, ref.z, ref.dual_eq, ref.dual_ineq, tol=1e-5).ok
+
+
+@pytest.mark.parametrize("drones", [True, False])
+def test_the_certificate_fails_on_a_perturbed_solution(drones):
+    prob, sol = _solved_sioux(drones)
+    qp = prob.qp
+    assert certificate(qp, sol.z, sol.dual_eq, sol.dual_ineq).ok
+    ne = prob.layout.edges.size
+    used = np.flatnonzero(sol.z[:ne] > 1e-3 * sol.z[:ne].max())
+    # (a) more flow on one edge: conservation broken
+    z = sol.z.copy()
+    z[used[0]] *= 1.001
+    assert not certificate(qp, z, sol.dual_eq, sol.dual_ineq).ok
+    # (b) a node price moved: stationarity broken on its edges
+    d = sol.dual_eq.copy()
+    d[len(d) // 2] += 1e-3 * (1 + np.abs(d).max())
+    assert not certificate(qp, sol.z, d, sol.dual_ineq).ok
+    # (c) a feasible but suboptimal flow (all trucks on the free-flow tree): fails with any duals
+    z0 = least_societal_latency(prob.with_gamma(0.0)).z
+    assert qp.primal_residual(z0) < 1e-9
+    assert not certificate(qp, z0, sol.dual_eq, sol.dual_ineq).ok
+    # (d) a negative budget multiplier is no certificate
+    if sol.dual_ineq is not None:
+        assert not certificate(qp, sol.z, sol.dual_eq, -np.abs(sol.dual_ineq) - 1.0).ok
+
+
+def test_reported_residuals_are_the_certificate():
+    prob, sol = _solved_sioux()
+    cert = certificate(prob.qp, sol.z, sol.dual_eq, sol.dual_ineq)
+    assert sol.primal_residual == pytest.approx(cert.primal_residual)
+    assert sol.dual_residual == pytest.approx(cert.dual_residual)
+    assert sol.duality_gap == pytest.approx(cert.duality_gap)
+    assert max(cert.relative) <= CERTIFICATE_TOL
+    assert sol.objective == pytest.approx(prob.qp.objective(sol.z))
+    assert "certificate passed" in sol.backend_status
