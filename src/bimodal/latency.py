@@ -313,7 +313,16 @@ class LatencyModel:
                 f"the model has {sorted(self.classes)}"
             )
         per_km = np.stack([self.classes[c].w_per_km for c in class_names])  # (n_classes, 3)
-        return per_km[edge_class] * np.asarray(length_km, dtype=float)[:, None]
+        with np.errstate(over="ignore"):
+            w = per_km[edge_class] * np.asarray(length_km, dtype=float)[:, None]
+        if not np.all(np.isfinite(w)):
+            e = int(np.flatnonzero(~np.all(np.isfinite(w), axis=1))[0])
+            c = class_names[int(edge_class[e])]
+            raise LatencyModelError(
+                f"{self.source_path or 'latency model'}: class {c!r}: weights {list(self.classes[c].w)} on a "
+                f"{float(np.asarray(length_km)[e]):g} km edge (edge {e}) overflow (expected weights and lengths "
+                "whose product is finite)")
+        return w
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON document (the original one when read from file, else rebuilt): a plain,

@@ -21,6 +21,11 @@ __all__ = ["RoadNetwork", "great_circle_km", "planar_distance_km", "FrozenDict",
 
 EARTH_RADIUS_KM = 6371.0088  # IUGG mean Earth radius
 FOOT_KM = 0.0003048
+#: Upper bounds that no road network reaches, checked so that a unit mistaken by orders of
+#: magnitude (or a hostile file) is refused where it is read, not as an overflow in the QP:
+#: an edge longer than twice around the Earth, a rate (veh/h, parcels/h) above 10^12.
+MAX_LENGTH_KM = 1e5
+MAX_RATE_H = 1e12
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -211,9 +216,17 @@ class RoadNetwork:
         if not np.all(np.isfinite(length)) or np.any(length <= 0):
             e = int(np.flatnonzero(~(np.isfinite(length) & (length > 0)))[0])
             raise InputError(f"{where}: edge {self.edge_label(e)} has length {float(length[e])!r} km, expected > 0")
+        if np.any(length > MAX_LENGTH_KM):
+            e = int(np.argmax(length))
+            raise InputError(f"{where}: edge {self.edge_label(e)} has length {float(length[e]):g} km, expected at most "
+                             f"{MAX_LENGTH_KM:g} km (a length unit mistaken?)")
         if not np.all(np.isfinite(f0)) or np.any(f0 < 0):
             e = int(np.flatnonzero(~(np.isfinite(f0) & (f0 >= 0)))[0])
             raise InputError(f"{where}: edge {self.edge_label(e)} has nominal flow {float(f0[e])!r} veh/h, expected >= 0")
+        if np.any(f0 > MAX_RATE_H):
+            e = int(np.argmax(f0))
+            raise InputError(f"{where}: edge {self.edge_label(e)} has nominal flow {float(f0[e]):g} veh/h, expected at "
+                             f"most {MAX_RATE_H:g}")
         names = self.class_names
         if isinstance(names, str) or not all(isinstance(c, str) and c for c in names) \
                 or len(set(names)) != len(names):

@@ -24,11 +24,13 @@ import numpy as np
 
 from .errors import BimodalError, InputError
 from .latency import one_line
-from .network import FOOT_KM, RoadNetwork, freeze, great_circle_km, planar_distance_km
+from .network import FOOT_KM, MAX_LENGTH_KM, MAX_RATE_H, RoadNetwork, freeze, great_circle_km, planar_distance_km
 from .operations import Hubs, Operations, drone_edges, pair_distance_km
 
 __all__ = ["Scenario", "load_scenario", "builtin_scenarios", "scenario_from_dict"]
 
+#: Slower than 10 m/h is no drone (and its latencies would swamp the QP).
+MIN_DRONE_SPEED_KM_H = 0.01
 LENGTH_UNITS_KM = {"km": 1.0, "m": 1e-3, "mi": 1.609344, "ft": FOOT_KM}
 FORMULATIONS = ("link", "path")
 
@@ -155,8 +157,17 @@ class Scenario:
             )
         if d.sum() <= 0:
             raise InputError(f"{where}: total demand is 0 parcels/h; at least one destination needs demand")
+        if np.any(d > MAX_RATE_H):
+            v = int(np.argmax(d))
+            raise InputError(f"{where}: demand of node {int(self.network.node_ids[v])} is {float(d[v]):g} parcels/h, "
+                             f"expected at most {MAX_RATE_H:g}")
         if not np.all(np.isfinite(dist)) or np.any(dist < 0):
             raise InputError(f"{where}: drone distances must be finite and >= 0 km")
+        if np.any(dist > MAX_LENGTH_KM):
+            v = int(np.argmax(dist))
+            raise InputError(f"{where}: the drone distance to node {int(self.network.node_ids[v])} is "
+                             f"{float(dist[v]):g} km, expected at most {MAX_LENGTH_KM:g} km (a coordinate unit "
+                             "mistaken?)")
         positive = {
             "parcels_per_truck": self.parcels_per_truck,
             "drone_speed_km_h": self.drone_speed_km_h,
@@ -165,6 +176,12 @@ class Scenario:
         for nm, v in positive.items():
             if not (_is_number(v) and np.isfinite(v) and v > 0):
                 raise InputError(f"{where}: {nm} is {_show(v)}, expected a number > 0")
+        if self.drone_speed_km_h < MIN_DRONE_SPEED_KM_H:
+            raise InputError(f"{where}: drone_speed_km_h is {_show(self.drone_speed_km_h)}, expected at least "
+                             f"{MIN_DRONE_SPEED_KM_H:g} km/h")
+        if not 1 <= self.parcels_per_truck <= MAX_RATE_H:
+            raise InputError(f"{where}: parcels_per_truck is {_show(self.parcels_per_truck)}, expected a number in "
+                             f"[1, {MAX_RATE_H:g}] (a truck carries at least one parcel)")
         for nm in ("truck_cost_usd_h", "drone_cost_usd_h", "budget_usd_h"):
             v = getattr(self, nm)
             if not (_is_number(v) and np.isfinite(v) and v >= 0):
@@ -410,7 +427,8 @@ class _Fields:
 
     def _misspelt(self, key: str) -> str:
         """`` (is 'x' a misspelling of it?)`` for an unread key of this table close to ``key``."""
-        near = difflib.get_close_matches(key, [k for k in self.data.raw if isinstance(k, str) and k != key], n=1)
+        near = difflib.get_close_matches(key, [k for k in self.data.raw if isinstance(k, str) and k != key], n=1,
+                                         cutoff=0.8)  # close: "edges" is no misspelling of "nodes"
         return f" (is '{self.prefix}{near[0]}' a misspelling of it?)" if near else ""
 
     def sub(self, key: str, required: bool = True) -> "_Fields":
