@@ -670,7 +670,7 @@ def test_unknown_fields_are_refused_with_the_nearest(tmp_path, doc, path, value,
         load_scenario(write(tmp_path, d))
         return
     msg = load_broken(tmp_path, d, match)
-    assert msg.endswith("a field this scenario does not read is refused, not ignored)")
+    assert msg.endswith("); a field this scenario does not read is refused, not ignored")
 
 
 @pytest.mark.parametrize("path, value, match", [
@@ -757,3 +757,22 @@ def test_scenario_refuses_values_of_the_wrong_type(changes, match):
         return
     with pytest.raises(InputError, match=r"^scenario 'tiny': " + match):
         sc.replace(**changes)
+
+
+# ------------------------------------------------------------------------------ parallel links
+def test_parallel_links_are_kept_with_their_flows(tmp_path):
+    """Two TNTP links 1->3 are two edges (issue 12), each with its own flow row (file order)."""
+    tntp_dir = DATA.parent / "tntp"
+    d = base("good_tntp")
+    d["network"]["files"] = {"net": str(tntp_dir / "parallel_net.tntp.txt"),
+                             "node": str(tntp_dir / "good_node.tntp.txt"),
+                             "flow": str(tntp_dir / "parallel_flow.tntp.txt")}
+    d["network"]["coordinates"] = {"system": "lonlat"}
+    d["network"]["road_class"]["threshold_veh_h"] = 1500
+    d["network"]["nominal_flow"] = {"rule": "best-known-flow"}
+    sc = load_scenario(write(tmp_path, d))
+    net = sc.network
+    both = np.flatnonzero((net.node_ids[net.tail] == 1) & (net.node_ids[net.head] == 3))
+    assert net.n_edges == 5 and both.tolist() == [0, 4]
+    assert net.nominal_flow_veh_h[both].tolist() == [100.5, 150.0]
+    assert [net.class_names[c] for c in net.edge_class[both]] == ["two-lane", "three-lane"]

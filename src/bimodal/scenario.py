@@ -514,8 +514,8 @@ def _refuse_unread(tables: dict) -> None:
                 hint = f"did you mean {prefix + near[0]!r}?"
             else:
                 hint = f"{table} has {', '.join(repr(prefix + k) for k in known) or 'no fields here'}"
-            raise InputError(f"{source}: unknown field {prefix + str(key)!r} ({hint}; a field this scenario does "
-                             "not read is refused, not ignored)")
+            raise InputError(f"{source}: unknown field {prefix + str(key)!r} ({hint}); a field this scenario does "
+                             "not read is refused, not ignored")
 
 
 def _scenario_from_dict(
