@@ -251,6 +251,7 @@ INLINE_CASES = [
     ("demand.parcels_h", {"2": math.nan}, r"field 'demand.parcels_h': node 2 has demand nan, expected a number >= 0"),
     ("demand.parcels_h", {"3": math.inf}, r"field 'demand.parcels_h': node 3 has demand inf, expected a number >= 0"),
     ("demand.parcels_h", {"2": 0}, r"scenario 'tiny': total demand is 0 parcels/h"),
+    ("demand.parcels_h", {"2": 1, "02": 2}, r"field 'demand.parcels_h': node 2 is given twice \('2' and '02'\)"),
     ("demand", {"rule": "uniform"}, r"missing field 'demand.parcels_h'"),
     ("demand", {"rule": "uniform", "parcels_h": -1}, r"field 'demand.parcels_h' is -1.0, expected >= 0.0"),
     ("demand", {"rule": "uniform", "parcels_h": 1, "destinations": "some"},
@@ -571,6 +572,10 @@ def _payload_file(tmp_path, text):
     ("id,fraction\n2,0.5\n", r"payload.csv: expected a CSV with columns node,share \(got \['id', 'fraction'\]\)"),
     ("node,share\n2,half\n", r"payload.csv: line 2: node '2' share 'half', expected a node number and a share"),
     ("node,share\n2,0.5\nx,0.5\n", r"payload.csv: line 3: node 'x' share '0.5', expected a node number"),
+    ("node,share\n2,0.5\n3,0.5\n2,0.7\n", r"payload.csv: line 4: node 2 has a payload share already "
+                                          r"\(.*payload.csv: line 2\); expected each node once"),
+    ("node,share\n2,0.5\x00\n", r"payload.csv: line 2: node '2' share '0.5\\x00', expected a node number"),
+    ("node,share\n2\n", r"payload.csv: line 2: node '2' share None, expected a node number and a share"),
 ])
 def test_broken_payload_file(tmp_path, csv_text, match):
     d = _two_hubs()

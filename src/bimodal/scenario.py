@@ -652,8 +652,10 @@ def _drone_distances(f: _Fields, network: RoadNetwork, hub: int, base_dir: Path 
                     raise InputError(f"{path}: line {i + 2}: node {node} is not in network {network.name!r}")
                 if not (np.isfinite(km) and km >= 0):
                     raise InputError(f"{path}: line {i + 2}: node {node} has distance {km!r}, expected km >= 0")
+                if not np.isnan(dist[network.index_of(node)]):
+                    raise InputError(f"{path}: line {i + 2}: node {node} is listed twice (expected each node once)")
                 dist[network.index_of(node)] = km
-    except (OSError, UnicodeDecodeError) as err:
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
         raise InputError(f"{f.where('distances')}: cannot read {path} ({err})") from err
     dist[hub] = 0.0
     missing = np.flatnonzero(np.isnan(dist) & (demand > 0))
@@ -729,8 +731,9 @@ def _payload(f: _Fields, network: RoadNetwork, base_dir: Path | None) -> np.ndar
                 if reader.fieldnames is None or not {"node", "share"} <= set(reader.fieldnames):
                     raise InputError(f"{path}: expected a CSV with columns node,share (got {reader.fieldnames})")
                 rows += [(r["node"], r["share"], f"{path}: line {i + 2}") for i, r in enumerate(reader)]
-        except (OSError, UnicodeDecodeError) as err:
+        except (OSError, UnicodeDecodeError, csv.Error) as err:
             raise InputError(f"{f.where('file')}: cannot read {path} ({err})") from err
+    seen: dict[int, str] = {}
     for key, v, where in rows:
         try:
             node, share = int(key), float(v)
@@ -738,6 +741,10 @@ def _payload(f: _Fields, network: RoadNetwork, base_dir: Path | None) -> np.ndar
             raise InputError(f"{where}: node {key!r} share {v!r}, expected a node number and a share") from err
         if node not in network.node_index:
             raise InputError(f"{where}: node {node} is not in network {network.name!r}")
+        if node in seen:  # (in [payload.nodes] and the file, or twice in one)
+            raise InputError(f"{where}: node {node} has a payload share already ({seen[node]}); expected each "
+                             "node once")
+        seen[node] = where
         if not (0.0 <= share <= 1.0):
             raise InputError(f"{where}: node {node} has payload share {share!r}, expected a number in [0, 1]")
         pi[network.index_of(node)] = share
@@ -1131,6 +1138,7 @@ def _demand(f: _Fields, network: RoadNetwork, hub: int | None) -> np.ndarray:
         d[mask] = rate
     else:
         table = f.get("parcels_h", kind=dict)
+        seen: dict[int, str] = {}
         for key, v in table.items():
             try:
                 node = int(key)
@@ -1138,6 +1146,9 @@ def _demand(f: _Fields, network: RoadNetwork, hub: int | None) -> np.ndarray:
                 raise InputError(f"{f.where('parcels_h')}: key {key!r} is not a node number") from err
             if node not in network.node_index:
                 raise InputError(f"{f.where('parcels_h')}: node {node} is not in network {network.name!r}")
+            if node in seen:
+                raise InputError(f"{f.where('parcels_h')}: node {node} is given twice ({seen[node]!r} and {key!r})")
+            seen[node] = key
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v >= 0):
                 raise InputError(f"{f.where('parcels_h')}: node {node} has demand {v!r}, expected a number >= 0")
             d[network.index_of(node)] = float(v)
