@@ -781,3 +781,14 @@ def test_parallel_links_are_kept_with_their_flows(tmp_path):
     assert net.n_edges == 5 and both.tolist() == [0, 4]
     assert net.nominal_flow_veh_h[both].tolist() == [100.5, 150.0]
     assert [net.class_names[c] for c in net.edge_class[both]] == ["two-lane", "three-lane"]
+
+
+@pytest.mark.parametrize("table, name", [("payload", "/dev/zero"), ("zones", "/dev/zero"), ("payload", "."),
+                                         ("payload", "")])
+def test_referenced_files_must_be_regular_files(tmp_path, table, name):
+    """A device (read for ever), a folder or an empty name is refused before it is read."""
+    d = _two_hubs()
+    d[table] = {"file": name}
+    match = (r"is '', expected a file name" if not name else
+             rf"field '{table}.file': cannot read .* \(not a regular file\)")
+    load_broken(tmp_path, d, match)

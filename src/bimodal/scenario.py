@@ -634,8 +634,7 @@ def _drone_distances(f: _Fields, network: RoadNetwork, hub: int, base_dir: Path 
     node with demand must be listed (others are never flown to: 0), the hub is 0."""
     import csv
 
-    path = Path(f.get("distances", kind=str))
-    path = path if path.is_absolute() or base_dir is None else base_dir / path
+    path = _data_file(f, "distances", base_dir)
     dist = np.full(network.n_nodes, np.nan)
     try:
         with open(path, newline="", encoding="utf-8") as fh:
@@ -723,8 +722,7 @@ def _payload(f: _Fields, network: RoadNetwork, base_dir: Path | None) -> np.ndar
     if "file" in f.data:
         import csv
 
-        path = Path(f.get("file", kind=str))
-        path = path if path.is_absolute() or base_dir is None else base_dir / path
+        path = _data_file(f, "file", base_dir)
         try:
             with open(path, newline="", encoding="utf-8") as fh:
                 reader = csv.DictReader(fh)
@@ -771,8 +769,7 @@ def _zones(f: _Fields, base_dir: Path | None) -> tuple:
     if "file" in f.data:
         import json
 
-        path = Path(f.get("file", kind=str))
-        path = path if path.is_absolute() or base_dir is None else base_dir / path
+        path = _data_file(f, "file", base_dir)
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
@@ -793,6 +790,21 @@ def _zones(f: _Fields, base_dir: Path | None) -> tuple:
                                  f"({shapely.is_valid_reason(g)})")
             out.append(g)
     return tuple(out)
+
+
+def _data_file(f: _Fields, key: str, base_dir: Path | None) -> Path:
+    """The file named by field ``key`` (relative to the scenario's folder): an existing
+    regular file (not a folder, a device such as /dev/zero, or a pipe, which could be read
+    for ever)."""
+    v = f.get(key, kind=str)
+    path = Path(v)
+    path = path if path.is_absolute() or base_dir is None else base_dir / path
+    if not v.strip():
+        raise InputError(f"{f.where(key)} is {v!r}, expected a file name")
+    if not path.is_file():
+        what = "no such file" if not path.exists() else "not a regular file"
+        raise InputError(f"{f.where(key)}: cannot read {path} ({what})")
+    return path
 
 
 def _named(source: str, build):
