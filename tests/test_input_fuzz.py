@@ -454,7 +454,7 @@ def test_found_an_empty_file_name_names_the_scenario_and_field():
     # each of these reached the QP and came back as "QP.P: contains non-finite entries" or a
     # solver's 'unbounded'/'error' (exit 2 or 5, but naming no field); now refused where read
     (("costs", "parcels_per_truck"), 4.382272839024112e-244,
-     r"parcels_per_truck is 4.38\d*e-244, expected a number in \[1, 1e\+12\] \(a truck carries at least one"),
+     r"26000 parcels/h at parcels_per_truck = 4.38\d*e-244 are 5.9\d*e\+247 trucks/h, expected at most 1e\+12"),
     (("drone", "speed_km_h"), 1e-300, r"drone_speed_km_h is 1e-300, expected at least 0.01 km/h"),
     (("network", "nodes", 0, "x_km"), 1e15, r"the drone distance to node \d is 1e\+15 km, expected at most 100000 km"),
     (("network", "edges", 0, "length_km"), 1e300, r"edge 0->1 has length 1e\+300 km, expected at most 100000 km"),

@@ -179,9 +179,11 @@ class Scenario:
         if self.drone_speed_km_h < MIN_DRONE_SPEED_KM_H:
             raise InputError(f"{where}: drone_speed_km_h is {_show(self.drone_speed_km_h)}, expected at least "
                              f"{MIN_DRONE_SPEED_KM_H:g} km/h")
-        if not 1 <= self.parcels_per_truck <= MAX_RATE_H:
-            raise InputError(f"{where}: parcels_per_truck is {_show(self.parcels_per_truck)}, expected a number in "
-                             f"[1, {MAX_RATE_H:g}] (a truck carries at least one parcel)")
+        trucks = float(d.sum()) / self.parcels_per_truck
+        if not trucks <= MAX_RATE_H:  # (a tiny parcels_per_truck, say; the QP would overflow)
+            raise InputError(f"{where}: {float(d.sum()):g} parcels/h at parcels_per_truck = "
+                             f"{_show(self.parcels_per_truck)} are {trucks:g} trucks/h, expected at most "
+                             f"{MAX_RATE_H:g}")
         for nm in ("truck_cost_usd_h", "drone_cost_usd_h", "budget_usd_h"):
             v = getattr(self, nm)
             if not (_is_number(v) and np.isfinite(v) and v >= 0):
