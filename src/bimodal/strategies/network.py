@@ -270,6 +270,37 @@ def _start_potentials(N: _Net, x_z: np.ndarray | None = None) -> np.ndarray:
     return pi
 
 
+class _Factor:
+    """Repeated solves with symmetric positive definite matrices of one sparsity pattern.
+
+    QDLDL (the ``network`` extra: ``pip install bimodal[network]``) keeps its AMD ordering
+    and symbolic factorisation across the Newton steps and only refactorises the numbers;
+    without it, SuperLU factorises each matrix from scratch.
+    """
+
+    def __init__(self) -> None:
+        self.solver = None
+        try:
+            import qdldl
+        except ImportError:  # pragma: no cover - depends on the extra
+            qdldl = None
+        self.qdldl = qdldl
+
+    def solve(self, M: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray | None:
+        if self.qdldl is not None:
+            try:
+                if self.solver is None:
+                    self.solver = self.qdldl.Solver(M)
+                else:
+                    self.solver.update(M)
+                d = self.solver.solve(rhs)
+                if np.all(np.isfinite(d)):
+                    return d
+            except Exception:  # noqa: BLE001 - a zero pivot: SuperLU with pivoting below
+                self.solver = None
+        return _spd_solve(M, rhs)
+
+
 def _spd_solve(M: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray | None:
     """M^-1 rhs for a symmetric positive definite sparse M (SuperLU, symmetric mode)."""
     with warnings.catch_warnings():
@@ -435,12 +466,17 @@ class _Smooth:
 
 
 def _smoothing_newton(nw: _Newton, pi: np.ndarray, w: float, scale_e: float, scale_y: float, bscale: float,
-                      delta: float, verbose: bool = False) -> tuple[np.ndarray, float, int]:
-    """Newton with an Armijo line search on the smoothed dual, eps from 1 to EPS_END (relative)."""
+                      delta: float, finish=None, verbose: bool = False) -> tuple[np.ndarray, float, int]:
+    """Newton with an Armijo line search on the smoothed dual, eps from EPS_START to EPS_END (relative).
+
+    ``finish(pi, w, eps)`` is tried after every level from POLISH_FROM on; it returns True
+    when the exact polish from there is certified, which ends the continuation.
+    """
     N = nw.N
     has_w = N.a is not None
     it = 0
     eps = EPS_START
+    fac = _Factor()
     while True:
         sm = _Smooth(nw, eps * scale_e, eps * scale_y)
         val, grad, parts = sm.value(pi, w)
@@ -455,7 +491,7 @@ def _smoothing_newton(nw: _Newton, pi: np.ndarray, w: float, scale_e: float, sca
             rhs = grad.copy()
             if has_w and not w_in:
                 rhs[nw.wi] = 0.0
-            d = _spd_solve(sm.matrix(parts, w_in, delta), rhs)
+            d = fac.solve(sm.matrix(parts, w_in, delta), rhs)
             if d is None:
                 break
             slope = float(np.dot(rhs, d))
@@ -474,6 +510,8 @@ def _smoothing_newton(nw: _Newton, pi: np.ndarray, w: float, scale_e: float, sca
             print(f"  eps {eps:.0e}: newton {it}, |grad| {np.abs(grad[:N.nr]).max(initial=0.0):.2e}, w {w:.4g}")
         if eps <= EPS_END * (1.0 + 1e-9):
             return pi, w, it
+        if finish is not None and eps <= POLISH_FROM * (1.0 + 1e-9) and finish(pi, w, eps):
+            return pi, w, it
         eps = max(eps * EPS_FACTOR, EPS_END)
 
 
@@ -482,6 +520,55 @@ EPS_END = 1e-9
 EPS_FACTOR = 0.1
 MAX_NEWTON_PER_EPS = 30
 POLISH_STEPS = 6    # active-set refinements of the exact polish
+POLISH_FROM = 1e-6  # try the exact polish after every level from this eps on
+
+
+def _finish(nw: _Newton, qp: QP, pi: np.ndarray, w: float, eps_y: float, delta: float, tol: float):
+    """The exact polish from a smoothed optimum, and the certificate of the best point found.
+
+    Returns ((certificate, pi, w, z, y), number of polish solves).
+    """
+    N = nw.N
+    has_w = N.a is not None
+    u, z = nw.flows(pi)
+    r = N.qy + pi[N.yrow] + (w * N.a if has_w else 0.0)
+    sr = np.sqrt(r * r + 4.0 * eps_y ** 2)
+    y = np.where(np.abs(r) <= 1e3 * eps_y, np.clip(N.cap * (1.0 - r / sr) / 2.0, 0.0, N.cap),
+                 np.where(r < 0.0, N.cap, 0.0))
+    cand = [(pi, w, z, y)]
+    # the active sets of this point, refined a few times (primal-dual active-set steps)
+    act = u > 0.0
+    ytol = 1e-9 * (1.0 + N.cap)
+    free = (y > ytol) & (y < N.cap - ytol)
+    at_cap = y >= N.cap - ytol
+    binding = has_w and w > 0.0
+    n_solves = 0
+    for _k in range(POLISH_STEPS):
+        out = _polish(nw, act, free, at_cap, binding, delta)
+        n_solves += 1
+        if out is None:
+            break
+        pi_p, y_p, w_p = out
+        u_p, z_p = nw.flows(pi_p)
+        r_p = N.qy + pi_p[N.yrow] + (w_p * N.a if has_w else 0.0)
+        y_c = np.clip(y_p, 0.0, N.cap)
+        cand.append((pi_p, max(w_p, 0.0), z_p, y_c))
+        act_n = u_p > 0.0
+        free_n = (free & (y_p > 0.0) & (y_p < N.cap)) | (~free & ~at_cap & (r_p < 0.0)) | (~free & at_cap & (r_p > 0.0))
+        at_cap_n = np.where(free, y_p >= N.cap, at_cap & ~free_n)
+        binding_n = has_w and ((binding and w_p > 0.0) or (not binding and float(np.dot(N.a, y_c)) > N.b_ineq))
+        if (np.array_equal(act_n, act) and np.array_equal(free_n, free) and np.array_equal(at_cap_n, at_cap)
+                and binding_n == binding):
+            break
+        act, free, at_cap, binding = act_n, free_n, at_cap_n, binding_n
+    best = None
+    for pi_c, w_c, z_c, y_c in (cand[-1], cand[0]) if len(cand) > 1 else cand:
+        cert = certificate(qp, np.concatenate([z_c, y_c]), -pi_c, np.array([w_c]) if has_w else None, tol=tol)
+        if best is None or max(cert.relative) < max(best[0].relative):
+            best = (cert, pi_c, w_c, z_c, y_c)
+        if cert.ok:
+            break
+    return best, n_solves
 
 
 def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = None, tol: float = CERTIFICATE_TOL,
@@ -522,50 +609,23 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
     scale_y = float(np.median(np.abs(N.qy))) if N.qy.size else 1.0
     scale_y = scale_y if scale_y > 0 else 1.0
     delta = 1e-12 * wscale
-    iters = 0
-    best = None
-    pi, w, it = _smoothing_newton(nw, pi, w, scale_e, scale_y, bscale, delta, verbose)
-    iters += it
-    u, z = nw.flows(pi)
-    sm = _Smooth(nw, EPS_END * scale_e, EPS_END * scale_y)
-    _v, _g, parts = sm.value(pi, w)
-    r = parts[3]
-    y = N.cap * np.where(r < 0.0, 1.0, 0.0)
-    y = np.where(np.abs(r) <= 1e3 * EPS_END * scale_y, np.clip(
-        N.cap * (1.0 - r / parts[4]) / 2.0, 0.0, N.cap), y)
-    cand = [(pi, w, z, y)]
-    # exact polish: the active sets of this point, refined a few times (active set steps)
-    act = u > 0.0
-    ytol = 1e-9 * (1.0 + N.cap)
-    free = (y > ytol) & (y < N.cap - ytol)
-    at_cap = y >= N.cap - ytol
-    binding = has_w and w > 0.0
-    for _k in range(POLISH_STEPS):
-        out = _polish(nw, act, free, at_cap, binding, delta)
-        iters += 1
-        if out is None:
-            break
-        pi_p, y_p, w_p = out
-        u_p, z_p = nw.flows(pi_p)
-        r_p = N.qy + pi_p[N.yrow] + (w_p * N.a if has_w else 0.0)
-        y_c = np.clip(y_p, 0.0, N.cap)
-        cand.append((pi_p, max(w_p, 0.0), z_p, y_c))
-        act_n = u_p > 0.0
-        free_n = (free & (y_p > 0.0) & (y_p < N.cap)) | (~free & ~at_cap & (r_p < 0.0)) | (~free & at_cap & (r_p > 0.0))
-        at_cap_n = np.where(free, y_p >= N.cap, at_cap & ~free_n)
-        binding_n = has_w and ((binding and w_p > 0.0) or (not binding and float(np.dot(N.a, y_c)) > N.b_ineq))
-        if (np.array_equal(act_n, act) and np.array_equal(free_n, free) and np.array_equal(at_cap_n, at_cap)
-                and binding_n == binding):
-            break
-        act, free, at_cap, binding = act_n, free_n, at_cap_n, binding_n
-    for pi_c, w_c, z_c, y_c in cand[::-1]:
-        cert = certificate(qp, np.concatenate([z_c, y_c]), -pi_c, np.array([w_c]) if has_w else None, tol=tol)
-        if best is None or max(cert.relative) < max(best[0].relative):
-            best = (cert, pi_c, w_c, z_c, y_c)
-        if cert.ok:
-            break
-    if verbose:
-        print(f"newton={iters} rel={best[0].relative} w={best[2]:.4g}")
+    state = {"best": None, "polish": 0}
+
+    def finish(pi: np.ndarray, w: float, eps: float) -> bool:
+        out = _finish(nw, qp, pi, w, eps * scale_y, delta, tol)
+        state["polish"] += out[1]
+        if state["best"] is None or max(out[0][0].relative) < max(state["best"][0].relative):
+            state["best"] = out[0]
+        if verbose:
+            print(f"  polish at eps {eps:.0e}: {out[0][0].relative}")
+        return out[0][0].ok
+
+    pi, w, iters = _smoothing_newton(nw, pi, w, scale_e, scale_y, bscale, delta, finish, verbose)
+    best = state["best"]
+    if best is None or not best[0].ok:
+        finish(pi, w, EPS_END)
+        best = state["best"]
+    iters += state["polish"]
     cert, pi, w, z, y = best
     solve_s = time.perf_counter() - t0 - setup
     return QPSolution(solver=NETWORK_SOLVER, status="optimal" if cert.ok else "inaccurate",
