@@ -211,7 +211,7 @@ def test_path_form_refuses_with_the_count_it_would_need(city):
     with pytest.raises(PathLimitError, match=r"more than 100,000 paths .* with at most 18 edges") as info:
         build_problem(sc, test_model(), gamma=0.5, formulation="path", max_paths=100_000)
     assert info.value.count_at_least > 100_000
-    assert "--k-shortest" in str(info.value)
+    assert "k_shortest" in str(info.value) and "--" not in str(info.value)
 
 
 def test_k_shortest_paths_per_destination(city):

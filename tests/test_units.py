@@ -198,10 +198,13 @@ def test_no_node_file_loads_with_drones_off(tmp_path, model):
     assert "no node coordinates, so no drone distances: drones are off" in sc.drones_unavailable
     assert sc.drones_unavailable in sc.assumptions
     assert np.all(sc.ops.payload_share == 0)  # no parcel may fly
-    with_drones = plan(sc, model, gamma=0.5, drones=True)
+    from bimodal.errors import InputError
+
+    with pytest.raises(InputError, match="has no drones to plan with") as err:  # refused, saying why
+        plan(sc, model, gamma=0.5, drones=True)
+    assert err.value.parameter == "drones"
     without = plan(sc, model, gamma=0.5, drones=False)
-    assert with_drones.metrics.drone_share == 0.0
-    assert with_drones.metrics.objective_h == pytest.approx(without.metrics.objective_h, rel=1e-6)
+    assert without.metrics.drone_share == 0.0 and without.verification.ok
 
 
 @pytest.mark.parametrize("change, match", [

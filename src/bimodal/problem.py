@@ -438,6 +438,22 @@ def _check_fleets(scenario: Scenario, drones: bool) -> None:
             f"must go by truck (payload shares, destinations no drone may serve): short by "
             f"{(by_truck - truck_cap) / scenario.parcels_per_truck:,.1f} trucks/h",
             parameter="truck_fleet_trucks_h", capacity_parcels_h=truck_cap, needed_parcels_h=by_truck)
+    # the budget: at least every parcel at its cheapest allowed mode (a lower bound on any plan's cost)
+    m = scenario.parcels_per_truck
+    truck_parcel = float(H.truck_cost_usd_h.min()) / m
+    cheapest_drone = np.full(d.size, np.inf)
+    if drones and de.n_edges:
+        np.minimum.at(cheapest_drone, de.node, de.cost_usd_parcel)
+    pi = np.where(np.isfinite(cheapest_drone), ops.payload_share, 0.0)
+    flyable_share = np.minimum(pi, 1.0)
+    per_parcel = flyable_share * np.minimum(cheapest_drone, truck_parcel) + (1 - flyable_share) * truck_parcel
+    need = float(np.sum(d * np.where(np.isfinite(per_parcel), per_parcel, truck_parcel)))
+    if scenario.budget_usd_h < need * (1 - 1e-12):
+        raise InfeasibleError(
+            f"infeasible: budget C0 = ${scenario.budget_usd_h:,.2f}/h is below ${need:,.2f}/h, the cost of every "
+            f"parcel at its cheapest allowed mode and hub (short by ${need - scenario.budget_usd_h:,.2f}/h); "
+            f"raise budget_usd_h to at least {need:,.2f}",
+            parameter="budget_usd_h", value=scenario.budget_usd_h, needed=need)
 
 
 def _qp(layout: Layout, rows: QPRows, T: ObjectiveTerms) -> QP:

@@ -227,3 +227,12 @@ def test_hub_plan_round_trips(tmp_path):
     np.testing.assert_array_equal(back.drone_flow_parcels_h, p.drone_flow_parcels_h)
     assert back.limits == p.limits and back.hub_table() == p.hub_table() and back.verification.ok
     assert back.metrics.objective_h == pytest.approx(p.metrics.objective_h, rel=1e-12)
+
+
+def test_budget_below_the_cheapest_modes_is_named_with_the_numbers():
+    # 20 parcels/h; trucks at $1/h per parcel (m = 1), drones at $0.1: at least $2/h
+    sc = sc_of(hubs=[{"node": 0}, {"node": 3}])
+    with pytest.raises(InfeasibleError, match=r"budget C0 = \$1.00/h is below \$2.00/h") as err:
+        plan(sc, MODEL, gamma=0.5, budget_usd_h=1.0)
+    assert err.value.parameter == "budget_usd_h" and err.value.values["needed"] == pytest.approx(2.0)
+    assert plan(sc, MODEL, gamma=0.5, budget_usd_h=2.0).metrics.operational_cost_usd_h <= 2.0 + 1e-6
