@@ -407,6 +407,7 @@ def test_example_design_survives_a_recalibration(cls, weight, factor):
     doc = json.loads(json.dumps(default_latency_model().raw))
     for name in (("two-lane", "three-lane") if cls == "both" else (cls,)):
         doc["classes"][name]["w"][weight] *= factor
+        doc["classes"][name].pop("w_s", None)  # the seconds copy of w would no longer agree with it
     model = LatencyModel.from_dict(doc)
     claims = evaluate_claims(run_studies(model, sweep_points=3, studies=(EXAMPLE,)))
     assert len(claims) == 7
