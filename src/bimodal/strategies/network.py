@@ -89,8 +89,11 @@ class NetworkSolver:
 
 
 def handles(problem: DeliveryProblem) -> bool:
-    """Whether the network solver solves ``problem`` itself (a link layout at gamma > 0)."""
-    return isinstance(problem.layout, LinkLayout) and problem.gamma > 0.0
+    """Whether the network solver solves ``problem`` itself (a link layout at gamma > 0, every p_e > 0)."""
+    if not (isinstance(problem.layout, LinkLayout) and problem.gamma > 0.0):
+        return False
+    ne = problem.layout.edges.size
+    return bool(np.all(problem.qp.P.diagonal()[:ne] > 0.0))
 
 
 # --------------------------------------------------------------------------------------
