@@ -66,7 +66,7 @@ def solve(
     formulation: Optional[FormulationOpt] = typer.Option(None, "--formulation", help="path (the paper's) or link (exact)."),
     max_path_edges: Optional[int] = typer.Option(None, "--max-path-edges", "-K", help="Path form: longest path in edges."),
     k_shortest: Optional[int] = typer.Option(None, "--k-shortest", help="Path form: the N shortest paths per destination."),
-    solver: str = typer.Option("clarabel", "--solver", help="QP backend: clarabel, osqp or highs."),
+    solver: str = typer.Option("clarabel", "--solver", help="QP backend: clarabel, osqp, highs, or network (the structured link-form solver; Clarabel elsewhere)."),
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout."),
