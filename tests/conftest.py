@@ -107,3 +107,42 @@ def small_scenario(
 def pytest_configure(config):
     # Catalogue networks resolve to the shared copy, never to a download.
     os.environ.setdefault("BIMODAL_DATA", str(SHARED_NETWORKS))
+
+
+def random_scenario(seed: int, n: int = 6, p_edge: float = 0.45, formulation: str = "link"):
+    """A seeded random scenario on n nodes (hub 0; the last node a zone for odd seeds)."""
+    rng = np.random.default_rng(seed)
+    edges = [(i, j) for i in range(n) for j in range(n) if i != j and rng.random() < p_edge]
+    edges += [(0, 1)] if (0, 1) not in edges else []
+    ne = len(edges)
+    return small_scenario(
+        edges, n_nodes=n, demand=[0] + list(rng.uniform(5, 20, n - 1)),
+        f0=list(rng.uniform(0.5, 5, ne)), length_km=list(rng.uniform(0.5, 2, ne)),
+        drone_km=[0] + list(rng.uniform(1, 4, n - 1)), m=2.0, truck_usd_h=0.4, drone_usd_h=0.5,
+        budget_usd_h=0.5 * 0.8 * 60, formulation=formulation, max_path_edges=n - 1,
+        through=[True] * (n - 1) + [bool(seed % 2)],
+    )
+
+
+def check_plan(p):
+    """Verified, metrics recomputed, and the decomposition reproduces x and y exactly."""
+    from bimodal.metrics import compute_metrics
+
+    sc = p.scenario
+    net = sc.network
+    assert p.verification.ok, p.verification.worst()
+    m = compute_metrics(sc, p.weights, p.x_veh_h, p.y_trucks_h, gamma=p.gamma)
+    assert m.objective_h == pytest.approx(p.metrics.objective_h, rel=1e-12)
+    assert p.qp_objective_h == pytest.approx(p.metrics.objective_h, rel=1e-6)
+    pf = p.path_flows
+    scale = max(1.0, float(p.x_veh_h.max()))
+    np.testing.assert_allclose(pf.edge_flow_veh_h(), p.x_veh_h, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(pf.end_flow(), p.y_trucks_h, rtol=0, atol=1e-5 * scale)
+    ps = pf.paths
+    first = ps.edges[ps.indptr[:-1]]
+    assert np.all(net.tail[first] == sc.hub)
+    assert not np.any(net.head[ps.edges] == sc.hub)
+    # no path passes through a zone: every edge but the first leaves a through node
+    inner = np.ones(ps.edges.size, dtype=bool)
+    inner[ps.indptr[:-1]] = False
+    assert np.all(net.through[net.tail[ps.edges[inner]]])

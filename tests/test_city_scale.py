@@ -16,10 +16,9 @@ from bimodal.paths import PathLimitError, PathSet, count_paths
 from bimodal.planner import plan, run_grid, solve_problem
 from bimodal.problem import build_problem
 from bimodal.reach import truck_edges
-from bimodal.metrics import compute_metrics
 from bimodal.scenario import Scenario, load_scenario, scenario_from_dict
 
-from conftest import test_model
+from conftest import check_plan, test_model
 
 MILE_KM = 1.609344
 CITY = {
@@ -105,28 +104,6 @@ def test_chicago_sketch_centroids_are_zones_despite_the_metadata(city, networks_
 
 
 # ---------------------------------------------------------------------------- link form
-def _check_plan(p):
-    """Verified, metrics recomputed, and the decomposition reproduces x and y exactly."""
-    sc = p.scenario
-    net = sc.network
-    assert p.verification.ok, p.verification.worst()
-    m = compute_metrics(sc, p.weights, p.x_veh_h, p.y_trucks_h, gamma=p.gamma)
-    assert m.objective_h == pytest.approx(p.metrics.objective_h, rel=1e-12)
-    assert p.qp_objective_h == pytest.approx(p.metrics.objective_h, rel=1e-6)
-    pf = p.path_flows
-    scale = max(1.0, float(p.x_veh_h.max()))
-    np.testing.assert_allclose(pf.edge_flow_veh_h(), p.x_veh_h, rtol=0, atol=1e-9 * scale)
-    np.testing.assert_allclose(pf.end_flow(), p.y_trucks_h, rtol=0, atol=1e-5 * scale)
-    ps = pf.paths
-    first = ps.edges[ps.indptr[:-1]]
-    assert np.all(net.tail[first] == sc.hub)
-    assert not np.any(net.head[ps.edges] == sc.hub)
-    # no path passes through a zone: every edge but the first leaves a through node
-    inner = np.ones(ps.edges.size, dtype=bool)
-    inner[ps.indptr[:-1]] = False
-    assert np.all(net.through[net.tail[ps.edges[inner]]])
-
-
 @pytest.mark.parametrize("name", ["anaheim", "chicago-sketch"])
 @pytest.mark.parametrize("gamma", [0.0, 0.5, 1.0])
 @pytest.mark.parametrize("drones", [True, False])
@@ -136,7 +113,7 @@ def test_link_form_solves_verifies_and_decomposes(city, name, gamma, drones):
         sc = sc.replace(budget_usd_h=0.25 * sc.total_demand_parcels_h)
     p = plan(sc, test_model(), gamma=gamma, drones=drones)
     assert p.status == "optimal"
-    _check_plan(p)
+    check_plan(p)
     assert p.n_variables < sc.network.n_edges + sc.network.n_nodes  # fixed variables eliminated
 
 
@@ -257,7 +234,7 @@ def test_chicago_regional_link_form(city):
     sc = city("chicago-regional")
     for g in (0.0, 0.5):
         p = plan(sc, test_model(), gamma=g)
-        _check_plan(p)
+        check_plan(p)
 
 
 @pytest.mark.parametrize("gamma", [0.0, 0.5])

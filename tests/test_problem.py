@@ -12,28 +12,14 @@ from bimodal.problem import build_problem
 from bimodal.scenario import load_scenario
 from bimodal.solvers import available_solvers
 
-from conftest import small_scenario, test_model, unit_model
-
-
-def _random_scenario(seed: int, n: int = 6, p_edge: float = 0.45, formulation: str = "link"):
-    rng = np.random.default_rng(seed)
-    edges = [(i, j) for i in range(n) for j in range(n) if i != j and rng.random() < p_edge]
-    edges += [(0, 1)] if (0, 1) not in edges else []
-    ne = len(edges)
-    return small_scenario(
-        edges, n_nodes=n, demand=[0] + list(rng.uniform(5, 20, n - 1)),
-        f0=list(rng.uniform(0.5, 5, ne)), length_km=list(rng.uniform(0.5, 2, ne)),
-        drone_km=[0] + list(rng.uniform(1, 4, n - 1)), m=2.0, truck_usd_h=0.4, drone_usd_h=0.5,
-        budget_usd_h=0.5 * 0.8 * 60, formulation=formulation, max_path_edges=n - 1,
-        through=[True] * (n - 1) + [bool(seed % 2)],
-    )
+from conftest import random_scenario, test_model, unit_model
 
 
 @pytest.mark.parametrize("seed", range(8))
 @pytest.mark.parametrize("gamma", [0.0, 0.3, 1.0])
 @pytest.mark.parametrize("drones", [True, False])
 def test_link_form_equals_path_form_with_all_simple_paths(seed, gamma, drones):
-    sc = _random_scenario(seed)
+    sc = random_scenario(seed)
     model = unit_model((0.3, 0.2, 0.05))
     try:
         link = plan(sc, model, gamma=gamma, drones=drones, formulation="link")
@@ -50,7 +36,7 @@ def test_link_form_equals_path_form_with_all_simple_paths(seed, gamma, drones):
 
 
 def test_objective_constant_and_terms_reproduce_the_metrics():
-    sc = _random_scenario(5)
+    sc = random_scenario(5)
     model = unit_model((0.3, 0.2, 0.05))
     p = plan(sc, model, gamma=0.4)
     # the solver's objective (QP with constant) equals J recomputed from x and y

@@ -26,7 +26,7 @@ from bimodal.problem import budget_in_trucks, build_problem
 from bimodal.reach import reachable_nodes, truck_capacity_trucks_h
 from bimodal.scenario import load_scenario
 
-from conftest import small_scenario, test_model, unit_model
+from conftest import random_scenario, small_scenario, test_model, unit_model
 
 EDGES = [(0, 1), (1, 2), (0, 2), (2, 3), (2, 0)]
 
@@ -280,27 +280,13 @@ def test_erase_cycles(walk, want):
 
 
 # ---------------------------------------------------------------------------- moved from test_problem.py
-def _random_scenario(seed: int, n: int = 6, p_edge: float = 0.45, formulation: str = "link"):
-    rng = np.random.default_rng(seed)
-    edges = [(i, j) for i in range(n) for j in range(n) if i != j and rng.random() < p_edge]
-    edges += [(0, 1)] if (0, 1) not in edges else []
-    ne = len(edges)
-    return small_scenario(
-        edges, n_nodes=n, demand=[0] + list(rng.uniform(5, 20, n - 1)),
-        f0=list(rng.uniform(0.5, 5, ne)), length_km=list(rng.uniform(0.5, 2, ne)),
-        drone_km=[0] + list(rng.uniform(1, 4, n - 1)), m=2.0, truck_usd_h=0.4, drone_usd_h=0.5,
-        budget_usd_h=0.5 * 0.8 * 60, formulation=formulation, max_path_edges=n - 1,
-        through=[True] * (n - 1) + [bool(seed % 2)],
-    )
-
-
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.parametrize("gamma", [0.0, 0.4, 1.0])
 @pytest.mark.parametrize("drones", [True, False])
 @pytest.mark.parametrize("K", [2, 3, 5])
 def test_hop_layered_path_form_equals_path_variables(seed, gamma, drones, K):
     """The hop-expanded form (no path variables) has the optimum of the paper's path form P_K."""
-    sc = _random_scenario(seed, formulation="path")
+    sc = random_scenario(seed, formulation="path")
     model = unit_model((0.3, 0.2, 0.05))
     try:
         lifted = build_problem(sc, model, gamma=gamma, drones=drones, max_path_edges=K, path_hessian="lifted")

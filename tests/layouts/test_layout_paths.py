@@ -21,7 +21,7 @@ from bimodal.planner import solve_problem
 from bimodal.problem import budget_in_trucks, build_problem, objective_terms
 from bimodal.reach import truck_capacity_trucks_h
 
-from conftest import small_scenario, unit_model
+from conftest import random_scenario, small_scenario, unit_model
 
 EDGES = [(0, 1), (1, 2), (0, 2), (2, 3), (2, 0)]
 # path -> edge incidence (5 edges x 3 paths) and end incidence (4 nodes x 3 paths)
@@ -197,23 +197,9 @@ def test_lifted_and_explicit_have_the_same_optimum(gamma, drones):
 
 
 # ---------------------------------------------------------------------------- moved from test_problem.py
-def _random_scenario(seed: int, n: int = 6, p_edge: float = 0.45, formulation: str = "link"):
-    rng = np.random.default_rng(seed)
-    edges = [(i, j) for i in range(n) for j in range(n) if i != j and rng.random() < p_edge]
-    edges += [(0, 1)] if (0, 1) not in edges else []
-    ne = len(edges)
-    return small_scenario(
-        edges, n_nodes=n, demand=[0] + list(rng.uniform(5, 20, n - 1)),
-        f0=list(rng.uniform(0.5, 5, ne)), length_km=list(rng.uniform(0.5, 2, ne)),
-        drone_km=[0] + list(rng.uniform(1, 4, n - 1)), m=2.0, truck_usd_h=0.4, drone_usd_h=0.5,
-        budget_usd_h=0.5 * 0.8 * 60, formulation=formulation, max_path_edges=n - 1,
-        through=[True] * (n - 1) + [bool(seed % 2)],
-    )
-
-
 @pytest.mark.parametrize("gamma", [0.0, 0.5, 1.0])
 def test_explicit_path_hessian_gives_the_lifted_optimum(gamma):
-    sc = _random_scenario(3, formulation="path")
+    sc = random_scenario(3, formulation="path")
     model = unit_model((0.3, 0.2, 0.05))
     lifted = build_problem(sc, model, gamma=gamma, path_hessian="lifted")
     explicit = build_problem(sc, model, gamma=gamma, path_hessian="explicit")

@@ -20,7 +20,7 @@ from bimodal.solvers import solve_qp
 from bimodal.strategies import SolveContext, WarmStart, solve
 from bimodal.strategies.edge_subset import CERTIFICATE_RTOL, EdgeSubset, solve_on_edges
 
-from conftest import small_scenario, test_model, unit_model
+from conftest import check_plan, small_scenario, test_model, unit_model
 
 W = (1.0, 0.5, 0.01)
 B_STAR = 40.598 / 2.244
@@ -166,30 +166,6 @@ def test_hints_on_edges_trucks_cannot_use_are_ignored():
 
 
 # ---------------------------------------------------------------------------- moved from test_city_scale.py
-def _check_plan(p):
-    """Verified, metrics recomputed, and the decomposition reproduces x and y exactly."""
-    from bimodal.metrics import compute_metrics
-
-    sc = p.scenario
-    net = sc.network
-    assert p.verification.ok, p.verification.worst()
-    m = compute_metrics(sc, p.weights, p.x_veh_h, p.y_trucks_h, gamma=p.gamma)
-    assert m.objective_h == pytest.approx(p.metrics.objective_h, rel=1e-12)
-    assert p.qp_objective_h == pytest.approx(p.metrics.objective_h, rel=1e-6)
-    pf = p.path_flows
-    scale = max(1.0, float(p.x_veh_h.max()))
-    np.testing.assert_allclose(pf.edge_flow_veh_h(), p.x_veh_h, rtol=0, atol=1e-9 * scale)
-    np.testing.assert_allclose(pf.end_flow(), p.y_trucks_h, rtol=0, atol=1e-5 * scale)
-    ps = pf.paths
-    first = ps.edges[ps.indptr[:-1]]
-    assert np.all(net.tail[first] == sc.hub)
-    assert not np.any(net.head[ps.edges] == sc.hub)
-    # no path passes through a zone: every edge but the first leaves a through node
-    inner = np.ones(ps.edges.size, dtype=bool)
-    inner[ps.indptr[:-1]] = False
-    assert np.all(net.through[net.tail[ps.edges[inner]]])
-
-
 @pytest.fixture(scope="module")
 def chicago_sketch(networks_dir):
     return load_scenario("chicago-sketch", data_dir=networks_dir)
@@ -211,4 +187,4 @@ def test_edge_subset_solve_is_proved_optimal_for_all_edges(chicago_sketch, hint)
     if hint == "tree-only":
         assert solve_on_edges(prob, h, SolveContext(), max_rounds=1) is None
     p = solve_problem(prob, edge_hint=h)
-    _check_plan(p)
+    check_plan(p)
