@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .scenario import Scenario
+from .verification import departures_trucks_h
 
 __all__ = ["Metrics", "compute_metrics", "edge_latency_h", "MIN_PER_H"]
 
@@ -99,7 +100,7 @@ def _operations_metrics(scenario: Scenario, weights: np.ndarray, x: np.ndarray, 
     D = float(d.sum())
     L = (LR + LA) / D
     LS = float(f0 @ lat) / scenario.beta_veh_h
-    t = -(net.incidence @ x)[H.node]
+    t = departures_trucks_h(scenario, x)
     cost = float(H.truck_cost_usd_h @ t + de.cost_usd_parcel @ a)
     flown = float(a.sum())
     return Metrics(

@@ -104,6 +104,9 @@ class DeliveryProblem:
         The quadratic program over ``z`` (objective in seconds).
     scope
         The destinations the formulation reaches and its path set.
+    cheapest_budget_usd_h
+        The least budget any plan needs (SPEC section 5); with several hubs or drone
+        limits, the cost of every parcel at its cheapest allowed mode and hub (a lower bound).
     build_seconds
         Wall time of :func:`build_problem` (path enumeration included).
     """
@@ -365,7 +368,7 @@ def _build_operations_problem(scenario: Scenario, latency_model: LatencyModel, g
                               x_unit: float | None) -> DeliveryProblem:
     """Several hubs or drone limits (SPEC section 8): the link form over hubs and drone edges."""
     ops = scenario.ops
-    _check_fleets(scenario, drones)
+    cheapest = _check_fleets(scenario, drones)
     net = scenario.network
     reachable = np.zeros(net.n_nodes, dtype=bool)
     paths = None
@@ -381,7 +384,7 @@ def _build_operations_problem(scenario: Scenario, latency_model: LatencyModel, g
     return DeliveryProblem(
         scenario=scenario, latency_model=latency_model, gamma=gamma, drones=drones, form=form, layout=lay,
         weights=weights, terms=T, qp=_qp(lay, rows, T), scope=PathScope(reachable=reachable, paths=paths, how=how),
-        cheapest_budget_usd_h=float("nan"), build_seconds=time.perf_counter() - t0,
+        cheapest_budget_usd_h=cheapest, build_seconds=time.perf_counter() - t0,
     )
 
 
@@ -419,8 +422,9 @@ def _paths_from_every_hub(scenario: Scenario, weights: np.ndarray,
     return concat_path_sets(net, sets), path_hub, how
 
 
-def _check_fleets(scenario: Scenario, drones: bool) -> None:
-    """Refuse fleets too small for the demand they must carry, with the shortfall."""
+def _check_fleets(scenario: Scenario, drones: bool) -> float:
+    """Refuse fleets too small for the demand they must carry, and a budget below every parcel's
+    cheapest allowed mode and hub, with the shortfall; return that least cost ($/h)."""
     ops = scenario.ops
     H = ops.hubs
     d = scenario.demand_parcels_h
@@ -454,12 +458,13 @@ def _check_fleets(scenario: Scenario, drones: bool) -> None:
             f"parcel at its cheapest allowed mode and hub (short by ${need - scenario.budget_usd_h:,.2f}/h); "
             f"raise budget_usd_h to at least {need:,.2f}",
             parameter="budget_usd_h", value=scenario.budget_usd_h, needed=need)
+    return need
 
 
 def _qp(layout: Layout, rows: QPRows, T: ObjectiveTerms) -> QP:
     """The QP over the layout's z: J's terms mapped through x_of_z and y_of_z, in seconds."""
     s = OBJECTIVE_SCALE
-    X, Y = layout.x_of_z, layout.y_of_z
+    X = layout.x_of_z
     if layout.diagonal_hessian:
         # x is a (scaled) block of z: P = X' diag(p_x) X is diagonal
         P = diagonal_csc(transpose_times(X, T.p_x * s, squared=True))

@@ -25,7 +25,7 @@ from .limits import LimitValue
 from .metrics import MIN_PER_H, Metrics, compute_metrics, edge_latency_h
 from .paths import PathSet
 from .scenario import Scenario, load_scenario
-from .verification import Verification, verify
+from .verification import Verification, departures_trucks_h, verify
 
 __all__ = ["Plan", "SolverRun", "PLAN_SCHEMA", "scenario_fingerprint"]
 
@@ -240,7 +240,7 @@ class Plan:
         hubs = set(sc.ops.hubs.node.tolist())
         de = sc.ops.drone_edges
         a = self.drone_flow_parcels_h if self.drone_flow_parcels_h is not None else np.zeros(de.n_edges)
-        flown = np.bincount(de.node, weights=a, minlength=sc.network.n_nodes).astype(float)
+        flown = dp
         lat = np.bincount(de.node, weights=a * de.latency_h, minlength=sc.network.n_nodes).astype(float)
         mean_lat = np.divide(lat, flown, out=np.zeros_like(lat), where=flown > 0)
         return [
@@ -284,7 +284,7 @@ class Plan:
         ops = sc.ops
         H, de = ops.hubs, ops.drone_edges
         ids = net.node_ids
-        t = -(net.incidence @ self.x_veh_h)[H.node]
+        t = departures_trucks_h(sc, self.x_veh_h)
         if self.drone_flow_parcels_h is not None:
             a = self.drone_flow_parcels_h
         else:  # the paper's one hub: every drone parcel flies from it

@@ -23,6 +23,7 @@ from ..paths import PathSet
 from ..scenario import Scenario
 from .base import QPRows, freeze
 from .hubs import HubRows, OperationsLayout, check_drone_fleets, check_served, drone_rows
+from .paths import used_path_flows
 
 __all__ = ["HubPathLayout", "build_hub_path_layout", "concat_path_sets"]
 
@@ -69,12 +70,7 @@ class HubPathLayout(OperationsLayout):
 
     def path_flows(self, network: RoadNetwork, hub: int, z: np.ndarray, x: np.ndarray,
                    tolerance: float) -> PathFlows:
-        f = np.maximum(self.f_of_z @ z, 0.0)
-        used = f > tolerance * 1e-3
-        sub = self.paths.subset(np.flatnonzero(used))
-        fu = f[used]
-        resid = float(np.abs(sub.edge_incidence() @ fu - x).max(initial=0.0))
-        return PathFlows(paths=sub, flow_veh_h=fu, cycle_flow_cancelled_veh_h=0.0, residual_max=resid)
+        return used_path_flows(self.paths, self.f_of_z @ z, x, tolerance)
 
 
 def build_hub_path_layout(scenario: Scenario, operations: Operations, drones: bool, paths: PathSet,
@@ -97,7 +93,7 @@ def build_hub_path_layout(scenario: Scenario, operations: Operations, drones: bo
     if drones:
         check_drone_fleets(scenario, ops, dests[~reached[dests]], a_ids)
     n_p, na = paths.n_paths, a_ids.size
-    f0, x0, a0 = 0, n_p, n_p + m_e
+    x0, a0 = n_p, n_p + m_e  # z = [f (0..n_p); x; a]
     nz = a0 + na
     a_cols = a0 + np.arange(na)
     A = paths.edge_incidence().tocsr()

@@ -19,7 +19,17 @@ from ..network import RoadNetwork
 from ..paths import PathSet
 from .base import Layout, QPRows, freeze
 
-__all__ = ["PathLayout", "LiftedPathLayout", "ExplicitPathLayout", "build_path_layout"]
+__all__ = ["PathLayout", "LiftedPathLayout", "ExplicitPathLayout", "build_path_layout", "used_path_flows"]
+
+
+def used_path_flows(paths: PathSet, f: np.ndarray, x: np.ndarray, tolerance: float) -> PathFlows:
+    """The paths with flow above round-off (``tolerance * 1e-3`` trucks/h) and that flow."""
+    f = np.maximum(f, 0.0)
+    used = f > tolerance * 1e-3
+    sub = paths.subset(np.flatnonzero(used))
+    fu = f[used]
+    resid = float(np.abs(sub.edge_incidence() @ fu - x).max(initial=0.0))
+    return PathFlows(paths=sub, flow_veh_h=fu, cycle_flow_cancelled_veh_h=0.0, residual_max=resid)
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,12 +52,7 @@ class PathLayout(Layout):
 
     def path_flows(self, network: RoadNetwork, hub: int, z: np.ndarray, x: np.ndarray,
                    tolerance: float) -> PathFlows:
-        f = np.maximum(self.f_of_z @ z, 0.0)
-        used = f > tolerance * 1e-3
-        sub = self.paths.subset(np.flatnonzero(used))
-        fu = f[used]
-        resid = float(np.abs(sub.edge_incidence() @ fu - x).max(initial=0.0))
-        return PathFlows(paths=sub, flow_veh_h=fu, cycle_flow_cancelled_veh_h=0.0, residual_max=resid)
+        return used_path_flows(self.paths, self.f_of_z @ z, x, tolerance)
 
 
 @dataclass(frozen=True, eq=False)
