@@ -16,6 +16,7 @@ import difflib
 import numbers
 import tomllib
 from dataclasses import dataclass, field
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
@@ -238,7 +239,7 @@ class Scenario:
         """Indices of the nodes with positive demand."""
         return np.flatnonzero(self.demand_parcels_h > 0)
 
-    @property
+    @cached_property  # derived from frozen fields; built once (plots and tables ask often)
     def ops(self) -> Operations:
         """The operations: :attr:`operations`, or the paper's one hub with no limits."""
         if self.operations is not None:
