@@ -542,7 +542,12 @@ def _scenario_from_dict(
         network, xy, coord_system, coord_unit_km, extra = _named(
             source, lambda: _tntp_network(net_f, name, base_dir, data_dir, kind))
 
-    if "hubs" in top.data:
+    demand_f = top.sub("demand")
+    given, points, demand_note = _demand(demand_f, network, coord_system, coord_unit_km, extra["epsg"], base_dir)
+    if points is not None and points.depots:  # depot points of the demand file are the hubs
+        hub_tables, hub_nodes = _depot_hubs(top, demand_f, points, network)
+        hub = int(hub_nodes[0])
+    elif "hubs" in top.data:
         if "hub" in top.data:
             raise InputError(f"{source}: both [hub] and [[hubs]]; give one (several hubs: [[hubs]] tables)",
                              parameter="hubs")
@@ -551,10 +556,15 @@ def _scenario_from_dict(
         hub = int(hub_nodes[0])
     else:
         hub_tables, hub_nodes = None, None
-        hub = _hub(top.sub("hub"), network, xy, coord_system, coord_unit_km, top)
-    demand = _demand(top.sub("demand"), network, hub)
+        hub = _hub(top.sub("hub"), network, xy, coord_system, coord_unit_km, given)
+    demand = given.copy()
+    demand[hub] = 0.0  # the hub delivers to itself at no cost
     if hub_nodes is not None:
         demand[hub_nodes] = 0.0  # hubs have no demand
+    if points is not None:
+        demand_note = points.describe(network, dropped_parcels_h=float(given.sum() - demand.sum()))
+    if demand_note:
+        extra["assumptions"].append(demand_note)
     drone_f = top.sub("drone")
     no_drones = ""
     if "distances" in drone_f.data:  # [drone] distances = "file.csv": node,km from the hub
@@ -1118,7 +1128,7 @@ def _distance_from_hub(xy: np.ndarray, hub: int, system: str, unit_km: float) ->
     return _pair_distance_km(np.broadcast_to(xy[hub], xy.shape), xy, system, unit_km)
 
 
-def _hub(f: _Fields, network: RoadNetwork, xy, system, unit_km, top: _Fields) -> int:
+def _hub(f: _Fields, network: RoadNetwork, xy, system, unit_km, dem: np.ndarray) -> int:
     if "node" in f.data:
         node = f.get("node", kind=int)
         if node not in network.node_index:
@@ -1129,7 +1139,6 @@ def _hub(f: _Fields, network: RoadNetwork, xy, system, unit_km, top: _Fields) ->
         raise InputError(f"{f.where('rule')}: network {network.name!r} has no node coordinates, so no demand "
                          "centroid; name the hub with 'hub.node'")
     # The through node nearest to the demand-weighted centroid of the destinations.
-    dem = _demand(top.sub("demand"), network, hub=None)
     cand = np.flatnonzero(network.through)
     if cand.size == 0:
         raise InputError(f"{f.where('rule')}: network {network.name!r} has no through node to put the hub on; "
@@ -1142,31 +1151,66 @@ def _hub(f: _Fields, network: RoadNetwork, xy, system, unit_km, top: _Fields) ->
     return int(cand[np.argmin(d)])
 
 
-def _demand(f: _Fields, network: RoadNetwork, hub: int | None) -> np.ndarray:
+DEMAND_RULES = ("uniform", "per-node", "points")
+
+
+def _demand(f: _Fields, network: RoadNetwork, system: str, unit_km: float, epsg: int | None,
+            base_dir: Path | None):
+    """[demand] -> (parcels/h per node, the hubs' not yet dropped; the points file read, or
+    None; a note on where the demand came from, or "")."""
     n = network.n_nodes
-    rule = f.choice("rule", ("uniform", "per-node"))
+    rule = f.choice("rule", DEMAND_RULES)
     d = np.zeros(n)
     if rule == "uniform":
         rate = f.number("parcels_h", minimum=0.0)
         which = f.choice("destinations", ("all", "zones", "through"), "all")
         mask = {"all": np.ones(n, bool), "zones": ~network.through, "through": network.through.copy()}[which]
         d[mask] = rate
-    else:
-        table = f.get("parcels_h", kind=dict)
-        seen: dict[int, str] = {}
-        for key, v in table.items():
-            try:
-                node = int(key)
-            except ValueError as err:
-                raise InputError(f"{f.where('parcels_h')}: key {key!r} is not a node number") from err
-            if node not in network.node_index:
-                raise InputError(f"{f.where('parcels_h')}: node {node} is not in network {network.name!r}")
-            if node in seen:
-                raise InputError(f"{f.where('parcels_h')}: node {node} is given twice ({seen[node]!r} and {key!r})")
-            seen[node] = key
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v >= 0):
-                raise InputError(f"{f.where('parcels_h')}: node {node} has demand {v!r}, expected a number >= 0")
-            d[network.index_of(node)] = float(v)
-    if hub is not None:
-        d[hub] = 0.0  # the hub delivers to itself at no cost
-    return d
+        return d, None, ""
+    if rule == "points":  # GeoJSON customers and depots, snapped to the nearest nodes (bimodal.demand)
+        from . import demand as demand_files
+
+        path = _data_file(f, "file", base_dir)
+        points = demand_files.read_demand_points(
+            path, network, system=system, unit_km=unit_km, epsg=epsg,
+            coordinates=f.choice("coordinates", ("wgs84", "network"), "wgs84"),
+            snap_warning_km=f.number("snap_warning_km", demand_files.DEFAULT_SNAP_WARNING_KM, minimum=0.0),
+            hub_keys=HUB_KEYS[1:])
+        return np.array(points.parcels_h, dtype=float), points, ""
+    if "file" in f.data:  # per-node from a CSV node,parcels_h
+        from . import demand as demand_files
+
+        if "parcels_h" in f.data:
+            raise InputError(f"{f.where('file')} and 'demand.parcels_h' both give the per-node demand; give one")
+        path = _data_file(f, "file", base_dir)
+        d = demand_files.read_node_demand(path, network)
+        return d, None, (f"demand per node read from {path.name} ({int(np.count_nonzero(d))} node(s), "
+                         f"{float(d.sum()):,.6g} parcels/h)")
+    table = f.get("parcels_h", kind=dict)
+    seen: dict[int, str] = {}
+    for key, v in table.items():
+        try:
+            node = int(key)
+        except ValueError as err:
+            raise InputError(f"{f.where('parcels_h')}: key {key!r} is not a node number") from err
+        if node not in network.node_index:
+            raise InputError(f"{f.where('parcels_h')}: node {node} is not in network {network.name!r}")
+        if node in seen:
+            raise InputError(f"{f.where('parcels_h')}: node {node} is given twice ({seen[node]!r} and {key!r})")
+        seen[node] = key
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v >= 0):
+            raise InputError(f"{f.where('parcels_h')}: node {node} has demand {v!r}, expected a number >= 0")
+        d[network.index_of(node)] = float(v)
+    return d, None, ""
+
+
+def _depot_hubs(top: _Fields, f: _Fields, points, network: RoadNetwork) -> tuple[list | None, np.ndarray]:
+    """The depot points as the hubs: (``[[hubs]]``-like tables, or None for one depot without
+    limits, the paper's set-up; their node indices)."""
+    if "hub" in top.data or "hubs" in top.data:
+        raise InputError(f"{f.where('file')}: its {len(points.depots)} depot point(s) are the hubs, and the "
+                         f"scenario has [{'hub' if 'hub' in top.data else '[hubs]'}] too; give the hubs one way")
+    nodes = np.array([d.node for d in points.depots], dtype=np.int64)
+    if len(points.depots) == 1 and not points.depots[0].limits:
+        return None, nodes
+    return [{"node": int(network.node_ids[d.node]), **d.limits} for d in points.depots], nodes
