@@ -84,14 +84,14 @@ def test_the_drone_switch_formulation_and_colour_switch(sioux, lm):
         out = v.session.wait(timeout=60)
         assert out.plan.formulation == "link"
         v.colour_by.active = 1
-        assert v.mode == "latency_increase_pct"
+        assert v.mapfig.mode == "latency_increase_pct"
         used = v.edges.data["truck_flow_veh_h"] > 0
         inc = v.edges.data["latency_increase_pct"]
-        lo, hi, _ = v.scales["latency_increase_pct"]
-        want = views.colour_bins(inc, used, lo, hi, v.n_bins, log=False)
+        lo, hi, _ = v.mapfig.scales["latency_increase_pct"]
+        want = views.colour_bins(inc, used, lo, hi, v.mapfig.n_bins, log=False)
         for k, src in enumerate(v.bin_sources):
             assert sorted(set(src.data["e"].tolist())) == np.flatnonzero(want == k - 1).tolist()
-        assert v.edge_bar.color_mapper is v.mappers["latency_increase_pct"]
+        assert v.edge_bar.color_mapper is v.mapfig.mappers["latency_increase_pct"]
         assert "latency increase" in v.edge_bar.title
     finally:
         v.session.close()
@@ -121,7 +121,7 @@ def test_the_map_draws_every_edge_and_the_destinations(networks_dir, lm):
         assert len(v.hubs.data["x"]) == sc.ops.hubs.n_hubs == 3
         share = np.asarray(v.nodes.data["truck_share"])
         assert np.all((share >= 0) & (share <= 1))
-        assert v.mappers["truck_flow_veh_h"].high >= float(np.max(v.plan.x_veh_h))
+        assert v.mapfig.mappers["truck_flow_veh_h"].high >= float(np.max(v.plan.x_veh_h))
         assert len(v.flights.data["x"]) == 3 * int(np.sum(v.plan.drone_flow_parcels_h > 1e-9 *
                                                           max(1.0, v.plan.drone_flow_parcels_h.max())))
     finally:

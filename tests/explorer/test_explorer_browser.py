@@ -22,7 +22,7 @@ webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not in
 
 from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
 
-from bimodal import load_scenario, plan  # noqa: E402
+from bimodal import default_latency_model, load_scenario, plan  # noqa: E402
 from bimodal.errors import BimodalError  # noqa: E402
 from bimodal.explorer.server import ExplorerServer, build_app, free_port, load_target  # noqa: E402
 
@@ -305,3 +305,23 @@ def test_each_scenario_loads_draws_every_edge_and_replans(browser, networks_dir,
         assert _console_errors(browser) == []
     finally:
         srv.stop()
+
+
+def test_the_static_plan_page_loads_from_disk_with_no_network(browser, networks_dir, tmp_path):
+    from bimodal.explorer.static import write_plan_html
+
+    sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
+    p = plan(sc, default_latency_model(), gamma=0.5)
+    path = write_plan_html(p, tmp_path / "plan.html")
+    _open(browser, path.as_uri())
+    assert _js(browser, f"{_model('edges', 'data')}['from'].length") == sc.network.n_edges
+    drawn = _js(browser, f"[...Array(9).keys()].reduce((a, k) => a + "
+                         f"({DOC}.get_model_by_name('edges_bin_' + (k - 1)).data.e.length), 0)")
+    assert drawn == 3 * sc.network.n_edges
+    assert f"{p.metrics.parcel_latency_min:.4f} min" in _page_text(browser)
+    # the colour switch runs in the page (no server)
+    browser.execute_script(f"{_model('colour_by', 'active')} = 1")
+    _wait(browser, f"{_model('edge_colour_bar', 'title')}.startsWith('latency increase')", what="recolour")
+    _assert_png_not_blank(_shot(browser, tmp_path / "static_sioux_falls_hubs.png"))
+    assert _console_errors(browser) == []
+    assert _requested_hosts(browser) == set()             # nothing fetched over the network

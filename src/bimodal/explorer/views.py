@@ -17,7 +17,7 @@ from ..results import Plan
 from ..scenario import Scenario
 
 __all__ = ["Geometry", "geometry", "edge_columns", "node_columns", "hub_columns", "drone_flights", "metrics_rows",
-           "metrics_html", "warnings_list", "nice_ceiling", "zone_columns", "truck_share", "edge_segments",
+           "metrics_html", "warnings_list", "warnings_html", "nice_ceiling", "zone_columns", "truck_share", "edge_segments",
            "edge_info_static", "colour_bins", "binned_lines", "nan_lines", "KM_PER_DEG_LAT"]
 
 KM_PER_DEG_LAT = 110.574
@@ -166,6 +166,16 @@ def warnings_list(p: Plan, limit: int = 12) -> list[str]:
     if e.size > limit:
         out.append(f"... and {e.size - limit} more")
     return out
+
+
+def warnings_html(p: Plan) -> str:
+    """The fit-domain warnings as an HTML list (escaped)."""
+    lines = warnings_list(p)
+    if not lines:
+        return "<div class='bimodal-warnings'>All edge flows are inside the latency fit's domain.</div>"
+    items = "".join(f"<li>{html.escape(x)}</li>" for x in lines)
+    return (f"<div class='bimodal-warnings'><b>Outside the latency fit's domain</b> (the plan extrapolates "
+            f"the fit there; dashed blue on the map):<ul style='margin:2px 0 0 14px;padding:0'>{items}</ul></div>")
 
 
 def metrics_rows(p: Plan) -> list[tuple[str, str]]:
