@@ -126,6 +126,23 @@ CASES = {
 }
 
 
+@pytest.mark.sumo
+def test_a_damaged_validation_record_is_status_7(tmp_path, capsys):
+    """7 is also the validation cache's (bimodal.errors.ValidationCacheError): a seed record
+    damaged after a run is refused on the rerun, in one line naming the file."""
+    cache = tmp_path / "cache"
+    args = ["validate", "example", "--gamma", "0.5", "--drones", "--seeds", "1", "--warmup-min", "0.5",
+            "--measure-min", "1", "--drain-max-min", "0.5", "--workers", "1", "--no-progress", "--cache", str(cache)]
+    assert main(args) == 0
+    (record,) = (cache / "validation").glob("*/seed-0.json")
+    record.write_text("{ truncated")
+    capsys.readouterr()
+    assert main(args) == errors.ValidationCacheError.exit_code == 7
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "corrupt validation record" in lines[0], lines
+    assert str(record) in lines[0]
+
+
 @pytest.mark.parametrize("status", sorted(CASES))
 def test_each_status_is_produced_in_one_line(status, tmp_path, model_file, monkeypatch, capsys):
     make, pattern = CASES[status]

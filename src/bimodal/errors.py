@@ -16,6 +16,7 @@ __all__ = [
     "SolverError",
     "SumoError",
     "CalibrationCacheError",
+    "ValidationCacheError",
 ]
 
 
@@ -91,5 +92,11 @@ class SumoError(BimodalError):
 
 class CalibrationCacheError(BimodalError):
     """A record in a calibration cache is corrupt or belongs to another sweep."""
+
+    exit_code = 7
+
+
+class ValidationCacheError(BimodalError):
+    """A record in a validation cache is corrupt or belongs to another set-up."""
 
     exit_code = 7

@@ -13,6 +13,6 @@ from __future__ import annotations
 
 from .network import JUNCTION_MODES
 from .pipeline import ValidationResult, validate
-from .run import ValidationCacheError
+from ..errors import ValidationCacheError
 
 __all__ = ["validate", "ValidationResult", "JUNCTION_MODES", "ValidationCacheError"]

@@ -16,10 +16,13 @@ Per plan, from its seeds' records:
   gridlocked (a gridlocked seed is listed, never averaged);
 * the drones comparison: for a drones and a no-drones plan of the same scenario and gamma,
   whether the simulated societal latency is lower with drones, as predicted (the per-seed
-  differences with their t-interval).
+  differences with their t-interval);
+* the latency models compared on the same records (:mod:`bimodal.validation.compare`):
+  every candidate's predictions, errors and rank.
 
 :func:`write_report` writes ``validation.json``, ``edges.csv``, ``seeds.csv``,
-``report.md``, ``scatter.png`` and a map of edge errors per plan (``map_<k>.png``) into a
+``report.md``, ``scatter.png``, ``models.png`` (every model's societal and parcel latency
+against the simulated intervals) and a map of edge errors per plan (``map_<k>.png``) into a
 folder replaced as a whole
 (:func:`bimodal.fileio.atomic_directory`).
 """
@@ -35,8 +38,11 @@ import numpy as np
 
 from ..fileio import atomic_directory, atomic_write_csv, atomic_write_text
 from ..metrics import MIN_PER_H
+from .compare import compare_models
 from .demand import geh
+from .models import candidate_models
 from .run import GridlockRule
+from .stats import accuracy, t_interval
 
 __all__ = ["t_interval", "accuracy", "plan_report", "drone_comparisons", "gamma_orderings", "build_document",
            "write_report",
@@ -46,36 +52,6 @@ VEHICLE_TYPES = ("all", "car", "truck")
 
 #: an edge is marked on the error map when at least this many vehicles wait to enter it at the end
 MAP_BACKLOG = 10
-
-
-def t_interval(values: Sequence[float], level: float = 0.95) -> dict[str, Any]:
-    """Mean and the half-width of the two-sided Student-t interval over ``values`` (None when n < 2)."""
-    from scipy.stats import t as student
-
-    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
-    n = int(v.size)
-    if n == 0:
-        return {"n": 0, "mean": None, "half_width": None, "low": None, "high": None}
-    mean = float(v.mean())
-    if n < 2:
-        return {"n": 1, "mean": mean, "half_width": None, "low": None, "high": None}
-    hw = float(student.ppf(0.5 + level / 2, n - 1) * v.std(ddof=1) / math.sqrt(n))
-    return {"n": n, "mean": mean, "half_width": hw, "low": mean - hw, "high": mean + hw}
-
-
-def accuracy(pred: np.ndarray, sim: np.ndarray) -> dict[str, Any]:
-    """Bias (s, %), MAPE (%) and R^2 of ``pred`` against ``sim`` over the finite pairs."""
-    p, s = np.asarray(pred, dtype=float), np.asarray(sim, dtype=float)
-    ok = np.isfinite(p) & np.isfinite(s) & (s > 0)
-    p, s = p[ok], s[ok]
-    if p.size == 0:
-        return {"n_edges": 0, "bias_s": None, "bias_pct": None, "mape_pct": None, "r2": None}
-    ss_tot = float(((s - s.mean()) ** 2).sum())
-    ss_res = float(((p - s) ** 2).sum())
-    return {"n_edges": int(p.size), "bias_s": float((p - s).mean()),
-            "bias_pct": float(100 * (p - s).sum() / s.sum()),
-            "mape_pct": float(100 * np.mean(np.abs(p - s) / s)),
-            "r2": float(1 - ss_res / ss_tot) if ss_tot > 0 else None}
 
 
 def _arr(values: Sequence[float | None]) -> np.ndarray:
@@ -266,8 +242,14 @@ def gamma_orderings(plans: Sequence, reports: Sequence[Mapping[str, Any]]) -> li
 
 
 def build_document(plans: Sequence, records: Sequence[Sequence[Mapping[str, Any]]], *, settings: Mapping[str, Any],
-                   backgrounds: Sequence = (), nets: Sequence = (), extra: Mapping[str, Any] | None = None) -> dict:
-    """The whole validation document (JSON-ready)."""
+                   backgrounds: Sequence = (), nets: Sequence = (), extra: Mapping[str, Any] | None = None,
+                   models: Sequence | None = None) -> dict:
+    """The whole validation document (JSON-ready).
+
+    ``models`` (:class:`~bimodal.validation.models.CandidateModel`) are compared on the same
+    records (:func:`~bimodal.validation.compare.compare_models`); default: every candidate
+    the first plan's latency model carries (:func:`~bimodal.validation.models.candidate_models`).
+    """
     measure_h = float(settings["measure_s"]) / 3600.0
     bgs = list(backgrounds) or [None] * len(plans)
     stop_s = float(settings.get("stop_duration_s", 60.0))
@@ -282,6 +264,8 @@ def build_document(plans: Sequence, records: Sequence[Sequence[Mapping[str, Any]
         "plans": reports,
         "drones_comparison": drone_comparisons(plans, reports),
         "gamma_orderings": gamma_orderings(plans, reports),
+        "model_comparison": (compare_models(plans, reports, candidate_models(plans[0].latency_model)
+                                            if models is None else models) if plans else None),
         **(dict(extra) if extra else {}),
     }
     return json.loads(json.dumps(doc, allow_nan=False, default=_jsonable))
@@ -355,7 +339,92 @@ def markdown(doc: Mapping[str, Any]) -> str:
                      f"{'drones' if o['drones'] else 'no drones'}: parcel latency falls with gamma: predicted "
                      f"{pf['predicted']}, simulated {pf['simulated']}; societal latency rises: predicted "
                      f"{sr['predicted']}, simulated {sr['simulated']}.")
+    lines += _comparison_markdown(doc.get("model_comparison"))
     return "\n".join(lines) + "\n"
+
+
+def _pct(v: float | None, signed: bool = True) -> str:
+    return "n/a" if v is None else (f"{v:+.1f}" if signed else f"{v:.1f}")
+
+
+def _comparison_markdown(cmp: Mapping[str, Any] | None) -> list[str]:
+    """The report's section on the latency models compared on the same simulations."""
+    if not cmp or not cmp["models"]:
+        return []
+    lines = ["", "## Latency models compared on the same simulations", "",
+             f"Each model predicts from every plan's flows; {cmp['criterion']}.", "",
+             "| rank | model | planes | planner's | societal: mean abs error % (max) | parcel: mean abs error % (max) "
+             "| edge MAPE % all / car / truck | score % |", "|---|---|---|---|---|---|---|---|"]
+    for m in sorted(cmp["models"], key=lambda m: m["rank"]):
+        a, mx, mp = m["mean_abs_error_pct"], m["max_abs_error_pct"], m["edge_mape_pct"]
+        lines.append(f"| {m['rank']} | {m['model']} | {m['n_planes']} | {'yes' if m['planner_model'] else ''} | "
+                     f"{_pct(a['societal'], False)} ({_pct(mx['societal'], False)}) | "
+                     f"{_pct(a['parcel'], False)} ({_pct(mx['parcel'], False)}) | "
+                     f"{_pct(mp['all'], False)} / {_pct(mp['car'], False)} / {_pct(mp['truck'], False)} | "
+                     f"{_pct(m['score_pct'], False)} |")
+    v = cmp.get("verdict")
+    lines.append("")
+    if v is None:
+        lines.append("No plan has a simulated value (every seed gridlocked): no model is ranked.")
+    else:
+        s = f"**{v['best']}** predicts SUMO best (score {v['best_score_pct']:.1f} %"
+        planner = v["planner_model"]
+        if v["runner_up"] is not None and v["runner_up_score_pct"] is not None:
+            mine = " (the planner's)" if v["runner_up"] == planner else ""
+            s += f"; next {v['runner_up']}{mine}, {v['runner_up_score_pct']:.1f} %"
+        if planner is not None and planner not in (v["best"], v["runner_up"]) and v["planner_score_pct"] is not None:
+            s += f"; the planner's {planner}, {v['planner_score_pct']:.1f} %"
+        elif planner == v["best"]:
+            s += "; it is the planner's"
+        lines.append(s + ").")
+    lines += ["", "| plan | model | societal, min (error %) | parcel, min (error %) | in the 95% interval: "
+              "societal / parcel | truck edge MAPE % |", "|---|---|---|---|---|---|"]
+    for p in cmp["plans"]:
+        sim = p["simulated"]
+        lines.append(f"| {p['label']} | simulated | {_fmt(sim['societal_min'])} | {_fmt(sim['parcel_min'])} | | |")
+        for e in p["models"]:
+            pr, er, ins = e["predicted"], e["error_pct"], e["inside_interval"]
+            lines.append(f"| | {e['model']} | {pr['societal_min']:.3f} ({_pct(er['societal'])}) | "
+                         f"{pr['parcel_min']:.3f} ({_pct(er['parcel'])}) | {ins['societal']} / {ins['parcel']} | "
+                         f"{_pct(e['edge_accuracy']['all classes']['truck']['mape_pct'], False)} |")
+    return lines
+
+
+def models_figure(doc: Mapping[str, Any]):
+    """Societal and parcel latency per plan: simulated (mean, 95 % interval over seeds) and every
+    model's prediction."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    cmp = doc.get("model_comparison") or {"plans": [], "models": []}
+    plans = cmp["plans"]
+    keys = [m["model"] for m in cmp["models"]]
+    fig = Figure(figsize=(max(6.0, 1.3 * len(plans) + 3), 7.0), dpi=100)
+    FigureCanvasAgg(fig)
+    markers = ["o", "s", "^", "D", "v", "P"]
+    for i, (what, title) in enumerate((("societal_min", "societal latency, min"), ("parcel_min", "parcel latency, min"))):
+        ax = fig.add_subplot(2, 1, i + 1)
+        xs = np.arange(len(plans), dtype=float)
+        for j, p in enumerate(plans):
+            iv = p["simulated"][what]
+            if iv["mean"] is not None:
+                hw = iv["half_width"] or 0.0
+                ax.errorbar([xs[j]], [iv["mean"]], yerr=[[hw], [hw]], fmt="_", color="k", ms=14, capsize=4,
+                            label="simulated, 95% interval" if j == 0 else None)
+        width = 0.5 / max(len(keys), 1)
+        for k, key in enumerate(keys):
+            off = (k - (len(keys) - 1) / 2) * width
+            ys = [p["models"][k]["predicted"][what] for p in plans]
+            ax.scatter(xs + off, ys, marker=markers[k % len(markers)], s=30, label=key, zorder=3)
+        ax.set_xticks(xs)
+        ax.set_xlim(-0.6, len(plans) - 0.4)
+        ax.set_xticklabels([p["label"].replace(" gamma", "\ngamma") for p in plans], fontsize=7)
+        ax.set_ylabel(title)
+        if plans:
+            ax.legend(fontsize=7)
+    fig.suptitle("Latency models against SUMO, same simulations", fontsize=10)
+    fig.tight_layout()
+    return fig
 
 
 def scatter_figure(doc: Mapping[str, Any]):
@@ -452,9 +521,11 @@ def write_report(doc: Mapping[str, Any], out: str | Path, plans: Sequence = ()) 
         atomic_write_csv(stage / "seeds.csv", seed_rows)
         atomic_write_text(stage / "report.md", markdown(doc))
         save_figure(scatter_figure(doc), stage / "scatter.png")
+        save_figure(models_figure(doc), stage / "models.png")
         maps = []
         for k, (plan, r) in enumerate(zip(plans, doc["plans"])):
             save_figure(error_map(plan, r), stage / f"map_{k}.png")
             maps.append((f"map_{k}", f"map_{k}.png"))
     return {k: out / f for k, f in (("json", "validation.json"), ("edges", "edges.csv"), ("seeds", "seeds.csv"),
-                                     ("markdown", "report.md"), ("scatter", "scatter.png"), *maps)}
+                                     ("markdown", "report.md"), ("scatter", "scatter.png"),
+                                     ("models", "models.png"), *maps)}

@@ -52,7 +52,7 @@ import numpy as np
 from ..calibration.road import (CAR, TRUCK, VehicleType, _scratch_dir, _sim_api, _SIM_LOCK, _remove_dead_entries,
                                 remove_stale_temporaries, sumo_binary, sumo_version)
 from ..calibration.sweep import _RECORD_TMP, _die_with_parent, _stop_pool
-from ..errors import BimodalError, InputError, SumoError
+from ..errors import InputError, SumoError, ValidationCacheError
 from ..fileio import atomic_write_text
 from .demand import draw_departures, draw_truck_stops
 
@@ -85,12 +85,6 @@ class GridlockRule:
             reasons.append(f"vehicles in the system grew by {fill} ({100 * fill / due:.1f}% of the {due} due; "
                            f"limit {100 * self.filling_share:g}%, at least {self.min_vehicles})")
         return bool(reasons), reasons
-
-
-class ValidationCacheError(BimodalError):
-    """A record in a validation cache is corrupt or belongs to another set-up."""
-
-    exit_code = 7
 
 
 @dataclass(frozen=True)

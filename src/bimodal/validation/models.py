@@ -1,0 +1,192 @@
+"""The latency models a validation compares, each a list of planes per vehicle type and class.
+
+A candidate model predicts, for a plan's truck flows x (veh/h) and the nominal flows f0,
+the latency of a delivering truck and of a nominal vehicle (a car) on every edge:
+
+    l^v_e(x) = max_k (w0_k + w1_k x + w2_k (x + f0)) * len_e / length_km(class of e)
+
+for v in {car, truck} and the planes k of the class (SPEC sections 2 and 9). The paper's
+model has one plane per class, the same for both vehicle types; the per-vehicle-type model
+a trucks' and a cars' plane; max-of-planes several planes of all vehicles. From them:
+
+* the edge time of all vehicles, the flow-weighted mean ``(x l^T + f0 l^C) / (x + f0)``
+  (what SUMO's all-vehicle ``edgeData`` averages);
+* societal latency ``LS = sum_e f0_e l^C_e / beta`` and parcel latency
+  ``L = (m sum_e x_e l^T_e + LA) / D`` with the plan's own drone latency LA (drones do not
+  depend on the road model); for the paper's plane this is :func:`bimodal.metrics.compute_metrics`.
+
+:func:`candidate_models` lists the candidates a latency-model document carries: a model is
+one entry of that list, so a new one needs only its planes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..errors import InputError
+from ..metrics import MIN_PER_H
+
+__all__ = ["CandidateModel", "Prediction", "candidate_models", "predict", "MODEL_VEHICLE_TYPES"]
+
+#: the vehicle types a candidate has planes for; "all" is their flow-weighted mean
+MODEL_VEHICLE_TYPES = ("car", "truck")
+
+
+def _planes(v: Any, where: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 1:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1 or not np.all(np.isfinite(a)) or np.any(a < 0) \
+            or np.any(a[:, 1] + a[:, 2] <= 0):
+        raise InputError(f"{where}: expected planes [w0, w1, w2] of finite numbers >= 0 with w1 + w2 > 0, got {v!r}",
+                         parameter="models", value=str(v))
+    return a
+
+
+@dataclass(frozen=True)
+class CandidateModel:
+    """One latency model to compare: per vehicle type (car, truck) and road class, its planes.
+
+    Attributes
+    ----------
+    key
+        Short name (``plane``, ``per-type``, ``max-of-planes``, ...), unique in a comparison.
+    title
+        What it is, for the report.
+    length_km
+        Class -> the length the planes are per (as in the latency-model document).
+    planes_h
+        Vehicle type -> class -> array (K, 3) of planes [w0 h, w1 h per veh/h, w2 h per veh/h].
+    """
+
+    key: str
+    title: str
+    length_km: Mapping[str, float]
+    planes_h: Mapping[str, Mapping[str, np.ndarray]]
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.key, str) or not self.key:
+            raise InputError(f"models: a model's key must be a non-empty string, got {self.key!r}",
+                             parameter="models", value=self.key)
+        missing = [v for v in MODEL_VEHICLE_TYPES if v not in self.planes_h]
+        if missing:
+            raise InputError(f"models: model {self.key!r} has no planes for {', '.join(missing)}",
+                             parameter="models", value=self.key)
+        planes = {}
+        for v in MODEL_VEHICLE_TYPES:
+            planes[v] = {}
+            for c, p in self.planes_h[v].items():
+                if c not in self.length_km or not float(self.length_km[c]) > 0:
+                    raise InputError(f"models: model {self.key!r}, class {c!r}: no length_km > 0",
+                                     parameter="models", value=self.key)
+                a = _planes(p, f"models: model {self.key!r}, {v}, class {c!r}")
+                a.setflags(write=False)
+                planes[v][c] = a
+        object.__setattr__(self, "planes_h", planes)
+        object.__setattr__(self, "length_km", {c: float(L) for c, L in self.length_km.items()})
+
+    @property
+    def n_planes(self) -> int:
+        """The most planes any class and vehicle type has (1: affine)."""
+        return max(a.shape[0] for per in self.planes_h.values() for a in per.values())
+
+    def edge_latency_h(self, network, x_veh_h: np.ndarray) -> dict[str, np.ndarray]:
+        """Per edge, hours: ``car``, ``truck`` and ``all`` (their flow-weighted mean)."""
+        x = np.asarray(x_veh_h, dtype=float)
+        f0 = np.asarray(network.nominal_flow_veh_h, dtype=float)
+        feats = np.stack([np.ones_like(x), x, x + f0], axis=1)  # (n_edges, 3)
+        out: dict[str, np.ndarray] = {}
+        for v in MODEL_VEHICLE_TYPES:
+            lat = np.full(x.size, np.nan)
+            for c, name in enumerate(network.class_names):
+                sel = np.asarray(network.edge_class) == c
+                if not sel.any():
+                    continue
+                if name not in self.planes_h[v]:
+                    raise InputError(f"models: model {self.key!r} has no planes for road class {name!r}",
+                                     parameter="models", value=self.key)
+                scale = np.asarray(network.length_km, dtype=float)[sel] / self.length_km[name]
+                lat[sel] = (feats[sel] @ self.planes_h[v][name].T).max(axis=1) * scale
+            out[v] = lat
+        total = x + f0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mixed = (x * out["truck"] + f0 * out["car"]) / total
+        out["all"] = np.where(total > 0, mixed, out["car"])
+        return out
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What one candidate predicts for one plan: edge times (s) per vehicle type, the two latencies."""
+
+    model: str
+    edge_s: Mapping[str, np.ndarray]
+    societal_min: float
+    parcel_min: float
+
+
+def predict(model: CandidateModel, plan) -> Prediction:
+    """``model``'s prediction for ``plan``'s flows (x from the plan; LA, m, D, beta from it)."""
+    sc = plan.scenario
+    net = sc.network
+    x = np.asarray(plan.x_veh_h, dtype=float)
+    lat = model.edge_latency_h(net, x)
+    f0 = np.asarray(net.nominal_flow_veh_h, dtype=float)
+    societal = float(f0 @ lat["car"]) / sc.beta_veh_h * MIN_PER_H
+    D = float(sc.total_demand_parcels_h)
+    lr = sc.parcels_per_truck * float(x @ lat["truck"])
+    parcel = (lr + plan.metrics.drone_latency_total_h) / D * MIN_PER_H if D > 0 else float("nan")
+    return Prediction(model.key, {k: v * 3600.0 for k, v in lat.items()}, societal, float(parcel))
+
+
+def _doc_planes(c: Mapping[str, Any], *keys: str):
+    """``c[keys[0]][keys[1]]...`` or None."""
+    for k in keys:
+        if not isinstance(c, Mapping) or c.get(k) is None:
+            return None
+        c = c[k]
+    return c
+
+
+#: (key, title, how to find its car planes, its truck planes) in a latency-model document's
+#: class; a candidate is listed when every class has both. The order is the report's.
+CANDIDATES: tuple[tuple[str, str, tuple[str, ...], tuple[str, ...]], ...] = (
+    ("plane", "the paper's plane: one all-vehicle plane per class for trucks and cars", ("w",), ("w",)),
+    ("per-type", "per vehicle type: a trucks' and a cars' plane per class (SPEC section 9)",
+     ("per_type", "car", "w"), ("per_type", "truck", "w")),
+    ("max-of-planes", "max of all-vehicle planes per class (SPEC section 9)",
+     ("piecewise", "planes"), ("piecewise", "planes")),
+    ("per-type max-of-planes", "max of planes per vehicle type and class",
+     ("per_type", "car", "planes"), ("per_type", "truck", "planes")),
+)
+
+
+def candidate_models(latency_model) -> list[CandidateModel]:
+    """The candidates ``latency_model`` (a :class:`~bimodal.latency.LatencyModel`) carries, in
+    the order of :data:`CANDIDATES`: always the paper's plane, the others where every class
+    has their planes."""
+    doc = latency_model.to_dict()
+    classes = doc["classes"]
+    lengths = {n: float(c["length_km"]) for n, c in classes.items()}
+    out = []
+    for key, title, car_keys, truck_keys in CANDIDATES:
+        car = {n: _doc_planes(c, *car_keys) for n, c in classes.items()}
+        truck = {n: _doc_planes(c, *truck_keys) for n, c in classes.items()}
+        if any(v is None for v in (*car.values(), *truck.values())):
+            continue
+        out.append(CandidateModel(key, title, lengths, {"car": car, "truck": truck}))
+    return out
+
+
+def check_models(models: Sequence[CandidateModel]) -> list[CandidateModel]:
+    """``models`` as a list of distinct-keyed :class:`CandidateModel` (refused otherwise)."""
+    models = list(models)
+    if not models or not all(isinstance(m, CandidateModel) for m in models):
+        raise InputError("models: expected a non-empty list of CandidateModel", parameter="models")
+    keys = [m.key for m in models]
+    if len(set(keys)) != len(keys):
+        raise InputError(f"models: keys must be distinct, got {keys}", parameter="models", value=str(keys))
+    return models
