@@ -67,7 +67,8 @@ def test_out_dir_has_tables_json_and_plots(model_file, tmp_path):
     r = run("solve", "--latency-model", str(model_file), "-g", "1", "--drones", "--out", str(out))
     assert r.returncode == 0, r.stderr
     names = sorted(p.name for p in out.iterdir())
-    want = {f"example_g1_drones{s}" for s in (".json", "_edges.csv", "_nodes.csv", "_paths.csv", "_hubs.csv", ".png")}
+    want = {f"example_g1_drones{s}" for s in (".json", "_edges.csv", "_nodes.csv", "_paths.csv", "_hubs.csv", ".png",
+                                              "_gmns")}
     assert want <= set(names) <= want | {"example_g1_drones_limits.csv"}
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
 
@@ -127,10 +128,19 @@ def test_broken_latency_model_is_refused(tmp_path):
 
 
 def test_networks_list_and_fetch(networks_dir):
+    from bimodal.datasets import list_datasets
+
     r = run("networks", "list")
     assert r.returncode == 0
-    for name in ("sioux-falls", "anaheim", "chicago-sketch", "chicago-regional"):
-        assert name in r.stdout
+    rows = {ln.split()[0]: re.split(r" {2,}", ln.strip()) for ln in r.stdout.splitlines() if ln[:1].isalpha()}
+    assert rows["network"] == ["network", "nodes", "links", "zones", "flows", "trips", "coordinates", "title"]
+    for ds in list_datasets():  # one unwrapped row per network, what it has
+        assert rows[ds.name] == [ds.name, f"{ds.n_nodes:,}", f"{ds.n_links:,}", f"{ds.n_zones:,}",
+                                 "yes" if ds.has_flows else "no", "yes" if ds.has_trips else "no",
+                                 ds.coordinates or "none (no node file)", ds.title]
+    assert rows["berlin-friedrichshain"][4:7] == ["no", "yes", "planar, unit unstated"]
+    assert rows["winnipeg"][1] == "1,040" and rows["winnipeg"][6] == "none (no node file)"
+    assert rows["chicago-sketch"][6] == "planar, Illinois State Plane (ft)"
     r = run("networks", "fetch", "sioux-falls", "--data-dir", str(networks_dir))
     assert r.returncode == 0 and "SiouxFalls_net.tntp" in r.stdout
 

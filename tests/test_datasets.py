@@ -154,6 +154,22 @@ def test_pins_match_sha256sums_and_files():
         assert _sha(NETWORKS / path) == digest
 
 
+@needs_networks
+def test_catalogue_metadata_is_what_the_files_hold():
+    """nodes, links, zones and which files there are, as `bimodal networks list` shows them."""
+    import numpy as np
+
+    for ds in list_datasets():
+        raw = load_dataset(ds, data_dir=NETWORKS)
+        nodes = raw.node_ids if raw.node_ids is not None else np.unique(np.r_[raw.init_node, raw.term_node])
+        assert (ds.n_nodes, ds.n_links, ds.n_zones) == (len(nodes), raw.init_node.size, raw.n_zones), ds.name
+        assert ds.has_flows == (raw.flow is not None) and ds.has_coordinates == (raw.node_xy is not None), ds.name
+        assert ds.has_coordinates == bool(ds.coordinates), ds.name
+        assert ds.has_trips == ("trips" in ds.roles)
+    assert [d.name for d in list_datasets() if not d.has_flows] == ["berlin-friedrichshain"]
+    assert [d.name for d in list_datasets() if not d.has_trips] == ["chicago-regional"]
+
+
 # ---------------------------------------------------------------------------- BIMODAL_DATA / data_dir
 @needs_networks
 def test_data_dir_and_env(monkeypatch, tmp_path):

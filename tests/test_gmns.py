@@ -129,6 +129,40 @@ def test_plan_as_gmns_round_trip(tmp_path, networks_dir, model):
         assert getattr(q.metrics, k) == pytest.approx(getattr(p.metrics, k), rel=1e-9), k
 
 
+def test_solve_out_writes_gmns_that_reads_back_as_the_same_network(tmp_path, networks_dir, model):
+    """``bimodal solve --out DIR``: every run's ``<stem>_gmns/`` inside DIR, read back with the
+    GMNS reader, is the plan's network, with the plan's results as fields."""
+    import json
+
+    from bimodal.cli import main
+    from bimodal.results import Plan
+
+    mf = tmp_path / "model.json"
+    mf.write_text(json.dumps(model.to_dict()))
+    out = tmp_path / "out"
+    assert main(["solve", "sioux-falls", "--latency-model", str(mf), "-g", "0.5", "--formulation", "link",
+                 "--out", str(out), "--data-dir", str(networks_dir)]) == 0
+    sc = load_scenario("sioux-falls", data_dir=networks_dir)
+    folders = sorted(p.name for p in out.iterdir() if p.is_dir())
+    assert folders == ["sioux-falls_g0.5_drones_gmns", "sioux-falls_g0.5_nodrones_gmns"]
+    for name in folders:
+        folder = out / name
+        assert sorted(p.name for p in folder.iterdir()) == ["link.csv", "node.csv"]
+        p = Plan.read(out / f"{name.removesuffix('_gmns')}.json", data_dir=networks_dir)
+        links, nodes = _read_csv(folder / "link.csv"), _read_csv(folder / "node.csv")
+        np.testing.assert_array_equal([float(r["truck_flow_veh_h"]) for r in links], p.x_veh_h)
+        np.testing.assert_array_equal([float(r["drone_parcels_h"]) for r in nodes], p.drone_parcels_h)
+        raw = gmns.read_gmns(folder / "node.csv", folder / "link.csv")
+        np.testing.assert_array_equal(raw.node_ids, sc.network.node_ids)
+        np.testing.assert_array_equal(raw.node_xy, sc.network.xy)
+        back = scenario_from_dict(_sioux_round_trip_doc(folder, p), source="back").network
+        a = sc.network
+        for k in ("node_ids", "tail", "head", "edge_class", "nominal_flow_veh_h", "capacity_veh_h", "through"):
+            np.testing.assert_array_equal(getattr(back, k), getattr(a, k), err_msg=k)
+        np.testing.assert_allclose(back.length_km, a.length_km, rtol=1e-15)
+    assert not [p for p in tmp_path.rglob(".*")]  # no staging folders left, inside or next to DIR
+
+
 def test_write_gmns_replaces_the_folder_whole(tmp_path, networks_dir, model):
     sc = load_scenario("example")
     p = plan(sc, model, gamma=1.0, drones=False)

@@ -72,7 +72,7 @@ def solve(
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Write per-run JSON and CSV tables and a plot per run into DIR."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write per-run JSON and CSV tables, a plot, GeoJSON and a GMNS folder (node.csv, link.csv) per run into DIR."),
 ) -> None:
     """Solve a scenario; by default the paper's grid (gamma 0, 1/2, 1; without and with drones)."""
     from .planner import run_grid
@@ -208,9 +208,11 @@ def _solve_budgets(sc, model, budgets, gammas, formulation, max_path_edges, k_sh
 
 
 def _write_plans(plans, out: Path) -> None:
-    """Each plan's JSON, CSV tables, PNG and GeoJSON into ``out``, replaced as a whole (old or new, never mixed)."""
+    """Each plan's JSON, CSV tables, PNG, GeoJSON and GMNS folder into ``out``, replaced as a whole (old or new,
+    never mixed)."""
     from .fileio import atomic_directory
     from .geojson import write_plan_geojson
+    from .gmns import write_gmns
     from .plotting import plot_plan, save_figure
 
     with atomic_directory(out, parameter="out") as stage:
@@ -218,6 +220,7 @@ def _write_plans(plans, out: Path) -> None:
             p.write(stage)
             save_figure(plot_plan(p).figure, stage / f"{p.default_stem()}.png")
             write_plan_geojson(p, stage / f"{p.default_stem()}.geojson")  # only where located on the earth
+            write_gmns(p, stage)  # <stem>_gmns/node.csv, link.csv: the network with the plan's results as fields
             _write_plan_html(p, stage)
 
 
@@ -535,11 +538,31 @@ def scenarios() -> None:
 
 @networks_app.command("list")
 def networks_list() -> None:
-    """List the networks in the catalogue."""
+    """List the networks in the catalogue: what each has (best-known flows, a trip table, node
+    coordinates and their system and unit) and its size."""
+    from rich import box
+    from rich.table import Table
+
     from .datasets import list_datasets
 
+    table = Table(box=box.SIMPLE_HEAD, pad_edge=False, show_edge=False)
+    for col, just in (("network", "left"), ("nodes", "right"), ("links", "right"), ("zones", "right"),
+                      ("flows", "left"), ("trips", "left"), ("coordinates", "left"), ("title", "left")):
+        table.add_column(col, justify=just, no_wrap=col != "title")
+    count = lambda v: "?" if v is None else f"{v:,}"  # noqa: E731
     for ds in list_datasets():
-        print(f"{ds.name:18s} {ds.title}")
+        table.add_row(ds.name, count(ds.n_nodes), count(ds.n_links), count(ds.n_zones),
+                      "yes" if ds.has_flows else "no", "yes" if ds.has_trips else "no",
+                      ds.coordinates or "none (no node file)", ds.title)
+    out = Console()
+    if not out.is_terminal:  # piped: wide enough not to wrap (rich assumes 80 columns)
+        out = Console(width=200)
+    out.print(table)
+    for line in ("flows: best-known link flows (nominal-flow rules best-known-flow, flow-capacity-ratio)",
+                 "trips: a trip table (nominal-flow rule user-equilibrium)",
+                 "coordinates: for lengths and drone distances; without them drones are off unless [drone] "
+                 "distances is given"):
+        out.print(line, highlight=False, markup=False, soft_wrap=True)
 
 
 @networks_app.command("fetch")

@@ -110,6 +110,12 @@ class Dataset:
         How to cite the data.
     aliases
         Other accepted names (matched case-insensitively, ignoring ``-``, ``_`` and spaces).
+    n_nodes, n_links, n_zones
+        Nodes of the network as read (without a node file: the nodes links touch), links,
+        and zones (``<NUMBER OF ZONES>``); tests/test_datasets.py checks them against the files.
+    coordinates
+        What the node coordinates are (system and unit, as far as the files say), or ""
+        without a node file.
     """
 
     name: str
@@ -118,11 +124,30 @@ class Dataset:
     description: str = ""
     citation: str = _REPOSITORY_CITATION
     aliases: tuple[str, ...] = ()
+    n_nodes: int | None = None
+    n_links: int | None = None
+    n_zones: int | None = None
+    coordinates: str = ""
 
     @property
     def roles(self) -> tuple[str, ...]:
         """The roles of the files, in catalogue order."""
         return tuple(f.role for f in self.files)
+
+    @property
+    def has_flows(self) -> bool:
+        """A best-known flow file (the nominal-flow rules ``best-known-flow``, ``flow-capacity-ratio``)."""
+        return "flow" in self.roles
+
+    @property
+    def has_trips(self) -> bool:
+        """A trip table (nominal flows by ``user-equilibrium``)."""
+        return "trips" in self.roles
+
+    @property
+    def has_coordinates(self) -> bool:
+        """A node file with coordinates (edge lengths from coordinates, drone distances)."""
+        return "node" in self.roles
 
     def file(self, role: str) -> DataFile:
         """The file of ``role`` (InputError listing the roles if there is none)."""
@@ -133,7 +158,7 @@ class Dataset:
 
 
 def _ds(name: str, title: str, folder: str, files: dict[str, tuple[str, str]], description: str,
-        citation: str, aliases: tuple[str, ...]) -> Dataset:
+        citation: str, aliases: tuple[str, ...], counts: tuple[int, int, int], coordinates: str) -> Dataset:
     return Dataset(
         name=name,
         title=title,
@@ -141,6 +166,10 @@ def _ds(name: str, title: str, folder: str, files: dict[str, tuple[str, str]], d
         description=description,
         citation=citation,
         aliases=aliases,
+        n_nodes=counts[0],
+        n_links=counts[1],
+        n_zones=counts[2],
+        coordinates=coordinates,
     )
 
 
@@ -159,6 +188,7 @@ _DATASETS = (
         _REPOSITORY_CITATION + " Original network: LeBlanc, Morlok and Pierskalla (1975), "
         "Transportation Research 9, 309-318.",
         ("SiouxFalls", "sioux_falls", "siouxfalls"),
+        (24, 76, 24), "lon/lat degrees",
     ),
     _ds(
         "anaheim", "Anaheim, California", "Anaheim",
@@ -172,6 +202,7 @@ _DATASETS = (
         "coordinates (GeoJSON) are lon/lat degrees.",
         _REPOSITORY_CITATION,
         ("Anaheim",),
+        (416, 914, 38), "lon/lat degrees (GeoJSON)",
     ),
     _ds(
         "chicago-sketch", "Chicago sketch network", "Chicago-Sketch",
@@ -185,6 +216,7 @@ _DATASETS = (
         "coordinates in Illinois State Plane feet.",
         _REPOSITORY_CITATION,
         ("Chicago-Sketch", "ChicagoSketch", "chicago_sketch"),
+        (933, 2950, 387), "planar, Illinois State Plane (ft)",
     ),
     _ds(
         "chicago-regional", "Chicago regional network", "chicago-regional",
@@ -197,6 +229,7 @@ _DATASETS = (
         "node coordinates in Illinois State Plane feet.",
         _REPOSITORY_CITATION,
         ("ChicagoRegional", "Chicago-Regional", "chicago_regional"),
+        (12982, 39018, 1790), "planar, Illinois State Plane (ft)",
     ),
     _ds(
         "berlin-friedrichshain", "Berlin Friedrichshain (centre)", "Berlin-Friedrichshain",
@@ -209,6 +242,7 @@ _DATASETS = (
         "unstated); no best-known flows (a trip table instead).",
         _REPOSITORY_CITATION,
         ("Berlin-Friedrichshain", "friedrichshain", "berlin_friedrichshain"),
+        (224, 523, 23), "planar, unit unstated",
     ),
     _ds(
         "winnipeg", "Winnipeg, Manitoba", "Winnipeg",
@@ -217,10 +251,11 @@ _DATASETS = (
             "flow": ("Winnipeg_flow.tntp", "6656dd38647f00879c31eeda533df8f34007e82cbbec03421457dfde2bae81a5"),
             "trips": ("Winnipeg_trips.tntp", "b5b8b08ca486b6213227401695fd8066db98821696513d512ddc4d9220d7397b"),
         },
-        "1,052 nodes, 2,836 links, 147 zones (first thru node 148). No node file: no "
-        "coordinates (drones need drone distances from elsewhere).",
+        "1,052 nodes in the header (1,040 on links), 2,836 links, 147 zones (first thru node 148). "
+        "No node file: no coordinates (drones need drone distances from elsewhere).",
         _REPOSITORY_CITATION,
         ("Winnipeg",),
+        (1040, 2836, 147), "",
     ),
 )
 
