@@ -79,8 +79,8 @@ def test_node_csv_headers(folder, text):
     ("node,parcels_h\n2,-4\n", r"demand.csv: line 2: field 'parcels_h' of node 2 is '-4', expected a number >= 0"),
     ("node,parcels_h\n2,nan\n", r"demand.csv: line 2: field 'parcels_h' of node 2 is 'nan', expected a number >= 0"),
     ("node,parcels_h\n2,\n", r"demand.csv: line 2: field 'parcels_h' of node 2 is '', expected a number >= 0"),
-    ("node,parcels_h\n2,1e13\n", r"line 2: field 'parcels_h' of node 2 is '1e13', expected a number >= 0 "
-                                 r"\(at most 1e\+12\)"),
+    ("node,parcels_h\n2,1e13\n", r"line 2: field 'parcels_h' of node 2 is '1e13', expected at most 1e\+12 "
+                                 r"parcels/h$"),
     ("node,parcels_h\n2,4\n02,5\n", r"demand.csv: line 3: node 2 is given twice \(lines 2 and 3\)"),
     ("2,4,5\n", r"demand.csv: line 1: 3 column\(s\), expected two columns node,parcels_h"),
     ("node,parcels_h\n2\n", r"demand.csv: line 2: 1 column\(s\), expected 2 columns as the header"),
@@ -239,15 +239,15 @@ POINT = {"type": "Point", "coordinates": [15.015, 52.35]}
 
 @pytest.mark.parametrize("feature, pattern", [
     ({"type": "Feature", "properties": {"parcels_h": 1}},
-     r"feature 6: no geometry \(member 'geometry' is None\), expected a Point"),
+     r"feature 6: no geometry \(member 'geometry' is null\), expected a Point"),
     ({"type": "Feature", "geometry": None, "properties": {"name": "x", "parcels_h": 1}},
      r"feature 6 \('x'\): no geometry"),
     ({"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[0, 0], [1, 1]]}, "properties": {}},
-     r"feature 6: geometry is a 'LineString', expected a Point"),
+     r"feature 6: geometry type is \"LineString\", expected a Point"),
     ({"type": "Feature", "geometry": {"type": "Point", "coordinates": [15.0]}, "properties": {}},
-     r"feature 6: field 'coordinates' is \[15.0\], expected \[x, y\] numbers"),
+     r"feature 6: member 'coordinates' is \[15.0\], expected \[x, y\] numbers"),
     ({"type": "Feature", "geometry": {"type": "Point", "coordinates": ["15", 52]}, "properties": {}},
-     r"feature 6: field 'coordinates' is \['15', 52\]"),
+     r"feature 6: member 'coordinates' is \[\"15\", 52\]"),
     ({"type": "Feature", "geometry": {"type": "Point", "coordinates": [15, 95]}, "properties": {"parcels_h": 1}},
      r"feature 6: coordinates \[15.0, 95.0\] are not lon/lat degrees"),
     ({"type": "Feature", "id": 7, "geometry": POINT, "properties": {}},
@@ -255,11 +255,13 @@ POINT = {"type": "Point", "coordinates": [15.015, 52.35]}
     ({"type": "Feature", "geometry": POINT, "properties": {"parcels_h": -2}},
      r"feature 6: property 'parcels_h' is -2, expected a number >= 0"),
     ({"type": "Feature", "geometry": POINT, "properties": {"parcels_h": "many"}},
-     r"feature 6: property 'parcels_h' is 'many', expected a number >= 0"),
+     r"feature 6: property 'parcels_h' is \"many\", expected a number >= 0"),
     ({"type": "Feature", "geometry": POINT, "properties": {"parcels_h": True}},
-     r"feature 6: property 'parcels_h' is True, expected a number >= 0"),
+     r"feature 6: property 'parcels_h' is true, expected a number >= 0"),
+    ({"type": "Feature", "geometry": POINT, "properties": {"parcels_h": 2e12}},
+     r"feature 6: property 'parcels_h' is 2000000000000.0, expected at most 1e\+12 parcels/h$"),
     ({"type": "Feature", "geometry": POINT, "properties": {"kind": "warehouse"}},
-     r"feature 6: property 'kind' is 'warehouse', expected one of customer, depot, hub"),
+     r"feature 6: property 'kind' is \"warehouse\", expected one of customer, depot, hub"),
     ({"type": "Feature", "geometry": POINT, "properties": {"kind": "depot", "parcels_h": 3}},
      r"feature 6: property 'parcels_h' is 3, but a depot has no demand"),
     ({"type": "Feature", "geometry": POINT, "properties": {"kind": "depot", "drone_range_km": -1}},
@@ -348,3 +350,22 @@ def test_read_demand_points_parameters(folder):
     with pytest.raises(InputError, match=r"snap_warning_km is -1"):
         demand.read_demand_points(folder / "customers.geojson", net, system="planar", epsg=32633,
                                   snap_warning_km=-1)
+
+
+# ------------------------------------------------------------------------------ the README's example
+@pytest.mark.parametrize("scenario", ["points", "per_node"])
+def test_readme_example_is_what_the_command_prints(scenario):
+    """README "Demand from files": the table and the note, as `bimodal solve` prints them."""
+    import subprocess
+    import sys
+
+    repo = DATA.parents[2]
+    cmd = f"bimodal solve tests/data/demand/{scenario}.toml -g 0.5"
+    text = (repo / "README.md").read_text(encoding="utf-8")
+    block = text[text.index(f"$ {cmd}\n") + len(cmd) + 3:].split("\n$ ")[0].split("```")[0].splitlines()
+    r = subprocess.run([str(Path(sys.executable).parent / "bimodal"), *cmd.split()[1:]], cwd=repo,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    table = [ln for ln in r.stdout.splitlines() if ln.startswith(("(societal", "---", "gamma"))]
+    notes = [ln for ln in r.stderr.splitlines() if ln.startswith("note: ")]
+    assert block == table + notes

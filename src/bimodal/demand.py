@@ -75,6 +75,24 @@ def _rate(v: Any) -> float | None:
     return x if math.isfinite(x) and 0.0 <= x <= MAX_RATE_H else None
 
 
+def _js(v: Any) -> str:
+    """A GeoJSON value as the file spells it (``null``, ``"many"``), shortened."""
+    try:
+        text = json.dumps(v, allow_nan=True)
+    except (TypeError, ValueError):
+        text = repr(v)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _expected_rate(v: Any) -> str:
+    """What a refused demand value should have been."""
+    try:
+        big = not isinstance(v, bool) and float(v) > MAX_RATE_H
+    except (TypeError, ValueError):
+        big = False
+    return f"expected at most {MAX_RATE_H:g} parcels/h" if big else "expected a number >= 0"
+
+
 # ---------------------------------------------------------------------- per-node CSV
 def read_node_demand(path: str | os.PathLike[str], network: RoadNetwork) -> np.ndarray:
     """Parcels/h per node from a CSV with columns ``node,parcels_h``.
@@ -143,8 +161,7 @@ def read_node_demand(path: str | os.PathLike[str], network: RoadNetwork) -> np.n
         seen[node] = ln
         x = _rate(v)
         if x is None:
-            raise InputError(f"{p}: line {ln}: field 'parcels_h' of node {node} is {v!r}, expected a number >= 0 "
-                             f"(at most {MAX_RATE_H:g})")
+            raise InputError(f"{p}: line {ln}: field 'parcels_h' of node {node} is {v!r}, {_expected_rate(v)}")
         d[index[node]] = x
     return d
 
@@ -291,7 +308,7 @@ def _crs_of(doc: Mapping[str, Any], path: Path):
 
         return pyproj.CRS.from_user_input(name)
     except Exception as err:  # pyproj raises CRSError (and TypeError for a non-string)
-        raise InputError(f"{path}: member 'crs' is {crs!r}, not a CRS pyproj knows ({err}); RFC 7946 GeoJSON "
+        raise InputError(f"{path}: member 'crs' is {_js(crs)}, not a CRS pyproj knows ({err}); RFC 7946 GeoJSON "
                          "has no crs member and is WGS 84 lon/lat") from err
 
 
@@ -395,29 +412,29 @@ def read_demand_points(
         props = {} if props is None else props
         if not isinstance(props, dict):
             labels.append("")
-            raise InputError(f"{p}: {where(i)}: member 'properties' is {props!r}, expected an object")
+            raise InputError(f"{p}: {where(i)}: member 'properties' is {_js(props)}, expected an object")
         lab = ft.get("id", props.get("id", props.get("name", "")))
         labels.append("" if lab is None else str(lab))
         geom = ft.get("geometry")
         if not isinstance(geom, dict):
-            raise InputError(f"{p}: {where(i)}: no geometry (member 'geometry' is {geom!r}), expected a Point")
+            raise InputError(f"{p}: {where(i)}: no geometry (member 'geometry' is {_js(geom)}), expected a Point")
         if geom.get("type") != "Point":
-            raise InputError(f"{p}: {where(i)}: geometry is a {geom.get('type')!r}, expected a Point")
+            raise InputError(f"{p}: {where(i)}: geometry type is {_js(geom.get('type'))}, expected a Point")
         c = geom.get("coordinates")
         ok = isinstance(c, list) and len(c) in (2, 3) and all(
             isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in c)
         if not ok:
-            raise InputError(f"{p}: {where(i)}: field 'coordinates' is {c!r}, expected [x, y] numbers")
+            raise InputError(f"{p}: {where(i)}: member 'coordinates' is {_js(c)}, expected [x, y] numbers")
         xy[i] = c[0], c[1]
         kind = props.get("kind", "customer")
         if kind not in CUSTOMER_KINDS + DEPOT_KINDS:
-            raise InputError(f"{p}: {where(i)}: property 'kind' is {kind!r}, expected one of "
+            raise InputError(f"{p}: {where(i)}: property 'kind' is {_js(kind)}, expected one of "
                              f"{', '.join(CUSTOMER_KINDS + DEPOT_KINDS)}")
         if kind in DEPOT_KINDS:
             is_depot[i] = True
             v = props.get("parcels_h")
             if v not in (None, 0):
-                raise InputError(f"{p}: {where(i)}: property 'parcels_h' is {v!r}, but a {kind} has no demand "
+                raise InputError(f"{p}: {where(i)}: property 'parcels_h' is {_js(v)}, but a {kind} has no demand "
                                  "(make the customer a point of its own)")
             lim = {}
             for k in hub_keys:
@@ -426,7 +443,7 @@ def read_demand_points(
                     continue
                 x = None if isinstance(v, bool) or not isinstance(v, (int, float)) else float(v)
                 if x is None or not (x >= 0) or math.isnan(x):
-                    raise InputError(f"{p}: {where(i)}: property {k!r} is {v!r}, expected a number >= 0")
+                    raise InputError(f"{p}: {where(i)}: property {k!r} is {_js(v)}, expected a number >= 0")
                 lim[k] = x
             limits.append(lim)
         else:
@@ -435,8 +452,8 @@ def read_demand_points(
                                  "says kind = \"depot\"")
             x = _rate(props["parcels_h"])
             if x is None:
-                raise InputError(f"{p}: {where(i)}: property 'parcels_h' is {props['parcels_h']!r}, expected a "
-                                 f"number >= 0 (at most {MAX_RATE_H:g})")
+                raise InputError(f"{p}: {where(i)}: property 'parcels_h' is {_js(props['parcels_h'])}, "
+                                 f"{_expected_rate(props['parcels_h'])}")
             rate[i] = x
 
     if coordinates == "network":
