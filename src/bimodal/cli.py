@@ -480,6 +480,7 @@ def validate(
     cache: Optional[Path] = typer.Option(None, "--cache", help="Cache folder (resume): one JSON record per simulated seed."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write validation.json, edges.csv, seeds.csv, report.md and scatter.png into DIR (replaced as a whole)."),
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON for planning a scenario (default: the shipped SUMO calibration)."),
+    compare_model: Optional[List[Path]] = typer.Option(None, "--compare-latency-model", help="A further latency model JSON whose models (plane, per type, max-of-planes) are compared on the same simulations (repeat for several; the plans are not changed)."),
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
     as_json: bool = typer.Option(False, "--json", help="Print the validation JSON document on stdout."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
@@ -514,7 +515,7 @@ def validate(
             target if len(target) > 1 else target[0], gammas=gamma or [0.5], drones=drones, seeds=seeds,
             junctions=junctions.value, warmup_min=warmup_min, measure_min=measure_min, drain_max_min=drain_max_min,
             workers=workers, scheduler=scheduler, cache_dir=cache, out=out, latency_model=latency_model,
-            data_dir=data_dir, progress=progress,
+            data_dir=data_dir, progress=progress, compare_models=compare_model or (),
         )
     except KeyboardInterrupt:
         err_console.print("interrupted; finished seeds are cached, rerun the same command to resume")
@@ -657,7 +658,7 @@ FLAGS = {
     "k_shortest": "--k-shortest", "solver": "--solver", "latency_model": "--latency-model",
     "data_dir": "--data-dir", "out": "--out", "out_dir": "--out", "cache_dir": "--cache", "plots_dir": "--plots",
     "flow_step_veh_h": "--flow-step", "ratios": "--ratios", "workers": "--workers", "scheduler": "--scheduler",
-    "sweep_points": "--sweep-points", "seed": "--seed", "early_stop": "--early-stop/--no-early-stop",
+    "compare_models": "--compare-latency-model", "sweep_points": "--sweep-points", "seed": "--seed", "early_stop": "--early-stop/--no-early-stop",
     "road": "--road", "grid": "--grid",
     "seeds": "--seeds", "junctions": "--junctions", "warmup_min": "--warmup-min", "measure_min": "--measure-min",
     "drain_max_min": "--drain-max-min", "target": "TARGET",

@@ -4,6 +4,7 @@ truth is one of the candidates."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from bimodal.errors import InputError
 from bimodal.latency import LatencyModel, default_latency_model
 from bimodal.planner import plan as make_plan
 from bimodal.validation.compare import compare_models
-from bimodal.validation.models import CandidateModel, candidate_models, predict
+from bimodal.validation.models import CandidateModel, candidate_models, models_to_compare, predict
 from bimodal.validation.report import build_document, write_report
 
 from val_scenarios import write_scenario
@@ -135,3 +136,12 @@ def test_json_round_trip(plan, tmp_path):
     text = files["markdown"].read_text()
     assert "## Latency models compared" in text and "**truth** predicts SUMO best (score 0.0 %; next plane (the planner's)" in text
     assert files["models"].stat().st_size > 0
+
+
+def test_further_models_join_the_list(plan):
+    own = [m.key for m in candidate_models(plan.latency_model)]
+    assert [m.key for m in models_to_compare(plan.latency_model, [plan.latency_model])] == own  # no duplicates
+    shipped = default_latency_model()
+    keys = [m.key for m in models_to_compare(plan.latency_model, [shipped])]
+    stem = Path(shipped.source_path).stem
+    assert keys[:len(own)] == own and f"{stem}: plane" in keys and f"{stem}: max-of-planes" in keys

@@ -22,6 +22,7 @@ one entry of that list, so a new one needs only its planes.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -29,7 +30,7 @@ import numpy as np
 from ..errors import InputError
 from ..metrics import MIN_PER_H
 
-__all__ = ["CandidateModel", "Prediction", "candidate_models", "predict", "MODEL_VEHICLE_TYPES"]
+__all__ = ["CandidateModel", "Prediction", "candidate_models", "models_to_compare", "predict", "MODEL_VEHICLE_TYPES"]
 
 #: the vehicle types a candidate has planes for; "all" is their flow-weighted mean
 MODEL_VEHICLE_TYPES = ("car", "truck")
@@ -156,11 +157,11 @@ def _doc_planes(c: Mapping[str, Any], *keys: str):
 CANDIDATES: tuple[tuple[str, str, tuple[str, ...], tuple[str, ...]], ...] = (
     ("plane", "the paper's plane: one all-vehicle plane per class for trucks and cars", ("w",), ("w",)),
     ("per-type", "per vehicle type: a trucks' and a cars' plane per class (SPEC section 9)",
-     ("per_type", "car", "w"), ("per_type", "truck", "w")),
+     ("w_car",), ("w_truck",)),
     ("max-of-planes", "max of all-vehicle planes per class (SPEC section 9)",
      ("piecewise", "planes"), ("piecewise", "planes")),
-    ("per-type max-of-planes", "max of planes per vehicle type and class",
-     ("per_type", "car", "planes"), ("per_type", "truck", "planes")),
+    ("per-type max-of-planes", "max of planes per vehicle type and class (SPEC section 9)",
+     ("piecewise", "car_planes"), ("piecewise", "truck_planes")),
 )
 
 
@@ -190,3 +191,33 @@ def check_models(models: Sequence[CandidateModel]) -> list[CandidateModel]:
     if len(set(keys)) != len(keys):
         raise InputError(f"models: keys must be distinct, got {keys}", parameter="models", value=str(keys))
     return models
+
+
+def _same(a: CandidateModel, b: CandidateModel) -> bool:
+    if a.length_km != b.length_km:
+        return False
+    for v in MODEL_VEHICLE_TYPES:
+        if a.planes_h[v].keys() != b.planes_h[v].keys():
+            return False
+        for c, p in a.planes_h[v].items():
+            q = b.planes_h[v][c]
+            if p.shape != q.shape or not np.array_equal(p, q):
+                return False
+    return True
+
+
+def models_to_compare(plan_model, others: Sequence = ()) -> list[CandidateModel]:
+    """The candidates of the plans' latency model, then those of ``others`` (latency models or
+    their files) that are not already listed, keyed ``<file stem>: <key>``."""
+    from dataclasses import replace
+
+    from ..latency import LatencyModel
+
+    out = candidate_models(plan_model)
+    for k, m in enumerate(others):
+        lm = m if isinstance(m, LatencyModel) else LatencyModel.load(m)
+        name = Path(lm.source_path).stem if lm.source_path else f"model {k + 1}"
+        for c in candidate_models(lm):
+            if not any(_same(c, d) for d in out):
+                out.append(replace(c, key=f"{name}: {c.key}"))
+    return check_models(out)

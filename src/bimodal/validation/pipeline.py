@@ -15,6 +15,7 @@ from typing import Any, Mapping, Sequence
 from ..errors import InputError
 from ..fileio import check_replaceable_dir, check_writable_dir
 from .demand import Background, sample_background
+from .models import models_to_compare
 from .network import JUNCTION_MODES, SumoNet, export_network
 from .report import build_document, write_report
 from .run import GridlockRule, RunSettings, SeedCache, SeedSetup, Task, run_seeds
@@ -148,6 +149,7 @@ def validate(
     data_dir: str | Path | None = None,
     progress: bool = True,
     gridlock: GridlockRule | None = None,
+    compare_models: Sequence = (),
 ) -> ValidationResult:
     """Simulate plans in SUMO (SPEC section 10) and compare them with their predictions.
 
@@ -173,6 +175,10 @@ def validate(
         Folder for the report (replaced as a whole); None: not written.
     gridlock
         When a run counts as gridlocked (default :class:`~bimodal.validation.run.GridlockRule`).
+    compare_models
+        Further latency models (or their JSON files) whose candidates are compared on the same
+        simulations, after those of the plans' own model
+        (:func:`~bimodal.validation.models.models_to_compare`). They do not change the plans.
     """
     t0 = time.perf_counter()
     gridlock = gridlock or GridlockRule()
@@ -187,6 +193,7 @@ def validate(
     check_writable_dir(cache_dir, parameter="cache_dir")
     settings = RunSettings(warmup_s=60.0 * warmup_min, measure_s=60.0 * measure_min, drain_max_s=60.0 * drain_max_min)
     plans = plans_for(target, gammas=gammas, drones=drones, latency_model=latency_model, data_dir=data_dir)
+    models = models_to_compare(plans[0].latency_model, compare_models)  # refused before anything is simulated
     nets: dict[str, SumoNet] = {}
     bgs: dict[str, Background] = {}
     setups = []
@@ -210,7 +217,7 @@ def validate(
                     "time_to_teleport_s": settings.time_to_teleport_s, "collision_action": settings.collision_action,
                     "sumo_version": sumo_version()}
     doc = build_document(plans, records, settings=doc_settings, backgrounds=[bgs[p.scenario.name] for p in plans],
-                         nets=[nets[p.scenario.name] for p in plans],
+                         nets=[nets[p.scenario.name] for p in plans], models=models,
                          extra={"setup_hashes": [s.setup_hash() for s in setups],
                                 "latency_model": plans[0].latency_model.source_path if plans else None})
     files: dict[str, Path] = {}
