@@ -232,3 +232,23 @@ def test_path_flows_refuse_bad_values(kw, match):
     args.update(kw)
     with pytest.raises(InputError, match=match):
         PathFlows(**args)
+
+
+def test_decomposed_path_flows_are_frozen():
+    # the decomposition builds its arrays itself and hands them over without copies: they
+    # must still be read-only, as the checking constructor makes them
+    rng = np.random.default_rng(5)
+    net = grid_net(4, 4, zones=2)
+    x, _ = random_flows(net, 5, 6, rng, 50)
+    y = np.maximum(net.incidence @ x, 0.0)
+    y[5] = 0.0
+    pf = decompose_flows(net, 5, x, y)
+    assert pf.paths.n_paths > 0
+    for a in (pf.flow_veh_h, pf.cycle_edge_flow_veh_h, pf.paths.indptr, pf.paths.edges, pf.paths.end_node):
+        assert not a.flags.writeable
+        with pytest.raises(ValueError):
+            a[0] = a[0]
+    exact = pf.exact()
+    assert exact.residual_max == 0.0 and exact.cycle_edge_flow_veh_h is None
+    assert exact.paths is pf.paths and np.array_equal(exact.flow_veh_h, pf.flow_veh_h)
+    assert exact.cycle_flow_cancelled_veh_h == pf.cycle_flow_cancelled_veh_h

@@ -69,6 +69,27 @@ class PathFlows:
                                  f"expected ({self.paths.n_edges},)")
             object.__setattr__(self, "cycle_edge_flow_veh_h", c)
 
+    @classmethod
+    def _owned(cls, paths: PathSet, flow_veh_h: np.ndarray, cycle_flow_cancelled_veh_h: float,
+               residual_max: float, cycle_edge_flow_veh_h: np.ndarray | None) -> "PathFlows":
+        """Path flows from float64 arrays this package has just built and owns, of the right
+        shapes: frozen in place, neither copied nor re-validated (every plan's hot path;
+        everything from outside goes through the checking constructor)."""
+        obj = object.__new__(cls)
+        flow_veh_h.setflags(write=False)
+        if cycle_edge_flow_veh_h is not None:
+            cycle_edge_flow_veh_h.setflags(write=False)
+        for name, v in (("paths", paths), ("flow_veh_h", flow_veh_h),
+                        ("cycle_flow_cancelled_veh_h", float(cycle_flow_cancelled_veh_h)),
+                        ("residual_max", float(residual_max)), ("cycle_edge_flow_veh_h", cycle_edge_flow_veh_h)):
+            object.__setattr__(obj, name, v)
+        return obj
+
+    def exact(self) -> "PathFlows":
+        """The same paths and flows, stated to reproduce the edge flows exactly (no residual,
+        no cancelled cycle flow per edge): for flows re-derived from these paths."""
+        return PathFlows._owned(self.paths, self.flow_veh_h, self.cycle_flow_cancelled_veh_h, 0.0, None)
+
     def edge_flow_veh_h(self) -> np.ndarray:
         """``A f``: the edge flows the paths carry."""
         return _edge_flow(self.paths, self.flow_veh_h)
@@ -401,11 +422,11 @@ def _path_flows(network: RoadNetwork, hub: int, sup: _Support, paths: list[list[
         ip = np.zeros(lens.size + 1, dtype=np.int64)
         np.cumsum(lens, out=ip[1:])
         edges = s_ids[np.fromiter(chain.from_iterable(paths), dtype=np.int64, count=int(ip[-1]))]
-        ps = PathSet(hub, n, m, ip, edges, network.head[edges[ip[1:] - 1]])
+        ps = PathSet._owned(hub, n, m, ip, edges, network.head[edges[ip[1:] - 1]])
     else:
         ps = _no_paths(network, hub)
     f = np.array(flows, dtype=np.float64)
     cycles = np.zeros(m)
     cycles[s_ids] = sup.cycle_edge
     resid = float(np.abs(_edge_flow(ps, f) + cycles - x_in).max(initial=0.0)) if m else 0.0
-    return PathFlows(ps, f, float(cancelled), resid, cycles)
+    return PathFlows._owned(ps, f, cancelled, resid, cycles)

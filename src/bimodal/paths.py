@@ -149,6 +149,21 @@ class PathSet:
         if not 0 <= int(self.hub) < self.n_nodes:
             raise InputError(f"PathSet: hub {self.hub} is not a node index in [0, {self.n_nodes})")
 
+    @classmethod
+    def _owned(cls, hub: int, n_nodes: int, n_edges: int, indptr: np.ndarray, edges: np.ndarray,
+               end_node: np.ndarray) -> "PathSet":
+        """A path set from arrays this package has just built and owns (int64, 1-D, valid):
+        frozen in place, neither copied nor re-validated (the decomposition's hot path;
+        everything from outside goes through the checking constructor)."""
+        obj = object.__new__(cls)
+        for name, v in (("hub", int(hub)), ("n_nodes", int(n_nodes)), ("n_edges", int(n_edges)),
+                        ("_cache", {})):
+            object.__setattr__(obj, name, v)
+        for name, a in (("indptr", indptr), ("edges", edges), ("end_node", end_node)):
+            a.setflags(write=False)
+            object.__setattr__(obj, name, a)
+        return obj
+
     # ------------------------------------------------------------------ basics
     @property
     def n_paths(self) -> int:

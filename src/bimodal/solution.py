@@ -6,7 +6,6 @@ link relaxation of a path form reads its certificate off the same paths).
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,5 +65,5 @@ def verified_flows(problem: DeliveryProblem, z: np.ndarray, *, what: str, solver
         check = verify(sc, problem.drones, x, y, a)
         if not check.ok:
             raise SolverError(f"{what}: the decomposed flows fail verification: {check.worst()}", solver=solver)
-        path_flows = dataclasses.replace(path_flows, residual_max=0.0, cycle_edge_flow_veh_h=None)
+        path_flows = path_flows.exact()
     return VerifiedFlows(x_veh_h=x, y_trucks_h=y, path_flows=path_flows, verification=check, drone_parcels_h=a)
