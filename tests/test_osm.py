@@ -188,10 +188,29 @@ def test_missing_unreadable_and_empty_files_are_one_line_errors(tmp_path):
     one.write_text(walk.read_text().replace('v="footway"/>', 'v="residential"/><tag k="oneway" v="yes"/>'))
     with pytest.raises(InputError, match="no two drivable nodes reach each other"):
         osm.read_osm(one)
+    empty = tmp_path / "empty.osm"
+    empty.write_text('<osm version="0.6"></osm>')
+    with pytest.raises(InputError, match="no drivable ways"):
+        osm.read_osm(empty)
     with pytest.raises(InputError, match="neither"):
         osm.read_osm()
     with pytest.raises(InputError, match="not both"):
         osm.read_osm(GRID, place="Berlin")
+
+
+def test_cli_errors_are_one_line_with_the_input_status(tmp_path, capsys):
+    walk = tmp_path / "walk.osm"
+    walk.write_text('<osm version="0.6"><node id="1" lat="52.5" lon="13.4"/><node id="2" lat="52.501" lon="13.4"/>'
+                    '<way id="1"><nd ref="1"/><nd ref="2"/><tag k="highway" v="cycleway"/></way></osm>')
+    for args, pattern in (([str(walk)], r"no drivable ways .*cycleway x1"),
+                          ([str(tmp_path / "no.osm.pbf")], "no such file"),
+                          ([str(GRID), "--flow-share", "-0.1"], r"--flow-share is -0\.1"),
+                          ([str(GRID), "--parcels-h", "nan"], "--parcels-h is nan"),
+                          ([], "neither was given")):
+        assert main(["import", "osm", *args, "--out", str(tmp_path / "out")]) == 2, args
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and re.search(pattern, lines[0]), lines
+    assert not (tmp_path / "out").exists()
 
 
 def test_place_without_a_network_connection_is_a_data_error(monkeypatch, capsys, tmp_path):

@@ -2,7 +2,7 @@
 
 :func:`read_osm` reads an OSM XML file (``.osm``, also ``.osm.bz2``), an OSM PBF file
 (``.osm.pbf``: its highway ways and their nodes are copied into OSM XML by pyosmium first,
-since OSMnx reads no PBF), an OSMnx GraphML file (``.graphml``) or, with ``place``, fetches
+since OSMnx reads no PBF; the ways counted as read are then the highway ways), an OSMnx GraphML file (``.graphml``) or, with ``place``, fetches
 the drivable network of a named place from OSM's servers (OSMnx ``graph_from_place``),
 and derives the road network's tables by these rules:
 
@@ -272,7 +272,7 @@ def _load_graph(ox, path: Path | None, place: str | None):
 
         try:
             return ox.graph_from_place(place, network_type="drive", simplify=False, retain_all=True)
-        except (requests.RequestException, OSError) as err:
+        except (requests.RequestException, OSError, ox._errors.ResponseStatusCodeError) as err:
             raise DataError(f"place is {place!r}, which cannot be fetched from OpenStreetMap (no network "
                             f"connection? {type(err).__name__}); download an extract and give its file instead",
                             parameter="place", place=place) from err
