@@ -69,7 +69,8 @@ def test_out_dir_has_tables_json_and_plots(model_file, tmp_path):
     names = sorted(p.name for p in out.iterdir())
     want = {f"example_g1_drones{s}" for s in (".json", "_edges.csv", "_nodes.csv", "_paths.csv", "_hubs.csv", ".png",
                                               "_gmns")}
-    assert want <= set(names) <= want | {"example_g1_drones_limits.csv"}
+    # (the offline map page where Bokeh is installed)
+    assert want <= set(names) <= want | {"example_g1_drones_limits.csv", "example_g1_drones.html"}
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
 
 

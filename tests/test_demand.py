@@ -369,3 +369,27 @@ def test_readme_example_is_what_the_command_prints(scenario):
     table = [ln for ln in r.stdout.splitlines() if ln.startswith(("(societal", "---", "gamma"))]
     notes = [ln for ln in r.stderr.splitlines() if ln.startswith("note: ")]
     assert block == table + notes
+
+
+def test_points_on_a_lonlat_network(tmp_path, networks_dir):
+    """Sioux Falls (lon/lat degrees, no EPSG code): WGS 84 points snap by great-circle distance."""
+    import tomllib
+    from importlib import resources
+
+    from bimodal.scenario import scenario_from_dict
+
+    doc = tomllib.loads(resources.files("bimodal").joinpath("scenarios", "sioux-falls.toml").read_text())
+    base = load_scenario("sioux-falls", data_dir=networks_dir)
+    xy = base.network.xy
+    rng = np.random.default_rng(3)
+    pts = xy[[2, 5, 5, 20]] + rng.uniform(-1e-3, 1e-3, (4, 2))  # within ~100 m of nodes 3, 6, 6 and 21
+    feats = [{"type": "Feature", "geometry": {"type": "Point", "coordinates": p.tolist()},
+              "properties": {"parcels_h": r}} for p, r in zip(pts, (10, 20, 5, 7))]
+    (tmp_path / "pts.geojson").write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+    doc["demand"] = {"rule": "points", "file": "pts.geojson"}
+    sc = scenario_from_dict(doc, source="sf", base_dir=tmp_path, data_dir=networks_dir)
+    want = np.zeros(24)
+    want[[2, 5, 20]] = 10, 25, 7
+    np.testing.assert_array_equal(sc.demand_parcels_h, want)
+    km = great_circle_km(pts[:, None, 0], pts[:, None, 1], xy[None, :, 0], xy[None, :, 1]).min(axis=1)
+    assert f"at most {km.max():.3g} km" in sc.assumptions[-1] and km.max() < 0.2
