@@ -171,6 +171,17 @@ def test_graphml_reads_as_the_xml(tmp_path, net, simplified):
     assert g.highway == net.highway
 
 
+def test_projected_graphml_is_read_back_in_lon_lat(tmp_path, net):
+    with osm._osmnx() as ox:
+        G = ox.project_graph(ox.graph_from_xml(GRID, simplify=False, retain_all=True))  # UTM metres
+        assert ox.projection.is_projected(G.graph["crs"])
+        ox.save_graphml(G, tmp_path / "utm.graphml")
+    g = osm.read_osm(tmp_path / "utm.graphml")
+    np.testing.assert_allclose(g.lon, net.lon, atol=1e-9)
+    np.testing.assert_allclose(g.lat, net.lat, atol=1e-9)
+    np.testing.assert_allclose(g.length_m, net.length_m, rtol=1e-9)
+
+
 # -------------------------------------------------------------------------------- errors
 def test_missing_unreadable_and_empty_files_are_one_line_errors(tmp_path):
     with pytest.raises(InputError, match="no such file"):

@@ -307,11 +307,40 @@ def _load_graph(ox, path: Path | None, place: str | None):
 
 
 def _way_ids(d: dict) -> list[int]:
+    osmid = d.get("osmid")
+    if isinstance(osmid, (int, np.integer)):  # the common case, without parsing
+        return [int(osmid)]
     out = []
-    for v in _values(d.get("osmid")):
+    for v in _values(osmid):
         with contextlib.suppress(ValueError):
             out.append(int(v))
     return out
+
+
+#: The tags the link rules read, in the order of :func:`_link_fields`' key.
+_RULE_TAGS = ("highway", "area", "motorcar", "motor_vehicle", "access", "oneway", "reversed", "lanes",
+              "lanes:forward", "lanes:backward", "maxspeed")
+
+
+def _link_fields(tags: tuple) -> tuple[str | None, str, float, float]:
+    """One link's rules from its :data:`_RULE_TAGS` values: (class or None if not drivable,
+    the label it is dropped under, lanes per direction, free speed km/h)."""
+    d = dict(zip(_RULE_TAGS, tags))
+    hw = _highway(d["highway"])
+    if hw is None or not _open_to_cars(d):
+        label = "/".join(_values(d["highway"])) or "no highway"
+        return None, label + (" (closed to motor vehicles)" if hw is not None else ""), math.nan, math.nan
+    cls = HIGHWAY_CLASSES[hw]
+    if d["oneway"] in (True, "True", "true"):
+        lanes = parse_lanes(d["lanes"])
+    else:
+        lanes = parse_lanes(d["lanes:backward" if d["reversed"] in (True, "True", "true") else "lanes:forward"])
+        if math.isnan(lanes):
+            total = parse_lanes(d["lanes"])
+            lanes = max(1.0, float(total // 2)) if not math.isnan(total) else math.nan
+    speed = parse_maxspeed_km_h(d["maxspeed"])
+    return (hw, hw, float(cls.lanes) if math.isnan(lanes) else lanes,
+            cls.speed_km_h if math.isnan(speed) else speed)
 
 
 def _derive(G) -> tuple[Counter, int, int]:
@@ -321,31 +350,22 @@ def _derive(G) -> tuple[Counter, int, int]:
     dropped_ways: dict[int, str] = {}
     kept_ways: set[int] = set()
     drop = []
+    memo: dict[tuple, tuple] = {}  # the links of a way share their tags: the rules run once per way and direction
     for u, v, k, d in G.edges(keys=True, data=True):
-        hw = _highway(d.get("highway"))
+        key = tuple(tuple(x) if isinstance(x, list) else x for x in map(d.get, _RULE_TAGS))
+        fields = memo.get(key)
+        if fields is None:
+            fields = memo[key] = _link_fields(key)
+        hw, label, lanes, speed = fields
         ids = _way_ids(d)
-        if hw is None or not _open_to_cars(d):
+        if hw is None:
             drop.append((u, v, k))
-            label = "/".join(_values(d.get("highway"))) or "no highway"
-            if hw is not None:
-                label += " (closed to motor vehicles)"
-            dropped_ways.update({i: label for i in ids})
+            dropped_ways.update(dict.fromkeys(ids, label))
             continue
         kept_ways.update(ids)
-        cls = HIGHWAY_CLASSES[hw]
-        if d.get("oneway") in (True, "True", "true"):
-            lanes = parse_lanes(d.get("lanes"))
-        else:
-            rev = d.get("reversed") in (True, "True", "true")
-            lanes = parse_lanes(d.get("lanes:backward" if rev else "lanes:forward"))
-            if math.isnan(lanes):
-                total = parse_lanes(d.get("lanes"))
-                lanes = max(1.0, float(total // 2)) if not math.isnan(total) else math.nan
-        lanes = float(cls.lanes) if math.isnan(lanes) else lanes
-        speed = parse_maxspeed_km_h(d.get("maxspeed"))
-        speed = cls.speed_km_h if math.isnan(speed) else speed
-        d.update(bm_highway=hw, bm_lanes=lanes, bm_speed=speed, bm_cap=cls.capacity_veh_h_per_lane,
-                 bm_class=int(lanes * cls.capacity_veh_h_per_lane > THREE_LANE_ABOVE_VEH_H))
+        cap = HIGHWAY_CLASSES[hw].capacity_veh_h_per_lane
+        d.update(bm_highway=hw, bm_lanes=lanes, bm_speed=speed, bm_cap=cap,
+                 bm_class=int(lanes * cap > THREE_LANE_ABOVE_VEH_H))
     G.remove_edges_from(drop)
     return Counter(lbl for i, lbl in dropped_ways.items() if i not in kept_ways), \
         len(kept_ways | set(dropped_ways)), len(kept_ways)
