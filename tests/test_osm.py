@@ -135,6 +135,17 @@ def test_lengths_along_the_geometry_by_hand(net):
         "LINESTRING (13.4000000 52.5000000, 13.4010000 52.5003000, 13.4020000 52.5000000)"
 
 
+def test_tables_are_read_only_and_checked(net):
+    with pytest.raises(ValueError, match="read-only"):
+        net.lanes[0] = 9
+    with pytest.raises(TypeError):
+        net.tags_dropped["footway"] = 0
+    import dataclasses
+
+    with pytest.raises(InputError, match="lanes has shape"):
+        dataclasses.replace(net, lanes=np.ones(3))
+
+
 def test_road_class_rule(net):
     cap = net.capacity_veh_h
     np.testing.assert_array_equal(net.road_class, (cap > osm.THREE_LANE_ABOVE_VEH_H).astype(int))
@@ -237,7 +248,8 @@ def test_place_without_a_network_connection_is_a_data_error(monkeypatch, capsys,
     assert err.value.parameter == "place"
     assert main(["import", "osm", "--place", "Friedrichshain, Berlin", "--out", str(tmp_path / "f")]) == 3
     lines = capsys.readouterr().err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: --place is 'Friedrichshain, Berlin', which cannot be fetched")
+    assert len(lines) == 1
+    assert lines[0].startswith("error: --place is 'Friedrichshain, Berlin', which cannot be fetched")
     assert not (tmp_path / "f").exists()
 
 

@@ -2,9 +2,9 @@
 
 :func:`read_osm` reads an OSM XML file (``.osm``, also ``.osm.bz2``), an OSM PBF file
 (``.osm.pbf``: its highway ways and their nodes are copied into OSM XML by pyosmium first,
-since OSMnx reads no PBF; the ways counted as read are then the highway ways), an OSMnx GraphML file (``.graphml``) or, with ``place``, fetches
-the drivable network of a named place from OSM's servers (OSMnx ``graph_from_place``),
-and derives the road network's tables by these rules:
+since OSMnx reads no PBF; the ways counted as read are then the highway ways), an OSMnx
+GraphML file (``.graphml``) or, with ``place``, fetches the drivable network of a named
+place from OSM's servers (OSMnx ``graph_from_place``), and derives the road network's tables by these rules:
 
 * **drivable ways**: a way whose ``highway`` is a key of :data:`HIGHWAY_CLASSES`, that is
   not an area (``area=yes``) and is open to motor vehicles: the most specific of
@@ -58,7 +58,8 @@ import os
 import re
 import tempfile
 from collections import Counter
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Iterator, NamedTuple
 from xml.etree.ElementTree import ParseError
@@ -67,6 +68,7 @@ import numpy as np
 
 from .errors import DataError, InputError
 from .fileio import atomic_directory, check_replaceable_dir
+from .network import freeze
 
 __all__ = ["HighwayClass", "HIGHWAY_CLASSES", "NO_ACCESS", "THREE_LANE_ABOVE_VEH_H", "ROAD_CLASSES",
            "DEFAULT_FLOW_SHARE", "DEFAULT_PARCELS_H", "BUDGET_USD_PER_PARCEL", "MIN_LENGTH_M", "OsmNetwork",
@@ -152,7 +154,17 @@ class OsmNetwork:
     self_loops_dropped: int
     dropped_nodes: int
     dropped_links: int
-    tags_dropped: dict[str, int] = field(default_factory=dict)  #: highway value (or "no highway") -> ways
+    tags_dropped: Mapping[str, int] = field(default_factory=dict)  #: highway value (or "no highway") -> ways
+
+    def __post_init__(self) -> None:
+        n, m = self.osm_node_id.size, self.tail.size
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, np.ndarray) and v.shape != ((n,) if f.name in ("osm_node_id", "lon", "lat") else (m,)):
+                raise InputError(f"{f.name} has shape {v.shape}, expected one entry per "
+                                 f"{'node' if f.name in ('osm_node_id', 'lon', 'lat') else 'link'}")
+            if isinstance(v, (np.ndarray, dict)):
+                object.__setattr__(self, f.name, freeze(v))  # read-only, like every table of the package
 
     @property
     def n_nodes(self) -> int:
