@@ -80,6 +80,61 @@ def test_read_gmns_errors(tmp_path, table, text, match):
         gmns.read_gmns(tmp_path / "node.csv", tmp_path / "link.csv")
 
 
+def _big_gmns(tmp_path: Path, n: int, special: dict[int, str] | None = None) -> tuple[Path, Path]:
+    """A chain of n links with a name and a quoted WKT geometry in every 7th row, empty
+    capacities in every 11th, a blank line; ``special``: row index -> replacement row."""
+    rows = []
+    for i in range(n):
+        geometry = f'"LINESTRING ({i} 0, {i + 1} 0)"' if i % 7 == 0 else ""
+        cap = "" if i % 11 == 0 else f"{1000 + i}"
+        rows.append(f"{i + 1},{i + 2},street {i},{0.1 + i / 9:.6g},{cap},{1 + i % 2},{geometry}")
+    for i, r in (special or {}).items():
+        rows[i] = r
+    rows.insert(n // 3, "")
+    link = tmp_path / "link.csv"
+    link.write_text("from_node_id,to_node_id,name,length,capacity,lanes,geometry\n" + "\n".join(rows) + "\n")
+    node = tmp_path / "node.csv"
+    node.write_text("node_id,x_coord,y_coord,node_type\n"
+                    + "".join(f"{v},{v * 0.5},0,{'centroid' if v % 5 == 0 else ''}\n" for v in range(1, n + 2)))
+    return node, link
+
+
+def test_blocks_read_as_the_csv_module_reads_them(tmp_path, monkeypatch):
+    """Blocks read by numpy give the very tables of the csv path: quotes, empty cells, a
+    blank line and CRLF (those blocks go row by row), many blocks."""
+    node, link = _big_gmns(tmp_path, 3000)
+    monkeypatch.setattr(gmns, "_BLOCK_BYTES", 2048)
+    used = []
+    real = gmns._fast_block
+    monkeypatch.setattr(gmns, "_fast_block", lambda *a: used.append(real(*a)) or used[-1])
+    fast, fast_cent = gmns.read_gmns(node, link), gmns.centroids(node)
+    link.write_bytes(link.read_bytes().replace(b"\n", b"\r\n"))
+    fast_crlf = gmns.read_gmns(node, link)
+    assert any(u is not None for u in used) and any(u is None for u in used)  # both paths ran
+    monkeypatch.setattr(gmns, "_fast_block", lambda *a: None)
+    slow, slow_cent = gmns.read_gmns(node, link), gmns.centroids(node)
+    for f in ("init_node", "term_node", "capacity", "length", "free_flow_time", "node_ids", "node_xy"):
+        np.testing.assert_array_equal(getattr(fast, f), getattr(slow, f), err_msg=f)
+        np.testing.assert_array_equal(getattr(fast_crlf, f), getattr(slow, f), err_msg=f)
+    np.testing.assert_array_equal(fast_cent, slow_cent)
+    assert slow.init_node.size == 3000 and np.isnan(slow.capacity[0]) and slow.capacity[1] == 2 * 1001
+    assert slow_cent.size == 3001 // 5
+
+
+@pytest.mark.parametrize("row, message", [
+    ("2001,2002,x,1e,5,1,", r"link.csv:2002: length '1e' is not a number"),
+    ("2001,2002.5,x,1,5,1,", r"link.csv:2002: to_node_id '2002.5' is not an integer"),
+    ("2001,2002,x,inf,5,1,", r"link.csv:2002: length 'inf' is not a number"),
+    ("2001,2002,x,,5,1,", r"link.csv:2002: length '' is not a number"),
+    ("2001,2002,x,-1,5,1,", r"link.csv:2002: length -1.0 is negative"),
+])
+def test_a_bad_cell_deep_in_a_block_is_named_by_its_line(tmp_path, monkeypatch, row, message):
+    node, link = _big_gmns(tmp_path, 3000, {2000: row})
+    monkeypatch.setattr(gmns, "_BLOCK_BYTES", 4096)
+    with pytest.raises(InputError, match=message):
+        gmns.read_gmns(node, link)
+
+
 def test_gmns_without_node_file(tmp_path):
     doc = tomllib.loads((DATA / "scenario.toml").read_text())
     doc["network"]["files"] = {"link": str(DATA / "link.csv")}

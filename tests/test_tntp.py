@@ -390,3 +390,67 @@ def test_line_ends_and_encodings(tmp_path):
         p = tmp_path / "cr_node.tntp"
         p.write_bytes(b"Node X Y\r1 0 0\r2 0 0\r3 0 0\r")
         load_tntp(tmp_path / "cr_net.tntp", p)
+
+
+# ---------------------------------------------------------------------------- block fast path
+def _rows_file(tmp_path: Path, n: int, extra: dict[int, str] | None = None) -> Path:
+    """A _net file of n links 1->2, 2->3, ... with varied spacing, ';' and comments; ``extra``:
+    line index -> replacement row."""
+    lines = []
+    for i in range(n):
+        sep = "\t" if i % 3 else " "
+        end = ["\t;", ";", "", " ;  "][i % 4]
+        lines.append(sep.join(["", str(i + 1), str(i + 2), f"{1000 + i}", f"{0.5 + i / 7:.6g}", "2", "0.15", "4",
+                               "30", "0", "1"]) + end)
+    for i, row in (extra or {}).items():
+        lines[i] = row
+    head = (f"<NUMBER OF ZONES> 1\n<NUMBER OF NODES> {n + 1}\n<FIRST THRU NODE> 1\n<NUMBER OF LINKS> {n}\n"
+            "<END OF METADATA>\n\n~ init term capacity length fft b power speed toll type ;\n")
+    p = tmp_path / "rows_net.tntp"
+    p.write_text(head + "\n".join(lines) + "\n")
+    return p
+
+
+def test_blocks_of_rows_read_as_line_by_line(tmp_path, monkeypatch):
+    """Blocks converted on whole arrays give the very numbers of the line path, also with
+    comments, blank lines and CRLF among the rows (those blocks go line by line)."""
+    import bimodal.tntp as tntp
+
+    p = _rows_file(tmp_path, 3000, {1700: "~ a comment among the rows", 2500: ""})
+    data = p.read_bytes().replace(b"<NUMBER OF LINKS> 3000", b"<NUMBER OF LINKS> 2998")
+    p.write_bytes(data)
+    crlf = tmp_path / "crlf_net.tntp"
+    crlf.write_bytes(data.replace(b"\n", b"\r\n"))
+    monkeypatch.setattr(tntp._Lines, "_BLOCK", 4096)
+    monkeypatch.setattr(tntp._Lines, "_ROW_BLOCK", 4096)  # many blocks
+    used = []
+    real = tntp._parse_block
+    monkeypatch.setattr(tntp, "_parse_block", lambda *a: used.append(real(*a)) or used[-1])
+    fast, fast_crlf = read_net(p)[1], read_net(crlf)[1]
+    assert any(u is not None for u in used) and any(u is None for u in used)  # both paths ran
+    monkeypatch.setattr(tntp, "_parse_block", lambda *a: None)
+    slow = read_net(p)[1]
+    for k in NET_COLUMNS:
+        np.testing.assert_array_equal(fast[k], slow[k], err_msg=k)
+        np.testing.assert_array_equal(fast_crlf[k], slow[k], err_msg=k)
+    assert slow["capacity"].size == 2998 and slow["capacity"][-1] == 1000 + 2999
+
+
+@pytest.mark.parametrize("row, message", [
+    ("\t2500\t2501\t1000\t1e\t2\t0.15\t4\t30\t0\t1\t;", r":2507: length '1e' is not a finite number"),
+    ("\t2500\t2501\t1000\t1.5\t2\t0.15\t4\t30\t0\t;", r":2507: 9 columns in link row"),
+    ("\t2500\t2501\t1000\t1.5\t2\t0.15;\t4\t30\t0\t1", r":2507: b '0.15;' is not a finite number"),
+    ("\t2500\t2501\t1000\t1.5\t2\t0.15\t4\t30\t0\t1\t;;", r":2507: 11 columns in link row"),
+    ("\t2500\t2501\t1000\tnan\t2\t0.15\t4\t30\t0\t1", r":2507: length 'nan' is not a finite number"),
+    ("\t2500\t2501\t-5\t1.5\t2\t0.15\t4\t30\t0\t1", r":2507: capacity -5.0 is out of range"),
+    ("\t2500\t2501\t1000\t1.5\t2\t0.15\t4\t30\t0\t1.5", r":2507: link_type 1.5 is not an integer"),
+    (";", r":2507: 0 columns in link row"),
+])
+def test_a_bad_row_deep_in_a_block_is_named_by_its_line(tmp_path, monkeypatch, row, message):
+    import bimodal.tntp as tntp
+
+    monkeypatch.setattr(tntp._Lines, "_BLOCK", 4096)
+    monkeypatch.setattr(tntp._Lines, "_ROW_BLOCK", 8192)
+    p = _rows_file(tmp_path, 4000, {2499: row})
+    with pytest.raises(InputError, match=re.escape(str(p)) + message):
+        read_net(p)

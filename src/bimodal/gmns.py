@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import os
 from pathlib import Path
 from typing import Any
@@ -54,52 +55,191 @@ NODE_RESULT_FIELDS = ("hub", "demand_parcels_h", "truck_parcels_h", "drone_parce
 _FLOW_COLUMNS = ("nominal_flow_veh_h", "ref_volume", "volume")
 _ALIASES = {"vdf_fftt": ("vdf_fftt", "vdf_fftt1"), "vdf_alpha": ("vdf_alpha", "vdf_alpha1"),
             "vdf_beta": ("vdf_beta", "vdf_beta1")}
+#: The link file's columns read as numbers (any others, e.g. name or geometry, are skipped).
+_LINK_NUMBERS = ("from_node_id", "to_node_id", "length", "lanes", "capacity", "free_speed", "link_type", "dir_flag",
+                 *(a for v in _ALIASES.values() for a in v), *_FLOW_COLUMNS)
 
 
-def _rows(path: Path, required: tuple[str, ...], what: str) -> tuple[list[str], list[dict[str, str]]]:
+#: Bytes read and converted at once (about 15,000 link rows): bounds the memory of a read.
+_BLOCK_BYTES = 1 << 20
+
+
+class _Table:
+    """A GMNS CSV file read block by block into columns: per column of ``numeric`` that the
+    file has, the cells as float64 (NaN where empty or not a number) and a mask of the empty
+    ones; per column of ``text``, the stripped cells. Header names are stripped, lower case.
+
+    A block of whole lines without quotes, empty cells or anything but numbers in the
+    columns read is converted by numpy's C reader (no Python object per row); any other
+    block row by row with :mod:`csv`.
+    """
+
+    def __init__(self, path: Path, required: tuple[str, ...], what: str, numeric: tuple[str, ...] = (),
+                 text: tuple[str, ...] = ()) -> None:
+        self.path = path
+        try:
+            with open(path, "rb") as fh:
+                self._read(fh, required, what, numeric, text)
+        except OSError as err:
+            raise InputError(f"{path}: cannot read GMNS {what} file ({err.strerror or err})") from err
+        except UnicodeDecodeError:
+            raise InputError(f"{path}: not UTF-8 text (byte {_bad_utf8_byte(path)}); GMNS files are UTF-8 "
+                             "CSV") from None
+        if not self.n_rows:
+            raise InputError(f"{path}: no {what} rows")
+
+    def _read(self, fh, required: tuple[str, ...], what: str, numeric: tuple[str, ...],
+              text: tuple[str, ...]) -> None:
+        head = fh.readline()
+        if head.startswith(b"\xef\xbb\xbf"):
+            head = head[3:]
+        header = [h.strip() for h in next(csv.reader([head.decode("utf-8")]), [])]
+        missing = [c for c in required if c not in {h.lower() for h in header}]
+        if missing:
+            raise InputError(f"{self.path}:1: GMNS {what} file lacks column(s) {', '.join(missing)} "
+                             f"(has: {', '.join(header)})")
+        self.names = [h.lower() for h in header]
+        width = len(self.names)
+        col = {nm: j for j, nm in enumerate(self.names)}  # a repeated name: its last column
+        num = {nm: col[nm] for nm in dict.fromkeys(numeric) if nm in col}
+        txt = {nm: col[nm] for nm in dict.fromkeys(text) if nm in col}
+        values: dict[str, list[np.ndarray]] = {nm: [] for nm in num}
+        empty: dict[str, list[np.ndarray]] = {nm: [] for nm in num}
+        texts: dict[str, list[np.ndarray]] = {nm: [] for nm in txt}
+        self.n_rows = 0
+        for chunk in _blocks(fh):
+            fast = _fast_block(chunk, list(num.values()), list(txt.values()))
+            if fast is not None:
+                v, t = fast
+                for i, nm in enumerate(num):
+                    values[nm].append(v[:, i])
+                    empty[nm].append(np.zeros(v.shape[0], dtype=bool))
+                for i, nm in enumerate(txt):
+                    texts[nm].append(np.char.strip(t[:, i]))
+                self.n_rows += v.shape[0] if num else t.shape[0]
+                continue
+            batch = [r for r in csv.reader(io.StringIO(chunk.decode("utf-8"), newline="")) if r]
+            if not batch:
+                continue
+            if set(map(len, batch)) != {width}:  # short rows padded, long ones cut (as csv.DictReader)
+                batch = [r[:width] + [""] * (width - len(r)) for r in batch]
+            cells = list(zip(*batch))
+            self.n_rows += len(batch)
+            for nm, j in num.items():
+                v, e = _numbers(cells[j])
+                values[nm].append(v)
+                empty[nm].append(e)
+            for nm, j in txt.items():
+                texts[nm].append(np.array([c.strip() for c in cells[j]], dtype=str))
+        self._values = {nm: np.concatenate(v) if v else np.zeros(0) for nm, v in values.items()}
+        self._empty = {nm: np.concatenate(e) if e else np.zeros(0, bool) for nm, e in empty.items()}
+        self._text = {nm: np.concatenate(t) if t else np.zeros(0, dtype=str) for nm, t in texts.items()}
+        self._all = set(col)
+
+    def has(self, name: str) -> bool:
+        """Whether the file has the column."""
+        return name in self._all
+
+    def values(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(float64 cells, NaN where empty or not a number; empty mask) of a ``numeric`` column."""
+        return self._values[name], self._empty[name]
+
+    def text(self, name: str) -> np.ndarray:
+        """The stripped cells of a ``text`` column."""
+        return self._text[name]
+
+    def cell(self, name: str, row: int) -> str:
+        """One stripped cell, read again from the file (for messages)."""
+        j = len(self.names) - 1 - self.names[::-1].index(name)
+        with open(self.path, encoding="utf-8-sig", newline="") as fh:
+            rows = (r for r in itertools.islice(csv.reader(fh), 1, None) if r)
+            r = next(itertools.islice(rows, row, None))
+        return r[j].strip() if j < len(r) else ""
+
+
+def _blocks(fh):
+    """Blocks of whole lines (``\\r\\n`` as ``\\n``), none ending inside a quoted field."""
+    tail = b""
+    while True:
+        block = fh.read(_BLOCK_BYTES)
+        buf = tail + block
+        if not block:
+            if buf:
+                yield buf if buf.endswith(b"\n") else buf + b"\n"
+            return
+        cut = buf.rfind(b"\n") + 1
+        if cut == 0 or buf.count(b'"', 0, cut) % 2:  # no line end yet, or a quote still open
+            tail = buf
+            continue
+        chunk, tail = buf[:cut], buf[cut:]
+        yield chunk.replace(b"\r\n", b"\n") if b"\r" in chunk else chunk
+
+
+def _fast_block(chunk: bytes, num: list[int], txt: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The columns ``num`` (float64) and ``txt`` (str) of a block of plain CSV rows by numpy's
+    reader; None where the block needs the csv module: quotes, a lone ``\\r``, a blank line,
+    an empty or non-numeric cell in ``num``, a short row (and messages come from that path)."""
+    if b'"' in chunk or b"\r" in chunk or b"\n\n" in chunk or chunk.startswith(b"\n"):
+        return None
     try:
-        text = path.read_bytes().decode("utf-8-sig")
-    except OSError as err:
-        raise InputError(f"{path}: cannot read GMNS {what} file ({err.strerror or err})") from err
+        text = chunk.decode("utf-8")
+        n_lines = chunk.count(b"\n")
+        v = (np.loadtxt(io.StringIO(text), dtype=np.float64, delimiter=",", usecols=num, comments=None, ndmin=2)
+             if num else np.zeros((n_lines, 0)))
+        t = (np.loadtxt(io.StringIO(text), dtype=str, delimiter=",", usecols=txt, comments=None, ndmin=2)
+             if txt else np.zeros((n_lines, 0), dtype=str))
+    except (ValueError, UnicodeDecodeError):
+        return None
+    if v.shape[0] != n_lines or t.shape[0] != n_lines:
+        return None
+    return v, t
+
+
+def _numbers(cells: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Cells -> (float64, NaN where empty or not a number; empty mask), as ``float`` reads them."""
+    arr = np.asarray(cells, dtype=str)
+    empty = arr == ""
+    try:
+        v = np.where(empty, "nan", arr).astype(np.float64)  # numpy parses as float() does
+    except ValueError:  # a cell that is not a number, or blank but not empty: cell by cell
+        v = np.full(len(cells), np.nan)
+        for i, c in enumerate(cells):
+            c = c.strip()
+            empty[i] = c == ""
+            try:
+                v[i] = float(c) if c else np.nan
+            except ValueError:
+                pass
+    return v, empty
+
+
+def _bad_utf8_byte(path: Path) -> int:
+    """Offset of the first byte that is not UTF-8 (error path)."""
+    try:
+        path.read_bytes().decode("utf-8-sig")
     except UnicodeDecodeError as err:
-        raise InputError(f"{path}: not UTF-8 text (byte {err.start}); GMNS files are UTF-8 CSV") from err
-    reader = csv.DictReader(io.StringIO(text))
-    header = [h.strip() for h in (reader.fieldnames or [])]
-    missing = [c for c in required if c not in {h.lower() for h in header}]
-    if missing:
-        raise InputError(f"{path}:1: GMNS {what} file lacks column(s) {', '.join(missing)} (has: {', '.join(header)})")
-    rows = [{(k or "").strip().lower(): (v or "").strip() for k, v in r.items()} for r in reader]
-    if not rows:
-        raise InputError(f"{path}: no {what} rows")
-    return [h.lower() for h in header], rows
+        return err.start
+    return -1
 
 
-def _column(path: Path, rows: list[dict[str, str]], names: tuple[str, ...], kind: type, default: Any = None,
+def _column(table: _Table, names: tuple[str, ...], kind: type, default: Any = None,
             line0: int = 2) -> np.ndarray | None:
     """The first of ``names`` present, as an array of ``kind`` (``default`` for empty cells);
     None if no such column and no default."""
-    name = next((n for n in names if n in rows[0]), None)
+    name = next((n for n in names if table.has(n)), None)
+    n = table.n_rows
     if name is None:
-        return None if default is None else np.full(len(rows), default, dtype=float if kind is float else np.int64)
-    out = []
-    for i, r in enumerate(rows):
-        v = r.get(name, "")
-        if v == "" and default is not None:
-            out.append(default)
-            continue
-        try:
-            x = float(v)
-            if kind is int:
-                if x != round(x):
-                    raise ValueError(v)
-                x = int(round(x))
-            elif not np.isfinite(x):
-                raise ValueError(v)
-        except ValueError:
-            raise InputError(f"{path}:{line0 + i}: {name} {v!r} is not {'an integer' if kind is int else 'a number'}") \
-                from None
-        out.append(x)
-    return np.asarray(out, dtype=float if kind is float else np.int64)
+        return None if default is None else np.full(n, default, dtype=float if kind is float else np.int64)
+    v, empty = table.values(name)
+    fill = empty if default is not None else np.zeros(n, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        bad = ~fill & (~np.isfinite(v) | ((v != np.round(v)) if kind is int else False))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{table.path}:{line0 + i}: {name} {table.cell(name, i)!r} is not "
+                         f"{'an integer' if kind is int else 'a number'}")
+    out = np.where(fill, default if default is not None else 0, v)
+    return out.astype(np.float64) if kind is float else np.round(out).astype(np.int64)
 
 
 def read_gmns(node: str | os.PathLike[str] | None, link: str | os.PathLike[str], *, name: str = "gmns") -> TntpNetwork:
@@ -117,19 +257,19 @@ def read_gmns(node: str | os.PathLike[str] | None, link: str | os.PathLike[str],
         capacity or lane count.
     """
     lpath = Path(link)
-    _, rows = _rows(lpath, ("from_node_id", "to_node_id", "length"), "link")
-    a = _column(lpath, rows, ("from_node_id",), int)
-    b = _column(lpath, rows, ("to_node_id",), int)
-    length = _column(lpath, rows, ("length",), float)
-    lanes = _column(lpath, rows, ("lanes",), float, 1.0)
-    cap_lane = _column(lpath, rows, ("capacity",), float, np.nan)
-    speed = _column(lpath, rows, ("free_speed",), float, np.nan)
-    ltype = _column(lpath, rows, ("link_type",), int, 1)
-    direction = _column(lpath, rows, ("dir_flag",), int, 1)
-    fft = _column(lpath, rows, _ALIASES["vdf_fftt"], float, np.nan)
-    alpha = _column(lpath, rows, _ALIASES["vdf_alpha"], float, 0.15)
-    beta = _column(lpath, rows, _ALIASES["vdf_beta"], float, 4.0)
-    flow = _column(lpath, rows, _FLOW_COLUMNS, float, None)
+    rows = _Table(lpath, ("from_node_id", "to_node_id", "length"), "link", numeric=_LINK_NUMBERS)
+    a = _column(rows, ("from_node_id",), int)
+    b = _column(rows, ("to_node_id",), int)
+    length = _column(rows, ("length",), float)
+    lanes = _column(rows, ("lanes",), float, 1.0)
+    cap_lane = _column(rows, ("capacity",), float, np.nan)
+    speed = _column(rows, ("free_speed",), float, np.nan)
+    ltype = _column(rows, ("link_type",), int, 1)
+    direction = _column(rows, ("dir_flag",), int, 1)
+    fft = _column(rows, _ALIASES["vdf_fftt"], float, np.nan)
+    alpha = _column(rows, _ALIASES["vdf_alpha"], float, 0.15)
+    beta = _column(rows, _ALIASES["vdf_beta"], float, 4.0)
+    flow = _column(rows, _FLOW_COLUMNS, float, None)
     for nm, arr in (("length", length), ("lanes", lanes), ("capacity", cap_lane)):
         bad = np.flatnonzero(arr < 0)
         if bad.size:
@@ -143,7 +283,7 @@ def read_gmns(node: str | os.PathLike[str] | None, link: str | os.PathLike[str],
     head = np.where(direction == -1, a, b)
     # dir_flag 0: the reverse link right after its row
     rep = np.where(direction == 0, 2, 1)
-    idx = np.repeat(np.arange(len(rows)), rep)
+    idx = np.repeat(np.arange(rows.n_rows), rep)
     second = np.zeros(idx.size, dtype=bool)
     second[1:] = idx[1:] == idx[:-1]
     cols = {k: v[idx] for k, v in dict(length=length, capacity=capacity, fft=fft, alpha=alpha, beta=beta,
@@ -156,13 +296,12 @@ def read_gmns(node: str | os.PathLike[str] | None, link: str | os.PathLike[str],
     sources = {"link": str(lpath)}
     if node is not None:
         npath = Path(node)
-        _, nrows = _rows(npath, ("node_id", "x_coord", "y_coord"), "node")
-        ids = _column(npath, nrows, ("node_id",), int)
-        if all(r["x_coord"] == "" and r["y_coord"] == "" for r in nrows):
+        nrows = _Table(npath, ("node_id", "x_coord", "y_coord"), "node", numeric=("node_id", "x_coord", "y_coord"))
+        ids = _column(nrows, ("node_id",), int)
+        if nrows.values("x_coord")[1].all() and nrows.values("y_coord")[1].all():
             xy = np.full((ids.size, 2), np.nan)  # a node file without coordinates (written for such a network)
         else:
-            xy = np.column_stack([_column(npath, nrows, ("x_coord",), float),
-                                  _column(npath, nrows, ("y_coord",), float)])
+            xy = np.column_stack([_column(nrows, ("x_coord",), float), _column(nrows, ("y_coord",), float)])
         order = np.argsort(ids, kind="stable")
         dup = np.flatnonzero(ids[order][1:] == ids[order][:-1])
         if dup.size:
@@ -173,7 +312,7 @@ def read_gmns(node: str | os.PathLike[str] | None, link: str | os.PathLike[str],
         known = np.isin(ends, node_ids)
         if not known.all():
             j = int(np.flatnonzero(~known)[0])
-            raise InputError(f"{lpath}:{j % len(rows) + 2}: link {int(a[j % len(rows)])}->{int(b[j % len(rows)])} "
+            raise InputError(f"{lpath}:{j % rows.n_rows + 2}: link {int(a[j % rows.n_rows])}->{int(b[j % rows.n_rows])} "
                              f"uses node {int(ends[j])}, which is not in {npath}")
         sources["node"] = str(npath)
         if np.isnan(node_xy).all():
@@ -191,11 +330,11 @@ def centroids(node: str | os.PathLike[str] | None) -> np.ndarray:
     if node is None:
         return np.zeros(0, dtype=np.int64)
     npath = Path(node)
-    _, rows = _rows(npath, ("node_id",), "node")
-    if "node_type" not in rows[0]:
+    rows = _Table(npath, ("node_id",), "node", numeric=("node_id",), text=("node_type",))
+    if not rows.has("node_type"):
         return np.zeros(0, dtype=np.int64)
-    ids = _column(npath, rows, ("node_id",), int)
-    return ids[np.array([r["node_type"].lower() == "centroid" for r in rows], dtype=bool)]
+    ids = _column(rows, ("node_id",), int)
+    return ids[np.char.lower(rows.text("node_type")) == "centroid"]
 
 
 def zone_nodes(node: str | os.PathLike[str]) -> dict[int, int]:
@@ -208,22 +347,24 @@ def zone_nodes(node: str | os.PathLike[str]) -> dict[int, int]:
         No ``zone_id`` column, or a zone with several nodes and not exactly one centroid.
     """
     npath = Path(node)
-    _, rows = _rows(npath, ("node_id",), "node")
-    if "zone_id" not in rows[0]:
+    rows = _Table(npath, ("node_id",), "node", numeric=("node_id",), text=("zone_id", "node_type"))
+    if not rows.has("zone_id"):
         raise InputError(f"{npath}:1: no zone_id column; a demand by zone (o_zone_id, d_zone_id) needs the "
                          "nodes' zone_id")
-    ids = _column(npath, rows, ("node_id",), int)
+    ids = _column(rows, ("node_id",), int)
+    zone_ids = rows.text("zone_id").tolist()
+    node_types = rows.text("node_type").tolist() if rows.has("node_type") else [""] * rows.n_rows
     members: dict[int, list[int]] = {}
     cent: dict[int, list[int]] = {}
-    for i, r in enumerate(rows):
-        if r["zone_id"] == "":
+    for i, (zid, ntype) in enumerate(zip(zone_ids, node_types)):
+        if zid == "":
             continue
         try:
-            z = int(float(r["zone_id"]))
+            z = int(float(zid))
         except ValueError:
-            raise InputError(f"{npath}:{i + 2}: zone_id {r['zone_id']!r} is not an integer") from None
+            raise InputError(f"{npath}:{i + 2}: zone_id {zid!r} is not an integer") from None
         members.setdefault(z, []).append(int(ids[i]))
-        if r.get("node_type", "").lower() == "centroid":
+        if ntype.lower() == "centroid":
             cent.setdefault(z, []).append(int(ids[i]))
     out = {}
     for z, nodes in members.items():

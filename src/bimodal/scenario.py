@@ -924,12 +924,13 @@ def _tntp_network(
     else:
         node_ids = np.asarray(raw.node_ids, dtype=np.int64)
         xy = np.asarray(raw.node_xy, dtype=float)
-    index = {int(v): i for i, v in enumerate(node_ids)}
-    try:
-        tail = np.array([index[int(v)] for v in raw.init_node], dtype=np.int64)
-        head = np.array([index[int(v)] for v in raw.term_node], dtype=np.int64)
-    except KeyError as err:
-        raise InputError(f"{f.source}: link end node {err.args[0]} is not in the node file") from err
+    # node_ids are sorted (the readers sort the node file; np.unique): indices by binary search
+    ends = np.concatenate([raw.init_node, raw.term_node])
+    pos = np.minimum(np.searchsorted(node_ids, ends), max(node_ids.size - 1, 0))
+    unknown = np.flatnonzero(node_ids[pos] != ends) if node_ids.size else np.arange(ends.size)
+    if unknown.size:
+        raise InputError(f"{f.source}: link end node {int(ends[unknown[0]])} is not in the node file")
+    tail, head = pos[:raw.init_node.size].astype(np.int64), pos[raw.init_node.size:].astype(np.int64)
     system, unit_km, epsg = _coordinates(f, xy, name)
     period = f.number("capacity_period_h", 1.0, minimum=0.0)
     if not period > 0:

@@ -29,6 +29,7 @@ rows map onto them in file order (see :func:`load_tntp`).
 
 from __future__ import annotations
 
+import io
 import json
 import re
 import warnings
@@ -195,10 +196,13 @@ class _Lines:
     UTF-8 (a byte-order mark is dropped), falling back to Latin-1 line by line, so that
     every byte decodes and bad values are caught per field; ``\\n``, ``\\r\\n`` and
     ``\\r`` end lines. Iterating yields ``(line number, text)``; :meth:`content` gives
-    one at a time and :meth:`push_back` returns one.
+    one at a time and :meth:`push_back` returns one. :meth:`rest` hands the rest of the
+    file on as raw blocks of whole lines (the numeric rows' fast path).
     """
 
     _BLOCK = 1 << 16
+    #: Bytes per block of :meth:`rest` (about 16,000 TNTP rows).
+    _ROW_BLOCK = 1 << 20
 
     def __init__(self, path: StrPath) -> None:
         p = Path(path)
@@ -209,7 +213,11 @@ class _Lines:
             raise InputError(
                 f"{p}: cannot read file: {err.strerror or err} (expected a readable TNTP file)") from err
         self.n = 0  # number of the last line read (all lines, at the end of the file)
+        self._size = self._BLOCK
         self._back: list[tuple[int, str]] = []
+        self._chunks = self._raw()
+        self._cur: list[tuple[int, str]] = []  # content lines of the current chunk not yet handed out
+        self._cur_end = 0  # number of the current chunk's last line
         self._it = self._read()
 
     def __enter__(self) -> "_Lines":
@@ -223,12 +231,13 @@ class _Lines:
 
     def _block(self) -> bytes:
         try:
-            return self._fh.read(self._BLOCK)
+            return self._fh.read(self._size)
         except OSError as err:
             raise InputError(f"{self.where}: cannot read file: {err.strerror or err} "
                              "(expected a readable TNTP file)") from err
 
-    def _read(self):
+    def _raw(self):
+        """``(lines before it, chunk)``: whole lines, ends normalised to ``\\n``, BOM dropped."""
         n = 0
         tail = b""
         first = True
@@ -255,21 +264,39 @@ class _Lines:
                     chunk = chunk[3:]
             if b"\r" in chunk:
                 chunk = chunk.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
-            try:
-                texts = chunk.decode("utf-8").split("\n")
-            except UnicodeDecodeError:
-                texts = [_decode(b) for b in chunk.split(b"\n")]
-            texts.pop()  # after the last line end
-            for t in texts:
-                n += 1
-                s = t.strip()
-                if s and s[0] != "~":
-                    self.n = n
-                    yield n, s
-            self.n = n
+            lines = chunk.count(b"\n")
+            yield n, chunk, lines
+            n += lines
             if not block:
                 break
-        self.n = n
+
+    def _lines_of(self, n0: int, chunk: bytes, n_lines: int = 0) -> list[tuple[int, str]]:
+        """The content lines of one chunk, numbered from ``n0 + 1``."""
+        try:
+            texts = chunk.decode("utf-8").split("\n")
+        except UnicodeDecodeError:
+            texts = [_decode(b) for b in chunk.split(b"\n")]
+        texts.pop()  # after the last line end
+        out = []
+        for i, t in enumerate(texts, n0 + 1):
+            s = t.strip()
+            if s and s[0] != "~":
+                out.append((i, s))
+        out.reverse()  # popped from the end
+        self._cur_end = n0 + len(texts)
+        return out
+
+    def _read(self):
+        while True:
+            while self._cur:
+                item = self._cur.pop()
+                self.n = item[0]
+                yield item
+            self.n = max(self.n, self._cur_end)
+            nxt = next(self._chunks, None)
+            if nxt is None:
+                return
+            self._cur = self._lines_of(*nxt)
 
     def __iter__(self):
         while self._back:
@@ -284,6 +311,30 @@ class _Lines:
 
     def push_back(self, item: tuple[int, str]) -> None:
         self._back.append(item)
+
+    def rest(self):
+        """The rest of the file: ``("line", (number, text))`` for lines already split off
+        (pushed back, or left of the current chunk), then ``("block", (lines before it,
+        bytes, lines in it))`` for raw chunks of whole lines (read :data:`_ROW_BLOCK` bytes at a time);
+        :meth:`lines_of` splits such a block into content lines."""
+        while self._back:
+            yield "line", self._back.pop()
+        while self._cur:
+            item = self._cur.pop()
+            self.n = item[0]
+            yield "line", item
+        self.n = max(self.n, self._cur_end)
+        self._size = self._ROW_BLOCK
+        for n0, chunk, n_lines in self._chunks:
+            self._cur_end = n0 + n_lines
+            yield "block", (n0, chunk, n_lines)
+            self.n = self._cur_end
+
+    def lines_of(self, n0: int, chunk: bytes, n_lines: int) -> list[tuple[int, str]]:
+        """The content lines of a block from :meth:`rest`, in file order."""
+        out = self._lines_of(n0, chunk, n_lines)
+        out.reverse()
+        return out
 
 
 def _decode(b: bytes) -> str:
@@ -386,6 +437,29 @@ def _to_numbers(where: str, tokens: list[str], line_no: list[int], columns: tupl
     )
 
 
+#: A ';' with something after it on its line (rows may only end with one).
+_BAD_SEMICOLON = re.compile(rb";[ \t]*[^ \t\n]")
+
+
+def _parse_block(n0: int, chunk: bytes, n_lines: int, k: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """A block of whole lines -> (finite values (rows, k), 1-based line numbers) by numpy's
+    C reader, no Python object per line; None if the block holds anything but rows of ``k``
+    numbers (optionally ending with ';'): a comment, a blank line, another column count, a
+    value that is not a finite number, a byte that is not ASCII. The caller then reads it
+    line by line, which finds the message."""
+    if b"~" in chunk or _BAD_SEMICOLON.search(chunk):
+        return None
+    try:
+        text = chunk.replace(b";", b" ").decode("ascii")
+        values = np.loadtxt(io.StringIO(text), dtype=np.float64, comments=None, ndmin=2)
+    except (ValueError, UnicodeDecodeError):
+        return None
+    # a row per line: loadtxt skips blank lines (and a line of just ';'), which must go by lines
+    if values.shape != (n_lines, k) or not np.isfinite(values).all():
+        return None
+    return values, np.arange(n0 + 1, n0 + 1 + values.shape[0], dtype=np.int64)
+
+
 def _stream_rows(
     lines: _Lines, columns: tuple[str, ...], what: str, *, max_rows: int | None = None,
     too_many=None, check=None, keep: tuple[int, ...] | None = None,
@@ -393,9 +467,11 @@ def _stream_rows(
     """Numeric rows up to the end of the file -> (one float64 array per column of ``keep``
     (default: all), 1-based line numbers).
 
-    Reads chunk by chunk and stops at the first inconsistency: a row with the wrong column
+    Reads block by block and stops at the first inconsistency: a row with the wrong column
     count, a row past ``max_rows`` (``too_many(line)`` raises the message), a value that is
-    not a finite number, or whatever ``check(values, line_no)`` refuses in a chunk.
+    not a finite number, or whatever ``check(values, line_no)`` refuses in a block. A block
+    of well-formed rows is converted on whole arrays (:func:`_parse_block`); one with
+    anything else, line by line (which finds the message).
     """
     k = len(columns)
     where = lines.where
@@ -405,19 +481,22 @@ def _stream_rows(
     line_no: list[int] = []
     n_rows = 0
 
-    def flush() -> None:
-        if not line_no:
-            return
-        values = _to_numbers(where, tokens, line_no, columns)
-        nums = np.asarray(line_no, dtype=np.int64)
+    def add(values: np.ndarray, nums: np.ndarray) -> None:
         if check is not None:
             check(values, nums)
         blocks.append(values)
         line_blocks.append(nums)
+
+    def flush() -> None:
+        if not line_no:
+            return
+        add(_to_numbers(where, tokens, line_no, columns), np.asarray(line_no, dtype=np.int64))
         tokens.clear()
         line_no.clear()
 
-    for i, s in lines:
+    def one(i: int, s: str) -> bool:
+        """One content line; False: stop reading (``max_rows`` reached, no ``too_many``)."""
+        nonlocal n_rows
         parts = (s[:-1] if s[-1] == ";" else s).split()
         if len(parts) != k:
             raise InputError(
@@ -427,13 +506,28 @@ def _stream_rows(
         n_rows += 1
         if max_rows is not None and n_rows > max_rows:
             if too_many is None:  # stop reading: the caller finds what is wrong in the rows read
-                break
+                return False
             flush()  # a bad value before this row is the first inconsistency
             too_many(i)
         tokens.extend(parts)
         line_no.append(i)
         if len(line_no) >= _CHUNK_ROWS:
             flush()
+        return True
+
+    for kind, item in lines.rest():
+        if kind == "line":
+            if not one(*item):
+                break
+            continue
+        flush()
+        fast = _parse_block(*item, k)
+        if fast is not None and (max_rows is None or n_rows + fast[1].size <= max_rows):
+            n_rows += fast[1].size
+            add(*fast)
+            continue
+        if not all(one(i, s) for i, s in lines.lines_of(*item)):
+            break
     flush()
     # column by column, so that the rows are held about twice at most
     return ([np.concatenate([b[:, j] for b in blocks]) if blocks else np.zeros(0)
