@@ -239,9 +239,13 @@ def test_place_without_a_network_connection_is_a_data_error(monkeypatch, capsys,
     import osmnx
     import requests
 
+    seen = []
+
     def offline(*args, **kwargs):
+        seen.append(osmnx.settings.cache_folder)
         raise requests.ConnectionError("Failed to resolve 'nominatim.openstreetmap.org'")
 
+    monkeypatch.setenv("BIMODAL_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(osmnx, "graph_from_place", offline)
     with pytest.raises(DataError, match="cannot be fetched from OpenStreetMap") as err:
         osm.read_osm(place="Friedrichshain, Berlin")
@@ -251,6 +255,26 @@ def test_place_without_a_network_connection_is_a_data_error(monkeypatch, capsys,
     assert len(lines) == 1
     assert lines[0].startswith("error: --place is 'Friedrichshain, Berlin', which cannot be fetched")
     assert not (tmp_path / "f").exists()
+    assert seen == [str(tmp_path / "cache" / "osmnx")] * 2  # OSMnx caches there, not in ./cache
+    assert osmnx.settings.cache_folder != seen[0]  # and its settings are restored
+
+
+def test_place_is_fetched_as_osmnx_drive_network_and_read_by_the_same_rules(monkeypatch, net):
+    import osmnx
+
+    calls = []
+
+    def fetched(query, **kwargs):  # what OSM's servers would give: here the test extract
+        calls.append((query, kwargs))
+        return osmnx.graph_from_xml(GRID, simplify=False, retain_all=True)
+
+    monkeypatch.setattr(osmnx, "graph_from_place", fetched)
+    p = osm.read_osm(place="Friedrichshain, Berlin, Germany")
+    assert calls == [("Friedrichshain, Berlin, Germany", {"network_type": "drive", "simplify": False,
+                                                          "retain_all": True})]
+    assert p.name == "friedrichshain" and p.source == "place 'Friedrichshain, Berlin, Germany'"
+    np.testing.assert_array_equal(p.length_m, net.length_m)
+    assert p.highway == net.highway
 
 
 def test_out_dir_of_other_files_is_refused_and_an_earlier_import_replaced(tmp_path, net):

@@ -245,12 +245,23 @@ def _osmnx() -> Iterator[Any]:
         import osmnx as ox
     except ImportError as err:
         raise InputError("reading OpenStreetMap needs OSMnx: pip install 'bimodal[osm]'", parameter="path") from err
-    old = list(ox.settings.useful_tags_way)
+    old, old_cache = list(ox.settings.useful_tags_way), ox.settings.cache_folder
     ox.settings.useful_tags_way = old + [t for t in _EXTRA_WAY_TAGS if t not in old]
+    # a place's server answers are cached with the package's other downloads, not in ./cache
+    ox.settings.cache_folder = str(_cache_root() / "osmnx")
     try:
         yield ox
     finally:
-        ox.settings.useful_tags_way = old
+        ox.settings.useful_tags_way, ox.settings.cache_folder = old, old_cache
+
+
+def _cache_root() -> Path:
+    """``BIMODAL_CACHE``, else the platform's user cache folder (as the dataset catalogue's)."""
+    if os.environ.get("BIMODAL_CACHE"):
+        return Path(os.environ["BIMODAL_CACHE"]).expanduser()
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("bimodal"))
 
 
 def _kind(path: Path) -> str:
