@@ -317,6 +317,21 @@ def test_scenario_fields_of_the_points_rule(folder):
         load_scenario(p)
 
 
+def test_a_far_point_is_one_warning_line_in_the_cli(folder, capsys):
+    feats = _features() + [{"type": "Feature", "id": "far", "properties": {"parcels_h": 5},
+                            "geometry": {"type": "Point", "coordinates": [15.05, 52.36]}}]
+    _write_points(folder, feats)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        assert main(["solve", str(folder / "points.toml"), "-g", "0.5", "--no-drones"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    lines = [ln for ln in err if "farther than" in ln]
+    assert len(lines) == 2, err  # the warning as the scenario loads, and the note after the table
+    assert re.match(r"warning: .*customers.geojson: 1 point\(s\) farther than 0.2 km .* feature 6 'far', is 2.4\d km "
+                    r"from node 3$", lines[0])
+    assert lines[1].startswith("note: demand from customers.geojson: ") and "; WARNING: 1 point(s)" in lines[1]
+
+
 def test_bad_demand_file_is_one_line_and_exit_status_2(folder, capsys):
     (folder / "demand.csv").write_text("node,parcels_h\n2,-1\n")
     assert main(["solve", str(folder / "per_node.toml"), "-g", "0.5"]) == 2

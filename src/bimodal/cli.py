@@ -691,10 +691,22 @@ def _print_error(message: str) -> None:
     err_console.print(Text.assemble(("error:", "bold red"), " ", message), highlight=False, soft_wrap=True)
 
 
+def _print_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A Python warning as one line ``warning: <message>`` on stderr (no source line: the
+    message names the file and what to change)."""
+    from rich.text import Text
+
+    err_console.print(Text.assemble(("warning:", "bold yellow"), " ", str(message)), highlight=False, soft_wrap=True)
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Console entry point: one line and an exit status for the package's own errors."""
+    import warnings
+
     try:
-        rc = app(args=argv, standalone_mode=False, prog_name="bimodal")
+        with warnings.catch_warnings():  # (restores the caller's warning display)
+            warnings.showwarning = _print_warning  # one line each, like the errors
+            rc = app(args=argv, standalone_mode=False, prog_name="bimodal")
     except BimodalError as err:
         _print_error(cli_message(err))
         return err.exit_code
