@@ -147,6 +147,12 @@ def _network_of(problem: DeliveryProblem) -> _Net:
 # --------------------------------------------------------------------------------------
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """a'b without BLAS: its threads cost milliseconds per call on a loaded machine (``a @ b`` of
+    39,000 numbers measured 21 ms, this 0.02 ms, with the 2 cores shared by other jobs)."""
+    return float(np.einsum("i,i->", a, b))
+
+
 @dataclass(frozen=True)
 class Certificate:
     """KKT residuals of (z, dual_eq, dual_ineq) for a QP, and whether they pass.
@@ -187,11 +193,17 @@ def certificate(qp: QP, z: np.ndarray, dual_eq: np.ndarray | None, dual_ineq: np
     sb = np.where(at_lb, np.minimum(s, 0.0), 0.0) + np.where(at_ub & ~at_lb, np.maximum(s, 0.0), 0.0)
     dual_res = max(float(np.max(np.abs(g + sb), initial=0.0)), neg_w)
     primal = qp.primal_residual(z)
-    obj = qp.objective(z)
-    gap = qp.duality_gap(z, dual_eq, dual_ineq, sb)
+    # objective and duality gap as QP.objective / QP.duality_gap, with BLAS-free dots
+    Pz = qp.P @ z
+    zPz, qz = _dot(z, Pz), _dot(qp.q, z)
+    obj = 0.5 * zPz + qz + qp.constant
+    gap = zPz + qz
+    if qp.n_eq and dual_eq is not None:
+        gap += _dot(qp.b_eq, dual_eq)
     if qp.n_ineq and dual_ineq is not None:
-        # complementarity of the inequality rows (the gap formula sees w'b, not w'(b - Az) alone)
-        pass
+        gap += _dot(qp.b_ineq, dual_ineq)
+    fin_u, fin_l = np.isfinite(ub), np.isfinite(lb)
+    gap = abs(gap + _dot(ub[fin_u], np.maximum(sb[fin_u], 0.0)) + _dot(lb[fin_l], np.minimum(sb[fin_l], 0.0)))
     scale_b = 1.0 + max(float(np.max(np.abs(qp.b_eq), initial=0.0)) if qp.n_eq else 0.0,
                         float(np.max(np.abs(qp.b_ineq), initial=0.0)) if qp.n_ineq else 0.0)
     rel = (primal / scale_b, dual_res / (1.0 + float(np.max(np.abs(qp.q), initial=0.0))),
@@ -201,171 +213,420 @@ def certificate(qp: QP, z: np.ndarray, dual_eq: np.ndarray | None, dual_ineq: np
 
 
 # --------------------------------------------------------------------------------------
-# the solver
+# linear algebra: the weighted graph Laplacians of the link QP
 # --------------------------------------------------------------------------------------
 
 
-class _Newton:
-    """One link QP's Newton-matrix pattern (rows + budget), exact flows and conservation residual."""
-
-    def __init__(self, N: _Net) -> None:
-        self.N = N
-        nr = N.nr
-        self.nv = nr + (1 if N.a is not None else 0)  # unknowns: pi (rows), w (budget)
-        self.wi = nr  # index of w
-        # the fixed pattern of the Newton matrix: edge entries (both endpoints rows), the
-        # diagonal, the budget border; each entry's position found once
-        inner_e = N.tr >= 0
-        e_in = np.flatnonzero(inner_e)
-        rows = [N.hr, N.tr[e_in], N.hr[e_in], N.tr[e_in], np.arange(self.nv)]
-        cols = [N.hr, N.tr[e_in], N.tr[e_in], N.hr[e_in], np.arange(self.nv)]
-        if N.a is not None:
-            rows += [N.yrow, np.full(N.yrow.size, self.wi)]
-            cols += [np.full(N.yrow.size, self.wi), N.yrow]
-        r = np.concatenate(rows)
-        c = np.concatenate(cols)
-        key = c.astype(np.int64) * self.nv + r
-        ukey, self.pos = np.unique(key, return_inverse=True)
-        self.indices = (ukey % self.nv).astype(np.int32)
-        ucol = ukey // self.nv
-        self.indptr = np.searchsorted(ucol, np.arange(self.nv + 1)).astype(np.int32)
-        self.nnz = ukey.size
-        self.e_in = e_in
-        self.w_edge = N.unit ** 2 / N.p
-
-    def flows(self, pi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """u_e = unit (pi_head - pi_tail) - q_e and the exact flows max(0, u) / p."""
-        N = self.N
-        pe = np.append(pi, 0.0)  # row -1 -> the hub, price 0
-        u = N.unit * (pe[N.hr] - pe[N.tr]) - N.qe
-        return u, np.maximum(u, 0.0) / N.p
-
-    def residual(self, z: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """A_eq [z; y] - b_eq per row."""
-        N = self.N
-        inflow = np.bincount(N.hr, weights=z, minlength=N.nr)
-        inner = N.tr >= 0
-        outflow = np.bincount(N.tr[inner], weights=z[inner], minlength=N.nr)
-        res = N.unit * (inflow - outflow) - N.b
-        if y.size:
-            res -= np.bincount(N.yrow, weights=y, minlength=N.nr)
-        return res
-
-
-def _start_potentials(N: _Net, x_z: np.ndarray | None = None) -> np.ndarray:
-    """Shortest-path potentials: the price of a truck at zero flow (or at flows ``x_z``), rows only."""
-    nr = N.nr
-    hub = nr  # the hub as the last graph node
-    t = np.where(N.tr >= 0, N.tr, hub)
-    h = N.hr
-    c = np.maximum(N.qe if x_z is None else N.qe + N.p * x_z, 0.0) / N.unit
-    order = np.lexsort((c, h, t))
-    t, h, c = t[order], h[order], c[order]
-    first = np.ones(t.size, dtype=bool)
-    first[1:] = (t[1:] != t[:-1]) | (h[1:] != h[:-1])
-    G = sp.csr_matrix((c[first], (t[first], h[first])), shape=(nr + 1, nr + 1))
-    dist = sp.csgraph.dijkstra(G, directed=True, indices=hub)
-    pi = dist[:nr]
-    fin = np.isfinite(pi)
-    big = float(pi[fin].max(initial=0.0))
-    # nodes no truck reaches: dear enough that no flow leaves them
-    pi[~fin] = big + 1.0 + float(np.abs(N.qe).max(initial=0.0)) / N.unit
-    return pi
-
-
 class _Factor:
-    """Repeated solves with symmetric positive definite matrices of one sparsity pattern.
+    """Factorise and solve symmetric positive definite systems given by their upper triangle.
 
-    QDLDL (the ``network`` extra: ``pip install bimodal[network]``) keeps its AMD ordering
-    and symbolic factorisation across the Newton steps and only refactorises the numbers;
-    without it, SuperLU factorises each matrix from scratch.
+    QDLDL (the ``network`` extra: ``pip install bimodal[network]``) does its AMD ordering
+    and symbolic analysis on the first matrix and only refactorises the numbers of later
+    ones of the same pattern (the interior point's normal matrices); without it, or if it
+    meets a zero pivot, SuperLU (symmetric mode) factorises the full matrix.
     """
 
     def __init__(self) -> None:
         self.solver = None
+        self.lu = None
         try:
             import qdldl
         except ImportError:  # pragma: no cover - depends on the extra
             qdldl = None
         self.qdldl = qdldl
 
-    def solve(self, M: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray | None:
+    def factor(self, M_upper: sp.csc_matrix) -> bool:
+        """Factorise ``M`` (its upper triangle, CSC); False if it is singular."""
+        self.lu = None
         if self.qdldl is not None:
             try:
                 if self.solver is None:
-                    self.solver = self.qdldl.Solver(M)
+                    self.solver = self.qdldl.Solver(M_upper, upper=True)
                 else:
-                    self.solver.update(M)
-                d = self.solver.solve(rhs)
-                if np.all(np.isfinite(d)):
-                    return d
+                    self.solver.update(M_upper, upper=True)
+                return True
             except Exception:  # noqa: BLE001 - a zero pivot: SuperLU with pivoting below
                 self.solver = None
-        return _spd_solve(M, rhs)
+        full = (M_upper + M_upper.T - sp.diags(M_upper.diagonal())).tocsc()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                self.lu = spla.splu(full, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                    options=dict(SymmetricMode=True))
+            except RuntimeError:
+                return False
+        return True
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return self.lu.solve(rhs) if self.lu is not None else self.solver.solve(rhs)
 
 
-def _spd_solve(M: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray | None:
-    """M^-1 rhs for a symmetric positive definite sparse M (SuperLU, symmetric mode)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
-        except RuntimeError:
-            return None
-        d = lu.solve(rhs)
-    return d if np.all(np.isfinite(d)) else None
+def _upper_pattern(rows: np.ndarray, cols: np.ndarray, n: int):
+    """The CSC pattern of the upper triangle of the symmetric entries (rows, cols): each entry's slot.
 
-
-def _polish(nw: _Newton, act: np.ndarray, free: np.ndarray, at_cap: np.ndarray, binding: bool,
-            delta: float) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """The exact optimum for given active sets: one saddle-point solve (no proximal term).
-
-    Unknowns: the row prices pi, the free arrivals y_f and the budget multiplier w (if
-    ``binding``); equations: conservation with the flows linear in pi on the active edges,
-    zero reduced cost of the free arrivals, and the budget row as an equality. Returns
-    (pi, y, w) or None if the system is singular.
+    Returns (slot of every entry, indices, indptr, nnz); entries below the diagonal go to
+    their mirror image.
     """
-    N = nw.N
-    nr = N.nr
-    f = np.flatnonzero(free)
-    nf = f.size
-    nb = 1 if binding else 0
-    n = nr + nf + nb
+    r = np.minimum(rows, cols).astype(np.int64)
+    c = np.maximum(rows, cols).astype(np.int64)
+    key = c * n + r
+    ukey, slot = np.unique(key, return_inverse=True)
+    indices = (ukey % n).astype(np.int32)
+    indptr = np.searchsorted(ukey // n, np.arange(n + 1)).astype(np.int32)
+    return slot, indices, indptr, ukey.size
+
+
+class _Link:
+    """The link QP's operators on whole arrays: x = [z; y; s] (s the budget row's slack).
+
+    Equality rows: conservation ``unit (in - out) - y = b`` at every row node, and the
+    budget as ``a'y + s = b_ineq`` (s >= 0) when there is one. The hub has no row.
+    """
+
+    def __init__(self, N: _Net) -> None:
+        self.N = N
+        nr, ne, ny = N.nr, N.ne, N.yrow.size
+        self.has_w = N.a is not None
+        self.ne, self.ny, self.nr = ne, ny, nr
+        self.n = ne + ny + (1 if self.has_w else 0)
+        self.m = nr + (1 if self.has_w else 0)
+        self.tr = np.where(N.tr >= 0, N.tr, nr)  # the hub as index nr (price 0)
+        self.inner = np.flatnonzero(N.tr >= 0)
+        self.ub = np.full(self.n, np.inf)
+        self.ub[ne:ne + ny] = N.cap
+        self.fu = np.isfinite(self.ub)
+        self.pd = np.zeros(self.n)
+        self.pd[:ne] = N.p
+        self.c = np.zeros(self.n)
+        self.c[:ne] = N.qe
+        self.c[ne:ne + ny] = N.qy
+        self.b = np.append(N.b, N.b_ineq) if self.has_w else N.b.astype(float)
+        # the normal matrix A D A' (upper triangle): edges, the diagonal, the budget border
+        wi = nr
+        rows = [N.hr[self.inner], np.arange(self.m)]
+        cols = [N.tr[self.inner], np.arange(self.m)]
+        if self.has_w:
+            rows.append(N.yrow)
+            cols.append(np.full(ny, wi))
+        self.slot, self.indices, self.indptr, self.nnz = _upper_pattern(np.concatenate(rows), np.concatenate(cols),
+                                                                         self.m)
+
+    def A(self, x: np.ndarray) -> np.ndarray:
+        N, nr = self.N, self.nr
+        z, y = x[:self.ne], x[self.ne:self.ne + self.ny]
+        out = np.bincount(N.hr, weights=z, minlength=nr + 1)[:nr]
+        out -= np.bincount(self.tr, weights=z, minlength=nr + 1)[:nr]
+        out *= N.unit
+        out -= np.bincount(N.yrow, weights=y, minlength=nr)
+        if self.has_w:
+            return np.append(out, _dot(N.a, y) + x[-1])
+        return out
+
+    def AT(self, lam: np.ndarray) -> np.ndarray:
+        N, nr = self.N, self.nr
+        le = np.append(lam[:nr], 0.0)
+        out = np.empty(self.n)
+        out[:self.ne] = N.unit * (le[N.hr] - le[self.tr])
+        out[self.ne:self.ne + self.ny] = -lam[N.yrow]
+        if self.has_w:
+            out[self.ne:self.ne + self.ny] += N.a * lam[nr]
+            out[-1] = lam[nr]
+        return out
+
+    def normal(self, dinv: np.ndarray, reg: float) -> sp.csc_matrix:
+        """Upper triangle of ``A diag(dinv) A' + reg I``: a weighted graph Laplacian grounded at the hub."""
+        N, nr = self.N, self.nr
+        we = N.unit ** 2 * dinv[:self.ne]
+        wy = dinv[self.ne:self.ne + self.ny]
+        diag = np.full(self.m, reg)
+        diag[:nr] += np.bincount(N.hr, weights=we, minlength=nr) + np.bincount(self.tr, weights=we, minlength=nr + 1)[:nr]
+        diag[:nr] += np.bincount(N.yrow, weights=wy, minlength=nr)
+        vals = [-we[self.inner], diag]
+        if self.has_w:
+            diag[nr] += _dot(N.a ** 2, wy) + dinv[-1]
+            vals.append(-N.a * wy)
+        data = np.bincount(self.slot, weights=np.concatenate(vals), minlength=self.nnz)
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.m, self.m))
+
+
+# --------------------------------------------------------------------------------------
+# the interior point (Mehrotra predictor-corrector, normal equations on the network)
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class _IPState:
+    x: np.ndarray
+    lam: np.ndarray
+    zl: np.ndarray
+    zu: np.ndarray
+
+
+def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
+                    verbose: bool = False):
+    """Primal-dual interior point on the link QP; ``polish(state)`` tried once the residuals are small.
+
+    Every iteration factorises the normal matrix ``A D^-1 A'`` once (one QDLDL numeric
+    refactorisation of a Laplacian over the row nodes) and solves it twice (predictor and
+    corrector). Returns (state, iterations, the first certified polish or None).
+    """
+    N = L.N
+    n, fu, ub = L.n, L.fu, L.ub
+    # start: every edge carries a little, arrivals half way, duals one (Mehrotra's
+    # heuristic start costs a solve and did not need fewer iterations here)
+    x = np.full(n, 1.0)
+    x[:L.ne] = 1.0 / max(1.0, np.sqrt(L.ne))
+    x[L.ne:L.ne + L.ny] = 0.5 * N.cap
+    x[L.ne:L.ne + L.ny][N.cap <= 0.0] = 0.0
+    zl = np.ones(n)
+    zu = np.where(fu, 1.0, 0.0)
+    lam = np.zeros(L.m)
+    bn = 1.0 + float(np.abs(L.b).max(initial=0.0))
+    cn = 1.0 + float(np.abs(L.c).max(initial=0.0))
+    nc = n + int(fu.sum())
+    fac = _Factor()
+    reg = 1e-13 * (1.0 + float(np.median(N.unit ** 2 / N.p))) if L.ne else 1e-13
+    su_fill = np.ones(n)
+    it = 0
+    found = None
+    for it in range(1, max_iter + 1):
+        su = np.where(fu, ub - x, su_fill)
+        rp = L.A(x) - L.b
+        rd = L.pd * x + L.c - L.AT(lam) - zl + zu
+        mu = (_dot(x, zl) + _dot(su[fu], zu[fu])) / nc
+        pres, dres = float(np.abs(rp).max(initial=0.0)) / bn, float(np.abs(rd).max(initial=0.0)) / cn
+        if verbose:
+            print(f"  ipm {it}: primal {pres:.1e} dual {dres:.1e} mu {mu:.1e}")
+        if not np.isfinite(mu + pres + dres):
+            break
+        if max(pres, dres, mu / cn) <= POLISH_AT:
+            found = polish(_IPState(x, lam, zl, zu))
+            if found is not None:
+                break
+        if max(pres, dres, mu / cn) <= 1e-14:
+            break  # converged as far as it goes; the best polish is returned
+        d = L.pd + zl / x + np.where(fu, zu / su, 0.0)
+        dinv = 1.0 / d
+        if not fac.factor(L.normal(dinv, reg)):
+            break
+        upper_ok = fu
+
+        def step(rcl: np.ndarray, rcu: np.ndarray):
+            rho = -rd - rcl / x + np.where(upper_ok, rcu / su, 0.0)
+            dlam = fac.solve(-rp - L.A(dinv * rho))
+            dx = dinv * (rho + L.AT(dlam))
+            dzl = (-rcl - zl * dx) / x
+            dzu = np.where(upper_ok, (-rcu + zu * dx) / su, 0.0)
+            return dx, dlam, dzl, dzu
+
+        def lengths(dx, dzl, dzu):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ap = min(1.0, float(np.min(np.where(dx < 0, -x / dx, np.inf), initial=np.inf)),
+                         float(np.min(np.where(upper_ok & (dx > 0), su / dx, np.inf), initial=np.inf)))
+                ad = min(1.0, float(np.min(np.where(dzl < 0, -zl / dzl, np.inf), initial=np.inf)),
+                         float(np.min(np.where(upper_ok & (dzu < 0), -zu / dzu, np.inf), initial=np.inf)))
+            return ap, ad
+
+        # predictor (affine scaling), then Mehrotra's corrector with the centring sigma
+        dx, dlam, dzl, dzu = step(x * zl, np.where(fu, su * zu, 0.0))
+        ap, ad = lengths(dx, dzl, dzu)
+        x_a, su_a = x + ap * dx, su - ap * dx
+        mu_aff = (_dot(x_a, zl + ad * dzl) + _dot(su_a[fu], (zu + ad * dzu)[fu])) / nc
+        sigma = min(1.0, (mu_aff / mu) ** 3) if mu > 0 else 0.0
+        dx, dlam, dzl, dzu = step(x * zl + dx * dzl - sigma * mu, np.where(fu, su * zu - dx * dzu - sigma * mu, 0.0))
+        ap, ad = lengths(dx, dzl, dzu)
+        ap, ad = min(1.0, STEP_TO_BOUNDARY * ap), min(1.0, STEP_TO_BOUNDARY * ad)
+        x = x + ap * dx
+        lam = lam + ad * dlam
+        zl = zl + ad * dzl
+        zu = zu + ad * dzu
+        x = np.maximum(x, 1e-300)
+    return _IPState(x, lam, zl, zu), it, found
+
+
+POLISH_AT = 1e-6          # try the exact polish once the interior point's relative residuals are below this
+STEP_TO_BOUNDARY = 0.99
+POLISH_STEPS = 8          # primal-dual active-set steps of one polish
+
+
+# --------------------------------------------------------------------------------------
+# the exact polish: one face of the QP, as a grounded Laplacian
+# --------------------------------------------------------------------------------------
+
+
+def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: float,
+                pi_prev: np.ndarray | None = None):
+    """The exact optimum of one face: the prices pi (rows), the free arrivals and w.
+
+    On the face, the edges in ``act`` carry ``z = (unit (pi_head - pi_tail) - q) / p``
+    (of any sign), arrivals with ``state`` 0 / 2 sit at 0 / cap, free ones (``state`` 1)
+    have zero reduced cost, ``pi_v = -q_v - a_v w``, and a binding budget holds with
+    equality. Free arrivals are therefore known prices (Dirichlet nodes) given w; with a
+    binding budget they are merged into one node whose potential is ``-a w`` (a = +-1), so
+    the system stays a symmetric positive definite Laplacian, grounded at the hub, over
+    the nodes the active edges tie to the hub or to a free arrival. Nodes they do not tie
+    get the cheapest price by road (:func:`_ground`).
+
+    Nodes the face leaves undetermined keep their price in ``pi_prev`` if given, else get
+    the cheapest by road. Returns (pi, w, undetermined rows) or None if the system is
+    singular.
+    """
+    N = L.N
+    nr, hub = N.nr, N.nr
+    s = float(N.a[0]) if (L.has_w and N.a.size) else 1.0
+    free = state == 1
+    fy = N.yrow[free]
+    merged = bool(binding and fy.size)
+    off = np.zeros(nr + 1)  # known part of each node's price
+    off[fy] = -N.qy[free] - (0.0 if merged else s * w)
     e = np.flatnonzero(act)
-    we = nw.w_edge[e]
-    hr, tr = N.hr[e], N.tr[e]
-    inner = tr >= 0
-    rows = [hr, tr[inner], hr[inner], tr[inner], np.arange(nr), N.yrow[f], nr + np.arange(nf)]
-    cols = [hr, tr[inner], tr[inner], hr[inner], np.arange(nr), nr + np.arange(nf), N.yrow[f]]
-    vals = [we, we[inner], -we[inner], -we[inner], np.full(nr, delta), -np.ones(nf), -np.ones(nf)]
-    if binding:
-        rows += [nr + np.arange(nf), np.full(nf, n - 1)]
-        cols += [np.full(nf, n - 1), nr + np.arange(nf)]
-        vals += [-N.a[f], -N.a[f]]
-        rows.append(np.array([n - 1]))
-        cols.append(np.array([n - 1]))
-        vals.append(np.array([-delta]))
-    K = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
-    y_fixed = np.where(at_cap & ~free, N.cap, 0.0)
-    qp_e = N.unit * N.qe[e] / N.p[e]
-    rhs = np.zeros(n)
-    rhs[:nr] = N.b + np.bincount(N.yrow, weights=y_fixed, minlength=nr) \
-        + np.bincount(hr, weights=qp_e, minlength=nr) - np.bincount(tr[inner], weights=qp_e[inner], minlength=nr)
-    rhs[nr:nr + nf] = N.qy[f]
-    if binding:
-        rhs[n - 1] = -(N.b_ineq - float(np.dot(N.a, y_fixed)))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            sol = spla.splu(K, permc_spec="MMD_AT_PLUS_A").solve(rhs)
-        except RuntimeError:
+    t, h = L.tr[e], N.hr[e]
+    # nodes tied to the hub or to a free arrival by active edges
+    G = sp.coo_matrix((np.ones(e.size + fy.size), (np.concatenate([t, np.full(fy.size, hub)]),
+                                                    np.concatenate([h, fy]))), shape=(nr + 1, nr + 1)).tocsr()
+    _, comp = sp.csgraph.connected_components(G, directed=False)
+    det = comp == comp[hub]
+    unk = det.copy()
+    unk[hub] = False
+    unk[fy] = False
+    idx = np.full(nr + 1, -1, dtype=np.int64)
+    nu = int(unk.sum())
+    idx[unk] = np.arange(nu)
+    n = nu + (1 if merged else 0)
+    if merged:
+        idx[fy] = nu
+    g = N.unit ** 2 / N.p[e]
+    kappa = N.unit * N.qe[e] / N.p[e] - g * (off[h] - off[t])  # flow = (g (x_h - x_t) - kappa) / unit
+    y_fixed = np.where(state == 2, N.cap, 0.0)
+    rhs_node = np.zeros(nr + 1)
+    rhs_node[:nr] = N.b + np.bincount(N.yrow, weights=y_fixed, minlength=nr)
+    rhs_node += np.bincount(h, weights=kappa, minlength=nr + 1) - np.bincount(t, weights=kappa, minlength=nr + 1)
+    it_, ih = idx[t], idx[h]
+    both = (it_ >= 0) & (ih >= 0) & (it_ != ih)
+    diag = np.zeros(n)
+    diag += np.bincount(it_[it_ >= 0], weights=g[it_ >= 0], minlength=n)
+    diag += np.bincount(ih[ih >= 0], weights=g[ih >= 0], minlength=n)
+    # an edge inside the merged node adds nothing (its two ends move together)
+    inside = (it_ >= 0) & (it_ == ih)
+    diag -= 2.0 * np.bincount(it_[inside], weights=g[inside], minlength=n)
+    sel = idx >= 0
+    rhs = np.bincount(idx[sel], weights=rhs_node[sel], minlength=n)
+    if merged:
+        rhs[nu] += N.b_ineq / s - float(y_fixed.sum())
+    if n:
+        rows = np.concatenate([it_[both], np.arange(n)])
+        cols = np.concatenate([ih[both], np.arange(n)])
+        slot, indices, indptr, nnz = _upper_pattern(rows, cols, n)
+        vals = np.concatenate([-g[both], diag])
+        M = sp.csc_matrix((np.bincount(slot, weights=vals, minlength=nnz), indices, indptr), shape=(n, n))
+        fac = _Factor()
+        if not fac.factor(M):
             return None
-    if not np.all(np.isfinite(sol)):
-        return None
-    y = y_fixed.copy()
-    y[f] = sol[nr:nr + nf]
-    pi = _ground(N, sol[:nr], act, free)
-    return pi, y, float(sol[n - 1]) if binding else 0.0
+        sol = fac.solve(rhs)
+        # one step of iterative refinement: the weights span many orders of magnitude
+        full = M + sp.triu(M, k=1).T
+        sol += fac.solve(rhs - full @ sol)
+        if not np.all(np.isfinite(sol)):
+            return None
+    else:
+        sol = np.zeros(0)
+    phi = off.copy()
+    phi[sel] += sol[idx[sel]]
+    w_new = -s * float(sol[nu]) if merged else (w if binding else 0.0)
+    pi = phi[:nr]
+    und = ~det[:nr]
+    if und.any():
+        if pi_prev is not None:
+            pi[und] = pi_prev[und]
+        else:
+            pi = _ground(N, pi, act & det[L.tr] & det[N.hr], free)
+    return pi, w_new, und
+
+
+def _point(L: _Link, pi: np.ndarray, w: float, state: np.ndarray):
+    """The exact flows of prices pi, the arrivals of the face (free ones from conservation)."""
+    N = L.N
+    pe = np.append(pi, 0.0)
+    u = N.unit * (pe[N.hr] - pe[L.tr]) - N.qe
+    z = np.maximum(u, 0.0) / N.p
+    y = np.where(state == 2, N.cap, 0.0)
+    free = state == 1
+    if free.any():
+        net_in = N.unit * (np.bincount(N.hr, weights=z, minlength=N.nr + 1)[:N.nr]
+                           - np.bincount(L.tr, weights=z, minlength=N.nr + 1)[:N.nr]) - N.b
+        y[free] = net_in[N.yrow[free]]  # (each row has at most one arrival)
+    return u, z, y
+
+
+def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool, w: float, tol: float,
+            pi0: np.ndarray | None = None, verbose: bool = False):
+    """Primal-dual active-set steps from a guess of the optimal face until the certificate passes.
+
+    Each step solves one face (:func:`_face_solve`) and moves to the face its prices and
+    arrivals point to: edges with ``u >= 0`` active (derivative one at the kink, so that
+    a node priced by its cheapest road is tied to the network), arrivals freed where their
+    reduced cost has the wrong sign, clipped where they leave [0, cap], the budget binding
+    while its multiplier is positive. Returns (certificate, pi, w, z, y, steps) of the
+    first certified point, or the best one. Nodes a face leaves undetermined keep their
+    price from the step before (from ``pi0`` at first: the interior point's); if the
+    certificate fails there, they are priced by road (:func:`_ground`) instead.
+    """
+    N = L.N
+    has_w = L.has_w
+    s = float(N.a[0]) if (has_w and N.a.size) else 1.0
+    qscale = 1e-12 * (1.0 + float(np.abs(N.qe).max(initial=0.0)))
+    best = None
+    seen = set()
+    pi = pi0
+    for k in range(1, POLISH_STEPS + 1):
+        grounded = pi is None  # then the face solve priced them by road already
+        out = _face_solve(L, act, state, binding, w, pi)
+        if out is None:
+            break
+        pi, w_f, und = out
+        w_c = max(w_f, 0.0) if has_w else 0.0
+        for attempt in (0, 1):
+            if attempt and (grounded or not und.any()):
+                break
+            if attempt:  # the undetermined nodes priced by road instead
+                free_rows = state == 1
+                det_e = ~np.append(und, False)[L.tr] & ~und[N.hr]
+                pi = _ground(N, pi, act & det_e, free_rows)
+            u, z, y = _point(L, pi, w_f, state)
+            y_c = np.clip(y, 0.0, N.cap)
+            cert = certificate(qp, np.concatenate([z, y_c]), -pi, np.array([w_c]) if has_w else None, tol=tol)
+            if verbose:
+                print(f"  polish {k}{' (ground)' if attempt else ''}: {cert.relative}")
+            if best is None or max(cert.relative) < max(best[0].relative):
+                best = (cert, pi, w_c, z, y_c, k)
+            if cert.ok:
+                break
+        if cert.ok:
+            break
+        r = N.qy + pi[N.yrow] + (s * w_f if has_w else 0.0)
+        free = state == 1
+        new = state.copy()
+        new[free & (y < 0.0)] = 0
+        new[free & (y > N.cap)] = 2
+        new[(state == 0) & (r < 0.0)] = 1
+        new[(state == 2) & (r > 0.0)] = 1
+        new_binding = binding
+        if has_w:
+            if binding and w_f < 0.0:
+                new_binding = False
+            elif not binding and s * float(y_c.sum()) > N.b_ineq + 1e-12 * (1.0 + abs(N.b_ineq)):
+                new_binding = True
+        new_act = u >= -qscale
+        key = (new_act.tobytes(), new.tobytes(), new_binding)
+        if key in seen:
+            break  # cycling
+        seen.add(key)
+        act, state, binding, w = new_act, new, new_binding, w_f
+    if best is not None:
+        best = best[:5] + (k,)
+    return best
 
 
 def _ground(N: _Net, pi: np.ndarray, act: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -415,163 +676,36 @@ def _ground(N: _Net, pi: np.ndarray, act: np.ndarray, free: np.ndarray) -> np.nd
     return out
 
 
-class _Smooth:
-    """The dual with the kinks smoothed (Chen-Harker-Kanzow-Smale): max(0, u) ~ (u + sqrt(u^2 + 4 eps^2)) / 2.
-
-    Edge flows ``z_e = (u + s) / (2 p_e)`` and arrivals ``y_v = cap_v (1 - r_v / s_v) / 2``
-    (s the square roots) are smooth in the prices; every edge then has a positive Newton
-    weight, so the Laplacian is grounded through the hub. As eps -> 0 they become the exact
-    ``max(0, u) / p`` and the bang-bang arrivals.
-    """
-
-    def __init__(self, nw: _Newton, eps_e: float, eps_y: float) -> None:
-        self.nw, self.N = nw, nw.N
-        self.ee, self.ey = eps_e, eps_y
-
-    def value(self, pi: np.ndarray, w: float):
-        N, nw = self.N, self.nw
-        pe = np.append(pi, 0.0)
-        u = N.unit * (pe[N.hr] - pe[N.tr]) - N.qe
-        e2 = 4.0 * self.ee ** 2
-        su = np.sqrt(u * u + e2)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            plus = np.where(u >= 0.0, u + su, e2 / (su - u))   # u + s, without cancellation
-        z = plus / (2.0 * N.p)
-        F = 0.25 * u * u + 0.25 * (u * su + e2 * np.arcsinh(u / (2.0 * self.ee)))
-        r = N.qy + pi[N.yrow] + (w * N.a if N.a is not None else 0.0)
-        f2 = 4.0 * self.ey ** 2
-        sr = np.sqrt(r * r + f2)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            minus = np.where(r <= 0.0, sr - r, f2 / (sr + r))  # s - r, without cancellation
-        y = N.cap * minus / (2.0 * sr)
-        psi = N.cap * (r - sr) / 2.0
-        val = -float(np.sum(F / N.p)) + float(np.sum(psi)) + float(np.dot(pi, N.b))
-        grad = np.empty(nw.nv)
-        grad[:N.nr] = -nw.residual(z, y)
-        if N.a is not None:
-            val -= w * N.b_ineq
-            grad[nw.wi] = float(np.dot(N.a, y)) - N.b_ineq
-        return val, grad, (u, su, plus, r, sr)
-
-    def matrix(self, parts, with_w: bool, delta: float) -> sp.csc_matrix:
-        N, nw = self.N, self.nw
-        u, su, plus, r, sr = parts
-        we = nw.w_edge * plus / (2.0 * su)          # unit^2 / p * (1 + u / s) / 2
-        wi = we[nw.e_in]
-        ty = N.cap * 2.0 * self.ey ** 2 / sr ** 3    # - d y / d r
-        diag = delta + np.bincount(N.yrow, weights=ty, minlength=nw.nv)
-        vals = [we, wi, -wi, -wi, diag]
-        if N.a is not None:
-            diag[nw.wi] += float(np.dot(ty, N.a ** 2)) if with_w else 1.0
-            vals += [ty * N.a if with_w else np.zeros(N.yrow.size)] * 2
-        data = np.bincount(nw.pos, weights=np.concatenate(vals), minlength=nw.nnz)
-        return sp.csc_matrix((data, nw.indices, nw.indptr), shape=(nw.nv, nw.nv))
 
 
-def _smoothing_newton(nw: _Newton, pi: np.ndarray, w: float, scale_e: float, scale_y: float, bscale: float,
-                      delta: float, finish=None, verbose: bool = False) -> tuple[np.ndarray, float, int]:
-    """Newton with an Armijo line search on the smoothed dual, eps from EPS_START to EPS_END (relative).
-
-    ``finish(pi, w, eps)`` is tried after every level from POLISH_FROM on; it returns True
-    when the exact polish from there is certified, which ends the continuation.
-    """
-    N = nw.N
-    has_w = N.a is not None
-    it = 0
-    eps = EPS_START
-    fac = _Factor()
-    while True:
-        sm = _Smooth(nw, eps * scale_e, eps * scale_y)
-        val, grad, parts = sm.value(pi, w)
-        gtol = max(eps, EPS_END) * bscale * 1e-1
-        for _ in range(MAX_NEWTON_PER_EPS):
-            pr = np.abs(grad[:N.nr]).max(initial=0.0)
-            gw = grad[nw.wi] if has_w else 0.0
-            w_in = has_w and (w > 0.0 or gw > 0.0)
-            if max(pr, abs(gw) if w_in else 0.0) <= gtol:
-                break
-            it += 1
-            rhs = grad.copy()
-            if has_w and not w_in:
-                rhs[nw.wi] = 0.0
-            d = fac.solve(sm.matrix(parts, w_in, delta), rhs)
-            if d is None:
-                break
-            slope = float(np.dot(rhs, d))
-            alpha = 1.0
-            for _ls in range(40):
-                pi_n = pi + alpha * d[:N.nr]
-                w_n = max(0.0, w + alpha * d[nw.wi]) if w_in else w
-                val_n, grad_n, parts_n = sm.value(pi_n, w_n)
-                if val_n >= val + 1e-4 * alpha * slope - 1e-14 * abs(val):
-                    break
-                alpha *= 0.5
-            else:
-                break
-            pi, w, val, grad, parts = pi_n, w_n, val_n, grad_n, parts_n
-        if verbose:
-            print(f"  eps {eps:.0e}: newton {it}, |grad| {np.abs(grad[:N.nr]).max(initial=0.0):.2e}, w {w:.4g}")
-        if eps <= EPS_END * (1.0 + 1e-9):
-            return pi, w, it
-        if finish is not None and eps <= POLISH_FROM * (1.0 + 1e-9) and finish(pi, w, eps):
-            return pi, w, it
-        eps = max(eps * EPS_FACTOR, EPS_END)
+def _face_of_hint(L: _Link, edge_hint: np.ndarray, layout_edges: np.ndarray):
+    """The face a neighbouring solution's edge flows point to: its used edges and arrival states."""
+    N = L.N
+    z = np.asarray(edge_hint, dtype=float)[layout_edges] / N.unit
+    act = z > 0.0
+    net_in = N.unit * (np.bincount(N.hr, weights=z, minlength=N.nr + 1)[:N.nr]
+                       - np.bincount(L.tr, weights=z, minlength=N.nr + 1)[:N.nr]) - N.b
+    y = net_in[N.yrow]
+    tiny = 1e-9 * (1.0 + N.cap)
+    state = np.where(y <= tiny, 0, np.where(y >= N.cap - tiny, 2, 1)).astype(np.int8)
+    binding = False
+    if L.has_w:
+        s = float(N.a[0]) if N.a.size else 1.0
+        binding = bool(s * float(np.clip(y, 0.0, N.cap).sum()) >= N.b_ineq - 1e-9 * (1.0 + abs(N.b_ineq)))
+    return act, state, binding
 
 
-EPS_START = 1.0     # smoothing, relative to the median |q_e| (edges) and |q_y| (arrivals)
-EPS_END = 1e-9
-EPS_FACTOR = 0.1
-MAX_NEWTON_PER_EPS = 30
-POLISH_STEPS = 6    # active-set refinements of the exact polish
-POLISH_FROM = 1e-6  # try the exact polish after every level from this eps on
-
-
-def _finish(nw: _Newton, qp: QP, pi: np.ndarray, w: float, eps_y: float, delta: float, tol: float):
-    """The exact polish from a smoothed optimum, and the certificate of the best point found.
-
-    Returns ((certificate, pi, w, z, y), number of polish solves).
-    """
-    N = nw.N
-    has_w = N.a is not None
-    u, z = nw.flows(pi)
-    r = N.qy + pi[N.yrow] + (w * N.a if has_w else 0.0)
-    sr = np.sqrt(r * r + 4.0 * eps_y ** 2)
-    y = np.where(np.abs(r) <= 1e3 * eps_y, np.clip(N.cap * (1.0 - r / sr) / 2.0, 0.0, N.cap),
-                 np.where(r < 0.0, N.cap, 0.0))
-    cand = [(pi, w, z, y)]
-    # the active sets of this point, refined a few times (primal-dual active-set steps)
-    act = u > 0.0
-    ytol = 1e-9 * (1.0 + N.cap)
-    free = (y > ytol) & (y < N.cap - ytol)
-    at_cap = y >= N.cap - ytol
-    binding = has_w and w > 0.0
-    n_solves = 0
-    for _k in range(POLISH_STEPS):
-        out = _polish(nw, act, free, at_cap, binding, delta)
-        n_solves += 1
-        if out is None:
-            break
-        pi_p, y_p, w_p = out
-        u_p, z_p = nw.flows(pi_p)
-        r_p = N.qy + pi_p[N.yrow] + (w_p * N.a if has_w else 0.0)
-        y_c = np.clip(y_p, 0.0, N.cap)
-        cand.append((pi_p, max(w_p, 0.0), z_p, y_c))
-        act_n = u_p > 0.0
-        free_n = (free & (y_p > 0.0) & (y_p < N.cap)) | (~free & ~at_cap & (r_p < 0.0)) | (~free & at_cap & (r_p > 0.0))
-        at_cap_n = np.where(free, y_p >= N.cap, at_cap & ~free_n)
-        binding_n = has_w and ((binding and w_p > 0.0) or (not binding and float(np.dot(N.a, y_c)) > N.b_ineq))
-        if (np.array_equal(act_n, act) and np.array_equal(free_n, free) and np.array_equal(at_cap_n, at_cap)
-                and binding_n == binding):
-            break
-        act, free, at_cap, binding = act_n, free_n, at_cap_n, binding_n
-    best = None
-    for pi_c, w_c, z_c, y_c in (cand[-1], cand[0]) if len(cand) > 1 else cand:
-        cert = certificate(qp, np.concatenate([z_c, y_c]), -pi_c, np.array([w_c]) if has_w else None, tol=tol)
-        if best is None or max(cert.relative) < max(best[0].relative):
-            best = (cert, pi_c, w_c, z_c, y_c)
-        if cert.ok:
-            break
-    return best, n_solves
+def _face_of_interior(L: _Link, st: _IPState):
+    """The face an interior point approaches: a variable is at a bound where its slack is below its multiplier."""
+    N = L.N
+    ne, ny = L.ne, L.ny
+    x, zl, zu = st.x, st.zl, st.zu
+    act = x[:ne] > zl[:ne]
+    y, zly, zuy = x[ne:ne + ny], zl[ne:ne + ny], zu[ne:ne + ny]
+    state = np.where(y < zly, 0, np.where(N.cap - y < zuy, 2, 1)).astype(np.int8)
+    binding = bool(L.has_w and x[-1] < zl[-1])
+    w = -float(st.lam[N.nr]) if L.has_w else 0.0
+    return act, state, binding, w
 
 
 def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = None, tol: float = CERTIFICATE_TOL,
@@ -581,10 +715,13 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
     Parameters
     ----------
     edge_hint
-        Edge flows (veh/h, all edges) of a neighbouring solution: the start potentials are
-        then the shortest-path prices at their marginal costs.
+        Edge flows (veh/h, all edges) of a neighbouring solution (a sweep): the exact
+        polish is tried first on the face they point to, and the interior point runs only
+        if that is not certified.
     tol
         The relative tolerance of the certificate (:data:`CERTIFICATE_TOL`).
+    verbose
+        Print the iterations.
 
     Returns
     -------
@@ -596,46 +733,50 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
     t0 = time.perf_counter()
     N = _network_of(problem)
     qp = problem.qp
-    nw = _Newton(N)
-    if edge_hint is not None and np.asarray(edge_hint).dtype != bool:
-        x_h = np.asarray(edge_hint, dtype=float)[problem.layout.edges] / N.unit
-        pi = _start_potentials(N, x_h)
-    else:
-        pi = _start_potentials(N)
+    L = _Link(N)
     setup = time.perf_counter() - t0
-    w = 0.0
-    has_w = N.a is not None
-    wscale = float(np.median(nw.w_edge)) if N.ne else 1.0
-    bscale = 1.0 + float(np.max(np.abs(N.b), initial=0.0)) + float(N.cap.max(initial=0.0))
-    scale_e = float(np.median(np.abs(N.qe))) if N.ne else 1.0
-    scale_e = scale_e if scale_e > 0 else 1.0 + float(np.max(np.abs(qp.q), initial=0.0))
-    scale_y = float(np.median(np.abs(N.qy))) if N.qy.size else 1.0
-    scale_y = scale_y if scale_y > 0 else 1.0
-    delta = 1e-12 * wscale
-    state = {"best": None, "polish": 0}
-
-    def finish(pi: np.ndarray, w: float, eps: float) -> bool:
-        out = _finish(nw, qp, pi, w, eps * scale_y, delta, tol)
-        state["polish"] += out[1]
-        if state["best"] is None or max(out[0][0].relative) < max(state["best"][0].relative):
-            state["best"] = out[0]
-        if verbose:
-            print(f"  polish at eps {eps:.0e}: {out[0][0].relative}")
-        return out[0][0].ok
-
-    pi, w, iters = _smoothing_newton(nw, pi, w, scale_e, scale_y, bscale, delta, finish, verbose)
-    best = state["best"]
+    best = None
+    how = []
+    if edge_hint is not None and np.asarray(edge_hint).dtype != bool and L.n:
+        act, state, binding = _face_of_hint(L, edge_hint, problem.layout.edges)
+        best = _polish(L, qp, act, state, binding, 0.0, tol, None, verbose)
+        if best is not None:
+            how.append(f"polish from the neighbour's face: {best[5]} steps")
+    ipm_iters = 0
     if best is None or not best[0].ok:
-        finish(pi, w, EPS_END)
-        best = state["best"]
-    iters += state["polish"]
-    cert, pi, w, z, y = best
+        if L.n == 0:
+            z = np.zeros(0)
+            cert = certificate(qp, z, np.zeros(qp.n_eq), np.zeros(qp.n_ineq) if qp.n_ineq else None, tol=tol)
+            best = (cert, np.zeros(N.nr), 0.0, z, z, 0)
+        else:
+            tried = []
+
+            def polish(st: _IPState):
+                act, state, binding, w = _face_of_interior(L, st)
+                out = _polish(L, qp, act, state, binding, w, tol, st.lam[:N.nr].copy(), verbose)
+                if out is not None:
+                    tried.append(out)
+                return out if (out is not None and out[0].ok) else None
+
+            _, ipm_iters, found = _interior_point(L, polish, tol, verbose=verbose)
+            cands = ([found] if found is not None else []) + tried + ([best] if best is not None else [])
+            if cands:
+                best = min(cands, key=lambda c: (not c[0].ok, max(c[0].relative)))
+                how.append(f"interior point: {ipm_iters} iterations, polish: {sum(c[5] for c in tried)} steps")
+    if best is None:
+        # nothing certified and no polished point: report the failure with the empty duals
+        z = np.zeros(qp.n)
+        cert = certificate(qp, z, np.zeros(qp.n_eq), np.zeros(qp.n_ineq) if qp.n_ineq else None, tol=tol)
+        best = (cert, np.zeros(N.nr), 0.0, z[:N.ne], z[N.ne:], 0)
+    cert, pi, w, z, y, steps = best
     solve_s = time.perf_counter() - t0 - setup
+    has_w = L.has_w
     return QPSolution(solver=NETWORK_SOLVER, status="optimal" if cert.ok else "inaccurate",
                       z=np.concatenate([z, y]), objective=cert.objective,
                       primal_residual=cert.primal_residual, dual_residual=cert.dual_residual,
-                      duality_gap=cert.duality_gap, iterations=iters, setup_seconds=setup, solve_seconds=solve_s,
-                      dual_eq=-pi, dual_ineq=np.array([w]) if has_w else None, dual_bounds=cert.dual_bounds,
+                      duality_gap=cert.duality_gap, iterations=ipm_iters + steps, setup_seconds=setup,
+                      solve_seconds=solve_s, dual_eq=-pi, dual_ineq=np.array([w]) if has_w else None,
+                      dual_bounds=cert.dual_bounds,
                       backend_status=f"certificate {'passed' if cert.ok else 'failed'} "
                                      f"(relative {cert.relative[0]:.1e}, {cert.relative[1]:.1e}, "
-                                     f"{cert.relative[2]:.1e})")
+                                     f"{cert.relative[2]:.1e}); " + "; ".join(how))
