@@ -131,7 +131,8 @@ def check_plan(p):
     sc = p.scenario
     net = sc.network
     assert p.verification.ok, p.verification.worst()
-    m = compute_metrics(sc, p.weights, p.x_veh_h, p.y_trucks_h, gamma=p.gamma)
+    m = compute_metrics(sc, p.latency_model.edge_latency(net.class_names, net.edge_class, net.length_km), p.x_veh_h,
+                        p.y_trucks_h, gamma=p.gamma)
     assert m.objective_h == pytest.approx(p.metrics.objective_h, rel=1e-12)
     assert p.qp_objective_h == pytest.approx(p.metrics.objective_h, rel=1e-6)
     pf = p.path_flows

@@ -102,6 +102,14 @@ def record(plans) -> dict:
     return {"runs": runs}
 
 
+def paper_model():
+    """The shipped model charging the paper's all-vehicle plane (SPEC section 2), which the
+    recordings were made with; the shipped default also carries per-type planes."""
+    from bimodal import default_latency_model
+
+    return default_latency_model().with_latency("paper")
+
+
 def run_case(case: str, scenarios: dict, model):
     return _cases()[case](scenarios[scenario_of(case)], model)
 
@@ -116,9 +124,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data-dir", default=str(HERE.parents[1] / "shared" / "networks"))
     ap.add_argument("cases", nargs="*")
     a = ap.parse_args(argv)
-    from bimodal import default_latency_model, load_scenario
+    from bimodal import load_scenario
 
-    model = default_latency_model()
+    model = paper_model()
     names = a.cases or list(_cases())
     scenarios = {s: load_scenario(s, data_dir=a.data_dir) for s in {scenario_of(c) for c in names}}
     GOLDEN.mkdir(parents=True, exist_ok=True)

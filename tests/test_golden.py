@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import golden_cases as gc
-from bimodal import default_latency_model, load_scenario
+from bimodal import load_scenario
 
 RTOL = 1e-9
 
@@ -32,7 +32,7 @@ def _dense(run: dict, what: str, n: int) -> np.ndarray:
 @pytest.mark.parametrize("case", list(gc._cases()))
 def test_same_results_as_recorded(case, scenarios):
     want = json.loads(gzip.decompress(gc.golden_file(case).read_bytes()))["runs"]
-    got = gc.record(gc.run_case(case, scenarios, default_latency_model()))["runs"]
+    got = gc.record(gc.run_case(case, scenarios, gc.paper_model()))["runs"]
     assert [(r["gamma"], r["drones"]) for r in got] == [(r["gamma"], r["drones"]) for r in want]
     for g, w in zip(got, want):
         where = f"{case} gamma={w['gamma']} drones={w['drones']}"

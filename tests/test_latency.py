@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bimodal.errors import InputError, LatencyModelError
-from bimodal.latency import SCHEMA, ClassLatency, FitDomain, LatencyModel, default_latency_model
+from bimodal.latency import SCHEMA, SCHEMAS, ClassLatency, FitDomain, LatencyModel, default_latency_model
 
 from conftest import test_model, unit_model
 
@@ -81,7 +81,7 @@ def test_unreadable_and_not_json(tmp_path):
 
 @pytest.mark.parametrize("data, match", [
     ([1, 2, 3], "expected a JSON object"),
-    ({"classes": {}}, "field 'schema' must be 'bimodal.latency-model/1', got None"),
+    ({"classes": {}}, "field 'schema' must be 'bimodal.latency-model/2' \\(or 'bimodal.latency-model/1'\\), got None"),
     ({"schema": SCHEMA}, "field 'classes' must be a non-empty object"),
     ({"schema": SCHEMA, "classes": {}}, "field 'classes' must be a non-empty object"),
     ({"schema": SCHEMA, "classes": [1]}, "field 'classes' must be a non-empty object"),
@@ -108,7 +108,8 @@ def test_schema_errors(data, match):
 
 
 def test_schema_errors_in_files_name_the_file():
-    msg = _raises("field 'schema' must be 'bimodal.latency-model/1', got 'bimodal.latency-model/2'",
+    msg = _raises("field 'schema' must be 'bimodal.latency-model/2' \\(or 'bimodal.latency-model/1'\\), got "
+                  "'bimodal.latency-model/9'",
                   LatencyModel.load, DATA / "wrong_schema.json")
     assert msg.startswith(str(DATA / "wrong_schema.json"))
     # a string is not three weights (it used to read "123" as [1, 2, 3])
@@ -194,7 +195,7 @@ def test_default_model_loads():
         assert c.domain is not None and c.domain.max_total_flow_veh_h > c.domain.max_truck_flow_veh_h > 0
         # a free-flow latency of seconds to a minute per simulated road: hours are hours
         assert 1.0 < w[0] * 3600.0 < 120.0
-    assert m.to_dict()["schema"] == SCHEMA
+    assert m.to_dict()["schema"] in SCHEMAS
 
 
 def test_missing_default_model_says_how_to_make_it(monkeypatch):
@@ -212,8 +213,8 @@ def _road(**extra):
 
 
 @pytest.mark.parametrize("data, match", [
-    ({**_doc(), "clases": {}}, r"unknown field 'clases' \(did you mean 'classes'\? expected schema, units, classes"),
-    ({**_doc(), "comment": "x"}, r"unknown field 'comment' \(expected schema, units, classes, provenance\)"),
+    ({**_doc(), "clases": {}}, r"unknown field 'clases' \(did you mean 'classes'\? expected schema, units, planner_latency, classes"),
+    ({**_doc(), "comment": "x"}, r"unknown field 'comment' \(expected schema, units, planner_latency, classes, provenance\)"),
     (_doc(road={"lenght_km": 1.0, "w": [1.0, 0.1, 0.01]}),
      r"unknown field 'classes.road.lenght_km' \(did you mean 'length_km'\?"),
     (_doc(road=_road(fit={"domain": {"max_total_flow_veh_h": 1, "max_truck_flow_veh_h": 1, "max_trucks": 3}})),
@@ -224,7 +225,7 @@ def _road(**extra):
     (_doc(road=_road(w_s={"w0_s": 3600.0, "w1_s_per_veh_h": 360.0, "w2_s_per_veh_h": 99.0})),
      r"field 'classes.road.w_s.w2_s_per_veh_h' is 99.0 s but w gives 36.0 s"),
     (_doc(road=_road(w_s=[1, 2, 3])), r"field 'classes.road.w_s' must be an object"),
-    (_doc(road=_road(piecewise={"planes": [[1, 2]]})), r"field 'classes.road.piecewise.planes' must be a list"),
+    (_doc(road=_road(piecewise={"planes": [[1, 2]]})), r"field 'classes.road.piecewise.planes' must be a non-empty list"),
     (_doc(road=_road(piecewise=[1])), r"field 'classes.road.piecewise' must be an object"),
     (_doc(road=_road(fit={"r2": "good"})), r"field 'classes.road.fit.r2' is 'good', expected a finite number"),
     (_doc(road=_road(fit={"rmse_h": -1})), r"field 'classes.road.fit.rmse_h' is -1, expected a finite number >= 0"),
@@ -309,3 +310,60 @@ def test_a_model_survives_pickle_and_deepcopy_frozen():
         assert m2.classes == m.classes and m2.to_dict() == m.to_dict()
         with pytest.raises(TypeError):
             m2.provenance["x"] = 1  # type: ignore[index]
+
+
+# ------------------------------------------------------------------------------ latency kinds (SPEC 9)
+def test_per_type_planes_select_and_round_trip():
+    from bimodal.latency import LatencyKind
+
+    doc = _doc(road={"length_km": 1.0, "w": [1.0, 0.1, 0.01], "w_truck": [2.0, 0.2, 0.02],
+                     "w_car": [0.9, 0.1, 0.01]})
+    m = LatencyModel.from_dict(doc)
+    assert m.latency is LatencyKind.PER_TYPE and m.kinds() == (LatencyKind.PAPER, LatencyKind.PER_TYPE)
+    lat = m.edge_latency(("road",), np.zeros(2, dtype=np.int64), np.array([1.0, 2.0]))
+    np.testing.assert_allclose(lat.truck_plane, [[2.0, 0.2, 0.02], [4.0, 0.4, 0.04]])
+    np.testing.assert_allclose(lat.car_plane, [[0.9, 0.1, 0.01], [1.8, 0.2, 0.02]])
+    paper = m.with_latency("paper")
+    assert paper.latency is LatencyKind.PAPER and paper != m
+    # the selection is written with the document, and read back
+    back = LatencyModel.from_dict(json.loads(json.dumps(paper.to_dict())))
+    assert back.latency is LatencyKind.PAPER and back.classes == m.classes
+    assert m.with_latency("per-type").to_dict() == doc  # the default: the document unchanged
+    _raises(r"latency 'max-of-planes' needs planes that class\(es\) \['road'\] do not carry \(the model carries "
+            r"paper, per-type\)", m.with_latency, "max-of-planes")
+    _raises(r"latency: expected one of paper, per-type, max-of-planes, got 'typed'", m.with_latency, "typed")
+
+
+@pytest.mark.parametrize("road, match", [
+    ({"w_truck": [1.0, 0.1, 0.0]}, "w_truck and w_car come together"),
+    ({"w_truck": [1.0, 0.0, 0.0], "w_car": [1.0, 0.1, 0.0]}, r"w1 \+ w2 must be > 0 for a convex problem, got w_truck"),
+    ({"w_truck": [1.0, -0.1, 0.2], "w_car": [1.0, 0.1, 0.0]}, r"weights must be >= 0 .*got w_truck"),
+    ({"w_truck": "fast", "w_car": [1.0, 0.1, 0.0]}, r"classes.road.w_truck must be 3 numbers"),
+    ({"piecewise": {"planes": [[1.0, 0.0, 0.0]]}}, r"w1 \+ w2 must be > 0 for a convex problem, got planes\[0\]"),
+    ({"piecewise": {"truck_planes": [[1.0, 0.1, 0.0]]}}, "truck_planes' and .*car_planes' come together"),
+])
+def test_typed_planes_are_checked(road, match):
+    _raises(match, LatencyModel.from_dict, _doc(road={"length_km": 1.0, "w": [1.0, 0.1, 0.01], **road}))
+
+
+def test_schema_1_is_read_without_the_new_fields():
+    from bimodal.latency import LatencyKind
+
+    v1 = {"schema": "bimodal.latency-model/1", "classes": {"road": {"length_km": 1.0, "w": [1.0, 0.1, 0.01]}}}
+    assert LatencyModel.from_dict(v1).latency is LatencyKind.PAPER
+    _raises(r"field 'classes.road.w_truck' needs schema 'bimodal.latency-model/2'", LatencyModel.from_dict,
+            {**v1, "classes": {"road": {"length_km": 1.0, "w": [1.0, 0.1, 0.01], "w_truck": [1, 1, 1],
+                                        "w_car": [1, 1, 1]}}})
+    _raises(r"field 'planner_latency' needs schema", LatencyModel.from_dict, {**v1, "planner_latency": "paper"})
+
+
+def test_max_of_planes_edge_latency_is_the_maximum():
+    doc = _doc(road={"length_km": 2.0, "w": [1.0, 0.1, 0.01],
+                     "piecewise": {"planes": [[1.0, 0.1, 0.0], [0.0, 0.5, 0.1]]}})
+    m = LatencyModel.from_dict(doc).with_latency("max-of-planes")
+    lat = m.edge_latency(("road",), np.zeros(1, dtype=np.int64), np.array([1.0]))
+    assert not lat.is_affine and lat.truck.shape == (1, 2, 3)
+    x, f0 = np.array([4.0]), np.array([10.0])
+    # per km: max(1 + 0.4, 0 + 2 + 1.4) / 2 = 1.7
+    np.testing.assert_allclose(lat.truck_h(x, f0), [max(1 + 0.4, 2 + 1.4) / 2])
+    np.testing.assert_allclose(lat.car_h(x, f0), lat.truck_h(x, f0))

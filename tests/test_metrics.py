@@ -126,3 +126,55 @@ def test_objective_is_J_of_the_QP_terms(x, y, gamma):
     assert m.objective_h == pytest.approx(J, rel=1e-10, abs=1e-12)
     # and the societal latency is linear in x with the tie-break's coefficients
     assert m.societal_latency_h == pytest.approx(T.ls_x @ x + T.ls_const, rel=1e-12)
+
+
+# ------------------------------------------------------------------------------ per vehicle type (SPEC 9)
+def _per_type_model():
+    # all-vehicle plane (1, 1, 1) per km; trucks (1, 2, 3), cars (4, 5, 6)
+    from bimodal.latency import LatencyModel
+
+    return LatencyModel.from_weights({"road": (1.0, 1.0, 1.0)}, {"road": 1.0}, provenance={"source": "test"},
+                                     truck_weights={"road": (1.0, 2.0, 3.0)}, car_weights={"road": (4.0, 5.0, 6.0)})
+
+
+def test_per_type_metrics_charge_trucks_and_cars_their_own_planes():
+    # hub 0 -> 1 -> 2 (1 km, 2 km), 10 parcels/h at node 2, m = 2: y_2 = 5 trucks/h on both edges
+    sc = small_scenario([(0, 1), (1, 2)], n_nodes=3, demand=[0, 0, 10], f0=[10, 20], length_km=[1, 2], m=2)
+    x, y = np.array([5.0, 5.0]), np.array([0.0, 0.0, 5.0])
+    model = _per_type_model()
+    assert model.latency.value == "per-type"  # both planes carried: the default
+    net = sc.network
+    lat = model.edge_latency(net.class_names, net.edge_class, net.length_km)
+    m = compute_metrics(sc, lat, x, y, gamma=0.5)
+    # l^T = len (1 + 2 x + 3 (x + f0)): 1 (1 + 10 + 45) = 56, 2 (1 + 10 + 75) = 172
+    assert m.truck_latency_total_h == pytest.approx(2 * (5 * 56 + 5 * 172))  # LR = m sum x l^T = 2280
+    # l^C = len (4 + 5 x + 6 (x + f0)): 119 and 2 (4 + 25 + 150) = 358; beta = 30
+    assert m.societal_latency_h == pytest.approx((10 * 119 + 20 * 358) / 30)
+    assert m.parcel_latency_h == pytest.approx(2280 / 10)
+    # the paper's plane of the same model: l = len (1 + x + (x + f0)) = 21 and 62
+    paper = model.with_latency("paper").edge_latency(net.class_names, net.edge_class, net.length_km)
+    mp = compute_metrics(sc, paper, x, y, gamma=0.5)
+    assert mp.truck_latency_total_h == pytest.approx(2 * (5 * 21 + 5 * 62))
+    assert mp.societal_latency_h == pytest.approx((10 * 21 + 20 * 62) / 30)
+
+
+def test_per_type_plan_recomputes_from_its_flows_and_terms():
+    sc = _scenario()
+    model = _per_type_model()
+    p = plan(sc, model, gamma=0.4)
+    net = sc.network
+    lat = model.edge_latency(net.class_names, net.edge_class, net.length_km)
+    assert compute_metrics(sc, lat, p.x_veh_h, p.y_trucks_h, gamma=0.4) == p.metrics
+    # J of the QP terms is gamma L + (1 - gamma) LS with the trucks' plane in L and the cars' in LS
+    rng = np.random.default_rng(0)
+    for gamma in (0.0, 0.3, 1.0):
+        T = objective_terms(sc, lat, gamma)
+        for _ in range(5):
+            x, y = rng.uniform(0, 50, 2), np.r_[0.0, rng.uniform(0, 5, 2)]
+            J = 0.5 * x @ (T.p_x * x) + T.q_x @ x + T.q_y @ y + T.constant
+            mm = compute_metrics(sc, lat, x, y, gamma=gamma)
+            assert mm.objective_h == pytest.approx(J, rel=1e-10)
+            assert mm.societal_latency_h == pytest.approx(T.ls_x @ x + T.ls_const, rel=1e-12)
+    # P_xx = diag(2 gamma m (w1T + w2T) / D) (SPEC 9), len 1 km each
+    T = objective_terms(sc, lat, 0.4)
+    np.testing.assert_allclose(T.p_x, 2 * 0.4 * 10 * (2 + 3) / 50)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -80,3 +82,74 @@ def test_backends_agree_on_the_example_link_form(solver):
         p = plan(sc, test_model(), gamma=g, solver=solver, formulation="link")
         assert p.metrics.objective_h == pytest.approx(ref.metrics.objective_h, rel=1e-5)
 
+
+
+# ------------------------------------------------------------------------------ latency per vehicle type
+def _equal_planes(model):
+    """``model`` with trucks' and cars' planes equal to its all-vehicle plane (per-type selected)."""
+    import dataclasses
+
+    from bimodal.latency import LatencyModel
+
+    classes = {n: dataclasses.replace(c, w_truck=c.w, w_car=c.w) for n, c in model.classes.items()}
+    return LatencyModel(classes=classes, provenance={"source": "test"}).with_latency("per-type")
+
+
+@pytest.mark.parametrize("name", ["example", "sioux-falls"])
+def test_per_type_with_equal_planes_is_the_papers_model(name, networks_dir):
+    from bimodal.latency import LatencyKind, default_latency_model
+
+    sc = load_scenario(name, data_dir=networks_dir)
+    paper = default_latency_model().with_latency("paper")
+    typed = _equal_planes(paper)
+    assert typed.latency is LatencyKind.PER_TYPE and paper.latency is LatencyKind.PAPER
+    for gamma, drones in ((0.0, True), (0.5, True), (1.0, False)):
+        a = plan(sc, paper, gamma=gamma, drones=drones, formulation="link")
+        b = plan(sc, typed, gamma=gamma, drones=drones, formulation="link")
+        for k, v in a.metrics.to_dict().items():
+            assert getattr(b.metrics, k) == pytest.approx(v, rel=1e-9, abs=1e-12), (gamma, drones, k)
+        scale = max(1.0, float(np.abs(a.x_veh_h).max()))
+        np.testing.assert_allclose(b.x_veh_h, a.x_veh_h, rtol=0, atol=1e-9 * scale)
+
+
+def test_per_type_planes_change_the_plan_the_right_way():
+    # trucks slower than the all-vehicle mean, cars as the mean: parcel latency rises, and the
+    # problem's objective uses the trucks' curvature
+    import dataclasses
+
+    from bimodal.latency import LatencyModel
+
+    sc = random_scenario(3)
+    base = unit_model((1.0, 0.1, 0.01))
+    classes = {n: dataclasses.replace(c, w_truck=tuple(2 * v for v in c.w), w_car=c.w) for n, c in base.classes.items()}
+    typed = LatencyModel(classes=classes, provenance={"source": "test"})
+    pa = build_problem(sc, base, gamma=0.5)
+    pt = build_problem(sc, typed, gamma=0.5)
+    np.testing.assert_allclose(pt.terms.p_x, 2 * pa.terms.p_x)
+    np.testing.assert_allclose(pt.terms.ls_x, pa.terms.ls_x)
+    assert plan(sc, typed, gamma=1.0).metrics.parcel_latency_h > plan(sc, base, gamma=1.0).metrics.parcel_latency_h
+
+
+def test_scenario_names_the_latency_and_a_chosen_one_wins(tmp_path):
+    import dataclasses
+
+    from bimodal.errors import InputError
+    from bimodal.latency import LatencyKind, LatencyModel
+
+    base = unit_model((1.0, 0.1, 0.01))
+    classes = {n: dataclasses.replace(c, w_truck=tuple(2 * v for v in c.w), w_car=c.w) for n, c in base.classes.items()}
+    typed = LatencyModel(classes=classes, provenance={"source": "test"})
+    sc = random_scenario(2)
+    assert typed.latency is LatencyKind.PER_TYPE and sc.latency is None
+    paper_sc = sc.replace(latency=LatencyKind.PAPER)
+    assert build_problem(paper_sc, typed, gamma=0.5).latency.kind is LatencyKind.PAPER
+    # an explicit selection on the model wins over the scenario's
+    assert build_problem(paper_sc, typed.with_latency("per-type"), gamma=0.5).latency.kind is LatencyKind.PER_TYPE
+    # read from [solve] latency; an unknown name is refused naming the field
+    text = (Path(__file__).resolve().parents[1] / "src/bimodal/scenarios/example.toml").read_text()
+    f = tmp_path / "s.toml"
+    f.write_text(text.replace("[solve]\n", '[solve]\nlatency = "paper"\n'))
+    assert load_scenario(str(f)).latency is LatencyKind.PAPER
+    f.write_text(text.replace("[solve]\n", '[solve]\nlatency = "typed"\n'))
+    with pytest.raises(InputError, match=r"field 'solve.latency' is 'typed', expected one of paper, per-type"):
+        load_scenario(str(f))

@@ -40,10 +40,22 @@ class FormulationOpt(str, Enum):
     link = "link"
 
 
-def _load_model(latency_model: Optional[Path]):
+class LatencyOpt(str, Enum):
+    paper = "paper"
+    per_type = "per-type"
+    max_of_planes = "max-of-planes"
+
+
+#: the --latency option of the commands that plan
+LATENCY_HELP = ("Latency charged (SPEC section 9): paper (one all-vehicle plane), per-type (trucks' and cars' planes) "
+                "or max-of-planes (a cone program). Default: the model's (the shipped model: per-type).")
+
+
+def _load_model(latency_model: Optional[Path], latency: Optional["LatencyOpt"] = None):
     from .latency import LatencyModel, default_latency_model
 
-    return default_latency_model() if latency_model is None else LatencyModel.load(latency_model)
+    model = default_latency_model() if latency_model is None else LatencyModel.load(latency_model)
+    return model.with_latency(None if latency is None else latency.value)
 
 
 def _model_label(model) -> str:
@@ -56,7 +68,7 @@ def _model_label(model) -> str:
         what = "SUMO calibration" + (f" ({', '.join(b for b in bits if b)})" if any(bits) else "")
     else:
         what = f"source {prov.get('source', 'unknown')!r}, not a SUMO calibration"
-    return f"{model.source_path or 'in memory'} [{what}]"
+    return f"{model.source_path or 'in memory'} [{what}; latency {model.latency.value}]"
 
 
 @app.command()
@@ -72,6 +84,7 @@ def solve(
     k_shortest: Optional[int] = typer.Option(None, "--k-shortest", help="Path form: the N shortest paths per destination."),
     solver: str = typer.Option("clarabel", "--solver", help="QP backend: clarabel, osqp, highs, or network (the structured link-form solver; Clarabel elsewhere)."),
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
+    latency: Optional[LatencyOpt] = typer.Option(None, "--latency", help=LATENCY_HELP),
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write per-run JSON and CSV tables, a plot, GeoJSON and a GMNS folder (node.csv, link.csv) per run into DIR."),
@@ -87,7 +100,7 @@ def solve(
 
         check_replaceable_dir(out, parameter="out")
     sc = load_scenario(scenario, data_dir=data_dir)
-    model = _load_model(latency_model)
+    model = _load_model(latency_model, latency)
     if sweep is not None:
         if sweep < 2:
             raise InputError(f"sweep is {sweep}, expected at least 2 gammas", parameter="sweep", value=sweep)
@@ -240,6 +253,11 @@ class RoadOpt(str, Enum):
     all = "all"
 
 
+class ShapeOpt(str, Enum):
+    plane = "plane"
+    max_of_planes = "max-of-planes"
+
+
 class GridOpt(str, Enum):
     quick = "quick"
     default = "default"
@@ -259,6 +277,7 @@ def calibrate(
     out: Optional[Path] = typer.Option(None, "--out", help="Latency-model JSON to write (replaced atomically)."),
     plots: Optional[Path] = typer.Option(None, "--plots", help="Folder for the PNG figures, replaced as a whole (new, empty or a previous --plots folder)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
+    shape: ShapeOpt = typer.Option(ShapeOpt.plane, "--shape", help="Latency the model makes the planner charge: plane (trucks' and cars' planes) or max-of-planes (their maxima of planes, a cone program); the model carries both and the paper's all-vehicle plane."),
     early_stop: bool = typer.Option(True, "--early-stop/--no-early-stop", help="Stop a point once its latency is proven outside the fit domain (same model, less time); --no-early-stop simulates every point to the end (full latency curves)."),
 ) -> None:
     """Run (or resume) the SUMO sweep of SPEC section 6, fit the latency planes, write the model.
@@ -279,7 +298,7 @@ def calibrate(
         res = run_calibration(
             road=road.value, grid=grid.value, ratios=ratios, flow_step_veh_h=flow_step, seed=seed,
             workers=workers, scheduler=scheduler, cache_dir=cache, out=out, plots_dir=plots,
-            progress=progress, early_stop=early_stop,
+            progress=progress, early_stop=early_stop, shape=shape.value,
         )
     except KeyboardInterrupt:
         err_console.print("interrupted; finished points are cached, rerun the same command to resume")
@@ -287,10 +306,15 @@ def calibrate(
     finally:
         signal.signal(signal.SIGTERM, previous)
     for name, c in res.model.classes.items():
-        w0, w1, w2 = (v * 3600 for v in c.w)
-        r2 = c.fit.get("r2") if c.fit else None
-        print(f"{name:11s} L={c.length_km:g} km  w0={w0:.2f} s  w1={w1:.4f} s/(veh/h)  w2={w2:.5f} s/(veh/h)"
-              + (f"  R^2={r2:.3f}" if r2 is not None else ""))
+        for label, w, fit in (("", c.w, c.fit), (" trucks", c.w_truck, c.fit.get("truck")),
+                              (" cars", c.w_car, c.fit.get("car"))):
+            if w is None:
+                continue
+            w0, w1, w2 = (v * 3600 for v in w)
+            r2 = fit.get("r2") if fit else None
+            print(f"{name + label:18s} L={c.length_km:g} km  w0={w0:.2f} s  w1={w1:.4f} s/(veh/h)  w2={w2:.5f} s/(veh/h)"
+                  + (f"  R^2={r2:.3f}" if r2 is not None else ""))
+    print(f"planner latency: {res.model.latency.value}")
     print(f"{res.n_computed} points simulated, {res.n_cached} from the cache, {res.wall_s:.0f} s"
           + (f"; model written to {res.out}" if res.out else ""))
 
@@ -307,6 +331,7 @@ def site(
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler ADDRESS (tcp://host:port) to solve the sets on."),
     cache: Optional[Path] = typer.Option(None, "--cache", help="Cache folder (resume): one JSON record per evaluated set."),
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
+    latency: Optional[LatencyOpt] = typer.Option(None, "--latency", help=LATENCY_HELP),
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write the ranking CSV, the search's JSON, and the best set's plan (JSON, CSV tables, PNG) into DIR (replaced as a whole)."),
@@ -332,7 +357,7 @@ def site(
 
         check_replaceable_dir(out, parameter="out")
     sc = load_scenario(scenario, data_dir=data_dir)
-    model = _load_model(latency_model)
+    model = _load_model(latency_model, latency)
     cand = parse_candidates(sc, candidates)
 
     def _term(signum, frame):  # SIGTERM -> KeyboardInterrupt: the worker pool shuts down cleanly
@@ -655,7 +680,8 @@ FLAGS = {
     "k": "--hubs", "candidates": "--candidates", "exhaustive_limit": "--exhaustive-limit",
     "gamma": "--gamma", "gammas": "--gamma", "sweep": "--sweep", "drones": "--drones/--no-drones",
     "budget_usd_h": "--budget", "formulation": "--formulation", "max_path_edges": "--max-path-edges",
-    "k_shortest": "--k-shortest", "solver": "--solver", "latency_model": "--latency-model",
+    "k_shortest": "--k-shortest", "solver": "--solver", "latency_model": "--latency-model", "latency": "--latency",
+    "shape": "--shape",
     "data_dir": "--data-dir", "out": "--out", "out_dir": "--out", "cache_dir": "--cache", "plots_dir": "--plots",
     "flow_step_veh_h": "--flow-step", "ratios": "--ratios", "workers": "--workers", "scheduler": "--scheduler",
     "compare_models": "--compare-latency-model", "sweep_points": "--sweep-points", "seed": "--seed", "early_stop": "--early-stop/--no-early-stop",

@@ -1,4 +1,4 @@
-"""Edge latency models: per-class affine weights fitted with SUMO (SPEC sections 2 and 6).
+"""Edge latency models: per-class weights fitted with SUMO (SPEC sections 2, 6 and 9).
 
 A latency model maps a road class to the weights ``w = (w0, w1, w2)`` of
 
@@ -7,19 +7,35 @@ A latency model maps a road class to the weights ``w = (w0, w1, w2)`` of
 on a simulated road of length ``length_km``; an edge of length ``len_e`` uses
 ``w * len_e / length_km``. Units: ``w0`` in hours, ``w1`` and ``w2`` in hours per veh/h.
 
-The model is stored as JSON (schema ``bimodal.latency-model/1``)::
+Which latency the planner charges is a :class:`LatencyKind` (SPEC section 9):
+
+* ``paper``: the all-vehicle plane ``w`` for delivering trucks and nominal traffic alike
+  (SPEC section 2, the paper's model);
+* ``per-type``: the trucks' plane ``w_truck`` in LR and the cars' plane ``w_car`` in LS;
+* ``max-of-planes``: ``l(x) = max_k (w0_k + w1_k x + w2_k (x + f0))`` per vehicle type
+  (``piecewise.truck_planes`` / ``car_planes``, else the all-vehicle ``piecewise.planes``),
+  a second-order cone program.
+
+A model selects one (:meth:`LatencyModel.with_latency`); by default the document's
+``planner_latency``, else ``per-type`` when every class carries both planes, else ``paper``.
+
+The model is stored as JSON (schema ``bimodal.latency-model/2``; ``/1``, without the
+per-type fields and ``planner_latency``, is still read)::
 
     {
-      "schema": "bimodal.latency-model/1",
+      "schema": "bimodal.latency-model/2",
       "units": {...},
+      "planner_latency": "per-type",                                # optional
       "classes": {
         "two-lane": {
           "length_km": 0.5,
-          "w": [w0_h, w1_h_per_veh_h, w2_h_per_veh_h],
+          "w": [w0_h, w1_h_per_veh_h, w2_h_per_veh_h],               # all vehicles
+          "w_truck": [...], "w_car": [...],                          # optional (both or none)
           "fit": {"r2": .., "rmse_h": .., "n_points": ..,
                   "domain": {"max_total_flow_veh_h": .., "max_truck_flow_veh_h": ..,
                              "latency_multiple": 2.0, "free_flow_latency_h": ..}},
-          "piecewise": {"planes": [[w0, w1, w2], ...], "r2": ..}     # optional
+          "piecewise": {"planes": [[w0, w1, w2], ...], "truck_planes": [...],
+                        "car_planes": [...], "r2": ..}               # optional
         },
         ...
       },
@@ -33,10 +49,11 @@ the planner flag edges whose flows leave the fitted regime.
 from __future__ import annotations
 
 import difflib
+import enum
 import json
 import math
 import numbers
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from types import SimpleNamespace
@@ -49,6 +66,9 @@ from .network import FrozenDict, freeze, thaw
 
 __all__ = [
     "SCHEMA",
+    "SCHEMAS",
+    "LatencyKind",
+    "EdgeLatency",
     "ClassLatency",
     "FitDomain",
     "LatencyModel",
@@ -56,7 +76,9 @@ __all__ = [
     "DEFAULT_MODEL_RESOURCE",
 ]
 
-SCHEMA = "bimodal.latency-model/1"
+SCHEMA = "bimodal.latency-model/2"
+#: Every schema this module reads: /1 is /2 without the per-type fields and ``planner_latency``.
+SCHEMAS = ("bimodal.latency-model/1", SCHEMA)
 DEFAULT_MODEL_RESOURCE = "latency-model.json"
 
 UNITS = {
@@ -71,8 +93,92 @@ DOMAIN_KEYS = ("max_total_flow_veh_h", "max_truck_flow_veh_h", "latency_multiple
                "max_total_flow_veh_h_per_km", "max_truck_flow_veh_h_per_km")
 #: Fields of the document, of a class and of a class's fit that have a meaning (a fit may
 #: hold further diagnostics of the calibration, kept as they are).
-TOP_KEYS = ("schema", "units", "classes", "provenance")
-CLASS_KEYS = ("length_km", "w", "w_s", "fit", "piecewise")
+TOP_KEYS = ("schema", "units", "planner_latency", "classes", "provenance")
+CLASS_KEYS = ("length_km", "w", "w_truck", "w_car", "w_s", "fit", "piecewise")
+#: Fields that schema /1 does not have.
+V2_TOP_KEYS = ("planner_latency",)
+V2_CLASS_KEYS = ("w_truck", "w_car")
+#: The planes of ``piecewise``: all vehicles, delivering trucks, nominal traffic.
+PIECE_KEYS = ("planes", "truck_planes", "car_planes")
+
+Plane = tuple[float, float, float]
+
+
+class LatencyKind(enum.Enum):
+    """Which latency the planner charges (SPEC sections 2 and 9)."""
+
+    PAPER = "paper"                    # the all-vehicle plane, for trucks and cars alike
+    PER_TYPE = "per-type"              # the trucks' plane in LR, the cars' plane in LS
+    MAX_OF_PLANES = "max-of-planes"    # a maximum of planes per vehicle type (a cone program)
+
+    @classmethod
+    def parse(cls, value: "LatencyKind | str", parameter: str = "latency") -> "LatencyKind":
+        """``value`` as a kind (a kind or its name), or a :class:`LatencyModelError` naming ``parameter``."""
+        if isinstance(value, cls):
+            return value
+        try:
+            return cls(value)
+        except ValueError:
+            raise LatencyModelError(f"{parameter}: expected one of {', '.join(k.value for k in cls)}, got {value!r}",
+                                    parameter=parameter, value=value) from None
+
+
+@dataclass(frozen=True, eq=False)
+class EdgeLatency:
+    """Per-edge latency of delivering trucks and of nominal traffic, as a maximum of planes.
+
+    ``truck`` and ``car`` have shape (n_edges, K, 3) (w0 [h], w1, w2 [h per veh/h]); an
+    affine kind has K = 1. Built by :meth:`LatencyModel.edge_latency` (or :meth:`of_weights`
+    for the paper's single plane), read-only.
+    """
+
+    kind: LatencyKind
+    truck: np.ndarray
+    car: np.ndarray
+
+    def __post_init__(self) -> None:
+        for a in (self.truck, self.car):
+            a.flags.writeable = False
+
+    @classmethod
+    def of_weights(cls, weights: np.ndarray) -> "EdgeLatency":
+        """The paper's latency: one all-vehicle plane per edge, ``weights`` of shape (n_edges, 3)."""
+        w = np.array(weights, dtype=float)[:, None, :]
+        return cls(LatencyKind.PAPER, w, w)
+
+    @property
+    def is_affine(self) -> bool:
+        """One plane per edge and vehicle type, and a kind written as a QP (not a cone program)."""
+        return self.kind is not LatencyKind.MAX_OF_PLANES
+
+    @property
+    def truck_plane(self) -> np.ndarray:
+        """The trucks' plane (n_edges, 3) of an affine kind."""
+        return self._plane(self.truck)
+
+    @property
+    def car_plane(self) -> np.ndarray:
+        """The cars' plane (n_edges, 3) of an affine kind."""
+        return self._plane(self.car)
+
+    def _plane(self, w: np.ndarray) -> np.ndarray:
+        if w.shape[1] != 1:
+            raise LatencyModelError(f"latency: {self.kind.value} has {w.shape[1]} planes per edge, not one",
+                                    parameter="latency", value=self.kind.value)
+        return w[:, 0, :]
+
+    @staticmethod
+    def _max(w: np.ndarray, x: np.ndarray, f0: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)[:, None]
+        return (w[:, :, 0] + w[:, :, 1] * x + w[:, :, 2] * (x + np.asarray(f0, dtype=float)[:, None])).max(axis=1)
+
+    def truck_h(self, x_veh_h: np.ndarray, f0_veh_h: np.ndarray) -> np.ndarray:
+        """l^T_e(x_e), hours: the latency of a delivering truck on each edge."""
+        return self._max(self.truck, x_veh_h, f0_veh_h)
+
+    def car_h(self, x_veh_h: np.ndarray, f0_veh_h: np.ndarray) -> np.ndarray:
+        """l^C_e(x_e), hours: the latency of a nominal vehicle on each edge."""
+        return self._max(self.car, x_veh_h, f0_veh_h)
 W_S_KEYS = ("w0_s", "w1_s_per_veh_h", "w2_s_per_veh_h")
 
 
@@ -105,18 +211,26 @@ class FitDomain:
 
 @dataclass(frozen=True)
 class ClassLatency:
-    """Affine latency weights of one road class on a simulated road of ``length_km``.
+    """Latency weights of one road class on a simulated road of ``length_km``.
 
-    Validated on construction (``w`` three finite numbers >= 0 with ``w1 + w2 > 0``,
-    ``length_km`` finite and > 0); ``w`` is kept as a tuple of floats and ``fit`` deeply
-    frozen.
+    ``w`` is the all-vehicle plane (the paper's); ``w_truck`` and ``w_car`` the planes of
+    delivering trucks and of nominal traffic fitted on the same runs (both or neither);
+    ``planes``, ``truck_planes``, ``car_planes`` the convex piecewise-linear latency (a
+    maximum of planes) of all vehicles, trucks and cars (each optional). Validated on
+    construction (every plane three finite numbers >= 0 with ``w1 + w2 > 0``, ``length_km``
+    finite and > 0); planes are kept as tuples of floats and ``fit`` deeply frozen.
     """
 
     name: str
     length_km: float
-    w: tuple[float, float, float]
+    w: Plane
     domain: FitDomain | None = None
     fit: Mapping[str, Any] = field(default_factory=dict)
+    w_truck: Plane | None = None
+    w_car: Plane | None = None
+    planes: tuple[Plane, ...] | None = None
+    truck_planes: tuple[Plane, ...] | None = None
+    car_planes: tuple[Plane, ...] | None = None
 
     def __post_init__(self) -> None:
         problem = _class_problem(self)
@@ -124,6 +238,12 @@ class ClassLatency:
             raise LatencyModelError(f"class {self.name!r}: {problem}")
         object.__setattr__(self, "length_km", float(self.length_km))
         object.__setattr__(self, "w", tuple(float(v) for v in self.w))
+        for name in ("w_truck", "w_car"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, tuple(float(v) for v in getattr(self, name)))
+        for name in PIECE_KEYS:
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, tuple(tuple(float(v) for v in p) for p in getattr(self, name)))
         object.__setattr__(self, "fit", freeze(dict(self.fit or {})))
 
     @property
@@ -131,20 +251,64 @@ class ClassLatency:
         """Weights per km of road: ``w / length_km``."""
         return np.asarray(self.w, dtype=float) / self.length_km
 
+    def carries(self, kind: LatencyKind) -> bool:
+        """Whether the class has the planes ``kind`` needs."""
+        if kind is LatencyKind.PER_TYPE:
+            return self.w_truck is not None and self.w_car is not None
+        if kind is LatencyKind.MAX_OF_PLANES:
+            return self.planes is not None or (self.truck_planes is not None and self.car_planes is not None)
+        return True
+
+    def planes_of(self, kind: LatencyKind) -> tuple[tuple[Plane, ...], tuple[Plane, ...]]:
+        """The trucks' and the cars' planes under ``kind`` (one plane each for an affine kind)."""
+        if not self.carries(kind):
+            raise LatencyModelError(f"class {self.name!r}: no planes for latency {kind.value!r} "
+                                    f"(the class carries {', '.join(k.value for k in LatencyKind if self.carries(k))})",
+                                    parameter="latency", value=kind.value)
+        if kind is LatencyKind.PER_TYPE:
+            return (self.w_truck,), (self.w_car,)
+        if kind is LatencyKind.MAX_OF_PLANES:
+            return self.truck_planes or self.planes, self.car_planes or self.planes
+        return (self.w,), (self.w,)
+
+
+def _plane_problem(name: str, raw_w: Any) -> str:
+    """What is wrong with one plane ``name`` ("" if nothing): 3 finite numbers >= 0, w1 + w2 > 0."""
+    if isinstance(raw_w, (str, bytes)) or not hasattr(raw_w, "__len__") or len(raw_w) != 3 \
+            or not all(_is_number(v) and math.isfinite(v) for v in raw_w):
+        return f"{name} must be 3 finite numbers, got {raw_w!r}"
+    w = [float(v) for v in raw_w]
+    if min(w) < 0:
+        return f"weights must be >= 0 (latency cannot fall with flow), got {name}={w}"
+    if w[1] + w[2] <= 0:
+        return f"w1 + w2 must be > 0 for a convex problem, got {name}={w}"
+    return ""
+
 
 def _class_problem(c: Any) -> str:
     """What is wrong with a class's weights ("" if nothing)."""
     if not isinstance(c.name, str) or not c.name:
         return f"the name must be a non-empty string, got {c.name!r}"
-    raw_w = c.w
-    if isinstance(raw_w, (str, bytes)) or not hasattr(raw_w, "__len__") or len(raw_w) != 3 \
-            or not all(_is_number(v) and math.isfinite(v) for v in raw_w):
-        return f"w must be 3 finite numbers, got {raw_w!r}"
-    w = [float(v) for v in raw_w]
-    if min(w) < 0:
-        return f"weights must be >= 0 (latency cannot fall with flow), got w={w}"
-    if w[1] + w[2] <= 0:
-        return f"w1 + w2 must be > 0 for a convex problem, got w={w}"
+    problem = _plane_problem("w", c.w)
+    if problem:
+        return problem
+    if (getattr(c, "w_truck", None) is None) != (getattr(c, "w_car", None) is None):
+        return "w_truck and w_car come together (both planes of the same runs), got one of them"
+    for name in ("w_truck", "w_car"):
+        if getattr(c, name, None) is not None:
+            problem = _plane_problem(name, getattr(c, name))
+            if problem:
+                return problem
+    for name in PIECE_KEYS:
+        ps = getattr(c, name, None)
+        if ps is None:
+            continue
+        if isinstance(ps, (str, bytes)) or not hasattr(ps, "__len__") or len(ps) == 0:
+            return f"{name} must be a non-empty list of planes [w0, w1, w2], got {ps!r}"
+        for k, p in enumerate(ps):
+            problem = _plane_problem(f"{name}[{k}]", p)
+            if problem:
+                return problem
     if not (_is_number(c.length_km) and math.isfinite(c.length_km) and c.length_km > 0):
         return f"length_km must be > 0, got {c.length_km!r}"
     if c.domain is not None and not isinstance(c.domain, FitDomain):
@@ -178,9 +342,15 @@ class LatencyModel:
     provenance: Mapping[str, Any] = field(default_factory=dict)
     source_path: str | None = None
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    #: The latency the planner charges; None: the document's ``planner_latency``, else
+    #: ``per-type`` where every class carries both planes, else ``paper`` (:attr:`latency`).
+    selected: LatencyKind | None = None
 
     def __post_init__(self) -> None:
         where = self.source_path or "latency model"
+        if self.selected is not None and not isinstance(self.selected, LatencyKind):
+            raise LatencyModelError(f"{where}: selected must be a LatencyKind or None, got {self.selected!r}",
+                                    parameter="latency", value=self.selected)
         if not isinstance(self.classes, Mapping) or not self.classes:
             raise LatencyModelError(f"{where}: no road classes")
         for name, c in self.classes.items():
@@ -196,6 +366,49 @@ class LatencyModel:
         object.__setattr__(self, "classes", FrozenDict(self.classes))
         object.__setattr__(self, "provenance", freeze(self.provenance))
         object.__setattr__(self, "raw", freeze(self.raw or {}))
+        self._check_carries(self.latency, where)
+
+    def _check_carries(self, kind: LatencyKind, where: str) -> None:
+        lacking = [n for n, c in self.classes.items() if not c.carries(kind)]
+        if lacking:
+            raise LatencyModelError(
+                f"{where}: latency {kind.value!r} needs planes that class(es) {lacking} do not carry "
+                f"(the model carries {', '.join(k.value for k in self.kinds())})", parameter="latency",
+                value=kind.value)
+
+    # ------------------------------------------------------------------ the latency charged
+    def kinds(self) -> tuple[LatencyKind, ...]:
+        """The latency kinds every class of the model carries the planes of."""
+        return tuple(k for k in LatencyKind if all(c.carries(k) for c in self.classes.values()))
+
+    @property
+    def default_latency(self) -> LatencyKind:
+        """The document's ``planner_latency``, else ``per-type`` where every class carries both
+        planes, else ``paper``."""
+        named = self.raw.get("planner_latency") if self.raw else None
+        if named is not None:
+            return LatencyKind(named)
+        return LatencyKind.PER_TYPE if LatencyKind.PER_TYPE in self.kinds() else LatencyKind.PAPER
+
+    @property
+    def latency(self) -> LatencyKind:
+        """The latency the planner charges with this model."""
+        return self.selected if self.selected is not None else self.default_latency
+
+    def with_latency(self, latency: "LatencyKind | str | None") -> "LatencyModel":
+        """The same model charging ``latency`` (a :class:`LatencyKind` or its name; None: the
+        model's default).
+
+        Raises
+        ------
+        LatencyModelError
+            An unknown name, or a class without the planes it needs (naming ``latency``).
+        """
+        if latency is None:
+            return self
+        kind = LatencyKind.parse(latency)
+        self._check_carries(kind, self.source_path or "latency model")
+        return replace(self, selected=kind)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -204,14 +417,24 @@ class LatencyModel:
         weights: Mapping[str, tuple[float, float, float]],
         lengths_km: Mapping[str, float],
         provenance: Mapping[str, Any] | None = None,
+        *,
+        truck_weights: Mapping[str, tuple[float, float, float]] | None = None,
+        car_weights: Mapping[str, tuple[float, float, float]] | None = None,
+        planes: Mapping[str, Any] | None = None,
     ) -> "LatencyModel":
-        """Build a model from plain weights (tests, what-if studies)."""
+        """Build a model from plain weights (tests, what-if studies): the all-vehicle plane
+        per class, optionally the trucks' and cars' planes (``truck_weights``, ``car_weights``)
+        and the all-vehicle maximum of planes (``planes``: class -> list of planes)."""
         missing = [n for n in weights if n not in lengths_km]
         if missing:
             raise LatencyModelError(f"latency model: no length_km for class(es) {missing}")
         classes = {
             name: ClassLatency(name=name, length_km=lengths_km[name],
-                               w=tuple(w) if isinstance(w, (list, tuple, np.ndarray)) else w)
+                               w=tuple(w) if isinstance(w, (list, tuple, np.ndarray)) else w,
+                               **{k: (None if v.get(name) is None else tuple(map(tuple, v[name])) if k == "planes"
+                                      else tuple(v[name]))
+                                  for k, v in (("w_truck", truck_weights or {}), ("w_car", car_weights or {}),
+                                               ("planes", planes or {}))})
             for name, w in weights.items()
         }
         return cls(classes=classes, provenance=dict(provenance or {"source": "user"}))
@@ -236,8 +459,19 @@ class LatencyModel:
         if not isinstance(data, Mapping):
             raise LatencyModelError(f"{where}: expected a JSON object")
         _known(where, "", data, TOP_KEYS)
-        if data.get("schema") != SCHEMA:
-            raise LatencyModelError(f"{where}: field 'schema' must be {SCHEMA!r}, got {data.get('schema')!r}")
+        if data.get("schema") not in SCHEMAS:
+            raise LatencyModelError(f"{where}: field 'schema' must be {SCHEMA!r} (or {SCHEMAS[0]!r}), "
+                                    f"got {data.get('schema')!r}")
+        v1 = data.get("schema") == SCHEMAS[0]
+        if v1:
+            for k in V2_TOP_KEYS:
+                if k in data:
+                    raise LatencyModelError(f"{where}: field {k!r} needs schema {SCHEMA!r}, the document says "
+                                            f"{SCHEMAS[0]!r}")
+        named = data.get("planner_latency")
+        if named is not None and named not in {k.value for k in LatencyKind}:
+            raise LatencyModelError(f"{where}: field 'planner_latency' is {named!r}, expected one of "
+                                    f"{', '.join(k.value for k in LatencyKind)}")
         units = data.get("units")
         if units is not None:
             if not isinstance(units, Mapping):
@@ -252,6 +486,11 @@ class LatencyModel:
             raise LatencyModelError(f"{where}: field 'classes' must be a non-empty object")
         classes: dict[str, ClassLatency] = {}
         for name, c in raw_classes.items():
+            if v1 and isinstance(c, Mapping):
+                for k in V2_CLASS_KEYS:
+                    if k in c:
+                        raise LatencyModelError(f"{where}: field 'classes.{name}.{k}' needs schema {SCHEMA!r}, the "
+                                                f"document says {SCHEMAS[0]!r}")
             classes[name] = _class_from_dict(where, name, c)
         prov = data.get("provenance") or {}
         if not isinstance(prov, Mapping):
@@ -324,20 +563,51 @@ class LatencyModel:
                 "whose product is finite)")
         return w
 
+    def edge_latency(self, class_names: tuple[str, ...], edge_class: np.ndarray,
+                     length_km: np.ndarray) -> EdgeLatency:
+        """Per-edge planes of delivering trucks and nominal traffic under :attr:`latency`,
+        scaled by ``len_e / L_class`` (arguments as for :meth:`edge_weights`)."""
+        kind = self.latency
+        if kind is LatencyKind.PAPER:
+            return EdgeLatency.of_weights(self.edge_weights(class_names, edge_class, length_km))
+        self.edge_weights(class_names, edge_class, length_km)  # the classes and the all-vehicle overflow check
+        length = np.asarray(length_km, dtype=float)
+        out = []
+        for t in (0, 1):
+            per_class = [np.asarray(self.classes[c].planes_of(kind)[t], dtype=float) / self.classes[c].length_km
+                         for c in class_names]
+            k = max(len(p) for p in per_class)
+            # a class with fewer planes repeats its last one (the maximum is unchanged)
+            stack = np.stack([np.concatenate([p, np.repeat(p[-1:], k - len(p), axis=0)]) for p in per_class])
+            with np.errstate(over="ignore"):
+                w = stack[edge_class] * length[:, None, None]
+            if not np.all(np.isfinite(w)):
+                e = int(np.flatnonzero(~np.all(np.isfinite(w), axis=(1, 2)))[0])
+                raise LatencyModelError(
+                    f"{self.source_path or 'latency model'}: class {class_names[int(edge_class[e])]!r}: the "
+                    f"{('trucks', 'cars')[t]}' planes on a {float(length[e]):g} km edge (edge {e}) overflow "
+                    "(expected weights and lengths whose product is finite)")
+            out.append(w)
+        return EdgeLatency(kind, out[0], out[1])
+
     def to_dict(self) -> dict[str, Any]:
         """The JSON document (the original one when read from file, else rebuilt): a plain,
-        mutable copy."""
+        mutable copy. A latency selected other than the document's default is written as its
+        ``planner_latency`` (schema /2)."""
         if self.raw:
-            return thaw(self.raw)
-        return {
-            "schema": SCHEMA,
-            "units": dict(UNITS),
-            "classes": {
-                n: {"length_km": c.length_km, "w": list(c.w), **({"fit": thaw(c.fit)} if c.fit else {})}
-                for n, c in self.classes.items()
-            },
-            "provenance": thaw(self.provenance),
-        }
+            doc = thaw(self.raw)
+        else:
+            doc = {
+                "schema": SCHEMA,
+                "units": dict(UNITS),
+                "classes": {n: _class_to_dict(c) for n, c in self.classes.items()},
+                "provenance": thaw(self.provenance),
+            }
+        if self.selected is not None and self.selected is not self.default_latency:
+            doc["schema"] = SCHEMA
+            doc = {k: doc[k] for k in ("schema", "units") if k in doc} | {"planner_latency": self.selected.value} \
+                | {k: v for k, v in doc.items() if k not in ("schema", "units", "planner_latency")}
+        return doc
 
 
 #: What ``str.splitlines`` breaks lines at.
@@ -379,6 +649,19 @@ def _number(where: str, field_name: str, v: Any, *, minimum: float | None = None
     return float(v)
 
 
+def _class_to_dict(c: ClassLatency) -> dict[str, Any]:
+    """A class's entry of the document (a model built in code)."""
+    d: dict[str, Any] = {"length_km": c.length_km, "w": list(c.w)}
+    if c.w_truck is not None:
+        d["w_truck"], d["w_car"] = list(c.w_truck), list(c.w_car)
+    if c.fit:
+        d["fit"] = thaw(c.fit)
+    pieces = {k: [list(p) for p in getattr(c, k)] for k in PIECE_KEYS if getattr(c, k) is not None}
+    if pieces:
+        d["piecewise"] = pieces
+    return d
+
+
 def _class_from_dict(where: str, name: Any, c: Any) -> ClassLatency:
     """One entry of ``classes``, checked field by field."""
     if not isinstance(name, str) or not name:
@@ -401,14 +684,25 @@ def _class_from_dict(where: str, name: Any, c: Any) -> ClassLatency:
         raise LatencyModelError(f"{where}: classes.{name}.w must have 3 numbers [w0, w1, w2], got {len(raw_w)}")
     w = tuple(float(v) for v in raw_w)
     length_km = float(c["length_km"])
+    typed = {}
+    for key in V2_CLASS_KEYS:
+        v = c.get(key)
+        if v is None:
+            typed[key] = None
+        elif not isinstance(v, (list, tuple)) or len(v) != 3 or not all(_is_number(x) for x in v):
+            raise LatencyModelError(f"{where}: classes.{name}.{key} must be 3 numbers [w0, w1, w2], got {v!r}")
+        else:
+            typed[key] = tuple(float(x) for x in v)
+    pieces = {k: None for k in PIECE_KEYS}
+    if c.get("piecewise") is not None:
+        pieces = _check_piecewise(where, name, c["piecewise"])
     # the checks of a ClassLatency, with the file named
-    problem = _class_problem(SimpleNamespace(name=name, length_km=length_km, w=w, domain=None, fit={}))
+    problem = _class_problem(SimpleNamespace(name=name, length_km=length_km, w=w, domain=None, fit={}, **typed,
+                                             **pieces))
     if problem:
         raise LatencyModelError(f"{where}: class {name!r}: {problem}")
     if c.get("w_s") is not None:
         _check_w_s(where, name, c["w_s"], w)
-    if c.get("piecewise") is not None:
-        _check_piecewise(where, name, c["piecewise"])
     fit = c.get("fit") or {}
     if not isinstance(fit, Mapping):
         raise LatencyModelError(f"{where}: classes.{name}.fit must be an object, got {fit!r}")
@@ -435,7 +729,7 @@ def _class_from_dict(where: str, name: Any, c: Any) -> ClassLatency:
                            max_truck_flow_veh_h=vals["max_truck_flow_veh_h"],
                            latency_multiple=vals["latency_multiple"],
                            free_flow_latency_h=vals["free_flow_latency_h"])
-    return ClassLatency(name=name, length_km=length_km, w=w, domain=domain, fit=dict(fit))
+    return ClassLatency(name=name, length_km=length_km, w=w, domain=domain, fit=dict(fit), **typed, **pieces)
 
 
 def _check_w_s(where: str, name: str, w_s: Any, w: tuple[float, float, float]) -> None:
@@ -453,15 +747,24 @@ def _check_w_s(where: str, name: str, w_s: Any, w: tuple[float, float, float]) -
                                     "(expected the two to agree; w is in hours)")
 
 
-def _check_piecewise(where: str, name: str, pw: Any) -> None:
+def _check_piecewise(where: str, name: str, pw: Any) -> dict[str, tuple[Plane, ...] | None]:
+    """The planes of ``piecewise`` (all vehicles, trucks, cars; None where absent), each a
+    list of [w0, w1, w2] of finite numbers >= 0 (their convexity is the class's check)."""
     f = f"classes.{name}.piecewise"
     if not isinstance(pw, Mapping):
         raise LatencyModelError(f"{where}: field {f!r} must be an object, got {pw!r}")
-    planes = pw.get("planes")
-    if planes is not None and (not isinstance(planes, list) or not all(
-            isinstance(p, list) and len(p) == 3 and all(_is_number(v) and math.isfinite(v) and v >= 0 for v in p)
-            for p in planes)):
-        raise LatencyModelError(f"{where}: field '{f}.planes' must be a list of [w0, w1, w2] of finite numbers >= 0")
+    out: dict[str, tuple[Plane, ...] | None] = {}
+    for key in PIECE_KEYS:
+        planes = pw.get(key)
+        if planes is not None and (not isinstance(planes, list) or not planes or not all(
+                isinstance(p, list) and len(p) == 3 and all(_is_number(v) and math.isfinite(v) and v >= 0 for v in p)
+                for p in planes)):
+            raise LatencyModelError(f"{where}: field '{f}.{key}' must be a non-empty list of [w0, w1, w2] of finite "
+                                    "numbers >= 0")
+        out[key] = None if planes is None else tuple(tuple(float(v) for v in p) for p in planes)
+    if (out["truck_planes"] is None) != (out["car_planes"] is None):
+        raise LatencyModelError(f"{where}: fields '{f}.truck_planes' and '{f}.car_planes' come together, got one")
+    return out
 
 
 def default_latency_model() -> LatencyModel:

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .latency import EdgeLatency
 from .scenario import Scenario
 from .verification import departures_trucks_h
 
@@ -49,28 +50,32 @@ def edge_latency_h(weights: np.ndarray, x_veh_h: np.ndarray, f0_veh_h: np.ndarra
     return weights[:, 0] + weights[:, 1] * x_veh_h + weights[:, 2] * (x_veh_h + f0_veh_h)
 
 
-def compute_metrics(scenario: Scenario, weights: np.ndarray, x: np.ndarray, y: np.ndarray, *, gamma: float,
-                    drone_parcels_h: np.ndarray | None = None) -> Metrics:
+def compute_metrics(scenario: Scenario, latency: EdgeLatency | np.ndarray, x: np.ndarray, y: np.ndarray, *,
+                    gamma: float, drone_parcels_h: np.ndarray | None = None) -> Metrics:
     """The metrics of SPEC section 4 from edge truck flows x (veh/h) and arrivals y (trucks/h).
+
+    ``latency`` is the problem's :class:`~bimodal.latency.EdgeLatency`: delivering trucks are
+    charged its trucks' latency in LR and nominal traffic its cars' latency in LS (SPEC
+    section 9); per-edge weights (n_edges, 3) are the paper's single plane for both.
 
     With several hubs or drone limits (SPEC section 8), ``drone_parcels_h`` gives the parcels
     on every drone edge of ``scenario.ops``: LA and the cost are then summed over the drone
     edges and hubs with their own latencies and prices.
     """
+    lat = latency if isinstance(latency, EdgeLatency) else EdgeLatency.of_weights(latency)
     if not scenario.is_paper_case:
-        return _operations_metrics(scenario, weights, x, y, gamma, drone_parcels_h)
+        return _operations_metrics(scenario, lat, x, y, gamma, drone_parcels_h)
     net = scenario.network
     m = scenario.parcels_per_truck
     d = scenario.demand_parcels_h
     f0 = net.nominal_flow_veh_h
-    lat = edge_latency_h(weights, x, f0)
     dR = m * y
     dA = d - dR
-    LR = m * float(x @ lat)
+    LR = m * float(x @ lat.truck_h(x, f0))
     LA = float(dA @ scenario.drone_latency_h)
     D = float(d.sum())
     L = (LR + LA) / D
-    LS = float(f0 @ lat) / scenario.beta_veh_h
+    LS = float(f0 @ lat.car_h(x, f0)) / scenario.beta_veh_h
     cost = scenario.truck_cost_usd_h * float(y.sum()) + scenario.drone_cost_usd_h * float(dA.sum())
     return Metrics(
         societal_latency_h=LS,
@@ -85,7 +90,7 @@ def compute_metrics(scenario: Scenario, weights: np.ndarray, x: np.ndarray, y: n
     )
 
 
-def _operations_metrics(scenario: Scenario, weights: np.ndarray, x: np.ndarray, y: np.ndarray, gamma: float,
+def _operations_metrics(scenario: Scenario, lat: EdgeLatency, x: np.ndarray, y: np.ndarray, gamma: float,
                         a: np.ndarray | None) -> Metrics:
     net = scenario.network
     ops = scenario.ops
@@ -94,12 +99,11 @@ def _operations_metrics(scenario: Scenario, weights: np.ndarray, x: np.ndarray, 
     d = scenario.demand_parcels_h
     a = np.zeros(de.n_edges) if a is None else np.asarray(a, dtype=float)
     f0 = net.nominal_flow_veh_h
-    lat = edge_latency_h(weights, x, f0)
-    LR = m * float(x @ lat)
+    LR = m * float(x @ lat.truck_h(x, f0))
     LA = float(a @ de.latency_h)
     D = float(d.sum())
     L = (LR + LA) / D
-    LS = float(f0 @ lat) / scenario.beta_veh_h
+    LS = float(f0 @ lat.car_h(x, f0)) / scenario.beta_veh_h
     t = departures_trucks_h(scenario, x)
     cost = float(H.truck_cost_usd_h @ t + de.cost_usd_parcel @ a)
     flown = float(a.sum())

@@ -22,7 +22,7 @@ from ._sparse import diagonal_csc, transpose_times
 from .errors import InfeasibleError, InputError
 from .formulation import (AllPaths, Formulation, GivenPaths, KShortestPaths, LinkForm, PathWriting,
                           resolve_formulation)
-from .latency import LatencyModel
+from .latency import EdgeLatency, LatencyModel
 from .layouts import (ExplicitPathLayout, HopLayout, Layout, LiftedPathLayout, LinkLayout, QPRows,
                       build_hop_layout, build_link_layout, build_path_layout)
 from .layouts.hub_paths import build_hub_path_layout
@@ -99,7 +99,11 @@ class DeliveryProblem:
         for the link form, or for the link relaxation of P_K (``is_relaxation``), a
         :class:`~bimodal.layouts.HopLayout` or a path-variable layout for a path form.
     weights
-        Per-edge latency weights, shape (n_edges, 3): w0 [h], w1, w2 [h per veh/h].
+        Per-edge all-vehicle latency weights (the paper's plane), shape (n_edges, 3): w0 [h],
+        w1, w2 [h per veh/h]; free-flow times for path sets.
+    latency
+        The latency the objective charges (``latency_model.latency``): the planes of
+        delivering trucks and of nominal traffic per edge (SPEC section 9).
     qp
         The quadratic program over ``z`` (objective in seconds).
     scope
@@ -124,6 +128,11 @@ class DeliveryProblem:
     cheapest_budget_usd_h: float
     build_seconds: float
     objective_scale: float = OBJECTIVE_SCALE
+    latency: EdgeLatency | None = None
+
+    def __post_init__(self) -> None:
+        if self.latency is None:  # the paper's: the all-vehicle plane for trucks and cars
+            object.__setattr__(self, "latency", EdgeLatency.of_weights(self.weights))
 
     @property
     def formulation(self) -> str:
@@ -161,7 +170,7 @@ class DeliveryProblem:
         """The same instance at another gamma, reusing the layout and constraint rows."""
         t0 = time.perf_counter()
         g = check_gamma(gamma)
-        T = objective_terms(self.scenario, self.weights, g)
+        T = objective_terms(self.scenario, self.latency, g)
         old = self.qp
         rows = QPRows(A_eq=old.A_eq, b_eq=old.b_eq, A_ineq=old.A_ineq, b_ineq=old.b_ineq)
         qp = _qp(self.layout, rows, T)
@@ -169,6 +178,7 @@ class DeliveryProblem:
             scenario=self.scenario, latency_model=self.latency_model, gamma=g, drones=self.drones, form=self.form,
             layout=self.layout, weights=self.weights, terms=T, qp=qp, scope=self.scope,
             cheapest_budget_usd_h=self.cheapest_budget_usd_h, build_seconds=time.perf_counter() - t0,
+            latency=self.latency,
         )
 
 
@@ -184,17 +194,24 @@ def check_gamma(gamma: float) -> float:
     return g
 
 
-def objective_terms(scenario: Scenario, weights: np.ndarray, gamma: float) -> ObjectiveTerms:
-    """The coefficients of J in link space (SPEC section 5), hours."""
+def objective_terms(scenario: Scenario, latency: EdgeLatency | np.ndarray, gamma: float) -> ObjectiveTerms:
+    """The coefficients of J in link space (SPEC sections 5 and 9), hours.
+
+    ``latency`` is the problem's :class:`~bimodal.latency.EdgeLatency` (an affine kind: the
+    trucks' plane in LR, the cars' plane in LS), or the paper's all-vehicle weights
+    (n_edges, 3) for both.
+    """
+    lat = latency if isinstance(latency, EdgeLatency) else EdgeLatency.of_weights(latency)
     m = scenario.parcels_per_truck
     D = scenario.total_demand_parcels_h
     beta = scenario.beta_veh_h
     f0 = scenario.network.nominal_flow_veh_h
-    w0, w1, w2 = weights[:, 0], weights[:, 1], weights[:, 2]
+    wT, wC = lat.truck_plane, lat.car_plane
+    w0, w1, w2 = wT[:, 0], wT[:, 1], wT[:, 2]
     lA = scenario.drone_latency_h
     d = scenario.demand_parcels_h
-    ls_x = (w1 + w2) * f0 / beta
-    ls_const = float(np.dot(f0, w0 + w2 * f0) / beta)
+    ls_x = (wC[:, 1] + wC[:, 2]) * f0 / beta
+    ls_const = float(np.dot(f0, wC[:, 0] + wC[:, 2] * f0) / beta)
     return ObjectiveTerms(
         p_x=2.0 * gamma * m * (w1 + w2) / D,
         q_x=gamma * m * (w0 + w2 * f0) / D + (1.0 - gamma) * ls_x,
@@ -282,7 +299,9 @@ def build_problem(
     scenario
         The delivery scenario.
     latency_model
-        Per-class latency weights (every class of the network must be present).
+        Per-class latency weights (every class of the network must be present); the latency
+        the objective charges is its :attr:`~bimodal.latency.LatencyModel.latency` (the
+        scenario's ``latency`` where the model has none selected; SPEC section 9).
     gamma
         Weight of parcel latency against societal latency, in [0, 1].
     drones
@@ -317,6 +336,8 @@ def build_problem(
     """
     t0 = time.perf_counter()
     g = check_gamma(gamma)
+    if scenario.latency is not None and latency_model.selected is None:
+        latency_model = latency_model.with_latency(scenario.latency)  # the scenario's, unless the model's is chosen
     if drones and scenario.drones_unavailable:
         raise InputError(f"scenario {scenario.name!r} has no drones to plan with ({scenario.drones_unavailable}); "
                          "plan without drones", parameter="drones")
@@ -331,8 +352,10 @@ def build_problem(
                                    path_hessian=path_hessian, max_paths=max_paths)
     net = scenario.network
     weights = latency_model.edge_weights(net.class_names, net.edge_class, net.length_km)
+    latency = latency_model.edge_latency(net.class_names, net.edge_class, net.length_km)
     if not scenario.is_paper_case or layout is HubLinkLayout:
-        return _build_operations_problem(scenario, latency_model, g, drones, form, weights, t0, x_unit_veh_h)
+        return _build_operations_problem(scenario, latency_model, g, drones, form, weights, latency, t0,
+                                         x_unit_veh_h)
     scope = path_scope(scenario, weights, form)
     kind = layout or layout_for(form)
     _check_feasible(scenario, drones, scope.reachable, scope.how)
@@ -354,17 +377,17 @@ def build_problem(
                                       rhs, lifted=kind is LiftedPathLayout)
     else:
         raise InputError(f"layout: unknown layout {kind!r}", parameter="layout", value=kind)
-    T = objective_terms(scenario, weights, g)
+    T = objective_terms(scenario, latency, g)
     return DeliveryProblem(
         scenario=scenario, latency_model=latency_model, gamma=g, drones=drones, form=form, layout=lay,
         weights=weights, terms=T, qp=_qp(lay, rows, T), scope=scope,
         cheapest_budget_usd_h=cheapest_budget_usd_h(scenario, scope.reachable),
-        build_seconds=time.perf_counter() - t0,
+        build_seconds=time.perf_counter() - t0, latency=latency,
     )
 
 
 def _build_operations_problem(scenario: Scenario, latency_model: LatencyModel, gamma: float, drones: bool,
-                              form: Formulation, weights: np.ndarray, t0: float,
+                              form: Formulation, weights: np.ndarray, latency: EdgeLatency, t0: float,
                               x_unit: float | None) -> DeliveryProblem:
     """Several hubs or drone limits (SPEC section 8): the link form over hubs and drone edges."""
     ops = scenario.ops
@@ -380,11 +403,11 @@ def _build_operations_problem(scenario: Scenario, latency_model: LatencyModel, g
         paths, path_hub, how = _paths_from_every_hub(scenario, weights, form)
         lay, rows = build_hub_path_layout(scenario, ops, drones, paths, path_hub)
         reachable[paths.end_node] = True
-    T = objective_terms(scenario, weights, gamma)
+    T = objective_terms(scenario, latency, gamma)
     return DeliveryProblem(
         scenario=scenario, latency_model=latency_model, gamma=gamma, drones=drones, form=form, layout=lay,
         weights=weights, terms=T, qp=_qp(lay, rows, T), scope=PathScope(reachable=reachable, paths=paths, how=how),
-        cheapest_budget_usd_h=cheapest, build_seconds=time.perf_counter() - t0,
+        cheapest_budget_usd_h=cheapest, build_seconds=time.perf_counter() - t0, latency=latency,
     )
 
 

@@ -500,7 +500,7 @@ def _plan_from_document(doc: dict[str, Any], p: Path, scenario: Scenario | None,
     if a is not None and a.shape != (scenario.ops.drone_edges.n_edges,):
         raise InputError(f"{p}: {a.size} drone-edge flows, expected {scenario.ops.drone_edges.n_edges}",
                          parameter="path")
-    metrics = compute_metrics(scenario, model.edge_weights(net.class_names, net.edge_class, net.length_km), x, y,
+    metrics = compute_metrics(scenario, model.edge_latency(net.class_names, net.edge_class, net.length_km), x, y,
                               gamma=gamma, drone_parcels_h=a)
     for k, v in doc["metrics"].items():
         got = getattr(metrics, k)

@@ -24,7 +24,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import BimodalError, InputError
-from .latency import one_line
+from .latency import LatencyKind, one_line
 from .network import FOOT_KM, MAX_LENGTH_KM, MAX_RATE_H, RoadNetwork, freeze, great_circle_km, planar_distance_km
 from .operations import Hubs, Operations, drone_edges, pair_distance_km
 
@@ -92,6 +92,9 @@ class Scenario:
     drones_unavailable
         Why drones cannot fly in this scenario ("" if they can): a network without node
         coordinates and no ``[drone] distances`` file. Its operations then let no parcel fly.
+    latency
+        The latency the planner charges (``[solve] latency``, SPEC section 9), or None for
+        the latency model's; a model's explicit selection (``--latency``) wins.
     """
 
     name: str
@@ -118,6 +121,7 @@ class Scenario:
     coord_epsg: int | None = None
     assumptions: tuple[str, ...] = ()
     drones_unavailable: str = ""
+    latency: LatencyKind | None = None
 
     def __post_init__(self) -> None:
         where = f"scenario {self.name!r}"
@@ -126,6 +130,9 @@ class Scenario:
         for nm in ("name", "title", "source", "drones_unavailable"):
             if not isinstance(getattr(self, nm), str):
                 raise InputError(f"{where}: {nm} is {getattr(self, nm)!r}, expected a string")
+        if self.latency is not None and not isinstance(self.latency, LatencyKind):
+            raise InputError(f"{where}: latency is {self.latency!r}, expected a LatencyKind or None",
+                             parameter="latency", value=self.latency)
         for nm, optional in (("hub", False), ("max_path_edges", False), ("k_shortest", True),
                              ("coord_epsg", True)):
             v = getattr(self, nm)
@@ -628,6 +635,8 @@ def _scenario_from_dict(
         coord_epsg=extra["epsg"],
         assumptions=tuple(extra["assumptions"]),
         drones_unavailable=no_drones,
+        latency=None if "latency" not in solve.data
+        else LatencyKind(solve.choice("latency", tuple(k.value for k in LatencyKind))),
     ))
 
 

@@ -386,7 +386,9 @@ def setup_hash(scenario: Scenario, latency_model: LatencyModel, gamma: float, dr
         h.update(str(arr.shape).encode() + arr.tobytes())
     first = [float(getattr(hb, f)[0]) for f in ("truck_fleet_trucks_h", "drone_fleet_parcels_h", "drone_range_km",
                                                  "drone_speed_km_h", "truck_cost_usd_h", "drone_cost_usd_h")]
-    weights = {n: [c.length_km, list(c.w)] for n, c in sorted(latency_model.classes.items())}
+    kind = latency_model.latency  # the planes charged (the paper's plane keeps its old key)
+    weights = {n: [c.length_km, list(c.w)] + ([] if kind.value == "paper" else [kind.value, c.planes_of(kind)])
+               for n, c in sorted(latency_model.classes.items())}
     h.update(json.dumps([scenario.coord_system, scenario.coord_unit_km, repr(first), weights, repr(float(gamma)),
                          bool(drones), FORMULATION, SOLVER]).encode())
     for z in ops.zones:

@@ -132,3 +132,69 @@ def test_model_document_loads_and_carries_provenance(tmp_path):
     assert "r2" in cls["piecewise"] and cls["piecewise"]["planes"]
     assert raw["provenance"]["source"] == "sumo-calibration"
     assert not list(tmp_path.glob("*.tmp"))
+
+
+# ------------------------------------------------------------------------------ per vehicle type (SPEC 9)
+def _typed_records(w_truck_s, w_car_s, ratios=(0.001, 0.003, 0.01, 0.03, 0.1), flows=range(10, 3001, 100)):
+    """Noise-free runs whose trucks and cars follow known planes (seconds); the all-vehicle
+    mean is their mix by count, as a run's mean over every vehicle is."""
+    out = []
+    for r in ratios:
+        for f in flows:
+            t = r * f
+            n_trucks, n_cars = int(round(t)), int(round(f - t))
+            lt = w_truck_s[0] + w_truck_s[1] * t + w_truck_s[2] * f
+            lc = w_car_s[0] + w_car_s[1] * t + w_car_s[2] * f
+            n = n_trucks + n_cars
+            out.append({"ratio": r, "total_flow_veh_h": float(f), "seed": 0, "n_scheduled": n,
+                        "n_trucks": n_trucks, "n_cars": n_cars,
+                        "latency_s": (n_trucks * lt + n_cars * lc) / n,
+                        "truck_latency_s": lt if n_trucks else None, "car_latency_s": lc if n_cars else None,
+                        "teleports": 0, "collisions": 0, "distorted": False, "latency_lower_bound": False})
+    return out
+
+
+def test_per_type_fit_recovers_known_planes_and_writes_them():
+    from bimodal.calibration.fit import Shape
+    from bimodal.latency import LatencyKind
+
+    w_truck, w_car = (55.0, 0.3, 0.004), (38.0, 0.05, 0.003)
+    recs = _typed_records(w_truck, w_car)
+    f = fit_class("two-lane", 0.5, recs)
+    assert set(f.types) == {"truck", "car"}
+    np.testing.assert_allclose(f.types["truck"].plane.w * 3600, w_truck, rtol=1e-6)
+    np.testing.assert_allclose(f.types["car"].plane.w * 3600, w_car, rtol=1e-6)
+    # runs without trucks carry no trucks' latency: not fitted on
+    assert f.types["truck"].in_fit.sum() < f.in_domain.sum() == f.types["car"].in_fit.sum()
+    doc = model_document({"two-lane": f}, {"note": "test"})
+    assert doc["planner_latency"] == "per-type"
+    m = LatencyModel.from_dict(json.loads(json.dumps(doc)))
+    c = m.classes["two-lane"]
+    np.testing.assert_allclose(np.array(c.w_truck) * 3600, w_truck, rtol=1e-6)
+    np.testing.assert_allclose(np.array(c.w_car) * 3600, w_car, rtol=1e-6)
+    assert m.latency is LatencyKind.PER_TYPE and set(m.kinds()) == set(LatencyKind)
+    # the shape max-of-planes writes the planes per vehicle type and their domain
+    doc = model_document({"two-lane": f}, {"note": "test"}, Shape.MAX_OF_PLANES)
+    assert doc["planner_latency"] == "max-of-planes"
+    pw = doc["classes"]["two-lane"]["piecewise"]
+    assert pw["domain"] == f.domain and pw["truck_planes"] and pw["car_planes"]
+    m = LatencyModel.from_dict(json.loads(json.dumps(doc)))
+    assert m.latency is LatencyKind.MAX_OF_PLANES
+    # one true plane: the max of planes predicts it
+    tp = np.array(m.classes["two-lane"].truck_planes) * 3600
+    flows = np.array([10.0, 1000.0, 3000.0])
+    got = (tp[:, 0][None] + tp[:, 1][None] * 0.05 * flows[:, None] + tp[:, 2][None] * flows[:, None]).max(axis=1)
+    np.testing.assert_allclose(got, w_truck[0] + w_truck[1] * 0.05 * flows + w_truck[2] * flows, rtol=1e-5)
+
+
+def test_weighted_plane_follows_the_runs_with_more_vehicles():
+    truck = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    total = 10 * truck
+    y = 1.0 + 0.5 * truck
+    y_bad = y.copy()
+    y_bad[0] += 5.0  # a run with one truck, far off
+    w = np.array([1.0, 1000, 1000, 1000, 1000, 1000])
+    assert np.abs(fit_plane(truck, total, y_bad, weights=w).predict(truck, total) - y)[1:].max() < 0.01
+    assert np.abs(fit_plane(truck, total, y_bad).predict(truck, total) - y)[1:].max() > 0.1
+    with pytest.raises(InputError, match="weights"):
+        fit_plane(truck, total, y, weights=-w)

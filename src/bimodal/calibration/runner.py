@@ -31,7 +31,7 @@ from typing import Any, Mapping
 from ..errors import InputError
 from ..fileio import atomic_directory, atomic_write_text, check_replaceable_dir, check_writable_dir
 from ..latency import LatencyModel
-from .fit import check_latency_multiple, fit_class, free_flow_latency_h, model_document, write_model
+from .fit import Shape, check_latency_multiple, fit_class, free_flow_latency_h, model_document, write_model
 from .road import ROADS, ClassSetup, SimSettings, default_setup, setup_description, sumo_version
 from .sweep import Grid, PointCache, SweepPoint, grid_points, make_grid, run_sweep
 
@@ -90,6 +90,7 @@ def calibrate(
     latency_multiple: float = 2.0,
     pieces: int = 3,
     early_stop: bool = True,
+    shape: Shape | str = Shape.PLANE,
 ) -> CalibrationResult:
     """Run (or resume) a SUMO sweep, fit it and write the latency model.
 
@@ -129,6 +130,11 @@ def calibrate(
         latency (the fit domain's limit): such a point is outside the domain, its record
         keeps the lower bound, and the fitted model is the same as without the stop. False
         simulates every point to the end (full latency curves in the figures).
+    shape
+        The latency the written model makes the planner charge (SPEC section 9):
+        ``plane`` (the trucks' and cars' planes) or ``max-of-planes`` (their maxima of
+        ``pieces`` planes, a cone program). Either way the model carries the paper's
+        all-vehicle plane, the per-type planes and the maxima of planes with the fit domain.
 
     Raises
     ------
@@ -142,14 +148,16 @@ def calibrate(
     """
     t0 = time.perf_counter()
     _check_arguments(road, workers, seed, early_stop, latency_multiple, pieces)
+    shape = Shape.parse(shape)
     g = make_grid(grid, ratios, flow_step_veh_h)
     cache_dir = _check_outputs(road, out, plots_dir, cache_dir)
     plan = _plan_sweep(road, g, seed, early_stop, cache_dir)
     sweep = _run_sweep(plan, workers, scheduler, progress, latency_multiple, early_stop)
     fits = _fit_classes(plan.roads, sweep.by_class, latency_multiple, pieces)
     provenance = _provenance(plan, sweep, road=road, grid=grid, ratios=ratios, flow_step_veh_h=flow_step_veh_h,
-                             seed=seed, early_stop=early_stop, latency_multiple=latency_multiple, pieces=pieces)
-    doc = model_document(fits, provenance)
+                             seed=seed, early_stop=early_stop, latency_multiple=latency_multiple, pieces=pieces,
+                             shape=shape)
+    doc = model_document(fits, provenance, shape)
     model, figures = _write_outputs(doc, fits, sweep.by_class, out, plots_dir)
     wall = time.perf_counter() - t0
     return CalibrationResult(sweep.by_class, fits, doc, model, Path(out) if out is not None else None,
@@ -363,7 +371,7 @@ def _point_flags(records: list) -> dict[str, int]:
 
 def _provenance(plan: _SweepPlan, sweep: _SweepOutcome, *, road: str, grid: str, ratios: int | None,
                 flow_step_veh_h: float | None, seed: int, early_stop: bool, latency_multiple: float,
-                pieces: int) -> dict[str, Any]:
+                pieces: int, shape: Shape = Shape.PLANE) -> dict[str, Any]:
     """The model's provenance: the command, SUMO, the grid, the fit's rules, the set-ups,
     the points' flags, SUMO's wall time and the logged sweep runs of this cache."""
     roads, by_class = plan.roads, sweep.by_class
@@ -376,7 +384,8 @@ def _provenance(plan: _SweepPlan, sweep: _SweepOutcome, *, road: str, grid: str,
         + (f" --ratios {ratios}" if ratios is not None else "")
         + (f" --flow-step {flow_step_veh_h:g}" if flow_step_veh_h is not None else "")
         + f" --seed {seed}"
-        + ("" if early_stop else " --no-early-stop"),
+        + ("" if early_stop else " --no-early-stop")
+        + ("" if shape is Shape.PLANE else f" --shape {shape.value}"),
         "sumo_version": sumo_version(),
         "sumo_api": apis,
         "python": platform.python_version(),
@@ -390,6 +399,9 @@ def _provenance(plan: _SweepPlan, sweep: _SweepOutcome, *, road: str, grid: str,
                         "points with unfinished vehicles at the cap, points >= latency_multiple x free-flow "
                         "(measured, or proven by an early stop)",
             "piecewise_pieces": pieces,
+            "per_type": "trucks' and cars' planes (and maxima of planes) on the same points, fitted to the runs' "
+                        "trucks-only and cars-only mean latencies, weighted by the run's trucks (cars)",
+            "shape": shape.value,
         },
         "setup": {r: setup_description(s) for r, s in plan.setups.items()},
         "point_flags": flags,
