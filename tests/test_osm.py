@@ -135,6 +135,23 @@ def test_lengths_along_the_geometry_by_hand(net):
         "LINESTRING (13.4000000 52.5000000, 13.4010000 52.5003000, 13.4020000 52.5000000)"
 
 
+def test_a_node_is_kept_where_the_lanes_change(tmp_path):
+    def street(second_lanes: str) -> osm.OsmNetwork:
+        f = tmp_path / f"street{second_lanes}.osm"
+        f.write_text('<osm version="0.6">' + "".join(f'<node id="{i}" lat="52.5" lon="{13.4 + 0.001 * i}"/>'
+                                                     for i in (1, 2, 3))
+                     + '<way id="1"><nd ref="1"/><nd ref="2"/><tag k="highway" v="primary"/><tag k="lanes" v="4"/>'
+                     + '</way><way id="2"><nd ref="2"/><nd ref="3"/><tag k="highway" v="primary"/>'
+                     + f'<tag k="lanes" v="{second_lanes}"/></way></osm>')
+        return osm.read_osm(f)
+
+    same, changed = street("4"), street("2")
+    assert (same.n_nodes, same.n_links) == (2, 2)  # node 2 is only a shape node: one link each way
+    assert same.length_m[0] == pytest.approx(haversine_m(13.401, 52.5, 13.403, 52.5), rel=1e-9)
+    assert (changed.n_nodes, changed.n_links) == (3, 4)
+    assert sorted(changed.lanes.tolist()) == [1, 1, 2, 2] and sorted(changed.road_class.tolist()) == [0, 0, 1, 1]
+
+
 def test_tables_are_read_only_and_checked(net):
     with pytest.raises(ValueError, match="read-only"):
         net.lanes[0] = 9

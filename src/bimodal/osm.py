@@ -348,7 +348,7 @@ _RULE_TAGS = ("highway", "area", "motorcar", "motor_vehicle", "access", "oneway"
 def _link_fields(tags: tuple) -> tuple[str | None, str, float, float]:
     """One link's rules from its :data:`_RULE_TAGS` values: (class or None if not drivable,
     the label it is dropped under, lanes per direction, free speed km/h)."""
-    d = dict(zip(_RULE_TAGS, tags))
+    d = dict(zip(_RULE_TAGS, tags, strict=True))
     hw = _highway(d["highway"])
     if hw is None or not _open_to_cars(d):
         label = "/".join(_values(d["highway"])) or "no highway"
@@ -517,7 +517,7 @@ def _csv(header: list[str], columns: list) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
-    w.writerows(zip(*columns))
+    w.writerows(zip(*columns, strict=True))
     return buf.getvalue()
 
 
