@@ -374,20 +374,23 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
     """
     N = L.N
     n, fu, ub = L.n, L.fu, L.ub
-    # start: every edge carries a little, arrivals half way, duals one (Mehrotra's
-    # heuristic start costs a solve and did not need fewer iterations here)
-    x = np.full(n, 1.0)
-    x[:L.ne] = 1.0 / max(1.0, np.sqrt(L.ne))
-    x[L.ne:L.ne + L.ny] = 0.5 * N.cap
-    x[L.ne:L.ne + L.ny][N.cap <= 0.0] = 0.0
+    # start (after Mehrotra): the least-norm flows of A x = b and least-squares prices,
+    # from one solve with the unweighted Laplacian (the same pattern, so the symbolic
+    # analysis is shared), flows floored at 1/sqrt(|E|) and arrivals kept inside (0.1, 0.9)
+    # cap; multipliers one. 21 instead of 26 iterations on Chicago regional, 17 instead of
+    # 24 on the 40k grid, than starting from uniform flows.
+    fac = _Factor()
+    reg = 1e-13 * (1.0 + float(np.median(N.unit ** 2 / N.p))) if L.ne else 1e-13
+    if not fac.factor(L.normal(np.ones(n), reg)):
+        return _IPState(np.ones(n), np.zeros(L.m), np.ones(n), np.zeros(n)), 0, None
+    x = np.maximum(L.AT(fac.solve(L.b)), 1.0 / max(1.0, np.sqrt(L.ne)))
+    x[L.ne:L.ne + L.ny] = np.clip(x[L.ne:L.ne + L.ny], 0.1 * N.cap, 0.9 * N.cap)
+    lam = fac.solve(L.A(L.c))
     zl = np.ones(n)
     zu = np.where(fu, 1.0, 0.0)
-    lam = np.zeros(L.m)
     bn = 1.0 + float(np.abs(L.b).max(initial=0.0))
     cn = 1.0 + float(np.abs(L.c).max(initial=0.0))
     nc = n + int(fu.sum())
-    fac = _Factor()
-    reg = 1e-13 * (1.0 + float(np.median(N.unit ** 2 / N.p))) if L.ne else 1e-13
     su_fill = np.ones(n)
     it = 0
     found = None
@@ -603,8 +606,8 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
                 best = (cert, pi, w_c, z, y_c, k)
             if cert.ok:
                 break
-        if cert.ok:
-            break
+        if cert.ok or (k >= 3 and cert.relative[0] > 1e-3):
+            break  # certified, or diverging: active-set steps converge only close to the face
         r = N.qy + pi[N.yrow] + (s * w_f if has_w else 0.0)
         free = state == 1
         new = state.copy()
