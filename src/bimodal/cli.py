@@ -40,6 +40,17 @@ class FormulationOpt(str, Enum):
     link = "link"
 
 
+class PathsOpt(str, Enum):
+    all = "all"
+    lazy = "lazy"
+    none = "none"
+
+
+class FormatOpt(str, Enum):
+    csv = "csv"
+    parquet = "parquet"
+
+
 class LatencyOpt(str, Enum):
     paper = "paper"
     per_type = "per-type"
@@ -82,12 +93,14 @@ def solve(
     formulation: Optional[FormulationOpt] = typer.Option(None, "--formulation", help="path (the paper's) or link (exact)."),
     max_path_edges: Optional[int] = typer.Option(None, "--max-path-edges", "-K", help="Path form: longest path in edges."),
     k_shortest: Optional[int] = typer.Option(None, "--k-shortest", help="Path form: the N shortest paths per destination."),
-    solver: str = typer.Option("clarabel", "--solver", help="QP backend: clarabel, osqp, highs, or network (the structured link-form solver; Clarabel elsewhere)."),
+    solver: str = typer.Option("clarabel", "--solver", help="QP backend: clarabel, osqp, highs, network (the structured link-form solver; Clarabel elsewhere), or auto (network where it is faster: link form, gamma > 0, >= 5,000 edges; else Clarabel)."),
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
     latency: Optional[LatencyOpt] = typer.Option(None, "--latency", help=LATENCY_HELP),
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write per-run JSON and CSV tables, a plot, GeoJSON and a GMNS folder (node.csv, link.csv) per run into DIR."),
+    paths: PathsOpt = typer.Option(PathsOpt.all, "--paths", help="Link form's truck paths: all (decomposed when solved), lazy (when a table needs them), none (never: no path table; for huge networks)."),
+    table_format: FormatOpt = typer.Option(FormatOpt.csv, "--format", help="The big tables in --out (edges, nodes, paths): csv, or parquet (binary, columnar, with the flows; needs pyarrow: pip install 'bimodal[parquet]')."),
 ) -> None:
     """Solve a scenario; by default the paper's grid (gamma 0, 1/2, 1; without and with drones)."""
     from .planner import run_grid
@@ -99,6 +112,10 @@ def solve(
         from .fileio import check_replaceable_dir
 
         check_replaceable_dir(out, parameter="out")
+        if table_format is FormatOpt.parquet:
+            from .columnar import require_pyarrow
+
+            require_pyarrow()
     sc = load_scenario(scenario, data_dir=data_dir)
     model = _load_model(latency_model, latency)
     if sweep is not None:
@@ -125,16 +142,17 @@ def solve(
             )
     if budgets is not None:
         _solve_budgets(sc, model, _parse_budgets(budgets), gammas or sc.gammas, formulation, max_path_edges,
-                       k_shortest, solver, progress, as_json, out)
+                       k_shortest, solver, progress, as_json, out, decompose=paths.value,
+                       table_format=table_format.value)
         return
     plans = run_grid(
         sc, model, gammas=gammas, drones=drone_opts,
         formulation=None if formulation is None else formulation.value,
         max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=budget, solver=solver,
-        progress=progress,
+        progress=progress, decompose=paths.value,
     )
     if out is not None:
-        _write_plans(plans, out)
+        _write_plans(plans, out, table_format.value)
     if as_json:
         sys.stdout.write(json.dumps(runs_document(sc.name, model, plans), indent=2) + "\n")
         return
@@ -193,14 +211,15 @@ def _parse_budgets(text: str) -> tuple[float, ...]:
 
 
 def _solve_budgets(sc, model, budgets, gammas, formulation, max_path_edges, k_shortest, solver, progress, as_json,
-                   out) -> None:
+                   out, *, decompose: str = "all", table_format: str = "csv") -> None:
     """``solve --budgets``: one budget sweep per gamma; a table, JSON, or files with a trade-off figure."""
     from .planner import run_budgets
     from .report import budget_table, budget_document
 
     sweeps = [run_budgets(sc, model, gamma=g, budgets_usd_h=budgets,
                           formulation=None if formulation is None else formulation.value,
-                          max_path_edges=max_path_edges, k_shortest=k_shortest, solver=solver, progress=progress)
+                          max_path_edges=max_path_edges, k_shortest=k_shortest, solver=solver, progress=progress,
+                          decompose=decompose)
               for g in gammas]
     if out is not None:
         from .fileio import atomic_directory, atomic_write_csv
@@ -209,7 +228,7 @@ def _solve_budgets(sc, model, budgets, gammas, formulation, max_path_edges, k_sh
         with atomic_directory(out, parameter="out") as stage:
             for plans in sweeps:
                 for p in plans:
-                    p.write(stage, stem=f"{p.default_stem()}_b{p.scenario.budget_usd_h:.0f}")
+                    p.write(stage, stem=f"{p.default_stem()}_b{p.scenario.budget_usd_h:.0f}", format=table_format)
             rows = [r for plans in sweeps for r in budget_document(plans)["runs"]]
             atomic_write_csv(stage / f"{sc.name}_budgets.csv", rows)
             save_figure(plot_budget_tradeoff(sweeps).figure, stage / f"{sc.name}_budgets.png")
@@ -222,7 +241,7 @@ def _solve_budgets(sc, model, budgets, gammas, formulation, max_path_edges, k_sh
         print()
 
 
-def _write_plans(plans, out: Path) -> None:
+def _write_plans(plans, out: Path, table_format: str = "csv") -> None:
     """Each plan's JSON, CSV tables, PNG, GeoJSON and GMNS folder into ``out``, replaced as a whole (old or new,
     never mixed)."""
     from .fileio import atomic_directory
@@ -232,7 +251,7 @@ def _write_plans(plans, out: Path) -> None:
 
     with atomic_directory(out, parameter="out") as stage:
         for p in plans:
-            p.write(stage)
+            p.write(stage, format=table_format)
             save_figure(plot_plan(p).figure, stage / f"{p.default_stem()}.png")
             write_plan_geojson(p, stage / f"{p.default_stem()}.geojson")  # only where located on the earth
             write_gmns(p, stage)  # <stem>_gmns/node.csv, link.csv: the network with the plan's results as fields
@@ -691,6 +710,7 @@ FLAGS = {
     "port": "--port", "host": "--host", "render": "--render",
     "place": "--place", "parcels_per_node_h": "--parcels-h", "flow_share": "--flow-share",
     "place": "--place", "parcels_per_node_h": "--parcels-h", "flow_share": "--flow-share",
+    "decompose": "--paths", "format": "--format",
 }
 
 

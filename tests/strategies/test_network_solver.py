@@ -315,3 +315,103 @@ def test_without_qdldl_superlu_gives_the_same_optimum(monkeypatch):
     without = solve_network(prob)
     assert without.status == "optimal"
     assert without.objective == pytest.approx(with_qdldl.objective, rel=1e-9)
+
+
+# ---------------------------------------------------------------------------- warm start (sweeps)
+def _hint_of(prob, sol):
+    x = np.zeros(prob.scenario.network.n_edges)
+    x[prob.layout.edges] = sol.z[:prob.layout.edges.size] * prob.layout.x_unit_veh_h
+    return x
+
+
+def test_polish_from_a_neighbours_face_equals_clarabel_on_random_networks():
+    rng = np.random.default_rng(314)
+    solved = warm = 0
+    for _ in range(150):
+        sc, model = _random_instance(rng)
+        g1 = float(rng.uniform(0.1, 0.9))
+        g2 = float(np.clip(g1 + rng.choice([-1, 1]) * rng.uniform(0.02, 0.2), 0.05, 1.0))
+        try:
+            p1 = build_problem(sc, model, gamma=g1, drones=True, formulation="link")
+        except InfeasibleError:
+            continue
+        p2 = p1.with_gamma(g2)
+        if not handles(p1):
+            continue
+        ref = _clarabel(p2)
+        if not ref.found:
+            continue
+        s1 = solve_network(p1)
+        sol = solve_network(p2, edge_hint=_hint_of(p1, s1))
+        _assert_same(p2, sol, ref, x_atol=1e-4)
+        solved += 1
+        warm += "interior point" not in sol.backend_status
+    assert solved >= 80
+    assert warm >= 0.5 * solved  # most neighbours' faces are certified without the interior point
+
+
+def test_a_useless_hint_still_gives_the_certified_optimum():
+    prob = build_problem(load_scenario("sioux-falls"), default_latency_model(), gamma=0.5, formulation="link")
+    ref = _clarabel(prob)
+    n = prob.scenario.network.n_edges
+    for hint in (np.zeros(n), np.random.default_rng(1).uniform(0.0, 1e4, n)):
+        sol = solve_network(prob, edge_hint=hint)
+        _assert_same(prob, sol, ref)
+        assert "interior point" in sol.backend_status
+
+
+def test_a_sweep_polishes_from_the_neighbours_face():
+    sc = load_scenario("sioux-falls")
+    gs = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+    a = run_grid(sc, default_latency_model(), gammas=gs, solver="network", formulation="link", drones=(True,))
+    b = run_grid(sc, default_latency_model(), gammas=gs, formulation="link", drones=(True,))
+    for pa, pb in zip(a, b):
+        assert pa.qp_objective_h == pytest.approx(pb.qp_objective_h, rel=OBJ_RTOL)
+    # (the sweep may run in chunks, each starting cold)
+    statuses = [p.solver_runs[0].backend_status for p in a if p.gamma > 0]
+    assert any("neighbour's face" in s and "interior point" not in s for s in statuses), statuses
+
+
+# ---------------------------------------------------------------------------- solver="auto"
+def test_auto_uses_the_network_solver_only_on_large_link_problems(monkeypatch):
+    import bimodal.strategies.network as network
+
+    sc = load_scenario("sioux-falls")
+    m = default_latency_model()
+    ref = plan(sc, m, gamma=0.5, formulation="link")
+    small = plan(sc, m, gamma=0.5, formulation="link", solver="auto")
+    assert "network" not in small.strategy and small.solver_runs[0].solver == "clarabel"
+    assert small.qp_objective_h == pytest.approx(ref.qp_objective_h, rel=1e-12)
+    prob = build_problem(sc, m, gamma=0.5, formulation="link")
+    assert prob.layout.edges.size < network.AUTO_MIN_EDGES
+    monkeypatch.setattr(network, "AUTO_MIN_EDGES", prob.layout.edges.size)
+    large = plan(sc, m, gamma=0.5, formulation="link", solver="auto")
+    assert large.strategy == "network" and large.solver_runs[0].solver == "network"
+    assert large.qp_objective_h == pytest.approx(ref.qp_objective_h, rel=OBJ_RTOL)
+    # gamma = 0 stays exact-societal, other layouts Clarabel without a detour
+    assert "exact-societal" in plan(sc, m, gamma=0.0, formulation="link", solver="auto").strategy
+    assert backend("auto").name == "clarabel"
+
+
+def test_auto_on_an_operations_layout_is_clarabel(monkeypatch):
+    import bimodal.strategies.network as network
+
+    if not OPERATIONS_CASES:
+        pytest.skip("no built-in scenario with real operations")
+    monkeypatch.setattr(network, "AUTO_MIN_EDGES", 0)
+    sc = load_scenario(OPERATIONS_CASES[0])
+    m = default_latency_model()
+    drones = not sc.drones_unavailable
+    a = plan(sc, m, gamma=0.5, drones=drones, formulation="link", solver="auto")
+    b = plan(sc, m, gamma=0.5, drones=drones, formulation="link")
+    assert "network" not in a.strategy
+    assert a.qp_objective_h == pytest.approx(b.qp_objective_h, rel=1e-9)
+
+
+def test_the_cli_accepts_auto():
+    from typer.testing import CliRunner
+
+    from bimodal.cli import app
+
+    res = CliRunner().invoke(app, ["solve", "sioux-falls", "--solver", "auto", "--gamma", "0.5", "--json"])
+    assert res.exit_code == 0, res.output

@@ -30,8 +30,10 @@ __all__ = ["SOLVERS", "backend", "available_solvers", "network_flow_settings", "
 #: backend is needed: ``"network"`` is the link form's network solver, a solve strategy
 #: (:mod:`bimodal.strategies.network`); what it does not solve itself (other layouts,
 #: gamma = 0's tie-break, its fallback) goes to Clarabel, with Clarabel's settings and
-#: flow unit. :func:`backend` resolves them; they are not listed in :data:`SOLVERS`.
-SOLVER_ALIASES: dict[str, str] = {"network": "clarabel"}
+#: flow unit; ``"auto"`` is the network solver where it is faster (large link-form
+#: problems), Clarabel elsewhere. :func:`backend` resolves them; they are not listed in
+#: :data:`SOLVERS`.
+SOLVER_ALIASES: dict[str, str] = {"network": "clarabel", "auto": "clarabel"}
 
 #: Every registered backend, in order of preference (the first is the default solver).
 SOLVERS: tuple[Backend, ...] = (

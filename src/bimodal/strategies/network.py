@@ -56,10 +56,19 @@ from ..problem import DeliveryProblem
 from ..solvers import QP, QPSolution
 from .base import Inner, SolveContext, Solved
 
-__all__ = ["NetworkSolver", "NETWORK_SOLVER", "solve_network", "certificate", "Certificate", "CERTIFICATE_TOL"]
+__all__ = ["NetworkSolver", "NETWORK_SOLVER", "AUTO_SOLVER", "AUTO_MIN_EDGES", "solve_network", "certificate",
+           "Certificate", "CERTIFICATE_TOL"]
 
 #: The name of the network solver (``--solver network``, ``plan(..., solver="network")``).
 NETWORK_SOLVER = "network"
+
+#: ``--solver auto``: the network solver where it was measured faster than Clarabel (link
+#: layouts at gamma > 0 with at least :data:`AUTO_MIN_EDGES` edge variables), Clarabel
+#: elsewhere. Measured (docs/network_solver.md): 0.85-1.15x Clarabel's time at 2,559 edges
+#: (Chicago sketch), 1.4-1.7x slower at 826 (Anaheim), 10-18x slower at 71 (Sioux Falls),
+#: 1.7x faster at 37,216 (Chicago regional), 2.5x faster on the 40k grid.
+AUTO_SOLVER = "auto"
+AUTO_MIN_EDGES = 5_000
 
 #: Relative tolerances of :func:`certificate`: primal residual / (1 + max |b|), dual
 #: residual / (1 + max |q|), duality gap / (1 + |objective|).
@@ -72,6 +81,8 @@ class NetworkSolver:
     name = "network"
 
     def applies(self, problem: DeliveryProblem, ctx: SolveContext) -> bool:
+        if ctx.solver == AUTO_SOLVER:
+            return handles(problem) and problem.layout.edges.size >= AUTO_MIN_EDGES
         return ctx.solver == NETWORK_SOLVER
 
     def solve(self, problem: DeliveryProblem, ctx: SolveContext, inner: Inner) -> Solved | None:
@@ -90,7 +101,7 @@ class NetworkSolver:
 
 def handles(problem: DeliveryProblem) -> bool:
     """Whether the network solver solves ``problem`` itself (a link layout at gamma > 0, every p_e > 0)."""
-    if not (isinstance(problem.layout, LinkLayout) and problem.gamma > 0.0):
+    if not (isinstance(problem.layout, LinkLayout) and problem.gamma > 0.0) or problem.qp.has_cones:
         return False
     ne = problem.layout.edges.size
     return bool(np.all(problem.qp.P.diagonal()[:ne] > 0.0))
