@@ -209,3 +209,41 @@ def test_colour_bins_follow_the_fixed_scale():
 def test_nice_ceiling():
     assert [views.nice_ceiling(v) for v in (0, 0.7, 1, 1.1, 2.2, 3, 7, 10.5, 260)] == \
         [1.0, 1.0, 1.0, 2.0, 2.5, 5.0, 10.0, 20.0, 500.0]
+
+
+def slow_plan_job(base, model, solver, limit, st):
+    """A plan job whose gamma 0.1 solve takes two minutes (run in the session's process, by name)."""
+    import time
+
+    from bimodal.explorer import session as session_mod
+
+    if st.gamma == 0.1:
+        time.sleep(120)
+    return session_mod._plan_job(base, model, solver, limit, st)
+
+
+def test_a_long_solve_shows_progress_and_a_new_change_stops_it(sioux, lm, monkeypatch):
+    import time
+
+    from bimodal.explorer import session as session_mod
+
+    monkeypatch.setattr(session_mod, "_plan_job", slow_plan_job)
+    v = _view(sioux, lm)
+    try:
+        assert v.session.worker is not None                  # pages solve in their own process
+        v.gamma.value = 0.1
+        end = time.monotonic() + 60
+        while not v.session.worker.busy and time.monotonic() < end:
+            time.sleep(0.02)
+        pid = v.session.worker.pid
+        time.sleep(0.6)
+        v._tick()                                            # what the page's periodic callback does
+        assert v.status.text.startswith("solving\u2026 ") and "gamma 0.1" in v.status.text
+        assert v._ticker is not None
+        v.gamma.value = 0.3                                  # stops the two-minute solve
+        out = v.session.wait(timeout=60)
+        assert out.plan.gamma == 0.3 and v.plan is out.plan
+        assert v.session.worker.killed_pids == [pid] and v._ticker is None
+        assert v.status.text.startswith(f"plan {out.generation}:")
+    finally:
+        v.session.close()

@@ -186,3 +186,92 @@ def test_drone_range_rebuilds_every_hubs_flights(networks_dir, lm):
         s.close()
     paper = load_scenario("sioux-falls", data_dir=networks_dir)
     assert Settings.of_scenario(paper).drone_range_km is None            # no range control there
+
+
+# ---------------------------------------------------------------------------------------
+# isolate=True: solves in the session's process, stopped when a newer request arrives
+
+def slow_plan_job(base, model, solver, limit, st):
+    """A plan job whose gamma 0.1 solve takes two minutes (run in the child, by name)."""
+    import time
+
+    if st.gamma == 0.1:
+        time.sleep(120)
+    return session_mod._plan_job(base, model, solver, limit, st)
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _wait_for(cond, timeout=60.0):
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_isolated_a_burst_ends_with_the_last_plan_and_the_superseded_solve_is_stopped(sioux, lm, monkeypatch):
+    monkeypatch.setattr(session_mod, "_plan_job", slow_plan_job)
+    shown = []
+    s = _session(sioux, lm, isolate=True, on_result=shown.append)
+    try:
+        s.request(Settings.of_scenario(sioux, gamma=0.1))             # two minutes, in flight
+        assert _wait_for(lambda: s.worker.busy and s.worker.pid is not None)
+        pid = s.worker.pid
+        assert _running(pid)
+        for g in (0.2, 0.3, 0.4, 0.7):                                # a burst while it solves
+            last = s.request(Settings.of_scenario(sioux, gamma=g))
+        out = s.wait(last, timeout=120)
+        assert out.generation == last and out.plan.gamma == 0.7
+        want = plan(sioux, lm, gamma=0.7, drones=True)
+        assert out.plan.metrics.parcel_latency_min == pytest.approx(want.metrics.parcel_latency_min, rel=1e-12)
+        assert s.cancelled == 1 and s.worker.killed_pids == [pid]
+        assert _wait_for(lambda: not _running(pid), 10)              # the stale solve no longer runs
+        assert s.worker.pid != pid and _running(s.worker.pid)        # a fresh process solved 0.7
+        assert [o.plan.gamma for o in shown] == [0.7]                 # nothing stale reached the page
+        assert s.solved == 2                                          # 0.2 .. 0.4 were never solved
+    finally:
+        s.close()
+    assert _wait_for(lambda: not _running(pid), 10)
+
+
+def test_isolated_a_solve_past_the_wall_limit_is_stopped_with_a_message(sioux, lm, monkeypatch):
+    monkeypatch.setattr(session_mod, "_plan_job", slow_plan_job)
+    s = _session(sioux, lm, isolate=True, wall_limit_s=1.0)
+    try:
+        out = s.wait(s.request(Settings.of_scenario(sioux, gamma=0.1)), timeout=60)
+        assert out.plan is None and out.error == "the solve took longer than 1 s and was stopped"
+        (pid,) = s.worker.killed_pids
+        assert _wait_for(lambda: not _running(pid), 10)
+        out = s.wait(s.request(Settings.of_scenario(sioux, gamma=0.6)), timeout=60)
+        assert out.plan is not None and out.plan.gamma == 0.6          # the next solve works
+    finally:
+        s.close()
+
+
+def test_isolated_errors_and_the_curve_come_back_from_the_process(sioux, lm):
+    s = PlanSession(sioux, lm, curve=True, curve_gammas=(0.0, 1.0), isolate=True)
+    try:
+        s.start(Settings.of_scenario(sioux))
+        c = s.wait_curve(120)
+        assert c is not None and c.error is None
+        for d in (False, True):
+            want = plan(sioux, lm, gamma=1.0, drones=d)
+            assert c.points[d][1][2] == pytest.approx(want.metrics.parcel_latency_min, rel=1e-9)
+        with pytest.raises(BimodalError) as err:
+            plan(sioux, lm, gamma=0.5, budget_usd_h=0.0)
+        out = s.wait(s.request(Settings.of_scenario(sioux).replace(budget_usd_h=0.0)), timeout=60)
+        assert out.plan is None and out.error == " ".join(str(err.value).split())
+        assert s.worker.started == 1                                   # one process did it all
+    finally:
+        s.close()

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import html
 import secrets
+import time
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -28,6 +29,8 @@ from .session import Curve, Outcome, PlanCache, PlanSession, Settings
 __all__ = ["ExplorerApp", "SessionView"]
 
 DRONE_COLOUR = figures.DRONE_COLOUR
+#: How often the status shows a running solve's elapsed time.
+PROGRESS_EVERY_MS = 500
 #: Sliders re-plan while they move when a plan takes less than this (build + solve), else on release.
 LIVE_SOLVE_S = 0.25
 
@@ -46,10 +49,12 @@ class ExplorerApp:
     curve: bool = True
     render: str = "canvas"
     first_plan: Plan | None = None   # the plan of ``initial``, solved once for every session
+    isolate: bool = True             # solve in a process per session that a new change stops
 
-    def new_session(self) -> PlanSession:
-        return PlanSession(self.scenario, self.model, solver=self.solver, time_limit_s=self.time_limit_s,
-                           cache=self.cache, curve=self.curve)
+    def new_session(self, **changes) -> PlanSession:
+        kw = dict(solver=self.solver, time_limit_s=self.time_limit_s, cache=self.cache, curve=self.curve,
+                  isolate=self.isolate)
+        return PlanSession(self.scenario, self.model, **{**kw, **changes})
 
     def make_document(self, doc) -> "SessionView":
         """Bokeh's application function: build the page for a new browser session."""
@@ -84,6 +89,8 @@ class SessionView:
         p0 = first.plan
         self.plan = p0
         self.applied_generation = 0
+        self._solving: tuple[Settings, float] | None = None   # the settings being solved, since when
+        self._ticker = None
         self.kinds = [("plan.json", "JSON"), ("edges.csv", "CSV (edges)"), ("plan.png", "PNG")]
         if geojson_available(sc):
             self.kinds.append(("plan.geojson", "GeoJSON"))
@@ -214,7 +221,28 @@ class SessionView:
 
     def _busy(self, st: Settings) -> None:
         if self.session.generation > self.applied_generation:
+            self._solving = (st, time.monotonic())
             self.status.text = f"solving gamma {st.gamma:g}, budget {st.budget_usd_h:,.0f} $/h ..."
+            if self._ticker is None:  # the elapsed time while a solve takes long
+                self._ticker = self.doc.add_periodic_callback(self._tick, PROGRESS_EVERY_MS)
+
+    def _tick(self) -> None:
+        if self._solving is None:
+            return
+        st, t0 = self._solving
+        left = time.monotonic() - t0
+        if left >= PROGRESS_EVERY_MS / 1e3:
+            self.status.text = (f"solving\u2026 {left:.1f} s (gamma {st.gamma:g}, budget {st.budget_usd_h:,.0f} $/h; "
+                                f"a new change stops it)")
+
+    def _done(self) -> None:
+        self._solving = None
+        if self._ticker is not None:
+            try:
+                self.doc.remove_periodic_callback(self._ticker)
+            except ValueError:  # already gone with the session
+                pass
+            self._ticker = None
 
     def _recolour(self, _attr, _old, new) -> None:
         self.mapfig.set_mode(EDGE_MODES[new], self.plan)
@@ -222,6 +250,7 @@ class SessionView:
     def _apply(self, out: Outcome) -> None:
         if out.generation < self.session.generation:  # superseded while queued for this thread
             return
+        self._done()
         self.applied_generation = out.generation
         if out.plan is None:
             self.message.text = html.escape(out.error or "")

@@ -22,6 +22,7 @@ from ..scenario import Scenario, load_scenario
 from .app import ExplorerApp
 from .downloads import DOWNLOADS, download_bytes, download_name
 from .session import SOLVE_TIME_LIMIT_S, Outcome, PlanCache, Settings
+from .worker import start_fork_server
 
 __all__ = ["load_target", "build_app", "ExplorerServer", "free_port", "MAX_MESSAGE_BYTES"]
 
@@ -80,7 +81,7 @@ def build_app(target: Target, *, solver: str = "clarabel", time_limit_s: float =
         initial = Settings.of_scenario(target.scenario)
     app = ExplorerApp(target.scenario, target.model, initial, solver=solver, time_limit_s=time_limit_s, cache=cache,
                       curve=curve, render=render)
-    s = app.new_session()
+    s = app.new_session(isolate=False, curve=False)
     try:
         first: Outcome = s.solve_now(initial)
     finally:
@@ -88,6 +89,8 @@ def build_app(target: Target, *, solver: str = "clarabel", time_limit_s: float =
     if first.plan is None:
         raise InfeasibleError(f"the first settings have no plan: {first.error}")
     app.first_plan = first.plan
+    if app.isolate:
+        start_fork_server()
     return app
 
 

@@ -10,8 +10,14 @@ planner's one-line message (``str`` of the :class:`~bimodal.errors.BimodalError`
 plan; the last good plan stays on the page.
 
 After the current plan, the worker computes the trade-off curve over gamma (without and
-with drones) for the settings other than gamma; a new request interrupts that sweep between
-two gammas.
+with drones) for the settings other than gamma; a new request interrupts that sweep.
+
+With ``isolate=True`` (what the explorer's pages use) every solve and sweep runs in the
+session's :class:`~.worker.SolverProcess`, and a new request *stops* the one in flight (its
+process is killed and a fresh one takes the next job) instead of letting it finish to be
+dropped; a solve that runs past its wall-clock limit is stopped the same way and reported as
+the planner's message. Without it (the default, for scripts and tests) solves run in the
+worker thread: a solve in flight finishes and is dropped, a sweep stops between two gammas.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from ..planner import plan as make_plan
 from ..planner import run_grid
 from ..results import Plan
 from ..scenario import Scenario
+from .worker import SolveCancelled, SolverProcess
 
 __all__ = ["Settings", "Outcome", "Curve", "PlanSession", "PlanCache", "scenario_for", "CURVE_GAMMAS",
            "SOLVE_TIME_LIMIT_S", "FORMULATIONS"]
@@ -134,6 +141,27 @@ def _solve(base: Scenario, model: LatencyModel, s: Settings, solver: str, time_l
                      budget_usd_h=s.budget_usd_h, solver=solver, settings=settings)
 
 
+def _curve_points(base: Scenario, model: LatencyModel, key: Settings, solver: str, time_limit_s: float,
+                  gammas: tuple[float, ...], progress=None) -> dict[bool, list[tuple[float, float, float]]]:
+    """The trade-off curve's points: (gamma, societal min, parcel min) without and with drones."""
+    sc = scenario_for(base, key)
+    settings = {"time_limit": float(time_limit_s)} if solver == "clarabel" else None
+    plans = run_grid(sc, model, gammas=gammas, drones=(False, True),
+                     formulation=None if key.formulation == base.formulation else key.formulation,
+                     budget_usd_h=key.budget_usd_h, solver=solver, settings=settings, progress=progress, workers=1)
+    return {d: [(p.gamma, p.metrics.societal_latency_min, p.metrics.parcel_latency_min)
+                for p in plans if p.drones == d] for d in (False, True)}
+
+
+# the jobs a SolverProcess runs: the session's (scenario, model, solver, time limit) come first
+def _plan_job(base, model, solver, time_limit_s, s: Settings) -> Plan:
+    return _solve(base, model, s, solver, time_limit_s)
+
+
+def _curve_job(base, model, solver, time_limit_s, key: Settings, gammas: tuple[float, ...]):
+    return _curve_points(base, model, key, solver, time_limit_s, gammas)
+
+
 @dataclass(frozen=True)
 class Outcome:
     """The answer to one request: a plan, or the planner's one-line message."""
@@ -192,6 +220,12 @@ class PlanSession:
         Called in the worker thread with each new :class:`Curve`.
     on_busy
         Called in the worker thread with the settings a solve starts on.
+    isolate
+        Solve in a separate process that a new request stops (see the module docstring).
+    wall_limit_s
+        With ``isolate``: a plan's solve is stopped after this many seconds (default twice
+        ``time_limit_s``: a plan may take a backend solve and a re-solve); a sweep after this
+        many per gamma.
     """
 
     def __init__(self, base: Scenario, model: LatencyModel, *, solver: str = "clarabel",
@@ -199,8 +233,12 @@ class PlanSession:
                  on_result: Callable[[Outcome], None] | None = None,
                  on_curve: Callable[[Curve], None] | None = None,
                  on_busy: Callable[[Settings], None] | None = None,
-                 curve: bool = True, curve_gammas: tuple[float, ...] = CURVE_GAMMAS) -> None:
+                 curve: bool = True, curve_gammas: tuple[float, ...] = CURVE_GAMMAS,
+                 isolate: bool = False, wall_limit_s: float | None = None) -> None:
         self.base, self.model, self.solver, self.time_limit_s = base, model, solver, time_limit_s
+        self.wall_limit_s = 2.0 * time_limit_s if wall_limit_s is None else float(wall_limit_s)
+        self.worker = SolverProcess((base, model, solver, time_limit_s)) if isolate else None
+        self._in_flight = False                 # a plan or sweep is running in the worker process
         self.cache = cache if cache is not None else PlanCache()
         self.on_result, self.on_curve, self.on_busy = on_result, on_curve, on_busy
         self.want_curve, self.curve_gammas = curve, tuple(curve_gammas)
@@ -216,6 +254,7 @@ class PlanSession:
         self.curve: Curve | None = None
         self.dropped = 0                        # stale results thrown away
         self.solved = 0                         # solves run (not cache hits)
+        self.cancelled = 0                      # solves and sweeps stopped in flight (isolate)
         self._thread = threading.Thread(target=self._run, name="bimodal-explorer-solver", daemon=True)
         self._thread.start()
 
@@ -226,10 +265,13 @@ class PlanSession:
 
     def request(self, settings: Settings) -> int:
         """Ask for the plan of ``settings``; returns its generation. Earlier requests not yet
-        solved are dropped; a solve in flight finishes but its result is dropped."""
+        solved are dropped; a solve (or sweep) in flight is stopped with ``isolate``, else it
+        finishes and its result is dropped."""
         with self._cv:
             self._generation += 1
             self._pending = (self._generation, settings)
+            if self.worker is not None and self._in_flight and self.worker.cancel():
+                self.cancelled += 1
             self._cv.notify_all()
             return self._generation
 
@@ -260,6 +302,8 @@ class PlanSession:
         with self._cv:
             self._closed = True
             self._cv.notify_all()
+        if self.worker is not None:
+            self.worker.close()
 
     def start(self, settings: Settings, plan: Plan | None = None) -> Outcome:
         """Solve the first settings in this thread (or take ``plan``, already solved for them),
@@ -274,15 +318,23 @@ class PlanSession:
             self._cv.notify_all()
         return out
 
-    def solve_now(self, settings: Settings) -> Outcome:
-        """Solve ``settings`` in this thread (no generation check): the synchronous form."""
+    def solve_now(self, settings: Settings, *, isolated: bool = False) -> Outcome:
+        """Solve ``settings`` (no generation check): the synchronous form. In this thread, or
+        with ``isolated`` in the worker process (then :class:`~.worker.SolveCancelled` if a
+        new request stops it)."""
         t0 = time.perf_counter()
         key = ("plan", settings)
         p = self.cache.get(key)
         try:
             if p is None:
                 self.solved += 1
-                p = _solve(self.base, self.model, settings, self.solver, self.time_limit_s)
+                if isolated and self.worker is not None:
+                    try:
+                        p = self.worker.run(_plan_job, settings, timeout_s=self.wall_limit_s)
+                    except RuntimeError as err:  # the process died or crashed: say so, keep the page
+                        return Outcome(0, settings, None, _first_line(err), time.perf_counter() - t0)
+                else:
+                    p = _solve(self.base, self.model, settings, self.solver, self.time_limit_s)
                 self.cache.put(key, p)
             return Outcome(0, settings, p, None, time.perf_counter() - t0)
         except BimodalError as err:
@@ -294,6 +346,14 @@ class PlanSession:
         return None if s is None or not self.want_curve else s.curve_key
 
     def _run(self) -> None:
+        if self.worker is not None:
+            with self._cv:
+                closed = self._closed
+            if not closed:  # the process ready before the first change needs it
+                try:
+                    self.worker.warm()
+                except Exception:  # noqa: BLE001 - the first job starts it again and reports why
+                    pass
         while True:
             with self._cv:
                 while self._pending is None and not self._closed and (
@@ -311,13 +371,25 @@ class PlanSession:
     def _do_plan(self, generation: int, settings: Settings) -> None:
         if self.on_busy is not None:
             self.on_busy(settings)
-        out = self.solve_now(settings)
-        out = dataclasses.replace(out, generation=generation)
         with self._cv:
-            if generation != self._generation:  # a newer request exists: this one is stale
+            if generation != self._generation:  # superseded before it started
                 self.dropped += 1
                 self._cv.notify_all()
                 return
+            self._in_flight = True
+        try:
+            out = self.solve_now(settings, isolated=True)
+        except SolveCancelled:                  # stopped by a newer request
+            out = None
+        finally:
+            with self._cv:
+                self._in_flight = False
+        with self._cv:
+            if out is None or generation != self._generation:  # a newer request exists: this one is stale
+                self.dropped += 1
+                self._cv.notify_all()
+                return
+            out = dataclasses.replace(out, generation=generation)
             self.latest = out
             if out.plan is not None:
                 self.current = out
@@ -336,17 +408,25 @@ class PlanSession:
                     raise _Superseded
 
             try:
-                sc = scenario_for(self.base, key)
-                settings = {"time_limit": float(self.time_limit_s)} if self.solver == "clarabel" else None
-                plans = run_grid(sc, self.model, gammas=self.curve_gammas, drones=(False, True),
-                                 formulation=None if key.formulation == self.base.formulation else key.formulation,
-                                 budget_usd_h=key.budget_usd_h, solver=self.solver, settings=settings,
-                                 progress=abort, workers=1)
-                pts = {d: [(p.gamma, p.metrics.societal_latency_min, p.metrics.parcel_latency_min)
-                           for p in plans if p.drones == d] for d in (False, True)}
+                if self.worker is not None:
+                    with self._cv:
+                        if self._pending is not None or self._closed:
+                            return
+                        self._in_flight = True
+                    try:
+                        pts = self.worker.run(_curve_job, key, self.curve_gammas,
+                                              timeout_s=self.wall_limit_s * 2 * len(self.curve_gammas))
+                    finally:
+                        with self._cv:
+                            self._in_flight = False
+                else:
+                    pts = _curve_points(self.base, self.model, key, self.solver, self.time_limit_s,
+                                        self.curve_gammas, progress=abort)
                 cached = Curve(key, pts)
-            except _Superseded:
+            except (_Superseded, SolveCancelled):
                 return
+            except RuntimeError as err:  # the solver process died or crashed
+                cached = Curve(key, {False: [], True: []}, _first_line(err))
             except BimodalError as err:
                 cached = Curve(key, {False: [], True: []}, _one_line(err))
             self.cache.put(("curve", key), cached)
@@ -360,3 +440,7 @@ class PlanSession:
 
 def _one_line(err: BimodalError) -> str:
     return " ".join(str(err).split())
+
+
+def _first_line(err: Exception) -> str:
+    return (str(err).strip().splitlines() or [type(err).__name__])[0]
