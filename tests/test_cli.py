@@ -74,6 +74,23 @@ def test_out_dir_has_tables_json_and_plots(model_file, tmp_path):
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
 
 
+def test_out_dir_in_parquet_without_paths_reads_back(model_file, tmp_path):
+    """solve --paths none --format parquet: Parquet tables, no path table, the plan reads back."""
+    from bimodal.results import Plan
+
+    out = tmp_path / "out"
+    r = run("solve", "--latency-model", str(model_file), "-g", "0.5", "--drones", "--formulation", "link",
+            "--paths", "none", "--format", "parquet", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    names = {p.name for p in out.iterdir()}
+    assert {"example_g0.5_drones_edges.parquet", "example_g0.5_drones_nodes.parquet"} <= names
+    assert not any(n.endswith(("_paths.csv", "_paths.parquet", "_edges.csv")) for n in names), names
+    back = Plan.read(out / "example_g0.5_drones.json")
+    assert back.verification.ok and not back.paths_decomposed
+    r = run("solve", "--latency-model", str(model_file), "-g", "0.5", "--format", "xlsx")
+    assert r.returncode == 2 and "--format" in r.stderr
+
+
 @pytest.mark.parametrize(
     "args, code, pattern",
     [
@@ -259,3 +276,23 @@ def test_a_scenario_without_coordinates_runs_without_drones_and_says_so(model_fi
     r = run("solve", "winnipeg", "--latency-model", str(model_file), "-g", "0.5", "--drones")
     assert r.returncode == 2 and "has no drones to plan with" in r.stderr
     assert len([ln for ln in r.stderr.splitlines() if ln.strip()]) == 1
+
+
+def test_latency_selects_the_planes_charged(model_file, tmp_path):
+    # a model with trucks' planes twice the all-vehicle one: per-type (its default) plans differently
+    doc = test_model().to_dict()
+    for c in doc["classes"].values():
+        c["w_truck"], c["w_car"] = [2 * v for v in c["w"]], list(c["w"])
+    typed = tmp_path / "typed.json"
+    typed.write_text(json.dumps(doc))
+
+    def parcel_min(*extra):
+        r = run("solve", "example", "--json", "-g", "1", "--drones", "--latency-model", str(typed), *extra)
+        assert r.returncode == 0, r.stderr
+        return json.loads(r.stdout)["runs"][0]["parcel_latency_min"]
+
+    per_type, paper = parcel_min(), parcel_min("--latency", "paper")
+    assert per_type == parcel_min("--latency", "per-type") and per_type > paper
+    r = run("solve", "example", "-g", "1", "--latency-model", str(model_file), "--latency", "per-type")
+    assert r.returncode == 2 and "--latency is 'per-type', whose planes" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

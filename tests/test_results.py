@@ -189,3 +189,88 @@ def test_fingerprint_sees_the_operations(networks_dir):
     sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
     assert scenario_fingerprint(sc) != scenario_fingerprint(sc.with_hubs([9, 1, 12]))
     assert scenario_fingerprint(sc) == scenario_fingerprint(load_scenario("sioux-falls-hubs", data_dir=networks_dir))
+
+
+# ---------------------------------------------------------------------------- Parquet, paths not decomposed
+def test_edge_table_rows_are_the_edge_columns_as_python_values(sioux_plans):
+    p = sioux_plans[(1.0, True)]
+    cols, rows = p.edge_columns(), p.edge_table()
+    net = p.scenario.network
+    assert list(rows[0]) == ["from", "to", "class", "length_km", "truck_flow_veh_h", "nominal_flow_veh_h",
+                             "latency_min", "latency_increase_pct", "outside_fit_domain"]
+    e = int(np.argmax(p.x_veh_h))
+    r = rows[e]
+    assert (r["from"], r["to"]) == (int(net.node_ids[net.tail[e]]), int(net.node_ids[net.head[e]]))
+    assert type(r["from"]) is int and type(r["class"]) is str and type(r["outside_fit_domain"]) is bool
+    assert r["truck_flow_veh_h"] == float(p.x_veh_h[e]) and r["class"] == net.class_names[net.edge_class[e]]
+    np.testing.assert_array_equal([x["latency_min"] for x in rows], cols["latency_min"])
+
+
+@pytest.mark.parametrize("key", [(0.0, False), (1.0, True)])
+def test_parquet_plan_is_read_back_exactly(sioux_plans, key, tmp_path):
+    from bimodal.results import Plan
+    from bimodal import columnar
+
+    p = sioux_plans[key]
+    files = p.write(tmp_path, format="parquet")
+    assert {files["edges"].suffix, files["nodes"].suffix, files["paths"].suffix} == {".parquet"}
+    assert not list(tmp_path.glob("*_edges.csv"))
+    doc = json.loads(files["json"].read_text())
+    assert "x_veh_h" not in doc and "edges" not in doc and doc["arrays"]["edges"] == files["edges"].name
+    back = Plan.read(files["json"])
+    _same_plan(p, back)
+    t = columnar.read_table(files["paths"], ("flow_trucks_h", "nodes"))
+    indptr, nodes = t["nodes"]
+    assert [r["path"] for r in p.path_table()][0] in [nodes[a:b].tolist() for a, b in zip(indptr[:-1], indptr[1:])]
+    np.testing.assert_array_equal(np.sort(t["flow_trucks_h"]), np.sort(p.path_flows.flow_veh_h))
+
+
+def test_a_bad_format_is_refused_naming_the_parameter(sioux_plans, tmp_path):
+    from bimodal.errors import InputError
+
+    with pytest.raises(InputError, match="format is 'xlsx', expected one of csv, parquet") as err:
+        sioux_plans[(1.0, True)].write(tmp_path, format="xlsx")
+    assert err.value.parameter == "format" and not list(tmp_path.iterdir())
+
+
+def test_a_plan_without_paths_says_so_and_writes_and_reads_without_them(tmp_path):
+    from bimodal.errors import InputError
+    from bimodal.results import Plan
+
+    sc = load_scenario("sioux-falls")
+    full = plan(sc, test_model(), gamma=0.5, drones=True, formulation="link")
+    none = plan(sc, test_model(), gamma=0.5, drones=True, formulation="link", decompose="none")
+    lazy = plan(sc, test_model(), gamma=0.5, drones=True, formulation="link", decompose="lazy")
+    assert full.paths_decomposed and not none.paths_decomposed and not lazy.paths_decomposed
+    assert none.metrics.objective_h == pytest.approx(full.metrics.objective_h, rel=1e-7)
+    assert "truck paths used  not decomposed (decompose 'none')" in none.summary()
+    with pytest.raises(InputError, match="truck paths were not decomposed") as err:
+        none.path_table()
+    assert err.value.parameter == "decompose"
+    # one hub: the hubs table's served nodes come from the arrivals
+    served = {int(v) for v in none.hub_table()[0]["nodes_by_truck"].split()}
+    ids = sc.network.node_ids
+    assert served == {int(ids[v]) for v in np.flatnonzero(none.y_trucks_h > 0)}
+    for fmt in ("csv", "parquet"):
+        files = none.write(tmp_path / fmt, format=fmt)
+        assert "paths" not in files and not list((tmp_path / fmt).glob("*_paths.*"))
+        back = Plan.read(files["json"])
+        np.testing.assert_array_equal(back.x_veh_h, none.x_veh_h)
+        assert not back.paths_decomposed and back.metrics.objective_h == none.metrics.objective_h
+        with pytest.raises(InputError, match="not decomposed"):
+            back.path_table()
+    assert lazy.path_table() and lazy.paths_decomposed  # decomposed on that first use
+    assert sum(r["flow_trucks_h"] for r in lazy.path_table()) == pytest.approx(lazy.y_trucks_h.sum(), rel=1e-6)
+
+
+def test_several_hubs_without_paths_refuse_the_served_by_lists(networks_dir):
+    from bimodal.errors import InputError
+
+    sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
+    p = plan(sc, test_model(), gamma=0.5, decompose="none")
+    assert p.verification.ok and not p.paths_decomposed
+    with pytest.raises(InputError, match="not decomposed"):
+        p.node_table()
+    lazy, full = plan(sc, test_model(), gamma=0.5, decompose="lazy"), plan(sc, test_model(), gamma=0.5)
+    hubs = [(r["truck_hubs"], r["drone_hubs"]) for r in full.node_table()]
+    assert [(r["truck_hubs"], r["drone_hubs"]) for r in lazy.node_table()] == hubs and lazy.paths_decomposed

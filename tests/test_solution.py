@@ -149,3 +149,40 @@ def test_hop_walks_are_rederived_as_simple_paths():
     np.testing.assert_allclose(out.y_trucks_h, [0.0, 2.5, 1.0])
     assert _as_dict(out.path_flows) == {(0,): pytest.approx(2.5), (0, 1): pytest.approx(1.0)}
     assert out.path_flows.residual_max == 0.0
+
+
+# ---------------------------------------------------------------------------- decompose later or never
+def test_lazy_and_none_keep_the_verified_solver_flows_and_defer_the_paths():
+    from bimodal.errors import InputError
+    from bimodal.lazy_paths import DeferredPathFlows
+
+    # the cycle example: decomposing would cancel the 0.5 circling 1-2-1; deferred, x keeps it
+    sc = small_scenario([(0, 1), (1, 2), (2, 1)], n_nodes=3, demand=[0, 2, 1], m=1, truck_usd_h=0.2,
+                        budget_usd_h=100, drone_km=[0, 1, 1])
+    prob = build_problem(sc, unit_model(), gamma=0.5)
+    z = prob.layout.z_of(np.array([3.0, 1.5, 0.5]), np.array([0.0, 2.0, 1.0]))
+    full = verified_flows(prob, z, what="test", solver="none")
+    lazy = verified_flows(prob, z, what="test", solver="none", decompose="lazy")
+    none = verified_flows(prob, z, what="test", solver="none", decompose="none")
+    for out in (lazy, none):
+        assert isinstance(out.path_flows, DeferredPathFlows) and out.verification.ok
+        np.testing.assert_array_equal(out.x_veh_h, [3.0, 1.5, 0.5])
+        np.testing.assert_array_equal(out.y_trucks_h, [0.0, 2.0, 1.0])
+    assert not lazy.path_flows.decomposed
+    assert _as_dict(lazy.path_flows) == _as_dict(full.path_flows)  # on first use: the same paths
+    assert lazy.path_flows.decomposed and lazy.path_flows.cycle_flow_cancelled_veh_h == pytest.approx(0.5)
+    with pytest.raises(InputError, match="not decomposed .decompose is 'none'") as err:
+        none.path_flows.paths
+    assert err.value.parameter == "decompose"
+
+
+
+def test_path_variables_are_their_paths_whatever_decompose_says():
+    """decompose only defers a decomposition: a path form's paths are its variables."""
+    from bimodal.decomposition import PathFlows
+
+    prob = build_problem(_scenario(), unit_model(), gamma=0.5, path_hessian="lifted")
+    f = np.array([2.0, 6.0, 0.0])
+    z = np.concatenate([f, prob.layout.paths.edge_incidence().toarray() @ f])
+    out = verified_flows(prob, z, what="test", solver="none", decompose="none")
+    assert isinstance(out.path_flows, PathFlows) and out.path_flows.paths.n_paths == 2

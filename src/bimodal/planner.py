@@ -25,7 +25,7 @@ from .problem import DeliveryProblem, build_problem
 from .reach import truck_capacity_trucks_h
 from .results import Plan, SolverRun
 from .scenario import Scenario
-from .solution import verified_flows
+from .solution import Decompose, verified_flows
 from .solvers import QPWorkspace, flow_unit_veh_h
 from .strategies import TIE_BREAK_RTOL, SolveContext, Solved, WarmStart, solve
 from .verification import Verification, verify
@@ -51,18 +51,20 @@ def plan(
     solver: str = "clarabel",
     settings: Mapping[str, Any] | None = None,
     paths: PathSet | None = None,
+    decompose: Decompose | str = Decompose.ALL,
 ) -> Plan:
     """Build and solve one instance; see :func:`~bimodal.problem.build_problem` for the arguments.
 
     ``solver`` is a backend name (:func:`~bimodal.solvers.available_solvers`); ``settings``
-    override its options.
+    override its options. ``decompose`` (:class:`~bimodal.solution.Decompose`): the link
+    form's truck paths now (``"all"``), on first use (``"lazy"``) or never (``"none"``).
     """
     problem = build_problem(
         scenario, latency_model, gamma=gamma, drones=drones, formulation=formulation,
         max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=budget_usd_h, paths=paths,
         x_unit_veh_h=_x_unit(scenario, solver),
     )
-    return solve_problem(problem, solver=solver, settings=settings)
+    return solve_problem(problem, solver=solver, settings=settings, decompose=decompose)
 
 
 def solve_problem(
@@ -73,6 +75,7 @@ def solve_problem(
     tie_break: bool = True,
     workspace: QPWorkspace | None = None,
     edge_hint: np.ndarray | None = None,
+    decompose: Decompose | str = Decompose.ALL,
 ) -> Plan:
     """Solve an assembled problem with the strategies, verify the solution, return the Plan.
 
@@ -87,6 +90,8 @@ def solve_problem(
     edge_hint
         Link form, gamma > 0, with drones: the edge flows of a neighbouring solution, or a
         boolean mask of edges likely to carry trucks (:mod:`bimodal.strategies.edge_subset`).
+    decompose
+        When the link form's truck paths are decomposed (see :func:`plan`).
 
     Raises
     ------
@@ -99,15 +104,18 @@ def solve_problem(
     if workspace is not None or edge_hint is not None:
         warm = WarmStart(edge_hint=edge_hint, workspace=workspace)
     ctx = SolveContext(solver=solver, settings=settings, tie_break=tie_break, warm=warm)
-    return plan_of(problem, solve(problem, ctx), ctx)
+    return plan_of(problem, solve(problem, ctx), ctx, decompose=decompose)
 
 
-def plan_of(problem: DeliveryProblem, solved: Solved, ctx: SolveContext) -> Plan:
-    """The :class:`Plan` of a strategy's solution of ``problem`` (verified; metrics from x and y)."""
+def plan_of(problem: DeliveryProblem, solved: Solved, ctx: SolveContext, *,
+            decompose: Decompose | str = Decompose.ALL) -> Plan:
+    """The :class:`Plan` of a strategy's solution of ``problem`` (verified; metrics from x and y;
+    truck paths as ``decompose`` says, where the strategy has not decomposed them)."""
     qp_problem = solved.problem
-    flows = solved.flows or verified_flows(qp_problem, solved.z, what=ctx.describe(problem), solver=ctx.solver)
+    flows = solved.flows or verified_flows(qp_problem, solved.z, what=ctx.describe(problem), solver=ctx.solver,
+                                           decompose=decompose)
     sc = problem.scenario
-    metrics = compute_metrics(sc, problem.weights, flows.x_veh_h, flows.y_trucks_h, gamma=problem.gamma,
+    metrics = compute_metrics(sc, problem.latency, flows.x_veh_h, flows.y_trucks_h, gamma=problem.gamma,
                               drone_parcels_h=flows.drone_parcels_h)
     return Plan(
         scenario=sc,
@@ -149,6 +157,7 @@ def run_grid(
     workers: int | None = None,
     reuse_workspace: bool = True,
     warm_start: bool = True,
+    decompose: Decompose | str = Decompose.ALL,
 ) -> list[Plan]:
     """Solve every (drones, gamma) combination; the path set and constraints are built once
     per drone setting and reused across gammas.
@@ -182,6 +191,8 @@ def run_grid(
         Set up the backend once per run of gammas (default) instead of once per solve.
     warm_start
         Link form with drones: solve each gamma over the previous gamma's edges first.
+    decompose
+        When the link form's truck paths are decomposed (see :func:`plan`).
 
     Returns
     -------
@@ -209,7 +220,7 @@ def run_grid(
             for i in chunk:
                 prob = problems[int(i)]
                 ctx = SolveContext(solver=solver, settings=settings, warm=warm)
-                p = plan_of(prob, solve(prob, ctx), ctx)
+                p = plan_of(prob, solve(prob, ctx), ctx, decompose=decompose)
                 # a gamma = 0 plan is a poor start (the tie-break packs trucks on few routes)
                 warm.edge_hint = p.x_veh_h if (warm_start and prob.gamma > 0 and _warm_startable(prob)) else None
                 out.append((int(i), p))
@@ -252,6 +263,7 @@ def run_budgets(
     settings: Mapping[str, Any] | None = None,
     progress: Callable[[Plan], None] | None = None,
     warm_start: bool = True,
+    decompose: Decompose | str = Decompose.ALL,
 ) -> list[Plan]:
     """Plans over a range of budgets C0 at one gamma: the trade-off of latency against money.
 
@@ -272,7 +284,7 @@ def run_budgets(
                              max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=float(b),
                              x_unit_veh_h=_x_unit(scenario, solver))
         ctx = SolveContext(solver=solver, settings=settings, warm=warm)
-        p = plan_of(prob, solve(prob, ctx), ctx)
+        p = plan_of(prob, solve(prob, ctx), ctx, decompose=decompose)
         warm.edge_hint = p.x_veh_h if (warm_start and prob.gamma > 0 and _warm_startable(prob)) else None
         plans.append(p)
         if progress is not None:

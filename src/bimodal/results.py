@@ -25,12 +25,15 @@ from .limits import LimitValue
 from .metrics import MIN_PER_H, Metrics, compute_metrics, edge_latency_h
 from .paths import PathSet
 from .scenario import Scenario, load_scenario
+from .lazy_paths import Decompose, DeferredPathFlows
 from .verification import Verification, departures_trucks_h, verify
 
 __all__ = ["Plan", "SolverRun", "PLAN_SCHEMA", "scenario_fingerprint"]
 
 #: Version of the plan JSON written by :meth:`Plan.write` (read back by :meth:`Plan.read`).
 PLAN_SCHEMA = "bimodal.plan/1"
+#: How :meth:`Plan.write` writes the big tables: CSV (and the flows in the JSON) or Parquet.
+WRITE_FORMATS = ("csv", "parquet")
 
 
 @dataclass(frozen=True)
@@ -107,7 +110,9 @@ class Plan:
     metrics
         SPEC section 4, recomputed from x and y.
     path_flows
-        Truck paths with flows (path form: the used paths; link form: by decomposition).
+        Truck paths with flows (path form: the used paths; link form: by decomposition, or
+        a :class:`~bimodal.solution.DeferredPathFlows` if solved with ``decompose`` "lazy"
+        or "none": decomposed on first use, or refused; see :attr:`paths_decomposed`).
     verification
         Constraint violations of (x, y).
     qp_objective_h
@@ -128,7 +133,7 @@ class Plan:
     x_veh_h: np.ndarray
     y_trucks_h: np.ndarray
     metrics: Metrics
-    path_flows: PathFlows
+    path_flows: PathFlows | DeferredPathFlows
     verification: Verification
     qp_objective_h: float | None
     n_variables: int
@@ -141,6 +146,12 @@ class Plan:
     @property
     def status(self) -> str:
         return self.solver_runs[0].status if self.solver_runs else "read"
+
+    @property
+    def paths_decomposed(self) -> bool:
+        """Whether the truck paths are there (decomposed when solved, or lazily since)."""
+        pf = self.path_flows
+        return not isinstance(pf, DeferredPathFlows) or pf.decomposed
 
     @property
     def weights(self) -> np.ndarray:
@@ -192,28 +203,23 @@ class Plan:
         return np.flatnonzero(out)
 
     # ------------------------------------------------------------------ tables
-    def edge_table(self) -> list[dict[str, Any]]:
-        """One row per edge: truck flow, nominal flow, latency (min), % latency increase."""
+    def edge_columns(self) -> dict[str, np.ndarray]:
+        """The columns of :meth:`edge_table` as arrays (``class``: str)."""
         net = self.scenario.network
-        lat = self.latency_h * MIN_PER_H
-        inc = self.latency_increase_pct
         ood = np.zeros(net.n_edges, dtype=bool)
         ood[self.out_of_domain_edges()] = True
         ids = net.node_ids
-        return [
-            {
-                "from": int(ids[net.tail[e]]),
-                "to": int(ids[net.head[e]]),
-                "class": net.class_names[net.edge_class[e]],
-                "length_km": float(net.length_km[e]),
-                "truck_flow_veh_h": float(self.x_veh_h[e]),
-                "nominal_flow_veh_h": float(net.nominal_flow_veh_h[e]),
-                "latency_min": float(lat[e]),
-                "latency_increase_pct": float(inc[e]),
-                "outside_fit_domain": bool(ood[e]),
-            }
-            for e in range(net.n_edges)
-        ]
+        return {
+            "from": ids[net.tail], "to": ids[net.head], "class": np.asarray(net.class_names)[net.edge_class],
+            "length_km": net.length_km, "truck_flow_veh_h": self.x_veh_h, "nominal_flow_veh_h": net.nominal_flow_veh_h,
+            "latency_min": self.latency_h * MIN_PER_H, "latency_increase_pct": self.latency_increase_pct,
+            "outside_fit_domain": ood,
+        }
+
+    def edge_table(self) -> list[dict[str, Any]]:
+        """One row per edge: truck flow, nominal flow, latency (min), % latency increase."""
+        cols = self.edge_columns()
+        return [dict(zip(cols, row)) for row in zip(*(c.tolist() for c in cols.values()))]
 
     def node_table(self) -> list[dict[str, Any]]:
         """One row per node: demand, truck parcels, drone parcels (parcels/h).
@@ -224,6 +230,7 @@ class Plan:
         sc = self.scenario
         tp, dp = self.truck_parcels_h, self.drone_parcels_h
         if sc.is_paper_case:
+            drone_latency_h = sc.drone_latency_h  # computed per call: once, not per node
             return [
                 {
                     "node": int(sc.network.node_ids[v]),
@@ -231,7 +238,7 @@ class Plan:
                     "demand_parcels_h": float(sc.demand_parcels_h[v]),
                     "truck_parcels_h": float(tp[v]),
                     "drone_parcels_h": float(dp[v]),
-                    "drone_latency_min": float(sc.drone_latency_h[v] * MIN_PER_H),
+                    "drone_latency_min": float(drone_latency_h[v] * MIN_PER_H),
                 }
                 for v in range(sc.network.n_nodes)
             ]
@@ -262,7 +269,10 @@ class Plan:
         net = self.scenario.network
         pf = self.path_flows
         by_truck: dict[int, set[int]] = {}
-        if pf.paths.n_paths:
+        if not self.paths_decomposed and self.scenario.is_paper_case and not pf.available:
+            # one hub, paths not decomposed: every truck delivery comes from it
+            by_truck = {int(v): {int(self.scenario.hub)} for v in np.flatnonzero(self.y_trucks_h > 0)}
+        elif pf.paths.n_paths:
             starts = pf.paths.start_node(net)
             for s, e in zip(starts.tolist(), pf.paths.end_node.tolist()):
                 by_truck.setdefault(e, set()).add(s)
@@ -361,13 +371,33 @@ class Plan:
             ]
         return doc
 
-    def to_document(self) -> dict[str, Any]:
-        """Everything :meth:`read` needs, in the versioned plan schema (:data:`PLAN_SCHEMA`)."""
-        sc = self.scenario
+    def to_document(self, *, arrays: bool = True) -> dict[str, Any]:
+        """Everything :meth:`read` needs, in the versioned plan schema (:data:`PLAN_SCHEMA`).
+
+        ``arrays=False``: without the edge and node tables, flows and paths (written as
+        Parquet next to it by :meth:`write`); the caller adds where they are.
+        """
         pf = self.path_flows
+        if not arrays:
+            return {"schema": PLAN_SCHEMA, **self.to_dict(tables=False), **self._document_tail()}
         return {
             "schema": PLAN_SCHEMA,
             **self.to_dict(),
+            **self._document_tail(),
+            "x_veh_h": self.x_veh_h.tolist(),
+            "y_trucks_h": self.y_trucks_h.tolist(),
+            "drone_flow_parcels_h": None if self.drone_flow_parcels_h is None else self.drone_flow_parcels_h.tolist(),
+            "paths": None if not (self.paths_decomposed or pf.available) else
+            {"edges": [pf.paths.edges_of(p).tolist() for p in range(pf.paths.n_paths)],
+             "flow_trucks_h": pf.flow_veh_h.tolist(),
+             "cycle_flow_cancelled_veh_h": pf.cycle_flow_cancelled_veh_h,
+             "residual_max": pf.residual_max},
+        }
+
+    def _document_tail(self) -> dict[str, Any]:
+        """The document's scenario, model, metrics, verification and runs."""
+        sc = self.scenario
+        return {
             "scenario": {"name": sc.name, "source": sc.source, "budget_usd_h": sc.budget_usd_h,
                          "fingerprint_sha256": scenario_fingerprint(sc)},
             "latency_model": self.latency_model.to_dict(),
@@ -376,13 +406,6 @@ class Plan:
             "solver_runs": [asdict(r) for r in self.solver_runs],
             "qp_objective_h": self.qp_objective_h,
             "n_variables": self.n_variables,
-            "x_veh_h": self.x_veh_h.tolist(),
-            "y_trucks_h": self.y_trucks_h.tolist(),
-            "drone_flow_parcels_h": None if self.drone_flow_parcels_h is None else self.drone_flow_parcels_h.tolist(),
-            "paths": {"edges": [pf.paths.edges_of(p).tolist() for p in range(pf.paths.n_paths)],
-                      "flow_trucks_h": pf.flow_veh_h.tolist(),
-                      "cycle_flow_cancelled_veh_h": pf.cycle_flow_cancelled_veh_h,
-                      "residual_max": pf.residual_max},
         }
 
     def summary(self) -> str:
@@ -399,7 +422,8 @@ class Plan:
             f"  operating cost    {mt.operational_cost_usd_h:12,.2f} $/h (budget {sc.budget_usd_h:,.2f})",
             f"  drone share       {100 * mt.drone_share:8.2f} %  ({mt.drone_parcels_h:,.0f} of "
             f"{sc.total_demand_parcels_h:,.0f} parcels/h)",
-            f"  truck paths used  {self.path_flows.paths.n_paths}",
+            f"  truck paths used  {self.path_flows.paths.n_paths}" if self.paths_decomposed else
+            f"  truck paths used  not decomposed (decompose {self.path_flows.mode.value!r})",
             f"  strategy          {self.strategy}",
             f"  solver            {self.solver}: {run.status}, {run.iterations} iterations, "
             f"build {self.build_seconds * 1e3:.1f} ms, solve {self.solve_seconds * 1e3:.1f} ms",
@@ -412,22 +436,78 @@ class Plan:
             lines.append(f"  warning: {ood.size} edge(s) outside the latency fit's domain (extrapolated): {labels}")
         return "\n".join(lines)
 
-    def write(self, out_dir: str | Path, *, stem: str | None = None) -> dict[str, Path]:
+    def write(self, out_dir: str | Path, *, stem: str | None = None, format: str = "csv") -> dict[str, Path]:
         """Write ``<stem>.json`` (readable by :meth:`read`) and ``<stem>_edges.csv``,
-        ``<stem>_nodes.csv``, ``<stem>_paths.csv``, each atomically."""
+        ``<stem>_nodes.csv``, ``<stem>_paths.csv``, each atomically.
+
+        ``format="parquet"`` (pyarrow, ``pip install bimodal[parquet]``): the edge, node and
+        path tables as ``<stem>_edges.parquet``, ``_nodes.parquet`` (with the exact arrivals
+        ``y_trucks_h``), ``_paths.parquet`` (path id, flow, its edge ids and node numbers as
+        lists), and the JSON without the flows and tables (it names the files). A plan not
+        decomposed (``decompose="none"``) has no path table.
+        """
+        if format not in WRITE_FORMATS:
+            raise InputError(f"format is {format!r}, expected one of {', '.join(WRITE_FORMATS)}", parameter="format",
+                             value=format)
         out = Path(out_dir)
         stem = stem or self.default_stem()
+        if format == "parquet":
+            return self._write_parquet(out, stem)
+        have_paths = self.paths_decomposed or self.path_flows.available
         paths_rows = [{"path": "-".join(map(str, r["path"])), "flow_trucks_h": r["flow_trucks_h"]}
-                      for r in self.path_table()]
+                      for r in (self.path_table() if have_paths else ())]
         return {
             "json": atomic_write_text(out / f"{stem}.json", json.dumps(self.to_document(), indent=1) + "\n"),
             "edges": atomic_write_csv(out / f"{stem}_edges.csv", self.edge_table()),
             "nodes": atomic_write_csv(out / f"{stem}_nodes.csv", self.node_table()),
-            "paths": atomic_write_csv(out / f"{stem}_paths.csv", paths_rows),
+            **({"paths": atomic_write_csv(out / f"{stem}_paths.csv", paths_rows)} if have_paths else {}),
             "hubs": atomic_write_csv(out / f"{stem}_hubs.csv", self.hub_table()),
             **({"limits": atomic_write_csv(out / f"{stem}_limits.csv", self.limit_table())}
                if self.limits else {}),
         }
+
+    def _write_parquet(self, out: Path, stem: str) -> dict[str, Path]:
+        """:meth:`write` with ``format="parquet"``."""
+        from . import columnar
+
+        columnar.require_pyarrow()
+        sc = self.scenario
+        files: dict[str, Path] = {}
+        files["edges"] = columnar.write_table(out / f"{stem}_edges.parquet", self.edge_columns())
+        if sc.is_paper_case:
+            nodes = {"node": sc.network.node_ids, "hub": np.arange(sc.network.n_nodes) == sc.hub,
+                     "demand_parcels_h": sc.demand_parcels_h, "truck_parcels_h": self.truck_parcels_h,
+                     "drone_parcels_h": self.drone_parcels_h, "drone_latency_min": sc.drone_latency_h * MIN_PER_H}
+        else:
+            rows = self.node_table()
+            nodes = {k: [r[k] for r in rows] for k in rows[0]}
+        files["nodes"] = columnar.write_table(out / f"{stem}_nodes.parquet", {**nodes, "y_trucks_h": self.y_trucks_h})
+        pf = self.path_flows
+        if self.paths_decomposed or pf.available:
+            ps, net = pf.paths, sc.network
+            first = ps.indptr[:-1]
+            node_at = np.empty(ps.edges.size + ps.n_paths, dtype=np.int64)  # tail of the first edge, then heads
+            starts = first + np.arange(ps.n_paths)
+            head_pos = np.ones(node_at.size, dtype=bool)
+            head_pos[starts] = False
+            node_at[starts] = net.tail[ps.edges[first]]
+            node_at[head_pos] = net.head[ps.edges]
+            files["paths"] = columnar.write_table(out / f"{stem}_paths.parquet", {
+                "path": np.arange(ps.n_paths), "flow_trucks_h": pf.flow_veh_h,
+                "edges": columnar.list_column(ps.indptr, ps.edges),
+                "nodes": columnar.list_column(ps.indptr + np.arange(ps.n_paths + 1), net.node_ids[node_at])})
+        doc = self.to_document(arrays=False)
+        doc["arrays"] = {"format": "parquet", **{k: p.name for k, p in files.items()},
+                         "drone_flow_parcels_h": None if self.drone_flow_parcels_h is None
+                         else self.drone_flow_parcels_h.tolist()}
+        if "paths" in files:
+            doc["arrays"]["cycle_flow_cancelled_veh_h"] = pf.cycle_flow_cancelled_veh_h
+            doc["arrays"]["residual_max"] = pf.residual_max
+        files["json"] = atomic_write_text(out / f"{stem}.json", json.dumps(doc, indent=1) + "\n")
+        files["hubs"] = atomic_write_csv(out / f"{stem}_hubs.csv", self.hub_table())
+        if self.limits:
+            files["limits"] = atomic_write_csv(out / f"{stem}_limits.csv", self.limit_table())
+        return files
 
     def default_stem(self) -> str:
         """``<scenario>_g<gamma>_<drones|nodrones>``."""
@@ -470,6 +550,26 @@ class Plan:
         return asdict(self.metrics)
 
 
+def _parquet_arrays(arrays: dict[str, Any], folder: Path, net, hub: int) -> dict[str, Any]:
+    """The flows and paths of a plan written with ``format="parquet"``, as the JSON form has them
+    (the paths' edges as a :class:`~bimodal.paths.PathSet`)."""
+    from . import columnar
+
+    edges = columnar.read_table(folder / arrays["edges"], ("truck_flow_veh_h",))
+    nodes = columnar.read_table(folder / arrays["nodes"], ("y_trucks_h",))
+    out: dict[str, Any] = {"x_veh_h": edges["truck_flow_veh_h"], "y_trucks_h": nodes["y_trucks_h"],
+                           "drone_flow_parcels_h": arrays.get("drone_flow_parcels_h"), "paths": None}
+    if arrays.get("paths"):
+        t = columnar.read_table(folder / arrays["paths"], ("flow_trucks_h", "edges"))
+        indptr, e = t["edges"]
+        end = net.head[e[indptr[1:] - 1]] if indptr.size > 1 else np.zeros(0, np.int64)
+        out["paths"] = {"edges": PathSet(int(hub), net.n_nodes, net.n_edges, indptr, e, end),
+                        "flow_trucks_h": t["flow_trucks_h"],
+                        "cycle_flow_cancelled_veh_h": arrays["cycle_flow_cancelled_veh_h"],
+                        "residual_max": arrays["residual_max"]}
+    return out
+
+
 def _plan_from_document(doc: dict[str, Any], p: Path, scenario: Scenario | None,
                         data_dir: str | Path | None) -> Plan:
     rec = doc["scenario"]
@@ -485,15 +585,22 @@ def _plan_from_document(doc: dict[str, Any], p: Path, scenario: Scenario | None,
                          "made from (fingerprint mismatch)", parameter="scenario")
     net = scenario.network
     model = LatencyModel.from_dict(doc["latency_model"], source_path=str(p))
+    if "arrays" in doc:  # written with format="parquet": the flows and paths are in the tables
+        doc = {**doc, **_parquet_arrays(doc["arrays"], p.parent, net, scenario.hub)}
     x = np.asarray(doc["x_veh_h"], dtype=float)
     y = np.asarray(doc["y_trucks_h"], dtype=float)
     if x.shape != (net.n_edges,) or y.shape != (net.n_nodes,):
         raise InputError(f"{p}: {x.size} edge flows and {y.size} node arrivals, expected {net.n_edges} and "
                          f"{net.n_nodes}", parameter="path")
-    paths = PathSet.from_edge_lists(net, scenario.hub, [list(map(int, e)) for e in doc["paths"]["edges"]])
-    pf = PathFlows(paths=paths, flow_veh_h=np.asarray(doc["paths"]["flow_trucks_h"], dtype=float),
-                   cycle_flow_cancelled_veh_h=float(doc["paths"]["cycle_flow_cancelled_veh_h"]),
-                   residual_max=float(doc["paths"]["residual_max"]))
+    if doc["paths"] is None:  # solved with decompose="none"
+        pf = DeferredPathFlows(Decompose.NONE)
+    else:
+        e = doc["paths"]["edges"]
+        paths = e if isinstance(e, PathSet) else \
+            PathSet.from_edge_lists(net, scenario.hub, [list(map(int, r)) for r in e])
+        pf = PathFlows(paths=paths, flow_veh_h=np.asarray(doc["paths"]["flow_trucks_h"], dtype=float),
+                       cycle_flow_cancelled_veh_h=float(doc["paths"]["cycle_flow_cancelled_veh_h"]),
+                       residual_max=float(doc["paths"]["residual_max"]))
     gamma, drones = float(doc["gamma"]), bool(doc["drones"])
     a = doc.get("drone_flow_parcels_h")
     a = None if a is None else np.asarray(a, dtype=float)

@@ -12,11 +12,13 @@ import numpy as np
 
 from .decomposition import PathFlows
 from .errors import SolverError
-from .layouts.hubs import OperationsLayout
+from .layouts import LinkLayout
+from .layouts.hubs import HubLinkLayout, OperationsLayout
+from .lazy_paths import Decompose, DeferredPathFlows
 from .problem import DeliveryProblem
 from .verification import Verification, verify
 
-__all__ = ["VerifiedFlows", "verified_flows"]
+__all__ = ["VerifiedFlows", "verified_flows", "Decompose", "DeferredPathFlows"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,13 +33,16 @@ class VerifiedFlows:
     drone_parcels_h: np.ndarray | None = None
 
 
-def verified_flows(problem: DeliveryProblem, z: np.ndarray, *, what: str, solver: str) -> VerifiedFlows:
+def verified_flows(problem: DeliveryProblem, z: np.ndarray, *, what: str, solver: str,
+                   decompose: Decompose | str = Decompose.ALL) -> VerifiedFlows:
     """The flows of z, verified against every constraint, with their truck paths.
 
     Round-off below the verification tolerance is clipped (reports never show -1e-12
     trucks). Where the layout decomposes z into paths, x and y are then re-derived from
     the paths: they differ from the solver's only by its round-off (conservation holds to
     its tolerance, tiny cycles may be left), and then paths, x and y agree exactly.
+    ``decompose`` LAZY or NONE (link layouts only): no decomposition now, the paths are a
+    :class:`DeferredPathFlows` of the verified x.
 
     Raises
     ------
@@ -57,6 +62,11 @@ def verified_flows(problem: DeliveryProblem, z: np.ndarray, *, what: str, solver
     y = np.where(y <= snap, 0.0, np.minimum(y, sc.demand_parcels_h / sc.parcels_per_truck))
     if a is not None:
         a = np.where(a <= snap * sc.parcels_per_truck, 0.0, a)
+    mode = Decompose(decompose)
+    if mode is not Decompose.ALL and isinstance(layout, (LinkLayout, HubLinkLayout)):  # paths from x alone
+        deferred = DeferredPathFlows(mode, lambda: layout.path_flows(sc.network, sc.hub, z, x, check.tolerance))
+        return VerifiedFlows(x_veh_h=x, y_trucks_h=y, path_flows=deferred, verification=check,  # type: ignore[arg-type]
+                             drone_parcels_h=a)
     path_flows = layout.path_flows(sc.network, sc.hub, z, x, check.tolerance)
     if layout.decomposes:
         x = path_flows.edge_flow_veh_h()
