@@ -145,3 +145,12 @@ def test_further_models_join_the_list(plan):
     keys = [m.key for m in models_to_compare(plan.latency_model, [shipped])]
     stem = Path(shipped.source_path).stem
     assert keys[:len(own)] == own and f"{stem}: plane" in keys and f"{stem}: max-of-planes" in keys
+
+
+def test_parcel_from_simulated_edge_times(plan):
+    """Records whose trips are the sum of their edges' truck times: the edge-time parcel
+    latency equals the simulated one (and the truth's prediction)."""
+    doc = _document(plan, [TRUTH])
+    (p,) = doc["model_comparison"]["plans"]
+    assert p["parcel_from_simulated_edge_times_min"] == pytest.approx(p["simulated"]["parcel_min"]["mean"], rel=1e-12)
+    assert p["parcel_from_simulated_edge_times_min"] == pytest.approx(predict(TRUTH, plan).parcel_min, rel=1e-12)

@@ -12,7 +12,9 @@ type and its societal and parcel latency, and these are set against the simulate
 * per model over the plans with a simulated value: the mean absolute error of societal and
   of parcel latency, and the **score**, the mean of the two (the two numbers a plan
   reports); the models are ranked by score (then by the edge MAPE of all vehicles). The
-  candidate that reproduces the planner's own metrics (to 1e-9) is marked as the planner's.
+  candidate that reproduces the planner's own metrics (to 1e-9) is marked as the planner's;
+* per plan, the parcel latency a link model would predict if it knew SUMO's mean truck
+  time on every edge: the part of the simulated trips no edge latency model can give.
 """
 
 from __future__ import annotations
@@ -83,6 +85,22 @@ def _plan_entry(plan, report: Mapping[str, Any], model: CandidateModel) -> dict[
     }
 
 
+def _edge_parcel(plan, report: Mapping[str, Any]) -> float | None:
+    """Parcel latency ``(m sum_e x_e t_e + LA) / D`` with t_e the simulated mean edge time of
+    the trucks: what a link model that knew SUMO's edge times would predict (the rest of the
+    simulated trips is spent off the edges: junctions' internal lanes, waiting to enter).
+    None when an edge with trucks has no truck measured."""
+    sc = plan.scenario
+    x = np.asarray(plan.x_veh_h, dtype=float)
+    t_s = _sim(report, "truck")
+    used = x > 1e-9
+    D = float(sc.total_demand_parcels_h)
+    if np.isnan(t_s[used]).any() or D <= 0:
+        return None
+    lr = sc.parcels_per_truck * float(x[used] @ t_s[used]) / 3600.0
+    return float((lr + plan.metrics.drone_latency_total_h) / D * 60.0)
+
+
 def compare_models(plans: Sequence, reports: Sequence[Mapping[str, Any]],
                    models: Sequence[CandidateModel]) -> dict[str, Any]:
     """The comparison of ``models`` on ``plans`` and their reports (JSON-ready; see the module docstring)."""
@@ -92,6 +110,7 @@ def compare_models(plans: Sequence, reports: Sequence[Mapping[str, Any]],
         per_plan.append({"label": r["label"], "status": r["status"],
                          "simulated": {"societal_min": r["simulated"]["societal_min"],
                                        "parcel_min": r["simulated"]["parcel_min"]},
+                         "parcel_from_simulated_edge_times_min": _edge_parcel(plan, r),
                          "models": [_plan_entry(plan, r, m) for m in models]})
     summary = []
     for k, m in enumerate(models):

@@ -387,6 +387,13 @@ def _comparison_markdown(cmp: Mapping[str, Any] | None) -> list[str]:
             lines.append(f"| | {e['model']} | {pr['societal_min']:.3f} ({_pct(er['societal'])}) | "
                          f"{pr['parcel_min']:.3f} ({_pct(er['parcel'])}) | {ins['societal']} / {ins['parcel']} | "
                          f"{_pct(e['edge_accuracy']['all classes']['truck']['mape_pct'], False)} |")
+    lines.append("")
+    for p in cmp["plans"]:
+        v = p.get("parcel_from_simulated_edge_times_min")
+        if v is not None and p["simulated"]["parcel_min"]["mean"] is not None:
+            lines.append(f"{p['label']}: with the simulated mean truck time of every edge a link model would predict "
+                         f"parcel latency {v:.3f} min (simulated trips: {p['simulated']['parcel_min']['mean']:.3f}); "
+                         "the rest is spent off the edges (junctions, waiting to enter).")
     return lines
 
 
