@@ -129,7 +129,22 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=1800.0)
     ap.add_argument("--solvers", default="network,clarabel")
     ap.add_argument("--case", nargs=2, metavar=("PROBLEM", "SOLVER"), help=argparse.SUPPRESS)
+    ap.add_argument("--no-pipeline", action="store_true", help="skip the per-stage pipeline runs")
+    ap.add_argument("--no-solvers", action="store_true", help="only the pipeline runs (no solver comparison)")
+    ap.add_argument("--input", choices=("tntp", "gmns"), default="tntp", help="pipeline: the grid's files")
+    ap.add_argument("--format", choices=("csv", "parquet"), default="parquet", help="pipeline: Plan.write format")
+    ap.add_argument("--pipeline-solver", default="clarabel", help="pipeline: the solve's --solver")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/bimodal_bench_scale"), help="pipeline: files folder")
+    ap.add_argument("--pipeline-case", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.pipeline_case:
+        print(json.dumps(run_pipeline(a.pipeline_case, a.gamma, fmt=a.input, out_format=a.format,
+                                      solver=a.pipeline_solver, work=a.work)))
+        return
+    if not (a.no_pipeline or a.case):
+        pipeline_main(a)
+    if a.no_solvers and not a.case:
+        return
     if a.case:
         print(json.dumps(run_case(a.case[0], a.case[1], a.gamma, a.repeats)))
         return

@@ -329,7 +329,7 @@ def test_per_type_planes_select_and_round_trip():
     back = LatencyModel.from_dict(json.loads(json.dumps(paper.to_dict())))
     assert back.latency is LatencyKind.PAPER and back.classes == m.classes
     assert m.with_latency("per-type").to_dict() == doc  # the default: the document unchanged
-    _raises(r"latency 'max-of-planes' needs planes that class\(es\) \['road'\] do not carry \(the model carries "
+    _raises(r"latency is 'max-of-planes', whose planes class\(es\) \['road'\] do not carry \(the model carries "
             r"paper, per-type\)", m.with_latency, "max-of-planes")
     _raises(r"latency: expected one of paper, per-type, max-of-planes, got 'typed'", m.with_latency, "typed")
 

@@ -14,7 +14,7 @@ from bimodal.problem import build_problem
 from bimodal.scenario import load_scenario
 from bimodal.solvers import available_solvers
 
-from conftest import random_scenario, test_model, unit_model
+from conftest import random_scenario, small_scenario, test_model, unit_model
 
 
 @pytest.mark.parametrize("seed", range(8))
@@ -153,3 +153,79 @@ def test_scenario_names_the_latency_and_a_chosen_one_wins(tmp_path):
     f.write_text(text.replace("[solve]\n", '[solve]\nlatency = "typed"\n'))
     with pytest.raises(InputError, match=r"field 'solve.latency' is 'typed', expected one of paper, per-type"):
         load_scenario(str(f))
+
+
+# ------------------------------------------------------------------------------ max of planes: a cone program
+def _one_plane_cone(model):
+    """``model`` with its all-vehicle plane as a maximum of one plane (max-of-planes selected)."""
+    import dataclasses
+
+    from bimodal.latency import LatencyModel
+
+    classes = {n: dataclasses.replace(c, planes=(c.w,), truck_planes=None, car_planes=None)
+               for n, c in model.classes.items()}
+    return LatencyModel(classes=classes, provenance={"source": "test"}).with_latency("max-of-planes")
+
+
+@pytest.mark.parametrize("name, kw", [("example", {"formulation": "link"}), ("example", {"formulation": "path"}),
+                                      ("example", {"formulation": "path", "path_hessian": "lifted"}),
+                                      ("sioux-falls", {"formulation": "link"}),
+                                      ("sioux-falls-hubs", {"formulation": "link"})])
+def test_cone_program_with_one_plane_is_the_qp(name, kw, networks_dir):
+    from bimodal.latency import default_latency_model
+    from bimodal.planner import solve_problem
+
+    sc = load_scenario(name, data_dir=networks_dir)
+    paper = default_latency_model().with_latency("paper")
+    cone = _one_plane_cone(paper)
+    for gamma, drones in ((0.5, True), (1.0, True), (1.0, False), (0.2, True)):
+        pa = build_problem(sc, paper, gamma=gamma, drones=drones, **kw)
+        pc = build_problem(sc, cone, gamma=gamma, drones=drones, **kw)
+        assert pc.qp.has_cones and not pa.qp.has_cones and pc.qp.n > pa.qp.n
+        a, b = solve_problem(pa), solve_problem(pc)
+        assert b.verification.ok
+        assert b.metrics.objective_h == pytest.approx(a.metrics.objective_h, rel=1e-7), (gamma, drones)
+        assert b.metrics.parcel_latency_h == pytest.approx(a.metrics.parcel_latency_h, rel=1e-5)
+        assert b.metrics.societal_latency_h == pytest.approx(a.metrics.societal_latency_h, rel=1e-6)
+
+
+def _two_planes():
+    # two parallel edges hub 0 -> node 1 (1 km), f0 = 0 and 2, planes per km (w0, w1, w2):
+    # (1, 1, 0) and (0, 2, 1): l_1(x) = max(1 + x, 3x) (a kink at x = 1/2), l_2(x) = 2 + 3x
+    from bimodal.latency import LatencyModel
+
+    sc = small_scenario([(0, 1), (0, 1)], n_nodes=2, demand=[0, 0.6], f0=[0, 2], m=1.0)
+    model = LatencyModel.from_weights({"road": (1.0, 1.0, 0.0)}, {"road": 1.0}, provenance={"source": "test"},
+                                      planes={"road": [(1.0, 1.0, 0.0), (0.0, 2.0, 1.0)]})
+    return sc, model.with_latency("max-of-planes")
+
+
+def test_cone_program_with_two_planes_has_the_hand_derived_optimum():
+    # gamma = 1, no drones, m = 1: minimise x1 l_1(x1) + x2 l_2(x2) with x1 + x2 = 0.6. At the
+    # kink x1 = 1/2 the marginal cost of edge 1 is [2, 3], that of edge 2 at x2 = 0.1 is
+    # 2 + 6 x2 = 2.6, inside it: the optimum. (Either plane alone would give x1 = 0.575 or 7/15.)
+    sc, model = _two_planes()
+    p = plan(sc, model, gamma=1.0, drones=False)
+    np.testing.assert_allclose(p.x_veh_h, [0.5, 0.1], atol=1e-6)
+    assert p.metrics.parcel_latency_h == pytest.approx((0.5 * 1.5 + 0.1 * 2.3) / 0.6, rel=1e-6)
+    # LS = f0_2 l_2(x2) / beta = 2 * 2.3 / 2 (the cars' latency is the same maximum)
+    assert p.metrics.societal_latency_h == pytest.approx(2.3, rel=1e-6)
+    assert p.strategy == "direct"
+
+
+def test_cone_program_only_clarabel_and_no_hop_layers():
+    from bimodal.errors import InputError
+
+    sc, model = _two_planes()
+    for solver in ("osqp", "highs"):
+        with pytest.raises(InputError, match=rf"solver: {solver} solves quadratic programs only, and this problem is "
+                                             r"a second-order cone program") as info:
+            plan(sc, model, gamma=1.0, drones=False, solver=solver)
+        assert info.value.parameter == "solver"
+    # the network solver falls back to Clarabel and says so
+    assert plan(sc, model, gamma=1.0, drones=False, solver="network").strategy.startswith(
+        "network (not for a cone program: clarabel)")
+    ex = load_scenario("example")
+    with pytest.raises(InputError, match="a max-of-planes latency .* is written in the link form") as info:
+        build_problem(ex, _one_plane_cone(test_model()), gamma=0.5, formulation="path", path_hessian="hop-layered")
+    assert info.value.parameter == "formulation"

@@ -372,7 +372,7 @@ class LatencyModel:
         lacking = [n for n, c in self.classes.items() if not c.carries(kind)]
         if lacking:
             raise LatencyModelError(
-                f"{where}: latency {kind.value!r} needs planes that class(es) {lacking} do not carry "
+                f"{where}: latency is {kind.value!r}, whose planes class(es) {lacking} do not carry "
                 f"(the model carries {', '.join(k.value for k in self.kinds())})", parameter="latency",
                 value=kind.value)
 

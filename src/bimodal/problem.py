@@ -8,10 +8,16 @@ input before anything is solved. How a problem is solved is :mod:`bimodal.strate
 
 The QP objective is J in **seconds** (J is in hours in SPEC; the factor 3600 keeps the
 solvers' absolute tolerances meaningful); :attr:`DeliveryProblem.objective_scale` says so.
+
+With a convex piecewise-linear latency (``max-of-planes``, SPEC section 9) the problem is a
+second-order cone program instead (:func:`cone_program`): epigraph variables appended to
+the layout's z carry LR (a rotated cone per edge and plane) and LS (a linear row per edge
+and plane); only Clarabel solves it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -31,10 +37,11 @@ from . import paths as path_sets
 from .paths import PathSet
 from .reach import reachable_nodes, truck_capacity_trucks_h
 from .scenario import Scenario
-from .solvers import QP
+from .solvers import QP, SOCRows
 
 __all__ = [
     "plain_link_qp",
+    "cone_program",
     "DeliveryProblem",
     "ObjectiveTerms",
     "PathScope",
@@ -51,7 +58,12 @@ OBJECTIVE_SCALE = 3600.0  # QP objective unit: seconds (J itself is in hours)
 
 @dataclass(frozen=True, eq=False)
 class ObjectiveTerms:
-    """J(x, y) = 1/2 x' diag(p_x) x + q_x' x + q_y' y + constant, in hours (SPEC section 5)."""
+    """J(x, y) = 1/2 x' diag(p_x) x + q_x' x + q_y' y + constant, in hours (SPEC section 5).
+
+    In a cone program (:func:`cone_program`) the edge terms live in the epigraph variables:
+    ``p_x`` and ``q_x`` are 0, ``ls_x`` NaN (LS is not linear in x) and ``ls_const`` the part
+    of LS on the edges no truck may use.
+    """
 
     p_x: np.ndarray
     q_x: np.ndarray
@@ -170,6 +182,9 @@ class DeliveryProblem:
         """The same instance at another gamma, reusing the layout and constraint rows."""
         t0 = time.perf_counter()
         g = check_gamma(gamma)
+        if not self.latency.is_affine:  # a cone program: its epigraph rows are rebuilt with it
+            return build_problem(self.scenario, self.latency_model, gamma=g, drones=self.drones, formulation=self.form,
+                                 layout=type(self.layout), x_unit_veh_h=getattr(self.layout, "x_unit_veh_h", None))
         T = objective_terms(self.scenario, self.latency, g)
         old = self.qp
         rows = QPRows(A_eq=old.A_eq, b_eq=old.b_eq, A_ineq=old.A_ineq, b_ineq=old.b_ineq)
@@ -377,10 +392,10 @@ def build_problem(
                                       rhs, lifted=kind is LiftedPathLayout)
     else:
         raise InputError(f"layout: unknown layout {kind!r}", parameter="layout", value=kind)
-    T = objective_terms(scenario, latency, g)
+    lay, T, qp = _program(scenario, form, lay, rows, latency, g)
     return DeliveryProblem(
         scenario=scenario, latency_model=latency_model, gamma=g, drones=drones, form=form, layout=lay,
-        weights=weights, terms=T, qp=_qp(lay, rows, T), scope=scope,
+        weights=weights, terms=T, qp=qp, scope=scope,
         cheapest_budget_usd_h=cheapest_budget_usd_h(scenario, scope.reachable),
         build_seconds=time.perf_counter() - t0, latency=latency,
     )
@@ -403,10 +418,10 @@ def _build_operations_problem(scenario: Scenario, latency_model: LatencyModel, g
         paths, path_hub, how = _paths_from_every_hub(scenario, weights, form)
         lay, rows = build_hub_path_layout(scenario, ops, drones, paths, path_hub)
         reachable[paths.end_node] = True
-    T = objective_terms(scenario, latency, gamma)
+    lay, T, qp = _program(scenario, form, lay, rows, latency, gamma)
     return DeliveryProblem(
         scenario=scenario, latency_model=latency_model, gamma=gamma, drones=drones, form=form, layout=lay,
-        weights=weights, terms=T, qp=_qp(lay, rows, T), scope=PathScope(reachable=reachable, paths=paths, how=how),
+        weights=weights, terms=T, qp=qp, scope=PathScope(reachable=reachable, paths=paths, how=how),
         cheapest_budget_usd_h=cheapest, build_seconds=time.perf_counter() - t0, latency=latency,
     )
 
@@ -482,6 +497,106 @@ def _check_fleets(scenario: Scenario, drones: bool) -> float:
             f"raise budget_usd_h to at least {need:,.2f}",
             parameter="budget_usd_h", value=scenario.budget_usd_h, needed=need)
     return need
+
+
+def _program(scenario: Scenario, form: Formulation, layout: Layout, rows: QPRows, latency: EdgeLatency,
+             gamma: float) -> tuple[Layout, ObjectiveTerms, QP]:
+    """The QP of an affine latency, or the cone program of a maximum of planes (with its
+    layout extended by the epigraph variables)."""
+    if latency.is_affine:
+        T = objective_terms(scenario, latency, gamma)
+        return layout, T, _qp(layout, rows, T)
+    if isinstance(layout, HopLayout):
+        raise InputError(
+            f"formulation: {form.name} is written hop-layered here, and a max-of-planes latency (a cone program) is "
+            "written in the link form and the path forms with path variables only; use the link formulation, "
+            "k_shortest, or path_hessian 'lifted'", parameter="formulation", value=form.name)
+    return cone_program(scenario, layout, rows, latency, gamma)
+
+
+def cone_program(scenario: Scenario, layout: Layout, rows: QPRows, latency: EdgeLatency,
+                 gamma: float) -> tuple[Layout, ObjectiveTerms, QP]:
+    """The second-order cone program of SPEC section 9 over ``layout``'s z and epigraph variables.
+
+    With ``l^T_e(x) = max_k (a_k + b_k x)`` (a_k = w0_k + w2_k f0_e, b_k = w1_k + w2_k > 0)
+    LR = m sum_e r_e where ``r_e >= a_k x_e + b_k x_e^2`` for every plane k: a rotated cone,
+    written ``||(t - 1, 2 sqrt(beta) xi)|| <= t + 1`` in scaled units (``xi = x_e / u``,
+    ``r_e = rho_e r~_e``, ``t = r~_e - a_k u xi / rho_e``, ``beta = b_k u^2 / rho_e``);
+    LS = (1/beta) sum_e f0_e s_e with ``s_e >= c_k + d_k x_e`` (the cars' planes) on the
+    edges trucks may use, and ``f0_e l^C_e(0)`` a constant on the others. ``u`` is the total
+    truck rate D/m, ``rho_e`` and the scale of s_e an edge's latency at 1% of it, so that
+    the epigraph variables are O(1) for the interior point.
+
+    Returns the layout with the epigraph variables appended (zero columns in its maps, bounds
+    ``>= 0``), the objective terms (edge terms 0, see :class:`ObjectiveTerms`) and the program.
+    """
+    net = scenario.network
+    m, D, beta = scenario.parcels_per_truck, scenario.total_demand_parcels_h, scenario.beta_veh_h
+    f0 = net.nominal_flow_veh_h
+    X = layout.x_of_z.tocsr()
+    n = X.shape[1]
+    E = np.flatnonzero(np.diff(X.indptr) > 0)  # edges some variable puts trucks on
+    u = max(1.0, D / m)
+    scale = OBJECTIVE_SCALE
+    # trucks: a, b per (edge, plane); rho_e > 0 since every b > 0
+    wt = latency.truck[E]
+    a = wt[:, :, 0] + wt[:, :, 2] * f0[E, None]
+    b = wt[:, :, 1] + wt[:, :, 2]
+    rho = u * (a + 0.01 * u * b).max(axis=1)
+    # cars: c, d per (edge, plane) on the edges with nominal flow that trucks may use
+    S = E[f0[E] > 0]
+    wc = latency.car[S]
+    c = wc[:, :, 0] + wc[:, :, 2] * f0[S, None]
+    d = wc[:, :, 1] + wc[:, :, 2]
+    lam = (c + 0.01 * u * d).max(axis=1)
+    off = np.ones(net.n_edges, dtype=bool)
+    off[E] = False
+    cars_fixed = float(f0[off] @ latency.car_h(np.zeros(net.n_edges), f0)[off])
+    nE, nS, K = E.size, S.size, a.shape[1]
+    n2 = n + nE + nS
+    # objective: the drone terms through the layout (fixed arrivals included), then r~ and s~
+    lA = scenario.drone_latency_h
+    T = ObjectiveTerms(p_x=np.zeros(net.n_edges), q_x=np.zeros(net.n_edges), q_y=-gamma * m * lA / D,
+                       constant=gamma * float(scenario.demand_parcels_h @ lA) / D + (1.0 - gamma) * cars_fixed / beta,
+                       ls_x=np.full(net.n_edges, np.nan), ls_const=cars_fixed / beta, gamma=float(gamma))
+    q_z, constant = layout.linear_and_constant(T, scale)
+    q = np.concatenate([q_z, scale * gamma * m * rho / D, scale * (1.0 - gamma) * f0[S] * lam / beta])
+
+    def widen(M: sp.spmatrix | None) -> sp.csr_matrix | None:
+        return None if M is None else sp.hstack([M, sp.csr_matrix((M.shape[0], n2 - n))], format="csr")
+
+    XE = X[E]
+    r_cols = sp.csr_matrix((np.ones(nE), (np.arange(nE), n + np.arange(nE))), shape=(nE, n2))
+    XE2 = widen(XE)
+    # cone blocks (k, e): rows t+1, t-1, 2 sqrt(beta) xi of s = b - A z, each block 3 rows
+    chunks, bs = [], []
+    for k in range(K):
+        alpha = a[:, k] / rho  # per veh/h of x: t = r~ - alpha x
+        root = 2.0 * np.sqrt(b[:, k] / rho)  # 2 sqrt(beta) xi = 2 sqrt(b / rho) x
+        t_row = sp.diags(alpha) @ XE2 - r_cols
+        chunk = sp.vstack([t_row, t_row, -(sp.diags(root) @ XE2)], format="csr")
+        order = (np.arange(3)[None, :] * nE + np.arange(nE)[:, None]).reshape(-1)  # block by block
+        chunks.append(chunk[order])
+        bs.append(np.tile([1.0, -1.0, 0.0], nE))
+    soc = SOCRows(A=sp.vstack(chunks, format="csr"), b=np.concatenate(bs), dims=(3,) * (nE * K)) if nE else None
+    # cars: d_k x_e - lam_e s~_e <= -c_k, scaled by 1/lam_e
+    XS2 = widen(X[S])
+    s_cols = sp.csr_matrix((np.ones(nS), (np.arange(nS), n + nE + np.arange(nS))), shape=(nS, n2))
+    car_rows = [sp.diags(d[:, k] / lam) @ XS2 - s_cols for k in range(K if nS else 0)]
+    car_b = [-c[:, k] / lam for k in range(K if nS else 0)]
+    A_ineq, b_ineq = widen(rows.A_ineq), rows.b_ineq
+    if car_rows:
+        A_ineq = sp.vstack(([A_ineq] if A_ineq is not None else []) + car_rows, format="csr")
+        b_ineq = np.concatenate(([b_ineq] if b_ineq is not None else []) + car_b)
+    lb = np.concatenate([layout.lb, np.zeros(nE + nS)])
+    ub = np.concatenate([layout.ub, np.full(nE + nS, np.inf)])
+    changes = {"x_of_z": widen(layout.x_of_z), "y_of_z": widen(layout.y_of_z), "lb": lb, "ub": ub}
+    if hasattr(layout, "f_of_z"):
+        changes["f_of_z"] = widen(layout.f_of_z)
+    wide = dataclasses.replace(layout, **changes)
+    qp = QP(P=sp.csc_matrix((n2, n2)), q=q, constant=constant, A_eq=widen(rows.A_eq), b_eq=rows.b_eq,
+            A_ineq=A_ineq, b_ineq=b_ineq, lb=lb, ub=ub, soc=soc)
+    return wide, T, qp
 
 
 def _qp(layout: Layout, rows: QPRows, T: ObjectiveTerms) -> QP:

@@ -111,3 +111,44 @@ def test_found_means_optimal_or_inaccurate() -> None:
         for s in STATUSES
     }
     assert [s for s, f in found.items() if f] == ["optimal", "inaccurate"]
+
+
+# ------------------------------------------------------------------------------ second-order cone rows
+def _socp() -> QP:
+    """min t  s.t.  z1 + z2 = 0,  ||(z1 - 1, z2 - 2)|| <= t: the distance of (1, 2) to the line, 3 / sqrt(2)."""
+    from bimodal.solvers import SOCRows
+
+    A = -sp.csr_matrix(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
+    return QP(P=sp.csc_matrix((3, 3)), q=np.array([0.0, 0.0, 1.0]), A_eq=sp.csr_matrix([[1.0, 1.0, 0.0]]),
+              b_eq=np.zeros(1), soc=SOCRows(A=A, b=np.array([0.0, -1.0, -2.0]), dims=(3,)))
+
+
+def test_cone_rows_are_checked_and_count_in_the_primal_residual() -> None:
+    from bimodal.solvers import SOCRows
+
+    qp = _socp()
+    assert qp.has_cones and not QP(P=sp.eye(2, format="csc"), q=np.zeros(2)).has_cones
+    # at (1, 2, 0) the cone is violated by ||(0, 0)|| - 0 = 0 but the row by 3; at (0, 0, 1) by sqrt(5) - 1
+    assert qp.soc.violation(np.array([0.0, 0.0, 1.0])) == pytest.approx(np.sqrt(5) - 1)
+    assert qp.primal_residual(np.array([0.0, 0.0, 1.0])) == pytest.approx(np.sqrt(5) - 1)
+    assert qp.primal_residual(np.array([-0.5, 0.5, 3 / np.sqrt(2)])) == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(InputError, match=r"QP.soc.dims: expected block sizes >= 2 summing to the 3 rows"):
+        SOCRows(A=qp.soc.A, b=qp.soc.b, dims=(2,))
+    with pytest.raises(InputError, match=r"QP.soc.A: expected 4 columns"):
+        QP(P=sp.csc_matrix((4, 4)), q=np.zeros(4), soc=qp.soc)
+
+
+def test_only_backends_with_cones_solve_cone_programs() -> None:
+    from bimodal.solvers import restrict_qp, solve_qp
+
+    qp = _socp()
+    sol = solve_qp(qp, "clarabel")
+    assert sol.status == "optimal"
+    np.testing.assert_allclose(sol.z, [-0.5, 0.5, 3 / np.sqrt(2)], atol=1e-7)
+    assert sol.objective == pytest.approx(3 / np.sqrt(2), rel=1e-8)
+    for name in ("osqp", "highs"):
+        with pytest.raises(InputError, match=rf"solver: {name} solves quadratic programs only") as info:
+            solve_qp(qp, name)
+        assert info.value.parameter == "solver"
+    with pytest.raises(InputError, match="restrict_qp restricts quadratic programs"):
+        restrict_qp(qp, np.ones(3, dtype=bool), np.zeros(3))

@@ -44,7 +44,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ._convert import Backend
-from .qp import FOUND_STATUSES, QP, STATUSES, QPSolution, _check_qp
+from .qp import FOUND_STATUSES, QP, STATUSES, QPSolution, SOCRows, _check_qp
 from .registry import SOLVERS, available_solvers, backend, flow_unit_veh_h, network_flow_settings
 from .restrict import RestrictedQP, restrict_qp
 from .workspace import QPWorkspace
@@ -53,6 +53,7 @@ __all__ = [
     "QP",
     "QPSolution",
     "QPWorkspace",
+    "SOCRows",
     "Backend",
     "SOLVERS",
     "STATUSES",

@@ -120,6 +120,9 @@ class Backend:
     warm_starts : bool
         Whether the session uses a warm start (and :meth:`Session.reset_warm_start`
         does anything).
+    cones : bool
+        Whether the backend solves second-order cone programs (a :class:`QP` with ``soc``
+        rows); the others refuse them, naming ``solver``.
     """
 
     name: str
@@ -129,6 +132,7 @@ class Backend:
     network_flow_settings: Mapping[str, Any] = field(default_factory=dict, compare=False)
     relative_tolerances: bool = False
     warm_starts: bool = False
+    cones: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "network_flow_settings", MappingProxyType(dict(self.network_flow_settings)))
@@ -141,7 +145,17 @@ class Backend:
         verbose: bool = False,
         P_pattern: sp.spmatrix | None = None,
     ) -> Session:
-        """Set the backend up on ``qp``."""
+        """Set the backend up on ``qp``.
+
+        Raises
+        ------
+        InputError
+            ``qp`` has second-order cone rows and the backend solves QPs only (naming ``solver``).
+        """
+        if getattr(qp, "soc", None) is not None and not self.cones:
+            raise InputError(f"solver: {self.name} solves quadratic programs only, and this problem is a second-order "
+                             "cone program (a max-of-planes latency, SPEC section 9); use solver 'clarabel'",
+                             parameter="solver", value=self.name)
         return self.session(qp, settings, verbose, P_pattern)
 
     def __call__(
@@ -291,7 +305,8 @@ def _make_solution(
             dual_eq, dual_ineq, dual_bounds = (
                 None if d is None else _readonly(np.array(d, dtype=np.float64)) for d in duals
             )
-            if all(d is None or np.isfinite(d).all() for d in (dual_eq, dual_ineq, dual_bounds)):
+            # (a cone program's stationarity has its cone duals too: the backend's residual stands)
+            if qp.soc is None and all(d is None or np.isfinite(d).all() for d in (dual_eq, dual_ineq, dual_bounds)):
                 dual_res = qp.dual_residual(zz, dual_eq, dual_ineq, dual_bounds)
                 gap = qp.duality_gap(zz, dual_eq, dual_ineq, dual_bounds)
         _readonly(zz)

@@ -1,7 +1,8 @@
 """The Clarabel backend (interior point): :class:`ClarabelSession` and :data:`BACKEND`.
 
 Clarabel solves ``min 1/2 x'Px + q'x  s.t.  Ax + s = b, s in K``; a :class:`QP` becomes
-the cones ``[ZeroCone(eq + fixed); NonnegativeCone(ineq + finite bounds)]``. Data updates
+the cones ``[ZeroCone(eq + fixed); NonnegativeCone(ineq + finite bounds); SecondOrderCone
+per block of its cone rows]`` (the one backend that takes cone programs). Data updates
 keep the factorisation pattern (presolve is off, explicit zeros of P kept). When a solve
 stalls (max iterations, insufficient progress, numerical error) it is retried once
 without Ruiz equilibration; ``backend_status`` then says so.
@@ -69,14 +70,17 @@ class ClarabelSession(Session):
             nn_b.append(-lb[has_lb])
         self._n_zero = sum(b.size for b in zero_b)
         self._n_nn = sum(b.size for b in nn_b)
-        blocks = zero_blocks + nn_blocks
+        soc_blocks, soc_b = ([qp.soc.A], [qp.soc.b]) if qp.soc is not None else ([], [])
+        blocks = zero_blocks + nn_blocks + soc_blocks
         A = rows_to_csc(n, blocks)
-        b = np.concatenate(zero_b + nn_b) if blocks else np.zeros(0)
+        b = np.concatenate(zero_b + nn_b + soc_b) if blocks else np.zeros(0)
         cones = []
         if self._n_zero:
             cones.append(clarabel.ZeroConeT(self._n_zero))
         if self._n_nn:
             cones.append(clarabel.NonnegativeConeT(self._n_nn))
+        if qp.soc is not None:
+            cones.extend(clarabel.SecondOrderConeT(d) for d in qp.soc.dims)
         s = self._clarabel_settings()
         self._A, self._b, self._cones, self._s = A, b, cones, s
         try:
@@ -149,7 +153,7 @@ class ClarabelSession(Session):
         qp = self.qp
         zdual = np.asarray(sol.z, dtype=np.float64)
         duals = None
-        if zdual.size == self._n_zero + self._n_nn:
+        if zdual.size == self._n_zero + self._n_nn + (0 if qp.soc is None else qp.soc.A.shape[0]):
             k = 0
             dual_eq = zdual[k : k + qp.n_eq] if qp.n_eq else None
             k += qp.n_eq
@@ -201,4 +205,5 @@ BACKEND = Backend(
     network_flow_settings={"iterative_refinement_enable": False},
     relative_tolerances=True,
     warm_starts=False,
+    cones=True,
 )

@@ -4,6 +4,11 @@ A :class:`QP` is
 
     minimise    1/2 z'Pz + q'z + constant
     subject to  A_eq z = b_eq,   A_ineq z <= b_ineq,   lb <= z <= ub
+                [b_soc - A_soc z]_k in SOC(d_k)  for every block k     (optional)
+
+with second-order cone rows (:class:`SOCRows`; SOC(d) = {s in R^d : s_0 >= ||s_1:||}) only
+where a convex piecewise-linear latency needs them (SPEC section 9): a second-order cone
+program, which only backends declaring ``cones`` accept.
 
 validated and normalised on construction (sparse formats, read-only float64 vectors). Its
 methods compute the objective and the residuals that a :class:`QPSolution` reports, from
@@ -34,7 +39,7 @@ import scipy.sparse as sp
 from .._sparse import is_diagonal, transpose_times
 from ..errors import InputError
 
-__all__ = ["QP", "QPSolution", "STATUSES", "FOUND_STATUSES"]
+__all__ = ["QP", "QPSolution", "SOCRows", "STATUSES", "FOUND_STATUSES"]
 
 #: Every status a :class:`QPSolution` can have.
 STATUSES = (
@@ -97,8 +102,39 @@ def _matrix(value: Any, name: str, fmt: str) -> sp.csc_matrix | sp.csr_matrix:
 
 
 @dataclass(frozen=True)
+class SOCRows:
+    """Second-order cone rows: for each block k of ``dims``, ``s = b - A z`` restricted to the
+    block's rows lies in SOC(d_k) = {s : s_0 >= ||s_1:||} (Clarabel's convention).
+
+    ``A`` (m, n) is stored as CSR, ``b`` (m,) read-only, ``dims`` a tuple of block sizes
+    (each >= 2) summing to m; checked on construction (``n`` against the QP's).
+    """
+
+    A: sp.csr_matrix
+    b: np.ndarray
+    dims: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        A = _matrix(self.A, "soc.A", "csr")
+        dims = tuple(int(d) for d in self.dims)
+        if not dims or min(dims) < 2 or sum(dims) != A.shape[0]:
+            raise InputError(f"QP.soc.dims: expected block sizes >= 2 summing to the {A.shape[0]} rows of soc.A, "
+                             f"got {len(dims)} blocks summing to {sum(dims)}")
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "b", _vector(self.b, "soc.b", A.shape[0]))
+        object.__setattr__(self, "dims", dims)
+
+    def violation(self, z: np.ndarray) -> float:
+        """Largest ``||s_1:|| - s_0`` over the blocks at ``z`` (>= 0)."""
+        s = self.b - self.A @ z
+        starts = np.concatenate([[0], np.cumsum(self.dims)[:-1]])
+        tail_sq = np.add.reduceat(s**2, starts) - s[starts] ** 2
+        return float(np.max(np.sqrt(np.maximum(tail_sq, 0.0)) - s[starts], initial=0.0).clip(min=0.0))
+
+
+@dataclass(frozen=True)
 class QP:
-    """A convex quadratic program.
+    """A convex quadratic program (with second-order cone rows: a cone program).
 
     minimise ``1/2 z'Pz + q'z + constant`` subject to ``A_eq z = b_eq``,
     ``A_ineq z <= b_ineq`` and ``lb <= z <= ub``.
@@ -116,6 +152,9 @@ class QP:
     A_ineq, b_ineq : sparse (n_ineq, n) stored as CSR, and array (n_ineq,), or both None.
     lb, ub : array (n,) or None
         Bounds; ``-inf`` / ``+inf`` entries mean unbounded. None means no bound at all.
+    soc : SOCRows or None
+        Second-order cone rows (None: a QP). Only backends whose ``Backend.cones`` is true
+        solve a QP that has them; the others refuse it.
 
     Raises
     ------
@@ -132,6 +171,7 @@ class QP:
     b_ineq: np.ndarray | None = None
     lb: np.ndarray | None = None
     ub: np.ndarray | None = None
+    soc: SOCRows | None = None
 
     def __post_init__(self) -> None:
         if not (sp.issparse(self.P) or isinstance(self.P, np.ndarray)):
@@ -179,6 +219,16 @@ class QP:
         if lb is not None and ub is not None and (lb > ub).any():
             i = int(np.flatnonzero(lb > ub)[0])
             raise InputError(f"QP.lb/ub: expected lb <= ub, got lb[{i}] = {lb[i]} > ub[{i}] = {ub[i]}")
+        if self.soc is not None:
+            if not isinstance(self.soc, SOCRows):
+                raise InputError(f"QP.soc: expected SOCRows or None, got {type(self.soc).__name__}")
+            if self.soc.A.shape[1] != n:
+                raise InputError(f"QP.soc.A: expected {n} columns (len(q)), got shape {self.soc.A.shape}")
+
+    @property
+    def has_cones(self) -> bool:
+        """Whether the program has second-order cone rows (a cone program, not a QP)."""
+        return self.soc is not None
 
     @property
     def n(self) -> int:
@@ -233,8 +283,9 @@ class QP:
         return eq, ineq, bound
 
     def primal_residual(self, z: np.ndarray) -> float:
-        """Largest constraint or bound violation at ``z``."""
-        return max(self.residuals(z))
+        """Largest constraint, bound or cone violation at ``z``."""
+        cone = 0.0 if self.soc is None else self.soc.violation(self._check_z(z))
+        return max(*self.residuals(z), cone)
 
     def dual_residual(
         self,

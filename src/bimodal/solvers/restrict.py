@@ -116,6 +116,9 @@ def restrict_qp(
     """
     if not isinstance(qp, QP):
         raise InputError(f"qp: expected a bimodal.solvers.QP, got {type(qp).__name__}")
+    if qp.soc is not None:  # its cone rows would be dropped, not restricted
+        raise InputError("qp: restrict_qp restricts quadratic programs, and this one has second-order cone rows",
+                         parameter="qp")
     free = np.asarray(free)
     if free.dtype != np.bool_ or free.shape != (qp.n,):
         raise InputError(f"free: expected a boolean mask of shape ({qp.n},), got {free.dtype} {free.shape}")

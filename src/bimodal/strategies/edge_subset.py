@@ -34,7 +34,7 @@ class EdgeSubset:
     name = "edge-subset"
 
     def applies(self, problem: DeliveryProblem, ctx: SolveContext) -> bool:
-        return ctx.warm is not None and ctx.warm.edge_hint is not None
+        return ctx.warm is not None and ctx.warm.edge_hint is not None and not problem.qp.has_cones
 
     def solve(self, problem: DeliveryProblem, ctx: SolveContext, inner: Inner) -> Solved | None:
         t0 = time.perf_counter()

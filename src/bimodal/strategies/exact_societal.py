@@ -32,7 +32,9 @@ class ExactSocietalOptimum:
     name = "exact-societal"
 
     def applies(self, problem: DeliveryProblem, ctx: SolveContext) -> bool:
-        return ctx.tie_break and problem.gamma == 0.0 and isinstance(problem.layout, LinkLayout)
+        # (a cone program's societal latency is not linear in x: not this route)
+        return (ctx.tie_break and problem.gamma == 0.0 and isinstance(problem.layout, LinkLayout)
+                and not problem.qp.has_cones)
 
     def solve(self, problem: DeliveryProblem, ctx: SolveContext, inner: Inner) -> Solved:
         t0 = time.perf_counter()

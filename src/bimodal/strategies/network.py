@@ -88,7 +88,8 @@ class NetworkSolver:
     def solve(self, problem: DeliveryProblem, ctx: SolveContext, inner: Inner) -> Solved | None:
         if not handles(problem):
             out = inner(problem, ctx)
-            why = "gamma = 0" if problem.gamma == 0.0 else f"{type(problem.layout).__name__}"
+            why = ("a cone program" if problem.qp.has_cones else "gamma = 0" if problem.gamma == 0.0
+                   else f"{type(problem.layout).__name__}")
             return dataclasses.replace(out, strategy=f"{self.name} (not for {why}: clarabel) > {out.strategy}")
         t0 = time.perf_counter()
         hint = ctx.warm.edge_hint if ctx.warm is not None else None

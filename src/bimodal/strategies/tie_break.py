@@ -30,6 +30,8 @@ def constrained_tie_break(problem: DeliveryProblem, z: np.ndarray,
     Returns ``(z, solution)``, or ``(z, None)`` when the refinement fails and the first
     optimum stands.
     """
+    if problem.qp.has_cones:  # a cone program's LS is not a row in x: the first optimum stands
+        return z, None
     T = problem.terms
     x_map = problem.layout.x_of_z
     # LS(z) = ls_row z + ls_const  (hours)
