@@ -4,6 +4,7 @@ Usage::
 
     BIMODAL_DATA=/work/shared/networks .venv/bin/python benchmarks/bench_scale.py \\
         [--sizes 40k,200k[,1m]] [--no-chicago] [--gamma 0.5] [--repeats 1] [--timeout 1800]
+        [--no-pipeline | --no-solvers] [--input tntp|gmns] [--format parquet|csv] [--work DIR]
 
 For every problem, in one run: the link form at ``--gamma`` with drones (the budget binds:
 a minimum truck share), built once per process (``build_problem``, timed), then solved
@@ -23,6 +24,24 @@ The grid (``grid_scenario``): an R x C lattice of two-way streets, 0.2 km blocks
 (the centre), drones at 25 km/h straight to every node, the paper's prices (m 125, c^T 30,
 c^D 0.5) and a budget 10 % above the cheapest. Sizes: 40k = 100 x 100 nodes (39,600
 links), 200k = 224 x 224 (200,256), 1m = 500 x 500 (998,000).
+
+**The pipeline** (issue 14 item 2; before the solver comparison, ``--no-pipeline`` skips
+it, ``--no-solvers`` runs only it): per size, in its own process, the grid written once as
+files (``write_grid_files``: TNTP ``--input tntp`` or GMNS ``--input gmns``, a scenario
+TOML with uniform demand; kept in ``--work``, not timed), then stage by stage
+
+* ``read``       ``load_scenario`` (the files read, the scenario built and validated);
+* ``build``      ``build_problem`` (the link form at ``--gamma`` with drones);
+* ``solve``      the strategies with ``--pipeline-solver`` (default Clarabel);
+* ``verify``     ``verified_flows(..., decompose="lazy")``: verification, round-off snapped;
+* ``decompose``  the decomposition into paths that ``decompose="lazy"`` defers;
+* ``plan``       ``plan_of``: metrics, limits, the Plan;
+* ``write``      ``Plan.write(format=--format)`` (default Parquet).
+
+Per stage its seconds and the process's peak resident memory during it (Linux: the peak is
+reset before every stage through ``/proc/self/clear_refs``, so each is that stage's peak
+with what earlier stages keep), then the end-to-end time (read to written plan) against
+the issue's target for 1M links (<= 60 s, <= 6 GB).
 """
 
 from __future__ import annotations
@@ -44,11 +63,8 @@ REPO = HERE.parent
 SIZES = {"40k": 100, "200k": 224, "1m": 500}
 
 
-def grid_scenario(side: int, seed: int = 0):
-    """The seeded side x side grid scenario (see the module docstring)."""
-    from bimodal.network import RoadNetwork
-    from bimodal.scenario import Scenario
-
+def _grid_arrays(side: int, seed: int = 0) -> dict:
+    """The grid's arrays (see the module docstring); ``grid_scenario`` and the files share them."""
     rng = np.random.default_rng(seed)
     R = C = side
     idx = np.arange(R * C).reshape(R, C)
@@ -62,8 +78,19 @@ def grid_scenario(side: int, seed: int = 0):
     # arterials: edges along every 8th row (horizontal) or column (vertical)
     horiz = rows[tail] == rows[head]
     art = np.where(horiz, rows[tail] % 8 == 0, cols[tail] % 8 == 0)
-    cls = art.astype(np.int64)  # 0 two-lane, 1 three-lane
     f0 = np.where(art, rng.uniform(800, 2500, tail.size), rng.uniform(50, 900, tail.size))
+    return dict(R=R, C=C, idx=idx, tail=tail, head=head, xy=xy, length=length, art=art, f0=f0, rng=rng)
+
+
+def grid_scenario(side: int, seed: int = 0):
+    """The seeded side x side grid scenario (see the module docstring)."""
+    from bimodal.network import RoadNetwork
+    from bimodal.scenario import Scenario
+
+    g = _grid_arrays(side, seed)
+    R, C, idx, tail, head, xy, f0, rng = g["R"], g["C"], g["idx"], g["tail"], g["head"], g["xy"], g["f0"], g["rng"]
+    art, length = g["art"], g["length"]
+    cls = art.astype(np.int64)  # 0 two-lane, 1 three-lane
     n = R * C
     net = RoadNetwork(name=f"grid-{R}x{C}", node_ids=np.arange(1, n + 1), tail=tail, head=head, length_km=length,
                       edge_class=cls, class_names=("two-lane", "three-lane"), nominal_flow_veh_h=f0,
@@ -78,6 +105,108 @@ def grid_scenario(side: int, seed: int = 0):
                     drone_distance_km=dist, parcels_per_truck=m, truck_cost_usd_h=cT, drone_cost_usd_h=cD,
                     budget_usd_h=1.1 * cheapest, drone_speed_km_h=25.0, beta_veh_h=float(f0.sum()),
                     formulation="link")
+
+
+#: Demand of the file scenario at every node but the hub, parcels/h.
+FILE_DEMAND_PARCELS_H = 20.0
+
+
+def write_grid_files(side: int, folder: Path, fmt: str = "tntp", seed: int = 0) -> Path:
+    """The grid as network files and a scenario TOML in ``folder`` (kept: written once per
+    size, format and seed); returns the TOML's path.
+
+    ``tntp``: ``grid_net.tntp`` (capacity 1,800 veh/h two-lane, 5,400 three-lane; length in
+    km), ``grid_node.tntp`` (x, y in km), ``grid_flow.tntp`` (the nominal flows); ``gmns``:
+    ``node.csv`` and ``link.csv`` with the same columns. The scenario derives classes by
+    capacity (threshold 3,000 veh/h) and nominal flows from the flow column, puts the hub at
+    the centre and :data:`FILE_DEMAND_PARCELS_H` at every other node, with the paper's prices
+    and a budget 10 % above the cheapest.
+    """
+    g = _grid_arrays(side, seed)
+    n, m_links = g["R"] * g["C"], g["tail"].size
+    folder.mkdir(parents=True, exist_ok=True)
+    toml = folder / f"grid-{side}-{fmt}.toml"
+    if toml.exists():
+        return toml
+    ids = np.arange(1, n + 1)
+    a, b = ids[g["tail"]], ids[g["head"]]
+    cap = np.where(g["art"], 5400.0, 1800.0)
+    fft_min = g["length"] / 40.0 * 60.0
+    if fmt == "tntp":
+        with open(folder / "grid_net.tntp", "w") as fh:
+            fh.write(f"<NUMBER OF ZONES> 0\n<NUMBER OF NODES> {n}\n<FIRST THRU NODE> 1\n"
+                     f"<NUMBER OF LINKS> {m_links}\n<END OF METADATA>\n\n"
+                     "~\tinit_node\tterm_node\tcapacity\tlength\tfree_flow_time\tb\tpower\tspeed\ttoll\tlink_type\t;\n")
+            np.savetxt(fh, np.c_[a, b, cap, g["length"], fft_min, np.full(m_links, 0.15), np.full(m_links, 4.0),
+                                 np.full(m_links, 40.0), np.zeros(m_links), 1 + g["art"]],
+                       fmt="\t%d\t%d\t%.1f\t%.6f\t%.6f\t%.2f\t%.1f\t%.1f\t%.1f\t%d\t;")
+        with open(folder / "grid_node.tntp", "w") as fh:
+            fh.write("Node\tX\tY\t;\n")
+            np.savetxt(fh, np.c_[ids, g["xy"]], fmt="%d\t%.6f\t%.6f\t;")
+        with open(folder / "grid_flow.tntp", "w") as fh:
+            fh.write("From\tTo\tVolume\tCost\n")
+            np.savetxt(fh, np.c_[a, b, g["f0"], fft_min], fmt="%d\t%d\t%.6f\t%.6f")
+        files = 'kind = "tntp"\n[network.files]\nnet = "grid_net.tntp"\nnode = "grid_node.tntp"\nflow = "grid_flow.tntp"'
+    elif fmt == "gmns":
+        with open(folder / "link.csv", "w") as fh:
+            fh.write("link_id,from_node_id,to_node_id,dir_flag,length,lanes,capacity,free_speed,link_type,"
+                     "nominal_flow_veh_h\n")
+            np.savetxt(fh, np.c_[np.arange(1, m_links + 1), a, b, np.ones(m_links), g["length"], np.ones(m_links),
+                                 cap, np.full(m_links, 40.0), 1 + g["art"], g["f0"]],
+                       fmt="%d,%d,%d,%d,%.6f,%d,%.1f,%.1f,%d,%.6f")
+        with open(folder / "node.csv", "w") as fh:
+            fh.write("node_id,x_coord,y_coord\n")
+            np.savetxt(fh, np.c_[ids, g["xy"]], fmt="%d,%.6f,%.6f")
+        files = 'kind = "gmns"\n[network.files]\nnode = "node.csv"\nlink = "link.csv"'
+    else:
+        raise ValueError(f"fmt is {fmt!r}, expected 'tntp' or 'gmns'")
+    hub = int(g["idx"][g["R"] // 2, g["C"] // 2]) + 1
+    total = FILE_DEMAND_PARCELS_H * (n - 1)
+    budget = 1.1 * total * min(30.0 / 125.0, 0.5)
+    toml.write_text(f"""name = "grid-{side}"
+title = "seeded grid {side} x {side} ({m_links:,} links), {fmt} files"
+
+[network]
+{files}
+
+[network.coordinates]
+system = "planar"
+unit = "km"
+
+[network.length]
+rule = "column"
+unit = "km"
+
+[network.road_class]
+rule = "capacity-threshold"
+threshold_veh_h = 3000
+below = "two-lane"
+above = "three-lane"
+
+[network.nominal_flow]
+rule = "best-known-flow"
+
+[hub]
+node = {hub}
+
+[demand]
+rule = "uniform"
+parcels_h = {FILE_DEMAND_PARCELS_H}
+
+[costs]
+truck_usd_h = 30.0
+drone_usd_h = 0.5
+parcels_per_truck = 125
+budget_usd_h = {budget!r}
+
+[drone]
+speed_km_h = 25.0
+
+[solve]
+gammas = [0.5]
+formulation = "link"
+""")
+    return toml
 
 
 def latency_model():
@@ -118,6 +247,122 @@ def run_case(problem_name: str, solver: str, gamma: float, repeats: int) -> dict
         "cert_rel": list(cert.relative), "cert_ok": bool(cert.ok),
         "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
+
+
+def _peak_reset() -> bool:
+    """Reset this process's peak resident set (Linux ``/proc/self/clear_refs``), so that the
+    next :func:`_peak_mb` is the peak of one stage; False where that is not possible."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_mb() -> float:
+    """Peak resident set since the last reset (``VmHWM``), else of the whole process, MB."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: str, work: Path) -> dict:
+    """The whole pipeline on the grid's files, in this process, stage by stage: seconds and
+    peak resident memory of each (the peak reset before every stage)."""
+    import dataclasses
+    import shutil
+    import tempfile
+
+    from bimodal.planner import _x_unit, plan_of
+    from bimodal.problem import build_problem
+    from bimodal.scenario import load_scenario
+    from bimodal.solution import verified_flows
+    from bimodal.strategies import SolveContext, solve
+
+    toml = write_grid_files(SIZES[size], work / f"{size}-{fmt}", fmt)  # not timed: the input
+    model = latency_model()
+    stages: dict[str, dict] = {}
+    exact = _peak_reset()
+    state: dict = {}
+
+    def stage(name, fn):
+        _peak_reset()
+        t0 = time.perf_counter()
+        state[name] = fn()
+        stages[name] = {"s": time.perf_counter() - t0, "peak_mb": _peak_mb()}
+
+    out = Path(tempfile.mkdtemp(prefix=f"bench_scale_{size}_", dir=work))
+    ctx = SolveContext(solver=solver)
+    stage("read", lambda: load_scenario(toml))
+    sc = state["read"]
+    stage("build", lambda: build_problem(sc, model, gamma=gamma, drones=True, formulation="link",
+                                         x_unit_veh_h=_x_unit(sc, solver)))
+    prob = state["build"]
+    stage("solve", lambda: solve(prob, ctx))
+    solved = state["solve"]
+    stage("verify", lambda: verified_flows(solved.problem, solved.z, what="bench", solver=solver, decompose="lazy"))
+    flows = state["verify"]
+    stage("decompose", lambda: flows.path_flows.get())  # what decompose="lazy" defers
+    stage("plan", lambda: plan_of(prob, dataclasses.replace(solved, flows=flows), ctx))
+    p = state["plan"]
+    stage("write", lambda: p.write(out, format=out_format))
+    written = sum(f.stat().st_size for f in state["write"].values())
+    shutil.rmtree(out, ignore_errors=True)
+    run = solved.runs[0]
+    return {"problem": size, "links": int(sc.network.n_edges), "nodes": int(sc.network.n_nodes), "input": fmt,
+            "format": out_format, "solver": solver, "variables": int(prob.qp.n), "stages": stages,
+            "total_s": sum(v["s"] for v in stages.values()), "iterations": run.iterations,
+            "status": run.status, "paths": int(p.path_flows.paths.n_paths), "written_mb": written / 2**20,
+            "objective": p.metrics.objective_h, "verified": bool(p.verification.ok),
+            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, "per_stage_peak": exact}
+
+
+def _pipeline_table(rows: list[dict], a) -> None:
+    names = ("read", "build", "solve", "verify", "decompose", "plan", "write")
+    print(f"\npipeline per stage: {a.input} files in, link form at gamma {a.gamma} with drones, solve by "
+          f"{a.pipeline_solver}, plan written as {a.format}; seconds / peak resident MB of the stage "
+          "(process peak reset before each stage)\n")
+    hdr = f"{'problem':9} {'links':>9} " + " ".join(f"{n:>14}" for n in names) + f" {'total s':>8} {'peak MB':>8}"
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        if "error" in r:
+            print(f"{r['problem']:9} error: {r['error']}")
+            continue
+        cells = " ".join(f"{r['stages'][n]['s']:7.2f}/{r['stages'][n]['peak_mb']:6.0f}" for n in names)
+        print(f"{r['problem']:9} {r['links']:>9,} {cells} {r['total_s']:8.2f} {r['peak_mb']:8.0f}")
+    for r in rows:
+        if "error" in r:
+            continue
+        rest = r["total_s"] - r["stages"]["solve"]["s"]
+        print(f"{r['problem']}: {r['variables']:,} variables, {r['iterations']} iterations ({r['status']}), "
+              f"{r['paths']:,} paths, {r['written_mb']:.0f} MB written; end to end {r['total_s']:.1f} s "
+              f"(all but the solve {rest:.1f} s), peak {r['peak_mb'] / 1024:.2f} GB"
+              + (f"; target at 1M links: <= 60 s, <= 6 GB: {'met' if r['total_s'] <= 60 and r['peak_mb'] <= 6144 else 'not met'}"
+                 if r["problem"] == "1m" else ""))
+
+
+def pipeline_main(a) -> None:
+    """Each size's pipeline in its own process (a fresh interpreter: its memory is the stage's)."""
+    rows = []
+    for size in [s for s in a.sizes.split(",") if s]:
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--pipeline-case", size, "--gamma", str(a.gamma),
+               "--input", a.input, "--format", a.format, "--pipeline-solver", a.pipeline_solver, "--work", str(a.work)]
+        try:
+            out = subprocess.run(cmd, capture_output=True, text=True, timeout=a.timeout, env=os.environ.copy())
+            rec = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else \
+                {"problem": size, "error": out.stderr.strip().splitlines()[-1:]}
+        except subprocess.TimeoutExpired:
+            rec = {"problem": size, "error": f"timeout after {a.timeout:.0f} s"}
+        rows.append(rec)
+        print(json.dumps(rec), file=sys.stderr, flush=True)
+    _pipeline_table(rows, a)
 
 
 def main() -> None:
