@@ -154,3 +154,21 @@ def test_parcel_from_simulated_edge_times(plan):
     (p,) = doc["model_comparison"]["plans"]
     assert p["parcel_from_simulated_edge_times_min"] == pytest.approx(p["simulated"]["parcel_min"]["mean"], rel=1e-12)
     assert p["parcel_from_simulated_edge_times_min"] == pytest.approx(predict(TRUTH, plan).parcel_min, rel=1e-12)
+
+
+def test_per_type_candidate_reproduces_a_per_type_plan(plan):
+    """A model document with trucks' and cars' planes lists the per-type candidate, and on a
+    plan made with that latency it reproduces the planner's metrics."""
+    doc = {"schema": "bimodal.latency-model/2", "planner_latency": "per-type",
+           "classes": {c: {"length_km": LENGTHS[c], "w": w, "w_truck": list(1.4 * np.array(w)),
+                           "w_car": list(0.9 * np.array(w))} for c, w in PLANE.items()},
+           "provenance": {"source": "test"}}
+    model = LatencyModel.from_dict(doc)
+    keys = [m.key for m in candidate_models(model)]
+    assert keys == ["plane", "per-type"]
+    typed = make_plan(plan.scenario, model, gamma=0.5, drones=False)
+    cmp = compare_models([typed], [_document(typed, [TRUTH])["plans"][0]], candidate_models(model))
+    by = {m["model"]: m for m in cmp["models"]}
+    assert by["per-type"]["planner_model"] and not by["plane"]["planner_model"]
+    # the per-type planes are the records' truth: it ranks first
+    assert cmp["ranking"][0] == "per-type" and by["per-type"]["score_pct"] == pytest.approx(0.0, abs=1e-9)
