@@ -274,3 +274,22 @@ def test_several_hubs_without_paths_refuse_the_served_by_lists(networks_dir):
     lazy, full = plan(sc, test_model(), gamma=0.5, decompose="lazy"), plan(sc, test_model(), gamma=0.5)
     hubs = [(r["truck_hubs"], r["drone_hubs"]) for r in full.node_table()]
     assert [(r["truck_hubs"], r["drone_hubs"]) for r in lazy.node_table()] == hubs and lazy.paths_decomposed
+
+
+@pytest.mark.parametrize("latency", ["per-type", "paper", "max-of-planes"])
+def test_plans_keep_the_latency_they_charged(latency, tmp_path):
+    # a model carrying every kind; the plan read back recomputes its metrics with the same planes
+    import dataclasses
+
+    from bimodal.latency import LatencyModel
+    from bimodal.results import Plan
+
+    base = test_model()
+    classes = {n: dataclasses.replace(c, w_truck=tuple(1.5 * v for v in c.w), w_car=c.w,
+                                      planes=(c.w, (0.0, 2 * c.w[1], 2 * c.w[2])))
+               for n, c in base.classes.items()}
+    model = LatencyModel(classes=classes, provenance={"source": "test"}).with_latency(latency)
+    p = plan(load_scenario("example"), model, gamma=0.5, drones=True, formulation="link")
+    back = Plan.read(p.write(tmp_path)["json"])  # refuses metrics its flows do not give
+    assert back.latency_model.latency.value == latency
+    assert back.metrics == p.metrics

@@ -25,6 +25,7 @@ _EXPORTS = {
     "load_scenario": "scenario",
     "builtin_scenarios": "scenario",
     "LatencyModel": "latency",
+    "LatencyKind": "latency",
     "default_latency_model": "latency",
     "DeliveryProblem": "problem",
     "build_problem": "problem",

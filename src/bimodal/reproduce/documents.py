@@ -109,6 +109,7 @@ def _model_info(model: LatencyModel, is_default: bool) -> dict[str, Any]:
         "source_path": model.source_path,
         "is_package_default": is_default,
         "calibrated": model.is_calibrated,
+        "latency": model.latency.value,
         "classes": latency_model_summary(model),
         "classes_s": {n: {"length_km": c.length_km, "w0_s": c.w[0] * 3600, "w1_s_per_veh_h": c.w[1] * 3600,
                           "w2_s_per_veh_h": c.w[2] * 3600,

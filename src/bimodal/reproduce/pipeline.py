@@ -30,6 +30,8 @@ def reproduce(
         Output folder; replaced as a whole if it holds a previous reproduction.
     latency_model
         Default: the package's SUMO-calibrated model (:func:`~bimodal.latency.default_latency_model`).
+        The studies charge its all-vehicle plane, the paper's latency (SPEC section 2), whatever
+        the model's default: the reproduction stays the paper's.
     data_dir
         Folder laid out like the TransportationNetworks repository.
     solver
@@ -51,7 +53,7 @@ def reproduce(
     out = Path(out_dir)
     _prepare_target(out.absolute())  # fail before solving, not after
     is_default = latency_model is None
-    model = default_latency_model() if latency_model is None else latency_model
+    model = (default_latency_model() if latency_model is None else latency_model).with_latency("paper")
     if not is_default:
         is_default = _is_default_model(model)
     results = run_studies(model, data_dir=data_dir, solver=solver, sweep_points=sweep_points, progress=progress)
