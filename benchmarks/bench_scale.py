@@ -10,7 +10,10 @@ For every problem, in one run: the link form at ``--gamma`` with drones (the bud
 a minimum truck share), built once per process (``build_problem``, timed), then solved
 
 * ``network``   :func:`bimodal.strategies.network.solve_network` (the network solver);
-* ``clarabel``  Clarabel on the same ``problem.qp`` with the link form's settings.
+* ``clarabel``  Clarabel on the same ``problem.qp`` with the link form's settings;
+* ``network-sweep``, ``clarabel-sweep`` (asked for in ``--solvers``): the 11-gamma sweep
+  0, 0.1, ..., 1 through ``run_grid`` with that solver (``run_sweep``: the sums of the
+  plans' build and solve seconds, the ``run_grid`` wall time in the JSON line).
 
 Each (problem, solver) runs in its own subprocess, so that its peak memory is that
 process's peak resident set size (``ru_maxrss``; about 100 MB of it is Python, numpy and
@@ -215,8 +218,50 @@ def latency_model():
     return default_latency_model()
 
 
+#: The gammas of the sweep cases (``--solvers ...,network-sweep,clarabel-sweep``).
+SWEEP_GAMMAS = tuple(round(0.1 * i, 1) for i in range(11))
+
+
+def run_sweep(problem_name: str, solver: str, repeats: int) -> dict:
+    """An 11-gamma sweep (``SWEEP_GAMMAS``, drones, link form) through ``run_grid``, in this process.
+
+    Seconds: the whole ``run_grid`` (plans verified and decomposed too), and the sums of
+    its plans' build and solve seconds; the objective is the sum over the sweep.
+    """
+    from bimodal.planner import run_grid
+    from bimodal.scenario import load_scenario
+
+    sc = load_scenario("chicago-regional") if problem_name == "chicago-regional" else grid_scenario(SIZES[problem_name])
+    model = latency_model()
+    walls, builds, solves = [], [], []
+    plans = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        plans = run_grid(sc, model, gammas=SWEEP_GAMMAS, drones=(True,), formulation="link", solver=solver)
+        walls.append(time.perf_counter() - t0)
+        builds.append(sum(p.build_seconds for p in plans))
+        solves.append(sum(p.solve_seconds for p in plans))
+    runs = [r for p in plans for r in p.solver_runs if r.solver == "network"]
+    rel = [0.0, 0.0, 0.0] if runs else []
+    for r in runs:  # the network solver's certificates, worst over the sweep
+        for i, v in enumerate(r.backend_status.split("relative ")[1].split(")")[0].split(", ")):
+            rel[i] = max(rel[i], float(v))
+    return {
+        "problem": problem_name, "solver": f"{solver}-sweep", "links": int(sc.network.n_edges),
+        "nodes": int(sc.network.n_nodes), "variables": 0, "build_s": statistics.median(builds),
+        "solve_s": statistics.median(solves), "wall_s_sweep": statistics.median(walls), "status": "optimal",
+        "iterations": sum(r.iterations or 0 for p in plans for r in p.solver_runs),
+        "objective": sum(p.qp_objective_h for p in plans), "cert_rel": rel,
+        "cert_ok": all(r.status == "optimal" for r in runs),
+        "strategies": sorted({p.strategy for p in plans}),
+        "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
 def run_case(problem_name: str, solver: str, gamma: float, repeats: int) -> dict:
     """One (problem, solver) case, in this process."""
+    if solver.endswith("-sweep"):
+        return run_sweep(problem_name, solver[: -len("-sweep")], repeats)
     from bimodal.problem import build_problem
     from bimodal.scenario import load_scenario
     from bimodal.solvers import network_flow_settings, solve_qp
@@ -272,7 +317,8 @@ def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: str, work: Path) -> dict:
+def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: str, work: Path,
+                 peer_csv: bool = True) -> dict:
     """The whole pipeline on the grid's files, in this process, stage by stage: seconds and
     peak resident memory of each (the peak reset before every stage)."""
     import dataclasses
@@ -313,6 +359,12 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
     p = state["plan"]
     stage("write", lambda: p.write(out, format=out_format))
     written = sum(f.stat().st_size for f in state["write"].values())
+    peer = None
+    if out_format == "parquet" and peer_csv:  # the same plan as CSV tables + flows in the JSON: the peer
+        _peak_reset()
+        t0 = time.perf_counter()
+        p.write(out / "csv", format="csv")
+        peer = {"s": time.perf_counter() - t0, "peak_mb": _peak_mb()}
     shutil.rmtree(out, ignore_errors=True)
     run = solved.runs[0]
     return {"problem": size, "links": int(sc.network.n_edges), "nodes": int(sc.network.n_nodes), "input": fmt,
@@ -320,7 +372,8 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
             "total_s": sum(v["s"] for v in stages.values()), "iterations": run.iterations,
             "status": run.status, "paths": int(p.path_flows.paths.n_paths), "written_mb": written / 2**20,
             "objective": p.metrics.objective_h, "verified": bool(p.verification.ok),
-            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, "per_stage_peak": exact}
+            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, "per_stage_peak": exact,
+            "write_csv": peer}
 
 
 def _pipeline_table(rows: list[dict], a) -> None:
@@ -346,6 +399,10 @@ def _pipeline_table(rows: list[dict], a) -> None:
               f"(all but the solve {rest:.1f} s), peak {r['peak_mb'] / 1024:.2f} GB"
               + (f"; target at 1M links: <= 60 s, <= 6 GB: {'met' if r['total_s'] <= 60 and r['peak_mb'] <= 6144 else 'not met'}"
                  if r["problem"] == "1m" else ""))
+        if r.get("write_csv"):
+            w, c = r["stages"]["write"], r["write_csv"]
+            print(f"{r['problem']}: the peer, the same plan written as CSV (flows in the JSON): {c['s']:.2f} s, "
+                  f"peak {c['peak_mb']:.0f} MB; Parquet {c['s'] / w['s']:.1f}x faster")
 
 
 def pipeline_main(a) -> None:
@@ -410,22 +467,24 @@ def main() -> None:
             rows.append(rec)
             print(json.dumps(rec), file=sys.stderr, flush=True)
     print(f"\ngamma = {a.gamma}, drones, link form; {os.cpu_count()} cores; medians of {a.repeats}\n")
-    hdr = (f"{'problem':17} {'links':>9} {'solver':9} {'build s':>8} {'solve s':>8} {'iters':>6} {'peak MB':>8} "
+    hdr = (f"{'problem':17} {'links':>9} {'solver':14} {'build s':>8} {'solve s':>8} {'iters':>6} {'peak MB':>8} "
            f"{'certificate (primal, dual, gap)':>34} {'obj gap':>9} {'solve ratio':>11}")
     print(hdr)
     print("-" * len(hdr))
     by = {(r["problem"], r["solver"]): r for r in rows}
     for r in rows:
         if "error" in r:
-            print(f"{r['problem']:17} {'':>9} {r['solver']:9} error: {r['error']}")
+            print(f"{r['problem']:17} {'':>9} {r['solver']:14} error: {r['error']}")
             continue
-        ref = by.get((r["problem"], "clarabel"))
+        sweep = r["solver"].endswith("-sweep")
+        ref = by.get((r["problem"], "clarabel-sweep" if sweep else "clarabel"))
         gap = ratio = ""
-        if ref is not None and "error" not in ref and r["solver"] != "clarabel":
+        if ref is not None and "error" not in ref and not r["solver"].startswith("clarabel"):
             gap = f"{abs(r['objective'] - ref['objective']) / abs(ref['objective']):9.1e}"
             ratio = f"{r['solve_s'] / ref['solve_s']:10.2f}x"
-        cert = ", ".join(f"{v:.1e}" for v in r["cert_rel"]) + (" ok" if r["cert_ok"] else " FAIL")
-        print(f"{r['problem']:17} {r['links']:>9,} {r['solver']:9} {r['build_s']:8.3f} {r['solve_s']:8.3f} "
+        cert = (", ".join(f"{v:.1e}" for v in r["cert_rel"]) + (" ok" if r["cert_ok"] else " FAIL")) \
+            if r["cert_rel"] else "-"
+        print(f"{r['problem']:17} {r['links']:>9,} {r['solver']:14} {r['build_s']:8.3f} {r['solve_s']:8.3f} "
               f"{r['iterations'] or 0:>6} {r['peak_mb']:8.0f} {cert:>34} {gap:>9} {ratio:>11}")
     print("\nsolve ratio: network solve seconds / Clarabel solve seconds in this run (< 1: network faster)")
 

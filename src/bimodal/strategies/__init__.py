@@ -9,7 +9,7 @@ strategy               applies to                                               
 =====================  ========================================================  ==================
 link-relaxation        the link relaxation of P_K (the default path form)        :mod:`.relaxation`
 exact-societal         gamma = 0 in a link layout, with the tie-break            :mod:`.exact_societal`
-network                ``solver="network"``: link layout, gamma > 0 (else on)    :mod:`.network`
+network                ``solver="network"`` (or "auto", large): link, gamma > 0  :mod:`.network`
 edge-subset            link layout, gamma > 0, drones, an edge hint (sweeps)     :mod:`.edge_subset`
 workspace              a sweep that reuses one backend set-up                    :mod:`.workspace`
 direct                 everything: one backend solve                             :mod:`.direct`

@@ -3,30 +3,29 @@
 The link QP (:mod:`bimodal.layouts.link`) is a single-commodity flow from the hub with
 separable, strictly convex quadratic edge costs (gamma > 0), linear node sinks
 ``0 <= y_v <= cap_v`` and at most one budget row ``a' y <= b`` (``a = +-1``). This module
-solves it without a general QP solver (see ``docs/network_solver.md`` for the choice):
+solves it without a general QP solver (``docs/network_solver.md`` says why this way):
 
-* **Dual in node potentials.** With pi_v the price of one more truck delivered at v
-  (``dual_eq = -pi``, the hub's price 0) and w >= 0 the budget multiplier, the edge flows
-  minimising the Lagrangian are explicit, ``z_e(pi) = max(0, (unit (pi_head - pi_tail) -
-  q_e) / p_e)``, and the dual function is concave and piecewise quadratic in the edge part.
-* **Smoothing.** The dual is not twice differentiable where an edge starts to carry flow
-  (u = 0) and is piecewise *linear* in the arrivals (linear cost: all by truck or all by
-  drone). Both kinks are smoothed with the Chen-Harker-Kanzow-Smale function,
-  ``max(0, u) ~ (u + sqrt(u^2 + 4 eps^2)) / 2`` for the flows and the matching smooth step
-  for the arrivals, and eps goes from 1 to 1e-9 (relative to the median |q|) by factors
-  of 10, each level warm-started from the last.
-* **Newton** on that smoothed dual for (pi, w) (w projected on w >= 0): each step solves
-  one weighted graph Laplacian system (``unit^2 / p_e`` times the smoothed activity of
-  each edge, every edge > 0, so it is grounded through the hub), plus the arrivals'
-  curvature on the diagonal, bordered by the budget row when w is in play; a sparse LU
-  of scipy (SuperLU, symmetric minimum-degree order) factorises it. An Armijo
-  backtracking line search on the smoothed dual value makes each level globally
-  convergent; the start is the free-flow shortest-path potentials
-  (``scipy.sparse.csgraph.dijkstra``), or those at a sweep neighbour's flows.
-* **Exact polish.** From the active sets of the last level (edges with u > 0, arrivals
-  strictly between their bounds, the budget binding or not), one saddle-point solve gives
-  the exact optimum of that face (:func:`_polish`); a few active-set corrections follow if
-  a sign is wrong. Nodes without a determined price get the cheapest price by road.
+* **Interior point on the network** (:func:`_interior_point`). A primal-dual
+  Mehrotra predictor-corrector on ``x = [z; y; s]`` (s the budget row's slack). Its
+  Newton system reduces to the normal equations ``A D^-1 A'``: with A the node-edge
+  incidence (times the flow unit), the arrivals' -1 and the budget row, that is a
+  weighted graph Laplacian over the row nodes, grounded at the hub (which has no row),
+  bordered by the budget row. Its sparsity pattern is the same in every iteration, so
+  QDLDL does the AMD ordering and symbolic analysis once and only refactorises the
+  numbers (one factorisation, two solves and O(|E|) array work per iteration). The start
+  is the least-norm flow of ``A x = b`` and least-squares prices (one solve with the
+  unweighted Laplacian).
+* **Exact polish** (:func:`_polish`). Once the residuals are small the face the interior
+  point approaches (a variable at a bound where its slack is below its multiplier) is
+  solved exactly: active edges carry ``(unit (pi_head - pi_tail) - q_e) / p_e``, free
+  arrivals have zero reduced cost (``pi_v = -q_v - a_v w``: known prices), a binding
+  budget holds with equality (the free arrivals merged into one node of potential
+  ``-a w``), so each face is again a symmetric positive definite grounded Laplacian
+  (:func:`_face_solve`). Primal-dual active-set steps follow until the certificate passes
+  (typically 2-4). Nodes no active edge ties to the hub keep the interior point's price or
+  get the cheapest by road (:func:`_ground`).
+* **Sweeps.** Given a neighbouring solution's edge flows (``edge_hint``), the polish starts
+  from their face, and the interior point runs only if that is not certified.
 
 The certificate (:func:`certificate`) is computed afterwards from the primal z and the
 duals alone, like :meth:`~bimodal.solvers.QP.dual_residual`: the stationarity residual
@@ -37,7 +36,8 @@ gamma = 0 is linear and is solved exactly by :mod:`.exact_societal`, which appli
 Layouts other than :class:`~bimodal.layouts.LinkLayout` (several hubs, path forms,
 hop-layered) are handed to the strategies after this one with Clarabel
 (``"network"`` resolves to Clarabel wherever a QP backend is needed, see
-:func:`bimodal.solvers.backend`), and ``Plan.strategy`` says so.
+:func:`bimodal.solvers.backend`), and ``Plan.strategy`` says so. ``solver="auto"`` uses
+this solver only where it was measured faster (:data:`AUTO_MIN_EDGES`).
 """
 
 from __future__ import annotations
@@ -315,15 +315,19 @@ class _Link:
         self.c[:ne] = N.qe
         self.c[ne:ne + ny] = N.qy
         self.b = np.append(N.b, N.b_ineq) if self.has_w else N.b.astype(float)
-        # the normal matrix A D A' (upper triangle): edges, the diagonal, the budget border
-        wi = nr
-        rows = [N.hr[self.inner], np.arange(self.m)]
-        cols = [N.tr[self.inner], np.arange(self.m)]
-        if self.has_w:
-            rows.append(N.yrow)
-            cols.append(np.full(ny, wi))
-        self.slot, self.indices, self.indptr, self.nnz = _upper_pattern(np.concatenate(rows), np.concatenate(cols),
-                                                                         self.m)
+        self._pattern = None
+
+    def pattern(self):
+        """The normal matrix's upper-triangle pattern: edges, the diagonal, the budget border (found once)."""
+        if self._pattern is None:
+            N = self.N
+            rows = [N.hr[self.inner], np.arange(self.m)]
+            cols = [N.tr[self.inner], np.arange(self.m)]
+            if self.has_w:
+                rows.append(N.yrow)
+                cols.append(np.full(self.ny, self.nr))
+            self._pattern = _upper_pattern(np.concatenate(rows), np.concatenate(cols), self.m)
+        return self._pattern
 
     def A(self, x: np.ndarray) -> np.ndarray:
         N, nr = self.N, self.nr
@@ -359,8 +363,9 @@ class _Link:
         if self.has_w:
             diag[nr] += _dot(N.a ** 2, wy) + dinv[-1]
             vals.append(-N.a * wy)
-        data = np.bincount(self.slot, weights=np.concatenate(vals), minlength=self.nnz)
-        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.m, self.m))
+        slot, indices, indptr, nnz = self.pattern()
+        data = np.bincount(slot, weights=np.concatenate(vals), minlength=nnz)
+        return sp.csc_matrix((data, indices, indptr), shape=(self.m, self.m))
 
 
 # --------------------------------------------------------------------------------------
@@ -426,22 +431,21 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
         dinv = 1.0 / d
         if not fac.factor(L.normal(dinv, reg)):
             break
-        upper_ok = fu
 
         def step(rcl: np.ndarray, rcu: np.ndarray):
-            rho = -rd - rcl / x + np.where(upper_ok, rcu / su, 0.0)
+            rho = -rd - rcl / x + np.where(fu, rcu / su, 0.0)
             dlam = fac.solve(-rp - L.A(dinv * rho))
             dx = dinv * (rho + L.AT(dlam))
             dzl = (-rcl - zl * dx) / x
-            dzu = np.where(upper_ok, (-rcu + zu * dx) / su, 0.0)
+            dzu = np.where(fu, (-rcu + zu * dx) / su, 0.0)
             return dx, dlam, dzl, dzu
 
         def lengths(dx, dzl, dzu):
             with np.errstate(divide="ignore", invalid="ignore"):
                 ap = min(1.0, float(np.min(np.where(dx < 0, -x / dx, np.inf), initial=np.inf)),
-                         float(np.min(np.where(upper_ok & (dx > 0), su / dx, np.inf), initial=np.inf)))
+                         float(np.min(np.where(fu & (dx > 0), su / dx, np.inf), initial=np.inf)))
                 ad = min(1.0, float(np.min(np.where(dzl < 0, -zl / dzl, np.inf), initial=np.inf)),
-                         float(np.min(np.where(upper_ok & (dzu < 0), -zu / dzu, np.inf), initial=np.inf)))
+                         float(np.min(np.where(fu & (dzu < 0), -zu / dzu, np.inf), initial=np.inf)))
             return ap, ad
 
         # predictor (affine scaling), then Mehrotra's corrector with the centring sigma
