@@ -247,3 +247,91 @@ def test_a_long_solve_shows_progress_and_a_new_change_stops_it(sioux, lm, monkey
         assert v.status.text.startswith(f"plan {out.generation}:")
     finally:
         v.session.close()
+
+
+def test_clicking_nodes_toggles_hubs_and_replans(networks_dir, lm):
+    sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
+    v = _view(sc, lm)
+    try:
+        assert v.hubs.data["i"] == [9, 1, 12] and 14 in v.nodes.data["i"]
+        v.nodes.selected.indices = [v.nodes.data["i"].index(14)]     # a click on node index 14
+        out = v.session.wait(timeout=60)
+        assert out.error is None and v.nodes.selected.indices == []
+        assert out.plan.scenario.ops.hubs.node.tolist() == [9, 1, 12, 14]
+        want = plan(session_hubs(sc, (9, 1, 12, 14)), lm, gamma=0.5)
+        assert out.plan.metrics.parcel_latency_min == pytest.approx(want.metrics.parcel_latency_min, rel=1e-12)
+        assert v.hubs.data["i"] == [9, 1, 12, 14] and 14 not in v.nodes.data["i"]   # a hub has no demand
+        assert len(v.nodes.data["x"]) == len(v.nodes.data["truck_share"]) == sc.destinations.size - 1
+        assert "(4: 10, 2, 13, 15)" in v.ops.help.text and v.ops.reset.disabled is False
+        # the new hub takes the first hub's fleets; the others keep their own
+        h = out.plan.scenario.ops.hubs
+        assert h.truck_fleet_trucks_h.tolist() == [450.0, np.inf, np.inf, 450.0]
+        assert h.drone_fleet_parcels_h.tolist() == [np.inf, 4000.0, 4000.0, np.inf]
+        v.hubs.selected.indices = [0]                                 # a click on hub 10 removes it
+        out = v.session.wait(timeout=60)
+        assert out.plan.scenario.ops.hubs.node.tolist() == [1, 12, 14]
+        v.ops._reset()                                                # the scenario's hubs again
+        out = v.session.wait(timeout=60)
+        assert out.plan.scenario.ops.hubs.node.tolist() == [9, 1, 12] and v.settings().hubs is None
+        assert out.plan.metrics.parcel_latency_min == pytest.approx(
+            plan(sc, lm, gamma=0.5).metrics.parcel_latency_min, rel=1e-12)
+    finally:
+        v.session.close()
+
+
+def session_hubs(sc, nodes):
+    from bimodal.explorer.session import Settings as S, scenario_for
+
+    return scenario_for(sc, S.of_scenario(sc).replace(hubs=tuple(nodes)))
+
+
+def test_fleet_controls_set_one_hubs_fleet_and_an_infeasible_one_shows_the_message_beside_it(networks_dir, lm):
+    sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
+    v = _view(sc, lm)
+    try:
+        ops = v.ops
+        assert ops.has_fleets and [o[1] for o in ops.hub_select.options] == ["hub 10", "hub 2", "hub 13"]
+        assert ops.hub_select.value == "9" and ops.truck.value == 450.0 and ops.unlimited.active == [1]
+        ops.truck.value = 300.0                                        # hub 10's truck fleet
+        out = v.session.wait(timeout=60)
+        assert out.plan.scenario.ops.hubs.truck_fleet_trucks_h.tolist() == [300.0, np.inf, np.inf]
+        ops.hub_select.value = "1"                                     # hub 2: no truck limit, 4,000 drones
+        assert ops.unlimited.active == [0] and ops.drone.value == 4000.0 and ops.truck.disabled
+        g = v.session.generation
+        assert v.session.generation == g                              # choosing a hub does not re-plan
+        ops.drone.value = 0.0
+        out = v.session.wait(timeout=60)
+        assert out.plan.scenario.ops.hubs.drone_fleet_parcels_h.tolist() == [np.inf, 0.0, 4000.0]
+        ops.hub_select.value = "9"
+        ops.truck.value = 0.0
+        ops.unlimited.active = []                                      # hub 10: no drones either
+        ops.drone.value = 0.0
+        for h in ("1", "12"):                                          # every fleet 0
+            ops.hub_select.value = h
+            ops.unlimited.active = []
+            ops.truck.value = 0.0
+            ops.drone.value = 0.0
+        out = v.session.wait(timeout=60)
+        assert out.plan is None and "truck fleets carry at most 0 parcels/h" in out.error
+        assert v.message.text == out.error
+        kids = list(v.controls.children)
+        assert kids[kids.index(ops.drone) + 1] is v.message               # the message is next to the control
+        metrics = v.metrics.text
+        assert "the last feasible plan is shown" in v.status.text and v.metrics.text == metrics
+    finally:
+        v.session.close()
+
+
+def test_no_hub_or_fleet_controls_without_coordinates_or_fleets(networks_dir, lm, sioux):
+    wpg = load_scenario("winnipeg", data_dir=networks_dir)            # no node coordinates
+    v = ExplorerApp(wpg, lm, Settings.of_scenario(wpg, drones=False), curve=False).make_document(Document())
+    try:
+        assert v.ops.widgets == [] and v.settings().hubs is None
+    finally:
+        v.session.close()
+    v = _view(sioux, lm)                                               # one hub, no fleets: hubs only
+    try:
+        assert v.ops.clickable and not v.ops.has_fleets
+        assert [w.name for w in v.ops.widgets] == ["hubs_help", "reset_hubs"]
+    finally:
+        v.session.close()

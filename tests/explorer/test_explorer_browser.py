@@ -325,3 +325,60 @@ def test_the_static_plan_page_loads_from_disk_with_no_network(browser, networks_
     _assert_png_not_blank(_shot(browser, tmp_path / "static_sioux_falls_hubs.png"))
     assert _console_errors(browser) == []
     assert _requested_hosts(browser) == set()             # nothing fetched over the network
+
+
+def _click(drv, x: float, y: float) -> None:
+    """Click the map at its data point (x, y) (km)."""
+    _hover(drv, x, y)
+    ActionChains(drv).click().perform()
+
+
+def test_clicking_a_node_makes_it_a_hub_and_fleets_replan(browser, networks_dir, tmp_path):
+    srv = _serve("sioux-falls-hubs", networks_dir, curve=False)
+    try:
+        sc = srv.app.scenario
+        _open(browser, srv.url)
+        v = srv.app.sessions[next(iter(srv.app.sessions))]
+        k = v.nodes.data["i"].index(14)
+        _click(browser, v.nodes.data["x"][k], v.nodes.data["y"][k])
+        _wait(browser, f"{_model('hubs', 'data')}.i.length === 4", what="a fourth hub")
+        want = plan(session_for(sc, hubs=(9, 1, 12, 14)), srv.app.model, gamma=0.5)
+        _wait(browser, f"{_model('metrics')}.includes('{want.metrics.parcel_latency_min:.4f} min')",
+              what="the plan with four hubs")
+        assert "(4: 10, 2, 13, 15)" in _js(browser, _model("hubs_help"))
+        _shot(browser, tmp_path / "explore_hubs_clicked.png")
+        # every fleet 0: the planner's message appears under the fleet control
+        for h in (9, 1, 12, 14):     # one hub at a time, each step seen by the server before the next
+            browser.execute_script(f"{_model('fleet_hub', 'value')} = '{h}'")
+            want_active = [j for j, f in enumerate(v.ops.fleets[h]) if not np.isfinite(f)]
+            _wait(browser, f"JSON.stringify({_model('fleet_unlimited', 'active')}) === '{json.dumps(want_active)}'",
+                  what=f"hub {h}'s fleets in the controls")
+            browser.execute_script(f"{_model('fleet_unlimited', 'active')} = []")
+            _wait_py(lambda: all(np.isfinite(v.ops.fleets[h])), what="the limits on")
+            browser.execute_script(f"{_model('truck_fleet', 'value')} = 0; {_model('drone_fleet', 'value')} = 0")
+            _wait_py(lambda: v.ops.fleets[h] == [0.0, 0.0], what=f"hub {h}'s fleets at 0")
+        msg = _wait(browser, f"{_model('message')}.includes('truck fleets carry at most 0 parcels/h') && "
+                             f"{_model('message')}", what="the planner's message")
+        assert msg == v.session.latest.error
+        kids = list(v.controls.children)
+        assert kids[kids.index(v.message) - 1] in (v.ops.truck, v.ops.drone)   # next to the fleet control
+        assert "the last feasible plan is shown" in _js(browser, _model("status"))
+        _assert_png_not_blank(_shot(browser, tmp_path / "explore_fleets_infeasible.png"))
+        assert _console_errors(browser) == []
+    finally:
+        srv.stop()
+
+
+def _wait_py(cond, timeout=60.0, what=""):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def session_for(sc, **changes):
+    from bimodal.explorer.session import Settings, scenario_for
+
+    return scenario_for(sc, Settings.of_scenario(sc).replace(**changes))

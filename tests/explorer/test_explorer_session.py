@@ -275,3 +275,31 @@ def test_isolated_errors_and_the_curve_come_back_from_the_process(sioux, lm):
         assert s.worker.started == 1                                   # one process did it all
     finally:
         s.close()
+
+
+def test_hubs_and_fleets_reach_the_planner(networks_dir, sioux, lm):
+    from bimodal.errors import InputError
+    from bimodal.explorer.session import hubs_for
+
+    assert hubs_for(sioux, Settings.of_scenario(sioux)) is sioux     # unchanged: the paper's set-up itself
+    two = scenario_for(sioux, Settings.of_scenario(sioux).replace(hubs=(9, 3)))
+    assert two.ops.hubs.node.tolist() == [9, 3] and two.demand_parcels_h[3] == 0.0
+    hubs = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
+    s0 = Settings.of_scenario(hubs)
+    fl = scenario_for(hubs, s0.replace(drone_fleet_parcels_h=(100.0, float("inf"), 50.0)))
+    assert fl.ops.hubs.drone_fleet_parcels_h.tolist() == [100.0, np.inf, 50.0]
+    assert fl.ops.drone_edges.n_edges == hubs.ops.drone_edges.n_edges      # fleets do not move flights
+    p = plan(fl, lm, gamma=0.5)
+    assert p.drone_flow_parcels_h[fl.ops.drone_edges.hub == 2].sum() <= 50.0 + 1e-6
+    s = _session(hubs, lm)
+    try:
+        out = s.wait(s.request(s0.replace(drone_fleet_parcels_h=(100.0, float("inf"), 50.0))))
+        assert out.plan.metrics.parcel_latency_min == pytest.approx(p.metrics.parcel_latency_min, rel=1e-12)
+        out = s.wait(s.request(s0.replace(hubs=())))
+        assert out.plan is None and out.error.startswith("hubs: at least one hub is needed")
+    finally:
+        s.close()
+    with pytest.raises(InputError, match="truck_fleet_trucks_h: 2 values for 3 hubs"):
+        scenario_for(hubs, s0.replace(truck_fleet_trucks_h=(1.0, 2.0)))
+    with pytest.raises(InputError, match=r"hubs\[0\].truck_fleet_trucks_h is -1.0"):
+        scenario_for(hubs, s0.replace(truck_fleet_trucks_h=(-1.0, 2.0, 3.0)))

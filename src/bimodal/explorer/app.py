@@ -23,6 +23,7 @@ from ..results import Plan
 from ..scenario import Scenario
 from . import figures, views
 from .figures import EDGE_MODES, plan_map
+from .ops_controls import OperationsControls
 from .downloads import download_name, geojson_available
 from .session import Curve, Outcome, PlanCache, PlanSession, Settings
 
@@ -104,6 +105,9 @@ class SessionView:
         self.point = ColumnDataSource({"x": [p0.metrics.societal_latency_min], "y": [p0.metrics.parcel_latency_min],
                                        "gamma": [p0.gamma]}, name="current_point")
         self.map = m.figure
+        self.ops = OperationsControls(sc, self._changed_by)     # hubs by clicking, fleets
+        self.ops.attach_taps(self.map, m.node_renderer, m.hub_renderer)
+        self._last_control = None
 
         # ---------------------------------------------------------------- the trade-off curve
         tf = figure(width=380, height=300, title="trade-off over gamma (computing ...)", tools="pan,wheel_zoom,reset,save",
@@ -160,9 +164,10 @@ class SessionView:
         # would otherwise queue a solve of about a second behind every move)
         self.live = (p0.build_seconds + p0.solve_seconds) < LIVE_SOLVE_S
         for w in (self.gamma, self.budget, self.speed) + ((self.range,) if self.range is not None else ()):
-            w.on_change("value" if self.live else "value_throttled", self._changed)
-        self.drones.on_change("active", self._changed)
-        self.form.on_change("active", self._changed)
+            w.on_change("value" if self.live else "value_throttled", self._on(w))
+        self.drones.on_change("active", self._on(self.drones))
+        self.form.on_change("active", self._on(self.form))
+        self.ops.watch(self.live)
         self.colour_by.on_change("active", self._recolour)
 
         style = Div(text="<style>.bimodal-metrics table{border-collapse:collapse;font-size:12px}"
@@ -171,8 +176,10 @@ class SessionView:
         head = Div(text=f"<b>{html.escape(sc.title or sc.name)}</b><br><span style='color:#555'>re-plans {when}"
                         f"</span>", width=380, name="header")
         sliders = [self.gamma, self.budget, self.speed] + ([self.range] if self.range is not None else [])
-        controls = column(head, *sliders, row(self.drones, Div(text="", width=10)), self.form, self.message, self.status, self.metrics, self.downloads, self.tradeoff, self.warnings,
+        controls = column(head, *sliders, row(self.drones, Div(text="", width=10)), *self.ops.widgets, self.form,
+                          self.message, self.status, self.metrics, self.downloads, self.tradeoff, self.warnings,
                           self.colour_by, width=390)
+        self.controls = controls
         doc.add_root(row(column(style, controls), column(self.map)))
         doc.title = f"bimodal explore: {sc.name}"
 
@@ -194,7 +201,26 @@ class SessionView:
     def settings(self) -> Settings:
         return Settings(gamma=self.gamma.value, drones=bool(self.drones.active), budget_usd_h=self.budget.value,
                         drone_speed_km_h=self.speed.value, formulation="link" if self.form.active == 0 else "path",
-                        drone_range_km=None if self.range is None else self.range.value)
+                        drone_range_km=None if self.range is None else self.range.value, **self.ops.fields())
+
+    def _on(self, widget):
+        """The change callback of ``widget``: re-plan, and remember it (the message goes next to it)."""
+        return lambda _attr, _old, _new: self._changed_by(widget)
+
+    def _changed_by(self, widget) -> None:
+        self._last_control = widget
+        self._changed(None, None, None)
+
+    def _place_message(self) -> None:
+        """Move the planner's message right under the control that was changed last."""
+        kids = list(self.controls.children)
+        w = self._last_control
+        if w is None or w not in kids or self.message not in kids:
+            return
+        kids.remove(self.message)
+        kids.insert(kids.index(w) + 1, self.message)
+        if kids != list(self.controls.children):
+            self.controls.children = kids
 
     def _status_text(self, out: Outcome) -> str:
         p = out.plan
@@ -253,6 +279,7 @@ class SessionView:
         self._done()
         self.applied_generation = out.generation
         if out.plan is None:
+            self._place_message()
             self.message.text = html.escape(out.error or "")
             self.status.text = f"request {out.generation} refused; the last feasible plan is shown"
             return

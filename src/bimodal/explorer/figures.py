@@ -114,7 +114,8 @@ class MapFigure:
         self.edges.data.update(views.edge_columns(p))
         for src, cols in zip(self.bin_sources, self.binned(p)):
             src.data = cols
-        self.nodes.data.update(views.node_columns(p))
+        # all columns: the destinations change with the hubs (a hub has no demand)
+        self.nodes.data = {**views.node_static_columns(p.scenario, self.geo), **views.node_columns(p)}
         self.hubs.data = views.hub_columns(p.scenario, self.geo, p)
         self.flights.data = self.flight_cols(p)
         self.ood.data = self.ood_cols(p)

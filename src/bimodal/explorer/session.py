@@ -33,14 +33,14 @@ import numpy as np
 
 from ..errors import BimodalError, InputError
 from ..latency import LatencyModel
-from ..operations import drone_edges
+from ..operations import Hubs, drone_edges
 from ..planner import plan as make_plan
 from ..planner import run_grid
 from ..results import Plan
 from ..scenario import Scenario
 from .worker import SolveCancelled, SolverProcess
 
-__all__ = ["Settings", "Outcome", "Curve", "PlanSession", "PlanCache", "scenario_for", "CURVE_GAMMAS",
+__all__ = ["Settings", "Outcome", "Curve", "PlanSession", "PlanCache", "scenario_for", "hubs_for", "CURVE_GAMMAS",
            "SOLVE_TIME_LIMIT_S", "FORMULATIONS"]
 
 #: The gammas of the trade-off curve.
@@ -60,6 +60,9 @@ class Settings:
     drone_speed_km_h: float
     formulation: str
     drone_range_km: float | None = None   # every hub's range (several hubs); None: the scenario's
+    hubs: tuple[int, ...] | None = None   # hub node indices, in order; None: the scenario's
+    truck_fleet_trucks_h: tuple[float, ...] | None = None    # T_h per hub (inf: none); None: the scenario's
+    drone_fleet_parcels_h: tuple[float, ...] | None = None   # A_h per hub (inf: none); None: the scenario's
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "gamma", round(float(self.gamma), 6))
@@ -68,6 +71,12 @@ class Settings:
         object.__setattr__(self, "drones", bool(self.drones))
         if self.drone_range_km is not None:
             object.__setattr__(self, "drone_range_km", round(float(self.drone_range_km), 6))
+        if self.hubs is not None:
+            object.__setattr__(self, "hubs", tuple(int(v) for v in self.hubs))
+        for name in ("truck_fleet_trucks_h", "drone_fleet_parcels_h"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, tuple(round(float(a), 6) if np.isfinite(a) else float(a) for a in v))
         if self.formulation not in FORMULATIONS:
             raise InputError(f"formulation {self.formulation!r}, expected one of {FORMULATIONS}",
                              parameter="formulation")
@@ -104,20 +113,64 @@ def scenario_range_km(sc: Scenario) -> float | None:
     return round(r, 6) if np.isfinite(r) else None
 
 
+_HUB_FIELDS = ("truck_fleet_trucks_h", "drone_fleet_parcels_h", "drone_range_km", "drone_speed_km_h",
+               "truck_cost_usd_h", "drone_cost_usd_h")
+
+
+def hubs_for(base: Scenario, s: Settings) -> Scenario:
+    """``base`` with the hubs and fleets of ``s``: a hub of ``base`` keeps its own limits and
+    prices, a new hub takes the first hub's (as :meth:`Scenario.with_hubs` does), a node that
+    becomes a hub loses its demand; ``base`` itself where ``s`` changes neither.
+
+    Raises
+    ------
+    InputError
+        No hub left, fleets not one per hub, a negative fleet, or no coordinates to fly from.
+    """
+    h0 = base.ops.hubs
+    nodes = h0.node.tolist() if s.hubs is None else list(s.hubs)
+    if not nodes:
+        raise InputError("hubs: at least one hub is needed (click a node to make it a hub)", parameter="hubs")
+    for name in ("truck_fleet_trucks_h", "drone_fleet_parcels_h"):
+        got = getattr(s, name)
+        if got is not None and len(got) != len(nodes):
+            raise InputError(f"{name}: {len(got)} values for {len(nodes)} hubs", parameter=name)
+    same = nodes == h0.node.tolist()
+    if same and s.truck_fleet_trucks_h is None and s.drone_fleet_parcels_h is None:
+        return base
+    sc = base if same else base.with_hubs(nodes)
+    pos = {int(v): i for i, v in enumerate(h0.node)}
+    src = np.array([pos.get(v, 0) for v in nodes])
+    fields = {f: np.asarray(getattr(h0, f), dtype=float)[src] for f in _HUB_FIELDS}
+    for name in ("truck_fleet_trucks_h", "drone_fleet_parcels_h"):
+        if getattr(s, name) is not None:
+            fields[name] = np.asarray(getattr(s, name), dtype=float)
+    hubs = Hubs(node=np.asarray(nodes, dtype=np.int64), **fields)
+    ops = sc.ops
+    if np.array_equal(hubs.drone_range_km, ops.hubs.drone_range_km) and \
+            np.array_equal(hubs.drone_speed_km_h, ops.hubs.drone_speed_km_h):
+        return sc.replace(operations=dataclasses.replace(ops, hubs=hubs))  # fleets only: the same flights
+    edges, far, zone = drone_edges(sc.network.xy, sc.coord_system, sc.coord_unit_km, hubs, sc.destinations,
+                                   ops.zones)
+    return sc.replace(operations=dataclasses.replace(ops, hubs=hubs, drone_edges=edges, out_of_range=far,
+                                                     behind_zone=zone))
+
+
 def scenario_for(base: Scenario, s: Settings) -> Scenario:
-    """``base`` with the drone range and speed of ``s`` (every hub's, with several hubs); the
-    budget and the formulation are passed to the planner as arguments."""
-    sc = base
-    if s.drone_range_km is not None and s.drone_range_km != scenario_range_km(base) and base.operations is not None:
+    """``base`` with the hubs and fleets (:func:`hubs_for`), drone range and speed of ``s``
+    (range and speed: every hub's, with several hubs); the budget and the formulation are
+    passed to the planner as arguments."""
+    sc = hubs_for(base, s)
+    if s.drone_range_km is not None and s.drone_range_km != scenario_range_km(base) and sc.operations is not None:
         r = float(s.drone_range_km)
         if not (np.isfinite(r) and r > 0):
             raise InputError(f"drone_range_km is {r!r}, expected a number > 0", parameter="drone_range_km")
-        ops = base.operations
+        ops = sc.operations
         hubs = dataclasses.replace(ops.hubs, drone_range_km=np.full(ops.hubs.n_hubs, r))
-        edges, far, zone = drone_edges(base.network.xy, base.coord_system, base.coord_unit_km, hubs,
-                                       base.destinations, ops.zones)
-        sc = base.replace(operations=dataclasses.replace(ops, hubs=hubs, drone_edges=edges, out_of_range=far,
-                                                         behind_zone=zone))
+        edges, far, zone = drone_edges(sc.network.xy, sc.coord_system, sc.coord_unit_km, hubs,
+                                       sc.destinations, ops.zones)
+        sc = sc.replace(operations=dataclasses.replace(ops, hubs=hubs, drone_edges=edges, out_of_range=far,
+                                                       behind_zone=zone))
     if s.drone_speed_km_h == round(base.drone_speed_km_h, 6):
         return sc
     base = sc

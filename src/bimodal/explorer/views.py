@@ -94,7 +94,7 @@ def node_static_columns(sc: Scenario, geo: Geometry) -> dict[str, list]:
     """The destinations (nodes with demand): position, number, demand."""
     dest = sc.destinations
     return {
-        "x": geo.xy_km[dest, 0].tolist(), "y": geo.xy_km[dest, 1].tolist(),
+        "x": geo.xy_km[dest, 0].tolist(), "y": geo.xy_km[dest, 1].tolist(), "i": dest.astype(int).tolist(),
         "node": sc.network.node_ids[dest].astype(int).tolist(),
         "demand_parcels_h": sc.demand_parcels_h[dest].tolist(),
     }
@@ -114,7 +114,7 @@ def node_columns(p: Plan) -> dict[str, list]:
 def hub_columns(sc: Scenario, geo: Geometry, p: Plan | None = None) -> dict[str, list]:
     H = sc.ops.hubs
     nodes = H.node
-    cols = {"x": geo.xy_km[nodes, 0].tolist(), "y": geo.xy_km[nodes, 1].tolist(),
+    cols = {"x": geo.xy_km[nodes, 0].tolist(), "y": geo.xy_km[nodes, 1].tolist(), "i": nodes.astype(int).tolist(),
             "node": sc.network.node_ids[nodes].astype(int).tolist(),
             "trucks_h": [0.0] * H.n_hubs, "drone_parcels_h": [0.0] * H.n_hubs, "cost_usd_h": [0.0] * H.n_hubs}
     if p is not None:
