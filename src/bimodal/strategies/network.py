@@ -316,6 +316,17 @@ class _Link:
         self.c[ne:ne + ny] = N.qy
         self.b = np.append(N.b, N.b_ineq) if self.has_w else N.b.astype(float)
         self._pattern = None
+        # A and A' as CSR matrices: one sparse product each instead of gathers and bincounts
+        cols = np.arange(ne)
+        r = [N.hr, N.tr[self.inner], N.yrow]
+        c = [cols, cols[self.inner], ne + np.arange(ny)]
+        v = [np.full(ne, N.unit), np.full(self.inner.size, -N.unit), -np.ones(ny)]
+        if self.has_w:
+            r += [np.full(ny + 1, nr)]
+            c += [np.append(ne + np.arange(ny), self.n - 1)]
+            v += [np.append(N.a, 1.0)]
+        A = sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))), shape=(self.m, self.n))
+        self._A, self._AT = A, A.T.tocsr()
 
     def pattern(self):
         """The normal matrix's upper-triangle pattern: edges, the diagonal, the budget border (found once)."""
@@ -330,26 +341,10 @@ class _Link:
         return self._pattern
 
     def A(self, x: np.ndarray) -> np.ndarray:
-        N, nr = self.N, self.nr
-        z, y = x[:self.ne], x[self.ne:self.ne + self.ny]
-        out = np.bincount(N.hr, weights=z, minlength=nr + 1)[:nr]
-        out -= np.bincount(self.tr, weights=z, minlength=nr + 1)[:nr]
-        out *= N.unit
-        out -= np.bincount(N.yrow, weights=y, minlength=nr)
-        if self.has_w:
-            return np.append(out, _dot(N.a, y) + x[-1])
-        return out
+        return self._A @ x
 
     def AT(self, lam: np.ndarray) -> np.ndarray:
-        N, nr = self.N, self.nr
-        le = np.append(lam[:nr], 0.0)
-        out = np.empty(self.n)
-        out[:self.ne] = N.unit * (le[N.hr] - le[self.tr])
-        out[self.ne:self.ne + self.ny] = -lam[N.yrow]
-        if self.has_w:
-            out[self.ne:self.ne + self.ny] += N.a * lam[nr]
-            out[-1] = lam[nr]
-        return out
+        return self._AT @ lam
 
     def normal(self, dinv: np.ndarray, reg: float) -> sp.csc_matrix:
         """Upper triangle of ``A diag(dinv) A' + reg I``: a weighted graph Laplacian grounded at the hub."""
