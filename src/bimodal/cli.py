@@ -128,6 +128,7 @@ def solve(
     notes = [f"note: {a}" for a in sc.assumptions]
     if drones is None and sc.drones_unavailable:  # the default grid: only what the scenario can do
         drone_opts = (False,)
+        notes = [n for n in notes if n != f"note: {sc.drones_unavailable}"]  # said once, here
         notes.insert(0, f"note: drones are off for {sc.name}: {sc.drones_unavailable}")
     elif drones and sc.drones_unavailable:
         raise InputError(f"scenario {sc.name!r} has no drones to plan with ({sc.drones_unavailable}); "
@@ -460,12 +461,13 @@ def explore(
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration; a plan JSON carries its own)."),
     render: str = typer.Option("canvas", "--render", help="How the browser draws the map: canvas (fast everywhere) or webgl (for a browser with a GPU)."),
+    root: Optional[Path] = typer.Option(None, "--root", help="Serve the scenario TOML and plan JSON files under DIR instead (chosen on the page; nothing outside DIR)."),
 ) -> None:
     """Explore a plan in the browser: the map, the metrics and the trade-off, re-planned as
     gamma, the budget, the drone speed, the drone switch or the formulation change.
 
-    Serves only the scenario or plan given; prints its address and runs until Ctrl+C.
-    Offline: Bokeh serves its own JavaScript from the installed package.
+    Serves only the scenario or plan given (or the files under --root); prints its address
+    and runs until Ctrl+C. Offline: Bokeh serves its own JavaScript from the installed package.
     """
     try:
         import bokeh  # noqa: F401
@@ -476,9 +478,20 @@ def explore(
 
     if not 0 <= port <= 65535:
         raise InputError(f"port is {port}, expected 0..65535", parameter="port", value=port)
-    tgt = load_target(target, data_dir=data_dir, latency_model=latency_model)
-    server = ExplorerServer(build_app(tgt, render=render), host=host, port=port).bind()
-    print(f"bimodal explore: {tgt.scenario.name} ({tgt.scenario.network.n_edges:,} roads) at {server.url}"
+    if root is not None:
+        from .explorer.folder import FolderApp, ServedFolder
+
+        if target != "example":
+            raise InputError(f"--root serves the files under {root}; drop TARGET {target!r} (choose it on the page)")
+        folder = ServedFolder(root)
+        what = f"{len(folder.files())} files under {folder.root}"
+        server = ExplorerServer(FolderApp(folder, data_dir=data_dir, latency_model=latency_model, render=render),
+                                host=host, port=port).bind()
+    else:
+        tgt = load_target(target, data_dir=data_dir, latency_model=latency_model)
+        what = f"{tgt.scenario.name} ({tgt.scenario.network.n_edges:,} roads)"
+        server = ExplorerServer(build_app(tgt, render=render), host=host, port=port).bind()
+    print(f"bimodal explore: {what} at {server.url}"
           + ("" if host in ("127.0.0.1", "localhost", "::1") else f" (listening on {host}: reachable from other machines)")
           + "; Ctrl+C stops", flush=True)
     try:
@@ -707,7 +720,7 @@ FLAGS = {
     "road": "--road", "grid": "--grid",
     "seeds": "--seeds", "junctions": "--junctions", "warmup_min": "--warmup-min", "measure_min": "--measure-min",
     "drain_max_min": "--drain-max-min", "target": "TARGET",
-    "port": "--port", "host": "--host", "render": "--render",
+    "port": "--port", "host": "--host", "render": "--render", "root": "--root",
     "place": "--place", "parcels_per_node_h": "--parcels-h", "flow_share": "--flow-share",
     "place": "--place", "parcels_per_node_h": "--parcels-h", "flow_share": "--flow-share",
     "decompose": "--paths", "format": "--format",

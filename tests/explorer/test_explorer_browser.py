@@ -382,3 +382,35 @@ def session_for(sc, **changes):
     from bimodal.explorer.session import Settings, scenario_for
 
     return scenario_for(sc, Settings.of_scenario(sc).replace(**changes))
+
+
+def test_a_served_folder_switches_files_on_the_page_and_shows_refusals(browser, tmp_path):
+    from importlib import resources
+
+    from bimodal.explorer.folder import FolderApp, ServedFolder
+
+    root = tmp_path / "root"
+    root.mkdir()
+    (root / "example.toml").write_text((resources.files("bimodal") / "scenarios" / "example.toml").read_text(
+        encoding="utf-8"), encoding="utf-8")
+    sc = load_scenario(str(root / "example.toml"))
+    want = plan(sc, default_latency_model(), gamma=1.0, drones=False)
+    rel = want.write(root / "plans")["json"].relative_to(root).as_posix()
+    srv = ExplorerServer(FolderApp(ServedFolder(root), curve=False), port=free_port()).start_in_thread()
+    try:
+        _open(browser, srv.url)
+        assert _js(browser, _model("file", "options")) == ["example.toml", rel]
+        assert _js(browser, _model("file", "value")) == "example.toml"
+        browser.execute_script(f"{_model('file', 'value')} = {json.dumps(rel)}")
+        _wait(browser, f"window.location.search.includes('plans') && window.Bokeh && Bokeh.documents.length > 0 && "
+                       f"{DOC}.get_model_by_name('metrics') != null && {_model('metrics')}.includes('drones off')",
+              what="the plan's page")
+        assert f"{want.metrics.parcel_latency_min:.4f} min" in _js(browser, _model("metrics"))
+        assert _console_errors(browser) == []
+        browser.get(srv.url + "?file=../../etc/passwd.toml")
+        msg = _wait(browser, f"window.Bokeh && Bokeh.documents.length > 0 && {_model('message')}", what="the refusal")
+        assert "refused: " in msg and "in the name; only files inside the served folder" in msg
+        assert _js(browser, _model("file", "value")) == ""
+        _shot(browser, tmp_path / "explore_folder_refused.png")
+    finally:
+        srv.stop()
