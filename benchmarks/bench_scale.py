@@ -233,12 +233,13 @@ def run_sweep(problem_name: str, solver: str, repeats: int) -> dict:
 
     sc = load_scenario("chicago-regional") if problem_name == "chicago-regional" else grid_scenario(SIZES[problem_name])
     model = latency_model()
-    walls, builds, solves = [], [], []
+    walls, builds, solves, cpus = [], [], [], []
     plans = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         plans = run_grid(sc, model, gammas=SWEEP_GAMMAS, drones=(True,), formulation="link", solver=solver)
         walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
         builds.append(sum(p.build_seconds for p in plans))
         solves.append(sum(p.solve_seconds for p in plans))
     runs = [r for p in plans for r in p.solver_runs if r.solver == "network"]
@@ -249,7 +250,8 @@ def run_sweep(problem_name: str, solver: str, repeats: int) -> dict:
     return {
         "problem": problem_name, "solver": f"{solver}-sweep", "links": int(sc.network.n_edges),
         "nodes": int(sc.network.n_nodes), "variables": 0, "build_s": statistics.median(builds),
-        "solve_s": statistics.median(solves), "wall_s_sweep": statistics.median(walls), "status": "optimal",
+        "solve_s": statistics.median(solves), "wall_s_sweep": statistics.median(walls),
+        "solve_cpu_s": statistics.median(cpus), "status": "optimal",
         "iterations": sum(r.iterations or 0 for p in plans for r in p.solver_runs),
         "objective": sum(p.qp_objective_h for p in plans), "cert_rel": rel,
         "cert_ok": all(r.status == "optimal" for r in runs),
@@ -272,22 +274,24 @@ def run_case(problem_name: str, solver: str, gamma: float, repeats: int) -> dict
     else:
         sc = grid_scenario(SIZES[problem_name])
     model = latency_model()
-    builds, solves = [], []
+    builds, solves, cpus = [], [], []
     sol = prob = None
     for _ in range(repeats):
         t0 = time.perf_counter()
         prob = build_problem(sc, model, gamma=gamma, drones=True, formulation="link")
         builds.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if solver == "network":
             sol = solve_network(prob)
         else:
             sol = solve_qp(prob.qp, "clarabel", settings=network_flow_settings("clarabel"))
         solves.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
     cert = certificate(prob.qp, sol.z, sol.dual_eq, sol.dual_ineq)
     return {
         "problem": problem_name, "solver": solver, "links": int(sc.network.n_edges), "nodes": int(sc.network.n_nodes),
         "variables": int(prob.qp.n), "build_s": statistics.median(builds), "solve_s": statistics.median(solves),
+        "solve_cpu_s": statistics.median(cpus),
         "status": sol.status, "iterations": sol.iterations, "objective": sol.objective,
         "cert_rel": list(cert.relative), "cert_ok": bool(cert.ok),
         "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -467,8 +471,8 @@ def main() -> None:
             rows.append(rec)
             print(json.dumps(rec), file=sys.stderr, flush=True)
     print(f"\ngamma = {a.gamma}, drones, link form; {os.cpu_count()} cores; medians of {a.repeats}\n")
-    hdr = (f"{'problem':17} {'links':>9} {'solver':14} {'build s':>8} {'solve s':>8} {'iters':>6} {'peak MB':>8} "
-           f"{'certificate (primal, dual, gap)':>34} {'obj gap':>9} {'solve ratio':>11}")
+    hdr = (f"{'problem':17} {'links':>9} {'solver':14} {'build s':>8} {'solve s':>8} {'cpu s':>8} {'iters':>6} {'peak MB':>8} "
+           f"{'certificate (primal, dual, gap)':>34} {'obj gap':>9} {'solve ratio':>11} {'cpu ratio':>9}")
     print(hdr)
     print("-" * len(hdr))
     by = {(r["problem"], r["solver"]): r for r in rows}
@@ -478,15 +482,18 @@ def main() -> None:
             continue
         sweep = r["solver"].endswith("-sweep")
         ref = by.get((r["problem"], "clarabel-sweep" if sweep else "clarabel"))
-        gap = ratio = ""
+        gap = ratio = cratio = ""
         if ref is not None and "error" not in ref and not r["solver"].startswith("clarabel"):
             gap = f"{abs(r['objective'] - ref['objective']) / abs(ref['objective']):9.1e}"
             ratio = f"{r['solve_s'] / ref['solve_s']:10.2f}x"
+            if "solve_cpu_s" in r and "solve_cpu_s" in ref:
+                cratio = f"{r['solve_cpu_s'] / ref['solve_cpu_s']:8.2f}x"
         cert = (", ".join(f"{v:.1e}" for v in r["cert_rel"]) + (" ok" if r["cert_ok"] else " FAIL")) \
             if r["cert_rel"] else "-"
-        print(f"{r['problem']:17} {r['links']:>9,} {r['solver']:14} {r['build_s']:8.3f} {r['solve_s']:8.3f} "
-              f"{r['iterations'] or 0:>6} {r['peak_mb']:8.0f} {cert:>34} {gap:>9} {ratio:>11}")
-    print("\nsolve ratio: network solve seconds / Clarabel solve seconds in this run (< 1: network faster)")
+        print(f"{r['problem']:17} {r['links']:>9,} {r['solver']:14} {r['build_s']:8.3f} {r['solve_s']:8.3f} {r.get('solve_cpu_s', float('nan')):8.3f} "
+              f"{r['iterations'] or 0:>6} {r['peak_mb']:8.0f} {cert:>34} {gap:>9} {ratio:>11} {cratio:>9}")
+    print("\nsolve ratio: network solve seconds / Clarabel solve seconds in this run (< 1: network faster); "
+          "cpu: the same in process CPU seconds (a fairer ratio on a machine shared with other jobs)")
 
 
 if __name__ == "__main__":
