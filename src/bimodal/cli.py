@@ -152,8 +152,9 @@ def solve(
         max_path_edges=max_path_edges, k_shortest=k_shortest, budget_usd_h=budget, solver=solver,
         progress=progress, decompose=paths.value,
     )
-    if out is not None:
-        _write_plans(plans, out, table_format.value)
+    if out is not None and not _write_plans(plans, out, table_format.value):
+        notes.append("note: no GeoJSON in --out: the network's coordinates are not placed on the earth (none, or "
+                     "planar without [network.coordinates] epsg)")
     if as_json:
         sys.stdout.write(json.dumps(runs_document(sc.name, model, plans), indent=2) + "\n")
         return
@@ -242,21 +243,24 @@ def _solve_budgets(sc, model, budgets, gammas, formulation, max_path_edges, k_sh
         print()
 
 
-def _write_plans(plans, out: Path, table_format: str = "csv") -> None:
+def _write_plans(plans, out: Path, table_format: str = "csv") -> bool:
     """Each plan's JSON, CSV tables, PNG, GeoJSON and GMNS folder into ``out``, replaced as a whole (old or new,
-    never mixed)."""
+    never mixed); False where a plan has no GeoJSON (its network is not placed on the earth)."""
     from .fileio import atomic_directory
     from .geojson import write_plan_geojson
     from .gmns import write_gmns
     from .plotting import plot_plan, save_figure
 
+    mapped = True
     with atomic_directory(out, parameter="out") as stage:
         for p in plans:
             p.write(stage, format=table_format)
             save_figure(plot_plan(p).figure, stage / f"{p.default_stem()}.png")
-            write_plan_geojson(p, stage / f"{p.default_stem()}.geojson")  # only where located on the earth
+            # only where located on the earth
+            mapped &= write_plan_geojson(p, stage / f"{p.default_stem()}.geojson") is not None
             write_gmns(p, stage)  # <stem>_gmns/node.csv, link.csv: the network with the plan's results as fields
             _write_plan_html(p, stage)
+    return mapped
 
 
 def _write_plan_html(p, stage: Path) -> None:
@@ -462,6 +466,7 @@ def explore(
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration; a plan JSON carries its own)."),
     render: str = typer.Option("canvas", "--render", help="How the browser draws the map: canvas (fast everywhere) or webgl (for a browser with a GPU)."),
     root: Optional[Path] = typer.Option(None, "--root", help="Serve the scenario TOML and plan JSON files under DIR instead (chosen on the page; nothing outside DIR)."),
+    tiles: bool = typer.Option(False, "--tiles/--no-tiles", help="An OpenStreetMap base map under lon/lat networks (needs a connection; off by default)."),
 ) -> None:
     """Explore a plan in the browser: the map, the metrics and the trade-off, re-planned as
     gamma, the budget, the drone speed, the drone switch or the formulation change.
@@ -485,12 +490,15 @@ def explore(
             raise InputError(f"--root serves the files under {root}; drop TARGET {target!r} (choose it on the page)")
         folder = ServedFolder(root)
         what = f"{len(folder.files())} files under {folder.root}"
-        server = ExplorerServer(FolderApp(folder, data_dir=data_dir, latency_model=latency_model, render=render),
-                                host=host, port=port).bind()
+        server = ExplorerServer(FolderApp(folder, data_dir=data_dir, latency_model=latency_model, render=render,
+                                          tiles=tiles or None), host=host, port=port).bind()
     else:
         tgt = load_target(target, data_dir=data_dir, latency_model=latency_model)
         what = f"{tgt.scenario.name} ({tgt.scenario.network.n_edges:,} roads)"
-        server = ExplorerServer(build_app(tgt, render=render), host=host, port=port).bind()
+        explorer = build_app(tgt, render=render, tiles=tiles or None)
+        if explorer.tiles_note:
+            err_console.print(f"note: {explorer.tiles_note}", highlight=False, markup=False)
+        server = ExplorerServer(explorer, host=host, port=port).bind()
     print(f"bimodal explore: {what} at {server.url}"
           + ("" if host in ("127.0.0.1", "localhost", "::1") else f" (listening on {host}: reachable from other machines)")
           + "; Ctrl+C stops", flush=True)
@@ -720,7 +728,7 @@ FLAGS = {
     "road": "--road", "grid": "--grid",
     "seeds": "--seeds", "junctions": "--junctions", "warmup_min": "--warmup-min", "measure_min": "--measure-min",
     "drain_max_min": "--drain-max-min", "target": "TARGET",
-    "port": "--port", "host": "--host", "render": "--render", "root": "--root",
+    "port": "--port", "host": "--host", "render": "--render", "root": "--root", "tiles": "--tiles",
     "place": "--place", "parcels_per_node_h": "--parcels-h", "flow_share": "--flow-share",
     "place": "--place", "parcels_per_node_h": "--parcels-h", "flow_share": "--flow-share",
     "decompose": "--paths", "format": "--format",

@@ -152,7 +152,8 @@ def test_geometry_is_to_scale(sioux):
     geo = views.geometry(sioux)
     net = sioux.network
     e = int(np.argmax(net.length_km))
-    d = float(np.hypot(*(geo.xy_km[net.head[e]] - geo.xy_km[net.tail[e]])))
+    d = float(np.hypot(*(geo.xy[net.head[e]] - geo.xy[net.tail[e]])))
+    assert geo.unit == "km"
     from bimodal.network import great_circle_km
     a, b = net.xy[net.tail[e]], net.xy[net.head[e]]
     assert d == pytest.approx(float(great_circle_km(a[0], a[1], b[0], b[1])), rel=0.01)

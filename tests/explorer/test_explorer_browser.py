@@ -414,3 +414,32 @@ def test_a_served_folder_switches_files_on_the_page_and_shows_refusals(browser, 
         _shot(browser, tmp_path / "explore_folder_refused.png")
     finally:
         srv.stop()
+
+
+def test_a_base_map_loads_its_tiles_and_offline_the_page_has_none(browser, networks_dir, tile_server, tmp_path):
+    srv = _serve("sioux-falls", networks_dir, curve=False, tiles=tile_server.url)
+    try:
+        _open(browser, srv.url)
+        kinds = _js(browser, f"{_model('map', 'renderers')}.map(r => r.type)")
+        assert kinds[0] == "TileRenderer"
+        assert _js(browser, f"{_model('base_map', 'tile_source')}.url").lower() == tile_server.url.lower()
+        end = time.monotonic() + 30
+        while len(tile_server.hits) < 3 and time.monotonic() < end:   # the browser fetched tiles
+            time.sleep(0.1)
+        assert len(tile_server.hits) >= 3
+        assert f"{srv.app.first_plan.metrics.parcel_latency_min:.4f} min" in _js(browser, _model("metrics"))
+        _assert_png_not_blank(_shot(browser, tmp_path / "explore_tiles.png"))
+        assert _console_errors(browser) == []
+        assert _requested_hosts(browser) <= {"127.0.0.1"}
+    finally:
+        srv.stop()
+    # offline: the tile server does not answer, so the page asks for no tile and says why
+    down = f"http://127.0.0.1:{free_port()}/{{z}}/{{x}}/{{y}}.png"
+    srv = _serve("sioux-falls", networks_dir, curve=False, tiles=down)
+    try:
+        _open(browser, srv.url)
+        assert "TileRenderer" not in _js(browser, f"{_model('map', 'renderers')}.map(r => r.type)")
+        assert "no base map: 127.0.0.1 did not answer" in _js(browser, _model("header"))
+        assert _console_errors(browser) == []
+    finally:
+        srv.stop()

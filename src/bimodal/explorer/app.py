@@ -24,6 +24,7 @@ from ..scenario import Scenario
 from . import figures, views
 from .figures import EDGE_MODES, plan_map
 from .ops_controls import OperationsControls
+from .tiles import TileSpec
 from .downloads import download_name, geojson_available
 from .session import Curve, Outcome, PlanCache, PlanSession, Settings
 
@@ -51,6 +52,8 @@ class ExplorerApp:
     render: str = "canvas"
     first_plan: Plan | None = None   # the plan of ``initial``, solved once for every session
     isolate: bool = True             # solve in a process per session that a new change stops
+    tiles: TileSpec | None = None    # the base map under the map (lon/lat networks)
+    tiles_note: str = ""             # why there is no base map although one was asked for
 
     def new_session(self, **changes) -> PlanSession:
         kw = dict(solver=self.solver, time_limit_s=self.time_limit_s, cache=self.cache, curve=self.curve,
@@ -96,7 +99,7 @@ class SessionView:
         if geojson_available(sc):
             self.kinds.append(("plan.geojson", "GeoJSON"))
         # ---------------------------------------------------------------- the map (figures.plan_map)
-        self.mapfig = m = plan_map(p0, render=app.render, scenario=sc)
+        self.mapfig = m = plan_map(p0, render=app.render, scenario=sc, tiles=app.tiles)
         self.geo, self.segs, self.edges = m.geo, m.segs, m.edges
         self.bin_sources, self.bin_renderers = m.bin_sources, m.bin_renderers
         self.nodes, self.hubs, self.flights, self.ood, self.edge_bar = m.nodes, m.hubs, m.flights, m.ood, m.edge_bar
@@ -173,8 +176,9 @@ class SessionView:
         style = Div(text="<style>.bimodal-metrics table{border-collapse:collapse;font-size:12px}"
                          ".bimodal-metrics td{padding:1px 6px}.bimodal-metrics td.v{text-align:right}</style>")
         when = "while a slider moves" if self.live else "when a slider is released"
+        note = f"<br><span style='color:#555'>{html.escape(app.tiles_note)}</span>" if app.tiles_note else ""
         head = Div(text=f"<b>{html.escape(sc.title or sc.name)}</b><br><span style='color:#555'>re-plans {when}"
-                        f"</span>", width=380, name="header")
+                        f"</span>{note}", width=380, name="header")
         sliders = [self.gamma, self.budget, self.speed] + ([self.range] if self.range is not None else [])
         controls = column(head, *sliders, row(self.drones, Div(text="", width=10)), *self.ops.widgets, self.form,
                           self.message, self.status, self.metrics, self.downloads, self.tradeoff, self.warnings,

@@ -18,6 +18,7 @@ import numpy as np
 from ..results import Plan
 from ..scenario import Scenario
 from . import views
+from .tiles import TileSpec
 
 __all__ = ["MapFigure", "plan_map", "palettes", "EDGE_MODES", "NONE_COLOUR", "OOD_COLOUR", "DRONE_COLOUR",
            "HIGH_COLOUR"]
@@ -95,7 +96,7 @@ class MapFigure:
 
     def flight_cols(self, p: Plan) -> dict:
         f = views.drone_flights(p)
-        xy = self.geo.xy_km
+        xy = self.geo.xy
         ids = p.scenario.network.node_ids
         return views.nan_lines(xy[f["hub"]], xy[f["node"]], hub=ids[f["hub"]].astype(np.int64),
                                node=ids[f["node"]].astype(np.int64), drone_parcels_h=f["drone_parcels_h"],
@@ -122,19 +123,26 @@ class MapFigure:
 
 
 def plan_map(p: Plan, *, render: str = "canvas", width: int = 920, height: int = 720,
-             scenario: Scenario | None = None) -> MapFigure:
+             scenario: Scenario | None = None, tiles: TileSpec | None = None) -> MapFigure:
     """The map of ``p``; its colour scales are fixed from ``p`` (1.25 times its largest value,
     rounded up to 1, 2, 2.5 or 5 times a power of ten) and kept when later plans are shown.
 
     ``scenario`` is the network drawn (default ``p.scenario``; the live page passes the
-    scenario it was started on, whose hubs may later change).
+    scenario it was started on, whose hubs may later change). With ``tiles`` (lon/lat
+    networks only) the map is drawn in Web Mercator over that tile layer (the renderer
+    named ``base_map``), its axes in degrees.
+
+    Raises
+    ------
+    InputError
+        ``tiles`` for a network that is not in lon/lat.
     """
     from bokeh.models import (ColorBar, ColumnDataSource, CustomJSHover, FixedTicker, HoverTool, LinearColorMapper,
                               LogColorMapper)
     from bokeh.plotting import figure
 
     sc = p.scenario if scenario is None else scenario
-    geo = views.geometry(sc)
+    geo = views.geometry(sc, mercator=tiles is not None)
     edge_pal, node_pal = palettes()
 
     flow_hi = views.nice_ceiling(float(np.max(p.x_veh_h, initial=0.0)) * 1.25)
@@ -156,11 +164,18 @@ def plan_map(p: Plan, *, render: str = "canvas", width: int = 920, height: int =
     nodes = ColumnDataSource({**views.node_static_columns(sc, geo), **views.node_columns(p)}, name="nodes")
     hubs = ColumnDataSource(views.hub_columns(sc, geo, p), name="hubs")
 
+    where = "km, to scale" if tiles is None else f"Web Mercator over {tiles.name} tiles"
+    axes = {"x_axis_label": "km", "y_axis_label": "km"} if tiles is None else {
+        "x_axis_type": "mercator", "y_axis_type": "mercator", "x_axis_label": "longitude", "y_axis_label": "latitude"}
     fig = figure(width=width, height=height, output_backend=render, match_aspect=True,
                  tools="pan,wheel_zoom,box_zoom,reset,save", active_scroll="wheel_zoom",
-                 title=f"{sc.name}: {sc.network.n_edges:,} roads, {sc.network.n_nodes:,} nodes (km, to scale)",
-                 x_axis_label="km", y_axis_label="km", name="map")
+                 title=f"{sc.name}: {sc.network.n_edges:,} roads, {sc.network.n_nodes:,} nodes ({where})",
+                 name="map", **axes)
     fig.grid.visible = False
+    if tiles is not None:  # under everything else; a tile that fails to load is left blank
+        from bokeh.models import WMTSTileSource
+
+        fig.add_tile(WMTSTileSource(url=tiles.url, attribution=tiles.attribution), name="base_map", alpha=0.6)
     m = MapFigure(figure=fig, geo=geo, segs=segs, scales=scales, mappers=mappers, mode_titles=mode_titles,
                   n_bins=len(edge_pal), edges=edges, bin_sources=[], bin_renderers=[], nodes=nodes, hubs=hubs,
                   flights=None, ood=None, edge_bar=None, node_renderer=None, hub_renderer=None)

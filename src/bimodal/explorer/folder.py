@@ -116,9 +116,15 @@ class FolderApp:
         self.folder = folder
         self.data_dir, self.latency_model = data_dir, latency_model
         self.app_options = app_options
-        self._build = build or (lambda name, path: build_app(
-            load_target(path, data_dir=data_dir, latency_model=None if str(path).endswith(".json") else latency_model),
-            **app_options))
+        def build_one(_name: str, path: Path) -> ExplorerApp:
+            tgt = load_target(path, data_dir=data_dir,
+                              latency_model=None if str(path).endswith(".json") else latency_model)
+            opts = dict(app_options)
+            if tgt.scenario.coord_system != "lonlat" or tgt.scenario.network.xy is None:
+                opts.pop("tiles", None)   # a base map where the network is in lon/lat only
+            return build_app(tgt, **opts)
+
+        self._build = build or build_one
         self.sessions: dict = {}
         self.apps: dict[str, ExplorerApp] = {}
         self.refusals: deque[str] = deque(maxlen=50)   # the last refusals' messages (also logged)

@@ -22,6 +22,8 @@ from ..scenario import Scenario, load_scenario
 from .app import ExplorerApp
 from .downloads import DOWNLOADS, download_bytes, download_name
 from .session import SOLVE_TIME_LIMIT_S, Outcome, PlanCache, Settings
+from .tiles import reachable, tile_spec
+from .views import geometry
 from .worker import start_fork_server
 
 __all__ = ["load_target", "build_app", "ExplorerServer", "free_port", "MAX_MESSAGE_BYTES"]
@@ -58,21 +60,33 @@ RENDERERS = ("canvas", "webgl")
 
 
 def build_app(target: Target, *, solver: str = "clarabel", time_limit_s: float = SOLVE_TIME_LIMIT_S,
-              curve: bool = True, render: str = "canvas") -> ExplorerApp:
+              curve: bool = True, render: str = "canvas", tiles: bool | str | None = None,
+              check_tiles: bool = True) -> ExplorerApp:
     """The application with its first plan solved (and cached), so every page opens at once.
 
     ``render`` is how the browser draws the map: ``"canvas"`` (2D canvas, the default: fast
     everywhere, also where WebGL is emulated in software) or ``"webgl"`` (for a browser with
-    a GPU).
+    a GPU). ``tiles`` asks for a base map (:func:`.tiles.tile_spec`: True for OpenStreetMap,
+    a provider name or a URL template; lon/lat networks only); with ``check_tiles`` it is
+    dropped, and :attr:`ExplorerApp.tiles_note` says so, when the tile server does not
+    answer (offline).
 
     Raises
     ------
     BimodalError
-        The scenario's own settings have no plan (the message says why).
+        The scenario's own settings have no plan (the message says why); ``tiles`` for a
+        network not in lon/lat, or an unknown provider.
     """
     if render not in RENDERERS:
         raise InputError(f"render is {render!r}, expected one of {', '.join(RENDERERS)}", parameter="render",
                          value=render)
+    spec = tile_spec(tiles)
+    note = ""
+    if spec is not None:
+        geometry(target.scenario, mercator=True)  # refuses a network not in lon/lat, before the solve
+        if check_tiles and not reachable(spec):
+            note = f"no base map: {spec.host} did not answer (offline?)"
+            spec = None
     cache = PlanCache()
     if target.plan is not None:
         initial = Settings.of_plan(target.plan)
@@ -80,7 +94,7 @@ def build_app(target: Target, *, solver: str = "clarabel", time_limit_s: float =
     else:
         initial = Settings.of_scenario(target.scenario)
     app = ExplorerApp(target.scenario, target.model, initial, solver=solver, time_limit_s=time_limit_s, cache=cache,
-                      curve=curve, render=render)
+                      curve=curve, render=render, tiles=spec, tiles_note=note)
     s = app.new_session(isolate=False, curve=False)
     try:
         first: Outcome = s.solve_now(initial)

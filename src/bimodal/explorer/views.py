@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..metrics import MIN_PER_H
+from ..errors import InputError
 from ..results import Plan
 from ..scenario import Scenario
 
@@ -26,15 +27,24 @@ KM_PER_DEG_LON_EQUATOR = 111.320
 
 @dataclass(frozen=True)
 class Geometry:
-    """Node positions in km and the sideways shift that keeps a road's two directions apart."""
+    """Node positions as drawn and the sideways shift that keeps a road's two directions apart,
+    both in :attr:`unit`: ``"km"`` (to scale: lon/lat on a local equirectangular projection
+    around the centre, planar coordinates times ``coord_unit_km``) or ``"m"`` (Web Mercator,
+    EPSG:3857, the projection of map tiles; lon/lat networks only)."""
 
-    xy_km: np.ndarray          # (n_nodes, 2)
-    offset_km: float
-
-    def to_km(self, scenario: Scenario, pts: np.ndarray) -> np.ndarray:
-        return _project(scenario, np.asarray(pts, dtype=float), self._centre)
-
+    xy: np.ndarray             # (n_nodes, 2), in `unit`
+    offset: float              # in `unit`
+    unit: str = "km"
     _centre: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def mercator(self) -> bool:
+        return self.unit == "m"
+
+    def project(self, scenario: Scenario, pts: np.ndarray) -> np.ndarray:
+        """Points in the network's coordinates -> drawn coordinates."""
+        pts = np.asarray(pts, dtype=float)
+        return _web_mercator_m(pts) if self.mercator else _project(scenario, pts, self._centre)
 
 
 def _project(sc: Scenario, pts: np.ndarray, centre: tuple[float, float]) -> np.ndarray:
@@ -45,17 +55,38 @@ def _project(sc: Scenario, pts: np.ndarray, centre: tuple[float, float]) -> np.n
     return pts * sc.coord_unit_km
 
 
-def geometry(sc: Scenario) -> Geometry:
+def _web_mercator_m(lonlat: np.ndarray) -> np.ndarray:
+    """WGS 84 lon/lat (degrees) -> Web Mercator x, y (m), with pyproj."""
+    from pyproj import Transformer
+
+    t = Transformer.from_crs("EPSG:4326", "EPSG:3857", always_xy=True)
+    x, y = t.transform(lonlat[:, 0], lonlat[:, 1])
+    return np.c_[np.asarray(x, dtype=float), np.asarray(y, dtype=float)]
+
+
+def geometry(sc: Scenario, *, mercator: bool = False) -> Geometry:
+    """Where the nodes are drawn: to scale in km, or (``mercator``) in Web Mercator metres
+    under map tiles.
+
+    Raises
+    ------
+    InputError
+        ``mercator`` for a network that is not in lon/lat (``parameter="tiles"``).
+    """
     net = sc.network
     n = net.n_nodes
+    if mercator and (sc.coord_system != "lonlat" or net.xy is None):
+        raise InputError(f"tiles: a base map needs a network in lon/lat; {sc.name!r} has "
+                         f"{'no node coordinates' if net.xy is None else sc.coord_system + ' coordinates'}",
+                         parameter="tiles")
     raw = net.xy if net.xy is not None else np.c_[np.arange(n), np.zeros(n)].astype(float)
     centre = (float(np.mean(raw[:, 0])), float(np.mean(raw[:, 1]))) if sc.coord_system == "lonlat" else (0.0, 0.0)
-    xy = _project(sc, raw, centre)
+    xy = _web_mercator_m(raw) if mercator else _project(sc, raw, centre)
     span = float(np.ptp(xy, axis=0).max()) if n else 1.0
     # about a fifth of a typical edge, and never more than 0.4 % of the map
     seg = np.hypot(*(xy[net.head] - xy[net.tail]).T) if net.n_edges else np.ones(1)
     offset = min(0.2 * float(np.median(seg[seg > 0])) if np.any(seg > 0) else 0.0, 0.004 * (span or 1.0))
-    return Geometry(xy_km=xy, offset_km=offset, _centre=centre)
+    return Geometry(xy=xy, offset=offset, unit="m" if mercator else "km", _centre=centre)
 
 
 def _shifted(xy: np.ndarray, tail: np.ndarray, head: np.ndarray, offset: float) -> tuple[np.ndarray, np.ndarray]:
@@ -94,7 +125,7 @@ def node_static_columns(sc: Scenario, geo: Geometry) -> dict[str, list]:
     """The destinations (nodes with demand): position, number, demand."""
     dest = sc.destinations
     return {
-        "x": geo.xy_km[dest, 0].tolist(), "y": geo.xy_km[dest, 1].tolist(), "i": dest.astype(int).tolist(),
+        "x": geo.xy[dest, 0].tolist(), "y": geo.xy[dest, 1].tolist(), "i": dest.astype(int).tolist(),
         "node": sc.network.node_ids[dest].astype(int).tolist(),
         "demand_parcels_h": sc.demand_parcels_h[dest].tolist(),
     }
@@ -114,7 +145,7 @@ def node_columns(p: Plan) -> dict[str, list]:
 def hub_columns(sc: Scenario, geo: Geometry, p: Plan | None = None) -> dict[str, list]:
     H = sc.ops.hubs
     nodes = H.node
-    cols = {"x": geo.xy_km[nodes, 0].tolist(), "y": geo.xy_km[nodes, 1].tolist(), "i": nodes.astype(int).tolist(),
+    cols = {"x": geo.xy[nodes, 0].tolist(), "y": geo.xy[nodes, 1].tolist(), "i": nodes.astype(int).tolist(),
             "node": sc.network.node_ids[nodes].astype(int).tolist(),
             "trucks_h": [0.0] * H.n_hubs, "drone_parcels_h": [0.0] * H.n_hubs, "cost_usd_h": [0.0] * H.n_hubs}
     if p is not None:
@@ -145,7 +176,7 @@ def zone_columns(sc: Scenario, geo: Geometry) -> dict[str, list]:
     xs, ys = [], []
     for z in sc.ops.zones:
         for poly in getattr(z, "geoms", [z]):
-            pts = geo.to_km(sc, np.asarray(poly.exterior.coords))
+            pts = geo.project(sc, np.asarray(poly.exterior.coords))
             xs.append(pts[:, 0].tolist())
             ys.append(pts[:, 1].tolist())
     return {"xs": xs, "ys": ys}
@@ -220,9 +251,9 @@ def nice_ceiling(v: float) -> float:
 # Edges as a few NaN-separated lines (one WebGL draw call each) instead of one line per edge
 
 def edge_segments(sc: Scenario, geo: Geometry) -> np.ndarray:
-    """(n_edges, 2, 2): each edge's two end points in km, shifted sideways off the road's axis."""
+    """(n_edges, 2, 2): each edge's two end points (in ``geo.unit``), shifted sideways off the road's axis."""
     net = sc.network
-    a, b = _shifted(geo.xy_km, net.tail, net.head, geo.offset_km)
+    a, b = _shifted(geo.xy, net.tail, net.head, geo.offset)
     return np.stack([a, b], axis=1)
 
 
