@@ -58,9 +58,9 @@ def stage_tables(name: str, doc: dict, log: str) -> list[str]:
             out.append(f"\n{p['label']}: parcel latency from the simulated truck edge times {v:.2f} min.")
     out += ["", "| rank | model | planner's | societal mean abs error % | parcel mean abs error % | "
             "edge MAPE % all / car / truck | score % |", "|---|---|---|---|---|---|---|"]
-    for x in sorted(cmp["models"], key=lambda x: x["rank"]):
+    for x in sorted(cmp["models"], key=lambda x: (x["rank"] is None, x["rank"] or 0)):
         a, e = x["mean_abs_error_pct"], x["edge_mape_pct"]
-        out.append(f"| {x['rank']} | {x['model']} | {'yes' if x['planner_model'] else ''} | "
+        out.append(f"| {x['rank'] or '-'} | {x['model']} | {'yes' if x['planner_model'] else ''} | "
                    f"{_p(a['societal'], False)} | {_p(a['parcel'], False)} | {_p(e['all'], False)} / "
                    f"{_p(e['car'], False)} / {_p(e['truck'], False)} | {_p(x['score_pct'], False)} |")
     out += ["", "| plan | seed | status | f0 inserted | backlog start -> end | on the road start -> end | "

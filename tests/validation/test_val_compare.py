@@ -172,3 +172,16 @@ def test_per_type_candidate_reproduces_a_per_type_plan(plan):
     assert by["per-type"]["planner_model"] and not by["plane"]["planner_model"]
     # the per-type planes are the records' truth: it ranks first
     assert cmp["ranking"][0] == "per-type" and by["per-type"]["score_pct"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_no_simulated_value_no_ranking(plan):
+    """Every seed gridlocked: no model is ranked and the report says so."""
+    records = [_record(plan, TRUTH, 0, 1.0), _record(plan, TRUTH, 1, 1.0)]
+    for r in records:
+        r["health"]["backlog_growth"] = 90  # > 1 % of the 100 due and > 25
+    doc = build_document([plan], [records], settings=SETTINGS, models=[TRUTH])
+    cmp = doc["model_comparison"]
+    assert cmp["ranking"] == [] and cmp["verdict"] is None and cmp["models"][0]["rank"] is None
+    from bimodal.validation.report import markdown
+
+    assert "no model is ranked" in markdown(doc)

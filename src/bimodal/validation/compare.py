@@ -135,10 +135,11 @@ def compare_models(plans: Sequence, reports: Sequence[Mapping[str, Any]],
     order = sorted(range(len(summary)), key=lambda k: (
         big if summary[k]["score_pct"] is None else summary[k]["score_pct"],
         big if summary[k]["edge_mape_pct"]["all"] is None else summary[k]["edge_mape_pct"]["all"], k))
-    for rank, k in enumerate(order, start=1):
-        summary[k]["rank"] = rank
+    order = [k for k in order if summary[k]["score_pct"] is not None]  # no simulated value: not ranked
+    for k in range(len(summary)):
+        summary[k]["rank"] = order.index(k) + 1 if k in order else None
     ranking = [summary[k]["model"] for k in order]
-    best = summary[order[0]] if summary and summary[order[0]]["score_pct"] is not None else None
+    best = summary[order[0]] if order else None
     planner = next((s for s in summary if s["planner_model"]), None)
     verdict = None
     if best is not None:

@@ -355,9 +355,9 @@ def _comparison_markdown(cmp: Mapping[str, Any] | None) -> list[str]:
              f"Each model predicts from every plan's flows; {cmp['criterion']}.", "",
              "| rank | model | planes | planner's | societal: mean abs error % (max) | parcel: mean abs error % (max) "
              "| edge MAPE % all / car / truck | score % |", "|---|---|---|---|---|---|---|---|"]
-    for m in sorted(cmp["models"], key=lambda m: m["rank"]):
+    for m in sorted(cmp["models"], key=lambda m: (m["rank"] is None, m["rank"] or 0)):
         a, mx, mp = m["mean_abs_error_pct"], m["max_abs_error_pct"], m["edge_mape_pct"]
-        lines.append(f"| {m['rank']} | {m['model']} | {m['n_planes']} | {'yes' if m['planner_model'] else ''} | "
+        lines.append(f"| {m['rank'] or '-'} | {m['model']} | {m['n_planes']} | {'yes' if m['planner_model'] else ''} | "
                      f"{_pct(a['societal'], False)} ({_pct(mx['societal'], False)}) | "
                      f"{_pct(a['parcel'], False)} ({_pct(mx['parcel'], False)}) | "
                      f"{_pct(mp['all'], False)} / {_pct(mp['car'], False)} / {_pct(mp['truck'], False)} | "
