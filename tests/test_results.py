@@ -219,10 +219,14 @@ def test_parquet_plan_is_read_back_exactly(sioux_plans, key, tmp_path):
     assert "x_veh_h" not in doc and "edges" not in doc and doc["arrays"]["edges"] == files["edges"].name
     back = Plan.read(files["json"])
     _same_plan(p, back)
-    t = columnar.read_table(files["paths"], ("flow_trucks_h", "nodes"))
-    indptr, nodes = t["nodes"]
-    assert [r["path"] for r in p.path_table()][0] in [nodes[a:b].tolist() for a, b in zip(indptr[:-1], indptr[1:])]
-    np.testing.assert_array_equal(np.sort(t["flow_trucks_h"]), np.sort(p.path_flows.flow_veh_h))
+    t = columnar.read_table(files["paths"], ("flow_trucks_h", "from", "to", "edges"))
+    indptr, e = t["edges"]
+    net = p.scenario.network
+    top = p.path_table()[0]["path"]  # node numbers of the busiest path, from the edge rows
+    k = int(np.argmax(t["flow_trucks_h"]))
+    assert [int(net.node_ids[net.tail[e[indptr[k]]]])] + net.node_ids[net.head[e[indptr[k]:indptr[k + 1]]]].tolist() \
+        == top and (t["from"][k], t["to"][k]) == (top[0], top[-1])
+    assert columnar.read_table(files["edges"], ("class",))["class"].tolist() == [r["class"] for r in p.edge_table()]
 
 
 def test_a_bad_format_is_refused_naming_the_parameter(sioux_plans, tmp_path):

@@ -19,7 +19,7 @@ import numpy as np
 from .errors import InputError
 from .fileio import atomic_write_bytes
 
-__all__ = ["write_table", "read_table", "list_column", "require_pyarrow"]
+__all__ = ["write_table", "read_table", "list_column", "dictionary_column", "require_pyarrow"]
 
 
 def require_pyarrow():
@@ -41,9 +41,16 @@ def list_column(indptr: np.ndarray, values: np.ndarray):
                                     pa.array(np.asarray(values)))
 
 
+def dictionary_column(codes: np.ndarray, names: tuple[str, ...]):
+    """A pyarrow dictionary column: row ``i`` is ``names[codes[i]]`` (no Python string per row)."""
+    pa = require_pyarrow()
+    return pa.DictionaryArray.from_arrays(pa.array(np.asarray(codes, dtype=np.int32)), pa.array(list(names)))
+
+
 def write_table(path: str | Path, columns: Mapping[str, object], *, parameter: str = "out_dir") -> Path:
     """Write ``columns`` (name -> numpy array, list of str, or pyarrow array; equal lengths)
-    as one Parquet file, atomically (zstd-compressed); returns the path."""
+    as one Parquet file, atomically (pyarrow's default compression, snappy: twice as fast
+    as zstd here, and the flows hardly compress); returns the path."""
     pa = require_pyarrow()
     import pyarrow.parquet as pq
 
@@ -53,7 +60,7 @@ def write_table(path: str | Path, columns: Mapping[str, object], *, parameter: s
             col = col.tolist()
         arrays[name] = col if isinstance(col, (pa.Array, pa.ChunkedArray)) else pa.array(col)
     buf = io.BytesIO()
-    pq.write_table(pa.table(arrays), buf, compression="zstd")
+    pq.write_table(pa.table(arrays), buf)
     return atomic_write_bytes(path, buf.getvalue(), parameter=parameter)
 
 

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from ._arrays import unique
 from .errors import InputError
 from .fileio import atomic_directory
 from .tntp import TntpNetwork
@@ -317,7 +318,7 @@ def read_gmns(node: str | os.PathLike[str] | None, link: str | os.PathLike[str],
         sources["node"] = str(npath)
         if np.isnan(node_xy).all():
             node_ids = node_xy = None
-    all_nodes = node_ids if node_ids is not None else np.unique(np.concatenate([t, h]))
+    all_nodes = node_ids if node_ids is not None else unique(np.concatenate([t, h]))
     return TntpNetwork(
         name=name, metadata={"FORMAT": "GMNS"}, n_zones=0, first_thru_node=int(all_nodes.min()),
         init_node=t, term_node=h, capacity=cols["capacity"], length=cols["length"], free_flow_time=cols["fft"],

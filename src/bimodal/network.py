@@ -14,6 +14,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 
+from ._arrays import unique
 from ._sparse import index_dtype
 from .errors import InputError
 
@@ -202,7 +203,7 @@ class RoadNetwork:
         n, m = node_ids.size, tail.size
         if tail.ndim != 1:
             raise InputError(f"{where}: tail has shape {tail.shape}, expected one dimension")
-        if node_ids.ndim != 1 or np.unique(node_ids).size != n:
+        if node_ids.ndim != 1 or unique(node_ids).size != n:
             raise InputError(f"{where}: node ids must be unique")
         for nm, a, size in (("head", head, m), ("length_km", length, m), ("edge_class", cls, m),
                             ("nominal_flow_veh_h", f0, m), ("through", through, n)):
@@ -318,7 +319,7 @@ class RoadNetwork:
                 self._cache[key] = _readonly(self.truck_reach(hub, [hub], reverse=reverse))
             return self._cache[key].copy()
         indptr, heads = self._truck_graph(int(hub), bool(reverse))
-        src = np.unique(np.asarray(sources, dtype=index_dtype(n + 1)))
+        src = unique(np.asarray(sources, dtype=index_dtype(n + 1)))
         # one virtual node n, linked to every source, makes a multi-source search one BFS;
         # its row is the last one, so the cached rows are reused as they are (no sorting)
         ptr = np.append(indptr, indptr[-1] + src.size)
@@ -337,7 +338,7 @@ class RoadNetwork:
             n = self.n_nodes
             usable = self.truck_usable(hub)
             t, h = (self.head, self.tail) if reverse else (self.tail, self.head)
-            pairs = np.unique(t[usable] * n + h[usable])  # sorted: canonical CSR rows
+            pairs = unique(t[usable] * n + h[usable])  # sorted: canonical CSR rows
             indptr = np.zeros(n + 1, dtype=np.int64)
             np.cumsum(np.bincount(pairs // n, minlength=n), out=indptr[1:])
             idx = index_dtype(n + 1, pairs.size + n)  # as scipy would store them: no conversion per search

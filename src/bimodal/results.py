@@ -442,9 +442,10 @@ class Plan:
 
         ``format="parquet"`` (pyarrow, ``pip install bimodal[parquet]``): the edge, node and
         path tables as ``<stem>_edges.parquet``, ``_nodes.parquet`` (with the exact arrivals
-        ``y_trucks_h``), ``_paths.parquet`` (path id, flow, its edge ids and node numbers as
-        lists), and the JSON without the flows and tables (it names the files). A plan not
-        decomposed (``decompose="none"``) has no path table.
+        ``y_trucks_h``), ``_paths.parquet`` (path id, flow, first and last node, and its
+        edges as a list of row numbers of the edge table), and the JSON without the flows
+        and tables (it names the files). A plan not decomposed (``decompose="none"``) has
+        no path table.
         """
         if format not in WRITE_FORMATS:
             raise InputError(f"format is {format!r}, expected one of {', '.join(WRITE_FORMATS)}", parameter="format",
@@ -473,7 +474,9 @@ class Plan:
         columnar.require_pyarrow()
         sc = self.scenario
         files: dict[str, Path] = {}
-        files["edges"] = columnar.write_table(out / f"{stem}_edges.parquet", self.edge_columns())
+        net = sc.network
+        edges = {**self.edge_columns(), "class": columnar.dictionary_column(net.edge_class, net.class_names)}
+        files["edges"] = columnar.write_table(out / f"{stem}_edges.parquet", edges)
         if sc.is_paper_case:
             nodes = {"node": sc.network.node_ids, "hub": np.arange(sc.network.n_nodes) == sc.hub,
                      "demand_parcels_h": sc.demand_parcels_h, "truck_parcels_h": self.truck_parcels_h,
@@ -484,18 +487,11 @@ class Plan:
         files["nodes"] = columnar.write_table(out / f"{stem}_nodes.parquet", {**nodes, "y_trucks_h": self.y_trucks_h})
         pf = self.path_flows
         if self.paths_decomposed or pf.available:
-            ps, net = pf.paths, sc.network
-            first = ps.indptr[:-1]
-            node_at = np.empty(ps.edges.size + ps.n_paths, dtype=np.int64)  # tail of the first edge, then heads
-            starts = first + np.arange(ps.n_paths)
-            head_pos = np.ones(node_at.size, dtype=bool)
-            head_pos[starts] = False
-            node_at[starts] = net.tail[ps.edges[first]]
-            node_at[head_pos] = net.head[ps.edges]
+            ps = pf.paths  # edges as rows of the edge table (a 1M-link grid: 66M of them; no node copy)
             files["paths"] = columnar.write_table(out / f"{stem}_paths.parquet", {
                 "path": np.arange(ps.n_paths), "flow_trucks_h": pf.flow_veh_h,
-                "edges": columnar.list_column(ps.indptr, ps.edges),
-                "nodes": columnar.list_column(ps.indptr + np.arange(ps.n_paths + 1), net.node_ids[node_at])})
+                "from": net.node_ids[net.tail[ps.edges[ps.indptr[:-1]]]], "to": net.node_ids[ps.end_node],
+                "edges": columnar.list_column(ps.indptr, ps.edges)})
         doc = self.to_document(arrays=False)
         doc["arrays"] = {"format": "parquet", **{k: p.name for k, p in files.items()},
                          "drone_flow_parcels_h": None if self.drone_flow_parcels_h is None

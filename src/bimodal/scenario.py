@@ -23,6 +23,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ._arrays import unique
 from .errors import BimodalError, InputError
 from .latency import LatencyKind, one_line
 from .network import FOOT_KM, MAX_LENGTH_KM, MAX_RATE_H, RoadNetwork, freeze, great_circle_km, planar_distance_km
@@ -928,12 +929,12 @@ def _tntp_network(
         raw = tntp.load_tntp(path("net"), nodes=path("node", False), flows=path("flow", False), name=name)
         trips_path = path("trips", False)
     if raw.node_ids is None or raw.node_xy is None:
-        node_ids = np.unique(np.concatenate([raw.init_node, raw.term_node]))  # no node file: no coordinates
+        node_ids = unique(np.concatenate([raw.init_node, raw.term_node]))  # no node file: no coordinates
         xy = None
     else:
         node_ids = np.asarray(raw.node_ids, dtype=np.int64)
         xy = np.asarray(raw.node_xy, dtype=float)
-    # node_ids are sorted (the readers sort the node file; np.unique): indices by binary search
+    # node_ids are sorted (the readers sort the node file; unique): indices by binary search
     ends = np.concatenate([raw.init_node, raw.term_node])
     pos = np.minimum(np.searchsorted(node_ids, ends), max(node_ids.size - 1, 0))
     unknown = np.flatnonzero(node_ids[pos] != ends) if node_ids.size else np.arange(ends.size)

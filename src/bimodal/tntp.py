@@ -41,6 +41,7 @@ from typing import Mapping
 
 import numpy as np
 
+from ._arrays import unique
 from .errors import InputError
 
 __all__ = [
@@ -163,7 +164,7 @@ class TntpNetwork:
             return int(self.node_ids.size)
         if "NUMBER OF NODES" in self.metadata:
             return int(self.metadata["NUMBER OF NODES"].replace(";", " ").split()[0])
-        return int(np.unique(np.concatenate([self.init_node, self.term_node])).size)
+        return int(unique(np.concatenate([self.init_node, self.term_node])).size)
 
     @property
     def links_without_flow(self) -> np.ndarray:
@@ -614,7 +615,7 @@ def _net_body(lines: _Lines, meta_line: dict[str, int], counts: dict[str, int],
                     f"{where}:{line_no[r]}: link {a[r]}->{b[r]} uses unknown node {ends[j]} "
                     f"(expected a node listed in {node_where})"
                 )
-        seen.update(np.unique(np.concatenate([a, b])).tolist())
+        seen.update(unique(np.concatenate([a, b])).tolist())
         if len(seen) > n_nodes:  # find the row that went past the count (error path only)
             before = seen - set(np.concatenate([a, b]).tolist())
             for r in range(a.size):

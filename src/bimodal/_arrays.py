@@ -1,0 +1,30 @@
+"""Array helpers for the hot paths of reading and building: what numpy does slowly.
+
+``np.unique`` without ``return_inverse`` hashes in numpy >= 2.3; on this machine (numpy
+2.4) that takes 5.7 s for 2,000,000 distinct int64 (``np.arange``) and 6.9 s for random
+node-pair keys, against 0.07 s for a sort and a mask (same values, same order). A 1M-link
+network meets it when its graph is built (``RoadNetwork`` node check, the trucks' CSR rows).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["unique"]
+
+
+def unique(a) -> np.ndarray:
+    """The sorted distinct values of ``a`` (flattened), as ``np.unique(a)``, by sorting."""
+    s = np.sort(np.asarray(a).ravel())
+    if s.size == 0:
+        return s
+    keep = np.empty(s.size, dtype=bool)
+    keep[0] = True
+    if s.dtype.kind == "f":  # NaNs sort last; np.unique keeps one
+        np.not_equal(s[1:], s[:-1], out=keep[1:])
+        nan = np.isnan(s)
+        if nan.any():
+            keep[np.flatnonzero(nan)[1:]] = False
+    else:
+        np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
