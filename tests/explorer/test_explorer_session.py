@@ -235,11 +235,13 @@ def test_isolated_a_burst_ends_with_the_last_plan_and_the_superseded_solve_is_st
         assert out.generation == last and out.plan.gamma == 0.7
         want = plan(sioux, lm, gamma=0.7, drones=True)
         assert out.plan.metrics.parcel_latency_min == pytest.approx(want.metrics.parcel_latency_min, rel=1e-12)
-        assert s.cancelled == 1 and s.worker.killed_pids == [pid]
-        assert _wait_for(lambda: not _running(pid), 10)              # the stale solve no longer runs
-        assert s.worker.pid != pid and _running(s.worker.pid)        # a fresh process solved 0.7
+        killed = s.worker.killed_pids
+        assert killed[0] == pid and s.cancelled >= 1
+        # the stale solves no longer run (0.2 .. 0.4 are killed too if one started before the next came)
+        assert all(_wait_for(lambda k=k: not _running(k), 10) for k in killed)
+        assert s.worker.pid not in killed and _running(s.worker.pid)  # a fresh process solved 0.7
         assert [o.plan.gamma for o in shown] == [0.7]                 # nothing stale reached the page
-        assert s.solved == 2                                          # 0.2 .. 0.4 were never solved
+        assert s.solved == s.cancelled + 1                            # every other solve was stopped
     finally:
         s.close()
     assert _wait_for(lambda: not _running(pid), 10)
@@ -253,6 +255,7 @@ def test_isolated_a_solve_past_the_wall_limit_is_stopped_with_a_message(sioux, l
         assert out.plan is None and out.error == "the solve took longer than 1 s and was stopped"
         (pid,) = s.worker.killed_pids
         assert _wait_for(lambda: not _running(pid), 10)
+        s.wall_limit_s = 60.0                                          # (a fresh process starts within it)
         out = s.wait(s.request(Settings.of_scenario(sioux, gamma=0.6)), timeout=60)
         assert out.plan is not None and out.plan.gamma == 0.6          # the next solve works
     finally:

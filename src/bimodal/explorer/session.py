@@ -307,7 +307,7 @@ class PlanSession:
         self.curve: Curve | None = None
         self.dropped = 0                        # stale results thrown away
         self.solved = 0                         # solves run (not cache hits)
-        self.cancelled = 0                      # solves and sweeps stopped in flight (isolate)
+        self.cancelled = 0                      # plan solves stopped in flight (isolate)
         self._thread = threading.Thread(target=self._run, name="bimodal-explorer-solver", daemon=True)
         self._thread.start()
 
@@ -323,8 +323,8 @@ class PlanSession:
         with self._cv:
             self._generation += 1
             self._pending = (self._generation, settings)
-            if self.worker is not None and self._in_flight and self.worker.cancel():
-                self.cancelled += 1
+            if self.worker is not None and self._in_flight:
+                self.worker.cancel()
             self._cv.notify_all()
             return self._generation
 
@@ -371,7 +371,7 @@ class PlanSession:
             self._cv.notify_all()
         return out
 
-    def solve_now(self, settings: Settings, *, isolated: bool = False) -> Outcome:
+    def solve_now(self, settings: Settings, *, isolated: bool = False, stale=None) -> Outcome:
         """Solve ``settings`` (no generation check): the synchronous form. In this thread, or
         with ``isolated`` in the worker process (then :class:`~.worker.SolveCancelled` if a
         new request stops it)."""
@@ -383,7 +383,7 @@ class PlanSession:
                 self.solved += 1
                 if isolated and self.worker is not None:
                     try:
-                        p = self.worker.run(_plan_job, settings, timeout_s=self.wall_limit_s)
+                        p = self.worker.run(_plan_job, settings, timeout_s=self.wall_limit_s, stale=stale)
                     except RuntimeError as err:  # the process died or crashed: say so, keep the page
                         return Outcome(0, settings, None, _first_line(err), time.perf_counter() - t0)
                 else:
@@ -431,9 +431,10 @@ class PlanSession:
                 return
             self._in_flight = True
         try:
-            out = self.solve_now(settings, isolated=True)
+            out = self.solve_now(settings, isolated=True, stale=lambda: self._generation != generation)
         except SolveCancelled:                  # stopped by a newer request
             out = None
+            self.cancelled += 1
         finally:
             with self._cv:
                 self._in_flight = False
@@ -468,7 +469,8 @@ class PlanSession:
                         self._in_flight = True
                     try:
                         pts = self.worker.run(_curve_job, key, self.curve_gammas,
-                                              timeout_s=self.wall_limit_s * 2 * len(self.curve_gammas))
+                                              timeout_s=self.wall_limit_s * 2 * len(self.curve_gammas),
+                                              stale=lambda: self._pending is not None or self._closed)
                     finally:
                         with self._cv:
                             self._in_flight = False

@@ -129,9 +129,12 @@ class SolverProcess:
             if not self._closed:
                 self._ensure()
 
-    def run(self, fn: Callable[..., Any], *args: Any, timeout_s: float | None = None) -> Any:
+    def run(self, fn: Callable[..., Any], *args: Any, timeout_s: float | None = None,
+            stale: Callable[[], bool] | None = None) -> Any:
         """Run ``fn(*fixed, *args)`` in the child and return its value (called from one thread
-        at a time).
+        at a time). ``stale`` is asked once the job counts as in flight (from then on
+        :meth:`cancel` stops it): true, and the job is not sent (a cancel that came while the
+        child was starting).
 
         Raises
         ------
@@ -148,6 +151,8 @@ class SolverProcess:
             conn, proc = self._conn, self._proc
         try:
             try:
+                if stale is not None and stale():
+                    raise SolveCancelled
                 conn.send((fn, args))
                 ready = conn.poll(timeout_s)
                 if self._cancelled:
