@@ -13,7 +13,7 @@ from bimodal.errors import InputError
 from bimodal.latency import LatencyModel, default_latency_model
 from bimodal.planner import plan as make_plan
 from bimodal.validation.compare import compare_models
-from bimodal.validation.models import CandidateModel, candidate_models, models_to_compare, predict
+from bimodal.validation.models import CandidateModel, candidate_models, models_to_compare, predict, stop_per_edge
 from bimodal.validation.report import build_document, write_report
 
 from val_scenarios import write_scenario
@@ -165,7 +165,7 @@ def test_per_type_candidate_reproduces_a_per_type_plan(plan):
            "provenance": {"source": "test"}}
     model = LatencyModel.from_dict(doc)
     keys = [m.key for m in candidate_models(model)]
-    assert keys == ["plane", "per-type"]
+    assert keys == ["plane", "per-type", "per-type, stop per edge"]
     typed = make_plan(plan.scenario, model, gamma=0.5, drones=False)
     cmp = compare_models([typed], [_document(typed, [TRUTH])["plans"][0]], candidate_models(model))
     by = {m["model"]: m for m in cmp["models"]}
@@ -185,3 +185,23 @@ def test_no_simulated_value_no_ranking(plan):
     from bimodal.validation.report import markdown
 
     assert "no model is ranked" in markdown(doc)
+
+
+def test_stop_per_edge_by_hand(plan):
+    """The diagnostic candidate: the trucks' w0T - w0C once per edge, the rest per km."""
+    car = {c: np.array(w) for c, w in PLANE.items()}
+    truck = {c: np.array(w) + np.array([0.02, 1e-5, 0.0]) for c, w in PLANE.items()}
+    pt = CandidateModel("per-type", "t", LENGTHS, {"car": car, "truck": truck})
+    m = stop_per_edge(pt)
+    net = plan.scenario.network
+    x = np.full(net.n_edges, 40.0)
+    got = m.edge_latency_h(net, x)
+    f0 = net.nominal_flow_veh_h
+    for e in range(net.n_edges):
+        c = net.class_names[int(net.edge_class[e])]
+        w0, w1, w2 = truck[c]
+        hand = ((w0 - 0.02) + w1 * x[e] + w2 * (x[e] + f0[e])) * net.length_km[e] / 0.5 + 0.02
+        assert got["truck"][e] == pytest.approx(hand, rel=1e-12)
+    assert np.allclose(got["car"], pt.edge_latency_h(net, x)["car"], rtol=1e-15)
+    with pytest.raises(InputError, match="per_edge_h"):
+        CandidateModel("bad", "t", LENGTHS, {"car": car, "truck": truck}, {"truck": {"two-lane": -1.0}})

@@ -21,7 +21,7 @@ one entry of that list, so a new one needs only its planes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -67,6 +67,8 @@ class CandidateModel:
     title: str
     length_km: Mapping[str, float]
     planes_h: Mapping[str, Mapping[str, np.ndarray]]
+    #: vehicle type -> class -> hours added once per edge, not scaled by length (a truck's stop)
+    per_edge_h: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not isinstance(self.key, str) or not self.key:
@@ -87,6 +89,17 @@ class CandidateModel:
                 a.setflags(write=False)
                 planes[v][c] = a
         object.__setattr__(self, "planes_h", planes)
+        extra = {}
+        for v, per in (self.per_edge_h or {}).items():
+            if v not in MODEL_VEHICLE_TYPES:
+                raise InputError(f"models: model {self.key!r}: per_edge_h for unknown vehicle type {v!r}",
+                                 parameter="models", value=self.key)
+            for c, h in per.items():
+                if not (isinstance(h, (int, float)) and np.isfinite(h) and h >= 0):
+                    raise InputError(f"models: model {self.key!r}, {v}, class {c!r}: per_edge_h must be a finite "
+                                     f"number >= 0, got {h!r}", parameter="models", value=self.key)
+            extra[v] = {c: float(h) for c, h in per.items()}
+        object.__setattr__(self, "per_edge_h", extra)
         object.__setattr__(self, "length_km", {c: float(L) for c, L in self.length_km.items()})
 
     @property
@@ -110,7 +123,8 @@ class CandidateModel:
                     raise InputError(f"models: model {self.key!r} has no planes for road class {name!r}",
                                      parameter="models", value=self.key)
                 scale = np.asarray(network.length_km, dtype=float)[sel] / self.length_km[name]
-                lat[sel] = (feats[sel] @ self.planes_h[v][name].T).max(axis=1) * scale
+                lat[sel] = (feats[sel] @ self.planes_h[v][name].T).max(axis=1) * scale \
+                    + self.per_edge_h.get(v, {}).get(name, 0.0)
             out[v] = lat
         total = x + f0
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -179,7 +193,28 @@ def candidate_models(latency_model) -> list[CandidateModel]:
         if any(v is None for v in (*car.values(), *truck.values())):
             continue
         out.append(CandidateModel(key, title, lengths, {"car": car, "truck": truck}))
+        if key == "per-type":
+            out.append(stop_per_edge(out[-1]))
     return out
+
+
+def stop_per_edge(per_type: CandidateModel) -> CandidateModel:
+    """A diagnostic candidate from a per-type one: the trucks' extra free-flow time on the
+    calibration road, ``w0T - w0C`` (the stop, braking and acceleration), charged once per
+    edge instead of per km; the rest of the trucks' plane scales with length as before.
+
+    The planner cannot charge this (its weights scale with length): the candidate measures
+    what a per-edge stop term would change."""
+    truck, extra = {}, {}
+    for c, p in per_type.planes_h["truck"].items():
+        d0 = max(0.0, float(p[0, 0] - per_type.planes_h["car"][c][:, 0].min()))
+        q = p.copy()
+        q[:, 0] = np.maximum(q[:, 0] - d0, 0.0)
+        truck[c], extra[c] = q, d0
+    return CandidateModel("per-type, stop per edge", "per vehicle type with the trucks' extra free-flow time "
+                          "(w0T - w0C: stop, braking, acceleration) once per edge, not per km (diagnostic: "
+                          "the planner scales every weight with length)", per_type.length_km,
+                          {"car": per_type.planes_h["car"], "truck": truck}, {"truck": extra})
 
 
 def check_models(models: Sequence[CandidateModel]) -> list[CandidateModel]:
@@ -194,7 +229,7 @@ def check_models(models: Sequence[CandidateModel]) -> list[CandidateModel]:
 
 
 def _same(a: CandidateModel, b: CandidateModel) -> bool:
-    if a.length_km != b.length_km:
+    if a.length_km != b.length_km or a.per_edge_h != b.per_edge_h:
         return False
     for v in MODEL_VEHICLE_TYPES:
         if a.planes_h[v].keys() != b.planes_h[v].keys():
