@@ -314,3 +314,24 @@ def test_builtin_berlin_states_its_assumptions(networks_dir, cache):
     assert "friedrichshain-center_trips.tntp" in sc.assumptions[0] and sc.drones_unavailable == ""
     assert np.all(sc.network.nominal_flow_veh_h >= 0) and sc.network.nominal_flow_veh_h.sum() > 0
     assert np.all(sc.network.length_km > 0) and sc.drone_distance_km.max() > 0
+
+
+@pytest.mark.parametrize("cmd", ["bimodal solve winnipeg -g 0.5", "bimodal solve tests/data/gmns/scenario.toml -g 0.5"])
+def test_readme_your_own_network_blocks_are_what_the_command_prints(cmd, networks_dir, cache):
+    """README "Your own network": the table and the notes, as `bimodal solve` prints them now."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    text = (repo / "README.md").read_text(encoding="utf-8")
+    block = text[text.index(f"$ {cmd}\n") + len(cmd) + 3:].split("```")[0].splitlines()
+    env = {**os.environ, "BIMODAL_DATA": str(networks_dir), "BIMODAL_CACHE": str(cache)}
+    r = subprocess.run([str(Path(sys.executable).parent / "bimodal"), *cmd.split()[1:]], cwd=repo, env=env,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    table = [ln for ln in r.stdout.splitlines() if ln.startswith(("(societal", "---", "gamma"))]
+    notes = [ln for ln in (r.stdout + r.stderr).splitlines() if ln.startswith("note: ")]
+    assert [ln for ln in block if not ln.startswith("note: ")] == table
+    assert sorted(ln for ln in block if ln.startswith("note: ")) == sorted(notes)  # (two streams: any order)

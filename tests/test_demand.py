@@ -185,6 +185,33 @@ def test_a_far_point_is_warned_about_and_said_in_the_plan(folder):
         assert "WARNING" not in load_scenario(p).assumptions[0]
 
 
+def test_a_point_hundreds_of_km_off_recalls_the_lon_lat_order(folder):
+    feats = _features()
+    lon, lat = feats[1]["geometry"]["coordinates"]
+    feats[1]["geometry"]["coordinates"] = [lat, lon]  # the usual slip: [lat, lon]
+    _write_points(folder, feats)
+    with pytest.warns(UserWarning, match=r"feature 1 'shop-a', is \d[\d.e+]* km from node \d \(GeoJSON coordinates "
+                                         r"are \[lon, lat\], in that order, WGS 84\)$"):
+        load_scenario(folder / "points.toml")
+    feats = _features()
+    feats[1]["geometry"]["coordinates"] = [15.05, 52.36]  # 2.4 km off: far, but no hint
+    _write_points(folder, feats)
+    with pytest.warns(UserWarning, match=r"is 2.\d+ km from node 3$"):
+        load_scenario(folder / "points.toml")
+
+
+def test_per_node_rows_at_the_hub_are_dropped_and_said(folder):
+    (folder / "demand.csv").write_text("node,parcels_h\n1,7\n2,40\n")
+    sc = load_scenario(folder / "per_node.toml")
+    assert sc.demand_parcels_h.tolist() == [0, 40, 0, 0, 0]
+    assert sc.assumptions == ("demand per node read from demand.csv (2 node(s), 47 parcels/h); its 7 parcels/h at "
+                              "hub node(s) 1 are dropped (a hub delivers to itself)",)
+    (folder / "demand.csv").write_text("node,parcels_h\n1,7\n")
+    with pytest.raises(InputError, match=r"per_node.toml: field 'demand.rule': all 7 parcels/h of the demand are at "
+                                         r"the hub node\(s\) 1, which deliver to themselves; no destination has demand"):
+        load_scenario(folder / "per_node.toml")
+
+
 def test_customers_at_a_depot_are_dropped_and_said(folder):
     feats = _features()
     feats.append({"type": "Feature", "geometry": {"type": "Point", "coordinates": [15.0002, 52.35]},
@@ -227,7 +254,8 @@ def test_points_without_a_depot_take_the_scenarios_hub(folder):
     feats = [f for f in _features() if f["properties"].get("kind") != "depot"]
     _write_points(folder, feats)
     p = folder / "points.toml"
-    with pytest.raises(InputError, match=r"missing table \[hub\]"):
+    with pytest.raises(InputError, match=r"points.toml: field 'demand.file': no depot point \(kind = \"depot\"\) and no "
+                                         r"\[hub\] table; give the hub as a depot point of the file or as \[hub\] node"):
         load_scenario(p)
     p.write_text(p.read_text() + "\n[hub]\nnode = 2\n")
     sc = load_scenario(p)
@@ -239,9 +267,9 @@ POINT = {"type": "Point", "coordinates": [15.015, 52.35]}
 
 @pytest.mark.parametrize("feature, pattern", [
     ({"type": "Feature", "properties": {"parcels_h": 1}},
-     r"feature 6: no geometry \(member 'geometry' is null\), expected a Point"),
+     r"feature 6: no geometry \(no member 'geometry'\), expected a Point"),
     ({"type": "Feature", "geometry": None, "properties": {"name": "x", "parcels_h": 1}},
-     r"feature 6 \('x'\): no geometry"),
+     r"feature 6 \('x'\): no geometry \(member 'geometry' is null\), expected a Point"),
     ({"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[0, 0], [1, 1]]}, "properties": {}},
      r"feature 6: geometry type is \"LineString\", expected a Point"),
     ({"type": "Feature", "geometry": {"type": "Point", "coordinates": [15.0]}, "properties": {}},

@@ -158,3 +158,15 @@ def test_solve_out_writes_the_geojson(tmp_path, networks_dir):
     doc = json.loads((out / "sioux-falls_g1_drones.geojson").read_text())
     kinds = check_rfc7946(doc)
     assert len(kinds["edge"]) == 76
+
+
+def test_solve_out_says_when_there_is_no_geojson(tmp_path, capsys):
+    """A planar network without EPSG (the example): --out has no GeoJSON, and says so once."""
+    from bimodal.cli import main
+
+    assert main(["solve", "example", "-g", "1", "--drones", "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    assert err.count("note: no GeoJSON in --out: the network's coordinates are not placed on the earth") == 1
+    assert not list((tmp_path / "out").glob("*.geojson"))
+    assert main(["solve", str(DATA / "gmns" / "scenario.toml"), "-g", "1", "--out", str(tmp_path / "sq")]) == 0
+    assert "no GeoJSON" not in capsys.readouterr().err and list((tmp_path / "sq").glob("*.geojson"))

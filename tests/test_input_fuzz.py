@@ -4,7 +4,8 @@ Valid inputs -- the built-in ``example`` scenario's document, the tiny TNTP scen
 tests/data/scenario/ with its three files, and the latency model of tests/data/latency/ --
 are mutated (fields deleted, retyped, misspelt or set to huge, negative or NaN values;
 files truncated, sprinkled with garbage bytes, with columns swapped or dropped, rows
-duplicated) and driven through the API (:func:`~bimodal.scenario.scenario_from_dict`,
+duplicated; the demand files of tests/data/demand, a per-node CSV and GeoJSON points,
+likewise) and driven through the API (:func:`~bimodal.scenario.scenario_from_dict`,
 :func:`~bimodal.scenario.load_scenario`, :class:`~bimodal.latency.LatencyModel`,
 :func:`~bimodal.tntp.load_tntp`, :func:`~bimodal.planner.plan`) and the CLI
 (``bimodal solve FILE.toml --latency-model M.json --json`` through
@@ -29,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from bimodal.cli import main
@@ -419,6 +420,91 @@ def test_mutated_tntp_files_through_the_cli(data, tmp_path_factory, capsys):
     (d / name).write_bytes(_tntp_mutations((d / name).read_text("utf-8"), data).encode("utf-8", "surrogateescape"))
     _cli(["solve", str(d / "tiny.toml"), "--latency-model", str(MODEL_FILE), "-g", "0.5", "--drones", "--json"],
          capsys)
+
+
+# ------------------------------------------------------------------------------ demand files
+DEMAND_DATA = DATA / "demand"
+
+
+def _demand_dir(tmp: Path) -> Path:
+    """A fresh copy of tests/data/demand next to tests/data/gmns (its scenarios' ../gmns)."""
+    shutil.copytree(DEMAND_DATA, tmp / "demand", dirs_exist_ok=True)
+    shutil.copytree(DATA / "gmns", tmp / "gmns", dirs_exist_ok=True)
+    return tmp / "demand"
+
+
+def _csv_mutations(text: str, data) -> bytes:
+    """A per-node CSV with cells replaced by bad tokens, columns dropped or swapped, rows
+    duplicated, the header damaged, or byte-level damage."""
+    rows = [ln.split(",") for ln in text.splitlines()]
+    for _ in range(data.draw(st.integers(1, 3))):
+        op = data.draw(st.sampled_from(["token", "drop-col", "swap-col", "dup-row", "header", "bytes"]))
+        if op == "bytes":
+            return _bytes_mutations("\n".join(",".join(r) for r in rows).encode("utf-8"), data)
+        r = data.draw(st.integers(0, len(rows) - 1)) if rows else 0
+        if not rows or not rows[r]:
+            continue
+        j = data.draw(st.integers(0, len(rows[r]) - 1))
+        if op == "token":
+            rows[r][j] = data.draw(st.one_of(BAD_TOKENS, st.sampled_from(['"2', "1,5", "1", "2", "nan", "node"])))
+        elif op == "drop-col":
+            for row in rows:
+                if j < len(row):
+                    del row[j]
+        elif op == "swap-col":
+            k = data.draw(st.integers(0, len(rows[r]) - 1))
+            for row in rows:
+                if j < len(row) and k < len(row):
+                    row[j], row[k] = row[k], row[j]
+        elif op == "dup-row":
+            rows.insert(r, list(rows[r]))
+        else:
+            rows[0][j] = data.draw(st.sampled_from(["", "Node", "parcels", "parcels_h", "node", "node ", "\ufeffnode"]))
+    return "\n".join(",".join(r) for r in rows).encode("utf-8")
+
+
+def _demand_outcome(path: Path, folder: Path):
+    """The scenario of ``path``, or a one-line package error naming a file of ``folder``."""
+    sc = _api(lambda: load_scenario(path))
+    event("refused" if isinstance(sc, BimodalError) else "loaded")  # (--hypothesis-show-statistics)
+    if isinstance(sc, BimodalError):
+        assert isinstance(sc, InputError) and (str(folder) in str(sc) or str(sc).startswith(str(path))), sc
+    return sc
+
+
+@settings(FUZZ, max_examples=300)
+@given(data=st.data())
+def test_mutated_demand_csv_through_the_scenario(data, tmp_path_factory):
+    d = _demand_dir(tmp_path_factory.mktemp("demand_csv"))
+    (d / "demand.csv").write_bytes(_csv_mutations((d / "demand.csv").read_text("utf-8"), data))
+    _demand_outcome(d / "per_node.toml", d)
+
+
+@settings(FUZZ, max_examples=300)
+@given(data=st.data())
+def test_mutated_demand_geojson_through_the_scenario(data, tmp_path_factory):
+    d = _demand_dir(tmp_path_factory.mktemp("demand_geojson"))
+    doc, _ = mutate(json.loads((d / "customers.geojson").read_text("utf-8")), data, values=API_VALUES)
+    raw = json.dumps(doc).encode("utf-8")  # NaN and Infinity as Python's json writes them
+    if data.draw(st.booleans()):
+        raw = _bytes_mutations(raw, data)
+    (d / "customers.geojson").write_bytes(raw)
+    _demand_outcome(d / "points.toml", d)
+
+
+@settings(FUZZ, max_examples=60)
+@given(data=st.data())
+def test_mutated_demand_files_through_the_cli(data, tmp_path_factory, capsys):
+    d = _demand_dir(tmp_path_factory.mktemp("demand_cli"))
+    if data.draw(st.booleans()):
+        (d / "demand.csv").write_bytes(_csv_mutations((d / "demand.csv").read_text("utf-8"), data))
+        case = "per_node.toml"
+    else:
+        doc, _ = mutate(json.loads((d / "customers.geojson").read_text("utf-8")), data)
+        (d / "customers.geojson").write_bytes(_bytes_mutations(json.dumps(doc).encode("utf-8"), data)
+                                              if data.draw(st.booleans()) else json.dumps(doc).encode("utf-8"))
+        case = "points.toml"
+    _cli(["solve", str(d / case), "--latency-model", str(MODEL_FILE), "-g", "0.5", "--json"], capsys)
 
 
 # ------------------------------------------------------------------------------ found by Hypothesis

@@ -361,3 +361,43 @@ def test_import_then_solve_through_the_cli(tmp_path):
     r = subprocess.run([str(BIN), "import", "osm", str(tmp_path / "nothere.osm")], capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [f"error: {tmp_path / 'nothere.osm'}: no such file"]
+
+
+def test_readme_chain_osm_then_demand_points_then_geojson(tmp_path):
+    """README "OpenStreetMap": import, the TOML fragment for GeoJSON demand in place of [hub]
+    and [demand], solve --out: the table and notes the README shows, and a GeoJSON plan."""
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    intro = text.index("put in place of the `[hub]` and `[demand]` tables")
+    fragment = text[text.index("```toml\n", intro) + 8:].split("```")[0]
+    cmd = "bimodal solve grid-network/scenario.toml -g 0.5 --out grid-plans"
+    block = text[text.index(f"$ {cmd}\n") + len(cmd) + 3:].split("```")[0].splitlines()
+    r = subprocess.run([str(BIN), "import", "osm", str(GRID), "--out", "grid-network"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    folder = tmp_path / "grid-network"
+    (folder / "customers.geojson").write_bytes((DATA / "osm" / "customers.geojson").read_bytes())
+    toml = (folder / "scenario.toml").read_text()
+    toml, n = re.subn(r"\[hub\]\n[^\[]*\[demand\]\n[^\[]*", fragment + "\n", toml)
+    assert n == 1
+    (folder / "scenario.toml").write_text(toml)
+    r = subprocess.run([str(BIN), *cmd.split()[1:]], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    table = [ln for ln in r.stdout.splitlines() if ln.startswith(("(societal", "---", "gamma"))]
+    notes = [ln for ln in r.stderr.splitlines() if ln.startswith("note: ")]
+    assert block == table + notes
+    doc = json.loads((tmp_path / "grid-plans" / "grid_g0.5_drones.geojson").read_text())
+    kinds = [f["properties"]["kind"] for f in doc["features"]]
+    assert kinds.count("edge") == 22 and kinds.count("node") == 9 and kinds.count("hub") == 1
+    assert all(f["geometry"]["coordinates"] for f in doc["features"])
+    demand = {f["properties"]["node"]: f["properties"]["demand_parcels_h"]
+              for f in doc["features"] if f["properties"]["kind"] == "node"}
+    assert sum(demand.values()) == pytest.approx(80.0) and demand[1] == 0.0
+
+
+def test_scenario_header_points_at_demand_files(tmp_path):
+    """The written scenario says how to give demand from a file (points or a per-node CSV)."""
+    out = tmp_path / "g"
+    osm.write_scenario(osm.read_osm(GRID), out)
+    head = (out / "scenario.toml").read_text()
+    assert 'rule = "points"' in head and 'rule = "per-node", file = "demand.csv"' in head
+    assert "parcels_h = {" not in head  # not the inline table that does not scale to a city

@@ -699,6 +699,23 @@ def test_a_misspelt_required_field_is_named_in_the_missing_field_error(tmp_path)
     load_broken(tmp_path, d, r"missing table \[drone\] \(is 'drones' a misspelling of it\?\)")
 
 
+def test_a_misspelt_choice_is_named(tmp_path):
+    d = base("good_inline")
+    d["demand"]["rule"] = "unifrom"
+    load_broken(tmp_path, d, r"field 'demand.rule' is 'unifrom', expected one of uniform, .* \(did you mean 'uniform'\?\)$")
+    d["demand"]["rule"] = "poisson"  # nothing close: no guess
+    load_broken(tmp_path, d, r"field 'demand.rule' is 'poisson', expected one of [a-z, -]*$")
+
+
+def test_a_misspelt_alternative_is_named_when_a_later_field_is_missing(tmp_path):
+    """'files' for 'file' in a per-node [demand]: the rule then wants parcels_h; say the likelier fault."""
+    d = base("good_inline")
+    d["demand"] = {"rule": "per-node", "files": "demand.csv"}
+    load_broken(tmp_path, d, r"missing field 'demand.parcels_h' \(is 'demand.files' a misspelling of 'demand.file'\?\)$")
+    d["demand"] = {"rule": "per-node", "pieces": "demand.csv"}  # nothing close: no guess
+    load_broken(tmp_path, d, r"missing field 'demand.parcels_h'$")
+
+
 def test_k_shortest_and_max_path_edges_in_one_scenario_conflict(tmp_path):
     d = base("good_inline")
     d["solve"]["k_shortest"] = 2  # max_path_edges = 3 is there already

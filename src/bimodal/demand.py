@@ -50,6 +50,8 @@ __all__ = ["read_node_demand", "read_demand_points", "snap_to_nodes", "PointDema
 
 #: Points farther than this from their node are warned about unless the scenario says otherwise.
 DEFAULT_SNAP_WARNING_KM = 0.5
+#: A WGS 84 point this far from every node gets a reminder of GeoJSON's [lon, lat] order.
+FAR_HINT_KM = 100.0
 CUSTOMER_KINDS = ("customer",)
 DEPOT_KINDS = ("depot", "hub")
 _WGS84 = 4326
@@ -417,7 +419,8 @@ def read_demand_points(
         labels.append("" if lab is None else str(lab))
         geom = ft.get("geometry")
         if not isinstance(geom, dict):
-            raise InputError(f"{p}: {where(i)}: no geometry (member 'geometry' is {_js(geom)}), expected a Point")
+            what = f"member 'geometry' is {_js(geom)}" if "geometry" in ft else "no member 'geometry'"
+            raise InputError(f"{p}: {where(i)}: no geometry ({what}), expected a Point")
         if geom.get("type") != "Point":
             raise InputError(f"{p}: {where(i)}: geometry type is {_js(geom.get('type'))}, expected a Point")
         c = geom.get("coordinates")
@@ -491,7 +494,10 @@ def read_demand_points(
         feats_all, nodes_all, labels_all, km_all = out._all()
         j = int(far[np.argmax(km_all[far])])
         lab = f" {labels_all[j]!r}" if labels_all[j] else ""
+        # hundreds of km off is most often [lat, lon] for RFC 7946's [lon, lat], or another CRS
+        hint = (" (GeoJSON coordinates are [lon, lat], in that order, WGS 84)"
+                if coordinates == "wgs84" and km_all[j] > FAR_HINT_KM else "")
         warnings.warn(f"{p}: {far.size} point(s) farther than {snap_warning_km:g} km (snap_warning_km) from every "
                       f"node; the farthest, feature {int(feats_all[j])}{lab}, is {km_all[j]:.3g} km from node "
-                      f"{int(network.node_ids[nodes_all[j]])}", UserWarning, stacklevel=2)
+                      f"{int(network.node_ids[nodes_all[j]])}{hint}", UserWarning, stacklevel=2)
     return out

@@ -541,10 +541,13 @@ def _scenario_toml(net: OsmNetwork, parcels_h: float, flow_share: float) -> str:
 #     {100 * flow_share:g} % of its capacity (rule capacity-share). Replace with measured flows
 #     (a flow column and rule = "best-known-flow") or a trip table (rule = "user-equilibrium").
 #   * demand: ASSUMED {parcels_h:g} parcels/h at every node ({total:,.0f} parcels/h in all); replace
-#     [demand] with your own (rule = "per-node" with parcels_h = {{ "node_id" = rate }}; node_id
-#     as in node.csv, whose osm_node_id column gives the OSM node).
-#   * hub: the node nearest to the demand-weighted centroid. Budget: $0.37 per parcel.
-#     Prices and drone speed: the paper's.
+#     [demand] with your own, from a file (README "Demand from files"): customers and depots
+#     as GeoJSON points, snapped to the nearest node (rule = "points", file =
+#     "customers.geojson"; a depot point is the hub, so delete [hub] then), or a CSV
+#     node,parcels_h (rule = "per-node", file = "demand.csv"; node as node_id in node.csv,
+#     whose osm_node_id column gives the OSM node).
+#   * hub: the node nearest to the demand-weighted centroid. Budget: $0.37 per parcel
+#     (budget_usd_h: scale it with your demand). Prices and drone speed: the paper's.
 name = {q(net.name)}
 title = {q(f"{net.name} from OpenStreetMap ({net.n_nodes:,} nodes, {net.n_links:,} links): ASSUMED flows "
            f"{100 * flow_share:g} % of capacity, {parcels_h:g} parcels/h at every node")}

@@ -440,7 +440,17 @@ class _Fields:
         """`` (is 'x' a misspelling of it?)`` for an unread key of this table close to ``key``."""
         near = difflib.get_close_matches(key, [k for k in self.data.raw if isinstance(k, str) and k != key], n=1,
                                          cutoff=0.8)  # close: "edges" is no misspelling of "nodes"
-        return f" (is '{self.prefix}{near[0]}' a misspelling of it?)" if near else ""
+        if near:
+            return f" (is '{self.prefix}{near[0]}' a misspelling of it?)"
+        # A misspelt alternative ("espg" for "epsg", "files" for "file") makes a later key
+        # missing: name it, the likelier fault, rather than only the key found missing.
+        looked = [k for k in self.data.read if isinstance(k, str) and k not in self.data.raw]
+        for k in self.data.raw:
+            if isinstance(k, str) and k not in self.data.read:
+                alt = difflib.get_close_matches(k, looked, n=1, cutoff=0.6)
+                if alt:
+                    return f" (is '{self.prefix}{k}' a misspelling of '{self.prefix}{alt[0]}'?)"
+        return ""
 
     def sub(self, key: str, required: bool = True) -> "_Fields":
         if key not in self.data:
@@ -473,7 +483,9 @@ class _Fields:
     def choice(self, key: str, options: tuple[str, ...], default: Any = ...) -> str:
         v = self.get(key, default, str)
         if v not in options:
-            raise InputError(f"{self.source}: field '{self.prefix}{key}' is {v!r}, expected one of {', '.join(options)}")
+            near = difflib.get_close_matches(v, options, n=1, cutoff=0.8) if isinstance(v, str) else []
+            raise InputError(f"{self.source}: field '{self.prefix}{key}' is {v!r}, expected one of {', '.join(options)}"
+                             + (f" (did you mean {near[0]!r}?)" if near else ""))
         return v
 
     def where(self, key: str) -> str:
@@ -564,11 +576,22 @@ def _scenario_from_dict(
         hub = int(hub_nodes[0])
     else:
         hub_tables, hub_nodes = None, None
+        if points is not None and "hub" not in top.data:
+            raise InputError(f"{demand_f.where('file')}: no depot point (kind = \"depot\") and no [hub] table; "
+                             "give the hub as a depot point of the file or as [hub] node = N")
         hub = _hub(top.sub("hub"), network, xy, coord_system, coord_unit_km, given)
     demand = given.copy()
     demand[hub] = 0.0  # the hub delivers to itself at no cost
     if hub_nodes is not None:
         demand[hub_nodes] = 0.0  # hubs have no demand
+    if given.sum() > 0 and demand.sum() <= 0:  # else "total demand is 0" hides where it went
+        at = ", ".join(str(int(network.node_ids[i])) for i in np.flatnonzero(given > demand))
+        raise InputError(f"{demand_f.where('rule')}: all {float(given.sum()):,.6g} parcels/h of the demand are at "
+                         f"the hub node(s) {at}, which deliver to themselves; no destination has demand")
+    if points is None and demand_note and given.sum() > demand.sum():  # a per-node file's rows at a hub
+        at = ", ".join(str(int(network.node_ids[i])) for i in np.flatnonzero(given > demand))
+        demand_note += (f"; its {float(given.sum() - demand.sum()):,.6g} parcels/h at hub node(s) {at} are "
+                        "dropped (a hub delivers to itself)")
     if points is not None:
         demand_note = points.describe(network, dropped_parcels_h=float(given.sum() - demand.sum()))
     if demand_note:
