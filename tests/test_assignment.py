@@ -215,7 +215,8 @@ def test_blocked_zones_are_not_passed_through():
 def test_user_equilibrium_refuses_bad_input():
     trips = A.TripTable(np.array([1]), np.array([9]), np.array([1.0]), source="od.csv")
     ok = dict(free_flow_time=[1.0], capacity=[1.0], b=[0.15], power=[4.0])
-    with pytest.raises(InputError, match="od.csv: zone 9 is not a node of the network"):
+    with pytest.raises(InputError, match=r"od.csv: zone 9 \(origin 1 destination 9: 1 trips\) is not a node of the "
+                                         r"network$"):
         A.user_equilibrium([1], [2], trips=trips, **ok)
     t2 = A.TripTable(np.array([1]), np.array([2]), np.array([1.0]))
     with pytest.raises(InputError, match=r"link 1->2 has capacity 0.0, expected > 0"):

@@ -468,7 +468,11 @@ def user_equilibrium(
     zones = trips.zones if zones is None else np.union1d(trips.zones, np.asarray(zones, dtype=np.int64))
     missing = zones[~np.isin(zones, nodes)]
     if missing.size:
-        raise InputError(f"{trips.source or 'trip table'}: zone {int(missing[0])} is not a node of the network"
+        z = int(missing[0])
+        rows = np.flatnonzero((trips.origin == z) | (trips.destination == z))
+        pair = (f" (origin {int(trips.origin[rows[0]])} destination {int(trips.destination[rows[0]])}: "
+                f"{float(trips.trips[rows[0]]):g} trips)") if rows.size else ""  # (else a zone given by `zones`)
+        raise InputError(f"{trips.source or 'trip table'}: zone {z}{pair} is not a node of the network"
                          + (f" (and {missing.size - 1} more)" if missing.size > 1 else ""))
     if not (relative_gap > 0):
         raise InputError(f"relative_gap is {relative_gap!r}, expected a number > 0", parameter="relative_gap")
