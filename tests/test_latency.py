@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bimodal.errors import InputError, LatencyModelError
-from bimodal.latency import SCHEMA, SCHEMAS, ClassLatency, FitDomain, LatencyModel, default_latency_model
+from bimodal.latency import SCHEMA, ClassLatency, FitDomain, LatencyModel, default_latency_model
 
 from conftest import test_model, unit_model
 
@@ -195,7 +195,7 @@ def test_default_model_loads():
         assert c.domain is not None and c.domain.max_total_flow_veh_h > c.domain.max_truck_flow_veh_h > 0
         # a free-flow latency of seconds to a minute per simulated road: hours are hours
         assert 1.0 < w[0] * 3600.0 < 120.0
-    assert m.to_dict()["schema"] in SCHEMAS
+    assert m.to_dict()["schema"] == SCHEMA
 
 
 def test_missing_default_model_says_how_to_make_it(monkeypatch):

@@ -408,7 +408,7 @@ def test_example_design_survives_a_recalibration(cls, weight, factor):
     for name in (("two-lane", "three-lane") if cls == "both" else (cls,)):
         doc["classes"][name]["w"][weight] *= factor
         doc["classes"][name].pop("w_s", None)  # the seconds copy of w would no longer agree with it
-    model = LatencyModel.from_dict(doc)
+    model = LatencyModel.from_dict(doc).with_latency("paper")  # the reproduction charges the plane perturbed
     claims = evaluate_claims(run_studies(model, sweep_points=3, studies=(EXAMPLE,)))
     assert len(claims) == 7
     assert [c.id for c in claims if not c.holds] == []

@@ -32,6 +32,23 @@ def test_default_model_is_a_default_grid_calibration():
     assert prov["sumo_version"] and prov["sweep_runs"]
 
 
+def test_default_model_carries_the_planes_per_vehicle_type():
+    from bimodal.latency import LatencyKind
+
+    m = default_latency_model()
+    # the planner charges trucks and cars their own planes by default; the paper's stays selectable
+    assert m.latency is LatencyKind.PER_TYPE and set(m.kinds()) == set(LatencyKind)
+    assert m.with_latency("paper").latency is LatencyKind.PAPER
+    for name, c in m.classes.items():
+        fit = c.fit
+        # fitted on the same domain: every domain point has cars, those with trucks the trucks' plane
+        assert fit["car"]["n_points"] == fit["n_points"] >= fit["truck"]["n_points"] >= 100
+        # a stopping truck spends its stop (60 s), braking and acceleration: slower than the mean
+        assert c.w_truck[0] > c.w[0] > c.w_car[0]
+        pw = m.raw["classes"][name]["piecewise"]
+        assert pw["truck_planes"] and pw["car_planes"] and pw["domain"] == m.raw["classes"][name]["fit"]["domain"]
+
+
 def test_default_model_figures_are_shipped():
     figs = resources.files("bimodal") / "data" / "figures"
     names = {p.name for p in figs.iterdir()}

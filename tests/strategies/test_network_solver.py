@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from bimodal.errors import InfeasibleError
-from bimodal.latency import default_latency_model
+from bimodal.latency import default_latency_model  # with the paper's plane: the tolerances were set on it
 from bimodal.layouts import BudgetRow
 from bimodal.planner import plan, run_grid, solve_problem
 from bimodal.problem import build_problem
@@ -51,7 +51,7 @@ def test_registered_before_edge_subset_and_applies_only_when_asked():
     assert names.index("network") == names.index("edge-subset") - 1
     s = STRATEGIES[names.index("network")]
     assert isinstance(s, NetworkSolver)
-    prob = build_problem(load_scenario("example"), default_latency_model(), gamma=0.5, formulation="link")
+    prob = build_problem(load_scenario("example"), default_latency_model().with_latency("paper"), gamma=0.5, formulation="link")
     assert s.applies(prob, SolveContext(solver="network"))
     assert not s.applies(prob, SolveContext())
     assert handles(prob)
@@ -75,7 +75,7 @@ def test_equals_clarabel_on_every_builtin_scenario(name, gamma, drones):
     sc = load_scenario(name)
     if drones and sc.drones_unavailable:
         pytest.skip(sc.drones_unavailable)
-    prob = build_problem(sc, default_latency_model(), gamma=gamma, drones=drones, formulation="link")
+    prob = build_problem(sc, default_latency_model().with_latency("paper"), gamma=gamma, drones=drones, formulation="link")
     sol = solve_network(prob)
     _assert_same(prob, sol, _clarabel(prob))
 
@@ -83,7 +83,7 @@ def test_equals_clarabel_on_every_builtin_scenario(name, gamma, drones):
 @pytest.mark.parametrize("name", OPERATIONS_CASES)
 def test_other_layouts_fall_back_to_clarabel_and_say_so(name):
     sc = load_scenario(name)
-    m = default_latency_model()
+    m = default_latency_model().with_latency("paper")
     drones = not sc.drones_unavailable
     a = plan(sc, m, gamma=0.5, drones=drones, formulation="link", solver="network")
     b = plan(sc, m, gamma=0.5, drones=drones, formulation="link")
@@ -94,7 +94,7 @@ def test_other_layouts_fall_back_to_clarabel_and_say_so(name):
 
 def test_plan_with_the_network_solver_in_every_formulation():
     sc = load_scenario("sioux-falls")
-    m = default_latency_model()
+    m = default_latency_model().with_latency("paper")
     for form in ("link", "path"):
         for g in (0.0, 0.5, 1.0):
             a = plan(sc, m, gamma=g, formulation=form, solver="network")
@@ -110,7 +110,7 @@ def test_plan_with_the_network_solver_in_every_formulation():
 
 def test_sweep_with_the_network_solver_equals_clarabel():
     sc = load_scenario("sioux-falls")
-    m = default_latency_model()
+    m = default_latency_model().with_latency("paper")
     gs = (0.0, 0.25, 0.5, 0.75, 1.0)
     a = run_grid(sc, m, gammas=gs, solver="network", formulation="link")
     b = run_grid(sc, m, gammas=gs, formulation="link")
@@ -253,7 +253,7 @@ def test_no_demand_reachable_by_truck():
 
 # ---------------------------------------------------------------------------- the certificate
 def _solved_sioux(drones=True):
-    prob = build_problem(load_scenario("sioux-falls"), default_latency_model(), gamma=0.5, drones=drones,
+    prob = build_problem(load_scenario("sioux-falls"), default_latency_model().with_latency("paper"), gamma=0.5, drones=drones,
                          formulation="link")
     return prob, solve_network(prob)
 
@@ -303,7 +303,7 @@ def test_reported_residuals_are_the_certificate():
 def test_without_qdldl_superlu_gives_the_same_optimum(monkeypatch):
     import bimodal.strategies.network as network
 
-    prob = build_problem(load_scenario("sioux-falls"), default_latency_model(), gamma=0.5, formulation="link")
+    prob = build_problem(load_scenario("sioux-falls"), default_latency_model().with_latency("paper"), gamma=0.5, formulation="link")
     with_qdldl = solve_network(prob)
     original = network._Factor.__init__
 
@@ -351,7 +351,7 @@ def test_polish_from_a_neighbours_face_equals_clarabel_on_random_networks():
 
 
 def test_a_useless_hint_still_gives_the_certified_optimum():
-    prob = build_problem(load_scenario("sioux-falls"), default_latency_model(), gamma=0.5, formulation="link")
+    prob = build_problem(load_scenario("sioux-falls"), default_latency_model().with_latency("paper"), gamma=0.5, formulation="link")
     ref = _clarabel(prob)
     n = prob.scenario.network.n_edges
     for hint in (np.zeros(n), np.random.default_rng(1).uniform(0.0, 1e4, n)):
@@ -363,8 +363,8 @@ def test_a_useless_hint_still_gives_the_certified_optimum():
 def test_a_sweep_polishes_from_the_neighbours_face():
     sc = load_scenario("sioux-falls")
     gs = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
-    a = run_grid(sc, default_latency_model(), gammas=gs, solver="network", formulation="link", drones=(True,))
-    b = run_grid(sc, default_latency_model(), gammas=gs, formulation="link", drones=(True,))
+    a = run_grid(sc, default_latency_model().with_latency("paper"), gammas=gs, solver="network", formulation="link", drones=(True,))
+    b = run_grid(sc, default_latency_model().with_latency("paper"), gammas=gs, formulation="link", drones=(True,))
     for pa, pb in zip(a, b):
         assert pa.qp_objective_h == pytest.approx(pb.qp_objective_h, rel=OBJ_RTOL)
     # (the sweep may run in chunks, each starting cold)
@@ -377,7 +377,7 @@ def test_auto_uses_the_network_solver_only_on_large_link_problems(monkeypatch):
     import bimodal.strategies.network as network
 
     sc = load_scenario("sioux-falls")
-    m = default_latency_model()
+    m = default_latency_model().with_latency("paper")
     ref = plan(sc, m, gamma=0.5, formulation="link")
     small = plan(sc, m, gamma=0.5, formulation="link", solver="auto")
     assert "network" not in small.strategy and small.solver_runs[0].solver == "clarabel"
@@ -400,7 +400,7 @@ def test_auto_on_an_operations_layout_is_clarabel(monkeypatch):
         pytest.skip("no built-in scenario with real operations")
     monkeypatch.setattr(network, "AUTO_MIN_EDGES", 0)
     sc = load_scenario(OPERATIONS_CASES[0])
-    m = default_latency_model()
+    m = default_latency_model().with_latency("paper")
     drones = not sc.drones_unavailable
     a = plan(sc, m, gamma=0.5, drones=drones, formulation="link", solver="auto")
     b = plan(sc, m, gamma=0.5, drones=drones, formulation="link")
