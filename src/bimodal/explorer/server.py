@@ -1,8 +1,10 @@
 """The explorer's web server: Bokeh's (tornado) server with one application and a download route.
 
 Safe by default: it binds 127.0.0.1 unless told otherwise, serves only the scenario (or
-plan) it was started with (nothing on the page names a file), takes websocket messages of
-at most :data:`MAX_MESSAGE_BYTES`, and each solve is stopped after the time limit. Bokeh
+plan) it was started with (nothing on the page names a file; with ``--root`` the files
+:class:`~.folder.ServedFolder` lists, nothing else), takes websocket messages of at most
+:data:`MAX_MESSAGE_BYTES` and request bodies of at most 64 KiB, and each solve is stopped
+after the time limit (and its process killed past the wall limit). Bokeh
 serves its own JavaScript from the installed package (``/static/``): no CDN is used.
 """
 
