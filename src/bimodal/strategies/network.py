@@ -492,16 +492,28 @@ def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: 
     s = float(N.a[0]) if (L.has_w and N.a.size) else 1.0
     free = state == 1
     fy = N.yrow[free]
-    merged = bool(binding and fy.size)
-    off = np.zeros(nr + 1)  # known part of each node's price
-    off[fy] = -N.qy[free] - (0.0 if merged else s * w)
     e = np.flatnonzero(act)
     t, h = L.tr[e], N.hr[e]
-    # nodes tied to the hub or to a free arrival by active edges
-    G = sp.coo_matrix((np.ones(e.size + fy.size), (np.concatenate([t, np.full(fy.size, hub)]),
-                                                    np.concatenate([h, fy]))), shape=(nr + 1, nr + 1)).tocsr()
-    _, comp = sp.csgraph.connected_components(G, directed=False)
-    det = comp == comp[hub]
+
+    def tied(to: int) -> np.ndarray:
+        # the nodes the active edges tie to the hub, free arrivals tied to node ``to``
+        # (the hub: Dirichlet nodes; nr + 1: the merged node, itself an unknown)
+        G = sp.coo_matrix((np.ones(e.size + fy.size), (np.concatenate([t, np.full(fy.size, to)]),
+                                                        np.concatenate([h, fy]))), shape=(nr + 2, nr + 2)).tocsr()
+        comp = sp.csgraph.connected_components(G, directed=False)[1]
+        return comp == comp[hub]
+
+    merged = bool(binding and fy.size)
+    if merged:
+        det = tied(nr + 1)
+        # the merged node fixes w only through a road to the hub; without one, this step
+        # keeps w and takes the free arrivals' prices as known
+        merged = bool(det[nr + 1])
+    if not merged:
+        det = tied(hub)
+    det = det[:nr + 1]
+    off = np.zeros(nr + 1)  # known part of each node's price
+    off[fy] = -N.qy[free] - (0.0 if merged else s * w)
     unk = det.copy()
     unk[hub] = False
     unk[fy] = False
