@@ -1,8 +1,9 @@
 """Print the tables of docs/validation.md from the study's reports (docs/validation/study.sh).
 
-    .venv/bin/python docs/validation/summarise.py [REPORTS]      # default docs/validation
+    .venv/bin/python docs/validation/summarise.py [REPORTS [STAGE ...]]   # default docs/validation, every stage
 
-Reads REPORTS/<stage>/validation.json and REPORTS/<stage>.log for every stage that has run.
+Reads REPORTS/<stage>/validation.json and REPORTS/<stage>.log for every stage asked for
+that has run (default: one-plan, pair, links, signals, priority).
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ import json
 import re
 import sys
 from pathlib import Path
+
+import numpy as np
 
 STAGES = ("one-plan", "pair", "links", "signals", "priority")
 
@@ -52,6 +55,15 @@ def stage_tables(name: str, doc: dict, log: str) -> list[str]:
         par = [f"{e['predicted']['parcel_min']:.2f} ({_p(e['error_pct']['parcel'])} %)" for e in p["models"]]
         out.append(f"| {p['label']} | {p['status']} | {_iv(p['simulated']['societal_min'])} | " + " | ".join(soc)
                    + f" | {_iv(p['simulated']['parcel_min'])} | " + " | ".join(par) + " |")
+    for p in doc["plans"]:
+        both = [e for e in p["edges"] if e["simulated_truck_s"] is not None and e["simulated_car_s"] is not None]
+        if len(both) >= 3 and p["status"] != "gridlocked":
+            km = np.array([e["length_km"] for e in both])
+            extra = np.array([e["simulated_truck_s"] - e["simulated_car_s"] for e in both])
+            b, a = np.polyfit(km, extra, 1)
+            out.append(f"\n{p['label']}: a truck's simulated edge time exceeds a car's by {extra.mean():.0f} s on "
+                       f"average over the {len(both)} edges with trucks ({km.min():.2f}-{km.max():.2f} km); least "
+                       f"squares {a:.0f} s {b:+.1f} s per km of edge.")
     for p in cmp["plans"]:
         v = p.get("parcel_from_simulated_edge_times_min")
         if v is not None:
@@ -64,15 +76,16 @@ def stage_tables(name: str, doc: dict, log: str) -> list[str]:
                    f"{_p(a['societal'], False)} | {_p(a['parcel'], False)} | {_p(e['all'], False)} / "
                    f"{_p(e['car'], False)} / {_p(e['truck'], False)} | {_p(x['score_pct'], False)} |")
     out += ["", "| plan | seed | status | f0 inserted | backlog start -> end | on the road start -> end | "
-            "collisions | teleports jam/yield/lane | trucks unfinished | stops made/expected |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+            "filling, % of due | collisions | teleports jam/yield/lane | trucks unfinished | stops made/expected |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in doc["plans"]:
         for s in p["seeds"]:
             h = s["health"]
             t = h["teleports"]
             out.append(f"| {p['label']} | {s['seed']} | {s['status']} | {100 * h['share_inserted']:.1f} % | "
                        f"{h['backlog_at_measure_start']} -> {h['backlog_at_end']} | "
-                       f"{h['running_at_measure_start']} -> {h['running_at_end']} | {h['collisions']} | "
+                       f"{h['running_at_measure_start']} -> {h['running_at_end']} | "
+                       f"{100 * h['in_system_growth'] / max(h['vehicles_due_in_window'], 1):.1f} | {h['collisions']} | "
                        f"{t['jam']}/{t['yield']}/{t['wrong_lane']} | {h['trucks_unfinished']} of "
                        f"{h['trucks_measured']} | {s['truck_stops']['made']}/{s['truck_stops']['expected']} |")
     for c in doc.get("drones_comparison", []):
@@ -98,7 +111,7 @@ def stage_tables(name: str, doc: dict, log: str) -> list[str]:
 def main(argv: list[str]) -> int:
     root = Path(argv[1]) if len(argv) > 1 else Path(__file__).resolve().parent
     lines: list[str] = []
-    for name in STAGES:
+    for name in argv[2:] or STAGES:
         f = root / name / "validation.json"
         if not f.is_file():
             continue
