@@ -202,7 +202,9 @@ def test_solve_out_writes_gmns_that_reads_back_as_the_same_network(tmp_path, net
     assert folders == ["sioux-falls_g0.5_drones_gmns", "sioux-falls_g0.5_nodrones_gmns"]
     for name in folders:
         folder = out / name
-        assert sorted(p.name for p in folder.iterdir()) == ["link.csv", "node.csv"]
+        assert sorted(p.name for p in folder.iterdir()) == ["config.csv", "link.csv", "node.csv"]
+        assert _read_csv(folder / "config.csv") == [{"dataset_name": "sioux-falls", "short_length": "m",
+                                                     "long_length": "km", "crs": "EPSG:4326", "currency": "USD"}]
         p = Plan.read(out / f"{name.removesuffix('_gmns')}.json", data_dir=networks_dir)
         links, nodes = _read_csv(folder / "link.csv"), _read_csv(folder / "node.csv")
         np.testing.assert_array_equal([float(r["truck_flow_veh_h"]) for r in links], p.x_veh_h)
@@ -224,10 +226,18 @@ def test_write_gmns_replaces_the_folder_whole(tmp_path, networks_dir, model):
     folder = gmns.write_gmns(p, tmp_path, folder="out")
     (folder / "stale.txt").write_text("old")
     gmns.write_gmns(p, tmp_path, folder="out")
-    assert sorted(f.name for f in folder.iterdir()) == ["link.csv", "node.csv"]
+    assert sorted(f.name for f in folder.iterdir()) == ["config.csv", "link.csv", "node.csv"]
+    assert _read_csv(folder / "config.csv")[0]["crs"] == ""  # planar, no EPSG code: not on the earth
     links = _read_csv(folder / "link.csv")
     assert links[0]["capacity"] == "" or float(links[0]["capacity"]) > 0
     assert [r["node_type"] for r in _read_csv(folder / "node.csv")].count("centroid") == int((~sc.network.through).sum())
+
+
+def test_write_gmns_states_an_epsg_crs(tmp_path, model):
+    sc = load_scenario(DATA / "scenario.toml")  # UTM 33N, epsg = 32633
+    folder = gmns.write_gmns(plan(sc, model, gamma=1.0, drones=False), tmp_path)
+    config = _read_csv(folder / "config.csv")
+    assert len(config) == 1 and config[0]["crs"] == "EPSG:32633" and config[0]["short_length"] == "m"
 
 
 def test_write_gmns_of_a_network_without_coordinates(tmp_path, model):

@@ -24,8 +24,9 @@ Writing (:func:`write_gmns`) puts a :class:`~bimodal.results.Plan` into a folder
 ``node.csv`` + ``link.csv`` with the plan's results as extra fields (GMNS allows any):
 per link the truck flow, nominal flow, latency, its increase and whether the latency fit
 was extrapolated; per node the demand, the parcels by truck and by drone, the drone
-latency and whether it is a hub. Reading that folder back gives the plan's network again
-(tests/test_gmns.py).
+latency and whether it is a hub; and ``config.csv`` (GMNS' units: lengths in metres, and
+``crs``, the coordinates' EPSG code where the scenario places them on the earth, else
+empty). Reading that folder back gives the plan's network again (tests/test_gmns.py).
 """
 
 from __future__ import annotations
@@ -415,8 +416,9 @@ def write_gmns(plan, out_dir: str | os.PathLike[str], *, folder: str | None = No
 
     ``length`` is in metres, ``capacity`` in veh/h per lane with ``lanes`` 1 (the link's
     capacity), ``x_coord``/``y_coord`` in the scenario's coordinates (none without them);
-    the results are the fields :data:`LINK_RESULT_FIELDS` and :data:`NODE_RESULT_FIELDS`.
-    Returns the folder.
+    the results are the fields :data:`LINK_RESULT_FIELDS` and :data:`NODE_RESULT_FIELDS`;
+    ``config.csv`` states the units and the CRS (``EPSG:N``; lon/lat without a code is
+    taken as WGS 84, EPSG:4326; planar without a code: empty). Returns the folder.
     """
     sc = plan.scenario
     net = sc.network
@@ -442,8 +444,13 @@ def write_gmns(plan, out_dir: str | os.PathLike[str], *, folder: str | None = No
         row["node_type"] = "" if net.through[v] else "centroid"
         row.update({k: r[k] for k in NODE_RESULT_FIELDS})
         out_nodes.append(row)
+    epsg = getattr(sc, "coord_epsg", None)
+    crs = f"EPSG:{int(epsg)}" if epsg is not None else "EPSG:4326" if sc.coord_system == "lonlat" else ""
+    config = [{"dataset_name": sc.name, "short_length": "m", "long_length": "km", "crs": crs,
+               "currency": "USD"}]
     target = Path(out_dir) / folder
     with atomic_directory(target, parameter="out_dir") as tmp:
         (tmp / "node.csv").write_text(_csv(out_nodes), encoding="utf-8")
         (tmp / "link.csv").write_text(_csv(links), encoding="utf-8")
+        (tmp / "config.csv").write_text(_csv(config), encoding="utf-8")  # so GMNS tools know the units and CRS
     return target
