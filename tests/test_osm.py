@@ -363,28 +363,48 @@ def test_import_then_solve_through_the_cli(tmp_path):
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [f"error: {tmp_path / 'nothere.osm'}: no such file"]
 
 
+def _readme_block(text: str, cmd: str) -> list[str]:
+    """The lines the README shows under ``$ cmd`` (up to the next ``$`` line or the block's end)."""
+    return text[text.index(f"$ {cmd}\n") + len(cmd) + 3:].split("```")[0].split("\n$ ")[0].splitlines()
+
+
+def _printed(r) -> list[str]:
+    """The table, the notes and the binding limits as a terminal shows them (stdout's table,
+    stderr's notes, then stdout's limits)."""
+    out = r.stdout.splitlines()
+    return ([ln for ln in out if ln.startswith(("(societal", "---", "gamma"))]
+            + [ln for ln in r.stderr.splitlines() if ln.startswith("note: ")]
+            + [ln for ln in out if ln.startswith("binding")])
+
+
 def test_readme_chain_osm_then_demand_points_then_geojson(tmp_path):
-    """README "OpenStreetMap": import, the TOML fragment for GeoJSON demand in place of [hub]
-    and [demand], solve --out: the table and notes the README shows, and a GeoJSON plan."""
+    """README "OpenStreetMap": import, solve as imported, then the TOML fragment for GeoJSON
+    demand in place of [hub] and [demand] and solve --out: what the README shows, and a
+    GeoJSON plan."""
     text = (REPO / "README.md").read_text(encoding="utf-8")
+    (tmp_path / "tests" / "data" / "osm").mkdir(parents=True)
+    (tmp_path / "tests" / "data" / "osm" / "grid.osm").write_bytes(GRID.read_bytes())
+    cmd = "bimodal import osm tests/data/osm/grid.osm --out grid-network"
+    r = subprocess.run([str(BIN), *cmd.split()[1:]], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert _readme_block(text, cmd) == r.stdout.splitlines()
+    cmd = "bimodal solve grid-network/scenario.toml -g 0.5"
+    r = subprocess.run([str(BIN), *cmd.split()[1:]], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert _readme_block(text, cmd) == _printed(r)
+
     intro = text.index("put in place of the `[hub]` and `[demand]` tables")
     fragment = text[text.index("```toml\n", intro) + 8:].split("```")[0]
-    cmd = "bimodal solve grid-network/scenario.toml -g 0.5 --out grid-plans"
-    block = text[text.index(f"$ {cmd}\n") + len(cmd) + 3:].split("```")[0].splitlines()
-    r = subprocess.run([str(BIN), "import", "osm", str(GRID), "--out", "grid-network"], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
     folder = tmp_path / "grid-network"
     (folder / "customers.geojson").write_bytes((DATA / "osm" / "customers.geojson").read_bytes())
     toml = (folder / "scenario.toml").read_text()
     toml, n = re.subn(r"\[hub\]\n[^\[]*\[demand\]\n[^\[]*", fragment + "\n", toml)
     assert n == 1
     (folder / "scenario.toml").write_text(toml)
+    cmd = "bimodal solve grid-network/scenario.toml -g 0.5 --out grid-plans"
     r = subprocess.run([str(BIN), *cmd.split()[1:]], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    table = [ln for ln in r.stdout.splitlines() if ln.startswith(("(societal", "---", "gamma"))]
-    notes = [ln for ln in r.stderr.splitlines() if ln.startswith("note: ")]
-    assert block == table + notes
+    assert _readme_block(text, cmd) == _printed(r)
     doc = json.loads((tmp_path / "grid-plans" / "grid_g0.5_drones.geojson").read_text())
     kinds = [f["properties"]["kind"] for f in doc["features"]]
     assert kinds.count("edge") == 22 and kinds.count("node") == 9 and kinds.count("hub") == 1
