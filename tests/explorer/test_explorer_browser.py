@@ -443,3 +443,26 @@ def test_a_base_map_loads_its_tiles_and_offline_the_page_has_none(browser, netwo
         assert _console_errors(browser) == []
     finally:
         srv.stop()
+
+
+def test_the_installed_command_serves_a_page_that_replans_in_its_solver_process(browser, networks_dir, tmp_path):
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).with_name("bimodal")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "bimodal.cli"]
+    port = free_port()
+    proc = subprocess.Popen(cmd + ["explore", "sioux-falls", "--port", str(port)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "BIMODAL_DATA": str(networks_dir)})
+    try:
+        assert f"http://127.0.0.1:{port}/" in proc.stdout.readline()
+        _open(browser, f"http://127.0.0.1:{port}/")
+        want = plan(load_scenario("sioux-falls", data_dir=networks_dir), default_latency_model(), gamma=0.3)
+        browser.execute_script(f"{_model('gamma', 'value')} = 0.3")
+        _wait(browser, f"{_model('metrics')}.includes('gamma = 0.3,')", what="the plan at gamma 0.3")
+        assert f"{want.metrics.parcel_latency_min:.4f} min" in _js(browser, _model("metrics"))
+        assert _console_errors(browser) == []
+    finally:
+        proc.terminate()
+        proc.wait(20)
+    assert proc.returncode is not None
