@@ -384,6 +384,27 @@ def test_mutated_latency_models_through_the_api(data):
     _plan_or_error(sc, model)
 
 
+TYPED_MODEL_DOC = json.loads((DATA / "latency" / "typed_model.json").read_text("utf-8"))
+
+
+@FUZZ
+@given(data=st.data())
+def test_mutated_typed_latency_models_through_the_api(data):
+    # schema /2: trucks' and cars' planes, maxima of planes, planner_latency (SPEC section 9)
+    doc, _ = mutate(TYPED_MODEL_DOC, data, values=API_VALUES)
+    model = _api(lambda: LatencyModel.from_dict(doc, source_path="m.json"))
+    if isinstance(model, BimodalError):
+        assert str(model).startswith("m.json: "), model
+        return
+    kind = data.draw(st.sampled_from(["paper", "per-type", "max-of-planes"]))
+    chosen = _api(lambda: model.with_latency(kind))
+    if isinstance(chosen, BimodalError):
+        assert str(chosen).startswith("m.json: ") and chosen.parameter == "latency", chosen
+        return
+    sc = scenario_from_dict(copy.deepcopy(EXAMPLE), source="example")
+    _plan_or_error(sc, chosen)
+
+
 @settings(FUZZ, max_examples=300)
 @given(data=st.data())
 def test_mutated_latency_model_files_through_the_cli(data, tmp_path_factory, capsys):

@@ -229,3 +229,18 @@ def test_cone_program_only_clarabel_and_no_hop_layers():
     with pytest.raises(InputError, match="a max-of-planes latency .* is written in the link form") as info:
         build_problem(ex, _one_plane_cone(test_model()), gamma=0.5, formulation="path", path_hessian="hop-layered")
     assert info.value.parameter == "formulation"
+
+
+@pytest.mark.parametrize("gamma", [0.0, 0.3, 1.0])
+def test_cone_program_objective_is_the_metrics_J(gamma):
+    # trucks with two planes on one class, cars with one: at the optimum every epigraph
+    # variable is tight, so the program's objective is J of the plan's own metrics
+    from bimodal.latency import LatencyModel
+    from bimodal.planner import solve_problem
+
+    model = LatencyModel.load(Path(__file__).resolve().parent / "data/latency/typed_model.json")
+    prob = build_problem(load_scenario("example"), model.with_latency("max-of-planes"), gamma=gamma,
+                         formulation="link")
+    p = solve_problem(prob)
+    assert prob.qp.has_cones and p.verification.ok and len(p.solver_runs) == 1
+    assert p.solver_runs[0].objective / prob.objective_scale == pytest.approx(p.metrics.objective_h, rel=1e-6)

@@ -469,7 +469,7 @@ class LatencyModel:
                     raise LatencyModelError(f"{where}: field {k!r} needs schema {SCHEMA!r}, the document says "
                                             f"{SCHEMAS[0]!r}")
         named = data.get("planner_latency")
-        if named is not None and named not in {k.value for k in LatencyKind}:
+        if named is not None and (not isinstance(named, str) or named not in {k.value for k in LatencyKind}):
             raise LatencyModelError(f"{where}: field 'planner_latency' is {named!r}, expected one of "
                                     f"{', '.join(k.value for k in LatencyKind)}")
         units = data.get("units")

@@ -582,8 +582,9 @@ def cone_program(scenario: Scenario, layout: Layout, rows: QPRows, latency: Edge
     # cars: d_k x_e - lam_e s~_e <= -c_k, scaled by 1/lam_e
     XS2 = widen(X[S])
     s_cols = sp.csr_matrix((np.ones(nS), (np.arange(nS), n + nE + np.arange(nS))), shape=(nS, n2))
-    car_rows = [sp.diags(d[:, k] / lam) @ XS2 - s_cols for k in range(K if nS else 0)]
-    car_b = [-c[:, k] / lam for k in range(K if nS else 0)]
+    Kc = c.shape[1] if nS else 0  # (the cars may carry another number of planes than the trucks)
+    car_rows = [sp.diags(d[:, k] / lam) @ XS2 - s_cols for k in range(Kc)]
+    car_b = [-c[:, k] / lam for k in range(Kc)]
     A_ineq, b_ineq = widen(rows.A_ineq), rows.b_ineq
     if car_rows:
         A_ineq = sp.vstack(([A_ineq] if A_ineq is not None else []) + car_rows, format="csr")
