@@ -70,7 +70,7 @@ import numpy as np
 
 from .errors import BimodalError, InfeasibleError, InputError, SolverError
 from .fileio import atomic_write_text, check_writable_dir
-from .latency import LatencyModel
+from .latency import LatencyKind, LatencyModel
 from .metrics import MIN_PER_H, Metrics
 from .results import Plan, scenario_fingerprint
 from .scenario import Scenario
@@ -387,7 +387,7 @@ def setup_hash(scenario: Scenario, latency_model: LatencyModel, gamma: float, dr
     first = [float(getattr(hb, f)[0]) for f in ("truck_fleet_trucks_h", "drone_fleet_parcels_h", "drone_range_km",
                                                  "drone_speed_km_h", "truck_cost_usd_h", "drone_cost_usd_h")]
     kind = latency_model.latency  # the planes charged (the paper's plane keeps its old key)
-    weights = {n: [c.length_km, list(c.w)] + ([] if kind.value == "paper" else [kind.value, c.planes_of(kind)])
+    weights = {n: [c.length_km, list(c.w)] + ([] if kind is LatencyKind.PAPER else [kind.value, c.planes_of(kind)])
                for n, c in sorted(latency_model.classes.items())}
     h.update(json.dumps([scenario.coord_system, scenario.coord_unit_km, repr(first), weights, repr(float(gamma)),
                          bool(drones), FORMULATION, SOLVER]).encode())
