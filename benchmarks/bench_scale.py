@@ -329,6 +329,7 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
     import shutil
     import tempfile
 
+    from bimodal.lazy_paths import Decompose, DeferredPathFlows
     from bimodal.planner import _x_unit, plan_of
     from bimodal.problem import build_problem
     from bimodal.scenario import load_scenario
@@ -369,6 +370,12 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
         t0 = time.perf_counter()
         p.write(out / "csv", format="csv")
         peer = {"s": time.perf_counter() - t0, "peak_mb": _peak_mb()}
+    # --paths none: the same plan without its paths (no decompose stage), written
+    bare = dataclasses.replace(p, path_flows=DeferredPathFlows(Decompose.NONE))
+    _peak_reset()
+    t0 = time.perf_counter()
+    bare.write(out / "bare", format=out_format)
+    no_paths = {"s": time.perf_counter() - t0, "peak_mb": _peak_mb()}
     shutil.rmtree(out, ignore_errors=True)
     run = solved.runs[0]
     return {"problem": size, "links": int(sc.network.n_edges), "nodes": int(sc.network.n_nodes), "input": fmt,
@@ -376,15 +383,15 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
             "total_s": sum(v["s"] for v in stages.values()), "iterations": run.iterations,
             "status": run.status, "paths": int(p.path_flows.paths.n_paths), "written_mb": written / 2**20,
             "objective": p.metrics.objective_h, "verified": bool(p.verification.ok),
-            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, "per_stage_peak": exact,
-            "write_csv": peer}
+            "peak_mb": max(v["peak_mb"] for v in stages.values()), "per_stage_peak": exact,
+            "write_csv": peer, "write_no_paths": no_paths}
 
 
 def _pipeline_table(rows: list[dict], a) -> None:
     names = ("read", "build", "solve", "verify", "decompose", "plan", "write")
     print(f"\npipeline per stage: {a.input} files in, link form at gamma {a.gamma} with drones, solve by "
           f"{a.pipeline_solver}, plan written as {a.format}; seconds / peak resident MB of the stage "
-          "(process peak reset before each stage)\n")
+          "(process peak reset before each stage); peak MB: the largest stage peak\n")
     hdr = f"{'problem':9} {'links':>9} " + " ".join(f"{n:>14}" for n in names) + f" {'total s':>8} {'peak MB':>8}"
     print(hdr)
     print("-" * len(hdr))
@@ -403,6 +410,14 @@ def _pipeline_table(rows: list[dict], a) -> None:
               f"(all but the solve {rest:.1f} s), peak {r['peak_mb'] / 1024:.2f} GB"
               + (f"; target at 1M links: <= 60 s, <= 6 GB: {'met' if r['total_s'] <= 60 and r['peak_mb'] <= 6144 else 'not met'}"
                  if r["problem"] == "1m" else ""))
+        if r.get("write_no_paths"):
+            b = r["write_no_paths"]
+            st = r["stages"]
+            bare = r["total_s"] - st["decompose"]["s"] - st["write"]["s"] + b["s"]
+            peak = max([b["peak_mb"]] + [st[n]["peak_mb"] for n in names if n not in ("decompose", "write")])
+            print(f"{r['problem']}: with --paths none (no decompose stage; write {b['s']:.2f} s, peak {b['peak_mb']:.0f} MB, "
+                  f"no path table): end to end {bare:.1f} s (all but the solve {bare - st['solve']['s']:.1f} s), "
+                  f"peak {peak / 1024:.2f} GB")
         if r.get("write_csv"):
             w, c = r["stages"]["write"], r["write_csv"]
             print(f"{r['problem']}: the peer, the same plan written as CSV (flows in the JSON): {c['s']:.2f} s, "
