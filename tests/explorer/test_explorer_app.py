@@ -336,3 +336,17 @@ def test_no_hub_or_fleet_controls_without_coordinates_or_fleets(networks_dir, lm
         assert [w.name for w in v.ops.widgets] == ["hubs_help", "reset_hubs"]
     finally:
         v.session.close()
+
+
+def test_past_the_most_pages_a_page_says_so_and_starts_no_solver(sioux, lm):
+    app = ExplorerApp(sioux, lm, Settings.of_scenario(sioux), curve=False, max_sessions=2)
+    views_ = [app.make_document(Document()) for _ in range(2)]
+    try:
+        doc = Document()
+        assert app.make_document(doc) is None and len(app.sessions) == 2
+        (div,) = doc.roots
+        assert div.name == "message" and div.text.startswith("2 explorer pages are open")
+        assert doc.title == "bimodal explore: too many pages"
+    finally:
+        for v in views_:
+            v.session.close()

@@ -31,6 +31,8 @@ from .session import Curve, Outcome, PlanCache, PlanSession, Settings
 __all__ = ["ExplorerApp", "SessionView"]
 
 DRONE_COLOUR = figures.DRONE_COLOUR
+#: At most this many pages (browser sessions, each with its solver process) at once.
+MAX_SESSIONS = 16
 #: How often the status shows a running solve's elapsed time.
 PROGRESS_EVERY_MS = 500
 #: Sliders re-plan while they move when a plan takes less than this (build + solve), else on release.
@@ -54,14 +56,24 @@ class ExplorerApp:
     isolate: bool = True             # solve in a process per session that a new change stops
     tiles: TileSpec | None = None    # the base map under the map (lon/lat networks)
     tiles_note: str = ""             # why there is no base map although one was asked for
+    max_sessions: int = MAX_SESSIONS  # open pages served at once (each has a solver process)
 
     def new_session(self, **changes) -> PlanSession:
         kw = dict(solver=self.solver, time_limit_s=self.time_limit_s, cache=self.cache, curve=self.curve,
                   isolate=self.isolate)
         return PlanSession(self.scenario, self.model, **{**kw, **changes})
 
-    def make_document(self, doc) -> "SessionView":
-        """Bokeh's application function: build the page for a new browser session."""
+    def make_document(self, doc) -> "SessionView | None":
+        """Bokeh's application function: build the page for a new browser session (with its
+        own solver process); past :attr:`max_sessions` open pages, a page that says so."""
+        if len(self.sessions) >= self.max_sessions:
+            from bokeh.models import Div
+
+            doc.add_root(Div(text=f"{len(self.sessions)} explorer pages are open, the most this server serves at "
+                                  "once (each has its own solver process); close one and reload this page.",
+                             name="message", width=600, styles={"color": "#b00020", "font-weight": "bold"}))
+            doc.title = "bimodal explore: too many pages"
+            return None
         view = SessionView(self, doc)
         self.sessions[view.token] = view
 

@@ -178,7 +178,8 @@ class FolderApp:
             doc.title = "bimodal explore: refused"
             return
         view = app.make_document(doc)
-        view.controls.children = [select] + list(view.controls.children)
+        if view is not None:  # (None: too many pages open; the page says so)
+            view.controls.children = [select] + list(view.controls.children)
 
 
 def _escape(text: str) -> str:

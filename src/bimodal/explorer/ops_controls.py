@@ -165,7 +165,8 @@ class OperationsControls:
         if self.clickable:
             self.help.text = (f"<b>hubs</b> ({len(self.nodes)}: {', '.join(str(int(ids[v])) for v in self.nodes)}): "
                               "click a node on the map to make it a hub, a hub (star) to remove it")
-            self.reset.disabled = self.nodes == self.base_nodes and self.fleets == self.base_fleets
+            self.reset.disabled = self.nodes == self.base_nodes and all(
+                self.fleets[v] == self.base_fleets[v] for v in self.nodes)
         if self.has_fleets:
             opts = [(str(v), f"hub {int(ids[v])}") for v in self.nodes]
             self._quiet = True
