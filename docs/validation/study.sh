@@ -6,11 +6,11 @@
 # Plans Sioux Falls at gamma = 0, 1/2, 1 with and without drones once (bimodal solve --out
 # PLANS, default CACHE/plans; kept: a rerun validates the same plans), then the stages
 # (STAGES, default all, in this order):
-#   one-plan  the gamma = 1/2 drones plan, 5 seeds, links mode (the time of 5 seeds of one plan)
-#   pair      the gamma = 1/2 plans with and without drones, 5 seeds, links mode
+#   one-plan  the gamma = 1/2 drones plan, SEEDS seeds (default 5), links mode (the time of 5 seeds of one plan)
+#   pair      the gamma = 1/2 plans with and without drones, SEEDS seeds, links mode
 #   signals   the gamma = 1/2 drones plan with traffic signals (JUNCTION_SEEDS seeds, default 2)
 #   priority  the same with priority junctions
-#   links     all six plans, 5 seeds, links mode
+#   links     all six plans, SEEDS seeds, links mode
 # Every latency model the plans' model carries (and COMPARE, a further model file) is
 # compared on the same simulations. Every finished seed is a record in CACHE (default
 # /tmp/validation_cache), shared by the stages: after an interruption run the script again
@@ -22,6 +22,7 @@ CACHE=${1:-/tmp/validation_cache}
 [ $# -gt 0 ] && shift
 BIMODAL=${BIMODAL:-.venv/bin/bimodal}
 JUNCTION_SEEDS=${JUNCTION_SEEDS:-2}
+SEEDS=${SEEDS:-5}
 STAGES=${STAGES:-one-plan pair signals priority links}
 REPORTS=${REPORTS:-docs/validation}
 PLANS=${PLANS:-$CACHE/plans}
@@ -50,9 +51,9 @@ stage() {
     echo "== $name: done $(date -u +%H:%M:%S), $(( $(date +%s) - start )) s wall, load $(cut -d' ' -f1-3 /proc/loadavg)"
     tail -n 1 "$REPORTS/$name.log"
 }
-stage one-plan "${P}_g0.5_drones.json" --seeds 5 --junctions links
-stage pair "${P}_g0.5_drones.json" "${P}_g0.5_nodrones.json" --seeds 5 --junctions links
+stage one-plan "${P}_g0.5_drones.json" --seeds "$SEEDS" --junctions links
+stage pair "${P}_g0.5_drones.json" "${P}_g0.5_nodrones.json" --seeds "$SEEDS" --junctions links
 stage signals "${P}_g0.5_drones.json" --seeds "$JUNCTION_SEEDS" --junctions signals
 stage priority "${P}_g0.5_drones.json" --seeds "$JUNCTION_SEEDS" --junctions priority
 stage links "${P}_g0_drones.json" "${P}_g0_nodrones.json" "${P}_g0.5_drones.json" "${P}_g0.5_nodrones.json" \
-    "${P}_g1_drones.json" "${P}_g1_nodrones.json" --seeds 5 --junctions links
+    "${P}_g1_drones.json" "${P}_g1_nodrones.json" --seeds "$SEEDS" --junctions links
