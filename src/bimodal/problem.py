@@ -480,6 +480,16 @@ def _check_fleets(scenario: Scenario, drones: bool) -> float:
             f"must go by truck (payload shares, destinations no drone may serve): short by "
             f"{(by_truck - truck_cap) / scenario.parcels_per_truck:,.1f} trucks/h",
             parameter="truck_fleet_trucks_h", capacity_parcels_h=truck_cap, needed_parcels_h=by_truck)
+    # all parcels: the truck fleets plus what the drone fleets may fly (within the payload shares)
+    may_fly = float(np.sum(np.where(flyable, ops.payload_share * d, 0.0)))
+    drone_cap = min(float(np.sum(H.drone_fleet_parcels_h)), may_fly) if drones else 0.0
+    total = float(d.sum())
+    if total > (truck_cap + drone_cap) * (1 + 1e-9):
+        raise InfeasibleError(
+            f"infeasible: the demand is {total:,.0f} parcels/h, but the truck fleets carry at most {truck_cap:,.0f} "
+            f"and the drone fleets fly at most {drone_cap:,.0f}: short by {total - truck_cap - drone_cap:,.0f} "
+            "parcels/h; raise a truck_fleet_trucks_h or drone_fleet_parcels_h",
+            parameter="truck_fleet_trucks_h", capacity_parcels_h=truck_cap + drone_cap, needed_parcels_h=total)
     # the budget: at least every parcel at its cheapest allowed mode (a lower bound on any plan's cost)
     m = scenario.parcels_per_truck
     truck_parcel = float(H.truck_cost_usd_h.min()) / m

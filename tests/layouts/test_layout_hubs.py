@@ -236,3 +236,19 @@ def test_budget_below_the_cheapest_modes_is_named_with_the_numbers():
         plan(sc, MODEL, gamma=0.5, budget_usd_h=1.0)
     assert err.value.parameter == "budget_usd_h" and err.value.values["needed"] == pytest.approx(2.0)
     assert plan(sc, MODEL, gamma=0.5, budget_usd_h=2.0).metrics.operational_cost_usd_h <= 2.0 + 1e-6
+
+
+@pytest.mark.parametrize("form", ["link", "path"])
+def test_fleets_too_small_for_all_parcels_say_by_how_much(form):
+    # trucks may carry 12 of the 20 parcels/h, drones fly 5 more: 3 parcels/h have no vehicle
+    sc = sc_of(hubs=[{"node": 0, "truck_fleet_trucks_h": 12.0, "drone_fleet_parcels_h": 5.0},
+                     {"node": 3, "truck_fleet_trucks_h": 0.0, "drone_fleet_parcels_h": 0.0}])
+    with pytest.raises(InfeasibleError, match=r"demand is 20 parcels/h, but the truck fleets carry at most 12 and the "
+                                              r"drone fleets fly at most 5: short by 3 parcels/h") as err:
+        plan(sc, MODEL, gamma=0.5, formulation=form, max_path_edges=3 if form == "path" else None)
+    assert err.value.parameter == "truck_fleet_trucks_h"
+    # one more parcel/h of drone fleet each way still leaves it short; enough fleet plans
+    ok = sc_of(hubs=[{"node": 0, "truck_fleet_trucks_h": 12.0, "drone_fleet_parcels_h": 8.0},
+                     {"node": 3, "truck_fleet_trucks_h": 0.0, "drone_fleet_parcels_h": 0.0}])
+    p = plan(ok, MODEL, gamma=0.5, formulation=form, max_path_edges=3 if form == "path" else None)
+    assert p.verification.ok
