@@ -15,7 +15,7 @@
 # compared on the same simulations. Every finished seed is a record in CACHE (default
 # /tmp/validation_cache), shared by the stages: after an interruption run the script again
 # and only the missing seeds are simulated. Reports: REPORTS/<stage>/ (default
-# docs/validation), logs REPORTS/<stage>.log. Low priority (nice 10), 2 SUMO workers.
+# docs/validation), logs REPORTS/<stage>.log (appended: every run). Low priority (nice 10), 2 SUMO workers.
 set -eu
 cd "$(dirname "$0")/../.."
 CACHE=${1:-/tmp/validation_cache}
@@ -45,8 +45,9 @@ stage() {
     case " $STAGES " in *" $name "*) ;; *) return 0 ;; esac
     echo "== $name: start $(date -u +%H:%M:%S), load $(cut -d' ' -f1-3 /proc/loadavg)"
     start=$(date +%s)
+    echo "== $(date -u +%Y-%m-%dT%H:%M:%SZ) load $(cut -d" " -f1-3 /proc/loadavg): validate $*" >> "$REPORTS/$name.log"
     nice -n 10 "$BIMODAL" validate "$@" --cache "$CACHE" --out "$REPORTS/$name" --workers 2 \
-        --no-progress $WINDOWS $COMPARE > "$REPORTS/$name.log" 2>&1 \
+        --no-progress $WINDOWS $COMPARE >> "$REPORTS/$name.log" 2>&1 \
         || { echo "$name failed: $REPORTS/$name.log"; exit 1; }
     echo "== $name: done $(date -u +%H:%M:%S), $(( $(date +%s) - start )) s wall, load $(cut -d' ' -f1-3 /proc/loadavg)"
     tail -n 1 "$REPORTS/$name.log"

@@ -37,9 +37,11 @@ def stage_tables(name: str, doc: dict, log: str) -> list[str]:
     cmp = doc["model_comparison"]
     out = [f"### {name}: {st['junctions']} mode, {st['seeds']} seed(s), warm-up {st['warmup_s'] / 60:g} min, "
            f"window {st['measure_s'] / 60:g} min, SUMO {st.get('sumo_version')}", ""]
-    m = re.search(r"(\d+) seed\(s\) simulated, (\d+) from the cache, (\d+) s", log)
-    if m:
-        out.append(f"{m.group(1)} seeds simulated, {m.group(2)} from the cache, {m.group(3)} s of wall time.")
+    runs = re.findall(r"(?:== (\S+) load ([\d.]+) [^\n]*\n(?:.*\n)*?)?(\d+) seed\(s\) simulated, (\d+) from the "
+                      r"cache, (\d+) s", log)
+    for when, load, n, cached, wall in runs:
+        out.append(f"Run{' of ' + when if when else ''}{' (load ' + load + ')' if load else ''}: {n} seeds simulated, "
+                   f"{cached} from the cache, {wall} s of wall time.")
     cpu = [s["sumo_cpu_s"] for p in doc["plans"] for s in p["seeds"] if s.get("sumo_cpu_s") is not None]
     wall = [s["sumo_wall_s"] for p in doc["plans"] for s in p["seeds"]]
     if wall:
