@@ -4,7 +4,7 @@ Usage::
 
     BIMODAL_DATA=/work/shared/networks .venv/bin/python benchmarks/bench_scale.py \\
         [--sizes 40k,200k[,1m]] [--no-chicago] [--gamma 0.5] [--repeats 1] [--timeout 1800]
-        [--no-pipeline | --no-solvers] [--input tntp|gmns] [--format parquet|csv] [--work DIR]
+        [--no-pipeline | --no-solvers] [--input tntp|gmns] [--format parquet|csv] [--work DIR] [--extras]
 
 For every problem, in one run: the link form at ``--gamma`` with drones (the budget binds:
 a minimum truck share), built once per process (``build_problem``, timed), then solved
@@ -44,7 +44,9 @@ TOML with uniform demand; kept in ``--work``, not timed), then stage by stage
 Per stage its seconds and the process's peak resident memory during it (Linux: the peak is
 reset before every stage through ``/proc/self/clear_refs``, so each is that stage's peak
 with what earlier stages keep), then the end-to-end time (read to written plan) against
-the issue's target for 1M links (<= 60 s, <= 6 GB).
+the issue's target for 1M links (<= 60 s, <= 6 GB); also the same plan written as CSV (the
+peer of Parquet), written without its paths (``--paths none``: that end-to-end time), and
+with ``--extras`` the PNG, GMNS folder and HTML page that ``bimodal solve --out`` adds.
 """
 
 from __future__ import annotations
@@ -322,7 +324,7 @@ def _peak_mb() -> float:
 
 
 def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: str, work: Path,
-                 peer_csv: bool = True) -> dict:
+                 peer_csv: bool = True, extras: bool = False) -> dict:
     """The whole pipeline on the grid's files, in this process, stage by stage: seconds and
     peak resident memory of each (the peak reset before every stage)."""
     import dataclasses
@@ -376,6 +378,19 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
     t0 = time.perf_counter()
     bare.write(out / "bare", format=out_format)
     no_paths = {"s": time.perf_counter() - t0, "peak_mb": _peak_mb()}
+    extra = {}
+    if extras:  # what bimodal solve --out writes besides Plan.write
+        from bimodal.explorer.static import html_available, write_plan_html
+        from bimodal.gmns import write_gmns
+        from bimodal.plotting import plot_plan, save_figure
+
+        for name, fn in (("png", lambda: save_figure(plot_plan(p).figure, out / "plan.png")),
+                         ("gmns", lambda: write_gmns(p, out)),
+                         ("html", (lambda: write_plan_html(p, out / "plan.html")) if html_available() else None)):
+            if fn is not None:
+                t0 = time.perf_counter()
+                fn()
+                extra[name] = time.perf_counter() - t0
     shutil.rmtree(out, ignore_errors=True)
     run = solved.runs[0]
     return {"problem": size, "links": int(sc.network.n_edges), "nodes": int(sc.network.n_nodes), "input": fmt,
@@ -384,7 +399,7 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
             "status": run.status, "paths": int(p.path_flows.paths.n_paths), "written_mb": written / 2**20,
             "objective": p.metrics.objective_h, "verified": bool(p.verification.ok),
             "peak_mb": max(v["peak_mb"] for v in stages.values()), "per_stage_peak": exact,
-            "write_csv": peer, "write_no_paths": no_paths}
+            "write_csv": peer, "write_no_paths": no_paths, "extras": extra}
 
 
 def _pipeline_table(rows: list[dict], a) -> None:
@@ -418,6 +433,9 @@ def _pipeline_table(rows: list[dict], a) -> None:
             print(f"{r['problem']}: with --paths none (no decompose stage; write {b['s']:.2f} s, peak {b['peak_mb']:.0f} MB, "
                   f"no path table): end to end {bare:.1f} s (all but the solve {bare - st['solve']['s']:.1f} s), "
                   f"peak {peak / 1024:.2f} GB")
+        if r.get("extras"):
+            print(f"{r['problem']}: solve --out's other files: "
+                  + ", ".join(f"{k} {v:.2f} s" for k, v in r["extras"].items()))
         if r.get("write_csv"):
             w, c = r["stages"]["write"], r["write_csv"]
             print(f"{r['problem']}: the peer, the same plan written as CSV (flows in the JSON): {c['s']:.2f} s, "
@@ -430,6 +448,7 @@ def pipeline_main(a) -> None:
     for size in [s for s in a.sizes.split(",") if s]:
         cmd = [sys.executable, str(Path(__file__).resolve()), "--pipeline-case", size, "--gamma", str(a.gamma),
                "--input", a.input, "--format", a.format, "--pipeline-solver", a.pipeline_solver, "--work", str(a.work)]
+        cmd += ["--extras"] if a.extras else []
         try:
             out = subprocess.run(cmd, capture_output=True, text=True, timeout=a.timeout, env=os.environ.copy())
             rec = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else \
@@ -456,11 +475,12 @@ def main() -> None:
     ap.add_argument("--format", choices=("csv", "parquet"), default="parquet", help="pipeline: Plan.write format")
     ap.add_argument("--pipeline-solver", default="clarabel", help="pipeline: the solve's --solver")
     ap.add_argument("--work", type=Path, default=Path("/tmp/bimodal_bench_scale"), help="pipeline: files folder")
+    ap.add_argument("--extras", action="store_true", help="pipeline: also time the PNG, GMNS and HTML of solve --out")
     ap.add_argument("--pipeline-case", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.pipeline_case:
         print(json.dumps(run_pipeline(a.pipeline_case, a.gamma, fmt=a.input, out_format=a.format,
-                                      solver=a.pipeline_solver, work=a.work)))
+                                      solver=a.pipeline_solver, work=a.work, extras=a.extras)))
         return
     if not (a.no_pipeline or a.case):
         pipeline_main(a)
