@@ -297,3 +297,13 @@ def test_plans_keep_the_latency_they_charged(latency, tmp_path):
     back = Plan.read(p.write(tmp_path)["json"])  # refuses metrics its flows do not give
     assert back.latency_model.latency.value == latency
     assert back.metrics == p.metrics
+
+
+def test_a_plan_with_several_hubs_round_trips_through_parquet(networks_dir, tmp_path):
+    from bimodal.results import Plan
+
+    p = plan(load_scenario("sioux-falls-hubs", data_dir=networks_dir), test_model(), gamma=0.5)
+    back = Plan.read(p.write(tmp_path, format="parquet")["json"], data_dir=networks_dir)
+    np.testing.assert_array_equal(back.drone_flow_parcels_h, p.drone_flow_parcels_h)
+    assert back.hub_table() == p.hub_table() and back.node_table() == p.node_table()
+    assert back.path_table() == p.path_table() and back.verification.ok
