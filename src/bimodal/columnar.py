@@ -36,9 +36,9 @@ def require_pyarrow():
 def list_column(indptr: np.ndarray, values: np.ndarray):
     """A pyarrow list column from CSR arrays (row ``i`` is ``values[indptr[i]:indptr[i + 1]]``)."""
     pa = require_pyarrow()
-    return pa.ListArray.from_arrays(pa.array(np.asarray(indptr, dtype=np.int32)
-                                             if indptr[-1] < 2**31 else np.asarray(indptr, dtype=np.int64)),
-                                    pa.array(np.asarray(values)))
+    if indptr[-1] < 2**31:
+        return pa.ListArray.from_arrays(pa.array(np.asarray(indptr, dtype=np.int32)), pa.array(np.asarray(values)))
+    return pa.LargeListArray.from_arrays(pa.array(np.asarray(indptr, dtype=np.int64)), pa.array(np.asarray(values)))
 
 
 def dictionary_column(codes: np.ndarray, names: tuple[str, ...]):
