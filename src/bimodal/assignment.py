@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._arrays import unique
 from .errors import InputError
 from .fileio import atomic_write_bytes
 
@@ -100,7 +101,7 @@ class TripTable:
     @property
     def zones(self) -> np.ndarray:
         """Node numbers that are an origin or a destination, sorted."""
-        return np.unique(np.concatenate([self.origin, self.destination]))
+        return unique(np.concatenate([self.origin, self.destination]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -464,7 +465,7 @@ def user_equilibrium(
         j = int(bad[0])
         raise InputError(f"user_equilibrium: link {tail[j]}->{head[j]} has b {float(arrays['b'][j])!r} and power "
                          f"{float(arrays['power'][j])!r}; expected b >= 0 and power >= 1 (AequilibraE's BPR)")
-    nodes = np.unique(np.concatenate([tail, head]))
+    nodes = unique(np.concatenate([tail, head]))
     zones = trips.zones if zones is None else np.union1d(trips.zones, np.asarray(zones, dtype=np.int64))
     missing = zones[~np.isin(zones, nodes)]
     if missing.size:
@@ -527,7 +528,7 @@ def _run_aequilibrae(tail, head, arrays, trips: TripTable, zones: np.ndarray, bl
     m = tail.size
     # AequilibraE numbers nodes from 1; the network's numbers may be anything: renumber,
     # zones first (AequilibraE's centroids are 1..k of its own matrix index).
-    nodes = np.unique(np.concatenate([tail, head, zones]))
+    nodes = unique(np.concatenate([tail, head, zones]))
     others = nodes[~np.isin(nodes, zones)]
     order = np.concatenate([zones, others])
     new_id = {int(v): i + 1 for i, v in enumerate(order)}

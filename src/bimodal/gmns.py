@@ -390,7 +390,7 @@ def trips_to_nodes(trips, node: str | os.PathLike[str] | None):
     if node is None:
         raise InputError(f"{trips.source}: a demand by zone needs the GMNS node file (its zone_id column)")
     zmap = zone_nodes(node)
-    zones = np.unique(np.concatenate([trips.origin, trips.destination]))
+    zones = unique(np.concatenate([trips.origin, trips.destination]))
     missing = [int(z) for z in zones if int(z) not in zmap]
     if missing:
         raise InputError(f"{trips.source}: zone {missing[0]} has no node in {node} (zone_id)"

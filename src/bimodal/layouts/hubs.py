@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
+from .._arrays import unique
 from .._sparse import csr_from_entries
 from ..decomposition import PathFlows, decompose_flows
 from ..errors import InfeasibleError
@@ -320,14 +321,14 @@ def drone_rows(scenario: Scenario, ops: Operations, a_ids: np.ndarray, a_cols: n
     pay_nodes = fleet_hubs = np.zeros(0, dtype=np.int64)
     if na:
         an, ah = de.node[a_ids], de.hub[a_ids]
-        pay_nodes = np.unique(an[ops.payload_share[an] < 1.0])
+        pay_nodes = unique(an[ops.payload_share[an] < 1.0])
         if pay_nodes.size:
             prow = np.full(n, -1, dtype=np.int64)
             prow[pay_nodes] = np.arange(pay_nodes.size)
             sel = prow[an] >= 0
             blocks.append(csr_from_entries(prow[an[sel]], a_cols[sel], np.ones(int(sel.sum())), (pay_nodes.size, nz)))
             rhs.append(ops.payload_share[pay_nodes] * cap[pay_nodes])
-        fleet_hubs = np.unique(ah[np.isfinite(H.drone_fleet_parcels_h[ah])])
+        fleet_hubs = unique(ah[np.isfinite(H.drone_fleet_parcels_h[ah])])
         if fleet_hubs.size:
             frow = np.full(nh, -1, dtype=np.int64)
             frow[fleet_hubs] = np.arange(fleet_hubs.size)
@@ -353,7 +354,7 @@ def check_drone_fleets(scenario: Scenario, ops: Operations, drone_only: np.ndarr
     need = float(d[drone_only].sum())
     flies = np.zeros(scenario.network.n_nodes, dtype=bool)
     flies[drone_only] = True
-    serving = np.unique(de.hub[a_ids][flies[de.node[a_ids]]])
+    serving = unique(de.hub[a_ids][flies[de.node[a_ids]]])
     cap = float(H.drone_fleet_parcels_h[serving].sum())
     if need > cap * (1 + 1e-9):
         ids = scenario.network.node_ids

@@ -14,6 +14,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
+from .._arrays import unique
 from ..errors import InfeasibleError, SolverError
 from ..layouts import LinkLayout
 from ..problem import DeliveryProblem
@@ -98,14 +99,14 @@ def solve_on_edges(problem: DeliveryProblem, hint: np.ndarray, ctx: SolveContext
     def add_routes(to: np.ndarray, pred: np.ndarray) -> None:
         """Add the tree edges on the routes from the hub to the nodes ``to``."""
         seen = np.zeros(n, dtype=bool)
-        frontier = np.unique(to)
+        frontier = unique(to)
         while frontier.size:
             p_ = pred[frontier]
             frontier = frontier[p_ >= 0]
             p_ = p_[p_ >= 0]
             S[edges_between(p_, frontier)] = True
             seen[frontier] = True
-            frontier = np.unique(p_[~seen[p_]])
+            frontier = unique(p_[~seen[p_]])
 
     dests = np.flatnonzero(problem.reachable & (sc.demand_parcels_h > 0))
     hint_a = np.asarray(hint)
