@@ -427,10 +427,11 @@ def models_figure(doc: Mapping[str, Any]):
         ax.set_xlim(-0.6, len(plans) - 0.4)
         ax.set_xticklabels([p["label"].replace(" gamma", "\ngamma") for p in plans], fontsize=7)
         ax.set_ylabel(title)
-        if plans:
-            ax.legend(fontsize=7)
+    handles, labels = fig.axes[0].get_legend_handles_labels()
+    if handles:  # one legend below both panels, clear of the points
+        fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=7)
     fig.suptitle("Latency models against SUMO, same simulations", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.03 + 0.025 * math.ceil(len(handles) / 3), 1, 0.97))
     return fig
 
 
