@@ -25,6 +25,7 @@ from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
 from bimodal import default_latency_model, load_scenario, plan  # noqa: E402
 from bimodal.errors import BimodalError  # noqa: E402
 from bimodal.explorer.server import ExplorerServer, build_app, free_port, load_target  # noqa: E402
+from tile_server import tile_server  # noqa: E402,F401  (the fixture)
 
 os.environ.setdefault("SE_AVOID_STATS", "true")  # Selenium Manager (not used: the driver is given) sends nothing
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

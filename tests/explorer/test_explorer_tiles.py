@@ -17,6 +17,7 @@ from bimodal.explorer import views  # noqa: E402
 from bimodal.explorer.figures import plan_map  # noqa: E402
 from bimodal.explorer.server import build_app, free_port, load_target  # noqa: E402
 from bimodal.explorer.tiles import TileSpec, reachable, tile_spec  # noqa: E402
+from tile_server import tile_server  # noqa: E402,F401  (the fixture)
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Fixtures of the explorer's tests: a local tile server standing in for OpenStreetMap."""
+"""A local tile server standing in for OpenStreetMap, and its fixture (imported by the tests that use it: a conftest.py here would shadow the top-level conftest module that tests import from)."""
 
 from __future__ import annotations
 
