@@ -420,7 +420,8 @@ def readme_section(doc: Mapping[str, Any], *, figures_dir: str = "docs/reproduct
         "```",
         "",
         "solves the paper's two studies (SPEC section 7) with the package's default latency model, the "
-        "project's own SUMO calibration: the example network (Table III) and Sioux Falls (Table IV) under both "
+        "project's own SUMO calibration, charging its all-vehicle plane, the paper's model (`--latency paper`; "
+        "the reproduction always charges it, whatever the model's default): the example network (Table III) and Sioux Falls (Table IV) under both "
         "edge-length readings, for gamma from 0 to 1 without and with drones. It writes, atomically, "
         "`reproduction.json` (every table cell next to the paper's with the absolute and relative difference, "
         "and each of the paper's claims with `holds: true|false` computed from the results), `table3.csv`, "
