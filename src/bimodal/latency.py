@@ -564,13 +564,16 @@ class LatencyModel:
         return w
 
     def edge_latency(self, class_names: tuple[str, ...], edge_class: np.ndarray,
-                     length_km: np.ndarray) -> EdgeLatency:
+                     length_km: np.ndarray, *, weights: np.ndarray | None = None) -> EdgeLatency:
         """Per-edge planes of delivering trucks and nominal traffic under :attr:`latency`,
-        scaled by ``len_e / L_class`` (arguments as for :meth:`edge_weights`)."""
+        scaled by ``len_e / L_class`` (arguments as for :meth:`edge_weights`; ``weights``:
+        what :meth:`edge_weights` returned for them, if the caller has it, so that every
+        plan does not compute and check the all-vehicle planes twice)."""
         kind = self.latency
+        if weights is None:
+            weights = self.edge_weights(class_names, edge_class, length_km)  # also checks classes and overflow
         if kind is LatencyKind.PAPER:
-            return EdgeLatency.of_weights(self.edge_weights(class_names, edge_class, length_km))
-        self.edge_weights(class_names, edge_class, length_km)  # the classes and the all-vehicle overflow check
+            return EdgeLatency.of_weights(weights)
         length = np.asarray(length_km, dtype=float)
         out = []
         for t in (0, 1):

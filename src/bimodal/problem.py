@@ -367,7 +367,7 @@ def build_problem(
                                    path_hessian=path_hessian, max_paths=max_paths)
     net = scenario.network
     weights = latency_model.edge_weights(net.class_names, net.edge_class, net.length_km)
-    latency = latency_model.edge_latency(net.class_names, net.edge_class, net.length_km)
+    latency = latency_model.edge_latency(net.class_names, net.edge_class, net.length_km, weights=weights)
     if not scenario.is_paper_case or layout is HubLinkLayout:
         return _build_operations_problem(scenario, latency_model, g, drones, form, weights, latency, t0,
                                          x_unit_veh_h)
