@@ -677,38 +677,6 @@ def import_osm(
           f"bimodal solve {target / 'scenario.toml'}")
 
 
-@import_app.command("osm")
-def import_osm(
-    file: Optional[Path] = typer.Argument(None, help="OSM XML (.osm), OSM PBF (.osm.pbf) or OSMnx GraphML (.graphml) file."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Folder to write (replaced whole; default: ./<name>-network)."),
-    place: Optional[str] = typer.Option(None, "--place", help="Fetch this place's drivable network from OpenStreetMap instead (needs a network connection)."),
-    name: Optional[str] = typer.Option(None, "--name", help="Network and scenario name (default: the file's stem)."),
-    parcels_h: float = typer.Option(10.0, "--parcels-h", help="ASSUMED demand at every node, parcels per hour."),
-    flow_share: float = typer.Option(0.3, "--flow-share", help="ASSUMED nominal flow on every link, share of its capacity."),
-) -> None:
-    """Build a scenario network from OpenStreetMap: GMNS node.csv, link.csv and a scenario.toml for bimodal solve."""
-    from .osm import THREE_LANE_ABOVE_VEH_H, check_assumptions, check_out_dir, default_folder, read_osm, write_scenario
-
-    target = out if out is not None else default_folder(file, place)
-    check_assumptions(parcels_h, flow_share)  # before the work: bad options fail now, not after the read
-    check_out_dir(target)
-    net = read_osm(file, place=place, name=name)
-    write_scenario(net, target, parcels_per_node_h=parcels_h, flow_share=flow_share)
-    dropped = ", ".join(f"{k} x{n}" for k, n in sorted(net.tags_dropped.items(), key=lambda kv: -kv[1]))
-    n3 = int(net.road_class.sum())
-    print(f"read {net.source}: {net.ways_read:,} ways, {net.drivable_ways:,} drivable"
-          + (f" (dropped: {dropped})" if dropped else ""))
-    print(f"network: {net.n_nodes:,} nodes, {net.n_links:,} links, the largest strongly connected component "
-          f"(dropped {net.dropped_nodes:,} nodes and {net.dropped_links:,} links outside it, "
-          f"{net.self_loops_dropped:,} self-loops)")
-    print(f"road classes: {net.n_links - n3:,} two-lane, {n3:,} three-lane (capacity above "
-          f"{THREE_LANE_ABOVE_VEH_H:,.0f} veh/h is three-lane)")
-    print(f"ASSUMPTION: nominal flows {100 * flow_share:g} % of capacity, demand {parcels_h:g} parcels/h at every "
-          "node (OSM has neither); edit scenario.toml")
-    print(f"wrote {target}/ (node.csv, link.csv, config.csv, scenario.toml); plan it: "
-          f"bimodal solve {target / 'scenario.toml'}")
-
-
 # typer >= 0.20 raises its vendored click's exceptions (typer._click), older typers click's
 # own: catch both, found through a class typer exports
 _CLICK_ERRORS = tuple({c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException"} | {click.ClickException})

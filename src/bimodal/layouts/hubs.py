@@ -183,7 +183,7 @@ def decompose_from_hubs(network: RoadNetwork, hub_nodes: np.ndarray, x: np.ndarr
     from ..paths import PathSet
 
     net = network
-    n, m_e = net.n_nodes, net.n_edges
+    n = net.n_nodes
     net_out = -(net.incidence @ x)  # outflow - inflow
     t = np.maximum(net_out[hub_nodes], 0.0)
     s = n  # super-source
