@@ -1,8 +1,10 @@
-"""The explorer in a real browser: Debian's headless Chromium driven through chromedriver.
+"""The explorer in a real browser: headless Chromium driven by Playwright.
 
-Skipped (with the reason) where Chromium or chromedriver is missing: ``.ci/run`` installs
-Debian's ``chromium`` and ``chromium-driver`` before the tests. Screenshots of each state are
-kept in the test's tmp_path (and copied to $BIMODAL_SCREENSHOTS if set).
+The browser is the system's Chromium where there is one (``chromium``, ``chromium-browser`` or
+``google-chrome`` on PATH; ``.ci/run`` installs Debian's ``chromium``), else Playwright's own
+build, which ``python -m playwright install chromium`` downloads once (nothing is downloaded at
+test time). Without either, the tests skip and say so. A screenshot of each state is kept as
+a PNG in $BIMODAL_TEST_ARTIFACTS if set, else in the test's tmp_path (the path is printed).
 """
 
 from __future__ import annotations
@@ -18,42 +20,57 @@ import numpy as np
 import pytest
 
 pytest.importorskip("bokeh")
-webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (pip install -e '.[test]')")
-
-from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
 
 from bimodal import default_latency_model, load_scenario, plan  # noqa: E402
 from bimodal.errors import BimodalError  # noqa: E402
 from bimodal.explorer.server import ExplorerServer, build_app, free_port, load_target  # noqa: E402
 from tile_server import tile_server  # noqa: E402,F401  (the fixture)
 
-os.environ.setdefault("SE_AVOID_STATS", "true")  # Selenium Manager (not used: the driver is given) sends nothing
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-DRIVER = shutil.which("chromedriver")
-if not (CHROMIUM and DRIVER):
-    pytest.skip(f"browser tests need Debian's chromium and chromium-driver (found chromium={CHROMIUM}, "
-                f"chromedriver={DRIVER}); apt-get install chromium chromium-driver", allow_module_level=True)
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run", "--disable-default-apps", "--disable-extensions"]
 
 DOC = "Bokeh.documents[0]"
 
+# what each page logged since it was last opened: console errors, uncaught exceptions, hosts asked
+_LOGS: dict[int, dict] = {}
+
+
+def _watch(page):
+    """Record the page's console errors, uncaught exceptions and the hosts it sends requests to."""
+    log = _LOGS[id(page)] = {"errors": [], "hosts": set()}
+
+    def host(url: str) -> None:
+        u = urlparse(url)
+        if u.scheme in ("http", "https", "ws", "wss"):
+            log["hosts"].add(u.hostname)
+
+    page.on("console", lambda m: m.type == "error" and log["errors"].append(f"console: {m.text} ({m.location})"))
+    page.on("pageerror", lambda e: log["errors"].append(f"pageerror: {e}"))
+    page.on("request", lambda r: host(r.url))
+    page.on("websocket", lambda w: host(w.url))
+    page.set_default_timeout(60_000)
+    page.set_default_navigation_timeout(120_000)
+    return page
+
 
 @pytest.fixture(scope="module")
-def browser(tmp_path_factory):
-    from selenium.webdriver.chrome.service import Service
-
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    profile = tmp_path_factory.mktemp("chromium-profile")
-    for a in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-              "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-default-apps",
-              "--disable-extensions", f"--user-data-dir={profile}", "--window-size=1400,1000"):
-        opts.add_argument(a)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL", "performance": "ALL"})
-    drv = webdriver.Chrome(service=Service(DRIVER), options=opts)
-    drv.set_script_timeout(60)
-    drv.set_page_load_timeout(120)
-    yield drv
-    drv.quit()
+def browser():
+    pw = sync_api.sync_playwright().start()
+    try:
+        if CHROMIUM is None and not Path(pw.chromium.executable_path).exists():
+            pytest.skip("browser tests need Chromium: none on PATH (chromium, chromium-browser, google-chrome; "
+                        "apt-get install chromium) and Playwright's own is not installed "
+                        "(python -m playwright install chromium)")
+        chromium = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        print(f"\nbrowser: {CHROMIUM or pw.chromium.executable_path} (Chromium {chromium.version})")
+        context = chromium.new_context(viewport={"width": 1400, "height": 1000}, accept_downloads=True)
+        yield _watch(context.new_page())
+        context.close()
+        chromium.close()
+    finally:
+        pw.stop()
 
 
 def _serve(name, networks_dir, **kw):
@@ -61,14 +78,21 @@ def _serve(name, networks_dir, **kw):
     return ExplorerServer(app, port=free_port()).start_in_thread()
 
 
-def _js(drv, expr):
-    return drv.execute_script(f"return {expr}")
+def _js(page, expr):
+    return page.evaluate(f"() => ({expr})")
 
 
-def _wait(drv, expr, timeout=90.0, what=""):
+def _run(page, statements: str) -> None:
+    page.evaluate(f"() => {{ {statements}; }}")
+
+
+def _wait(page, expr, timeout=90.0, what=""):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        v = _js(drv, expr)
+        try:
+            v = _js(page, expr)
+        except sync_api.Error:       # the page is navigating: its old context is gone
+            v = None
         if v:
             return v
         time.sleep(0.05)
@@ -79,51 +103,50 @@ def _model(name, attr="text"):
     return f"{DOC}.get_model_by_name('{name}').{attr}"
 
 
-def _open(drv, url):
-    drv.get("about:blank")
-    drv.get_log("browser")
-    drv.get_log("performance")
-    drv.get(url)
-    _wait(drv, f"window.Bokeh && Bokeh.documents.length > 0 && {DOC}.get_model_by_name('metrics') != null",
+def _open(page, url):
+    page.goto("about:blank")
+    _LOGS[id(page)]["errors"].clear()
+    _LOGS[id(page)]["hosts"].clear()
+    page.goto(url)
+    _wait(page, f"window.Bokeh && Bokeh.documents.length > 0 && {DOC}.get_model_by_name('metrics') != null",
           what="the page's Bokeh document")
     # rendered: the map's canvas exists in the page (inside Bokeh's shadow roots)
-    _wait(drv, "(() => { const walk = (r) => { for (const el of r.querySelectorAll('*')) { "
-               "if (el.tagName === 'CANVAS' && el.width > 100) return true; "
-               "if (el.shadowRoot && walk(el.shadowRoot)) return true; } return false; }; return walk(document); })()",
+    _wait(page, "(() => { const walk = (r) => { for (const el of r.querySelectorAll('*')) { "
+                "if (el.tagName === 'CANVAS' && el.width > 100) return true; "
+                "if (el.shadowRoot && walk(el.shadowRoot)) return true; } return false; }; return walk(document); })()",
           what="a drawn canvas")
 
 
-def _page_text(drv) -> str:
+def _page_text(page) -> str:
     """The visible text of the page, through Bokeh's shadow roots."""
-    return _js(drv, "(() => { let out = []; const walk = (r) => { for (const el of r.querySelectorAll('*')) { "
-                    "if (el.shadowRoot) walk(el.shadowRoot); if (el.children.length === 0 && el.textContent) "
-                    "out.push(el.textContent); } }; walk(document); return out.join('\\n'); })()")
+    return _js(page, "(() => { let out = []; const walk = (r) => { for (const el of r.querySelectorAll('*')) { "
+                     "if (el.shadowRoot) walk(el.shadowRoot); if (el.children.length === 0 && el.textContent) "
+                     "out.push(el.textContent); } }; walk(document); return out.join('\\n'); })()")
 
 
-def _hover(drv, x: float, y: float) -> str:
+def _hover(page, x: float, y: float) -> str:
     """Move the mouse to the map's data point (x, y) (km) and return the page's text there after."""
-    pos = drv.execute_script("""
+    pos = page.evaluate("""([x, y]) => {
       const idx = Bokeh.index; const roots = idx instanceof Map ? [...idx.values()] : Object.values(idx);
       const find = (w) => { if (w.model && w.model.name === 'map') return w;
                             for (const c of (w.child_views || [])) { const r = find(c); if (r) return r; } return null; };
       let pv = null; for (const r of roots) { pv = find(r); if (pv) break; }
       const b = pv.canvas_view.el.getBoundingClientRect();
-      return [b.left + pv.frame.x_scale.compute(arguments[0]), b.top + pv.frame.y_scale.compute(arguments[1])];
-    """, float(x), float(y))
-    ActionChains(drv).move_to_element_with_offset(drv.find_element("tag name", "body"), 0, 0).perform()
-    body = drv.find_element("tag name", "body").rect
-    ActionChains(drv).move_to_element_with_offset(drv.find_element("tag name", "body"),
-                                                  int(pos[0] - body["width"] / 2), int(pos[1] - body["height"] / 2)).perform()
+      return [b.left + pv.frame.x_scale.compute(x), b.top + pv.frame.y_scale.compute(y)];
+    }""", [float(x), float(y)])
+    page.mouse.move(0, 0)
+    page.mouse.move(pos[0], pos[1])
     time.sleep(0.5)
-    return _page_text(drv)
+    return _page_text(page)
 
 
-def _shot(drv, path: Path) -> Path:
-    drv.save_screenshot(str(path))
-    keep = os.environ.get("BIMODAL_SCREENSHOTS")
+def _shot(page, path: Path) -> Path:
+    keep = os.environ.get("BIMODAL_TEST_ARTIFACTS")
     if keep:
         Path(keep).mkdir(parents=True, exist_ok=True)
-        shutil.copy(path, Path(keep) / path.name)
+        path = Path(keep) / path.name
+    page.screenshot(path=str(path))
+    print(f"screenshot: {path}")
     return path
 
 
@@ -139,19 +162,12 @@ def _assert_png_not_blank(path: Path) -> None:
     assert (img.std(axis=(0, 1)) > 10).all()
 
 
-def _console_errors(drv) -> list[str]:
-    return [e["message"] for e in drv.get_log("browser") if e["level"] == "SEVERE"]
+def _console_errors(page) -> list[str]:
+    return list(_LOGS[id(page)]["errors"])
 
 
-def _requested_hosts(drv) -> set[str]:
-    hosts = set()
-    for e in drv.get_log("performance"):
-        msg = json.loads(e["message"])["message"]
-        if msg.get("method") == "Network.requestWillBeSent":
-            u = urlparse(msg["params"]["request"]["url"])
-            if u.scheme in ("http", "https", "ws", "wss"):
-                hosts.add(u.hostname)
-    return hosts
+def _requested_hosts(page) -> set[str]:
+    return set(_LOGS[id(page)]["hosts"])
 
 
 def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
@@ -186,18 +202,25 @@ def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
         text = _hover(browser, mid[0], mid[1])
         assert f"{srv.app.first_plan.x_veh_h[e]:,.1f} veh/h" in text and " km)" in text
         _shot(browser, tmp_path / "explore_sioux_falls_hover.png")
-        ActionChains(browser).move_to_element_with_offset(browser.find_element("tag name", "body"), -600, -400).perform()
+        body = browser.locator("body").bounding_box()            # off the map, as before: no hover tool shown
+        browser.mouse.move(body["x"] + body["width"] / 2 - 600, body["y"] + body["height"] / 2 - 400)
         before = _js(browser, _model("metrics"))
         p05 = plan(sc, model, gamma=0.5, drones=True)
         assert f"{p05.metrics.parcel_latency_min:.4f} min" in before
         _assert_png_not_blank(_shot(browser, tmp_path / "explore_sioux_falls_start.png"))
 
         # drag the gamma slider with the mouse: it re-plans as it moves and ends on the last position
-        handle = _js(browser, "(() => { const out = []; const walk = (r) => { for (const el of r.querySelectorAll('*')) "
-                              "{ if (el.classList && el.classList.contains('noUi-handle')) out.push(el); "
-                              "if (el.shadowRoot) walk(el.shadowRoot); } }; walk(document); return out; })()")[0]
-        ActionChains(browser).click_and_hold(handle).move_by_offset(25, 0).move_by_offset(25, 0) \
-            .move_by_offset(20, 0).release().perform()
+        handle = browser.evaluate_handle("() => { const out = []; const walk = (r) => { for (const el of "
+                                         "r.querySelectorAll('*')) { if (el.classList && el.classList.contains("
+                                         "'noUi-handle')) out.push(el); if (el.shadowRoot) walk(el.shadowRoot); } }; "
+                                         "walk(document); return out[0]; }").as_element()
+        box = handle.bounding_box()
+        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        browser.mouse.move(cx, cy)
+        browser.mouse.down()
+        for dx in (25, 50, 70):
+            browser.mouse.move(cx + dx, cy)
+        browser.mouse.up()
         dragged = _js(browser, _model("gamma", "value"))
         assert 0.6 <= dragged <= 0.8
         want = plan(sc, model, gamma=dragged, drones=True)
@@ -209,7 +232,7 @@ def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
         # set the gamma slider: the readout becomes exactly what the API gives for that gamma
         want = plan(sc, model, gamma=0.9, drones=True)
         t0 = time.perf_counter()
-        browser.execute_script(f"{_model('gamma', 'value')} = 0.9")
+        _run(browser, f"{_model('gamma', 'value')} = 0.9")
         _wait(browser, f"{_model('metrics')} !== {json.dumps(before)}", what="new metrics")
         seconds = time.perf_counter() - t0
         after = _js(browser, _model("metrics"))
@@ -224,8 +247,7 @@ def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
 
         # a download gives the API's plan for the current settings
         href = _js(browser, f"{_model('downloads')}.match(/href='([^']+plan.json[^']*)'/)[1]")
-        doc = json.loads(browser.execute_async_script(
-            "const done = arguments[arguments.length - 1]; fetch(arguments[0]).then(r => r.text()).then(done);", href))
+        doc = json.loads(browser.evaluate("(url) => fetch(url).then(r => r.text())", href))
         assert doc["schema"] == "bimodal.plan/1" and doc["gamma"] == 0.9
         assert doc["parcel_latency_min"] == want.metrics.parcel_latency_min
         np.testing.assert_allclose(doc["x_veh_h"], want.x_veh_h, rtol=1e-9, atol=1e-9)
@@ -233,7 +255,7 @@ def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
         # an infeasible budget shows the planner's message next to the controls; the plan stays
         with pytest.raises(BimodalError) as err:
             plan(sc, model, gamma=0.9, drones=True, budget_usd_h=0.0)
-        browser.execute_script(f"{_model('budget', 'value')} = 0")
+        _run(browser, f"{_model('budget', 'value')} = 0")
         msg = _wait(browser, f"{_model('message')}", what="the planner's message")
         assert msg == " ".join(str(err.value).split())
         assert _js(browser, _model("metrics")) == after
@@ -241,9 +263,9 @@ def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
         _assert_png_not_blank(_shot(browser, tmp_path / "explore_sioux_falls_infeasible.png"))
 
         # the colour switch and the drone switch
-        browser.execute_script(f"{_model('colour_by', 'active')} = 1")
+        _run(browser, f"{_model('colour_by', 'active')} = 1")
         _wait(browser, f"{_model('edge_colour_bar', 'title')}.startsWith('latency increase')", what="recolour")
-        browser.execute_script(f"{_model('budget', 'value')} = {sc.budget_usd_h}; {_model('drones', 'active')} = false")
+        _run(browser, f"{_model('budget', 'value')} = {sc.budget_usd_h}; {_model('drones', 'active')} = false")
         _wait(browser, f"{_model('metrics')}.includes('drones off')", what="the plan without drones")
         assert _js(browser, _model("message")) == ""
         _assert_png_not_blank(_shot(browser, tmp_path / "explore_sioux_falls_nodrones_latency.png"))
@@ -253,19 +275,19 @@ def test_sioux_falls_replans_in_the_browser(browser, networks_dir, tmp_path):
         assert hosts and hosts <= {"127.0.0.1"}, hosts        # nothing fetched from anywhere else
 
         # a second browser session starts from the scenario's settings, not from the first one's
-        first_tab = browser.current_window_handle
         mine = _js(browser, _model("metrics"))
-        browser.switch_to.new_window("tab")
+        tab = _watch(browser.context.new_page())
         try:
-            _open(browser, srv.url)
-            assert _js(browser, _model("gamma", "value")) == 0.5
-            assert _js(browser, _model("drones", "active")) is True
-            assert f"{p05.metrics.parcel_latency_min:.4f} min" in _js(browser, _model("metrics"))
-            browser.execute_script(f"{_model('gamma', 'value')} = 0.2")
-            _wait(browser, f"{_model('metrics')}.includes('gamma = 0.2,')", what="the second session's plan")
+            _open(tab, srv.url)
+            assert _js(tab, _model("gamma", "value")) == 0.5
+            assert _js(tab, _model("drones", "active")) is True
+            assert f"{p05.metrics.parcel_latency_min:.4f} min" in _js(tab, _model("metrics"))
+            _run(tab, f"{_model('gamma', 'value')} = 0.2")
+            _wait(tab, f"{_model('metrics')}.includes('gamma = 0.2,')", what="the second session's plan")
+            assert _console_errors(tab) == []
         finally:
-            browser.close()
-            browser.switch_to.window(first_tab)
+            tab.close()
+            _LOGS.pop(id(tab), None)
         assert _js(browser, _model("metrics")) == mine      # the first session did not move
         assert len(srv.app.sessions) >= 2
     finally:
@@ -293,7 +315,7 @@ def test_each_scenario_loads_draws_every_edge_and_replans(browser, networks_dir,
         before = _js(browser, _model("metrics"))
         t0 = time.perf_counter()
         # as a release of the slider does (large networks re-plan on release, small ones as it moves)
-        browser.execute_script(f"{_model('gamma', 'value')} = 0.8; {_model('gamma', 'value_throttled')} = 0.8")
+        _run(browser, f"{_model('gamma', 'value')} = 0.8; {_model('gamma', 'value_throttled')} = 0.8")
         _wait(browser, f"{_model('metrics')} !== {json.dumps(before)}", what="new metrics")
         SPEED[name] = seconds = time.perf_counter() - t0
         assert f"{want.metrics.parcel_latency_min:.4f} min" in _js(browser, _model("metrics"))
@@ -321,17 +343,18 @@ def test_the_static_plan_page_loads_from_disk_with_no_network(browser, networks_
     assert drawn == 3 * sc.network.n_edges
     assert f"{p.metrics.parcel_latency_min:.4f} min" in _page_text(browser)
     # the colour switch runs in the page (no server)
-    browser.execute_script(f"{_model('colour_by', 'active')} = 1")
+    _run(browser, f"{_model('colour_by', 'active')} = 1")
     _wait(browser, f"{_model('edge_colour_bar', 'title')}.startsWith('latency increase')", what="recolour")
     _assert_png_not_blank(_shot(browser, tmp_path / "static_sioux_falls_hubs.png"))
     assert _console_errors(browser) == []
     assert _requested_hosts(browser) == set()             # nothing fetched over the network
 
 
-def _click(drv, x: float, y: float) -> None:
+def _click(page, x: float, y: float) -> None:
     """Click the map at its data point (x, y) (km)."""
-    _hover(drv, x, y)
-    ActionChains(drv).click().perform()
+    _hover(page, x, y)
+    page.mouse.down()
+    page.mouse.up()
 
 
 def test_clicking_a_node_makes_it_a_hub_and_fleets_replan(browser, networks_dir, tmp_path):
@@ -350,13 +373,13 @@ def test_clicking_a_node_makes_it_a_hub_and_fleets_replan(browser, networks_dir,
         _shot(browser, tmp_path / "explore_hubs_clicked.png")
         # every fleet 0: the planner's message appears under the fleet control
         for h in (9, 1, 12, 14):     # one hub at a time, each step seen by the server before the next
-            browser.execute_script(f"{_model('fleet_hub', 'value')} = '{h}'")
+            _run(browser, f"{_model('fleet_hub', 'value')} = '{h}'")
             want_active = [j for j, f in enumerate(v.ops.fleets[h]) if not np.isfinite(f)]
             _wait(browser, f"JSON.stringify({_model('fleet_unlimited', 'active')}) === '{json.dumps(want_active)}'",
                   what=f"hub {h}'s fleets in the controls")
-            browser.execute_script(f"{_model('fleet_unlimited', 'active')} = []")
+            _run(browser, f"{_model('fleet_unlimited', 'active')} = []")
             _wait_py(lambda: all(np.isfinite(v.ops.fleets[h])), what="the limits on")
-            browser.execute_script(f"{_model('truck_fleet', 'value')} = 0; {_model('drone_fleet', 'value')} = 0")
+            _run(browser, f"{_model('truck_fleet', 'value')} = 0; {_model('drone_fleet', 'value')} = 0")
             _wait_py(lambda: v.ops.fleets[h] == [0.0, 0.0], what=f"hub {h}'s fleets at 0")
         msg = _wait(browser, f"{_model('message')}.includes('truck fleets carry at most 0 parcels/h') && "
                              f"{_model('message')}", what="the planner's message")
@@ -402,13 +425,13 @@ def test_a_served_folder_switches_files_on_the_page_and_shows_refusals(browser, 
         _open(browser, srv.url)
         assert _js(browser, _model("file", "options")) == ["example.toml", rel]
         assert _js(browser, _model("file", "value")) == "example.toml"
-        browser.execute_script(f"{_model('file', 'value')} = {json.dumps(rel)}")
+        _run(browser, f"{_model('file', 'value')} = {json.dumps(rel)}")
         _wait(browser, f"window.location.search.includes('plans') && window.Bokeh && Bokeh.documents.length > 0 && "
                        f"{DOC}.get_model_by_name('metrics') != null && {_model('metrics')}.includes('drones off')",
               what="the plan's page")
         assert f"{want.metrics.parcel_latency_min:.4f} min" in _js(browser, _model("metrics"))
         assert _console_errors(browser) == []
-        browser.get(srv.url + "?file=../../etc/passwd.toml")
+        browser.goto(srv.url + "?file=../../etc/passwd.toml")
         msg = _wait(browser, f"window.Bokeh && Bokeh.documents.length > 0 && {_model('message')}", what="the refusal")
         assert "refused: " in msg and "in the name; only files inside the served folder" in msg
         assert _js(browser, _model("file", "value")) == ""
@@ -459,7 +482,7 @@ def test_the_installed_command_serves_a_page_that_replans_in_its_solver_process(
         assert f"http://127.0.0.1:{port}/" in proc.stdout.readline()
         _open(browser, f"http://127.0.0.1:{port}/")
         want = plan(load_scenario("sioux-falls", data_dir=networks_dir), default_latency_model(), gamma=0.3)
-        browser.execute_script(f"{_model('gamma', 'value')} = 0.3")
+        _run(browser, f"{_model('gamma', 'value')} = 0.3")
         _wait(browser, f"{_model('metrics')}.includes('gamma = 0.3,')", what="the plan at gamma 0.3")
         assert f"{want.metrics.parcel_latency_min:.4f} min" in _js(browser, _model("metrics"))
         assert _console_errors(browser) == []
