@@ -7,8 +7,8 @@
 #    the planner's default before issue 13): the six Sioux Falls plans (gamma 0, 1/2, 1 with
 #    and without drones), every stage of study.sh (links mode 5 seeds, signals, priority),
 #    with the per-type default of commit 562c91a compared on the same simulations;
-# 2. the per-type default (commit 562c91a): its gamma = 1/2 drones plan, 5 seeds, links
-#    mode, with the paper's model compared; reports in docs/validation/per-type/;
+# 2. the per-type default (commit 562c91a): its gamma = 1/2 drones plan, then its six plans,
+#    5 seeds, links mode, with the paper's model compared; reports in docs/validation/per-type/;
 # 3. the tables of docs/validation.md (summarise.py).
 set -eu
 cd "$(dirname "$0")/../.."
@@ -19,7 +19,7 @@ TYPED=$CACHE/models/default-562c91a.json
 [ -f "$PAPER" ] || git show 707a6ab:src/bimodal/data/latency-model.json > "$PAPER"
 [ -f "$TYPED" ] || git show 562c91a:src/bimodal/data/latency-model.json > "$TYPED"
 COMPARE=$TYPED sh docs/validation/study.sh "$CACHE" --latency-model "$PAPER"
-COMPARE=$PAPER STAGES=one-plan PLANS=$CACHE/plans-per-type REPORTS=docs/validation/per-type \
+COMPARE=$PAPER STAGES="one-plan links" PLANS=$CACHE/plans-per-type REPORTS=docs/validation/per-type \
     sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED"
 .venv/bin/python docs/validation/summarise.py docs/validation links signals priority
-.venv/bin/python docs/validation/summarise.py docs/validation/per-type one-plan
+.venv/bin/python docs/validation/summarise.py docs/validation/per-type one-plan links
