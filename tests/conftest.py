@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -147,3 +150,35 @@ def check_plan(p):
     inner = np.ones(ps.edges.size, dtype=bool)
     inner[ps.indptr[:-1]] = False
     assert np.all(net.through[net.tail[ps.edges[inner]]])
+
+
+# ------------------------------------------------------------------------------ TOML writing
+def _toml_key(k) -> str:
+    k = str(k)
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(v)
+
+
+def to_toml(data: dict, prefix: str = "") -> str:
+    """A TOML document of ``data`` (tables as [sections], everything else inline), for tests
+    that write scenario files (test_scenario, test_input_fuzz)."""
+    lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{prefix}{_toml_key(k)}]", to_toml(v, f"{prefix}{_toml_key(k)}.").rstrip("\n")]
+    return "\n".join(lines) + "\n"

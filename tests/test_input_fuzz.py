@@ -41,6 +41,8 @@ from bimodal.scenario import load_scenario, scenario_from_dict
 from bimodal.solvers.qp import FOUND_STATUSES
 from bimodal.tntp import load_tntp
 
+from conftest import to_toml
+
 DATA = Path(__file__).resolve().parent / "data"
 SCENARIO_DATA = DATA / "scenario"
 MODEL_FILE = DATA / "latency" / "good_model.json"
@@ -98,36 +100,6 @@ def _cli(args: list[str], capsys) -> int:
         lines = err.strip("\n").split("\n")
         assert len(lines) == 1 and lines[0].startswith("error: ") and len(lines[0]) > 8, err
     return rc
-
-
-# ------------------------------------------------------------------------------ TOML writing
-def _key(k: str) -> str:
-    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
-
-
-def _value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{_key(str(k))} = {_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(v)
-
-
-def to_toml(data: dict) -> str:
-    """A TOML document of ``data`` (top-level tables as [sections], the rest inline)."""
-    lines = [f"{_key(k)} = {_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
-    for k, v in data.items():
-        if isinstance(v, dict):
-            lines += ["", f"[{_key(k)}]"] + [f"{_key(str(kk))} = {_value(x)}" for kk, x in v.items()]
-    return "\n".join(lines) + "\n"
 
 
 # ------------------------------------------------------------------------------ mutations

@@ -24,39 +24,11 @@ from bimodal.errors import InputError
 from bimodal.network import great_circle_km, thaw
 from bimodal.scenario import Scenario, builtin_scenarios, load_scenario, scenario_from_dict
 
+from conftest import to_toml
+
 DATA = Path(__file__).resolve().parent / "data" / "scenario"
 KNOWN_BUILTINS = ("anaheim", "chicago-regional", "chicago-sketch", "example", "sioux-falls", "sioux-falls-length-column")
 BUILTINS = tuple(builtin_scenarios())  # every shipped file is checked, including ones added later
-
-
-# ------------------------------------------------------------------------------ TOML writing
-def _key(k: str) -> str:
-    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
-
-
-def _value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(v)
-
-
-def to_toml(data: dict, prefix: str = "") -> str:
-    """A TOML document of ``data`` (tables as [sections], everything else inline)."""
-    lines = [f"{_key(k)} = {_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
-    for k, v in data.items():
-        if isinstance(v, dict):
-            lines += ["", f"[{prefix}{_key(k)}]", to_toml(v, f"{prefix}{_key(k)}.")]
-    return "\n".join(lines)
 
 
 def base(name: str) -> dict:
