@@ -2,24 +2,15 @@
 
 from __future__ import annotations
 
-import json
 
 import pytest
 
 from bimodal.validation import validate
+from val_scenarios import stable
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
 SHORT = dict(warmup_min=1.0, measure_min=3.0, drain_max_min=3.0)
-
-
-def _stable(doc: dict) -> dict:
-    d = json.loads(json.dumps(doc))
-    for p in d["plans"]:
-        for s in p["seeds"]:
-            s.pop("sumo_wall_s")
-            s.pop("sumo_cpu_s")
-    return d
 
 
 def test_dask_equals_local(tmp_path):
@@ -31,5 +22,5 @@ def test_dask_equals_local(tmp_path):
         remote = validate("example", gammas=[0.5], drones=True, seeds=2, scheduler=client, cache_dir=tmp_path / "b",
                           progress=False, **SHORT)
     assert remote.n_simulated == 2
-    assert _stable(remote.document) == _stable(local.document)
+    assert stable(remote.document) == stable(local.document)
     assert len(list((tmp_path / "b").glob("validation/*/seed-*.json"))) == 2

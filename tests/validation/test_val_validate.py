@@ -9,20 +9,11 @@ import pytest
 from bimodal.cli import main
 from bimodal.errors import InputError
 from bimodal.validation import ValidationCacheError, validate
+from val_scenarios import stable
 
 pytestmark = pytest.mark.sumo
 
 SHORT = dict(warmup_min=2.0, measure_min=5.0, drain_max_min=5.0)
-
-
-def _stable(doc: dict) -> dict:
-    """The document without SUMO's wall times."""
-    d = json.loads(json.dumps(doc))
-    for p in d["plans"]:
-        for s in p["seeds"]:
-            s.pop("sumo_wall_s")
-            s.pop("sumo_cpu_s")
-    return d
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +55,7 @@ def test_resume_resimulates_only_the_missing_seed(example_run, tmp_path):
                      out=tmp_path / "out", progress=False, **SHORT)
     assert again.n_simulated == 1 and again.n_cached == 1
     assert recs[0].read_bytes() == kept and recs[1].is_file()
-    assert _stable(again.document) == _stable(res.document)  # the resumed run equals the uninterrupted one
+    assert stable(again.document) == stable(res.document)  # the resumed run equals the uninterrupted one
 
 
 def test_cache_refuses_damaged_and_foreign_records(example_run, tmp_path):
@@ -94,7 +85,7 @@ def test_cli_json_and_plan_file_from_the_cache(example_run, tmp_path, capsys):
              "--cache", str(base / "cache"), "--no-progress"]
     assert main(["validate", "example", "--gamma", "0.5", "--drones", "--json", *flags]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert _stable(doc)["plans"] == _stable(res.document)["plans"]
+    assert stable(doc)["plans"] == stable(res.document)["plans"]
     # the same plan written by solve and read back: the same set-up, served from the cache
     res.plans[0].write(tmp_path, stem="p")
     assert main(["validate", str(tmp_path / "p.json"), *flags]) == 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -62,3 +63,13 @@ def line_setup(folder: Path, *, car_veh_h: float, truck_veh_h: float, settings: 
     return SeedSetup("line", str(net.path), net.content_hash, net.edge_ids, net.length_m, bg.routes,
                      (float(car_veh_h),), ((0, 1),) if truck_veh_h > 0 else (),
                      (float(truck_veh_h),) if truck_veh_h > 0 else (), settings)
+
+
+def stable(doc: dict) -> dict:
+    """A validation document without SUMO's wall and CPU times (what differs run to run)."""
+    d = json.loads(json.dumps(doc))
+    for p in d["plans"]:
+        for s in p["seeds"]:
+            s.pop("sumo_wall_s")
+            s.pop("sumo_cpu_s")
+    return d
