@@ -300,23 +300,6 @@ def test_reported_residuals_are_the_certificate():
     assert "certificate passed" in sol.backend_status
 
 
-def test_without_qdldl_superlu_gives_the_same_optimum(monkeypatch):
-    import bimodal.strategies.network as network
-
-    prob = build_problem(load_scenario("sioux-falls"), default_latency_model().with_latency("paper"), gamma=0.5, formulation="link")
-    with_qdldl = solve_network(prob)
-    original = network._Factor.__init__
-
-    def no_qdldl(self):
-        original(self)
-        self.qdldl = None
-
-    monkeypatch.setattr(network._Factor, "__init__", no_qdldl)
-    without = solve_network(prob)
-    assert without.status == "optimal"
-    assert without.objective == pytest.approx(with_qdldl.objective, rel=1e-9)
-
-
 # ---------------------------------------------------------------------------- warm start (sweeps)
 def _hint_of(prob, sol):
     x = np.zeros(prob.scenario.network.n_edges)

@@ -44,13 +44,12 @@ from __future__ import annotations
 
 import dataclasses
 import time
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
+from .._cholesky import SPDFactor
 from ..layouts import LinkLayout
 from ..problem import DeliveryProblem
 from ..solvers import QP, QPSolution
@@ -229,52 +228,6 @@ def certificate(qp: QP, z: np.ndarray, dual_eq: np.ndarray | None, dual_ineq: np
 # --------------------------------------------------------------------------------------
 
 
-class _Factor:
-    """Factorise and solve symmetric positive definite systems given by their upper triangle.
-
-    QDLDL (the ``network`` extra: ``pip install bimodal[network]``) does its AMD ordering
-    and symbolic analysis on the first matrix and only refactorises the numbers of later
-    ones of the same pattern (the interior point's normal matrices); without it, or if it
-    meets a zero pivot, SuperLU (symmetric mode) factorises the full matrix.
-    """
-
-    def __init__(self) -> None:
-        self.solver = None
-        self.lu = None
-        try:
-            import qdldl
-        except ImportError:  # pragma: no cover - depends on the extra
-            qdldl = None
-        self.qdldl = qdldl
-
-    def factor(self, M_upper: sp.csc_matrix) -> bool:
-        """Factorise ``M`` (its upper triangle, CSC); False if it is singular."""
-        self.lu = None
-        if self.qdldl is not None:
-            try:
-                if self.solver is None:
-                    self.solver = self.qdldl.Solver(M_upper, upper=True)
-                else:
-                    self.solver.update(M_upper, upper=True)
-                return True
-            except Exception:  # noqa: BLE001 - a zero pivot: SuperLU with pivoting below
-                self.solver = None
-        full = (M_upper + M_upper.T - sp.diags(M_upper.diagonal())).tocsc()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                self.lu = spla.splu(full, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                    options=dict(SymmetricMode=True))
-            except RuntimeError:
-                return False
-        return True
-
-    def solve(self, rhs: np.ndarray) -> np.ndarray:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            return self.lu.solve(rhs) if self.lu is not None else self.solver.solve(rhs)
-
-
 def _upper_pattern(rows: np.ndarray, cols: np.ndarray, n: int):
     """The CSC pattern of the upper triangle of the symmetric entries (rows, cols): each entry's slot.
 
@@ -391,7 +344,7 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
     # analysis is shared), flows floored at 1/sqrt(|E|) and arrivals kept inside (0.1, 0.9)
     # cap; multipliers one. 21 instead of 26 iterations on Chicago regional, 17 instead of
     # 24 on the 40k grid, than starting from uniform flows.
-    fac = _Factor()
+    fac = SPDFactor()
     reg = 1e-13 * (1.0 + float(np.median(N.unit ** 2 / N.p))) if L.ne else 1e-13
     if not fac.factor(L.normal(np.ones(n), reg)):
         return _IPState(np.ones(n), np.zeros(L.m), np.ones(n), np.zeros(n)), 0, None
@@ -547,7 +500,7 @@ def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: 
         slot, indices, indptr, nnz = _upper_pattern(rows, cols, n)
         vals = np.concatenate([-g[both], diag])
         M = sp.csc_matrix((np.bincount(slot, weights=vals, minlength=nnz), indices, indptr), shape=(n, n))
-        fac = _Factor()
+        fac = SPDFactor()
         if not fac.factor(M):
             return None
         sol = fac.solve(rhs)
