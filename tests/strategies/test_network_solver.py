@@ -81,13 +81,20 @@ def test_equals_clarabel_on_every_builtin_scenario(name, gamma, drones):
 
 
 @pytest.mark.parametrize("name", OPERATIONS_CASES)
-def test_other_layouts_fall_back_to_clarabel_and_say_so(name):
+def test_several_hubs_in_the_link_form_solved_and_the_path_form_falls_back_to_clarabel(name):
     sc = load_scenario(name)
     m = default_latency_model().with_latency("paper")
     drones = not sc.drones_unavailable
     a = plan(sc, m, gamma=0.5, drones=drones, formulation="link", solver="network")
     b = plan(sc, m, gamma=0.5, drones=drones, formulation="link")
-    assert a.strategy.startswith("network (not for HubLinkLayout: clarabel) > ")
+    assert a.strategy == "network"  # (tests/strategies/test_network_hubs.py: the several-hub solver)
+    assert a.solver_runs[0].solver == "network"
+    assert a.qp_objective_h == pytest.approx(b.qp_objective_h, rel=OBJ_RTOL)
+    if sc.network.n_edges > 1000:
+        return  # (the path form from every hub: Sioux Falls is enough)
+    a = plan(sc, m, gamma=0.5, drones=drones, formulation="path", solver="network")
+    b = plan(sc, m, gamma=0.5, drones=drones, formulation="path")
+    assert a.strategy.startswith("network (not for HubPathLayout: clarabel) > ")
     assert a.solver_runs[0].solver == "clarabel"
     assert a.qp_objective_h == pytest.approx(b.qp_objective_h, rel=1e-9)
 
@@ -376,19 +383,21 @@ def test_auto_uses_the_network_solver_only_on_large_link_problems(monkeypatch):
     assert backend("auto").name == "clarabel"
 
 
-def test_auto_on_an_operations_layout_is_clarabel(monkeypatch):
+def test_auto_on_an_operations_layout_follows_the_edge_threshold(monkeypatch):
     import bimodal.strategies.network as network
 
     if not OPERATIONS_CASES:
         pytest.skip("no built-in scenario with real operations")
-    monkeypatch.setattr(network, "AUTO_MIN_EDGES", 0)
-    sc = load_scenario(OPERATIONS_CASES[0])
+    sc = min((load_scenario(n) for n in OPERATIONS_CASES), key=lambda s: s.network.n_edges)
     m = default_latency_model().with_latency("paper")
     drones = not sc.drones_unavailable
-    a = plan(sc, m, gamma=0.5, drones=drones, formulation="link", solver="auto")
     b = plan(sc, m, gamma=0.5, drones=drones, formulation="link")
-    assert "network" not in a.strategy
-    assert a.qp_objective_h == pytest.approx(b.qp_objective_h, rel=1e-9)
+    a = plan(sc, m, gamma=0.5, drones=drones, formulation="link", solver="auto")
+    assert sc.network.n_edges < network.AUTO_MIN_EDGES and "network" not in a.strategy
+    monkeypatch.setattr(network, "AUTO_MIN_EDGES", 0)
+    a = plan(sc, m, gamma=0.5, drones=drones, formulation="link", solver="auto")
+    assert a.strategy == "network"
+    assert a.qp_objective_h == pytest.approx(b.qp_objective_h, rel=OBJ_RTOL)
 
 
 def test_the_cli_accepts_auto():

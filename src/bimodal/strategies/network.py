@@ -51,6 +51,7 @@ import scipy.sparse as sp
 
 from .._cholesky import SPDFactor
 from ..layouts import LinkLayout
+from ..layouts.hubs import HubLinkLayout
 from ..problem import DeliveryProblem
 from ..solvers import QP, QPSolution
 from .base import Inner, SolveContext, Solved
@@ -101,6 +102,8 @@ class NetworkSolver:
 
 def handles(problem: DeliveryProblem) -> bool:
     """Whether the network solver solves ``problem`` itself (a link layout at gamma > 0, every p_e > 0)."""
+    if isinstance(problem.layout, HubLinkLayout):
+        return _handles_hubs(problem)
     if not (isinstance(problem.layout, LinkLayout) and problem.gamma > 0.0) or problem.qp.has_cones:
         return False
     ne = problem.layout.edges.size
@@ -709,6 +712,8 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
         residuals and gap from :func:`certificate`; ``dual_eq`` (= -pi), ``dual_ineq``
         (the budget row) and ``dual_bounds``.
     """
+    if isinstance(problem.layout, HubLinkLayout):
+        return _solve_hubs(problem, tol, verbose)  # (no sweep hint: the interior point from its start)
     t0 = time.perf_counter()
     N = _network_of(problem)
     qp = problem.qp
@@ -759,3 +764,228 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
                       backend_status=f"certificate {'passed' if cert.ok else 'failed'} "
                                      f"(relative {cert.relative[0]:.1e}, {cert.relative[1]:.1e}, "
                                      f"{cert.relative[2]:.1e}); " + "; ".join(how))
+
+
+# --------------------------------------------------------------------------------------
+# several hubs (SPEC section 8): a super-source, drone edges and the limit rows
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class _HubNet:
+    """What :func:`_interior_point` reads of a several-hub problem's network (as ``_Net``)."""
+
+    unit: float
+    p: np.ndarray       # P_ee of the edges (> 0)
+    cap: np.ndarray     # upper bounds of the bounded block (x[ne:ne + ny])
+
+
+class _HubLink:
+    """The several-hub link QP's operators on whole arrays (:class:`~bimodal.layouts.hubs.HubLinkLayout`).
+
+    Its z is ``[x_E / unit; t_H; y_V; a_D]``: a single-commodity flow from a super-source
+    that has no row (its edge into hub h is t_h), truck arrivals, drone parcels. All rows
+    become equalities ``A x = b`` over ``x = [z; s]`` with a slack ``s >= 0`` for every
+    payload, drone-fleet and budget row. The columns are reordered so that the edges come
+    first, then every variable with a finite upper bound (t_h under a truck fleet, y_v,
+    a_hv), then the rest (``perm``): the order :func:`_interior_point` expects.
+
+    The normal matrix ``A D^-1 A'``: over the conservation rows the edges' weighted graph
+    Laplacian, grounded at the super-source by the t_h (hub rows' diagonal), the arrivals
+    joining each node's row to its demand row, and the drone edges joining a demand row to
+    its payload, fleet and budget rows: the fleet and budget rows are the few dense rows and
+    columns (AMD orders them last). Its pattern is found once, from every column's pairs of
+    rows, and its values are one ``bincount`` per iteration.
+    """
+
+    def __init__(self, qp: QP, ne: int, unit: float) -> None:
+        nz, ni = qp.n, qp.n_ineq
+        self.nz, self.n_eq, self.n_ineq = nz, qp.n_eq, ni
+        ub_z = qp.ub_full
+        bounded = np.flatnonzero(np.isfinite(ub_z[ne:])) + ne
+        free = np.flatnonzero(~np.isfinite(ub_z[ne:])) + ne
+        self.perm = np.concatenate([np.arange(ne), bounded, free, nz + np.arange(ni)])
+        self.ne, self.ny = ne, bounded.size
+        self.n = nz + ni
+        self.m = qp.n_eq + ni
+        blocks = [[qp.A_eq, sp.csr_matrix((qp.n_eq, ni))]] if qp.n_eq else []
+        if ni:
+            blocks.append([qp.A_ineq, sp.identity(ni, format="csr")])
+        A = sp.bmat(blocks, format="csc")[:, self.perm]
+        A.sort_indices()
+        self._A, self._AT = A.tocsr(), A.T.tocsr()
+        self.b = np.concatenate([qp.b_eq if qp.n_eq else np.zeros(0), qp.b_ineq if ni else np.zeros(0)])
+        self.c = np.append(qp.q, np.zeros(ni))[self.perm]
+        self.pd = np.append(qp.P.diagonal(), np.zeros(ni))[self.perm]
+        self.ub = np.append(ub_z, np.full(ni, np.inf))[self.perm]
+        self.fu = np.isfinite(self.ub)
+        self.N = _HubNet(unit=unit, p=self.pd[:ne].copy(), cap=self.ub[ne:ne + self.ny].copy())
+        # the normal matrix's pattern: every pair of rows that a column joins (columns grouped
+        # by their number of entries: 2 for an edge, up to 5 for a drone edge)
+        counts = np.diff(A.indptr)
+        rows, cols, prod, var = [np.arange(self.m)], [np.arange(self.m)], [np.zeros(self.m)], [np.zeros(self.m, int)]
+        for k in np.unique(counts[counts > 0]):
+            js = np.flatnonzero(counts == k)
+            at = A.indptr[js][:, None] + np.arange(k)
+            R, V = A.indices[at], A.data[at]
+            ia, ib = np.triu_indices(k)
+            rows.append(R[:, ia].ravel())
+            cols.append(R[:, ib].ravel())
+            prod.append((V[:, ia] * V[:, ib]).ravel())
+            var.append(np.repeat(js, ia.size))
+        self._slot, self._indices, self._indptr, self._nnz = _upper_pattern(
+            np.concatenate(rows), np.concatenate(cols), self.m)
+        self._diag_slot = self._slot[:self.m]
+        self._prod = np.concatenate(prod)
+        self._var = np.concatenate(var)
+
+    def A(self, x: np.ndarray) -> np.ndarray:
+        return self._A @ x
+
+    def AT(self, lam: np.ndarray) -> np.ndarray:
+        return self._AT @ lam
+
+    def normal(self, dinv: np.ndarray, reg: float) -> sp.csc_matrix:
+        """Upper triangle of ``A diag(dinv) A' + reg I`` (the same pattern whatever ``dinv``)."""
+        data = np.bincount(self._slot, weights=self._prod * dinv[self._var], minlength=self._nnz)
+        data[self._diag_slot] += reg
+        return sp.csc_matrix((data, self._indices, self._indptr), shape=(self.m, self.m))
+
+    def to_z(self, x: np.ndarray) -> np.ndarray:
+        """z (the QP's order) of x (this operator's order, slacks last)."""
+        out = np.empty(self.n)
+        out[self.perm] = x
+        return out[:self.nz]
+
+
+#: Steps of iterative refinement of one face solve, and its regularisation (relative).
+HUB_REFINE_STEPS = 12
+HUB_FACE_REG = 1e-8
+
+
+def _hub_face_solve(H: _HubLink, fac: SPDFactor, free: np.ndarray, at_ub: np.ndarray, x0: np.ndarray,
+                    nu0: np.ndarray):
+    """The exact optimum of one face: free variables and the duals ``nu`` (= the QP's duals).
+
+    The face's KKT system ``[diag(pd_F), A_F'; A_F, 0] [x_F; nu] = [-c_F; b - A x_fixed]``
+    is solved by iterative refinement with its regularised normal matrix
+    ``A_F diag(1 / (pd_F + dp)) A_F' + dd I`` (the interior point's pattern, the fixed
+    columns' weights zero) as the approximate inverse, from the interior point's values:
+    a proximal-point iteration, exact where the face determines a value and keeping the
+    start where it does not (a row no free variable touches keeps its price). Returns
+    (x, nu) or None.
+    """
+    ne = H.ne
+    pscale = float(np.median(H.pd[:ne])) if ne else 1.0
+    dp = np.where(H.pd > 0, 0.0, HUB_FACE_REG * pscale)
+    dinv = np.where(free, 1.0 / (H.pd + dp), 0.0)
+    dd = HUB_FACE_REG * 1e-2 * (1.0 + float(np.median(H.N.unit ** 2 / H.pd[:ne])) if ne else 1.0)
+    if not fac.factor(H.normal(dinv, dd)):
+        return None
+    x = np.where(free, x0, np.where(at_ub, H.ub, 0.0))
+    nu = nu0.copy()
+    bscale = 1.0 + float(np.abs(H.b).max(initial=0.0))
+    cscale = 1.0 + float(np.abs(H.c).max(initial=0.0))
+    last = np.inf
+    for _ in range(HUB_REFINE_STEPS):
+        r1 = np.where(free, -(H.c + H.pd * x + H.AT(nu)), 0.0)
+        r2 = H.b - H.A(x)
+        res = max(float(np.abs(r1).max(initial=0.0)) / cscale, float(np.abs(r2).max(initial=0.0)) / bscale)
+        if res <= 1e-15 or res >= last:
+            break
+        last = res
+        dnu = fac.solve(H.A(dinv * r1) - r2)
+        x = x + dinv * (r1 - H.AT(dnu))
+        nu = nu + dnu
+        if not np.all(np.isfinite(nu)):
+            return None
+    return x, nu
+
+
+def _hub_polish(H: _HubLink, qp: QP, st: _IPState, tol: float, verbose: bool = False):
+    """Primal-dual active-set steps from the face an interior point approaches until certified.
+
+    A variable is at a bound where its slack is below its multiplier; each step solves that
+    face exactly (:func:`_hub_face_solve`) and moves to the face its point and reduced costs
+    point to (a variable at a bound whose reduced cost has the wrong sign is freed, a free
+    one that leaves its bounds is fixed there). Returns (certificate, x, nu, steps) of the
+    first certified point, or of the best one; None if no face could be solved.
+    """
+    x0, nu = st.x, -st.lam
+    at_lb = x0 < st.zl
+    at_ub = H.fu & ~at_lb & (H.ub - x0 < st.zu)
+    quad = H.pd > 0
+    gtol = 1e-12 * (1.0 + float(np.abs(H.c).max(initial=0.0)))
+    fac = SPDFactor()
+    best, seen = None, set()
+    for k in range(1, POLISH_STEPS + 1):
+        free = ~at_lb & ~at_ub
+        out = _hub_face_solve(H, fac, free, at_ub, x0, nu)
+        if out is None:
+            break
+        x, nu = out
+        z = H.to_z(x)
+        cert = certificate(qp, z, nu[:H.n_eq] if H.n_eq else None, nu[H.n_eq:] if H.n_ineq else None, tol=tol)
+        if verbose:
+            print(f"  hub polish {k}: {cert.relative}")
+        if best is None or max(cert.relative) < max(best[0].relative):
+            best = (cert, x, nu, k)
+        if cert.ok or (k >= 3 and cert.relative[0] > 1e-3):
+            break  # certified, or diverging
+        g = H.pd * x + H.c + H.AT(nu)  # reduced costs
+        new_lb = (at_lb & ~np.where(quad, g <= gtol, g < -gtol)) | (free & (x < 0.0))
+        new_ub = H.fu & ~new_lb & ((at_ub & ~(g > gtol)) | (free & (x > H.ub)))
+        key = (new_lb.tobytes(), new_ub.tobytes())
+        if key in seen:
+            break  # cycling
+        seen.add(key)
+        at_lb, at_ub, x0 = new_lb, new_ub, x
+    return best
+
+
+def _solve_hubs(problem: DeliveryProblem, tol: float, verbose: bool) -> QPSolution:
+    """Solve a several-hub link QP (gamma > 0): the interior point and the exact polish."""
+    t0 = time.perf_counter()
+    qp = problem.qp
+    lay = problem.layout
+    H = _HubLink(qp, lay.edges.size, lay.x_unit_veh_h)
+    setup = time.perf_counter() - t0
+    tried = []
+
+    def polish(st: _IPState):
+        out = _hub_polish(H, qp, st, tol, verbose)
+        if out is not None:
+            tried.append(out)
+        return out if (out is not None and out[0].ok) else None
+
+    st, ipm_iters, found = _interior_point(H, polish, tol, verbose=verbose)
+    cands = ([found] if found is not None else []) + tried
+    if cands:
+        cert, x, nu, _ = min(cands, key=lambda c: (not c[0].ok, max(c[0].relative)))
+        steps = sum(c[3] for c in tried)
+    else:  # no face solved: the interior point's own point, which the certificate judges
+        x, nu, steps = np.clip(st.x, 0.0, H.ub), -st.lam, 0
+        cert = certificate(qp, H.to_z(x), nu[:H.n_eq] if H.n_eq else None, nu[H.n_eq:] if H.n_ineq else None,
+                           tol=tol)
+    solve_s = time.perf_counter() - t0 - setup
+    return QPSolution(solver=NETWORK_SOLVER, status="optimal" if cert.ok else "inaccurate",
+                      z=H.to_z(x), objective=cert.objective,
+                      primal_residual=cert.primal_residual, dual_residual=cert.dual_residual,
+                      duality_gap=cert.duality_gap, iterations=ipm_iters + steps, setup_seconds=setup,
+                      solve_seconds=solve_s, dual_eq=nu[:H.n_eq] if H.n_eq else None,
+                      dual_ineq=nu[H.n_eq:] if H.n_ineq else None, dual_bounds=cert.dual_bounds,
+                      backend_status=f"certificate {'passed' if cert.ok else 'failed'} "
+                                     f"(relative {cert.relative[0]:.1e}, {cert.relative[1]:.1e}, "
+                                     f"{cert.relative[2]:.1e}); several hubs: interior point: {ipm_iters} "
+                                     f"iterations, polish: {steps} steps")
+
+
+def _handles_hubs(problem: DeliveryProblem) -> bool:
+    """A several-hub link QP at gamma > 0 in the form :class:`_HubLink` takes: P diagonal and
+    positive on the edges, every lower bound 0, the edges without upper bound."""
+    qp, ne = problem.qp, problem.layout.edges.size
+    if problem.gamma <= 0.0 or qp.has_cones or np.any(qp.lb_full != 0.0) or np.any(np.isfinite(qp.ub_full[:ne])):
+        return False
+    P = qp.P.tocoo()
+    on_diag = P.row == P.col
+    return bool(np.all(on_diag | (P.data == 0.0)) and np.all(P.diagonal()[:ne] > 0.0))
