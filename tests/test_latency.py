@@ -319,7 +319,8 @@ def test_per_type_planes_select_and_round_trip():
     doc = _doc(road={"length_km": 1.0, "w": [1.0, 0.1, 0.01], "w_truck": [2.0, 0.2, 0.02],
                      "w_car": [0.9, 0.1, 0.01]})
     m = LatencyModel.from_dict(doc)
-    assert m.latency is LatencyKind.PER_TYPE and m.kinds() == (LatencyKind.PAPER, LatencyKind.PER_TYPE)
+    assert m.latency is LatencyKind.PER_TYPE
+    assert m.kinds() == (LatencyKind.PAPER, LatencyKind.PER_TYPE, LatencyKind.PER_TYPE_EDGE_STOP)
     lat = m.edge_latency(("road",), np.zeros(2, dtype=np.int64), np.array([1.0, 2.0]))
     np.testing.assert_allclose(lat.truck_plane, [[2.0, 0.2, 0.02], [4.0, 0.4, 0.04]])
     np.testing.assert_allclose(lat.car_plane, [[0.9, 0.1, 0.01], [1.8, 0.2, 0.02]])
@@ -330,8 +331,39 @@ def test_per_type_planes_select_and_round_trip():
     assert back.latency is LatencyKind.PAPER and back.classes == m.classes
     assert m.with_latency("per-type").to_dict() == doc  # the default: the document unchanged
     _raises(r"latency is 'max-of-planes', whose planes class\(es\) \['road'\] do not carry \(the model carries "
-            r"paper, per-type\)", m.with_latency, "max-of-planes")
-    _raises(r"latency: expected one of paper, per-type, max-of-planes, got 'typed'", m.with_latency, "typed")
+            r"paper, per-type, per-type-edge-stop\)", m.with_latency, "max-of-planes")
+    _raises(r"latency: expected one of paper, per-type, max-of-planes, per-type-edge-stop, got 'typed'",
+            m.with_latency, "typed")
+
+
+def test_edge_stop_charges_the_trucks_stop_once_per_edge():
+    from bimodal.latency import LatencyKind
+
+    # d = w0T - w0C = 1.1 h: on the 1 km calibration length per-type's plane, on 2 km
+    # (w0T - d) * 2 + d = 0.9 * 2 + 1.1, on 0.5 km 0.9 * 0.5 + 1.1; w1, w2 and the cars scale
+    doc = _doc(road={"length_km": 1.0, "w": [1.0, 0.1, 0.01], "w_truck": [2.0, 0.2, 0.02],
+                     "w_car": [0.9, 0.1, 0.01]})
+    m = LatencyModel.from_dict(doc).with_latency("per-type-edge-stop")
+    assert m.latency is LatencyKind.PER_TYPE_EDGE_STOP
+    assert m.classes["road"].truck_stop_h == pytest.approx(1.1)
+    lat = m.edge_latency(("road",), np.zeros(3, dtype=np.int64), np.array([1.0, 2.0, 0.5]))
+    assert lat.kind is LatencyKind.PER_TYPE_EDGE_STOP and lat.is_affine
+    np.testing.assert_allclose(lat.truck_plane, [[2.0, 0.2, 0.02], [2.9, 0.4, 0.04], [1.55, 0.1, 0.01]])
+    np.testing.assert_allclose(lat.car_plane, [[0.9, 0.1, 0.01], [1.8, 0.2, 0.02], [0.45, 0.05, 0.005]])
+    back = LatencyModel.from_dict(json.loads(json.dumps(m.to_dict())))
+    assert back.latency is LatencyKind.PER_TYPE_EDGE_STOP
+
+
+def test_edge_stop_without_a_stop_is_per_type():
+    # a cars' intercept at least the trucks': no stop to move (d = 0), the per-type planes
+    doc = _doc(road={"length_km": 0.5, "w": [1.0, 0.1, 0.01], "w_truck": [1.0, 0.2, 0.02],
+                     "w_car": [1.5, 0.1, 0.01]})
+    m = LatencyModel.from_dict(doc)
+    assert m.classes["road"].truck_stop_h == 0.0
+    args = (("road",), np.zeros(2, dtype=np.int64), np.array([0.3, 4.0]))
+    a, b = m.with_latency("per-type").edge_latency(*args), m.with_latency("per-type-edge-stop").edge_latency(*args)
+    np.testing.assert_array_equal(a.truck, b.truck)
+    np.testing.assert_array_equal(a.car, b.car)
 
 
 @pytest.mark.parametrize("road, match", [

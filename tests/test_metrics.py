@@ -158,6 +158,27 @@ def test_per_type_metrics_charge_trucks_and_cars_their_own_planes():
     assert mp.societal_latency_h == pytest.approx((10 * 21 + 20 * 62) / 30)
 
 
+def test_edge_stop_metrics_charge_the_stop_once_per_edge():
+    # as above; d = w0T - w0C = max(0, 1 - 4) = 0 there, so trucks (5, 2, 3) per km: d = 1 h
+    from bimodal.latency import LatencyModel
+
+    sc = small_scenario([(0, 1), (1, 2)], n_nodes=3, demand=[0, 0, 10], f0=[10, 20], length_km=[1, 2], m=2)
+    x, y = np.array([5.0, 5.0]), np.array([0.0, 0.0, 5.0])
+    model = LatencyModel.from_weights({"road": (1.0, 1.0, 1.0)}, {"road": 1.0}, provenance={"source": "test"},
+                                      truck_weights={"road": (5.0, 2.0, 3.0)},
+                                      car_weights={"road": (4.0, 5.0, 6.0)}).with_latency("per-type-edge-stop")
+    net = sc.network
+    m = compute_metrics(sc, model.edge_latency(net.class_names, net.edge_class, net.length_km), x, y, gamma=0.5)
+    # l^T = (5 - 1) len + 1 + len (2 x + 3 (x + f0)): 1 km 4 + 1 + 55 = 60, 2 km 8 + 1 + 170 = 179
+    assert m.truck_latency_total_h == pytest.approx(2 * (5 * 60 + 5 * 179))
+    # the cars' plane as per-type: 119 and 358
+    assert m.societal_latency_h == pytest.approx((10 * 119 + 20 * 358) / 30)
+    p = plan(sc, model, gamma=0.5)
+    assert p.latency_model.latency.value == "per-type-edge-stop"
+    assert compute_metrics(sc, model.edge_latency(net.class_names, net.edge_class, net.length_km), p.x_veh_h,
+                           p.y_trucks_h, gamma=0.5) == p.metrics
+
+
 def test_per_type_plan_recomputes_from_its_flows_and_terms():
     sc = _scenario()
     model = _per_type_model()

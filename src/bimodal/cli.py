@@ -55,11 +55,13 @@ class LatencyOpt(str, Enum):
     paper = "paper"
     per_type = "per-type"
     max_of_planes = "max-of-planes"
+    per_type_edge_stop = "per-type-edge-stop"
 
 
 #: the --latency option of the commands that plan
-LATENCY_HELP = ("Latency charged (SPEC section 9): paper (one all-vehicle plane), per-type (trucks' and cars' planes) "
-                "or max-of-planes (a cone program). Default: the model's (the shipped model: per-type).")
+LATENCY_HELP = ("Latency charged (SPEC section 9): paper (one all-vehicle plane), per-type (trucks' and cars' planes), "
+                "max-of-planes (a cone program) or per-type-edge-stop (per-type, the trucks' stop once per edge). "
+                "Default: the model's (the shipped model: per-type).")
 
 
 def _load_model(latency_model: Optional[Path], latency: Optional["LatencyOpt"] = None):

@@ -15,6 +15,16 @@ Which latency the planner charges is a :class:`LatencyKind` (SPEC section 9):
 * ``max-of-planes``: ``l(x) = max_k (w0_k + w1_k x + w2_k (x + f0))`` per vehicle type
   (``piecewise.truck_planes`` / ``car_planes``, else the all-vehicle ``piecewise.planes``),
   a second-order cone program.
+* ``per-type-edge-stop``: ``per-type`` with the trucks' stop charged once per edge. On the
+  calibration road a truck stops once (SPEC section 6), so its intercept ``w0T`` holds the
+  stop, the braking and the accelerating, which the cars' ``w0C`` does not; scaling ``w0T``
+  by ``len_e / length_km`` charges that stop len_e / length_km times on an edge. Here the
+  extra ``d = w0T - w0C`` (>= 0, :attr:`ClassLatency.truck_stop_h`) is charged once per edge
+  and the rest of the plane scales with length: ``w0_e = (w0T - d) len_e / L + d``. One
+  stop per edge is what SPEC section 10's validation simulates, and what SUMO measured on
+  Sioux Falls (a truck's edge time exceeds a car's by a constant 87-92 s whatever the
+  edge's length, docs/validation.md). A deviation from SPEC section 2's length scaling,
+  for the trucks' intercept only, selected by name; still a QP (a linear term).
 
 A model selects one (:meth:`LatencyModel.with_latency`); by default the document's
 ``planner_latency``, else ``per-type`` when every class carries both planes, else ``paper``.
@@ -110,6 +120,8 @@ class LatencyKind(enum.Enum):
     PAPER = "paper"                    # the all-vehicle plane, for trucks and cars alike
     PER_TYPE = "per-type"              # the trucks' plane in LR, the cars' plane in LS
     MAX_OF_PLANES = "max-of-planes"    # a maximum of planes per vehicle type (a cone program)
+    #: per-type with the trucks' stop (w0T - w0C) charged once per edge instead of per km
+    PER_TYPE_EDGE_STOP = "per-type-edge-stop"
 
     @classmethod
     def parse(cls, value: "LatencyKind | str", parameter: str = "latency") -> "LatencyKind":
@@ -253,11 +265,20 @@ class ClassLatency:
 
     def carries(self, kind: LatencyKind) -> bool:
         """Whether the class has the planes ``kind`` needs."""
-        if kind is LatencyKind.PER_TYPE:
+        if kind in (LatencyKind.PER_TYPE, LatencyKind.PER_TYPE_EDGE_STOP):
             return self.w_truck is not None and self.w_car is not None
         if kind is LatencyKind.MAX_OF_PLANES:
             return self.planes is not None or (self.truck_planes is not None and self.car_planes is not None)
         return True
+
+    @property
+    def truck_stop_h(self) -> float:
+        """A delivering truck's extra free-flow time at its stop on the calibration road,
+        hours: ``max(0, w0T - w0C)`` (the stop, braking, accelerating), what
+        ``per-type-edge-stop`` charges once per edge; 0 without per-type planes."""
+        if self.w_truck is None or self.w_car is None:
+            return 0.0
+        return max(0.0, self.w_truck[0] - self.w_car[0])
 
     def planes_of(self, kind: LatencyKind) -> tuple[tuple[Plane, ...], tuple[Plane, ...]]:
         """The trucks' and the cars' planes under ``kind`` (one plane each for an affine kind)."""
@@ -265,7 +286,7 @@ class ClassLatency:
             raise LatencyModelError(f"class {self.name!r}: no planes for latency {kind.value!r} "
                                     f"(the class carries {', '.join(k.value for k in LatencyKind if self.carries(k))})",
                                     parameter="latency", value=kind.value)
-        if kind is LatencyKind.PER_TYPE:
+        if kind in (LatencyKind.PER_TYPE, LatencyKind.PER_TYPE_EDGE_STOP):
             return (self.w_truck,), (self.w_car,)
         if kind is LatencyKind.MAX_OF_PLANES:
             return self.truck_planes or self.planes, self.car_planes or self.planes
@@ -591,6 +612,13 @@ class LatencyModel:
                     f"{('trucks', 'cars')[t]}' planes on a {float(length[e]):g} km edge (edge {e}) overflow "
                     "(expected weights and lengths whose product is finite)")
             out.append(w)
+        if kind is LatencyKind.PER_TYPE_EDGE_STOP:
+            # w0_e = (w0T - d) len_e / L + d: the stop d once per edge (d <= w0T, so w0_e >= 0)
+            cls = [self.classes[c] for c in class_names]
+            stop_h = np.array([c.truck_stop_h for c in cls])[edge_class]
+            ratio = length / np.array([c.length_km for c in cls])[edge_class]
+            out[0][:, :, 0] += (stop_h * (1.0 - ratio))[:, None]
+            out[0][:, :, 0] = np.maximum(out[0][:, :, 0], 0.0)  # round-off where d == w0T
         return EdgeLatency(kind, out[0], out[1])
 
     def to_dict(self) -> dict[str, Any]:

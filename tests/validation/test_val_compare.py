@@ -165,13 +165,27 @@ def test_per_type_candidate_reproduces_a_per_type_plan(plan):
            "provenance": {"source": "test"}}
     model = LatencyModel.from_dict(doc)
     keys = [m.key for m in candidate_models(model)]
-    assert keys == ["plane", "per-type", "per-type, stop per edge"]
+    assert keys == ["plane", "per-type", "per-type-edge-stop"]
     typed = make_plan(plan.scenario, model, gamma=0.5, drones=False)
     cmp = compare_models([typed], [_document(typed, [TRUTH])["plans"][0]], candidate_models(model))
     by = {m["model"]: m for m in cmp["models"]}
     assert by["per-type"]["planner_model"] and not by["plane"]["planner_model"]
     # the per-type planes are the records' truth: it ranks first
     assert cmp["ranking"][0] == "per-type" and by["per-type"]["score_pct"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_edge_stop_candidate_reproduces_an_edge_stop_plan(plan):
+    """The per-type-edge-stop candidate predicts what the planner charges under that latency."""
+    doc = {"schema": "bimodal.latency-model/2", "planner_latency": "per-type-edge-stop",
+           "classes": {c: {"length_km": LENGTHS[c], "w": w, "w_truck": list(np.array(w) + [0.02, 1e-5, 0.0]),
+                           "w_car": list(0.9 * np.array(w))} for c, w in PLANE.items()},
+           "provenance": {"source": "test"}}
+    model = LatencyModel.from_dict(doc)
+    p = make_plan(plan.scenario, model, gamma=0.5, drones=False)
+    (cand,) = [m for m in candidate_models(model) if m.key == "per-type-edge-stop"]
+    got = predict(cand, p)
+    assert got.parcel_min == pytest.approx(p.metrics.parcel_latency_min, rel=1e-9)
+    assert got.societal_min == pytest.approx(p.metrics.societal_latency_min, rel=1e-9)
 
 
 def test_no_simulated_value_no_ranking(plan):

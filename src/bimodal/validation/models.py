@@ -30,7 +30,8 @@ import numpy as np
 from ..errors import InputError
 from ..metrics import MIN_PER_H
 
-__all__ = ["CandidateModel", "Prediction", "candidate_models", "models_to_compare", "predict", "MODEL_VEHICLE_TYPES"]
+__all__ = ["CandidateModel", "Prediction", "candidate_models", "models_to_compare", "predict", "MODEL_VEHICLE_TYPES",
+           "EDGE_STOP_KEY", "stop_per_edge"]
 
 #: the vehicle types a candidate has planes for; "all" is their flow-weighted mean
 MODEL_VEHICLE_TYPES = ("car", "truck")
@@ -179,6 +180,10 @@ CANDIDATES: tuple[tuple[str, str, tuple[str, ...], tuple[str, ...]], ...] = (
 )
 
 
+#: the key of :func:`stop_per_edge`'s candidate: the planner's ``--latency`` of the same model
+EDGE_STOP_KEY = "per-type-edge-stop"
+
+
 def candidate_models(latency_model) -> list[CandidateModel]:
     """The candidates ``latency_model`` (a :class:`~bimodal.latency.LatencyModel`) carries, in
     the order of :data:`CANDIDATES`: always the paper's plane, the others where every class
@@ -199,21 +204,20 @@ def candidate_models(latency_model) -> list[CandidateModel]:
 
 
 def stop_per_edge(per_type: CandidateModel) -> CandidateModel:
-    """A diagnostic candidate from a per-type one: the trucks' extra free-flow time on the
-    calibration road, ``w0T - w0C`` (the stop, braking and acceleration), charged once per
-    edge instead of per km; the rest of the trucks' plane scales with length as before.
-
-    The planner cannot charge this (its weights scale with length): the candidate measures
-    what a per-edge stop term would change."""
+    """The ``per-type-edge-stop`` candidate from a per-type one: the trucks' extra free-flow
+    time on the calibration road, ``w0T - w0C`` (the stop, braking and acceleration), charged
+    once per edge instead of per km; the rest of the trucks' plane scales with length as
+    before. What the planner charges under ``--latency per-type-edge-stop``
+    (:class:`bimodal.latency.LatencyKind`)."""
     truck, extra = {}, {}
     for c, p in per_type.planes_h["truck"].items():
         d0 = max(0.0, float(p[0, 0] - per_type.planes_h["car"][c][:, 0].min()))
         q = p.copy()
         q[:, 0] = np.maximum(q[:, 0] - d0, 0.0)
         truck[c], extra[c] = q, d0
-    return CandidateModel("per-type, stop per edge", "per vehicle type with the trucks' extra free-flow time "
-                          "(w0T - w0C: stop, braking, acceleration) once per edge, not per km (diagnostic: "
-                          "the planner scales every weight with length)", per_type.length_km,
+    return CandidateModel(EDGE_STOP_KEY, "per vehicle type with the trucks' extra free-flow time "
+                          "(w0T - w0C: stop, braking, acceleration) once per edge, not per km "
+                          "(--latency per-type-edge-stop)", per_type.length_km,
                           {"car": per_type.planes_h["car"], "truck": truck}, {"truck": extra})
 
 
