@@ -926,6 +926,10 @@ def _hub_polish(H: _HubLink, qp: QP, st: _IPState, tol: float, verbose: bool = F
         x, nu = out
         z = H.to_z(x)
         cert = certificate(qp, z, nu[:H.n_eq] if H.n_eq else None, nu[H.n_eq:] if H.n_ineq else None, tol=tol)
+        if cert.ok and _hub_violation(H, x) > tol:
+            # the certificate scales all rows by the largest right-hand side (a loose budget's,
+            # say): every row and bound is held to its own scale here
+            cert = dataclasses.replace(cert, ok=False)
         if verbose:
             print(f"  hub polish {k}: {cert.relative}")
         if best is None or max(cert.relative) < max(best[0].relative):
@@ -943,6 +947,14 @@ def _hub_polish(H: _HubLink, qp: QP, st: _IPState, tol: float, verbose: bool = F
     return best
 
 
+def _hub_violation(H: _HubLink, x: np.ndarray) -> float:
+    """Largest violation of a row or bound, each relative to ``1 +`` its own right-hand side or bound."""
+    rows = np.abs(H.A(x) - H.b) / (1.0 + np.abs(H.b))
+    lo = np.maximum(-x, 0.0)
+    up = np.where(H.fu, np.maximum(x - H.ub, 0.0) / (1.0 + np.abs(np.where(H.fu, H.ub, 0.0))), 0.0)
+    return max(float(rows.max(initial=0.0)), float(lo.max(initial=0.0)), float(up.max(initial=0.0)))
+
+
 def _solve_hubs(problem: DeliveryProblem, tol: float, verbose: bool) -> QPSolution:
     """Solve a several-hub link QP (gamma > 0): the interior point and the exact polish."""
     t0 = time.perf_counter()
@@ -958,7 +970,8 @@ def _solve_hubs(problem: DeliveryProblem, tol: float, verbose: bool) -> QPSoluti
             tried.append(out)
         return out if (out is not None and out[0].ok) else None
 
-    st, ipm_iters, found = _interior_point(H, polish, tol, verbose=verbose)
+    with np.errstate(divide="ignore", invalid="ignore"):  # (an infeasible problem ends in inf / nan)
+        st, ipm_iters, found = _interior_point(H, polish, tol, verbose=verbose)
     cands = ([found] if found is not None else []) + tried
     if cands:
         cert, x, nu, _ = min(cands, key=lambda c: (not c[0].ok, max(c[0].relative)))
@@ -976,7 +989,8 @@ def _solve_hubs(problem: DeliveryProblem, tol: float, verbose: bool) -> QPSoluti
                       dual_ineq=nu[H.n_eq:] if H.n_ineq else None, dual_bounds=cert.dual_bounds,
                       backend_status=f"certificate {'passed' if cert.ok else 'failed'} "
                                      f"(relative {cert.relative[0]:.1e}, {cert.relative[1]:.1e}, "
-                                     f"{cert.relative[2]:.1e}); several hubs: interior point: {ipm_iters} "
+                                     f"{cert.relative[2]:.1e}; each row and bound to its own scale "
+                                     f"{_hub_violation(H, x):.1e}); several hubs: interior point: {ipm_iters} "
                                      f"iterations, polish: {steps} steps")
 
 

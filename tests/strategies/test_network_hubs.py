@@ -1,0 +1,241 @@
+"""The network solver on several hubs (SPEC section 8: hubs, fleets, drone edges, payload shares).
+
+The several-hub link QP (:class:`~bimodal.layouts.hubs.HubLinkLayout`) solved by
+:mod:`bimodal.strategies.network` must reach Clarabel's optimum (relative 1e-7 in the
+objective) with a certificate computed from its primal and dual alone, on the built-in
+several-hub scenarios and on hundreds of seeded random small networks (drones on and off,
+budgets and fleets binding and not, drone ranges, a node only drones reach, gamma 1 and
+small); the certificate must fail on a perturbed solution, and the limits' marginal values
+read off its duals must be Clarabel's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bimodal.errors import InfeasibleError
+from bimodal.latency import default_latency_model
+from bimodal.layouts.hubs import HubLinkLayout
+from bimodal.planner import plan
+from bimodal.problem import build_problem
+from bimodal.scenario import builtin_scenarios, load_scenario, scenario_from_dict
+from bimodal.solvers import network_flow_settings, solve_qp
+from bimodal.strategies.network import certificate, handles, solve_network
+
+from conftest import unit_model
+
+OBJ_RTOL = 1e-7
+OPERATIONS_CASES = [n for n in builtin_scenarios() if not load_scenario(n).is_paper_case]
+MODEL = unit_model((0.1, 0.01, 0.001))
+
+
+def _clarabel(prob):
+    return solve_qp(prob.qp, "clarabel", settings=network_flow_settings("clarabel"))
+
+
+def _assert_same(prob, sol, ref):
+    assert isinstance(prob.layout, HubLinkLayout)
+    assert sol.solver == "network"
+    assert sol.status == "optimal", sol.backend_status
+    assert ref.found
+    assert abs(sol.objective - ref.objective) <= OBJ_RTOL * max(1.0, abs(ref.objective)), \
+        (sol.objective, ref.objective, sol.backend_status)
+    cert = certificate(prob.qp, sol.z, sol.dual_eq, sol.dual_ineq)  # recomputed from z and the duals alone
+    assert cert.ok, cert.relative
+
+
+# ------------------------------------------------------------------------ the built-in cases
+@pytest.mark.parametrize("name", OPERATIONS_CASES)
+@pytest.mark.parametrize("gamma", [0.5, 1.0, 0.01])
+@pytest.mark.parametrize("drones", [True, False])
+def test_equals_clarabel_on_the_builtin_several_hub_scenarios(name, gamma, drones):
+    sc = load_scenario(name)
+    if drones and sc.drones_unavailable:
+        pytest.skip(sc.drones_unavailable)
+    if sc.network.n_edges > 1000 and gamma != 0.5:
+        pytest.skip("the large case at one gamma (benchmarks/bench_hubs.py has it at more)")
+    try:
+        prob = build_problem(sc, default_latency_model(), gamma=gamma, drones=drones, formulation="link")
+    except InfeasibleError:
+        pytest.skip("infeasible without drones")
+    assert handles(prob)
+    _assert_same(prob, solve_network(prob), _clarabel(prob))
+
+
+def test_limit_values_from_the_network_duals_equal_clarabels():
+    sc = load_scenario("sioux-falls-hubs")
+    a = plan(sc, default_latency_model(), gamma=0.5, solver="network")
+    b = plan(sc, default_latency_model(), gamma=0.5)
+    assert a.strategy == "network"
+    va = [(v.kind, v.node, v.binding) for v in a.limits]
+    assert va == [(v.kind, v.node, v.binding) for v in b.limits]
+    assert any(v.binding for v in a.limits)  # (the file says both fleets bind at gamma 1/2)
+    for u, v in zip(a.limits, b.limits):
+        assert u.value_min_per_unit == pytest.approx(v.value_min_per_unit, rel=1e-5, abs=1e-9)
+
+
+# ------------------------------------------------------------------------ random networks
+def _random_doc(seed: int) -> dict:
+    """A seeded random operation: 5-10 nodes on the plane, two-way roads of a random tree plus
+    chords, 1-3 hubs with random fleets, ranges and prices, payload shares, a budget; sometimes
+    a node with no road into it (only drones reach it)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(5, 11))
+    xy = rng.uniform(0.0, 6.0, size=(n, 2))
+    pairs = {(int(rng.integers(0, v)), v) for v in range(1, n)}
+    pairs |= {tuple(sorted(map(int, rng.choice(n, 2, replace=False)))) for _ in range(int(rng.integers(0, n)))}
+    drone_only = int(rng.integers(1, n)) if rng.random() < 0.25 else -1
+    edges = []
+    for a, b in sorted(pairs):
+        length = float(np.hypot(*(xy[a] - xy[b]))) + 0.1
+        f0 = float(rng.uniform(0.0, 20.0))
+        for t, h in ((a, b), (b, a)):
+            if h != drone_only:
+                edges.append({"from": t, "to": h, "class": "road", "length_km": length, "nominal_flow_veh_h": f0})
+    nh = int(rng.integers(1, 4))
+    hub_nodes = [int(h) for h in rng.choice([v for v in range(n) if v != drone_only], nh, replace=False)]
+    hubs = []
+    for h in hub_nodes:
+        hub = {"node": h}
+        if rng.random() < 0.4:
+            hub["truck_fleet_trucks_h"] = float(rng.uniform(5.0, 40.0))
+        if rng.random() < 0.4:
+            hub["drone_fleet_parcels_h"] = float(rng.uniform(5.0, 60.0))
+        if rng.random() < 0.5 or nh == 1:  # (one hub without limits is the paper's case)
+            hub["drone_range_km"] = float(rng.uniform(2.0, 9.0))
+        if rng.random() < 0.3:
+            hub["truck_usd_h"] = float(rng.uniform(0.5, 3.0))
+            hub["drone_usd_h"] = float(rng.uniform(0.01, 0.3))
+        if rng.random() < 0.3:
+            hub["drone_speed_km_h"] = float(rng.uniform(5.0, 30.0))
+        hubs.append(hub)
+    dests = [v for v in range(n) if v not in hub_nodes]
+    demand = {str(v): float(rng.uniform(1.0, 20.0)) for v in dests
+              if rng.random() < 0.8 or v in (drone_only, dests[0])}
+    doc = {
+        "name": f"random-{seed}",
+        "network": {"kind": "inline", "classes": ["road"],
+                    "nodes": [{"id": i, "x_km": float(xy[i, 0]), "y_km": float(xy[i, 1])} for i in range(n)],
+                    "edges": edges},
+        "hubs": hubs,
+        "demand": {"rule": "per-node", "parcels_h": demand},
+        "costs": {"truck_usd_h": 1.0, "drone_usd_h": 0.1, "parcels_per_truck": float(rng.choice([1.0, 4.0])),
+                  "budget_usd_h": float(rng.choice([1e6, rng.uniform(5.0, 60.0)]))},
+        "drone": {"speed_km_h": 10.0},
+        "solve": {"formulation": "link"},
+    }
+    if rng.random() < 0.4:
+        doc["payload"] = {"nodes": {k: float(rng.uniform(0.2, 1.0)) for k in demand if rng.random() < 0.5}}
+    return doc
+
+
+SEEDS = range(300)
+GROUPS = 10
+
+
+def _random_cases(group: int):
+    for seed in SEEDS[group::GROUPS]:
+        rng = np.random.default_rng(10_000 + seed)
+        doc = _random_doc(seed)
+        drones = bool(rng.random() < 0.7)
+        gamma = float(rng.choice([1.0, 0.5, 1e-3]))
+        yield seed, doc, drones, gamma
+
+
+def _binding(prob, sol) -> set[str]:
+    """Which limits bind at the network solver's solution (a positive multiplier)."""
+    rows, out = prob.layout.rows, set()
+    w = sol.dual_ineq if sol.dual_ineq is not None else np.zeros(0)
+    if rows.budget is not None and w[rows.budget] > 1e-9:
+        out.add("budget")
+    if rows.drone_fleet.size and np.any(w[rows.drone_fleet] > 1e-9):
+        out.add("drone fleet")
+    if rows.payload.size and np.any(w[rows.payload] > 1e-9):
+        out.add("payload")
+    if rows.truck_fleet_var.size and np.any(sol.dual_bounds[rows.truck_fleet_var] > 1e-9):
+        out.add("truck fleet")
+    return out
+
+
+@pytest.mark.parametrize("group", range(GROUPS))
+def test_equals_clarabel_on_random_several_hub_networks(group):
+    solved = 0
+    for seed, doc, drones, gamma in _random_cases(group):
+        sc = scenario_from_dict(doc, source=f"random-{seed}.toml")
+        try:
+            prob = build_problem(sc, MODEL, gamma=gamma, drones=drones, formulation="link")
+        except InfeasibleError:
+            continue
+        if not isinstance(prob.layout, HubLinkLayout):
+            continue
+        ref = _clarabel(prob)
+        if ref.status != "optimal":
+            continue  # (infeasible limits that only the solve finds: a budget below the fleets' mix)
+        sol = solve_network(prob)
+        try:
+            _assert_same(prob, sol, ref)
+        except AssertionError as e:
+            raise AssertionError(f"seed {seed} (drones {drones}, gamma {gamma}): {e}") from e
+        solved += 1
+    assert solved >= 15, solved
+
+
+def test_random_networks_cover_every_kind_of_limit():
+    """The random cases above do meet every limit binding, and the drone-only node (so that the
+    test can fail where the solver would: a face with those rows active)."""
+    seen: set[str] = set()
+    drone_only = 0
+    for group in range(GROUPS):
+        for seed, doc, drones, gamma in _random_cases(group):
+            sc = scenario_from_dict(doc, source=f"random-{seed}.toml")
+            try:
+                prob = build_problem(sc, MODEL, gamma=gamma, drones=drones, formulation="link")
+            except InfeasibleError:
+                continue
+            if not isinstance(prob.layout, HubLinkLayout):
+                continue
+            sol = solve_network(prob)
+            if sol.status != "optimal":
+                continue
+            seen |= _binding(prob, sol) | {f"drones {drones}", f"gamma {gamma:g}", f"hubs {sc.ops.hubs.n_hubs}"}
+            into = {e["to"] for e in doc["network"]["edges"]}
+            dem = {int(k) for k in doc["demand"]["parcels_h"]}
+            drone_only += bool(drones and dem - into - {h["node"] for h in doc["hubs"]})
+    assert {"budget", "drone fleet", "truck fleet", "payload"} <= seen, seen
+    assert {"drones True", "drones False", "gamma 1", "gamma 0.001", "hubs 1", "hubs 2", "hubs 3"} <= seen, seen
+    assert drone_only >= 5, drone_only
+
+
+# ------------------------------------------------------------------------ the certificate
+def test_the_certificate_fails_on_a_perturbed_solution():
+    sc = load_scenario("sioux-falls-hubs")
+    prob = build_problem(sc, default_latency_model(), gamma=0.5, formulation="link")
+    sol = solve_network(prob)
+    qp, lay = prob.qp, prob.layout
+    assert certificate(qp, sol.z, sol.dual_eq, sol.dual_ineq).ok
+    z = sol.z.copy()
+    z[int(np.argmax(z[:lay.edges.size]))] *= 1.001  # flow added to an edge: conservation broken
+    assert not certificate(qp, z, sol.dual_eq, sol.dual_ineq).ok
+    z = sol.z.copy()
+    a = lay.a_cols[np.argmax(sol.z[lay.a_cols])]
+    z[a] *= 0.999  # fewer drone parcels: demand broken
+    assert not certificate(qp, z, sol.dual_eq, sol.dual_ineq).ok
+    nu = sol.dual_eq.copy()
+    nu[0] += 1e-3 * (1.0 + abs(nu[0]))  # a price moved: stationarity broken
+    assert not certificate(qp, sol.z, nu, sol.dual_ineq).ok
+    w = sol.dual_ineq.copy()
+    r = int(np.argmax(w))
+    assert w[r] > 0.0  # a binding fleet: its multiplier dropped
+    w[r] = 0.0
+    assert not certificate(qp, sol.z, sol.dual_eq, w).ok
+    w[r] = -1e-3  # a multiplier of the wrong sign
+    assert not certificate(qp, sol.z, sol.dual_eq, w).ok
+
+
+def test_gamma_zero_and_the_path_form_are_handed_on():
+    sc = load_scenario("sioux-falls-hubs")
+    prob = build_problem(sc, default_latency_model(), gamma=0.0, formulation="link")
+    assert not handles(prob)
+    p = plan(sc, default_latency_model(), gamma=0.0, solver="network")
+    assert p.strategy.startswith("network (not for gamma = 0: clarabel) > ")
