@@ -7,45 +7,131 @@ import pytest
 import scipy.sparse as sp
 
 from bimodal import _cholesky
-from bimodal._cholesky import SPDFactor
+from bimodal._cholesky import SPDFactor, available_backends
+from bimodal.errors import SolverError
 from bimodal.latency import default_latency_model
 from bimodal.problem import build_problem
 from bimodal.scenario import load_scenario
 from bimodal.strategies.network import solve_network
 
+BACKENDS = available_backends()
 
-def _grounded_laplacian(n: int, seed: int) -> sp.csc_matrix:
-    """A weighted path-graph Laplacian plus a positive diagonal (SPD)."""
+
+def _grounded_laplacian(n: int, seed: int, border: bool = False) -> sp.csc_matrix:
+    """A weighted path-graph Laplacian plus a positive diagonal (SPD); ``border``: a dense last row and column."""
     rng = np.random.default_rng(seed)
     w = rng.uniform(0.1, 10.0, n - 1)
     main = np.zeros(n)
     main[:-1] += w
     main[1:] += w
     main += rng.uniform(0.01, 1.0, n)
-    return sp.diags([-w, main, -w], [-1, 0, 1], format="csc")
+    M = sp.diags([-w, main, -w], [-1, 0, 1], format="lil")
+    if border:  # like the budget row of the network solver's normal matrix: a long last column
+        a = rng.uniform(-0.1, 0.1, n - 1)
+        M[n - 1, : n - 1] = a
+        M[: n - 1, n - 1] = a[:, None]
+        M[n - 1, n - 1] = main[-1] + 2.0 * n
+    return M.tocsc()
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_refactorised_solves_match_a_dense_solve(seed):
+@pytest.fixture
+def only(monkeypatch):
+    """Restrict SPDFactor to the given backends, CHOLMOD for any size."""
+
+    def use(*names: str) -> None:
+        if "cholmod" in names and "cholmod" not in BACKENDS:
+            pytest.skip("cvxopt is not installed")
+        if "qdldl" in names and "qdldl" not in BACKENDS:
+            pytest.skip("qdldl is not installed")
+        monkeypatch.setattr(_cholesky, "BACKENDS", names)
+        monkeypatch.setattr(_cholesky, "CHOLMOD_MIN_ROWS", 0)
+
+    return use
+
+
+@pytest.mark.parametrize("backend", ["cholmod", "qdldl", "superlu"])
+@pytest.mark.parametrize("border", [False, True])
+def test_refactorised_solves_match_a_dense_solve(only, backend, border):
+    only(backend)
     f = SPDFactor()
     for k in range(3):  # the same pattern, new numbers: refactorisation
-        M = _grounded_laplacian(40, seed * 10 + k)
+        M = _grounded_laplacian(40, 10 * k + int(border), border)
         assert f.factor(sp.triu(M).tocsc())
+        assert f.backend == backend
         rhs = np.arange(40, dtype=float)
         assert np.allclose(f.solve(rhs), np.linalg.solve(M.toarray(), rhs), rtol=1e-10, atol=1e-12)
+        rhs2 = np.column_stack([rhs, -rhs ** 2])
+        assert np.allclose(f.solve(rhs2), np.linalg.solve(M.toarray(), rhs2), rtol=1e-10, atol=1e-12)
 
 
-def test_without_qdldl_superlu_gives_the_same_optimum(monkeypatch):
+@pytest.mark.parametrize("backend", ["cholmod", "qdldl", "superlu"])
+def test_a_new_pattern_gets_a_new_analysis(only, backend):
+    only(backend)
+    f = SPDFactor()
+    for n in (30, 45):
+        M = _grounded_laplacian(n, n, border=n == 45)
+        assert f.factor(sp.triu(M).tocsc())
+        rhs = np.ones(n)
+        assert np.allclose(M @ f.solve(rhs), rhs, rtol=1e-10, atol=1e-12)
+
+
+def test_the_default_order_factorises_large_matrices_by_cholmod_small_ones_by_qdldl():
+    if BACKENDS[:2] != ("cholmod", "qdldl"):
+        pytest.skip("the network extra (cvxopt, qdldl) is not installed")
+    f = SPDFactor()
+    assert f.factor(sp.triu(_grounded_laplacian(_cholesky.CHOLMOD_MIN_ROWS, 0)).tocsc())
+    assert f.backend == "cholmod"
+    assert f.factor(sp.triu(_grounded_laplacian(50, 0)).tocsc())
+    assert f.backend == "qdldl"
+
+
+def test_an_indefinite_matrix_goes_from_cholmod_to_qdldl(only):
+    only("cholmod", "qdldl", "superlu")
+    M = _grounded_laplacian(20, 3)
+    M = (M - 2.0 * sp.diags(np.r_[np.zeros(19), M[19, 19]])).tocsc()  # one negative pivot, nonsingular
+    f = SPDFactor()
+    assert f.factor(sp.triu(M).tocsc())
+    assert f.backend == "qdldl"
+    rhs = np.linspace(-1.0, 1.0, 20)
+    assert np.allclose(f.solve(rhs), np.linalg.solve(M.toarray(), rhs), rtol=1e-9, atol=1e-12)
+    # the same pattern, positive definite again: CHOLMOD takes it back
+    assert f.factor(sp.triu(_grounded_laplacian(20, 4)).tocsc())
+    assert f.backend == "cholmod"
+
+
+def test_a_zero_pivot_goes_to_superlu_and_a_singular_matrix_is_refused(only):
+    only("cholmod", "qdldl", "superlu")
+    M = sp.csc_matrix(np.array([[0.0, 1.0], [1.0, 0.0]]))  # no LDL' without pivoting
+    f = SPDFactor()
+    assert f.factor(sp.triu(M).tocsc())
+    assert f.backend == "superlu"
+    assert np.allclose(f.solve(np.array([1.0, 2.0])), [2.0, 1.0])
+    assert not f.factor(sp.csc_matrix(np.array([[1.0, 1.0], [0.0, 1.0]])))  # [[1, 1], [1, 1]]
+    assert f.backend is None
+    with pytest.raises(SolverError):
+        f.solve(np.ones(2))
+
+
+def test_cholmod_options_are_restored(only):
+    only("cholmod")
+    import cvxopt.cholmod
+
+    cvxopt.cholmod.options["postorder"] = True
+    try:
+        f = SPDFactor()
+        assert f.factor(sp.triu(_grounded_laplacian(10, 0)).tocsc())
+        f.solve(np.ones(10))
+        assert cvxopt.cholmod.options == {"postorder": True}
+    finally:
+        cvxopt.cholmod.options.clear()
+
+
+@pytest.mark.parametrize("backends", [("cholmod",), ("qdldl", "superlu"), ("superlu",)])
+def test_every_backend_gives_the_network_solver_the_same_optimum(only, backends):
     prob = build_problem(load_scenario("sioux-falls"), default_latency_model().with_latency("paper"), gamma=0.5,
                          formulation="link")
-    with_qdldl = solve_network(prob)
-    original = _cholesky.SPDFactor.__init__
-
-    def no_qdldl(self):
-        original(self)
-        self.qdldl = None
-
-    monkeypatch.setattr(_cholesky.SPDFactor, "__init__", no_qdldl)
-    without = solve_network(prob)
-    assert without.status == "optimal"
-    assert without.objective == pytest.approx(with_qdldl.objective, rel=1e-9)
+    default = solve_network(prob)
+    only(*backends)
+    other = solve_network(prob)
+    assert other.status == "optimal"
+    assert other.objective == pytest.approx(default.objective, rel=1e-9)
