@@ -2,13 +2,35 @@
 
 from __future__ import annotations
 
+import importlib
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
+from bimodal import decomposition
 from bimodal.decomposition import PathFlows, decompose_flows
 from bimodal.errors import InputError
 from bimodal.network import RoadNetwork
 from bimodal.paths import enumerate_paths
+
+
+def pytest_generate_tests(metafunc):
+    # every test on both walks, but those marked both_walks (they run both themselves)
+    if "walks" in metafunc.fixturenames and not metafunc.definition.get_closest_marker("both_walks"):
+        metafunc.parametrize("walks", ["compiled", "interpreted"], indirect=True)
+
+
+@pytest.fixture(autouse=True)
+def walks(request, monkeypatch):
+    """The walks a test runs on: the Numba kernel, or the list code (no Numba)."""
+    which = getattr(request, "param", None)
+    if which == "compiled" and decomposition._kernel() is None:
+        pytest.skip("numba is not installed (the network extra)")
+    if which == "interpreted":
+        monkeypatch.setattr(decomposition, "_kernel", lambda: None)
+    return which
 
 
 def make_net(edges, through=None, n=None) -> RoadNetwork:
@@ -252,3 +274,125 @@ def test_decomposed_path_flows_are_frozen():
     assert exact.residual_max == 0.0 and exact.cycle_edge_flow_veh_h is None
     assert exact.paths is pf.paths and np.array_equal(exact.flow_veh_h, pf.flow_veh_h)
     assert exact.cycle_flow_cancelled_veh_h == pf.cycle_flow_cancelled_veh_h
+
+
+# ---------------------------------------------------------------- the compiled walks
+
+
+def decompose_both(monkeypatch, *args, **kw) -> tuple[PathFlows, PathFlows]:
+    """The decomposition by the Numba kernel and by the list code."""
+    pytest.importorskip("numba")
+    kernel = importlib.import_module("bimodal._peel_kernel")
+    monkeypatch.setattr(decomposition, "_kernel", lambda: kernel)
+    compiled = decompose_flows(*args, **kw)
+    monkeypatch.setattr(decomposition, "_kernel", lambda: None)
+    interpreted = decompose_flows(*args, **kw)
+    return compiled, interpreted
+
+
+def assert_same_bits(a: PathFlows, b: PathFlows) -> None:
+    """Same paths in the same order, same flows, same cycles, same residual: to the bit."""
+    for name in ("indptr", "edges", "end_node"):
+        x, y = getattr(a.paths, name), getattr(b.paths, name)
+        assert x.dtype == y.dtype == np.int64 and np.array_equal(x, y), name
+    assert a.flow_veh_h.dtype == b.flow_veh_h.dtype and a.flow_veh_h.tobytes() == b.flow_veh_h.tobytes()
+    assert a.cycle_edge_flow_veh_h.tobytes() == b.cycle_edge_flow_veh_h.tobytes()
+    assert a.cycle_flow_cancelled_veh_h == b.cycle_flow_cancelled_veh_h
+    assert a.residual_max == b.residual_max
+    assert a.edge_flow_veh_h().tobytes() == b.edge_flow_veh_h().tobytes()
+
+
+def walk_flows(net: RoadNetwork, hub: int, rng, n_walks: int, max_len: int) -> tuple[np.ndarray, np.ndarray]:
+    """Edge flows and arrivals of random self-avoiding walks from the hub (through nodes
+    only), without enumerating paths: for networks too big for ``enumerate_paths``."""
+    out = [[] for _ in range(net.n_nodes)]
+    for e, t in enumerate(net.tail.tolist()):
+        out[t].append(e)
+    x, y = np.zeros(net.n_edges), np.zeros(net.n_nodes)
+    for _ in range(n_walks):
+        u, seen, edges = hub, {hub}, []
+        for _ in range(int(rng.integers(1, max_len + 1))):
+            if u != hub and not net.through[u]:
+                break
+            nxt = [e for e in out[u] if int(net.head[e]) not in seen]
+            if not nxt:
+                break
+            e = nxt[int(rng.integers(len(nxt)))]
+            edges.append(e)
+            u = int(net.head[e])
+            seen.add(u)
+        if edges:
+            f = rng.uniform(0.1, 30.0)
+            x[edges] += f
+            y[u] += f
+    return x, y
+
+
+@pytest.mark.both_walks
+@pytest.mark.parametrize("seed", range(8))
+def test_compiled_walks_equal_the_list_walks_to_the_bit(seed, monkeypatch):
+    # random flows on a grid with zones, their sums full of cycles (two walks crossing an
+    # edge both ways), injected circulations (reachable and not) and solver-like noise
+    rng = np.random.default_rng(900 + seed)
+    net = grid_net(12, 15, zones=12)
+    hub = int(rng.integers(0, 100))
+    x, y = walk_flows(net, hub, rng, 400, 40)
+    eid = {(int(t), int(h)): e for e, (t, h) in enumerate(zip(net.tail, net.head))}
+    for r0, c0 in rng.integers(0, 10, (3, 2)).tolist():  # squares of 4 edges
+        a, b, c, d = r0 * 15 + c0, r0 * 15 + c0 + 1, (r0 + 1) * 15 + c0 + 1, (r0 + 1) * 15 + c0
+        x[[eid[(a, b)], eid[(b, c)], eid[(c, d)], eid[(d, a)]]] += rng.uniform(0.5, 5.0)
+    if seed % 2:
+        x = x * (1 + 1e-12 * rng.standard_normal(x.size))
+    y_x = np.maximum(net.incidence @ x, 0.0)  # planner-style arrivals
+    y_x[hub] = 0.0
+    compiled, interpreted = decompose_both(monkeypatch, net, hub, x, y_x)
+    assert interpreted.paths.n_paths > 50 and interpreted.cycle_flow_cancelled_veh_h > 0
+    assert_same_bits(compiled, interpreted)
+
+
+@pytest.mark.both_walks
+def test_compiled_walks_equal_the_list_walks_on_the_small_cases(monkeypatch):
+    cases = [
+        (make_net([(0, 1), (0, 2), (1, 3), (2, 3)]), 0, [3.0, 1.0, 3.0, 1.0], [0.0, 0.0, 0.0, 4.0]),
+        (make_net([(0, 1), (1, 2), (2, 3), (3, 1)]), 0, [0.0, 4.0, 4.0, 4.0], [0.0] * 4),  # circulation only
+        (make_net([(0, 1), (1, 0), (0, 2)]), 0, [3.0, 3.0, 2.0], [0.0, 0.0, 2.0]),  # cycle through the hub
+        (make_net([(0, 1), (1, 2), (2, 3), (0, 3)], through=[True, True, False, True]), 0,
+         [5.0, 5.0, 1e-8, -1e-8], [0.0, 0.0, 5.0, 0.0]),  # round-off out of a zone, dropped
+        (make_net([(0, 1), (1, 2), (1, 3)]), 0, [5.0, 3.0, 2.0 + 1e-8], [0.0, 0.0, 3.0, 2.0]),  # phase 2 dead end
+        (make_net([(0, 1), (1, 2), (1, 3), (3, 4)]), 0, [5.0, 3.0, 2.0, 2.0 - 1e-8],
+         [0.0, 0.0, 3.0, 0.0, 2.0]),  # phase 1 dead ends (round-off at node 3, then at node 1)
+    ]
+    for net, hub, x, y in cases:
+        compiled, interpreted = decompose_both(monkeypatch, net, hub, np.array(x), np.array(y))
+        assert_same_bits(compiled, interpreted)
+
+
+@pytest.mark.both_walks
+def test_compiled_edge_flow_sums_as_bincount():
+    pytest.importorskip("numba")
+    kernel = importlib.import_module("bimodal._peel_kernel")
+    rng = np.random.default_rng(3)
+    lens = rng.integers(1, 60, 500)
+    ip = np.zeros(lens.size + 1, np.int64)
+    np.cumsum(lens, out=ip[1:])
+    edges = rng.integers(0, 300, int(ip[-1]))
+    f = rng.uniform(0.0, 1e3, lens.size) * 10.0 ** rng.integers(-8, 3, lens.size)  # magnitudes that round
+    got = kernel.edge_flow(ip, edges, f, 301)
+    want = np.bincount(edges, weights=np.repeat(f, lens), minlength=301)
+    assert got.tobytes() == want.tobytes()
+
+
+@pytest.mark.both_walks
+def test_numba_is_imported_on_the_first_decomposition_not_with_the_module():
+    code = ("import sys; import bimodal.decomposition as d; "
+            "print('numba' in sys.modules, 'bimodal._peel_kernel' in sys.modules); "
+            "print(d._kernel() is not None and 'bimodal._peel_kernel' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out[:2] == ["False", "False"]
+    assert out[2] == str(importlib.util.find_spec("numba") is not None)
+
+
+@pytest.mark.both_walks
+def test_no_numba_means_the_list_walks(monkeypatch):
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else "spec")
+    assert decomposition._kernel.__wrapped__() is None

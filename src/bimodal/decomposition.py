@@ -8,8 +8,11 @@ cycles (they carry flow that serves nobody) and reports how much it cancelled.
 
 from __future__ import annotations
 
+import functools
+import importlib.util
 from dataclasses import dataclass
 from itertools import chain
+from types import ModuleType
 
 import numpy as np
 
@@ -109,6 +112,9 @@ def _no_paths(network: RoadNetwork, hub: int) -> PathSet:
 def _edge_flow(paths: PathSet, f: np.ndarray) -> np.ndarray:
     """``A f`` summed path by path (the order of ``paths.edge_incidence() @ f``, so the same
     to the last bit), without building A."""
+    kernel = _kernel()
+    if kernel is not None and paths.n_paths:  # the same sums without 60M repeated weights at 1M links
+        return kernel.edge_flow(paths.indptr, paths.edges, f, paths.n_edges)
     return np.bincount(paths.edges, weights=np.repeat(f, paths.lengths()), minlength=paths.n_edges)
 
 
@@ -162,10 +168,33 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     if x_in is None:
         return PathFlows(_no_paths(network, hub), np.zeros(0), 0.0, 0.0, np.zeros(network.n_edges))
     sink = _sinks(network, hub, x, y, slack)
-    sup = _Support(network, x, sink, snap)
-    paths, flows, cancelled = _peel_paths(sup, hub)
-    cancelled = _cancel_circulations(sup, n, cancelled)
-    return _path_flows(network, hub, sup, paths, flows, cancelled, x_in)
+    kernel = _kernel()
+    if kernel is None:  # the same walks in the interpreter
+        sup = _Support(network, x, sink, snap)
+        paths, flows, cancelled = _peel_paths(sup, hub)
+        cancelled = _cancel_circulations(sup, n, cancelled)
+        ip, local = _csr(paths)
+        return _path_flows(network, hub, sup.s_ids, ip, local, np.array(flows, dtype=np.float64), cancelled,
+                           sup.cycle_edge, x_in)
+    s_ids, oe, indptr, head_s = _support_arrays(network, x)
+    ip, local, f, cancelled, cycle_edge = kernel.walk(
+        x[s_ids], sink, indptr[:-1].copy(), indptr[1:].copy(), oe, head_s, network.through, snap, hub,
+        4 * s_ids.size)
+    return _path_flows(network, hub, s_ids, ip.copy(), local, f.copy(), cancelled, cycle_edge, x_in)
+
+
+@functools.cache
+def _kernel() -> ModuleType | None:
+    """The compiled walks (:mod:`bimodal._peel_kernel`) where Numba is installed, else None.
+
+    Imported on the first decomposition, not with this module: Numba's import costs about
+    0.5 s, and each walk is compiled on its first call (then loaded from Numba's disk cache).
+    """
+    if importlib.util.find_spec("numba") is None:
+        return None
+    from . import _peel_kernel
+
+    return _peel_kernel
 
 
 def _checked_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_trucks_h: np.ndarray, tol: float,
@@ -233,6 +262,18 @@ def _sinks(network: RoadNetwork, hub: int, x: np.ndarray, y: np.ndarray, slack: 
     return sink
 
 
+def _support_arrays(network: RoadNetwork, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The edges with flow (``s_ids``), their local ids by tail then head (``oe``, as
+    ``network.out_csr``), every node's range in ``oe`` (``indptr``) and the local heads."""
+    n = network.n_nodes
+    s_ids = np.flatnonzero(x > 0)
+    tail_s, head_s = network.tail[s_ids], network.head[s_ids]
+    oe = np.lexsort((head_s, tail_s))
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(tail_s, minlength=n), out=indptr[1:])
+    return s_ids, oe, indptr, head_s
+
+
 class _Support:
     """The edges with flow and the residuals the walks consume.
 
@@ -263,11 +304,7 @@ class _Support:
 
     def __init__(self, network: RoadNetwork, x: np.ndarray, sink: np.ndarray, snap: float) -> None:
         n = network.n_nodes
-        s_ids = np.flatnonzero(x > 0)
-        tail_s, head_s = network.tail[s_ids], network.head[s_ids]
-        oe = np.lexsort((head_s, tail_s))  # outgoing edges by tail, then head: as network.out_csr
-        indptr = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(np.bincount(tail_s, minlength=n), out=indptr[1:])
+        s_ids, oe, indptr, head_s = _support_arrays(network, x)
         self.s_ids = s_ids
         self.r: list[float] = x[s_ids].tolist()
         self.s: list[float] = sink.tolist()
@@ -411,22 +448,27 @@ def _cancel_circulations(sup: _Support, n: int, cancelled: float) -> float:
     return cancelled
 
 
-def _path_flows(network: RoadNetwork, hub: int, sup: _Support, paths: list[list[int]], flows: list[float],
-                cancelled: float, x_in: np.ndarray) -> PathFlows:
-    """Assemble the :class:`PathFlows`: paths in network edge ids, the cycles' edge flows,
-    and the residual ``max |A f + cycles - x_in|``."""
+def _csr(paths: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
+    """The list walks' paths as CSR: ``indptr`` and the local edge ids."""
+    lens = np.array([len(p) for p in paths], dtype=np.int64)
+    ip = np.zeros(lens.size + 1, dtype=np.int64)
+    np.cumsum(lens, out=ip[1:])
+    return ip, np.fromiter(chain.from_iterable(paths), dtype=np.int64, count=int(ip[-1]))
+
+
+def _path_flows(network: RoadNetwork, hub: int, s_ids: np.ndarray, ip: np.ndarray, local: np.ndarray,
+                f: np.ndarray, cancelled: float, cycle_edge: np.ndarray, x_in: np.ndarray) -> PathFlows:
+    """Assemble the :class:`PathFlows` from the paths over local edge ids (``ip``,
+    ``local``; ``s_ids`` maps them to the network's): paths in network edge ids, the
+    cycles' edge flows, and the residual ``max |A f + cycles - x_in|``."""
     n, m = network.n_nodes, network.n_edges
-    s_ids = sup.s_ids
-    if paths:
-        lens = np.array([len(p) for p in paths], dtype=np.int64)
-        ip = np.zeros(lens.size + 1, dtype=np.int64)
-        np.cumsum(lens, out=ip[1:])
-        edges = s_ids[np.fromiter(chain.from_iterable(paths), dtype=np.int64, count=int(ip[-1]))]
+    if ip.size > 1:
+        kernel = _kernel()
+        edges = s_ids[local] if kernel is None else kernel.global_edges(s_ids, local)
         ps = PathSet._owned(hub, n, m, ip, edges, network.head[edges[ip[1:] - 1]])
     else:
         ps = _no_paths(network, hub)
-    f = np.array(flows, dtype=np.float64)
     cycles = np.zeros(m)
-    cycles[s_ids] = sup.cycle_edge
+    cycles[s_ids] = cycle_edge
     resid = float(np.abs(_edge_flow(ps, f) + cycles - x_in).max(initial=0.0)) if m else 0.0
     return PathFlows._owned(ps, f, cancelled, resid, cycles)
