@@ -242,5 +242,6 @@ def test_cone_program_objective_is_the_metrics_J(gamma):
     prob = build_problem(load_scenario("example"), model.with_latency("max-of-planes"), gamma=gamma,
                          formulation="link")
     p = solve_problem(prob)
-    assert prob.qp.has_cones and p.verification.ok and len(p.solver_runs) == 1
+    # (at gamma = 0 the tie-break's program, least parcel latency at that LS, is a second run)
+    assert prob.qp.has_cones and p.verification.ok and len(p.solver_runs) == (2 if gamma == 0.0 else 1)
     assert p.solver_runs[0].objective / prob.objective_scale == pytest.approx(p.metrics.objective_h, rel=1e-6)

@@ -118,3 +118,26 @@ def test_the_dispatcher_applies_it_to_path_layouts_at_gamma_zero():
     np.testing.assert_allclose(prob.split(out.z)[1], [0, 3, 2], atol=1e-4)
     off = solve(prob, SolveContext(tie_break=False))
     assert off.strategy == "direct" and not off.tie_broken and len(off.runs) == 1
+
+
+@pytest.mark.parametrize("formulation", ["link", "path"])
+def test_a_cone_program_is_tie_broken_too(formulation):
+    """max-of-planes with the one plane W (SPEC 9: the cone program of K = 1 has the QP's
+    optimum): at gamma = 0 the same least parcel latency y = (3, 2), L = 4.35, LS = 4."""
+    from bimodal.latency import LatencyModel
+
+    model = LatencyModel.from_dict({"schema": "bimodal.latency-model/2",
+                                    "classes": {"road": {"length_km": 1.0, "w": list(W),
+                                                         "piecewise": {"planes": [list(W)]}}},
+                                    "provenance": {"source": "test"}}).with_latency("max-of-planes")
+    prob = build_problem(_star(formulation=formulation), model, gamma=0.0)
+    assert prob.qp.has_cones
+    out = solve(prob, SolveContext())
+    assert out.strategy.endswith("+ constrained tie-break")
+    x, y = prob.split(out.z)
+    np.testing.assert_allclose(y, [0, 3, 2], atol=1e-4)
+    lat = model.edge_latency(prob.scenario.network.class_names, prob.scenario.network.edge_class,
+                             prob.scenario.network.length_km)
+    m = compute_metrics(prob.scenario, lat, x, y, gamma=0.0)
+    assert m.parcel_latency_h == pytest.approx(4.35, rel=1e-5)
+    assert m.societal_latency_h == pytest.approx(4.0, rel=1e-6)

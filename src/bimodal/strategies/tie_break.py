@@ -30,26 +30,41 @@ def constrained_tie_break(problem: DeliveryProblem, z: np.ndarray,
     Returns ``(z, solution)``, or ``(z, None)`` when the refinement fails and the first
     optimum stands.
     """
-    if problem.qp.has_cones:  # a cone program's LS is not a row in x: the first optimum stands
-        return z, None
-    T = problem.terms
-    x_map = problem.layout.x_of_z
-    # LS(z) = ls_row z + ls_const  (hours)
-    ls_row = sp.csr_matrix(np.asarray(x_map.T @ T.ls_x).reshape(1, -1))
-    ls_opt = float((ls_row @ z)[0]) + T.ls_const
-    # the parcel-latency objective is J at gamma = 1; reuse the assembly
-    qp = problem.with_gamma(1.0).qp
     s = problem.objective_scale
+    if problem.qp.has_cones:
+        # A cone program's LS lives in its cars' epigraph variables; at gamma = 0 its
+        # objective (P = 0) is exactly LS, in the objective's scaled units: that is the row.
+        q0 = np.asarray(problem.qp.q, dtype=float)
+        ls_row = sp.csr_matrix(q0.reshape(1, -1) / s)
+        ls_const = float(problem.qp.constant) / s
+
+        def ls_of(z2: np.ndarray) -> float:
+            return float(q0 @ z2) / s + ls_const
+    else:
+        T = problem.terms
+        x_map = problem.layout.x_of_z
+        # LS(z) = ls_row z + ls_const  (hours)
+        ls_row = sp.csr_matrix(np.asarray(x_map.T @ T.ls_x).reshape(1, -1))
+        ls_const = T.ls_const
+
+        def ls_of(z2: np.ndarray) -> float:
+            return float(T.ls_x @ (x_map @ z2)) + T.ls_const
+    ls_opt = float((ls_row @ z)[0]) + ls_const
+    # the parcel-latency objective is J at gamma = 1; reuse the assembly (a cone program's
+    # epigraph columns are the same at every gamma)
+    qp = problem.with_gamma(1.0).qp
+    if qp.q.size != ls_row.shape[1]:  # pragma: no cover - the layouts guarantee equal columns
+        return z, None
     A_ineq = ls_row * s if qp.A_ineq is None else sp.vstack([qp.A_ineq, ls_row * s], format="csr")
     sol2 = None
     # The first optimum holds its rows only to the solver's tolerance, so LS* may sit a hair
     # below the true optimum and the LS row at SPEC's relative 1e-9 can be infeasible; the
     # row is then widened step by step, never past the 1e-6 at which a result is refused.
     for rtol in RETRY_RTOLS:
-        rhs = ls_opt * (1.0 + rtol) - T.ls_const
+        rhs = ls_opt * (1.0 + rtol) - ls_const
         b_ineq = np.array([rhs * s]) if qp.b_ineq is None else np.concatenate([qp.b_ineq, [rhs * s]])
         qp2 = QP(P=qp.P, q=qp.q, constant=qp.constant, A_eq=qp.A_eq, b_eq=qp.b_eq,
-                 A_ineq=A_ineq, b_ineq=b_ineq, lb=qp.lb, ub=qp.ub)
+                 A_ineq=A_ineq, b_ineq=b_ineq, lb=qp.lb, ub=qp.ub, soc=qp.soc)
         try:
             sol2 = checked(solve_qp(qp2, solver=ctx.solver, settings=ctx.settings_for(problem)), ctx.solver,
                            ctx.describe(problem) + " (tie-break)")
@@ -60,8 +75,6 @@ def constrained_tie_break(problem: DeliveryProblem, z: np.ndarray,
             return z, None  # the first optimum stands; the tie-break is a refinement only
     if sol2 is None:
         return z, None
-    x2 = x_map @ sol2.z
-    ls2 = float(T.ls_x @ x2) + T.ls_const
-    if ls2 > ls_opt * (1.0 + 1e-6):  # numerically drifted off the optimal face: keep the first
+    if ls_of(sol2.z) > ls_opt * (1.0 + 1e-6):  # numerically drifted off the optimal face: keep the first
         return z, None
     return sol2.z, sol2
