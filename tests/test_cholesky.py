@@ -36,7 +36,7 @@ def _grounded_laplacian(n: int, seed: int, border: bool = False) -> sp.csc_matri
 
 @pytest.fixture
 def only(monkeypatch):
-    """Restrict SPDFactor to the given backends, CHOLMOD for any size."""
+    """Restrict SPDFactor to the given backends, CHOLMOD for any matrix."""
 
     def use(*names: str) -> None:
         if "cholmod" in names and "cholmod" not in BACKENDS:
@@ -45,6 +45,7 @@ def only(monkeypatch):
             pytest.skip("qdldl is not installed")
         monkeypatch.setattr(_cholesky, "BACKENDS", names)
         monkeypatch.setattr(_cholesky, "CHOLMOD_MIN_ROWS", 0)
+        monkeypatch.setattr(_cholesky, "CHOLMOD_MIN_CYCLES", -1.0)
 
     return use
 
@@ -75,14 +76,26 @@ def test_a_new_pattern_gets_a_new_analysis(only, backend):
         assert np.allclose(M @ f.solve(rhs), rhs, rtol=1e-10, atol=1e-12)
 
 
-def test_the_default_order_factorises_large_matrices_by_cholmod_small_ones_by_qdldl():
+def _grid_laplacian(side: int) -> sp.csc_matrix:
+    """A side x side lattice's Laplacian plus the identity: one independent cycle per node, nearly."""
+    T = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(side, side))
+    eye = sp.identity(side)
+    return (sp.kron(eye, T) + sp.kron(T, eye) + sp.identity(side * side)).tocsc()
+
+
+def test_cholmod_takes_large_matrices_with_fill_qdldl_small_ones_and_trees():
     if BACKENDS[:2] != ("cholmod", "qdldl"):
         pytest.skip("the network extra (cvxopt, qdldl) is not installed")
-    f = SPDFactor()
-    assert f.factor(sp.triu(_grounded_laplacian(_cholesky.CHOLMOD_MIN_ROWS, 0)).tocsc())
-    assert f.backend == "cholmod"
-    assert f.factor(sp.triu(_grounded_laplacian(50, 0)).tocsc())
-    assert f.backend == "qdldl"
+    side = int(np.ceil(np.sqrt(_cholesky.CHOLMOD_MIN_ROWS)))
+    cases = [(_grid_laplacian(side), "cholmod"),  # large, ~1 cycle per row
+             (_grid_laplacian(side - 10), "qdldl"),  # below CHOLMOD_MIN_ROWS
+             (_grounded_laplacian(side * side, 0), "qdldl")]  # large, but a tree (a path)
+    for M, backend in cases:
+        f = SPDFactor()
+        assert f.factor(sp.triu(M).tocsc())
+        assert f.backend == backend
+        rhs = np.ones(M.shape[0])
+        assert np.allclose(M @ f.solve(rhs), rhs, rtol=1e-10, atol=1e-10)
 
 
 def test_an_indefinite_matrix_goes_from_cholmod_to_qdldl(only):

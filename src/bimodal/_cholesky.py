@@ -7,9 +7,11 @@ analysis are done once, only the numbers are refactorised.
 Three backends, tried in the order of :data:`BACKENDS` (those installed):
 
 * ``"cholmod"``: CHOLMOD's supernodal Cholesky through cvxopt (the ``network`` extra),
-  from :data:`CHOLMOD_MIN_ROWS` rows on. Measured on the 1M-link grid's normal matrix
-  (250,000 rows): 0.25 s per numeric factorisation against QDLDL's 1.04 s; below about
-  15,000 rows QDLDL is as fast (docs/network_solver.md).
+  for matrices of at least :data:`CHOLMOD_MIN_ROWS` rows whose graph is not nearly a
+  forest (:data:`CHOLMOD_MIN_CYCLES`). Measured on the 1M-link grid's normal matrix
+  (250,000 rows): 0.25 s per numeric refactorisation against QDLDL's 1.04 s; below
+  about 15,000 rows, and for the polish's face Laplacians (nearly trees, factorised
+  once), QDLDL is as fast or faster (docs/network_solver.md).
 * ``"qdldl"``: QDLDL's up-looking simplicial LDL' (the ``network`` extra); it also takes
   the quasi-definite matrices where CHOLMOD's LL' stops at a non-positive pivot.
 * ``"superlu"``: SuperLU in symmetric mode on the full matrix (scipy; always there), for
@@ -27,7 +29,7 @@ import scipy.sparse.linalg as spla
 
 from .errors import SolverError
 
-__all__ = ["SPDFactor", "BACKENDS", "CHOLMOD_MIN_ROWS", "available_backends"]
+__all__ = ["SPDFactor", "BACKENDS", "CHOLMOD_MIN_ROWS", "CHOLMOD_MIN_CYCLES", "available_backends"]
 
 #: The backends in the order they are tried; a factorisation that fails (a non-positive or
 #: zero pivot) goes on to the next.
@@ -38,6 +40,14 @@ BACKENDS: tuple[str, ...] = ("cholmod", "qdldl", "superlu")
 #: against CHOLMOD's 4.4 ms; the 40k grid's 10,000: 5.6 ms against 4.7 ms; the 200k
 #: grid's 50,176: 77 ms against 35 ms).
 CHOLMOD_MIN_ROWS = 15_000
+
+#: ... and whose off-diagonal entries (upper triangle) exceed the rows by at least this
+#: share of the rows: the independent cycles of the matrix's graph per row, 0 for a tree
+#: (the ground as one more node), whose Cholesky has no fill and nothing for supernodes.
+#: The polish's face Laplacians have 0.02-0.05 (QDLDL's one factorisation and two solves
+#: 19 ms against CHOLMOD's 41 ms at 50,000 rows, 0.16 s against 0.53 s at 250,000), the
+#: interior point's normal matrices of the grids 2.0 (and Chicago regional's 0.73).
+CHOLMOD_MIN_CYCLES = 0.5
 
 # cvxopt's CHOLMOD reads its options from one module-level dict at every call: set and
 # restored under a lock, so that threads (run_grid's chunks) do not see each other's.
@@ -132,7 +142,7 @@ class SPDFactor:
     The first matrix's ordering and symbolic analysis are kept and only the numbers of
     later ones of the same pattern (the interior point's normal matrices) are refactorised;
     a matrix of another pattern starts a new analysis. Each factorisation tries the
-    backends of :data:`BACKENDS` in order (CHOLMOD from :data:`CHOLMOD_MIN_ROWS` rows on,
+    backends of :data:`BACKENDS` in order (CHOLMOD for large matrices with fill,
     then QDLDL, then SuperLU) and keeps the first that succeeds; :attr:`backend` names it.
     """
 
@@ -160,9 +170,11 @@ class SPDFactor:
         if not self._same_pattern(M):
             self._pattern = (M.indptr, M.indices, M.shape)
             self._cholmod = self._qdldl = None
+            n = M.shape[0]
+            self._large = n >= CHOLMOD_MIN_ROWS and M.nnz - 2 * n >= CHOLMOD_MIN_CYCLES * n
         self.backend = self._lu = None
         for name in self.backends:
-            if name == "cholmod" and M.shape[0] >= CHOLMOD_MIN_ROWS:
+            if name == "cholmod" and self._large:
                 if self._cholmod is None:
                     self._cholmod = _Cholmod(_import("cholmod"), M)
                 if self._cholmod.factor(M):
