@@ -54,7 +54,7 @@ def test_equals_clarabel_on_the_builtin_several_hub_scenarios(name, gamma, drone
     if drones and sc.drones_unavailable:
         pytest.skip(sc.drones_unavailable)
     if sc.network.n_edges > 1000 and gamma != 0.5:
-        pytest.skip("the large case at one gamma (benchmarks/bench_hubs.py has it at more)")
+        pytest.skip("the large case at gamma 0.5 only (benchmarks/bench_network_hubs.py --gammas for more)")
     try:
         prob = build_problem(sc, default_latency_model(), gamma=gamma, drones=drones, formulation="link")
     except InfeasibleError:

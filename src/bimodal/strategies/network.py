@@ -788,7 +788,12 @@ class _HubLink:
     become equalities ``A x = b`` over ``x = [z; s]`` with a slack ``s >= 0`` for every
     payload, drone-fleet and budget row. The columns are reordered so that the edges come
     first, then every variable with a finite upper bound (t_h under a truck fleet, y_v,
-    a_hv), then the rest (``perm``): the order :func:`_interior_point` expects.
+    a_hv), then the rest (``perm``): the order :func:`_interior_point` expects. The
+    variables other than the edges are measured in the edges' unit (``x = z / unit``
+    there) and every row is divided by its largest coefficient, so that the conservation,
+    demand and limit rows all read in shares of the total truck rate (the budget's dollars
+    and the arrivals' trucks/h had put the start far from the central path: 29 instead of
+    20 iterations on Chicago regional with five hubs).
 
     The normal matrix ``A D^-1 A'``: over the conservation rows the edges' weighted graph
     Laplacian, grounded at the super-source by the t_h (hub rows' diagonal), the arrivals
@@ -801,25 +806,30 @@ class _HubLink:
     def __init__(self, qp: QP, ne: int, unit: float) -> None:
         nz, ni = qp.n, qp.n_ineq
         self.nz, self.n_eq, self.n_ineq = nz, qp.n_eq, ni
-        ub_z = qp.ub_full
+        self.col = np.where(np.arange(nz) < ne, 1.0, unit)  # z = col * x
+        ub_z = qp.ub_full / self.col
         bounded = np.flatnonzero(np.isfinite(ub_z[ne:])) + ne
         free = np.flatnonzero(~np.isfinite(ub_z[ne:])) + ne
         self.perm = np.concatenate([np.arange(ne), bounded, free, nz + np.arange(ni)])
         self.ne, self.ny = ne, bounded.size
         self.n = nz + ni
         self.m = qp.n_eq + ni
-        blocks = [[qp.A_eq, sp.csr_matrix((qp.n_eq, ni))]] if qp.n_eq else []
-        if ni:
-            blocks.append([qp.A_ineq, sp.identity(ni, format="csr")])
-        A = sp.bmat(blocks, format="csc")[:, self.perm]
+        Az = sp.vstack([M for M in (qp.A_eq, qp.A_ineq) if M is not None], format="csr") @ sp.diags(self.col)
+        big = np.maximum.reduceat(np.abs(Az.data), Az.indptr[:-1]) if Az.nnz else np.zeros(0)
+        self.row = 1.0 / np.where(np.diff(Az.indptr) > 0, big, 1.0)  # (reduceat of an empty row: masked)
+        slack = sp.vstack([sp.csr_matrix((qp.n_eq, ni)), sp.identity(ni, format="csr")])
+        A = sp.hstack([sp.diags(self.row) @ Az, slack], format="csc")[:, self.perm]
         A.sort_indices()
         self._A, self._AT = A.tocsr(), A.T.tocsr()
-        self.b = np.concatenate([qp.b_eq if qp.n_eq else np.zeros(0), qp.b_ineq if ni else np.zeros(0)])
-        self.c = np.append(qp.q, np.zeros(ni))[self.perm]
-        self.pd = np.append(qp.P.diagonal(), np.zeros(ni))[self.perm]
+        self.b = self.row * np.concatenate([qp.b_eq if qp.n_eq else np.zeros(0), qp.b_ineq if ni else np.zeros(0)])
+        # the objective in units of its largest linear coefficient (the start's multipliers are 1)
+        self.obj = 1.0 / max(float(np.abs(qp.q * self.col).max(initial=0.0)), 1e-300)
+        self.c = np.append(qp.q * self.col * self.obj, np.zeros(ni))[self.perm]
+        self.pd = np.append(qp.P.diagonal() * self.col ** 2 * self.obj, np.zeros(ni))[self.perm]
         self.ub = np.append(ub_z, np.full(ni, np.inf))[self.perm]
         self.fu = np.isfinite(self.ub)
-        self.N = _HubNet(unit=unit, p=self.pd[:ne].copy(), cap=self.ub[ne:ne + self.ny].copy())
+        self.N = _HubNet(unit=unit * float(self.row[0]) if self.m else 1.0, p=self.pd[:ne].copy(),
+                         cap=self.ub[ne:ne + self.ny].copy())
         # the normal matrix's pattern: every pair of rows that a column joins (columns grouped
         # by their number of entries: 2 for an edge, up to 5 for a drone edge)
         counts = np.diff(A.indptr)
@@ -835,7 +845,7 @@ class _HubLink:
             var.append(np.repeat(js, ia.size))
         self._slot, self._indices, self._indptr, self._nnz = _upper_pattern(
             np.concatenate(rows), np.concatenate(cols), self.m)
-        self._diag_slot = self._slot[:self.m]
+        self.diag_slot = self._slot[:self.m]
         self._prod = np.concatenate(prod)
         self._var = np.concatenate(var)
 
@@ -848,45 +858,97 @@ class _HubLink:
     def normal(self, dinv: np.ndarray, reg: float) -> sp.csc_matrix:
         """Upper triangle of ``A diag(dinv) A' + reg I`` (the same pattern whatever ``dinv``)."""
         data = np.bincount(self._slot, weights=self._prod * dinv[self._var], minlength=self._nnz)
-        data[self._diag_slot] += reg
+        data[self.diag_slot] += reg
         return sp.csc_matrix((data, self._indices, self._indptr), shape=(self.m, self.m))
 
     def to_z(self, x: np.ndarray) -> np.ndarray:
-        """z (the QP's order) of x (this operator's order, slacks last)."""
+        """z (the QP's order and units) of x (this operator's order and units, slacks last)."""
         out = np.empty(self.n)
         out[self.perm] = x
-        return out[:self.nz]
+        return out[:self.nz] * self.col
+
+    def duals(self, nu: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The QP's ``dual_eq`` and ``dual_ineq`` of this operator's row prices ``nu``."""
+        d = nu * self.row / self.obj
+        return (d[:self.n_eq] if self.n_eq else None), (d[self.n_eq:] if self.n_ineq else None)
 
 
-#: Steps of iterative refinement of one face solve, and its regularisation (relative).
+#: Steps of iterative refinement of one face solve, and the face KKT matrix's regularisation
+#: (relative to the objective's scale, 1 after :class:`_HubLink`'s scaling).
 HUB_REFINE_STEPS = 12
-HUB_FACE_REG = 1e-8
+HUB_FACE_REG = 1e-10
 
 
-def _hub_face_solve(H: _HubLink, fac: SPDFactor, free: np.ndarray, at_ub: np.ndarray, x0: np.ndarray,
+class _FaceKKT:
+    """The KKT matrix of a face, ``[[D, A'], [A, -dd I]]``, factorised as quasi-definite.
+
+    ``D`` is ``P_jj + dp`` on the face's free variables and a huge number on the fixed ones
+    (their column then drops out of the factorisation; their values are reset to the
+    bound after every step), so the pattern is the same on every face: QDLDL (the
+    ``network`` extra) orders and analyses it once and refactorises the numbers; without it
+    SuperLU (partial pivoting) factorises each face. Quasi-definite, the matrix has an
+    LDL' factorisation in any symmetric order whatever the conditioning, which the normal
+    matrix of a face with linear free variables (their weights 1 / dp) would not keep.
+    """
+
+    def __init__(self, H: _HubLink) -> None:
+        self.H = H
+        self._solver = None
+        try:
+            import qdldl
+        except ImportError:  # pragma: no cover - depends on the extra
+            qdldl = None
+        self._qdldl = qdldl
+        self._lu = None
+
+    def factor(self, d: np.ndarray, dd: float) -> bool:
+        H = self.H
+        K = sp.bmat([[sp.diags(d), H._AT], [None, sp.diags(np.full(H.m, -dd))]], format="csc")
+        self._lu = None
+        if self._qdldl is not None:
+            try:
+                if self._solver is None:
+                    self._solver = self._qdldl.Solver(K, upper=True)
+                else:
+                    self._solver.update(K, upper=True)
+                return True
+            except Exception:  # noqa: BLE001 - a zero pivot: SuperLU below
+                self._solver = None
+        import scipy.sparse.linalg as spla
+
+        full = (K + sp.triu(K, k=1).T).tocsc()
+        try:
+            self._lu = spla.splu(full)
+        except RuntimeError:
+            return False
+        return True
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        return self._lu.solve(rhs) if self._lu is not None else self._solver.solve(rhs)
+
+
+def _hub_face_solve(H: _HubLink, kkt: _FaceKKT, free: np.ndarray, at_ub: np.ndarray, x0: np.ndarray,
                     nu0: np.ndarray):
-    """The exact optimum of one face: free variables and the duals ``nu`` (= the QP's duals).
+    """The exact optimum of one face: free variables and the row prices ``nu``.
 
     The face's KKT system ``[diag(pd_F), A_F'; A_F, 0] [x_F; nu] = [-c_F; b - A x_fixed]``
-    is solved by iterative refinement with its regularised normal matrix
-    ``A_F diag(1 / (pd_F + dp)) A_F' + dd I`` (the interior point's pattern, the fixed
-    columns' weights zero) as the approximate inverse, from the interior point's values:
-    a proximal-point iteration, exact where the face determines a value and keeping the
-    start where it does not (a row no free variable touches keeps its price). Returns
-    (x, nu) or None.
+    is solved by iterative refinement with its slightly regularised quasi-definite matrix
+    (:class:`_FaceKKT`) as the approximate inverse, from the interior point's values: a
+    proximal-point iteration, exact where the face determines a value and keeping the start
+    where it does not (a row no free variable touches keeps its price). Returns (x, nu) or
+    None.
     """
-    ne = H.ne
-    pscale = float(np.median(H.pd[:ne])) if ne else 1.0
-    dp = np.where(H.pd > 0, 0.0, HUB_FACE_REG * pscale)
-    dinv = np.where(free, 1.0 / (H.pd + dp), 0.0)
-    dd = HUB_FACE_REG * 1e-2 * (1.0 + float(np.median(H.N.unit ** 2 / H.pd[:ne])) if ne else 1.0)
-    if not fac.factor(H.normal(dinv, dd)):
+    reg = HUB_FACE_REG * (1.0 + float(np.median(H.pd[:H.ne])) if H.ne else 1.0)
+    big = 1e14 * (1.0 + float(H.pd.max(initial=0.0)))
+    if not kkt.factor(np.where(free, H.pd + reg, big), reg):
         return None
-    x = np.where(free, x0, np.where(at_ub, H.ub, 0.0))
+    fixed_x = np.where(at_ub, H.ub, 0.0)
+    x = np.where(free, x0, fixed_x)
     nu = nu0.copy()
     bscale = 1.0 + float(np.abs(H.b).max(initial=0.0))
     cscale = 1.0 + float(np.abs(H.c).max(initial=0.0))
     last = np.inf
+    n = H.n
     for _ in range(HUB_REFINE_STEPS):
         r1 = np.where(free, -(H.c + H.pd * x + H.AT(nu)), 0.0)
         r2 = H.b - H.A(x)
@@ -894,9 +956,9 @@ def _hub_face_solve(H: _HubLink, fac: SPDFactor, free: np.ndarray, at_ub: np.nda
         if res <= 1e-15 or res >= last:
             break
         last = res
-        dnu = fac.solve(H.A(dinv * r1) - r2)
-        x = x + dinv * (r1 - H.AT(dnu))
-        nu = nu + dnu
+        step = kkt.solve(np.concatenate([r1, r2]))
+        x = np.where(free, x + step[:n], fixed_x)
+        nu = nu + step[n:]
         if not np.all(np.isfinite(nu)):
             return None
     return x, nu
@@ -916,16 +978,16 @@ def _hub_polish(H: _HubLink, qp: QP, st: _IPState, tol: float, verbose: bool = F
     at_ub = H.fu & ~at_lb & (H.ub - x0 < st.zu)
     quad = H.pd > 0
     gtol = 1e-12 * (1.0 + float(np.abs(H.c).max(initial=0.0)))
-    fac = SPDFactor()
+    kkt = _FaceKKT(H)
     best, seen = None, set()
     for k in range(1, POLISH_STEPS + 1):
         free = ~at_lb & ~at_ub
-        out = _hub_face_solve(H, fac, free, at_ub, x0, nu)
+        out = _hub_face_solve(H, kkt, free, at_ub, x0, nu)
         if out is None:
             break
         x, nu = out
         z = H.to_z(x)
-        cert = certificate(qp, z, nu[:H.n_eq] if H.n_eq else None, nu[H.n_eq:] if H.n_ineq else None, tol=tol)
+        cert = certificate(qp, z, *H.duals(nu), tol=tol)
         if cert.ok and _hub_violation(H, x) > tol:
             # the certificate scales all rows by the largest right-hand side (a loose budget's,
             # say): every row and bound is held to its own scale here
@@ -978,15 +1040,14 @@ def _solve_hubs(problem: DeliveryProblem, tol: float, verbose: bool) -> QPSoluti
         steps = sum(c[3] for c in tried)
     else:  # no face solved: the interior point's own point, which the certificate judges
         x, nu, steps = np.clip(st.x, 0.0, H.ub), -st.lam, 0
-        cert = certificate(qp, H.to_z(x), nu[:H.n_eq] if H.n_eq else None, nu[H.n_eq:] if H.n_ineq else None,
-                           tol=tol)
+        cert = certificate(qp, H.to_z(x), *H.duals(nu), tol=tol)
     solve_s = time.perf_counter() - t0 - setup
+    dual_eq, dual_ineq = H.duals(nu)
     return QPSolution(solver=NETWORK_SOLVER, status="optimal" if cert.ok else "inaccurate",
                       z=H.to_z(x), objective=cert.objective,
                       primal_residual=cert.primal_residual, dual_residual=cert.dual_residual,
                       duality_gap=cert.duality_gap, iterations=ipm_iters + steps, setup_seconds=setup,
-                      solve_seconds=solve_s, dual_eq=nu[:H.n_eq] if H.n_eq else None,
-                      dual_ineq=nu[H.n_eq:] if H.n_ineq else None, dual_bounds=cert.dual_bounds,
+                      solve_seconds=solve_s, dual_eq=dual_eq, dual_ineq=dual_ineq, dual_bounds=cert.dual_bounds,
                       backend_status=f"certificate {'passed' if cert.ok else 'failed'} "
                                      f"(relative {cert.relative[0]:.1e}, {cert.relative[1]:.1e}, "
                                      f"{cert.relative[2]:.1e}; each row and bound to its own scale "
