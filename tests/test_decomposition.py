@@ -26,8 +26,10 @@ def pytest_generate_tests(metafunc):
 def walks(request, monkeypatch):
     """The walks a test runs on: the Numba kernel, or the list code (no Numba)."""
     which = getattr(request, "param", None)
-    if which == "compiled" and decomposition._kernel() is None:
-        pytest.skip("numba is not installed (the network extra)")
+    if which == "compiled":
+        if decomposition._kernel() is None:
+            pytest.skip("numba is not installed (the network extra)")
+        monkeypatch.setattr(decomposition, "_COMPILED_MIN_EDGES", 0)  # compiled at every size
     if which == "interpreted":
         monkeypatch.setattr(decomposition, "_kernel", lambda: None)
     return which
@@ -284,6 +286,7 @@ def decompose_both(monkeypatch, *args, **kw) -> tuple[PathFlows, PathFlows]:
     pytest.importorskip("numba")
     kernel = importlib.import_module("bimodal._peel_kernel")
     monkeypatch.setattr(decomposition, "_kernel", lambda: kernel)
+    monkeypatch.setattr(decomposition, "_COMPILED_MIN_EDGES", 0)
     compiled = decompose_flows(*args, **kw)
     monkeypatch.setattr(decomposition, "_kernel", lambda: None)
     interpreted = decompose_flows(*args, **kw)
@@ -383,13 +386,20 @@ def test_compiled_edge_flow_sums_as_bincount():
 
 
 @pytest.mark.both_walks
-def test_numba_is_imported_on_the_first_decomposition_not_with_the_module():
-    code = ("import sys; import bimodal.decomposition as d; "
+def test_numba_is_loaded_by_a_large_decomposition_only():
+    # importing the module, or a small decomposition (Sioux Falls' bimodal solve), loads
+    # no Numba: its import costs more than the list walks there
+    code = ("import sys, numpy as np; import bimodal.decomposition as d; from bimodal.network import RoadNetwork; "
             "print('numba' in sys.modules, 'bimodal._peel_kernel' in sys.modules); "
-            "print(d._kernel() is not None and 'bimodal._peel_kernel' in sys.modules)")
+            "net = RoadNetwork('c', np.arange(1, 4), np.array([0, 1]), np.array([1, 2]), np.ones(2), "
+            "np.zeros(2, np.int64), ('road',), np.zeros(2), np.ones(3, bool)); "
+            "pf = d.decompose_flows(net, 0, np.array([2.0, 1.0]), np.array([0.0, 1.0, 1.0])); pf.edge_flow_veh_h(); "
+            "print('numba' in sys.modules, 'bimodal._peel_kernel' in sys.modules); "
+            "print(d._compiled(d._COMPILED_MIN_EDGES) is not None, 'bimodal._peel_kernel' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    assert out[:2] == ["False", "False"]
-    assert out[2] == str(importlib.util.find_spec("numba") is not None)
+    assert out[:4] == ["False"] * 4
+    has_numba = str(importlib.util.find_spec("numba") is not None)
+    assert out[4:] == [has_numba, has_numba]
 
 
 @pytest.mark.both_walks

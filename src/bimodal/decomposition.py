@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import importlib.util
+import sys
 from dataclasses import dataclass
 from itertools import chain
 from types import ModuleType
@@ -112,7 +113,7 @@ def _no_paths(network: RoadNetwork, hub: int) -> PathSet:
 def _edge_flow(paths: PathSet, f: np.ndarray) -> np.ndarray:
     """``A f`` summed path by path (the order of ``paths.edge_incidence() @ f``, so the same
     to the last bit), without building A."""
-    kernel = _kernel()
+    kernel = _kernel() if _KERNEL_MODULE in sys.modules else None  # loaded by a large decomposition
     if kernel is not None and paths.n_paths:  # the same sums without 60M repeated weights at 1M links
         return kernel.edge_flow(paths.indptr, paths.edges, f, paths.n_edges)
     return np.bincount(paths.edges, weights=np.repeat(f, paths.lengths()), minlength=paths.n_edges)
@@ -168,7 +169,7 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     if x_in is None:
         return PathFlows(_no_paths(network, hub), np.zeros(0), 0.0, 0.0, np.zeros(network.n_edges))
     sink = _sinks(network, hub, x, y, slack)
-    kernel = _kernel()
+    kernel = _compiled(int(np.count_nonzero(x > 0)))
     if kernel is None:  # the same walks in the interpreter
         sup = _Support(network, x, sink, snap)
         paths, flows, cancelled = _peel_paths(sup, hub)
@@ -180,7 +181,24 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     ip, local, f, cancelled, cycle_edge = kernel.walk(
         x[s_ids], sink, indptr[:-1].copy(), indptr[1:].copy(), oe, head_s, network.through, snap, hub,
         4 * s_ids.size)
-    return _path_flows(network, hub, s_ids, ip.copy(), local, f.copy(), cancelled, cycle_edge, x_in)
+    return _path_flows(network, hub, s_ids, ip.copy(), local, f.copy(), cancelled, cycle_edge, x_in, kernel)
+
+
+#: Edges with flow from which the compiled walks pay for loading them (Numba's import and
+#: its cache, about 0.4 s CPU in a new process): below, the list walks take less (the
+#: 40k-link grid, 9,200 such edges, 476,000 path entries: 0.08 s CPU; Chicago regional:
+#: milliseconds), and a small plan (Sioux Falls, ``bimodal solve``) keeps its start-up;
+#: the 200k grid, 46,550 edges, costs them 1.8 s CPU. Once loaded they serve every size.
+_COMPILED_MIN_EDGES = 20_000
+_KERNEL_MODULE = "bimodal._peel_kernel"
+
+
+def _compiled(n_support: int) -> ModuleType | None:
+    """The compiled walks for a support of ``n_support`` edges, if they pay there (see
+    :data:`_COMPILED_MIN_EDGES`) and Numba is installed; else None (the list walks)."""
+    if n_support < _COMPILED_MIN_EDGES and _KERNEL_MODULE not in sys.modules:
+        return None
+    return _kernel()
 
 
 @functools.cache
@@ -457,13 +475,13 @@ def _csr(paths: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _path_flows(network: RoadNetwork, hub: int, s_ids: np.ndarray, ip: np.ndarray, local: np.ndarray,
-                f: np.ndarray, cancelled: float, cycle_edge: np.ndarray, x_in: np.ndarray) -> PathFlows:
+                f: np.ndarray, cancelled: float, cycle_edge: np.ndarray, x_in: np.ndarray,
+                kernel: ModuleType | None = None) -> PathFlows:
     """Assemble the :class:`PathFlows` from the paths over local edge ids (``ip``,
-    ``local``; ``s_ids`` maps them to the network's): paths in network edge ids, the
-    cycles' edge flows, and the residual ``max |A f + cycles - x_in|``."""
+    ``local``; ``s_ids`` maps them to the network's, through ``kernel`` where given): paths
+    in network edge ids, the cycles' edge flows, and the residual ``max |A f + cycles - x_in|``."""
     n, m = network.n_nodes, network.n_edges
     if ip.size > 1:
-        kernel = _kernel()
         edges = s_ids[local] if kernel is None else kernel.global_edges(s_ids, local)
         ps = PathSet._owned(hub, n, m, ip, edges, network.head[edges[ip[1:] - 1]])
     else:
