@@ -5,6 +5,7 @@ Usage::
     BIMODAL_DATA=/work/shared/networks .venv/bin/python benchmarks/bench_scale.py \\
         [--sizes 40k,200k[,1m]] [--no-chicago] [--gamma 0.5] [--repeats 1] [--timeout 1800]
         [--no-pipeline | --no-solvers] [--input tntp|gmns] [--format parquet|csv] [--work DIR] [--extras]
+        [--pipeline-solver network|clarabel] [--no-decompose-peer]
 
 For every problem, in one run: the link form at ``--gamma`` with drones (the budget binds:
 a minimum truck share), built once per process (``build_problem``, timed), then solved
@@ -35,18 +36,25 @@ TOML with uniform demand; kept in ``--work``, not timed), then stage by stage
 
 * ``read``       ``load_scenario`` (the files read, the scenario built and validated);
 * ``build``      ``build_problem`` (the link form at ``--gamma`` with drones);
-* ``solve``      the strategies with ``--pipeline-solver`` (default Clarabel);
+* ``solve``      the strategies with ``--pipeline-solver`` (default ``network``, the fastest:
+                 the network solver; ``clarabel`` for Clarabel);
 * ``verify``     ``verified_flows(..., decompose="lazy")``: verification, round-off snapped;
-* ``decompose``  the decomposition into paths that ``decompose="lazy"`` defers;
+* ``decompose``  the decomposition into paths that ``decompose="lazy"`` defers (with Numba,
+                 the ``network`` extra: its compiled walks, loaded from Numba's disk cache);
 * ``plan``       ``plan_of``: metrics, limits, the Plan;
 * ``write``      ``Plan.write(format=--format)`` (default Parquet).
 
-Per stage its seconds and the process's peak resident memory during it (Linux: the peak is
-reset before every stage through ``/proc/self/clear_refs``, so each is that stage's peak
-with what earlier stages keep), then the end-to-end time (read to written plan) against
-the issue's target for 1M links (<= 60 s, <= 6 GB); also the same plan written as CSV (the
-peer of Parquet), written without its paths (``--paths none``: that end-to-end time), and
-with ``--extras`` the PNG, GMNS folder and HTML page that ``bimodal solve --out`` adds.
+Per stage its seconds, process CPU seconds and the process's peak resident memory during it
+(Linux: the peak is reset before every stage through ``/proc/self/clear_refs``, so each is
+that stage's peak with what earlier stages keep), then the end-to-end time (read to written
+plan) against the issue's target for 1M links (<= 60 s, <= 6 GB); also the same plan
+written as CSV (the peer of Parquet), written without its paths (``--paths none``: that
+end-to-end time), the decomposition again by the list walks that run without Numba (the
+peer of the compiled walks, ``--no-decompose-peer`` skips it; the two must give the same
+paths, flows and cycles to the bit), and with ``--extras`` the PNG, GMNS folder and HTML
+page that ``bimodal solve --out`` adds. Before the sizes, the compiled walks' first-call
+cost: a fresh process decomposing a small grid with an empty Numba cache (import and
+compilation), then another with that cache (import and load).
 """
 
 from __future__ import annotations
@@ -324,12 +332,15 @@ def _peak_mb() -> float:
 
 
 def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: str, work: Path,
-                 peer_csv: bool = True, extras: bool = False) -> dict:
+                 peer_csv: bool = True, extras: bool = False, decompose_peer: bool = True) -> dict:
     """The whole pipeline on the grid's files, in this process, stage by stage: seconds and
     peak resident memory of each (the peak reset before every stage)."""
     import dataclasses
     import shutil
     import tempfile
+    from unittest import mock
+
+    from bimodal import decomposition
 
     from bimodal.lazy_paths import Decompose, DeferredPathFlows
     from bimodal.planner import _x_unit, plan_of
@@ -346,9 +357,9 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
 
     def stage(name, fn):
         _peak_reset()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         state[name] = fn()
-        stages[name] = {"s": time.perf_counter() - t0, "peak_mb": _peak_mb()}
+        stages[name] = {"s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "peak_mb": _peak_mb()}
 
     out = Path(tempfile.mkdtemp(prefix=f"bench_scale_{size}_", dir=work))
     ctx = SolveContext(solver=solver)
@@ -378,6 +389,25 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
     t0 = time.perf_counter()
     bare.write(out / "bare", format=out_format)
     no_paths = {"s": time.perf_counter() - t0, "peak_mb": _peak_mb()}
+    peer_dec = None
+    if decompose_peer:  # the list walks (no Numba) on the same flows: the compiled walks' peer
+        mine = p.path_flows
+        compiled = "bimodal._peel_kernel" in sys.modules  # loaded by the decompose stage (if it pays)
+        with mock.patch.object(decomposition, "_kernel", lambda: None):
+            _peak_reset()
+            t0, c0 = time.perf_counter(), time.process_time()
+            psc = solved.problem.scenario
+            old = solved.problem.layout.path_flows(psc.network, psc.hub, solved.z, flows.x_veh_h,
+                                                   flows.verification.tolerance)
+            peer_dec = {"s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "peak_mb": _peak_mb(),
+                        "compiled": compiled}
+        peer_dec["same"] = bool(
+            all(np.array_equal(getattr(old.paths, k), getattr(mine.paths, k)) for k in ("indptr", "edges", "end_node"))
+            and old.flow_veh_h.tobytes() == mine.flow_veh_h.tobytes()
+            and old.cycle_edge_flow_veh_h.tobytes() == mine.cycle_edge_flow_veh_h.tobytes()
+            and old.cycle_flow_cancelled_veh_h == mine.cycle_flow_cancelled_veh_h
+            and old.residual_max == mine.residual_max)
+        del old, mine
     extra = {}
     if extras:  # what bimodal solve --out writes besides Plan.write
         from bimodal.explorer.static import html_available, write_plan_html
@@ -399,10 +429,58 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
             "status": run.status, "paths": int(p.path_flows.paths.n_paths), "written_mb": written / 2**20,
             "objective": p.metrics.objective_h, "verified": bool(p.verification.ok),
             "peak_mb": max(v["peak_mb"] for v in stages.values()), "per_stage_peak": exact,
-            "write_csv": peer, "write_no_paths": no_paths, "extras": extra}
+            "write_csv": peer, "write_no_paths": no_paths, "decompose_peer": peer_dec, "extras": extra,
+            "path_entries": int(p.path_flows.paths.edges.size)}
 
 
-def _pipeline_table(rows: list[dict], a) -> None:
+def kernel_first_call() -> dict:
+    """In this fresh process: seconds of a first and a second decomposition of a 3-edge chain
+    (the first imports Numba and compiles the walks, or loads them from ``NUMBA_CACHE_DIR``)."""
+    import importlib.util
+
+    from bimodal import decomposition
+    from bimodal.network import RoadNetwork
+
+    net = RoadNetwork("chain", np.arange(1, 5), np.array([0, 1, 2]), np.array([1, 2, 3]), np.ones(3),
+                      np.zeros(3, np.int64), ("road",), np.zeros(3), np.ones(4, bool))
+    x, y = np.array([3.0, 2.0, 1.0]), np.array([0.0, 1.0, 1.0, 1.0])
+    out = {"numba": importlib.util.find_spec("numba") is not None}
+    decomposition._COMPILED_MIN_EDGES = 0  # the compiled walks even on 3 edges
+    for k in ("first_s", "second_s"):
+        t0 = time.perf_counter()
+        decomposition.decompose_flows(net, 0, x, y)
+        out[k] = time.perf_counter() - t0
+    return out
+
+
+def _kernel_cost() -> dict | None:
+    """The compiled walks' first-call cost: :func:`kernel_first_call` in a process with an
+    empty Numba cache (compiles), then in another with that cache (loads)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="bench_scale_numba_") as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        runs = []
+        for _ in range(2):
+            out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--kernel-case"], capture_output=True,
+                                 text=True, env=env)
+            if out.returncode != 0:
+                return None
+            runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    return {"numba": runs[0]["numba"], "compile_s": runs[0]["first_s"], "cached_s": runs[1]["first_s"],
+            "warm_s": runs[1]["second_s"]}
+
+
+def _growth(rows: list[dict], pick) -> str:
+    """``a -> b -> c s (n^k, n^k)``: a quantity over the sizes and its exponents in the links."""
+    ok = [r for r in rows if "error" not in r]
+    vals = [pick(r) for r in ok]
+    exps = [np.log(v1 / v0) / np.log(r1["links"] / r0["links"]) if v0 > 0 and v1 > 0 else float("nan")
+            for r0, r1, v0, v1 in zip(ok, ok[1:], vals, vals[1:])]
+    return " -> ".join(f"{v:.2f}" for v in vals) + (" (" + ", ".join(f"n^{k:.2f}" for k in exps) + ")" if exps else "")
+
+
+def _pipeline_table(rows: list[dict], a, kernel: dict | None = None) -> None:
     names = ("read", "build", "solve", "verify", "decompose", "plan", "write")
     print(f"\npipeline per stage: {a.input} files in, link form at gamma {a.gamma} with drones, solve by "
           f"{a.pipeline_solver}, plan written as {a.format}; seconds / peak resident MB of the stage "
@@ -416,6 +494,15 @@ def _pipeline_table(rows: list[dict], a) -> None:
             continue
         cells = " ".join(f"{r['stages'][n]['s']:7.2f}/{r['stages'][n]['peak_mb']:6.0f}" for n in names)
         print(f"{r['problem']:9} {r['links']:>9,} {cells} {r['total_s']:8.2f} {r['peak_mb']:8.0f}")
+    print("\nprocess CPU seconds per stage (the same runs; on a shared machine the steadier measure)\n")
+    hdr = f"{'problem':9} {'links':>9} " + " ".join(f"{n:>9}" for n in names) + f" {'total':>8}"
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        if "error" not in r:
+            print(f"{r['problem']:9} {r['links']:>9,} " + " ".join(f"{r['stages'][n]['cpu_s']:9.2f}" for n in names)
+                  + f" {sum(r['stages'][n]['cpu_s'] for n in names):8.2f}")
+    print()
     for r in rows:
         if "error" in r:
             continue
@@ -440,15 +527,41 @@ def _pipeline_table(rows: list[dict], a) -> None:
             w, c = r["stages"]["write"], r["write_csv"]
             print(f"{r['problem']}: the peer, the same plan written as CSV (flows in the JSON): {c['s']:.2f} s, "
                   f"peak {c['peak_mb']:.0f} MB; Parquet {c['s'] / w['s']:.1f}x faster")
+        if r.get("decompose_peer"):
+            d, c = r["stages"]["decompose"], r["decompose_peer"]
+            print(f"{r['problem']}: decomposition ({r['paths']:,} paths, {r.get('path_entries', 0):,} path entries) "
+                  f"by the {'compiled' if c['compiled'] else 'list'} walks {d['s']:.2f} s ({d['cpu_s']:.2f} s CPU), "
+                  f"peak {d['peak_mb']:.0f} MB; the peer, the list walks without Numba: {c['s']:.2f} s "
+                  f"({c['cpu_s']:.2f} s CPU), peak {c['peak_mb']:.0f} MB; {c['s'] / d['s']:.1f}x faster "
+                  f"({c['cpu_s'] / d['cpu_s']:.1f}x in CPU); same paths, flows and cycles to the bit: {c['same']}")
+    ok = [r for r in rows if "error" not in r]
+    if len(ok) > 1:
+        print("growth with the links, " + " -> ".join(r["problem"] for r in ok) + ":")
+        print("  end to end s " + _growth(ok, lambda r: r["total_s"]))
+        print("  all but the solve s " + _growth(ok, lambda r: r["total_s"] - r["stages"]["solve"]["s"]))
+        for n in ("solve", "decompose"):
+            print(f"  {n} s " + _growth(ok, lambda r: r["stages"][n]["s"])
+                  + "; CPU s " + _growth(ok, lambda r: r["stages"][n]["cpu_s"]))
+        if all(r.get("decompose_peer") for r in ok):
+            print("  decompose by the list walks s " + _growth(ok, lambda r: r["decompose_peer"]["s"]))
+        print("  peak MB " + _growth(ok, lambda r: r["peak_mb"]))
+    if kernel is not None:
+        print(f"compiled walks, first call in a new process: {kernel['compile_s']:.2f} s with an empty Numba cache "
+              f"(import and compilation), {kernel['cached_s']:.2f} s with the cache (import and load); then "
+              f"{kernel['warm_s'] * 1e3:.1f} ms a call" if kernel["numba"] else
+              "Numba is not installed: the list walks")
 
 
 def pipeline_main(a) -> None:
     """Each size's pipeline in its own process (a fresh interpreter: its memory is the stage's)."""
+    kernel = _kernel_cost()
+    print(json.dumps({"kernel_first_call": kernel}), file=sys.stderr, flush=True)
     rows = []
     for size in [s for s in a.sizes.split(",") if s]:
         cmd = [sys.executable, str(Path(__file__).resolve()), "--pipeline-case", size, "--gamma", str(a.gamma),
                "--input", a.input, "--format", a.format, "--pipeline-solver", a.pipeline_solver, "--work", str(a.work)]
         cmd += ["--extras"] if a.extras else []
+        cmd += ["--no-decompose-peer"] if a.no_decompose_peer else []
         try:
             out = subprocess.run(cmd, capture_output=True, text=True, timeout=a.timeout, env=os.environ.copy())
             rec = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else \
@@ -457,7 +570,7 @@ def pipeline_main(a) -> None:
             rec = {"problem": size, "error": f"timeout after {a.timeout:.0f} s"}
         rows.append(rec)
         print(json.dumps(rec), file=sys.stderr, flush=True)
-    _pipeline_table(rows, a)
+    _pipeline_table(rows, a, kernel)
 
 
 def main() -> None:
@@ -473,14 +586,21 @@ def main() -> None:
     ap.add_argument("--no-solvers", action="store_true", help="only the pipeline runs (no solver comparison)")
     ap.add_argument("--input", choices=("tntp", "gmns"), default="tntp", help="pipeline: the grid's files")
     ap.add_argument("--format", choices=("csv", "parquet"), default="parquet", help="pipeline: Plan.write format")
-    ap.add_argument("--pipeline-solver", default="clarabel", help="pipeline: the solve's --solver")
+    ap.add_argument("--pipeline-solver", default="network", help="pipeline: the solve's --solver (network, clarabel, ...)")
+    ap.add_argument("--no-decompose-peer", action="store_true",
+                    help="pipeline: skip the decomposition by the list walks (the compiled walks' peer)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/bimodal_bench_scale"), help="pipeline: files folder")
     ap.add_argument("--extras", action="store_true", help="pipeline: also time the PNG, GMNS and HTML of solve --out")
     ap.add_argument("--pipeline-case", help=argparse.SUPPRESS)
+    ap.add_argument("--kernel-case", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.kernel_case:
+        print(json.dumps(kernel_first_call()))
+        return
     if a.pipeline_case:
         print(json.dumps(run_pipeline(a.pipeline_case, a.gamma, fmt=a.input, out_format=a.format,
-                                      solver=a.pipeline_solver, work=a.work, extras=a.extras)))
+                                      solver=a.pipeline_solver, work=a.work, extras=a.extras,
+                                      decompose_peer=not a.no_decompose_peer)))
         return
     if not (a.no_pipeline or a.case):
         pipeline_main(a)
