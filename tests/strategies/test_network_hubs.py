@@ -239,3 +239,15 @@ def test_gamma_zero_and_the_path_form_are_handed_on():
     assert not handles(prob)
     p = plan(sc, default_latency_model(), gamma=0.0, solver="network")
     assert p.strategy.startswith("network (not for gamma = 0: clarabel) > ")
+
+
+def test_without_qdldl_the_faces_are_factorised_by_superlu(monkeypatch):
+    import sys
+
+    import bimodal.strategies.network as network
+
+    prob = build_problem(load_scenario("sioux-falls-hubs"), default_latency_model(), gamma=0.5, formulation="link")
+    monkeypatch.setitem(sys.modules, "qdldl", None)  # (import qdldl now raises ImportError)
+    H = network._HubLink(prob.qp, prob.layout.edges.size, prob.layout.x_unit_veh_h)
+    assert network._FaceKKT(H)._qdldl is None
+    _assert_same(prob, solve_network(prob), _clarabel(prob))

@@ -33,8 +33,11 @@ with the bound multipliers of the right sign, the primal residual and the dualit
 Everything runs on whole arrays (no Python loop per edge or node).
 
 gamma = 0 is linear and is solved exactly by :mod:`.exact_societal`, which applies first.
-Layouts other than :class:`~bimodal.layouts.LinkLayout` (several hubs, path forms,
-hop-layered) are handed to the strategies after this one with Clarabel
+Several hubs in the link form (:class:`~bimodal.layouts.hubs.HubLinkLayout`: SPEC section
+8's super-source, drone edges, payload, fleet and budget rows) are solved by the same
+interior point on their own normal matrix (:class:`_HubLink`, the limit rows as bordering
+rows) and a polish of the face's quasi-definite KKT matrix (:func:`_hub_polish`). Other
+layouts (path forms, hop-layered) are handed to the strategies after this one with Clarabel
 (``"network"`` resolves to Clarabel wherever a QP backend is needed, see
 :func:`bimodal.solvers.backend`), and ``Plan.strategy`` says so. ``solver="auto"`` uses
 this solver only where it was measured faster (:data:`AUTO_MIN_EDGES`).
@@ -791,9 +794,9 @@ class _HubLink:
     a_hv), then the rest (``perm``): the order :func:`_interior_point` expects. The
     variables other than the edges are measured in the edges' unit (``x = z / unit``
     there) and every row is divided by its largest coefficient, so that the conservation,
-    demand and limit rows all read in shares of the total truck rate (the budget's dollars
-    and the arrivals' trucks/h had put the start far from the central path: 29 instead of
-    20 iterations on Chicago regional with five hubs).
+    demand and limit rows all read in shares of the total truck rate, and the objective is
+    divided by its largest linear coefficient (unscaled, the budget's dollars and the
+    arrivals' trucks/h put the start, whose multipliers are 1, far from the central path).
 
     The normal matrix ``A D^-1 A'``: over the conservation rows the edges' weighted graph
     Laplacian, grounded at the super-source by the t_h (hub rows' diagonal), the arrivals
