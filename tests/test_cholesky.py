@@ -107,8 +107,11 @@ def test_an_indefinite_matrix_goes_from_cholmod_to_qdldl(only):
     assert f.backend == "qdldl"
     rhs = np.linspace(-1.0, 1.0, 20)
     assert np.allclose(f.solve(rhs), np.linalg.solve(M.toarray(), rhs), rtol=1e-9, atol=1e-12)
-    # the same pattern, positive definite again: CHOLMOD takes it back
+    # the same pattern, positive definite again: QDLDL keeps it (no failed CHOLMOD each time)
     assert f.factor(sp.triu(_grounded_laplacian(20, 4)).tocsc())
+    assert f.backend == "qdldl"
+    # another pattern: CHOLMOD again
+    assert f.factor(sp.triu(_grounded_laplacian(21, 4)).tocsc())
     assert f.backend == "cholmod"
 
 

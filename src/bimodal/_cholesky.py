@@ -144,6 +144,7 @@ class SPDFactor:
     a matrix of another pattern starts a new analysis. Each factorisation tries the
     backends of :data:`BACKENDS` in order (CHOLMOD for large matrices with fill,
     then QDLDL, then SuperLU) and keeps the first that succeeds; :attr:`backend` names it.
+    After CHOLMOD meets a non-positive pivot, later matrices of that pattern skip it.
     """
 
     def __init__(self) -> None:
@@ -163,7 +164,7 @@ class SPDFactor:
 
     def factor(self, M_upper: sp.csc_matrix) -> bool:
         """Factorise ``M`` (its upper triangle, CSC); False if it is singular."""
-        M = sp.csc_matrix(M_upper)
+        M = M_upper if type(M_upper) is sp.csc_matrix else sp.csc_matrix(M_upper)
         if not M.has_canonical_format:
             M = M.copy()
             M.sum_duplicates()
@@ -180,6 +181,10 @@ class SPDFactor:
                 if self._cholmod.factor(M):
                     self.backend = name
                     return True
+                # not positive definite: this pattern stays with the next backends (a
+                # quasi-definite KKT matrix, as the several-hub polish factorises, would
+                # otherwise cost a failed CHOLMOD factorisation every time)
+                self._large, self._cholmod = False, None
             elif name == "qdldl":
                 try:
                     if self._qdldl is None:
