@@ -251,3 +251,45 @@ def test_without_qdldl_the_faces_are_factorised_by_superlu(monkeypatch):
     H = network._HubLink(prob.qp, prob.layout.edges.size, prob.layout.x_unit_veh_h)
     assert network._FaceKKT(H)._qdldl is None
     _assert_same(prob, solve_network(prob), _clarabel(prob))
+
+
+def test_nearly_linear_problems_are_certified_or_handed_to_clarabel():
+    """At gamma 1e-6 the faces are nearly singular: what the solver certifies is Clarabel's
+    optimum, and through ``plan`` what it does not certify is Clarabel's plan, said so."""
+    certified = handed = 0
+    for seed in range(0, 120):
+        sc = scenario_from_dict(_random_doc(seed), source=f"random-{seed}.toml")
+        try:
+            prob = build_problem(sc, MODEL, gamma=1e-6, drones=True, formulation="link")
+        except InfeasibleError:
+            continue
+        if not isinstance(prob.layout, HubLinkLayout):
+            continue
+        ref = _clarabel(prob)
+        if ref.status != "optimal":
+            continue
+        sol = solve_network(prob)
+        if sol.status == "optimal":
+            _assert_same(prob, sol, ref)
+            certified += 1
+            continue
+        p = plan(sc, MODEL, gamma=1e-6, formulation="link", solver="network")
+        assert p.strategy == "network (certificate failed: clarabel) > direct"
+        assert p.qp_objective_h == pytest.approx(plan(sc, MODEL, gamma=1e-6, formulation="link").qp_objective_h,
+                                                 rel=1e-9)
+        handed += 1
+    assert certified >= 40, (certified, handed)
+
+
+def test_an_uncertified_solve_falls_back_to_clarabel_and_says_so(monkeypatch):
+    import bimodal.strategies.network as network
+
+    sc = load_scenario("sioux-falls-hubs")
+    monkeypatch.setattr(network, "_hub_polish", lambda *a, **k: None)  # no face ever polished
+    prob = build_problem(sc, default_latency_model(), gamma=0.5, formulation="link")
+    assert solve_network(prob).status == "inaccurate"
+    a = plan(sc, default_latency_model(), gamma=0.5, solver="network")
+    b = plan(sc, default_latency_model(), gamma=0.5)
+    assert a.strategy == "network (certificate failed: clarabel) > direct"
+    assert a.solver_runs[0].solver == "clarabel"
+    assert a.qp_objective_h == pytest.approx(b.qp_objective_h, rel=1e-9)

@@ -950,15 +950,18 @@ def _hub_face_solve(H: _HubLink, kkt: _FaceKKT, free: np.ndarray, at_ub: np.ndar
     nu = nu0.copy()
     bscale = 1.0 + float(np.abs(H.b).max(initial=0.0))
     cscale = 1.0 + float(np.abs(H.c).max(initial=0.0))
-    last = np.inf
+    last, prev = np.inf, (x, nu)
     n = H.n
     for _ in range(HUB_REFINE_STEPS):
         r1 = np.where(free, -(H.c + H.pd * x + H.AT(nu)), 0.0)
         r2 = H.b - H.A(x)
         res = max(float(np.abs(r1).max(initial=0.0)) / cscale, float(np.abs(r2).max(initial=0.0)) / bscale)
-        if res <= 1e-15 or res >= last:
+        if res >= last:
+            x, nu = prev  # (a nearly singular face: the step made it worse)
             break
-        last = res
+        if res <= 1e-15:
+            break
+        last, prev = res, (x, nu)
         step = kkt.solve(np.concatenate([r1, r2]))
         x = np.where(free, x + step[:n], fixed_x)
         nu = nu + step[n:]
@@ -981,6 +984,12 @@ def _hub_polish(H: _HubLink, qp: QP, st: _IPState, tol: float, verbose: bool = F
     at_ub = H.fu & ~at_lb & (H.ub - x0 < st.zu)
     quad = H.pd > 0
     gtol = 1e-12 * (1.0 + float(np.abs(H.c).max(initial=0.0)))
+    # the interior point's own point on that face first: far enough in (nearly linear
+    # problems, small gamma, whose faces are nearly singular) it may pass as it is
+    x = np.where(at_lb, 0.0, np.where(at_ub, H.ub, np.clip(x0, 0.0, H.ub)))
+    cert = certificate(qp, H.to_z(x), *H.duals(nu), tol=tol)
+    if cert.ok and _hub_violation(H, x) <= tol:
+        return cert, x, nu, 0
     kkt = _FaceKKT(H)
     best, seen = None, set()
     for k in range(1, POLISH_STEPS + 1):
