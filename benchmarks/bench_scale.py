@@ -5,7 +5,7 @@ Usage::
     BIMODAL_DATA=/work/shared/networks .venv/bin/python benchmarks/bench_scale.py \\
         [--sizes 40k,200k[,1m]] [--no-chicago] [--gamma 0.5] [--repeats 1] [--timeout 1800]
         [--no-pipeline | --no-solvers] [--input tntp|gmns] [--format parquet|csv] [--work DIR] [--extras]
-        [--pipeline-solver network|clarabel] [--no-decompose-peer]
+        [--pipeline-solver network|clarabel] [--no-decompose-peer] [--no-csv-peer]
 
 For every problem, in one run: the link form at ``--gamma`` with drones (the budget binds:
 a minimum truck share), built once per process (``build_problem``, timed), then solved
@@ -377,12 +377,6 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
     p = state["plan"]
     stage("write", lambda: p.write(out, format=out_format))
     written = sum(f.stat().st_size for f in state["write"].values())
-    peer = None
-    if out_format == "parquet" and peer_csv:  # the same plan as CSV tables + flows in the JSON: the peer
-        _peak_reset()
-        t0 = time.perf_counter()
-        p.write(out / "csv", format="csv")
-        peer = {"s": time.perf_counter() - t0, "peak_mb": _peak_mb()}
     # --paths none: the same plan without its paths (no decompose stage), written
     bare = dataclasses.replace(p, path_flows=DeferredPathFlows(Decompose.NONE))
     _peak_reset()
@@ -408,6 +402,12 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
             and old.cycle_flow_cancelled_veh_h == mine.cycle_flow_cancelled_veh_h
             and old.residual_max == mine.residual_max)
         del old, mine
+    peer = None  # last: its 10 GB at 1M links would stay in the process's resident set
+    if out_format == "parquet" and peer_csv:  # the same plan as CSV tables + flows in the JSON: the peer
+        _peak_reset()
+        t0 = time.perf_counter()
+        p.write(out / "csv", format="csv")
+        peer = {"s": time.perf_counter() - t0, "peak_mb": _peak_mb()}
     extra = {}
     if extras:  # what bimodal solve --out writes besides Plan.write
         from bimodal.explorer.static import html_available, write_plan_html
@@ -562,6 +562,7 @@ def pipeline_main(a) -> None:
                "--input", a.input, "--format", a.format, "--pipeline-solver", a.pipeline_solver, "--work", str(a.work)]
         cmd += ["--extras"] if a.extras else []
         cmd += ["--no-decompose-peer"] if a.no_decompose_peer else []
+        cmd += ["--no-csv-peer"] if a.no_csv_peer else []
         try:
             out = subprocess.run(cmd, capture_output=True, text=True, timeout=a.timeout, env=os.environ.copy())
             rec = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else \
@@ -589,6 +590,7 @@ def main() -> None:
     ap.add_argument("--pipeline-solver", default="network", help="pipeline: the solve's --solver (network, clarabel, ...)")
     ap.add_argument("--no-decompose-peer", action="store_true",
                     help="pipeline: skip the decomposition by the list walks (the compiled walks' peer)")
+    ap.add_argument("--no-csv-peer", action="store_true", help="pipeline: skip the plan written as CSV (Parquet's peer)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/bimodal_bench_scale"), help="pipeline: files folder")
     ap.add_argument("--extras", action="store_true", help="pipeline: also time the PNG, GMNS and HTML of solve --out")
     ap.add_argument("--pipeline-case", help=argparse.SUPPRESS)
@@ -600,7 +602,7 @@ def main() -> None:
     if a.pipeline_case:
         print(json.dumps(run_pipeline(a.pipeline_case, a.gamma, fmt=a.input, out_format=a.format,
                                       solver=a.pipeline_solver, work=a.work, extras=a.extras,
-                                      decompose_peer=not a.no_decompose_peer)))
+                                      decompose_peer=not a.no_decompose_peer, peer_csv=not a.no_csv_peer)))
         return
     if not (a.no_pipeline or a.case):
         pipeline_main(a)
