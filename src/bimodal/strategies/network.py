@@ -802,8 +802,8 @@ class _HubLink:
     Laplacian, grounded at the super-source by the t_h (hub rows' diagonal), the arrivals
     joining each node's row to its demand row, and the drone edges joining a demand row to
     its payload, fleet and budget rows: the fleet and budget rows are the few dense rows and
-    columns (AMD orders them last). Its pattern is found once, from every column's pairs of
-    rows, and its values are one ``bincount`` per iteration.
+    columns (the fill-reducing ordering puts them last). Its pattern is found once, from
+    every column's pairs of rows, and its values are one ``bincount`` per iteration.
     """
 
     def __init__(self, qp: QP, ne: int, unit: float) -> None:
@@ -834,7 +834,7 @@ class _HubLink:
         self.N = _HubNet(unit=unit * float(self.row[0]) if self.m else 1.0, p=self.pd[:ne].copy(),
                          cap=self.ub[ne:ne + self.ny].copy())
         # the normal matrix's pattern: every pair of rows that a column joins (columns grouped
-        # by their number of entries: 2 for an edge, up to 5 for a drone edge)
+        # by their number of entries: 2 for an edge, up to 4 for a drone edge)
         counts = np.diff(A.indptr)
         rows, cols, prod, var = [np.arange(self.m)], [np.arange(self.m)], [np.zeros(self.m)], [np.zeros(self.m, int)]
         for k in np.unique(counts[counts > 0]):
