@@ -245,3 +245,55 @@ def test_cone_program_objective_is_the_metrics_J(gamma):
     # (at gamma = 0 the tie-break's program, least parcel latency at that LS, is a second run)
     assert prob.qp.has_cones and p.verification.ok and len(p.solver_runs) == (2 if gamma == 0.0 else 1)
     assert p.solver_runs[0].objective / prob.objective_scale == pytest.approx(p.metrics.objective_h, rel=1e-6)
+
+
+def test_problems_of_one_scenario_share_its_path_set_and_link_layout():
+    from bimodal import problem as problem_module
+
+    sc = random_scenario(3, n=7, formulation="path")
+    model = unit_model((0.3, 0.2, 0.05))
+    a = build_problem(sc, model, gamma=0.2)
+    b = build_problem(sc, model, gamma=0.7)
+    assert b.paths is a.paths and b.layout is a.layout  # enumerated and laid out once
+    assert b.qp.A_eq is not a.qp.A_eq  # each QP has its own copy of the shared rows
+    # other forms and drone settings have their own layouts
+    assert build_problem(sc, model, gamma=0.2, formulation="link").layout is not a.layout
+    assert build_problem(sc, model, gamma=0.2, drones=False).layout is not a.layout
+    # a scenario rebuilt from the same fields is another object: its own entries, equal values
+    fresh = build_problem(sc.replace(), model, gamma=0.2)
+    assert fresh.paths is not a.paths and fresh.layout is not a.layout
+    np.testing.assert_array_equal(fresh.paths.edges, a.paths.edges)
+    for name in ("P", "A_eq", "A_ineq"):
+        assert (getattr(fresh.qp, name) != getattr(a.qp, name)).nnz == 0
+    np.testing.assert_array_equal(fresh.qp.q, a.qp.q)
+    # writing into one QP does not reach the shared rows
+    if a.qp.A_eq.data.flags.writeable:
+        a.qp.A_eq.data[:] = 99.0
+    assert (build_problem(sc, model, gamma=0.2).qp.A_eq != fresh.qp.A_eq).nnz == 0
+    assert len(problem_module._MEMO[sc]) <= problem_module._MEMO_ENTRIES
+
+
+def test_scenario_memo_is_bounded_and_goes_with_its_scenario(monkeypatch):
+    import gc
+    import weakref
+
+    from bimodal import problem as problem_module
+
+    sc = random_scenario(4, n=7, formulation="path")
+    model = unit_model((0.3, 0.2, 0.05))
+    for k in range(1, 7):  # 6 path sets and 6 relaxation layouts: more than a scenario keeps
+        build_problem(sc, model, gamma=0.5, max_path_edges=k)
+    assert len(problem_module._MEMO[sc]) == problem_module._MEMO_ENTRIES
+    # the newest are kept, the oldest dropped
+    assert build_problem(sc, model, gamma=0.5, max_path_edges=6).paths is \
+        build_problem(sc, model, gamma=0.5, max_path_edges=6).paths
+    assert ("paths", 1, 2_000_000) not in problem_module._MEMO[sc]
+    # a path set above the size bound is enumerated anew every time
+    monkeypatch.setattr(problem_module, "_MEMO_MAX_PATH_EDGES", 0)
+    other = random_scenario(5, n=7, formulation="path")
+    assert build_problem(other, model, gamma=0.5).paths is not build_problem(other, model, gamma=0.5).paths
+    # the entries do not keep their scenario alive
+    ref = weakref.ref(sc)
+    del sc
+    gc.collect()
+    assert ref() is None

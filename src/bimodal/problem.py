@@ -18,8 +18,11 @@ and plane); only Clarabel solves it.
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
+import weakref
 from dataclasses import dataclass
+from typing import Callable, TypeVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -31,6 +34,7 @@ from .formulation import (AllPaths, Formulation, GivenPaths, KShortestPaths, Lin
 from .latency import EdgeLatency, LatencyModel
 from .layouts import (ExplicitPathLayout, HopLayout, Layout, LiftedPathLayout, LinkLayout, QPRows,
                       build_hop_layout, build_link_layout, build_path_layout)
+from .layouts.base import freeze
 from .layouts.hub_paths import build_hub_path_layout
 from .layouts.hubs import HubLinkLayout, build_hub_link_layout
 from . import paths as path_sets
@@ -54,6 +58,37 @@ __all__ = [
 ]
 
 OBJECTIVE_SCALE = 3600.0  # QP objective unit: seconds (J itself is in hours)
+
+_V = TypeVar("_V")
+
+# What every problem of one scenario shares whatever its gamma and latency: P_K's path set
+# and the link layout with its rows (most of build_problem on a small network, so repeated
+# plans, e.g. the explorer's, pay them once). Scenario and RoadNetwork are frozen, with
+# read-only arrays, so an entry cannot go stale; entries go with their scenario (weak keys),
+# at most _MEMO_ENTRIES per scenario, path sets only up to _MEMO_MAX_PATH_EDGES edge
+# entries (8 MB).
+_MEMO: "weakref.WeakKeyDictionary[Scenario, dict]" = weakref.WeakKeyDictionary()
+_MEMO_LOCK = threading.Lock()
+_MEMO_ENTRIES = 8
+_MEMO_MAX_PATH_EDGES = 1 << 20
+
+
+def _memo(scenario: Scenario, key: tuple, build: Callable[[], _V],
+          keep: Callable[[_V], bool] = lambda value: True) -> _V:
+    """``build()``, computed once per ``scenario`` and ``key`` (a pure function of both);
+    kept only if ``keep(value)``."""
+    with _MEMO_LOCK:
+        entries = _MEMO.get(scenario)
+        if entries is not None and key in entries:
+            return entries[key]
+    value = build()  # outside the lock: other threads' problems need not wait
+    if keep(value):
+        with _MEMO_LOCK:
+            entries = _MEMO.setdefault(scenario, {})
+            if key not in entries and len(entries) >= _MEMO_ENTRIES:
+                del entries[next(iter(entries))]  # the oldest
+            entries[key] = value
+    return value
 
 
 @dataclass(frozen=True, eq=False)
@@ -282,8 +317,11 @@ def path_scope(scenario: Scenario, weights: np.ndarray, form: Formulation) -> Pa
         paths = path_sets.k_shortest_paths(net, scenario.hub, form.k, weights[:, 0], destinations=np.flatnonzero(dest))
         how = f"by the {form.k} shortest paths"
     else:
-        paths = path_sets.enumerate_paths(net, scenario.hub, form.max_edges, max_paths=form.max_paths,
-                                          destinations=dest)
+        # P_K depends on the scenario and K alone (a PathSet is immutable): enumerated once
+        paths = _memo(scenario, ("paths", form.max_edges, form.max_paths),
+                      lambda: path_sets.enumerate_paths(net, scenario.hub, form.max_edges, max_paths=form.max_paths,
+                                                        destinations=dest),
+                      keep=lambda p: p.edges.size <= _MEMO_MAX_PATH_EDGES)
         how = f"within {form.max_edges} edges"
     reachable = np.zeros(net.n_nodes, dtype=bool)
     reachable[paths.end_node] = True
@@ -348,6 +386,11 @@ def build_problem(
     InfeasibleError
         Budget below the cheapest feasible budget, or a destination trucks cannot reach in
         a run without drones.
+
+    Notes
+    -----
+    Problems built from the same ``scenario`` object share its P_K path set and its link
+    layout (read-only, computed on the first build); each gets its own QP.
     """
     t0 = time.perf_counter()
     g = check_gamma(gamma)
@@ -378,7 +421,15 @@ def build_problem(
     coef, rhs = budget_in_trucks(scenario)
     if kind is LinkLayout:
         # (the relaxation of a path form uses the destinations it reaches: still contains it)
-        lay, rows = build_link_layout(scenario, drones, scope.reachable, cap, coef, rhs, x_unit_veh_h)
+        def link() -> tuple[LinkLayout, QPRows]:
+            lay, rows = build_link_layout(scenario, drones, scope.reachable, cap, coef, rhs, x_unit_veh_h)
+            freeze(rows.A_eq, rows.b_eq, rows.A_ineq, rows.b_ineq)  # shared: the QP copies them
+            return lay, rows
+
+        if isinstance(form, (LinkForm, AllPaths)):  # reach from the scenario and the form alone: kept
+            lay, rows = _memo(scenario, ("link-layout", form, drones, x_unit_veh_h), link)
+        else:
+            lay, rows = link()
     elif kind is HopLayout:
         if not isinstance(form, AllPaths):
             raise InputError("layout: the hop-layered QP needs the full path set P_K (max_path_edges)",
