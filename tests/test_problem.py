@@ -297,3 +297,16 @@ def test_scenario_memo_is_bounded_and_goes_with_its_scenario(monkeypatch):
     del sc
     gc.collect()
     assert ref() is None
+
+
+def test_planes_are_kept_for_the_last_model_and_never_mixed_up():
+    sc = random_scenario(6, n=7)
+    one, two = unit_model((0.3, 0.2, 0.05)), unit_model((0.6, 0.1, 0.02))
+    a = build_problem(sc, one, gamma=0.5)
+    assert build_problem(sc, one, gamma=0.1).weights is a.weights  # computed once per model
+    assert not a.weights.flags.writeable
+    net = sc.network
+    for model in (two, one, two):  # each model gets its own planes, whichever came before
+        p = build_problem(sc, model, gamma=0.5)
+        np.testing.assert_array_equal(p.weights, model.edge_weights(net.class_names, net.edge_class, net.length_km))
+        np.testing.assert_array_equal(p.latency.truck_plane, p.weights)

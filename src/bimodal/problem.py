@@ -61,12 +61,12 @@ OBJECTIVE_SCALE = 3600.0  # QP objective unit: seconds (J itself is in hours)
 
 _V = TypeVar("_V")
 
-# What every problem of one scenario shares whatever its gamma and latency: P_K's path set
-# and the link layout with its rows (most of build_problem on a small network, so repeated
-# plans, e.g. the explorer's, pay them once). Scenario and RoadNetwork are frozen, with
-# read-only arrays, so an entry cannot go stale; entries go with their scenario (weak keys),
-# at most _MEMO_ENTRIES per scenario, path sets only up to _MEMO_MAX_PATH_EDGES edge
-# entries (8 MB).
+# What every problem of one scenario shares whatever its gamma: P_K's path set, the link
+# layout with its rows, the last latency model's per-edge planes (most of build_problem on a
+# small network, so repeated plans, e.g. the explorer's, pay them once). Scenario, RoadNetwork
+# and LatencyModel are frozen, with read-only arrays, so an entry cannot go stale; entries go
+# with their scenario (weak keys), at most _MEMO_ENTRIES per scenario, path sets only up to
+# _MEMO_MAX_PATH_EDGES edge entries (8 MB).
 _MEMO: "weakref.WeakKeyDictionary[Scenario, dict]" = weakref.WeakKeyDictionary()
 _MEMO_LOCK = threading.Lock()
 _MEMO_ENTRIES = 8
@@ -74,12 +74,14 @@ _MEMO_MAX_PATH_EDGES = 1 << 20
 
 
 def _memo(scenario: Scenario, key: tuple, build: Callable[[], _V],
-          keep: Callable[[_V], bool] = lambda value: True) -> _V:
+          keep: Callable[[_V], bool] = lambda value: True,
+          valid: Callable[[_V], bool] = lambda value: True) -> _V:
     """``build()``, computed once per ``scenario`` and ``key`` (a pure function of both);
-    kept only if ``keep(value)``."""
+    kept only if ``keep(value)``; a kept value that is not ``valid`` is built anew and
+    replaced (one slot for inputs other than the scenario, e.g. the last latency model)."""
     with _MEMO_LOCK:
         entries = _MEMO.get(scenario)
-        if entries is not None and key in entries:
+        if entries is not None and key in entries and valid(entries[key]):
             return entries[key]
     value = build()  # outside the lock: other threads' problems need not wait
     if keep(value):
@@ -89,6 +91,21 @@ def _memo(scenario: Scenario, key: tuple, build: Callable[[], _V],
                 del entries[next(iter(entries))]  # the oldest
             entries[key] = value
     return value
+
+
+def _edge_planes(scenario: Scenario, model: LatencyModel) -> tuple[np.ndarray, EdgeLatency]:
+    """The model's per-edge all-vehicle weights (read-only) and the latency it charges, on the
+    scenario's network: kept for the last model asked (both are deeply frozen; the kept entry
+    holds the model, so an identical object is the same model)."""
+    net = scenario.network
+
+    def planes() -> tuple[LatencyModel, np.ndarray, EdgeLatency]:
+        w = model.edge_weights(net.class_names, net.edge_class, net.length_km)
+        w.setflags(write=False)
+        return model, w, model.edge_latency(net.class_names, net.edge_class, net.length_km, weights=w)
+
+    _, weights, latency = _memo(scenario, ("planes",), planes, valid=lambda kept: kept[0] is model)
+    return weights, latency
 
 
 @dataclass(frozen=True, eq=False)
@@ -409,8 +426,7 @@ def build_problem(
                                    default_k_shortest=scenario.k_shortest, paths=paths,
                                    path_hessian=path_hessian, max_paths=max_paths)
     net = scenario.network
-    weights = latency_model.edge_weights(net.class_names, net.edge_class, net.length_km)
-    latency = latency_model.edge_latency(net.class_names, net.edge_class, net.length_km, weights=weights)
+    weights, latency = _edge_planes(scenario, latency_model)
     if not scenario.is_paper_case or layout is HubLinkLayout:
         return _build_operations_problem(scenario, latency_model, g, drones, form, weights, latency, t0,
                                          x_unit_veh_h)
