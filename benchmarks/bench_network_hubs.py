@@ -16,7 +16,10 @@ the objective gap and the network solver's certificate. Cases:
   (``Scenario.with_hubs``: its hub and the nodes at a third and two thirds of the node
   list), no limits: where ``--solver auto`` switches (``AUTO_MIN_EDGES``);
 * ``chicago-regional-hubs``  five hubs, 15 km range, a zone around O'Hare, fleets,
-  80 % payload share (39,018 links).
+  80 % payload share (39,018 links);
+* ``grid-100-4``, ``grid-224-4`` (only if asked for with ``--cases``): the seeded grids of
+  ``bench_scale.py`` (39,600 and 199,808 links) with four hubs (``Scenario.with_hubs``:
+  its hub and three nodes spread over the grid), no limits, drones to every node.
 
 The cases run in one process, one after another (the machine's load is that of the run).
 """
@@ -37,11 +40,19 @@ sys.path.insert(0, str(HERE))
 from bench_city import data_dir, latency_model, machine  # noqa: E402
 
 CASES = ("sioux-falls-hubs", "anaheim-3", "chicago-sketch-3", "chicago-regional-hubs")
+GRIDS = {"grid-100-4": 100, "grid-224-4": 224}
 
 
 def scenario_of(case: str, data: Path):
     from bimodal import load_scenario
 
+    if case in GRIDS:
+        from bench_scale import grid_scenario
+
+        side = GRIDS[case]
+        sc = grid_scenario(side)
+        n = sc.network.n_nodes
+        return sc.with_hubs(np.array([sc.hub, n // 4 + side // 4, 3 * n // 4 + 3 * side // 4, n // 2 + 10]))
     if case.endswith("-3"):
         sc = load_scenario(case[:-2], data_dir=data)
         n = sc.network.n_nodes
@@ -91,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--gammas", default="0.5")
-    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--cases", default=",".join(CASES), help=f"of {', '.join(CASES + tuple(GRIDS))}")
     ap.add_argument("--data", default=None)
     args = ap.parse_args(argv)
     data = data_dir(args.data)
