@@ -186,9 +186,10 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
 
 #: Edges with flow from which the compiled walks pay for loading them (Numba's import and
 #: its cache, about 0.4 s CPU in a new process): below, the list walks take less (the
-#: 40k-link grid, 9,200 such edges, 476,000 path entries: 0.08 s CPU; Chicago regional:
+#: 40k-link grid, 9,208 such edges, 476,000 path entries: 0.08 s CPU; Chicago regional:
 #: milliseconds), and a small plan (Sioux Falls, ``bimodal solve``) keeps its start-up;
-#: the 200k grid, 46,550 edges, costs them 1.8 s CPU. Once loaded they serve every size.
+#: the 200k grid, 46,550 edges, costs them about 2 s CPU (docs/scaling.md). Once loaded
+#: they serve every size.
 _COMPILED_MIN_EDGES = 20_000
 _KERNEL_MODULE = "bimodal._peel_kernel"
 
