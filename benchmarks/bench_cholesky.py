@@ -19,6 +19,10 @@ CPU seconds (the machine is shared; CPU seconds are the fair measure):
 
 The ratio column is CHOLMOD / QDLDL (< 1: CHOLMOD faster). ``cycles/row`` is the matrix
 graph's independent cycles per row, which ``CHOLMOD_MIN_CYCLES`` compares.
+
+``--solve`` also times whole ``solve_network`` calls, alternating the default (CHOLMOD from
+``CHOLMOD_MIN_ROWS``) and QDLDL only (``CHOLMOD_MIN_ROWS`` set above the size), in CPU
+seconds, with their iterations and objectives.
 """
 
 from __future__ import annotations
@@ -112,12 +116,42 @@ def time_backends(normals, faces, repeats: int, matrices: int) -> dict:
     return {k: statistics.median(v) if v else float("nan") for k, v in out.items()}
 
 
+def time_solves(problem_name: str, repeats: int) -> None:
+    """Whole solves: the default backends against QDLDL only, alternating in this process."""
+    from bimodal import _cholesky
+    from bimodal.problem import build_problem
+    from bimodal.scenario import load_scenario
+    from bimodal.strategies.network import solve_network
+
+    sc = load_scenario("chicago-regional") if problem_name == "chicago-regional" else grid_scenario(SIZES[problem_name])
+    prob = build_problem(sc, latency_model(), gamma=0.5, drones=True, formulation="link")
+    saved = _cholesky.CHOLMOD_MIN_ROWS
+    cpu: dict[str, list[float]] = {"default": [], "QDLDL only": []}
+    sols = {}
+    try:
+        for _ in range(repeats):
+            for label, rows in (("default", saved), ("QDLDL only", 1 << 62)):
+                _cholesky.CHOLMOD_MIN_ROWS = rows
+                c = time.process_time()
+                sols[label] = solve_network(prob)
+                cpu[label].append(time.process_time() - c)
+    finally:
+        _cholesky.CHOLMOD_MIN_ROWS = saved
+    d, q = statistics.median(cpu["default"]), statistics.median(cpu["QDLDL only"])
+    for label, t in (("default", d), ("QDLDL only", q)):
+        sol = sols[label]
+        print(f"  solve {problem_name} {label:<11} CPU s {t:8.3f}  objective {sol.objective!r}  "
+              f"{sol.status}; {sol.backend_status.split('; ', 1)[-1]}")
+    print(f"  solve {problem_name} ratio default / QDLDL only: {d / q:.2f}x")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="40k,200k", help=f"grids of bench_scale.py: {','.join(SIZES)}")
     ap.add_argument("--no-chicago", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--matrices", type=int, default=5, help="normal matrices refactorised per repeat")
+    ap.add_argument("--solve", action="store_true", help="also whole solves: default against QDLDL only")
     a = ap.parse_args()
     names = ([] if a.no_chicago else ["chicago-regional"]) + [s for s in a.sizes.split(",") if s]
     print(f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')}; CPU ms, medians of {a.repeats}")
@@ -139,6 +173,9 @@ def main() -> None:
               f"{t['c_sym'] * ms:>17.1f} | {len(faces):>6}{frows:>9,}{t['q_face'] * ms:>11.1f}{t['c_face'] * ms:>9.1f}"
               f"{t['c_face'] / t['q_face']:>6.2f}x")
         sys.stdout.flush()
+        if a.solve:
+            time_solves(name, a.repeats)
+            sys.stdout.flush()
     print("refactor: numeric factorisation after one analysis; CHOLMOD analysis: spmatrix + cholmod.symbolic once;"
           " face: fresh factorisation + 2 solves per face; ratio CHOLMOD / QDLDL")
 
