@@ -3,8 +3,8 @@
 The same walks as ``decomposition._peel_paths`` and ``decomposition._cancel_circulations``,
 statement for statement on numpy arrays: the same paths in the same order with the same
 flows, to the last bit (every subtraction, minimum and sum is the one the list code does,
-in its order). On the 1M-link grid the list code spends about 40 s in the interpreter on
-60M path entries; compiled, the walks cost about what copying those entries costs.
+in its order). On the 1M-link grid (57M path entries) the decomposition by the list code
+took 35.9 s (15.1 s CPU), compiled 2.65 s (1.06 s CPU) in the same run (docs/scaling.md).
 
 Importing this module imports Numba (the ``network`` extra) but compiles nothing: each
 function is compiled on its first call, and the machine code is cached on disk
@@ -21,7 +21,7 @@ __all__ = ["edge_flow", "global_edges", "walk"]
 
 
 @numba.njit(cache=True)
-def _next_edge(u, ptr, end_ptr, oe, r, eps):  # pragma: no cover - compiled
+def _next_edge(u: int, ptr: np.ndarray, end_ptr: np.ndarray, oe: np.ndarray, r: np.ndarray, eps: float) -> int:
     """Advance ``u``'s current-arc pointer past saturated edges; the edge it points to, or -1."""
     p = ptr[u]
     q = end_ptr[u]
@@ -32,7 +32,7 @@ def _next_edge(u, ptr, end_ptr, oe, r, eps):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _cancel(walk_edges, start, stop, r, cycle_edge):  # pragma: no cover - compiled
+def _cancel(walk_edges: np.ndarray, start: int, stop: int, r: np.ndarray, cycle_edge: np.ndarray) -> float:
     """Cancel the cycle ``walk_edges[start:stop]`` by its bottleneck; returns it."""
     c = r[walk_edges[start]]
     for i in range(start + 1, stop):
@@ -47,7 +47,7 @@ def _cancel(walk_edges, start, stop, r, cycle_edge):  # pragma: no cover - compi
 
 
 @numba.njit(cache=True)
-def _grow(a, need):  # pragma: no cover - compiled
+def _grow(a: np.ndarray, need: int) -> np.ndarray:
     """``a`` with room for at least ``need`` entries (doubled), its contents kept."""
     if need <= a.size:
         return a
@@ -60,7 +60,9 @@ def _grow(a, need):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def walk(r, s, ptr, end_ptr, oe, hd, thr, eps, hub, entries_guess):  # pragma: no cover - compiled
+def walk(r: np.ndarray, s: np.ndarray, ptr: np.ndarray, end_ptr: np.ndarray, oe: np.ndarray, hd: np.ndarray,
+         thr: np.ndarray, eps: float, hub: int,
+         entries_guess: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
     """Both phases of the decomposition on the support's arrays (changed in place).
 
     Parameters
@@ -208,7 +210,7 @@ def walk(r, s, ptr, end_ptr, oe, hd, thr, eps, hub, entries_guess):  # pragma: n
 
 
 @numba.njit(cache=True)
-def global_edges(s_ids, local):  # pragma: no cover - compiled
+def global_edges(s_ids: np.ndarray, local: np.ndarray) -> np.ndarray:
     """``s_ids[local]`` as int64 (numpy's take with int32 indices is about 6x slower than this)."""
     out = np.empty(local.size, np.int64)
     for i in range(local.size):
@@ -217,7 +219,7 @@ def global_edges(s_ids, local):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def edge_flow(indptr, edges, f, n_edges):  # pragma: no cover - compiled
+def edge_flow(indptr: np.ndarray, edges: np.ndarray, f: np.ndarray, n_edges: int) -> np.ndarray:
     """``A f`` summed path by path, entry by entry: what ``np.bincount(edges,
     weights=np.repeat(f, lengths))`` sums, in its order, without the repeated weights."""
     out = np.zeros(n_edges)
