@@ -288,10 +288,11 @@ def test_scenario_memo_is_bounded_and_goes_with_its_scenario(monkeypatch):
     assert build_problem(sc, model, gamma=0.5, max_path_edges=6).paths is \
         build_problem(sc, model, gamma=0.5, max_path_edges=6).paths
     assert ("paths", 1, 2_000_000) not in problem_module._MEMO[sc]
-    # a path set above the size bound is enumerated anew every time
-    monkeypatch.setattr(problem_module, "_MEMO_MAX_PATH_EDGES", 0)
+    # arrays above the size bound are computed anew every time
+    monkeypatch.setattr(problem_module, "_MEMO_MAX_SIZE", 0)
     other = random_scenario(5, n=7, formulation="path")
-    assert build_problem(other, model, gamma=0.5).paths is not build_problem(other, model, gamma=0.5).paths
+    first, again = build_problem(other, model, gamma=0.5), build_problem(other, model, gamma=0.5)
+    assert again.paths is not first.paths and again.layout is not first.layout and again.weights is not first.weights
     # the entries do not keep their scenario alive
     ref = weakref.ref(sc)
     del sc

@@ -65,12 +65,13 @@ _V = TypeVar("_V")
 # layout with its rows, the last latency model's per-edge planes (most of build_problem on a
 # small network, so repeated plans, e.g. the explorer's, pay them once). Scenario, RoadNetwork
 # and LatencyModel are frozen, with read-only arrays, so an entry cannot go stale; entries go
-# with their scenario (weak keys), at most _MEMO_ENTRIES per scenario, path sets only up to
-# _MEMO_MAX_PATH_EDGES edge entries (8 MB).
+# with their scenario (weak keys), at most _MEMO_ENTRIES per scenario, each of at most
+# _MEMO_MAX_SIZE array entries (0.5 MB): on large networks building is a small part of a
+# plan, and a plan's scenario would keep its arrays alive.
 _MEMO: "weakref.WeakKeyDictionary[Scenario, dict]" = weakref.WeakKeyDictionary()
 _MEMO_LOCK = threading.Lock()
 _MEMO_ENTRIES = 8
-_MEMO_MAX_PATH_EDGES = 1 << 20
+_MEMO_MAX_SIZE = 1 << 16
 
 
 def _memo(scenario: Scenario, key: tuple, build: Callable[[], _V],
@@ -104,7 +105,8 @@ def _edge_planes(scenario: Scenario, model: LatencyModel) -> tuple[np.ndarray, E
         w.setflags(write=False)
         return model, w, model.edge_latency(net.class_names, net.edge_class, net.length_km, weights=w)
 
-    _, weights, latency = _memo(scenario, ("planes",), planes, valid=lambda kept: kept[0] is model)
+    _, weights, latency = _memo(scenario, ("planes",), planes, keep=lambda kept: kept[1].size <= _MEMO_MAX_SIZE,
+                                valid=lambda kept: kept[0] is model)
     return weights, latency
 
 
@@ -338,7 +340,7 @@ def path_scope(scenario: Scenario, weights: np.ndarray, form: Formulation) -> Pa
         paths = _memo(scenario, ("paths", form.max_edges, form.max_paths),
                       lambda: path_sets.enumerate_paths(net, scenario.hub, form.max_edges, max_paths=form.max_paths,
                                                         destinations=dest),
-                      keep=lambda p: p.edges.size <= _MEMO_MAX_PATH_EDGES)
+                      keep=lambda p: p.edges.size <= _MEMO_MAX_SIZE)
         how = f"within {form.max_edges} edges"
     reachable = np.zeros(net.n_nodes, dtype=bool)
     reachable[paths.end_node] = True
@@ -443,7 +445,8 @@ def build_problem(
             return lay, rows
 
         if isinstance(form, (LinkForm, AllPaths)):  # reach from the scenario and the form alone: kept
-            lay, rows = _memo(scenario, ("link-layout", form, drones, x_unit_veh_h), link)
+            lay, rows = _memo(scenario, ("link-layout", form, drones, x_unit_veh_h), link,
+                              keep=lambda kept: kept[1].A_eq.nnz + kept[0].x_of_z.nnz <= _MEMO_MAX_SIZE)
         else:
             lay, rows = link()
     elif kind is HopLayout:
