@@ -170,8 +170,9 @@ def run_case(case: str, network: str, repeats: int, data: Path) -> dict:
     extra: dict = {}
     for _ in range(repeats):
         if case == "link":
+            fresh = sc.replace()  # a scenario of its own: nothing of the last repeat's build reused
             t0 = time.perf_counter()
-            prob = build_problem(sc, model, gamma=GAMMA)
+            prob = build_problem(fresh, model, gamma=GAMMA)
             t1 = time.perf_counter()
             p = solve_problem(prob)
             t2 = time.perf_counter()

@@ -41,8 +41,9 @@ def main(argv: list[str] | None = None) -> int:
             model = base.with_latency(kind)
             builds, solves = [], []
             for _ in range(a.repeat):
+                fresh = sc.replace()  # a scenario of its own: its planes are computed again
                 t0 = time.perf_counter()
-                prob = build_problem(sc, model, gamma=0.5, drones=True, formulation="link")
+                prob = build_problem(fresh, model, gamma=0.5, drones=True, formulation="link")
                 t1 = time.perf_counter()
                 p = solve_problem(prob)
                 t2 = time.perf_counter()

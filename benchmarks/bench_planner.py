@@ -77,8 +77,9 @@ def run_case(case: str, repeats: int, data: Path) -> dict:
     paths = None
     for _ in range(repeats):
         if case in ("path", "link"):
+            fresh = sc.replace()  # a scenario of its own: its first build enumerates the paths again
             t0 = time.perf_counter()
-            prob = build_problem(sc, model, gamma=GAMMA, formulation=case)
+            prob = build_problem(fresh, model, gamma=GAMMA, formulation=case)
             t1 = time.perf_counter()
             p = solve_problem(prob)
             t2 = time.perf_counter()
