@@ -1053,8 +1053,15 @@ def _solve_hubs(problem: DeliveryProblem, tol: float, verbose: bool) -> QPSoluti
     else:  # no face solved: the interior point's own point, which the certificate judges
         x, nu, steps = np.clip(st.x, 0.0, H.ub), -st.lam, 0
         cert = certificate(qp, H.to_z(x), *H.duals(nu), tol=tol)
-    solve_s = time.perf_counter() - t0 - setup
     dual_eq, dual_ineq = H.duals(nu)
+    if dual_ineq is not None and np.any(dual_ineq < 0.0):
+        # round-off below zero on rows that do not bind (a limit's value is >= 0): cut, and
+        # the certificate taken again on what is reported
+        dual_ineq = np.maximum(dual_ineq, 0.0)
+        ok = cert.ok
+        cert = certificate(qp, H.to_z(x), dual_eq, dual_ineq, tol=tol)
+        cert = dataclasses.replace(cert, ok=cert.ok and ok)
+    solve_s = time.perf_counter() - t0 - setup
     return QPSolution(solver=NETWORK_SOLVER, status="optimal" if cert.ok else "inaccurate",
                       z=H.to_z(x), objective=cert.objective,
                       primal_residual=cert.primal_residual, dual_residual=cert.dual_residual,
