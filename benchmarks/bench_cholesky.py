@@ -87,7 +87,7 @@ def time_backends(normals, faces, repeats: int, matrices: int) -> dict:
 
     Ms = normals[1:1 + matrices] or normals[:1]
     rhs = np.ones(Ms[0].shape[0])
-    out = {k: [] for k in ("q_ref", "c_ref", "q_sol", "c_sol", "q_face", "c_face", "c_sym")}
+    out = {k: [] for k in ("q_ref", "c_ref", "c_ref_wall", "q_sol", "c_sol", "q_face", "c_face", "c_sym")}
     qs = qdldl.Solver(Ms[0], upper=True)
     ch = _cholesky._Cholmod(cvxopt, Ms[0])
     saved = (_cholesky.BACKENDS, _cholesky.CHOLMOD_MIN_ROWS, _cholesky.CHOLMOD_MIN_CYCLES)
@@ -104,7 +104,9 @@ def time_backends(normals, faces, repeats: int, matrices: int) -> dict:
     try:
         for _ in range(repeats):
             out["q_ref"].append(_cpu(lambda: [qs.update(M, upper=True) for M in Ms]) / len(Ms))
+            w = time.perf_counter()
             out["c_ref"].append(_cpu(lambda: [ch.factor(M) for M in Ms]) / len(Ms))
+            out["c_ref_wall"].append((time.perf_counter() - w) / len(Ms))
             out["q_sol"].append(_cpu(lambda: [qs.solve(rhs) for _ in Ms]) / len(Ms))
             out["c_sol"].append(_cpu(lambda: [ch.solve(rhs) for _ in Ms]) / len(Ms))
             out["c_sym"].append(_cpu(lambda: _cholesky._Cholmod(cvxopt, Ms[0])))
@@ -156,7 +158,7 @@ def main() -> None:
     names = ([] if a.no_chicago else ["chicago-regional"]) + [s for s in a.sizes.split(",") if s]
     print(f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')}; CPU ms, medians of {a.repeats}")
     head = (f"{'problem':<18}{'rows':>9}{'nnz':>10}{'cycles/row':>11} | {'refactor QDLDL':>15}{'CHOLMOD':>9}"
-            f"{'ratio':>7} | {'solve QDLDL':>12}{'CHOLMOD':>9} | {'CHOLMOD analysis':>17} | "
+            f"{'ratio':>7}{'(wall)':>8} | {'solve QDLDL':>12}{'CHOLMOD':>9} | {'CHOLMOD analysis':>17} | "
             f"{'faces':>6}{'rows':>9}{'face QDLDL':>11}{'CHOLMOD':>9}{'ratio':>7}")
     print(head)
     print("-" * len(head))
@@ -169,14 +171,15 @@ def main() -> None:
         frows = int(statistics.median(F.shape[0] for F in faces)) if faces else 0
         ms = 1e3
         print(f"{name:<18}{n:>9,}{M.nnz:>10,}{cyc:>11.2f} | {t['q_ref'] * ms:>15.1f}{t['c_ref'] * ms:>9.1f}"
-              f"{t['c_ref'] / t['q_ref']:>6.2f}x | {t['q_sol'] * ms:>12.1f}{t['c_sol'] * ms:>9.1f} | "
+              f"{t['c_ref'] / t['q_ref']:>6.2f}x{t['c_ref_wall'] * ms:>8.1f} | {t['q_sol'] * ms:>12.1f}{t['c_sol'] * ms:>9.1f} | "
               f"{t['c_sym'] * ms:>17.1f} | {len(faces):>6}{frows:>9,}{t['q_face'] * ms:>11.1f}{t['c_face'] * ms:>9.1f}"
               f"{t['c_face'] / t['q_face']:>6.2f}x")
         sys.stdout.flush()
         if a.solve:
             time_solves(name, a.repeats)
             sys.stdout.flush()
-    print("refactor: numeric factorisation after one analysis; CHOLMOD analysis: spmatrix + cholmod.symbolic once;"
+    print("refactor: numeric factorisation after one analysis ((wall): CHOLMOD's in wall ms, for BLAS threads);"
+          " CHOLMOD analysis: spmatrix + cholmod.symbolic once;"
           " face: fresh factorisation + 2 solves per face; ratio CHOLMOD / QDLDL")
 
 
