@@ -406,3 +406,15 @@ def test_numba_is_loaded_by_a_large_decomposition_only():
 def test_no_numba_means_the_list_walks(monkeypatch):
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else "spec")
     assert decomposition._kernel.__wrapped__() is None
+
+
+@pytest.mark.both_walks
+def test_a_numba_that_cannot_be_imported_is_said_and_the_list_walks_run(monkeypatch):
+    import bimodal
+
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: "spec")
+    monkeypatch.setitem(sys.modules, "numba", None)  # import numba raises ImportError
+    monkeypatch.delitem(sys.modules, "bimodal._peel_kernel", raising=False)
+    monkeypatch.delattr(bimodal, "_peel_kernel", raising=False)
+    with pytest.warns(RuntimeWarning, match="numba is installed but cannot be imported"):
+        assert decomposition._kernel.__wrapped__() is None

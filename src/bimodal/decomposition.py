@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import sys
+import warnings
 from dataclasses import dataclass
 from itertools import chain
 from types import ModuleType
@@ -208,11 +209,17 @@ def _kernel() -> ModuleType | None:
 
     Imported on the first decomposition, not with this module: Numba's import costs about
     0.5 s, and each walk is compiled on its first call (then loaded from Numba's disk cache).
+    A Numba that is installed but cannot be imported (built for another numpy) is said
+    once, and the list walks run: the same paths, more slowly.
     """
     if importlib.util.find_spec("numba") is None:
         return None
-    from . import _peel_kernel
-
+    try:
+        from . import _peel_kernel
+    except ImportError as exc:
+        warnings.warn(f"decompose_flows: numba is installed but cannot be imported ({exc}); the path "
+                      "decomposition runs its list walks (the same paths, more slowly)", RuntimeWarning, stacklevel=3)
+        return None
     return _peel_kernel
 
 
