@@ -11,7 +11,8 @@ solves it without a general QP solver (``docs/network_solver.md`` says why this 
   incidence (times the flow unit), the arrivals' -1 and the budget row, that is a
   weighted graph Laplacian over the row nodes, grounded at the hub (which has no row),
   bordered by the budget row. Its sparsity pattern is the same in every iteration, so
-  QDLDL does the AMD ordering and symbolic analysis once and only refactorises the
+  the factorisation (:class:`~bimodal._cholesky.SPDFactor`: CHOLMOD from 15,000 rows,
+  QDLDL below) does the AMD ordering and symbolic analysis once and only refactorises the
   numbers (one factorisation, two solves and O(|E|) array work per iteration). The start
   is the least-norm flow of ``A x = b`` and least-squares prices (one solve with the
   unweighted Laplacian).
@@ -339,7 +340,7 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
                     verbose: bool = False):
     """Primal-dual interior point on the link QP; ``polish(state)`` tried once the residuals are small.
 
-    Every iteration factorises the normal matrix ``A D^-1 A'`` once (one QDLDL numeric
+    Every iteration factorises the normal matrix ``A D^-1 A'`` once (one numeric
     refactorisation of a Laplacian over the row nodes) and solves it twice (predictor and
     corrector). Returns (state, iterations, the first certified polish or None).
     """
