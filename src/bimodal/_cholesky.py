@@ -9,9 +9,10 @@ Three backends, tried in the order of :data:`BACKENDS` (those installed):
 * ``"cholmod"``: CHOLMOD's supernodal Cholesky through cvxopt (the ``network`` extra),
   for matrices of at least :data:`CHOLMOD_MIN_ROWS` rows whose graph is not nearly a
   forest (:data:`CHOLMOD_MIN_CYCLES`). Measured on the 1M-link grid's normal matrix
-  (250,000 rows): 0.25 s per numeric refactorisation against QDLDL's 1.04 s; below
+  (250,000 rows): 0.26 s CPU per numeric refactorisation against QDLDL's 1.19 s; below
   about 15,000 rows, and for the polish's face Laplacians (nearly trees, factorised
-  once), QDLDL is as fast or faster (docs/network_solver.md).
+  once), QDLDL is as fast or faster (``benchmarks/bench_cholesky.py``,
+  docs/network_solver.md).
 * ``"qdldl"``: QDLDL's up-looking simplicial LDL' (the ``network`` extra); it also takes
   the quasi-definite matrices where CHOLMOD's LL' stops at a non-positive pivot.
 * ``"superlu"``: SuperLU in symmetric mode on the full matrix (scipy; always there), for
@@ -36,17 +37,17 @@ __all__ = ["SPDFactor", "BACKENDS", "CHOLMOD_MIN_ROWS", "CHOLMOD_MIN_CYCLES", "a
 BACKENDS: tuple[str, ...] = ("cholmod", "qdldl", "superlu")
 
 #: CHOLMOD factorises matrices from this many rows on; smaller ones go to QDLDL, which
-#: was as fast or faster there (Chicago regional's 12,974 rows: 3.7 ms per refactorisation
-#: against CHOLMOD's 4.4 ms; the 40k grid's 10,000: 5.6 ms against 4.7 ms; the 200k
-#: grid's 50,176: 77 ms against 35 ms).
+#: was as fast or faster there (CPU ms per refactorisation, QDLDL against CHOLMOD,
+#: ``benchmarks/bench_cholesky.py``: Chicago regional's 12,974 rows 3.2 against 6.7, the
+#: 40k grid's 10,000 6.1 against 5.9; the 200k grid's 50,176 84 against 41).
 CHOLMOD_MIN_ROWS = 15_000
 
 #: ... and whose off-diagonal entries (upper triangle) exceed the rows by at least this
 #: share of the rows: the independent cycles of the matrix's graph per row, 0 for a tree
 #: (the ground as one more node), whose Cholesky has no fill and nothing for supernodes.
 #: The polish's face Laplacians have 0.02-0.05 (QDLDL's one factorisation and two solves
-#: 19 ms against CHOLMOD's 41 ms at 50,000 rows, 0.16 s against 0.53 s at 250,000), the
-#: interior point's normal matrices of the grids 2.0 (and Chicago regional's 0.73).
+#: 18 ms CPU against CHOLMOD's 40 ms at 50,000 rows, 0.12 s against 0.24 s at 250,000),
+#: the interior point's normal matrices of the grids 2.0 (and Chicago regional's 0.73).
 CHOLMOD_MIN_CYCLES = 0.5
 
 # cvxopt's CHOLMOD reads its options from one module-level dict at every call: set and
