@@ -252,3 +252,124 @@ def test_fleets_too_small_for_all_parcels_say_by_how_much(form):
                      {"node": 3, "truck_fleet_trucks_h": 0.0, "drone_fleet_parcels_h": 0.0}])
     p = plan(ok, MODEL, gamma=0.5, formulation=form, max_path_edges=3 if form == "path" else None)
     assert p.verification.ok
+
+
+# ---------------------------------------------------------------- the several-hub decomposition
+
+
+def _decompose_from_hubs_reference(network, hub_nodes, x):
+    """decompose_from_hubs as it was before it sliced the CSR arrays (per-path lists,
+    ``PathSet.from_edge_lists``, the residual through ``edge_incidence()``): the reference."""
+    from bimodal.decomposition import PathFlows, decompose_flows
+    from bimodal.network import RoadNetwork
+    from bimodal.paths import PathSet
+
+    net = network
+    n = net.n_nodes
+    net_out = -(net.incidence @ x)
+    t = np.maximum(net_out[hub_nodes], 0.0)
+    s = n
+    tail = np.concatenate([net.tail, np.full(hub_nodes.size, s)])
+    head = np.concatenate([net.head, hub_nodes])
+    through = np.concatenate([np.ones(n, dtype=bool), [True]])
+    big = RoadNetwork(name=f"{net.name} (+ super-source)", node_ids=np.arange(n + 1), tail=tail, head=head,
+                      length_km=np.ones(tail.size), edge_class=np.zeros(tail.size, dtype=np.int64),
+                      class_names=("road",), nominal_flow_veh_h=np.zeros(tail.size), through=through)
+    xa = np.concatenate([x, t])
+    y = np.maximum(big.incidence @ xa, 0.0)
+    y[s] = 0.0
+    pf = decompose_flows(big, s, xa, y, conservation_tol=1e-5)
+    keep = np.ones(pf.paths.edges.size, dtype=bool)
+    keep[pf.paths.indptr[:-1]] = False
+    lists = np.split(pf.paths.edges[keep], pf.paths.indptr[1:-1] - np.arange(1, pf.paths.n_paths)) \
+        if pf.paths.n_paths else []
+    paths = PathSet.from_edge_lists(net, int(hub_nodes[0]), [e.tolist() for e in lists])
+    return PathFlows(paths=paths, flow_veh_h=pf.flow_veh_h, cycle_flow_cancelled_veh_h=pf.cycle_flow_cancelled_veh_h,
+                     residual_max=float(np.abs(paths.edge_incidence() @ pf.flow_veh_h - x).max(initial=0.0)))
+
+
+def _grid(rows: int, cols: int):
+    """A two-way street grid, rows x cols nodes."""
+    from bimodal.network import RoadNetwork
+
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    pairs = np.concatenate([np.stack([idx[:, :-1].ravel(), idx[:, 1:].ravel()], 1),
+                            np.stack([idx[:-1].ravel(), idx[1:].ravel()], 1)])
+    tail, head = np.concatenate([pairs[:, 0], pairs[:, 1]]), np.concatenate([pairs[:, 1], pairs[:, 0]])
+    m = tail.size
+    return RoadNetwork("grid", np.arange(1, idx.size + 1), tail, head, np.ones(m), np.zeros(m, np.int64),
+                       ("road",), np.zeros(m), np.ones(idx.size, bool))
+
+
+def _hub_walk_flows(net, cols: int, hubs, rng, n_walks: int, max_len: int, acyclic: bool) -> np.ndarray:
+    """Edge flows of random self-avoiding walks from random hubs (through other hubs, some
+    ending at one), plus circulations on grid squares: what a several-hub optimum may hold;
+    ``acyclic``: only edges to a higher node index, no circulations (a sum without cycles)."""
+    out = [[] for _ in range(net.n_nodes)]
+    for e, t in enumerate(net.tail.tolist()):
+        out[t].append(e)
+    x = np.zeros(net.n_edges)
+    for _ in range(n_walks):
+        u = int(rng.choice(hubs))
+        seen, edges = {u}, []
+        for _ in range(int(rng.integers(1, max_len + 1))):
+            nxt = [e for e in out[u] if int(net.head[e]) not in seen and not (acyclic and net.head[e] < u)]
+            if not nxt:
+                break
+            e = nxt[int(rng.integers(len(nxt)))]
+            edges.append(e)
+            u = int(net.head[e])
+            seen.add(u)
+        x[edges] += 10.0 ** rng.uniform(-2.0, 2.0)  # magnitudes apart: round-off depends on the order of sums
+    eid = {(int(t), int(h)): e for e, (t, h) in enumerate(zip(net.tail, net.head))}
+    for a in rng.integers(0, net.n_nodes, 0 if acyclic else 4).tolist():  # squares a, a+1, a+1+cols, a+cols where they exist
+        sq = [(a, a + 1), (a + 1, a + 1 + cols), (a + 1 + cols, a + cols), (a + cols, a)]
+        if all(p in eid for p in sq):
+            x[[eid[p] for p in sq]] += rng.uniform(0.5, 5.0)
+    return x
+
+
+@pytest.mark.parametrize("walks", ["compiled", "interpreted"])
+@pytest.mark.parametrize("seed", range(6))
+def test_decompose_from_hubs_equals_the_per_path_reference_to_the_bit(seed, walks, monkeypatch):
+    from bimodal import decomposition
+    from bimodal.layouts.hubs import decompose_from_hubs
+
+    if walks == "compiled":
+        if decomposition._kernel() is None:
+            pytest.skip("numba is not installed (the network extra)")
+        monkeypatch.setattr(decomposition, "_COMPILED_MIN_EDGES", 0)
+    else:
+        monkeypatch.setattr(decomposition, "_kernel", lambda: None)
+    rng = np.random.default_rng(1400 + seed)
+    net = _grid(12, 15)
+    hubs = rng.choice(net.n_nodes, size=int(rng.integers(2, 5)), replace=False)
+    acyclic = seed >= 3  # then the residual is the paths' round-off alone, its bits the order of the sums
+    x = _hub_walk_flows(net, 15, hubs, rng, 300, 40, acyclic)
+    if seed % 2:  # solver-like round-off
+        x = x * (1 + 1e-12 * rng.standard_normal(x.size))
+    new, ref = decompose_from_hubs(net, hubs, x), _decompose_from_hubs_reference(net, hubs, x)
+    assert ref.paths.n_paths > 50 and (ref.cycle_flow_cancelled_veh_h == 0) == acyclic
+    assert set(new.paths.start_node(net).tolist()) <= set(hubs.tolist())
+    for name in ("hub", "n_nodes", "n_edges"):
+        assert getattr(new.paths, name) == getattr(ref.paths, name), name
+    for name in ("indptr", "edges", "end_node"):
+        a, b = getattr(new.paths, name), getattr(ref.paths, name)
+        assert a.dtype == b.dtype == np.int64 and np.array_equal(a, b), name
+        assert not a.flags.writeable, name
+    assert new.flow_veh_h.tobytes() == ref.flow_veh_h.tobytes() and not new.flow_veh_h.flags.writeable
+    assert new.cycle_flow_cancelled_veh_h == ref.cycle_flow_cancelled_veh_h
+    assert new.residual_max == ref.residual_max
+    assert new.cycle_edge_flow_veh_h is None and ref.cycle_edge_flow_veh_h is None
+    assert new.edge_flow_veh_h().tobytes() == ref.edge_flow_veh_h().tobytes()
+
+
+def test_decompose_from_hubs_of_no_flow_has_no_paths():
+    from bimodal.layouts.hubs import decompose_from_hubs
+
+    net = _grid(3, 4)
+    hubs = np.array([0, 5])
+    new, ref = decompose_from_hubs(net, hubs, np.zeros(net.n_edges)), \
+        _decompose_from_hubs_reference(net, hubs, np.zeros(net.n_edges))
+    assert new.paths.n_paths == ref.paths.n_paths == 0 and new.paths.indptr.tolist() == [0]
+    assert new.residual_max == ref.residual_max == 0.0 and new.paths.hub == ref.paths.hub == 0

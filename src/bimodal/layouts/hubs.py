@@ -24,10 +24,11 @@ from scipy.sparse import csgraph
 
 from .._arrays import unique
 from .._sparse import csr_from_entries
-from ..decomposition import PathFlows, decompose_flows
-from ..errors import InfeasibleError
+from ..decomposition import PathFlows, _edge_flow, decompose_flows
+from ..errors import InfeasibleError, InputError
 from ..network import RoadNetwork
 from ..operations import Operations
+from ..paths import PathSet
 from ..scenario import Scenario
 from .base import Layout, QPRows, freeze
 
@@ -179,9 +180,22 @@ def decompose_from_hubs(network: RoadNetwork, hub_nodes: np.ndarray, x: np.ndarr
 
     The super-source's edge to hub h carries h's net departures; each path's first edge
     (super-source -> h) is then dropped, so paths start at their hub.
-    """
-    from ..paths import PathSet
 
+    Parameters
+    ----------
+    network
+        The road network.
+    hub_nodes
+        Node index of every hub; the path set's ``hub`` is the first.
+    x
+        Truck flow per edge, shape (n_edges,).
+
+    Returns
+    -------
+    PathFlows
+        The paths over ``network``'s edges, their flows, the cycle flow cancelled, and
+        ``residual_max = max |A f - x|``.
+    """
     net = network
     n = net.n_nodes
     net_out = -(net.incidence @ x)  # outflow - inflow
@@ -197,14 +211,20 @@ def decompose_from_hubs(network: RoadNetwork, hub_nodes: np.ndarray, x: np.ndarr
     y = np.maximum(big.incidence @ xa, 0.0)
     y[s] = 0.0
     pf = decompose_flows(big, s, xa, y, conservation_tol=1e-5)
-    # each path's first edge is super-source -> its hub: drop it (one slice of the CSR arrays)
-    keep = np.ones(pf.paths.edges.size, dtype=bool)
-    keep[pf.paths.indptr[:-1]] = False
-    lists = np.split(pf.paths.edges[keep], pf.paths.indptr[1:-1] - np.arange(1, pf.paths.n_paths)) \
-        if pf.paths.n_paths else []
-    paths = PathSet.from_edge_lists(net, int(hub_nodes[0]), [e.tolist() for e in lists])
-    return PathFlows(paths=paths, flow_veh_h=pf.flow_veh_h, cycle_flow_cancelled_veh_h=pf.cycle_flow_cancelled_veh_h,
-                     residual_max=float(np.abs(paths.edge_incidence() @ pf.flow_veh_h - x).max(initial=0.0)))
+    # Each path's first edge is super-source -> its hub (ids >= n_edges, only ever first):
+    # drop it by slicing the CSR arrays, path p losing one entry, so indptr[p] shifts by p.
+    ip, ed = pf.paths.indptr, pf.paths.edges
+    keep = np.ones(ed.size, dtype=bool)
+    keep[ip[:-1]] = False
+    edges = ed[keep]  # a fresh int64 array this function owns
+    indptr = ip - np.arange(ip.size, dtype=np.int64)
+    if np.any(np.diff(indptr) < 1):  # a path of the hub edge alone; the checking constructor's refusal
+        p = int(np.flatnonzero(np.diff(indptr) < 1)[0])
+        raise InputError(f"PathSet: path {p} has no edges; every path needs at least one")
+    paths = PathSet._owned(int(hub_nodes[0]), n, net.n_edges, indptr, edges, net.head[edges[indptr[1:] - 1]])
+    # A f summed path by path, as paths.edge_incidence() @ f does: the same residual to the bit
+    resid = float(np.abs(_edge_flow(paths, pf.flow_veh_h) - x).max(initial=0.0))
+    return PathFlows._owned(paths, pf.flow_veh_h, pf.cycle_flow_cancelled_veh_h, resid, None)
 
 
 def build_hub_link_layout(scenario: Scenario, operations: Operations, drones: bool, x_unit: float | None = None,
