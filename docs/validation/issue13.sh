@@ -9,7 +9,11 @@
 #    with the per-type default of commit 562c91a compared on the same simulations;
 # 2. the per-type default (commit 562c91a): its gamma = 1/2 drones plan, then its six plans,
 #    5 seeds, links mode, with the paper's model compared; reports in docs/validation/per-type/;
-# 3. the tables of docs/validation.md (summarise.py).
+# 3. the default since (per-type-edge-stop: the same planes as 562c91a, the trucks' stop once per
+#    edge): its six plans, 5 seeds, links mode, every model compared (docs/validation/edge-stop/links),
+#    and its gamma = 1/2 plans at SPEC's windows (15-min warm-up, 60-min window, 30-min drain;
+#    docs/validation/edge-stop/spec-windows);
+# 4. the tables of docs/validation.md (summarise.py).
 set -eu
 cd "$(dirname "$0")/../.."
 CACHE=${1:-/tmp/validation_cache}
@@ -21,5 +25,10 @@ TYPED=$CACHE/models/default-562c91a.json
 COMPARE=$TYPED sh docs/validation/study.sh "$CACHE" --latency-model "$PAPER"
 COMPARE=$PAPER STAGES="one-plan links" PLANS=$CACHE/plans-per-type REPORTS=docs/validation/per-type \
     sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED"
+COMPARE=$PAPER STAGES="links" PLANS=$CACHE/plans-edge-stop REPORTS=docs/validation/edge-stop \
+    sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED" --latency per-type-edge-stop
+COMPARE=$PAPER STAGES="pair" WINDOWS="" PLANS=$CACHE/plans-edge-stop REPORTS=docs/validation/edge-stop/spec-windows \
+    sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED" --latency per-type-edge-stop
 .venv/bin/python docs/validation/summarise.py docs/validation links signals priority
 .venv/bin/python docs/validation/summarise.py docs/validation/per-type one-plan links
+.venv/bin/python docs/validation/summarise.py docs/validation/edge-stop links

@@ -61,7 +61,7 @@ class LatencyOpt(str, Enum):
 #: the --latency option of the commands that plan
 LATENCY_HELP = ("Latency charged (SPEC section 9): paper (one all-vehicle plane), per-type (trucks' and cars' planes), "
                 "max-of-planes (a cone program) or per-type-edge-stop (per-type, the trucks' stop once per edge). "
-                "Default: the model's (the shipped model: per-type).")
+                "Default: the model's (the shipped model: per-type-edge-stop).")
 
 
 def _load_model(latency_model: Optional[Path], latency: Optional["LatencyOpt"] = None):

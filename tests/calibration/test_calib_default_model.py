@@ -36,8 +36,10 @@ def test_default_model_carries_the_planes_per_vehicle_type():
     from bimodal.latency import LatencyKind
 
     m = default_latency_model()
-    # the planner charges trucks and cars their own planes by default; the paper's stays selectable
-    assert m.latency is LatencyKind.PER_TYPE and set(m.kinds()) == set(LatencyKind)
+    # the planner charges trucks and cars their own planes by default, the trucks' stop once per edge;
+    # the per-length per-type planes (SPEC 9) and the paper's stay selectable
+    assert m.latency is LatencyKind.PER_TYPE_EDGE_STOP and set(m.kinds()) == set(LatencyKind)
+    assert m.with_latency("per-type").latency is LatencyKind.PER_TYPE
     assert m.with_latency("paper").latency is LatencyKind.PAPER
     for name, c in m.classes.items():
         fit = c.fit

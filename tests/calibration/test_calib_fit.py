@@ -167,12 +167,12 @@ def test_per_type_fit_recovers_known_planes_and_writes_them():
     # runs without trucks carry no trucks' latency: not fitted on
     assert f.types["truck"].in_fit.sum() < f.in_domain.sum() == f.types["car"].in_fit.sum()
     doc = model_document({"two-lane": f}, {"note": "test"})
-    assert doc["planner_latency"] == "per-type"
+    assert doc["planner_latency"] == "per-type-edge-stop"
     m = LatencyModel.from_dict(json.loads(json.dumps(doc)))
     c = m.classes["two-lane"]
     np.testing.assert_allclose(np.array(c.w_truck) * 3600, w_truck, rtol=1e-6)
     np.testing.assert_allclose(np.array(c.w_car) * 3600, w_car, rtol=1e-6)
-    assert m.latency is LatencyKind.PER_TYPE and set(m.kinds()) == set(LatencyKind)
+    assert m.latency is LatencyKind.PER_TYPE_EDGE_STOP and set(m.kinds()) == set(LatencyKind)
     # the shape max-of-planes writes the planes per vehicle type and their domain
     doc = model_document({"two-lane": f}, {"note": "test"}, Shape.MAX_OF_PLANES)
     assert doc["planner_latency"] == "max-of-planes"

@@ -333,7 +333,9 @@ def planner_latency(fits: Mapping[str, ClassFit], shape: Shape) -> LatencyKind:
     or per-type maxima of planes, the paper's plane where some class lacks a type's fit."""
     if not all(set(f.types) == set(TYPE_FIELDS) for f in fits.values()):
         return LatencyKind.MAX_OF_PLANES if shape is Shape.MAX_OF_PLANES else LatencyKind.PAPER
-    return LatencyKind.MAX_OF_PLANES if shape is Shape.MAX_OF_PLANES else LatencyKind.PER_TYPE
+    # one plane: the trucks' stop charged once per edge (what SUMO measured on a network,
+    # docs/validation.md); the per-length SPEC 9 planes stay selectable as ``per-type``
+    return LatencyKind.MAX_OF_PLANES if shape is Shape.MAX_OF_PLANES else LatencyKind.PER_TYPE_EDGE_STOP
 
 
 def model_document(fits: Mapping[str, ClassFit], provenance: Mapping[str, Any],
