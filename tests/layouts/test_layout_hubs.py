@@ -313,7 +313,8 @@ def _hub_walk_flows(net, cols: int, hubs, rng, n_walks: int, max_len: int, acycl
         u = int(rng.choice(hubs))
         seen, edges = {u}, []
         for _ in range(int(rng.integers(1, max_len + 1))):
-            nxt = [e for e in out[u] if int(net.head[e]) not in seen and not (acyclic and net.head[e] < u)]
+            nxt = [e for e in out[u] if int(net.head[e]) not in seen
+                   and not (acyclic and net.head[e] < u)]
             if not nxt:
                 break
             e = nxt[int(rng.integers(len(nxt)))]
@@ -322,7 +323,8 @@ def _hub_walk_flows(net, cols: int, hubs, rng, n_walks: int, max_len: int, acycl
             seen.add(u)
         x[edges] += 10.0 ** rng.uniform(-2.0, 2.0)  # magnitudes apart: round-off depends on the order of sums
     eid = {(int(t), int(h)): e for e, (t, h) in enumerate(zip(net.tail, net.head))}
-    for a in rng.integers(0, net.n_nodes, 0 if acyclic else 4).tolist():  # squares a, a+1, a+1+cols, a+cols where they exist
+    # circulations on squares a, a+1, a+1+cols, a+cols (where those edges exist)
+    for a in rng.integers(0, net.n_nodes, 0 if acyclic else 4).tolist():
         sq = [(a, a + 1), (a + 1, a + 1 + cols), (a + 1 + cols, a + cols), (a + cols, a)]
         if all(p in eid for p in sq):
             x[[eid[p] for p in sq]] += rng.uniform(0.5, 5.0)
