@@ -42,8 +42,8 @@ best = float("inf")
 for _ in range(repeats):
     scs = [sc.replace() if fresh else sc for _ in range(n)]
     t = time.perf_counter()
-    for s in scs:
-        plan(s, m, gamma=0.5, formulation=form)
+    while scs:  # each copy dies after its plan, as after one solve
+        plan(scs.pop(), m, gamma=0.5, formulation=form)
     best = min(best, (time.perf_counter() - t) / n)
 print(best)
 """
