@@ -14,6 +14,7 @@ public API; the recorded values are plain numbers, independent of the API.
 from __future__ import annotations
 
 import argparse
+import functools
 import gzip
 import json
 import sys
@@ -28,6 +29,7 @@ GOLDEN = HERE / "data" / "golden"
 SCENARIOS = ("example", "sioux-falls", "sioux-falls-length-column", "anaheim", "chicago-sketch",
              "chicago-regional")
 PATH_FORM = ("example", "sioux-falls", "sioux-falls-length-column")
+CLARABEL = "clarabel"
 SWEEP_11 = tuple(float(g) for g in np.round(np.linspace(0.0, 1.0, 11), 10))
 
 
@@ -36,6 +38,11 @@ def _cases() -> dict[str, Callable]:
     from bimodal.planner import solve_problem
     from bimodal.problem import build_problem
 
+    # the recordings are Clarabel's: every case that names no backend is pinned to it (the
+    # default "auto" hands link forms from 5,000 edges to the network solver, equal to 1e-7,
+    # which tests/strategies/test_network_solver.py checks)
+    plan = functools.partial(plan, solver=CLARABEL)
+    run_grid = functools.partial(run_grid, solver=CLARABEL)
     cases: dict[str, Callable] = {}
     for name in SCENARIOS:
         cases[f"{name}/link"] = lambda sc, m: run_grid(sc, m, formulation="link")
@@ -52,7 +59,7 @@ def _cases() -> dict[str, Callable]:
             for d in (False, True):
                 for g in sc.gammas:
                     prob = build_problem(sc, m, gamma=g, drones=d, formulation="path", path_hessian=how)
-                    out.append(solve_problem(prob))
+                    out.append(solve_problem(prob, solver=CLARABEL))
             return out
         return run
 

@@ -176,3 +176,25 @@ def test_budget_sweep_is_warm_started_and_equals_cold_solves(networks_dir):
     # more money never makes J worse
     J = [p.metrics.objective_h for p in sweep]
     assert all(a >= b - 1e-12 for a, b in zip(J, J[1:]))
+
+
+def test_the_default_solver_is_auto_the_network_solver_where_faster():
+    """``plan``'s default "auto": Clarabel below 5,000 edge variables, the network solver from
+    there on (the same optimum, certified); the CLI's --solver defaults to it too."""
+    import inspect
+
+    from bimodal import cli
+    from bimodal.latency import default_latency_model
+    from bimodal.planner import run_budgets, solve_problem
+
+    for f in (plan, run_grid, solve_problem, run_budgets):
+        assert inspect.signature(f).parameters["solver"].default == "auto"
+    assert inspect.signature(cli.solve).parameters["solver"].default.default == "auto"
+    model = default_latency_model()
+    small = plan(load_scenario("sioux-falls"), model, gamma=0.5, formulation="link")
+    assert "network" not in small.strategy and small.solver_runs[-1].solver == "clarabel"
+    big_sc = load_scenario("chicago-regional")
+    big = plan(big_sc, model, gamma=0.5, formulation="link")
+    assert big.strategy.startswith("network") and big.verification.ok
+    ref = plan(big_sc, model, gamma=0.5, formulation="link", solver="clarabel")
+    assert big.metrics.objective_h == pytest.approx(ref.metrics.objective_h, rel=1e-7)

@@ -95,7 +95,7 @@ def solve(
     formulation: Optional[FormulationOpt] = typer.Option(None, "--formulation", help="path (the paper's) or link (exact)."),
     max_path_edges: Optional[int] = typer.Option(None, "--max-path-edges", "-K", help="Path form: longest path in edges."),
     k_shortest: Optional[int] = typer.Option(None, "--k-shortest", help="Path form: the N shortest paths per destination."),
-    solver: str = typer.Option("clarabel", "--solver", help="QP backend: clarabel, osqp, highs, network (the structured link-form solver; Clarabel elsewhere), or auto (network where it is faster: link form, gamma > 0, >= 5,000 edges; else Clarabel)."),
+    solver: str = typer.Option("auto", "--solver", help="QP backend: clarabel, osqp, highs, network (the structured link-form solver; Clarabel elsewhere), or auto (the default: network where it is faster: link form, gamma > 0, >= 5,000 edges; else Clarabel)."),
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
     latency: Optional[LatencyOpt] = typer.Option(None, "--latency", help=LATENCY_HELP),
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),

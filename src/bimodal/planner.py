@@ -48,15 +48,17 @@ def plan(
     max_path_edges: int | None = None,
     k_shortest: int | None = None,
     budget_usd_h: float | None = None,
-    solver: str = "clarabel",
+    solver: str = "auto",
     settings: Mapping[str, Any] | None = None,
     paths: PathSet | None = None,
     decompose: Decompose | str = Decompose.ALL,
 ) -> Plan:
     """Build and solve one instance; see :func:`~bimodal.problem.build_problem` for the arguments.
 
-    ``solver`` is a backend name (:func:`~bimodal.solvers.available_solvers`); ``settings``
-    override its options. ``decompose`` (:class:`~bimodal.solution.Decompose`): the link
+    ``solver`` is a backend name (:func:`~bimodal.solvers.available_solvers`), ``"network"``
+    or ``"auto"`` (the default: the network solver where it was measured faster, link layouts
+    at gamma > 0 with at least 5,000 edge variables, Clarabel elsewhere; same optimum, see
+    docs/network_solver.md); ``settings`` override its options. ``decompose`` (:class:`~bimodal.solution.Decompose`): the link
     form's truck paths now (``"all"``), on first use (``"lazy"``) or never (``"none"``).
     """
     problem = build_problem(
@@ -70,7 +72,7 @@ def plan(
 def solve_problem(
     problem: DeliveryProblem,
     *,
-    solver: str = "clarabel",
+    solver: str = "auto",
     settings: Mapping[str, Any] | None = None,
     tie_break: bool = True,
     workspace: QPWorkspace | None = None,
@@ -151,7 +153,7 @@ def run_grid(
     max_path_edges: int | None = None,
     k_shortest: int | None = None,
     budget_usd_h: float | None = None,
-    solver: str = "clarabel",
+    solver: str = "auto",
     settings: Mapping[str, Any] | None = None,
     progress: Callable[[Plan], None] | None = None,
     workers: int | None = None,
@@ -259,7 +261,7 @@ def run_budgets(
     formulation: str | Formulation | None = None,
     max_path_edges: int | None = None,
     k_shortest: int | None = None,
-    solver: str = "clarabel",
+    solver: str = "auto",
     settings: Mapping[str, Any] | None = None,
     progress: Callable[[Plan], None] | None = None,
     warm_start: bool = True,
