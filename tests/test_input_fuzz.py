@@ -368,7 +368,8 @@ def test_mutated_typed_latency_models_through_the_api(data):
     if isinstance(model, BimodalError):
         assert str(model).startswith("m.json: "), model
         return
-    kind = data.draw(st.sampled_from(["paper", "per-type", "max-of-planes"]))
+    kind = data.draw(st.sampled_from(["paper", "per-type", "max-of-planes", "per-type-edge-stop",
+                                      "max-of-planes-edge-stop"]))
     chosen = _api(lambda: model.with_latency(kind))
     if isinstance(chosen, BimodalError):
         assert str(chosen).startswith("m.json: ") and chosen.parameter == "latency", chosen

@@ -332,7 +332,8 @@ def test_per_type_planes_select_and_round_trip():
     assert m.with_latency("per-type").to_dict() == doc  # the default: the document unchanged
     _raises(r"latency is 'max-of-planes', whose planes class\(es\) \['road'\] do not carry \(the model carries "
             r"paper, per-type, per-type-edge-stop\)", m.with_latency, "max-of-planes")
-    _raises(r"latency: expected one of paper, per-type, max-of-planes, per-type-edge-stop, got 'typed'",
+    _raises(r"latency: expected one of paper, per-type, max-of-planes, per-type-edge-stop, max-of-planes-edge-stop, "
+            r"got 'typed'",
             m.with_latency, "typed")
 
 
@@ -399,3 +400,24 @@ def test_max_of_planes_edge_latency_is_the_maximum():
     # per km: max(1 + 0.4, 0 + 2 + 1.4) / 2 = 1.7
     np.testing.assert_allclose(lat.truck_h(x, f0), [max(1 + 0.4, 2 + 1.4) / 2])
     np.testing.assert_allclose(lat.car_h(x, f0), lat.truck_h(x, f0))
+
+
+def test_max_of_planes_edge_stop_moves_the_zero_flow_difference_to_once_per_edge():
+    from bimodal.latency import LatencyKind
+
+    # trucks' maximum: planes (2, 0.2, 0.02) and (1, 0.5, 0.05); cars' (0.5, 0.1, 0.01) and (0.4, 0.2, 0.02):
+    # d = max w0T - max w0C = 2 - 0.5 = 1.5 h; on 2 km (L = 1) each truck plane's w0 is 2 w0 - 1.5
+    doc = _doc(road={"length_km": 1.0, "w": [1.0, 0.1, 0.01], "w_truck": [2.0, 0.2, 0.02], "w_car": [0.5, 0.1, 0.01],
+                     "piecewise": {"truck_planes": [[2.0, 0.2, 0.02], [1.0, 0.5, 0.05]],
+                                   "car_planes": [[0.5, 0.1, 0.01], [0.4, 0.2, 0.02]]}})
+    m = LatencyModel.from_dict(doc).with_latency("max-of-planes-edge-stop")
+    assert m.latency is LatencyKind.MAX_OF_PLANES_EDGE_STOP and m.latency.is_cone and m.latency.stop_per_edge
+    assert m.classes["road"].stop_h(m.latency) == pytest.approx(1.5)
+    lat = m.edge_latency(("road",), np.zeros(2, dtype=np.int64), np.array([1.0, 2.0]))
+    assert not lat.is_affine
+    np.testing.assert_allclose(lat.truck[0], [[2.0, 0.2, 0.02], [1.0, 0.5, 0.05]])
+    np.testing.assert_allclose(lat.truck[1], [[2.5, 0.4, 0.04], [0.5, 1.0, 0.1]])
+    plain = m.with_latency("max-of-planes").edge_latency(("road",), np.zeros(2, dtype=np.int64), np.array([1.0, 2.0]))
+    np.testing.assert_array_equal(lat.car, plain.car)
+    # at zero flow the 2 km edge charges its travel twice and the stop once: 2 * 0.5 + 1.5
+    assert lat.truck_h(np.zeros(2), np.zeros(2))[1] == pytest.approx(2.5)

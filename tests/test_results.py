@@ -280,7 +280,8 @@ def test_several_hubs_without_paths_refuse_the_served_by_lists(networks_dir):
     assert [(r["truck_hubs"], r["drone_hubs"]) for r in lazy.node_table()] == hubs and lazy.paths_decomposed
 
 
-@pytest.mark.parametrize("latency", ["per-type", "paper", "max-of-planes"])
+@pytest.mark.parametrize("latency", ["per-type", "paper", "max-of-planes", "per-type-edge-stop",
+                                     "max-of-planes-edge-stop"])
 def test_plans_keep_the_latency_they_charged(latency, tmp_path):
     # a model carrying every kind; the plan read back recomputes its metrics with the same planes
     import dataclasses

@@ -172,8 +172,9 @@ def test_cache_resumes_without_solving_finished_sets(sioux, model, tmp_path, exh
     assert setup_hash(sioux, model, 0.25, True) != setup_hash(sioux, model, GAMMA, True)
     assert setup_hash(sioux, model, GAMMA, False) != setup_hash(sioux, model, GAMMA, True)
     # and so is another latency charged (SPEC section 9)
-    kinds = {setup_hash(sioux, model.with_latency(k), GAMMA, True) for k in ("paper", "per-type", "max-of-planes")}
-    assert len(kinds) == 3 and setup_hash(sioux, model, GAMMA, True) in kinds
+    kinds = {setup_hash(sioux, model.with_latency(k), GAMMA, True)
+             for k in ("paper", "per-type", "max-of-planes", "per-type-edge-stop", "max-of-planes-edge-stop")}
+    assert len(kinds) == 5 and setup_hash(sioux, model, GAMMA, True) in kinds
     other = site_hubs(sioux, model, workers=1, **{**kw, "candidates": cand[:3], "gamma": 0.25})
     assert other.n_qps == 3
     # a damaged record is refused, named, never used

@@ -56,11 +56,13 @@ class LatencyOpt(str, Enum):
     per_type = "per-type"
     max_of_planes = "max-of-planes"
     per_type_edge_stop = "per-type-edge-stop"
+    max_of_planes_edge_stop = "max-of-planes-edge-stop"
 
 
 #: the --latency option of the commands that plan
 LATENCY_HELP = ("Latency charged (SPEC section 9): paper (one all-vehicle plane), per-type (trucks' and cars' planes), "
-                "max-of-planes (a cone program) or per-type-edge-stop (per-type, the trucks' stop once per edge). "
+                "max-of-planes (a cone program), per-type-edge-stop (per-type, the trucks' stop once per edge) or "
+                "max-of-planes-edge-stop (max-of-planes, the stop once per edge). "
                 "Default: the model's (the shipped model: per-type-edge-stop).")
 
 
@@ -303,7 +305,7 @@ def calibrate(
     out: Optional[Path] = typer.Option(None, "--out", help="Latency-model JSON to write (replaced atomically)."),
     plots: Optional[Path] = typer.Option(None, "--plots", help="Folder for the PNG figures, replaced as a whole (new, empty or a previous --plots folder)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
-    shape: ShapeOpt = typer.Option(ShapeOpt.plane, "--shape", help="Latency the model makes the planner charge: plane (trucks' and cars' planes) or max-of-planes (their maxima of planes, a cone program); the model carries both and the paper's all-vehicle plane."),
+    shape: ShapeOpt = typer.Option(ShapeOpt.plane, "--shape", help="Latency the model makes the planner charge: plane (trucks' and cars' planes: per-type-edge-stop) or max-of-planes (their maxima of planes, a cone program: max-of-planes-edge-stop); the trucks' stop once per edge either way; the model carries all of them and the paper's all-vehicle plane."),
     early_stop: bool = typer.Option(True, "--early-stop/--no-early-stop", help="Stop a point once its latency is proven outside the fit domain (same model, less time); --no-early-stop simulates every point to the end (full latency curves)."),
 ) -> None:
     """Run (or resume) the SUMO sweep of SPEC section 6, fit the latency planes, write the model.

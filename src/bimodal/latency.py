@@ -25,6 +25,8 @@ Which latency the planner charges is a :class:`LatencyKind` (SPEC section 9):
   Sioux Falls (a truck's edge time exceeds a car's by a constant 87-92 s whatever the
   edge's length, docs/validation.md). A deviation from SPEC section 2's length scaling,
   for the trucks' intercept only, selected by name; still a QP (a linear term).
+* ``max-of-planes-edge-stop``: ``max-of-planes`` with the same change, the stop
+  ``max_k w0T_k - max_k w0C_k`` (the difference at zero flow) once per edge; a cone program.
 
 A model selects one (:meth:`LatencyModel.with_latency`); by default the document's
 ``planner_latency``, else ``per-type`` when every class carries both planes, else ``paper``.
@@ -122,6 +124,18 @@ class LatencyKind(enum.Enum):
     MAX_OF_PLANES = "max-of-planes"    # a maximum of planes per vehicle type (a cone program)
     #: per-type with the trucks' stop (w0T - w0C) charged once per edge instead of per km
     PER_TYPE_EDGE_STOP = "per-type-edge-stop"
+    #: max-of-planes with the trucks' stop (max_k w0T_k - max_k w0C_k) once per edge (a cone program)
+    MAX_OF_PLANES_EDGE_STOP = "max-of-planes-edge-stop"
+
+    @property
+    def is_cone(self) -> bool:
+        """A maximum of planes: the planner solves a second-order cone program."""
+        return self in (LatencyKind.MAX_OF_PLANES, LatencyKind.MAX_OF_PLANES_EDGE_STOP)
+
+    @property
+    def stop_per_edge(self) -> bool:
+        """The trucks' stop charged once per edge (its share of w0T not scaled by length)."""
+        return self in (LatencyKind.PER_TYPE_EDGE_STOP, LatencyKind.MAX_OF_PLANES_EDGE_STOP)
 
     @classmethod
     def parse(cls, value: "LatencyKind | str", parameter: str = "latency") -> "LatencyKind":
@@ -161,7 +175,7 @@ class EdgeLatency:
     @property
     def is_affine(self) -> bool:
         """One plane per edge and vehicle type, and a kind written as a QP (not a cone program)."""
-        return self.kind is not LatencyKind.MAX_OF_PLANES
+        return not self.kind.is_cone
 
     @property
     def truck_plane(self) -> np.ndarray:
@@ -267,7 +281,7 @@ class ClassLatency:
         """Whether the class has the planes ``kind`` needs."""
         if kind in (LatencyKind.PER_TYPE, LatencyKind.PER_TYPE_EDGE_STOP):
             return self.w_truck is not None and self.w_car is not None
-        if kind is LatencyKind.MAX_OF_PLANES:
+        if kind.is_cone:
             return self.planes is not None or (self.truck_planes is not None and self.car_planes is not None)
         return True
 
@@ -280,6 +294,17 @@ class ClassLatency:
             return 0.0
         return max(0.0, self.w_truck[0] - self.w_car[0])
 
+    def stop_h(self, kind: LatencyKind) -> float:
+        """The part of the trucks' intercept ``kind`` charges once per edge, hours: the
+        trucks' minus the cars' latency at zero flow (``w0T - w0C``; for maxima of planes
+        ``max_k w0T_k - max_k w0C_k``), >= 0; 0 for kinds that scale every weight by length."""
+        if not kind.stop_per_edge:
+            return 0.0
+        if kind is LatencyKind.PER_TYPE_EDGE_STOP:
+            return self.truck_stop_h
+        trucks, cars = self.planes_of(kind)
+        return max(0.0, max(p[0] for p in trucks) - max(p[0] for p in cars))
+
     def planes_of(self, kind: LatencyKind) -> tuple[tuple[Plane, ...], tuple[Plane, ...]]:
         """The trucks' and the cars' planes under ``kind`` (one plane each for an affine kind)."""
         if not self.carries(kind):
@@ -288,7 +313,7 @@ class ClassLatency:
                                     parameter="latency", value=kind.value)
         if kind in (LatencyKind.PER_TYPE, LatencyKind.PER_TYPE_EDGE_STOP):
             return (self.w_truck,), (self.w_car,)
-        if kind is LatencyKind.MAX_OF_PLANES:
+        if kind.is_cone:
             return self.truck_planes or self.planes, self.car_planes or self.planes
         return (self.w,), (self.w,)
 
@@ -612,13 +637,16 @@ class LatencyModel:
                     f"{('trucks', 'cars')[t]}' planes on a {float(length[e]):g} km edge (edge {e}) overflow "
                     "(expected weights and lengths whose product is finite)")
             out.append(w)
-        if kind is LatencyKind.PER_TYPE_EDGE_STOP:
-            # w0_e = (w0T - d) len_e / L + d: the stop d once per edge (d <= w0T, so w0_e >= 0)
+        if kind.stop_per_edge:
+            # w0_e = (w0T - d) len_e / L + d: the stop d once per edge. A maximum's lower
+            # planes may start below d and so go negative on long edges: kept as they are,
+            # the maximum (>= its top plane, >= d at zero flow) is what is charged
             cls = [self.classes[c] for c in class_names]
-            stop_h = np.array([c.truck_stop_h for c in cls])[edge_class]
+            stop_h = np.array([c.stop_h(kind) for c in cls])[edge_class]
             ratio = length / np.array([c.length_km for c in cls])[edge_class]
             out[0][:, :, 0] += (stop_h * (1.0 - ratio))[:, None]
-            out[0][:, :, 0] = np.maximum(out[0][:, :, 0], 0.0)  # round-off where d == w0T
+            if kind is LatencyKind.PER_TYPE_EDGE_STOP:
+                out[0][:, :, 0] = np.maximum(out[0][:, :, 0], 0.0)  # round-off where d == w0T
         return EdgeLatency(kind, out[0], out[1])
 
     def to_dict(self) -> dict[str, Any]:

@@ -175,11 +175,11 @@ def test_per_type_fit_recovers_known_planes_and_writes_them():
     assert m.latency is LatencyKind.PER_TYPE_EDGE_STOP and set(m.kinds()) == set(LatencyKind)
     # the shape max-of-planes writes the planes per vehicle type and their domain
     doc = model_document({"two-lane": f}, {"note": "test"}, Shape.MAX_OF_PLANES)
-    assert doc["planner_latency"] == "max-of-planes"
+    assert doc["planner_latency"] == "max-of-planes-edge-stop"
     pw = doc["classes"]["two-lane"]["piecewise"]
     assert pw["domain"] == f.domain and pw["truck_planes"] and pw["car_planes"]
     m = LatencyModel.from_dict(json.loads(json.dumps(doc)))
-    assert m.latency is LatencyKind.MAX_OF_PLANES
+    assert m.latency is LatencyKind.MAX_OF_PLANES_EDGE_STOP
     # one true plane: the max of planes predicts it
     tp = np.array(m.classes["two-lane"].truck_planes) * 3600
     flows = np.array([10.0, 1000.0, 3000.0])

@@ -188,6 +188,26 @@ def test_edge_stop_candidate_reproduces_an_edge_stop_plan(plan):
     assert got.societal_min == pytest.approx(p.metrics.societal_latency_min, rel=1e-9)
 
 
+def test_max_of_planes_edge_stop_candidate_reproduces_its_plan(plan):
+    """The max-of-planes-edge-stop candidate predicts what the planner's cone program charges."""
+    def pieces(w, f):
+        return [list(np.array(w) * f), list(np.array(w) * [0.5 * f, 3.0, 3.0])]
+
+    doc = {"schema": "bimodal.latency-model/2", "planner_latency": "max-of-planes-edge-stop",
+           "classes": {c: {"length_km": LENGTHS[c], "w": w, "w_truck": list(np.array(w) + [0.02, 1e-5, 0.0]),
+                           "w_car": list(0.9 * np.array(w)),
+                           "piecewise": {"truck_planes": pieces(np.array(w) + [0.02, 1e-5, 0.0], 1.0),
+                                         "car_planes": pieces(0.9 * np.array(w), 1.0)}}
+                       for c, w in PLANE.items()},
+           "provenance": {"source": "test"}}
+    model = LatencyModel.from_dict(doc)
+    p = make_plan(plan.scenario, model, gamma=0.5, drones=False)
+    (cand,) = [m for m in candidate_models(model) if m.key == "max-of-planes-edge-stop"]
+    got = predict(cand, p)
+    assert got.parcel_min == pytest.approx(p.metrics.parcel_latency_min, rel=1e-6)
+    assert got.societal_min == pytest.approx(p.metrics.societal_latency_min, rel=1e-6)
+
+
 def test_no_simulated_value_no_ranking(plan):
     """Every seed gridlocked: no model is ranked and the report says so."""
     records = [_record(plan, TRUTH, 0, 1.0), _record(plan, TRUTH, 1, 1.0)]

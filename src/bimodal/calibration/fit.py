@@ -335,7 +335,7 @@ def planner_latency(fits: Mapping[str, ClassFit], shape: Shape) -> LatencyKind:
         return LatencyKind.MAX_OF_PLANES if shape is Shape.MAX_OF_PLANES else LatencyKind.PAPER
     # one plane: the trucks' stop charged once per edge (what SUMO measured on a network,
     # docs/validation.md); the per-length SPEC 9 planes stay selectable as ``per-type``
-    return LatencyKind.MAX_OF_PLANES if shape is Shape.MAX_OF_PLANES else LatencyKind.PER_TYPE_EDGE_STOP
+    return LatencyKind.MAX_OF_PLANES_EDGE_STOP if shape is Shape.MAX_OF_PLANES else LatencyKind.PER_TYPE_EDGE_STOP
 
 
 def model_document(fits: Mapping[str, ClassFit], provenance: Mapping[str, Any],

@@ -31,7 +31,7 @@ from ..errors import InputError
 from ..metrics import MIN_PER_H
 
 __all__ = ["CandidateModel", "Prediction", "candidate_models", "models_to_compare", "predict", "MODEL_VEHICLE_TYPES",
-           "EDGE_STOP_KEY", "stop_per_edge"]
+           "EDGE_STOP_KEY", "MOP_EDGE_STOP_KEY", "stop_per_edge"]
 
 #: the vehicle types a candidate has planes for; "all" is their flow-weighted mean
 MODEL_VEHICLE_TYPES = ("car", "truck")
@@ -41,10 +41,12 @@ def _planes(v: Any, where: str) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.ndim == 1:
         a = a[None, :]
-    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1 or not np.all(np.isfinite(a)) or np.any(a < 0) \
-            or np.any(a[:, 1] + a[:, 2] <= 0):
-        raise InputError(f"{where}: expected planes [w0, w1, w2] of finite numbers >= 0 with w1 + w2 > 0, got {v!r}",
-                         parameter="models", value=str(v))
+    # (a maximum's lower planes may have w0 < 0: a stop moved to once per edge shifts every
+    # intercept by the same amount; the top intercept, the latency at zero flow, stays >= 0)
+    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1 or not np.all(np.isfinite(a)) or np.any(a[:, 1:] < 0) \
+            or a[:, 0].max() < 0 or np.any(a[:, 1] + a[:, 2] <= 0):
+        raise InputError(f"{where}: expected planes [w0, w1, w2] of finite numbers, w1, w2 >= 0 with w1 + w2 > 0 "
+                         f"and the largest w0 >= 0, got {v!r}", parameter="models", value=str(v))
     return a
 
 
@@ -182,6 +184,8 @@ CANDIDATES: tuple[tuple[str, str, tuple[str, ...], tuple[str, ...]], ...] = (
 
 #: the key of :func:`stop_per_edge`'s candidate: the planner's ``--latency`` of the same model
 EDGE_STOP_KEY = "per-type-edge-stop"
+#: the same of the per-type maxima of planes
+MOP_EDGE_STOP_KEY = "max-of-planes-edge-stop"
 
 
 def candidate_models(latency_model) -> list[CandidateModel]:
@@ -200,21 +204,31 @@ def candidate_models(latency_model) -> list[CandidateModel]:
         out.append(CandidateModel(key, title, lengths, {"car": car, "truck": truck}))
         if key == "per-type":
             out.append(stop_per_edge(out[-1]))
+        elif key == "per-type max-of-planes":
+            out.append(stop_per_edge(out[-1], key=MOP_EDGE_STOP_KEY))
     return out
 
 
-def stop_per_edge(per_type: CandidateModel) -> CandidateModel:
+def stop_per_edge(per_type: CandidateModel, key: str | None = None) -> CandidateModel:
     """The ``per-type-edge-stop`` candidate from a per-type one: the trucks' extra free-flow
     time on the calibration road, ``w0T - w0C`` (the stop, braking and acceleration), charged
     once per edge instead of per km; the rest of the trucks' plane scales with length as
     before. What the planner charges under ``--latency per-type-edge-stop``
-    (:class:`bimodal.latency.LatencyKind`)."""
+    (:class:`bimodal.latency.LatencyKind`); with ``key`` :data:`MOP_EDGE_STOP_KEY`, of a
+    per-type maximum of planes, the stop ``max_k w0T_k - max_k w0C_k`` (the difference at
+    zero flow), what ``--latency max-of-planes-edge-stop`` charges."""
     truck, extra = {}, {}
+    maxima = key == MOP_EDGE_STOP_KEY
     for c, p in per_type.planes_h["truck"].items():
-        d0 = max(0.0, float(p[0, 0] - per_type.planes_h["car"][c][:, 0].min()))
+        car0 = per_type.planes_h["car"][c][:, 0]
+        d0 = max(0.0, float(p[:, 0].max() - car0.max())) if maxima else max(0.0, float(p[0, 0] - car0.min()))
         q = p.copy()
-        q[:, 0] = np.maximum(q[:, 0] - d0, 0.0)
+        q[:, 0] = q[:, 0] - d0 if maxima else np.maximum(q[:, 0] - d0, 0.0)
         truck[c], extra[c] = q, d0
+    if maxima:
+        return CandidateModel(MOP_EDGE_STOP_KEY, "per-type maxima of planes with the trucks' stop (max_k w0T_k - "
+                              "max_k w0C_k) once per edge (--latency max-of-planes-edge-stop)", per_type.length_km,
+                              {"car": per_type.planes_h["car"], "truck": truck}, {"truck": extra})
     return CandidateModel(EDGE_STOP_KEY, "per vehicle type with the trucks' extra free-flow time "
                           "(w0T - w0C: stop, braking, acceleration) once per edge, not per km "
                           "(--latency per-type-edge-stop)", per_type.length_km,
