@@ -158,17 +158,23 @@ def _binding(prob, sol) -> set[str]:
     return out
 
 
-@pytest.mark.parametrize("group", range(GROUPS))
-def test_equals_clarabel_on_random_several_hub_networks(group):
-    solved = 0
+def _random_problems(group: int):
+    """(seed, doc, drones, gamma, scenario, problem) of the random cases that build a
+    several-hub link problem (feasible as far as building can tell)."""
     for seed, doc, drones, gamma in _random_cases(group):
         sc = scenario_from_dict(doc, source=f"random-{seed}.toml")
         try:
             prob = build_problem(sc, MODEL, gamma=gamma, drones=drones, formulation="link")
         except InfeasibleError:
             continue
-        if not isinstance(prob.layout, HubLinkLayout):
-            continue
+        if isinstance(prob.layout, HubLinkLayout):
+            yield seed, doc, drones, gamma, sc, prob
+
+
+@pytest.mark.parametrize("group", range(GROUPS))
+def test_equals_clarabel_on_random_several_hub_networks(group):
+    solved = 0
+    for seed, _doc, drones, gamma, _sc, prob in _random_problems(group):
         ref = _clarabel(prob)
         if ref.status != "optimal":
             continue  # (infeasible limits that only the solve finds: a budget below the fleets' mix)
@@ -187,14 +193,7 @@ def test_random_networks_cover_every_kind_of_limit():
     seen: set[str] = set()
     drone_only = 0
     for group in range(GROUPS):
-        for seed, doc, drones, gamma in _random_cases(group):
-            sc = scenario_from_dict(doc, source=f"random-{seed}.toml")
-            try:
-                prob = build_problem(sc, MODEL, gamma=gamma, drones=drones, formulation="link")
-            except InfeasibleError:
-                continue
-            if not isinstance(prob.layout, HubLinkLayout):
-                continue
+        for _seed, doc, drones, gamma, sc, prob in _random_problems(group):
             sol = solve_network(prob)
             if sol.status != "optimal":
                 continue
