@@ -195,8 +195,12 @@ class EdgeLatency:
 
     @staticmethod
     def _max(w: np.ndarray, x: np.ndarray, f0: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=float)[:, None]
-        return (w[:, :, 0] + w[:, :, 1] * x + w[:, :, 2] * (x + np.asarray(f0, dtype=float)[:, None])).max(axis=1)
+        x = np.asarray(x, dtype=float)
+        f0 = np.asarray(f0, dtype=float)
+        if w.shape[1] == 1:  # one plane (every plan of an affine kind): no maximum, the same bits
+            return w[:, 0, 0] + w[:, 0, 1] * x + w[:, 0, 2] * (x + f0)
+        x = x[:, None]
+        return (w[:, :, 0] + w[:, :, 1] * x + w[:, :, 2] * (x + f0[:, None])).max(axis=1)
 
     def truck_h(self, x_veh_h: np.ndarray, f0_veh_h: np.ndarray) -> np.ndarray:
         """l^T_e(x_e), hours: the latency of a delivering truck on each edge."""
@@ -205,6 +209,14 @@ class EdgeLatency:
     def car_h(self, x_veh_h: np.ndarray, f0_veh_h: np.ndarray) -> np.ndarray:
         """l^C_e(x_e), hours: the latency of a nominal vehicle on each edge."""
         return self._max(self.car, x_veh_h, f0_veh_h)
+
+    def truck_and_car_h(self, x_veh_h: np.ndarray, f0_veh_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(:meth:`truck_h`, :meth:`car_h`), computed once where both types share their planes
+        (the paper's latency: the same array)."""
+        truck = self.truck_h(x_veh_h, f0_veh_h)
+        return truck, (truck if self.car is self.truck else self.car_h(x_veh_h, f0_veh_h))
+
+
 W_S_KEYS = ("w0_s", "w1_s_per_veh_h", "w2_s_per_veh_h")
 
 
@@ -597,10 +609,13 @@ class LatencyModel:
                 f"{self.source_path or 'latency model'}: no weights for road class(es) {missing}; "
                 f"the model has {sorted(self.classes)}"
             )
-        per_km = np.stack([self.classes[c].w_per_km for c in class_names])  # (n_classes, 3)
+        # w_per_km of every class at once (two arrays, not one per class; the same bits)
+        classes = [self.classes[c] for c in class_names]
+        per_km = (np.array([c.w for c in classes], dtype=float).reshape(len(classes), 3)
+                  / np.array([c.length_km for c in classes], dtype=float)[:, None])
         with np.errstate(over="ignore"):
             w = per_km[edge_class] * np.asarray(length_km, dtype=float)[:, None]
-        if not np.all(np.isfinite(w)):
+        if not np.isfinite(w).all():
             e = int(np.flatnonzero(~np.all(np.isfinite(w), axis=1))[0])
             c = class_names[int(edge_class[e])]
             raise LatencyModelError(

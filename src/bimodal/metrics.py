@@ -71,11 +71,12 @@ def compute_metrics(scenario: Scenario, latency: EdgeLatency | np.ndarray, x: np
     f0 = net.nominal_flow_veh_h
     dR = m * y
     dA = d - dR
-    LR = m * float(x @ lat.truck_h(x, f0))
+    truck_h, car_h = lat.truck_and_car_h(x, f0)
+    LR = m * float(x @ truck_h)
     LA = float(dA @ scenario.drone_latency_h)
     D = float(d.sum())
     L = (LR + LA) / D
-    LS = float(f0 @ lat.car_h(x, f0)) / scenario.beta_veh_h
+    LS = float(f0 @ car_h) / scenario.beta_veh_h
     cost = scenario.truck_cost_usd_h * float(y.sum()) + scenario.drone_cost_usd_h * float(dA.sum())
     return Metrics(
         societal_latency_h=LS,
