@@ -402,6 +402,24 @@ def test_max_of_planes_edge_latency_is_the_maximum():
     np.testing.assert_allclose(lat.car_h(x, f0), lat.truck_h(x, f0))
 
 
+def test_truck_and_car_h_are_the_planes_of_each_type_one_plane_without_a_maximum():
+    doc = _doc(road={"length_km": 2.0, "w": [1.0, 0.1, 0.01], "w_truck": [2.0, 0.2, 0.02], "w_car": [0.5, 0.1, 0.01]})
+    m = LatencyModel.from_dict(doc)
+    x, f0 = np.array([4.0, 0.0, 3.0]), np.array([10.0, 5.0, 0.0])
+    length = np.array([1.0, 2.0, 0.5])
+    for kind in ("paper", "per-type"):
+        lat = m.with_latency(kind).edge_latency(("road",), np.zeros(3, dtype=np.int64), length)
+        truck, car = lat.truck_and_car_h(x, f0)
+        # one plane per edge: w0 + w1 x + w2 (x + f0), scaled by len / L, bit for bit
+        for got, w in ((truck, lat.truck[:, 0]), (car, lat.car[:, 0])):
+            np.testing.assert_array_equal(got, w[:, 0] + w[:, 1] * x + w[:, 2] * (x + f0))
+        np.testing.assert_array_equal(truck, lat.truck_h(x, f0))
+        np.testing.assert_array_equal(car, lat.car_h(x, f0))
+        assert (truck is car) == (kind == "paper")  # the paper's shared plane is charged once
+    np.testing.assert_allclose(lat.truck_h(x, f0), (2.0 + 0.2 * x + 0.02 * (x + f0)) * length / 2.0)
+    np.testing.assert_allclose(lat.car_h(x, f0), (0.5 + 0.1 * x + 0.01 * (x + f0)) * length / 2.0)
+
+
 def test_max_of_planes_edge_stop_moves_the_zero_flow_difference_to_once_per_edge():
     from bimodal.latency import LatencyKind
 
