@@ -35,7 +35,7 @@ from hypothesis import strategies as st
 
 from bimodal.cli import main
 from bimodal.errors import BimodalError, InputError
-from bimodal.latency import LatencyModel
+from bimodal.latency import LatencyKind, LatencyModel
 from bimodal.planner import plan
 from bimodal.scenario import load_scenario, scenario_from_dict
 from bimodal.solvers.qp import FOUND_STATUSES
@@ -368,8 +368,7 @@ def test_mutated_typed_latency_models_through_the_api(data):
     if isinstance(model, BimodalError):
         assert str(model).startswith("m.json: "), model
         return
-    kind = data.draw(st.sampled_from(["paper", "per-type", "max-of-planes", "per-type-edge-stop",
-                                      "max-of-planes-edge-stop"]))
+    kind = data.draw(st.sampled_from([k.value for k in LatencyKind]))
     chosen = _api(lambda: model.with_latency(kind))
     if isinstance(chosen, BimodalError):
         assert str(chosen).startswith("m.json: ") and chosen.parameter == "latency", chosen

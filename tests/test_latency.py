@@ -346,7 +346,7 @@ def test_edge_stop_charges_the_trucks_stop_once_per_edge():
                      "w_car": [0.9, 0.1, 0.01]})
     m = LatencyModel.from_dict(doc).with_latency("per-type-edge-stop")
     assert m.latency is LatencyKind.PER_TYPE_EDGE_STOP
-    assert m.classes["road"].truck_stop_h == pytest.approx(1.1)
+    assert m.classes["road"].stop_h(LatencyKind.PER_TYPE_EDGE_STOP) == pytest.approx(1.1)
     lat = m.edge_latency(("road",), np.zeros(3, dtype=np.int64), np.array([1.0, 2.0, 0.5]))
     assert lat.kind is LatencyKind.PER_TYPE_EDGE_STOP and lat.is_affine
     np.testing.assert_allclose(lat.truck_plane, [[2.0, 0.2, 0.02], [2.9, 0.4, 0.04], [1.55, 0.1, 0.01]])
@@ -356,11 +356,13 @@ def test_edge_stop_charges_the_trucks_stop_once_per_edge():
 
 
 def test_edge_stop_without_a_stop_is_per_type():
+    from bimodal.latency import LatencyKind
+
     # a cars' intercept at least the trucks': no stop to move (d = 0), the per-type planes
     doc = _doc(road={"length_km": 0.5, "w": [1.0, 0.1, 0.01], "w_truck": [1.0, 0.2, 0.02],
                      "w_car": [1.5, 0.1, 0.01]})
     m = LatencyModel.from_dict(doc)
-    assert m.classes["road"].truck_stop_h == 0.0
+    assert m.classes["road"].stop_h(LatencyKind.PER_TYPE_EDGE_STOP) == 0.0
     args = (("road",), np.zeros(2, dtype=np.int64), np.array([0.3, 4.0]))
     a, b = m.with_latency("per-type").edge_latency(*args), m.with_latency("per-type-edge-stop").edge_latency(*args)
     np.testing.assert_array_equal(a.truck, b.truck)

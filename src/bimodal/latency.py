@@ -19,7 +19,7 @@ Which latency the planner charges is a :class:`LatencyKind` (SPEC section 9):
   calibration road a truck stops once (SPEC section 6), so its intercept ``w0T`` holds the
   stop, the braking and the accelerating, which the cars' ``w0C`` does not; scaling ``w0T``
   by ``len_e / length_km`` charges that stop len_e / length_km times on an edge. Here the
-  extra ``d = w0T - w0C`` (>= 0, :attr:`ClassLatency.truck_stop_h`) is charged once per edge
+  extra ``d = w0T - w0C`` (>= 0, :meth:`ClassLatency.stop_h`) is charged once per edge
   and the rest of the plane scales with length: ``w0_e = (w0T - d) len_e / L + d``. One
   stop per edge is what SPEC section 10's validation simulates, and what SUMO measured on
   Sioux Falls (a truck's edge time exceeds a car's by a constant 87-92 s whatever the
@@ -297,23 +297,13 @@ class ClassLatency:
             return self.planes is not None or (self.truck_planes is not None and self.car_planes is not None)
         return True
 
-    @property
-    def truck_stop_h(self) -> float:
-        """A delivering truck's extra free-flow time at its stop on the calibration road,
-        hours: ``max(0, w0T - w0C)`` (the stop, braking, accelerating), what
-        ``per-type-edge-stop`` charges once per edge; 0 without per-type planes."""
-        if self.w_truck is None or self.w_car is None:
-            return 0.0
-        return max(0.0, self.w_truck[0] - self.w_car[0])
-
     def stop_h(self, kind: LatencyKind) -> float:
-        """The part of the trucks' intercept ``kind`` charges once per edge, hours: the
+        """A delivering truck's extra free-flow time at its stop on the calibration road
+        (the stop, braking, accelerating), hours, which ``kind`` charges once per edge: the
         trucks' minus the cars' latency at zero flow (``w0T - w0C``; for maxima of planes
         ``max_k w0T_k - max_k w0C_k``), >= 0; 0 for kinds that scale every weight by length."""
         if not kind.stop_per_edge:
             return 0.0
-        if kind is LatencyKind.PER_TYPE_EDGE_STOP:
-            return self.truck_stop_h
         trucks, cars = self.planes_of(kind)
         return max(0.0, max(p[0] for p in trucks) - max(p[0] for p in cars))
 

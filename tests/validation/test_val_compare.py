@@ -174,38 +174,27 @@ def test_per_type_candidate_reproduces_a_per_type_plan(plan):
     assert cmp["ranking"][0] == "per-type" and by["per-type"]["score_pct"] == pytest.approx(0.0, abs=1e-9)
 
 
-def test_edge_stop_candidate_reproduces_an_edge_stop_plan(plan):
-    """The per-type-edge-stop candidate predicts what the planner charges under that latency."""
-    doc = {"schema": "bimodal.latency-model/2", "planner_latency": "per-type-edge-stop",
-           "classes": {c: {"length_km": LENGTHS[c], "w": w, "w_truck": list(np.array(w) + [0.02, 1e-5, 0.0]),
-                           "w_car": list(0.9 * np.array(w))} for c, w in PLANE.items()},
+@pytest.mark.parametrize("kind, rel", [("per-type-edge-stop", 1e-9), ("max-of-planes-edge-stop", 1e-6)])
+def test_edge_stop_candidates_reproduce_their_plans(plan, kind, rel):
+    """The per-type-edge-stop candidate predicts what the planner charges under that latency,
+    and max-of-planes-edge-stop what its cone program charges (to its solver's accuracy)."""
+    def pieces(w):
+        return [list(w), list(w * [0.5, 3.0, 3.0])]
+
+    classes = {}
+    for c, w in PLANE.items():
+        truck, car = np.array(w) + [0.02, 1e-5, 0.0], 0.9 * np.array(w)
+        classes[c] = {"length_km": LENGTHS[c], "w": w, "w_truck": list(truck), "w_car": list(car)}
+        if kind == "max-of-planes-edge-stop":
+            classes[c]["piecewise"] = {"truck_planes": pieces(truck), "car_planes": pieces(car)}
+    doc = {"schema": "bimodal.latency-model/2", "planner_latency": kind, "classes": classes,
            "provenance": {"source": "test"}}
     model = LatencyModel.from_dict(doc)
     p = make_plan(plan.scenario, model, gamma=0.5, drones=False)
-    (cand,) = [m for m in candidate_models(model) if m.key == "per-type-edge-stop"]
+    (cand,) = [m for m in candidate_models(model) if m.key == kind]
     got = predict(cand, p)
-    assert got.parcel_min == pytest.approx(p.metrics.parcel_latency_min, rel=1e-9)
-    assert got.societal_min == pytest.approx(p.metrics.societal_latency_min, rel=1e-9)
-
-
-def test_max_of_planes_edge_stop_candidate_reproduces_its_plan(plan):
-    """The max-of-planes-edge-stop candidate predicts what the planner's cone program charges."""
-    def pieces(w, f):
-        return [list(np.array(w) * f), list(np.array(w) * [0.5 * f, 3.0, 3.0])]
-
-    doc = {"schema": "bimodal.latency-model/2", "planner_latency": "max-of-planes-edge-stop",
-           "classes": {c: {"length_km": LENGTHS[c], "w": w, "w_truck": list(np.array(w) + [0.02, 1e-5, 0.0]),
-                           "w_car": list(0.9 * np.array(w)),
-                           "piecewise": {"truck_planes": pieces(np.array(w) + [0.02, 1e-5, 0.0], 1.0),
-                                         "car_planes": pieces(0.9 * np.array(w), 1.0)}}
-                       for c, w in PLANE.items()},
-           "provenance": {"source": "test"}}
-    model = LatencyModel.from_dict(doc)
-    p = make_plan(plan.scenario, model, gamma=0.5, drones=False)
-    (cand,) = [m for m in candidate_models(model) if m.key == "max-of-planes-edge-stop"]
-    got = predict(cand, p)
-    assert got.parcel_min == pytest.approx(p.metrics.parcel_latency_min, rel=1e-6)
-    assert got.societal_min == pytest.approx(p.metrics.societal_latency_min, rel=1e-6)
+    assert got.parcel_min == pytest.approx(p.metrics.parcel_latency_min, rel=rel)
+    assert got.societal_min == pytest.approx(p.metrics.societal_latency_min, rel=rel)
 
 
 def test_no_simulated_value_no_ranking(plan):

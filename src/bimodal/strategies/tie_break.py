@@ -31,30 +31,24 @@ def constrained_tie_break(problem: DeliveryProblem, z: np.ndarray,
     optimum stands.
     """
     s = problem.objective_scale
+    # LS(z) = ls_row z + ls_const (hours)
     if problem.qp.has_cones:
-        # A cone program's LS lives in its cars' epigraph variables; at gamma = 0 its
-        # objective (P = 0) is exactly LS, in the objective's scaled units: that is the row.
-        q0 = np.asarray(problem.qp.q, dtype=float)
-        ls_row = sp.csr_matrix(q0.reshape(1, -1) / s)
+        # a cone program's LS lives in its cars' epigraph variables; at gamma = 0 its
+        # objective (P = 0) is exactly LS, in the objective's scaled units: that is the row
+        ls_row = sp.csr_matrix(np.asarray(problem.qp.q, dtype=float).reshape(1, -1) / s)
         ls_const = float(problem.qp.constant) / s
-
-        def ls_of(z2: np.ndarray) -> float:
-            return float(q0 @ z2) / s + ls_const
     else:
         T = problem.terms
-        x_map = problem.layout.x_of_z
-        # LS(z) = ls_row z + ls_const  (hours)
-        ls_row = sp.csr_matrix(np.asarray(x_map.T @ T.ls_x).reshape(1, -1))
+        ls_row = sp.csr_matrix(np.asarray(problem.layout.x_of_z.T @ T.ls_x).reshape(1, -1))
         ls_const = T.ls_const
 
-        def ls_of(z2: np.ndarray) -> float:
-            return float(T.ls_x @ (x_map @ z2)) + T.ls_const
-    ls_opt = float((ls_row @ z)[0]) + ls_const
+    def ls_of(z2: np.ndarray) -> float:
+        return float((ls_row @ z2)[0]) + ls_const
+
+    ls_opt = ls_of(z)
     # the parcel-latency objective is J at gamma = 1; reuse the assembly (a cone program's
     # epigraph columns are the same at every gamma)
     qp = problem.with_gamma(1.0).qp
-    if qp.q.size != ls_row.shape[1]:  # pragma: no cover - the layouts guarantee equal columns
-        return z, None
     A_ineq = ls_row * s if qp.A_ineq is None else sp.vstack([qp.A_ineq, ls_row * s], format="csr")
     sol2 = None
     # The first optimum holds its rows only to the solver's tolerance, so LS* may sit a hair

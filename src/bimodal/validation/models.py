@@ -209,29 +209,30 @@ def candidate_models(latency_model) -> list[CandidateModel]:
     return out
 
 
-def stop_per_edge(per_type: CandidateModel, key: str | None = None) -> CandidateModel:
-    """The ``per-type-edge-stop`` candidate from a per-type one: the trucks' extra free-flow
-    time on the calibration road, ``w0T - w0C`` (the stop, braking and acceleration), charged
-    once per edge instead of per km; the rest of the trucks' plane scales with length as
-    before. What the planner charges under ``--latency per-type-edge-stop``
-    (:class:`bimodal.latency.LatencyKind`); with ``key`` :data:`MOP_EDGE_STOP_KEY`, of a
-    per-type maximum of planes, the stop ``max_k w0T_k - max_k w0C_k`` (the difference at
-    zero flow), what ``--latency max-of-planes-edge-stop`` charges."""
+#: the titles of :func:`stop_per_edge`'s candidates
+_EDGE_STOP_TITLES = {
+    EDGE_STOP_KEY: "per vehicle type with the trucks' extra free-flow time (w0T - w0C: stop, braking, "
+                   "acceleration) once per edge, not per km (--latency per-type-edge-stop)",
+    MOP_EDGE_STOP_KEY: "per-type maxima of planes with the trucks' stop (max_k w0T_k - max_k w0C_k) once per "
+                       "edge (--latency max-of-planes-edge-stop)",
+}
+
+
+def stop_per_edge(per_type: CandidateModel, key: str = EDGE_STOP_KEY) -> CandidateModel:
+    """The candidate ``key`` (:data:`EDGE_STOP_KEY` or :data:`MOP_EDGE_STOP_KEY`) from a
+    per-type one (its planes or maxima of planes): the trucks' extra free-flow time on the
+    calibration road, their latency at zero flow minus the cars' (``w0T - w0C``; for maxima
+    ``max_k w0T_k - max_k w0C_k``: the stop, braking and acceleration), charged once per
+    edge instead of per km; the rest of the trucks' planes scales with length as before.
+    What the planner charges under ``--latency`` ``key``
+    (:meth:`bimodal.latency.ClassLatency.stop_h`)."""
     truck, extra = {}, {}
-    maxima = key == MOP_EDGE_STOP_KEY
     for c, p in per_type.planes_h["truck"].items():
-        car0 = per_type.planes_h["car"][c][:, 0]
-        d0 = max(0.0, float(p[:, 0].max() - car0.max())) if maxima else max(0.0, float(p[0, 0] - car0.min()))
+        d0 = max(0.0, float(p[:, 0].max() - per_type.planes_h["car"][c][:, 0].max()))
         q = p.copy()
-        q[:, 0] = q[:, 0] - d0 if maxima else np.maximum(q[:, 0] - d0, 0.0)
+        q[:, 0] -= d0
         truck[c], extra[c] = q, d0
-    if maxima:
-        return CandidateModel(MOP_EDGE_STOP_KEY, "per-type maxima of planes with the trucks' stop (max_k w0T_k - "
-                              "max_k w0C_k) once per edge (--latency max-of-planes-edge-stop)", per_type.length_km,
-                              {"car": per_type.planes_h["car"], "truck": truck}, {"truck": extra})
-    return CandidateModel(EDGE_STOP_KEY, "per vehicle type with the trucks' extra free-flow time "
-                          "(w0T - w0C: stop, braking, acceleration) once per edge, not per km "
-                          "(--latency per-type-edge-stop)", per_type.length_km,
+    return CandidateModel(key, _EDGE_STOP_TITLES[key], per_type.length_km,
                           {"car": per_type.planes_h["car"], "truck": truck}, {"truck": extra})
 
 
