@@ -93,6 +93,7 @@ class NetworkSolver:
         if not handles(problem):
             out = inner(problem, ctx)
             why = ("a cone program" if problem.qp.has_cones else "gamma = 0" if problem.gamma == 0.0
+                   else "edge capacities" if _edge_capped(problem)
                    else f"{type(problem.layout).__name__}")
             return dataclasses.replace(out, strategy=f"{self.name} (not for {why}: clarabel) > {out.strategy}")
         t0 = time.perf_counter()
@@ -110,8 +111,16 @@ def handles(problem: DeliveryProblem) -> bool:
         return _handles_hubs(problem)
     if not (isinstance(problem.layout, LinkLayout) and problem.gamma > 0.0) or problem.qp.has_cones:
         return False
+    if _edge_capped(problem):  # edge capacities (the fit domain's): not modelled here
+        return False
     ne = problem.layout.edges.size
     return bool(np.all(problem.qp.P.diagonal()[:ne] > 0.0))
+
+
+def _edge_capped(problem: DeliveryProblem) -> bool:
+    """Whether a link layout's edge-flow variables have finite upper bounds."""
+    lay = problem.layout
+    return isinstance(lay, LinkLayout) and bool(np.any(np.isfinite(problem.qp.ub_full[:lay.edges.size])))
 
 
 # --------------------------------------------------------------------------------------
