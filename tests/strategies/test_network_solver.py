@@ -21,6 +21,7 @@ from bimodal.scenario import builtin_scenarios, load_scenario
 from bimodal.solvers import backend, network_flow_settings, solve_qp
 from bimodal.strategies import STRATEGIES, SolveContext, least_societal_latency, strategy_names
 from bimodal.strategies.network import CERTIFICATE_TOL, NetworkSolver, certificate, handles, solve_network
+from bimodal.strategies.network import POLISH_HOPELESS, _interior_point, _Link, _network_of, _polish
 
 from conftest import small_scenario, unit_model
 
@@ -338,6 +339,31 @@ def test_polish_from_a_neighbours_face_equals_clarabel_on_random_networks():
         warm += "interior point" not in sol.backend_status
     assert solved >= 80
     assert warm >= 0.5 * solved  # most neighbours' faces are certified without the interior point
+
+
+def test_a_polish_far_from_the_face_is_given_up_after_one_step():
+    # the face of no edge at all: its first step's primal residual is far above
+    # POLISH_HOPELESS, and the interior point's next iterate is the cheaper try
+    prob = build_problem(load_scenario("anaheim"), default_latency_model().with_latency("paper"), gamma=0.5,
+                         formulation="link")
+    L = _Link(_network_of(prob))
+    act = np.zeros(L.ne, dtype=bool)
+    state = np.ones(L.ny, dtype=np.int8)
+    cert, *_, steps = _polish(L, prob.qp, act, state, False, 0.0, CERTIFICATE_TOL)
+    assert not cert.ok and cert.relative[0] > POLISH_HOPELESS
+    assert steps == 1
+
+
+@pytest.mark.parametrize("name", ["anaheim", "berlin-friedrichshain", "sioux-falls"])
+def test_the_interior_point_starts_from_the_reduced_costs(name):
+    # bound multipliers from the start's reduced costs instead of one: fewer iterations
+    # to the same optimum (run here to 1e-14, without the polish)
+    prob = build_problem(load_scenario(name), default_latency_model(), gamma=0.5, drones=True, formulation="link")
+    L = _Link(_network_of(prob))
+    (st1, it1, _), (st0, it0, _) = (_interior_point(L, lambda st: None, CERTIFICATE_TOL, reduced_cost_start=r)
+                                    for r in (True, False))
+    assert it1 < it0
+    assert prob.qp.objective(st1.x[:prob.qp.n]) == pytest.approx(prob.qp.objective(st0.x[:prob.qp.n]), rel=1e-9)
 
 
 def test_a_useless_hint_still_gives_the_certified_optimum():

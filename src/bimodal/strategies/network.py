@@ -346,12 +346,15 @@ class _IPState:
 
 
 def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
-                    verbose: bool = False):
+                    verbose: bool = False, reduced_cost_start: bool = False):
     """Primal-dual interior point on the link QP; ``polish(state)`` tried once the residuals are small.
 
     Every iteration factorises the normal matrix ``A D^-1 A'`` once (one numeric
     refactorisation of a Laplacian over the row nodes) and solves it twice (predictor and
-    corrector). Returns (state, iterations, the first certified polish or None).
+    corrector). ``reduced_cost_start``: the bound multipliers start from the reduced costs
+    of the starting point (the one-hub operator), else at one (the several-hub operator,
+    whose scaling assumes them). Returns (state, iterations, the first certified polish or
+    None).
     """
     N = L.N
     n, fu, ub = L.n, L.fu, L.ub
@@ -367,8 +370,17 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
     x = np.maximum(L.AT(fac.solve(L.b)), 1.0 / max(1.0, np.sqrt(L.ne)))
     x[L.ne:L.ne + L.ny] = np.clip(x[L.ne:L.ne + L.ny], 0.1 * N.cap, 0.9 * N.cap)
     lam = fac.solve(L.A(L.c))
-    zl = np.ones(n)
-    zu = np.where(fu, 1.0, 0.0)
+    if reduced_cost_start:
+        # bound multipliers from the start's reduced costs r (zl - zu = r), shifted by one
+        # (Mehrotra's start, without his complementarity shift, which measured no better):
+        # 20-23 instead of 27-29 iterations on Chicago regional, 17-19 instead of 22-24 on
+        # the 40k grid, than multipliers one (docs/network_solver.md)
+        r = L.pd * x + L.c - L.AT(lam)
+        zl = np.maximum(r, 0.0) + 1.0
+        zu = np.where(fu, np.maximum(-r, 0.0) + 1.0, 0.0)
+    else:
+        zl = np.ones(n)
+        zu = np.where(fu, 1.0, 0.0)
     bn = 1.0 + float(np.abs(L.b).max(initial=0.0))
     cn = 1.0 + float(np.abs(L.c).max(initial=0.0))
     nc = n + int(fu.sum())
@@ -421,6 +433,8 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
         dx, dlam, dzl, dzu = step(x * zl + dx * dzl - sigma * mu, np.where(fu, su * zu - dx * dzu - sigma * mu, 0.0))
         ap, ad = lengths(dx, dzl, dzu)
         ap, ad = min(1.0, STEP_TO_BOUNDARY * ap), min(1.0, STEP_TO_BOUNDARY * ad)
+        if verbose:
+            print(f"    steps primal {ap:.2f} dual {ad:.2f} sigma {sigma:.1e}")
         x = x + ap * dx
         lam = lam + ad * dlam
         zl = zl + ad * dzl
@@ -431,6 +445,7 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
 
 POLISH_AT = 1e-6          # try the exact polish once the interior point's relative residuals are below this
 STEP_TO_BOUNDARY = 0.99
+POLISH_HOPELESS = 0.1     # a polish whose first face has a larger relative primal residual is given up
 POLISH_STEPS = 8          # primal-dual active-set steps of one polish
 
 
@@ -575,8 +590,10 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
     best = None
     seen = set()
     pi = pi0
+    last = np.inf  # the previous step's best relative primal residual
     for k in range(1, POLISH_STEPS + 1):
         grounded = pi is None  # then the face solve priced them by road already
+        primal = np.inf
         out = _face_solve(L, act, state, binding, w, pi)
         if out is None:
             break
@@ -596,10 +613,17 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
                 print(f"  polish {k}{' (ground)' if attempt else ''}: {cert.relative}")
             if best is None or max(cert.relative) < max(best[0].relative):
                 best = (cert, pi, w_c, z, y_c, k)
+            primal = min(primal, cert.relative[0])
             if cert.ok:
                 break
         if cert.ok or (k >= 3 and cert.relative[0] > 1e-3):
             break  # certified, or diverging: active-set steps converge only close to the face
+        if primal > (POLISH_HOPELESS if k == 1 else last):
+            # far from the face, or a step that made it worse: on the measured problems no
+            # such polish was certified later (docs/network_solver.md), so the interior
+            # point's next iterate is the cheaper try
+            break
+        last = primal
         r = N.qy + pi[N.yrow] + (s * w_f if has_w else 0.0)
         free = state == 1
         new = state.copy()
@@ -755,7 +779,7 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
                     tried.append(out)
                 return out if (out is not None and out[0].ok) else None
 
-            _, ipm_iters, found = _interior_point(L, polish, tol, verbose=verbose)
+            _, ipm_iters, found = _interior_point(L, polish, tol, verbose=verbose, reduced_cost_start=True)
             cands = ([found] if found is not None else []) + tried + ([best] if best is not None else [])
             if cands:
                 best = min(cands, key=lambda c: (not c[0].ok, max(c[0].relative)))
