@@ -383,15 +383,18 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
         zu = np.where(fu, 1.0, 0.0)
     bn = 1.0 + float(np.abs(L.b).max(initial=0.0))
     cn = 1.0 + float(np.abs(L.c).max(initial=0.0))
-    nc = n + int(fu.sum())
-    su_fill = np.ones(n)
+    # the upper bounds' slacks and multipliers only where there are upper bounds (the
+    # arrivals: 1,790 of 39,006 variables on Chicago regional), not as full-length arrays
+    ib = np.flatnonzero(fu)
+    ub_b = ub[ib]
+    nc = n + ib.size
     it = 0
     found = None
     for it in range(1, max_iter + 1):
-        su = np.where(fu, ub - x, su_fill)
+        su_b, zu_b = ub_b - x[ib], zu[ib]
         rp = L.A(x) - L.b
         rd = L.pd * x + L.c - L.AT(lam) - zl + zu
-        mu = (_dot(x, zl) + _dot(su[fu], zu[fu])) / nc
+        mu = (_dot(x, zl) + _dot(su_b, zu_b)) / nc
         pres, dres = float(np.abs(rp).max(initial=0.0)) / bn, float(np.abs(rd).max(initial=0.0)) / cn
         if verbose:
             print(f"  ipm {it}: primal {pres:.1e} dual {dres:.1e} mu {mu:.1e}")
@@ -403,44 +406,54 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
                 break
         if max(pres, dres, mu / cn) <= 1e-14:
             break  # converged as far as it goes; the best polish is returned
-        d = L.pd + zl / x + np.where(fu, zu / su, 0.0)
+        d = L.pd + zl / x
+        d[ib] += zu_b / su_b
         dinv = 1.0 / d
         if not fac.factor(L.normal(dinv, reg)):
             break
 
-        def step(rcl: np.ndarray, rcu: np.ndarray):
-            rho = -rd - rcl / x + np.where(fu, rcu / su, 0.0)
+        def step(rcl: np.ndarray, rcu_b: np.ndarray):
+            rho = -rd - rcl / x
+            rho[ib] += rcu_b / su_b
             dlam = fac.solve(-rp - L.A(dinv * rho))
             dx = dinv * (rho + L.AT(dlam))
             dzl = (-rcl - zl * dx) / x
-            dzu = np.where(fu, (-rcu + zu * dx) / su, 0.0)
-            return dx, dlam, dzl, dzu
+            dzu_b = (-rcu_b + zu_b * dx[ib]) / su_b
+            return dx, dlam, dzl, dzu_b
 
-        def lengths(dx, dzl, dzu):
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ap = min(1.0, float(np.min(np.where(dx < 0, -x / dx, np.inf), initial=np.inf)),
-                         float(np.min(np.where(fu & (dx > 0), su / dx, np.inf), initial=np.inf)))
-                ad = min(1.0, float(np.min(np.where(dzl < 0, -zl / dzl, np.inf), initial=np.inf)),
-                         float(np.min(np.where(fu & (dzu < 0), -zu / dzu, np.inf), initial=np.inf)))
-            return ap, ad
+        def lengths(dx, dzl, dzu_b):
+            dx_b = dx[ib]
+            return (min(_max_step(x, dx), _max_step(su_b, -dx_b)),
+                    min(_max_step(zl, dzl), _max_step(zu_b, dzu_b)))
 
         # predictor (affine scaling), then Mehrotra's corrector with the centring sigma
-        dx, dlam, dzl, dzu = step(x * zl, np.where(fu, su * zu, 0.0))
-        ap, ad = lengths(dx, dzl, dzu)
-        x_a, su_a = x + ap * dx, su - ap * dx
-        mu_aff = (_dot(x_a, zl + ad * dzl) + _dot(su_a[fu], (zu + ad * dzu)[fu])) / nc
+        dx, dlam, dzl, dzu_b = step(x * zl, su_b * zu_b)
+        ap, ad = lengths(dx, dzl, dzu_b)
+        mu_aff = (_dot(x + ap * dx, zl + ad * dzl) + _dot(su_b - ap * dx[ib], zu_b + ad * dzu_b)) / nc
         sigma = min(1.0, (mu_aff / mu) ** 3) if mu > 0 else 0.0
-        dx, dlam, dzl, dzu = step(x * zl + dx * dzl - sigma * mu, np.where(fu, su * zu - dx * dzu - sigma * mu, 0.0))
-        ap, ad = lengths(dx, dzl, dzu)
+        dx, dlam, dzl, dzu_b = step(x * zl + dx * dzl - sigma * mu, su_b * zu_b - dx[ib] * dzu_b - sigma * mu)
+        ap, ad = lengths(dx, dzl, dzu_b)
         ap, ad = min(1.0, STEP_TO_BOUNDARY * ap), min(1.0, STEP_TO_BOUNDARY * ad)
         if verbose:
             print(f"    steps primal {ap:.2f} dual {ad:.2f} sigma {sigma:.1e}")
         x = x + ap * dx
         lam = lam + ad * dlam
         zl = zl + ad * dzl
-        zu = zu + ad * dzu
+        zu = zu.copy()
+        zu[ib] += ad * dzu_b
         x = np.maximum(x, 1e-300)
     return _IPState(x, lam, zl, zu), it, found
+
+
+def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
+    """The largest a in [0, 1] with ``v + a dv >= 0`` (v >= 0): one division and one reduction,
+    ``1 / max(-dv / v)``, instead of masks over the whole array."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m = float(np.min(dv / v, initial=0.0))
+    if m != m:  # (0 / 0: a v at zero that does not move) the masked form
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return min(1.0, float(np.min(np.where(dv < 0, -v / dv, np.inf), initial=np.inf)))
+    return 1.0 if m >= -1.0 else -1.0 / m
 
 
 POLISH_AT = 1e-6          # try the exact polish once the interior point's relative residuals are below this
