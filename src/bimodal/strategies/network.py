@@ -459,6 +459,7 @@ def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
 POLISH_AT = 1e-6          # try the exact polish once the interior point's relative residuals are below this
 STEP_TO_BOUNDARY = 0.99
 POLISH_HOPELESS = 0.1     # a polish whose first face has a larger relative primal residual is given up
+GROUND_BELOW = 1e-5       # the undetermined nodes priced by road only below this relative primal residual
 POLISH_STEPS = 8          # primal-dual active-set steps of one polish
 
 
@@ -584,7 +585,7 @@ def _point(L: _Link, pi: np.ndarray, w: float, state: np.ndarray):
 
 
 def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool, w: float, tol: float,
-            pi0: np.ndarray | None = None, verbose: bool = False):
+            pi0: np.ndarray | None = None, verbose: bool = False, give_up: bool = True):
     """Primal-dual active-set steps from a guess of the optimal face until the certificate passes.
 
     Each step solves one face (:func:`_face_solve`) and moves to the face its prices and
@@ -594,7 +595,12 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
     while its multiplier is positive. Returns (certificate, pi, w, z, y, steps) of the
     first certified point, or the best one. Nodes a face leaves undetermined keep their
     price from the step before (from ``pi0`` at first: the interior point's); if the
-    certificate fails there, they are priced by road (:func:`_ground`) instead.
+    certificate fails there with the face's flows nearly passing (relative primal
+    residual below :data:`GROUND_BELOW`), they are priced by road
+    (:func:`_ground`) instead. With ``give_up`` (a polish from the interior point, which
+    can try again from its next iterate), a polish whose first face is far off (relative
+    primal residual above :data:`POLISH_HOPELESS`) or whose step makes it worse stops there;
+    from a neighbour's face (the alternative is a whole interior point) it goes on.
     """
     N = L.N
     has_w = L.has_w
@@ -613,7 +619,10 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
         pi, w_f, und = out
         w_c = max(w_f, 0.0) if has_w else 0.0
         for attempt in (0, 1):
-            if attempt and (grounded or not und.any()):
+            if attempt and (grounded or not und.any() or cert.relative[0] > GROUND_BELOW):
+                # (priced by road only where the face's flows nearly pass: then the prices
+                # of the nodes no active edge reaches are what fails; a face further off is
+                # the next step's to fix, and the Dijkstra pass costs as much as a face)
                 break
             if attempt:  # the undetermined nodes priced by road instead
                 free_rows = state == 1
@@ -631,7 +640,7 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
                 break
         if cert.ok or (k >= 3 and cert.relative[0] > 1e-3):
             break  # certified, or diverging: active-set steps converge only close to the face
-        if primal > (POLISH_HOPELESS if k == 1 else last):
+        if give_up and primal > (POLISH_HOPELESS if k == 1 else last):
             # far from the face, or a step that made it worse: on the measured problems no
             # such polish was certified later (docs/network_solver.md), so the interior
             # point's next iterate is the cheaper try
@@ -773,7 +782,7 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
     how = []
     if edge_hint is not None and np.asarray(edge_hint).dtype != bool and L.n:
         act, state, binding = _face_of_hint(L, edge_hint, problem.layout.edges)
-        best = _polish(L, qp, act, state, binding, 0.0, tol, None, verbose)
+        best = _polish(L, qp, act, state, binding, 0.0, tol, None, verbose, give_up=False)
         if best is not None:
             how.append(f"polish from the neighbour's face: {best[5]} steps")
     ipm_iters = 0
