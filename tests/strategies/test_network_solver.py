@@ -21,7 +21,7 @@ from bimodal.scenario import builtin_scenarios, load_scenario
 from bimodal.solvers import backend, network_flow_settings, solve_qp
 from bimodal.strategies import STRATEGIES, SolveContext, least_societal_latency, strategy_names
 from bimodal.strategies.network import CERTIFICATE_TOL, NetworkSolver, certificate, handles, solve_network
-from bimodal.strategies.network import POLISH_HOPELESS, _interior_point, _Link, _network_of, _polish
+from bimodal.strategies.network import POLISH_HOPELESS, _ground, _interior_point, _Link, _network_of, _polish
 
 from conftest import small_scenario, unit_model
 
@@ -352,6 +352,50 @@ def test_a_polish_far_from_the_face_is_given_up_after_one_step():
     cert, *_, steps = _polish(L, prob.qp, act, state, False, 0.0, CERTIFICATE_TOL)
     assert not cert.ok and cert.relative[0] > POLISH_HOPELESS
     assert steps == 1
+
+
+def test_undetermined_nodes_get_the_cheapest_price_by_road():
+    # _ground against a plain reference: parallel roads reduced to the cheapest by a loop,
+    # then Dijkstra from every determined node at its price (random networks, 30 % with a
+    # parallel edge, random determined sets)
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(11)
+    checked = parallel = 0
+    for _ in range(120):
+        sc, model = _random_instance(rng)
+        try:
+            prob = build_problem(sc, model, gamma=0.5, drones=True, formulation="link")
+        except InfeasibleError:
+            continue
+        if not handles(prob):
+            continue
+        L = _Link(_network_of(prob))
+        N, nr = L.N, L.nr
+        if nr < 2:
+            continue
+        det = rng.random(nr) < 0.4
+        pi = rng.uniform(-5.0, 5.0, nr)
+        got = _ground(L, pi, det)
+        cheapest = {}
+        for t, h, q in zip(L.tr, N.hr, N.qe):
+            if not det[h]:
+                cheapest[(t, h)] = min(cheapest.get((t, h), np.inf), max(q, 0.0) / N.unit)
+        parallel += len(cheapest) < int((~det[N.hr]).sum())
+        pe = np.append(pi, 0.0)
+        src = nr + 1
+        known = np.flatnonzero(np.append(det, True))
+        r = [t for t, _ in cheapest] + [src] * known.size
+        c = [h for _, h in cheapest] + list(known)
+        v = list(cheapest.values()) + list(pe[known] - pe[known].min())
+        H = sp.coo_matrix((np.array(v, float), (r, c)), shape=(nr + 2, nr + 2)).tocsr()
+        d = sp.csgraph.dijkstra(H, directed=True, indices=src)[:nr] + pe[known].min()
+        reach = ~det & np.isfinite(d)
+        assert np.allclose(got[reach], d[reach], rtol=0, atol=1e-12)
+        assert np.array_equal(got[det], pi[det])
+        assert np.all(got[~det & ~np.isfinite(d)] > np.abs(pe).max())
+        checked += 1
+    assert checked >= 60 and parallel >= 5
 
 
 @pytest.mark.parametrize("name", ["anaheim", "berlin-friedrichshain", "sioux-falls"])

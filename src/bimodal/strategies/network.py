@@ -285,6 +285,7 @@ class _Link:
         self.c[ne:ne + ny] = N.qy
         self.b = np.append(N.b, N.b_ineq) if self.has_w else N.b.astype(float)
         self._pattern = None
+        self._by_tail = None
         # A and A' as CSR matrices: one sparse product each instead of gathers and bincounts
         cols = np.arange(ne)
         r = [N.hr, N.tr[self.inner], N.yrow]
@@ -296,6 +297,15 @@ class _Link:
             v += [np.append(N.a, 1.0)]
         A = sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))), shape=(self.m, self.n))
         self._A, self._AT = A, A.T.tocsr()
+
+    def edges_by_tail(self) -> np.ndarray:
+        """The edges ordered by tail row, the hub's (row nr) last (found once, from A's CSR rows)."""
+        if self._by_tail is None:
+            A = self._A
+            row_of = np.repeat(np.arange(self.m), np.diff(A.indptr))
+            out = (A.data < 0.0) & (A.indices < self.ne) & (row_of < self.nr)  # an edge leaving its row
+            self._by_tail = np.concatenate([A.indices[out], np.flatnonzero(self.N.tr < 0)]).astype(np.int64)
+        return self._by_tail
 
     def pattern(self):
         """The normal matrix's upper-triangle pattern: edges, the diagonal, the budget border (found once)."""
@@ -565,7 +575,7 @@ def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: 
         if pi_prev is not None:
             pi[und] = pi_prev[und]
         else:
-            pi = _ground(N, pi, act & det[L.tr] & det[N.hr], free)
+            pi = _ground(L, pi, det[:nr])
     return pi, w_new, und
 
 
@@ -625,9 +635,7 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
                 # the next step's to fix, and the Dijkstra pass costs as much as a face)
                 break
             if attempt:  # the undetermined nodes priced by road instead
-                free_rows = state == 1
-                det_e = ~np.append(und, False)[L.tr] & ~und[N.hr]
-                pi = _ground(N, pi, act & det_e, free_rows)
+                pi = _ground(L, pi, ~und)
             u, z, y = _point(L, pi, w_f, state)
             y_c = np.clip(y, 0.0, N.cap)
             cert = certificate(qp, np.concatenate([z, y_c]), -pi, np.array([w_c]) if has_w else None, tol=tol)
@@ -670,53 +678,43 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
     return best
 
 
-def _ground(N: _Net, pi: np.ndarray, act: np.ndarray, free: np.ndarray) -> np.ndarray:
+def _ground(L: _Link, pi: np.ndarray, det: np.ndarray) -> np.ndarray:
     """Prices of the nodes the active edges do not tie to the hub or to a free arrival.
 
-    There the polish system fixes no price (only its tiny regularisation does); they get
-    the cheapest price by road from the determined ones (a shortest-path pass with the
-    zero-flow costs q_e / unit), which keeps their inactive edges' reduced costs >= 0.
+    ``det`` marks the rows whose price the face determines. Elsewhere the polish system
+    fixes no price (only its tiny regularisation does); those nodes get the cheapest price
+    by road from the determined ones (a shortest-path pass with the zero-flow costs
+    q_e / unit), which keeps their inactive edges' reduced costs >= 0.
     """
+    N = L.N
     nr = N.nr
-    hub = nr
-    e = np.flatnonzero(act)
-    t = np.where(N.tr[e] >= 0, N.tr[e], hub)
-    G = sp.csr_matrix((np.ones(e.size), (t, N.hr[e])), shape=(nr + 1, nr + 1))
-    _, comp = sp.csgraph.connected_components(G, directed=False)
-    grounded = np.zeros(comp.max(initial=0) + 1, dtype=bool)
-    grounded[comp[hub]] = True
-    grounded[comp[N.yrow[free]]] = True
-    det = grounded[comp[:nr]]
     if det.all():
         return pi
     pe = np.append(pi, 0.0)
     known = np.append(det, True)
     base = float(pe[known].min())
-    # a super-source (index nr + 1) to every determined node at its price, then the roads
+    # a super-source (index nr + 1, the last row) to every determined node at its price,
+    # then the roads into the undetermined nodes (the others keep their price), taken in
+    # the tail order :meth:`_Link.edges_by_tail` keeps, so that the CSR matrix is built
+    # without a sort; parallel roads stay separate entries (Dijkstra takes the cheapest)
     src = nr + 1
-    tt = np.where(N.tr >= 0, N.tr, hub)
-    c = np.maximum(N.qe, 0.0) / N.unit
+    e = L.edges_by_tail()
+    e = e[~det[N.hr[e]]]
     kn = np.flatnonzero(known)
-    into = ~det[N.hr]  # roads into the undetermined nodes only: the others keep their price
-    rows = np.concatenate([np.full(kn.size, src), tt[into]])
-    cols = np.concatenate([kn, N.hr[into]])
-    vals = np.concatenate([pe[kn] - base, c[into]])
-    # parallel entries: keep the cheapest
-    order = np.lexsort((vals, cols, rows))
-    rows, cols, vals = rows[order], cols[order], vals[order]
-    first = np.ones(rows.size, dtype=bool)
-    first[1:] = (rows[1:] != rows[:-1]) | (cols[1:] != cols[:-1])
-    H = sp.csr_matrix((vals[first] + 0.0, (rows[first], cols[first])), shape=(nr + 2, nr + 2))
+    rows = np.concatenate([L.tr[e], np.full(kn.size, src)])
+    cols = np.concatenate([N.hr[e], kn])
+    vals = np.concatenate([np.maximum(N.qe[e], 0.0) / N.unit, pe[kn] - base])
+    indptr = np.zeros(nr + 3, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=nr + 2), out=indptr[1:])
+    H = sp.csr_matrix((vals, cols, indptr), shape=(nr + 2, nr + 2))
     d = sp.csgraph.dijkstra(H, directed=True, indices=src)
     out = pi.copy()
     und = ~det
     fin = np.isfinite(d[:nr])
     out[und & fin] = d[:nr][und & fin] + base
-    big = float(np.max(np.abs(pe), initial=0.0)) + 1.0 + float(c.max(initial=0.0))
+    big = float(np.max(np.abs(pe), initial=0.0)) + 1.0 + float(np.maximum(N.qe, 0.0).max(initial=0.0)) / N.unit
     out[und & ~fin] = big  # no road from a priced node: dear enough that nothing flows out
     return out
-
-
 
 
 def _face_of_hint(L: _Link, edge_hint: np.ndarray, layout_edges: np.ndarray):
