@@ -114,7 +114,7 @@ def paper_model():
     recordings were made with; the shipped default also carries per-type planes."""
     from bimodal import default_latency_model
 
-    return default_latency_model().with_latency("paper")
+    return default_latency_model().with_latency("paper").with_fit_domain("extrapolate")  # the paper extrapolates
 
 
 def run_case(case: str, scenarios: dict, model):

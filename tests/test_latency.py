@@ -213,8 +213,8 @@ def _road(**extra):
 
 
 @pytest.mark.parametrize("data, match", [
-    ({**_doc(), "clases": {}}, r"unknown field 'clases' \(did you mean 'classes'\? expected schema, units, planner_latency, classes"),
-    ({**_doc(), "comment": "x"}, r"unknown field 'comment' \(expected schema, units, planner_latency, classes, provenance\)"),
+    ({**_doc(), "clases": {}}, r"unknown field 'clases' \(did you mean 'classes'\? expected schema, units, planner_latency, planner_fit_domain, classes"),
+    ({**_doc(), "comment": "x"}, r"unknown field 'comment' \(expected schema, units, planner_latency, planner_fit_domain, classes, provenance\)"),
     (_doc(road={"lenght_km": 1.0, "w": [1.0, 0.1, 0.01]}),
      r"unknown field 'classes.road.lenght_km' \(did you mean 'length_km'\?"),
     (_doc(road=_road(fit={"domain": {"max_total_flow_veh_h": 1, "max_truck_flow_veh_h": 1, "max_trucks": 3}})),

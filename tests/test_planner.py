@@ -190,7 +190,7 @@ def test_the_default_solver_is_auto_the_network_solver_where_faster():
     for f in (plan, run_grid, solve_problem, run_budgets):
         assert inspect.signature(f).parameters["solver"].default == "auto"
     assert inspect.signature(cli.solve).parameters["solver"].default.default == "auto"
-    model = default_latency_model()
+    model = default_latency_model().with_fit_domain("extrapolate")  # (bounds binding go to Clarabel)
     small = plan(load_scenario("sioux-falls"), model, gamma=0.5, formulation="link")
     assert "network" not in small.strategy and small.solver_runs[-1].solver == "clarabel"
     big_sc = load_scenario("chicago-regional")

@@ -26,6 +26,7 @@ _EXPORTS = {
     "builtin_scenarios": "scenario",
     "LatencyModel": "latency",
     "LatencyKind": "latency",
+    "FitDomainUse": "latency",
     "default_latency_model": "latency",
     "DeliveryProblem": "problem",
     "build_problem": "problem",

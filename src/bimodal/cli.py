@@ -59,6 +59,18 @@ class LatencyOpt(str, Enum):
     max_of_planes_edge_stop = "max-of-planes-edge-stop"
 
 
+class FitDomainOpt(str, Enum):
+    auto = "auto"
+    stay = "stay"
+    extrapolate = "extrapolate"
+
+
+#: the --fit-domain option of the commands that plan
+FIT_DOMAIN_HELP = ("How plans treat the latency fit's domain: stay (every edge's truck flow within the domain's "
+                   "trucks per km times the edge's length; an error where the network leaves no room), extrapolate "
+                   "(plan anywhere; the edges outside are flagged: the paper's) or auto (stay where possible, else "
+                   "extrapolate; the plan's strategy says which). Default: the model's (auto).")
+
 #: the --latency option of the commands that plan
 LATENCY_HELP = ("Latency charged (SPEC section 9): paper (one all-vehicle plane), per-type (trucks' and cars' planes), "
                 "max-of-planes (a cone program), per-type-edge-stop (per-type, the trucks' stop once per edge) or "
@@ -66,11 +78,13 @@ LATENCY_HELP = ("Latency charged (SPEC section 9): paper (one all-vehicle plane)
                 "Default: the model's (the shipped model: per-type-edge-stop).")
 
 
-def _load_model(latency_model: Optional[Path], latency: Optional["LatencyOpt"] = None):
+def _load_model(latency_model: Optional[Path], latency: Optional["LatencyOpt"] = None,
+                fit_domain: Optional[FitDomainOpt] = None):
     from .latency import LatencyModel, default_latency_model
 
     model = default_latency_model() if latency_model is None else LatencyModel.load(latency_model)
-    return model.with_latency(None if latency is None else latency.value)
+    model = model.with_latency(None if latency is None else latency.value)
+    return model.with_fit_domain(None if fit_domain is None else fit_domain.value)
 
 
 def _model_label(model) -> str:
@@ -83,7 +97,7 @@ def _model_label(model) -> str:
         what = "SUMO calibration" + (f" ({', '.join(b for b in bits if b)})" if any(bits) else "")
     else:
         what = f"source {prov.get('source', 'unknown')!r}, not a SUMO calibration"
-    return f"{model.source_path or 'in memory'} [{what}; latency {model.latency.value}]"
+    return f"{model.source_path or 'in memory'} [{what}; latency {model.latency.value}; fit domain {model.fit_domain.value}]"
 
 
 @app.command()
@@ -100,6 +114,7 @@ def solve(
     solver: str = typer.Option("auto", "--solver", help="QP backend: clarabel, osqp, highs, network (the structured link-form solver; Clarabel elsewhere), or auto (the default: network where it is faster: link form, gamma > 0, >= 5,000 edges; else Clarabel)."),
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
     latency: Optional[LatencyOpt] = typer.Option(None, "--latency", help=LATENCY_HELP),
+    fit_domain: Optional[FitDomainOpt] = typer.Option(None, "--fit-domain", help=FIT_DOMAIN_HELP),
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write per-run JSON and CSV tables, a plot, GeoJSON and a GMNS folder (node.csv, link.csv) per run into DIR."),
@@ -121,7 +136,7 @@ def solve(
 
             require_pyarrow()
     sc = load_scenario(scenario, data_dir=data_dir)
-    model = _load_model(latency_model, latency)
+    model = _load_model(latency_model, latency, fit_domain)
     if sweep is not None:
         if sweep < 2:
             raise InputError(f"sweep is {sweep}, expected at least 2 gammas", parameter="sweep", value=sweep)
@@ -177,6 +192,10 @@ def solve(
     ood = sum(len(p.out_of_domain_edges()) > 0 for p in plans)
     if ood:
         print(f"note: {ood} run(s) put flows outside the latency fit's domain; see the per-edge tables (--out).")
+    stuck = sum("no plan within the domain" in p.strategy for p in plans)
+    if stuck:
+        print(f"note: {stuck} run(s) found no plan keeping the trucks within the fit domain and extrapolate "
+              "(--fit-domain auto); --fit-domain stay makes that an error.")
 
 
 def _check_solve_options(gamma, sweep, budget, budgets, formulation, max_path_edges, k_shortest, drones) -> None:
@@ -360,6 +379,7 @@ def site(
     cache: Optional[Path] = typer.Option(None, "--cache", help="Cache folder (resume): one JSON record per evaluated set."),
     latency_model: Optional[Path] = typer.Option(None, "--latency-model", help="Latency model JSON (default: the shipped SUMO calibration)."),
     latency: Optional[LatencyOpt] = typer.Option(None, "--latency", help=LATENCY_HELP),
+    fit_domain: Optional[FitDomainOpt] = typer.Option(None, "--fit-domain", help=FIT_DOMAIN_HELP),
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Folder laid out like the TransportationNetworks repository (default: $BIMODAL_DATA, cache, download)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write the ranking CSV, the search's JSON, and the best set's plan (JSON, CSV tables, PNG) into DIR (replaced as a whole)."),
@@ -385,7 +405,7 @@ def site(
 
         check_replaceable_dir(out, parameter="out")
     sc = load_scenario(scenario, data_dir=data_dir)
-    model = _load_model(latency_model, latency)
+    model = _load_model(latency_model, latency, fit_domain)
     cand = parse_candidates(sc, candidates)
 
     def _term(signum, frame):  # SIGTERM -> KeyboardInterrupt: the worker pool shuts down cleanly
@@ -693,6 +713,7 @@ FLAGS = {
     "gamma": "--gamma", "gammas": "--gamma", "sweep": "--sweep", "drones": "--drones/--no-drones",
     "budget_usd_h": "--budget", "formulation": "--formulation", "max_path_edges": "--max-path-edges",
     "k_shortest": "--k-shortest", "solver": "--solver", "latency_model": "--latency-model", "latency": "--latency",
+    "fit_domain": "--fit-domain",
     "shape": "--shape",
     "data_dir": "--data-dir", "out": "--out", "out_dir": "--out", "cache_dir": "--cache", "plots_dir": "--plots",
     "flow_step_veh_h": "--flow-step", "ratios": "--ratios", "workers": "--workers", "scheduler": "--scheduler",

@@ -31,6 +31,13 @@ Which latency the planner charges is a :class:`LatencyKind` (SPEC section 9):
 A model selects one (:meth:`LatencyModel.with_latency`); by default the document's
 ``planner_latency``, else ``per-type`` when every class carries both planes, else ``paper``.
 
+How the planner treats a class's fit domain is a :class:`FitDomainUse`
+(:meth:`LatencyModel.with_fit_domain`; the document's ``planner_fit_domain``, default
+``auto``): ``stay`` keeps every edge's truck flow within the domain's truck flow per km
+times the edge's length (the stop density the calibration road saw: each truck stops once
+per edge), ``extrapolate`` plans anywhere and flags the edges outside (the paper's), ``auto``
+stays where the network leaves room for it and otherwise extrapolates (the plan says so).
+
 The model is stored as JSON (schema ``bimodal.latency-model/2``; ``/1``, without the
 per-type fields and ``planner_latency``, is still read)::
 
@@ -38,6 +45,7 @@ per-type fields and ``planner_latency``, is still read)::
       "schema": "bimodal.latency-model/2",
       "units": {...},
       "planner_latency": "per-type",                                # optional
+      "planner_fit_domain": "auto",                                 # optional: stay, extrapolate
       "classes": {
         "two-lane": {
           "length_km": 0.5,
@@ -45,7 +53,8 @@ per-type fields and ``planner_latency``, is still read)::
           "w_truck": [...], "w_car": [...],                          # optional (both or none)
           "fit": {"r2": .., "rmse_h": .., "n_points": ..,
                   "domain": {"max_total_flow_veh_h": .., "max_truck_flow_veh_h": ..,
-                             "latency_multiple": 2.0, "free_flow_latency_h": ..}},
+                             "latency_multiple": 2.0, "free_flow_latency_h": ..,
+                             "max_truck_flow_veh_h_per_km": ..}},           # optional
           "piecewise": {"planes": [[w0, w1, w2], ...], "truck_planes": [...],
                         "car_planes": [...], "r2": ..}               # optional
         },
@@ -80,6 +89,7 @@ __all__ = [
     "SCHEMA",
     "SCHEMAS",
     "LatencyKind",
+    "FitDomainUse",
     "EdgeLatency",
     "ClassLatency",
     "FitDomain",
@@ -105,10 +115,10 @@ DOMAIN_KEYS = ("max_total_flow_veh_h", "max_truck_flow_veh_h", "latency_multiple
                "max_total_flow_veh_h_per_km", "max_truck_flow_veh_h_per_km")
 #: Fields of the document, of a class and of a class's fit that have a meaning (a fit may
 #: hold further diagnostics of the calibration, kept as they are).
-TOP_KEYS = ("schema", "units", "planner_latency", "classes", "provenance")
+TOP_KEYS = ("schema", "units", "planner_latency", "planner_fit_domain", "classes", "provenance")
 CLASS_KEYS = ("length_km", "w", "w_truck", "w_car", "w_s", "fit", "piecewise")
 #: Fields that schema /1 does not have.
-V2_TOP_KEYS = ("planner_latency",)
+V2_TOP_KEYS = ("planner_latency", "planner_fit_domain")
 V2_CLASS_KEYS = ("w_truck", "w_car")
 #: The planes of ``piecewise``: all vehicles, delivering trucks, nominal traffic.
 PIECE_KEYS = ("planes", "truck_planes", "car_planes")
@@ -140,6 +150,29 @@ class LatencyKind(enum.Enum):
     @classmethod
     def parse(cls, value: "LatencyKind | str", parameter: str = "latency") -> "LatencyKind":
         """``value`` as a kind (a kind or its name), or a :class:`LatencyModelError` naming ``parameter``."""
+        if isinstance(value, cls):
+            return value
+        try:
+            return cls(value)
+        except ValueError:
+            raise LatencyModelError(f"{parameter}: expected one of {', '.join(k.value for k in cls)}, got {value!r}",
+                                    parameter=parameter, value=value) from None
+
+
+class FitDomainUse(enum.Enum):
+    """How the planner treats the latency fit's domain (SPEC section 6's "fit domain")."""
+
+    #: every edge's truck flow within the domain (a bound per edge); infeasible if the
+    #: network leaves no room for it
+    STAY = "stay"
+    #: plan anywhere; the edges outside the domain are flagged (the paper's)
+    EXTRAPOLATE = "extrapolate"
+    #: stay where the network leaves room for it, else extrapolate (the plan's strategy says which)
+    AUTO = "auto"
+
+    @classmethod
+    def parse(cls, value: "FitDomainUse | str", parameter: str = "fit_domain") -> "FitDomainUse":
+        """``value`` as a use (a use or its name), or a :class:`LatencyModelError` naming ``parameter``."""
         if isinstance(value, cls):
             return value
         try:
@@ -226,18 +259,23 @@ class FitDomain:
 
     Flows are numbers > 0 (veh/h on the simulated road), the latency multiple > 0 and the
     free-flow latency >= 0 (h), each finite; checked on construction.
+    ``max_truck_flow_veh_h_per_km`` is the truck flow per km of road (SPEC section 6: the
+    domain per unit length); None: ``max_truck_flow_veh_h`` over the road's length
+    (:meth:`ClassLatency.max_truck_flow_veh_h_per_km`).
     """
 
     max_total_flow_veh_h: float
     max_truck_flow_veh_h: float
     latency_multiple: float | None = None
     free_flow_latency_h: float | None = None
+    max_truck_flow_veh_h_per_km: float | None = None
 
     def __post_init__(self) -> None:
         for name, optional, lo, strict in (("max_total_flow_veh_h", False, 0.0, True),
                                            ("max_truck_flow_veh_h", False, 0.0, True),
                                            ("latency_multiple", True, 0.0, True),
-                                           ("free_flow_latency_h", True, 0.0, False)):
+                                           ("free_flow_latency_h", True, 0.0, False),
+                                           ("max_truck_flow_veh_h_per_km", True, 0.0, True)):
             v = getattr(self, name)
             if v is None and optional:
                 continue
@@ -288,6 +326,15 @@ class ClassLatency:
     def w_per_km(self) -> np.ndarray:
         """Weights per km of road: ``w / length_km``."""
         return np.asarray(self.w, dtype=float) / self.length_km
+
+    @property
+    def max_truck_flow_veh_h_per_km(self) -> float | None:
+        """The fit domain's truck flow per km of road (None without a domain): the
+        calibration road's stop density, since every truck stops once on it."""
+        if self.domain is None:
+            return None
+        per_km = self.domain.max_truck_flow_veh_h_per_km
+        return per_km if per_km is not None else self.domain.max_truck_flow_veh_h / self.length_km
 
     def carries(self, kind: LatencyKind) -> bool:
         """Whether the class has the planes ``kind`` needs."""
@@ -393,12 +440,19 @@ class LatencyModel:
     #: The latency the planner charges; None: the document's ``planner_latency``, else
     #: ``per-type`` where every class carries both planes, else ``paper`` (:attr:`latency`).
     selected: LatencyKind | None = None
+    #: How the planner treats the fit domain; None: the document's ``planner_fit_domain``,
+    #: else ``auto`` (:attr:`fit_domain`).
+    selected_fit_domain: FitDomainUse | None = None
 
     def __post_init__(self) -> None:
         where = self.source_path or "latency model"
         if self.selected is not None and not isinstance(self.selected, LatencyKind):
             raise LatencyModelError(f"{where}: selected must be a LatencyKind or None, got {self.selected!r}",
                                     parameter="latency", value=self.selected)
+        if self.selected_fit_domain is not None and not isinstance(self.selected_fit_domain, FitDomainUse):
+            raise LatencyModelError(f"{where}: selected_fit_domain must be a FitDomainUse or None, got "
+                                    f"{self.selected_fit_domain!r}", parameter="fit_domain",
+                                    value=self.selected_fit_domain)
         if not isinstance(self.classes, Mapping) or not self.classes:
             raise LatencyModelError(f"{where}: no road classes")
         for name, c in self.classes.items():
@@ -442,6 +496,25 @@ class LatencyModel:
     def latency(self) -> LatencyKind:
         """The latency the planner charges with this model."""
         return self.selected if self.selected is not None else self.default_latency
+
+    @property
+    def default_fit_domain(self) -> FitDomainUse:
+        """The document's ``planner_fit_domain``, else ``auto``."""
+        named = self.raw.get("planner_fit_domain") if self.raw else None
+        return FitDomainUse(named) if named is not None else FitDomainUse.AUTO
+
+    @property
+    def fit_domain(self) -> FitDomainUse:
+        """How the planner treats the fit domain with this model."""
+        return self.selected_fit_domain if self.selected_fit_domain is not None else self.default_fit_domain
+
+    def with_fit_domain(self, use: "FitDomainUse | str | None") -> "LatencyModel":
+        """The same model with the fit domain used as ``use`` (a :class:`FitDomainUse` or its
+        name; None: the model's default). Raises a :class:`LatencyModelError` naming
+        ``fit_domain`` for an unknown name."""
+        if use is None:
+            return self
+        return replace(self, selected_fit_domain=FitDomainUse.parse(use))
 
     def with_latency(self, latency: "LatencyKind | str | None") -> "LatencyModel":
         """The same model charging ``latency`` (a :class:`LatencyKind` or its name; None: the
@@ -516,10 +589,11 @@ class LatencyModel:
                 if k in data:
                     raise LatencyModelError(f"{where}: field {k!r} needs schema {SCHEMA!r}, the document says "
                                             f"{SCHEMAS[0]!r}")
-        named = data.get("planner_latency")
-        if named is not None and (not isinstance(named, str) or named not in {k.value for k in LatencyKind}):
-            raise LatencyModelError(f"{where}: field 'planner_latency' is {named!r}, expected one of "
-                                    f"{', '.join(k.value for k in LatencyKind)}")
+        for key, kinds in (("planner_latency", LatencyKind), ("planner_fit_domain", FitDomainUse)):
+            named = data.get(key)
+            if named is not None and (not isinstance(named, str) or named not in {k.value for k in kinds}):
+                raise LatencyModelError(f"{where}: field {key!r} is {named!r}, expected one of "
+                                        f"{', '.join(k.value for k in kinds)}")
         units = data.get("units")
         if units is not None:
             if not isinstance(units, Mapping):
@@ -667,10 +741,15 @@ class LatencyModel:
                 "classes": {n: _class_to_dict(c) for n, c in self.classes.items()},
                 "provenance": thaw(self.provenance),
             }
+        chosen = {}
         if self.selected is not None and self.selected is not self.default_latency:
+            chosen["planner_latency"] = self.selected.value
+        if self.selected_fit_domain is not None and self.selected_fit_domain is not self.default_fit_domain:
+            chosen["planner_fit_domain"] = self.selected_fit_domain.value
+        if chosen:
             doc["schema"] = SCHEMA
-            doc = {k: doc[k] for k in ("schema", "units") if k in doc} | {"planner_latency": self.selected.value} \
-                | {k: v for k, v in doc.items() if k not in ("schema", "units", "planner_latency")}
+            doc = {k: doc[k] for k in ("schema", "units") if k in doc} | {k: doc[k] for k in V2_TOP_KEYS if k in doc} \
+                | chosen | {k: v for k, v in doc.items() if k not in ("schema", "units") + V2_TOP_KEYS}
         return doc
 
 
@@ -792,7 +871,8 @@ def _class_from_dict(where: str, name: Any, c: Any) -> ClassLatency:
         domain = FitDomain(max_total_flow_veh_h=vals["max_total_flow_veh_h"],
                            max_truck_flow_veh_h=vals["max_truck_flow_veh_h"],
                            latency_multiple=vals["latency_multiple"],
-                           free_flow_latency_h=vals["free_flow_latency_h"])
+                           free_flow_latency_h=vals["free_flow_latency_h"],
+                           max_truck_flow_veh_h_per_km=vals["max_truck_flow_veh_h_per_km"])
     return ClassLatency(name=name, length_km=length_km, w=w, domain=domain, fit=dict(fit), **typed, **pieces)
 
 

@@ -13,6 +13,13 @@ With a convex piecewise-linear latency (``max-of-planes``, SPEC section 9) the p
 second-order cone program instead (:func:`cone_program`): epigraph variables appended to
 the layout's z carry LR (a rotated cone per edge and plane) and LS (a linear row per edge
 and plane); only Clarabel solves it.
+
+Where the latency model keeps plans inside its fit domain (:class:`~bimodal.latency.FitDomainUse`
+``stay`` or ``auto``), the problem bounds every edge's truck flow by the domain's
+(:mod:`bimodal.fit_domain`): upper bounds on z where an edge's flow is one variable, rows
+``x_e <= bound`` after the layout's inequality rows otherwise (:class:`TruckBounds`). The
+same problem without them is kept beside (``TruckBounds.unbounded``): solved first, its
+optimum is the bounded problem's where no bound binds (:mod:`bimodal.strategies.fit_domain`).
 """
 
 from __future__ import annotations
@@ -31,7 +38,8 @@ from ._sparse import diagonal_csc, transpose_times
 from .errors import InfeasibleError, InputError
 from .formulation import (AllPaths, Formulation, GivenPaths, KShortestPaths, LinkForm, PathWriting,
                           resolve_formulation)
-from .latency import EdgeLatency, LatencyModel
+from .fit_domain import truck_bounds_veh_h
+from .latency import EdgeLatency, FitDomainUse, LatencyModel
 from .layouts import (ExplicitPathLayout, HopLayout, Layout, LiftedPathLayout, LinkLayout, QPRows,
                       build_hop_layout, build_link_layout, build_path_layout)
 from .layouts.base import freeze
@@ -49,6 +57,7 @@ __all__ = [
     "DeliveryProblem",
     "ObjectiveTerms",
     "PathScope",
+    "TruckBounds",
     "build_problem",
     "layout_for",
     "objective_terms",
@@ -153,6 +162,42 @@ class PathScope:
 
 
 @dataclass(frozen=True, eq=False)
+class TruckBounds:
+    """The fit domain's bound on edge truck flows in a problem (:mod:`bimodal.fit_domain`).
+
+    Attributes
+    ----------
+    use
+        ``STAY`` (a plan keeps them or there is none) or ``AUTO`` (kept where possible).
+    bound_veh_h
+        Per edge, the largest truck flow inside the domain (inf: none), read-only.
+    edges
+        The edges the QP bounds: a finite bound below the total truck rate, on an edge some
+        variable puts trucks on.
+    n_rows
+        How many of the QP's inequality rows are these bounds, right after the layout's own
+        (0: they are upper bounds on z).
+    unbounded
+        The same problem without them (its model extrapolates the fit).
+    """
+
+    use: FitDomainUse
+    bound_veh_h: np.ndarray
+    edges: np.ndarray
+    n_rows: int
+    unbounded: "DeliveryProblem"
+
+    def __post_init__(self) -> None:
+        freeze(self.bound_veh_h, self.edges)
+
+    def violated(self, x_veh_h: np.ndarray, rtol: float = 1e-6) -> np.ndarray:
+        """The bounded edges whose flow in ``x_veh_h`` exceeds the bound (by more than ``rtol``
+        of it, or of 1 truck/h)."""
+        b = self.bound_veh_h[self.edges]
+        return self.edges[x_veh_h[self.edges] > b + rtol * np.maximum(b, 1.0)]
+
+
+@dataclass(frozen=True, eq=False)
 class DeliveryProblem:
     """One QP: scenario + latency weights + gamma + drones, a formulation and its layout.
 
@@ -179,6 +224,9 @@ class DeliveryProblem:
         limits, the cost of every parcel at its cheapest allowed mode and hub (a lower bound).
     build_seconds
         Wall time of :func:`build_problem` (path enumeration included).
+    truck_bounds
+        The fit domain's bounds on edge truck flows in the QP (None: none, the model
+        extrapolates or no bound can bind).
     """
 
     scenario: Scenario
@@ -195,6 +243,7 @@ class DeliveryProblem:
     build_seconds: float
     objective_scale: float = OBJECTIVE_SCALE
     latency: EdgeLatency | None = None
+    truck_bounds: TruckBounds | None = None
 
     def __post_init__(self) -> None:
         if self.latency is None:  # the paper's: the all-vehicle plane for trucks and cars
@@ -242,12 +291,14 @@ class DeliveryProblem:
         T = objective_terms(self.scenario, self.latency, g)
         old = self.qp
         rows = QPRows(A_eq=old.A_eq, b_eq=old.b_eq, A_ineq=old.A_ineq, b_ineq=old.b_ineq)
-        qp = _qp(self.layout, rows, T)
+        qp = _qp(self.layout, rows, T)  # (the layout's and the rows' truck bounds with them)
+        tb = self.truck_bounds
         return DeliveryProblem(
             scenario=self.scenario, latency_model=self.latency_model, gamma=g, drones=self.drones, form=self.form,
             layout=self.layout, weights=self.weights, terms=T, qp=qp, scope=self.scope,
             cheapest_budget_usd_h=self.cheapest_budget_usd_h, build_seconds=time.perf_counter() - t0,
             latency=self.latency,
+            truck_bounds=None if tb is None else dataclasses.replace(tb, unbounded=tb.unbounded.with_gamma(g)),
         )
 
 
@@ -463,12 +514,12 @@ def build_problem(
     else:
         raise InputError(f"layout: unknown layout {kind!r}", parameter="layout", value=kind)
     lay, T, qp = _program(scenario, form, lay, rows, latency, g)
-    return DeliveryProblem(
+    return _within_fit_domain(DeliveryProblem(
         scenario=scenario, latency_model=latency_model, gamma=g, drones=drones, form=form, layout=lay,
         weights=weights, terms=T, qp=qp, scope=scope,
         cheapest_budget_usd_h=cheapest_budget_usd_h(scenario, scope.reachable),
         build_seconds=time.perf_counter() - t0, latency=latency,
-    )
+    ), t0)
 
 
 def _build_operations_problem(scenario: Scenario, latency_model: LatencyModel, gamma: float, drones: bool,
@@ -489,11 +540,60 @@ def _build_operations_problem(scenario: Scenario, latency_model: LatencyModel, g
         lay, rows = build_hub_path_layout(scenario, ops, drones, paths, path_hub)
         reachable[paths.end_node] = True
     lay, T, qp = _program(scenario, form, lay, rows, latency, gamma)
-    return DeliveryProblem(
+    return _within_fit_domain(DeliveryProblem(
         scenario=scenario, latency_model=latency_model, gamma=gamma, drones=drones, form=form, layout=lay,
         weights=weights, terms=T, qp=qp, scope=PathScope(reachable=reachable, paths=paths, how=how),
         cheapest_budget_usd_h=cheapest, build_seconds=time.perf_counter() - t0, latency=latency,
-    )
+    ), t0)
+
+
+def _within_fit_domain(problem: DeliveryProblem, t0: float) -> DeliveryProblem:
+    """``problem`` with the fit domain's truck bounds (:class:`TruckBounds`) where its model
+    keeps plans inside the domain and a bound can bind; else ``problem`` itself."""
+    model, sc = problem.latency_model, problem.scenario
+    use = model.fit_domain
+    if use is FitDomainUse.EXTRAPOLATE:
+        return problem
+    net = sc.network
+    bound = _memo(sc, ("truck-bounds",), lambda: (model, _readonly(truck_bounds_veh_h(net, model))),
+                  valid=lambda kept: kept[0] is model)[1]
+    X = problem.layout.x_of_z.tocsr()
+    per_edge = np.diff(X.indptr)
+    total_trucks = float(truck_capacity_trucks_h(sc).sum())
+    edges = np.flatnonzero((per_edge > 0) & (bound < total_trucks))
+    if edges.size == 0:
+        return problem
+    free = dataclasses.replace(problem, latency_model=_extrapolating(sc, model))
+    XE = X[edges]
+    qp, lay = problem.qp, problem.layout
+    if np.all(per_edge[edges] == 1) and np.all(XE.data > 0):
+        # each bounded edge's flow is one variable (times its unit): an upper bound on it
+        ub = np.array(qp.ub_full, dtype=float)
+        cols = XE.indices
+        ub[cols] = np.minimum(ub[cols], bound[edges] / XE.data)
+        lay = dataclasses.replace(lay, ub=_readonly(ub[:lay.n_z].copy()))
+        qp = dataclasses.replace(qp, ub=ub)
+        n_rows = 0
+    else:
+        A = XE if XE.shape[1] == qp.n else sp.hstack([XE, sp.csr_matrix((edges.size, qp.n - XE.shape[1]))],
+                                                     format="csr")
+        A_ineq = A if qp.A_ineq is None else sp.vstack([qp.A_ineq, A], format="csr")
+        b_ineq = bound[edges] if qp.b_ineq is None else np.concatenate([qp.b_ineq, bound[edges]])
+        qp = dataclasses.replace(qp, A_ineq=A_ineq, b_ineq=b_ineq)
+        n_rows = int(edges.size)
+    tb = TruckBounds(use=use, bound_veh_h=bound, edges=edges, n_rows=n_rows, unbounded=free)
+    return dataclasses.replace(problem, layout=lay, qp=qp, truck_bounds=tb, build_seconds=time.perf_counter() - t0)
+
+
+def _extrapolating(scenario: Scenario, model: LatencyModel) -> LatencyModel:
+    """``model`` extrapolating its fit (one object per model, for the memo of its planes)."""
+    return _memo(scenario, ("extrapolating",), lambda: (model, model.with_fit_domain(FitDomainUse.EXTRAPOLATE)),
+                 valid=lambda kept: kept[0] is model)[1]
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def _paths_from_every_hub(scenario: Scenario, weights: np.ndarray,

@@ -20,6 +20,7 @@ import numpy as np
 from .decomposition import PathFlows
 from .errors import InputError
 from .fileio import atomic_write_csv, atomic_write_text
+from .fit_domain import outside_domain
 from .latency import LatencyModel
 from .limits import LimitValue
 from .metrics import MIN_PER_H, Metrics, compute_metrics, edge_latency_h
@@ -187,20 +188,10 @@ class Plan:
         return 100.0 * (self.latency_h / self.free_latency_h - 1.0)
 
     def out_of_domain_edges(self) -> np.ndarray:
-        """Edges whose flows leave the latency fit's domain (the plan extrapolates there)."""
-        net = self.scenario.network
-        model = self.latency_model
-        out = np.zeros(net.n_edges, dtype=bool)
-        total = self.x_veh_h + net.nominal_flow_veh_h
-        for c, name in enumerate(net.class_names):
-            dom = model.classes[name].domain
-            if dom is None:
-                continue
-            sel = net.edge_class == c
-            out[sel] = (total[sel] > dom.max_total_flow_veh_h * (1 + 1e-9)) | (
-                self.x_veh_h[sel] > dom.max_truck_flow_veh_h * (1 + 1e-9)
-            )
-        return np.flatnonzero(out)
+        """Edges whose flows leave the latency fit's domain (the plan extrapolates there):
+        truck flow above the domain's per km times the edge's length, or total flow above
+        the domain's (:func:`bimodal.fit_domain.outside_domain`)."""
+        return np.flatnonzero(outside_domain(self.scenario.network, self.latency_model, self.x_veh_h))
 
     # ------------------------------------------------------------------ tables
     def edge_columns(self) -> dict[str, np.ndarray]:

@@ -39,7 +39,8 @@ def _prob(sc=None, gamma=0.0, **kw):
 
 # ---------------------------------------------------------------------------- the registry
 def test_order():
-    assert strategy_names() == ["link-relaxation", "exact-societal", "network", "edge-subset", "workspace", "direct"]
+    assert strategy_names() == ["fit-domain", "link-relaxation", "exact-societal", "network", "edge-subset", "workspace",
+                                "direct"]
     assert [s.name for s in STRATEGIES] == strategy_names()
     assert isinstance(STRATEGIES[-1], Direct)
     assert len({s.name for s in STRATEGIES}) == len(STRATEGIES)
@@ -61,8 +62,9 @@ def test_the_first_strategy_that_applies_solves(how, gamma, ctx, first):
 
 def test_start_skips_the_strategies_before_it():
     prob = _prob(formulation="link")  # gamma 0: exact-societal would apply
-    assert solve(prob, SolveContext(), start=1).strategy == "exact-societal"
-    assert solve(prob, SolveContext(), start=2).strategy == "direct + constrained tie-break"
+    at = strategy_names().index
+    assert solve(prob, SolveContext(), start=at("link-relaxation")).strategy == "exact-societal"
+    assert solve(prob, SolveContext(), start=at("exact-societal") + 1).strategy == "direct + constrained tie-break"
     assert solve(prob, SolveContext(), start=len(STRATEGIES) - 1).strategy.startswith("direct")
 
 

@@ -56,7 +56,7 @@ def test_equals_clarabel_on_the_builtin_several_hub_scenarios(name, gamma, drone
     if sc.network.n_edges > 1000 and gamma != 0.5:
         pytest.skip("the large case at gamma 0.5 only (benchmarks/bench_network_hubs.py --gammas for more)")
     try:
-        prob = build_problem(sc, default_latency_model(), gamma=gamma, drones=drones, formulation="link")
+        prob = build_problem(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=gamma, drones=drones, formulation="link")
     except InfeasibleError:
         pytest.skip("infeasible without drones")
     assert handles(prob)
@@ -65,8 +65,8 @@ def test_equals_clarabel_on_the_builtin_several_hub_scenarios(name, gamma, drone
 
 def test_limit_values_from_the_network_duals_equal_clarabels():
     sc = load_scenario("sioux-falls-hubs")
-    a = plan(sc, default_latency_model(), gamma=0.5, solver="network")
-    b = plan(sc, default_latency_model(), gamma=0.5)
+    a = plan(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.5, solver="network")
+    b = plan(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.5)
     assert a.strategy == "network"
     va = [(v.kind, v.node, v.binding) for v in a.limits]
     assert va == [(v.kind, v.node, v.binding) for v in b.limits]
@@ -209,7 +209,7 @@ def test_random_networks_cover_every_kind_of_limit():
 # ------------------------------------------------------------------------ the certificate
 def test_the_certificate_fails_on_a_perturbed_solution():
     sc = load_scenario("sioux-falls-hubs")
-    prob = build_problem(sc, default_latency_model(), gamma=0.5, formulation="link")
+    prob = build_problem(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.5, formulation="link")
     sol = solve_network(prob)
     qp, lay = prob.qp, prob.layout
     assert certificate(qp, sol.z, sol.dual_eq, sol.dual_ineq).ok
@@ -234,9 +234,9 @@ def test_the_certificate_fails_on_a_perturbed_solution():
 
 def test_gamma_zero_and_the_path_form_are_handed_on():
     sc = load_scenario("sioux-falls-hubs")
-    prob = build_problem(sc, default_latency_model(), gamma=0.0, formulation="link")
+    prob = build_problem(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.0, formulation="link")
     assert not handles(prob)
-    p = plan(sc, default_latency_model(), gamma=0.0, solver="network")
+    p = plan(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.0, solver="network")
     assert p.strategy.startswith("network (not for gamma = 0: clarabel) > ")
 
 
@@ -245,7 +245,7 @@ def test_without_qdldl_the_faces_are_factorised_by_superlu(monkeypatch):
 
     import bimodal.strategies.network as network
 
-    prob = build_problem(load_scenario("sioux-falls-hubs"), default_latency_model(), gamma=0.5, formulation="link")
+    prob = build_problem(load_scenario("sioux-falls-hubs"), default_latency_model().with_fit_domain("extrapolate"), gamma=0.5, formulation="link")
     monkeypatch.setitem(sys.modules, "qdldl", None)  # (import qdldl now raises ImportError)
     H = network._HubLink(prob.qp, prob.layout.edges.size, prob.layout.x_unit_veh_h)
     assert network._FaceKKT(H)._qdldl is None
@@ -285,10 +285,10 @@ def test_an_uncertified_solve_falls_back_to_clarabel_and_says_so(monkeypatch):
 
     sc = load_scenario("sioux-falls-hubs")
     monkeypatch.setattr(network, "_hub_polish", lambda *a, **k: None)  # no face ever polished
-    prob = build_problem(sc, default_latency_model(), gamma=0.5, formulation="link")
+    prob = build_problem(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.5, formulation="link")
     assert solve_network(prob).status == "inaccurate"
-    a = plan(sc, default_latency_model(), gamma=0.5, solver="network")
-    b = plan(sc, default_latency_model(), gamma=0.5)
+    a = plan(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.5, solver="network")
+    b = plan(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.5)
     assert a.strategy == "network (certificate failed: clarabel) > direct"
     assert a.solver_runs[0].solver == "clarabel"
     assert a.qp_objective_h == pytest.approx(b.qp_objective_h, rel=1e-9)

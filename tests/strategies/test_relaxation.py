@@ -20,7 +20,7 @@ from bimodal.formulation import AllPaths, KShortestPaths
 from bimodal.layouts import HopLayout, LinkLayout
 from bimodal.planner import plan_of, solve_problem
 from bimodal.problem import build_problem
-from bimodal.strategies import SolveContext, Solved, WarmStart, solve
+from bimodal.strategies import SolveContext, Solved, WarmStart, solve, strategy_names
 from bimodal.strategies.relaxation import LinkRelaxation
 
 from conftest import small_scenario, unit_model
@@ -128,7 +128,7 @@ class _Recorder:
 
     def __call__(self, problem, ctx) -> Solved:
         self.calls.append((problem, ctx))
-        return solve(problem, ctx, start=1)
+        return solve(problem, ctx, start=strategy_names().index("link-relaxation") + 1)
 
 
 @pytest.mark.parametrize("sc, n_calls", [(_star(), 1), (_long_road(), 2)])

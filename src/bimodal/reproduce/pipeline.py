@@ -53,7 +53,9 @@ def reproduce(
     out = Path(out_dir)
     _prepare_target(out.absolute())  # fail before solving, not after
     is_default = latency_model is None
-    model = (default_latency_model() if latency_model is None else latency_model).with_latency("paper")
+    # the paper's model as the paper plans with it: one plane, extrapolated wherever the flows go
+    model = (default_latency_model() if latency_model is None else latency_model).with_latency("paper") \
+        .with_fit_domain("extrapolate")
     if not is_default:
         is_default = _is_default_model(model)
     results = run_studies(model, data_dir=data_dir, solver=solver, sweep_points=sweep_points, progress=progress)

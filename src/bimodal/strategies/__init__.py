@@ -7,6 +7,7 @@ it (``inner``), e.g. the link relaxation solves its link QP that way.
 =====================  ========================================================  ==================
 strategy               applies to                                                module
 =====================  ========================================================  ==================
+fit-domain             a problem with the fit domain's truck bounds              :mod:`.fit_domain`
 link-relaxation        the link relaxation of P_K (the default path form)        :mod:`.relaxation`
 exact-societal         gamma = 0 in a link layout, with the tie-break            :mod:`.exact_societal`
 network                ``solver="network"`` (or "auto", large): link, gamma > 0  :mod:`.network`
@@ -33,6 +34,7 @@ from .base import SolveContext, Solved, Strategy, WarmStart
 from .direct import Direct
 from .edge_subset import CERTIFICATE_RTOL, EdgeSubset
 from .exact_societal import ExactSocietalOptimum, SocietalOptimum, least_societal_latency
+from .fit_domain import StayInFitDomain
 from .network import NetworkSolver
 from .relaxation import LinkRelaxation
 from .tie_break import TIE_BREAK_RTOL, constrained_tie_break
@@ -53,8 +55,8 @@ __all__ = [
 ]
 
 #: Every strategy, in the order tried. The one place to add one.
-STRATEGIES: tuple[Strategy, ...] = (LinkRelaxation(), ExactSocietalOptimum(), NetworkSolver(), EdgeSubset(), InWorkspace(),
-                                    Direct())
+STRATEGIES: tuple[Strategy, ...] = (StayInFitDomain(), LinkRelaxation(), ExactSocietalOptimum(), NetworkSolver(),
+                                    EdgeSubset(), InWorkspace(), Direct())
 
 
 def strategy_names() -> list[str]:

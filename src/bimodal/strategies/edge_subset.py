@@ -35,7 +35,9 @@ class EdgeSubset:
     name = "edge-subset"
 
     def applies(self, problem: DeliveryProblem, ctx: SolveContext) -> bool:
-        return ctx.warm is not None and ctx.warm.edge_hint is not None and not problem.qp.has_cones
+        # (its certificate, detours that lower a node's marginal cost, knows no truck bounds)
+        return (ctx.warm is not None and ctx.warm.edge_hint is not None and not problem.qp.has_cones
+                and problem.truck_bounds is None)
 
     def solve(self, problem: DeliveryProblem, ctx: SolveContext, inner: Inner) -> Solved | None:
         t0 = time.perf_counter()

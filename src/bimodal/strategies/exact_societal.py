@@ -33,8 +33,9 @@ class ExactSocietalOptimum:
 
     def applies(self, problem: DeliveryProblem, ctx: SolveContext) -> bool:
         # (a cone program's societal latency is not linear in x: not this route)
+        # (nor for truck bounds: the shortest paths would ignore them)
         return (ctx.tie_break and problem.gamma == 0.0 and isinstance(problem.layout, LinkLayout)
-                and not problem.qp.has_cones)
+                and not problem.qp.has_cones and problem.truck_bounds is None)
 
     def solve(self, problem: DeliveryProblem, ctx: SolveContext, inner: Inner) -> Solved:
         t0 = time.perf_counter()

@@ -1,0 +1,68 @@
+"""Plans inside the latency fit's domain: solve without the truck bounds first.
+
+A problem with :class:`~bimodal.problem.TruckBounds` is solved as the same problem without
+them (``TruckBounds.unbounded``, by the strategies after this one, warm starts and the
+network solver included). Where its optimum keeps every bound, it is the bounded problem's
+optimum too (a relaxation's optimum that is feasible is optimal); the bounded problem is
+solved only where a bound binds, cold (a sweep's workspace and edge hints belong to the
+unbounded problems). Where no plan keeps the bounds (the network has too little room for
+the trucks within the domain), ``auto`` keeps the unbounded plan and says so in the
+strategy; ``stay`` raises :class:`~bimodal.errors.InfeasibleError` naming ``fit_domain``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..errors import InfeasibleError
+from ..latency import FitDomainUse
+from ..problem import DeliveryProblem
+from .base import Inner, SolveContext, Solved
+
+__all__ = ["StayInFitDomain"]
+
+
+class StayInFitDomain:
+    """The bounded problem through its unbounded relaxation; the bounds where they bind."""
+
+    name = "fit-domain"
+
+    def applies(self, problem: DeliveryProblem, ctx: SolveContext) -> bool:
+        return problem.truck_bounds is not None
+
+    def solve(self, problem: DeliveryProblem, ctx: SolveContext, inner: Inner) -> Solved:
+        tb = problem.truck_bounds
+        assert tb is not None
+        free = inner(tb.unbounded, ctx)
+        x = free.flows.x_veh_h if free.flows is not None else free.problem.split(free.z)[0]
+        over = tb.violated(x)
+        if over.size == 0:
+            return dataclasses.replace(free, strategy=f"{self.name} (no bound binds) > {free.strategy}")
+        try:
+            bounded = inner(problem, ctx.cold())
+        except InfeasibleError as err:
+            if tb.use is FitDomainUse.AUTO:
+                return dataclasses.replace(
+                    free, strategy=f"{self.name} (no plan within the domain: extrapolated on {over.size} edges) "
+                                   f"> {free.strategy}")
+            raise InfeasibleError(_no_room(problem, over, str(err)), parameter="fit_domain",
+                                  value=FitDomainUse.STAY.value) from err
+        return dataclasses.replace(
+            bounded, strategy=f"{self.name} (bounded: {over.size} edge(s) over it unbounded) > {bounded.strategy}",
+            seconds=free.seconds + bounded.seconds,
+            extra_build_seconds=free.extra_build_seconds + bounded.extra_build_seconds)
+
+
+def _no_room(problem: DeliveryProblem, over: np.ndarray, why: str) -> str:
+    """The one line of a problem no plan solves within the fit domain: what the hubs' edges take."""
+    sc = problem.scenario
+    net = sc.network
+    tb = problem.truck_bounds
+    out = np.isin(net.tail, sc.ops.hubs.node)
+    room = float(tb.bound_veh_h[out].sum())
+    return (f"fit_domain: no plan keeps every edge's truck flow within the latency fit's domain ({why}); "
+            f"the unbounded plan puts more trucks than the domain allows on {over.size} edge(s), and the hubs' "
+            f"{int(out.sum())} road edges take at most {room:.1f} trucks/h within it; plan with fit_domain "
+            "'auto' or 'extrapolate' (the edges outside are then flagged), with drones or more hubs")
