@@ -53,6 +53,16 @@ def unit_model(w=(1.0, 1.0, 1.0)) -> LatencyModel:
     return LatencyModel.from_weights({"road": w}, {"road": 1.0}, provenance={"source": "test"})
 
 
+def with_domain(model: LatencyModel, **domain) -> LatencyModel:
+    """``model`` with every class's fit domain ``FitDomain(**domain)``."""
+    import dataclasses
+
+    from bimodal.latency import FitDomain
+
+    classes = {n: dataclasses.replace(c, domain=FitDomain(**domain)) for n, c in model.classes.items()}
+    return dataclasses.replace(model, classes=classes)
+
+
 def small_scenario(
     edges: list[tuple[int, int]],
     *,

@@ -296,3 +296,21 @@ def test_latency_selects_the_planes_charged(model_file, tmp_path):
     r = run("solve", "example", "-g", "1", "--latency-model", str(model_file), "--latency", "per-type")
     assert r.returncode == 2 and "--latency is 'per-type', whose planes" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_fit_domain_stay_without_room_is_one_line_and_exit_4(capsys):
+    # Anaheim's hub has one road; with the budget's trucks there is no plan inside the domain
+    rc = main(["solve", "anaheim", "--gamma", "0.5", "--drones", "--fit-domain", "stay"])
+    err = capsys.readouterr().err
+    assert rc == 4
+    assert err.startswith("error: --fit-domain: no plan keeps every edge's truck flow within the latency fit's domain")
+    assert "plan with --fit-domain 'auto' or 'extrapolate'" in err and err.count("\n") == 1
+
+
+def test_fit_domain_auto_says_where_it_extrapolates(capsys):
+    assert main(["solve", "anaheim", "--gamma", "0.5", "--drones"]) == 0
+    out = capsys.readouterr().out
+    assert "fit domain auto]" in out
+    assert "note: 1 run(s) found no plan keeping the trucks within the fit domain and extrapolate" in out
+    assert main(["solve", "example", "--gamma", "0.5", "--fit-domain", "extrapolate"]) == 0
+    assert "fit domain extrapolate]" in capsys.readouterr().out

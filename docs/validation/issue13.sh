@@ -13,7 +13,11 @@
 #    edge): its six plans, 5 seeds, links mode, every model compared (docs/validation/edge-stop/links),
 #    and its gamma = 1/2 plans at SPEC's windows (15-min warm-up, 60-min window, 30-min drain;
 #    docs/validation/edge-stop/spec-windows);
-# 4. the tables of docs/validation.md (summarise.py).
+# 4. the default since (per-type-edge-stop, plans that keep every edge's truck flow within the
+#    fit domain's trucks per km times its length: --fit-domain auto): its six plans, 5 seeds,
+#    links mode (docs/validation/in-domain/links), and its gamma = 1/2 plans at SPEC's windows
+#    (docs/validation/in-domain/spec-windows);
+# 5. the tables of docs/validation.md (summarise.py).
 set -eu
 cd "$(dirname "$0")/../.."
 CACHE=${1:-/tmp/validation_cache}
@@ -29,6 +33,11 @@ COMPARE=$PAPER STAGES="links" PLANS=$CACHE/plans-edge-stop REPORTS=docs/validati
     sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED" --latency per-type-edge-stop
 COMPARE=$PAPER STAGES="pair" WINDOWS="" PLANS=$CACHE/plans-edge-stop REPORTS=docs/validation/edge-stop/spec-windows \
     sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED" --latency per-type-edge-stop
+COMPARE=$PAPER STAGES="links" PLANS=$CACHE/plans-in-domain REPORTS=docs/validation/in-domain \
+    sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED" --latency per-type-edge-stop --fit-domain auto
+COMPARE=$PAPER STAGES="pair" WINDOWS="" PLANS=$CACHE/plans-in-domain REPORTS=docs/validation/in-domain/spec-windows \
+    sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED" --latency per-type-edge-stop --fit-domain auto
 .venv/bin/python docs/validation/summarise.py docs/validation links signals priority
 .venv/bin/python docs/validation/summarise.py docs/validation/per-type one-plan links
 .venv/bin/python docs/validation/summarise.py docs/validation/edge-stop links
+.venv/bin/python docs/validation/summarise.py docs/validation/in-domain links

@@ -47,7 +47,7 @@ class StayInFitDomain:
                 return dataclasses.replace(
                     free, strategy=f"{self.name} (no plan within the domain: extrapolated on {over.size} edges) "
                                    f"> {free.strategy}")
-            raise InfeasibleError(_no_room(problem, over, str(err)), parameter="fit_domain",
+            raise InfeasibleError(_no_room(problem, over, ctx.describe(problem)), parameter="fit_domain",
                                   value=FitDomainUse.STAY.value) from err
         return dataclasses.replace(
             bounded, strategy=f"{self.name} (bounded: {over.size} edge(s) over it unbounded) > {bounded.strategy}",
@@ -55,14 +55,14 @@ class StayInFitDomain:
             extra_build_seconds=free.extra_build_seconds + bounded.extra_build_seconds)
 
 
-def _no_room(problem: DeliveryProblem, over: np.ndarray, why: str) -> str:
+def _no_room(problem: DeliveryProblem, over: np.ndarray, what: str) -> str:
     """The one line of a problem no plan solves within the fit domain: what the hubs' edges take."""
     sc = problem.scenario
     net = sc.network
-    tb = problem.truck_bounds
     out = np.isin(net.tail, sc.ops.hubs.node)
-    room = float(tb.bound_veh_h[out].sum())
-    return (f"fit_domain: no plan keeps every edge's truck flow within the latency fit's domain ({why}); "
-            f"the unbounded plan puts more trucks than the domain allows on {over.size} edge(s), and the hubs' "
-            f"{int(out.sum())} road edges take at most {room:.1f} trucks/h within it; plan with fit_domain "
-            "'auto' or 'extrapolate' (the edges outside are then flagged), with drones or more hubs")
+    room = float(problem.truck_bounds.bound_veh_h[out].sum())
+    return (f"fit_domain: no plan keeps every edge's truck flow within the latency fit's domain ({what}): the hubs' "
+            f"{int(out.sum())} road edges take at most {room:.1f} trucks/h within it, and the unbounded plan puts "
+            f"more trucks than the domain allows on {over.size} edge(s); plan with fit_domain 'auto' or "
+            f"'extrapolate' (the edges outside are then flagged){'' if problem.drones else ', with drones'} "
+            "or with more hubs")
