@@ -466,6 +466,16 @@ def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
     return 1.0 if m >= -1.0 else -1.0 / m
 
 
+#: An edge is on the interior point's face where its flow exceeds FACE_RATIO times its
+#: bound multiplier. The flows are in units of ``unit`` (1e-3..1e-1 on Chicago regional),
+#: the multipliers in the objective's (10..1,000), so "slack below multiplier" (ratio 1)
+#: mixes scales: at the first polish on Chicago regional (gamma 0.5) it left out 2,229 of
+#: the optimum's 4,322 used edges, 1e-4 none (and took in 21 unused ones, for the
+#: active-set steps to drop). Measured (gamma 0.1, 0.5, 1): Chicago regional 19-22 iterations
+#: + 2-4 polish steps instead of 21-22 + 4-6, the 40k grid 17-18 + 2 instead of 17-19 + 3-4,
+#: the 200k grid (gamma 0.5) 16 + 2 instead of 18 + 6; 1,065 seeded random networks and
+#: their neighbours' warm solves all certified as before, with 3 % fewer steps.
+FACE_RATIO = 1e-4
 POLISH_AT = 1e-6          # try the exact polish once the interior point's relative residuals are below this
 STEP_TO_BOUNDARY = 0.99
 POLISH_HOPELESS = 0.1     # a polish whose first face has a larger relative primal residual is given up
@@ -735,11 +745,12 @@ def _face_of_hint(L: _Link, edge_hint: np.ndarray, layout_edges: np.ndarray):
 
 
 def _face_of_interior(L: _Link, st: _IPState):
-    """The face an interior point approaches: a variable is at a bound where its slack is below its multiplier."""
+    """The face an interior point approaches: a variable is at a bound where its slack is below its
+    multiplier (an edge where its flow is below :data:`FACE_RATIO` times it)."""
     N = L.N
     ne, ny = L.ne, L.ny
     x, zl, zu = st.x, st.zl, st.zu
-    act = x[:ne] > zl[:ne]
+    act = x[:ne] > FACE_RATIO * zl[:ne]
     y, zly, zuy = x[ne:ne + ny], zl[ne:ne + ny], zu[ne:ne + ny]
     state = np.where(y < zly, 0, np.where(N.cap - y < zuy, 2, 1)).astype(np.int8)
     binding = bool(L.has_w and x[-1] < zl[-1])
