@@ -53,7 +53,7 @@ def test_registered_before_edge_subset_and_applies_only_when_asked():
     assert names.index("network") == names.index("edge-subset") - 1
     s = STRATEGIES[names.index("network")]
     assert isinstance(s, NetworkSolver)
-    prob = build_problem(load_scenario("example"), default_latency_model().with_latency("paper"), gamma=0.5, formulation="link")
+    prob = build_problem(load_scenario("example"), default_latency_model().with_latency("paper").with_fit_domain("extrapolate"), gamma=0.5, formulation="link")
     assert s.applies(prob, SolveContext(solver="network"))
     assert not s.applies(prob, SolveContext())
     assert handles(prob)
@@ -77,7 +77,7 @@ def test_equals_clarabel_on_every_builtin_scenario(name, gamma, drones):
     sc = load_scenario(name)
     if drones and sc.drones_unavailable:
         pytest.skip(sc.drones_unavailable)
-    prob = build_problem(sc, default_latency_model().with_latency("paper"), gamma=gamma, drones=drones, formulation="link")
+    prob = build_problem(sc, default_latency_model().with_latency("paper").with_fit_domain("extrapolate"), gamma=gamma, drones=drones, formulation="link")
     sol = solve_network(prob)
     _assert_same(prob, sol, _clarabel(prob))
 
@@ -85,7 +85,7 @@ def test_equals_clarabel_on_every_builtin_scenario(name, gamma, drones):
 @pytest.mark.parametrize("name", OPERATIONS_CASES)
 def test_several_hubs_in_the_link_form_solved_and_the_path_form_falls_back_to_clarabel(name):
     sc = load_scenario(name)
-    m = default_latency_model().with_latency("paper")
+    m = default_latency_model().with_latency("paper").with_fit_domain("extrapolate")
     drones = not sc.drones_unavailable
     a = plan(sc, m, gamma=0.5, drones=drones, formulation="link", solver="network")
     b = plan(sc, m, gamma=0.5, drones=drones, formulation="link")
@@ -103,7 +103,7 @@ def test_several_hubs_in_the_link_form_solved_and_the_path_form_falls_back_to_cl
 
 def test_plan_with_the_network_solver_in_every_formulation():
     sc = load_scenario("sioux-falls")
-    m = default_latency_model().with_latency("paper")
+    m = default_latency_model().with_latency("paper").with_fit_domain("extrapolate")
     for form in ("link", "path"):
         for g in (0.0, 0.5, 1.0):
             a = plan(sc, m, gamma=g, formulation=form, solver="network")
@@ -119,7 +119,7 @@ def test_plan_with_the_network_solver_in_every_formulation():
 
 def test_sweep_with_the_network_solver_equals_clarabel():
     sc = load_scenario("sioux-falls")
-    m = default_latency_model().with_latency("paper")
+    m = default_latency_model().with_latency("paper").with_fit_domain("extrapolate")
     gs = (0.0, 0.25, 0.5, 0.75, 1.0)
     a = run_grid(sc, m, gammas=gs, solver="network", formulation="link")
     b = run_grid(sc, m, gammas=gs, formulation="link")
@@ -262,7 +262,7 @@ def test_no_demand_reachable_by_truck():
 
 # ---------------------------------------------------------------------------- the certificate
 def _solved_sioux(drones=True):
-    prob = build_problem(load_scenario("sioux-falls"), default_latency_model().with_latency("paper"), gamma=0.5, drones=drones,
+    prob = build_problem(load_scenario("sioux-falls"), default_latency_model().with_latency("paper").with_fit_domain("extrapolate"), gamma=0.5, drones=drones,
                          formulation="link")
     return prob, solve_network(prob)
 
@@ -345,7 +345,7 @@ def test_polish_from_a_neighbours_face_equals_clarabel_on_random_networks():
 def test_a_polish_far_from_the_face_is_given_up_after_one_step():
     # the face of no edge at all: its first step's primal residual is far above
     # POLISH_HOPELESS, and the interior point's next iterate is the cheaper try
-    prob = build_problem(load_scenario("anaheim"), default_latency_model().with_latency("paper"), gamma=0.5,
+    prob = build_problem(load_scenario("anaheim"), default_latency_model().with_latency("paper").with_fit_domain("extrapolate"), gamma=0.5,
                          formulation="link")
     L = _Link(_network_of(prob))
     act = np.zeros(L.ne, dtype=bool)
@@ -417,7 +417,7 @@ def test_the_interior_points_face_counts_an_edge_by_flow_against_multiplier_time
 def test_the_interior_point_starts_from_the_reduced_costs(name):
     # bound multipliers from the start's reduced costs instead of one: fewer iterations
     # to the same optimum (run here to 1e-14, without the polish)
-    prob = build_problem(load_scenario(name), default_latency_model(), gamma=0.5, drones=True, formulation="link")
+    prob = build_problem(load_scenario(name), default_latency_model().with_fit_domain("extrapolate"), gamma=0.5, drones=True, formulation="link")
     L = _Link(_network_of(prob))
     (st1, it1, _), (st0, it0, _) = (_interior_point(L, lambda st: None, CERTIFICATE_TOL, reduced_cost_start=r)
                                     for r in (True, False))
@@ -426,7 +426,7 @@ def test_the_interior_point_starts_from_the_reduced_costs(name):
 
 
 def test_a_useless_hint_still_gives_the_certified_optimum():
-    prob = build_problem(load_scenario("sioux-falls"), default_latency_model().with_latency("paper"), gamma=0.5, formulation="link")
+    prob = build_problem(load_scenario("sioux-falls"), default_latency_model().with_latency("paper").with_fit_domain("extrapolate"), gamma=0.5, formulation="link")
     ref = _clarabel(prob)
     n = prob.scenario.network.n_edges
     for hint in (np.zeros(n), np.random.default_rng(1).uniform(0.0, 1e4, n)):
@@ -438,8 +438,8 @@ def test_a_useless_hint_still_gives_the_certified_optimum():
 def test_a_sweep_polishes_from_the_neighbours_face():
     sc = load_scenario("sioux-falls")
     gs = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
-    a = run_grid(sc, default_latency_model().with_latency("paper"), gammas=gs, solver="network", formulation="link", drones=(True,))
-    b = run_grid(sc, default_latency_model().with_latency("paper"), gammas=gs, formulation="link", drones=(True,))
+    a = run_grid(sc, default_latency_model().with_latency("paper").with_fit_domain("extrapolate"), gammas=gs, solver="network", formulation="link", drones=(True,))
+    b = run_grid(sc, default_latency_model().with_latency("paper").with_fit_domain("extrapolate"), gammas=gs, formulation="link", drones=(True,))
     for pa, pb in zip(a, b):
         assert pa.qp_objective_h == pytest.approx(pb.qp_objective_h, rel=OBJ_RTOL)
     # (the sweep may run in chunks, each starting cold)
@@ -452,7 +452,7 @@ def test_auto_uses_the_network_solver_only_on_large_link_problems(monkeypatch):
     import bimodal.strategies.network as network
 
     sc = load_scenario("sioux-falls")
-    m = default_latency_model().with_latency("paper")
+    m = default_latency_model().with_latency("paper").with_fit_domain("extrapolate")
     ref = plan(sc, m, gamma=0.5, formulation="link")
     small = plan(sc, m, gamma=0.5, formulation="link", solver="auto")
     assert "network" not in small.strategy and small.solver_runs[0].solver == "clarabel"
@@ -474,7 +474,7 @@ def test_auto_on_an_operations_layout_follows_the_edge_threshold(monkeypatch):
     if not OPERATIONS_CASES:
         pytest.skip("no built-in scenario with real operations")
     sc = min((load_scenario(n) for n in OPERATIONS_CASES), key=lambda s: s.network.n_edges)
-    m = default_latency_model().with_latency("paper")
+    m = default_latency_model().with_latency("paper").with_fit_domain("extrapolate")
     drones = not sc.drones_unavailable
     b = plan(sc, m, gamma=0.5, drones=drones, formulation="link")
     a = plan(sc, m, gamma=0.5, drones=drones, formulation="link", solver="auto")
