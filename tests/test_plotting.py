@@ -286,10 +286,11 @@ def test_plot_plan_artists(tiny_plans):
     assert len(_node_labels(ax)) == 4
 
 
-def test_plot_plan_marks_edges_outside_the_fit_domain(sioux_plans):
-    plan = sioux_plans[False]
+def test_plot_plan_marks_edges_outside_the_fit_domain(sioux, model):
+    # extrapolating, the plan at gamma 1/2 without drones puts two edges outside the domain
+    plan = solve(sioux, model.with_fit_domain("extrapolate"), gamma=0.5, drones=False)
     ood = plan.out_of_domain_edges()
-    assert ood.size > 0  # at gamma 1/2 without drones two edges leave the domain
+    assert ood.size > 0
     ax = plotting.plot_plan(plan)
     texts = [t.get_text() for t in ax.get_legend().get_texts()]
     assert f"outside the latency fit's domain ({ood.size} edges)" in texts

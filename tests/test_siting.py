@@ -35,7 +35,7 @@ def sioux(networks_dir):
 
 @pytest.fixture(scope="module")
 def model():
-    return default_latency_model().with_latency("paper")  # the optima below were found with the paper's plane
+    return default_latency_model().with_latency("paper").with_fit_domain("extrapolate")  # the optima below: the paper's plane, extrapolated
 
 
 @pytest.fixture(scope="module")
@@ -220,7 +220,7 @@ def test_zone_centroids_are_never_candidates():
 
 # ------------------------------------------------------------------------------ command line
 def _site(*args: str) -> list[str]:
-    return ["site", "sioux-falls", "--workers", "1", "--no-progress", "--latency", "paper", *args]
+    return ["site", "sioux-falls", "--workers", "1", "--no-progress", "--latency", "paper", "--fit-domain", "extrapolate", *args]
 
 
 @pytest.mark.parametrize("args, pattern", [

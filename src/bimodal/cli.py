@@ -185,7 +185,7 @@ def solve(
     for p in plans:
         bind = [lv for lv in p.limits if lv.binding]
         if bind:
-            shown = ", ".join(f"{lv.kind}{'' if lv.node is None else f' {lv.node}'} "
+            shown = ", ".join(f"{lv.label} "
                               f"({lv.value_min_per_unit:.3g} min per {units[lv.unit]})" for lv in bind[:6])
             more = f" and {len(bind) - 6} more" if len(bind) > 6 else ""
             print(f"binding at gamma={gamma_label(p.gamma)} drones={'on' if p.drones else 'off'}: {shown}{more}")

@@ -1,4 +1,5 @@
-"""The marginal value of every limit of a plan: the budget, each fleet, each payload share.
+"""The marginal value of every limit of a plan: the budget, each fleet, each payload share,
+each fit-domain bound on an edge's trucks that binds.
 
 Read off the duals of the solve that produced the plan (SPEC section 8). **Sign
 convention**: ``value_min_per_unit`` is the decrease of J, in minutes, for one more unit
@@ -32,13 +33,20 @@ BINDING_RTOL = 1e-6
 class LimitValue:
     """One limit: what it is, its value, how much of it the plan uses, and its marginal value."""
 
-    kind: str                 # "budget", "truck-fleet", "drone-fleet", "payload"
-    node: int | None          # the hub (fleets) or destination (payload), original node number
+    kind: str                 # "budget", "truck-fleet", "drone-fleet", "payload", "fit-domain"
+    node: int | None          # the hub (fleets), destination (payload) or edge's tail (fit-domain), original number
     limit: float
     used: float
     unit: str                 # "usd_h", "trucks_h", "parcels_h"
     binding: bool
     value_min_per_unit: float
+    to_node: int | None = None  # the edge's head (fit-domain)
+
+    @property
+    def label(self) -> str:
+        """The kind and where: ``budget``, ``truck-fleet 10``, ``fit-domain 10->9``."""
+        where = "" if self.node is None else f" {self.node}" + ("" if self.to_node is None else f"->{self.to_node}")
+        return self.kind + where
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -67,7 +75,36 @@ def limit_values(problem: "DeliveryProblem", solution: "QPSolution", cost_usd_h:
                               _binding(sc.budget_usd_h, cost_usd_h), float(lam[row]) * db_dC0 * per_s))
     if isinstance(lay, OperationsLayout):
         out += _hub_limits(problem, lay, solution, per_s)
+    out += _fit_domain_limits(problem, solution, per_s)
     return tuple(out)
+
+
+def _fit_domain_limits(problem: "DeliveryProblem", sol: "QPSolution", per_s: float) -> list[LimitValue]:
+    """The fit domain's truck bounds that bind (only those: a city has thousands of edges)."""
+    tb = problem.truck_bounds
+    if tb is None:
+        return []
+    x = problem.split(sol.z)[0][tb.edges]
+    b = tb.bound_veh_h[tb.edges]
+    tight = np.flatnonzero(b - x <= BINDING_RTOL * np.maximum(1.0, b))
+    if tight.size == 0:
+        return []
+    if tb.n_rows:  # rows x_e <= b_e (veh/h) after the layout's own
+        if sol.dual_ineq is None:
+            return []
+        start = problem.qp.n_ineq - tb.n_rows
+        value = np.maximum(np.asarray(sol.dual_ineq)[start + tight], 0.0)
+    else:  # z_c <= b_e / a_e where x_e = a_e z_c
+        if sol.dual_bounds is None:
+            return []
+        X = problem.layout.x_of_z.tocsr()[tb.edges[tight]]
+        value = np.maximum(np.asarray(sol.dual_bounds)[X.indices], 0.0) / X.data
+    net = problem.scenario.network
+    ids = net.node_ids
+    e = tb.edges[tight]
+    return [LimitValue("fit-domain", int(ids[net.tail[k]]), float(bk), float(xk), "trucks_h", True, float(v) * per_s,
+                       to_node=int(ids[net.head[k]]))
+            for k, bk, xk, v in zip(e, b[tight], x[tight], value)]
 
 
 def _budget_row(problem: "DeliveryProblem") -> tuple[int | None, float]:

@@ -815,13 +815,13 @@ def plot_budget_tradeoff(sweeps: "Sequence[Sequence[Plan]]", *, title: str = "")
         lbl = f"gamma = {gamma_label(plans[0].gamma)}"
         (lp,) = ax_p.plot(b, parcel, "o-", ms=3, lw=1.2, label=lbl)
         ax_s.plot(b, soc, "o-", ms=3, lw=1.2, color=lp.get_color(), label=lbl)
-        binding = [{(lv.kind, lv.node) for lv in p.limits if lv.binding} for p in plans]
+        binding = [{lv.label for lv in p.limits if lv.binding} for p in plans]
         for i in range(1, len(plans)):
-            for kind, node in sorted(binding[i] ^ binding[i - 1], key=str):
-                state = "binds" if (kind, node) in binding[i] else "free"
+            for label in sorted(binding[i] ^ binding[i - 1]):
+                state = "binds" if label in binding[i] else "free"
                 for ax, yv in ((ax_p, parcel), (ax_s, soc)):
                     ax.axvline(b[i], color=lp.get_color(), lw=0.6, ls=":", alpha=0.8)
-                ax_p.annotate(f"{kind}{'' if node is None else f' {node}'} {state}", (b[i], parcel[i]),
+                ax_p.annotate(f"{label} {state}", (b[i], parcel[i]),
                               textcoords="offset points", xytext=(4, 6), fontsize=7, color=lp.get_color(),
                               rotation=30)
     for ax, what in ((ax_p, "parcel latency (min)"), (ax_s, "societal latency (min)")):

@@ -81,7 +81,7 @@ def runs_document(scenario_name: str, model: LatencyModel, plans: Sequence[Plan]
 
 
 def _binding(p: "Plan") -> str:
-    return ", ".join(f"{lv.kind}" + (f" {lv.node}" if lv.node is not None else "") for lv in p.limits if lv.binding)
+    return ", ".join(lv.label for lv in p.limits if lv.binding)
 
 
 def budget_document(plans: Sequence["Plan"]) -> dict[str, Any]:

@@ -184,3 +184,36 @@ def test_drones_make_room():
                         truck_usd_h=1.0, drone_usd_h=1.0)
     p = plan(sc, _model(use="stay"), gamma=1.0, drones=True)
     assert p.x_veh_h[0] <= 3.0 + 1e-6 and p.verification.ok
+
+
+# ---------------------------------------------------------------------------- the bounds' marginal values
+@pytest.mark.parametrize("how", [dict(formulation="link"), dict(formulation="path", path_hessian="explicit"),
+                                 dict(formulation="path")])
+def test_a_binding_bound_s_value_is_the_marginal_cost_it_holds_back(how):
+    # at gamma = 1, J = L = m sum x l / D: one more truck/h on e0 saves the detour's marginal cost
+    # minus the direct road's, 2 (1.1 + 0.4 * 2) - (1.1 + 0.4 * 3) = 1.5 h, times m / D = 1/5: 18 min
+    p = solve_problem(build_problem(_two_roads(), _model(), gamma=1.0, drones=False, **how))
+    fd = [lv for lv in p.limits if lv.kind == "fit-domain"]
+    assert [(lv.node, lv.to_node, lv.label, lv.binding) for lv in fd] == [(0, 1, "fit-domain 0->1", True)]
+    assert fd[0].limit == 3.0 and fd[0].used == pytest.approx(3.0, abs=1e-6) and fd[0].unit == "trucks_h"
+    assert fd[0].value_min_per_unit == pytest.approx(18.0, rel=1e-4)
+
+
+def test_bound_rows_carry_the_same_values_as_bounds_on_z():
+    # 1 -> 3 is the 2nd or 3rd edge of a path: hop layers and paths bound it by a row, the link
+    # form by z; 0 -> 2 and 1 -> 3 bind (x = 2, 3, 1, 3, 2), each alone on its cut (unique duals)
+    sc = small_scenario([(0, 1), (0, 2), (2, 1), (1, 3), (2, 3)], n_nodes=4, demand=[0, 0, 0, 5], m=1,
+                        formulation="path", max_path_edges=3, length_km=[2, 1, 0.5, 1, 3])
+    link = solve_problem(build_problem(sc, _model(), gamma=1.0, drones=False, formulation="link"))
+    np.testing.assert_allclose(link.x_veh_h, [2, 3, 1, 3, 2], atol=1e-5)
+    a = {lv.label: lv.value_min_per_unit for lv in link.limits if lv.kind == "fit-domain"}
+    assert sorted(a) == ["fit-domain 0->2", "fit-domain 1->3"]
+    for writing in ("hop-layered", "explicit"):
+        prob = build_problem(sc, _model(), gamma=1.0, drones=False, path_hessian=writing)
+        assert prob.truck_bounds.n_rows > 0
+        p = solve_problem(prob)
+        np.testing.assert_allclose(p.x_veh_h, link.x_veh_h, atol=1e-5)
+        b = {lv.label: lv.value_min_per_unit for lv in p.limits if lv.kind == "fit-domain"}
+        assert b.keys() == a.keys()
+        for k in a:
+            assert b[k] == pytest.approx(a[k], rel=1e-4)
