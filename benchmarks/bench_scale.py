@@ -223,9 +223,13 @@ formulation = "link"
 
 
 def latency_model():
+    """The default latency model with its fit domain extrapolated (as the paper's reproduction
+    and the golden record do): the link QP without edge bounds, the problem the network
+    solver solves (it declines edge bounds, and the timings before the fit domain are of
+    this problem)."""
     from bimodal.latency import default_latency_model
 
-    return default_latency_model()
+    return default_latency_model().with_fit_domain("extrapolate")
 
 
 #: The gammas of the sweep cases (``--solvers ...,network-sweep,clarabel-sweep``).
