@@ -5,8 +5,8 @@
 
 Checks REV out into a temporary git worktree, then alternates processes of this checkout's
 ``src`` and REV's ``src`` (same interpreter and packages), each timing best-of-``--repeats``
-loops of ``--plans`` Sioux Falls plans (gamma = 0.5, drones, the paper's all-vehicle plane,
-so that both commits charge the same model), and prints the medians and their ratio. The
+loops of ``--plans`` Sioux Falls plans (gamma = 0.5, drones, the paper's all-vehicle plane
+extrapolated, so that both commits solve the same problem), and prints the medians and their ratio. The
 worktree is removed afterwards. Numbers are wall times; the ratio is the number to quote.
 
 By default every plan is of the same scenario object (what the explorer and repeated
@@ -35,6 +35,8 @@ sc = load_scenario("sioux-falls", data_dir=sys.argv[1])
 m = default_latency_model()
 if hasattr(m, "with_latency"):
     m = m.with_latency("paper")
+if hasattr(m, "with_fit_domain"):  # the same problem as older commits: no fit-domain bounds
+    m = m.with_fit_domain("extrapolate")
 form, n, repeats, fresh = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5] == "1"
 for g in (0.5, 1.0):
     plan(sc, m, gamma=g, formulation=form)

@@ -564,22 +564,21 @@ def _within_fit_domain(problem: DeliveryProblem, t0: float) -> DeliveryProblem:
     if edges.size == 0:
         return problem
     free = dataclasses.replace(problem, latency_model=_extrapolating(sc, model))
-    XE = X[edges]
     qp, lay = problem.qp, problem.layout
-    if np.all(per_edge[edges] == 1) and np.all(XE.data > 0):
+    first = X.indptr[edges]
+    if np.all(per_edge[edges] == 1) and np.all(X.data[first] > 0):
         # each bounded edge's flow is one variable (times its unit): an upper bound on it
         ub = np.array(qp.ub_full, dtype=float)
-        cols = XE.indices
-        ub[cols] = np.minimum(ub[cols], bound[edges] / XE.data)
+        cols = X.indices[first]
+        np.minimum.at(ub, cols, bound[edges] / X.data[first])  # (several edges may share one: a path)
         lay = dataclasses.replace(lay, ub=_readonly(ub[:lay.n_z].copy()))
-        qp = dataclasses.replace(qp, ub=ub)
+        qp = qp.with_upper_bounds(ub)
         n_rows = 0
     else:
+        XE = X[edges]
         A = XE if XE.shape[1] == qp.n else sp.hstack([XE, sp.csr_matrix((edges.size, qp.n - XE.shape[1]))],
                                                      format="csr")
-        A_ineq = A if qp.A_ineq is None else sp.vstack([qp.A_ineq, A], format="csr")
-        b_ineq = bound[edges] if qp.b_ineq is None else np.concatenate([qp.b_ineq, bound[edges]])
-        qp = dataclasses.replace(qp, A_ineq=A_ineq, b_ineq=b_ineq)
+        qp = qp.with_rows(A, bound[edges])
         n_rows = int(edges.size)
     tb = TruckBounds(use=use, bound_veh_h=bound, edges=edges, n_rows=n_rows, unbounded=free)
     return dataclasses.replace(problem, layout=lay, qp=qp, truck_bounds=tb, build_seconds=time.perf_counter() - t0)

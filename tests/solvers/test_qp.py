@@ -152,3 +152,22 @@ def test_only_backends_with_cones_solve_cone_programs() -> None:
         assert info.value.parameter == "solver"
     with pytest.raises(InputError, match="restrict_qp restricts quadratic programs"):
         restrict_qp(qp, np.ones(3, dtype=bool), np.zeros(3))
+
+
+def test_with_upper_bounds_and_rows_check_only_what_is_new_and_share_the_rest() -> None:
+    qp = QP(**_base())
+    tight = qp.with_upper_bounds(np.full(qp.n, 0.5))
+    assert tight.P is qp.P and tight.A_eq is qp.A_eq and qp.ub is not tight.ub
+    assert tight.ub.tolist() == [0.5] * qp.n and not tight.ub.flags.writeable
+    assert qp.ub_full.tolist() != tight.ub.tolist()  # the original unchanged
+    with pytest.raises(InputError, match="lb <= ub"):
+        qp.with_upper_bounds(np.full(qp.n, -1.0))
+    with pytest.raises(InputError, match=r"QP.ub: expected length 2, got 3"):
+        qp.with_upper_bounds(np.ones(qp.n + 1))
+    row = sp.csr_matrix(np.ones((1, qp.n)))
+    more = qp.with_rows(row, [2.0])
+    assert more.n_ineq == qp.n_ineq + 1 and more.b_ineq[-1] == 2.0 and not more.b_ineq.flags.writeable
+    np.testing.assert_array_equal(more.A_ineq[-1].toarray(), row.toarray())
+    assert more.P is qp.P and qp.n_ineq == QP(**_base()).n_ineq
+    with pytest.raises(InputError, match=r"expected \d+ columns"):
+        qp.with_rows(sp.csr_matrix(np.ones((1, qp.n + 1))), [1.0])

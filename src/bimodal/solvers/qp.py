@@ -30,6 +30,8 @@ This module imports no backend; the backends' conversions are in
 
 from __future__ import annotations
 
+import copy
+
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -224,6 +226,32 @@ class QP:
                 raise InputError(f"QP.soc: expected SOCRows or None, got {type(self.soc).__name__}")
             if self.soc.A.shape[1] != n:
                 raise InputError(f"QP.soc.A: expected {n} columns (len(q)), got shape {self.soc.A.shape}")
+
+    def with_upper_bounds(self, ub: Any) -> "QP":
+        """This QP with the upper bounds ``ub`` (checked as on construction); its matrices are
+        shared, not copied and checked again."""
+        ub = _vector(ub, "ub", self.n, allow_inf=True)
+        if (ub == -np.inf).any() or (self.lb is not None and (self.lb > ub).any()):
+            raise InputError("QP.ub: expected ub > -inf and lb <= ub")
+        out = copy.copy(self)
+        object.__setattr__(out, "ub", ub)
+        return out
+
+    def with_rows(self, A: Any, b: Any) -> "QP":
+        """This QP with the inequality rows ``A z <= b`` after its own (checked as on
+        construction); its other matrices are shared."""
+        A = _matrix(A, "A_ineq", "csr")
+        if A.shape[1] != self.n:
+            raise InputError(f"QP.A_ineq: expected {self.n} columns (len(q)), got shape {A.shape}")
+        b = _vector(b, "b_ineq", A.shape[0])
+        out = copy.copy(self)
+        if self.A_ineq is not None:
+            A = sp.vstack([self.A_ineq, A], format="csr")
+            b = np.concatenate([self.b_ineq, b])
+            b.setflags(write=False)
+        object.__setattr__(out, "A_ineq", A)
+        object.__setattr__(out, "b_ineq", b)
+        return out
 
     @property
     def has_cones(self) -> bool:
