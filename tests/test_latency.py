@@ -320,7 +320,8 @@ def test_per_type_planes_select_and_round_trip():
                      "w_car": [0.9, 0.1, 0.01]})
     m = LatencyModel.from_dict(doc)
     assert m.latency is LatencyKind.PER_TYPE
-    assert m.kinds() == (LatencyKind.PAPER, LatencyKind.PER_TYPE, LatencyKind.PER_TYPE_EDGE_STOP)
+    assert m.kinds() == (LatencyKind.PAPER, LatencyKind.PER_TYPE, LatencyKind.PER_TYPE_EDGE_STOP,
+                         LatencyKind.PER_TYPE_EDGE_STOP_FLOW)
     lat = m.edge_latency(("road",), np.zeros(2, dtype=np.int64), np.array([1.0, 2.0]))
     np.testing.assert_allclose(lat.truck_plane, [[2.0, 0.2, 0.02], [4.0, 0.4, 0.04]])
     np.testing.assert_allclose(lat.car_plane, [[0.9, 0.1, 0.01], [1.8, 0.2, 0.02]])
@@ -331,9 +332,9 @@ def test_per_type_planes_select_and_round_trip():
     assert back.latency is LatencyKind.PAPER and back.classes == m.classes
     assert m.with_latency("per-type").to_dict() == doc  # the default: the document unchanged
     _raises(r"latency is 'max-of-planes', whose planes class\(es\) \['road'\] do not carry \(the model carries "
-            r"paper, per-type, per-type-edge-stop\)", m.with_latency, "max-of-planes")
+            r"paper, per-type, per-type-edge-stop, per-type-edge-stop-flow\)", m.with_latency, "max-of-planes")
     _raises(r"latency: expected one of paper, per-type, max-of-planes, per-type-edge-stop, max-of-planes-edge-stop, "
-            r"got 'typed'",
+            r"per-type-edge-stop-flow, got 'typed'",
             m.with_latency, "typed")
 
 
@@ -353,6 +354,27 @@ def test_edge_stop_charges_the_trucks_stop_once_per_edge():
     np.testing.assert_allclose(lat.car_plane, [[0.9, 0.1, 0.01], [1.8, 0.2, 0.02], [0.45, 0.05, 0.005]])
     back = LatencyModel.from_dict(json.loads(json.dumps(m.to_dict())))
     assert back.latency is LatencyKind.PER_TYPE_EDGE_STOP
+
+
+def test_edge_stop_flow_charges_the_stopping_trucks_delay_once_per_edge_too():
+    from bimodal.latency import LatencyKind
+
+    # as above, and w1 (0.2 trucks, 0.1 cars, per veh/h of trucks) not scaled: on 2 km
+    # [0.9 * 2 + 1.1, 0.2, 0.02 * 2], on 0.5 km [0.9 * 0.5 + 1.1, 0.2, 0.01]; cars [0.9 L, 0.1, 0.01 L]
+    doc = _doc(road={"length_km": 1.0, "w": [1.0, 0.1, 0.01], "w_truck": [2.0, 0.2, 0.02],
+                     "w_car": [0.9, 0.1, 0.01]})
+    m = LatencyModel.from_dict(doc).with_latency("per-type-edge-stop-flow")
+    kind = m.latency
+    assert kind is LatencyKind.PER_TYPE_EDGE_STOP_FLOW and kind.stop_per_edge and kind.truck_flow_per_edge
+    assert not kind.is_cone and m.classes["road"].stop_h(kind) == pytest.approx(1.1)
+    lat = m.edge_latency(("road",), np.zeros(3, dtype=np.int64), np.array([1.0, 2.0, 0.5]))
+    assert lat.kind is kind and lat.is_affine
+    np.testing.assert_allclose(lat.truck_plane, [[2.0, 0.2, 0.02], [2.9, 0.2, 0.04], [1.55, 0.2, 0.01]])
+    np.testing.assert_allclose(lat.car_plane, [[0.9, 0.1, 0.01], [1.8, 0.1, 0.02], [0.45, 0.1, 0.005]])
+    assert LatencyModel.from_dict(json.loads(json.dumps(m.to_dict()))).latency is kind
+    # on the calibration length it is per-type's plane
+    one = m.with_latency("per-type").edge_latency(("road",), np.zeros(1, dtype=np.int64), np.array([1.0]))
+    np.testing.assert_array_equal(lat.truck[:1], one.truck)
 
 
 def test_edge_stop_without_a_stop_is_per_type():

@@ -56,6 +56,7 @@ class LatencyOpt(str, Enum):
     per_type = "per-type"
     max_of_planes = "max-of-planes"
     per_type_edge_stop = "per-type-edge-stop"
+    per_type_edge_stop_flow = "per-type-edge-stop-flow"
     max_of_planes_edge_stop = "max-of-planes-edge-stop"
 
 
@@ -73,7 +74,8 @@ FIT_DOMAIN_HELP = ("How plans treat the latency fit's domain: stay (every edge's
 
 #: the --latency option of the commands that plan
 LATENCY_HELP = ("Latency charged (SPEC section 9): paper (one all-vehicle plane), per-type (trucks' and cars' planes), "
-                "max-of-planes (a cone program), per-type-edge-stop (per-type, the trucks' stop once per edge) or "
+                "max-of-planes (a cone program), per-type-edge-stop (per-type, the trucks' stop once per edge), "
+                "per-type-edge-stop-flow (that, and the delay stopping trucks cause, w1 x, once per edge too) or "
                 "max-of-planes-edge-stop (max-of-planes, the stop once per edge). "
                 "Default: the model's (the shipped model: per-type-edge-stop).")
 

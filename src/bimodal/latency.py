@@ -27,6 +27,14 @@ Which latency the planner charges is a :class:`LatencyKind` (SPEC section 9):
   for the trucks' intercept only, selected by name; still a QP (a linear term).
 * ``max-of-planes-edge-stop``: ``max-of-planes`` with the same change, the stop
   ``max_k w0T_k - max_k w0C_k`` (the difference at zero flow) once per edge; a cone program.
+* ``per-type-edge-stop-flow``: ``per-type-edge-stop`` with the truck-flow terms ``w1T x`` and
+  ``w1C x`` once per edge too. On the calibration road they are the delay that stopping
+  trucks cause (the trucks behind a stopped truck, the cars that change lanes around it), a
+  delay per stop; a truck stops once per edge, so it does not grow with the edge's length
+  (at x trucks/h a long edge has x stops per hour, as the calibration road had), while the
+  total-flow terms ``w2 (x + f0)`` (car following) and the rest of ``w0`` stay per km:
+  ``l_e = (w0 - d) len_e / L + d + w1 x + w2 (x + f0) len_e / L``. Measured in SUMO on
+  Sioux Falls (docs/validation.md "Stops per edge, their delay too"); still a QP.
 
 A model selects one (:meth:`LatencyModel.with_latency`); by default the document's
 ``planner_latency``, else ``per-type`` when every class carries both planes, else ``paper``.
@@ -136,6 +144,8 @@ class LatencyKind(enum.Enum):
     PER_TYPE_EDGE_STOP = "per-type-edge-stop"
     #: max-of-planes with the trucks' stop (max_k w0T_k - max_k w0C_k) once per edge (a cone program)
     MAX_OF_PLANES_EDGE_STOP = "max-of-planes-edge-stop"
+    #: per-type-edge-stop with the truck-flow terms (w1T x, w1C x: the stopping trucks' delay) once per edge
+    PER_TYPE_EDGE_STOP_FLOW = "per-type-edge-stop-flow"
 
     @property
     def is_cone(self) -> bool:
@@ -145,7 +155,18 @@ class LatencyKind(enum.Enum):
     @property
     def stop_per_edge(self) -> bool:
         """The trucks' stop charged once per edge (its share of w0T not scaled by length)."""
-        return self in (LatencyKind.PER_TYPE_EDGE_STOP, LatencyKind.MAX_OF_PLANES_EDGE_STOP)
+        return self in (LatencyKind.PER_TYPE_EDGE_STOP, LatencyKind.MAX_OF_PLANES_EDGE_STOP,
+                        LatencyKind.PER_TYPE_EDGE_STOP_FLOW)
+
+    @property
+    def truck_flow_per_edge(self) -> bool:
+        """The truck-flow terms (w1 x, the delay of stopping trucks) charged once per edge, not per km."""
+        return self is LatencyKind.PER_TYPE_EDGE_STOP_FLOW
+
+    @property
+    def per_type(self) -> bool:
+        """One trucks' and one cars' plane per class (``w_truck``, ``w_car``)."""
+        return self in (LatencyKind.PER_TYPE, LatencyKind.PER_TYPE_EDGE_STOP, LatencyKind.PER_TYPE_EDGE_STOP_FLOW)
 
     @classmethod
     def parse(cls, value: "LatencyKind | str", parameter: str = "latency") -> "LatencyKind":
@@ -338,7 +359,7 @@ class ClassLatency:
 
     def carries(self, kind: LatencyKind) -> bool:
         """Whether the class has the planes ``kind`` needs."""
-        if kind in (LatencyKind.PER_TYPE, LatencyKind.PER_TYPE_EDGE_STOP):
+        if kind.per_type:
             return self.w_truck is not None and self.w_car is not None
         if kind.is_cone:
             return self.planes is not None or (self.truck_planes is not None and self.car_planes is not None)
@@ -360,7 +381,7 @@ class ClassLatency:
             raise LatencyModelError(f"class {self.name!r}: no planes for latency {kind.value!r} "
                                     f"(the class carries {', '.join(k.value for k in LatencyKind if self.carries(k))})",
                                     parameter="latency", value=kind.value)
-        if kind in (LatencyKind.PER_TYPE, LatencyKind.PER_TYPE_EDGE_STOP):
+        if kind.per_type:
             return (self.w_truck,), (self.w_car,)
         if kind.is_cone:
             return self.truck_planes or self.planes, self.car_planes or self.planes
@@ -715,6 +736,9 @@ class LatencyModel:
                     f"{self.source_path or 'latency model'}: class {class_names[int(edge_class[e])]!r}: the "
                     f"{('trucks', 'cars')[t]}' planes on a {float(length[e]):g} km edge (edge {e}) overflow "
                     "(expected weights and lengths whose product is finite)")
+            if kind.truck_flow_per_edge:  # w1 x once per edge: the class's w1, not scaled by length
+                lc = np.array([self.classes[c].length_km for c in class_names])[edge_class]
+                w[:, :, 1] = stack[edge_class][:, :, 1] * lc[:, None]
             out.append(w)
         if kind.stop_per_edge:
             # w0_e = (w0T - d) len_e / L + d: the stop d once per edge. A maximum's lower
@@ -724,7 +748,7 @@ class LatencyModel:
             stop_h = np.array([c.stop_h(kind) for c in cls])[edge_class]
             ratio = length / np.array([c.length_km for c in cls])[edge_class]
             out[0][:, :, 0] += (stop_h * (1.0 - ratio))[:, None]
-            if kind is LatencyKind.PER_TYPE_EDGE_STOP:
+            if kind.per_type:
                 out[0][:, :, 0] = np.maximum(out[0][:, :, 0], 0.0)  # round-off where d == w0T
         return EdgeLatency(kind, out[0], out[1])
 

@@ -165,7 +165,7 @@ def test_per_type_candidate_reproduces_a_per_type_plan(plan):
            "provenance": {"source": "test"}}
     model = LatencyModel.from_dict(doc)
     keys = [m.key for m in candidate_models(model)]
-    assert keys == ["plane", "per-type", "per-type-edge-stop"]
+    assert keys == ["plane", "per-type", "per-type-edge-stop", "per-type-edge-stop-flow"]
     typed = make_plan(plan.scenario, model, gamma=0.5, drones=False)
     cmp = compare_models([typed], [_document(typed, [TRUTH])["plans"][0]], candidate_models(model))
     by = {m["model"]: m for m in cmp["models"]}
@@ -174,7 +174,8 @@ def test_per_type_candidate_reproduces_a_per_type_plan(plan):
     assert cmp["ranking"][0] == "per-type" and by["per-type"]["score_pct"] == pytest.approx(0.0, abs=1e-9)
 
 
-@pytest.mark.parametrize("kind, rel", [("per-type-edge-stop", 1e-9), ("max-of-planes-edge-stop", 1e-6)])
+@pytest.mark.parametrize("kind, rel", [("per-type-edge-stop", 1e-9), ("per-type-edge-stop-flow", 1e-9),
+                                       ("max-of-planes-edge-stop", 1e-6)])
 def test_edge_stop_candidates_reproduce_their_plans(plan, kind, rel):
     """The per-type-edge-stop candidate predicts what the planner charges under that latency,
     and max-of-planes-edge-stop what its cone program charges (to its solver's accuracy)."""

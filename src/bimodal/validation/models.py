@@ -31,7 +31,7 @@ from ..errors import InputError
 from ..metrics import MIN_PER_H
 
 __all__ = ["CandidateModel", "Prediction", "candidate_models", "models_to_compare", "predict", "MODEL_VEHICLE_TYPES",
-           "EDGE_STOP_KEY", "MOP_EDGE_STOP_KEY", "stop_per_edge"]
+           "EDGE_STOP_KEY", "EDGE_STOP_FLOW_KEY", "MOP_EDGE_STOP_KEY", "stop_per_edge"]
 
 #: the vehicle types a candidate has planes for; "all" is their flow-weighted mean
 MODEL_VEHICLE_TYPES = ("car", "truck")
@@ -72,6 +72,8 @@ class CandidateModel:
     planes_h: Mapping[str, Mapping[str, np.ndarray]]
     #: vehicle type -> class -> hours added once per edge, not scaled by length (a truck's stop)
     per_edge_h: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    #: whether the truck-flow terms (w1 x) are charged once per edge, not scaled by length
+    w1_per_edge: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.key, str) or not self.key:
@@ -126,8 +128,9 @@ class CandidateModel:
                     raise InputError(f"models: model {self.key!r} has no planes for road class {name!r}",
                                      parameter="models", value=self.key)
                 scale = np.asarray(network.length_km, dtype=float)[sel] / self.length_km[name]
-                lat[sel] = (feats[sel] @ self.planes_h[v][name].T).max(axis=1) * scale \
-                    + self.per_edge_h.get(v, {}).get(name, 0.0)
+                # each plane's terms scaled by length, but w1 x once per edge where w1_per_edge
+                f = feats[sel] * np.stack([scale, np.ones_like(scale) if self.w1_per_edge else scale, scale], axis=1)
+                lat[sel] = (f @ self.planes_h[v][name].T).max(axis=1) + self.per_edge_h.get(v, {}).get(name, 0.0)
             out[v] = lat
         total = x + f0
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -184,6 +187,8 @@ CANDIDATES: tuple[tuple[str, str, tuple[str, ...], tuple[str, ...]], ...] = (
 
 #: the key of :func:`stop_per_edge`'s candidate: the planner's ``--latency`` of the same model
 EDGE_STOP_KEY = "per-type-edge-stop"
+#: the same with the truck-flow terms once per edge too
+EDGE_STOP_FLOW_KEY = "per-type-edge-stop-flow"
 #: the same of the per-type maxima of planes
 MOP_EDGE_STOP_KEY = "max-of-planes-edge-stop"
 
@@ -204,6 +209,7 @@ def candidate_models(latency_model) -> list[CandidateModel]:
         out.append(CandidateModel(key, title, lengths, {"car": car, "truck": truck}))
         if key == "per-type":
             out.append(stop_per_edge(out[-1]))
+            out.append(stop_per_edge(out[-2], key=EDGE_STOP_FLOW_KEY))
         elif key == "per-type max-of-planes":
             out.append(stop_per_edge(out[-1], key=MOP_EDGE_STOP_KEY))
     return out
@@ -215,11 +221,13 @@ _EDGE_STOP_TITLES = {
                    "acceleration) once per edge, not per km (--latency per-type-edge-stop)",
     MOP_EDGE_STOP_KEY: "per-type maxima of planes with the trucks' stop (max_k w0T_k - max_k w0C_k) once per "
                        "edge (--latency max-of-planes-edge-stop)",
+    EDGE_STOP_FLOW_KEY: "per-type-edge-stop with the truck-flow terms (w1T x, w1C x: the delay stopping trucks "
+                        "cause) once per edge too (--latency per-type-edge-stop-flow)",
 }
 
 
 def stop_per_edge(per_type: CandidateModel, key: str = EDGE_STOP_KEY) -> CandidateModel:
-    """The candidate ``key`` (:data:`EDGE_STOP_KEY` or :data:`MOP_EDGE_STOP_KEY`) from a
+    """The candidate ``key`` (:data:`EDGE_STOP_KEY`, :data:`EDGE_STOP_FLOW_KEY` or :data:`MOP_EDGE_STOP_KEY`) from a
     per-type one (its planes or maxima of planes): the trucks' extra free-flow time on the
     calibration road, their latency at zero flow minus the cars' (``w0T - w0C``; for maxima
     ``max_k w0T_k - max_k w0C_k``: the stop, braking and acceleration), charged once per
@@ -233,7 +241,8 @@ def stop_per_edge(per_type: CandidateModel, key: str = EDGE_STOP_KEY) -> Candida
         q[:, 0] -= d0
         truck[c], extra[c] = q, d0
     return CandidateModel(key, _EDGE_STOP_TITLES[key], per_type.length_km,
-                          {"car": per_type.planes_h["car"], "truck": truck}, {"truck": extra})
+                          {"car": per_type.planes_h["car"], "truck": truck}, {"truck": extra},
+                          w1_per_edge=key == EDGE_STOP_FLOW_KEY)
 
 
 def check_models(models: Sequence[CandidateModel]) -> list[CandidateModel]:
@@ -248,7 +257,7 @@ def check_models(models: Sequence[CandidateModel]) -> list[CandidateModel]:
 
 
 def _same(a: CandidateModel, b: CandidateModel) -> bool:
-    if a.length_km != b.length_km or a.per_edge_h != b.per_edge_h:
+    if a.length_km != b.length_km or a.per_edge_h != b.per_edge_h or a.w1_per_edge != b.w1_per_edge:
         return False
     for v in MODEL_VEHICLE_TYPES:
         if a.planes_h[v].keys() != b.planes_h[v].keys():
