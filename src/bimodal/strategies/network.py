@@ -383,8 +383,8 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
     if reduced_cost_start:
         # bound multipliers from the start's reduced costs r (zl - zu = r), shifted by one
         # (Mehrotra's start, without his complementarity shift, which measured no better):
-        # 20-23 instead of 27-29 iterations on Chicago regional, 17-19 instead of 22-24 on
-        # the 40k grid, than multipliers one (docs/network_solver.md)
+        # 4-8 fewer iterations than multipliers one on Chicago regional and the 40k grid
+        # (benchmarks/bench_network_ablation.py, docs/network_solver.md)
         r = L.pd * x + L.c - L.AT(lam)
         zl = np.maximum(r, 0.0) + 1.0
         zu = np.where(fu, np.maximum(-r, 0.0) + 1.0, 0.0)
@@ -469,12 +469,10 @@ def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
 #: An edge is on the interior point's face where its flow exceeds FACE_RATIO times its
 #: bound multiplier. The flows are in units of ``unit`` (1e-3..1e-1 on Chicago regional),
 #: the multipliers in the objective's (10..1,000), so "slack below multiplier" (ratio 1)
-#: mixes scales: at the first polish on Chicago regional (gamma 0.5) it left out 2,229 of
-#: the optimum's 4,322 used edges, 1e-4 none (and took in 21 unused ones, for the
-#: active-set steps to drop). Measured (gamma 0.1, 0.5, 1): Chicago regional 19-22 iterations
-#: + 2-4 polish steps instead of 21-22 + 4-6, the 40k grid 17-18 + 2 instead of 17-19 + 3-4,
-#: the 200k grid (gamma 0.5) 16 + 2 instead of 18 + 6; 1,065 seeded random networks and
-#: their neighbours' warm solves all certified as before, with 3 % fewer steps.
+#: mixes scales: at the first polish on Chicago regional it left out many of the optimum's
+#: used edges (those with small flows), for the active-set steps to add. Fewer polish steps
+#: and iterations with 1e-4 on Chicago regional and the 40k grid
+#: (benchmarks/bench_network_ablation.py, docs/network_solver.md).
 FACE_RATIO = 1e-4
 POLISH_AT = 1e-6          # try the exact polish once the interior point's relative residuals are below this
 STEP_TO_BOUNDARY = 0.99
