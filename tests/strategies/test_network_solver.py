@@ -22,7 +22,7 @@ from bimodal.solvers import backend, network_flow_settings, solve_qp
 from bimodal.strategies import STRATEGIES, SolveContext, least_societal_latency, strategy_names
 from bimodal.strategies.network import CERTIFICATE_TOL, NetworkSolver, certificate, handles, solve_network
 from bimodal.strategies.network import POLISH_HOPELESS, _face_of_interior, _ground, _interior_point
-from bimodal.strategies.network import _IPState, _Link, _network_of, _polish
+from bimodal.strategies.network import _IPState, _Link, _max_step, _network_of, _polish
 
 from conftest import small_scenario, unit_model
 
@@ -411,6 +411,21 @@ def test_the_interior_points_face_counts_an_edge_by_flow_against_multiplier_time
     st = _IPState(x, np.zeros(L.m), zl, np.zeros(L.n))
     act, *_ = _face_of_interior(L, st)
     assert act[0] and not act[1]
+
+
+def test_the_step_to_the_boundary_is_the_largest_that_keeps_every_value_nonnegative():
+    # _max_step (one division and one reduction) against the masked ratio test, with values
+    # at zero, directions that do not move them, and no entry at all
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        n = int(rng.integers(0, 40))
+        v = np.where(rng.random(n) < 0.2, 0.0, rng.uniform(0.0, 3.0, n))
+        dv = np.where(rng.random(n) < 0.2, 0.0, rng.normal(0.0, 2.0, n))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ref = min(1.0, float(np.min(np.where(dv < 0, -v / dv, np.inf), initial=np.inf)))
+        a = _max_step(v, dv)
+        assert a == pytest.approx(ref, rel=1e-14, abs=0.0)
+        assert np.all(v + a * dv >= -1e-12 * (1.0 + np.abs(v)))
 
 
 @pytest.mark.parametrize("name", ["anaheim", "berlin-friedrichshain", "sioux-falls"])
