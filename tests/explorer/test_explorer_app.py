@@ -160,7 +160,8 @@ def test_geometry_is_to_scale(sioux):
 
 
 def test_fit_domain_warnings_are_listed_and_drawn(sioux, lm):
-    p = plan(sioux, lm, gamma=0.0, drones=False)     # the README: 2 edges outside the fit's domain
+    # extrapolating (the default keeps inside the domain where it can), edges leave the fit's domain
+    p = plan(sioux, lm.with_fit_domain("extrapolate"), gamma=0.0, drones=False)
     ood = p.out_of_domain_edges()
     assert ood.size > 0
     lines = views.warnings_list(p)
