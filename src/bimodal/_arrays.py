@@ -1,4 +1,4 @@
-"""Array helpers for the hot paths of reading and building: what numpy does slowly.
+"""Array helpers for the hot paths of reading, building and planning: what numpy does slowly.
 
 ``np.unique`` without ``return_inverse`` hashes in numpy >= 2.3; on this machine (numpy
 2.4) that takes 5.7 s for 2,000,000 distinct int64 (``np.arange``) and 6.9 s for random
@@ -10,7 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["unique"]
+__all__ = ["unique", "dot"]
+
+
+def dot(a: np.ndarray, b: np.ndarray) -> float:
+    """``a'b`` of two vectors without BLAS: OpenBLAS's threads for a long ``a @ b`` keep
+    spinning after it and take the other core (``a @ b`` of 39,000 numbers measured 21 ms on
+    a loaded machine, this 0.02 ms)."""
+    return float(np.einsum("i,i->", a, b))
 
 
 def unique(a) -> np.ndarray:

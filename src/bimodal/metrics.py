@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._arrays import dot
 from .latency import EdgeLatency
 from .scenario import Scenario
 from .verification import departures_trucks_h
@@ -72,11 +73,11 @@ def compute_metrics(scenario: Scenario, latency: EdgeLatency | np.ndarray, x: np
     dR = m * y
     dA = d - dR
     truck_h, car_h = lat.truck_and_car_h(x, f0)
-    LR = m * float(x @ truck_h)
+    LR = m * dot(x, truck_h)
     LA = float(dA @ scenario.drone_latency_h)
     D = float(d.sum())
     L = (LR + LA) / D
-    LS = float(f0 @ car_h) / scenario.beta_veh_h
+    LS = dot(f0, car_h) / scenario.beta_veh_h
     cost = scenario.truck_cost_usd_h * float(y.sum()) + scenario.drone_cost_usd_h * float(dA.sum())
     return Metrics(
         societal_latency_h=LS,
@@ -100,11 +101,11 @@ def _operations_metrics(scenario: Scenario, lat: EdgeLatency, x: np.ndarray, y: 
     d = scenario.demand_parcels_h
     a = np.zeros(de.n_edges) if a is None else np.asarray(a, dtype=float)
     f0 = net.nominal_flow_veh_h
-    LR = m * float(x @ lat.truck_h(x, f0))
+    LR = m * dot(x, lat.truck_h(x, f0))
     LA = float(a @ de.latency_h)
     D = float(d.sum())
     L = (LR + LA) / D
-    LS = float(f0 @ lat.car_h(x, f0)) / scenario.beta_veh_h
+    LS = dot(f0, lat.car_h(x, f0)) / scenario.beta_veh_h
     t = departures_trucks_h(scenario, x)
     cost = float(H.truck_cost_usd_h @ t + de.cost_usd_parcel @ a)
     flown = float(a.sum())

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from .._arrays import dot
 from .._sparse import is_diagonal, transpose_times
 from ..errors import InputError
 
@@ -292,7 +293,7 @@ class QP:
     def objective(self, z: np.ndarray) -> float:
         """``1/2 z'Pz + q'z + constant`` at ``z``."""
         z = self._check_z(z)
-        return float(0.5 * z @ (self.P @ z) + self.q @ z + self.constant)
+        return 0.5 * dot(z, self.P @ z) + dot(self.q, z) + self.constant
 
     def residuals(self, z: np.ndarray) -> tuple[float, float, float]:
         """Largest violations at ``z``: ``(equality, inequality, bound)``, each >= 0.
