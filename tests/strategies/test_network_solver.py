@@ -9,6 +9,8 @@ Clarabel, saying so.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -20,7 +22,7 @@ from bimodal.problem import build_problem
 from bimodal.scenario import builtin_scenarios, load_scenario
 from bimodal.solvers import backend, network_flow_settings, solve_qp
 from bimodal.strategies import STRATEGIES, SolveContext, least_societal_latency, strategy_names
-from bimodal.strategies.network import CERTIFICATE_TOL, NetworkSolver, certificate, handles, solve_network
+from bimodal.strategies.network import CERTIFICATE_TOL, EDGE_BOUNDED, NetworkSolver, certificate, handles, solve_network
 from bimodal.strategies.network import POLISH_HOPELESS, _face_of_interior, _ground, _interior_point
 from bimodal.strategies.network import _IPState, _Link, _max_step, _network_of, _polish
 
@@ -507,3 +509,149 @@ def test_the_cli_accepts_auto():
 
     res = CliRunner().invoke(app, ["solve", "sioux-falls", "--solver", "auto", "--gamma", "0.5", "--json"])
     assert res.exit_code == 0, res.output
+
+
+# ---------------------------------------------------------------------------- edge upper bounds
+# (the fit domain's truck bounds: ub on an edge's z where its flow is one variable; the one-hub
+# problem then goes through the several-hub operator, whose face polish fixes a variable at its
+# upper bound, see EDGE_BOUNDED)
+
+
+def _at_ub(prob, z, rtol=1e-6):
+    """The edges whose flow z sits at its finite upper bound."""
+    ne = prob.layout.edges.size
+    ub = prob.qp.ub_full[:ne]
+    return np.flatnonzero(np.isfinite(ub) & (ub - z[:ne] <= rtol * (1.0 + np.abs(np.where(np.isfinite(ub), ub, 0)))))
+
+
+@pytest.mark.parametrize("name", PAPER_CASES)
+@pytest.mark.parametrize("gamma", [0.5, 1.0])
+@pytest.mark.parametrize("drones", [True, False])
+def test_equals_clarabel_with_the_default_models_fit_domain_bounds(name, gamma, drones):
+    sc = load_scenario(name)
+    if drones and sc.drones_unavailable:
+        pytest.skip(sc.drones_unavailable)
+    prob = build_problem(sc, default_latency_model(), gamma=gamma, drones=drones, formulation="link")
+    if prob.truck_bounds is None or prob.truck_bounds.n_rows:
+        pytest.skip("no edge bound can bind here")
+    assert handles(prob)  # (declined to Clarabel before)
+    ref = _clarabel(prob)
+    sol = solve_network(prob)
+    if not ref.found:  # no plan within the domain (fit domain auto then extrapolates)
+        assert sol.status != "optimal"
+        pytest.skip("infeasible within the fit domain")
+    _assert_same(prob, sol, ref, x_atol=1e-4)
+    assert "edge bounds" in sol.backend_status
+    if _at_ub(prob, ref.z).size:
+        assert _at_ub(prob, sol.z, 1e-9).size  # the network solver puts an edge exactly on its bound
+        assert np.max(sol.dual_bounds[_at_ub(prob, sol.z, 1e-9)]) > 0.0
+
+
+def test_the_default_models_bounds_bind_on_some_builtin_scenarios():
+    """The test above meets binding bounds (so that it can fail where the face polish would)."""
+    for name, drones in (("sioux-falls", False), ("chicago-sketch", True), ("berlin-friedrichshain", True),
+                         ("chicago-regional", True)):
+        prob = build_problem(load_scenario(name), default_latency_model(), gamma=0.5, drones=drones,
+                             formulation="link")
+        assert prob.truck_bounds is not None and prob.truck_bounds.n_rows == 0
+        assert _at_ub(prob, _clarabel(prob).z).size, name
+
+
+def _with_random_edge_bounds(prob, ref, rng):
+    """``prob`` with random upper bounds on the edges' z around its unbounded optimum ``ref``: some
+    below the optimum's flow (binding), some above (not), one used edge's bound exactly its flow."""
+    ne = prob.layout.edges.size
+    z = ref.z[:ne]
+    ub = np.array(prob.qp.ub_full, dtype=float)
+    kind = rng.integers(0, 4, ne)
+    scale = max(float(z.max(initial=0.0)), 1e-3)
+    ub[:ne] = np.where(kind == 0, np.inf,
+                       np.where(kind == 1, np.maximum(z * rng.uniform(0.3, 0.95, ne), 0.05 * scale),
+                                np.where(kind == 2, z * rng.uniform(1.2, 3.0, ne) + 0.1 * scale,
+                                         rng.uniform(0.05, 2.0, ne) * scale)))
+    used = np.flatnonzero(z > 1e-3 * scale)
+    if used.size:
+        e = int(rng.choice(used))
+        ub[e] = z[e]  # exactly the unbounded flow: carried at exactly its bound, multiplier 0
+    return dataclasses.replace(prob, qp=prob.qp.with_upper_bounds(ub))
+
+
+def test_equals_clarabel_on_hundreds_of_random_networks_with_edge_bounds():
+    rng = np.random.default_rng(20261216)
+    solved = binding = exact = uncertified = 0
+    for _ in range(300):
+        sc, model = _random_instance(rng)
+        gamma = float(rng.choice([0.5, 1.0, rng.uniform(0.05, 1.0)]))
+        drones = bool(rng.random() < 0.75)
+        try:
+            free = build_problem(sc, model, gamma=gamma, drones=drones, formulation="link")
+        except InfeasibleError:
+            continue
+        ref0 = _clarabel(free)
+        if not ref0.found or free.layout.edges.size == 0:
+            continue
+        prob = _with_random_edge_bounds(free, ref0, rng)
+        assert handles(prob)
+        ref = _clarabel(prob)
+        sol = solve_network(prob)
+        if not ref.found:
+            assert sol.status != "optimal"
+            continue
+        solved += 1
+        if sol.status != "optimal":
+            # (the solver says so, and the strategy hands the problem to Clarabel: one case of
+            # 212, gamma 0.09, an arrival of 2e-7 trucks/h that the face polish fixes at 0)
+            uncertified += 1
+            continue
+        _assert_same(prob, sol, ref, x_atol=1e-3)
+        at = _at_ub(prob, sol.z, 1e-9)
+        binding += bool(at.size and np.max(sol.dual_bounds[at]) > 1e-9)
+        exact += bool(at.size and np.min(sol.dual_bounds[at]) <= 1e-9)  # at its bound, not binding
+    assert solved >= 200 and uncertified <= 0.01 * solved, (solved, uncertified)
+    assert binding >= 100 and exact >= 20, (binding, exact)
+
+
+def test_the_certificate_fails_above_an_edge_bound():
+    prob = build_problem(load_scenario("sioux-falls"), default_latency_model(), gamma=0.5, drones=False,
+                         formulation="link")
+    sol = solve_network(prob)
+    qp = prob.qp
+    assert sol.status == "optimal" and certificate(qp, sol.z, sol.dual_eq, sol.dual_ineq).ok
+    at = _at_ub(prob, sol.z, 1e-9)
+    e = int(at[np.argmax(sol.dual_bounds[at])])
+    assert sol.dual_bounds[e] > 0.0
+    # (a) more flow on an edge at its bound: above the bound (and conservation broken)
+    z = sol.z.copy()
+    z[e] *= 1.001
+    assert not certificate(qp, z, sol.dual_eq, sol.dual_ineq).ok
+    # (b) the same flows with that bound a little lower: only the bound is broken
+    ub = np.array(qp.ub_full, dtype=float)
+    ub[e] *= 0.999
+    assert certificate(qp.with_upper_bounds(np.array(qp.ub_full)), sol.z, sol.dual_eq, sol.dual_ineq).ok
+    assert not certificate(qp.with_upper_bounds(ub), sol.z, sol.dual_eq, sol.dual_ineq).ok
+    # (c) the bound removed: the flow is below its free optimum, its multiplier has nothing to sit on
+    ub[e] = np.inf
+    assert not certificate(qp.with_upper_bounds(ub), sol.z, sol.dual_eq, sol.dual_ineq).ok
+
+
+def test_the_default_plan_on_chicago_regional_uses_the_network_solver_and_reports_its_bounds():
+    sc = load_scenario("chicago-regional")
+    p = plan(sc, default_latency_model(), gamma=0.5)
+    assert p.strategy.startswith("fit-domain (bounded: ")
+    assert p.strategy.endswith(f"> {EDGE_BOUNDED}")
+    ref = plan(sc, default_latency_model(), gamma=0.5, solver="clarabel")
+    assert "network" not in ref.strategy
+    ours = {(v.node, v.to_node): v for v in p.limits if v.kind == "fit-domain"}
+    theirs = {(v.node, v.to_node): v for v in ref.limits if v.kind == "fit-domain"}
+    assert ours and ours.keys() == theirs.keys()
+    differ = []
+    for k, v in ours.items():
+        assert v.binding and v.used == pytest.approx(v.limit, rel=1e-9)
+        if v.value_min_per_unit != pytest.approx(theirs[k].value_min_per_unit, rel=1e-4):
+            differ.append(k)
+    # every value Clarabel's but those of two bounds (1960->1961 and 2074->2073) on one route
+    # whose prices between them the optimum leaves free within an interval: only their sum is
+    # determined (equal to 1e-9), and Clarabel takes the interval's centre, the polish an end
+    assert len(differ) <= 2, differ
+    assert sum(ours[k].value_min_per_unit for k in differ) == pytest.approx(
+        sum(theirs[k].value_min_per_unit for k in differ), rel=1e-4)

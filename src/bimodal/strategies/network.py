@@ -102,7 +102,8 @@ class NetworkSolver:
         if sol.status != "optimal":
             out = inner(problem, ctx)
             return dataclasses.replace(out, strategy=f"{self.name} (certificate failed: clarabel) > {out.strategy}")
-        return Solved(problem=problem, z=sol.z, runs=(sol,), strategy=self.name, seconds=time.perf_counter() - t0)
+        name = EDGE_BOUNDED if _edge_capped(problem) else self.name
+        return Solved(problem=problem, z=sol.z, runs=(sol,), strategy=name, seconds=time.perf_counter() - t0)
 
 
 def handles(problem: DeliveryProblem) -> bool:
@@ -111,8 +112,8 @@ def handles(problem: DeliveryProblem) -> bool:
         return _handles_hubs(problem)
     if not (isinstance(problem.layout, LinkLayout) and problem.gamma > 0.0) or problem.qp.has_cones:
         return False
-    if _edge_capped(problem):  # edge capacities (the fit domain's): not modelled here
-        return False
+    if _edge_capped(problem):  # the fit domain's edge bounds: through the general operator
+        return _handles_hubs(problem)
     ne = problem.layout.edges.size
     return bool(np.all(problem.qp.P.diagonal()[:ne] > 0.0))
 
@@ -121,6 +122,11 @@ def _edge_capped(problem: DeliveryProblem) -> bool:
     """Whether a link layout's edge-flow variables have finite upper bounds."""
     lay = problem.layout
     return isinstance(lay, LinkLayout) and bool(np.any(np.isfinite(problem.qp.ub_full[:lay.edges.size])))
+
+
+#: ``Plan.strategy`` of a one-hub link QP with edge upper bounds, which the several-hub
+#: operator solves (its face polish takes any bound; the one-hub Laplacian polish has none).
+EDGE_BOUNDED = "network (edge bounds: several-hub operator)"
 
 
 # --------------------------------------------------------------------------------------
@@ -379,6 +385,9 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
         return _IPState(np.ones(n), np.zeros(L.m), np.ones(n), np.zeros(n)), 0, None
     x = np.maximum(L.AT(fac.solve(L.b)), 1.0 / max(1.0, np.sqrt(L.ne)))
     x[L.ne:L.ne + L.ny] = np.clip(x[L.ne:L.ne + L.ny], 0.1 * N.cap, 0.9 * N.cap)
+    eb = np.flatnonzero(fu[:L.ne])  # edges with an upper bound (the fit domain's): inside too
+    if eb.size:
+        x[eb] = np.clip(x[eb], 0.1 * ub[eb], 0.9 * ub[eb])
     lam = fac.solve(L.A(L.c))
     if reduced_cost_start:
         # bound multipliers from the start's reduced costs r (zl - zu = r), shifted by one
@@ -778,8 +787,10 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
         residuals and gap from :func:`certificate`; ``dual_eq`` (= -pi), ``dual_ineq``
         (the budget row) and ``dual_bounds``.
     """
-    if isinstance(problem.layout, HubLinkLayout):
-        return _solve_hubs(problem, tol, verbose)  # (no sweep hint: the interior point from its start)
+    if isinstance(problem.layout, HubLinkLayout) or _edge_capped(problem):
+        # (no sweep hint: the interior point from its start; one hub with edge bounds, the
+        # fit domain's, as the general operator, whose face polish fixes an edge at its bound)
+        return _solve_hubs(problem, tol, verbose)
     t0 = time.perf_counter()
     N = _network_of(problem)
     qp = problem.qp
@@ -1093,11 +1104,13 @@ def _hub_violation(H: _HubLink, x: np.ndarray) -> float:
 
 
 def _solve_hubs(problem: DeliveryProblem, tol: float, verbose: bool) -> QPSolution:
-    """Solve a several-hub link QP (gamma > 0): the interior point and the exact polish."""
+    """Solve a several-hub link QP (gamma > 0), or a one-hub one with edge upper bounds: the
+    interior point and the exact polish of :class:`_HubLink`."""
     t0 = time.perf_counter()
     qp = problem.qp
     lay = problem.layout
     H = _HubLink(qp, lay.edges.size, lay.x_unit_veh_h)
+    what = "several hubs" if isinstance(lay, HubLinkLayout) else "edge bounds (the several-hub operator)"
     setup = time.perf_counter() - t0
     tried = []
 
@@ -1133,15 +1146,16 @@ def _solve_hubs(problem: DeliveryProblem, tol: float, verbose: bool) -> QPSoluti
                       backend_status=f"certificate {'passed' if cert.ok else 'failed'} "
                                      f"(relative {cert.relative[0]:.1e}, {cert.relative[1]:.1e}, "
                                      f"{cert.relative[2]:.1e}; each row and bound to its own scale "
-                                     f"{_hub_violation(H, x):.1e}); several hubs: interior point: {ipm_iters} "
+                                     f"{_hub_violation(H, x):.1e}); {what}: interior point: {ipm_iters} "
                                      f"iterations, polish: {steps} steps")
 
 
 def _handles_hubs(problem: DeliveryProblem) -> bool:
-    """A several-hub link QP at gamma > 0 in the form :class:`_HubLink` takes: P diagonal and
-    positive on the edges, every lower bound 0, the edges without upper bound."""
+    """A several-hub (or edge-bounded one-hub) link QP at gamma > 0 in the form :class:`_HubLink`
+    takes: P diagonal and positive on the edges, every lower bound 0, the edges' upper bounds
+    (the fit domain's) > 0 (the interior point starts strictly inside them)."""
     qp, ne = problem.qp, problem.layout.edges.size
-    if problem.gamma <= 0.0 or qp.has_cones or np.any(qp.lb_full != 0.0) or np.any(np.isfinite(qp.ub_full[:ne])):
+    if problem.gamma <= 0.0 or qp.has_cones or np.any(qp.lb_full != 0.0) or np.any(qp.ub_full[:ne] <= 0.0):
         return False
     P = qp.P.tocoo()
     on_diag = P.row == P.col
