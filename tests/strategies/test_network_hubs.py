@@ -292,3 +292,85 @@ def test_an_uncertified_solve_falls_back_to_clarabel_and_says_so(monkeypatch):
     assert a.strategy == "network (certificate failed: clarabel) > direct"
     assert a.solver_runs[0].solver == "clarabel"
     assert a.qp_objective_h == pytest.approx(b.qp_objective_h, rel=1e-9)
+
+
+# ------------------------------------------------------------------------ edge upper bounds
+# (the fit domain's truck bounds on the edges' variables: handled by the face polish, which
+# fixes a variable at its upper bound)
+
+
+def _edges_at_ub(prob, z, rtol):
+    ne = prob.layout.edges.size
+    ub = prob.qp.ub_full[:ne]
+    fin = np.isfinite(ub)
+    return np.flatnonzero(fin & (np.where(fin, ub, 0.0) - z[:ne] <= rtol * (1.0 + np.where(fin, ub, 0.0))))
+
+
+@pytest.mark.parametrize("name", ["sioux-falls-hubs", "chicago-regional-hubs"])
+@pytest.mark.parametrize("gamma", [0.5, 1.0])
+@pytest.mark.parametrize("drones", [True, False])
+def test_equals_clarabel_with_the_default_models_edge_bounds(name, gamma, drones):
+    prob = build_problem(load_scenario(name), default_latency_model(), gamma=gamma, drones=drones, formulation="link")
+    assert prob.truck_bounds is not None and prob.truck_bounds.n_rows == 0
+    assert np.isfinite(prob.qp.ub_full[:prob.layout.edges.size]).any()
+    assert handles(prob)  # (declined to Clarabel before)
+    ref = _clarabel(prob)
+    assert _edges_at_ub(prob, ref.z, 1e-6).size  # a bound binds
+    sol = solve_network(prob)
+    _assert_same(prob, sol, ref)
+    at = _edges_at_ub(prob, sol.z, 1e-9)
+    assert at.size and np.max(sol.dual_bounds[at]) > 0.0
+
+
+def _bounded(prob, ref, rng):
+    """``prob`` with random upper bounds on the edges around Clarabel's unbounded optimum: below
+    its flow (binding), above it, anywhere, none, and one used edge's bound exactly its flow."""
+    import dataclasses
+
+    ne = prob.layout.edges.size
+    z = ref.z[:ne]
+    scale = max(float(z.max(initial=0.0)), 1e-3)
+    kind = rng.integers(0, 4, ne)
+    ub = np.array(prob.qp.ub_full, dtype=float)
+    ub[:ne] = np.where(kind == 0, np.inf,
+                       np.where(kind == 1, np.maximum(z * rng.uniform(0.3, 0.95, ne), 0.05 * scale),
+                                np.where(kind == 2, z * rng.uniform(1.2, 3.0, ne) + 0.1 * scale,
+                                         rng.uniform(0.05, 2.0, ne) * scale)))
+    used = np.flatnonzero(z > 1e-3 * scale)
+    if used.size:
+        e = int(rng.choice(used))
+        ub[e] = z[e]
+    return dataclasses.replace(prob, qp=prob.qp.with_upper_bounds(ub))
+
+
+def test_equals_clarabel_on_random_several_hub_networks_with_edge_bounds():
+    rng = np.random.default_rng(20261217)
+    solved = binding = uncertified = 0
+    for group in range(GROUPS):
+        for seed, _doc, drones, gamma, _sc, free in _random_problems(group):
+            if gamma < 0.1:
+                continue  # (nearly linear: see test_nearly_linear_problems_are_certified_or_handed_to_clarabel)
+            ref0 = _clarabel(free)
+            if ref0.status != "optimal":
+                continue
+            prob = _bounded(free, ref0, rng)
+            assert handles(prob)
+            ref = _clarabel(prob)
+            if ref.status != "optimal":
+                continue  # (no room within the bounds)
+            sol = solve_network(prob)
+            solved += 1
+            if sol.status != "optimal":
+                # (handed to Clarabel by the strategy: 3 of 127, gamma 1, gap 5e-8..7e-7 with the
+                # primal and dual exact: a row no free variable touches kept a price of 1e8 from
+                # the interior point, its bound multipliers cancelling at +-1.2e8)
+                uncertified += 1
+                continue
+            try:
+                _assert_same(prob, sol, ref)
+            except AssertionError as e:
+                raise AssertionError(f"seed {seed} (drones {drones}, gamma {gamma}): {e}") from e
+            at = _edges_at_ub(prob, sol.z, 1e-9)
+            binding += bool(at.size and np.max(sol.dual_bounds[at]) > 1e-9)
+    assert solved >= 100 and uncertified <= 0.03 * solved, (solved, uncertified)
+    assert binding >= 30, binding  # (43 of the 124 certified)
