@@ -37,7 +37,9 @@ gamma = 0 is linear and is solved exactly by :mod:`.exact_societal`, which appli
 Several hubs in the link form (:class:`~bimodal.layouts.hubs.HubLinkLayout`: SPEC section
 8's super-source, drone edges, payload, fleet and budget rows) are solved by the same
 interior point on their own normal matrix (:class:`_HubLink`, the limit rows as bordering
-rows) and a polish of the face's quasi-definite KKT matrix (:func:`_hub_polish`). Other
+rows) and a polish of the face's quasi-definite KKT matrix (:func:`_hub_polish`); so are
+one-hub link QPs with upper bounds on the edges (the fit domain's truck bounds), whose face
+polish fixes an edge at its bound (:data:`EDGE_BOUNDED`). Other
 layouts (path forms, hop-layered) are handed to the strategies after this one with Clarabel
 (``"network"`` resolves to Clarabel wherever a QP backend is needed, see
 :func:`bimodal.solvers.backend`), and ``Plan.strategy`` says so. ``solver="auto"`` uses
