@@ -15,9 +15,12 @@
 #    docs/validation/edge-stop/spec-windows);
 # 4. the default since (per-type-edge-stop, plans that keep every edge's truck flow within the
 #    fit domain's trucks per km times its length: --fit-domain auto): its six plans, 5 seeds,
-#    links mode (docs/validation/in-domain/links), and its gamma = 1/2 plans at SPEC's windows
-#    (docs/validation/in-domain/spec-windows);
-# 5. the tables of docs/validation.md (summarise.py).
+#    links mode, 20-min windows (docs/validation/in-domain/links) and SPEC's windows
+#    (docs/validation/in-domain/spec-windows/links);
+# 5. --latency per-type-edge-stop-flow (the truck-flow terms once per edge too), in the fit
+#    domain: its six plans, 20-min windows (docs/validation/stop-flow/links), and its gamma = 1/2
+#    plans at SPEC's windows (docs/validation/stop-flow/spec-windows/pair);
+# 6. the tables of docs/validation.md (summarise.py).
 set -eu
 cd "$(dirname "$0")/../.."
 CACHE=${1:-/tmp/validation_cache}
@@ -35,9 +38,15 @@ COMPARE=$PAPER STAGES="pair" WINDOWS="" PLANS=$CACHE/plans-edge-stop REPORTS=doc
     sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED" --latency per-type-edge-stop
 COMPARE=$PAPER STAGES="links" PLANS=$CACHE/plans-in-domain REPORTS=docs/validation/in-domain \
     sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED" --latency per-type-edge-stop --fit-domain auto
-COMPARE=$PAPER STAGES="pair" WINDOWS="" PLANS=$CACHE/plans-in-domain REPORTS=docs/validation/in-domain/spec-windows \
+COMPARE=$PAPER STAGES="links" WINDOWS="" PLANS=$CACHE/plans-in-domain REPORTS=docs/validation/in-domain/spec-windows \
     sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED" --latency per-type-edge-stop --fit-domain auto
+COMPARE=$PAPER STAGES="links" PLANS=$CACHE/plans-stop-flow REPORTS=docs/validation/stop-flow \
+    sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED" --latency per-type-edge-stop-flow --fit-domain auto
+COMPARE=$PAPER STAGES="pair" WINDOWS="" PLANS=$CACHE/plans-stop-flow REPORTS=docs/validation/stop-flow/spec-windows \
+    sh docs/validation/study.sh "$CACHE" --latency-model "$TYPED" --latency per-type-edge-stop-flow --fit-domain auto
 .venv/bin/python docs/validation/summarise.py docs/validation links signals priority
 .venv/bin/python docs/validation/summarise.py docs/validation/per-type one-plan links
 .venv/bin/python docs/validation/summarise.py docs/validation/edge-stop links
 .venv/bin/python docs/validation/summarise.py docs/validation/in-domain links
+.venv/bin/python docs/validation/summarise.py docs/validation/in-domain/spec-windows links
+.venv/bin/python docs/validation/summarise.py docs/validation/stop-flow links
