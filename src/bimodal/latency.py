@@ -171,13 +171,7 @@ class LatencyKind(enum.Enum):
     @classmethod
     def parse(cls, value: "LatencyKind | str", parameter: str = "latency") -> "LatencyKind":
         """``value`` as a kind (a kind or its name), or a :class:`LatencyModelError` naming ``parameter``."""
-        if isinstance(value, cls):
-            return value
-        try:
-            return cls(value)
-        except ValueError:
-            raise LatencyModelError(f"{parameter}: expected one of {', '.join(k.value for k in cls)}, got {value!r}",
-                                    parameter=parameter, value=value) from None
+        return _parse_member(cls, value, parameter)
 
 
 class FitDomainUse(enum.Enum):
@@ -194,13 +188,19 @@ class FitDomainUse(enum.Enum):
     @classmethod
     def parse(cls, value: "FitDomainUse | str", parameter: str = "fit_domain") -> "FitDomainUse":
         """``value`` as a use (a use or its name), or a :class:`LatencyModelError` naming ``parameter``."""
-        if isinstance(value, cls):
-            return value
-        try:
-            return cls(value)
-        except ValueError:
-            raise LatencyModelError(f"{parameter}: expected one of {', '.join(k.value for k in cls)}, got {value!r}",
-                                    parameter=parameter, value=value) from None
+        return _parse_member(cls, value, parameter)
+
+
+def _parse_member(cls: type[enum.Enum], value: Any, parameter: str) -> Any:
+    """``value`` as a member of ``cls`` (a member or its value), or a :class:`LatencyModelError`
+    naming ``parameter`` and the values allowed."""
+    if isinstance(value, cls):
+        return value
+    try:
+        return cls(value)
+    except ValueError:
+        raise LatencyModelError(f"{parameter}: expected one of {', '.join(k.value for k in cls)}, got {value!r}",
+                                parameter=parameter, value=value) from None
 
 
 @dataclass(frozen=True, eq=False)
