@@ -198,3 +198,24 @@ def test_the_default_solver_is_auto_the_network_solver_where_faster():
     assert big.strategy.startswith("network") and big.verification.ok
     ref = plan(big_sc, model, gamma=0.5, formulation="link", solver="clarabel")
     assert big.metrics.objective_h == pytest.approx(ref.metrics.objective_h, rel=1e-7)
+
+
+def test_a_sweep_the_network_solver_solves_runs_in_one_chain(monkeypatch):
+    """Where the network solver solves (it holds the GIL), run_grid solves the gammas in this
+    thread, each from its neighbour; elsewhere it splits them over two threads."""
+    from bimodal import planner
+    from bimodal.latency import default_latency_model
+
+    pools = []
+
+    class Pool(planner.ThreadPoolExecutor):
+        def __init__(self, *a, **kw):
+            pools.append(a)
+            super().__init__(*a, **kw)
+
+    monkeypatch.setattr(planner, "ThreadPoolExecutor", Pool)
+    m = default_latency_model().with_fit_domain("extrapolate")
+    big = run_grid(load_scenario("chicago-regional"), m, gammas=(0.4, 0.5), drones=(True,), formulation="link")
+    assert pools == [] and all(p.strategy.startswith("network") for p in big)
+    run_grid(load_scenario("sioux-falls"), m, gammas=(0.4, 0.5), drones=(True,), formulation="link", workers=None)
+    assert len(pools) == 1  # Clarabel on Sioux Falls: two threads, as before

@@ -28,6 +28,7 @@ from .scenario import Scenario
 from .solution import Decompose, verified_flows
 from .solvers import QPWorkspace, flow_unit_veh_h
 from .strategies import TIE_BREAK_RTOL, SolveContext, Solved, WarmStart, solve
+from .strategies.network import NetworkSolver
 from .verification import Verification, verify
 
 __all__ = ["plan", "solve_problem", "run_grid", "run_budgets", "plan_of", "verify", "Verification", "TIE_BREAK_RTOL"]
@@ -185,10 +186,13 @@ def run_grid(
         Optional callable ``progress(plan)``, called in the calling thread for every plan
         (with several workers, as each worker's run of gammas completes).
     workers
-        Threads; default ``min(2, os.cpu_count())``; 1 solves in order, in this thread.
-        Measured on the 2-core benchmark machine, 11 gammas on Chicago regional: 2.4 s
-        with 2 threads, 2.7 s with 1 when the machine is otherwise idle; when other
-        processes compete for the cores, 2 threads lose (each solve slows down twice).
+        Threads; default ``min(2, os.cpu_count())``, or 1 where the network solver solves
+        the problems (it holds the GIL in CHOLMOD, so two threads do not overlap and a
+        second run of gammas only adds a cold start: 11 gammas on Chicago regional 0.73-0.75 s
+        with 1 thread, 0.81-0.83 s with 2); 1 solves in order, in this thread. Measured with
+        Clarabel on the 2-core machine, 11 gammas on Chicago regional: 2.4 s with 2 threads,
+        2.7 s with 1 when the machine is otherwise idle; when other processes compete for
+        the cores, 2 threads lose (each solve slows down twice).
     reuse_workspace
         Set up the backend once per run of gammas (default) instead of once per solve.
     warm_start
@@ -202,7 +206,6 @@ def run_grid(
         Ordered by drone setting, then by gamma as given.
     """
     gs = tuple(scenario.gammas if gammas is None else gammas)
-    n_workers = max(1, min(workers or min(2, os.cpu_count() or 1), len(gs)))
     plans: list[Plan] = []
     paths = None
     for with_drones in drones:
@@ -214,6 +217,10 @@ def run_grid(
         # reuse a path set of explicit path variables for the next drone setting
         paths = base.layout.paths if isinstance(base.layout, PathLayout) else None
         problems = [base] + [base.with_gamma(g) for g in gs[1:]]
+        if workers is None and NetworkSolver().applies(problems[-1], SolveContext(solver=solver)):
+            n_workers = 1  # (see ``workers``)
+        else:
+            n_workers = max(1, min(workers or min(2, os.cpu_count() or 1), len(gs)))
         chunks = [c for c in np.array_split(np.arange(len(gs)), n_workers) if c.size]
 
         def run(chunk: np.ndarray) -> list[tuple[int, Plan]]:
