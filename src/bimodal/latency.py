@@ -33,8 +33,10 @@ Which latency the planner charges is a :class:`LatencyKind` (SPEC section 9):
   delay per stop; a truck stops once per edge, so it does not grow with the edge's length
   (at x trucks/h a long edge has x stops per hour, as the calibration road had), while the
   total-flow terms ``w2 (x + f0)`` (car following) and the rest of ``w0`` stay per km:
-  ``l_e = (w0 - d) len_e / L + d + w1 x + w2 (x + f0) len_e / L``. Measured in SUMO on
-  Sioux Falls (docs/validation.md "Stops per edge, their delay too"); still a QP.
+  ``l_e = (w0 - d) len_e / L + d + w1 x + w2 (x + f0) len_e / L``; still a QP. In SUMO on
+  Sioux Falls its edge times are the closest, but its plans put more trucks on the hub's
+  two-lane roads and queue there without drones (docs/validation.md "Stops per edge, their
+  delay too"): selectable, not the default.
 
 A model selects one (:meth:`LatencyModel.with_latency`); by default the document's
 ``planner_latency``, else ``per-type`` when every class carries both planes, else ``paper``.
