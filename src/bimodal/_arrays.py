@@ -14,9 +14,12 @@ __all__ = ["unique", "dot"]
 
 
 def dot(a: np.ndarray, b: np.ndarray) -> float:
-    """``a'b`` of two vectors without BLAS: OpenBLAS's threads for a long ``a @ b`` keep
-    spinning after it and take the other core (``a @ b`` of 39,000 numbers measured 21 ms on
-    a loaded machine, this 0.02 ms)."""
+    """``a'b`` of two vectors; long ones without BLAS: OpenBLAS's threads for a long ``a @ b``
+    keep spinning after it and take the other core (``a @ b`` of 39,000 numbers measured 21 ms
+    on a loaded machine, ``einsum`` 0.02 ms). Short ones (one thread in OpenBLAS) by ``@``:
+    0.9 against 2.2 us for Sioux Falls' 76 edges."""
+    if np.size(a) < 8192:
+        return float(a @ b)
     return float(np.einsum("i,i->", a, b))
 
 
