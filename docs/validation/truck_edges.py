@@ -3,8 +3,9 @@ against SUMO's, by class and length (docs/validation.md "In the fit domain").
 
     .venv/bin/python docs/validation/truck_edges.py docs/validation/in-domain/links "sioux-falls gamma=0 no drones"
 
-Reads the report folder's ``edges.csv`` (simulated truck times per edge, the plan's flows)
-and the shipped model's trucks' planes.
+Reads the report folder's ``edges.csv`` (simulated truck times per edge, the plan's flows;
+written by ``docs/validation/issue13.sh``, not kept in git: run it first, from its cache it
+takes about half a minute) and the shipped model's trucks' planes.
 """
 
 from __future__ import annotations
