@@ -21,6 +21,8 @@ from bimodal.planner import plan
 from bimodal.problem import build_problem
 from bimodal.scenario import builtin_scenarios, load_scenario, scenario_from_dict
 from bimodal.solvers import network_flow_settings, solve_qp
+
+from test_network_solver import _with_random_edge_bounds  # the one generator of random edge bounds
 from bimodal.strategies.network import certificate, handles, solve_network
 
 from conftest import unit_model
@@ -322,27 +324,6 @@ def test_equals_clarabel_with_the_default_models_edge_bounds(name, gamma, drones
     assert at.size and np.max(sol.dual_bounds[at]) > 0.0
 
 
-def _bounded(prob, ref, rng):
-    """``prob`` with random upper bounds on the edges around Clarabel's unbounded optimum: below
-    its flow (binding), above it, anywhere, none, and one used edge's bound exactly its flow."""
-    import dataclasses
-
-    ne = prob.layout.edges.size
-    z = ref.z[:ne]
-    scale = max(float(z.max(initial=0.0)), 1e-3)
-    kind = rng.integers(0, 4, ne)
-    ub = np.array(prob.qp.ub_full, dtype=float)
-    ub[:ne] = np.where(kind == 0, np.inf,
-                       np.where(kind == 1, np.maximum(z * rng.uniform(0.3, 0.95, ne), 0.05 * scale),
-                                np.where(kind == 2, z * rng.uniform(1.2, 3.0, ne) + 0.1 * scale,
-                                         rng.uniform(0.05, 2.0, ne) * scale)))
-    used = np.flatnonzero(z > 1e-3 * scale)
-    if used.size:
-        e = int(rng.choice(used))
-        ub[e] = z[e]
-    return dataclasses.replace(prob, qp=prob.qp.with_upper_bounds(ub))
-
-
 def test_equals_clarabel_on_random_several_hub_networks_with_edge_bounds():
     rng = np.random.default_rng(20261217)
     solved = binding = uncertified = 0
@@ -353,7 +334,7 @@ def test_equals_clarabel_on_random_several_hub_networks_with_edge_bounds():
             ref0 = _clarabel(free)
             if ref0.status != "optimal":
                 continue
-            prob = _bounded(free, ref0, rng)
+            prob = _with_random_edge_bounds(free, ref0, rng)
             assert handles(prob)
             ref = _clarabel(prob)
             if ref.status != "optimal":
