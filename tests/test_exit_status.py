@@ -165,7 +165,9 @@ def test_a_bad_command_line_is_status_2(capsys):
 def test_interrupted_is_status_130(tmp_path):
     """Ctrl-C (SIGINT) mid-sweep: status 130 and one line saying how to resume."""
     cache = tmp_path / "cache"
-    args = [str(BIN), "calibrate", "--road", "two-lane", "--grid", "quick", "--ratios", "2", "--flow-step", "500",
+    # enough points that the sweep cannot finish between its first cached point and the signal
+    # (with 2 ratios at a 500 veh/h step a quiet machine once did: status 0)
+    args = [str(BIN), "calibrate", "--road", "two-lane", "--grid", "quick", "--ratios", "3", "--flow-step", "250",
             "--no-progress", "--workers", "2", "--cache", str(cache)]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
