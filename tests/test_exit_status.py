@@ -169,8 +169,11 @@ def test_interrupted_is_status_130(tmp_path):
     # (with 2 ratios at a 500 veh/h step a quiet machine once did: status 0)
     args = [str(BIN), "calibrate", "--road", "two-lane", "--grid", "quick", "--ratios", "3", "--flow-step", "250",
             "--no-progress", "--workers", "2", "--cache", str(cache)]
+    # Ctrl-C as a shell delivers it: the child starts with SIGINT's default action, whatever
+    # an earlier test left in this process (an ignored SIGINT is inherited, and Python then
+    # installs no KeyboardInterrupt handler: a fresh-clone suite run exited 0 here)
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not list((cache / "points").rglob("[!.]*.json")) and proc.poll() is None:
