@@ -188,8 +188,7 @@ def run_grid(
     workers
         Threads; default ``min(2, os.cpu_count())``, or 1 where the network solver solves
         the problems (it holds the GIL in CHOLMOD, so two threads do not overlap and a
-        second run of gammas only adds a cold start: 11 gammas on Chicago regional 0.73-0.75 s
-        with 1 thread, 0.81-0.83 s with 2); 1 solves in order, in this thread. Measured with
+        second run of gammas only adds a cold start); 1 solves in order, in this thread. Measured with
         Clarabel on the 2-core machine, 11 gammas on Chicago regional: 2.4 s with 2 threads,
         2.7 s with 1 when the machine is otherwise idle; when other processes compete for
         the cores, 2 threads lose (each solve slows down twice).

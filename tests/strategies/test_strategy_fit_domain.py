@@ -179,7 +179,6 @@ def test_stay_refuses_with_the_room_the_hub_s_edges_have():
 
 def test_drones_make_room():
     # 5 parcels/h, the road takes 3 trucks within the domain: the drones carry the rest
-    sc = _one_road()
     sc = small_scenario([(0, 1)], n_nodes=2, demand=[0, 5], m=1, formulation="link", drone_km=[0, 1.0],
                         truck_usd_h=1.0, drone_usd_h=1.0)
     p = plan(sc, _model(use="stay"), gamma=1.0, drones=True)

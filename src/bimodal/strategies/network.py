@@ -95,7 +95,6 @@ class NetworkSolver:
         if not handles(problem):
             out = inner(problem, ctx)
             why = ("a cone program" if problem.qp.has_cones else "gamma = 0" if problem.gamma == 0.0
-                   else "edge capacities" if _edge_capped(problem)
                    else f"{type(problem.layout).__name__}")
             return dataclasses.replace(out, strategy=f"{self.name} (not for {why}: clarabel) > {out.strategy}")
         t0 = time.perf_counter()
