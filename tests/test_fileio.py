@@ -359,3 +359,23 @@ def test_checks_pass_and_leave_nothing(tmp_path):
     check_writable_dir(tmp_path / "c")
     check_replaceable_dir(tmp_path / "c")
     assert _siblings(tmp_path) == ["c"] and _siblings(tmp_path / "c") == []
+
+
+def test_a_parent_another_process_creates_meanwhile_is_accepted(tmp_path, monkeypatch):
+    """Workers writing into one new folder race to create it: a parent that appears between
+    the checks (here: while it is looked at) is a folder, not an error."""
+    parent = tmp_path / "shared"
+    real_lexists = os.path.lexists
+    looks = []
+
+    def lexists(path):
+        if Path(path) == parent:
+            looks.append(path)
+            if not real_lexists(path):  # the other worker wins the race now
+                parent.mkdir()
+        return real_lexists(path)
+
+    monkeypatch.setattr(fileio.os.path, "lexists", lexists)
+    atomic_write_text(parent / "sub" / "record.json", "{}")
+    assert looks
+    assert (parent / "sub" / "record.json").read_text() == "{}"

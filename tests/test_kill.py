@@ -364,8 +364,11 @@ def test_calibrate_on_a_users_scheduler_killed_leaves_nothing_of_ours(tmp_path):
     process of its own, whole records only, and the cluster's workers running (they are not ours)."""
     distributed = pytest.importorskip("distributed")
     cache = tmp_path / "cache"
-    assert SWEEP[-2:] == ["--workers", "2"]
-    args = SWEEP[:-2]
+    # more points than SWEEP (3 ratios, 100 veh/h steps): a loaded machine once let all 22 of
+    # SWEEP's finish between the first cached record and the signal
+    args = ["--road", "two-lane", "--grid", "quick", "--ratios", "3", "--flow-step", "100", "--seed", "1",
+            "--no-progress"]
+    n_points = 3 * 31  # 3 ratios x flows 10, 100, ..., 3000
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         with distributed.Client(cluster) as client:
             workers = set(client.scheduler_info()["workers"])
@@ -380,7 +383,7 @@ def test_calibrate_on_a_users_scheduler_killed_leaves_nothing_of_ours(tmp_path):
         with distributed.Client(cluster) as client:
             assert set(client.scheduler_info()["workers"]) == workers  # the cluster's workers still serve
     records = _records(cache)
-    assert 2 <= len(records) < N_POINTS
+    assert 2 <= len(records) < n_points
 
 
 # ------------------------------------------------------------------------------ workers die with their parent

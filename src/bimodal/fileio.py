@@ -253,7 +253,8 @@ def _check_folder(folder: Path, parameter: str, target: Path, *, probe: bool) ->
                          parameter=parameter)
     existing = folder
     while not existing.is_dir():
-        if os.path.lexists(existing):
+        # Checked twice: another process (a sibling worker) may create it between the two calls.
+        if os.path.lexists(existing) and not existing.is_dir():
             raise InputError(f"{parameter}: cannot create {target}: {existing} is not a folder; "
                              "expected a folder there", parameter=parameter)
         if existing.parent == existing:
