@@ -74,7 +74,7 @@ def compute_metrics(scenario: Scenario, latency: EdgeLatency | np.ndarray, x: np
     dA = d - dR
     truck_h, car_h = lat.truck_and_car_h(x, f0)
     LR = m * dot(x, truck_h)
-    LA = float(dA @ scenario.drone_latency_h)
+    LA = dot(dA, scenario.drone_latency_h)
     D = float(d.sum())
     L = (LR + LA) / D
     LS = dot(f0, car_h) / scenario.beta_veh_h
@@ -102,12 +102,12 @@ def _operations_metrics(scenario: Scenario, lat: EdgeLatency, x: np.ndarray, y: 
     a = np.zeros(de.n_edges) if a is None else np.asarray(a, dtype=float)
     f0 = net.nominal_flow_veh_h
     LR = m * dot(x, lat.truck_h(x, f0))
-    LA = float(a @ de.latency_h)
+    LA = dot(a, de.latency_h)
     D = float(d.sum())
     L = (LR + LA) / D
     LS = dot(f0, lat.car_h(x, f0)) / scenario.beta_veh_h
     t = departures_trucks_h(scenario, x)
-    cost = float(H.truck_cost_usd_h @ t + de.cost_usd_parcel @ a)
+    cost = float(H.truck_cost_usd_h @ t) + dot(de.cost_usd_parcel, a)
     flown = float(a.sum())
     return Metrics(
         societal_latency_h=LS,

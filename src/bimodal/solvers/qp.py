@@ -345,17 +345,17 @@ class QP:
         Bound multipliers on the side of an infinite bound are ignored (they should be zero
         and are numerical noise in backends that give a free side to a bound row).
         """
-        gap = float(z @ (self.P @ z) + self.q @ z)
+        gap = dot(z, self.P @ z) + dot(self.q, z)
         if self.n_eq and dual_eq is not None:
-            gap += float(self.b_eq @ dual_eq)
+            gap += dot(self.b_eq, dual_eq)
         if self.n_ineq and dual_ineq is not None:
-            gap += float(self.b_ineq @ dual_ineq)
+            gap += dot(self.b_ineq, dual_ineq)
         if dual_bounds is not None:
             ub, lb = self.ub_full, self.lb_full
             up = np.isfinite(ub)
             lo = np.isfinite(lb)
-            gap += float(ub[up] @ np.maximum(dual_bounds[up], 0.0))
-            gap += float(lb[lo] @ np.minimum(dual_bounds[lo], 0.0))
+            gap += dot(ub[up], np.maximum(dual_bounds[up], 0.0))
+            gap += dot(lb[lo], np.minimum(dual_bounds[lo], 0.0))
         return abs(gap)
 
 
