@@ -131,6 +131,24 @@ def test_the_curve_covers_gamma_without_and_with_drones(sioux, lm):
     assert CURVE_GAMMAS[0] == 0.0 and CURVE_GAMMAS[-1] == 1.0 and len(CURVE_GAMMAS) == 11
 
 
+def test_the_curve_decomposes_no_paths(sioux, lm, monkeypatch):
+    """The curve needs each plan's metrics only: its plans leave their truck paths undecomposed,
+    with the same metrics."""
+    import bimodal.layouts.link as link_mod
+
+    key = Settings.of_scenario(sioux).replace(formulation="link")  # (the path form certifies by decomposing)
+    want = session_mod._curve_points(sioux, lm, key, "auto", 60.0, (0.5,))
+
+    def refuse(*a, **k):
+        raise AssertionError("the curve decomposed a plan's paths")
+
+    monkeypatch.setattr(link_mod, "decompose_flows", refuse)
+    got = session_mod._curve_points(sioux, lm, key, "auto", 60.0, (0.5,))
+    for d in (False, True):
+        assert got[d][0][0] == 0.5
+        assert got[d][0][1:] == pytest.approx(want[d][0][1:], rel=1e-9)
+
+
 def test_a_new_request_interrupts_the_curve(sioux, lm, monkeypatch):
     s = PlanSession(sioux, lm, curve=True)
     seen = []

@@ -38,6 +38,7 @@ from ..planner import plan as make_plan
 from ..planner import run_grid
 from ..results import Plan
 from ..scenario import Scenario
+from ..solution import Decompose
 from .worker import SolveCancelled, SolverProcess
 
 __all__ = ["Settings", "Outcome", "Curve", "PlanSession", "PlanCache", "scenario_for", "hubs_for", "CURVE_GAMMAS",
@@ -199,9 +200,11 @@ def _curve_points(base: Scenario, model: LatencyModel, key: Settings, solver: st
     """The trade-off curve's points: (gamma, societal min, parcel min) without and with drones."""
     sc = scenario_for(base, key)
     settings = {"time_limit": float(time_limit_s)} if solver == "clarabel" else None
+    # the curve needs the metrics only: the truck paths are never decomposed (LAZY, never asked)
     plans = run_grid(sc, model, gammas=gammas, drones=(False, True),
                      formulation=None if key.formulation == base.formulation else key.formulation,
-                     budget_usd_h=key.budget_usd_h, solver=solver, settings=settings, progress=progress, workers=1)
+                     budget_usd_h=key.budget_usd_h, solver=solver, settings=settings, progress=progress, workers=1,
+                     decompose=Decompose.LAZY)
     return {d: [(p.gamma, p.metrics.societal_latency_min, p.metrics.parcel_latency_min)
                 for p in plans if p.drones == d] for d in (False, True)}
 
