@@ -14,7 +14,10 @@ a minimum truck share), built once per process (``build_problem``, timed), then 
 * ``clarabel``  Clarabel on the same ``problem.qp`` with the link form's settings;
 * ``network-sweep``, ``clarabel-sweep`` (asked for in ``--solvers``): the 11-gamma sweep
   0, 0.1, ..., 1 through ``run_grid`` with that solver (``run_sweep``: the sums of the
-  plans' build and solve seconds, the ``run_grid`` wall time in the JSON line).
+  plans' build and solve seconds; the ``run_grid`` wall time in the JSON line and in the
+  sweeps' table after the main one), each plan's truck paths decomposed (``plan``'s default);
+* ``network-curve``, ``clarabel-curve``: the same sweep with the paths left undecomposed
+  (``decompose="lazy"``, never asked): what the explorer's trade-off curve computes.
 
 Each (problem, solver) runs in its own subprocess, so that its peak memory is that
 process's peak resident set size (``ru_maxrss``; about 100 MB of it is Python, numpy and
@@ -236,7 +239,7 @@ def latency_model():
 SWEEP_GAMMAS = tuple(round(0.1 * i, 1) for i in range(11))
 
 
-def run_sweep(problem_name: str, solver: str, repeats: int) -> dict:
+def run_sweep(problem_name: str, solver: str, repeats: int, decompose: str = "all") -> dict:
     """An 11-gamma sweep (``SWEEP_GAMMAS``, drones, link form) through ``run_grid``, in this process.
 
     Seconds: the whole ``run_grid`` (plans verified and decomposed too), and the sums of
@@ -251,7 +254,8 @@ def run_sweep(problem_name: str, solver: str, repeats: int) -> dict:
     plans = []
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.process_time()
-        plans = run_grid(sc, model, gammas=SWEEP_GAMMAS, drones=(True,), formulation="link", solver=solver)
+        plans = run_grid(sc, model, gammas=SWEEP_GAMMAS, drones=(True,), formulation="link", solver=solver,
+                         decompose=decompose)
         walls.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
         builds.append(sum(p.build_seconds for p in plans))
@@ -262,7 +266,8 @@ def run_sweep(problem_name: str, solver: str, repeats: int) -> dict:
         for i, v in enumerate(r.backend_status.split("relative ")[1].split(")")[0].split(", ")):
             rel[i] = max(rel[i], float(v))
     return {
-        "problem": problem_name, "solver": f"{solver}-sweep", "links": int(sc.network.n_edges),
+        "problem": problem_name, "solver": f"{solver}-{'sweep' if decompose == 'all' else 'curve'}",
+        "links": int(sc.network.n_edges),
         "nodes": int(sc.network.n_nodes), "variables": 0, "build_s": statistics.median(builds),
         "solve_s": statistics.median(solves), "wall_s_sweep": statistics.median(walls),
         "solve_cpu_s": statistics.median(cpus), "status": "optimal",
@@ -278,6 +283,8 @@ def run_case(problem_name: str, solver: str, gamma: float, repeats: int) -> dict
     """One (problem, solver) case, in this process."""
     if solver.endswith("-sweep"):
         return run_sweep(problem_name, solver[: -len("-sweep")], repeats)
+    if solver.endswith("-curve"):
+        return run_sweep(problem_name, solver[: -len("-curve")], repeats, decompose="lazy")
     from bimodal.problem import build_problem
     from bimodal.scenario import load_scenario
     from bimodal.solvers import network_flow_settings, solve_qp
@@ -641,8 +648,8 @@ def main() -> None:
         if "error" in r:
             print(f"{r['problem']:17} {'':>9} {r['solver']:14} error: {r['error']}")
             continue
-        sweep = r["solver"].endswith("-sweep")
-        ref = by.get((r["problem"], "clarabel-sweep" if sweep else "clarabel"))
+        kind = r["solver"].split("-")[-1] if "-" in r["solver"] else ""
+        ref = by.get((r["problem"], f"clarabel-{kind}" if kind else "clarabel"))
         gap = ratio = cratio = ""
         if ref is not None and "error" not in ref and not r["solver"].startswith("clarabel"):
             gap = f"{abs(r['objective'] - ref['objective']) / abs(ref['objective']):9.1e}"
@@ -655,6 +662,14 @@ def main() -> None:
               f"{r['iterations'] or 0:>6} {r['peak_mb']:8.0f} {cert:>34} {gap:>9} {ratio:>11} {cratio:>9}")
     print("\nsolve ratio: network solve seconds / Clarabel solve seconds in this run (< 1: network faster); "
           "cpu: the same in process CPU seconds (a fairer ratio on a machine shared with other jobs)")
+    sweeps = [r for r in rows if "error" not in r and "wall_s_sweep" in r]
+    if sweeps:  # the issue's sweep target is the whole run_grid, plans verified and made
+        print(f"\n11-gamma sweeps, run_grid wall s (median of {a.repeats}); target <= 0.5 s on Chicago regional")
+        for r in sweeps:
+            ref = by.get((r["problem"], "clarabel-" + r["solver"].split("-")[-1]))
+            vs = (f"  ({r['wall_s_sweep'] / ref['wall_s_sweep']:.2f}x clarabel's {ref['wall_s_sweep']:.3f})"
+                  if ref is not None and ref is not r and "error" not in ref else "")
+            print(f"  {r['problem']:17} {r['solver']:14} {r['wall_s_sweep']:7.3f}{vs}")
 
 
 if __name__ == "__main__":
