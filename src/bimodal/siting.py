@@ -68,6 +68,7 @@ from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
+from ._dask import connect as connect_dask
 from .errors import BimodalError, InfeasibleError, InputError, SolverError
 from .fileio import atomic_write_text, check_writable_dir
 from .latency import LatencyKind, LatencyModel
@@ -608,19 +609,7 @@ class _Runner:
 
     # -- Dask
     def _connect(self):
-        try:
-            from distributed import Client
-        except ImportError as err:
-            raise InputError("scheduler: needs Dask: pip install 'bimodal[dask]'", parameter="scheduler") from err
-        if isinstance(self.scheduler, Client):
-            self._client = self.scheduler
-        else:
-            try:
-                self._client = Client(self.scheduler, timeout="30s")
-            except (OSError, TimeoutError, ValueError) as err:
-                raise InputError(f"scheduler: cannot connect to Dask at {self.scheduler!r} ({err})",
-                                 parameter="scheduler", value=str(self.scheduler)) from err
-            self._own_client = True
+        self._client, self._own_client = connect_dask(self.scheduler)
         self._setup_future = self._client.scatter(self.setup, broadcast=True, hash=False)
 
     def _run_dask(self, todo):

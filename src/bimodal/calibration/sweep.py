@@ -36,6 +36,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from .._dask import client_for
 from ..errors import CalibrationCacheError, InputError, SumoError
 from ..fileio import atomic_write_text
 from .road import ROADS, ClassSetup, _pid_alive, _remove_dead_entries, build_net, record_is_valid, remove_stale_temporaries, run_point
@@ -437,17 +438,9 @@ def _start_parent_watchdog(parent_pid: int, poll_s: float) -> threading.Thread:
 
 
 def _run_dask(setups, todo, cache, cache_root, hashes, scheduler, done) -> None:
-    try:
-        from distributed import Client, as_completed
-    except ImportError as err:
-        raise InputError("scheduler: needs Dask: pip install 'bimodal[dask]'", parameter="scheduler") from err
-    own = not isinstance(scheduler, Client)
-    try:
-        client = Client(scheduler, timeout="30s") if own else scheduler
-    except (OSError, TimeoutError, ValueError) as err:
-        raise InputError(f"scheduler: cannot connect to Dask at {scheduler!r} ({err})",
-                         parameter="scheduler", value=str(scheduler)) from err
-    try:
+    with client_for(scheduler) as client:
+        from distributed import as_completed
+
         futs = {}
         for p in todo:
             # workers may not share our disk: they return the record and we store it
@@ -462,6 +455,3 @@ def _run_dask(setups, todo, cache, cache_root, hashes, scheduler, done) -> None:
             if cache is not None:
                 cache.write(p, rec)
             done(p, rec)
-    finally:
-        if own:
-            client.close()

@@ -49,6 +49,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from .._dask import client_for
 from ..calibration.road import (CAR, TRUCK, VehicleType, _scratch_dir, _sim_api, _SIM_LOCK, _remove_dead_entries,
                                 remove_stale_temporaries, sumo_binary, sumo_version)
 from ..calibration.sweep import _RECORD_TMP, _die_with_parent, _stop_pool
@@ -558,17 +559,9 @@ def _run_pool(todo, cache_root, workers, done) -> None:
 
 
 def _run_dask(todo, cache, scheduler, done) -> None:
-    try:
-        from distributed import Client, as_completed
-    except ImportError as err:
-        raise InputError("scheduler: needs Dask: pip install 'bimodal[dask]'", parameter="scheduler") from err
-    own = not isinstance(scheduler, Client)
-    try:
-        client = Client(scheduler, timeout="30s") if own else scheduler
-    except (OSError, TimeoutError, ValueError) as err:
-        raise InputError(f"scheduler: cannot connect to Dask at {scheduler!r} ({err})", parameter="scheduler",
-                         value=str(scheduler)) from err
-    try:
+    with client_for(scheduler) as client:
+        from distributed import as_completed
+
         futs = {client.submit(_run_task, t.setup, t.seed, None, h, pure=False): (t, h) for t, h in todo}
         for f in as_completed(list(futs)):
             t, h = futs[f]
@@ -576,6 +569,3 @@ def _run_dask(todo, cache, scheduler, done) -> None:
             if cache is not None:
                 cache.write(h, t.seed, rec)
             done(t, h, rec)
-    finally:
-        if own:
-            client.close()
