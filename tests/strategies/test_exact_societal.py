@@ -269,3 +269,140 @@ def test_face_tie_break_matches_the_constrained_tie_break(city, name):
     # cars' latency, so it lets trucks trade a little societal latency for parcel latency)
     assert fast.metrics.parcel_latency_h >= slow.parcel_latency_h * (1 - 1e-6)
     assert fast.metrics.parcel_latency_h == pytest.approx(slow.parcel_latency_h, rel=1e-3)
+
+
+# ---------------------------------------------------------------------------- the face by the network solver
+def _both_routes(prob):
+    """The face tie-break by the network solver and by Clarabel: ((z, solution), (z, solution), face)."""
+    opt = least_societal_latency(prob)
+    net = face_tie_break(prob, opt.z, opt, SolveContext(solver="network"))
+    cla = face_tie_break(prob, opt.z, opt, SolveContext(solver="clarabel"))
+    return net, cla, opt
+
+
+def _societal(prob, z):
+    T = prob.terms
+    return float(T.ls_x @ (prob.layout.x_of_z @ z)) + T.ls_const
+
+
+def _assert_same_tie_break(prob, net, cla, opt):
+    (zn, sn), (zc, sc) = net, cla
+    assert sn.solver == "network" and sn.status == "optimal", sn.backend_status
+    assert sc.solver == "clarabel" and sc.found
+    assert "tie-break on the optimal face" in sn.backend_status
+    assert abs(sn.objective - sc.objective) <= 1e-7 * max(1.0, abs(sc.objective))
+    # the same face: the fixed part as the face says, the societal latency the optimum's
+    np.testing.assert_array_equal(zn[~opt.face_free], opt.face_fixed[~opt.face_free])
+    assert _societal(prob, zn) <= opt.ls_h * (1 + 1e-9) + 1e-12
+    assert _societal(prob, zn) == pytest.approx(_societal(prob, zc), rel=1e-7, abs=1e-12)
+    # the certificate, recomputed on the face's QP from z and the duals alone
+    from bimodal.solvers import restrict_qp
+    from bimodal.strategies.network import certificate
+
+    qp = prob.with_gamma(1.0).qp
+    extra = (qp.A_ineq[:1], qp.b_ineq[:1]) if (opt.budget_equality and qp.A_ineq is not None) else None
+    sub = restrict_qp(qp, opt.face_free, opt.face_fixed, extra).qp
+    pinned = extra is not None and sub.n_eq > 0 and sub.n_ineq > 0
+    if pinned:  # the network solves without the budget row the pinned one implies
+        from bimodal.solvers import QP
+
+        sub = QP(P=sub.P, q=sub.q, constant=sub.constant, A_eq=sub.A_eq, b_eq=sub.b_eq, lb=sub.lb, ub=sub.ub)
+    assert certificate(sub, sn.z, sn.dual_eq, sn.dual_ineq).ok
+
+
+def test_the_network_solvers_face_tie_break_equals_clarabels_on_random_networks():
+    # the gamma = 0 face (tight edges, arrivals fixed outside the marginal destinations,
+    # sum y pinned where the budget binds with a positive marginal cost) by the network
+    # solver: Clarabel's optimum, certified, on seeded random networks
+    from bimodal.errors import InfeasibleError
+    from test_network_solver import _random_instance
+
+    rng = np.random.default_rng(20261217)
+    pinned = several_free = slack = no_drones = 0
+    for _ in range(300):
+        sc, model = _random_instance(rng)
+        drones = bool(rng.random() < 0.8)
+        try:
+            prob = build_problem(sc, model, gamma=0.0, drones=drones, formulation="link")
+        except InfeasibleError:
+            continue
+        if not ExactSocietalOptimum().applies(prob, SolveContext()):
+            continue
+        if not np.all(prob.with_gamma(1.0).qp.P.diagonal()[:prob.layout.edges.size] > 0):
+            continue  # (an edge without a quadratic term at gamma = 1: not the network solver's form)
+        net, cla, opt = _both_routes(prob)
+        if cla[1] is None:
+            continue
+        _assert_same_tie_break(prob, net, cla, opt)
+        ne = prob.layout.edges.size
+        n_free_y = int(opt.face_free[ne:].sum())
+        pinned += opt.budget_equality and n_free_y > 0
+        several_free += opt.budget_equality and n_free_y > 1
+        slack += drones and not opt.budget_equality and n_free_y > 0
+        no_drones += not drones
+    assert pinned >= 50 and several_free >= 5 and slack >= 30 and no_drones >= 10, (pinned, several_free, slack,
+                                                                                     no_drones)
+
+
+@pytest.mark.parametrize("f0, budget, drones", [((1, 1), 8.5, True), ((1, 3), 8.5, True), ((1, 3), 4.5, True),
+                                               ((1, 1), 10.0, True), ((2, 1), 100.0, False)])
+def test_the_network_solvers_face_tie_break_on_the_star(f0, budget, drones):
+    prob = _prob(_star(f0, budget), drones=drones)
+    net, cla, opt = _both_routes(prob)
+    _assert_same_tie_break(prob, net, cla, opt)
+    if (f0, budget) == ((1, 1), 8.5):  # the gamma = 1 split of the 5 pinned trucks
+        np.testing.assert_allclose(prob.split(net[0])[1], [0, 3, 2], atol=1e-9)
+
+
+def test_the_network_solvers_face_tie_break_on_chicago_regional(city):
+    from bimodal.latency import default_latency_model
+
+    model = default_latency_model().with_latency("paper").with_fit_domain("extrapolate")
+    for drones in (True, False):
+        prob = build_problem(city("chicago-regional"), model, gamma=0.0, drones=drones, formulation="link")
+        net, cla, opt = _both_routes(prob)
+        assert opt.budget_equality is drones
+        _assert_same_tie_break(prob, net, cla, opt)
+
+
+def test_auto_takes_the_network_solver_for_the_face_from_the_edge_threshold(monkeypatch):
+    import bimodal.strategies.exact_societal as es
+
+    prob = _prob(_star())
+    opt = least_societal_latency(prob)
+    assert face_tie_break(prob, opt.z, opt, SolveContext(solver="auto"))[1].solver == "clarabel"
+    monkeypatch.setattr(es, "AUTO_MIN_EDGES", prob.layout.edges.size)
+    assert face_tie_break(prob, opt.z, opt, SolveContext(solver="auto"))[1].solver == "network"
+    # clarabel asked for: the network solver is not called
+    monkeypatch.setattr(es, "solve_link_qp", lambda *a, **k: pytest.fail("the network solver was called"))
+    assert face_tie_break(prob, opt.z, opt, SolveContext(solver="clarabel"))[1].solver == "clarabel"
+
+
+@pytest.mark.parametrize("how", ["inaccurate", "off the face", "not its form"])
+def test_a_failed_network_face_tie_break_falls_back_to_clarabel(monkeypatch, how):
+    import dataclasses
+
+    import bimodal.strategies.exact_societal as es
+
+    prob = _prob(_star())
+    opt = least_societal_latency(prob)
+    real = es.solve_link_qp
+    calls = []
+
+    def broken(qp, *args, **kwargs):
+        sol = real(qp, *args, **kwargs)
+        assert sol.status == "optimal"
+        calls.append(sol)
+        if how == "inaccurate":  # not certified
+            return dataclasses.replace(sol, status="inaccurate", z=sol.z * 0.5)
+        if how == "off the face":  # "certified", but more societal latency than the optimum
+            z = sol.z.copy()
+            z[:2] += 1.0  # one more truck on each road, to no one
+            return dataclasses.replace(sol, z=z)
+        return None
+
+    monkeypatch.setattr(es, "solve_link_qp", broken)
+    z, sol = face_tie_break(prob, opt.z, opt, SolveContext(solver="network"))
+    assert len(calls) == 1 and sol.solver == "clarabel" and sol.status == "optimal"
+    np.testing.assert_allclose(prob.split(z)[1], [0, 3, 2], atol=1e-5)
+    assert _societal(prob, z) <= opt.ls_h * (1 + 1e-9)

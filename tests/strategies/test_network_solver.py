@@ -24,7 +24,7 @@ from bimodal.solvers import backend, network_flow_settings, solve_qp
 from bimodal.strategies import STRATEGIES, SolveContext, least_societal_latency, strategy_names
 from bimodal.strategies.network import CERTIFICATE_TOL, EDGE_BOUNDED, NetworkSolver, certificate, handles, solve_network
 from bimodal.strategies.network import POLISH_HOPELESS, _face_of_interior, _ground, _interior_point
-from bimodal.strategies.network import _IPState, _Link, _max_step, _network_of, _polish
+from bimodal.strategies.network import _IPState, _Link, _edge_capped, _max_step, _network_of, _polish
 
 from conftest import small_scenario, unit_model
 
@@ -462,6 +462,90 @@ def test_a_sweep_polishes_from_the_neighbours_face():
     # (the sweep may run in chunks, each starting cold)
     statuses = [p.solver_runs[0].backend_status for p in a if p.gamma > 0]
     assert any("neighbour's face" in s and "interior point" not in s for s in statuses), statuses
+
+
+# ---------------------------------------------------------------------------- a link QP given as a QP
+def test_the_network_read_from_a_link_qp_is_the_problems_and_solves_the_same():
+    # solve_link_qp reads the network from the QP's rows (for the gamma = 0 tie-break's
+    # face, which has no problem of its own): on whole link problems it must read what the
+    # layout says, and give solve_network's optimum
+    from bimodal.strategies.network import _network_of_qp, solve_link_qp
+
+    rng = np.random.default_rng(99)
+    seen = budgets = 0
+    for _ in range(80):
+        sc, model = _random_instance(rng)
+        drones = bool(rng.random() < 0.75)
+        try:
+            prob = build_problem(sc, model, gamma=float(rng.uniform(0.1, 1.0)), drones=drones, formulation="link")
+        except InfeasibleError:
+            continue
+        if not handles(prob) or _edge_capped(prob):
+            continue
+        qp, lay = prob.qp, prob.layout
+        a, b = _network_of(prob), _network_of_qp(qp, lay.edges.size, lay.x_unit_veh_h, qp.n_eq)
+        assert b is not None and not b.pinned
+        for f in ("ne", "nr", "unit", "b_ineq"):
+            assert getattr(a, f) == getattr(b, f), f
+        for f in ("tr", "hr", "p", "qe", "yrow", "qy", "cap", "b"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+        assert (a.a is None) == (b.a is None)
+        if a.a is not None:
+            np.testing.assert_array_equal(a.a, b.a)
+            budgets += 1
+        sol = solve_link_qp(qp, lay.edges.size, lay.x_unit_veh_h, qp.n_eq, what="test")
+        _assert_same(prob, sol, solve_network(prob))
+        assert sol.backend_status.split("; ")[1] == "test"
+        seen += 1
+    assert seen >= 40 and budgets >= 10
+
+
+def test_a_pinned_budget_row_is_an_equality_with_a_multiplier_of_either_sign():
+    # the star: sum y = S pinned as an equality row, with S above and below what the
+    # unconstrained split wants; Clarabel solves the same QP, the multiplier takes either sign
+    import scipy.sparse as sp
+
+    from bimodal.solvers import QP
+    from bimodal.strategies.network import solve_link_qp
+
+    sc = small_scenario([(0, 1), (0, 2)], n_nodes=3, demand=[0, 10, 10], f0=[1, 1], m=1, truck_usd_h=0.2,
+                        drone_usd_h=0.5, budget_usd_h=8.5, drone_km=[0, 5.5, 3.5])
+    prob = build_problem(sc, unit_model((1.0, 0.5, 0.5)), gamma=1.0, formulation="link")
+    qp, lay = prob.qp, prob.layout
+    ne = lay.edges.size
+    row = sp.csr_matrix(np.r_[np.zeros(ne), np.ones(lay.destinations.size)][None, :])
+    signs = set()
+    for S in (1.0, 5.0, 19.0):
+        pinned = QP(P=qp.P, q=qp.q, constant=qp.constant, A_eq=sp.vstack([qp.A_eq, row], format="csr"),
+                    b_eq=np.r_[qp.b_eq, S], lb=qp.lb, ub=qp.ub)
+        sol = solve_link_qp(pinned, ne, lay.x_unit_veh_h, qp.n_eq)
+        ref = solve_qp(pinned, "clarabel")
+        assert sol.status == "optimal", sol.backend_status
+        assert sol.dual_ineq is None and sol.dual_eq.size == qp.n_eq + 1
+        assert sol.objective == pytest.approx(ref.objective, rel=1e-7)
+        assert sol.z[ne:].sum() == pytest.approx(S, rel=1e-12)
+        assert certificate(pinned, sol.z, sol.dual_eq, None).ok
+        signs.add(np.sign(sol.dual_eq[-1]))
+    assert signs == {-1.0, 1.0}
+
+
+def test_a_qp_not_of_the_link_form_is_not_read():
+    from bimodal.solvers import QP
+    from bimodal.strategies.network import _network_of_qp, solve_link_qp
+
+    prob = build_problem(load_scenario("sioux-falls"), default_latency_model().with_latency("paper").with_fit_domain("extrapolate"),
+                         gamma=0.5, formulation="link")
+    qp, lay = prob.qp, prob.layout
+    ne, unit = lay.edges.size, lay.x_unit_veh_h
+    assert _network_of_qp(qp, ne, unit, qp.n_eq) is not None
+    P = qp.P.tolil()
+    P[0, 1] = P[1, 0] = 1e-3  # not separable
+    A = qp.A_eq.tolil()
+    A[0, 0] = 2.0 * unit      # an edge with two heads
+    for bad in (dataclasses.replace(qp, P=P.tocsc()), dataclasses.replace(qp, A_eq=A.tocsr())):
+        assert solve_link_qp(bad, ne, unit, qp.n_eq) is None
+    assert _network_of_qp(qp, ne, unit * 2.0, qp.n_eq) is None  # the wrong unit
+    assert _network_of_qp(qp, ne, unit, qp.n_eq - 1) is None  # a conservation row taken for a budget
 
 
 # ---------------------------------------------------------------------------- solver="auto"

@@ -19,8 +19,10 @@ from ..errors import InfeasibleError, InputError, SolverError
 from ..layouts import BudgetRow, LinkLayout
 from ..problem import DeliveryProblem
 from ..reach import truck_edges
-from ..solvers import QPSolution, restrict_qp, solve_qp
+from .._arrays import dot
+from ..solvers import QP, QPSolution, RestrictedQP, restrict_qp, solve_qp
 from .base import Inner, SolveContext, Solved, checked
+from .network import AUTO_MIN_EDGES, AUTO_SOLVER, NETWORK_SOLVER, solve_link_qp
 from .tie_break import TIE_BREAK_RTOL, constrained_tie_break
 
 __all__ = ["ExactSocietalOptimum", "SocietalOptimum", "least_societal_latency", "face_tie_break"]
@@ -216,7 +218,11 @@ def face_tie_break(problem: DeliveryProblem, z: np.ndarray, face: SocietalOptimu
     """Least parcel latency over the exact optimal face of the societal latency (gamma = 0).
 
     Every point of the face has the optimal societal latency, so no LS row is needed (that
-    row makes the full tie-break QP degenerate and slow for interior-point methods).
+    row makes the full tie-break QP degenerate and slow for interior-point methods). The
+    face's QP (the gamma = 1 QP restricted to the face) is solved by the network solver
+    where :func:`_by_network` says so (:func:`_face_by_network`); by ``ctx.solver``'s QP
+    backend (Clarabel) otherwise, or if the network solver's solution is not certified or
+    leaves the face's societal latency (:func:`_on_face`).
     Returns ``(z, solution)`` or ``(z, None)`` if the solve fails.
     """
     qp = problem.with_gamma(1.0).qp
@@ -224,15 +230,59 @@ def face_tie_break(problem: DeliveryProblem, z: np.ndarray, face: SocietalOptimu
     if face.budget_equality and qp.A_ineq is not None:
         extra = (qp.A_ineq[:1], qp.b_ineq[:1])  # the budget row binds: sum y at its minimum
     sub = restrict_qp(qp, face.face_free, face.face_fixed, extra)
+    if _by_network(problem, ctx):
+        sol = _face_by_network(problem, sub, face)
+        z2 = None if sol is None else _on_face(problem, face, sol.z)
+        if z2 is not None:
+            return z2, sol
     try:
         sol = checked(solve_qp(sub.qp, solver=ctx.solver, settings=ctx.settings_for(problem)), ctx.solver,
                       ctx.describe(problem) + " (tie-break on the optimal face)")
     except (SolverError, InfeasibleError):
         return z, None
+    z2 = _on_face(problem, face, sol.z)
+    return (z, None) if z2 is None else (z2, sol)
+
+
+def _on_face(problem: DeliveryProblem, face: SocietalOptimum, z_free: np.ndarray) -> np.ndarray | None:
+    """The full z of the face's free values ``z_free``, or None if its societal latency exceeds
+    the optimum's by more than :data:`~.tie_break.TIE_BREAK_RTOL`."""
     z2 = np.array(face.face_fixed, dtype=float)
-    z2[face.face_free] = sol.z
+    z2[face.face_free] = z_free
     T = problem.terms
-    ls2 = float(T.ls_x @ (problem.layout.x_of_z @ z2)) + T.ls_const
+    ls2 = dot(T.ls_x, problem.layout.x_of_z @ z2) + T.ls_const
     if ls2 > face.ls_h * (1.0 + TIE_BREAK_RTOL) + 1e-15:
-        return z, None
-    return z2, sol
+        return None
+    return z2
+
+
+def _by_network(problem: DeliveryProblem, ctx: SolveContext) -> bool:
+    """Whether the face's QP goes to the network solver: asked for (``solver="network"``), or
+    ``"auto"`` on a link layout of at least :data:`~.network.AUTO_MIN_EDGES` edge variables,
+    the rule :class:`~.network.NetworkSolver` follows at gamma > 0 (below it Clarabel was
+    measured faster)."""
+    if ctx.solver == NETWORK_SOLVER:
+        return True
+    return ctx.solver == AUTO_SOLVER and problem.layout.edges.size >= AUTO_MIN_EDGES
+
+
+def _face_by_network(problem: DeliveryProblem, sub: RestrictedQP, face: SocietalOptimum) -> QPSolution | None:
+    """The face's QP (``sub``, from :func:`restrict_qp`) solved by the network solver
+    (:func:`~.network.solve_link_qp`), or None if it is not of the link form that solver
+    reads or its solution is not certified.
+
+    ``sub``'s columns are the face's edges (the tight ones, in the layout's order and unit)
+    and then its free arrivals; its rows the conservation rows (``sub.kept_eq_rows``), the
+    pinned budget (``sum y`` at its minimum, when ``face.budget_equality``) and the budget
+    row itself. The pinned row implies the budget row, which is left out here (an
+    inequality that can hold only with equality leaves an interior point no interior): the
+    same optimum, certified on the QP solved.
+    """
+    qp = sub.qp
+    n_cons = int(np.count_nonzero(sub.kept_eq_rows))
+    if qp.n_eq > n_cons and qp.n_ineq:
+        qp = QP(P=qp.P, q=qp.q, constant=qp.constant, A_eq=qp.A_eq, b_eq=qp.b_eq, lb=qp.lb, ub=qp.ub)
+    ne = int(np.count_nonzero(face.face_free[:problem.layout.edges.size]))
+    sol = solve_link_qp(qp, ne, problem.layout.x_unit_veh_h, n_cons,
+                        what="the gamma = 0 tie-break on the optimal face")
+    return sol if (sol is not None and sol.status == "optimal") else None

@@ -62,8 +62,8 @@ from ..problem import DeliveryProblem
 from ..solvers import QP, QPSolution
 from .base import Inner, SolveContext, Solved
 
-__all__ = ["NetworkSolver", "NETWORK_SOLVER", "AUTO_SOLVER", "AUTO_MIN_EDGES", "solve_network", "certificate",
-           "Certificate", "CERTIFICATE_TOL"]
+__all__ = ["NetworkSolver", "NETWORK_SOLVER", "AUTO_SOLVER", "AUTO_MIN_EDGES", "solve_network", "solve_link_qp",
+           "certificate", "Certificate", "CERTIFICATE_TOL"]
 
 #: The name of the network solver (``--solver network``, ``plan(..., solver="network")``).
 NETWORK_SOLVER = "network"
@@ -152,6 +152,7 @@ class _Net:
     unit: float
     a: np.ndarray | None  # budget row over y (+-1), or None
     b_ineq: float
+    pinned: bool = False  # the budget row an equality a'y = b_ineq (no slack; w of either sign)
 
 
 def _network_of(problem: DeliveryProblem) -> _Net:
@@ -270,15 +271,18 @@ class _Link:
     """The link QP's operators on whole arrays: x = [z; y; s] (s the budget row's slack).
 
     Equality rows: conservation ``unit (in - out) - y = b`` at every row node, and the
-    budget as ``a'y + s = b_ineq`` (s >= 0) when there is one. The hub has no row.
+    budget as ``a'y + s = b_ineq`` (s >= 0) when there is one, or as ``a'y = b_ineq``
+    without a slack when it is pinned (``N.pinned``: the gamma = 0 tie-break's face, where
+    sum y stays at its minimum). The hub has no row.
     """
 
     def __init__(self, N: _Net) -> None:
         self.N = N
         nr, ne, ny = N.nr, N.ne, N.yrow.size
         self.has_w = N.a is not None
+        self.pinned = self.has_w and N.pinned
         self.ne, self.ny, self.nr = ne, ny, nr
-        self.n = ne + ny + (1 if self.has_w else 0)
+        self.n = ne + ny + (1 if (self.has_w and not self.pinned) else 0)
         self.m = nr + (1 if self.has_w else 0)
         self.tr = np.where(N.tr >= 0, N.tr, nr)  # the hub as index nr (price 0)
         self.inner = np.flatnonzero(N.tr >= 0)
@@ -299,9 +303,10 @@ class _Link:
         c = [cols, cols[self.inner], ne + np.arange(ny)]
         v = [np.full(ne, N.unit), np.full(self.inner.size, -N.unit), -np.ones(ny)]
         if self.has_w:
-            r += [np.full(ny + 1, nr)]
-            c += [np.append(ne + np.arange(ny), self.n - 1)]
-            v += [np.append(N.a, 1.0)]
+            slack = 0 if self.pinned else 1
+            r += [np.full(ny + slack, nr)]
+            c += [np.append(ne + np.arange(ny), [self.n - 1] * slack)]
+            v += [np.append(N.a, [1.0] * slack)]
         A = sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))), shape=(self.m, self.n))
         self._A, self._AT = A, A.T.tocsr()
 
@@ -342,7 +347,7 @@ class _Link:
         diag[:nr] += np.bincount(N.yrow, weights=wy, minlength=nr)
         vals = [-we[self.inner], diag]
         if self.has_w:
-            diag[nr] += _dot(N.a ** 2, wy) + dinv[-1]
+            diag[nr] += _dot(N.a ** 2, wy) + (0.0 if self.pinned else dinv[-1])
             vals.append(-N.a * wy)
         slot, indices, indptr, nnz = self.pattern()
         data = np.bincount(slot, weights=np.concatenate(vals), minlength=nnz)
@@ -612,6 +617,17 @@ def _point(L: _Link, pi: np.ndarray, w: float, state: np.ndarray):
     return u, z, y
 
 
+def _duals(L: _Link, pi: np.ndarray, w: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """The QP's ``(dual_eq, dual_ineq)`` of prices pi and the budget's multiplier w: ``-pi`` on
+    the conservation rows, w on the budget row (an inequality, or the last equality row
+    when it is pinned)."""
+    if not L.has_w:
+        return -pi, None
+    if L.pinned:
+        return np.append(-pi, w), None
+    return -pi, np.array([w])
+
+
 def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool, w: float, tol: float,
             pi0: np.ndarray | None = None, verbose: bool = False, give_up: bool = True):
     """Primal-dual active-set steps from a guess of the optimal face until the certificate passes.
@@ -645,7 +661,7 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
         if out is None:
             break
         pi, w_f, und = out
-        w_c = max(w_f, 0.0) if has_w else 0.0
+        w_c = (w_f if L.pinned else max(w_f, 0.0)) if has_w else 0.0
         for attempt in (0, 1):
             if attempt and (grounded or not und.any() or cert.relative[0] > GROUND_BELOW):
                 # (priced by road only where the face's flows nearly pass: then the prices
@@ -656,7 +672,7 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
                 pi = _ground(L, pi, ~und)
             u, z, y = _point(L, pi, w_f, state)
             y_c = np.clip(y, 0.0, N.cap)
-            cert = certificate(qp, np.concatenate([z, y_c]), -pi, np.array([w_c]) if has_w else None, tol=tol)
+            cert = certificate(qp, np.concatenate([z, y_c]), *_duals(L, pi, w_c), tol=tol)
             if verbose:
                 print(f"  polish {k}{' (ground)' if attempt else ''}: {cert.relative}")
             if best is None or max(cert.relative) < max(best[0].relative):
@@ -680,7 +696,7 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
         new[(state == 0) & (r < 0.0)] = 1
         new[(state == 2) & (r > 0.0)] = 1
         new_binding = binding
-        if has_w:
+        if has_w and not L.pinned:
             if binding and w_f < 0.0:
                 new_binding = False
             elif not binding and s * float(y_c.sum()) > N.b_ineq + 1e-12 * (1.0 + abs(N.b_ineq)):
@@ -761,7 +777,7 @@ def _face_of_interior(L: _Link, st: _IPState):
     act = x[:ne] > FACE_RATIO * zl[:ne]
     y, zly, zuy = x[ne:ne + ny], zl[ne:ne + ny], zu[ne:ne + ny]
     state = np.where(y < zly, 0, np.where(N.cap - y < zuy, 2, 1)).astype(np.int8)
-    binding = bool(L.has_w and x[-1] < zl[-1])
+    binding = bool(L.pinned or (L.has_w and x[-1] < zl[-1]))
     w = -float(st.lam[N.nr]) if L.has_w else 0.0
     return act, state, binding, w
 
@@ -806,42 +822,150 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
             how.append(f"polish from the neighbour's face: {best[5]} steps")
     ipm_iters = 0
     if best is None or not best[0].ok:
-        if L.n == 0:
-            z = np.zeros(0)
-            cert = certificate(qp, z, np.zeros(qp.n_eq), np.zeros(qp.n_ineq) if qp.n_ineq else None, tol=tol)
-            best = (cert, np.zeros(N.nr), 0.0, z, z, 0)
-        else:
-            tried = []
+        best, ipm_iters, what = _cold(L, qp, best, tol, verbose)
+        how += what
+    return _solution(L, qp, best, ipm_iters, how, setup, time.perf_counter() - t0 - setup, tol)
 
-            def polish(st: _IPState):
-                act, state, binding, w = _face_of_interior(L, st)
-                out = _polish(L, qp, act, state, binding, w, tol, st.lam[:N.nr].copy(), verbose)
-                if out is not None:
-                    tried.append(out)
-                return out if (out is not None and out[0].ok) else None
 
-            _, ipm_iters, found = _interior_point(L, polish, tol, verbose=verbose, reduced_cost_start=True)
-            cands = ([found] if found is not None else []) + tried + ([best] if best is not None else [])
-            if cands:
-                best = min(cands, key=lambda c: (not c[0].ok, max(c[0].relative)))
-                how.append(f"interior point: {ipm_iters} iterations, polish: {sum(c[5] for c in tried)} steps")
+def _cold(L: _Link, qp: QP, best, tol: float, verbose: bool):
+    """The interior point from its start, with the exact polish tried on the way (a cold solve).
+
+    ``best`` is a polished point found before (a neighbour's face) or None. Returns (the
+    certified or else best polished point or None, interior-point iterations, what was done).
+    """
+    N = L.N
+    if L.n == 0:
+        z = np.zeros(0)
+        cert = certificate(qp, z, np.zeros(qp.n_eq), np.zeros(qp.n_ineq) if qp.n_ineq else None, tol=tol)
+        return (cert, np.zeros(N.nr), 0.0, z, z, 0), 0, []
+    tried = []
+
+    def polish(st: _IPState):
+        act, state, binding, w = _face_of_interior(L, st)
+        out = _polish(L, qp, act, state, binding, w, tol, st.lam[:N.nr].copy(), verbose)
+        if out is not None:
+            tried.append(out)
+        return out if (out is not None and out[0].ok) else None
+
+    _, ipm_iters, found = _interior_point(L, polish, tol, verbose=verbose, reduced_cost_start=True)
+    cands = ([found] if found is not None else []) + tried + ([best] if best is not None else [])
+    if not cands:
+        return best, ipm_iters, []
+    best = min(cands, key=lambda c: (not c[0].ok, max(c[0].relative)))
+    return best, ipm_iters, [f"interior point: {ipm_iters} iterations, polish: {sum(c[5] for c in tried)} steps"]
+
+
+def _solution(L: _Link, qp: QP, best, ipm_iters: int, how: list[str], setup: float, solve_s: float,
+              tol: float) -> QPSolution:
+    """The QPSolution of a polished point ``best`` (or of the failure, if None) of ``qp``."""
+    N = L.N
     if best is None:
         # nothing certified and no polished point: report the failure with the empty duals
         z = np.zeros(qp.n)
         cert = certificate(qp, z, np.zeros(qp.n_eq), np.zeros(qp.n_ineq) if qp.n_ineq else None, tol=tol)
         best = (cert, np.zeros(N.nr), 0.0, z[:N.ne], z[N.ne:], 0)
     cert, pi, w, z, y, steps = best
-    solve_s = time.perf_counter() - t0 - setup
-    has_w = L.has_w
+    dual_eq, dual_ineq = _duals(L, pi, w)
     return QPSolution(solver=NETWORK_SOLVER, status="optimal" if cert.ok else "inaccurate",
                       z=np.concatenate([z, y]), objective=cert.objective,
                       primal_residual=cert.primal_residual, dual_residual=cert.dual_residual,
                       duality_gap=cert.duality_gap, iterations=ipm_iters + steps, setup_seconds=setup,
-                      solve_seconds=solve_s, dual_eq=-pi, dual_ineq=np.array([w]) if has_w else None,
+                      solve_seconds=solve_s, dual_eq=dual_eq, dual_ineq=dual_ineq,
                       dual_bounds=cert.dual_bounds,
                       backend_status=f"certificate {'passed' if cert.ok else 'failed'} "
                                      f"(relative {cert.relative[0]:.1e}, {cert.relative[1]:.1e}, "
                                      f"{cert.relative[2]:.1e}); " + "; ".join(how))
+
+
+def solve_link_qp(qp: QP, ne: int, unit: float, n_conservation: int, *, what: str = "a link QP",
+                  tol: float = CERTIFICATE_TOL, verbose: bool = False) -> QPSolution | None:
+    """Solve a one-hub link-form QP given as a QP alone (no problem), by the network solver.
+
+    The QP of a face of the link form, say (:func:`~bimodal.solvers.restrict_qp` of a link
+    QP: the gamma = 0 tie-break's): its network is read from its rows
+    (:func:`_network_of_qp`), then solved cold as :func:`solve_network` solves a problem
+    (the interior point, the exact polish), and certified against ``qp`` itself.
+
+    Parameters
+    ----------
+    qp
+        ``z = [edge flows / unit; arrivals]``; equality rows: ``n_conservation`` conservation
+        rows ``unit (in - out) - y = b`` (each edge column +unit at its head's row, -unit at
+        its tail's unless the tail is the hub, which has no row; each arrival -1 in one
+        row), then at most one pinned budget row ``a'y = b`` (``a = +-1``); at most one
+        inequality row, the budget ``a'y <= b``, and not with a pinned one. P diagonal, > 0
+        on the edges and 0 on the arrivals; bounds ``0 <= z``, ``y <= cap`` finite.
+    ne
+        The number of edge columns (the first ones).
+    unit
+        The edge columns' unit.
+    n_conservation
+        The number of conservation rows (the first equality rows).
+    what
+        What is solved, for ``backend_status``.
+    tol
+        The relative tolerance of the certificate (:data:`CERTIFICATE_TOL`).
+    verbose
+        Print the iterations.
+
+    Returns
+    -------
+    QPSolution or None
+        As :func:`solve_network`'s (``dual_eq`` ends with the pinned budget's multiplier
+        when there is one); None if ``qp`` is not of that form.
+    """
+    t0 = time.perf_counter()
+    N = _network_of_qp(qp, ne, unit, n_conservation)
+    if N is None:
+        return None
+    L = _Link(N)
+    setup = time.perf_counter() - t0
+    best, ipm_iters, how = _cold(L, qp, None, tol, verbose)
+    return _solution(L, qp, best, ipm_iters, [what] + how, setup, time.perf_counter() - t0 - setup, tol)
+
+
+def _network_of_qp(qp: QP, ne: int, unit: float, n_conservation: int) -> _Net | None:
+    """The network of a one-hub link QP from its rows and columns (see :func:`solve_link_qp`), or
+    None where the QP is not of that form."""
+    nc, ny = n_conservation, qp.n - ne
+    n_budget = qp.n_eq - nc + qp.n_ineq
+    if (ne < 0 or ny < 0 or nc < 0 or nc > qp.n_eq or n_budget > 1 or qp.has_cones
+            or np.any(qp.lb_full != 0.0) or np.any(np.isfinite(qp.ub_full[:ne])) or not np.all(np.isfinite(qp.ub_full[ne:]))):
+        return None
+    P = qp.P.tocoo()
+    d = qp.P.diagonal()
+    if np.any((P.row != P.col) & (P.data != 0.0)) or np.any(d[:ne] <= 0.0) or np.any(d[ne:] != 0.0):
+        return None
+    C = qp.A_eq[:nc].tocoo() if nc else sp.coo_matrix((0, qp.n))
+    C.sum_duplicates()
+    C.eliminate_zeros()
+    col, row, val = C.col, C.row, C.data
+    e, y = col < ne, col >= ne
+    head, tail = e & (val == unit), e & (val == -unit)
+    hr = np.full(ne, -1, dtype=np.int64)
+    tr = np.full(ne, -1, dtype=np.int64)
+    hr[col[head]] = row[head]
+    tr[col[tail]] = row[tail]
+    yrow = np.full(ny, -1, dtype=np.int64)
+    yrow[col[y] - ne] = row[y]
+    ok = (np.all(head | tail | y) and np.all(val[y] == -1.0)
+          and np.array_equal(np.bincount(col[head], minlength=ne), np.ones(ne, dtype=np.int64))
+          and np.all(np.bincount(col[tail], minlength=ne) <= 1)
+          and np.array_equal(np.bincount(col[y] - ne, minlength=ny), np.ones(ny, dtype=np.int64))
+          and np.all(np.bincount(yrow, minlength=nc) <= 1))  # (at most one arrival per row)
+    if not ok:
+        return None
+    a, b_w, pinned = None, 0.0, False
+    if n_budget:
+        pinned = qp.n_eq > nc
+        B, rhs = (qp.A_eq[nc:], qp.b_eq[nc:]) if pinned else (qp.A_ineq, qp.b_ineq)
+        row_b = np.asarray(B.toarray()).ravel()
+        a, b_w = row_b[ne:], float(rhs[0])
+        if np.any(row_b[:ne] != 0.0) or not (np.all(a == 1.0) or np.all(a == -1.0)):
+            return None
+    return _Net(ne=ne, nr=nc, tr=tr, hr=hr, p=d[:ne].copy(), qe=np.asarray(qp.q[:ne]), yrow=yrow,
+                qy=np.asarray(qp.q[ne:]), cap=np.asarray(qp.ub_full[ne:]), b=np.asarray(qp.b_eq[:nc]) if nc else np.zeros(0),
+                unit=float(unit), a=a, b_ineq=b_w, pinned=pinned)
 
 
 # --------------------------------------------------------------------------------------
