@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from bimodal import fileio
+from bimodal._processes import pid_alive
 from bimodal.errors import BimodalError, InputError
 from bimodal.fileio import (
     atomic_directory,
@@ -277,7 +278,7 @@ def test_killed_writer_leaves_debris_that_the_next_run_removes(tmp_path):
         child.wait()
     assert staging.is_dir() and not out.exists()  # SIGKILL: nothing could clean up
     deadline = time.monotonic() + 10
-    while fileio._pid_alive(child.pid) and time.monotonic() < deadline:
+    while pid_alive(child.pid) and time.monotonic() < deadline:
         time.sleep(0.05)
     _write_folder(out, {"a.txt": "x"})
     assert _siblings(tmp_path) == ["out"]

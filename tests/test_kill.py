@@ -389,13 +389,13 @@ def test_calibrate_on_a_users_scheduler_killed_leaves_nothing_of_ours(tmp_path):
 # ------------------------------------------------------------------------------ workers die with their parent
 _ORPHAN = r"""
 import multiprocessing as mp, os, sys, time
-from bimodal.calibration import sweep
+from bimodal import _processes
 
 def child(how, parent, ready):
     if how == "watchdog":
-        sweep._start_parent_watchdog(parent, 0.1)
+        _processes.start_parent_watchdog(parent, 0.1)
     else:
-        assert sweep._set_parent_death_signal()
+        assert _processes.set_parent_death_signal()
     open(ready, "w").close()
     time.sleep(60)
 

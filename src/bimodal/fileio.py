@@ -43,6 +43,7 @@ import sys
 from pathlib import Path
 from typing import Iterator
 
+from ._processes import pid_alive
 from .errors import BimodalError, InputError
 
 __all__ = [
@@ -295,19 +296,6 @@ def _debris_pattern(target: Path) -> re.Pattern[str]:
     return re.compile(rf"\.{re.escape(target.name)}\.({'|'.join(_DEBRIS_KINDS)})-(\d+)-[0-9a-f]{{8}}")
 
 
-def _pid_alive(pid: int) -> bool:
-    """Whether process ``pid`` runs on this machine (True when that cannot be told)."""
-    if pid <= 0 or sys.platform == "win32":  # os.kill(pid, 0) is no probe on Windows
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:  # PermissionError: it runs, as another user
-        return True
-    return True
-
-
 def _remove_debris(target: Path) -> None:
     """Remove temporary, staging and moved-aside entries of ``target`` left by dead processes.
 
@@ -324,7 +312,7 @@ def _remove_debris(target: Path) -> None:
     target_exists = os.path.lexists(target)
     for name in names:
         m = pattern.fullmatch(name)
-        if m is None or _pid_alive(int(m.group(2))):
+        if m is None or pid_alive(int(m.group(2))):
             continue
         if m.group(1) == "old" and not target_exists:
             continue

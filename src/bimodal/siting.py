@@ -56,7 +56,6 @@ import json
 import math
 import multiprocessing as mp
 import os
-import signal
 import sys
 import threading
 import time
@@ -69,6 +68,7 @@ from typing import Any, Iterable, Iterator, Sequence
 import numpy as np
 
 from ._dask import connect as connect_dask
+from ._processes import die_with_parent, stop_pool
 from .errors import BimodalError, InfeasibleError, InputError, SolverError
 from .fileio import atomic_write_text, check_writable_dir
 from .latency import LatencyKind, LatencyModel
@@ -495,11 +495,7 @@ _WORKER: dict[str, Any] = {}
 
 def _init_worker(setup: _Setup, cache: _Cache | None, parent_pid: int) -> None:
     """Pool initializer: keep the set-up, ignore Ctrl-C (the parent stops us), die with the parent."""
-    try:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except (ValueError, OSError):
-        pass
-    _die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     _WORKER["setup"], _WORKER["cache"] = setup, cache
 
 
@@ -510,28 +506,6 @@ def _worker_chunk(chunk: Sequence[tuple[int, ...]]) -> list[dict]:
 def _dask_chunk(setup: _Setup, chunk: Sequence[tuple[int, ...]]) -> list[dict]:
     # Dask workers may not share our disk: they return the records and we store them
     return _evaluate_chunk(setup, chunk, None)
-
-
-def _die_with_parent(parent_pid: int, poll_s: float = 1.0) -> None:
-    """End this process when ``parent_pid`` ends: SIGKILL from the kernel on Linux, and a
-    daemon thread that polls the parent's pid everywhere."""
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent_pid:
-        os._exit(1)
-
-    def watch() -> None:
-        while True:
-            time.sleep(poll_s)
-            if os.getppid() != parent_pid:
-                os._exit(1)
-
-    threading.Thread(target=watch, name="bimodal-siting-watchdog", daemon=True).start()
 
 
 # ------------------------------------------------------------------------------ running sets
@@ -637,33 +611,13 @@ class _Runner:
     def close(self, *, failed: bool = False) -> None:
         if self._pool is not None:
             if failed:
-                _stop_pool(self._pool)
+                stop_pool(self._pool)
             else:
                 self._pool.shutdown(wait=True)
             self._pool = None
         if self._client is not None and self._own_client:
             self._client.close()
         self._client = None
-
-
-def _stop_pool(pool: ProcessPoolExecutor, grace_s: float = 5.0) -> None:
-    """Shut ``pool`` down now: cancel what is queued, terminate (then kill) the workers."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in procs:
-        try:
-            p.terminate()
-        except (OSError, ValueError, AttributeError):
-            pass
-    deadline = time.monotonic() + grace_s
-    for p in procs:
-        try:
-            p.join(max(0.0, deadline - time.monotonic()))
-            if p.is_alive():
-                p.kill()
-                p.join(1.0)
-        except (OSError, ValueError, AssertionError, AttributeError):
-            pass
 
 
 class _Bar:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bimodal._processes import pid_alive
 from bimodal.calibration import calibrate
 from bimodal.calibration.road import ROADS, SimSettings, _simulate, default_setup, draw_schedule, run_point
 from bimodal.errors import InputError
@@ -286,7 +287,7 @@ def test_an_interrupted_sweep_stops_its_workers_at_once(tmp_path):
     assert waited < 5.0, waited  # not the points' time: nothing waited for them to finish
     assert not list((tmp_path / "points").rglob("*.json"))
     # the terminated workers could not remove their route files: the next sweep does
-    stale = [d for d in road_mod._scratch_base().glob("bimodal-sumo-*") if not road_mod._pid_alive(int(d.name[13:]))]
+    stale = [d for d in road_mod._scratch_base().glob("bimodal-sumo-*") if not pid_alive(int(d.name[13:]))]
     road_mod.remove_stale_temporaries()
     assert not any(d.exists() for d in stale)
 

@@ -49,7 +49,6 @@ import os
 import re
 import secrets
 import shutil
-import sys
 import tempfile
 import threading
 import time
@@ -59,6 +58,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .._processes import pid_alive
 from ..errors import InputError, SumoError
 from ..fileio import atomic_write_text
 
@@ -373,26 +373,6 @@ _BUILD_DIR = re.compile(r"\.build-(\d+)-[0-9a-f]{8}")
 _SCRATCH_DIR = re.compile(r"bimodal-sumo-(\d+)")
 
 
-def _pid_alive(pid: int) -> bool:
-    """Whether process ``pid`` runs on this machine (True when that cannot be told).
-
-    A zombie (ended, not yet reaped by its parent) does not run.
-    """
-    if pid <= 0 or sys.platform == "win32":
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:  # it runs, as another user
-        return True
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:  # no /proc (macOS), or it has just ended
-        return True
-    return stat[stat.rindex(")") + 2:][:1] not in ("Z", "X")
-
-
 def _remove_dead_entries(folder: Path, pattern: re.Pattern[str]) -> None:
     """Remove the entries of ``folder`` named by ``pattern`` (group 1: a pid) whose process is gone."""
     try:
@@ -402,7 +382,7 @@ def _remove_dead_entries(folder: Path, pattern: re.Pattern[str]) -> None:
     me = os.getpid()
     for name in names:
         m = pattern.fullmatch(name)
-        if m is None or int(m.group(1)) == me or _pid_alive(int(m.group(1))):
+        if m is None or int(m.group(1)) == me or pid_alive(int(m.group(1))):
             continue
         p = folder / name
         if p.is_dir() and not p.is_symlink():

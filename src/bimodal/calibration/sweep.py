@@ -24,10 +24,6 @@ import math
 import multiprocessing as mp
 import os
 import re
-import signal
-import sys
-import threading
-import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -37,9 +33,10 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from .._dask import client_for
+from .._processes import die_with_parent, stop_pool
 from ..errors import CalibrationCacheError, InputError, SumoError
 from ..fileio import atomic_write_text
-from .road import ROADS, ClassSetup, _pid_alive, _remove_dead_entries, build_net, record_is_valid, remove_stale_temporaries, run_point
+from .road import ROADS, ClassSetup, _remove_dead_entries, build_net, record_is_valid, remove_stale_temporaries, run_point
 
 __all__ = [
     "GRIDS",
@@ -334,7 +331,7 @@ def _run_pool(setups, todo, cache_root, hashes, workers, done) -> None:
     # spawn: the parent never touches libsumo, and each child gets its own singleton
     ctx = mp.get_context("spawn")
     by_future = {}
-    pool = ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_die_with_parent,
+    pool = ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=die_with_parent,
                                initargs=(os.getpid(),))
     try:
         it = iter(todo)
@@ -359,82 +356,9 @@ def _run_pool(setups, todo, cache_root, hashes, workers, done) -> None:
                 if nxt is not None:
                     by_future[pool.submit(_run_one, setups[nxt.road], nxt, cache_root, hashes[nxt.road])] = nxt
     except BaseException:
-        _stop_pool(pool)
+        stop_pool(pool)
         raise
     pool.shutdown(wait=True)
-
-
-def _stop_pool(pool: ProcessPoolExecutor, grace_s: float = 5.0) -> None:
-    """Shut ``pool`` down now: cancel what is queued and terminate the running workers.
-
-    ``shutdown(wait=False)`` alone leaves the workers to finish their points, and the
-    interpreter waits for them at exit; an interrupted sweep stops at once instead (the
-    points they were running are not cached and run again on resume).
-    """
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        try:
-            proc.terminate()
-        except (OSError, ValueError, AttributeError):
-            pass
-    deadline = time.monotonic() + grace_s
-    for proc in procs:
-        try:
-            proc.join(max(0.0, deadline - time.monotonic()))
-            if proc.is_alive():
-                proc.kill()
-                proc.join(1.0)
-        except (OSError, ValueError, AssertionError, AttributeError):
-            pass
-
-
-# ---------------------------------------------------------------------- workers die with us
-_PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent(parent_pid: int, poll_s: float = 1.0) -> None:
-    """Pool initializer: end this worker process when ``parent_pid`` (its parent) ends.
-
-    Linux sends the worker SIGKILL when its parent dies (``prctl(PR_SET_PDEATHSIG)``);
-    everywhere, a daemon thread polls the parent process id and exits the worker once it
-    has changed (the worker was reparented), the fallback where prctl is missing. Ctrl-C
-    is ignored here: the parent handles it and terminates its workers.
-    """
-    try:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except (ValueError, OSError):  # not the main thread: leave it
-        pass
-    _set_parent_death_signal()
-    if os.getppid() != parent_pid:  # the parent died before the death signal was set
-        os._exit(1)
-    _start_parent_watchdog(parent_pid, poll_s)
-
-
-def _set_parent_death_signal() -> bool:
-    """``prctl(PR_SET_PDEATHSIG, SIGKILL)`` on Linux; False where it is not available."""
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
-    except (OSError, AttributeError):
-        return False
-
-
-def _start_parent_watchdog(parent_pid: int, poll_s: float) -> threading.Thread:
-    """A daemon thread that exits this process (``os._exit``) once its parent is not ``parent_pid``."""
-    def watch() -> None:
-        while True:
-            time.sleep(poll_s)
-            if os.getppid() != parent_pid or not _pid_alive(parent_pid):
-                os._exit(1)
-
-    t = threading.Thread(target=watch, name="bimodal-parent-watchdog", daemon=True)
-    t.start()
-    return t
 
 
 def _run_dask(setups, todo, cache, cache_root, hashes, scheduler, done) -> None:

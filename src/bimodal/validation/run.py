@@ -50,9 +50,10 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from .._dask import client_for
+from .._processes import die_with_parent, stop_pool
 from ..calibration.road import (CAR, TRUCK, VehicleType, _scratch_dir, _sim_api, _SIM_LOCK, _remove_dead_entries,
                                 remove_stale_temporaries, sumo_binary, sumo_version)
-from ..calibration.sweep import _RECORD_TMP, _die_with_parent, _stop_pool
+from ..calibration.sweep import _RECORD_TMP
 from ..errors import InputError, SumoError, ValidationCacheError
 from ..fileio import atomic_write_text
 from .demand import draw_departures, draw_truck_stops
@@ -538,7 +539,7 @@ def run_seeds(tasks: Sequence[Task], cache: SeedCache | None, workers: int = 2, 
 def _run_pool(todo, cache_root, workers, done) -> None:
     ctx = mp.get_context("spawn")  # each child its own libsumo; the parent may have one too
     pool = ProcessPoolExecutor(max_workers=int(min(workers, len(todo))), mp_context=ctx,
-                               initializer=_die_with_parent, initargs=(os.getpid(),))
+                               initializer=die_with_parent, initargs=(os.getpid(),))
     try:
         futs = {pool.submit(_run_task, t.setup, t.seed, cache_root, h): (t, h) for t, h in todo}
         pending = set(futs)
@@ -553,7 +554,7 @@ def _run_pool(todo, cache_root, workers, done) -> None:
                                     "(killed, or SUMO crashed); finished seeds are cached: rerun to resume") from err
                 done(t, h, rec)
     except BaseException:
-        _stop_pool(pool)
+        stop_pool(pool)
         raise
     pool.shutdown(wait=True)
 
