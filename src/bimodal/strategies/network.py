@@ -33,7 +33,10 @@ duals alone, like :meth:`~bimodal.solvers.QP.dual_residual`: the stationarity re
 with the bound multipliers of the right sign, the primal residual and the duality gap.
 Everything runs on whole arrays (no Python loop per edge or node).
 
-gamma = 0 is linear and is solved exactly by :mod:`.exact_societal`, which applies first.
+gamma = 0 is linear and is solved exactly by :mod:`.exact_societal`, which applies first;
+its tie-break on the optimal face (least parcel latency over the tight edges, a link QP
+without a problem of its own) comes back here: :func:`solve_link_qp` reads the network
+from the QP's rows, a pinned budget row (sum y at its minimum) an equality.
 Several hubs in the link form (:class:`~bimodal.layouts.hubs.HubLinkLayout`: SPEC section
 8's super-source, drone edges, payload, fleet and budget rows) are solved by the same
 interior point on their own normal matrix (:class:`_HubLink`, the limit rows as bordering
