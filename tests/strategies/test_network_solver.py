@@ -530,7 +530,6 @@ def test_a_pinned_budget_row_is_an_equality_with_a_multiplier_of_either_sign():
 
 
 def test_a_qp_not_of_the_link_form_is_not_read():
-    from bimodal.solvers import QP
     from bimodal.strategies.network import _network_of_qp, solve_link_qp
 
     prob = build_problem(load_scenario("sioux-falls"), default_latency_model().with_latency("paper").with_fit_domain("extrapolate"),

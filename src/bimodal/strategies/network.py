@@ -639,8 +639,9 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
     arrivals point to: edges with ``u >= 0`` active (derivative one at the kink, so that
     a node priced by its cheapest road is tied to the network), arrivals freed where their
     reduced cost has the wrong sign, clipped where they leave [0, cap], the budget binding
-    while its multiplier is positive. Returns (certificate, pi, w, z, y, steps) of the
-    first certified point, or the best one. Nodes a face leaves undetermined keep their
+    while its multiplier is positive (a pinned one always, its multiplier of either sign).
+    Returns (certificate, pi, w, z, y, steps) of the first certified point, or the best
+    one. Nodes a face leaves undetermined keep their
     price from the step before (from ``pi0`` at first: the interior point's); if the
     certificate fails there with the face's flows nearly passing (relative primal
     residual below :data:`GROUND_BELOW`), they are priced by road
@@ -933,7 +934,8 @@ def _network_of_qp(qp: QP, ne: int, unit: float, n_conservation: int) -> _Net | 
     nc, ny = n_conservation, qp.n - ne
     n_budget = qp.n_eq - nc + qp.n_ineq
     if (ne < 0 or ny < 0 or nc < 0 or nc > qp.n_eq or n_budget > 1 or qp.has_cones
-            or np.any(qp.lb_full != 0.0) or np.any(np.isfinite(qp.ub_full[:ne])) or not np.all(np.isfinite(qp.ub_full[ne:]))):
+            or np.any(qp.lb_full != 0.0) or np.any(np.isfinite(qp.ub_full[:ne]))
+            or not np.all(np.isfinite(qp.ub_full[ne:]))):
         return None
     P = qp.P.tocoo()
     d = qp.P.diagonal()
@@ -964,11 +966,11 @@ def _network_of_qp(qp: QP, ne: int, unit: float, n_conservation: int) -> _Net | 
         B, rhs = (qp.A_eq[nc:], qp.b_eq[nc:]) if pinned else (qp.A_ineq, qp.b_ineq)
         row_b = np.asarray(B.toarray()).ravel()
         a, b_w = row_b[ne:], float(rhs[0])
-        if np.any(row_b[:ne] != 0.0) or not (np.all(a == 1.0) or np.all(a == -1.0)):
+        if a.size == 0 or np.any(row_b[:ne] != 0.0) or not (np.all(a == 1.0) or np.all(a == -1.0)):
             return None
     return _Net(ne=ne, nr=nc, tr=tr, hr=hr, p=d[:ne].copy(), qe=np.asarray(qp.q[:ne]), yrow=yrow,
-                qy=np.asarray(qp.q[ne:]), cap=np.asarray(qp.ub_full[ne:]), b=np.asarray(qp.b_eq[:nc]) if nc else np.zeros(0),
-                unit=float(unit), a=a, b_ineq=b_w, pinned=pinned)
+                qy=np.asarray(qp.q[ne:]), cap=np.asarray(qp.ub_full[ne:]),
+                b=np.asarray(qp.b_eq[:nc]) if nc else np.zeros(0), unit=float(unit), a=a, b_ineq=b_w, pinned=pinned)
 
 
 # --------------------------------------------------------------------------------------
