@@ -120,9 +120,8 @@ def _budget_row(problem: "DeliveryProblem") -> tuple[int | None, float]:
             return None, 0.0
         # MAX: sum y <= (C0 - cD D) / coef; MIN: -sum y <= -(C0 - cD D) / coef
         return 0, (1.0 / coef) if lay.budget is BudgetRow.MAX_TRUCKS else (-1.0 / coef)
-    n_layout_rows = problem.qp.n_ineq - (problem.truck_bounds.n_rows if problem.truck_bounds is not None else 0)
-    if isinstance(lay, (PathLayout, HopLayout)) and n_layout_rows:
-        return n_layout_rows - 1, 1.0  # the layout's last row: coef * sum y <= C0 - cD D
+    if isinstance(lay, (PathLayout, HopLayout)) and lay.budget_row is not None:
+        return lay.budget_row, 1.0  # coef * sum y <= C0 - cD D
     return None, 0.0
 
 

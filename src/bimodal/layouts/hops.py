@@ -52,6 +52,9 @@ class HopLayout(Layout):
         The node v and hop k >= 1 of each arrival variable.
     n_paths_pk
         |P_K|, the size of the path set this QP stands for.
+    budget_row
+        The budget's row among the layout's inequality rows (None without drones); rows a
+        problem adds follow the layout's.
     """
 
     formulation: ClassVar[str] = "path"
@@ -63,6 +66,7 @@ class HopLayout(Layout):
     arrival_node: np.ndarray
     arrival_layer: np.ndarray
     n_paths_pk: int
+    budget_row: int | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -157,7 +161,8 @@ def build_hop_layout(
     b_ineq = np.concatenate(ineq_rhs) if ineq_rows else None
     lb, ub = np.zeros(n_z), np.full(n_z, np.inf)
     layout = HopLayout(x_of_z=x_of_z, y_of_z=y_of_z, y_offset=None, lb=lb, ub=ub, max_edges=K, copy_edge=xe,
-                       copy_layer=xk, arrival_node=yv, arrival_layer=yk, n_paths_pk=int(n_paths))
+                       copy_layer=xk, arrival_node=yv, arrival_layer=yk, n_paths_pk=int(n_paths),
+                       budget_row=A_ineq.shape[0] - 1 if drones else None)
     return layout, QPRows(A_eq=A_eq, b_eq=b_eq, A_ineq=A_ineq, b_ineq=b_ineq)
 
 

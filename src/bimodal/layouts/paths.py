@@ -34,13 +34,19 @@ def used_path_flows(paths: PathSet, f: np.ndarray, x: np.ndarray, tolerance: flo
 
 @dataclass(frozen=True, eq=False)
 class PathLayout(Layout):
-    """Variables with one flow per path of ``paths`` (trucks/h); ``f = f_of_z @ z``."""
+    """Variables with one flow per path of ``paths`` (trucks/h); ``f = f_of_z @ z``.
+
+    ``budget_row`` is the budget's row among the layout's inequality rows (None: no budget
+    row, without drones); rows a problem adds (a cone program's, the fit domain's) follow
+    the layout's, so it is also the row in the problem's ``A_ineq``.
+    """
 
     formulation: ClassVar[str] = "path"
     decomposes: ClassVar[bool] = False
 
     paths: PathSet
     f_of_z: sp.csr_matrix
+    budget_row: int | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -111,4 +117,5 @@ def build_path_layout(paths: PathSet, n_nodes: int, n_edges: int, drones: bool, 
         b_ineq=np.concatenate([b for _, b in ineq]) if ineq else None,
     )
     cls = LiftedPathLayout if lifted else ExplicitPathLayout
-    return cls(x_of_z=x_of_z, y_of_z=y_of_z, y_offset=None, lb=lb, ub=ub, paths=paths, f_of_z=f_of_z), rows
+    return cls(x_of_z=x_of_z, y_of_z=y_of_z, y_offset=None, lb=lb, ub=ub, paths=paths, f_of_z=f_of_z,
+               budget_row=rows.A_ineq.shape[0] - 1 if drones else None), rows
