@@ -255,7 +255,8 @@ def test_problems_of_one_scenario_share_its_path_set_and_link_layout():
     a = build_problem(sc, model, gamma=0.2)
     b = build_problem(sc, model, gamma=0.7)
     assert b.paths is a.paths and b.layout is a.layout  # enumerated and laid out once
-    assert b.qp.A_eq is not a.qp.A_eq  # each QP has its own copy of the shared rows
+    # the QPs share the rows, frozen: nothing can write into them
+    assert b.qp.A_eq is a.qp.A_eq and not a.qp.A_eq.data.flags.writeable
     # other forms and drone settings have their own layouts
     assert build_problem(sc, model, gamma=0.2, formulation="link").layout is not a.layout
     assert build_problem(sc, model, gamma=0.2, drones=False).layout is not a.layout

@@ -485,14 +485,14 @@ def build_problem(
                                          x_unit_veh_h)
     scope = path_scope(scenario, weights, form)
     kind = layout or layout_for(form)
-    _check_feasible(scenario, drones, scope.reachable, scope.how)
+    cheapest = _check_feasible(scenario, drones, scope.reachable, scope.how)
     cap = truck_capacity_trucks_h(scenario)
     coef, rhs = budget_in_trucks(scenario)
     if kind is LinkLayout:
         # (the relaxation of a path form uses the destinations it reaches: still contains it)
         def link() -> tuple[LinkLayout, QPRows]:
             lay, rows = build_link_layout(scenario, drones, scope.reachable, cap, coef, rhs, x_unit_veh_h)
-            freeze(rows.A_eq, rows.b_eq, rows.A_ineq, rows.b_ineq)  # shared: the QP copies them
+            freeze(rows.A_eq, rows.b_eq, rows.A_ineq, rows.b_ineq)  # shared by the problems and their QPs
             return lay, rows
 
         if isinstance(form, (LinkForm, AllPaths)):  # reach from the scenario and the form alone: kept
@@ -517,7 +517,7 @@ def build_problem(
     return _within_fit_domain(DeliveryProblem(
         scenario=scenario, latency_model=latency_model, gamma=g, drones=drones, form=form, layout=lay,
         weights=weights, terms=T, qp=qp, scope=scope,
-        cheapest_budget_usd_h=cheapest_budget_usd_h(scenario, scope.reachable),
+        cheapest_budget_usd_h=cheapest,
         build_seconds=time.perf_counter() - t0, latency=latency,
     ), t0)
 
@@ -791,11 +791,14 @@ def _qp(layout: Layout, rows: QPRows, T: ObjectiveTerms) -> QP:
         # hop layers (one small block per edge)
         P = (X.T @ sp.diags(T.p_x * s) @ X).tocsc()
     q, constant = layout.linear_and_constant(T, s)
-    return QP(P=P, q=np.asarray(q, dtype=float), constant=constant, A_eq=rows.A_eq, b_eq=rows.b_eq,
+    q = np.asarray(q, dtype=float)
+    freeze(P, q)  # (the QP shares frozen data, as it does the layout's rows and bounds)
+    return QP(P=P, q=q, constant=constant, A_eq=rows.A_eq, b_eq=rows.b_eq,
               A_ineq=rows.A_ineq, b_ineq=rows.b_ineq, lb=layout.lb, ub=layout.ub)
 
 
-def _check_feasible(scenario: Scenario, drones: bool, reachable: np.ndarray, how: str) -> None:
+def _check_feasible(scenario: Scenario, drones: bool, reachable: np.ndarray, how: str) -> float:
+    """Refuse a plan no budget or road allows; return :func:`cheapest_budget_usd_h`."""
     d = scenario.demand_parcels_h
     ids = scenario.network.node_ids
     unreachable = np.flatnonzero((d > 0) & ~reachable)
@@ -809,8 +812,9 @@ def _check_feasible(scenario: Scenario, drones: bool, reachable: np.ndarray, how
             parameter="drones", unreachable_nodes=[int(ids[v]) for v in unreachable],
         )
     m, cT = scenario.parcels_per_truck, scenario.truck_cost_usd_h
+    cheapest = cheapest_budget_usd_h(scenario, reachable)
     if drones:
-        need = cheapest_budget_usd_h(scenario, reachable)
+        need = cheapest
         what = "the cheapest feasible budget"
     else:
         need = float(d.sum() * cT / m)
@@ -822,6 +826,7 @@ def _check_feasible(scenario: Scenario, drones: bool, reachable: np.ndarray, how
             f"(short by ${need - C0:,.2f}/h); raise budget_usd_h to at least {need:,.2f}",
             parameter="budget_usd_h", value=C0, needed=need,
         )
+    return cheapest
 
 
 def plain_link_qp(problem: DeliveryProblem) -> QP:

@@ -29,7 +29,7 @@ from typing import Any, Mapping
 import numpy as np
 import scipy.sparse as sp
 
-from .._sparse import rows_to_csc, triu_csc
+from .._sparse import is_diagonal, rows_to_csc, triu_csc
 from ..errors import InputError, SolverError
 from .qp import FOUND_STATUSES, QP, QPSolution, _readonly
 
@@ -182,7 +182,10 @@ def _triu_pattern(P: sp.csc_matrix, pattern: sp.spmatrix | None) -> sp.csc_matri
     """Upper triangle of P (CSC, sorted), on the union of P's pattern and ``pattern``.
 
     Entries only in ``pattern`` are explicit zeros, reserved for later value updates.
+    A diagonal P (the link form's) is its own upper triangle: P itself.
     """
+    if pattern is None and is_diagonal(P):
+        return P
     U = triu_csc(P)
     if pattern is not None:
         pat = sp.triu(sp.csc_matrix(pattern, dtype=np.float64), format="csc")
@@ -298,17 +301,18 @@ def _make_solution(
     if zz is None:
         objective, primal, dual_res, gap = None, float("inf"), None, None
     else:
-        objective = qp.objective(zz)
-        primal = qp.primal_residual(zz)
         dual_res, gap = reported_dual_residual, reported_gap
+        checked = None
         if duals is not None:
             dual_eq, dual_ineq, dual_bounds = (
                 None if d is None else _readonly(np.array(d, dtype=np.float64)) for d in duals
             )
             # (a cone program's stationarity has its cone duals too: the backend's residual stands)
             if qp.soc is None and all(d is None or np.isfinite(d).all() for d in (dual_eq, dual_ineq, dual_bounds)):
-                dual_res = qp.dual_residual(zz, dual_eq, dual_ineq, dual_bounds)
-                gap = qp.duality_gap(zz, dual_eq, dual_ineq, dual_bounds)
+                checked = (dual_eq, dual_ineq, dual_bounds)
+        objective, primal, dual_mine, gap_mine = qp._measures(zz, checked)
+        if checked is not None:
+            dual_res, gap = dual_mine, gap_mine
         _readonly(zz)
     return QPSolution(
         solver=solver,

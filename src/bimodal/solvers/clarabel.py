@@ -49,6 +49,7 @@ class ClarabelSession(Session):
         n = qp.n
         lb, ub, fixed, has_lb, has_ub = _bound_masks(qp)
         self._fixed, self._has_lb, self._has_ub = fixed, has_lb, has_ub
+        self._n_bounds = (int(np.count_nonzero(fixed)), int(np.count_nonzero(has_ub)), int(np.count_nonzero(has_lb)))
         zero_blocks: list = []
         zero_b = []
         if qp.n_eq:
@@ -158,15 +159,13 @@ class ClarabelSession(Session):
             dual_eq = zdual[k : k + qp.n_eq] if qp.n_eq else None
             k += qp.n_eq
             bounds = np.zeros(qp.n)
-            nf = int(self._fixed.sum())
+            nf, nu, nl = self._n_bounds
             bounds[self._fixed] = zdual[k : k + nf]
             k += nf
             dual_ineq = zdual[k : k + qp.n_ineq] if qp.n_ineq else None
             k += qp.n_ineq
-            nu = int(self._has_ub.sum())
             bounds[self._has_ub] += zdual[k : k + nu]
             k += nu
-            nl = int(self._has_lb.sum())
             bounds[self._has_lb] -= zdual[k : k + nl]
             duals = (dual_eq, dual_ineq, bounds)
         return _make_solution(

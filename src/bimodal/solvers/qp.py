@@ -66,12 +66,23 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _read_only(*arrays: np.ndarray) -> bool:
+    """Whether every one of ``arrays`` is a read-only, contiguous numpy array: frozen (the
+    layouts' rows and bounds, a problem's objective), which this package takes as a promise
+    that it does not change, so a QP shares it instead of copying it."""
+    return all(isinstance(a, np.ndarray) and not a.flags.writeable and a.flags.c_contiguous for a in arrays)
+
+
 def _vector(value: Any, name: str, length: int | None, *, allow_inf: bool = False) -> np.ndarray:
-    """A validated read-only 1-D float64 copy of ``value``; raises InputError naming ``name``."""
-    try:
-        a = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError) as err:
-        raise InputError(f"QP.{name}: expected a vector of numbers, got {type(value).__name__}") from err
+    """A validated read-only 1-D float64 copy of ``value`` (``value`` itself if it is one
+    already, read-only); raises InputError naming ``name``."""
+    if _read_only(value) and value.dtype == np.float64 and value.ndim == 1:
+        a = value
+    else:
+        try:
+            a = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise InputError(f"QP.{name}: expected a vector of numbers, got {type(value).__name__}") from err
     if a.ndim > 1:
         raise InputError(f"QP.{name}: expected a 1-D vector, got shape {a.shape}")
     a = a.reshape(-1)
@@ -86,12 +97,16 @@ def _vector(value: Any, name: str, length: int | None, *, allow_inf: bool = Fals
 
 
 def _matrix(value: Any, name: str, fmt: str) -> sp.csc_matrix | sp.csr_matrix:
-    """A float64 sparse copy of ``value`` in format ``fmt`` with sorted, summed indices.
+    """A float64 sparse copy of ``value`` in format ``fmt`` with sorted, summed indices
+    (``value`` itself if it is one already, with read-only arrays: see :func:`_read_only`).
 
     Explicit zeros are kept: they fix a sparsity pattern that later data updates can fill.
     """
     if sp.issparse(value) and value.format == fmt and value.dtype == np.float64:
-        m = value.copy()  # already in shape: skip the conversion's checks
+        if _read_only(value.data, value.indices, value.indptr) and value.has_canonical_format:
+            m = value  # frozen and canonical: shared, as the layouts' rows are by every problem
+        else:
+            m = value.copy()  # already in shape: skip the conversion's checks
     else:
         try:
             m = sp.csc_matrix(value, dtype=np.float64) if fmt == "csc" else sp.csr_matrix(value, dtype=np.float64)
@@ -158,6 +173,9 @@ class QP:
     soc : SOCRows or None
         Second-order cone rows (None: a QP). Only backends whose ``Backend.cones`` is true
         solve a QP that has them; the others refuse it.
+
+    Matrices and vectors are copied, except those already in their stored form with
+    read-only arrays (frozen, as the layouts' rows are): those are shared.
 
     Raises
     ------
@@ -290,10 +308,26 @@ class QP:
             raise InputError(f"z: expected shape ({self.n},), got {z.shape}")
         return z
 
+    def _measures(self, z: np.ndarray, duals: tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None] | None
+                 ) -> tuple[float, float, float | None, float | None]:
+        """``(objective, primal_residual, dual_residual, duality_gap)`` at ``z`` and ``duals``
+        (``(dual_eq, dual_ineq, dual_bounds)``; None: the last two are None), as the four
+        methods compute them, with ``P z`` computed once."""
+        z = self._check_z(z)
+        Pz = self.P @ z
+        cone = 0.0 if self.soc is None else self.soc.violation(z)
+        objective, primal = self._objective(z, Pz), max(*self._residuals(z), cone)
+        if duals is None:
+            return objective, primal, None, None
+        return objective, primal, self._dual_residual(Pz, *duals), self._duality_gap(z, Pz, *duals)
+
     def objective(self, z: np.ndarray) -> float:
         """``1/2 z'Pz + q'z + constant`` at ``z``."""
         z = self._check_z(z)
-        return 0.5 * dot(z, self.P @ z) + dot(self.q, z) + self.constant
+        return self._objective(z, self.P @ z)
+
+    def _objective(self, z: np.ndarray, Pz: np.ndarray) -> float:
+        return 0.5 * dot(z, Pz) + dot(self.q, z) + self.constant
 
     def residuals(self, z: np.ndarray) -> tuple[float, float, float]:
         """Largest violations at ``z``: ``(equality, inequality, bound)``, each >= 0.
@@ -301,7 +335,9 @@ class QP:
         Equality: ``max |A_eq z - b_eq|``; inequality: ``max(A_ineq z - b_ineq)^+``;
         bound: ``max(lb - z, z - ub)^+``. Zero where there are no such constraints.
         """
-        z = self._check_z(z)
+        return self._residuals(self._check_z(z))
+
+    def _residuals(self, z: np.ndarray) -> tuple[float, float, float]:
         eq = float(np.max(np.abs(self.A_eq @ z - self.b_eq), initial=0.0)) if self.n_eq else 0.0
         ineq = float(np.max(self.A_ineq @ z - self.b_ineq, initial=0.0)) if self.n_ineq else 0.0
         bound = 0.0
@@ -313,8 +349,9 @@ class QP:
 
     def primal_residual(self, z: np.ndarray) -> float:
         """Largest constraint, bound or cone violation at ``z``."""
-        cone = 0.0 if self.soc is None else self.soc.violation(self._check_z(z))
-        return max(*self.residuals(z), cone)
+        z = self._check_z(z)
+        cone = 0.0 if self.soc is None else self.soc.violation(z)
+        return max(*self._residuals(z), cone)
 
     def dual_residual(
         self,
@@ -324,7 +361,11 @@ class QP:
         dual_bounds: np.ndarray | None,
     ) -> float:
         """``max |P z + q + A_eq' y + A_ineq' w + s|`` (stationarity of the Lagrangian)."""
-        g = self.P @ z + self.q
+        return self._dual_residual(self.P @ z, dual_eq, dual_ineq, dual_bounds)
+
+    def _dual_residual(self, Pz: np.ndarray, dual_eq: np.ndarray | None, dual_ineq: np.ndarray | None,
+                       dual_bounds: np.ndarray | None) -> float:
+        g = Pz + self.q
         if self.n_eq and dual_eq is not None:
             g = g + transpose_times(self.A_eq, dual_eq)
         if self.n_ineq and dual_ineq is not None:
@@ -345,7 +386,11 @@ class QP:
         Bound multipliers on the side of an infinite bound are ignored (they should be zero
         and are numerical noise in backends that give a free side to a bound row).
         """
-        gap = dot(z, self.P @ z) + dot(self.q, z)
+        return self._duality_gap(z, self.P @ z, dual_eq, dual_ineq, dual_bounds)
+
+    def _duality_gap(self, z: np.ndarray, Pz: np.ndarray, dual_eq: np.ndarray | None, dual_ineq: np.ndarray | None,
+                     dual_bounds: np.ndarray | None) -> float:
+        gap = dot(z, Pz) + dot(self.q, z)
         if self.n_eq and dual_eq is not None:
             gap += dot(self.b_eq, dual_eq)
         if self.n_ineq and dual_ineq is not None:
