@@ -34,9 +34,12 @@ def truck_edges(scenario: Scenario) -> np.ndarray:
     hub = scenario.hub
     usable = net.truck_usable(hub)
     fwd = net.truck_reach(hub)
-    dest = np.flatnonzero((scenario.demand_parcels_h > 0) & fwd)
-    bwd = net.truck_reach(hub, dest, reverse=True)
-    return usable & fwd[net.tail] & bwd[net.head]
+    kept = usable & fwd[net.tail]  # (then the head is reached too, and it is not the hub)
+    has_demand = scenario.demand_parcels_h > 0
+    if np.all(has_demand[net.head[kept]]):  # every such head is a destination itself (no search)
+        return kept
+    bwd = net.truck_reach(hub, np.flatnonzero(has_demand & fwd), reverse=True)
+    return kept & bwd[net.head]
 
 
 def truck_capacity_trucks_h(scenario: Scenario) -> np.ndarray:
