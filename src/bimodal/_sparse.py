@@ -78,32 +78,38 @@ def rows_to_csc(n: int, blocks: list[sp.csr_matrix | tuple[np.ndarray, float]]) 
     ``sign * I`` for those columns (bounds). The same matrix as
     ``sp.vstack(blocks, format="csc")`` with sorted indices.
     """
-    rows, cols, vals = [], [], []
-    r0 = 0
-    for block in blocks:
-        if isinstance(block, tuple):
-            columns, sign = block
-            rows.append(r0 + np.arange(columns.size))
-            cols.append(columns)
-            vals.append(np.full(columns.size, float(sign)))
-            r0 += columns.size
-        else:
-            rows.append(r0 + np.repeat(np.arange(block.shape[0]), np.diff(block.indptr)))
-            cols.append(block.indices)
-            vals.append(block.data)
-            r0 += block.shape[0]
     if not blocks:
         return sp.csc_matrix((0, n))
+    sizes = [b[0].size if isinstance(b, tuple) else b.shape[0] for b in blocks]
+    nnz = sum(b[0].size if isinstance(b, tuple) else b.nnz for b in blocks)
+    idx = index_dtype(sum(sizes), n, nnz)
+    rows, cols, vals = [], [], []
+    r0 = 0
+    for block, size in zip(blocks, sizes):
+        if isinstance(block, tuple):
+            columns, sign = block
+            rows.append(np.arange(r0, r0 + size, dtype=idx))
+            cols.append(columns)
+            vals.append(np.full(size, float(sign)))
+        else:
+            rows.append(np.repeat(np.arange(r0, r0 + size, dtype=idx), _counts(block.indptr)))
+            cols.append(block.indices)
+            vals.append(block.data)
+        r0 += size
     r, c, v = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
-    idx = index_dtype(r0, n, r.size)
     # rows never decrease along r, so a stable sort by column leaves them sorted per column
     order = np.argsort(c, kind="stable")
     indptr = _indptr(np.bincount(c, minlength=n), idx)
-    return sp.csc_matrix((v[order], r[order].astype(idx), indptr), shape=(r0, n))
+    return sp.csc_matrix((v[order], r[order], indptr), shape=(r0, n))
+
+
+def _counts(indptr: np.ndarray) -> np.ndarray:
+    """Entries per row (CSR) or column (CSC): ``np.diff(indptr)``, without its checks."""
+    return indptr[1:] - indptr[:-1]
 
 
 def _entry_columns(P: sp.csc_matrix) -> np.ndarray:
-    return np.repeat(np.arange(P.shape[1]), np.diff(P.indptr))
+    return np.repeat(np.arange(P.shape[1]), _counts(P.indptr))
 
 
 def triu_csc(P: sp.csc_matrix) -> sp.csc_matrix:
@@ -129,7 +135,8 @@ def transpose_times(X: sp.spmatrix, v: np.ndarray, *, squared: bool = False) -> 
     Sums row by row, in the order of ``X.T @ v``, so the result is the same to the last
     bit, without building the transpose.
     """
-    X = X.tocsr()  # a no-op for CSR input
-    rows = np.repeat(np.arange(X.shape[0]), np.diff(X.indptr))
+    if X.format != "csr":
+        X = X.tocsr()
+    rows = np.repeat(np.arange(X.shape[0]), _counts(X.indptr))
     w = X.data * X.data if squared else X.data
     return np.bincount(X.indices, weights=w * v[rows], minlength=X.shape[1])

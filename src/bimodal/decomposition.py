@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import importlib.util
+import math
 import sys
 import warnings
 from dataclasses import dataclass
@@ -235,16 +236,18 @@ def _checked_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_trucks
     n, m = network.n_nodes, network.n_edges
     if not 0 <= hub < n:
         raise InputError(f"decompose_flows: hub index {hub} is not in [0, {n})")
-    x = np.array(x_veh_h, dtype=np.float64)
-    y = np.array(y_trucks_h, dtype=np.float64)
+    x = np.asarray(x_veh_h, dtype=np.float64)  # (only read: what is returned is new arrays)
+    y = np.asarray(y_trucks_h, dtype=np.float64)
     if x.shape != (m,):
         raise InputError(f"decompose_flows: x_veh_h has shape {x.shape}, expected ({m},)")
     if y.shape != (n,):
         raise InputError(f"decompose_flows: y_trucks_h has shape {y.shape}, expected ({n},)")
+    scale = 0.0
     for name, a in (("x_veh_h", x), ("y_trucks_h", y)):
-        if not np.all(np.isfinite(a)):
+        largest = float(np.abs(a).max(initial=0.0))  # (NaN or inf where a value is)
+        if not math.isfinite(largest):
             raise InputError(f"decompose_flows: {name} has non-finite values")
-    scale = max(float(np.abs(x).max(initial=0.0)), float(np.abs(y).max(initial=0.0)))
+        scale = max(scale, largest)
     if scale == 0.0:
         return None, x, y, 0.0, 0.0
     snap = tol * scale
@@ -252,12 +255,12 @@ def _checked_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_trucks
     if x.min() < -slack:
         e = int(np.argmin(x))
         raise InputError(f"decompose_flows: edge {network.edge_label(e)} has flow {x[e]!r} veh/h, expected >= 0")
-    if np.delete(y, hub).min(initial=0.0) < -slack:
+    if y.min() < -slack and np.delete(y, hub).min(initial=0.0) < -slack:  # (the hub's entry is ignored)
         v = int(np.argmin(np.where(np.arange(n) == hub, 0.0, y)))
         raise InputError(f"decompose_flows: node {int(network.node_ids[v])} has y = {y[v]!r} trucks/h, expected >= 0")
     x_in = np.where(x < snap, 0.0, x)  # what the paths must reproduce
     x = x_in.copy()
-    y[y < snap] = 0.0
+    y = np.where(y < snap, 0.0, y)
     y[hub] = 0.0
     return x_in, x, y, snap, slack
 
@@ -361,7 +364,7 @@ class _Support:
 
         def cancel(walk_edges: list[int], start: int) -> float:
             cyc = walk_edges[start:]
-            c = min(r[e] for e in cyc)
+            c = min(map(r.__getitem__, cyc))
             for e in cyc:
                 r[e] -= c
                 cycle_edge[e] += c
@@ -388,7 +391,7 @@ def _peel_paths(sup: _Support, hub: int) -> tuple[list[list[int]], list[float], 
     while True:
         u = walk_nodes[-1]
         if u != hub and s[u] > eps:
-            b = min(min(r[e] for e in walk_edges), s[u])
+            b = min(min(map(r.__getitem__, walk_edges)), s[u])
             paths.append(list(walk_edges))
             flows.append(b)
             s[u] -= b

@@ -80,9 +80,8 @@ def verify(scenario: Scenario, drones: bool, x: np.ndarray, y: np.ndarray,
     sc = scenario
     net = sc.network
     m, d = sc.parcels_per_truck, sc.demand_parcels_h
-    keep = np.ones(net.n_nodes, dtype=bool)
-    keep[sc.hub] = False
-    cons = (net.incidence @ x - y)[keep]
+    cons = net.incidence @ x - y
+    cons[sc.hub] = 0.0  # (the hub has no conservation row)
     dR = m * y
     cost = sc.truck_cost_usd_h * y.sum() + sc.drone_cost_usd_h * (d - dR).sum()
     blocked = ~net.truck_usable(sc.hub)

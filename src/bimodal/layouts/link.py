@@ -121,9 +121,11 @@ def build_link_layout(scenario: Scenario, drones: bool, reachable: np.ndarray, c
     edges = np.flatnonzero(truck_edges(scenario))
     ne = edges.size
     dest = np.flatnonzero(reachable & (cap > 0))  # reachable excludes the hub
+    cap_dest = cap[dest]
+    tail, head = net.tail[edges], net.head[edges]
     touched = np.zeros(n, dtype=bool)
-    touched[net.head[edges]] = True
-    touched[net.tail[edges]] = True
+    touched[head] = True
+    touched[tail] = True
     touched[hub] = False
     rows = np.flatnonzero(touched)
     row_of = np.full(n, -1, dtype=np.int64)
@@ -139,11 +141,12 @@ def build_link_layout(scenario: Scenario, drones: bool, reachable: np.ndarray, c
     # conservation: inflow - outflow (- y) = 0 (or = d/m without drones) at the touched
     # nodes, written entry by entry (one sort instead of slicing the incidence matrix);
     # the hub has no row, and no kept edge enters it
-    at_tail = row_of[net.tail[edges]] >= 0
+    tail_row = row_of[tail]
+    at_tail = tail_row >= 0
     cols = np.arange(ne)
-    r = [row_of[net.head[edges]], row_of[net.tail[edges]][at_tail]]
+    r = [row_of[head], tail_row[at_tail]]
     c = [cols, cols[at_tail]]
-    v = [np.full(ne, unit), np.full(int(at_tail.sum()), -unit)]
+    v = [np.full(ne, unit), np.full(int(np.count_nonzero(at_tail)), -unit)]
     if drones:
         y_of_z = selection_csr(dest, n, ne, nz, 1.0)
         r.append(row_of[dest])
@@ -153,15 +156,15 @@ def build_link_layout(scenario: Scenario, drones: bool, reachable: np.ndarray, c
     else:
         y_of_z = sp.csr_matrix((n, nz))
         y_offset = np.zeros(n)
-        y_offset[dest] = cap[dest]
+        y_offset[dest] = cap_dest
         b_eq = y_offset[rows]
     A_eq = csr_from_entries(np.concatenate(r), np.concatenate(c), np.concatenate(v), (rows.size, nz))
     lb = np.zeros(nz)
-    ub = np.concatenate([np.full(ne, np.inf), cap[dest] if drones else np.zeros(0)])
+    ub = np.concatenate([np.full(ne, np.inf), cap_dest if drones else np.zeros(0)])
     A_ineq = b_ineq = None
     budget, bound = BudgetRow.NONE, None
     if drones and ny:
-        total = float(cap[dest].sum())
+        total = float(cap_dest.sum())
         if budget_coef < 0:  # trucks are the cheaper mode: the budget forces sum y >= y_min
             y_min = budget_rhs / budget_coef
             if y_min > 0:
