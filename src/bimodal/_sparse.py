@@ -126,7 +126,8 @@ def triu_csc(P: sp.csc_matrix) -> sp.csc_matrix:
 def is_diagonal(P: sp.csc_matrix) -> bool:
     """Whether every stored entry of the canonical CSC matrix P is on its diagonal (then P
     is symmetric without any arithmetic)."""
-    return bool(np.array_equal(P.indices, _entry_columns(P)))
+    cols = _entry_columns(P)
+    return cols.shape == P.indices.shape and bool((P.indices == cols).all())
 
 
 def transpose_times(X: sp.spmatrix, v: np.ndarray, *, squared: bool = False) -> np.ndarray:

@@ -34,7 +34,7 @@ from typing import Callable, TypeVar
 import numpy as np
 import scipy.sparse as sp
 
-from ._sparse import diagonal_csc, transpose_times
+from ._sparse import diagonal_csc
 from .errors import InfeasibleError, InputError
 from .formulation import (AllPaths, Formulation, GivenPaths, KShortestPaths, LinkForm, PathWriting,
                           resolve_formulation)
@@ -785,7 +785,7 @@ def _qp(layout: Layout, rows: QPRows, T: ObjectiveTerms) -> QP:
     X = layout.x_of_z
     if layout.diagonal_hessian:
         # x is a (scaled) block of z: P = X' diag(p_x) X is diagonal
-        P = diagonal_csc(transpose_times(X, T.p_x * s, squared=True))
+        P = diagonal_csc(layout.hessian_diagonal(T.p_x * s))
     else:
         # path space (dense wherever paths share edges), or the copies of an edge across
         # hop layers (one small block per edge)

@@ -55,7 +55,10 @@ class SolverRun:
     @classmethod
     def of(cls, sol: Any) -> "SolverRun":
         """The summary of a :class:`~bimodal.solvers.QPSolution`."""
-        return cls(**{f.name: getattr(sol, f.name) for f in fields(cls)})
+        return cls(**{name: getattr(sol, name) for name in _RUN_FIELDS})
+
+
+_RUN_FIELDS = tuple(f.name for f in fields(SolverRun))
 
 
 def _finite_or_none(v: float) -> float | None:

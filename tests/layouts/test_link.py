@@ -128,6 +128,28 @@ def test_z_of_split_is_the_identity(zs, unit, drones):
     np.testing.assert_allclose(lay.z_of(*lay.split(z)), z, rtol=1e-12, atol=1e-12)
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.sampled_from([0.0, -0.0, 1e-300, -2.5, 3.0, 1e12]), min_size=5, max_size=5),
+       st.lists(st.sampled_from([0.0, -0.0, 0.7, -4.0, 1e-9]), min_size=5, max_size=5),
+       st.lists(st.sampled_from([0.0, -0.0, 0.3, -1.5]), min_size=4, max_size=4),
+       st.floats(0.1, 1e3), st.booleans())
+def test_maps_by_index_are_the_sparse_products_to_the_bit(zs, qx, qy, unit, drones):
+    # the layout's own split, Hessian diagonal and linear term against the generic ones (scipy's
+    # products): the same bits, zero signs included
+    from bimodal.layouts.base import Layout
+    from bimodal.problem import ObjectiveTerms
+
+    lay, _ = _layout(_scenario(budget_usd_h=100.0), drones=drones, x_unit=unit)
+    z = np.array(zs[: lay.n_z])
+    T = ObjectiveTerms(p_x=np.abs(np.array(qx)), q_x=np.array(qx), q_y=np.array(qy), constant=0.25,
+                       ls_x=np.zeros(5), ls_const=0.0)
+    for mine, generic in zip(lay.split(z), Layout.split(lay, z)):
+        assert mine.tobytes() == generic.tobytes()
+    assert lay.hessian_diagonal(T.p_x * 3.0).tobytes() == Layout.hessian_diagonal(lay, T.p_x * 3.0).tobytes()
+    (q, c), (q0, c0) = lay.linear_and_constant(T, 3.0), Layout.linear_and_constant(lay, T, 3.0)
+    assert q.tobytes() == q0.tobytes() and c == c0
+
+
 def test_z_of_drops_the_flows_without_a_variable():
     lay, _ = _layout(_scenario())
     x, y = lay.split(lay.z_of(np.array([1.0, 2, 3, 4, 5]), np.array([7.0, 1, 2, 3])))

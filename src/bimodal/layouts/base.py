@@ -102,6 +102,13 @@ class Layout(ABC):
         tolerance below which a path flow is round-off.
         """
 
+    def hessian_diagonal(self, p_x: np.ndarray) -> np.ndarray:
+        """The diagonal of ``X' diag(p_x) X`` over z, ``X = x_of_z``: the QP's Hessian where it is
+        diagonal (:attr:`diagonal_hessian`: x is a scaled block of z)."""
+        from .._sparse import transpose_times
+
+        return transpose_times(self.x_of_z, p_x, squared=True)
+
     def linear_and_constant(self, T, scale: float) -> tuple[np.ndarray, float]:
         """The QP's linear term over z and its constant, in units of ``scale`` per hour of J:
         ``X' q_x + Y' q_y`` and J's constant (plus the fixed arrivals' term). ``T`` is the

@@ -91,6 +91,37 @@ class LinkLayout(Layout):
         out[self.edges.size:] = True if node_mask is None else node_mask[self.destinations]
         return out
 
+    # The maps are selections (z_e = x_e / unit, then the arrivals): X z, Y z, X' v and Y' v
+    # by index, each entry 0.0 plus its one term as scipy's products and transpose_times sum
+    # them (a -0.0 becomes 0.0), so the same to the bit without their per-call overhead
+
+    def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z = np.asarray(z)
+        if z.shape != (self.n_z,):
+            return super().split(z)  # (scipy's products say what is wrong)
+        ne, ny = self.edges.size, self.destinations.size
+        x = np.zeros(self.x_of_z.shape[0])
+        x[self.edges] = self.x_unit_veh_h * z[:ne] + 0.0
+        y = np.zeros(self.y_of_z.shape[0])
+        y[self.destinations] = z[ne:ne + ny] + 0.0
+        return x, y if self.y_offset is None else y + self.y_offset
+
+    def hessian_diagonal(self, p_x: np.ndarray) -> np.ndarray:
+        unit, ne = self.x_unit_veh_h, self.edges.size
+        d = np.zeros(self.n_z)
+        d[:ne] = (unit * unit) * p_x[self.edges] + 0.0
+        return d
+
+    def linear_and_constant(self, T, scale: float) -> tuple[np.ndarray, float]:
+        ne, ny = self.edges.size, self.destinations.size
+        q = np.zeros(self.n_z)
+        q[:ne] = self.x_unit_veh_h * (T.q_x * scale)[self.edges] + 0.0
+        q[ne:ne + ny] = (T.q_y * scale)[self.destinations] + 0.0
+        constant = T.constant * scale
+        if self.y_offset is not None:
+            constant += float(T.q_y @ self.y_offset) * scale  # fixed arrivals: their term is a constant
+        return q, constant
+
     def path_flows(self, network: RoadNetwork, hub: int, z: np.ndarray, x: np.ndarray,
                    tolerance: float) -> PathFlows:
         # decompose the arrivals implied by x itself, so that solver round-off in y cannot
@@ -150,8 +181,8 @@ def build_link_layout(scenario: Scenario, drones: bool, reachable: np.ndarray, c
     if drones:
         y_of_z = selection_csr(dest, n, ne, nz, 1.0)
         r.append(row_of[dest])
-        c.append(ne + np.arange(ny))
-        v.append(-np.ones(ny))
+        c.append(np.arange(ne, nz))
+        v.append(np.full(ny, -1.0))
         b_eq = np.zeros(rows.size)
     else:
         y_of_z = sp.csr_matrix((n, nz))

@@ -31,6 +31,7 @@ This module imports no backend; the backends' conversions are in
 from __future__ import annotations
 
 import copy
+import math
 
 from dataclasses import dataclass, field
 from typing import Any
@@ -70,7 +71,10 @@ def _read_only(*arrays: np.ndarray) -> bool:
     """Whether every one of ``arrays`` is a read-only, contiguous numpy array: frozen (the
     layouts' rows and bounds, a problem's objective), which this package takes as a promise
     that it does not change, so a QP shares it instead of copying it."""
-    return all(isinstance(a, np.ndarray) and not a.flags.writeable and a.flags.c_contiguous for a in arrays)
+    for a in arrays:
+        if not (isinstance(a, np.ndarray) and not a.flags.writeable and a.flags.c_contiguous):
+            return False
+    return True
 
 
 def _vector(value: Any, name: str, length: int | None, *, allow_inf: bool = False) -> np.ndarray:
@@ -85,7 +89,8 @@ def _vector(value: Any, name: str, length: int | None, *, allow_inf: bool = Fals
             raise InputError(f"QP.{name}: expected a vector of numbers, got {type(value).__name__}") from err
     if a.ndim > 1:
         raise InputError(f"QP.{name}: expected a 1-D vector, got shape {a.shape}")
-    a = a.reshape(-1)
+    if a.ndim == 0:
+        a = a.reshape(-1)
     if length is not None and a.shape[0] != length:
         raise InputError(f"QP.{name}: expected length {length}, got {a.shape[0]}")
     if allow_inf and np.isnan(a).any():
@@ -212,7 +217,7 @@ class QP:
         object.__setattr__(self, "P", P)
         object.__setattr__(self, "q", _vector(self.q, "q", n))
         c = float(self.constant)
-        if not np.isfinite(c):
+        if not math.isfinite(c):
             raise InputError(f"QP.constant: expected a finite number, got {self.constant}")
         object.__setattr__(self, "constant", c)
         for a_name, b_name in (("A_eq", "b_eq"), ("A_ineq", "b_ineq")):
