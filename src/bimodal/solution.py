@@ -16,7 +16,7 @@ from .layouts import LinkLayout
 from .layouts.hubs import HubLinkLayout, OperationsLayout
 from .lazy_paths import Decompose, DeferredPathFlows
 from .problem import DeliveryProblem
-from .verification import Verification, verify
+from .verification import Verification, verifier
 
 __all__ = ["VerifiedFlows", "verified_flows", "Decompose", "DeferredPathFlows"]
 
@@ -53,7 +53,8 @@ def verified_flows(problem: DeliveryProblem, z: np.ndarray, *, what: str, solver
     x, y = problem.split(z)
     layout = problem.layout
     a = layout.drone_flows(z) if isinstance(layout, OperationsLayout) else None
-    check = verify(sc, problem.drones, x, y, a)
+    verify = verifier(sc)  # (the solver's flows, then the paths')
+    check = verify(problem.drones, x, y, a)
     if not check.ok:
         raise SolverError(f"{what}: solver {solver} returned a solution that fails verification: {check.worst()}",
                           solver=solver)
@@ -72,7 +73,7 @@ def verified_flows(problem: DeliveryProblem, z: np.ndarray, *, what: str, solver
         x = path_flows.edge_flow_veh_h()
         y = path_flows.end_flow()
         y[sc.hub] = 0.0
-        check = verify(sc, problem.drones, x, y, a)
+        check = verify(problem.drones, x, y, a)
         if not check.ok:
             raise SolverError(f"{what}: the decomposed flows fail verification: {check.worst()}", solver=solver)
         path_flows = path_flows.exact()

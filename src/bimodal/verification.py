@@ -7,12 +7,13 @@ back from disk is checked the same way as one just solved.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import Callable
 
 import numpy as np
 
 from .scenario import Scenario
 
-__all__ = ["Verification", "verify", "tolerance_trucks_h"]
+__all__ = ["Verification", "verify", "verifier", "tolerance_trucks_h"]
 
 
 @dataclass(frozen=True)
@@ -75,17 +76,28 @@ def verify(scenario: Scenario, drones: bool, x: np.ndarray, y: np.ndarray,
     With several hubs or drone limits, ``drone_parcels_h`` (parcels/h on every drone edge
     of ``scenario.ops``) is checked too: demand, payload shares, fleets, per-hub prices.
     """
+    return verifier(scenario)(drones, x, y, drone_parcels_h)
+
+
+def verifier(scenario: Scenario) -> Callable[..., Verification]:
+    """:func:`verify` on ``scenario`` (same arguments after it), with what does not depend on
+    the flows worked out once: for checking several flows of one scenario (a plan checks
+    its solver's and then its paths')."""
     if not scenario.is_paper_case:
-        return _verify_operations(scenario, drones, x, y, drone_parcels_h)
-    sc = scenario
+        return lambda drones, x, y, drone_parcels_h=None: _verify_operations(scenario, drones, x, y, drone_parcels_h)
+    blocked = ~scenario.network.truck_usable(scenario.hub)
+    t = tolerance_trucks_h(scenario)
+    return lambda drones, x, y, drone_parcels_h=None: _verify_paper(scenario, drones, x, y, blocked, t)
+
+
+def _verify_paper(sc: Scenario, drones: bool, x: np.ndarray, y: np.ndarray, blocked: np.ndarray,
+                  t: float) -> Verification:
     net = sc.network
     m, d = sc.parcels_per_truck, sc.demand_parcels_h
     cons = net.incidence @ x - y
     cons[sc.hub] = 0.0  # (the hub has no conservation row)
     dR = m * y
     cost = sc.truck_cost_usd_h * y.sum() + sc.drone_cost_usd_h * (d - dR).sum()
-    blocked = ~net.truck_usable(sc.hub)
-    t = tolerance_trucks_h(sc)
     return Verification(
         min_flow_veh_h=float(x.min(initial=0.0)),
         min_truck_arrivals=float(y.min(initial=0.0)),

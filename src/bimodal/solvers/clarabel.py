@@ -49,26 +49,27 @@ class ClarabelSession(Session):
         n = qp.n
         lb, ub, fixed, has_lb, has_ub = _bound_masks(qp)
         self._fixed, self._has_lb, self._has_ub = fixed, has_lb, has_ub
-        self._n_bounds = (int(np.count_nonzero(fixed)), int(np.count_nonzero(has_ub)), int(np.count_nonzero(has_lb)))
+        i_fixed, i_ub, i_lb = np.flatnonzero(fixed), np.flatnonzero(has_ub), np.flatnonzero(has_lb)
+        self._n_bounds = (i_fixed.size, i_ub.size, i_lb.size)
         zero_blocks: list = []
         zero_b = []
         if qp.n_eq:
             zero_blocks.append(qp.A_eq)
             zero_b.append(qp.b_eq)
-        if fixed.any():
-            zero_blocks.append((np.flatnonzero(fixed), 1.0))
-            zero_b.append(lb[fixed])
+        if i_fixed.size:
+            zero_blocks.append((i_fixed, 1.0))
+            zero_b.append(lb[i_fixed])
         nn_blocks: list = []
         nn_b = []
         if qp.n_ineq:
             nn_blocks.append(qp.A_ineq)
             nn_b.append(qp.b_ineq)
-        if has_ub.any():
-            nn_blocks.append((np.flatnonzero(has_ub), 1.0))
-            nn_b.append(ub[has_ub])
-        if has_lb.any():
-            nn_blocks.append((np.flatnonzero(has_lb), -1.0))
-            nn_b.append(-lb[has_lb])
+        if i_ub.size:
+            nn_blocks.append((i_ub, 1.0))
+            nn_b.append(ub[i_ub])
+        if i_lb.size:
+            nn_blocks.append((i_lb, -1.0))
+            nn_b.append(-lb[i_lb])
         self._n_zero = sum(b.size for b in zero_b)
         self._n_nn = sum(b.size for b in nn_b)
         soc_blocks, soc_b = ([qp.soc.A], [qp.soc.b]) if qp.soc is not None else ([], [])
