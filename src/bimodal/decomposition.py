@@ -77,11 +77,16 @@ class PathFlows:
 
     @classmethod
     def _owned(cls, paths: PathSet, flow_veh_h: np.ndarray, cycle_flow_cancelled_veh_h: float,
-               residual_max: float, cycle_edge_flow_veh_h: np.ndarray | None) -> "PathFlows":
+               residual_max: float, cycle_edge_flow_veh_h: np.ndarray | None,
+               edge_flow: np.ndarray | None = None) -> "PathFlows":
         """Path flows from float64 arrays this package has just built and owns, of the right
         shapes: frozen in place, neither copied nor re-validated (every plan's hot path;
-        everything from outside goes through the checking constructor)."""
+        everything from outside goes through the checking constructor). ``edge_flow``: their
+        ``A f`` if the caller has computed it (kept for :meth:`edge_flow_veh_h`)."""
         obj = object.__new__(cls)
+        if edge_flow is not None:
+            edge_flow.setflags(write=False)
+            object.__setattr__(obj, "_edge_flow", edge_flow)
         flow_veh_h.setflags(write=False)
         if cycle_edge_flow_veh_h is not None:
             cycle_edge_flow_veh_h.setflags(write=False)
@@ -97,8 +102,9 @@ class PathFlows:
         return PathFlows._owned(self.paths, self.flow_veh_h, self.cycle_flow_cancelled_veh_h, 0.0, None)
 
     def edge_flow_veh_h(self) -> np.ndarray:
-        """``A f``: the edge flows the paths carry."""
-        return _edge_flow(self.paths, self.flow_veh_h)
+        """``A f``: the edge flows the paths carry (a new array)."""
+        kept = self.__dict__.get("_edge_flow")  # (computed with the decomposition's residual)
+        return kept.copy() if kept is not None else _edge_flow(self.paths, self.flow_veh_h)
 
     def end_flow(self) -> np.ndarray:
         """``B f``: flow ending at every node (trucks/h)."""
@@ -171,15 +177,16 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     if x_in is None:
         return PathFlows(_no_paths(network, hub), np.zeros(0), 0.0, 0.0, np.zeros(network.n_edges))
     sink = _sinks(network, hub, x, y, slack)
-    kernel = _compiled(int(np.count_nonzero(x > 0)))
+    s_ids = np.flatnonzero(x > 0)  # the edges with flow: the walks' support
+    kernel = _compiled(s_ids.size)
     if kernel is None:  # the same walks in the interpreter
-        sup = _Support(network, x, sink, snap)
+        sup = _Support(network, x, s_ids, sink, snap)
         paths, flows, cancelled = _peel_paths(sup, hub)
         cancelled = _cancel_circulations(sup, n, cancelled)
         ip, local = _csr(paths)
         return _path_flows(network, hub, sup.s_ids, ip, local, np.array(flows, dtype=np.float64), cancelled,
                            sup.cycle_edge, x_in)
-    s_ids, oe, indptr, head_s = _support_arrays(network, x)
+    oe, indptr, head_s = _support_arrays(network, s_ids)
     ip, local, f, cancelled, cycle_edge = kernel.walk(
         x[s_ids], sink, indptr[:-1].copy(), indptr[1:].copy(), oe, head_s, network.through, snap, hub,
         4 * s_ids.size)
@@ -291,16 +298,15 @@ def _sinks(network: RoadNetwork, hub: int, x: np.ndarray, y: np.ndarray, slack: 
     return sink
 
 
-def _support_arrays(network: RoadNetwork, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The edges with flow (``s_ids``), their local ids by tail then head (``oe``, as
+def _support_arrays(network: RoadNetwork, s_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Of the edges with flow ``s_ids``: their local ids by tail then head (``oe``, as
     ``network.out_csr``), every node's range in ``oe`` (``indptr``) and the local heads."""
     n = network.n_nodes
-    s_ids = np.flatnonzero(x > 0)
     tail_s, head_s = network.tail[s_ids], network.head[s_ids]
     oe = np.lexsort((head_s, tail_s))
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(tail_s, minlength=n), out=indptr[1:])
-    return s_ids, oe, indptr, head_s
+    return oe, indptr, head_s
 
 
 class _Support:
@@ -331,9 +337,10 @@ class _Support:
         Flow cancelled on cycles, per local edge.
     """
 
-    def __init__(self, network: RoadNetwork, x: np.ndarray, sink: np.ndarray, snap: float) -> None:
+    def __init__(self, network: RoadNetwork, x: np.ndarray, s_ids: np.ndarray, sink: np.ndarray,
+                 snap: float) -> None:
         n = network.n_nodes
-        s_ids, oe, indptr, head_s = _support_arrays(network, x)
+        oe, indptr, head_s = _support_arrays(network, s_ids)
         self.s_ids = s_ids
         self.r: list[float] = x[s_ids].tolist()
         self.s: list[float] = sink.tolist()
@@ -499,5 +506,6 @@ def _path_flows(network: RoadNetwork, hub: int, s_ids: np.ndarray, ip: np.ndarra
         ps = _no_paths(network, hub)
     cycles = np.zeros(m)
     cycles[s_ids] = cycle_edge
-    resid = float(np.abs(_edge_flow(ps, f) + cycles - x_in).max(initial=0.0)) if m else 0.0
-    return PathFlows._owned(ps, f, cancelled, resid, cycles)
+    af = _edge_flow(ps, f)
+    resid = float(np.abs(af + cycles - x_in).max(initial=0.0)) if m else 0.0
+    return PathFlows._owned(ps, f, cancelled, resid, cycles, af)
