@@ -124,7 +124,8 @@ def _edge_flow(paths: PathSet, f: np.ndarray) -> np.ndarray:
     kernel = _kernel() if _KERNEL_MODULE in sys.modules else None  # loaded by a large decomposition
     if kernel is not None and paths.n_paths:  # the same sums without 60M repeated weights at 1M links
         return kernel.edge_flow(paths.indptr, paths.edges, f, paths.n_edges)
-    return np.bincount(paths.edges, weights=np.repeat(f, paths.lengths()), minlength=paths.n_edges)
+    lengths = paths.indptr[1:] - paths.indptr[:-1]  # (paths.lengths() without np.diff's checks)
+    return np.bincount(paths.edges, weights=np.repeat(f, lengths), minlength=paths.n_edges)
 
 
 def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_trucks_h: np.ndarray, *,

@@ -74,7 +74,7 @@ class Session:
         self.qp = qp
         self.settings = dict(settings or {})
         self.verbose = bool(verbose)
-        self.U = _triu_pattern(qp.P, P_pattern)
+        self.U = _triu_pattern(qp.P, P_pattern, diagonal=getattr(qp, "_P_diagonal", None))
         t0 = time.perf_counter()
         self._setup()
         self.setup_seconds = time.perf_counter() - t0
@@ -178,13 +178,14 @@ class Backend:
 # --------------------------------------------------------------------------------------
 
 
-def _triu_pattern(P: sp.csc_matrix, pattern: sp.spmatrix | None) -> sp.csc_matrix:
+def _triu_pattern(P: sp.csc_matrix, pattern: sp.spmatrix | None, *, diagonal: bool | None = None) -> sp.csc_matrix:
     """Upper triangle of P (CSC, sorted), on the union of P's pattern and ``pattern``.
 
     Entries only in ``pattern`` are explicit zeros, reserved for later value updates.
-    A diagonal P (the link form's) is its own upper triangle: P itself.
+    A diagonal P (the link form's) is its own upper triangle: P itself (``diagonal``: whether
+    P is, if known; else it is checked).
     """
-    if pattern is None and is_diagonal(P):
+    if pattern is None and (is_diagonal(P) if diagonal is None else diagonal):
         return P
     U = triu_csc(P)
     if pattern is not None:

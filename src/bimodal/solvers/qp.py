@@ -206,7 +206,9 @@ class QP:
         if P.shape[0] != P.shape[1]:
             raise InputError(f"QP.P: expected a square matrix, got shape {P.shape}")
         n = P.shape[0]
-        if P.nnz and not is_diagonal(P):
+        diagonal = is_diagonal(P)
+        object.__setattr__(self, "_P_diagonal", diagonal)  # (the backends' set-up asks again: kept)
+        if not diagonal:
             # O(nnz) check; the tolerance is relative to the largest entry.
             asym = abs(P - P.T).max() if P.nnz else 0.0
             scale = max(1.0, float(np.abs(P.data).max()))
