@@ -34,6 +34,7 @@ from typing import Callable, TypeVar
 import numpy as np
 import scipy.sparse as sp
 
+from ._arrays import dot
 from ._sparse import diagonal_csc
 from .errors import InfeasibleError, InputError
 from .formulation import (AllPaths, Formulation, GivenPaths, KShortestPaths, LinkForm, PathWriting,
@@ -331,12 +332,12 @@ def objective_terms(scenario: Scenario, latency: EdgeLatency | np.ndarray, gamma
     lA = scenario.drone_latency_h
     d = scenario.demand_parcels_h
     ls_x = (wC[:, 1] + wC[:, 2]) * f0 / beta
-    ls_const = float(np.dot(f0, wC[:, 0] + wC[:, 2] * f0) / beta)
+    ls_const = dot(f0, wC[:, 0] + wC[:, 2] * f0) / beta
     return ObjectiveTerms(
         p_x=2.0 * gamma * m * (w1 + w2) / D,
         q_x=gamma * m * (w0 + w2 * f0) / D + (1.0 - gamma) * ls_x,
         q_y=-gamma * m * lA / D,
-        constant=gamma * float(np.dot(d, lA)) / D + (1.0 - gamma) * ls_const,
+        constant=gamma * dot(d, lA) / D + (1.0 - gamma) * ls_const,
         ls_x=ls_x,
         ls_const=ls_const,
         gamma=float(gamma),
@@ -730,13 +731,13 @@ def cone_program(scenario: Scenario, layout: Layout, rows: QPRows, latency: Edge
     lam = (c + 0.01 * u * d).max(axis=1)
     off = np.ones(net.n_edges, dtype=bool)
     off[E] = False
-    cars_fixed = float(f0[off] @ latency.car_h(np.zeros(net.n_edges), f0)[off])
+    cars_fixed = dot(f0[off], latency.car_h(np.zeros(net.n_edges), f0)[off])
     nE, nS, K = E.size, S.size, a.shape[1]
     n2 = n + nE + nS
     # objective: the drone terms through the layout (fixed arrivals included), then r~ and s~
     lA = scenario.drone_latency_h
     T = ObjectiveTerms(p_x=np.zeros(net.n_edges), q_x=np.zeros(net.n_edges), q_y=-gamma * m * lA / D,
-                       constant=gamma * float(scenario.demand_parcels_h @ lA) / D + (1.0 - gamma) * cars_fixed / beta,
+                       constant=gamma * dot(scenario.demand_parcels_h, lA) / D + (1.0 - gamma) * cars_fixed / beta,
                        ls_x=np.full(net.n_edges, np.nan), ls_const=cars_fixed / beta, gamma=float(gamma))
     q_z, constant = layout.linear_and_constant(T, scale)
     q = np.concatenate([q_z, scale * gamma * m * rho / D, scale * (1.0 - gamma) * f0[S] * lam / beta])

@@ -20,6 +20,7 @@ from typing import ClassVar
 import numpy as np
 import scipy.sparse as sp
 
+from .._arrays import dot
 from ..decomposition import PathFlows
 from ..network import RoadNetwork
 
@@ -118,7 +119,7 @@ class Layout(ABC):
         q = transpose_times(self.x_of_z, T.q_x * scale) + transpose_times(self.y_of_z, T.q_y * scale)
         constant = T.constant * scale
         if self.y_offset is not None:
-            constant += float(T.q_y @ self.y_offset) * scale  # fixed arrivals: their term is a constant
+            constant += dot(T.q_y, self.y_offset) * scale  # fixed arrivals: their term is a constant
         return np.asarray(q, dtype=float), constant
 
     #: Whether :meth:`path_flows` re-derives x and y from the paths (decompositions do;

@@ -17,6 +17,7 @@ from typing import ClassVar
 import numpy as np
 import scipy.sparse as sp
 
+from .._arrays import dot
 from .._sparse import csr_from_entries, selection_csr
 from ..decomposition import PathFlows, decompose_flows
 from ..network import RoadNetwork
@@ -119,7 +120,7 @@ class LinkLayout(Layout):
         q[ne:ne + ny] = (T.q_y * scale)[self.destinations] + 0.0
         constant = T.constant * scale
         if self.y_offset is not None:
-            constant += float(T.q_y @ self.y_offset) * scale  # fixed arrivals: their term is a constant
+            constant += dot(T.q_y, self.y_offset) * scale  # fixed arrivals: their term is a constant
         return q, constant
 
     def path_flows(self, network: RoadNetwork, hub: int, z: np.ndarray, x: np.ndarray,

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from .._arrays import dot
 from ..errors import InputError
 from .qp import QP, _readonly
 
@@ -138,7 +139,7 @@ def restrict_qp(
     Pf = P[:, f].tocsr()
     P_ff = Pf[f]
     q = qp.q[f] + P[:, c].tocsr()[f] @ v
-    const = qp.constant + float(qp.q[c] @ v) + 0.5 * float(v @ (P[:, c].tocsr()[c] @ v))
+    const = qp.constant + dot(qp.q[c], v) + 0.5 * dot(v, P[:, c].tocsr()[c] @ v)
 
     def rows(A: Any, b: Any) -> tuple[Any, Any, np.ndarray]:
         """The rows of A z = b (or <=) over z_f, those with a free variable, and their mask."""

@@ -133,7 +133,7 @@ def least_societal_latency(problem: DeliveryProblem) -> SocietalOptimum:
     tight[ek[rc <= tol]] = True
     free = (layout.x_of_z.T @ tight.astype(float) + layout.y_of_z.T @ y_free.astype(float)) > 0
     fixed = layout.y_of_z.T @ y_face
-    return SocietalOptimum(ls_h=float(T.ls_const + T.ls_x @ x), z=np.asarray(z), face_free=np.asarray(free),
+    return SocietalOptimum(ls_h=T.ls_const + dot(T.ls_x, x), z=np.asarray(z), face_free=np.asarray(free),
                            face_fixed=np.asarray(fixed), budget_equality=equality)
 
 

@@ -90,8 +90,9 @@ class NetworkSolver:
     name = "network"
 
     def applies(self, problem: DeliveryProblem, ctx: SolveContext) -> bool:
-        if ctx.solver == AUTO_SOLVER:
-            return handles(problem) and problem.layout.edges.size >= AUTO_MIN_EDGES
+        if ctx.solver == AUTO_SOLVER:  # the size first: it settles every small plan cheaply
+            edges = getattr(problem.layout, "edges", None)
+            return edges is not None and edges.size >= AUTO_MIN_EDGES and handles(problem)
         return ctx.solver == NETWORK_SOLVER
 
     def solve(self, problem: DeliveryProblem, ctx: SolveContext, inner: Inner) -> Solved | None:
