@@ -20,10 +20,15 @@ point, then the polish), once per variant, alternating, medians of ``--repeats``
 * ``ground-always``  the undetermined nodes are priced by road after every failed face,
                      not only below ``GROUND_BELOW`` (``GROUND_BELOW = inf``);
 * ``all-off``        all four at once (the rules of commit 8b169c6; the array work and the
-                     pricing by road are the current ones).
+                     pricing by road are the current ones);
+* ``warm-start``     the current solver with the bush warm start (``warm_start=True``:
+                     the polish from the face of :mod:`bimodal.strategies._warm_flows`' flows
+                     first, the interior point only if that is not certified). The other
+                     variants are solved with ``warm_start=False``, so that Numba, once loaded
+                     by this one, does not switch it on for them.
 
 Per case: process CPU seconds (``time.process_time``), interior-point iterations and
-polish steps (from ``backend_status``), whether the certificate passed, and the objective's
+polish steps (from ``backend_status``; for ``warm-start`` also its Algorithm B passes), whether the certificate passed, and the objective's
 relative difference to ``current``; the ratio is the variant's CPU over ``current``'s in
 this run. Run with ``OPENBLAS_NUM_THREADS=1`` for CPU seconds without OpenBLAS's waiting
 threads (the solver itself makes no BLAS call; the problem's build does).
@@ -41,7 +46,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-VARIANTS = ("current", "ones-start", "face-ratio-1", "give-up-off", "ground-always", "all-off")
+VARIANTS = ("current", "ones-start", "face-ratio-1", "give-up-off", "ground-always", "all-off", "warm-start")
 
 
 def _problem(name: str, gamma: float):
@@ -71,7 +76,7 @@ def _solve(prob, variant: str):
     import bimodal.strategies.network as nw
 
     saved = {k: getattr(nw, k) for k in ("_interior_point", "_polish", "FACE_RATIO", "GROUND_BELOW")}
-    off = {variant} if variant != "all-off" else set(VARIANTS[1:-1])
+    off = {variant} if variant != "all-off" else {"ones-start", "face-ratio-1", "give-up-off", "ground-always"}
     try:
         if "ones-start" in off:
             nw._interior_point = _forcing(saved["_interior_point"], reduced_cost_start=False)
@@ -82,16 +87,19 @@ def _solve(prob, variant: str):
         if "ground-always" in off:
             nw.GROUND_BELOW = np.inf
         c0 = time.process_time()
-        sol = nw.solve_network(prob)
+        sol = nw.solve_network(prob, warm_start=variant == "warm-start")
         return time.process_time() - c0, sol
     finally:
         for k, v in saved.items():
             setattr(nw, k, v)
 
 
-def _counts(status: str) -> tuple[int, int]:
+def _counts(status: str) -> tuple[int, int, int]:
+    """(interior-point iterations, polish steps, warm-start passes) from ``backend_status``."""
     m = re.search(r"interior point: (\d+) iterations, polish: (\d+) steps", status)
-    return (int(m.group(1)), int(m.group(2))) if m else (0, 0)
+    ipm, pol = (int(m.group(1)), int(m.group(2))) if m else (0, 0)
+    w = re.search(r"warm start: (\d+) passes, polish: (\d+) steps", status)
+    return ipm, pol + (int(w.group(2)) if w else 0), int(w.group(1)) if w else 0
 
 
 def main() -> None:
@@ -101,11 +109,12 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
     print(f"{'problem':18s} {'gamma':>5s} {'variant':20s} {'cpu s':>7s} {'ratio':>6s} {'ipm':>4s} {'polish':>6s} "
-          f"{'cert':>4s} {'obj vs current':>14s}")
+          f"{'bush':>5s} {'cert':>4s} {'obj vs current':>14s}")
     for name in a.problems.split(","):
         for g in (float(v) for v in a.gammas.split(",")):
             prob = _problem(name, g)
-            _solve(prob, "current")  # (first-call costs out of the timings)
+            _solve(prob, "current")  # (first-call costs out of the timings; Numba's load too)
+            _solve(prob, "warm-start")
             cpu = {v: [] for v in VARIANTS}
             sols = {}
             for _ in range(a.repeats):
@@ -115,10 +124,10 @@ def main() -> None:
             ref = statistics.median(cpu["current"])
             for v in VARIANTS:
                 s = sols[v]
-                ipm, pol = _counts(s.backend_status)
+                ipm, pol, bush = _counts(s.backend_status)
                 rel = abs(s.objective - sols["current"].objective) / max(1.0, abs(sols["current"].objective))
                 med = statistics.median(cpu[v])
-                print(f"{name:18s} {g:5.2f} {v:20s} {med:7.3f} {med / ref:5.2f}x {ipm:4d} {pol:6d} "
+                print(f"{name:18s} {g:5.2f} {v:20s} {med:7.3f} {med / ref:5.2f}x {ipm:4d} {pol:6d} {bush:5d} "
                       f"{'ok' if s.status == 'optimal' else 'FAIL':>4s} {rel:14.1e}")
 
 

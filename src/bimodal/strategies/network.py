@@ -27,6 +27,9 @@ solves it without a general QP solver (``docs/network_solver.md`` says why this 
   get the cheapest by road (:func:`_ground`).
 * **Sweeps.** Given a neighbouring solution's edge flows (``edge_hint``), the polish starts
   from their face, and the interior point runs only if that is not certified.
+* **Warm start** (:func:`_polish_from_warm_flows`). A cold solve may start the same way from
+  the face of approximate flows by bush equilibration (:mod:`._warm_flows`, Numba), where
+  that pays (:data:`WARM_MAX_EDGES`: Numba loaded already, up to 100,000 edges).
 
 The certificate (:func:`certificate`) is computed afterwards from the primal z and the
 duals alone, like :meth:`~bimodal.solvers.QP.dual_residual`: the stationarity residual
@@ -52,6 +55,9 @@ this solver only where it was measured faster (:data:`AUTO_MIN_EDGES`).
 from __future__ import annotations
 
 import dataclasses
+import functools
+import importlib.util
+import sys
 import time
 from dataclasses import dataclass
 
@@ -758,8 +764,13 @@ def _ground(L: _Link, pi: np.ndarray, det: np.ndarray) -> np.ndarray:
 
 def _face_of_hint(L: _Link, edge_hint: np.ndarray, layout_edges: np.ndarray):
     """The face a neighbouring solution's edge flows point to: its used edges and arrival states."""
+    return _face_of_flows(L, np.asarray(edge_hint, dtype=float)[layout_edges] / L.N.unit)
+
+
+def _face_of_flows(L: _Link, z: np.ndarray):
+    """The face of edge flows ``z`` (the layout's unit): the used edges, the arrivals' states
+    (from conservation: 0 at 0, 2 at cap, 1 between) and whether the budget binds."""
     N = L.N
-    z = np.asarray(edge_hint, dtype=float)[layout_edges] / N.unit
     act = z > 0.0
     net_in = N.unit * (np.bincount(N.hr, weights=z, minlength=N.nr + 1)[:N.nr]
                        - np.bincount(L.tr, weights=z, minlength=N.nr + 1)[:N.nr]) - N.b
@@ -788,7 +799,7 @@ def _face_of_interior(L: _Link, st: _IPState):
 
 
 def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = None, tol: float = CERTIFICATE_TOL,
-                  verbose: bool = False) -> QPSolution:
+                  verbose: bool = False, warm_start: bool | None = None) -> QPSolution:
     """Solve the link QP of ``problem`` (gamma > 0) by the network solver.
 
     Parameters
@@ -801,6 +812,12 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
         The relative tolerance of the certificate (:data:`CERTIFICATE_TOL`).
     verbose
         Print the iterations.
+    warm_start
+        Without an edge hint (a cold solve), whether to polish first from the face of
+        approximate flows by bush equilibration (:mod:`._warm_flows`, Numba), the interior
+        point running only if that is not certified: None where it pays
+        (:data:`WARM_MAX_EDGES`), True wherever Numba is installed, False never. One-hub
+        problems without edge bounds only.
 
     Returns
     -------
@@ -825,11 +842,61 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
         best = _polish(L, qp, act, state, binding, 0.0, tol, None, verbose, give_up=False)
         if best is not None:
             how.append(f"polish from the neighbour's face: {best[5]} steps")
+    elif edge_hint is None and L.n and (_warm_start_pays(L.ne) if warm_start is None
+                                        else warm_start and _warm_kernel() is not None):
+        best, what = _polish_from_warm_flows(L, qp, tol, verbose)
+        how += what
     ipm_iters = 0
     if best is None or not best[0].ok:
         best, ipm_iters, what = _cold(L, qp, best, tol, verbose)
         how += what
     return _solution(L, qp, best, ipm_iters, how, setup, time.perf_counter() - t0 - setup, tol)
+
+
+#: A cold one-hub solve starts from the bush flows of :mod:`._warm_flows` (Numba) where that
+#: was measured to pay: when Numba is loaded already (by an earlier warm start, the compiled
+#: path decomposition, or a caller that imported :mod:`._warm_flows` ahead), and up to
+#: WARM_MAX_EDGES edge variables. Importing Numba and loading the cached kernels costs about
+#: 0.3 s CPU in a new process (1.6 s with an empty cache), more than the warm start saves on
+#: Chicago regional (0.17 -> 0.07 s); on the 200k grid its polish was not certified with these
+#: passes and the solve took 1.7x the plain cold solve's time (docs/network_solver.md).
+WARM_MAX_EDGES = 100_000
+_WARM_MODULE = "bimodal.strategies._warm_flows"
+
+
+def _warm_start_pays(ne: int) -> bool:
+    """Whether a cold solve of ``ne`` edge variables tries the warm start (see :data:`WARM_MAX_EDGES`)."""
+    if ne > WARM_MAX_EDGES or ("numba" not in sys.modules and _WARM_MODULE not in sys.modules):
+        return False
+    return _warm_kernel() is not None
+
+
+@functools.cache
+def _warm_kernel():
+    """The warm start's module (:mod:`._warm_flows`) where Numba is installed and imports, else None."""
+    if importlib.util.find_spec("numba") is None:
+        return None
+    try:
+        from . import _warm_flows
+    except ImportError:  # (a Numba built for another numpy: the plain cold solve)
+        return None
+    return _warm_flows
+
+
+def _polish_from_warm_flows(L: _Link, qp: QP, tol: float, verbose: bool):
+    """The exact polish from the face of the bush flows (:func:`._warm_flows.warm_flows`).
+
+    Returns (the polished point or None, what was done); the caller runs the interior point
+    if it is not certified.
+    """
+    W = _warm_kernel().warm_flows(L.N)
+    if W is None:
+        return None, []
+    act, state, binding = _face_of_flows(L, W.z)
+    binding = binding or bool(L.has_w and W.w > 0.0)  # (the bush meets a binding budget to round-off)
+    best = _polish(L, qp, act, state, binding, W.w, tol, None, verbose, give_up=False)
+    steps = best[5] if best is not None else 0
+    return best, [f"warm start: {W.passes} passes, polish: {steps} steps"]
 
 
 def _cold(L: _Link, qp: QP, best, tol: float, verbose: bool):
