@@ -127,7 +127,7 @@ def test_equals_clarabel_from_the_warm_start_on_random_networks(warm_always):
     assert solved >= 180
     assert binding >= 15 and drone_only >= 15 and gamma_one >= 40
     assert {BudgetRow.NONE, BudgetRow.MIN_TRUCKS, BudgetRow.MAX_TRUCKS} <= kinds
-    assert warm >= 0.7 * solved  # most are certified without the interior point
+    assert warm >= 0.9 * solved  # almost all are certified without the interior point (221 of 224)
 
 
 @pytest.mark.parametrize("name", ["sioux-falls", "anaheim", "chicago-sketch"])
