@@ -174,10 +174,12 @@ def test_the_same_optimum_with_and_without_the_warm_start(monkeypatch):
 
 
 def test_the_warm_start_is_tried_only_where_it_pays(monkeypatch):
-    # Numba not loaded (a new process): never (its load costs more than the warm start saves)
+    # Numba not loaded (a new process): only from WARM_MIN_EDGES edges (below, its load costs
+    # more than the warm start saves)
     monkeypatch.delitem(sys.modules, "numba", raising=False)
     monkeypatch.delitem(sys.modules, nw._WARM_MODULE, raising=False)
-    assert not nw._warm_start_pays(10)
+    assert not nw._warm_start_pays(10) and not nw._warm_start_pays(nw.WARM_MIN_EDGES - 1)
+    assert nw._warm_start_pays(nw.WARM_MIN_EDGES)
     monkeypatch.undo()
     # loaded: up to WARM_MAX_EDGES
     assert nw._WARM_MODULE in sys.modules
@@ -199,7 +201,7 @@ def test_the_warm_start_is_tried_only_where_it_pays(monkeypatch):
 
 def test_a_budget_that_binds_is_met_by_the_warm_flows():
     rng = np.random.default_rng(99)
-    seen = 0
+    seen = warm = 0
     for _ in range(200):
         sc, model = _random_instance(rng)
         try:
@@ -214,9 +216,14 @@ def test_a_budget_that_binds_is_met_by_the_warm_flows():
         W = wf.warm_flows(nw._network_of(prob))
         if W is None:
             continue
-        # w near the optimum's (a few secant steps on bush flows of 10 passes each: within
-        # 16 % on these cases; the polish then takes it exactly from the free arrivals)
-        assert W.w == pytest.approx(ref.dual_ineq[0], rel=0.25)
+        # the bush's w only approximately (where the arrival between 0 and cap sits on a
+        # congested route, the budget's residual hardly moves with w), but the budget met
+        # and the multiplier exact after the polish from the warm face
+        assert W.w > 0.0
         _check_flows(prob, W)
+        sol = solve_network(prob, warm_start=True)
+        assert sol.status == "optimal" and "warm start" in sol.backend_status
+        assert sol.dual_ineq[0] == pytest.approx(ref.dual_ineq[0], rel=1e-4)
         seen += 1
-    assert seen >= 10
+        warm += "interior point" not in sol.backend_status
+    assert seen >= 10 and warm >= 0.9 * seen

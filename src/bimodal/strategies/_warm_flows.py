@@ -35,12 +35,16 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
-__all__ = ["WarmFlows", "warm_flows", "BUSH_PASSES", "BUSH_ROUNDS", "BUDGET_STEPS", "FLOW_EPS"]
+__all__ = ["WarmFlows", "warm_flows", "BUSH_PASSES", "BUSH_EDGES_PER_PASS", "BUSH_ROUNDS", "BUDGET_STEPS",
+           "FLOW_EPS"]
 
-#: Algorithm B passes at most per bush (each value of the budget multiplier has one), and the
-#: largest cost difference between a node's used routes that ends them early, relative to
-#: the longest free-flow route's cost.
+#: Algorithm B passes at most per bush (each value of the budget multiplier has one):
+#: BUSH_PASSES, or one per BUSH_EDGES_PER_PASS edges if more (10 on Chicago regional and the
+#: 40k grid, 15 on the 200k grid, where 10 left its polish uncertified at gamma 0.5 and 1);
+#: and the largest cost difference between a node's used routes that ends them early,
+#: relative to the longest free-flow route's cost.
 BUSH_PASSES = 10
+BUSH_EDGES_PER_PASS = 13_000
 BUSH_GAP = 0.0
 #: Evaluations of the budget multiplier w (secant steps on the budget's residual) at most.
 BUDGET_STEPS = 8
@@ -323,7 +327,7 @@ def _bush_of(N) -> _Bush | None:
     return B
 
 
-def warm_flows(N, passes: int = BUSH_PASSES, budget_steps: int = BUDGET_STEPS,
+def warm_flows(N, passes: int | None = None, budget_steps: int = BUDGET_STEPS,
                rounds: int = BUSH_ROUNDS) -> WarmFlows | None:
     """Approximate optimal flows of the link QP ``N`` (a ``_Net``) by Algorithm B on one bush.
 
@@ -332,7 +336,7 @@ def warm_flows(N, passes: int = BUSH_PASSES, budget_steps: int = BUDGET_STEPS,
     N
         The link QP as the network solver reads it (:func:`~bimodal.strategies.network._network_of`).
     passes
-        Algorithm B passes per bush.
+        Algorithm B passes per bush (default: :data:`BUSH_PASSES`, more on large networks).
     budget_steps
         Values of the budget multiplier w tried at most (secant steps on the budget's residual
         ``s sum(y) - b``, from w = 0; bracketed once a sign change is seen).
@@ -349,6 +353,8 @@ def warm_flows(N, passes: int = BUSH_PASSES, budget_steps: int = BUDGET_STEPS,
     B = _bush_of(N)
     if B is None:
         return None
+    if passes is None:
+        passes = max(BUSH_PASSES, N.ne // BUSH_EDGES_PER_PASS)
     ne, ny, nr = N.ne, N.yrow.size, N.nr
     n_nodes = B.demand.size
     f = np.zeros(B.a.size)
@@ -392,9 +398,11 @@ def warm_flows(N, passes: int = BUSH_PASSES, budget_steps: int = BUDGET_STEPS,
         if not w > 1e-6 * q_scale:  # (the arrivals that move are between 0 and cap already)
             w = q_scale
         side, w_prev, g_prev = 0, 0.0, g
+        best = (abs(g), 0.0, f.copy(), lo.copy(), pmin.copy(), pmax.copy(), g)
         for _ in range(budget_steps - 1):
             g = run(w, False)
-            w_run = w
+            if abs(g) < best[0]:  # (bushes of a few passes: g need not fall steadily)
+                best = (abs(g), w, f.copy(), lo.copy(), pmin.copy(), pmax.copy(), g)
             if abs(g) <= 1e-9 * (1.0 + abs(float(N.b_ineq))):
                 break
             if g > 0.0:
@@ -412,7 +420,8 @@ def warm_flows(N, passes: int = BUSH_PASSES, budget_steps: int = BUDGET_STEPS,
                 w_new = w + (w - w_prev) * g / (g_prev - g) if g_prev > g else 4.0 * w
                 w_prev, g_prev = w, g
                 w = min(max(w_new, w), 4.0 * w)
-        w = w_run  # (the flows are those of the last w tried)
+        # the flows of the w that came nearest the budget
+        _, w, f[:], lo[:], pmin[:], pmax[:], g = best
     if has_w and w > 0.0:
         # the budget met exactly by the arrivals nearest their threshold (the equilibrium at
         # w leaves their share open: their reduced cost is about zero), so that the face has

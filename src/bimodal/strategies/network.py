@@ -29,7 +29,8 @@ solves it without a general QP solver (``docs/network_solver.md`` says why this 
   from their face, and the interior point runs only if that is not certified.
 * **Warm start** (:func:`_polish_from_warm_flows`). A cold solve may start the same way from
   the face of approximate flows by bush equilibration (:mod:`._warm_flows`, Numba), where
-  that pays (:data:`WARM_MAX_EDGES`: Numba loaded already, up to 100,000 edges).
+  that pays (:data:`WARM_MAX_EDGES`: up to 250,000 edges, below 150,000 only where Numba is
+  loaded already).
 
 The certificate (:func:`certificate`) is computed afterwards from the primal z and the
 duals alone, like :meth:`~bimodal.solvers.QP.dual_residual`: the stationarity residual
@@ -854,19 +855,23 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
 
 
 #: A cold one-hub solve starts from the bush flows of :mod:`._warm_flows` (Numba) where that
-#: was measured to pay: when Numba is loaded already (by an earlier warm start, the compiled
-#: path decomposition, or a caller that imported :mod:`._warm_flows` ahead), and up to
-#: WARM_MAX_EDGES edge variables. Importing Numba and loading the cached kernels costs about
-#: 0.3 s CPU in a new process (1.6 s with an empty cache), more than the warm start saves on
-#: Chicago regional (0.17 -> 0.07 s); on the 200k grid its polish was not certified with these
-#: passes and the solve took 1.7x the plain cold solve's time (docs/network_solver.md).
-WARM_MAX_EDGES = 100_000
+#: was measured to pay: up to WARM_MAX_EDGES edge variables, when Numba is loaded already (by
+#: an earlier warm start, the compiled path decomposition of a large plan, or a caller that
+#: imported :mod:`._warm_flows` ahead), and from WARM_MIN_EDGES on also when not. Importing
+#: Numba and loading the cached kernels costs about 0.3 s CPU in a new process (1.6 s with an
+#: empty cache): more than the warm start saves on Chicago regional (0.17 -> 0.07 s), less
+#: than on the 200k grid (1.4-1.6 -> 0.65 s). On the 1M grid the polish from the bush's face
+#: was not certified (docs/network_solver.md).
+WARM_MIN_EDGES = 150_000
+WARM_MAX_EDGES = 250_000
 _WARM_MODULE = "bimodal.strategies._warm_flows"
 
 
 def _warm_start_pays(ne: int) -> bool:
     """Whether a cold solve of ``ne`` edge variables tries the warm start (see :data:`WARM_MAX_EDGES`)."""
-    if ne > WARM_MAX_EDGES or ("numba" not in sys.modules and _WARM_MODULE not in sys.modules):
+    if ne > WARM_MAX_EDGES:
+        return False
+    if ne < WARM_MIN_EDGES and "numba" not in sys.modules and _WARM_MODULE not in sys.modules:
         return False
     return _warm_kernel() is not None
 
