@@ -178,8 +178,12 @@ def test_the_warm_start_is_tried_only_where_it_pays(monkeypatch):
     # more than the warm start saves)
     monkeypatch.delitem(sys.modules, "numba", raising=False)
     monkeypatch.delitem(sys.modules, nw._WARM_MODULE, raising=False)
+    monkeypatch.setattr(nw, "_cold_solves", 0)
     assert not nw._warm_start_pays(10) and not nw._warm_start_pays(nw.WARM_MIN_EDGES - 1)
     assert nw._warm_start_pays(nw.WARM_MIN_EDGES)
+    # ... unless the process has solved large problems cold before: it plans again and again
+    monkeypatch.setattr(nw, "_cold_solves", nw.WARM_AFTER_COLD_SOLVES)
+    assert nw._warm_start_pays(nw.AUTO_MIN_EDGES) and not nw._warm_start_pays(nw.AUTO_MIN_EDGES - 1)
     monkeypatch.undo()
     # loaded: up to WARM_MAX_EDGES
     assert nw._WARM_MODULE in sys.modules
@@ -227,3 +231,19 @@ def test_a_budget_that_binds_is_met_by_the_warm_flows():
         seen += 1
         warm += "interior point" not in sol.backend_status
     assert seen >= 10 and warm >= 0.9 * seen
+
+
+def test_a_process_that_keeps_solving_large_problems_cold_starts_warm(monkeypatch, networks_dir):
+    """Below WARM_MIN_EDGES a new process solves cold (Numba's load would cost more than one
+    solve saves); after WARM_AFTER_COLD_SOLVES such solves it loads the warm start."""
+    prob = build_problem(load_scenario("chicago-regional", data_dir=networks_dir), _paper_model(), gamma=0.5,
+                         drones=True, formulation="link")
+    assert nw.AUTO_MIN_EDGES <= prob.layout.edges.size < nw.WARM_MIN_EDGES
+    assert nw._warm_kernel() is not None  # loaded once, for real (not imported again below)
+    monkeypatch.delitem(sys.modules, "numba", raising=False)  # as in a new process
+    monkeypatch.delitem(sys.modules, nw._WARM_MODULE, raising=False)
+    monkeypatch.setattr(nw, "_cold_solves", 0)
+    how = [solve_network(prob).backend_status for _ in range(nw.WARM_AFTER_COLD_SOLVES)]
+    assert all("warm start" not in h for h in how) and nw._cold_solves == nw.WARM_AFTER_COLD_SOLVES
+    warm = solve_network(prob)
+    assert "warm start" in warm.backend_status and warm.status == "optimal"

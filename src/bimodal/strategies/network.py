@@ -847,6 +847,9 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
                                         else warm_start and _warm_kernel() is not None):
         best, what = _polish_from_warm_flows(L, qp, tol, verbose)
         how += what
+    elif edge_hint is None and L.ne >= AUTO_MIN_EDGES:
+        global _cold_solves
+        _cold_solves += 1
     ipm_iters = 0
     if best is None or not best[0].ok:
         best, ipm_iters, what = _cold(L, qp, best, tol, verbose)
@@ -864,14 +867,21 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
 #: was not certified (docs/network_solver.md).
 WARM_MIN_EDGES = 150_000
 WARM_MAX_EDGES = 250_000
+#: ... and below WARM_MIN_EDGES once this many cold solves of at least AUTO_MIN_EDGES edge
+#: variables ran without it in this process: a process that plans again and again (budget
+#: sweeps, hub siting, a script's loop) earns Numba's load back within a few solves.
+WARM_AFTER_COLD_SOLVES = 2
 _WARM_MODULE = "bimodal.strategies._warm_flows"
+_cold_solves = 0  # cold solves of >= AUTO_MIN_EDGES edge variables without the warm start (approximate under threads)
 
 
 def _warm_start_pays(ne: int) -> bool:
-    """Whether a cold solve of ``ne`` edge variables tries the warm start (see :data:`WARM_MAX_EDGES`)."""
+    """Whether a cold solve of ``ne`` edge variables tries the warm start (see :data:`WARM_MAX_EDGES`
+    and :data:`WARM_AFTER_COLD_SOLVES`)."""
     if ne > WARM_MAX_EDGES:
         return False
-    if ne < WARM_MIN_EDGES and "numba" not in sys.modules and _WARM_MODULE not in sys.modules:
+    loaded = "numba" in sys.modules or _WARM_MODULE in sys.modules
+    if ne < WARM_MIN_EDGES and not loaded and not (ne >= AUTO_MIN_EDGES and _cold_solves >= WARM_AFTER_COLD_SOLVES):
         return False
     return _warm_kernel() is not None
 
