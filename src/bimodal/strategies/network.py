@@ -892,10 +892,10 @@ def _warm_kernel():
     if importlib.util.find_spec("numba") is None:
         return None
     try:
-        from . import _warm_flows
+        # (by name: ``from . import`` would make this module import its package, which imports it)
+        return importlib.import_module(_WARM_MODULE)
     except ImportError:  # (a Numba built for another numpy: the plain cold solve)
         return None
-    return _warm_flows
 
 
 def _polish_from_warm_flows(L: _Link, qp: QP, tol: float, verbose: bool):
