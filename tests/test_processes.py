@@ -41,5 +41,7 @@ def test_stop_pool_ends_running_workers_now():
     t0 = time.monotonic()
     stop_pool(pool, grace_s=5.0)
     assert time.monotonic() - t0 < 10
-    assert procs and not any(p.is_alive() for p in procs)
+    # (by pid, not Process.is_alive(): the pool's manager thread may have reaped a worker,
+    # and is_alive() of a process another thread reaped says True)
+    assert procs and not any(pid_alive(p.pid) for p in procs)
     assert all(f.cancelled() for f in futs if not f.running() and not f.done())
