@@ -184,18 +184,26 @@ def _random_instance(rng: np.random.Generator):
     return sc, unit_model(w)
 
 
+def _random_problems(rng, n: int, *, gamma: float | None = None, drones: bool | None = None):
+    """The link problems of ``n`` random instances (:func:`_random_instance`), infeasible ones
+    skipped: gamma drawn from 0.5, 1 and U(0.05, 1), drones with probability 0.75, unless given."""
+    for _ in range(n):
+        sc, model = _random_instance(rng)
+        g = float(rng.choice([0.5, 1.0, rng.uniform(0.05, 1.0)])) if gamma is None else gamma
+        d = bool(rng.random() < 0.75) if drones is None else drones
+        try:
+            prob = build_problem(sc, model, gamma=g, drones=d, formulation="link")
+        except InfeasibleError:
+            continue
+        yield prob
+
+
 def test_equals_clarabel_on_hundreds_of_random_networks():
     rng = np.random.default_rng(20261215)
     solved = binding = drone_only = no_drones = zones = 0
     kinds = set()
-    for _ in range(400):
-        sc, model = _random_instance(rng)
-        gamma = float(rng.choice([0.5, 1.0, rng.uniform(0.05, 1.0)]))
-        drones = bool(rng.random() < 0.75)
-        try:
-            prob = build_problem(sc, model, gamma=gamma, drones=drones, formulation="link")
-        except InfeasibleError:
-            continue
+    for prob in _random_problems(rng, 400):
+        sc, drones = prob.scenario, prob.drones
         ref = _clarabel(prob)
         if not ref.found:
             continue
@@ -217,12 +225,7 @@ def test_equals_clarabel_on_hundreds_of_random_networks():
 def test_binding_budget_dual_equals_clarabel():
     rng = np.random.default_rng(7)
     seen = 0
-    for _ in range(200):
-        sc, model = _random_instance(rng)
-        try:
-            prob = build_problem(sc, model, gamma=0.5, drones=True, formulation="link")
-        except InfeasibleError:
-            continue
+    for prob in _random_problems(rng, 200, gamma=0.5, drones=True):
         if prob.layout.budget is BudgetRow.NONE:
             continue
         ref = _clarabel(prob)
@@ -365,12 +368,7 @@ def test_undetermined_nodes_get_the_cheapest_price_by_road():
 
     rng = np.random.default_rng(11)
     checked = parallel = 0
-    for _ in range(120):
-        sc, model = _random_instance(rng)
-        try:
-            prob = build_problem(sc, model, gamma=0.5, drones=True, formulation="link")
-        except InfeasibleError:
-            continue
+    for prob in _random_problems(rng, 120, gamma=0.5, drones=True):
         if not handles(prob):
             continue
         L = _Link(_network_of(prob))
@@ -662,14 +660,7 @@ def _with_random_edge_bounds(prob, ref, rng):
 def test_equals_clarabel_on_hundreds_of_random_networks_with_edge_bounds():
     rng = np.random.default_rng(20261216)
     solved = binding = exact = uncertified = 0
-    for _ in range(300):
-        sc, model = _random_instance(rng)
-        gamma = float(rng.choice([0.5, 1.0, rng.uniform(0.05, 1.0)]))
-        drones = bool(rng.random() < 0.75)
-        try:
-            free = build_problem(sc, model, gamma=gamma, drones=drones, formulation="link")
-        except InfeasibleError:
-            continue
+    for free in _random_problems(rng, 300):
         ref0 = _clarabel(free)
         if not ref0.found or free.layout.edges.size == 0:
             continue

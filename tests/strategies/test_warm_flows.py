@@ -14,7 +14,6 @@ import sys
 import numpy as np
 import pytest
 
-from bimodal.errors import InfeasibleError
 from bimodal.latency import default_latency_model
 from bimodal.layouts import BudgetRow
 from bimodal.problem import build_problem
@@ -22,7 +21,7 @@ from bimodal.scenario import load_scenario
 from bimodal.strategies import network as nw
 from bimodal.strategies.network import certificate, solve_network
 
-from test_network_solver import _assert_same, _clarabel, _random_instance
+from test_network_solver import _assert_same, _clarabel, _random_problems
 
 wf = pytest.importorskip("bimodal.strategies._warm_flows")
 
@@ -82,13 +81,7 @@ def test_the_warm_flows_are_flows_of_the_link_qp(name, drones):
 def test_the_warm_flows_of_random_networks_are_flows():
     rng = np.random.default_rng(1215)
     checked = binding = 0
-    for _ in range(150):
-        sc, model = _random_instance(rng)
-        try:
-            prob = build_problem(sc, model, gamma=float(rng.choice([0.5, 1.0, rng.uniform(0.05, 1.0)])),
-                                 drones=bool(rng.random() < 0.75), formulation="link")
-        except InfeasibleError:
-            continue
+    for prob in _random_problems(rng, 150):
         if not nw.handles(prob) or prob.layout.edges.size == 0:
             continue
         W = wf.warm_flows(nw._network_of(prob))
@@ -104,14 +97,8 @@ def test_equals_clarabel_from_the_warm_start_on_random_networks(warm_always):
     rng = np.random.default_rng(20261216)
     solved = warm = binding = drone_only = gamma_one = 0
     kinds = set()
-    for _ in range(300):
-        sc, model = _random_instance(rng)
-        gamma = float(rng.choice([0.5, 1.0, rng.uniform(0.05, 1.0)]))
-        drones = bool(rng.random() < 0.75)
-        try:
-            prob = build_problem(sc, model, gamma=gamma, drones=drones, formulation="link")
-        except InfeasibleError:
-            continue
+    for prob in _random_problems(rng, 300):
+        sc, gamma, drones = prob.scenario, prob.gamma, prob.drones
         ref = _clarabel(prob)
         if not ref.found or not nw.handles(prob):
             continue
@@ -206,12 +193,7 @@ def test_the_warm_start_is_tried_only_where_it_pays(monkeypatch):
 def test_a_budget_that_binds_is_met_by_the_warm_flows():
     rng = np.random.default_rng(99)
     seen = warm = 0
-    for _ in range(200):
-        sc, model = _random_instance(rng)
-        try:
-            prob = build_problem(sc, model, gamma=0.5, drones=True, formulation="link")
-        except InfeasibleError:
-            continue
+    for prob in _random_problems(rng, 200, gamma=0.5, drones=True):
         if prob.layout.budget is BudgetRow.NONE or not nw.handles(prob):
             continue
         ref = _clarabel(prob)
