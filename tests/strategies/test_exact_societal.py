@@ -21,6 +21,7 @@ from bimodal.problem import build_problem
 from bimodal.scenario import load_scenario
 from bimodal.solvers import solve_qp
 from bimodal.strategies import SolveContext, least_societal_latency, solve
+from bimodal.strategies import tie_break
 from bimodal.strategies.exact_societal import ExactSocietalOptimum, face_tie_break
 from bimodal.strategies.tie_break import constrained_tie_break
 
@@ -406,3 +407,223 @@ def test_a_failed_network_face_tie_break_falls_back_to_clarabel(monkeypatch, how
     assert len(calls) == 1 and sol.solver == "clarabel" and sol.status == "optimal"
     np.testing.assert_allclose(prob.split(z)[1], [0, 3, 2], atol=1e-5)
     assert _societal(prob, z) <= opt.ls_h * (1 + 1e-9)
+
+
+# ---------------------------------------------------------------------------- with the fit domain's truck bounds
+# The star with the fit domain's bound of `per_km` trucks/h on each (1 km) road: at gamma = 0
+# the bounded problem is an LP solved by HiGHS, its face read from the LP's duals.
+def _bounded_model(per_km=3.0, use=None, w=W):
+    from conftest import with_domain
+
+    return with_domain(unit_model(w), max_total_flow_veh_h=1e6, max_truck_flow_veh_h=per_km).with_fit_domain(use)
+
+
+def _bounded(sc, per_km=3.0, use=None, gamma=0.0, **kw):
+    return build_problem(sc, _bounded_model(per_km, use), gamma=gamma, **kw)
+
+
+def _direct(prob, ctx=None):
+    """The bounded problem by the direct strategy and the constrained tie-break."""
+    from bimodal.strategies import strategy_names
+
+    out = solve(prob, ctx or SolveContext(), start=strategy_names().index("direct"))
+    assert out.strategy.startswith("direct") and out.tie_broken
+    return out
+
+
+def _assert_exact_and_no_worse(prob, ctx=None):
+    """The exact route on a bounded problem against the direct one: the same societal
+    latency, parcel latency no worse, the bounds kept. Returns (exact plan, direct metrics)."""
+    ctx = ctx or SolveContext()
+    assert prob.truck_bounds is not None and prob.truck_bounds.n_rows == 0
+    assert ExactSocietalOptimum().applies(prob, ctx)
+    out = ExactSocietalOptimum().solve(prob, ctx, inner=None)
+    assert out is not None and out.strategy == "exact-societal" and out.tie_broken and out.problem is prob
+    assert out.runs[0].solver == "highs" and out.runs[0].status == "optimal"
+    fast = plan_of(prob, out, ctx)
+    # (the direct solution's metrics from its flows: its plan's path decomposition may refuse
+    # Clarabel's conservation round-off)
+    slow = compute_metrics(prob.scenario, prob.weights, *prob.split(_direct(prob, ctx).z), gamma=0.0)
+    assert fast.metrics.societal_latency_h == pytest.approx(slow.societal_latency_h, rel=1e-7)
+    # on the face: the LP vertex's societal latency (Clarabel's may be below it, meeting the
+    # budget row to its tolerance only)
+    first = compute_metrics(prob.scenario, prob.weights, *prob.split(out.runs[0].z), gamma=0.0)
+    assert fast.metrics.societal_latency_h <= first.societal_latency_h * (1 + 1e-9)
+    # the constrained tie-break spends up to 1e-9 of LS (mostly the cars') on parcel latency,
+    # which the face cannot: up to ~1e-5 less parcel latency on these networks. Against the
+    # same tie-break within 1e-12 of the exact LP optimum the face is no worse to 1e-6.
+    assert fast.metrics.parcel_latency_h <= slow.parcel_latency_h * (1 + 1e-4) + 1e-12
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(tie_break, "RETRY_RTOLS", (1e-12,))
+        z, sol = constrained_tie_break(prob, out.runs[0].z, ctx)
+    if sol is not None:
+        tight = compute_metrics(prob.scenario, prob.weights, *prob.split(z), gamma=0.0)
+        assert fast.metrics.parcel_latency_h <= tight.parcel_latency_h * (1 + 1e-6) + 1e-12
+    tb = prob.truck_bounds
+    assert tb.violated(fast.x_veh_h, rtol=1e-7).size == 0
+    assert np.all(prob.qp.lb_full - 1e-9 <= out.z) and np.all(out.z <= prob.qp.ub_full + 1e-9)
+    assert prob.qp.primal_residual(out.z) < 1e-7
+    return fast, slow
+
+
+def test_applies_to_bounded_link_problems_at_gamma_zero():
+    prob = _bounded(_star((1, 3)))
+    assert prob.truck_bounds is not None and prob.truck_bounds.n_rows == 0
+    assert np.isfinite(prob.qp.ub_full[:prob.layout.edges.size]).all()
+    assert ExactSocietalOptimum().applies(prob, SolveContext())
+    assert not ExactSocietalOptimum().applies(prob, SolveContext(tie_break=False))
+    assert not ExactSocietalOptimum().applies(_bounded(_star((1, 3)), gamma=0.3), SolveContext())
+    # bounds as rows (the hop-layered path form): not this route
+    sc = small_scenario([(0, 1), (0, 2), (2, 1), (1, 3)], n_nodes=4, demand=[0, 0, 0, 5], m=1, formulation="path",
+                        max_path_edges=3)
+    hop = _bounded(sc, drones=False, path_hessian="hop-layered")
+    assert hop.truck_bounds.n_rows > 0 and not ExactSocietalOptimum().applies(hop, SolveContext())
+
+
+def test_the_bound_moves_trucks_to_the_dearer_road():
+    # f0 = (1, 3): unbounded, the 5 budget trucks all take road 1 (ls 1/4 < 3/4); within 3
+    # trucks/h it takes 3 and road 2 the other 2: LS = (1 (1 + 3 + 0.5) + 3 (1 + 2 + 1.5)) / 4 = 4.5
+    prob = _bounded(_star((1, 3)))
+    from bimodal.strategies.exact_societal import least_bounded_societal_latency
+
+    opt, sol = least_bounded_societal_latency(prob)
+    assert opt.ls_h == pytest.approx(4.5, rel=1e-12)
+    np.testing.assert_allclose(prob.split(opt.z)[0], [3, 2], atol=1e-12)
+    assert opt.budget_equality  # the 5 trucks the budget needs, at the marginal cost 3/4
+    # road 1 at its bound (a negative reduced cost), its arrivals too; road 2's free
+    unit = prob.layout.x_unit_veh_h
+    assert not opt.face_free[0] and opt.face_fixed[0] == pytest.approx(3.0 / unit)
+    # the duals certify the vertex: stationarity and the gap in the package's convention
+    assert sol.dual_residual < 1e-12 * np.abs(prob.qp.q).max() and sol.duality_gap < 1e-9 * abs(sol.objective)
+    fast, _ = _assert_exact_and_no_worse(prob)
+    np.testing.assert_allclose(fast.x_veh_h, [3, 2], atol=1e-6)
+    np.testing.assert_allclose(fast.y_trucks_h, [0, 3, 2], atol=1e-6)
+
+
+@pytest.mark.parametrize("f0, budget, per_km", [((1, 1), 8.5, 3.0), ((1, 3), 8.5, 3.0), ((1, 3), 4.5, 9.5),
+                                                ((1, 1), 4.5, 9.8), ((2, 1), 8.5, 2.5), ((1, 1), 8.5, 2.5)])
+def test_bounded_star_agrees_with_direct(f0, budget, per_km):
+    prob = _bounded(_star(f0, budget), per_km)
+    fast, _ = _assert_exact_and_no_worse(prob)
+    assert np.all(fast.x_veh_h <= per_km + 1e-6)
+
+
+def test_bounded_two_roads_without_drones():
+    # tests/strategies/test_strategy_fit_domain.py's two roads: 5 trucks/h, 3 of them direct
+    sc = small_scenario([(0, 1), (0, 2), (2, 1)], n_nodes=3, demand=[0, 5, 0], m=1, formulation="link")
+    model = _bounded_model(w=(1.0, 0.1, 0.1))
+    fast, _ = _assert_exact_and_no_worse(build_problem(sc, model, gamma=0.0, drones=False))
+    np.testing.assert_allclose(fast.x_veh_h, [3, 2, 2], atol=1e-6)
+
+
+def test_the_dispatcher_takes_the_exact_route_where_a_bound_binds():
+    sc = _star((1, 3))
+    from bimodal.planner import plan
+
+    p = plan(sc, _bounded_model(), gamma=0.0)
+    assert p.strategy == "fit-domain (bounded: 1 edge(s) over it unbounded) > exact-societal"
+    assert [r.solver for r in p.solver_runs] == ["highs", "clarabel"]  # (the bounded problem's runs)
+    np.testing.assert_allclose(p.x_veh_h, [3, 2], atol=1e-6)
+    # the bound's value: the first run of the bounded problem has HiGHS's duals
+    fd = [lv for lv in p.limits if lv.kind == "fit-domain"]
+    assert [lv.binding for lv in fd] == [True]
+
+
+def test_the_network_route_of_the_face_gives_the_same_plan():
+    # the face's QP keeps the free edges' bounds: the network solver may decline it, Clarabel
+    # answers; either way the same plan
+    prob = _bounded(_star((1, 1)), 2.5)
+    a = plan_of(prob, ExactSocietalOptimum().solve(prob, SolveContext(solver="network"), None), SolveContext())
+    b = plan_of(prob, ExactSocietalOptimum().solve(prob, SolveContext(), None), SolveContext())
+    np.testing.assert_allclose(a.x_veh_h, b.x_veh_h, atol=1e-6)
+    assert a.metrics.parcel_latency_h == pytest.approx(b.metrics.parcel_latency_h, rel=1e-7)
+
+
+def test_where_no_bound_binds_the_plan_is_the_unbounded_one():
+    # 15 trucks/h per road (below the 20 in all: bounded), the budget's 5 trucks never reach it
+    prob = _bounded(_star((1, 1)), 15.0)
+    assert prob.truck_bounds is not None
+    out = ExactSocietalOptimum().solve(prob, SolveContext(), None)
+    free = solve(prob.truck_bounds.unbounded, SolveContext())
+    assert free.strategy == "exact-societal" and free.runs[0].solver == "shortest-paths"
+    a, b = plan_of(prob, out, SolveContext()), plan_of(free.problem, free, SolveContext())
+    np.testing.assert_allclose(a.x_veh_h, b.x_veh_h, atol=1e-6)
+    np.testing.assert_allclose(a.y_trucks_h, b.y_trucks_h, atol=1e-6)
+    np.testing.assert_allclose(a.y_trucks_h, [0, 3, 2], atol=1e-5)  # the gamma = 1 split of the 5
+    assert a.metrics.societal_latency_h == pytest.approx(b.metrics.societal_latency_h, rel=1e-9)
+    assert a.metrics.parcel_latency_h == pytest.approx(b.metrics.parcel_latency_h, rel=1e-7)
+
+
+@pytest.mark.parametrize("drones, per_km", [(False, 3.0), (True, 2.0)])
+def test_an_infeasible_bounded_problem_raises_as_direct_does(drones, per_km):
+    # without drones 10 trucks/h to each node over 3-truck roads; with them the budget's 5
+    # trucks over two 2-truck roads
+    from bimodal.errors import InfeasibleError
+    from bimodal.planner import plan
+
+    sc = _star()
+    prob = _bounded(sc, per_km, drones=drones)
+    with pytest.raises(InfeasibleError, match="reports the problem infeasible") as exact:
+        ExactSocietalOptimum().solve(prob, SolveContext(), None)
+    with pytest.raises(InfeasibleError, match="reports the problem infeasible") as direct:
+        _direct(prob)
+    assert str(exact.value).split(": the solver")[0] == str(direct.value).split(": the solver")[0]
+    # the fit-domain strategy's answers to it: 'stay' refuses naming fit_domain, 'auto' extrapolates
+    with pytest.raises(InfeasibleError) as err:
+        plan(sc, _bounded_model(per_km, "stay"), gamma=0.0, drones=drones)
+    assert err.value.parameter == "fit_domain"
+    p = plan(sc, _bounded_model(per_km), gamma=0.0, drones=drones)
+    assert p.strategy.startswith("fit-domain (no plan within the domain: extrapolated on ")
+
+
+@pytest.mark.parametrize("how", ["iteration limit", "raises"])
+def test_a_failing_highs_declines_to_the_next_strategies(monkeypatch, how):
+    import types
+
+    import bimodal.strategies.exact_societal as es
+
+    def broken(*args, **kwargs):
+        if how == "raises":
+            raise ValueError("broken")
+        return types.SimpleNamespace(status=1, x=None, message="iteration limit")
+
+    monkeypatch.setattr(es.scipy.optimize, "linprog", broken)
+    prob = _bounded(_star((1, 3)))
+    assert ExactSocietalOptimum().solve(prob, SolveContext(), None) is None
+    out = solve(prob, SolveContext())
+    assert out.strategy == "fit-domain (bounded: 1 edge(s) over it unbounded) > direct + constrained tie-break"
+    np.testing.assert_allclose(prob.split(out.z)[0], [3, 2], atol=1e-5)
+
+
+def test_bounded_random_networks_agree_with_direct():
+    # seeded random networks with bounds of a random fraction of all trucks per km: the
+    # exact route's societal latency is direct's, its parcel latency no worse
+    from bimodal.errors import InfeasibleError
+    from conftest import with_domain
+    from test_network_solver import _random_instance
+
+    rng = np.random.default_rng(20261215)
+    binding = infeasible = compared = 0
+    for _ in range(120):
+        sc, model = _random_instance(rng)
+        total = float((sc.demand_parcels_h / sc.parcels_per_truck).sum())
+        model = with_domain(model, max_total_flow_veh_h=1e9, max_truck_flow_veh_h=float(rng.uniform(0.02, 0.5)) * total)
+        drones = bool(rng.random() < 0.8)
+        try:
+            prob = build_problem(sc, model, gamma=0.0, drones=drones, formulation="link")
+        except InfeasibleError:
+            continue
+        if prob.truck_bounds is None or not ExactSocietalOptimum().applies(prob, SolveContext()):
+            continue
+        try:
+            ExactSocietalOptimum().solve(prob, SolveContext(), None)
+        except InfeasibleError:
+            with pytest.raises(InfeasibleError):
+                _direct(prob)
+            infeasible += 1
+            continue
+        _assert_exact_and_no_worse(prob)
+        compared += 1
+        free = solve(prob.truck_bounds.unbounded, SolveContext())
+        binding += prob.truck_bounds.violated(free.problem.split(free.z)[0]).size > 0
+    assert compared >= 30 and binding >= 15 and infeasible >= 3, (compared, binding, infeasible)

@@ -2,9 +2,11 @@
 
 At gamma = 0 the objective is the societal latency LS, linear in x: in the link form a
 shortest-path problem (:func:`least_societal_latency`), solved without an interior-point
-method (for which this degenerate LP is slow). The tie-break of SPEC section 5 then
-minimises parcel latency over the exact optimal face (:func:`face_tie_break`), falling back
-to the constrained tie-break of :mod:`.tie_break`.
+method (for which this degenerate LP is slow). With the fit domain's truck bounds (upper
+bounds on the edge variables) it is a linear program, solved by HiGHS
+(:func:`least_bounded_societal_latency`), whose duals give the optimal face. The tie-break
+of SPEC section 5 then minimises parcel latency over the exact optimal face
+(:func:`face_tie_break`), falling back to the constrained tie-break of :mod:`.tie_break`.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.optimize
 import scipy.sparse as sp
 
 from ..errors import InfeasibleError, InputError, SolverError
@@ -25,29 +28,52 @@ from .base import Inner, SolveContext, Solved, checked
 from .network import AUTO_MIN_EDGES, AUTO_SOLVER, NETWORK_SOLVER, solve_link_qp
 from .tie_break import TIE_BREAK_RTOL, constrained_tie_break
 
-__all__ = ["ExactSocietalOptimum", "SocietalOptimum", "least_societal_latency", "face_tie_break"]
+__all__ = ["ExactSocietalOptimum", "SocietalOptimum", "least_societal_latency", "least_bounded_societal_latency",
+           "face_tie_break", "FACE_RTOL"]
+
+#: A reduced cost (or the budget row's multiplier) of the bounded LP counts as zero up to this
+#: fraction of the largest |cost|: its variable is free on the optimal face (the row slack).
+FACE_RTOL = 1e-9
+#: HiGHS's primal and dual feasibility tolerances on the LP with costs scaled to a largest
+#: |cost| of 1 (its defaults, 1e-7, are coarser than :data:`FACE_RTOL`).
+_LP_TOL = 1e-10
 
 
 class ExactSocietalOptimum:
-    """gamma = 0 in a link layout, with the tie-break: shortest paths, then the face's least parcel latency."""
+    """gamma = 0 in a link layout, with the tie-break: shortest paths, then the face's least parcel latency.
+
+    With the fit domain's truck bounds on z the optimum and its face come from HiGHS's LP
+    (:func:`least_bounded_societal_latency`); if HiGHS fails the strategy declines and the
+    ones after it solve the problem.
+    """
 
     name = "exact-societal"
 
     def applies(self, problem: DeliveryProblem, ctx: SolveContext) -> bool:
         # (a cone program's societal latency is not linear in x: not this route)
-        # (nor for truck bounds: the shortest paths would ignore them)
-        return (ctx.tie_break and problem.gamma == 0.0 and isinstance(problem.layout, LinkLayout)
-                and not problem.qp.has_cones and problem.truck_bounds is None)
+        if not (ctx.tie_break and problem.gamma == 0.0 and isinstance(problem.layout, LinkLayout)
+                and not problem.qp.has_cones):
+            return False
+        # truck bounds: the LP by HiGHS, where they are upper bounds on z (the shortest paths
+        # would ignore them; bound rows are not this route's face)
+        return problem.truck_bounds is None or _bounds_on_z(problem)
 
-    def solve(self, problem: DeliveryProblem, ctx: SolveContext, inner: Inner) -> Solved:
+    def solve(self, problem: DeliveryProblem, ctx: SolveContext, inner: Inner) -> Solved | None:
         t0 = time.perf_counter()
-        opt = least_societal_latency(problem)
-        qp, z = problem.qp, opt.z
-        first = QPSolution(
-            solver="shortest-paths", status="optimal", z=z, objective=qp.objective(z),
-            primal_residual=qp.primal_residual(z), dual_residual=None, duality_gap=None, iterations=None,
-            setup_seconds=0.0, solve_seconds=time.perf_counter() - t0, backend_status="exact",
-        )
+        if problem.truck_bounds is None:
+            opt = least_societal_latency(problem)
+            qp, z = problem.qp, opt.z
+            first = QPSolution(
+                solver="shortest-paths", status="optimal", z=z, objective=qp.objective(z),
+                primal_residual=qp.primal_residual(z), dual_residual=None, duality_gap=None, iterations=None,
+                setup_seconds=0.0, solve_seconds=time.perf_counter() - t0, backend_status="exact",
+            )
+        else:
+            found = least_bounded_societal_latency(problem, ctx.describe(problem))
+            if found is None:  # HiGHS failed: the strategies after this one solve it
+                return None
+            opt, first = found
+            z = opt.z
         z, tb = face_tie_break(problem, z, opt, ctx)
         if tb is None:
             z, tb = constrained_tie_break(problem, z, ctx)
@@ -65,12 +91,14 @@ class SocietalOptimum:
     ls_h
         The least societal latency, hours.
     z
-        A minimiser over ``problem.qp`` (trucks on a shortest-path tree).
+        A minimiser over ``problem.qp`` (trucks on a shortest-path tree; with truck bounds
+        HiGHS's vertex).
     face_free
         Boolean mask over z: the variables that may be nonzero on the optimal face
         (edges of zero reduced cost, arrivals at destinations of marginal cost).
     face_fixed
-        Values of the other variables on the face (0 for edges; 0 or d/m for arrivals).
+        Values of the other variables on the face (0 for edges, or with truck bounds their
+        bound where the reduced cost is negative; 0 or d/m for arrivals).
     budget_equality
         Whether the face also has ``sum y`` at its minimum (the budget row binds with a
         positive marginal cost).
@@ -135,6 +163,97 @@ def least_societal_latency(problem: DeliveryProblem) -> SocietalOptimum:
     fixed = layout.y_of_z.T @ y_face
     return SocietalOptimum(ls_h=T.ls_const + dot(T.ls_x, x), z=np.asarray(z), face_free=np.asarray(free),
                            face_fixed=np.asarray(fixed), budget_equality=equality)
+
+
+def _bounds_on_z(problem: DeliveryProblem) -> bool:
+    """Whether ``problem``'s truck bounds are upper bounds on z of an LP that
+    :func:`least_bounded_societal_latency` and :func:`face_tie_break` read: no bound rows, P
+    zero (gamma = 0) and at most the budget row as an inequality."""
+    tb, qp = problem.truck_bounds, problem.qp
+    return tb is not None and tb.n_rows == 0 and qp.n_ineq <= 1 and qp.P.count_nonzero() == 0
+
+
+def least_bounded_societal_latency(problem: DeliveryProblem,
+                                   what: str = "the gamma = 0 LP") -> tuple[SocietalOptimum, QPSolution] | None:
+    """An exact minimiser of the societal latency over the link form with truck bounds, and its face.
+
+    With the fit domain's truck bounds as upper bounds on the edge variables
+    (``truck_bounds.n_rows == 0``) the gamma = 0 problem is the LP ``min q'z`` over the
+    conservation rows, the budget row and ``lb <= z <= ub`` (P is zero), solved by HiGHS
+    (``scipy.optimize.linprog``: interior point and crossover to a vertex, 1.4 s on Chicago
+    regional against 3.4 s by the dual simplex; costs scaled to a largest |cost| of 1, so
+    that its absolute tolerances are relative ones). The vertex's duals (in the package's
+    sign convention in the returned solution) give the optimal face by
+    complementary slackness: a variable whose reduced cost is zero to :data:`FACE_RTOL` of
+    the largest |cost| is free on it, one with a positive reduced cost fixed at its lower
+    bound, one with a negative reduced cost at its upper bound (an edge at its truck bound,
+    a destination filled); a budget row with a nonzero multiplier binds on the whole face
+    (``budget_equality``). Every point of the face has LS = ``ls_h``.
+
+    Parameters
+    ----------
+    problem
+        A gamma = 0 link problem with truck bounds on z (see :class:`ExactSocietalOptimum`).
+    what
+        How an infeasibility error names the run.
+
+    Returns
+    -------
+    (SocietalOptimum, QPSolution) or None
+        The optimum and its face, and HiGHS's solution as a :class:`QPSolution` (solver
+        ``"highs"``); None if HiGHS fails or ends with any status but optimal or infeasible.
+
+    Raises
+    ------
+    InfeasibleError
+        If HiGHS finds the LP infeasible (as the direct strategy's solve raises it).
+    InputError
+        For a problem that is not of this form.
+    """
+    if not (isinstance(problem.layout, LinkLayout) and _bounds_on_z(problem)):
+        raise InputError("problem: least_bounded_societal_latency needs a gamma = 0 link problem with truck bounds "
+                         "on z", parameter="problem")
+    t0 = time.perf_counter()
+    qp = problem.qp
+    lb, ub = qp.lb_full, qp.ub_full
+    scale = float(np.max(np.abs(qp.q), initial=0.0)) or 1.0
+    try:
+        res = scipy.optimize.linprog(
+            np.asarray(qp.q) / scale, A_ub=qp.A_ineq, b_ub=qp.b_ineq, A_eq=qp.A_eq, b_eq=qp.b_eq,
+            bounds=np.column_stack([lb, ub]), method="highs-ipm",
+            options={"primal_feasibility_tolerance": _LP_TOL, "dual_feasibility_tolerance": _LP_TOL})
+    except (ValueError, RuntimeError):
+        return None
+    if res.status == 2:
+        raise InfeasibleError(f"{what}: the solver highs reports the problem infeasible", solver="highs")
+    if res.status != 0 or res.x is None:
+        return None
+    z = np.clip(res.x, lb, ub)
+    # reduced costs q - A_eq'y - A_ineq'w, in q's units (HiGHS puts each on its bound's side)
+    r = (res.lower.marginals + res.upper.marginals) * scale
+    w = (np.asarray(res.ineqlin.marginals) * scale) if qp.n_ineq else np.zeros(0)
+    tol = FACE_RTOL * scale
+    free = np.abs(r) <= tol
+    fixed = np.where(free, 0.0, np.where(r > 0, lb, ub))
+    if not np.all(np.isfinite(fixed)):
+        return None  # (a negative reduced cost without an upper bound: not an optimum)
+    # complementary slackness: HiGHS's vertex sits on the face it describes (to its tolerance)
+    if np.any(np.abs(z[~free] - fixed[~free]) > 1e-7 * np.maximum(1.0, np.abs(fixed[~free]))):
+        return None
+    z[~free] = fixed[~free]
+    T = problem.terms
+    ls_h = T.ls_const + dot(T.ls_x, problem.layout.x_of_z @ z)
+    opt = SocietalOptimum(ls_h=ls_h, z=z, face_free=free, face_fixed=fixed,
+                          budget_equality=bool(w.size and abs(w[0]) > tol))
+    dual_eq = -np.asarray(res.eqlin.marginals) * scale if qp.n_eq else None
+    dual_ineq = -w if qp.n_ineq else None
+    sol = QPSolution(
+        solver="highs", status="optimal", z=z, objective=qp.objective(z), primal_residual=qp.primal_residual(z),
+        dual_residual=qp.dual_residual(z, dual_eq, dual_ineq, -r), duality_gap=qp.duality_gap(z, dual_eq, dual_ineq, -r),
+        iterations=int(res.nit), setup_seconds=0.0, solve_seconds=time.perf_counter() - t0,
+        dual_eq=dual_eq, dual_ineq=dual_ineq, dual_bounds=-r, backend_status=str(res.message),
+    )
+    return opt, sol
 
 
 def _cheapest_routes(sc, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
