@@ -13,6 +13,15 @@ route the wall and process CPU seconds (min and median of ``--repeats``, CPU rea
 after each call so that BLAS threads spinning after it count), the solver that answered and
 the objective, and their relative difference. Then the whole gamma = 0 solve
 (``strategies.solve``, shortest paths and tie-break) with each solver.
+
+Then (``--bounded-repeats``, 0 to skip) the bounded gamma = 0 problem of the default latency
+model (fit domain ``auto``: the fit domain's truck bounds as upper bounds on the edge
+variables), as the fit-domain strategy solves it where a bound binds: the exact route
+(``exact-societal``: HiGHS's LP, its optimal face, ``face_tie_break``) against the previous
+one (``direct`` + constrained tie-break: Clarabel on the degenerate LP, then Clarabel's
+tie-break), alternating in the same run. Per route the wall seconds (min / median), the
+objective J (= LS at gamma = 0, h), the parcel latency (h) and the strategy; then the
+relative differences and the wall ratio of the medians.
 """
 
 from __future__ import annotations
@@ -27,9 +36,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_scale import latency_model  # noqa: E402
 
+from bimodal.latency import default_latency_model  # noqa: E402
+from bimodal.metrics import compute_metrics  # noqa: E402
 from bimodal.problem import build_problem  # noqa: E402
 from bimodal.scenario import load_scenario  # noqa: E402
-from bimodal.strategies import SolveContext, solve  # noqa: E402
+from bimodal.strategies import SolveContext, solve, strategy_names  # noqa: E402
 from bimodal.strategies.exact_societal import face_tie_break, least_societal_latency  # noqa: E402
 
 ROUTES = (("network", "auto"), ("clarabel", "clarabel"))
@@ -47,6 +58,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--scenario", default="chicago-regional")
+    ap.add_argument("--bounded-repeats", type=int, default=3,
+                    help="repeats of the bounded case (default model, fit domain auto); 0 skips it")
     a = ap.parse_args()
     sc = load_scenario(a.scenario)
     prob = build_problem(sc, latency_model(), gamma=0.0, drones=True, formulation="link")
@@ -72,6 +85,41 @@ def main() -> None:
     on, oc = tie["network"][0][3], tie["clarabel"][0][3]
     print(f"objective relative difference {abs(on - oc) / abs(oc):.1e}; wall ratio of the tie-break (medians) "
           f"{statistics.median(x[0] for x in tie['network']) / statistics.median(x[0] for x in tie['clarabel']):.2f}x")
+    if a.bounded_repeats > 0:
+        _bounded(sc, a.scenario, a.bounded_repeats)
+
+
+#: The bounded case's routes: the strategy the dispatcher starts from.
+BOUNDED_ROUTES = (("exact", "exact-societal"), ("direct", "direct"))
+
+
+def _bounded(sc, name: str, repeats: int) -> None:
+    """The bounded gamma = 0 problem of the default model: the exact route against direct + constrained tie-break."""
+    prob = build_problem(sc, default_latency_model(), gamma=0.0, drones=True, formulation="link")
+    tb = prob.truck_bounds
+    if tb is None or tb.n_rows:
+        print(f"\n{name}: the default model's gamma = 0 link problem has no truck bounds on z; no bounded case")
+        return
+    runs = {r: [] for r, _ in BOUNDED_ROUTES}
+    for _ in range(repeats):
+        for route, start in BOUNDED_ROUTES:
+            out, w, _ = _timed(lambda: solve(prob, SolveContext(), start=strategy_names().index(start)))
+            runs[route].append((w, out))
+    print(f"\n{name}, gamma = 0, drones, link form, default model (fit domain auto): {tb.edges.size:,} edges bounded "
+          f"on z; the bounded problem alone; {repeats} alternating repeats")
+    print(f"{'route':7} {'wall s min/median':>20} {'objective J h':>16} {'parcel latency h':>17}  strategy (solvers)")
+    got = {}
+    for route, _ in BOUNDED_ROUTES:
+        w = sorted(x[0] for x in runs[route])
+        out = runs[route][0][1]
+        m = compute_metrics(prob.scenario, prob.weights, *prob.split(out.z), gamma=0.0)
+        j = prob.qp.objective(out.z) / prob.objective_scale
+        got[route] = (statistics.median(w), j, m.parcel_latency_h)
+        print(f"{route:7} {w[0]:9.3f} / {statistics.median(w):.3f} {j:16.12f} {m.parcel_latency_h:17.9f}  "
+              f"{out.strategy} ({', '.join(r.solver for r in out.runs)})")
+    (we, je, pe), (wd, jd, pd) = got["exact"], got["direct"]
+    print(f"objective (exact - direct) / direct {(je - jd) / abs(jd):+.1e}; parcel latency {(pe - pd) / abs(pd):+.1e}; "
+          f"wall ratio (medians) exact / direct {we / wd:.3f}x ({wd / we:.1f}x faster)")
 
 
 if __name__ == "__main__":
