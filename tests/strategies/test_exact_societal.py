@@ -576,6 +576,40 @@ def test_an_infeasible_bounded_problem_raises_as_direct_does(drones, per_km):
     assert p.strategy.startswith("fit-domain (no plan within the domain: extrapolated on ")
 
 
+def test_the_lp_is_warm_started_from_the_shortest_path_tree():
+    # the unbounded optimum's basis: the dual simplex only repairs the bound it breaks
+    from bimodal.strategies.exact_societal import _AT_UPPER, _BASIC, _tree_basis, least_bounded_societal_latency
+
+    prob = _bounded(_star((1, 3)))
+    col, row = _tree_basis(prob)
+    # both roads basic (the tree), the arrivals at 0 but node 1's (the marginal one, basic);
+    # the budget row at its bound; as many basic as rows
+    assert col.tolist() == [_BASIC, _BASIC, _BASIC, 0] and row.tolist() == [0, 0, _AT_UPPER]
+    assert np.count_nonzero(col == _BASIC) + np.count_nonzero(row == _BASIC) == prob.qp.n_eq + prob.qp.n_ineq
+    opt, sol = least_bounded_societal_latency(prob)
+    assert "dual simplex from the shortest-path tree's basis" in sol.backend_status
+    assert sol.iterations <= 2
+    np.testing.assert_allclose(prob.split(opt.z)[0], [3, 2], atol=1e-12)
+
+
+@pytest.mark.parametrize("warm", ["fails", "infeasible"])
+def test_the_cold_lp_answers_where_the_warm_start_does_not(monkeypatch, warm):
+    import bimodal.strategies.exact_societal as es
+
+    def broken(problem, scale):
+        if warm == "fails":
+            return None
+        return es._Vertex("infeasible", None, np.zeros(0), np.zeros(0), np.zeros(0), 0, "(told infeasible)")
+
+    monkeypatch.setattr(es, "_warm_vertex", broken)
+    prob = _bounded(_star((1, 3)))
+    opt, sol = es.least_bounded_societal_latency(prob)
+    assert "HiGHS Status 7: Optimal" in sol.backend_status and "tree" not in sol.backend_status
+    np.testing.assert_allclose(prob.split(opt.z)[0], [3, 2], atol=1e-9)
+    fast, _ = _assert_exact_and_no_worse(prob)
+    np.testing.assert_allclose(fast.y_trucks_h, [0, 3, 2], atol=1e-6)
+
+
 @pytest.mark.parametrize("how", ["iteration limit", "raises"])
 def test_a_failing_highs_declines_to_the_next_strategies(monkeypatch, how):
     import types
@@ -585,8 +619,9 @@ def test_a_failing_highs_declines_to_the_next_strategies(monkeypatch, how):
     def broken(*args, **kwargs):
         if how == "raises":
             raise ValueError("broken")
-        return types.SimpleNamespace(status=1, x=None, message="iteration limit")
+        return types.SimpleNamespace(status=1, x=None, nit=7, message="iteration limit")
 
+    monkeypatch.setattr(es, "_warm_vertex", lambda problem, scale: None)
     monkeypatch.setattr(es.scipy.optimize, "linprog", broken)
     prob = _bounded(_star((1, 3)))
     assert ExactSocietalOptimum().solve(prob, SolveContext(), None) is None

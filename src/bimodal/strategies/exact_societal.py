@@ -179,16 +179,19 @@ def least_bounded_societal_latency(problem: DeliveryProblem,
 
     With the fit domain's truck bounds as upper bounds on the edge variables
     (``truck_bounds.n_rows == 0``) the gamma = 0 problem is the LP ``min q'z`` over the
-    conservation rows, the budget row and ``lb <= z <= ub`` (P is zero), solved by HiGHS
-    (``scipy.optimize.linprog``: interior point and crossover to a vertex, 1.4 s on Chicago
-    regional against 3.4 s by the dual simplex; costs scaled to a largest |cost| of 1, so
-    that its absolute tolerances are relative ones). The vertex's duals (in the package's
-    sign convention in the returned solution) give the optimal face by
-    complementary slackness: a variable whose reduced cost is zero to :data:`FACE_RTOL` of
-    the largest |cost| is free on it, one with a positive reduced cost fixed at its lower
-    bound, one with a negative reduced cost at its upper bound (an edge at its truck bound,
-    a destination filled); a budget row with a nonzero multiplier binds on the whole face
-    (``budget_equality``). Every point of the face has LS = ``ls_h``.
+    conservation rows, the budget row and ``lb <= z <= ub`` (P is zero), solved by HiGHS's
+    dual simplex warm-started from the unbounded optimum's basis (:func:`_tree_basis`: the
+    shortest-path tree, dual feasible for the bounded LP too, so only the bounds it breaks
+    are repaired; 0.6 s on Chicago regional against 3.4 s cold). If that fails, by
+    ``scipy.optimize.linprog`` (HiGHS's interior point and crossover to a vertex, 1.4 s).
+    Costs are scaled to a largest |cost| of 1, so that HiGHS's absolute tolerances are
+    relative ones. The vertex's duals (in the package's sign convention in the returned
+    solution) give the optimal face by complementary slackness: a variable whose reduced
+    cost is zero to :data:`FACE_RTOL` of the largest |cost| is free on it, one with a
+    positive reduced cost fixed at its lower bound, one with a negative reduced cost at its
+    upper bound (an edge at its truck bound, a destination filled); a budget row with a
+    nonzero multiplier binds on the whole face (``budget_equality``). Every point of the
+    face has LS = ``ls_h``.
 
     Parameters
     ----------
@@ -217,21 +220,19 @@ def least_bounded_societal_latency(problem: DeliveryProblem,
     qp = problem.qp
     lb, ub = qp.lb_full, qp.ub_full
     scale = float(np.max(np.abs(qp.q), initial=0.0)) or 1.0
-    try:
-        res = scipy.optimize.linprog(
-            np.asarray(qp.q) / scale, A_ub=qp.A_ineq, b_ub=qp.b_ineq, A_eq=qp.A_eq, b_eq=qp.b_eq,
-            bounds=np.column_stack([lb, ub]), method="highs-ipm",
-            options={"primal_feasibility_tolerance": _LP_TOL, "dual_feasibility_tolerance": _LP_TOL})
-    except (ValueError, RuntimeError):
+    # (an infeasible answer of the warm start is checked by the cold solve, which raises)
+    v = _warm_vertex(problem, scale)
+    if v is None or v.status != "optimal":
+        v = _cold_vertex(qp, scale)
+    if v is None:
         return None
-    if res.status == 2:
+    if v.status == "infeasible":
         raise InfeasibleError(f"{what}: the solver highs reports the problem infeasible", solver="highs")
-    if res.status != 0 or res.x is None:
+    if v.status != "optimal":
         return None
-    z = np.clip(res.x, lb, ub)
-    # reduced costs q - A_eq'y - A_ineq'w, in q's units (HiGHS puts each on its bound's side)
-    r = (res.lower.marginals + res.upper.marginals) * scale
-    w = (np.asarray(res.ineqlin.marginals) * scale) if qp.n_ineq else np.zeros(0)
+    z = np.clip(v.z, lb, ub)
+    # reduced costs q - A_eq'y - A_ineq'w and the budget row's multiplier, in q's units
+    r, w = v.reduced * scale, v.ineq * scale
     tol = FACE_RTOL * scale
     free = np.abs(r) <= tol
     fixed = np.where(free, 0.0, np.where(r > 0, lb, ub))
@@ -245,15 +246,140 @@ def least_bounded_societal_latency(problem: DeliveryProblem,
     ls_h = T.ls_const + dot(T.ls_x, problem.layout.x_of_z @ z)
     opt = SocietalOptimum(ls_h=ls_h, z=z, face_free=free, face_fixed=fixed,
                           budget_equality=bool(w.size and abs(w[0]) > tol))
-    dual_eq = -np.asarray(res.eqlin.marginals) * scale if qp.n_eq else None
+    dual_eq = -v.eq * scale if qp.n_eq else None
     dual_ineq = -w if qp.n_ineq else None
     sol = QPSolution(
         solver="highs", status="optimal", z=z, objective=qp.objective(z), primal_residual=qp.primal_residual(z),
         dual_residual=qp.dual_residual(z, dual_eq, dual_ineq, -r), duality_gap=qp.duality_gap(z, dual_eq, dual_ineq, -r),
-        iterations=int(res.nit), setup_seconds=0.0, solve_seconds=time.perf_counter() - t0,
-        dual_eq=dual_eq, dual_ineq=dual_ineq, dual_bounds=-r, backend_status=str(res.message),
+        iterations=v.iterations, setup_seconds=0.0, solve_seconds=time.perf_counter() - t0,
+        dual_eq=dual_eq, dual_ineq=dual_ineq, dual_bounds=-r, backend_status=v.how,
     )
     return opt, sol
+
+
+@dataclass(frozen=True, eq=False)
+class _Vertex:
+    """HiGHS's answer to the LP with costs ``q / scale``: status ("optimal", "infeasible" or
+    another), the vertex, its reduced costs, the equality and inequality rows' duals (HiGHS's
+    signs: ``q / scale = A_eq'eq + A_ineq'ineq + reduced``), iterations and how it was found."""
+
+    status: str
+    z: np.ndarray | None
+    reduced: np.ndarray
+    eq: np.ndarray
+    ineq: np.ndarray
+    iterations: int
+    how: str
+
+
+#: Basis statuses of :func:`_tree_basis` (HiGHS's kLower, kBasic, kUpper).
+_AT_LOWER, _BASIC, _AT_UPPER = 0, 1, 2
+
+
+def _tree_basis(problem: DeliveryProblem) -> tuple[np.ndarray, np.ndarray]:
+    """The optimal basis of the problem without its truck bounds, from the shortest paths:
+    ``(column statuses, row statuses)`` (:data:`_AT_LOWER`, :data:`_BASIC`, :data:`_AT_UPPER`).
+
+    Each conservation row's node enters by its tree edge (basic; a row of a node the tree
+    misses is basic itself); arrivals filled to d/m sit at their upper bound, the others at
+    0; where the budget binds with a positive marginal cost the marginal destination's
+    arrival is basic and the row at its bound, else the row is basic. These are the
+    reduced costs of :func:`least_societal_latency`, all of the right sign: dual feasible
+    for the bounded LP, whose truck bounds only change the primal side.
+    """
+    layout, sc, qp = problem.layout, problem.scenario, problem.qp
+    net = sc.network
+    n = net.n_nodes
+    e, dist, pred = _cheapest_routes(sc, problem.terms.ls_x)
+    ne = layout.edges.size
+    col = np.full(qp.n, _AT_LOWER, dtype=np.int64)
+    row = np.full(qp.n_eq + qp.n_ineq, _AT_LOWER, dtype=np.int64)
+    nodes = layout.row_nodes
+    reached = pred[nodes] >= 0
+    v = nodes[reached]
+    key = net.tail[e].astype(np.int64) * n + net.head[e]  # sorted (see _cheapest_routes)
+    tree_edge = e[np.searchsorted(key, pred[v].astype(np.int64) * n + v)]
+    col[np.searchsorted(layout.edges, tree_edge)] = _BASIC  # (layout.edges is sorted)
+    row[:qp.n_eq][~reached] = _BASIC
+    dest = layout.destinations
+    if dest.size:
+        cap = np.zeros(n)
+        cap[dest] = qp.ub_full[ne:]
+        finite = dist[np.isfinite(dist)]
+        tol = 1e-12 * float(finite.max(initial=0.0))
+        y_min = float(-qp.b_ineq[0]) if layout.budget is BudgetRow.MIN_TRUCKS else 0.0
+        y, _, _, equality = _fill_arrivals(dist, dest, cap, True, y_min, tol)
+        col[ne:][(y[dest] >= cap[dest]) & (cap[dest] > 0)] = _AT_UPPER
+        if qp.n_ineq:
+            served = np.flatnonzero(y[dest] > 0)
+            if equality and served.size:
+                col[ne + served[np.argmax(dist[dest[served]])]] = _BASIC
+                row[qp.n_eq] = _AT_UPPER
+            else:
+                row[qp.n_eq] = _BASIC
+    return col, row
+
+
+def _warm_vertex(problem: DeliveryProblem, scale: float) -> _Vertex | None:
+    """The LP by HiGHS's dual simplex from :func:`_tree_basis`, or None if HiGHS refuses the
+    basis or fails. (Through the HiGHS backend's model builder: ``scipy.optimize.linprog``
+    takes no basis.)"""
+    from ..solvers.highs import HiGHSSession  # (a solvers module: no import cycle)
+
+    qp = problem.qp
+    try:
+        import highspy
+
+        lp = QP(P=qp.P, q=np.asarray(qp.q) / scale, A_eq=qp.A_eq, b_eq=qp.b_eq, A_ineq=qp.A_ineq, b_ineq=qp.b_ineq,
+                lb=qp.lb, ub=qp.ub)
+        # devex pricing: a third of the iterations of the default here, and faster per iteration
+        sess = HiGHSSession(lp, {"solver": "simplex", "simplex_strategy": 1, "simplex_dual_edge_weight_strategy": 1,
+                                 "primal_feasibility_tolerance": _LP_TOL, "dual_feasibility_tolerance": _LP_TOL},
+                            False)
+        h, _ = sess._build()
+        col, row = _tree_basis(problem)
+        status = (highspy.HighsBasisStatus.kLower, highspy.HighsBasisStatus.kBasic, highspy.HighsBasisStatus.kUpper)
+        basis = highspy.HighsBasis()
+        basis.col_status = [status[i] for i in col]
+        basis.row_status = [status[i] for i in row]
+        basis.valid = True
+        if h.setBasis(basis) != highspy.HighsStatus.kOk:
+            return None
+        h.run()
+        ms = h.getModelStatus()
+        sol = h.getSolution()
+        if not (sol.value_valid and sol.dual_valid) and ms == highspy.HighsModelStatus.kOptimal:
+            return None
+        iterations = int(h.getInfo().simplex_iteration_count)
+    except Exception:  # (HiGHS missing or failing: the cold solve decides)
+        return None
+    MS = highspy.HighsModelStatus
+    name = {MS.kOptimal: "optimal", MS.kInfeasible: "infeasible"}.get(ms, "error")
+    if name != "optimal":
+        return _Vertex(name, None, np.zeros(0), np.zeros(0), np.zeros(0), iterations, h.modelStatusToString(ms))
+    y = np.asarray(sol.row_dual, dtype=np.float64)
+    return _Vertex("optimal", np.asarray(sol.col_value, dtype=np.float64), np.asarray(sol.col_dual, dtype=np.float64),
+                   y[:qp.n_eq], y[qp.n_eq:], iterations,
+                   f"{h.modelStatusToString(ms)} (dual simplex from the shortest-path tree's basis)")
+
+
+def _cold_vertex(qp: QP, scale: float) -> _Vertex | None:
+    """The LP by ``scipy.optimize.linprog`` (HiGHS's interior point and crossover), or None if it fails."""
+    try:
+        res = scipy.optimize.linprog(
+            np.asarray(qp.q) / scale, A_ub=qp.A_ineq, b_ub=qp.b_ineq, A_eq=qp.A_eq, b_eq=qp.b_eq,
+            bounds=np.column_stack([qp.lb_full, qp.ub_full]), method="highs-ipm",
+            options={"primal_feasibility_tolerance": _LP_TOL, "dual_feasibility_tolerance": _LP_TOL})
+    except (ValueError, RuntimeError):
+        return None
+    name = {0: "optimal", 2: "infeasible"}.get(res.status, "error")
+    if name != "optimal" or res.x is None:
+        return _Vertex(name, None, np.zeros(0), np.zeros(0), np.zeros(0), int(getattr(res, "nit", 0) or 0),
+                       str(res.message))
+    # (linprog puts each reduced cost on its bound's side)
+    return _Vertex("optimal", np.asarray(res.x), np.asarray(res.lower.marginals + res.upper.marginals),
+                   np.asarray(res.eqlin.marginals) if qp.n_eq else np.zeros(0),
+                   np.asarray(res.ineqlin.marginals) if qp.n_ineq else np.zeros(0), int(res.nit), str(res.message))
 
 
 def _cheapest_routes(sc, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
