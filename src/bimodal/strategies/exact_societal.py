@@ -24,6 +24,7 @@ from ..problem import DeliveryProblem
 from ..reach import truck_edges
 from .._arrays import dot
 from ..solvers import QP, QPSolution, RestrictedQP, restrict_qp, solve_qp
+from ..solvers.highs import HiGHSSession
 from .base import Inner, SolveContext, Solved, checked
 from .network import AUTO_MIN_EDGES, AUTO_SOLVER, NETWORK_SOLVER, solve_link_qp
 from .tie_break import TIE_BREAK_RTOL, constrained_tie_break
@@ -324,8 +325,6 @@ def _warm_vertex(problem: DeliveryProblem, scale: float) -> _Vertex | None:
     """The LP by HiGHS's dual simplex from :func:`_tree_basis`, or None if HiGHS refuses the
     basis or fails. (Through the HiGHS backend's model builder: ``scipy.optimize.linprog``
     takes no basis.)"""
-    from ..solvers.highs import HiGHSSession  # (a solvers module: no import cycle)
-
     qp = problem.qp
     try:
         import highspy
