@@ -287,6 +287,9 @@ def test_an_uncertified_solve_falls_back_to_clarabel_and_says_so(monkeypatch):
 
     sc = load_scenario("sioux-falls-hubs")
     monkeypatch.setattr(network, "_hub_polish", lambda *a, **k: None)  # no face ever polished
+    # ... and the interior point stopped early: run to its end, its own point can pass the certificate
+    real = network._interior_point
+    monkeypatch.setattr(network, "_interior_point", lambda *a, **k: real(*a, **{**k, "max_iter": 5}))
     prob = build_problem(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.5, formulation="link")
     assert solve_network(prob).status == "inaccurate"
     a = plan(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.5, solver="network")

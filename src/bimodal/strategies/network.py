@@ -124,10 +124,9 @@ def handles(problem: DeliveryProblem) -> bool:
         return _handles_hubs(problem)
     if not (isinstance(problem.layout, LinkLayout) and problem.gamma > 0.0) or problem.qp.has_cones:
         return False
-    if _edge_capped(problem):  # the fit domain's edge bounds: through the general operator
-        return _handles_hubs(problem)
     ne = problem.layout.edges.size
-    return bool(np.all(problem.qp.P.diagonal()[:ne] > 0.0))
+    # (the interior point starts strictly inside the fit domain's edge bounds: each > 0)
+    return bool(np.all(problem.qp.P.diagonal()[:ne] > 0.0) and np.all(problem.qp.ub_full[:ne] > 0.0))
 
 
 def _edge_capped(problem: DeliveryProblem) -> bool:
@@ -136,9 +135,9 @@ def _edge_capped(problem: DeliveryProblem) -> bool:
     return isinstance(lay, LinkLayout) and bool(np.any(np.isfinite(problem.qp.ub_full[:lay.edges.size])))
 
 
-#: ``Plan.strategy`` of a one-hub link QP with edge upper bounds, which the several-hub
-#: operator solves (its face polish takes any bound; the one-hub Laplacian polish has none).
-EDGE_BOUNDED = "network (edge bounds: several-hub operator)"
+#: ``Plan.strategy`` of a one-hub link QP with edge upper bounds (the fit domain's truck
+#: bounds): the one-hub operator, whose face polish fixes a saturated edge at its bound.
+EDGE_BOUNDED = "network (edge bounds)"
 
 
 # --------------------------------------------------------------------------------------
@@ -164,6 +163,7 @@ class _Net:
     a: np.ndarray | None  # budget row over y (+-1), or None
     b_ineq: float
     pinned: bool = False  # the budget row an equality a'y = b_ineq (no slack; w of either sign)
+    ue: np.ndarray | None = None  # upper bound of each edge's z (inf: none), or None: no edge bounded
 
 
 def _network_of(problem: DeliveryProblem) -> _Net:
@@ -185,7 +185,12 @@ def _network_of(problem: DeliveryProblem) -> _Net:
     return _Net(ne=ne, nr=lay.row_nodes.size, tr=row_of[net.tail[lay.edges]], hr=row_of[net.head[lay.edges]],
                 p=diag[:ne].copy(), qe=np.asarray(qp.q[:ne]), yrow=row_of[lay.destinations], qy=np.asarray(qp.q[ne:]),
                 cap=np.asarray(qp.ub[ne:]) if ny else np.zeros(0), b=np.asarray(qp.b_eq), unit=lay.x_unit_veh_h,
-                a=a, b_ineq=b_ineq)
+                a=a, b_ineq=b_ineq, ue=_edge_bounds(qp.ub_full[:ne]))
+
+
+def _edge_bounds(ub: np.ndarray) -> np.ndarray | None:
+    """The edges' upper bounds (the fit domain's truck bounds, in z's unit) if any is finite, else None."""
+    return np.asarray(ub, dtype=float).copy() if np.any(np.isfinite(ub)) else None
 
 
 # --------------------------------------------------------------------------------------
@@ -299,6 +304,11 @@ class _Link:
         self.inner = np.flatnonzero(N.tr >= 0)
         self.ub = np.full(self.n, np.inf)
         self.ub[ne:ne + ny] = N.cap
+        # the edges' upper bounds (the fit domain's): an edge on a face is at 0, free (in the
+        # Laplacian) or saturated, its flow fixed at the bound (``sat`` of the polish)
+        self.ue = np.full(ne, np.inf) if N.ue is None else N.ue
+        self.has_ue = N.ue is not None
+        self.ub[:ne] = self.ue
         self.fu = np.isfinite(self.ub)
         self.pd = np.zeros(self.n)
         self.pd[:ne] = N.p
@@ -423,6 +433,7 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
     # arrivals: 1,790 of 39,006 variables on Chicago regional), not as full-length arrays
     ib = np.flatnonzero(fu)
     ub_b = ub[ib]
+    below_ub = np.nextafter(ub_b, -np.inf)
     nc = n + ib.size
     it = 0
     found = None
@@ -478,6 +489,8 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
         zu = zu.copy()
         zu[ib] += ad * dzu_b
         x = np.maximum(x, 1e-300)
+        if ib.size:  # (a step to within round-off of an upper bound: its slack kept above 0)
+            x[ib] = np.minimum(x[ib], below_ub)
     return _IPState(x, lam, zl, zu), it, found
 
 
@@ -500,6 +513,12 @@ def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
 #: and iterations with 1e-4 on Chicago regional and the 40k grid
 #: (benchmarks/bench_network_ablation.py, docs/network_solver.md).
 FACE_RATIO = 1e-4
+#: A neighbour's (or the bush's) edge flow counts as used on the face from this share of the
+#: largest: an exact polish leaves flows of round-off size (u / p of 1e-16) on edges whose
+#: reduced cost is 0 to round-off, half of the used edges of the unbounded Chicago regional
+#: optimum, and as active edges of another problem's face (the bounded one's) they carried
+#: circulations of 8,000 trucks/h in both directions.
+FACE_FLOW_EPS = 1e-9
 POLISH_AT = 1e-6          # try the exact polish once the interior point's relative residuals are below this
 STEP_TO_BOUNDARY = 0.99
 POLISH_HOPELESS = 0.1     # a polish whose first face has a larger relative primal residual is given up
@@ -513,7 +532,7 @@ POLISH_STEPS = 8          # primal-dual active-set steps of one polish
 
 
 def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: float,
-                pi_prev: np.ndarray | None = None):
+                pi_prev: np.ndarray | None = None, sat: np.ndarray | None = None):
     """The exact optimum of one face: the prices pi (rows), the free arrivals and w.
 
     On the face, the edges in ``act`` carry ``z = (unit (pi_head - pi_tail) - q) / p``
@@ -525,8 +544,10 @@ def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: 
     the nodes the active edges tie to the hub or to a free arrival. Nodes they do not tie
     get the cheapest price by road (:func:`_ground`).
 
-    Nodes the face leaves undetermined keep their price in ``pi_prev`` if given, else get
-    the cheapest by road. Returns (pi, w, undetermined rows) or None if the system is
+    Edges in ``sat`` (the fit domain's bounds) carry their upper bound: known flows, on the
+    right-hand side, and no tie between their ends (their price difference is only bounded
+    below). Nodes the face leaves undetermined keep their price in ``pi_prev`` if given, else
+    get the cheapest by road. Returns (pi, w, undetermined rows) or None if the system is
     singular.
     """
     N = L.N
@@ -543,22 +564,29 @@ def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: 
         G = sp.coo_matrix((np.ones(e.size + fy.size), (np.concatenate([t, np.full(fy.size, to)]),
                                                         np.concatenate([h, fy]))), shape=(nr + 2, nr + 2)).tocsr()
         comp = sp.csgraph.connected_components(G, directed=False)[1]
-        return comp == comp[hub]
+        return comp == comp[hub], comp
 
     merged = bool(binding and fy.size)
     if merged:
-        det = tied(nr + 1)
+        det, comp = tied(nr + 1)
         # the merged node fixes w only through a road to the hub; without one, this step
         # keeps w and takes the free arrivals' prices as known
         merged = bool(det[nr + 1])
     if not merged:
-        det = tied(hub)
+        det, comp = tied(hub)
     det = det[:nr + 1]
     off = np.zeros(nr + 1)  # known part of each node's price
     off[fy] = -N.qy[free] - (0.0 if merged else s * w)
+    y_fixed = np.where(state == 2, N.cap, 0.0)
+    anchor, lab = _floating(L, sat, det, comp[:nr + 1], y_fixed)
+    tied_rows = det
+    if anchor.size:  # each floating component's prices relative to one of its nodes, shifted below
+        det = det | (lab >= 0)
+        off[anchor] = 0.0 if pi_prev is None else pi_prev[anchor]
     unk = det.copy()
     unk[hub] = False
     unk[fy] = False
+    unk[anchor] = False
     idx = np.full(nr + 1, -1, dtype=np.int64)
     nu = int(unk.sum())
     idx[unk] = np.arange(nu)
@@ -567,10 +595,14 @@ def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: 
         idx[fy] = nu
     g = N.unit ** 2 / N.p[e]
     kappa = N.unit * N.qe[e] / N.p[e] - g * (off[h] - off[t])  # flow = (g (x_h - x_t) - kappa) / unit
-    y_fixed = np.where(state == 2, N.cap, 0.0)
     rhs_node = np.zeros(nr + 1)
     rhs_node[:nr] = N.b + np.bincount(N.yrow, weights=y_fixed, minlength=nr)
     rhs_node += np.bincount(h, weights=kappa, minlength=nr + 1) - np.bincount(t, weights=kappa, minlength=nr + 1)
+    if sat is not None and sat.any():  # saturated edges: their flows move to the right-hand side
+        es = np.flatnonzero(sat)
+        fixed = N.unit * L.ue[es]
+        rhs_node += np.bincount(L.tr[es], weights=fixed, minlength=nr + 1) - np.bincount(N.hr[es], weights=fixed,
+                                                                                        minlength=nr + 1)
     it_, ih = idx[t], idx[h]
     both = (it_ >= 0) & (ih >= 0) & (it_ != ih)
     diag = np.zeros(n)
@@ -603,6 +635,8 @@ def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: 
     phi = off.copy()
     phi[sel] += sol[idx[sel]]
     w_new = -s * float(sol[nu]) if merged else (w if binding else 0.0)
+    if anchor.size:
+        phi = _shift_floating(L, phi, lab, tied_rows, act, sat, state, s * w_new, keep=pi_prev is not None)
     pi = phi[:nr]
     und = ~det[:nr]
     if und.any():
@@ -613,12 +647,95 @@ def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: 
     return pi, w_new, und
 
 
+def _floating(L: _Link, sat: np.ndarray | None, det: np.ndarray, comp: np.ndarray,
+              y_fixed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The components of a face that saturated edges feed but no active edge ties to the hub.
+
+    Their flows are fixed (what the saturated edges bring must leave by their active edges and
+    arrivals), their prices only up to a constant: each gets an anchor node, whose price is
+    given, and :func:`_shift_floating` then moves the constant into the range the component's
+    other edges and arrivals allow. Only components whose fixed flows balance (saturated edges
+    in and out, arrivals at cap, the rows' b): in one that does not, the face is wrong, and its
+    nodes stay undetermined as without bounds (an anchor would take the imbalance and the
+    shift would hide it from the next step). Returns (the anchors, each row's component index
+    or -1).
+    """
+    lab = np.full(det.size, -1, dtype=np.int64)
+    if sat is None or not sat.any():
+        return np.zeros(0, dtype=np.int64), lab
+    es = np.flatnonzero(sat)
+    ends = np.concatenate([L.N.hr[es], L.tr[es]])
+    ends = ends[~det[ends]]
+    if ends.size == 0:
+        return np.zeros(0, dtype=np.int64), lab
+    labels, first = np.unique(comp[ends], return_index=True)
+    pos = np.searchsorted(labels, comp)
+    inside = (pos < labels.size) & (labels[np.minimum(pos, labels.size - 1)] == comp) & ~det
+    N = L.N
+    nr = N.nr
+    fixed = N.unit * L.ue[es]
+    net = np.zeros(nr + 1)  # what each row must pass on: b + arrivals at cap + out - in on saturated edges
+    net[:nr] = N.b + np.bincount(N.yrow, weights=y_fixed, minlength=nr)
+    net += np.bincount(L.tr[es], weights=fixed, minlength=nr + 1) - np.bincount(N.hr[es], weights=fixed,
+                                                                               minlength=nr + 1)
+    k = labels.size
+    bal = np.bincount(pos[inside], weights=net[inside], minlength=k)
+    size = np.bincount(pos[inside], weights=np.abs(net[inside]), minlength=k)
+    ok = np.abs(bal) <= 1e-9 * (1.0 + size)
+    keep = inside & ok[np.minimum(pos, k - 1)]
+    new = np.cumsum(ok) - 1  # the balanced components, renumbered
+    lab[keep] = new[pos[keep]]
+    return ends[first][ok], lab
+
+
+def _shift_floating(L: _Link, phi: np.ndarray, lab: np.ndarray, tied_rows: np.ndarray, act: np.ndarray,
+                    sat: np.ndarray, state: np.ndarray, sw: float, keep: bool) -> np.ndarray:
+    """``phi`` (rows and the hub) with each floating component's prices (``lab``) shifted by one
+    constant so that its boundary with the nodes tied to the hub (``tied_rows``, their prices
+    final) holds: an idle edge in or out no reduced cost below 0, a
+    saturated one its bound's, an arrival at cap or at 0 its reduced cost's sign (``sw`` the
+    budget's ``s w``). With ``keep`` (the anchors priced as before, the undetermined nodes
+    keeping their earlier prices) the shift in that range closest to 0; else the highest: the
+    cheapest road into the component, as :func:`_ground` then prices the undetermined nodes
+    (from these among others; lower prices here made their idle edges into tied nodes carry
+    flow on Chicago regional), the lowest where no bound is above. The range's middle where
+    it is empty (a wrong face, which the next polish step changes)."""
+    N = L.N
+    k = int(lab.max()) + 1
+    lo, hi = np.full(k, -np.inf), np.full(k, np.inf)
+    t, h = L.tr, N.hr
+    u = N.unit * (phi[h] - phi[t]) - N.qe  # (+ unit c for a head inside, - unit c for a tail inside)
+    over = N.p * L.ue - u  # (inf where an edge has no bound; only read on saturated edges)
+    idle = ~act & ~sat
+    lt, lh = lab[t], lab[h]
+    into, out = (lh >= 0) & tied_rows[t], (lt >= 0) & tied_rows[h]
+    np.minimum.at(hi, lh[into & idle], -u[into & idle] / N.unit)
+    np.maximum.at(lo, lh[into & sat], over[into & sat] / N.unit)
+    np.maximum.at(lo, lt[out & idle], u[out & idle] / N.unit)
+    np.minimum.at(hi, lt[out & sat], -over[out & sat] / N.unit)
+    ly = lab[N.yrow]
+    r = N.qy + phi[N.yrow] + sw
+    full, empty = (ly >= 0) & (state == 2), (ly >= 0) & (state == 0)
+    np.minimum.at(hi, ly[full], -r[full])
+    np.maximum.at(lo, ly[empty], -r[empty])
+    inside_range = np.clip(0.0, lo, hi) if keep else np.where(np.isfinite(hi), hi, lo)
+    with np.errstate(invalid="ignore"):  # (-inf + inf where a component has no bound at all: 0 below)
+        c = np.where(lo <= hi, inside_range, 0.5 * (lo + hi))
+    c[~np.isfinite(c)] = 0.0
+    out_phi = phi.copy()
+    inside = lab >= 0
+    out_phi[inside] += c[lab[inside]]
+    return out_phi
+
+
 def _point(L: _Link, pi: np.ndarray, w: float, state: np.ndarray):
     """The exact flows of prices pi, the arrivals of the face (free ones from conservation)."""
     N = L.N
     pe = np.append(pi, 0.0)
     u = N.unit * (pe[N.hr] - pe[L.tr]) - N.qe
     z = np.maximum(u, 0.0) / N.p
+    if L.has_ue:  # an edge that wants more than its bound carries the bound
+        z = np.minimum(z, L.ue)
     y = np.where(state == 2, N.cap, 0.0)
     free = state == 1
     if free.any():
@@ -640,15 +757,17 @@ def _duals(L: _Link, pi: np.ndarray, w: float) -> tuple[np.ndarray, np.ndarray |
 
 
 def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool, w: float, tol: float,
-            pi0: np.ndarray | None = None, verbose: bool = False, give_up: bool = True):
+            pi0: np.ndarray | None = None, verbose: bool = False, give_up: bool = True,
+            sat: np.ndarray | None = None):
     """Primal-dual active-set steps from a guess of the optimal face until the certificate passes.
 
     Each step solves one face (:func:`_face_solve`) and moves to the face its prices and
     arrivals point to: edges with ``u >= 0`` active (derivative one at the kink, so that
     a node priced by its cheapest road is tied to the network), arrivals freed where their
     reduced cost has the wrong sign, clipped where they leave [0, cap], the budget binding
-    while its multiplier is positive (a pinned one always, its multiplier of either sign).
-    Returns (certificate, pi, w, z, y, steps) of the first certified point, or the best
+    while its multiplier is positive (a pinned one always, its multiplier of either sign);
+    with edge upper bounds, edges with ``u >= p ub`` saturated (``sat``: at their bound, off
+    the Laplacian). Returns (certificate, pi, w, z, y, steps) of the first certified point, or the best
     one. Nodes a face leaves undetermined keep their
     price from the step before (from ``pi0`` at first: the interior point's); if the
     certificate fails there with the face's flows nearly passing (relative primal
@@ -669,7 +788,7 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
     for k in range(1, POLISH_STEPS + 1):
         grounded = pi is None  # then the face solve priced them by road already
         primal = np.inf
-        out = _face_solve(L, act, state, binding, w, pi)
+        out = _face_solve(L, act, state, binding, w, pi, sat)
         if out is None:
             break
         pi, w_f, und = out
@@ -714,11 +833,15 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
             elif not binding and s * float(y_c.sum()) > N.b_ineq + 1e-12 * (1.0 + abs(N.b_ineq)):
                 new_binding = True
         new_act = u >= -qscale
-        key = (new_act.tobytes(), new.tobytes(), new_binding)
+        new_sat = None
+        if L.has_ue:  # an edge whose prices ask for more than its bound: saturated
+            new_sat = u >= N.p * L.ue
+            new_act &= ~new_sat
+        key = (new_act.tobytes(), new.tobytes(), new_binding, b"" if new_sat is None else new_sat.tobytes())
         if key in seen:
             break  # cycling
         seen.add(key)
-        act, state, binding, w = new_act, new, new_binding, w_f
+        act, state, binding, w, sat = new_act, new, new_binding, w_f, new_sat
     if best is not None:
         best = best[:5] + (k,)
     return best
@@ -770,9 +893,16 @@ def _face_of_hint(L: _Link, edge_hint: np.ndarray, layout_edges: np.ndarray):
 
 def _face_of_flows(L: _Link, z: np.ndarray):
     """The face of edge flows ``z`` (the layout's unit): the used edges, the arrivals' states
-    (from conservation: 0 at 0, 2 at cap, 1 between) and whether the budget binds."""
+    (from conservation: 0 at 0, 2 at cap, 1 between), whether the budget binds, and the edges
+    at their upper bound (None without edge bounds; those are not among the used ones)."""
     N = L.N
-    act = z > 0.0
+    act = z > FACE_FLOW_EPS * float(z.max(initial=0.0))
+    sat = None
+    if L.has_ue:  # (a neighbour's flow above the bound: saturated here)
+        fin = np.isfinite(L.ue)
+        ue = np.where(fin, L.ue, 0.0)
+        sat = fin & (z >= ue - 1e-9 * (1.0 + ue))
+        act &= ~sat
     net_in = N.unit * (np.bincount(N.hr, weights=z, minlength=N.nr + 1)[:N.nr]
                        - np.bincount(L.tr, weights=z, minlength=N.nr + 1)[:N.nr]) - N.b
     y = net_in[N.yrow]
@@ -782,21 +912,26 @@ def _face_of_flows(L: _Link, z: np.ndarray):
     if L.has_w:
         s = float(N.a[0]) if N.a.size else 1.0
         binding = bool(s * float(np.clip(y, 0.0, N.cap).sum()) >= N.b_ineq - 1e-9 * (1.0 + abs(N.b_ineq)))
-    return act, state, binding
+    return act, state, binding, sat
 
 
 def _face_of_interior(L: _Link, st: _IPState):
     """The face an interior point approaches: a variable is at a bound where its slack is below its
-    multiplier (an edge where its flow is below :data:`FACE_RATIO` times it)."""
+    multiplier (an edge where its flow is below :data:`FACE_RATIO` times it; at its upper
+    bound where its slack is, ``sat``, None without edge bounds)."""
     N = L.N
     ne, ny = L.ne, L.ny
     x, zl, zu = st.x, st.zl, st.zu
     act = x[:ne] > FACE_RATIO * zl[:ne]
+    sat = None
+    if L.has_ue:
+        sat = L.ue - x[:ne] < FACE_RATIO * zu[:ne]
+        act &= ~sat
     y, zly, zuy = x[ne:ne + ny], zl[ne:ne + ny], zu[ne:ne + ny]
     state = np.where(y < zly, 0, np.where(N.cap - y < zuy, 2, 1)).astype(np.int8)
     binding = bool(L.pinned or (L.has_w and x[-1] < zl[-1]))
     w = -float(st.lam[N.nr]) if L.has_w else 0.0
-    return act, state, binding, w
+    return act, state, binding, w, sat
 
 
 def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = None, tol: float = CERTIFICATE_TOL,
@@ -827,9 +962,7 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
         residuals and gap from :func:`certificate`; ``dual_eq`` (= -pi), ``dual_ineq``
         (the budget row) and ``dual_bounds``.
     """
-    if isinstance(problem.layout, HubLinkLayout) or _edge_capped(problem):
-        # (no sweep hint: the interior point from its start; one hub with edge bounds, the
-        # fit domain's, as the general operator, whose face polish fixes an edge at its bound)
+    if isinstance(problem.layout, HubLinkLayout):  # (no sweep hint: the interior point from its start)
         return _solve_hubs(problem, tol, verbose)
     t0 = time.perf_counter()
     N = _network_of(problem)
@@ -837,14 +970,16 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
     L = _Link(N)
     setup = time.perf_counter() - t0
     best = None
-    how = []
+    how = [f"edge bounds on {int(np.isfinite(L.ue).sum())} edges"] if L.has_ue else []
     if edge_hint is not None and np.asarray(edge_hint).dtype != bool and L.n:
-        act, state, binding = _face_of_hint(L, edge_hint, problem.layout.edges)
-        best = _polish(L, qp, act, state, binding, 0.0, tol, None, verbose, give_up=False)
+        act, state, binding, sat = _face_of_hint(L, edge_hint, problem.layout.edges)
+        # (with edge bounds the hint may be the unbounded optimum, whose face, its broken
+        # bounds saturated, was far from the bounded one's on Chicago regional: given up at once)
+        best = _polish(L, qp, act, state, binding, 0.0, tol, None, verbose, give_up=L.has_ue, sat=sat)
         if best is not None:
             how.append(f"polish from the neighbour's face: {best[5]} steps")
-    elif edge_hint is None and L.n and (_warm_start_pays(L.ne) if warm_start is None
-                                        else warm_start and _warm_kernel() is not None):
+    elif edge_hint is None and L.n and not L.has_ue and (_warm_start_pays(L.ne) if warm_start is None
+                                                         else warm_start and _warm_kernel() is not None):
         best, what = _polish_from_warm_flows(L, qp, tol, verbose)
         how += what
     elif edge_hint is None and L.ne >= AUTO_MIN_EDGES:
@@ -907,7 +1042,7 @@ def _polish_from_warm_flows(L: _Link, qp: QP, tol: float, verbose: bool):
     W = _warm_kernel().warm_flows(L.N)
     if W is None:
         return None, []
-    act, state, binding = _face_of_flows(L, W.z)
+    act, state, binding, _ = _face_of_flows(L, W.z)  # (no edge bounds here)
     binding = binding or bool(L.has_w and W.w > 0.0)  # (the bush meets a binding budget to round-off)
     best = _polish(L, qp, act, state, binding, W.w, tol, None, verbose, give_up=False)
     steps = best[5] if best is not None else 0
@@ -928,8 +1063,8 @@ def _cold(L: _Link, qp: QP, best, tol: float, verbose: bool):
     tried = []
 
     def polish(st: _IPState):
-        act, state, binding, w = _face_of_interior(L, st)
-        out = _polish(L, qp, act, state, binding, w, tol, st.lam[:N.nr].copy(), verbose)
+        act, state, binding, w, sat = _face_of_interior(L, st)
+        out = _polish(L, qp, act, state, binding, w, tol, st.lam[:N.nr].copy(), verbose, sat=sat)
         if out is not None:
             tried.append(out)
         return out if (out is not None and out[0].ok) else None
