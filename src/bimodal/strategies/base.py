@@ -36,11 +36,16 @@ class WarmStart:
     reuse_workspace
         Whether to set up a workspace on the first problem that needs a QP solve and keep
         it for the next ones.
+    unbounded_edge_hint
+        The edge flows of the previous problem's optimum without the fit domain's truck
+        bounds (:mod:`.fit_domain`, which solves that first): the hint for the next one's,
+        where ``edge_hint`` holds the bounded plan's.
     """
 
     edge_hint: np.ndarray | None = None
     workspace: QPWorkspace | None = None
     reuse_workspace: bool = False
+    unbounded_edge_hint: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
