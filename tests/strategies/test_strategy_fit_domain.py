@@ -135,8 +135,10 @@ def test_gamma_zero_is_bounded_too_and_tie_broken():
     np.testing.assert_allclose(free.x_veh_h, [5.0, 0.0, 0.0], atol=1e-6)
     p = plan(sc, _model(), gamma=0.0, drones=False)
     np.testing.assert_allclose(p.x_veh_h, BOUNDED_X, atol=1e-6)
-    assert "exact-societal" not in p.strategy.split("unbounded) > ")[1]  # (shortest paths know no bounds)
-    assert p.strategy.endswith("constrained tie-break")
+    # (shortest paths know no bounds: the bounded problem's exact optimum is HiGHS's LP, then the
+    # tie-break on its optimal face)
+    assert p.strategy.split("unbounded) > ")[1] == "exact-societal"
+    assert len(p.solver_runs) == 2 and p.solver_runs[0].solver.startswith("highs")
 
 
 def test_a_sweep_keeps_the_bounds_at_every_gamma():
