@@ -594,8 +594,7 @@ def test_the_cli_accepts_auto():
 
 # ---------------------------------------------------------------------------- edge upper bounds
 # (the fit domain's truck bounds: ub on an edge's z where its flow is one variable; the one-hub
-# problem then goes through the several-hub operator, whose face polish fixes a variable at its
-# upper bound, see EDGE_BOUNDED)
+# operator's face polish then has edges saturated at their bound, see EDGE_BOUNDED)
 
 
 def _at_ub(prob, z, rtol=1e-6):
@@ -729,3 +728,56 @@ def test_the_default_plan_on_chicago_regional_uses_the_network_solver_and_report
     assert len(differ) <= 2, differ
     assert sum(ours[k].value_min_per_unit for k in differ) == pytest.approx(
         sum(theirs[k].value_min_per_unit for k in differ), rel=1e-4)
+
+
+def test_the_exact_face_of_a_bounded_optimum_is_certified_in_one_polish_step(monkeypatch):
+    """Chicago regional's default bounded plan: its face has saturated edges that feed chains of
+    active edges no active edge ties to the hub ("floating" components, their prices fixed only up
+    to a constant); from the face of the optimum (the several-hub operator's) the one-hub polish
+    certifies at once, and without the floating components' anchors it does not."""
+    from bimodal.strategies import network as nw
+
+    prob = build_problem(load_scenario("chicago-regional"), default_latency_model(), gamma=0.5, drones=True,
+                         formulation="link")
+    ref = nw._solve_hubs(prob, CERTIFICATE_TOL, False)
+    assert ref.status == "optimal"
+    L = _Link(_network_of(prob))
+    N = L.N
+    act, state, binding, sat = nw._face_of_flows(L, ref.z[:N.ne])
+    assert sat.sum() >= 10 and binding
+    w = float(ref.dual_ineq[0])
+    cert, *_, steps = _polish(L, prob.qp, act, state, binding, w, CERTIFICATE_TOL, give_up=False, sat=sat)
+    assert cert.ok and steps == 1
+    z = _polish(L, prob.qp, act, state, binding, w, CERTIFICATE_TOL, give_up=False, sat=sat)[3]
+    np.testing.assert_allclose(z, ref.z[:N.ne], atol=1e-9 * float(ref.z.max()))
+    monkeypatch.setattr(nw, "_floating", lambda L, sat, det, comp, y: (np.zeros(0, dtype=np.int64),
+                                                                         np.full(det.size, -1)))
+    cert, *_, steps = _polish(L, prob.qp, act, state, binding, w, CERTIFICATE_TOL, give_up=False, sat=sat)
+    assert not (cert.ok and steps == 1)
+
+
+def test_a_default_model_sweep_polishes_each_bounded_plan_from_the_previous_one():
+    sc = load_scenario("chicago-sketch")
+    gammas = (0.3, 0.4, 0.5, 0.6)
+    bound = build_problem(sc, default_latency_model(), gamma=0.5, formulation="link").truck_bounds.bound_veh_h
+    ours = run_grid(sc, default_latency_model(), gammas=gammas, drones=(True,), formulation="link", solver="network")
+    ref = run_grid(sc, default_latency_model(), gammas=gammas, drones=(True,), formulation="link", solver="clarabel")
+    for p, r in zip(ours, ref):
+        assert p.strategy.startswith("fit-domain (bounded: ") and p.strategy.endswith(EDGE_BOUNDED)
+        (run,) = p.solver_runs
+        assert "polish from the neighbour's face" in run.backend_status
+        assert "interior point" not in run.backend_status and run.status == "optimal"
+        assert p.qp_objective_h == pytest.approx(r.qp_objective_h, rel=1e-7)
+        assert np.all(p.x_veh_h <= bound * (1 + 1e-9) + 1e-9)
+
+
+def test_round_off_flows_are_not_on_a_neighbours_face():
+    from bimodal.strategies.network import FACE_FLOW_EPS, _face_of_flows
+
+    prob = build_problem(load_scenario("sioux-falls"), default_latency_model().with_fit_domain("extrapolate"),
+                         gamma=0.5, drones=True, formulation="link")
+    L = _Link(_network_of(prob))
+    z = np.zeros(L.ne)
+    z[:3] = [2.0, 0.5 * FACE_FLOW_EPS * 2.0, 2.0 * FACE_FLOW_EPS * 2.0]
+    act, _, _, sat = _face_of_flows(L, z)
+    assert act[:3].tolist() == [True, False, True] and not act[3:].any() and sat is None

@@ -218,3 +218,36 @@ def test_bound_rows_carry_the_same_values_as_bounds_on_z():
         assert b.keys() == a.keys()
         for k in a:
             assert b[k] == pytest.approx(a[k], rel=1e-4)
+
+
+# ---------------------------------------------------------------------------- edge hints
+def _spy_inner(seen):
+    def inner(p, c):
+        seen.append((p.truck_bounds is None, None if c.warm is None else c.warm.edge_hint))
+        return solve(p, c, start=strategy_names().index("fit-domain") + 1)
+    return inner
+
+
+def test_the_bounded_problem_starts_from_the_unbounded_optimum_and_a_sweep_carries_both():
+    from bimodal.strategies import WarmStart
+    from bimodal.strategies.fit_domain import StayInFitDomain
+
+    prob = build_problem(_two_roads(), _model(), gamma=1.0, drones=False)
+    seen = []
+    out = StayInFitDomain().solve(prob, SolveContext(), _spy_inner(seen))  # (a single plan: no warm state)
+    np.testing.assert_allclose(out.problem.layout.x_of_z @ out.z, BOUNDED_X, atol=1e-6)
+    (free, h0), (bounded, h1) = seen
+    assert free and h0 is None and not bounded
+    np.testing.assert_allclose(h1, [4.25, 0.75, 0.75], atol=1e-6)  # the unbounded optimum's flows
+    # a sweep: the unbounded problem from the previous unbounded optimum, the bounded one from the
+    # previous plan, and the warm state then holds this unbounded optimum for the next
+    prev_plan, prev_free = np.array([3.0, 2.0, 2.0]), np.array([4.0, 1.0, 1.0])
+    warm = WarmStart(edge_hint=prev_plan, unbounded_edge_hint=prev_free)
+    seen.clear()
+    StayInFitDomain().solve(prob, SolveContext(warm=warm), _spy_inner(seen))
+    (_, h0), (_, h1) = seen
+    assert h0 is prev_free and h1 is prev_plan
+    np.testing.assert_allclose(warm.unbounded_edge_hint, [4.25, 0.75, 0.75], atol=1e-6)
+    # at gamma 0 no hint goes on (the tie-break packs trucks on few routes)
+    StayInFitDomain().solve(prob.with_gamma(0.0), SolveContext(warm=warm), _spy_inner([]))
+    assert warm.unbounded_edge_hint is None
