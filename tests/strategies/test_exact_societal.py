@@ -662,3 +662,41 @@ def test_bounded_random_networks_agree_with_direct():
         free = solve(prob.truck_bounds.unbounded, SolveContext())
         binding += prob.truck_bounds.violated(free.problem.split(free.z)[0]).size > 0
     assert compared >= 30 and binding >= 15 and infeasible >= 3, (compared, binding, infeasible)
+
+
+def test_the_bounded_face_tie_break_goes_to_the_network_solver_and_agrees_with_clarabel():
+    # the face's QP keeps the fit domain's bounds on its free edges: the one-hub network
+    # solver takes them (solve_link_qp), and its tie-break equals Clarabel's on the same face
+    from bimodal.errors import InfeasibleError
+    from conftest import with_domain
+    from test_network_solver import _random_instance
+
+    rng = np.random.default_rng(20261217)
+    by_network = bounded_free = 0
+    for _ in range(80):
+        sc, model = _random_instance(rng)
+        total = float((sc.demand_parcels_h / sc.parcels_per_truck).sum())
+        model = with_domain(model, max_total_flow_veh_h=1e9, max_truck_flow_veh_h=float(rng.uniform(0.05, 0.5)) * total)
+        try:
+            prob = build_problem(sc, model, gamma=0.0, drones=True, formulation="link")
+            if prob.truck_bounds is None or not ExactSocietalOptimum().applies(prob, SolveContext()):
+                continue
+            ours = ExactSocietalOptimum().solve(prob, SolveContext(solver="network"), None)
+            ref = ExactSocietalOptimum().solve(prob, SolveContext(solver="clarabel"), None)
+        except InfeasibleError:
+            continue
+        if ours is None or ref is None or len(ours.runs) < 2:
+            continue
+        if ours.runs[1].solver != "network":
+            continue
+        by_network += 1
+        lay = prob.layout
+        free_edges = np.flatnonzero(lay.x_of_z.T @ np.ones(sc.network.n_edges) > 0)
+        ub = prob.qp.ub_full
+        bounded_free += bool(np.isfinite(ub[free_edges]).any())
+        a = compute_metrics(sc, prob.weights, *prob.split(ours.z), gamma=0.0)
+        b = compute_metrics(sc, prob.weights, *prob.split(ref.z), gamma=0.0)
+        assert a.societal_latency_h == pytest.approx(b.societal_latency_h, rel=1e-9)
+        assert a.parcel_latency_h == pytest.approx(b.parcel_latency_h, rel=1e-6, abs=1e-12)
+        assert np.all(ours.z <= ub + 1e-9)
+    assert by_network >= 20 and bounded_free >= 20, (by_network, bounded_free)

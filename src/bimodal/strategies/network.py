@@ -1116,7 +1116,8 @@ def solve_link_qp(qp: QP, ne: int, unit: float, n_conservation: int, *, what: st
         its tail's unless the tail is the hub, which has no row; each arrival -1 in one
         row), then at most one pinned budget row ``a'y = b`` (``a = +-1``); at most one
         inequality row, the budget ``a'y <= b``, and not with a pinned one. P diagonal, > 0
-        on the edges and 0 on the arrivals; bounds ``0 <= z``, ``y <= cap`` finite.
+        on the edges and 0 on the arrivals; bounds ``0 <= z``, ``y <= cap`` finite, the
+        edges' upper bounds (the fit domain's) > 0 or none.
     ne
         The number of edge columns (the first ones).
     unit
@@ -1152,7 +1153,7 @@ def _network_of_qp(qp: QP, ne: int, unit: float, n_conservation: int) -> _Net | 
     nc, ny = n_conservation, qp.n - ne
     n_budget = qp.n_eq - nc + qp.n_ineq
     if (ne < 0 or ny < 0 or nc < 0 or nc > qp.n_eq or n_budget > 1 or qp.has_cones
-            or np.any(qp.lb_full != 0.0) or np.any(np.isfinite(qp.ub_full[:ne]))
+            or np.any(qp.lb_full != 0.0) or np.any(qp.ub_full[:ne] <= 0.0)
             or not np.all(np.isfinite(qp.ub_full[ne:]))):
         return None
     P = qp.P.tocoo()
@@ -1188,7 +1189,8 @@ def _network_of_qp(qp: QP, ne: int, unit: float, n_conservation: int) -> _Net | 
             return None
     return _Net(ne=ne, nr=nc, tr=tr, hr=hr, p=d[:ne].copy(), qe=np.asarray(qp.q[:ne]), yrow=yrow,
                 qy=np.asarray(qp.q[ne:]), cap=np.asarray(qp.ub_full[ne:]),
-                b=np.asarray(qp.b_eq[:nc]) if nc else np.zeros(0), unit=float(unit), a=a, b_ineq=b_w, pinned=pinned)
+                b=np.asarray(qp.b_eq[:nc]) if nc else np.zeros(0), unit=float(unit), a=a, b_ineq=b_w, pinned=pinned,
+                ue=_edge_bounds(qp.ub_full[:ne]))
 
 
 # --------------------------------------------------------------------------------------
