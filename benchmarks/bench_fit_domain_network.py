@@ -6,16 +6,22 @@ fit-domain strategy solves that bounded problem after the unbounded one. This sc
 alternating in one process (process CPU seconds, medians, ratios network / Clarabel of the
 same run):
 
-* ``solve``: the bounded link QP alone, ``solve_network`` against Clarabel
-  (``solve_qp(..., "clarabel")`` with the network-flow settings), with the objective gap and
-  the network solver's certificate;
+* ``solve``: the bounded link QP alone, ``solve_network`` (the one-hub operator, cold)
+  against Clarabel (``solve_qp(..., "clarabel")`` with the network-flow settings) and against
+  the several-hub operator that solved it before (``network._solve_hubs``), with the
+  objective gap and the network solver's certificate; and ``solve_network`` from the face of
+  the bounded problem at the neighbouring gamma (``--gamma`` - 0.1), as a sweep starts it;
 * ``plan``: the whole default plan, ``plan(scenario, default_latency_model(), gamma=...)``
   (``solver="auto"``: the unbounded and the bounded solve, verification, decomposition,
-  metrics) against the same with ``solver="clarabel"``, and its ``Plan.strategy``.
+  metrics) against the same with ``solver="clarabel"``, and its ``Plan.strategy``;
+* ``sweep`` (``--sweep``): the default model's 11-gamma sweep 0, 0.1, ..., 1 (``run_grid``,
+  drones, link form, paths left undecomposed as the explorer's curve; wall seconds, one run
+  each after a warm-up) with ``solver="auto"`` against ``solver="clarabel"``, the
+  objectives summed over the sweep.
 
 Usage::
 
-    BIMODAL_DATA=../shared/networks .venv/bin/python benchmarks/bench_fit_domain_network.py --repeats 5
+    BIMODAL_DATA=../shared/networks .venv/bin/python benchmarks/bench_fit_domain_network.py --repeats 5 [--sweep]
 """
 
 from __future__ import annotations
@@ -29,7 +35,9 @@ import numpy as np
 from bimodal import default_latency_model, load_scenario, plan
 from bimodal.problem import build_problem
 from bimodal.solvers import network_flow_settings, solve_qp
-from bimodal.strategies.network import solve_network
+from bimodal.planner import run_grid
+from bimodal.strategies import network
+from bimodal.strategies.network import CERTIFICATE_TOL, solve_network
 
 
 def _cpu(fn):
@@ -43,6 +51,7 @@ def main() -> None:
     ap.add_argument("--scenario", default="chicago-regional")
     ap.add_argument("--gamma", type=float, default=0.5)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--sweep", action="store_true", help="also time the default model's 11-gamma sweep")
     a = ap.parse_args()
     sc = load_scenario(a.scenario)
     model = default_latency_model()
@@ -53,12 +62,18 @@ def main() -> None:
     print(f"{a.scenario}, gamma {a.gamma}, drones: {np.isfinite(ub).sum()} of {ne} edge variables bounded")
     settings = network_flow_settings("clarabel")
     plan(sc, model, gamma=a.gamma)  # (warm-up: the scenario's memos, imports)
-    net_s, cla_s, pnet_s, pcla_s = [], [], [], []
+    near = prob.with_gamma(round(a.gamma - 0.1, 10))
+    hint = near.layout.x_of_z @ solve_network(near).z  # (the neighbouring gamma's bounded optimum)
+    net_s, cla_s, hub_s, warm_s, pnet_s, pcla_s = [], [], [], [], [], []
     for _ in range(a.repeats):
         t, sol = _cpu(lambda: solve_network(prob))
         net_s.append(t)
         t, ref = _cpu(lambda: solve_qp(prob.qp, "clarabel", settings=settings))
         cla_s.append(t)
+        t, hub = _cpu(lambda: network._solve_hubs(prob, CERTIFICATE_TOL, False))
+        hub_s.append(t)
+        t, warm = _cpu(lambda: solve_network(prob, edge_hint=hint))
+        warm_s.append(t)
         t, p = _cpu(lambda: plan(sc, model, gamma=a.gamma))
         pnet_s.append(t)
         t, q = _cpu(lambda: plan(sc, model, gamma=a.gamma, solver="clarabel"))
@@ -69,12 +84,34 @@ def main() -> None:
     print(f"solve, bounded QP: network {m(net_s):.3f} s CPU, Clarabel {m(cla_s):.3f} s CPU, "
           f"ratio {m(net_s) / m(cla_s):.2f}x; objective gap {gap:.1e}; {at} edges at their bound")
     print(f"  network: {sol.status}, {sol.backend_status}")
+    print(f"  several-hub operator (before): {m(hub_s):.3f} s CPU, one-hub / several-hub {m(net_s) / m(hub_s):.2f}x; "
+          f"{hub.status}, objective gap to the one-hub {abs(hub.objective - sol.objective) / max(1.0, abs(sol.objective)):.1e}")
+    print(f"  from gamma {near.gamma:g}'s face: {m(warm_s):.3f} s CPU ({m(warm_s) / m(net_s):.2f}x the cold solve); "
+          f"{warm.status}, objective gap {abs(warm.objective - sol.objective) / max(1.0, abs(sol.objective)):.1e}; "
+          f"{warm.backend_status.split('; ', 1)[1]}")
     print(f"plan (default, solver auto): {m(pnet_s):.3f} s CPU, solver clarabel {m(pcla_s):.3f} s CPU, "
           f"ratio {m(pnet_s) / m(pcla_s):.2f}x")
     print(f"  strategy: {p.strategy}")
     print(f"  clarabel: {q.strategy}")
     print(f"  per run (network / clarabel): solve {[round(x, 3) for x in net_s]} / {[round(x, 3) for x in cla_s]}, "
           f"plan {[round(x, 3) for x in pnet_s]} / {[round(x, 3) for x in pcla_s]}")
+    if a.sweep:
+        _sweep(sc, model)
+
+
+def _sweep(sc, model) -> None:
+    """The default model's 11-gamma sweep, solver auto against clarabel (wall seconds)."""
+    gammas = tuple(round(0.1 * i, 1) for i in range(11))
+    rows = {}
+    for solver in ("auto", "clarabel", "auto", "clarabel"):  # (the first of each: warm-up)
+        t = time.perf_counter()
+        plans = run_grid(sc, model, gammas=gammas, drones=(True,), formulation="link", solver=solver, decompose="lazy")
+        rows[solver] = (time.perf_counter() - t, sum(p.qp_objective_h for p in plans), plans)
+    (ta, ja, pa), (tc, jc, _) = rows["auto"], rows["clarabel"]
+    print(f"sweep, 11 gammas, default model: auto {ta:.3f} s wall, clarabel {tc:.3f} s, ratio {ta / tc:.2f}x; "
+          f"objectives summed {ja:.9f} / {jc:.9f} (relative gap {abs(ja - jc) / abs(jc):.1e})")
+    for p in pa:
+        print(f"  gamma {p.gamma:g}: {p.solve_seconds:.3f} s  {p.strategy}")
 
 
 if __name__ == "__main__":
