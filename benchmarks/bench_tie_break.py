@@ -17,9 +17,10 @@ the objective, and their relative difference. Then the whole gamma = 0 solve
 Then (``--bounded-repeats``, 0 to skip) the bounded gamma = 0 problem of the default latency
 model (fit domain ``auto``: the fit domain's truck bounds as upper bounds on the edge
 variables), as the fit-domain strategy solves it where a bound binds: the exact route
-(``exact-societal``: HiGHS's LP, its optimal face, ``face_tie_break``) against the previous
-one (``direct`` + constrained tie-break: Clarabel on the degenerate LP, then Clarabel's
-tie-break), alternating in the same run. Per route the wall seconds (min / median), the
+(``exact-societal``: HiGHS's LP, its optimal face, ``face_tie_break``; the face's tie-break
+by the network solver with ``solver="auto"``, route ``exact``, and by Clarabel, route
+``exact-clarabel``) against the previous one (``direct`` + constrained tie-break: Clarabel
+on the degenerate LP, then Clarabel's tie-break), alternating in the same run. Per route the wall seconds (min / median), the
 objective J (= LS at gamma = 0, h), the parcel latency (h) and the strategy; then the
 relative differences and the wall ratio of the medians.
 """
@@ -89,8 +90,9 @@ def main() -> None:
         _bounded(sc, a.scenario, a.bounded_repeats)
 
 
-#: The bounded case's routes: the strategy the dispatcher starts from.
-BOUNDED_ROUTES = (("exact", "exact-societal"), ("direct", "direct"))
+#: The bounded case's routes: the strategy the dispatcher starts from, and the solver.
+BOUNDED_ROUTES = (("exact", "exact-societal", "auto"), ("exact-clarabel", "exact-societal", "clarabel"),
+                  ("direct", "direct", "clarabel"))
 
 
 def _bounded(sc, name: str, repeats: int) -> None:
@@ -100,24 +102,26 @@ def _bounded(sc, name: str, repeats: int) -> None:
     if tb is None or tb.n_rows:
         print(f"\n{name}: the default model's gamma = 0 link problem has no truck bounds on z; no bounded case")
         return
-    runs = {r: [] for r, _ in BOUNDED_ROUTES}
+    runs = {r: [] for r, *_ in BOUNDED_ROUTES}
     for _ in range(repeats):
-        for route, start in BOUNDED_ROUTES:
-            out, w, _ = _timed(lambda: solve(prob, SolveContext(), start=strategy_names().index(start)))
+        for route, start, solver in BOUNDED_ROUTES:
+            out, w, _ = _timed(lambda: solve(prob, SolveContext(solver=solver), start=strategy_names().index(start)))
             runs[route].append((w, out))
     print(f"\n{name}, gamma = 0, drones, link form, default model (fit domain auto): {tb.edges.size:,} edges bounded "
           f"on z; the bounded problem alone; {repeats} alternating repeats")
-    print(f"{'route':7} {'wall s min/median':>20} {'objective J h':>16} {'parcel latency h':>17}  strategy (solvers)")
+    print(f"{'route':14} {'wall s min/median':>20} {'objective J h':>16} {'parcel latency h':>17}  strategy (solvers)")
     got = {}
-    for route, _ in BOUNDED_ROUTES:
+    for route, *_ in BOUNDED_ROUTES:
         w = sorted(x[0] for x in runs[route])
         out = runs[route][0][1]
         m = compute_metrics(prob.scenario, prob.weights, *prob.split(out.z), gamma=0.0)
         j = prob.qp.objective(out.z) / prob.objective_scale
         got[route] = (statistics.median(w), j, m.parcel_latency_h)
-        print(f"{route:7} {w[0]:9.3f} / {statistics.median(w):.3f} {j:16.12f} {m.parcel_latency_h:17.9f}  "
+        print(f"{route:14} {w[0]:9.3f} / {statistics.median(w):.3f} {j:16.12f} {m.parcel_latency_h:17.9f}  "
               f"{out.strategy} ({', '.join(r.solver for r in out.runs)})")
-    (we, je, pe), (wd, jd, pd) = got["exact"], got["direct"]
+    (we, je, pe), (wc, jc, pc), (wd, jd, pd) = got["exact"], got["exact-clarabel"], got["direct"]
+    print(f"exact against exact-clarabel: objective {(je - jc) / abs(jc):+.1e}, parcel latency {(pe - pc) / abs(pc):+.1e}, "
+          f"wall ratio {we / wc:.3f}x")
     print(f"objective (exact - direct) / direct {(je - jd) / abs(jd):+.1e}; parcel latency {(pe - pd) / abs(pd):+.1e}; "
           f"wall ratio (medians) exact / direct {we / wd:.3f}x ({wd / we:.1f}x faster)")
 
