@@ -358,3 +358,31 @@ def test_equals_clarabel_on_random_several_hub_networks_with_edge_bounds():
             binding += bool(at.size and np.max(sol.dual_bounds[at]) > 1e-9)
     assert solved >= 100 and uncertified <= 0.03 * solved, (solved, uncertified)
     assert binding >= 30, binding  # (43 of the 124 certified)
+
+
+@pytest.mark.parametrize("retry", [True, False])
+def test_a_face_matrix_that_loses_a_pivot_is_factorised_by_qdldl_with_more_regularisation(monkeypatch, retry):
+    """Chicago regional's several-hub operation with the default model's bounds: QDLDL meets a
+    zero pivot on the faces' KKT matrices at the first regularisation (round-off); with 100
+    times it they factorise, without the retry SuperLU takes them (0.4-0.5 s each)."""
+    import bimodal.strategies.network as nw
+
+    if not retry:
+        monkeypatch.setattr(nw, "HUB_FACE_REG_RETRY", (1.0,))
+    used = []
+    real = nw._FaceKKT.factor
+
+    def factor(self, free, reg):
+        ok = real(self, free, reg)
+        used.append(("superlu" if self._lu is not None else "qdldl", self._retry))
+        return ok
+
+    monkeypatch.setattr(nw._FaceKKT, "factor", factor)
+    prob = build_problem(load_scenario("chicago-regional-hubs"), default_latency_model(), gamma=0.5, drones=True,
+                         formulation="link")
+    sol = solve_network(prob)
+    assert sol.status == "optimal" and used
+    if retry:
+        assert all(b == "qdldl" for b, _ in used) and any(i == 1 for _, i in used), used
+    else:
+        assert any(b == "superlu" for b, _ in used), used

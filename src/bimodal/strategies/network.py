@@ -1304,14 +1304,20 @@ class _HubLink:
 #: (relative to the objective's scale, 1 after :class:`_HubLink`'s scaling).
 HUB_REFINE_STEPS = 12
 HUB_FACE_REG = 1e-10
+#: The regularisations tried in turn, as multiples of HUB_FACE_REG's, before SuperLU: where
+#: QDLDL meets a zero pivot at the first (round-off: entries from 1e-10 to 1e15), 100 times it.
+#: With the fit domain's bounds on Chicago regional's several-hub operation every face at
+#: 1e-10 went to SuperLU (0.39-0.51 s a face against QDLDL's tens of milliseconds); the
+#: refinement's proximal steps take the larger regularisation back out.
+HUB_FACE_REG_RETRY = (1.0, 100.0)
 
 
 class _FaceKKT:
     """The KKT matrix of a face, ``[[D, A'], [A, -dd I]]``, factorised as quasi-definite.
 
-    ``D`` is ``P_jj + dp`` on the face's free variables and a huge number on the fixed ones
-    (their column then drops out of the factorisation; their values are reset to the
-    bound after every step), so the pattern is the same on every face: QDLDL (the
+    ``D`` is ``P_jj + dp`` on the face's free variables and a large number on the fixed ones
+    (:data:`HUB_FIXED_DIAG`: their column then nearly drops out of the factorisation; their
+    values are reset to the bound after every step), so the pattern is the same on every face: QDLDL (the
     ``network`` extra) orders and analyses it once and refactorises the numbers; without it
     SuperLU (partial pivoting) factorises each face. Quasi-definite, the matrix has an
     LDL' factorisation in any symmetric order whatever the conditioning, which the normal
@@ -1327,22 +1333,35 @@ class _FaceKKT:
             qdldl = None
         self._qdldl = qdldl
         self._lu = None
+        self._retry = 0  # the first of HUB_FACE_REG_RETRY to try: where a face needed a larger one, the next faces start there
 
-    def factor(self, d: np.ndarray, dd: float) -> bool:
+    def factor(self, free: np.ndarray, reg: float) -> bool:
+        """Factorise the face's matrix: ``P_jj + r`` on the free variables (``free``), a huge number
+        on the fixed ones, ``-r`` on the rows, r = ``reg`` times each of
+        :data:`HUB_FACE_REG_RETRY` in turn where QDLDL meets a zero pivot, then SuperLU at ``reg``."""
         H = self.H
-        K = sp.bmat([[sp.diags(d), H._AT], [None, sp.diags(np.full(H.m, -dd))]], format="csc")
+        big = 1e14 * (1.0 + float(H.pd.max(initial=0.0)))
         self._lu = None
-        if self._qdldl is not None:
+
+        def matrix(r: float):
+            return sp.bmat([[sp.diags(np.where(free, H.pd + r, big)), H._AT], [None, sp.diags(np.full(H.m, -r))]],
+                           format="csc")
+
+        K = None
+        for i in range(self._retry, len(HUB_FACE_REG_RETRY)) if self._qdldl is not None else ():
+            K = matrix(reg * HUB_FACE_REG_RETRY[i])
             try:
                 if self._solver is None:
                     self._solver = self._qdldl.Solver(K, upper=True)
                 else:
                     self._solver.update(K, upper=True)
+                self._retry = i
                 return True
-            except Exception:  # noqa: BLE001 - a zero pivot: SuperLU below
+            except Exception:  # noqa: BLE001 - a zero pivot: the next regularisation, then SuperLU below
                 self._solver = None
         import scipy.sparse.linalg as spla
 
+        K = matrix(reg)
         full = (K + sp.triu(K, k=1).T).tocsc()
         try:
             self._lu = spla.splu(full)
@@ -1366,8 +1385,7 @@ def _hub_face_solve(H: _HubLink, kkt: _FaceKKT, free: np.ndarray, at_ub: np.ndar
     None.
     """
     reg = HUB_FACE_REG * (1.0 + float(np.median(H.pd[:H.ne])) if H.ne else 1.0)
-    big = 1e14 * (1.0 + float(H.pd.max(initial=0.0)))
-    if not kkt.factor(np.where(free, H.pd + reg, big), reg):
+    if not kkt.factor(free, reg):
         return None
     fixed_x = np.where(at_ub, H.ub, 0.0)
     x = np.where(free, x0, fixed_x)
