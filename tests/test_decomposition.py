@@ -216,6 +216,22 @@ def test_solver_round_off_within_conservation_tol_is_tolerated():
         decompose_flows(net, 0, np.array([5.0, 5.0, 1e-8, 0.0]), y, conservation_tol=1e-10)
 
 
+def test_an_absolute_tolerance_accepts_round_off_of_the_problems_scale():
+    # a plan that sends almost nothing by truck (flows of 3.6e-7 trucks/h) with a solver's
+    # round-off of 6e-12 at node 2 (more out than in): the relative tolerance alone (3.6e-13)
+    # refuses it, the verification's tolerance in trucks/h (conservation_atol) accepts it
+    net = make_net([(0, 1), (1, 2), (2, 3)])
+    x = np.array([3.6e-7, 3.6e-7, 3.6e-7 + 6e-12])
+    y = np.array([0.0, 0.0, 0.0, 3.6e-7 + 6e-12])
+    with pytest.raises(InputError, match="conservation fails at node 3"):
+        decompose_flows(net, 0, x, y)
+    pf = decompose_flows(net, 0, x, y, conservation_atol=1e-10)
+    assert pf.paths.n_paths == 1 and pf.flow_veh_h[0] == pytest.approx(3.6e-7, rel=1e-4)
+    assert 0 < pf.residual_max <= 1e-10  # the round-off shows, it is not hidden
+    with pytest.raises(InputError, match="conservation fails"):
+        decompose_flows(net, 0, x, y, conservation_atol=1e-12)
+
+
 def test_sioux_falls_sized_random_flows():
     # planner-style call: arrivals taken from x itself
     rng = np.random.default_rng(11)

@@ -104,6 +104,19 @@ def test_conservation_just_within_the_tolerance_is_accepted():
                        what="test", solver="none")
 
 
+def test_round_off_of_the_problems_scale_on_tiny_truck_flows_is_accepted():
+    # nearly everything by drone: trucks carry 1e-6 trucks/h, and the solver's round-off of
+    # the problem's scale (6e-12) leaves node 1 with more out than in; the verification
+    # accepts it (its tolerance is 1e-4 trucks/h here), and so must the decomposition, whose
+    # tolerance relative to the truck flows alone (1e-12) refused it
+    prob = _link(budget_usd_h=100.0)
+    f, r = 1e-6, 6e-12
+    z = prob.layout.z_of(np.array([f, f + r, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, f + r, 0.0]))
+    out = verified_flows(prob, z, what="test", solver="none")
+    assert out.verification.ok
+    assert out.path_flows.paths.n_paths == 1 and out.path_flows.flow_veh_h[0] == pytest.approx(f, rel=1e-5)
+
+
 @pytest.mark.parametrize("change, x, y, field", [
     # the plan costs 0.2 * 8 + 0.5 * 2 = 2.6
     (dict(budget_usd_h=2.59), [2, 0, 6, 0, 0], [0, 2, 6, 0], "budget_excess_usd_h=0.01"),

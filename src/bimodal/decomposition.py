@@ -129,7 +129,7 @@ def _edge_flow(paths: PathSet, f: np.ndarray) -> np.ndarray:
 
 
 def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_trucks_h: np.ndarray, *,
-                    tol: float = 1e-9, conservation_tol: float = 1e-6) -> PathFlows:
+                    tol: float = 1e-9, conservation_tol: float = 1e-6, conservation_atol: float = 0.0) -> PathFlows:
     """Decompose edge flows into hub-rooted paths, cancelling cycles.
 
     Parameters
@@ -148,6 +148,11 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
         Inconsistency accepted as solver round-off, relative to the same scale: the most
         negative ``x`` or ``y``, the largest flow out of a zone node (dropped) and the
         largest ``|inflow - outflow - y_v|``. Anything dropped shows in ``residual_max``.
+    conservation_atol
+        The same in trucks/h, where it is more (the verification tolerance of the plan's
+        problem: a plan that carries almost nothing by truck, its flows of 1e-7 trucks/h, has
+        the solver's round-off of the problem's own scale, 1e-11, which a tolerance relative
+        to its flows alone refused).
 
     Returns
     -------
@@ -174,7 +179,8 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     """
     n = network.n_nodes
     hub = int(hub)
-    x_in, x, y, snap, slack = _checked_flows(network, hub, x_veh_h, y_trucks_h, tol, conservation_tol)
+    x_in, x, y, snap, slack = _checked_flows(network, hub, x_veh_h, y_trucks_h, tol, conservation_tol,
+                                             conservation_atol)
     if x_in is None:
         return PathFlows(_no_paths(network, hub), np.zeros(0), 0.0, 0.0, np.zeros(network.n_edges))
     sink = _sinks(network, hub, x, y, slack)
@@ -233,7 +239,8 @@ def _kernel() -> ModuleType | None:
 
 
 def _checked_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_trucks_h: np.ndarray, tol: float,
-                   conservation_tol: float) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, float, float]:
+                   conservation_tol: float, conservation_atol: float = 0.0,
+                   ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, float, float]:
     """Check shapes, finiteness and signs of ``x`` and ``y``, and snap tiny values to 0.
 
     Returns ``(x_in, x, y, snap, slack)``: ``x_in`` is the snapped ``x`` the paths must
@@ -259,7 +266,7 @@ def _checked_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_trucks
     if scale == 0.0:
         return None, x, y, 0.0, 0.0
     snap = tol * scale
-    slack = conservation_tol * scale  # inconsistency accepted as solver round-off
+    slack = max(conservation_tol * scale, conservation_atol)  # inconsistency accepted as solver round-off
     if x.min() < -slack:
         e = int(np.argmin(x))
         raise InputError(f"decompose_flows: edge {network.edge_label(e)} has flow {x[e]!r} veh/h, expected >= 0")

@@ -172,10 +172,11 @@ class HubLinkLayout(OperationsLayout):
 
     def path_flows(self, network: RoadNetwork, hub: int, z: np.ndarray, x: np.ndarray,
                    tolerance: float) -> PathFlows:
-        return decompose_from_hubs(network, self.hub_nodes, x)
+        return decompose_from_hubs(network, self.hub_nodes, x, tolerance)
 
 
-def decompose_from_hubs(network: RoadNetwork, hub_nodes: np.ndarray, x: np.ndarray) -> PathFlows:
+def decompose_from_hubs(network: RoadNetwork, hub_nodes: np.ndarray, x: np.ndarray,
+                        tolerance: float = 0.0) -> PathFlows:
     """Paths from the hubs carrying x: decomposed from a super-source joined to every hub.
 
     The super-source's edge to hub h carries h's net departures; each path's first edge
@@ -189,6 +190,9 @@ def decompose_from_hubs(network: RoadNetwork, hub_nodes: np.ndarray, x: np.ndarr
         Node index of every hub; the path set's ``hub`` is the first.
     x
         Truck flow per edge, shape (n_edges,).
+    tolerance
+        Round-off accepted in trucks/h (the plan's verification tolerance) where it is more
+        than :func:`~bimodal.decomposition.decompose_flows`'s relative one.
 
     Returns
     -------
@@ -210,7 +214,7 @@ def decompose_from_hubs(network: RoadNetwork, hub_nodes: np.ndarray, x: np.ndarr
     xa = np.concatenate([x, t])
     y = np.maximum(big.incidence @ xa, 0.0)
     y[s] = 0.0
-    pf = decompose_flows(big, s, xa, y, conservation_tol=1e-5)
+    pf = decompose_flows(big, s, xa, y, conservation_tol=1e-5, conservation_atol=tolerance)
     # Each path's first edge is super-source -> its hub (ids >= n_edges, only ever first):
     # drop it by slicing the CSR arrays, path p losing one entry, so indptr[p] shifts by p.
     ip, ed = pf.paths.indptr, pf.paths.edges

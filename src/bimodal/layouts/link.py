@@ -129,7 +129,8 @@ class LinkLayout(Layout):
         # break conservation
         y_x = np.maximum(network.incidence @ x, 0.0)
         y_x[hub] = 0.0
-        return decompose_flows(network, hub, x, y_x)
+        # (round-off the verification accepted is round-off here too)
+        return decompose_flows(network, hub, x, y_x, conservation_atol=tolerance)
 
 
 def build_link_layout(scenario: Scenario, drones: bool, reachable: np.ndarray, cap: np.ndarray,
