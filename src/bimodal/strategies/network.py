@@ -414,7 +414,10 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
     x[L.ne:L.ne + L.ny] = np.clip(x[L.ne:L.ne + L.ny], 0.1 * N.cap, 0.9 * N.cap)
     eb = np.flatnonzero(fu[:L.ne])  # edges with an upper bound (the fit domain's): inside too
     if eb.size:
-        x[eb] = np.clip(x[eb], 0.1 * ub[eb], 0.9 * ub[eb])
+        # below 0.9 ub only, not lifted to 0.1 ub as the arrivals are: the fit domain's bounds
+        # are far above most optimal flows, and lifting the start there cost Chicago regional's
+        # bounded solve 27-30 iterations instead of 22-24 (0.28-0.29 s instead of 0.21-0.23 s)
+        x[eb] = np.minimum(x[eb], 0.9 * ub[eb])
     lam = fac.solve(L.A(L.c))
     if reduced_cost_start:
         # bound multipliers from the start's reduced costs r (zl - zu = r), shifted by one
