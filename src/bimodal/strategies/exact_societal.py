@@ -4,9 +4,12 @@ At gamma = 0 the objective is the societal latency LS, linear in x: in the link 
 shortest-path problem (:func:`least_societal_latency`), solved without an interior-point
 method (for which this degenerate LP is slow). With the fit domain's truck bounds (upper
 bounds on the edge variables) it is a linear program, solved by HiGHS
-(:func:`least_bounded_societal_latency`), whose duals give the optimal face. The tie-break
-of SPEC section 5 then minimises parcel latency over the exact optimal face
-(:func:`face_tie_break`), falling back to the constrained tie-break of :mod:`.tie_break`.
+(:func:`least_bounded_societal_latency`), whose duals give the optimal face; so is the
+several-hub link form (SPEC section 8, :class:`~bimodal.layouts.hubs.HubLinkLayout`: fleets,
+payload shares and the budget as inequality rows, any of which may bind on the face), with
+or without the truck bounds (:func:`least_societal_latency_by_lp`). The tie-break of SPEC
+section 5 then minimises parcel latency over the exact optimal face (:func:`face_tie_break`),
+falling back to the constrained tie-break of :mod:`.tie_break`.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import scipy.sparse as sp
 
 from ..errors import InfeasibleError, InputError, SolverError
 from ..layouts import BudgetRow, LinkLayout
+from ..layouts.hubs import HubLinkLayout
 from ..problem import DeliveryProblem
 from ..reach import truck_edges
 from .._arrays import dot
@@ -30,10 +34,11 @@ from .network import AUTO_MIN_EDGES, AUTO_SOLVER, NETWORK_SOLVER, solve_link_qp
 from .tie_break import TIE_BREAK_RTOL, constrained_tie_break
 
 __all__ = ["ExactSocietalOptimum", "SocietalOptimum", "least_societal_latency", "least_bounded_societal_latency",
-           "face_tie_break", "FACE_RTOL"]
+           "least_societal_latency_by_lp", "face_tie_break", "FACE_RTOL"]
 
-#: A reduced cost (or the budget row's multiplier) of the bounded LP counts as zero up to this
-#: fraction of the largest |cost|: its variable is free on the optimal face (the row slack).
+#: A reduced cost of the LP counts as zero up to this fraction of the largest |cost|: its
+#: variable is free on the optimal face. So does an inequality row's multiplier times the
+#: row's largest |coefficient| (its share of a reduced cost): the row may be slack on it.
 FACE_RTOL = 1e-9
 #: HiGHS's primal and dual feasibility tolerances on the LP with costs scaled to a largest
 #: |cost| of 1 (its defaults, 1e-7, are coarser than :data:`FACE_RTOL`).
@@ -43,25 +48,26 @@ _LP_TOL = 1e-10
 class ExactSocietalOptimum:
     """gamma = 0 in a link layout, with the tie-break: shortest paths, then the face's least parcel latency.
 
-    With the fit domain's truck bounds on z the optimum and its face come from HiGHS's LP
-    (:func:`least_bounded_societal_latency`); if HiGHS fails the strategy declines and the
-    ones after it solve the problem.
+    With the fit domain's truck bounds on z, and with several hubs (with or without them),
+    the optimum and its face come from HiGHS's LP (:func:`least_societal_latency_by_lp`); if
+    HiGHS fails the strategy declines and the ones after it solve the problem.
     """
 
     name = "exact-societal"
 
     def applies(self, problem: DeliveryProblem, ctx: SolveContext) -> bool:
         # (a cone program's societal latency is not linear in x: not this route)
-        if not (ctx.tie_break and problem.gamma == 0.0 and isinstance(problem.layout, LinkLayout)
-                and not problem.qp.has_cones):
+        if not (ctx.tie_break and problem.gamma == 0.0 and not problem.qp.has_cones):
             return False
-        # truck bounds: the LP by HiGHS, where they are upper bounds on z (the shortest paths
-        # would ignore them; bound rows are not this route's face)
-        return problem.truck_bounds is None or _bounds_on_z(problem)
+        if isinstance(problem.layout, LinkLayout):
+            # truck bounds: the LP by HiGHS, where they are upper bounds on z (the shortest
+            # paths would ignore them; bound rows are not this route's face)
+            return problem.truck_bounds is None or _bounds_on_z(problem)
+        return _hub_lp(problem)
 
     def solve(self, problem: DeliveryProblem, ctx: SolveContext, inner: Inner) -> Solved | None:
         t0 = time.perf_counter()
-        if problem.truck_bounds is None:
+        if problem.truck_bounds is None and isinstance(problem.layout, LinkLayout):
             opt = least_societal_latency(problem)
             qp, z = problem.qp, opt.z
             first = QPSolution(
@@ -70,7 +76,7 @@ class ExactSocietalOptimum:
                 setup_seconds=0.0, solve_seconds=time.perf_counter() - t0, backend_status="exact",
             )
         else:
-            found = least_bounded_societal_latency(problem, ctx.describe(problem))
+            found = least_societal_latency_by_lp(problem, ctx.describe(problem))
             if found is None:  # HiGHS failed: the strategies after this one solve it
                 return None
             opt, first = found
@@ -101,8 +107,12 @@ class SocietalOptimum:
         Values of the other variables on the face (0 for edges, or with truck bounds their
         bound where the reduced cost is negative; 0 or d/m for arrivals).
     budget_equality
-        Whether the face also has ``sum y`` at its minimum (the budget row binds with a
-        positive marginal cost).
+        Whether the face also has the budget row at equality (one hub: ``sum y`` at its
+        minimum, the budget binding with a positive marginal cost).
+    binding_rows
+        Indices into ``problem.qp``'s inequality rows that hold with equality on the whole
+        face (a nonzero multiplier: budget, fleets, payload shares). Default: the one-hub
+        budget row (row 0) where ``budget_equality``, else none.
     """
 
     ls_h: float
@@ -110,6 +120,12 @@ class SocietalOptimum:
     face_free: np.ndarray
     face_fixed: np.ndarray
     budget_equality: bool
+    binding_rows: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.binding_rows is None:  # (one hub: the budget is the only inequality row)
+            rows = np.zeros(1 if self.budget_equality else 0, dtype=np.int64)
+            object.__setattr__(self, "binding_rows", rows)
 
 
 def least_societal_latency(problem: DeliveryProblem) -> SocietalOptimum:
@@ -174,38 +190,21 @@ def _bounds_on_z(problem: DeliveryProblem) -> bool:
     return tb is not None and tb.n_rows == 0 and qp.n_ineq <= 1 and qp.P.count_nonzero() == 0
 
 
+def _hub_lp(problem: DeliveryProblem) -> bool:
+    """Whether ``problem`` is a several-hub link LP that :func:`least_societal_latency_by_lp`
+    reads: a :class:`~bimodal.layouts.hubs.HubLinkLayout`, P zero (gamma = 0; checked, not
+    assumed) and any truck bounds upper bounds on z."""
+    tb, qp = problem.truck_bounds, problem.qp
+    return (isinstance(problem.layout, HubLinkLayout) and (tb is None or tb.n_rows == 0)
+            and qp.P.count_nonzero() == 0)
+
+
 def least_bounded_societal_latency(problem: DeliveryProblem,
                                    what: str = "the gamma = 0 LP") -> tuple[SocietalOptimum, QPSolution] | None:
-    """An exact minimiser of the societal latency over the link form with truck bounds, and its face.
+    """An exact minimiser of the societal latency over the one-hub link form with truck bounds, and its face.
 
-    With the fit domain's truck bounds as upper bounds on the edge variables
-    (``truck_bounds.n_rows == 0``) the gamma = 0 problem is the LP ``min q'z`` over the
-    conservation rows, the budget row and ``lb <= z <= ub`` (P is zero), solved by HiGHS's
-    dual simplex warm-started from the unbounded optimum's basis (:func:`_tree_basis`: the
-    shortest-path tree, dual feasible for the bounded LP too, so only the bounds it breaks
-    are repaired; 0.6 s on Chicago regional against 3.4 s cold). If that fails, by
-    ``scipy.optimize.linprog`` (HiGHS's interior point and crossover to a vertex, 1.4 s).
-    Costs are scaled to a largest |cost| of 1, so that HiGHS's absolute tolerances are
-    relative ones. The vertex's duals (in the package's sign convention in the returned
-    solution) give the optimal face by complementary slackness: a variable whose reduced
-    cost is zero to :data:`FACE_RTOL` of the largest |cost| is free on it, one with a
-    positive reduced cost fixed at its lower bound, one with a negative reduced cost at its
-    upper bound (an edge at its truck bound, a destination filled); a budget row with a
-    nonzero multiplier binds on the whole face (``budget_equality``). Every point of the
-    face has LS = ``ls_h``.
-
-    Parameters
-    ----------
-    problem
-        A gamma = 0 link problem with truck bounds on z (see :class:`ExactSocietalOptimum`).
-    what
-        How an infeasibility error names the run.
-
-    Returns
-    -------
-    (SocietalOptimum, QPSolution) or None
-        The optimum and its face, and HiGHS's solution as a :class:`QPSolution` (solver
-        ``"highs"``); None if HiGHS fails or ends with any status but optimal or infeasible.
+    :func:`least_societal_latency_by_lp` for the one-hub link form with the fit domain's
+    truck bounds as upper bounds on z (``truck_bounds.n_rows == 0``); see there.
 
     Raises
     ------
@@ -217,12 +216,66 @@ def least_bounded_societal_latency(problem: DeliveryProblem,
     if not (isinstance(problem.layout, LinkLayout) and _bounds_on_z(problem)):
         raise InputError("problem: least_bounded_societal_latency needs a gamma = 0 link problem with truck bounds "
                          "on z", parameter="problem")
+    return least_societal_latency_by_lp(problem, what)
+
+
+def least_societal_latency_by_lp(problem: DeliveryProblem,
+                                 what: str = "the gamma = 0 LP") -> tuple[SocietalOptimum, QPSolution] | None:
+    """An exact minimiser of the societal latency over a link form's LP by HiGHS, and its optimal face.
+
+    At gamma = 0 (P zero) the problem is the LP ``min q'z`` over ``problem.qp``'s rows and
+    ``lb <= z <= ub``: the one-hub link form with the fit domain's truck bounds as upper
+    bounds on the edge variables (``truck_bounds.n_rows == 0``), solved by HiGHS's dual
+    simplex warm-started from the unbounded optimum's basis (:func:`_tree_basis`: the
+    shortest-path tree, dual feasible for the bounded LP too, so only the bounds it breaks
+    are repaired; 0.6 s on Chicago regional against 3.4 s cold), or the several-hub link
+    form (:class:`~bimodal.layouts.hubs.HubLinkLayout`, with or without those bounds), solved
+    cold. A cold solve is ``scipy.optimize.linprog``'s HiGHS interior point with crossover to
+    a vertex (on Chicago regional's several hubs 1.1-1.9 s, the dual simplex 2.2-3.3 s).
+    Costs are scaled to a largest |cost| of 1, so that HiGHS's absolute tolerances are
+    relative ones. The vertex's duals (in the package's sign convention in the returned
+    solution) give the optimal face by complementary slackness: a variable whose reduced
+    cost is zero to :data:`FACE_RTOL` of the largest |cost| is free on it, one with a
+    positive reduced cost fixed at its lower bound, one with a negative reduced cost at its
+    upper bound (an edge at its truck bound, a destination filled, a truck fleet used up);
+    an inequality row whose multiplier (times its largest |coefficient|) exceeds that
+    tolerance binds on the whole face (``binding_rows``: budget, drone fleets, payload
+    shares; ``budget_equality`` where the budget row is one of them). Every point of the
+    face has LS = ``ls_h``.
+
+    Parameters
+    ----------
+    problem
+        A gamma = 0 link problem of that form (see :class:`ExactSocietalOptimum`).
+    what
+        How an infeasibility error names the run.
+
+    Returns
+    -------
+    (SocietalOptimum, QPSolution) or None
+        The optimum and its face, and HiGHS's solution as a :class:`QPSolution` (solver
+        ``"highs"``); None if HiGHS fails, ends with any status but optimal or infeasible,
+        or its vertex is off the face its duals describe.
+
+    Raises
+    ------
+    InfeasibleError
+        If HiGHS finds the LP infeasible (as the direct strategy's solve raises it).
+    InputError
+        For a problem that is not of this form.
+    """
+    one_hub = isinstance(problem.layout, LinkLayout)
+    if not ((one_hub and _bounds_on_z(problem)) or (not one_hub and _hub_lp(problem))):
+        raise InputError("problem: least_societal_latency_by_lp needs a gamma = 0 link problem: one hub with truck "
+                         "bounds on z, or several hubs (any truck bounds on z)", parameter="problem",
+                         layout=type(problem.layout).__name__)
     t0 = time.perf_counter()
     qp = problem.qp
     lb, ub = qp.lb_full, qp.ub_full
     scale = float(np.max(np.abs(qp.q), initial=0.0)) or 1.0
-    # (an infeasible answer of the warm start is checked by the cold solve, which raises)
-    v = _warm_vertex(problem, scale)
+    # (an infeasible answer of the warm start is checked by the cold solve, which raises;
+    # the shortest-path basis is the one-hub tree's)
+    v = _warm_vertex(problem, scale) if one_hub else None
     if v is None or v.status != "optimal":
         v = _cold_vertex(qp, scale)
     if v is None:
@@ -232,7 +285,7 @@ def least_bounded_societal_latency(problem: DeliveryProblem,
     if v.status != "optimal":
         return None
     z = np.clip(v.z, lb, ub)
-    # reduced costs q - A_eq'y - A_ineq'w and the budget row's multiplier, in q's units
+    # reduced costs q - A_eq'y - A_ineq'w and the inequality rows' multipliers, in q's units
     r, w = v.reduced * scale, v.ineq * scale
     tol = FACE_RTOL * scale
     free = np.abs(r) <= tol
@@ -243,10 +296,22 @@ def least_bounded_societal_latency(problem: DeliveryProblem,
     if np.any(np.abs(z[~free] - fixed[~free]) > 1e-7 * np.maximum(1.0, np.abs(fixed[~free]))):
         return None
     z[~free] = fixed[~free]
+    rows = np.zeros(0, dtype=np.int64)
+    if qp.n_ineq:
+        A = qp.A_ineq.tocsr()
+        # a multiplier's share of a reduced cost: w_i times the row's coefficients (rows in
+        # dollars or parcels weigh alike)
+        row_max = np.zeros(qp.n_ineq)
+        np.maximum.at(row_max, np.repeat(np.arange(qp.n_ineq), np.diff(A.indptr)), np.abs(A.data))
+        rows = np.flatnonzero(np.abs(w) * np.where(row_max > 0, row_max, 1.0) > tol)
+        slack = qp.b_ineq[rows] - A[rows] @ z
+        if np.any(np.abs(slack) > 1e-7 * np.maximum(1.0, np.abs(A[rows]) @ np.abs(z) + np.abs(qp.b_ineq[rows]))):
+            return None  # (a binding row's multiplier at a slack row: not the vertex the duals describe)
     T = problem.terms
     ls_h = T.ls_const + dot(T.ls_x, problem.layout.x_of_z @ z)
+    budget = 0 if one_hub else problem.layout.rows.budget
     opt = SocietalOptimum(ls_h=ls_h, z=z, face_free=free, face_fixed=fixed,
-                          budget_equality=bool(w.size and abs(w[0]) > tol))
+                          budget_equality=bool(budget is not None and np.isin(budget, rows)), binding_rows=rows)
     dual_eq = -v.eq * scale if qp.n_eq else None
     dual_ineq = -w if qp.n_ineq else None
     sol = QPSolution(
@@ -463,18 +528,29 @@ def face_tie_break(problem: DeliveryProblem, z: np.ndarray, face: SocietalOptimu
 
     Every point of the face has the optimal societal latency, so no LS row is needed (that
     row makes the full tie-break QP degenerate and slow for interior-point methods). The
-    face's QP (the gamma = 1 QP restricted to the face) is solved by the network solver
-    where :func:`_by_network` says so (:func:`_face_by_network`); by ``ctx.solver``'s QP
-    backend (Clarabel) otherwise, or if the network solver's solution is not certified or
+    face's QP (the gamma = 1 QP restricted to the face, its binding inequality rows
+    ``face.binding_rows`` pinned as equalities) is solved by the network solver where
+    :func:`_by_network` says so (:func:`_face_by_network`, one hub only); by ``ctx.solver``'s
+    QP backend (Clarabel) otherwise, or if the network solver's solution is not certified or
     leaves the face's societal latency (:func:`_on_face`).
     Returns ``(z, solution)`` or ``(z, None)`` if the solve fails.
     """
     qp = problem.with_gamma(1.0).qp
+    one_hub = isinstance(problem.layout, LinkLayout)
     extra = None
-    if face.budget_equality and qp.A_ineq is not None:
-        extra = (qp.A_ineq[:1], qp.b_ineq[:1])  # the budget row binds: sum y at its minimum
+    rows = face.binding_rows
+    if rows.size and qp.A_ineq is not None:
+        extra = (qp.A_ineq[rows], qp.b_ineq[rows])  # the binding rows hold with equality on the face
+        if not one_hub:
+            # several hubs: the pinned rows leave the inequalities (an inequality that can
+            # hold only with equality leaves the interior point no interior)
+            keep = np.ones(qp.n_ineq, dtype=bool)
+            keep[rows] = False
+            qp = QP(P=qp.P, q=qp.q, constant=qp.constant, A_eq=qp.A_eq, b_eq=qp.b_eq,
+                    A_ineq=qp.A_ineq[keep] if keep.any() else None, b_ineq=qp.b_ineq[keep] if keep.any() else None,
+                    lb=qp.lb, ub=qp.ub)
     sub = restrict_qp(qp, face.face_free, face.face_fixed, extra)
-    if _by_network(problem, ctx):
+    if one_hub and _by_network(problem, ctx):  # (the network solver reads one-hub face QPs only)
         sol = _face_by_network(problem, sub, face)
         z2 = None if sol is None else _on_face(problem, face, sol.z)
         if z2 is not None:
