@@ -781,3 +781,43 @@ def test_round_off_flows_are_not_on_a_neighbours_face():
     z[:3] = [2.0, 0.5 * FACE_FLOW_EPS * 2.0, 2.0 * FACE_FLOW_EPS * 2.0]
     act, _, _, sat = _face_of_flows(L, z)
     assert act[:3].tolist() == [True, False, True] and not act[3:].any() and sat is None
+
+
+# ---------------------------------------------------------------------------- infeasible bounds
+def _bounded_small(edges, demand, length_km, per_km, **kw):
+    from conftest import with_domain
+
+    sc = small_scenario(edges, n_nodes=len(demand), demand=demand, length_km=length_km, m=1, **kw)
+    model = with_domain(unit_model((1.0, 0.1, 0.1)), max_total_flow_veh_h=1e6, max_truck_flow_veh_h=per_km)
+    return sc, model
+
+
+def test_the_cut_around_the_hub_proves_a_bounded_problem_infeasible_without_a_solve():
+    # hub 0's two roads take 2 trucks/h each within the fit domain; node 1 needs 5 by truck
+    sc, model = _bounded_small([(0, 1), (0, 2), (2, 1)], [0, 5, 0], [1, 1, 1], 2.0)
+    prob = build_problem(sc, model, gamma=1.0, drones=False)
+    sol = solve_network(prob)
+    assert sol.status == "infeasible" and sol.iterations == 0 and sol.z is None
+    assert "hub's 2 road edges let at most 4 trucks/h leave it, and the plan needs 5" in sol.backend_status
+    with pytest.raises(InfeasibleError, match="cut around the hub"):
+        NetworkSolver().solve(prob, SolveContext(solver="network"), inner=None)
+    p = plan(sc, model, gamma=1.0, drones=False, solver="network")  # (auto: extrapolated, and says so)
+    assert p.strategy.startswith("fit-domain (no plan within the domain: extrapolated")
+    assert p.strategy.endswith("> network") and "clarabel" not in p.strategy
+    with pytest.raises(InfeasibleError) as err:
+        plan(sc, model.with_fit_domain("stay"), gamma=1.0, drones=False, solver="network")
+    assert err.value.parameter == "fit_domain" and str(err.value).startswith("fit_domain: no plan keeps")
+    # room for the 5 trucks: no proof, and the network solver solves it
+    sc2, model2 = _bounded_small([(0, 1), (0, 2), (2, 1)], [0, 5, 0], [1, 1, 1], 3.0)
+    assert solve_network(build_problem(sc2, model2, gamma=1.0, drones=False)).status == "optimal"
+
+
+def test_an_infeasible_problem_the_hub_cut_misses_stops_when_the_interior_point_stalls():
+    # the hub's road takes 3 trucks/h, but the short road 1 -> 2 only 0.3 of the 1 node 2 needs
+    from bimodal.strategies.network import STALL_ITERATIONS
+
+    sc, model = _bounded_small([(0, 1), (1, 2)], [0, 0, 1], [1, 0.1], 3.0)
+    prob = build_problem(sc, model, gamma=1.0, drones=False)
+    assert np.isfinite(prob.qp.ub_full[1])  # (the hub's road carries every truck within its bound: none)
+    sol = solve_network(prob)
+    assert sol.status == "inaccurate" and sol.iterations <= 2 * STALL_ITERATIONS + 10  # (not max_iter = 100)

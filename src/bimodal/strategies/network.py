@@ -68,6 +68,7 @@ import scipy.sparse as sp
 from .._cholesky import SPDFactor
 from ..layouts import LinkLayout
 from ..layouts.hubs import HubLinkLayout
+from ..errors import InfeasibleError
 from ..problem import DeliveryProblem
 from ..solvers import QP, QPSolution
 from .base import Inner, SolveContext, Solved
@@ -111,6 +112,8 @@ class NetworkSolver:
         t0 = time.perf_counter()
         hint = ctx.warm.edge_hint if ctx.warm is not None else None
         sol = solve_network(problem, edge_hint=hint)
+        if sol.status == "infeasible":  # (proved, not a failed certificate: no other solver needed)
+            raise InfeasibleError(f"{ctx.describe(problem)}: {sol.backend_status}", solver=self.name)
         if sol.status != "optimal":
             out = inner(problem, ctx)
             return dataclasses.replace(out, strategy=f"{self.name} (certificate failed: clarabel) > {out.strategy}")
@@ -440,6 +443,7 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
     nc = n + ib.size
     it = 0
     found = None
+    best = []  # the best merit max(primal, dual, mu) up to each iteration
     for it in range(1, max_iter + 1):
         su_b, zu_b = ub_b - x[ib], zu[ib]
         rp = L.A(x) - L.b
@@ -456,6 +460,9 @@ def _interior_point(L: _Link, polish, tol: float, max_iter: int = 100,
                 break
         if max(pres, dres, mu / cn) <= 1e-14:
             break  # converged as far as it goes; the best polish is returned
+        best.append(min(max(pres, dres, mu / cn), best[-1] if best else np.inf))
+        if it > STALL_ITERATIONS and best[-1] >= 0.1 * best[-1 - STALL_ITERATIONS]:
+            break  # no tenfold progress in STALL_ITERATIONS: infeasible (or hopeless); the caller hands it on
         d = L.pd + zl / x
         d[ib] += zu_b / su_b
         dinv = 1.0 / d
@@ -516,6 +523,12 @@ def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
 #: and iterations with 1e-4 on Chicago regional and the 40k grid
 #: (benchmarks/bench_network_ablation.py, docs/network_solver.md).
 FACE_RATIO = 1e-4
+#: The interior point stops where its merit (the largest of its relative residuals and mu)
+#: has not fallen tenfold in this many iterations: an infeasible problem (the fit domain's
+#: bounds leaving the trucks no room) wandered to max_iter, 100 iterations (11 s on the 200k
+#: grid), while a feasible one falls by orders of magnitude in any such window (20-30
+#: iterations in all on the measured problems).
+STALL_ITERATIONS = 25
 #: A neighbour's (or the bush's) edge flow counts as used on the face from this share of the
 #: largest: an exact polish leaves flows of round-off size (u / p of 1e-16) on edges whose
 #: reduced cost is 0 to round-off, half of the used edges of the unbounded Chicago regional
@@ -972,6 +985,13 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
     qp = problem.qp
     L = _Link(N)
     setup = time.perf_counter() - t0
+    if L.has_ue:
+        short = _hub_cut(L)
+        if short is not None:  # (no solve: the cut around the hub proves it)
+            return QPSolution(solver=NETWORK_SOLVER, status="infeasible", z=None, objective=None,
+                              primal_residual=float("inf"), dual_residual=None, duality_gap=None, iterations=0,
+                              setup_seconds=setup, solve_seconds=time.perf_counter() - t0 - setup,
+                              backend_status=short)
     best = None
     how = [f"edge bounds on {int(np.isfinite(L.ue).sum())} edges"] if L.has_ue else []
     if edge_hint is not None and np.asarray(edge_hint).dtype != bool and L.n:
@@ -993,6 +1013,27 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
         best, ipm_iters, what = _cold(L, qp, best, tol, verbose)
         how += what
     return _solution(L, qp, best, ipm_iters, how, setup, time.perf_counter() - t0 - setup, tol)
+
+
+def _hub_cut(L: _Link) -> str | None:
+    """Why the edges' upper bounds leave the trucks no room, if the cut around the hub shows it.
+
+    Every truck leaves the hub by one of its edges, so their bounds summed (times the unit)
+    must reach the trucks the rows need: the rows' demand (``b``) plus, under a budget row
+    that asks for at least ``y_min`` arrivals (``-sum y <= -y_min``), those (max-flow
+    min-cut over the cut around the hub). None where it is no proof (the problem may still
+    be infeasible elsewhere: the interior point stalls, :data:`STALL_ITERATIONS`).
+    """
+    N = L.N
+    out = N.tr < 0
+    room = N.unit * float(L.ue[out].sum())
+    need = float(np.sum(N.b))
+    if L.has_w and not L.pinned and N.a.size and np.all(N.a < 0):
+        need += -N.b_ineq  # (the budget row -sum y <= -y_min: at least y_min arrivals)
+    if not room < need * (1.0 - 1e-9) - 1e-12:
+        return None
+    return (f"the fit domain's bounds on the hub's {int(out.sum())} road edges let at most {room:.6g} trucks/h "
+            f"leave it, and the plan needs {need:.6g} (the cut around the hub)")
 
 
 #: A cold one-hub solve starts from the bush flows of :mod:`._warm_flows` (Numba) where that
