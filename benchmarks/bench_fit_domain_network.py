@@ -17,11 +17,15 @@ same run):
 * ``sweep`` (``--sweep``): the default model's 11-gamma sweep 0, 0.1, ..., 1 (``run_grid``,
   drones, link form, paths left undecomposed as the explorer's curve; wall seconds, one run
   each after a warm-up) with ``solver="auto"`` against ``solver="clarabel"``, the
-  objectives summed over the sweep.
+  objectives summed over the sweep;
+* ``grids`` (``--grids 40k,200k``): the default plan of ``bench_scale``'s seeded grids
+  (gamma ``--gamma``, drones, link form), where the fit domain leaves the trucks no room
+  (the hub's streets): ``solver="auto"`` against ``solver="clarabel"``, wall seconds of one
+  run each, and the plans' strategies.
 
 Usage::
 
-    BIMODAL_DATA=../shared/networks .venv/bin/python benchmarks/bench_fit_domain_network.py --repeats 5 [--sweep]
+    BIMODAL_DATA=../shared/networks .venv/bin/python benchmarks/bench_fit_domain_network.py --repeats 5 [--sweep] [--grids 40k,200k]
 """
 
 from __future__ import annotations
@@ -52,7 +56,10 @@ def main() -> None:
     ap.add_argument("--gamma", type=float, default=0.5)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--sweep", action="store_true", help="also time the default model's 11-gamma sweep")
+    ap.add_argument("--grids", default="", help="also the default plan of these bench_scale grids (40k,200k)")
     a = ap.parse_args()
+    if a.grids:
+        _grids([g for g in a.grids.split(",") if g], a.gamma)
     sc = load_scenario(a.scenario)
     model = default_latency_model()
     prob = build_problem(sc, model, gamma=a.gamma, formulation="link")
@@ -97,6 +104,28 @@ def main() -> None:
           f"plan {[round(x, 3) for x in pnet_s]} / {[round(x, 3) for x in pcla_s]}")
     if a.sweep:
         _sweep(sc, model)
+
+
+def _grids(sizes: list[str], gamma: float) -> None:
+    """The default model's plan of the seeded grids, auto against clarabel (wall seconds, one run each)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_scale
+
+    for size in sizes:
+        sc = bench_scale.grid_scenario(bench_scale.SIZES[size])
+        row = {}
+        for solver in ("auto", "clarabel"):
+            t = time.perf_counter()
+            p = plan(sc, default_latency_model(), gamma=gamma, drones=True, formulation="link", solver=solver)
+            row[solver] = (time.perf_counter() - t, p)
+        (ta, pa), (tc, pc) = row["auto"], row["clarabel"]
+        print(f"grid {size}: default plan auto {ta:.2f} s, clarabel {tc:.2f} s, ratio {ta / tc:.2f}x; "
+              f"objectives {pa.qp_objective_h:.9g} / {pc.qp_objective_h:.9g}")
+        print(f"  auto: {pa.strategy}")
+        print(f"  clarabel: {pc.strategy}")
 
 
 def _sweep(sc, model) -> None:
