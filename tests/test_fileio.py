@@ -380,3 +380,99 @@ def test_a_parent_another_process_creates_meanwhile_is_accepted(tmp_path, monkey
     atomic_write_text(parent / "sub" / "record.json", "{}")
     assert looks
     assert (parent / "sub" / "record.json").read_text() == "{}"
+
+
+# ------------------------------------------------------------------------------ CSV from columns
+def _dict_writer_text(columns: dict, lineterminator: str = "\r\n") -> str:
+    """The previous writer: one dict per row through csv.DictWriter (the reference bytes)."""
+    import csv
+    import io
+
+    import numpy as np
+
+    lists = {k: v.tolist() if isinstance(v, np.ndarray) else list(v) for k, v in columns.items()}
+    n = len(next(iter(lists.values())))
+    rows = [{k: v[i] for k, v in lists.items()} for i in range(n)]
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator=lineterminator)
+        w.writeheader()
+        w.writerows(rows)
+    return buf.getvalue()
+
+
+def _odd_table():
+    import numpy as np
+
+    return {
+        "float": np.array([0.1, 1e-300, 5e-324, np.nan, np.inf, -np.inf, -0.0, 1e22, 2.0 / 3.0]),
+        "int": np.array([0, -1, 2**62, 7, 8, 9, 10, 11, 12], dtype=np.int64),
+        "bool": np.array([True, False] * 4 + [True]),
+        "text": ["plain", "a,b", 'say "hi"', "line\nbreak", "cr\rhere", "", " lead", "é", "x"],
+        "mixed": [None, 1, 2.5, True, "", "q,", float("nan"), None, "z"],
+        'odd "name", here': ["a"] * 9,
+    }
+
+
+@pytest.mark.parametrize("lineterminator", ["\r\n", "\n"])
+def test_columns_text_is_the_dict_writers(lineterminator):
+    cols = _odd_table()
+    assert fileio.csv_columns_text(cols, lineterminator=lineterminator) == _dict_writer_text(cols, lineterminator)
+
+
+def test_columns_text_of_one_column_writes_empty_cells_as_the_csv_module():
+    for cols in ({"a": ["", "x", None]}, {"": ["", "y"]}, {"v": [0.5, 1.5]}):
+        assert fileio.csv_columns_text(cols) == _dict_writer_text(cols)
+
+
+def test_columns_random_tables_match_the_dict_writer():
+    import random
+
+    import numpy as np
+
+    rng = random.Random(7)
+    alphabet = ["a", ",", '"', "\r", "\n", " ", "'", "\t", "é", "\\"]
+    for _ in range(300):
+        n = rng.randint(1, 5)
+        cols = {}
+        for j in range(rng.randint(1, 4)):
+            kind = rng.choice("fibsm")
+            name = "".join(rng.choice(alphabet) for _ in range(rng.randint(0, 3))) + str(j)
+            if kind == "f":
+                cols[name] = np.array([rng.choice([0.1, 1e-300, np.nan, np.inf, 123.456, rng.random()])
+                                       for _ in range(n)])
+            elif kind == "i":
+                cols[name] = np.array([rng.randint(-10**12, 10**12) for _ in range(n)])
+            elif kind == "b":
+                cols[name] = np.array([rng.random() < 0.5 for _ in range(n)])
+            elif kind == "s":
+                cols[name] = ["".join(rng.choice(alphabet) for _ in range(rng.randint(0, 4))) for _ in range(n)]
+            else:
+                cols[name] = [rng.choice([None, 1, 2.5, False, "x,y", "", "z"]) for _ in range(n)]
+        for lt in ("\r\n", "\n"):
+            assert fileio.csv_columns_text(cols, lineterminator=lt) == _dict_writer_text(cols, lt), cols
+
+
+def test_columns_without_rows_write_an_empty_file(tmp_path):
+    import numpy as np
+
+    p = fileio.atomic_write_columns(tmp_path / "t.csv", {"a": np.zeros(0), "b": []})
+    assert p.read_bytes() == b""
+
+
+def test_atomic_write_columns_writes_the_bytes_atomically(tmp_path):
+    cols = _odd_table()
+    p = fileio.atomic_write_columns(tmp_path / "sub" / "t.csv", cols)
+    assert p.read_bytes() == _dict_writer_text(cols).encode("utf-8")
+    assert [q.name for q in p.parent.iterdir()] == ["t.csv"]
+
+
+def test_columns_of_different_lengths_or_shapes_are_refused(tmp_path):
+    import numpy as np
+
+    with pytest.raises(InputError, match="columns: of different lengths") as err:
+        fileio.atomic_write_columns(tmp_path / "t.csv", {"a": [1, 2], "b": [1]})
+    assert err.value.parameter == "columns"
+    with pytest.raises(InputError, match="columns: column 'a' has shape"):
+        fileio.csv_columns_text({"a": np.zeros((2, 2))})
+    assert not (tmp_path / "t.csv").exists()

@@ -4,6 +4,9 @@
   file through a temporary file next to it (``.{name}.tmp-<pid>-<random>``), fsync it and
   rename it onto the target: a reader, or a run killed mid-write, sees the old file or the
   complete new one.
+* :func:`atomic_write_csv` (a list of row dicts) and :func:`atomic_write_columns` (a table
+  as columns, formatted a column at a time: no Python object per row) write CSV, the bytes
+  :class:`csv.DictWriter` writes; :func:`csv_columns_text` gives the same text in memory.
 * :func:`atomic_directory` builds a whole folder in a staging folder next to it
   (``.{name}.staging-<pid>-<random>``) and swaps it in: the target is at every moment the
   old complete folder or the new complete one. The previous folder is moved aside
@@ -41,7 +44,9 @@ import secrets
 import shutil
 import sys
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator, Mapping, Sequence
+
+import numpy as np
 
 from ._processes import pid_alive
 from .errors import BimodalError, InputError
@@ -51,6 +56,8 @@ __all__ = [
     "atomic_write_text",
     "atomic_write_bytes",
     "atomic_write_csv",
+    "atomic_write_columns",
+    "csv_columns_text",
     "atomic_directory",
     "check_writable_dir",
     "check_replaceable_dir",
@@ -190,6 +197,108 @@ def atomic_write_csv(path: str | Path, rows: list[dict], *, parameter: str = "pa
         w.writeheader()
         w.writerows(rows)
     return atomic_write_text(path, buf.getvalue(), parameter=parameter)
+
+
+def atomic_write_columns(path: str | Path, columns: Mapping[str, Sequence[Any]], *, parameter: str = "path",
+                         lineterminator: str = "\r\n") -> Path:
+    """Write a table given as columns as CSV to ``path`` atomically (see :func:`csv_columns_text`).
+
+    Parameters
+    ----------
+    path
+        The file to write.
+    columns
+        Column name -> values (a 1-D numpy array, a list ...), all of one length; the
+        mapping's order is the columns' order.
+    parameter
+        The caller's parameter name, used in error messages.
+    lineterminator
+        Written after every row (``"\r\n"``, :class:`csv.DictWriter`'s default).
+
+    Returns
+    -------
+    Path
+        ``Path(path)``.
+
+    Raises
+    ------
+    InputError
+        Columns of different lengths or not 1-D (the message names ``columns``), or
+        ``path`` cannot be written (see :func:`atomic_output`).
+    """
+    return atomic_write_text(path, csv_columns_text(columns, lineterminator=lineterminator), parameter=parameter)
+
+
+def csv_columns_text(columns: Mapping[str, Sequence[Any]], *, lineterminator: str = "\r\n") -> str:
+    """A table given as columns as CSV text: exactly what :class:`csv.DictWriter` (the excel
+    dialect, ``lineterminator``) writes for the same table as a list of row dicts.
+
+    Each column is formatted at once (``str`` of the values of ``tolist()``: the shortest
+    round-trip repr of a float, ``True``/``False``, ints; ``None`` as an empty cell), and
+    only strings holding a comma, a quote or a character of ``lineterminator`` are quoted
+    by the :mod:`csv` module itself, so that the text is the row writer's. A table without
+    rows is the empty string (no header), as :func:`atomic_write_csv` writes an empty list.
+
+    Raises
+    ------
+    InputError
+        Columns of different lengths or not 1-D (``parameter="columns"``).
+    """
+    names = list(columns)
+    lengths = {name: _column_length(name, v) for name, v in columns.items()}
+    if len(set(lengths.values())) > 1:
+        raise InputError("columns: of different lengths ("
+                         + ", ".join(f"{k}: {n}" for k, n in lengths.items()) + "); expected one length",
+                         parameter="columns")
+    if not names or not next(iter(lengths.values())):
+        return ""
+    special = re.compile("[" + re.escape(',"' + lineterminator) + "]")
+    cells = [_csv_cells(v, special, lineterminator) for v in columns.values()]
+    header = ",".join(_csv_cells(names, special, lineterminator))
+    if len(cells) == 1:
+        # the csv module writes a row of one empty cell as "" (not a blank line)
+        rows = ['""' if c == "" else c for c in cells[0]]
+        header = header or '""'
+    else:
+        rows = list(map(",".join, zip(*cells)))
+    return lineterminator.join([header, *rows]) + lineterminator
+
+
+def _column_length(name: str, values: Sequence[Any]) -> int:
+    if isinstance(values, np.ndarray) and values.ndim != 1:
+        raise InputError(f"columns: column {name!r} has shape {values.shape}; expected a 1-D sequence",
+                         parameter="columns")
+    return len(values)
+
+
+#: Types whose ``str`` is the csv module's text of them (it writes ``repr`` of a float: the same).
+_PLAIN_TYPES = frozenset({int, float, bool})
+
+
+def _csv_cells(values: Sequence[Any], special: re.Pattern[str], lineterminator: str) -> list[str]:
+    """The CSV text of each value of one column, quoted where the csv module quotes it."""
+    if isinstance(values, np.ndarray) and values.dtype.kind in "biuf":
+        return list(map(str, values.tolist()))  # no str, no None: nothing to quote
+    vals = values.tolist() if isinstance(values, np.ndarray) else list(values)
+    kinds = set(map(type, vals))
+    if kinds <= _PLAIN_TYPES:
+        return list(map(str, vals))
+    if kinds <= {str}:  # e.g. road classes: few distinct values, each checked once
+        quoted = {s: _csv_field(s, lineterminator) for s in set(vals) if special.search(s)}
+        return [quoted.get(s, s) for s in vals] if quoted else vals
+    return ["" if v is None else str(v) if type(v) in _PLAIN_TYPES
+            else v if type(v) is str and not special.search(v) else _csv_field(v, lineterminator) for v in vals]
+
+
+def _csv_field(value: Any, lineterminator: str) -> str:
+    """One cell of a row of several as the csv module writes it (quoted if need be)."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    # a second, empty cell: a row of one empty cell would be written '""'
+    csv.writer(buf, lineterminator=lineterminator).writerow([value, ""])
+    return buf.getvalue()[:-(1 + len(lineterminator))]
 
 
 @contextlib.contextmanager
