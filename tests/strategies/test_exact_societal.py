@@ -700,3 +700,277 @@ def test_the_bounded_face_tie_break_goes_to_the_network_solver_and_agrees_with_c
         assert a.parcel_latency_h == pytest.approx(b.parcel_latency_h, rel=1e-6, abs=1e-12)
         assert np.all(ours.z <= ub + 1e-9)
     assert by_network >= 20 and bounded_free >= 20, (by_network, bounded_free)
+
+
+# ---------------------------------------------------------------------------- several hubs
+# The several-hub link form (SPEC section 8, HubLinkLayout): at gamma = 0 an LP over the
+# conservation and demand rows, the payload, drone-fleet and budget inequality rows and the
+# truck fleets' bounds on t (with the fit domain's truck bounds on the edges, or not), solved
+# by HiGHS; its face pins every inequality row with a nonzero multiplier.
+def _hub_problem(doc, model, drones):
+    from bimodal.layouts.hubs import HubLinkLayout
+    from bimodal.scenario import scenario_from_dict
+
+    sc = scenario_from_dict(doc, source=f"{doc['name']}.toml")
+    prob = build_problem(sc, model, gamma=0.0, drones=drones, formulation="link")
+    return prob if isinstance(prob.layout, HubLinkLayout) else None
+
+
+def _binding_kinds(prob, opt):
+    """Which limits the exact face pins: inequality rows among ``opt.binding_rows``, truck
+    fleets fixed at their bound."""
+    rows, out = prob.layout.rows, set()
+    if rows.budget is not None and rows.budget in opt.binding_rows:
+        out.add("budget")
+    if np.isin(rows.drone_fleet, opt.binding_rows).any():
+        out.add("drone fleet")
+    if np.isin(rows.payload, opt.binding_rows).any():
+        out.add("payload")
+    t = rows.truck_fleet_var
+    if t.size and np.any(~opt.face_free[t] & (opt.face_fixed[t] == prob.qp.ub_full[t])):
+        out.add("truck fleet")
+    return out
+
+
+def _hub_metrics(prob, z):
+    """The metrics of z with its drone parcels (several hubs: LA over the drone edges)."""
+    return compute_metrics(prob.scenario, prob.latency, *prob.split(z), gamma=0.0,
+                           drone_parcels_h=prob.layout.drone_flows(z))
+
+
+def _assert_hub_exact_and_no_worse(prob, ctx=None):
+    """The exact route on a several-hub gamma = 0 problem against direct + constrained
+    tie-break (Clarabel): the same societal latency, parcel latency no worse (as
+    :func:`_assert_exact_and_no_worse`), every row and bound kept, the result on the LP's
+    face. Returns the limits the face pins (:func:`_binding_kinds`)."""
+    from bimodal.strategies.exact_societal import least_societal_latency_by_lp
+
+    ctx = ctx or SolveContext()
+    assert ExactSocietalOptimum().applies(prob, ctx)
+    out = ExactSocietalOptimum().solve(prob, ctx, inner=None)
+    assert out is not None and out.strategy == "exact-societal" and out.tie_broken and out.problem is prob
+    assert out.runs[0].solver == "highs" and out.runs[0].status == "optimal"
+    direct = _direct(prob, ctx)
+    fast, slow = _hub_metrics(prob, out.z), _hub_metrics(prob, direct.z)
+    assert fast.societal_latency_h <= _hub_metrics(prob, out.runs[0].z).societal_latency_h * (1 + 1e-9)
+    kinds = set()
+    if direct.runs[0].primal_residual <= 1e-7:
+        assert fast.societal_latency_h == pytest.approx(slow.societal_latency_h, rel=1e-7)
+        # (see _assert_exact_and_no_worse: the constrained tie-break may spend 1e-9 of LS; and
+        # Clarabel's flows may be a hair below 0, its parcel latency too where drones take all)
+        assert fast.parcel_latency_h <= slow.parcel_latency_h * (1 + 1e-4) + 1e-9
+    else:
+        # Clarabel's optimum breaks a row by more than that (a few in 50; its LS then up to
+        # 1e-6 below the true optimum): the LP's optimum by HiGHS's dual simplex instead
+        import scipy.optimize
+
+        qp = prob.qp
+        lp = scipy.optimize.linprog(qp.q, A_ub=qp.A_ineq, b_ub=qp.b_ineq, A_eq=qp.A_eq, b_eq=qp.b_eq,
+                                    bounds=np.column_stack([qp.lb_full, qp.ub_full]), method="highs-ds")
+        assert lp.status == 0
+        assert qp.objective(out.z) == pytest.approx(lp.fun + qp.constant, rel=1e-9)
+        kinds.add("direct inaccurate")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(tie_break, "RETRY_RTOLS", (1e-12,))
+        z, sol = constrained_tie_break(prob, out.runs[0].z, ctx)
+    if sol is not None:
+        assert fast.parcel_latency_h <= _hub_metrics(prob, z).parcel_latency_h * (1 + 1e-6) + 1e-9
+    # every row and bound (the fleets' and the fit domain's too)
+    qp = prob.qp
+    assert np.all(qp.lb_full - 1e-9 <= out.z) and np.all(out.z <= qp.ub_full + 1e-9)
+    assert qp.primal_residual(out.z) < 1e-7
+    if qp.n_ineq:
+        assert np.all(qp.A_ineq @ out.z <= qp.b_ineq + 1e-7 * np.maximum(1.0, np.abs(qp.b_ineq)))
+    if prob.truck_bounds is not None:
+        assert prob.truck_bounds.violated(fast_x := prob.split(out.z)[0], rtol=1e-7).size == 0, fast_x
+    # on the face: fixed where the duals fix, the pinned rows at equality
+    opt, _ = least_societal_latency_by_lp(prob)
+    np.testing.assert_allclose(out.z[~opt.face_free], opt.face_fixed[~opt.face_free], rtol=1e-7, atol=1e-9)
+    r = opt.binding_rows
+    if r.size:
+        np.testing.assert_allclose(qp.A_ineq[r] @ out.z, qp.b_ineq[r], rtol=1e-7, atol=1e-7)
+    return kinds | _binding_kinds(prob, opt)
+
+
+@pytest.mark.parametrize("use", ["extrapolate", None])
+@pytest.mark.parametrize("drones", [True, False])
+def test_several_hubs_on_sioux_falls_agree_with_direct(use, drones):
+    # sioux-falls-hubs at gamma 0: the default model (its truck bounds on z bind on one edge)
+    # and without the bounds; the truck fleet binds, with drones both drone fleets too
+    from bimodal.latency import default_latency_model
+    from bimodal.layouts.hubs import HubLinkLayout
+
+    prob = build_problem(load_scenario("sioux-falls-hubs"), default_latency_model().with_fit_domain(use), gamma=0.0,
+                         drones=drones, formulation="link")
+    assert isinstance(prob.layout, HubLinkLayout) and prob.qp.P.count_nonzero() == 0
+    assert (prob.truck_bounds is None) is (use == "extrapolate")
+    kinds = _assert_hub_exact_and_no_worse(prob)
+    assert "truck fleet" in kinds and (("drone fleet" in kinds) is drones), kinds
+
+
+def test_several_hubs_dispatch_to_the_exact_route():
+    from bimodal.latency import default_latency_model
+    from bimodal.planner import plan
+
+    sc = load_scenario("sioux-falls-hubs")
+    model = default_latency_model()
+    p = plan(sc, model.with_fit_domain("extrapolate"), gamma=0.0, drones=True, formulation="link")
+    assert p.strategy == "exact-societal" and [r.solver for r in p.solver_runs] == ["highs", "clarabel"]
+    # the bounded problem and its unbounded relaxation both by the exact route
+    p = plan(sc, model, gamma=0.0, drones=True, formulation="link")
+    assert p.strategy == "fit-domain (bounded: 1 edge(s) over it unbounded) > exact-societal"
+    # the limits' values from HiGHS's duals: those of direct's (Clarabel's) here
+    prob = build_problem(sc, model, gamma=0.0, drones=True, formulation="link")
+    ref = plan_of(prob, _direct(prob), SolveContext())
+    assert [(v.kind, v.node, v.binding) for v in p.limits] == [(v.kind, v.node, v.binding) for v in ref.limits]
+    for u, v in zip(p.limits, ref.limits):
+        assert u.value_min_per_unit == pytest.approx(v.value_min_per_unit, rel=1e-5, abs=1e-12)
+
+
+def test_several_hubs_applies_only_at_gamma_zero_with_the_tie_break():
+    from bimodal.latency import default_latency_model
+
+    sc = load_scenario("sioux-falls-hubs")
+    for model in (default_latency_model(), default_latency_model().with_fit_domain("extrapolate")):
+        prob = build_problem(sc, model, gamma=0.0, drones=True, formulation="link")
+        assert ExactSocietalOptimum().applies(prob, SolveContext())
+        assert not ExactSocietalOptimum().applies(prob, SolveContext(tie_break=False))
+        assert not ExactSocietalOptimum().applies(prob.with_gamma(0.5), SolveContext())
+    # the path form of several hubs is not this route
+    prob = build_problem(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.0, drones=True,
+                         formulation="path")
+    assert not ExactSocietalOptimum().applies(prob, SolveContext())
+
+
+def test_several_hubs_with_a_quadratic_term_are_declined():
+    # (P is zero at gamma = 0 in the link form; the check is made, not assumed)
+    import dataclasses
+
+    from bimodal.latency import default_latency_model
+    from bimodal.strategies.exact_societal import least_societal_latency_by_lp
+
+    prob = build_problem(load_scenario("sioux-falls-hubs"), default_latency_model().with_fit_domain("extrapolate"),
+                         gamma=0.0, drones=True, formulation="link")
+    curved = dataclasses.replace(prob, qp=dataclasses.replace(prob.qp, P=prob.with_gamma(0.5).qp.P))
+    assert not ExactSocietalOptimum().applies(curved, SolveContext())
+    with pytest.raises(InputError, match="least_societal_latency_by_lp needs") as info:
+        least_societal_latency_by_lp(curved)
+    assert info.value.parameter == "problem"
+
+
+def test_several_hubs_random_operations_agree_with_direct():
+    # seeded random several-hub operations (tests/strategies/test_network_hubs.py's: fleets,
+    # payload shares, budgets, drone-only nodes), drones on and off, with and without the fit
+    # domain's truck bounds: the exact route's societal latency is direct's, its parcel
+    # latency no worse; the limits that bind on the face include every kind
+    from bimodal.errors import InfeasibleError
+    from conftest import with_domain
+    from test_network_hubs import MODEL, _random_doc
+
+    from collections import Counter
+
+    rng = np.random.default_rng(20261218)
+    seen: Counter[str] = Counter()
+    compared = bounded = infeasible = inaccurate = 0
+    for seed in range(100):
+        doc = _random_doc(seed)
+        drones = bool(rng.random() < 0.75)
+        if rng.random() < 0.3:
+            # drones dearer than trucks and a budget between all-truck and all-drone: the
+            # budget forces trucks, which cost societal latency (it binds at gamma 0)
+            parcels = sum(doc["demand"]["parcels_h"].values())
+            m = doc["costs"]["parcels_per_truck"]
+            doc["costs"].update(drone_usd_h=2.0, budget_usd_h=float(rng.uniform(1.1, 1.9)) * parcels * min(1.0 / m, 2.0))
+            for hub in doc["hubs"]:
+                hub.pop("drone_usd_h", None)
+                hub.pop("truck_usd_h", None)
+        model = MODEL
+        if rng.random() < 0.4:
+            total = sum(doc["demand"]["parcels_h"].values()) / doc["costs"]["parcels_per_truck"]
+            model = with_domain(MODEL, max_total_flow_veh_h=1e9, max_truck_flow_veh_h=float(rng.uniform(0.1, 0.6)) * total)
+        try:
+            prob = _hub_problem(doc, model, drones)
+        except InfeasibleError:
+            continue
+        if prob is None:
+            continue
+        try:
+            ExactSocietalOptimum().solve(prob, SolveContext(), None)
+        except InfeasibleError as err:
+            assert "reports the problem infeasible" in str(err)
+            with pytest.raises(InfeasibleError):
+                _direct(prob)
+            infeasible += 1
+            continue
+        try:
+            kinds = _assert_hub_exact_and_no_worse(prob)
+        except AssertionError as e:
+            raise AssertionError(f"seed {seed} (drones {drones}): {e}") from e
+        seen.update(kinds)
+        compared += 1
+        bounded += prob.truck_bounds is not None
+        inaccurate += "direct inaccurate" in kinds
+    assert compared >= 60 and bounded >= 20 and infeasible >= 5 and inaccurate <= 0.1 * compared, \
+        (compared, bounded, infeasible, inaccurate)
+    # (74 compared, 30 bounded, 9 infeasible; the face pins the budget in 17, payload shares in
+    # 16, a truck fleet in 4 and drone fleets in 4)
+    assert seen["budget"] >= 10 and seen["payload"] >= 10 and seen["truck fleet"] >= 3 and seen["drone fleet"] >= 3, \
+        seen
+
+
+@pytest.mark.parametrize("how", ["fails", "not optimal"])
+def test_several_hubs_decline_to_direct_where_highs_fails(monkeypatch, how):
+    import bimodal.strategies.exact_societal as es
+    from bimodal.latency import default_latency_model
+
+    def broken(qp, scale):
+        if how == "fails":
+            return None
+        return es._Vertex("error", None, np.zeros(0), np.zeros(0), np.zeros(0), 7, "iteration limit")
+
+    monkeypatch.setattr(es, "_cold_vertex", broken)
+    prob = build_problem(load_scenario("sioux-falls-hubs"), default_latency_model().with_fit_domain("extrapolate"),
+                         gamma=0.0, drones=True, formulation="link")
+    assert ExactSocietalOptimum().applies(prob, SolveContext())
+    assert ExactSocietalOptimum().solve(prob, SolveContext(), None) is None
+    out = solve(prob, SolveContext())
+    assert out.strategy == "direct + constrained tie-break"
+
+
+def test_an_infeasible_several_hub_problem_raises_as_direct_does():
+    # three hubs with cheap drones but drone fleets of 0.5 parcels/h, and a budget 5% above the
+    # all-drone cost (the least any plan needs, as the build sees it): the fleets leave the
+    # parcels to dearer trucks, which the budget cannot pay; only the solve finds that
+    from bimodal.errors import InfeasibleError
+    from test_network_hubs import MODEL, _random_doc
+
+    doc = _random_doc(0)
+    doc["costs"].update(truck_usd_h=1.0, drone_usd_h=0.1, parcels_per_truck=1.0, budget_usd_h=1e6)
+    for hub in doc["hubs"]:
+        for key in ("drone_usd_h", "truck_usd_h", "truck_fleet_trucks_h"):
+            hub.pop(key, None)
+        hub["drone_fleet_parcels_h"] = 0.5
+    assert len(doc["hubs"]) == 3
+    doc["costs"]["budget_usd_h"] = 1.05 * _hub_problem(doc, MODEL, True).cheapest_budget_usd_h
+    prob = _hub_problem(doc, MODEL, True)
+    assert prob is not None and ExactSocietalOptimum().applies(prob, SolveContext())
+    with pytest.raises(InfeasibleError, match="reports the problem infeasible") as exact:
+        ExactSocietalOptimum().solve(prob, SolveContext(), None)
+    with pytest.raises(InfeasibleError, match="reports the problem infeasible") as direct:
+        _direct(prob)
+    assert str(exact.value).split(": the solver")[0] == str(direct.value).split(": the solver")[0]
+    # with room in the budget the same operation is solved by the exact route
+    doc["costs"]["budget_usd_h"] = 1e6
+    _assert_hub_exact_and_no_worse(_hub_problem(doc, MODEL, True))
+
+
+def test_one_hub_binding_rows_are_the_budget_row():
+    # one hub: the budget is the only inequality row; where it binds on the face it is row 0
+    prob = _prob(_star((1, 3)))
+    opt = least_societal_latency(prob)
+    assert opt.budget_equality and opt.binding_rows.tolist() == [0]
+    assert least_societal_latency(_prob(_star(budget=10.0))).binding_rows.size == 0
+    from bimodal.strategies.exact_societal import least_bounded_societal_latency
+
+    bounded, _ = least_bounded_societal_latency(_bounded(_star((1, 3))))
+    assert bounded.budget_equality and bounded.binding_rows.tolist() == [0]
