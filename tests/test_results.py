@@ -308,3 +308,118 @@ def test_a_plan_with_several_hubs_round_trips_through_parquet(networks_dir, tmp_
     np.testing.assert_array_equal(back.drone_flow_parcels_h, p.drone_flow_parcels_h)
     assert back.hub_table() == p.hub_table() and back.node_table() == p.node_table()
     assert back.path_table() == p.path_table() and back.verification.ok
+
+
+# ---------------------------------------------------------------------------- the files' bytes: columns vs rows
+def _old_node_rows(p):
+    """The node table as Plan.node_table built it before the columns (kept here as the reference)."""
+    from bimodal.metrics import MIN_PER_H
+
+    sc = p.scenario
+    tp, dp = p.truck_parcels_h, p.drone_parcels_h
+    if sc.is_paper_case:
+        lat = sc.drone_latency_h
+        return [{"node": int(sc.network.node_ids[v]), "hub": v == sc.hub, "demand_parcels_h": float(sc.demand_parcels_h[v]),
+                 "truck_parcels_h": float(tp[v]), "drone_parcels_h": float(dp[v]),
+                 "drone_latency_min": float(lat[v] * MIN_PER_H)} for v in range(sc.network.n_nodes)]
+    ids = sc.network.node_ids
+    by_truck, by_drone = p._served_by()
+    hubs = set(sc.ops.hubs.node.tolist())
+    de = sc.ops.drone_edges
+    a = p.drone_flow_parcels_h if p.drone_flow_parcels_h is not None else np.zeros(de.n_edges)
+    lat = np.bincount(de.node, weights=a * de.latency_h, minlength=sc.network.n_nodes).astype(float)
+    mean_lat = np.divide(lat, dp, out=np.zeros_like(lat), where=dp > 0)
+    return [{"node": int(ids[v]), "hub": v in hubs, "demand_parcels_h": float(sc.demand_parcels_h[v]),
+             "truck_parcels_h": float(tp[v]), "drone_parcels_h": float(dp[v]),
+             "drone_latency_min": float(mean_lat[v] * MIN_PER_H),
+             "truck_hubs": " ".join(str(int(ids[h])) for h in sorted(by_truck.get(v, ()))),
+             "drone_hubs": " ".join(str(int(ids[h])) for h in sorted(by_drone.get(v, ())))}
+            for v in range(sc.network.n_nodes)]
+
+
+def _old_files(p) -> dict[str, bytes]:
+    """The CSV files and the JSON document as Plan.write wrote them row by row (csv.DictWriter, indent=1)."""
+    import csv
+    import io
+
+    def dict_csv(rows):
+        buf = io.StringIO()
+        if rows:
+            w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        return buf.getvalue().encode("utf-8")
+
+    cols = p.edge_columns()
+    edges = [dict(zip(cols, row)) for row in zip(*(c.tolist() for c in cols.values()))]
+    nodes = _old_node_rows(p)
+    doc = p.to_document()
+    doc["edges"] = [{k: r[k] for k in ("from", "to", "truck_flow_veh_h", "nominal_flow_veh_h", "latency_min")}
+                    for r in edges]
+    doc["nodes"] = [{k: r[k] for k in ("node", "demand_parcels_h", "truck_parcels_h", "drone_parcels_h")}
+                    for r in nodes]
+    paths = [{"path": "-".join(map(str, r["path"])), "flow_trucks_h": r["flow_trucks_h"]} for r in p.path_table()]
+    return {"edges": dict_csv(edges), "nodes": dict_csv(nodes), "paths": dict_csv(paths),
+            "json": (json.dumps(doc, indent=1) + "\n").encode("utf-8")}
+
+
+@pytest.mark.parametrize("name", ["example", "sioux-falls", "sioux-falls-hubs"])
+def test_written_tables_are_the_row_writers_bytes(name, networks_dir, tmp_path):
+    from bimodal.results import Plan
+
+    p = plan(load_scenario(name, data_dir=networks_dir), test_model(), gamma=0.5)
+    old = _old_files(p)
+    files = p.write(tmp_path)
+    for key in ("edges", "nodes", "paths"):
+        assert files[key].read_bytes() == old[key], key
+    assert p.node_table() == json.loads(json.dumps(_old_node_rows(p)))  # the same Python values
+    # the same document (its text re-dumped alike: NaN != NaN as floats)
+    new_doc = json.loads(files["json"].read_text())
+    assert json.dumps(new_doc, indent=1) + "\n" == old["json"].decode()
+    back = Plan.read(files["json"], data_dir=networks_dir)
+    assert back.node_table() == p.node_table() and back.path_table() == p.path_table()
+
+
+def test_json_keeps_small_keys_one_a_line_and_each_big_array_on_one(tmp_path):
+    from bimodal.results import JSON_ONE_LINE_ITEMS
+
+    p = plan(load_scenario("sioux-falls"), test_model(), gamma=0.5)
+    text = p.write(tmp_path)["json"].read_text()
+    lines = text.splitlines()
+    assert lines[0] == "{" and lines[1] == ' "schema": "bimodal.plan/1",' and lines[-1] == "}"
+    assert ' "gamma": 0.5,' in lines and '  "societal_latency_h": ' in text  # metrics indented as before
+    for key in ("edges", "x_veh_h"):  # 76 edges
+        (line,) = [ln for ln in lines if ln.startswith(f' "{key}": [')]
+        assert len(json.loads(line.split(": ", 1)[1].rstrip(","))) > JSON_ONE_LINE_ITEMS
+    assert ' "y_trucks_h": [' in lines  # 24 nodes: one a line, as before
+    assert json.loads(text) == json.loads(json.dumps(p.to_document()))
+
+
+def test_plan_read_reads_the_old_indented_json_and_the_new(tmp_path):
+    from bimodal.results import Plan
+
+    p = plan(load_scenario("sioux-falls"), test_model(), gamma=0.5)
+    new = p.write(tmp_path / "new")["json"]
+    old = tmp_path / "old" / new.name
+    old.parent.mkdir()
+    old.write_text(json.dumps(p.to_document(), indent=1) + "\n")  # as written before
+    assert new.read_text() != old.read_text()
+    for path in (old, new):
+        back = Plan.read(path)
+        np.testing.assert_array_equal(back.x_veh_h, p.x_veh_h)
+        assert back.metrics == p.metrics and back.path_table() == p.path_table()
+
+
+def test_json_text_puts_long_lists_on_one_line_at_any_depth():
+    from bimodal.results import JSON_ONE_LINE_ITEMS, _json_text
+
+    long = list(range(JSON_ONE_LINE_ITEMS + 1))
+    doc = {"a": 1, "paths": {"edges": [long, [1]], "flow": [0.5] * len(long), "r": float("nan")},
+           "short": [1, 2], "k\"ey": {"x": None}}
+    text = _json_text(doc)
+    assert text.splitlines() == [
+        "{", ' "a": 1,', ' "paths": {', '  "edges": [', "   [", *[f"    {v}," for v in long[:-1]], f"    {long[-1]}",
+        "   ],", "   [", "    1", "   ]", "  ],", '  "flow": ' + json.dumps([0.5] * len(long)) + ",", '  "r": NaN',
+        " },", ' "short": [', "  1,", "  2", " ],", ' "k\\"ey": {', '  "x": null', " }", "}"]
+    assert json.dumps(json.loads(text)) == json.dumps(doc)
+    assert _json_text({"x": [1, 2]}) == json.dumps({"x": [1, 2]}, indent=1)  # nothing long: as before

@@ -19,7 +19,7 @@ import numpy as np
 
 from .decomposition import PathFlows
 from .errors import InputError
-from .fileio import atomic_write_csv, atomic_write_text
+from .fileio import atomic_write_columns, atomic_write_csv, atomic_write_text
 from .fit_domain import outside_domain
 from .latency import LatencyModel
 from .limits import LimitValue
@@ -35,6 +35,8 @@ __all__ = ["Plan", "SolverRun", "PLAN_SCHEMA", "scenario_fingerprint"]
 PLAN_SCHEMA = "bimodal.plan/1"
 #: How :meth:`Plan.write` writes the big tables: CSV (and the flows in the JSON) or Parquet.
 WRITE_FORMATS = ("csv", "parquet")
+#: A list longer than this is written on one line of the plan JSON (see :func:`_json_text`).
+JSON_ONE_LINE_ITEMS = 64
 
 
 @dataclass(frozen=True)
@@ -221,42 +223,39 @@ class Plan:
         With several hubs or drone limits also which hubs serve the node by truck and by
         drone, and the drone latency is the parcel-weighted mean over its flights.
         """
+        cols = self.node_columns()
+        return [dict(zip(cols, row)) for row in zip(*(_as_list(c) for c in cols.values()))]
+
+    def node_columns(self) -> dict[str, np.ndarray | list[str]]:
+        """The columns of :meth:`node_table`: arrays, and lists of str for ``truck_hubs`` and
+        ``drone_hubs`` (node numbers separated by spaces; several hubs or drone limits only)."""
         sc = self.scenario
-        tp, dp = self.truck_parcels_h, self.drone_parcels_h
+        net = sc.network
+        n = net.n_nodes
+        ids = net.node_ids
+        cols: dict[str, np.ndarray | list[str]] = {
+            "node": np.asarray(ids).astype(np.int64),
+            "hub": np.arange(n) == sc.hub if sc.is_paper_case else np.isin(np.arange(n), sc.ops.hubs.node),
+            "demand_parcels_h": np.asarray(sc.demand_parcels_h, dtype=float),
+            "truck_parcels_h": np.asarray(self.truck_parcels_h, dtype=float),
+            "drone_parcels_h": np.asarray(self.drone_parcels_h, dtype=float),
+        }
         if sc.is_paper_case:
-            drone_latency_h = sc.drone_latency_h  # computed per call: once, not per node
-            return [
-                {
-                    "node": int(sc.network.node_ids[v]),
-                    "hub": v == sc.hub,
-                    "demand_parcels_h": float(sc.demand_parcels_h[v]),
-                    "truck_parcels_h": float(tp[v]),
-                    "drone_parcels_h": float(dp[v]),
-                    "drone_latency_min": float(drone_latency_h[v] * MIN_PER_H),
-                }
-                for v in range(sc.network.n_nodes)
-            ]
-        ids = sc.network.node_ids
-        by_truck, by_drone = self._served_by()
-        hubs = set(sc.ops.hubs.node.tolist())
+            cols["drone_latency_min"] = np.asarray(sc.drone_latency_h, dtype=float) * MIN_PER_H
+            return cols
         de = sc.ops.drone_edges
         a = self.drone_flow_parcels_h if self.drone_flow_parcels_h is not None else np.zeros(de.n_edges)
-        flown = dp
-        lat = np.bincount(de.node, weights=a * de.latency_h, minlength=sc.network.n_nodes).astype(float)
+        flown = cols["drone_parcels_h"]
+        lat = np.bincount(de.node, weights=a * de.latency_h, minlength=n).astype(float)
         mean_lat = np.divide(lat, flown, out=np.zeros_like(lat), where=flown > 0)
-        return [
-            {
-                "node": int(ids[v]),
-                "hub": v in hubs,
-                "demand_parcels_h": float(sc.demand_parcels_h[v]),
-                "truck_parcels_h": float(tp[v]),
-                "drone_parcels_h": float(dp[v]),
-                "drone_latency_min": float(mean_lat[v] * MIN_PER_H),
-                "truck_hubs": " ".join(str(int(ids[h])) for h in sorted(by_truck.get(v, ()))),
-                "drone_hubs": " ".join(str(int(ids[h])) for h in sorted(by_drone.get(v, ()))),
-            }
-            for v in range(sc.network.n_nodes)
-        ]
+        cols["drone_latency_min"] = mean_lat * MIN_PER_H
+        id_text = list(map(str, np.asarray(ids).astype(np.int64).tolist()))
+        for key, served in zip(("truck_hubs", "drone_hubs"), self._served_by()):
+            text = [""] * n  # only the nodes served: a dict entry each, not every node
+            for v, hs in served.items():
+                text[v] = " ".join(id_text[h] for h in sorted(hs))
+            cols[key] = text
+        return cols
 
     def _served_by(self) -> tuple[dict[int, set[int]], dict[int, set[int]]]:
         """node -> hubs (node indices) whose trucks / drones deliver there."""
@@ -317,6 +316,26 @@ class Plan:
         """Every limit with its use and marginal value (see :mod:`bimodal.limits` for the sign)."""
         return [lv.to_dict() for lv in self.limits]
 
+    def path_columns(self) -> dict[str, list[str] | np.ndarray]:
+        """The truck paths as the CSV's columns, largest flow first: ``path`` (original node
+        numbers joined by ``-``) and ``flow_trucks_h``; the order of :meth:`path_table`."""
+        pf = self.path_flows
+        net = self.scenario.network
+        ps = pf.paths
+        order = np.argsort(-pf.flow_veh_h)
+        ids = np.asarray(net.node_ids).astype(np.int64)
+        # every path's nodes as text at once; per path only a join of its slice
+        heads = list(map(str, ids[net.head[ps.edges]].tolist()))
+        ip = ps.indptr.tolist()
+        first = ps.indptr[:-1]
+        used = ps.indptr[1:] > first  # a path of no edges has no nodes: ""
+        start = np.zeros(ps.n_paths, dtype=np.int64)
+        start[used] = ids[net.tail[ps.edges[first[used]]]]
+        starts = list(map(str, start.tolist()))
+        paths = ["-".join([starts[p], *heads[ip[p]:ip[p + 1]]]) if ip[p + 1] > ip[p] else ""
+                 for p in order.tolist()]
+        return {"path": paths, "flow_trucks_h": np.asarray(pf.flow_veh_h, dtype=float)[order]}
+
     def path_table(self) -> list[dict[str, Any]]:
         """Truck paths (original node numbers) with their flows, trucks/h."""
         pf = self.path_flows
@@ -355,14 +374,10 @@ class Plan:
         if not self.scenario.is_paper_case:
             doc["hubs"] = self.hub_table()
         if tables:
-            doc["edges"] = [
-                {k: r[k] for k in ("from", "to", "truck_flow_veh_h", "nominal_flow_veh_h", "latency_min")}
-                for r in self.edge_table()
-            ]
-            doc["nodes"] = [
-                {k: r[k] for k in ("node", "demand_parcels_h", "truck_parcels_h", "drone_parcels_h")}
-                for r in self.node_table()
-            ]
+            doc["edges"] = _records(self.edge_columns(),
+                                    ("from", "to", "truck_flow_veh_h", "nominal_flow_veh_h", "latency_min"))
+            doc["nodes"] = _records(self.node_columns(),
+                                    ("node", "demand_parcels_h", "truck_parcels_h", "drone_parcels_h"))
         return doc
 
     def to_document(self, *, arrays: bool = True) -> dict[str, Any]:
@@ -449,13 +464,12 @@ class Plan:
         if format == "parquet":
             return self._write_parquet(out, stem)
         have_paths = self.paths_decomposed or self.path_flows.available
-        paths_rows = [{"path": "-".join(map(str, r["path"])), "flow_trucks_h": r["flow_trucks_h"]}
-                      for r in (self.path_table() if have_paths else ())]
+        # the big tables from columns (a column formatted at once), the small ones row by row
         return {
-            "json": atomic_write_text(out / f"{stem}.json", json.dumps(self.to_document(), indent=1) + "\n"),
-            "edges": atomic_write_csv(out / f"{stem}_edges.csv", self.edge_table()),
-            "nodes": atomic_write_csv(out / f"{stem}_nodes.csv", self.node_table()),
-            **({"paths": atomic_write_csv(out / f"{stem}_paths.csv", paths_rows)} if have_paths else {}),
+            "json": atomic_write_text(out / f"{stem}.json", _json_text(self.to_document()) + "\n"),
+            "edges": atomic_write_columns(out / f"{stem}_edges.csv", self.edge_columns()),
+            "nodes": atomic_write_columns(out / f"{stem}_nodes.csv", self.node_columns()),
+            **({"paths": atomic_write_columns(out / f"{stem}_paths.csv", self.path_columns())} if have_paths else {}),
             "hubs": atomic_write_csv(out / f"{stem}_hubs.csv", self.hub_table()),
             **({"limits": atomic_write_csv(out / f"{stem}_limits.csv", self.limit_table())}
                if self.limits else {}),
@@ -493,7 +507,7 @@ class Plan:
         if "paths" in files:
             doc["arrays"]["cycle_flow_cancelled_veh_h"] = pf.cycle_flow_cancelled_veh_h
             doc["arrays"]["residual_max"] = pf.residual_max
-        files["json"] = atomic_write_text(out / f"{stem}.json", json.dumps(doc, indent=1) + "\n")
+        files["json"] = atomic_write_text(out / f"{stem}.json", _json_text(doc) + "\n")
         files["hubs"] = atomic_write_csv(out / f"{stem}_hubs.csv", self.hub_table())
         if self.limits:
             files["limits"] = atomic_write_csv(out / f"{stem}_limits.csv", self.limit_table())
@@ -538,6 +552,43 @@ class Plan:
 
     def metrics_dict(self) -> dict[str, float]:
         return asdict(self.metrics)
+
+
+def _as_list(values: np.ndarray | list) -> list:
+    """A column's values as Python objects (an array's ``tolist()``)."""
+    return values.tolist() if isinstance(values, np.ndarray) else list(values)
+
+
+def _records(columns: dict[str, np.ndarray | list], keys: tuple[str, ...]) -> list[dict[str, Any]]:
+    """One dict per row of ``columns``, with ``keys`` only."""
+    return [dict(zip(keys, row)) for row in zip(*(_as_list(columns[k]) for k in keys))]
+
+
+def _json_text(obj: Any, level: int = 0) -> str:
+    """``obj`` as ``json.dumps(obj, indent=1)`` lays it out, except that every list of more
+    than :data:`JSON_ONE_LINE_ITEMS` items (edges, nodes, flows, paths) is on one line.
+
+    Those lists go through json's C encoder (with ``indent`` CPython encodes in Python,
+    about three times slower on a plan of 39,000 edges); the small keys stay one a line.
+    ``level`` is the nesting depth of ``obj`` (the indent of its closing bracket).
+    """
+    if _is_long_list(obj):
+        return json.dumps(obj)
+    if isinstance(obj, dict) and any(map(_holds_long_list, obj.values())):
+        pad = " " * (level + 1)
+        # json.dumps({k: None})[1:-7] is the key as json writes it ("k")
+        items = [f"{pad}{json.dumps({k: None})[1:-7]}: {_json_text(v, level + 1)}" for k, v in obj.items()]
+        return "{\n" + ",\n".join(items) + "\n" + " " * level + "}"
+    return json.dumps(obj, indent=1).replace("\n", "\n" + " " * level)  # no raw newline inside a JSON string
+
+
+def _is_long_list(obj: Any) -> bool:
+    return isinstance(obj, (list, tuple)) and len(obj) > JSON_ONE_LINE_ITEMS
+
+
+def _holds_long_list(obj: Any) -> bool:
+    """Whether ``obj`` is a long list or a dict with one somewhere in its values."""
+    return _is_long_list(obj) or (isinstance(obj, dict) and any(map(_holds_long_list, obj.values())))
 
 
 def _parquet_arrays(arrays: dict[str, Any], folder: Path, net, hub: int) -> dict[str, Any]:
