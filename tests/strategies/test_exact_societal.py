@@ -929,6 +929,7 @@ def test_several_hubs_decline_to_direct_where_highs_fails(monkeypatch, how):
         return es._Vertex("error", None, np.zeros(0), np.zeros(0), np.zeros(0), 7, "iteration limit")
 
     monkeypatch.setattr(es, "_cold_vertex", broken)
+    monkeypatch.setattr(es, "_hub_vertex", lambda problem, scale: None if how == "fails" else broken(None, scale))
     prob = build_problem(load_scenario("sioux-falls-hubs"), default_latency_model().with_fit_domain("extrapolate"),
                          gamma=0.0, drones=True, formulation="link")
     assert ExactSocietalOptimum().applies(prob, SolveContext())
@@ -974,3 +975,34 @@ def test_one_hub_binding_rows_are_the_budget_row():
 
     bounded, _ = least_bounded_societal_latency(_bounded(_star((1, 3))))
     assert bounded.budget_equality and bounded.binding_rows.tolist() == [0]
+
+
+def test_the_bounded_several_hub_lp_starts_from_the_unbounded_problems_basis(monkeypatch):
+    # the fit-domain strategy solves the unbounded problem first: its LP's optimal basis is
+    # the bounded LP's dual simplex start; the same optimum as a cold solve, fewer iterations
+    import bimodal.strategies.exact_societal as es
+    from bimodal.latency import default_latency_model
+    from bimodal.strategies.exact_societal import least_societal_latency_by_lp
+
+    prob = build_problem(load_scenario("sioux-falls-hubs"), default_latency_model(), gamma=0.0, drones=True,
+                         formulation="link")
+    cold_opt, cold = least_societal_latency_by_lp(prob)
+    assert "interior point and crossover" in cold.backend_status
+    free = prob.truck_bounds.unbounded
+    least_societal_latency_by_lp(free)
+    assert free in es._LP_BASES
+    opt, sol = least_societal_latency_by_lp(prob)
+    assert "dual simplex from the unbounded problem's basis" in sol.backend_status
+    assert sol.iterations < cold.iterations
+    assert sol.objective == pytest.approx(cold.objective, rel=1e-12)
+    np.testing.assert_array_equal(opt.binding_rows, cold_opt.binding_rows)
+    # through the dispatcher: both problems by the exact route, the bounded one warm
+    p = plan_of(prob, solve(prob, SolveContext()), SolveContext())
+    assert "dual simplex from the unbounded problem's basis" in p.solver_runs[0].backend_status
+    # a basis HiGHS refuses (or that fails): the cold solve answers
+    real = es._highs_vertex
+    monkeypatch.setattr(es, "_highs_vertex", lambda qp, scale, options, basis, how:
+                        None if basis is not None else real(qp, scale, options, basis, how))
+    opt2, sol2 = least_societal_latency_by_lp(prob)
+    assert "interior point and crossover" in sol2.backend_status
+    assert sol2.objective == pytest.approx(cold.objective, rel=1e-12)

@@ -14,8 +14,11 @@ falling back to the constrained tie-break of :mod:`.tie_break`.
 
 from __future__ import annotations
 
+import threading
 import time
+import weakref
 from dataclasses import dataclass
+from typing import Any, Callable
 
 import numpy as np
 import scipy.optimize
@@ -273,11 +276,16 @@ def least_societal_latency_by_lp(problem: DeliveryProblem,
     qp = problem.qp
     lb, ub = qp.lb_full, qp.ub_full
     scale = float(np.max(np.abs(qp.q), initial=0.0)) or 1.0
-    # (an infeasible answer of the warm start is checked by the cold solve, which raises;
-    # the shortest-path basis is the one-hub tree's)
-    v = _warm_vertex(problem, scale) if one_hub else None
-    if v is None or v.status != "optimal":
-        v = _cold_vertex(qp, scale)
+    if one_hub:
+        # (an infeasible answer of the warm start is checked by the cold solve, which raises)
+        v = _warm_vertex(problem, scale)
+        if v is None or v.status != "optimal":
+            v = _cold_vertex(qp, scale)
+    else:
+        # (HiGHS's own cold answer, infeasible too, stands; scipy's only where it fails)
+        v = _hub_vertex(problem, scale)
+        if v is None or v.status not in ("optimal", "infeasible"):
+            v = _cold_vertex(qp, scale)
     if v is None:
         return None
     if v.status == "infeasible":
@@ -386,45 +394,97 @@ def _tree_basis(problem: DeliveryProblem) -> tuple[np.ndarray, np.ndarray]:
     return col, row
 
 
-def _warm_vertex(problem: DeliveryProblem, scale: float) -> _Vertex | None:
-    """The LP by HiGHS's dual simplex from :func:`_tree_basis`, or None if HiGHS refuses the
-    basis or fails. (Through the HiGHS backend's model builder: ``scipy.optimize.linprog``
-    takes no basis.)"""
-    qp = problem.qp
+#: HiGHS's dual simplex from a given basis; devex pricing: a third of the iterations of the
+#: default on the one-hub tree's basis, and faster per iteration.
+_DUAL_SIMPLEX = {"solver": "simplex", "simplex_strategy": 1, "simplex_dual_edge_weight_strategy": 1}
+#: HiGHS's interior point with crossover to a vertex (and its basis): the fastest cold solve
+#: measured on Chicago regional's several hubs (1.1 s against the dual simplex's 1.7-3.3 s).
+_IPM = {"solver": "ipm", "run_crossover": "on"}
+
+#: The optimal basis of each several-hub LP solved, by problem (weakly: it lives as long as
+#: the problem): the bounded problem's dual simplex starts from its unbounded problem's basis
+#: (:func:`_hub_vertex`; the fit-domain strategy solves that one first).
+_LP_BASES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_LP_BASES_LOCK = threading.Lock()
+
+
+def _highs_vertex(qp: QP, scale: float, options: dict, basis: Callable[[Any], Any] | None,
+                  how: str) -> tuple[_Vertex, Any] | None:
+    """The LP ``min q'z / scale`` over ``qp``'s rows and bounds by HiGHS with ``options``
+    (from ``basis(highspy)``'s basis if given): ``(vertex, HiGHS's final basis)``, or None
+    if HiGHS refuses the basis or fails. (Through the HiGHS backend's model builder:
+    ``scipy.optimize.linprog`` takes no basis and returns none.)"""
     try:
         import highspy
 
         lp = QP(P=qp.P, q=np.asarray(qp.q) / scale, A_eq=qp.A_eq, b_eq=qp.b_eq, A_ineq=qp.A_ineq, b_ineq=qp.b_ineq,
                 lb=qp.lb, ub=qp.ub)
-        # devex pricing: a third of the iterations of the default here, and faster per iteration
-        sess = HiGHSSession(lp, {"solver": "simplex", "simplex_strategy": 1, "simplex_dual_edge_weight_strategy": 1,
-                                 "primal_feasibility_tolerance": _LP_TOL, "dual_feasibility_tolerance": _LP_TOL},
-                            False)
+        sess = HiGHSSession(lp, {**options, "primal_feasibility_tolerance": _LP_TOL,
+                                 "dual_feasibility_tolerance": _LP_TOL}, False)
         h, _ = sess._build()
-        col, row = _tree_basis(problem)
-        status = (highspy.HighsBasisStatus.kLower, highspy.HighsBasisStatus.kBasic, highspy.HighsBasisStatus.kUpper)
-        basis = highspy.HighsBasis()
-        basis.col_status = [status[i] for i in col]
-        basis.row_status = [status[i] for i in row]
-        basis.valid = True
-        if h.setBasis(basis) != highspy.HighsStatus.kOk:
+        if basis is not None and h.setBasis(basis(highspy)) != highspy.HighsStatus.kOk:
             return None
         h.run()
         ms = h.getModelStatus()
         sol = h.getSolution()
         if not (sol.value_valid and sol.dual_valid) and ms == highspy.HighsModelStatus.kOptimal:
             return None
-        iterations = int(h.getInfo().simplex_iteration_count)
+        info = h.getInfo()
+        iterations = int(info.simplex_iteration_count) + max(int(info.ipm_iteration_count), 0)
+        final = h.getBasis()
     except Exception:  # (HiGHS missing or failing: the cold solve decides)
         return None
     MS = highspy.HighsModelStatus
     name = {MS.kOptimal: "optimal", MS.kInfeasible: "infeasible"}.get(ms, "error")
     if name != "optimal":
-        return _Vertex(name, None, np.zeros(0), np.zeros(0), np.zeros(0), iterations, h.modelStatusToString(ms))
+        return _Vertex(name, None, np.zeros(0), np.zeros(0), np.zeros(0), iterations, h.modelStatusToString(ms)), None
     y = np.asarray(sol.row_dual, dtype=np.float64)
-    return _Vertex("optimal", np.asarray(sol.col_value, dtype=np.float64), np.asarray(sol.col_dual, dtype=np.float64),
-                   y[:qp.n_eq], y[qp.n_eq:], iterations,
-                   f"{h.modelStatusToString(ms)} (dual simplex from the shortest-path tree's basis)")
+    v = _Vertex("optimal", np.asarray(sol.col_value, dtype=np.float64), np.asarray(sol.col_dual, dtype=np.float64),
+                y[:qp.n_eq], y[qp.n_eq:], iterations, f"{h.modelStatusToString(ms)} ({how})")
+    return v, (final if final.valid else None)
+
+
+def _warm_vertex(problem: DeliveryProblem, scale: float) -> _Vertex | None:
+    """The one-hub LP by HiGHS's dual simplex from :func:`_tree_basis`, or None if HiGHS
+    refuses the basis or fails."""
+
+    def tree(highspy):
+        col, row = _tree_basis(problem)
+        status = (highspy.HighsBasisStatus.kLower, highspy.HighsBasisStatus.kBasic, highspy.HighsBasisStatus.kUpper)
+        basis = highspy.HighsBasis()
+        basis.col_status = [status[i] for i in col]
+        basis.row_status = [status[i] for i in row]
+        basis.valid = True
+        return basis
+
+    found = _highs_vertex(problem.qp, scale, _DUAL_SIMPLEX, tree, "dual simplex from the shortest-path tree's basis")
+    return None if found is None else found[0]
+
+
+def _hub_vertex(problem: DeliveryProblem, scale: float) -> _Vertex | None:
+    """The several-hub LP by HiGHS: with truck bounds by the dual simplex from the unbounded
+    problem's optimal basis where that problem was solved here (dual feasible for the bounded
+    LP too, whose bounds only change the primal side: 0.6 s on Chicago regional's several hubs
+    against 1.5 s cold), else (or if that fails) by the interior point and crossover; its
+    optimal basis kept for the problem (:data:`_LP_BASES`). None if HiGHS fails."""
+    qp, tb = problem.qp, problem.truck_bounds
+    with _LP_BASES_LOCK:
+        start = _LP_BASES.get(tb.unbounded) if tb is not None else None
+    found = None
+    if start is not None and len(start.col_status) == qp.n and len(start.row_status) == qp.n_eq + qp.n_ineq:
+        found = _highs_vertex(qp, scale, _DUAL_SIMPLEX, lambda highspy: start,
+                              "dual simplex from the unbounded problem's basis")
+        if found is not None and found[0].status != "optimal":
+            found = None  # (an infeasible answer too: the cold solve decides)
+    if found is None:
+        found = _highs_vertex(qp, scale, _IPM, None, "interior point and crossover")
+    if found is None:
+        return None
+    v, basis = found
+    if v.status == "optimal" and basis is not None:
+        with _LP_BASES_LOCK:
+            _LP_BASES[problem] = basis
+    return v
 
 
 def _cold_vertex(qp: QP, scale: float) -> _Vertex | None:
