@@ -295,3 +295,58 @@ def test_gmns_demand_by_zone(tmp_path, monkeypatch):
     (tmp_path / "node.csv").write_text("\n".join(x.replace(",centroid,", ",,") for x in out) + "\n")
     with pytest.raises(InputError, match=r"zone 102 has nodes \[2, 3\]; mark the one that stands for it"):
         gmns.zone_nodes(tmp_path / "node.csv")
+
+
+# ------------------------------------------------------------------------------ the files' bytes
+def _old_gmns_texts(p) -> dict[str, str]:
+    """node.csv and link.csv as write_gmns wrote them row by row (a dict per row, csv.DictWriter):
+    the reference for the column writer."""
+    import io
+
+    def dict_csv(rows):
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (int(v) if isinstance(v, (bool, np.bool_)) else repr(v) if isinstance(v, float) else v)
+                        for k, v in r.items()})
+        return buf.getvalue()
+
+    net = p.scenario.network
+    cap = net.capacity_veh_h
+    links = []
+    for e, r in enumerate(p.edge_table()):
+        row = {"link_id": e + 1, "from_node_id": r["from"], "to_node_id": r["to"], "dir_flag": 1,
+               "length": float(net.length_km[e] * 1000.0), "lanes": 1,
+               "capacity": float(cap[e]) if cap is not None else "", "link_type": int(net.edge_class[e]) + 1,
+               "road_class": r["class"]}
+        row.update({k: r[k] for k in gmns.LINK_RESULT_FIELDS if k in r})
+        links.append(row)
+    nodes = []
+    for v, r in enumerate(p.node_table()):
+        row = {"node_id": r["node"]}
+        if net.xy is not None:
+            row["x_coord"], row["y_coord"] = float(net.xy[v, 0]), float(net.xy[v, 1])
+        else:
+            row["x_coord"] = row["y_coord"] = ""
+        row["node_type"] = "" if net.through[v] else "centroid"
+        row.update({k: r[k] for k in gmns.NODE_RESULT_FIELDS})
+        nodes.append(row)
+    return {"link.csv": dict_csv(links), "node.csv": dict_csv(nodes)}
+
+
+@pytest.mark.parametrize("name", ["example", "sioux-falls", "sioux-falls-hubs", "gmns-utm", "gmns-no-xy"])
+def test_write_gmns_writes_the_row_writers_bytes(name, tmp_path, networks_dir, model):
+    if name == "gmns-utm":
+        sc = load_scenario(DATA / "scenario.toml")
+    elif name == "gmns-no-xy":
+        doc = tomllib.loads((DATA / "scenario.toml").read_text())
+        doc["network"]["files"] = {"link": str(DATA / "link.csv")}
+        del doc["network"]["coordinates"]
+        sc = scenario_from_dict(doc, source="x", base_dir=tmp_path)
+    else:
+        sc = load_scenario(name, data_dir=networks_dir)
+    p = plan(sc, model, gamma=0.5, drones=not sc.drones_unavailable)
+    folder = gmns.write_gmns(p, tmp_path)
+    for file, text in _old_gmns_texts(p).items():
+        assert (folder / file).read_bytes() == text.encode("utf-8"), file

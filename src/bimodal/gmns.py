@@ -42,7 +42,7 @@ import numpy as np
 
 from ._arrays import unique
 from .errors import InputError
-from .fileio import atomic_directory
+from .fileio import atomic_directory, csv_columns_text
 from .tntp import TntpNetwork
 
 __all__ = ["read_gmns", "centroids", "zone_nodes", "trips_to_nodes", "write_gmns", "LINK_RESULT_FIELDS",
@@ -410,6 +410,11 @@ def _csv(rows: list[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
+def _gmns_values(values: Any) -> Any:
+    """A result column as GMNS writes it: booleans as 0 and 1."""
+    return values.astype(np.int64) if isinstance(values, np.ndarray) and values.dtype == bool else values
+
+
 def write_gmns(plan, out_dir: str | os.PathLike[str], *, folder: str | None = None) -> Path:
     """Write ``plan`` (a :class:`~bimodal.results.Plan`) as GMNS: ``<out_dir>/<folder>/node.csv``
     and ``link.csv`` (folder default ``<plan stem>_gmns``), the folder replaced atomically.
@@ -423,34 +428,34 @@ def write_gmns(plan, out_dir: str | os.PathLike[str], *, folder: str | None = No
     sc = plan.scenario
     net = sc.network
     folder = folder or f"{plan.default_stem()}_gmns"
-    edges = plan.edge_table()
-    nodes = plan.node_table()
+    edges = plan.edge_columns()
+    nodes = plan.node_columns()
+    m, n = net.n_edges, net.n_nodes
     cap = net.capacity_veh_h
-    links = []
-    for e, r in enumerate(edges):
-        row = {"link_id": e + 1, "from_node_id": r["from"], "to_node_id": r["to"], "dir_flag": 1,
-               "length": float(net.length_km[e] * 1000.0), "lanes": 1,
-               "capacity": float(cap[e]) if cap is not None else "", "link_type": int(net.edge_class[e]) + 1,
-               "road_class": r["class"]}
-        row.update({k: r[k] for k in LINK_RESULT_FIELDS if k in r})
-        links.append(row)
-    out_nodes = []
-    for v, r in enumerate(nodes):
-        row: dict[str, Any] = {"node_id": r["node"]}
-        if net.xy is not None:
-            row["x_coord"], row["y_coord"] = float(net.xy[v, 0]), float(net.xy[v, 1])
-        else:
-            row["x_coord"] = row["y_coord"] = ""
-        row["node_type"] = "" if net.through[v] else "centroid"
-        row.update({k: r[k] for k in NODE_RESULT_FIELDS})
-        out_nodes.append(row)
+    # columns, each formatted at once (fileio.csv_columns_text); bools as 0/1, as GMNS has them
+    links: dict[str, Any] = {
+        "link_id": np.arange(1, m + 1), "from_node_id": edges["from"], "to_node_id": edges["to"],
+        "dir_flag": np.ones(m, dtype=np.int64), "length": np.asarray(net.length_km, dtype=float) * 1000.0,
+        "lanes": np.ones(m, dtype=np.int64),
+        "capacity": np.asarray(cap, dtype=float) if cap is not None else [""] * m,
+        "link_type": np.asarray(net.edge_class).astype(np.int64) + 1, "road_class": edges["class"],
+        **{k: _gmns_values(edges[k]) for k in LINK_RESULT_FIELDS if k in edges},
+    }
+    out_nodes: dict[str, Any] = {"node_id": nodes["node"]}
+    if net.xy is not None:
+        xy = np.asarray(net.xy, dtype=float)
+        out_nodes["x_coord"], out_nodes["y_coord"] = xy[:, 0], xy[:, 1]
+    else:
+        out_nodes["x_coord"] = out_nodes["y_coord"] = [""] * n
+    out_nodes["node_type"] = np.where(np.asarray(net.through, dtype=bool), "", "centroid").tolist()
+    out_nodes.update({k: _gmns_values(nodes[k]) for k in NODE_RESULT_FIELDS})
     epsg = getattr(sc, "coord_epsg", None)
     crs = f"EPSG:{int(epsg)}" if epsg is not None else "EPSG:4326" if sc.coord_system == "lonlat" else ""
     config = [{"dataset_name": sc.name, "short_length": "m", "long_length": "km", "crs": crs,
                "currency": "USD"}]
     target = Path(out_dir) / folder
     with atomic_directory(target, parameter="out_dir") as tmp:
-        (tmp / "node.csv").write_text(_csv(out_nodes), encoding="utf-8")
-        (tmp / "link.csv").write_text(_csv(links), encoding="utf-8")
+        (tmp / "node.csv").write_text(csv_columns_text(out_nodes, lineterminator="\n"), encoding="utf-8")
+        (tmp / "link.csv").write_text(csv_columns_text(links, lineterminator="\n"), encoding="utf-8")
         (tmp / "config.csv").write_text(_csv(config), encoding="utf-8")  # so GMNS tools know the units and CRS
     return target
