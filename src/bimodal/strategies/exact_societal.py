@@ -233,9 +233,11 @@ def least_societal_latency_by_lp(problem: DeliveryProblem,
     shortest-path tree, dual feasible for the bounded LP too, so only the bounds it breaks
     are repaired; 0.6 s on Chicago regional against 3.4 s cold), or the several-hub link
     form (:class:`~bimodal.layouts.hubs.HubLinkLayout`, with or without those bounds), solved
-    cold. A cold solve is ``scipy.optimize.linprog``'s HiGHS interior point with crossover to
-    a vertex (on Chicago regional's several hubs 1.1-1.9 s, the dual simplex 2.2-3.3 s).
-    Costs are scaled to a largest |cost| of 1, so that HiGHS's absolute tolerances are
+    by HiGHS's interior point with crossover to a vertex (on Chicago regional's several hubs
+    1.1-1.9 s, the dual simplex 1.7-3.3 s), with truck bounds by the dual simplex from the
+    unbounded problem's basis where that was solved first (:func:`_hub_vertex`, 0.7 s). Where
+    HiGHS fails through the backend's model builder: ``scipy.optimize.linprog``'s HiGHS
+    interior point and crossover (:func:`_cold_vertex`). Costs are scaled to a largest |cost| of 1, so that HiGHS's absolute tolerances are
     relative ones. The vertex's duals (in the package's sign convention in the returned
     solution) give the optimal face by complementary slackness: a variable whose reduced
     cost is zero to :data:`FACE_RTOL` of the largest |cost| is free on it, one with a
