@@ -760,8 +760,9 @@ def _assert_hub_exact_and_no_worse(prob, ctx=None):
         # Clarabel's flows may be a hair below 0, its parcel latency too where drones take all)
         assert fast.parcel_latency_h <= slow.parcel_latency_h * (1 + 1e-4) + 1e-9
     else:
-        # Clarabel's optimum breaks a row by more than that (a few in 50; its LS then up to
-        # 1e-6 below the true optimum): the LP's optimum by HiGHS's dual simplex instead
+        # Clarabel's optimum breaks a row by more than that (met on one seeded operation, a
+        # payload row by 2.6e-6: its LS 1.5e-6 below the true optimum): against the LP's
+        # optimum by HiGHS's dual simplex instead
         import scipy.optimize
 
         qp = prob.qp
@@ -782,7 +783,7 @@ def _assert_hub_exact_and_no_worse(prob, ctx=None):
     if qp.n_ineq:
         assert np.all(qp.A_ineq @ out.z <= qp.b_ineq + 1e-7 * np.maximum(1.0, np.abs(qp.b_ineq)))
     if prob.truck_bounds is not None:
-        assert prob.truck_bounds.violated(fast_x := prob.split(out.z)[0], rtol=1e-7).size == 0, fast_x
+        assert prob.truck_bounds.violated(prob.split(out.z)[0], rtol=1e-7).size == 0
     # on the face: fixed where the duals fix, the pinned rows at equality
     opt, _ = least_societal_latency_by_lp(prob)
     np.testing.assert_allclose(out.z[~opt.face_free], opt.face_fixed[~opt.face_free], rtol=1e-7, atol=1e-9)
