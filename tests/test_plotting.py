@@ -401,3 +401,70 @@ def test_test_model_plans_also_plot(tiny):
     ax = plotting.plot_plan(solve(sc, test_model(), gamma=0.5, drones=True))
     widths = _line_widths(ax)
     assert widths.max() > widths.min()
+
+
+# ------------------------------------------------------------------------------ large networks, fast
+@pytest.mark.parametrize("style", [{"colors": "0.6"}, {"colors": "red", "linestyles": (0, (2, 1.5)), "zorder": 1.5},
+                                   {"cmap": "viridis"}])
+def test_line_collection_is_matplotlibs(style):
+    from matplotlib.path import Path
+
+    rng = np.random.default_rng(3)
+    segs = rng.random((50, 2, 2))
+    widths = rng.random(50) + 0.2
+    ours, ref = plotting._line_collection(segs, widths, **style), LineCollection(segs, linewidths=widths, **style)
+    assert type(ours) is LineCollection and len(ours.get_paths()) == 50
+    for a, b in zip(ours.get_paths(), ref.get_paths()):
+        assert isinstance(a, Path)
+        np.testing.assert_array_equal(a.vertices, b.vertices)
+        assert (a.codes, a.should_simplify, a.simplify_threshold, a._interpolation_steps, a.readonly) == \
+            (b.codes, b.should_simplify, b.simplify_threshold, b._interpolation_steps, b.readonly)
+    np.testing.assert_array_equal(ours.get_linewidths(), ref.get_linewidths())
+    assert ours.get_linestyles() == ref.get_linestyles() and ours.get_zorder() == ref.get_zorder()
+    np.testing.assert_array_equal(ours.get_edgecolors(), ref.get_edgecolors())
+    assert len(plotting._line_collection(np.zeros((0, 2, 2)), np.zeros(0)).get_paths()) == 0
+
+
+def _matplotlib_collections(monkeypatch):
+    """Draw with matplotlib's own LineCollection constructor, every collection in the data limits (as before)."""
+    from matplotlib.axes import Axes
+
+    monkeypatch.setattr(plotting, "_line_collection",
+                        lambda segs, linewidths, **kw: LineCollection(segs, linewidths=linewidths, **kw))
+    add = Axes.add_collection
+    monkeypatch.setattr(Axes, "add_collection", lambda self, c, autolim=True: add(self, c, autolim=True))
+
+
+def _png(fig) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight")
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("name", ["sioux-falls", "sioux-falls-hubs"])
+def test_plan_figures_are_the_pixels_of_plain_line_collections(name, networks_dir, model, monkeypatch):
+    sc = load_scenario(name, data_dir=networks_dir)
+    # the Plan itself: several hubs' drone flights are drawn from drone_flow_parcels_h
+    plans = [bimodal.plan(sc, model, gamma=g, drones=True) for g in (0.0, 1.0)]
+
+    def figures():
+        return [_png(plotting.plot_plan(plans[1]).figure), _png(plotting.plot_network(sc).figure),
+                _png(plotting.plot_plan_grid(plans))]
+
+    ours = figures()
+    with monkeypatch.context() as m:
+        _matplotlib_collections(m)
+        ref = figures()
+    assert ours == ref
+
+
+def test_a_plan_figure_draws_its_edges_as_a_few_collections(networks_dir, model):
+    sc = load_scenario("sioux-falls", data_dir=networks_dir)
+    plan = solve(sc, model.with_fit_domain("extrapolate"), gamma=0.5, drones=False)
+    ax = plotting.plot_plan(plan)
+    lines = [c for c in ax.collections if isinstance(c, LineCollection)]
+    assert len(lines) <= 3  # unused edges, used edges by flow, the edges outside the fit domain
+    assert sum(len(c.get_paths()) for c in lines[:2]) == sc.network.n_edges
+    assert len([c for c in ax.collections if isinstance(c, PathCollection)]) <= 3  # nodes, no-value nodes, hubs

@@ -141,6 +141,30 @@ def _segments(xy: np.ndarray, tail: np.ndarray, head: np.ndarray, offset: float)
     return np.stack([a + offset * nrm, b + offset * nrm], axis=1)
 
 
+def _line_collection(segments: np.ndarray, linewidths, **kwargs):
+    """A ``LineCollection`` of ``segments`` (n, 2, 2): what ``LineCollection(segments,
+    linewidths=linewidths, **kwargs)`` makes, built at a fraction of its cost on large networks.
+
+    Matplotlib keeps one ``Path`` per segment and checks each one's shape as it makes it
+    (40,000 checks for Chicago regional's edges); the paths here are made without those
+    checks (2-vertex paths without codes, the state the constructor gives them), where this
+    matplotlib has the internal constructor for it. The widths are set after the line
+    style, so that the dash patterns are scaled to the n widths once, not twice.
+    """
+    from matplotlib.collections import LineCollection
+    from matplotlib.path import Path
+
+    segs = np.asarray(segments, dtype=float)
+    fast = getattr(Path, "_fast_from_codes_and_verts", None)
+    if fast is None or segs.ndim != 3 or segs.shape[1:] != (2, 2) or not len(segs):
+        return LineCollection(segs, linewidths=linewidths, **kwargs)
+    lc = LineCollection([], **kwargs)
+    lc.set_linewidth(linewidths)
+    like = Path(segs[0])  # the simplification settings the constructor gives a 2-vertex path
+    lc._paths = [fast(seg, None, like) for seg in segs]
+    return lc
+
+
 def _plain_colorbar(cb, ticks=None):
     """Tick labels as plain numbers: no offset ("1e-14+1") and no scientific notation."""
     from matplotlib.ticker import FuncFormatter, ScalarFormatter
@@ -246,7 +270,6 @@ def plot_network(
     node_text, edge_text
         Labels ('' for none), placed clear of each other, of the nodes and of the roads.
     """
-    from matplotlib.collections import LineCollection
     from matplotlib.lines import Line2D
 
     net = scenario.network
@@ -257,29 +280,31 @@ def plot_network(
     xy = _xy(net)
     span = _span(xy)
     segs = _segments(xy, net.tail, net.head, offset=st.edge_offset * span)
+    # the edges' collections take no part in the axes' data limits (autolim=False: 0.04 s
+    # each on Chicago regional): the limits are set from the nodes below
     widths = st.line_scale * ((1.0 + 1.5 * net.edge_class) if width_by_class else np.ones(net.n_edges))
     if edge_values is None:
-        ax.add_collection(LineCollection(segs, linewidths=widths, colors="0.6", zorder=1))
+        ax.add_collection(_line_collection(segs, widths, colors="0.6", zorder=1), autolim=False)
     else:
         vals = np.asarray(edge_values, dtype=float)
         norm = _value_norm(vals, edge_range)
         on = np.ones(net.n_edges, dtype=bool)
         if hide_zero_edges:
             on = np.abs(vals) > 1e-9 * max(abs(norm.vmax), 1.0)
-            ax.add_collection(LineCollection(segs[~on], linewidths=0.7 * widths[~on], colors="0.75", zorder=1))
+            ax.add_collection(_line_collection(segs[~on], 0.7 * widths[~on], colors="0.75", zorder=1), autolim=False)
         order = np.flatnonzero(on)[np.argsort(vals[on], kind="stable")]  # the largest drawn on top
-        lc = LineCollection(segs[order], linewidths=widths[order] * (1.4 if hide_zero_edges else 1.0),
-                            cmap=cmap, norm=norm, zorder=2)
+        lc = _line_collection(segs[order], widths[order] * (1.4 if hide_zero_edges else 1.0), cmap=cmap, norm=norm,
+                              zorder=2)
         lc.set_array(vals[order])
-        ax.add_collection(lc)
+        ax.add_collection(lc, autolim=False)
         _plain_colorbar(fig.colorbar(lc, ax=ax, label=edge_label,
                                      **_colorbar_size(ax, 0.95 if node_values is not None else 0.15)))
     handles = []
     if marked_edges is not None and len(marked_edges):
         # a dashed red casing under the edge: the edge's own colour stays readable
         me = np.asarray(marked_edges, dtype=np.int64)
-        ax.add_collection(LineCollection(segs[me], linewidths=1.4 * widths[me] + 2.6 * st.line_scale,
-                                         colors="red", linestyles=(0, (2, 1.5)), zorder=1.5))
+        ax.add_collection(_line_collection(segs[me], 1.4 * widths[me] + 2.6 * st.line_scale, colors="red",
+                                           linestyles=(0, (2, 1.5)), zorder=1.5), autolim=False)
         handles.append(Line2D([], [], color="red", ls=(0, (2, 1.5)), lw=2, label=marked_label or "marked edges"))
 
     hub = scenario.hub
@@ -364,7 +389,6 @@ def plot_plan(plan: "Plan", ax=None, *, title: str | None = None):
 
 def _draw_operations(ax, plan: "Plan", st: NetworkStyle) -> None:
     """No-fly zones (hatched) and the drone edges in use (dotted, width by parcels/h), added to the legend."""
-    from matplotlib.collections import LineCollection
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
@@ -385,8 +409,8 @@ def _draw_operations(ax, plan: "Plan", st: NetworkStyle) -> None:
         used = np.flatnonzero(a > 1e-9 * max(1.0, float(a.max())))
         segs = np.stack([xy[ops.hubs.node[de.hub[used]]], xy[de.node[used]]], axis=1)
         w = 0.6 + 2.4 * a[used] / float(a[used].max())
-        ax.add_collection(LineCollection(segs, linewidths=w * st.line_scale, colors="tab:purple",
-                                         linestyles=(0, (1, 1.5)), zorder=2.5, alpha=0.9))
+        ax.add_collection(_line_collection(segs, w * st.line_scale, colors="tab:purple", linestyles=(0, (1, 1.5)),
+                                           zorder=2.5, alpha=0.9))
         extra.append(Line2D([], [], color="tab:purple", ls=(0, (1, 1.5)), lw=2,
                             label=f"drone flights in use ({used.size})"))
     if extra:
@@ -717,7 +741,6 @@ def plot_hub_network(scenario: "Scenario"):
 def plot_latency_increase(plan: "Plan", ax, *, vmax_pct: float | None = None, colorbars: bool = True):
     """A plan on its network: edge colour = % latency increase over the no-truck latency,
     node colour = share of the demand delivered by truck (0..1)."""
-    from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
 
     sc = plan.scenario
@@ -728,13 +751,14 @@ def plot_latency_increase(plan: "Plan", ax, *, vmax_pct: float | None = None, co
     inc = plan.latency_increase_pct
     vmax = float(vmax_pct) if vmax_pct is not None else max(float(inc.max(initial=0.0)), 1e-9)
     segs = _segments(xy, net.tail, net.head, offset=st.edge_offset * span)
+    # no data limits from the edges (autolim=False): _frame sets the limits from the nodes
     # a grey casing keeps edges with ~0 % increase (palest colour) visible on white
-    ax.add_collection(LineCollection(segs, linewidths=st.line_scale * (1.8 + 1.6 * net.edge_class), colors="0.7",
-                                     zorder=0.5))
-    lc = LineCollection(segs, linewidths=st.line_scale * (1.0 + 1.6 * net.edge_class), cmap="magma_r",
-                        norm=Normalize(0.0, vmax), zorder=1)
+    ax.add_collection(_line_collection(segs, st.line_scale * (1.8 + 1.6 * net.edge_class), colors="0.7", zorder=0.5),
+                      autolim=False)
+    lc = _line_collection(segs, st.line_scale * (1.0 + 1.6 * net.edge_class), cmap="magma_r",
+                          norm=Normalize(0.0, vmax), zorder=1)
     lc.set_array(inc)
-    ax.add_collection(lc)
+    ax.add_collection(lc, autolim=False)
     share = _truck_share(plan)
     dest = sc.demand_parcels_h > 0
     s = 70.0 * st.node_size / 30.0
