@@ -319,8 +319,8 @@ def _old_node_rows(p):
     tp, dp = p.truck_parcels_h, p.drone_parcels_h
     if sc.is_paper_case:
         lat = sc.drone_latency_h
-        return [{"node": int(sc.network.node_ids[v]), "hub": v == sc.hub, "demand_parcels_h": float(sc.demand_parcels_h[v]),
-                 "truck_parcels_h": float(tp[v]), "drone_parcels_h": float(dp[v]),
+        return [{"node": int(sc.network.node_ids[v]), "hub": v == sc.hub,
+                 "demand_parcels_h": float(sc.demand_parcels_h[v]), "truck_parcels_h": float(tp[v]), "drone_parcels_h": float(dp[v]),
                  "drone_latency_min": float(lat[v] * MIN_PER_H)} for v in range(sc.network.n_nodes)]
     ids = sc.network.node_ids
     by_truck, by_drone = p._served_by()
