@@ -239,7 +239,12 @@ def test_gamma_zero_and_the_path_form_are_handed_on():
     prob = build_problem(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.0, formulation="link")
     assert not handles(prob)
     p = plan(sc, default_latency_model().with_fit_domain("extrapolate"), gamma=0.0, solver="network")
-    assert p.strategy.startswith("network (not for gamma = 0: clarabel) > ")
+    # (gamma = 0 with several hubs is exact-societal's now: HiGHS's LP, then the face's tie-break)
+    assert p.strategy == "exact-societal"
+    from bimodal.strategies import SolveContext, solve
+
+    out = solve(prob, SolveContext(solver="network", tie_break=False))  # (without the tie-break: handed on)
+    assert out.strategy.startswith("network (not for gamma = 0: clarabel) > ")
 
 
 def test_without_qdldl_the_faces_are_factorised_by_superlu(monkeypatch):
