@@ -83,3 +83,30 @@ def test_a_plan_without_coordinates_still_has_a_page():
     p = plan(sc, default_latency_model(), gamma=1.0, drones=False)
     text = plan_html(p)
     assert f"{sc.network.n_edges:,} roads" in text
+
+
+def test_the_colour_switch_carries_the_other_colouring_only_once(networks_dir):
+    """The first colouring is the lines' own data (kept aside in the page on the first switch),
+    not written a second time: the switch's sources are the other mode's colour steps."""
+    from bokeh.models import ColumnDataSource
+
+    from bimodal.explorer.figures import EDGE_MODES, plan_map
+
+    sc = load_scenario("sioux-falls-hubs", data_dir=networks_dir)
+    p = plan(sc, default_latency_model(), gamma=0.5)
+    layout = plan_document(p)
+    m = _models(layout)
+    args = m["colour_by"].js_property_callbacks["change:active"][0].args
+    lines = [m[f"edges_bin_{k}"] for k in range(-1, 8)]
+    assert list(args["targets"]) == lines and len(args["alts"]) == len(EDGE_MODES) - 1
+    ref = plan_map(p)
+    for mode, sources in zip(EDGE_MODES[1:], args["alts"]):
+        for src, cols in zip(sources, ref.binned(p, mode)):
+            assert set(src.data) == set(cols)
+            for key in cols:
+                np.testing.assert_array_equal(src.data[key], cols[key])
+    for src, cols in zip(lines, ref.binned(p, EDGE_MODES[0])):  # the page opens on the first mode
+        np.testing.assert_array_equal(src.data["e"], cols["e"])
+    with_lines = [s for s in layout.document.models if isinstance(s, ColumnDataSource) and "e" in s.data and "x" in s.data]
+    assert len(with_lines) == len(lines) * len(EDGE_MODES) + 1  # + the edges outside the fit domain
+    assert "bimodal_first" in m["colour_by"].js_property_callbacks["change:active"][0].code

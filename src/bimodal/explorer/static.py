@@ -23,10 +23,14 @@ __all__ = ["plan_document", "plan_html", "write_plan_html", "html_available"]
 _STYLE = ("<style>.bimodal-metrics table{border-collapse:collapse;font-size:12px}"
           ".bimodal-metrics td{padding:1px 6px}.bimodal-metrics td.v{text-align:right}</style>")
 
-#: Switches the edge colours in the page: each step's line takes the other mode's columns.
+#: Switches the edge colours in the page: each step's line takes the chosen mode's columns.
+#: The first mode's are the lines' own, kept aside on the first switch (written once, not twice).
 _RECOLOUR_JS = """
 const m = cb_obj.active;
-for (let k = 0; k < targets.length; k++) { targets[k].data = alts[m][k].data; }
+for (let k = 0; k < targets.length; k++) {
+  if (targets[k].bimodal_first === undefined) { targets[k].bimodal_first = targets[k].data; }
+  targets[k].data = m === 0 ? targets[k].bimodal_first : alts[m - 1][k].data;
+}
 bar.color_mapper = mappers[m];
 bar.title = titles[m];
 """
@@ -49,8 +53,9 @@ def plan_document(p: Plan):
     from bokeh.models import ColumnDataSource, CustomJS, Div, RadioButtonGroup
 
     m = plan_map(p)
-    # both colourings in the file, so that the switch needs no server
-    alts = [[ColumnDataSource(c) for c in m.binned(p, mode)] for mode in EDGE_MODES]
+    # every colouring in the file, so that the switch needs no server; the first is the lines'
+    # own data (m.bin_sources), not a second copy of it (a third of the page on large networks)
+    alts = [[ColumnDataSource(c) for c in m.binned(p, mode)] for mode in EDGE_MODES[1:]]
     switch = RadioButtonGroup(labels=["colour: truck flow", "colour: % latency increase"], active=0,
                               name="colour_by", width=360)
     switch.js_on_change("active", CustomJS(args={
