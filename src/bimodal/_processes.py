@@ -102,7 +102,9 @@ def stop_pool(pool: ProcessPoolExecutor, grace_s: float = 5.0) -> None:
     for proc in procs:
         try:
             proc.join(max(0.0, deadline - time.monotonic()))
-            if proc.is_alive():
+            # (is_alive() stays True for a worker the pool's manager thread reaped: by pid,
+            # so that no signal goes to a pid the system may have given to another process)
+            if proc.is_alive() and pid_alive(proc.pid):
                 proc.kill()
                 proc.join(1.0)
         except (OSError, ValueError, AssertionError, AttributeError):
