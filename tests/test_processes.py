@@ -45,3 +45,36 @@ def test_stop_pool_ends_running_workers_now():
     # and is_alive() of a process another thread reaped says True)
     assert procs and not any(pid_alive(p.pid) for p in procs)
     assert all(f.cancelled() for f in futs if not f.running() and not f.done())
+
+
+def test_stop_pool_signals_no_pid_that_no_longer_runs():
+    # a worker the pool's manager thread reaped: is_alive() still True, its pid gone (and
+    # free for the system to reuse); stop_pool must not kill that pid
+    done = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    gone = int(done.stdout)
+
+    class Reaped:
+        pid = gone
+        killed = False
+
+        def terminate(self):
+            pass
+
+        def join(self, timeout=None):
+            pass
+
+        def is_alive(self):
+            return True
+
+        def kill(self):
+            Reaped.killed = True
+
+    class Pool:
+        _processes = {gone: Reaped()}
+
+        def shutdown(self, wait=True, cancel_futures=False):
+            pass
+
+    assert not pid_alive(gone)
+    stop_pool(Pool(), grace_s=0.1)
+    assert not Reaped.killed
