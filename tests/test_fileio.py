@@ -476,3 +476,14 @@ def test_columns_of_different_lengths_or_shapes_are_refused(tmp_path):
     with pytest.raises(InputError, match="columns: column 'a' has shape"):
         fileio.csv_columns_text({"a": np.zeros((2, 2))})
     assert not (tmp_path / "t.csv").exists()
+
+
+def test_cells_then_text_is_the_columns_text():
+    cols = _odd_table()
+    for lt in ("\r\n", "\n"):
+        cells = {k: fileio.csv_cells(v, lineterminator=lt) for k, v in cols.items()}
+        assert fileio.csv_cells_text(cells, lineterminator=lt) == fileio.csv_columns_text(cols, lineterminator=lt)
+    assert fileio.csv_cells_text({"a": []}) == ""
+    with pytest.raises(InputError, match="cells: columns of different lengths") as err:
+        fileio.csv_cells_text({"a": ["1"], "b": []})
+    assert err.value.parameter == "cells"

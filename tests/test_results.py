@@ -423,3 +423,33 @@ def test_json_text_puts_long_lists_on_one_line_at_any_depth():
         " },", ' "short": [', "  1,", "  2", " ],", ' "k\\"ey": {', '  "x": null', " }", "}"]
     assert json.dumps(json.loads(text)) == json.dumps(doc)
     assert _json_text({"x": [1, 2]}) == json.dumps({"x": [1, 2]}, indent=1)  # nothing long: as before
+
+
+def test_json_of_columns_from_their_csv_text_is_jsons():
+    from bimodal.fileio import csv_cells
+    from bimodal.results import JSON_ONE_LINE_ITEMS, _list_json, _records, _records_json
+
+    n = JSON_ONE_LINE_ITEMS + 3
+    rng = np.random.default_rng(5)
+    cols = {"a": np.arange(n, dtype=np.int64) - 5, "b": rng.random(n) * 1e3,
+            "c": np.r_[np.nan, np.inf, -np.inf, -0.0, 1e-300, 0.1, 1e22, rng.random(n - 7)]}
+    cells = {k: csv_cells(v) for k, v in cols.items()}
+    text = _records_json(cols, cells, ("a", "c", "b"))
+    assert isinstance(text, str) and text == json.dumps(_records(cols, ("a", "c", "b")))
+    for k in cols:
+        assert _list_json(cols[k], cells[k]) == json.dumps(cols[k].tolist())
+    short = {k: v[:JSON_ONE_LINE_ITEMS] for k, v in cols.items()}  # short: the records (laid out one a line)
+    assert _records_json(short, {k: c[:JSON_ONE_LINE_ITEMS] for k, c in cells.items()}, ("a",)) == \
+        _records(short, ("a",))
+
+
+def test_a_larger_network_writes_the_row_writers_bytes(networks_dir, tmp_path):
+    """Anaheim (416 nodes, 914 edges): the node records too come from the CSV's text."""
+    p = plan(load_scenario("anaheim", data_dir=networks_dir), test_model(), gamma=0.5)
+    old = _old_files(p)
+    files = p.write(tmp_path)
+    for key in ("edges", "nodes", "paths"):
+        assert files[key].read_bytes() == old[key], key
+    text = files["json"].read_text()
+    assert json.dumps(json.loads(text), indent=1) + "\n" == old["json"].decode()
+    assert ' "nodes": [{"node": ' in text and ' "edges": [{"from": ' in text

@@ -6,7 +6,9 @@
   complete new one.
 * :func:`atomic_write_csv` (a list of row dicts) and :func:`atomic_write_columns` (a table
   as columns, formatted a column at a time: no Python object per row) write CSV, the bytes
-  :class:`csv.DictWriter` writes; :func:`csv_columns_text` gives the same text in memory.
+  :class:`csv.DictWriter` writes; :func:`csv_columns_text` gives the same text in memory
+  (:func:`csv_cells` and :func:`csv_cells_text`: the same in two steps, for a caller that
+  uses a column's text twice).
 * :func:`atomic_directory` builds a whole folder in a staging folder next to it
   (``.{name}.staging-<pid>-<random>``) and swaps it in: the target is at every moment the
   old complete folder or the new complete one. The previous folder is moved aside
@@ -58,6 +60,8 @@ __all__ = [
     "atomic_write_csv",
     "atomic_write_columns",
     "csv_columns_text",
+    "csv_cells",
+    "csv_cells_text",
     "atomic_directory",
     "check_writable_dir",
     "check_replaceable_dir",
@@ -244,24 +248,53 @@ def csv_columns_text(columns: Mapping[str, Sequence[Any]], *, lineterminator: st
     InputError
         Columns of different lengths or not 1-D (``parameter="columns"``).
     """
-    names = list(columns)
     lengths = {name: _column_length(name, v) for name, v in columns.items()}
     if len(set(lengths.values())) > 1:
         raise InputError("columns: of different lengths ("
                          + ", ".join(f"{k}: {n}" for k, n in lengths.items()) + "); expected one length",
                          parameter="columns")
-    if not names or not next(iter(lengths.values())):
+    if not columns or not next(iter(lengths.values())):
         return ""
-    special = re.compile("[" + re.escape(',"' + lineterminator) + "]")
-    cells = [_csv_cells(v, special, lineterminator) for v in columns.values()]
-    header = ",".join(_csv_cells(names, special, lineterminator))
-    if len(cells) == 1:
+    return csv_cells_text({name: csv_cells(v, lineterminator=lineterminator) for name, v in columns.items()},
+                          lineterminator=lineterminator)
+
+
+def csv_cells(values: Sequence[Any], *, lineterminator: str = "\r\n") -> list[str]:
+    """The CSV text of each value of one column (see :func:`csv_columns_text`), quoted where
+    the csv module quotes it with this ``lineterminator``."""
+    return _csv_cells(values, _special(lineterminator), lineterminator)
+
+
+def csv_cells_text(cells: Mapping[str, list[str]], *, lineterminator: str = "\r\n") -> str:
+    """The CSV text of columns already formatted by :func:`csv_cells` (same ``lineterminator``),
+    with the header; the empty string without rows, as :func:`csv_columns_text`.
+
+    Raises
+    ------
+    InputError
+        Columns of different lengths (``parameter="cells"``).
+    """
+    lengths = {name: len(c) for name, c in cells.items()}
+    if len(set(lengths.values())) > 1:
+        raise InputError("cells: columns of different lengths ("
+                         + ", ".join(f"{k}: {n}" for k, n in lengths.items()) + "); expected one length",
+                         parameter="cells")
+    if not cells or not next(iter(lengths.values())):
+        return ""
+    cols = list(cells.values())
+    header = ",".join(_csv_cells(list(cells), _special(lineterminator), lineterminator))
+    if len(cols) == 1:
         # the csv module writes a row of one empty cell as "" (not a blank line)
-        rows = ['""' if c == "" else c for c in cells[0]]
+        rows = ['""' if c == "" else c for c in cols[0]]
         header = header or '""'
     else:
-        rows = list(map(",".join, zip(*cells)))
+        rows = list(map(",".join, zip(*cols)))
     return lineterminator.join([header, *rows]) + lineterminator
+
+
+def _special(lineterminator: str) -> re.Pattern[str]:
+    """The characters that make the csv module quote a cell: the delimiter, the quote, the line end's."""
+    return re.compile("[" + re.escape(',"' + lineterminator) + "]")
 
 
 def _column_length(name: str, values: Sequence[Any]) -> int:

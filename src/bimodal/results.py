@@ -19,7 +19,7 @@ import numpy as np
 
 from .decomposition import PathFlows
 from .errors import InputError
-from .fileio import atomic_write_columns, atomic_write_csv, atomic_write_text
+from .fileio import atomic_write_columns, atomic_write_csv, atomic_write_text, csv_cells, csv_cells_text
 from .fit_domain import outside_domain
 from .latency import LatencyModel
 from .limits import LimitValue
@@ -37,6 +37,11 @@ PLAN_SCHEMA = "bimodal.plan/1"
 WRITE_FORMATS = ("csv", "parquet")
 #: A list longer than this is written on one line of the plan JSON (see :func:`_json_text`).
 JSON_ONE_LINE_ITEMS = 64
+#: The edge and node columns of the JSON's ``edges`` and ``nodes`` records.
+_JSON_EDGE_KEYS = ("from", "to", "truck_flow_veh_h", "nominal_flow_veh_h", "latency_min")
+_JSON_NODE_KEYS = ("node", "demand_parcels_h", "truck_parcels_h", "drone_parcels_h")
+#: JSON's words for what repr writes nan, inf and -inf (json.dumps, allow_nan).
+_JSON_NON_FINITE = {"nan": "NaN", "inf": "Infinity", "-inf": "-Infinity"}
 
 
 @dataclass(frozen=True)
@@ -374,10 +379,8 @@ class Plan:
         if not self.scenario.is_paper_case:
             doc["hubs"] = self.hub_table()
         if tables:
-            doc["edges"] = _records(self.edge_columns(),
-                                    ("from", "to", "truck_flow_veh_h", "nominal_flow_veh_h", "latency_min"))
-            doc["nodes"] = _records(self.node_columns(),
-                                    ("node", "demand_parcels_h", "truck_parcels_h", "drone_parcels_h"))
+            doc["edges"] = _records(self.edge_columns(), _JSON_EDGE_KEYS)
+            doc["nodes"] = _records(self.node_columns(), _JSON_NODE_KEYS)
         return doc
 
     def to_document(self, *, arrays: bool = True) -> dict[str, Any]:
@@ -386,14 +389,22 @@ class Plan:
         ``arrays=False``: without the edge and node tables, flows and paths (written as
         Parquet next to it by :meth:`write`); the caller adds where they are.
         """
-        pf = self.path_flows
         if not arrays:
             return {"schema": PLAN_SCHEMA, **self.to_dict(tables=False), **self._document_tail()}
+        doc = self.to_dict()
+        return self._document(doc.pop("edges"), doc.pop("nodes"), self.x_veh_h.tolist(), doc)
+
+    def _document(self, edges: Any, nodes: Any, x: Any, head: dict[str, Any]) -> dict[str, Any]:
+        """:meth:`to_document` with its edge and node records and edge flows given (lists, or
+        their JSON text, :class:`_RawJSON`) after ``head`` (``to_dict(tables=False)``)."""
+        pf = self.path_flows
         return {
             "schema": PLAN_SCHEMA,
-            **self.to_dict(),
+            **head,
+            "edges": edges,
+            "nodes": nodes,
             **self._document_tail(),
-            "x_veh_h": self.x_veh_h.tolist(),
+            "x_veh_h": x,
             "y_trucks_h": self.y_trucks_h.tolist(),
             "drone_flow_parcels_h": None if self.drone_flow_parcels_h is None else self.drone_flow_parcels_h.tolist(),
             "paths": None if not (self.paths_decomposed or pf.available) else
@@ -464,11 +475,19 @@ class Plan:
         if format == "parquet":
             return self._write_parquet(out, stem)
         have_paths = self.paths_decomposed or self.path_flows.available
-        # the big tables from columns (a column formatted at once), the small ones row by row
+        # the big tables from columns, each formatted once: its text is the CSV's and, for the
+        # numbers, the JSON's (json writes a float's repr too); the small tables row by row
+        edge_cols, node_cols = self.edge_columns(), self.node_columns()
+        edge_cells = {k: csv_cells(v) for k, v in edge_cols.items()}
+        node_cells = {k: csv_cells(v) for k, v in node_cols.items()}
+        doc = self._document(_records_json(edge_cols, edge_cells, _JSON_EDGE_KEYS),
+                             _records_json(node_cols, node_cells, _JSON_NODE_KEYS),
+                             _list_json(edge_cols["truck_flow_veh_h"], edge_cells["truck_flow_veh_h"]),
+                             self.to_dict(tables=False))
         return {
-            "json": atomic_write_text(out / f"{stem}.json", _json_text(self.to_document()) + "\n"),
-            "edges": atomic_write_columns(out / f"{stem}_edges.csv", self.edge_columns()),
-            "nodes": atomic_write_columns(out / f"{stem}_nodes.csv", self.node_columns()),
+            "json": atomic_write_text(out / f"{stem}.json", _json_text(doc) + "\n"),
+            "edges": atomic_write_text(out / f"{stem}_edges.csv", csv_cells_text(edge_cells)),
+            "nodes": atomic_write_text(out / f"{stem}_nodes.csv", csv_cells_text(node_cells)),
             **({"paths": atomic_write_columns(out / f"{stem}_paths.csv", self.path_columns())} if have_paths else {}),
             "hubs": atomic_write_csv(out / f"{stem}_hubs.csv", self.hub_table()),
             **({"limits": atomic_write_csv(out / f"{stem}_limits.csv", self.limit_table())}
@@ -564,6 +583,38 @@ def _records(columns: dict[str, np.ndarray | list], keys: tuple[str, ...]) -> li
     return [dict(zip(keys, row)) for row in zip(*(_as_list(columns[k]) for k in keys))]
 
 
+class _RawJSON(str):
+    """JSON text put into a document as it is by :func:`_json_text` (a long list)."""
+
+
+def _numeric(values: Any) -> bool:
+    return isinstance(values, np.ndarray) and values.dtype.kind in "iuf"
+
+
+def _json_cells(values: np.ndarray, cells: list[str]) -> list[str]:
+    """The CSV text of a numeric column (:func:`~bimodal.fileio.csv_cells`) as JSON numbers."""
+    if values.dtype.kind == "f" and not np.isfinite(values).all():
+        return [_JSON_NON_FINITE.get(c, c) for c in cells]
+    return cells
+
+
+def _list_json(values: np.ndarray, cells: list[str]) -> Any:
+    """A numeric column as a JSON list from its CSV text; short ones as a list (laid out as before)."""
+    if not _numeric(values) or len(cells) <= JSON_ONE_LINE_ITEMS:
+        return values.tolist()
+    return _RawJSON("[" + ", ".join(_json_cells(values, cells)) + "]")
+
+
+def _records_json(columns: dict[str, Any], cells: dict[str, list[str]], keys: tuple[str, ...]) -> Any:
+    """:func:`_records` of ``keys`` as JSON text made from the columns' CSV text (numbers only;
+    short or non-numeric tables as the records themselves)."""
+    if not all(_numeric(columns[k]) for k in keys) or len(cells[keys[0]]) <= JSON_ONE_LINE_ITEMS:
+        return _records(columns, keys)
+    # '{"from": {}, "to": {}, ...}' with the braces of the object doubled for str.format
+    row = "{{" + ", ".join(f"{json.dumps(k)}: {{}}" for k in keys) + "}}"
+    return _RawJSON("[" + ", ".join(map(row.format, *(_json_cells(columns[k], cells[k]) for k in keys))) + "]")
+
+
 def _json_text(obj: Any, level: int = 0) -> str:
     """``obj`` as ``json.dumps(obj, indent=1)`` lays it out, except that every list of more
     than :data:`JSON_ONE_LINE_ITEMS` items (edges, nodes, flows, paths) is on one line.
@@ -572,6 +623,8 @@ def _json_text(obj: Any, level: int = 0) -> str:
     about three times slower on a plan of 39,000 edges); the small keys stay one a line.
     ``level`` is the nesting depth of ``obj`` (the indent of its closing bracket).
     """
+    if isinstance(obj, _RawJSON):
+        return str(obj)
     if _is_long_list(obj):
         return json.dumps(obj)
     if isinstance(obj, dict) and any(map(_holds_long_list, obj.values())):
@@ -583,7 +636,7 @@ def _json_text(obj: Any, level: int = 0) -> str:
 
 
 def _is_long_list(obj: Any) -> bool:
-    return isinstance(obj, (list, tuple)) and len(obj) > JSON_ONE_LINE_ITEMS
+    return isinstance(obj, _RawJSON) or (isinstance(obj, (list, tuple)) and len(obj) > JSON_ONE_LINE_ITEMS)
 
 
 def _holds_long_list(obj: Any) -> bool:
