@@ -100,7 +100,7 @@ def main() -> None:
         t_base, n_base = best_of(lambda: sum(1 for v in range(sf.n_nodes) if v != hub
                                              for _ in nx.all_simple_paths(g, hub, v, cutoff=k)), 2)
         assert ps.n_paths == n_base, (ps.n_paths, n_base)
-        row(f"enumerate_paths K={k}", f"SiouxFalls hub 10", t_ours, t_base, f"{ps.n_paths:,} paths")
+        row(f"enumerate_paths K={k}", "SiouxFalls hub 10", t_ours, t_base, f"{ps.n_paths:,} paths")
     t_cnt, c = best_of(lambda: count_paths(sf, hub, 12), 3)
     row("count_paths K=12", "SiouxFalls hub 10", t_cnt, None, f"{int(c):,} paths")
 

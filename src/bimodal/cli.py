@@ -154,14 +154,14 @@ def solve(
     elif drones and sc.drones_unavailable:
         raise InputError(f"scenario {sc.name!r} has no drones to plan with ({sc.drones_unavailable}); "
                          "use --no-drones")
-    progress = None
-    if not as_json:
-        def progress(p):  # noqa: E306
-            err_console.print(
-                f"[dim]solved gamma={p.gamma:g} drones={'on' if p.drones else 'off'}"
-                + (f" budget={p.scenario.budget_usd_h:,.0f}" if budgets else "")
-                + f": {p.status} in {p.solve_seconds * 1e3:.0f} ms[/dim]"
-            )
+    def say_solved(p):
+        err_console.print(
+            f"[dim]solved gamma={p.gamma:g} drones={'on' if p.drones else 'off'}"
+            + (f" budget={p.scenario.budget_usd_h:,.0f}" if budgets else "")
+            + f": {p.status} in {p.solve_seconds * 1e3:.0f} ms[/dim]"
+        )
+
+    progress = None if as_json else say_solved
     if budgets is not None:
         _solve_budgets(sc, model, _parse_budgets(budgets), gammas or sc.gammas, formulation, max_path_edges,
                        k_shortest, solver, progress, as_json, out, decompose=paths.value,

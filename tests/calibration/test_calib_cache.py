@@ -12,7 +12,7 @@ from bimodal.calibration import calibrate
 from bimodal.calibration import road as road_mod
 from bimodal.calibration import runner
 from bimodal.calibration.road import default_setup
-from bimodal.calibration.sweep import PointCache, SweepPoint, make_grid, read_record, write_record
+from bimodal.calibration.sweep import PointCache, SweepPoint, make_grid
 from bimodal.errors import CalibrationCacheError, InputError, SumoError
 
 POINT = {"ratio": 0.01, "total_flow_veh_h": 500.0, "seed": 0, "n_scheduled": 480, "latency_s": 41.0,
@@ -234,7 +234,7 @@ def test_missing_sumo_gives_install_command(monkeypatch, tmp_path):
 
 
 def test_grid_definitions():
-    q, d, p = make_grid("quick"), make_grid("default"), make_grid("paper")
+    d, p = make_grid("default"), make_grid("paper")
     for g in (d, p):
         r = g.ratios()
         assert len(r) >= 10 and r.min() == pytest.approx(0.001) and r.max() == pytest.approx(0.1)

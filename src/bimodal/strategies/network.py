@@ -809,6 +809,7 @@ def _polish(L: _Link, qp: QP, act: np.ndarray, state: np.ndarray, binding: bool,
             break
         pi, w_f, und = out
         w_c = (w_f if L.pinned else max(w_f, 0.0)) if has_w else 0.0
+        cert = None  # (set by the first attempt; the second reads it)
         for attempt in (0, 1):
             if attempt and (grounded or not und.any() or cert.relative[0] > GROUND_BELOW):
                 # (priced by road only where the face's flows nearly pass: then the prices
