@@ -475,8 +475,23 @@ class Plan:
         if format == "parquet":
             return self._write_parquet(out, stem)
         have_paths = self.paths_decomposed or self.path_flows.available
-        # the big tables from columns, each formatted once: its text is the CSV's and, for the
-        # numbers, the JSON's (json writes a float's repr too); the small tables row by row
+        json_text, edges_csv, nodes_csv = self._texts()
+        return {
+            "json": atomic_write_text(out / f"{stem}.json", json_text),
+            "edges": atomic_write_text(out / f"{stem}_edges.csv", edges_csv),
+            "nodes": atomic_write_text(out / f"{stem}_nodes.csv", nodes_csv),
+            **({"paths": atomic_write_columns(out / f"{stem}_paths.csv", self.path_columns())} if have_paths else {}),
+            "hubs": atomic_write_csv(out / f"{stem}_hubs.csv", self.hub_table()),
+            **({"limits": atomic_write_csv(out / f"{stem}_limits.csv", self.limit_table())}
+               if self.limits else {}),
+        }
+
+    def _texts(self) -> tuple[str, str, str]:
+        """The texts :meth:`write` writes as ``<stem>.json``, ``_edges.csv`` and ``_nodes.csv``.
+
+        The big tables come from columns, each formatted once: its text is the CSV's and, for
+        the numbers, the JSON's (json writes a float's repr too).
+        """
         edge_cols, node_cols = self.edge_columns(), self.node_columns()
         edge_cells = {k: csv_cells(v) for k, v in edge_cols.items()}
         node_cells = {k: csv_cells(v) for k, v in node_cols.items()}
@@ -484,15 +499,16 @@ class Plan:
                              _records_json(node_cols, node_cells, _JSON_NODE_KEYS),
                              _list_json(edge_cols["truck_flow_veh_h"], edge_cells["truck_flow_veh_h"]),
                              self.to_dict(tables=False))
-        return {
-            "json": atomic_write_text(out / f"{stem}.json", _json_text(doc) + "\n"),
-            "edges": atomic_write_text(out / f"{stem}_edges.csv", csv_cells_text(edge_cells)),
-            "nodes": atomic_write_text(out / f"{stem}_nodes.csv", csv_cells_text(node_cells)),
-            **({"paths": atomic_write_columns(out / f"{stem}_paths.csv", self.path_columns())} if have_paths else {}),
-            "hubs": atomic_write_csv(out / f"{stem}_hubs.csv", self.hub_table()),
-            **({"limits": atomic_write_csv(out / f"{stem}_limits.csv", self.limit_table())}
-               if self.limits else {}),
-        }
+        return _json_text(doc) + "\n", csv_cells_text(edge_cells), csv_cells_text(node_cells)
+
+    def document_text(self) -> str:
+        """The plan document as :meth:`write` writes ``<stem>.json`` (readable by :meth:`read`)."""
+        return self._texts()[0]
+
+    def edges_csv_text(self) -> str:
+        """The edge table as :meth:`write` writes ``<stem>_edges.csv``."""
+        cols = self.edge_columns()
+        return csv_cells_text({k: csv_cells(v) for k, v in cols.items()})
 
     def _write_parquet(self, out: Path, stem: str) -> dict[str, Path]:
         """:meth:`write` with ``format="parquet"``."""

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 
@@ -22,15 +21,6 @@ DOWNLOADS = {
 
 def download_name(p: Plan, kind: str) -> str:
     return p.default_stem() + DOWNLOADS[kind][0]
-
-
-def _csv(rows: list[dict]) -> bytes:
-    buf = io.StringIO()
-    if rows:
-        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    return buf.getvalue().encode("utf-8")
 
 
 def geojson_available(sc) -> bool:
@@ -53,9 +43,9 @@ def download_bytes(p: Plan, kind: str) -> bytes:
     ``plan.geojson``: the plan as ``bimodal solve --out`` writes its GeoJSON (KeyError where
     the network cannot be placed on the earth)."""
     if kind == "plan.json":
-        return (json.dumps(p.to_document(), indent=1) + "\n").encode("utf-8")
+        return p.document_text().encode("utf-8")
     if kind == "edges.csv":
-        return _csv(p.edge_table())
+        return p.edges_csv_text().encode("utf-8")
     if kind == "plan.png":
         from ..plotting import plot_plan
 
