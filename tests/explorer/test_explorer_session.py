@@ -324,3 +324,22 @@ def test_hubs_and_fleets_reach_the_planner(networks_dir, sioux, lm):
         scenario_for(hubs, s0.replace(truck_fleet_trucks_h=(1.0, 2.0)))
     with pytest.raises(InputError, match=r"hubs\[0\].truck_fleet_trucks_h is -1.0"):
         scenario_for(hubs, s0.replace(truck_fleet_trucks_h=(-1.0, 2.0, 3.0)))
+
+
+def test_sessions_solve_with_auto_and_clarabel_keeps_its_time_limit_there():
+    # the network solver where it was measured faster; where auto hands a problem to Clarabel
+    # (small networks, path forms) Clarabel keeps the session's time limit
+    from bimodal.explorer.app import ExplorerApp
+
+    assert PlanSession.__init__.__kwdefaults__["solver"] == "auto"
+    assert ExplorerApp.__dataclass_fields__["solver"].default == "auto"
+    assert session_mod._settings("auto", 7.0) == {"time_limit": 7.0}
+    assert session_mod._settings("clarabel", 7.0) == {"time_limit": 7.0}
+    assert session_mod._settings("osqp", 7.0) is None
+    sc = load_scenario("chicago-regional")
+    s = Settings.of_scenario(sc)
+    p = session_mod._solve(sc, default_latency_model(), s, "auto", 30.0)
+    assert "network" in p.strategy and p.status == "optimal"
+    with pytest.raises(BimodalError, match="time_limit"):  # (Clarabel under auto, stopped at once)
+        session_mod._solve(load_scenario("sioux-falls"), default_latency_model(),
+                           Settings.of_scenario(load_scenario("sioux-falls")), "auto", 1e-6)

@@ -46,7 +46,7 @@ class ExplorerApp:
     scenario: Scenario
     model: LatencyModel
     initial: Settings
-    solver: str = "clarabel"
+    solver: str = "auto"   # the network solver where it was measured faster, Clarabel elsewhere
     time_limit_s: float = 30.0
     cache: PlanCache = field(default_factory=PlanCache)
     sessions: dict[str, "SessionView"] = field(default_factory=dict)

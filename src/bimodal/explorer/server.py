@@ -61,7 +61,7 @@ def load_target(target: str | Path | None, *, data_dir: str | Path | None = None
 RENDERERS = ("canvas", "webgl")
 
 
-def build_app(target: Target, *, solver: str = "clarabel", time_limit_s: float = SOLVE_TIME_LIMIT_S,
+def build_app(target: Target, *, solver: str = "auto", time_limit_s: float = SOLVE_TIME_LIMIT_S,
               curve: bool = True, render: str = "canvas", tiles: bool | str | None = None,
               check_tiles: bool = True) -> ExplorerApp:
     """The application with its first plan solved (and cached), so every page opens at once.

@@ -46,8 +46,15 @@ __all__ = ["Settings", "Outcome", "Curve", "PlanSession", "PlanCache", "scenario
 
 #: The gammas of the trade-off curve.
 CURVE_GAMMAS = tuple(round(i / 10, 1) for i in range(11))
-#: Each backend solve is stopped after this many seconds (Clarabel's ``time_limit``).
+#: Each backend solve is stopped after this many seconds (Clarabel's ``time_limit``, also where
+#: ``solver="auto"`` hands a problem to Clarabel; the network solver's own solves end by their
+#: iteration and stall limits, and an isolated session's process by its wall limit).
 SOLVE_TIME_LIMIT_S = 30.0
+
+
+def _settings(solver: str, time_limit_s: float) -> dict | None:
+    """The backend settings of a session's solves: Clarabel's time limit where Clarabel may solve."""
+    return {"time_limit": float(time_limit_s)} if solver in ("clarabel", "auto") else None
 FORMULATIONS = ("link", "path")
 
 
@@ -189,7 +196,7 @@ def scenario_for(base: Scenario, s: Settings) -> Scenario:
 
 def _solve(base: Scenario, model: LatencyModel, s: Settings, solver: str, time_limit_s: float) -> Plan:
     sc = scenario_for(base, s)
-    settings = {"time_limit": float(time_limit_s)} if solver == "clarabel" else None
+    settings = _settings(solver, time_limit_s)
     return make_plan(sc, model, gamma=s.gamma, drones=s.drones,
                      formulation=None if s.formulation == base.formulation else s.formulation,
                      budget_usd_h=s.budget_usd_h, solver=solver, settings=settings)
@@ -199,7 +206,7 @@ def _curve_points(base: Scenario, model: LatencyModel, key: Settings, solver: st
                   gammas: tuple[float, ...], progress=None) -> dict[bool, list[tuple[float, float, float]]]:
     """The trade-off curve's points: (gamma, societal min, parcel min) without and with drones."""
     sc = scenario_for(base, key)
-    settings = {"time_limit": float(time_limit_s)} if solver == "clarabel" else None
+    settings = _settings(solver, time_limit_s)
     # the curve needs the metrics only: the truck paths are never decomposed (LAZY, never asked)
     plans = run_grid(sc, model, gammas=gammas, drones=(False, True),
                      formulation=None if key.formulation == base.formulation else key.formulation,
@@ -284,7 +291,7 @@ class PlanSession:
         many per gamma.
     """
 
-    def __init__(self, base: Scenario, model: LatencyModel, *, solver: str = "clarabel",
+    def __init__(self, base: Scenario, model: LatencyModel, *, solver: str = "auto",
                  time_limit_s: float = SOLVE_TIME_LIMIT_S, cache: PlanCache | None = None,
                  on_result: Callable[[Outcome], None] | None = None,
                  on_curve: Callable[[Curve], None] | None = None,
