@@ -44,9 +44,12 @@ from the QP's rows, a pinned budget row (sum y at its minimum) an equality.
 Several hubs in the link form (:class:`~bimodal.layouts.hubs.HubLinkLayout`: SPEC section
 8's super-source, drone edges, payload, fleet and budget rows) are solved by the same
 interior point on their own normal matrix (:class:`_HubLink`, the limit rows as bordering
-rows) and a polish of the face's quasi-definite KKT matrix (:func:`_hub_polish`); so are
-one-hub link QPs with upper bounds on the edges (the fit domain's truck bounds), whose face
-polish fixes an edge at its bound (:data:`EDGE_BOUNDED`). Other
+rows) and a polish of the face's quasi-definite KKT matrix (:func:`_hub_polish`).
+One-hub link QPs with upper bounds on the edges (the fit domain's truck bounds,
+:data:`EDGE_BOUNDED`) are the one-hub operator's: an edge on a face is at 0, free or
+saturated at its bound (its flow on the right-hand side; the components saturated edges feed
+solved relative to an anchor, :func:`_floating`); where the bounds on the hub's edges leave
+the trucks no room, the cut around the hub says so without a solve (:func:`_hub_cut`). Other
 layouts (path forms, hop-layered) are handed to the strategies after this one with Clarabel
 (``"network"`` resolves to Clarabel wherever a QP backend is needed, see
 :func:`bimodal.solvers.backend`), and ``Plan.strategy`` says so. ``solver="auto"`` uses
