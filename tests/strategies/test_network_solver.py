@@ -812,12 +812,31 @@ def test_the_cut_around_the_hub_proves_a_bounded_problem_infeasible_without_a_so
     assert solve_network(build_problem(sc2, model2, gamma=1.0, drones=False)).status == "optimal"
 
 
-def test_an_infeasible_problem_the_hub_cut_misses_stops_when_the_interior_point_stalls():
+def test_an_infeasible_problem_the_hub_cut_misses_stalls_and_a_maximum_flow_proves_it(monkeypatch):
     # the hub's road takes 3 trucks/h, but the short road 1 -> 2 only 0.3 of the 1 node 2 needs
-    from bimodal.strategies.network import STALL_ITERATIONS
+    import bimodal.strategies.network as nw
 
     sc, model = _bounded_small([(0, 1), (1, 2)], [0, 0, 1], [1, 0.1], 3.0)
     prob = build_problem(sc, model, gamma=1.0, drones=False)
     assert np.isfinite(prob.qp.ub_full[1])  # (the hub's road carries every truck within its bound: none)
     sol = solve_network(prob)
-    assert sol.status == "inaccurate" and sol.iterations <= 2 * STALL_ITERATIONS + 10  # (not max_iter = 100)
+    assert sol.iterations <= 2 * nw.STALL_ITERATIONS + 10  # the interior point stopped (not max_iter = 100)
+    assert sol.status == "infeasible" and sol.z is None
+    assert "at most 0.3 trucks/h reach the destinations, and the plan needs 1 (a maximum flow" in sol.backend_status
+    with pytest.raises(InfeasibleError, match="a maximum flow from the hub"):
+        NetworkSolver().solve(prob, SolveContext(solver="network"), inner=None)
+    # without the proof the failed certificate is what is reported (and the strategy hands it on)
+    monkeypatch.setattr(nw, "_max_flow_short", lambda L: None)
+    assert solve_network(prob).status == "inaccurate"
+
+
+def test_a_maximum_flow_proves_nothing_where_the_trucks_have_room():
+    import bimodal.strategies.network as nw
+
+    # the short road 1 -> 2 takes 10 trucks/h per km: 1 truck/h at 0.1 km (exactly what node 2
+    # needs), 2 at 0.2 km; neither is a proof, and both problems solve
+    for short_km in (0.1, 0.2):
+        sc, model = _bounded_small([(0, 1), (1, 2)], [0, 0, 1], [1, short_km], 10.0)
+        prob = build_problem(sc, model, gamma=1.0, drones=False)
+        assert nw._max_flow_short(nw._Link(nw._network_of(prob))) is None
+        assert solve_network(prob).status == "optimal"

@@ -1016,7 +1016,12 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
     if best is None or not best[0].ok:
         best, ipm_iters, what = _cold(L, qp, best, tol, verbose)
         how += what
-    return _solution(L, qp, best, ipm_iters, how, setup, time.perf_counter() - t0 - setup, tol)
+    sol = _solution(L, qp, best, ipm_iters, how, setup, time.perf_counter() - t0 - setup, tol)
+    if sol.status != "optimal" and L.has_ue:
+        short = _max_flow_short(L)
+        if short is not None:  # (proved infeasible: no other solver needed)
+            return dataclasses.replace(sol, status="infeasible", z=None, objective=None, backend_status=short)
+    return sol
 
 
 def _hub_cut(L: _Link) -> str | None:
@@ -1031,13 +1036,59 @@ def _hub_cut(L: _Link) -> str | None:
     N = L.N
     out = N.tr < 0
     room = N.unit * float(L.ue[out].sum())
-    need = float(np.sum(N.b))
-    if L.has_w and not L.pinned and N.a.size and np.all(N.a < 0):
-        need += -N.b_ineq  # (the budget row -sum y <= -y_min: at least y_min arrivals)
+    need = _trucks_needed(L)
     if not room < need * (1.0 - 1e-9) - 1e-12:
         return None
     return (f"the fit domain's bounds on the hub's {int(out.sum())} road edges let at most {room:.6g} trucks/h "
             f"leave it, and the plan needs {need:.6g} (the cut around the hub)")
+
+
+def _trucks_needed(L: _Link) -> float:
+    """Trucks/h every feasible point delivers: the rows' demand (``b``) plus, under a budget
+    row that asks for at least ``y_min`` arrivals (``-sum y <= -y_min``), those."""
+    N = L.N
+    need = float(np.sum(N.b))
+    if L.has_w and not L.pinned and N.a.size and np.all(N.a < 0):
+        need += -N.b_ineq
+    return need
+
+
+#: The integer scale of :func:`_max_flow_short`'s capacities: the trucks needed are this many units.
+MAX_FLOW_UNITS = 1e6
+
+
+def _max_flow_short(L: _Link) -> str | None:
+    """Why the edges' upper bounds leave the trucks no room, if a maximum flow proves it.
+
+    The trucks go from the hub along the edges (capacity: their bound) to the rows, each
+    taking at most its demand plus its arrival's cap; if the largest such flow is below
+    :func:`_trucks_needed`, no point is feasible (max-flow min-cut). scipy's
+    ``maximum_flow`` takes integer capacities: rounded up (times :data:`MAX_FLOW_UNITS` per
+    needed truck), the largest flow found is at least the true one, so below the need it is a
+    proof. For the bottlenecks :func:`_hub_cut` does not see (a road further in); run only
+    where the solve was not certified. None where it proves nothing.
+    """
+    N = L.N
+    need = _trucks_needed(L)
+    if not need > 0.0:
+        return None
+    scale = MAX_FLOW_UNITS / need
+    big = np.iinfo(np.int32).max // 4
+    src, sink = N.nr, N.nr + 1
+    take = N.b + np.bincount(N.yrow, weights=N.cap, minlength=N.nr)  # what each row can take in
+    rows = np.flatnonzero(take > 0.0)
+    cap_e = np.where(np.isfinite(L.ue), N.unit * np.where(np.isfinite(L.ue), L.ue, 0.0) * scale, big)
+    cap = np.concatenate([cap_e, take[rows] * scale])
+    cap = np.minimum(np.ceil(cap), big).astype(np.int32)
+    tail = np.concatenate([L.tr, rows])  # (the hub is row nr: the source)
+    head = np.concatenate([N.hr, np.full(rows.size, sink)])
+    keep = (cap > 0) & (tail != head)
+    G = sp.csr_matrix((cap[keep], (tail[keep], head[keep])), shape=(N.nr + 2, N.nr + 2), dtype=np.int32)
+    flow = sp.csgraph.maximum_flow(G, src, sink).flow_value / scale
+    if not flow < need * (1.0 - 1e-6):
+        return None
+    return (f"the fit domain's bounds on the roads let at most {flow:.4g} trucks/h reach the destinations, and the "
+            f"plan needs {need:.6g} (a maximum flow from the hub)")
 
 
 #: A cold one-hub solve starts from the bush flows of :mod:`._warm_flows` (Numba) where that
