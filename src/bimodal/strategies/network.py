@@ -1070,7 +1070,7 @@ def _max_flow_short(L: _Link) -> str | None:
     """
     N = L.N
     need = _trucks_needed(L)
-    if not need > 0.0:
+    if not need > 0.0 or np.any(N.b < 0.0):  # (a row that supplies trucks: no single source, no proof here)
         return None
     scale = MAX_FLOW_UNITS / need
     big = np.iinfo(np.int32).max // 4
