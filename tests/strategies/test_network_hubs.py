@@ -391,3 +391,39 @@ def test_a_face_matrix_that_loses_a_pivot_is_factorised_by_qdldl_with_more_regul
         assert all(b == "qdldl" for b, _ in used) and any(i == 1 for _, i in used), used
     else:
         assert any(b == "superlu" for b, _ in used), used
+
+
+def _two_hub_line(per_km: float):
+    """Hubs at both ends of a line 0 - 1 - 2 - 3 (1 km roads both ways), 5 parcels/h at 1 and 2
+    (m = 1), no drone range; the fit domain allows ``per_km`` trucks/h per km of road."""
+    from conftest import with_domain
+
+    edges = [{"from": a, "to": b, "class": "road", "length_km": 1.0, "nominal_flow_veh_h": 1.0}
+             for a, b in ((0, 1), (1, 0), (1, 2), (2, 1), (2, 3), (3, 2))]
+    doc = {"name": "line", "network": {"kind": "inline", "classes": ["road"],
+                                        "nodes": [{"id": i, "x_km": float(i), "y_km": 0.0} for i in range(4)],
+                                        "edges": edges},
+           "hubs": [{"node": 0}, {"node": 3}], "demand": {"rule": "per-node", "parcels_h": {"1": 5.0, "2": 5.0}},
+           "costs": {"truck_usd_h": 1.0, "drone_usd_h": 0.1, "parcels_per_truck": 1.0, "budget_usd_h": 1e6},
+           "drone": {"speed_km_h": 10.0}, "solve": {"formulation": "link"}}
+    sc = scenario_from_dict(doc, source="line.toml")
+    model = with_domain(unit_model((1.0, 0.1, 0.1)), max_total_flow_veh_h=1e6, max_truck_flow_veh_h=per_km)
+    return build_problem(sc, model, gamma=1.0, drones=False, formulation="link")
+
+
+def test_a_maximum_flow_from_the_hubs_proves_bounds_without_room_infeasible(monkeypatch):
+    import bimodal.strategies.network as nw
+    from bimodal.strategies import SolveContext
+    from bimodal.strategies.network import NetworkSolver
+
+    prob = _two_hub_line(2.0)  # each hub's one road takes 2 trucks/h of the 10 the nodes need
+    assert isinstance(prob.layout, HubLinkLayout) and np.isfinite(prob.qp.ub_full[:prob.layout.edges.size]).all()
+    sol = solve_network(prob)
+    assert sol.status == "infeasible" and sol.z is None
+    assert "at most 4 trucks/h reach the destinations, and the plan needs 10 by truck" in sol.backend_status
+    with pytest.raises(InfeasibleError, match="a maximum flow from the hubs"):
+        NetworkSolver().solve(prob, SolveContext(solver="network"), inner=None)
+    assert solve_network(_two_hub_line(6.0)).status == "optimal"  # 6 a road: room for 5 each side
+    assert nw._hubs_max_flow_short(_two_hub_line(6.0)) is None
+    monkeypatch.setattr(nw, "_hubs_max_flow_short", lambda problem: None)  # without the proof: uncertified
+    assert solve_network(prob).status == "inaccurate"

@@ -1072,23 +1072,74 @@ def _max_flow_short(L: _Link) -> str | None:
     need = _trucks_needed(L)
     if not need > 0.0 or np.any(N.b < 0.0):  # (a row that supplies trucks: no single source, no proof here)
         return None
-    scale = MAX_FLOW_UNITS / need
-    big = np.iinfo(np.int32).max // 4
     src, sink = N.nr, N.nr + 1
     take = N.b + np.bincount(N.yrow, weights=N.cap, minlength=N.nr)  # what each row can take in
     rows = np.flatnonzero(take > 0.0)
-    cap_e = np.where(np.isfinite(L.ue), N.unit * np.where(np.isfinite(L.ue), L.ue, 0.0) * scale, big)
-    cap = np.concatenate([cap_e, take[rows] * scale])
-    cap = np.minimum(np.ceil(cap), big).astype(np.int32)
+    cap = np.concatenate([N.unit * L.ue, take[rows]])
     tail = np.concatenate([L.tr, rows])  # (the hub is row nr: the source)
     head = np.concatenate([N.hr, np.full(rows.size, sink)])
-    keep = (cap > 0) & (tail != head)
-    G = sp.csr_matrix((cap[keep], (tail[keep], head[keep])), shape=(N.nr + 2, N.nr + 2), dtype=np.int32)
-    flow = sp.csgraph.maximum_flow(G, src, sink).flow_value / scale
+    flow = _max_flow(N.nr + 2, tail, head, cap, src, sink, need)
     if not flow < need * (1.0 - 1e-6):
         return None
     return (f"the fit domain's bounds on the roads let at most {flow:.4g} trucks/h reach the destinations, and the "
             f"plan needs {need:.6g} (a maximum flow from the hub)")
+
+
+def _max_flow(n: int, tail: np.ndarray, head: np.ndarray, cap: np.ndarray, source: int, sink: int,
+              need: float) -> float:
+    """An upper bound on the largest flow from ``source`` to ``sink`` (capacities ``cap``, inf for
+    none): scipy's ``maximum_flow`` on the capacities in units of ``need`` / :data:`MAX_FLOW_UNITS`,
+    rounded up (so that the flow it finds is at least the true one)."""
+    scale = MAX_FLOW_UNITS / need
+    big = np.iinfo(np.int32).max // 4
+    fin = np.isfinite(cap)
+    c = np.where(fin, np.where(fin, cap, 0.0) * scale, big)
+    c = np.minimum(np.ceil(c), big).astype(np.int32)
+    keep = (c > 0) & (tail != head)
+    G = sp.csr_matrix((c[keep], (tail[keep], head[keep])), shape=(n, n), dtype=np.int32)
+    return sp.csgraph.maximum_flow(G, source, sink).flow_value / scale
+
+
+def _hubs_max_flow_short(problem: DeliveryProblem) -> str | None:
+    """:func:`_max_flow_short` for several hubs: why the edges' bounds and the hubs' truck fleets
+    leave no room, if a maximum flow proves it.
+
+    A super-source feeds every hub (capacity: its truck fleet), the trucks go along the edges
+    (their bounds) to the destinations (each at most its parcels / m); they must carry what no
+    drone may: a destination's whole demand without a drone edge (or without drones), else the
+    share ``1 - pi_v`` its payload limit leaves (the budget's minimum is not counted, so this
+    proves less than it could). None where it proves nothing.
+    """
+    lay = problem.layout
+    sc = problem.scenario
+    net, ops = sc.network, sc.ops
+    ne = lay.edges.size
+    cap_v = sc.demand_parcels_h / sc.parcels_per_truck
+    # the nodes trucks reach (heads of the edges with a variable; without drones the layout has
+    # no arrival variables, the rows take the demand) that have parcels, hubs aside
+    reach = np.zeros(net.n_nodes, dtype=bool)
+    reach[net.head[lay.edges]] = True
+    reach[ops.hubs.node] = False
+    dest = np.flatnonzero(reach & (cap_v > 0.0))
+    served = np.zeros(net.n_nodes, dtype=bool)
+    if problem.drones:
+        served[ops.drone_edges.node[lay.drone_edge_ids]] = True
+    forced = np.where(served[dest], (1.0 - ops.payload_share[dest]) * cap_v[dest], cap_v[dest])
+    need = float(forced.sum())
+    if not need > 0.0:
+        return None
+    n = net.n_nodes
+    src, sink = n, n + 1
+    hubs = np.asarray(lay.hubs_with_t)
+    tail = np.concatenate([np.full(hubs.size, src), net.tail[lay.edges], dest])
+    head = np.concatenate([ops.hubs.node[hubs], net.head[lay.edges], np.full(dest.size, sink)])
+    cap = np.concatenate([ops.hubs.truck_fleet_trucks_h[hubs], problem.qp.ub_full[:ne] * lay.x_unit_veh_h,
+                          cap_v[dest]])
+    flow = _max_flow(n + 2, tail, head, cap, src, sink, need)
+    if not flow < need * (1.0 - 1e-6):
+        return None
+    return (f"the fit domain's bounds on the roads and the hubs' truck fleets let at most {flow:.4g} trucks/h reach "
+            f"the destinations, and the plan needs {need:.6g} by truck (a maximum flow from the hubs)")
 
 
 #: A cold one-hub solve starts from the bush flows of :mod:`._warm_flows` (Numba) where that
@@ -1605,6 +1656,13 @@ def _solve_hubs(problem: DeliveryProblem, tol: float, verbose: bool) -> QPSoluti
         cert = certificate(qp, H.to_z(x), dual_eq, dual_ineq, tol=tol)
         cert = dataclasses.replace(cert, ok=cert.ok and ok)
     solve_s = time.perf_counter() - t0 - setup
+    if not cert.ok and isinstance(lay, HubLinkLayout):
+        short = _hubs_max_flow_short(problem)
+        if short is not None:  # (proved infeasible: no other solver needed)
+            return QPSolution(solver=NETWORK_SOLVER, status="infeasible", z=None, objective=None,
+                              primal_residual=float("inf"), dual_residual=None, duality_gap=None,
+                              iterations=ipm_iters + steps, setup_seconds=setup, solve_seconds=solve_s,
+                              backend_status=short)
     return QPSolution(solver=NETWORK_SOLVER, status="optimal" if cert.ok else "inaccurate",
                       z=H.to_z(x), objective=cert.objective,
                       primal_residual=cert.primal_residual, dual_residual=cert.dual_residual,
