@@ -253,8 +253,7 @@ def csv_columns_text(columns: Mapping[str, Sequence[Any]], *, lineterminator: st
         raise InputError("columns: of different lengths ("
                          + ", ".join(f"{k}: {n}" for k, n in lengths.items()) + "); expected one length",
                          parameter="columns")
-    if not columns or not next(iter(lengths.values())):
-        return ""
+    # (no columns or no rows: csv_cells_text's empty string)
     return csv_cells_text({name: csv_cells(v, lineterminator=lineterminator) for name, v in columns.items()},
                           lineterminator=lineterminator)
 

@@ -400,16 +400,6 @@ def trips_to_nodes(trips, node: str | os.PathLike[str] | None):
     return TripTable(o, d, trips.trips, source=trips.source)
 
 
-def _csv(rows: list[dict[str, Any]]) -> str:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: (int(v) if isinstance(v, (bool, np.bool_)) else repr(v) if isinstance(v, float) else v)
-                    for k, v in r.items()})
-    return buf.getvalue()
-
-
 def _gmns_values(values: Any) -> Any:
     """A result column as GMNS writes it: booleans as 0 and 1."""
     return values.astype(np.int64) if isinstance(values, np.ndarray) and values.dtype == bool else values
@@ -451,11 +441,12 @@ def write_gmns(plan, out_dir: str | os.PathLike[str], *, folder: str | None = No
     out_nodes.update({k: _gmns_values(nodes[k]) for k in NODE_RESULT_FIELDS})
     epsg = getattr(sc, "coord_epsg", None)
     crs = f"EPSG:{int(epsg)}" if epsg is not None else "EPSG:4326" if sc.coord_system == "lonlat" else ""
-    config = [{"dataset_name": sc.name, "short_length": "m", "long_length": "km", "crs": crs,
-               "currency": "USD"}]
+    config = {"dataset_name": [sc.name], "short_length": ["m"], "long_length": ["km"], "crs": [crs],
+              "currency": ["USD"]}
     target = Path(out_dir) / folder
     with atomic_directory(target, parameter="out_dir") as tmp:
         (tmp / "node.csv").write_text(csv_columns_text(out_nodes, lineterminator="\n"), encoding="utf-8")
         (tmp / "link.csv").write_text(csv_columns_text(links, lineterminator="\n"), encoding="utf-8")
-        (tmp / "config.csv").write_text(_csv(config), encoding="utf-8")  # so GMNS tools know the units and CRS
+        # so GMNS tools know the units and CRS
+        (tmp / "config.csv").write_text(csv_columns_text(config, lineterminator="\n"), encoding="utf-8")
     return target
