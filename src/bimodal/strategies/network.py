@@ -597,7 +597,16 @@ def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: 
     off = np.zeros(nr + 1)  # known part of each node's price
     off[fy] = -N.qy[free] - (0.0 if merged else s * w)
     y_fixed = np.where(state == 2, N.cap, 0.0)
-    anchor, lab = _floating(L, sat, det, comp[:nr + 1], y_fixed)
+    # what each row must pass on whatever the prices: b, the arrivals at cap, and the saturated
+    # edges' flows (out - in); the right-hand side's known part, and the floating components' balance
+    passed = np.zeros(nr + 1)
+    passed[:nr] = N.b + np.bincount(N.yrow, weights=y_fixed, minlength=nr)
+    if sat is not None and sat.any():
+        es = np.flatnonzero(sat)
+        fixed = N.unit * L.ue[es]
+        passed += np.bincount(L.tr[es], weights=fixed, minlength=nr + 1) - np.bincount(N.hr[es], weights=fixed,
+                                                                                      minlength=nr + 1)
+    anchor, lab = _floating(L, sat, det, comp[:nr + 1], passed)
     tied_rows = det
     if anchor.size:  # each floating component's prices relative to one of its nodes, shifted below
         det = det | (lab >= 0)
@@ -614,14 +623,8 @@ def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: 
         idx[fy] = nu
     g = N.unit ** 2 / N.p[e]
     kappa = N.unit * N.qe[e] / N.p[e] - g * (off[h] - off[t])  # flow = (g (x_h - x_t) - kappa) / unit
-    rhs_node = np.zeros(nr + 1)
-    rhs_node[:nr] = N.b + np.bincount(N.yrow, weights=y_fixed, minlength=nr)
-    rhs_node += np.bincount(h, weights=kappa, minlength=nr + 1) - np.bincount(t, weights=kappa, minlength=nr + 1)
-    if sat is not None and sat.any():  # saturated edges: their flows move to the right-hand side
-        es = np.flatnonzero(sat)
-        fixed = N.unit * L.ue[es]
-        rhs_node += np.bincount(L.tr[es], weights=fixed, minlength=nr + 1) - np.bincount(N.hr[es], weights=fixed,
-                                                                                        minlength=nr + 1)
+    rhs_node = passed + np.bincount(h, weights=kappa, minlength=nr + 1) - np.bincount(t, weights=kappa,
+                                                                                       minlength=nr + 1)
     it_, ih = idx[t], idx[h]
     both = (it_ >= 0) & (ih >= 0) & (it_ != ih)
     diag = np.zeros(n)
@@ -667,17 +670,17 @@ def _face_solve(L: _Link, act: np.ndarray, state: np.ndarray, binding: bool, w: 
 
 
 def _floating(L: _Link, sat: np.ndarray | None, det: np.ndarray, comp: np.ndarray,
-              y_fixed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+              passed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The components of a face that saturated edges feed but no active edge ties to the hub.
 
     Their flows are fixed (what the saturated edges bring must leave by their active edges and
     arrivals), their prices only up to a constant: each gets an anchor node, whose price is
     given, and :func:`_shift_floating` then moves the constant into the range the component's
-    other edges and arrivals allow. Only components whose fixed flows balance (saturated edges
-    in and out, arrivals at cap, the rows' b): in one that does not, the face is wrong, and its
-    nodes stay undetermined as without bounds (an anchor would take the imbalance and the
-    shift would hide it from the next step). Returns (the anchors, each row's component index
-    or -1).
+    other edges and arrivals allow. Only components whose fixed flows balance (``passed``, per
+    row and the hub: the rows' b, arrivals at cap, saturated edges out and in): in one that
+    does not, the face is wrong, and its nodes stay undetermined as without bounds (an anchor
+    would take the imbalance and the shift would hide it from the next step). Returns (the
+    anchors, each row's component index or -1).
     """
     lab = np.full(det.size, -1, dtype=np.int64)
     if sat is None or not sat.any():
@@ -690,16 +693,9 @@ def _floating(L: _Link, sat: np.ndarray | None, det: np.ndarray, comp: np.ndarra
     labels, first = np.unique(comp[ends], return_index=True)
     pos = np.searchsorted(labels, comp)
     inside = (pos < labels.size) & (labels[np.minimum(pos, labels.size - 1)] == comp) & ~det
-    N = L.N
-    nr = N.nr
-    fixed = N.unit * L.ue[es]
-    net = np.zeros(nr + 1)  # what each row must pass on: b + arrivals at cap + out - in on saturated edges
-    net[:nr] = N.b + np.bincount(N.yrow, weights=y_fixed, minlength=nr)
-    net += np.bincount(L.tr[es], weights=fixed, minlength=nr + 1) - np.bincount(N.hr[es], weights=fixed,
-                                                                               minlength=nr + 1)
     k = labels.size
-    bal = np.bincount(pos[inside], weights=net[inside], minlength=k)
-    size = np.bincount(pos[inside], weights=np.abs(net[inside]), minlength=k)
+    bal = np.bincount(pos[inside], weights=passed[inside], minlength=k)
+    size = np.bincount(pos[inside], weights=np.abs(passed[inside]), minlength=k)
     ok = np.abs(bal) <= 1e-9 * (1.0 + size)
     keep = inside & ok[np.minimum(pos, k - 1)]
     new = np.cumsum(ok) - 1  # the balanced components, renumbered
@@ -992,10 +988,7 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
     if L.has_ue:
         short = _hub_cut(L)
         if short is not None:  # (no solve: the cut around the hub proves it)
-            return QPSolution(solver=NETWORK_SOLVER, status="infeasible", z=None, objective=None,
-                              primal_residual=float("inf"), dual_residual=None, duality_gap=None, iterations=0,
-                              setup_seconds=setup, solve_seconds=time.perf_counter() - t0 - setup,
-                              backend_status=short)
+            return _infeasible(short, 0, setup, time.perf_counter() - t0 - setup)
     best = None
     how = [f"edge bounds on {int(np.isfinite(L.ue).sum())} edges"] if L.has_ue else []
     if edge_hint is not None and np.asarray(edge_hint).dtype != bool and L.n:
@@ -1020,8 +1013,15 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
     if sol.status != "optimal" and L.has_ue:
         short = _max_flow_short(L)
         if short is not None:  # (proved infeasible: no other solver needed)
-            return dataclasses.replace(sol, status="infeasible", z=None, objective=None, backend_status=short)
+            return _infeasible(short, sol.iterations, sol.setup_seconds, sol.solve_seconds)
     return sol
+
+
+def _infeasible(why: str, iterations: int, setup_s: float, solve_s: float) -> QPSolution:
+    """The network solver's answer for a problem it proved infeasible (``why``: the proof)."""
+    return QPSolution(solver=NETWORK_SOLVER, status="infeasible", z=None, objective=None,
+                      primal_residual=float("inf"), dual_residual=None, duality_gap=None, iterations=iterations,
+                      setup_seconds=setup_s, solve_seconds=solve_s, backend_status=why)
 
 
 def _hub_cut(L: _Link) -> str | None:
@@ -1659,10 +1659,7 @@ def _solve_hubs(problem: DeliveryProblem, tol: float, verbose: bool) -> QPSoluti
     if not cert.ok and isinstance(lay, HubLinkLayout):
         short = _hubs_max_flow_short(problem)
         if short is not None:  # (proved infeasible: no other solver needed)
-            return QPSolution(solver=NETWORK_SOLVER, status="infeasible", z=None, objective=None,
-                              primal_residual=float("inf"), dual_residual=None, duality_gap=None,
-                              iterations=ipm_iters + steps, setup_seconds=setup, solve_seconds=solve_s,
-                              backend_status=short)
+            return _infeasible(short, ipm_iters + steps, setup, solve_s)
     return QPSolution(solver=NETWORK_SOLVER, status="optimal" if cert.ok else "inaccurate",
                       z=H.to_z(x), objective=cert.objective,
                       primal_residual=cert.primal_residual, dual_residual=cert.dual_residual,
