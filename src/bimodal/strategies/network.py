@@ -1622,8 +1622,9 @@ def _hub_violation(H: _HubLink, x: np.ndarray) -> float:
 
 
 def _solve_hubs(problem: DeliveryProblem, tol: float, verbose: bool) -> QPSolution:
-    """Solve a several-hub link QP (gamma > 0), or a one-hub one with edge upper bounds: the
-    interior point and the exact polish of :class:`_HubLink`."""
+    """Solve a several-hub link QP (gamma > 0) by the interior point and the exact polish of
+    :class:`_HubLink` (a one-hub one too, which ``benchmarks/bench_fit_domain_network.py``
+    times as the peer of the one-hub operator)."""
     t0 = time.perf_counter()
     qp = problem.qp
     lay = problem.layout
@@ -1673,8 +1674,7 @@ def _solve_hubs(problem: DeliveryProblem, tol: float, verbose: bool) -> QPSoluti
 
 
 def _handles_hubs(problem: DeliveryProblem) -> bool:
-    """A several-hub (or edge-bounded one-hub) link QP at gamma > 0 in the form :class:`_HubLink`
-    takes: P diagonal and positive on the edges, every lower bound 0, the edges' upper bounds
+    """A several-hub link QP at gamma > 0 in the form :class:`_HubLink` takes: P diagonal and positive on the edges, every lower bound 0, the edges' upper bounds
     (the fit domain's) > 0 (the interior point starts strictly inside them)."""
     qp, ne = problem.qp, problem.layout.edges.size
     if problem.gamma <= 0.0 or qp.has_cones or np.any(qp.lb_full != 0.0) or np.any(qp.ub_full[:ne] <= 0.0):
