@@ -24,8 +24,8 @@ point, then the polish), once per variant, alternating, medians of ``--repeats``
 * ``warm-start``     the current solver with the bush warm start (``warm_start=True``:
                      the polish from the face of :mod:`bimodal.strategies._warm_flows`' flows
                      first, the interior point only if that is not certified). The other
-                     variants are solved with ``warm_start=False``, so that Numba, once loaded
-                     by this one, does not switch it on for them.
+                     variants are solved with ``warm_start=False`` (the cold solve as it was
+                     before it; by default a cold solve now starts from it).
 
 Per case: process CPU seconds (``time.process_time``), interior-point iterations and
 polish steps (from ``backend_status``; for ``warm-start`` also its Algorithm B passes), whether the certificate passed, and the objective's

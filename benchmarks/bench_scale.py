@@ -18,16 +18,14 @@ a minimum truck share), built once per process (``build_problem``, timed), then 
   sweeps' table after the main one), each plan's truck paths decomposed (``plan``'s default);
 * ``network-curve``, ``clarabel-curve``: the same sweep with the paths left undecomposed
   (``decompose="lazy"``, never asked): what the explorer's trade-off curve computes;
-* ``network-loaded``: the network solver in a process where its Numba warm start is loaded
-  (one untimed solve with ``warm_start=True`` first, its seconds printed after the table):
-  below ``WARM_MIN_EDGES`` edges a new process does not load Numba for it (the load costs
-  more than one solve saves), a process that planned before has it.
 
 Each (problem, solver) runs in its own subprocess, so that its peak memory is that
 process's peak resident set size (``ru_maxrss``; about 100 MB of it is Python, numpy and
 scipy). Per case: build and solve seconds (median over ``--repeats``), peak memory, the
 certificate of :func:`~bimodal.strategies.network.certificate` recomputed on the solution
-(relative primal, dual, gap), and the objective gap of the network solver to Clarabel.
+(relative primal, dual, gap), and the objective gap of the network solver to Clarabel;
+after the table, each case's first build + solve (the new process's first, with whatever it
+loads on first use) beside its median.
 
 The grid (``grid_scenario``): an R x C lattice of two-way streets, 0.2 km blocks with a
 +-20 % seeded jitter, every 8th row and column a ``three-lane`` arterial (the rest
@@ -301,11 +299,6 @@ def run_case(problem_name: str, solver: str, gamma: float, repeats: int) -> dict
     model = latency_model()
     builds, solves, cpus = [], [], []
     sol = prob = None
-    load_s = None
-    if solver == "network-loaded":  # Numba's warm start loaded first, as in a process that planned before
-        t0 = time.perf_counter()
-        solve_network(build_problem(sc, model, gamma=gamma, drones=True, formulation="link"), warm_start=True)
-        load_s = time.perf_counter() - t0
     for _ in range(repeats):
         t0 = time.perf_counter()
         prob = build_problem(sc, model, gamma=gamma, drones=True, formulation="link")
@@ -325,7 +318,8 @@ def run_case(problem_name: str, solver: str, gamma: float, repeats: int) -> dict
         "status": sol.status, "iterations": sol.iterations, "objective": sol.objective,
         "cert_rel": list(cert.relative), "cert_ok": bool(cert.ok),
         "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        **({} if load_s is None else {"first_solve_s": load_s, "how": sol.backend_status.split("; ", 1)[-1]}),
+        "first_s": builds[0] + solves[0],
+        "how": sol.backend_status.split("; ", 1)[-1] if solver == "network" else sol.backend_status,
     }
 
 
@@ -672,10 +666,12 @@ def main() -> None:
               f"{r['iterations'] or 0:>6} {r['peak_mb']:8.0f} {cert:>34} {gap:>9} {ratio:>11} {cratio:>9}")
     print("\nsolve ratio: network solve seconds / Clarabel solve seconds in this run (< 1: network faster); "
           "cpu: the same in process CPU seconds (a fairer ratio on a machine shared with other jobs)")
-    for r in rows:
-        if "first_solve_s" in r:
-            print(f"\n{r['problem']} {r['solver']}: the first solve, loading Numba's warm start, {r['first_solve_s']:.3f} s; "
-                  f"then build + solve {r['build_s'] + r['solve_s']:.3f} s ({r['how']})")
+    firsts = [r for r in rows if "error" not in r and "first_s" in r]
+    if firsts:  # (a new process's first solve: the Chicago target is build + solve <= 0.1 s)
+        print("\nbuild + solve s: the process's first (a new process) and the median of the repeats")
+        for r in firsts:
+            print(f"  {r['problem']:17} {r['solver']:14} first {r['first_s']:7.3f}  median "
+                  f"{r['build_s'] + r['solve_s']:7.3f}  ({r['how']})")
     sweeps = [r for r in rows if "error" not in r and "wall_s_sweep" in r]
     if sweeps:  # the sweep target is the whole run_grid, plans verified and made
         print(f"\n11-gamma sweeps, run_grid wall s (median of {a.repeats}); target <= 0.5 s on Chicago regional")

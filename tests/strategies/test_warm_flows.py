@@ -9,6 +9,7 @@ their face is certified or the interior point runs after it (a useless warm star
 
 from __future__ import annotations
 
+import subprocess
 import sys
 
 import numpy as np
@@ -161,19 +162,7 @@ def test_the_same_optimum_with_and_without_the_warm_start(monkeypatch):
 
 
 def test_the_warm_start_is_tried_only_where_it_pays(monkeypatch):
-    # Numba not loaded (a new process): only from WARM_MIN_EDGES edges (below, its load costs
-    # more than the warm start saves)
-    monkeypatch.delitem(sys.modules, "numba", raising=False)
-    monkeypatch.delitem(sys.modules, nw._WARM_MODULE, raising=False)
-    monkeypatch.setattr(nw, "_cold_solves", 0)
-    assert not nw._warm_start_pays(10) and not nw._warm_start_pays(nw.WARM_MIN_EDGES - 1)
-    assert nw._warm_start_pays(nw.WARM_MIN_EDGES)
-    # ... unless the process has solved large problems cold before: it plans again and again
-    monkeypatch.setattr(nw, "_cold_solves", nw.WARM_AFTER_COLD_SOLVES)
-    assert nw._warm_start_pays(nw.AUTO_MIN_EDGES) and not nw._warm_start_pays(nw.AUTO_MIN_EDGES - 1)
-    monkeypatch.undo()
-    # loaded: up to WARM_MAX_EDGES
-    assert nw._WARM_MODULE in sys.modules
+    # up to WARM_MAX_EDGES, at any size below (its kernels are compiled: no load to earn back)
     assert nw._warm_start_pays(10) and nw._warm_start_pays(nw.WARM_MAX_EDGES)
     assert not nw._warm_start_pays(nw.WARM_MAX_EDGES + 1)
     prob = build_problem(load_scenario("sioux-falls"), _paper_model(), gamma=0.5, formulation="link")
@@ -182,7 +171,7 @@ def test_the_warm_start_is_tried_only_where_it_pays(monkeypatch):
     monkeypatch.setattr(nw, "WARM_MAX_EDGES", 0)
     assert "warm start" not in solve_network(prob).backend_status
     assert "warm start" in solve_network(prob, warm_start=True).backend_status
-    # without Numba: the plain cold solve, asked for or not
+    # without the compiled kernels (not built at install): the plain cold solve, asked for or not
     monkeypatch.setattr(nw, "_warm_kernel", lambda: None)
     assert not nw._warm_start_pays(10)
     for ws in (None, True):
@@ -215,17 +204,32 @@ def test_a_budget_that_binds_is_met_by_the_warm_flows():
     assert seen >= 10 and warm >= 0.9 * seen
 
 
-def test_a_process_that_keeps_solving_large_problems_cold_starts_warm(monkeypatch, networks_dir):
-    """Below WARM_MIN_EDGES a new process solves cold (Numba's load would cost more than one
-    solve saves); after WARM_AFTER_COLD_SOLVES such solves it loads the warm start."""
-    prob = build_problem(load_scenario("chicago-regional", data_dir=networks_dir), _paper_model(), gamma=0.5,
-                         drones=True, formulation="link")
-    assert nw.AUTO_MIN_EDGES <= prob.layout.edges.size < nw.WARM_MIN_EDGES
-    assert nw._warm_kernel() is not None  # loaded once, for real (not imported again below)
-    monkeypatch.delitem(sys.modules, "numba", raising=False)  # as in a new process
-    monkeypatch.delitem(sys.modules, nw._WARM_MODULE, raising=False)
-    monkeypatch.setattr(nw, "_cold_solves", 0)
-    how = [solve_network(prob).backend_status for _ in range(nw.WARM_AFTER_COLD_SOLVES)]
-    assert all("warm start" not in h for h in how) and nw._cold_solves == nw.WARM_AFTER_COLD_SOLVES
-    warm = solve_network(prob)
-    assert "warm start" in warm.backend_status and warm.status == "optimal"
+def test_a_new_process_starts_its_first_solve_warm_without_a_jit(networks_dir):
+    """The kernels are compiled at install: a new process's first cold solve of Chicago
+    regional starts from the bush flows, and loads no JIT (Numba) for it."""
+    code = (
+        "import sys\n"
+        "from bimodal.latency import default_latency_model\n"
+        "from bimodal.problem import build_problem\n"
+        "from bimodal.scenario import load_scenario\n"
+        "from bimodal.strategies.network import solve_network\n"
+        "m = default_latency_model().with_fit_domain('extrapolate')\n"
+        f"sc = load_scenario('chicago-regional', data_dir={str(networks_dir)!r})\n"
+        "sol = solve_network(build_problem(sc, m, gamma=0.5, drones=True, formulation='link'))\n"
+        "print(sol.status, '|', sol.backend_status, '|', 'numba' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    status, how, numba_loaded = (part.strip() for part in out.strip().splitlines()[-1].split("|"))
+    assert status == "optimal" and "warm start" in how and "interior point" not in how
+    assert numba_loaded == "False"
+
+
+def test_the_compiled_kernels_are_built():
+    """``pip install`` builds :mod:`bimodal.strategies._bush` (setup.py; optional there, so that
+    a machine without a C compiler still installs): here, where the suite runs, it must be."""
+    import importlib.machinery
+
+    import bimodal.strategies._bush as bush
+
+    assert bush.__file__.endswith(tuple(importlib.machinery.EXTENSION_SUFFIXES))
+    assert nw._warm_kernel() is not None

@@ -1,4 +1,4 @@
-"""Approximate optimal flows of the one-hub link QP by bush equilibration (Numba): the network
+"""Approximate optimal flows of the one-hub link QP by bush equilibration (compiled): the network
 solver's warm start for a cold solve (private to :mod:`bimodal.strategies.network`).
 
 The link QP, read as :class:`~bimodal.strategies.network._Net` reads it, is a single-origin
@@ -22,18 +22,23 @@ flow, which arrivals are at 0, at cap or between) and polishes that exactly, fal
 its interior point if the polish is not certified. Edges outside the last bush carry no
 flow; the polish adds them where the optimum uses them.
 
-Importing this module imports Numba; each kernel is compiled on its first call and cached
-on disk (``cache=True``).
+The passes' kernels are compiled at install (:mod:`._bush`, Cython): where that module was
+not built (no C compiler), importing this one fails, and the network solver solves cold.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
+
+# the compiled kernels (Cython, built at install; without them this module does not import)
+from ._bush import equilibrate as _equilibrate
+from ._bush import labels as _labels
+from ._bush import load_cheapest as _load_cheapest
+from ._bush import meet_budget as _meet_budget
 
 __all__ = ["WarmFlows", "warm_flows", "BUSH_PASSES", "BUSH_EDGES_PER_PASS", "BUSH_ROUNDS", "BUDGET_STEPS",
            "FLOW_EPS"]
@@ -78,171 +83,6 @@ class WarmFlows:
     pi: np.ndarray
     w: float
     passes: int
-
-
-# --------------------------------------------------------------------------------------
-# the kernels
-# --------------------------------------------------------------------------------------
-
-
-@numba.njit(cache=True)
-def _labels(order, in_ptr, in_edge, tail, cost, f, lo, hi, pmin, pmax, feps):
-    """Cheapest (``lo``, over every bush edge) and dearest (``hi``, over edges with a flow above
-    ``feps``) route costs to every node in topological ``order`` (``order[0]`` the hub), and their
-    last edges."""
-    root = order[0]
-    lo[root] = 0.0
-    hi[root] = 0.0
-    pmin[root] = -1
-    pmax[root] = -1
-    for k in range(1, order.size):
-        j = order[k]
-        lj = np.inf
-        hj = -np.inf
-        em = -1
-        eh = -1
-        for q in range(in_ptr[j], in_ptr[j + 1]):
-            e = in_edge[q]
-            i = tail[e]
-            v = lo[i] + cost[e]
-            if v < lj:
-                lj = v
-                em = e
-            if f[e] > feps:
-                v = hi[i] + cost[e]
-                if v > hj:
-                    hj = v
-                    eh = e
-        lo[j] = lj
-        pmin[j] = em
-        if eh < 0:
-            hi[j] = lj
-            pmax[j] = em
-        else:
-            hi[j] = hj
-            pmax[j] = eh
-
-
-@numba.njit(cache=True)
-def _load_cheapest(order, tail, pmin, demand, f):
-    """All demand on the cheapest routes (``pmin``'s tree): ``f`` set in place."""
-    acc = demand.copy()
-    f[:] = 0.0
-    for k in range(order.size - 1, 0, -1):
-        j = order[k]
-        e = pmin[j]
-        if e < 0 or acc[j] == 0.0:
-            continue
-        f[e] += acc[j]
-        acc[tail[e]] += acc[j]
-
-
-@numba.njit(cache=True)
-def _shift(order, pos, tail, a, c, cost, f, pmin, pmax, tol, feps):
-    """One Newton flow shift per node, from the last in ``order`` to the first: from the dearest
-    used route's segment to the cheapest's, from where they part. Returns the largest cost
-    difference met (the pass's gap). A flow left below ``feps`` (round-off) is set to 0."""
-    gap = 0.0
-    for k in range(order.size - 1, 0, -1):
-        j = order[k]
-        if pmax[j] == pmin[j] or pmax[j] < 0:
-            continue
-        # walk both routes back to where they part (the walker further on in the order moves)
-        u = tail[pmax[j]]
-        v = tail[pmin[j]]
-        c_hi = cost[pmax[j]]
-        d_hi = a[pmax[j]]
-        f_hi = f[pmax[j]]
-        c_lo = cost[pmin[j]]
-        d_lo = a[pmin[j]]
-        while u != v:
-            if pos[u] > pos[v]:
-                e = pmax[u]
-                c_hi += cost[e]
-                d_hi += a[e]
-                if f[e] < f_hi:
-                    f_hi = f[e]
-                u = tail[e]
-            else:
-                e = pmin[v]
-                c_lo += cost[e]
-                d_lo += a[e]
-                v = tail[e]
-        diff = c_hi - c_lo
-        if diff > gap:
-            gap = diff
-        if diff <= tol or f_hi <= feps:
-            continue
-        den = d_hi + d_lo
-        dx = f_hi if den <= 0.0 else min(f_hi, diff / den)
-        i = j
-        while i != u:
-            e = pmax[i]
-            f[e] = f[e] - dx if f[e] - dx > feps else 0.0
-            cost[e] = a[e] * f[e] + c[e]
-            i = tail[e]
-        i = j
-        while i != u:
-            e = pmin[i]
-            f[e] += dx
-            cost[e] = a[e] * f[e] + c[e]
-            i = tail[e]
-    return gap
-
-
-@numba.njit(cache=True)
-def _equilibrate(order, pos, in_ptr, in_edge, tail, a, c, f, lo, hi, pmin, pmax, passes, tol, stop, feps):
-    """Algorithm B passes on ``f`` (in place), at most ``passes``, until the largest cost
-    difference between a node's dearest used route and its cheapest is at most ``stop``; the
-    labels of the result. Returns the passes done."""
-    cost = a * f + c
-    k = 0
-    while k < passes:
-        _labels(order, in_ptr, in_edge, tail, cost, f, lo, hi, pmin, pmax, feps)
-        gap = _shift(order, pos, tail, a, c, cost, f, pmin, pmax, tol, feps)
-        k += 1
-        if gap <= stop:
-            break
-    _labels(order, in_ptr, in_edge, tail, cost, f, lo, hi, pmin, pmax, feps)
-    return k
-
-
-@numba.njit(cache=True)
-def _meet_budget(order, tail, pmin, pmax, f, arrival, drone, cap, rank, change, feps):
-    """Arrivals changed by ``change`` trucks/h in all (the budget's residual), one destination
-    after another in ``rank`` (nearest its threshold first), each as far as its cap, its route's
-    flows and its drone flow allow: along its cheapest route where trucks are added, its
-    dearest used one where they are taken off. Returns what is left of ``change``."""
-    root = order[0]
-    for q in range(rank.size):
-        if abs(change) <= feps:
-            break
-        k = rank[q]
-        if change > 0.0:
-            dx = min(change, cap[k] - f[arrival[k]], f[drone[k]])
-            pred = pmin
-        else:
-            dx = -min(-change, f[arrival[k]])
-            pred = pmax
-            i = tail[arrival[k]]
-            while i != root and dx < 0.0:  # the route's flows bound what can be taken off
-                e = pred[i]
-                if e < 0:
-                    dx = 0.0
-                    break
-                dx = max(dx, -f[e])
-                i = tail[e]
-        if dx == 0.0:
-            continue
-        f[arrival[k]] += dx
-        f[drone[k]] -= dx
-        i = tail[arrival[k]]
-        while i != root:
-            e = pred[i]
-            f[e] += dx
-            i = tail[e]
-        change -= dx
-    return change
 
 
 # --------------------------------------------------------------------------------------
@@ -358,8 +198,9 @@ def warm_flows(N, passes: int | None = None, budget_steps: int = BUDGET_STEPS,
     ne, ny, nr = N.ne, N.yrow.size, N.nr
     n_nodes = B.demand.size
     f = np.zeros(B.a.size)
-    lo, hi = np.empty(n_nodes), np.empty(n_nodes)
-    pmin, pmax = np.empty(n_nodes, dtype=np.int64), np.empty(n_nodes, dtype=np.int64)
+    # (nodes the bush does not reach keep these: no cost, no route)
+    lo, hi = np.full(n_nodes, np.inf), np.full(n_nodes, -np.inf)
+    pmin, pmax = np.full(n_nodes, -1, dtype=np.int64), np.full(n_nodes, -1, dtype=np.int64)
     has_w = N.a is not None and not getattr(N, "pinned", False) and ny > 0
     s = float(N.a[0]) if has_w else 1.0
     scale = 1.0 + float(np.abs(B.c).max(initial=0.0))
@@ -428,7 +269,7 @@ def warm_flows(N, passes: int | None = None, budget_steps: int = BUDGET_STEPS,
         # the arrivals between 0 and cap that fix w
         r = np.abs(lo[N.yrow] + np.asarray(N.qy) + s * w)
         _meet_budget(B.order, B.tail, pmin, pmax, f, B.arrival, B.arrival + ny,
-                     np.asarray(N.cap, dtype=float), np.argsort(r), -s * g, feps)
+                     np.ascontiguousarray(N.cap, dtype=float), np.argsort(r), -s * g, feps)
     z = f[:ne] / float(N.unit)
     y = np.clip(f[B.arrival], 0.0, np.asarray(N.cap)) if ny else np.zeros(0)
     pi = np.where(np.isfinite(lo[:nr]), lo[:nr], 0.0)

@@ -28,9 +28,8 @@ solves it without a general QP solver (``docs/network_solver.md`` says why this 
 * **Sweeps.** Given a neighbouring solution's edge flows (``edge_hint``), the polish starts
   from their face, and the interior point runs only if that is not certified.
 * **Warm start** (:func:`_polish_from_warm_flows`). A cold solve may start the same way from
-  the face of approximate flows by bush equilibration (:mod:`._warm_flows`, Numba), where
-  that pays (:data:`WARM_MAX_EDGES`: up to 250,000 edges, below 150,000 only where Numba is
-  loaded already).
+  the face of approximate flows by bush equilibration (:mod:`._warm_flows`, compiled at
+  install), up to :data:`WARM_MAX_EDGES` (250,000) edges.
 
 The certificate (:func:`certificate`) is computed afterwards from the primal z and the
 duals alone, like :meth:`~bimodal.solvers.QP.dual_residual`: the stationarity residual
@@ -60,8 +59,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import importlib.util
-import sys
+import importlib
 import time
 from dataclasses import dataclass
 
@@ -966,10 +964,10 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
         Print the iterations.
     warm_start
         Without an edge hint (a cold solve), whether to polish first from the face of
-        approximate flows by bush equilibration (:mod:`._warm_flows`, Numba), the interior
-        point running only if that is not certified: None where it pays
-        (:data:`WARM_MAX_EDGES`), True wherever Numba is installed, False never. One-hub
-        problems without edge bounds only.
+        approximate flows by bush equilibration (:mod:`._warm_flows`), the interior
+        point running only if that is not certified: None up to :data:`WARM_MAX_EDGES`
+        edge variables, True at any size, False never; where its compiled kernels were not
+        built at install, never. One-hub problems without edge bounds only.
 
     Returns
     -------
@@ -1002,9 +1000,6 @@ def solve_network(problem: DeliveryProblem, *, edge_hint: np.ndarray | None = No
                                                          else warm_start and _warm_kernel() is not None):
         best, what = _polish_from_warm_flows(L, qp, tol, verbose)
         how += what
-    elif edge_hint is None and L.ne >= AUTO_MIN_EDGES:
-        global _cold_solves
-        _cold_solves += 1
     ipm_iters = 0
     if best is None or not best[0].ok:
         best, ipm_iters, what = _cold(L, qp, best, tol, verbose)
@@ -1142,44 +1137,27 @@ def _hubs_max_flow_short(problem: DeliveryProblem) -> str | None:
             f"the destinations, and the plan needs {need:.6g} by truck (a maximum flow from the hubs)")
 
 
-#: A cold one-hub solve starts from the bush flows of :mod:`._warm_flows` (Numba) where that
-#: was measured to pay: up to WARM_MAX_EDGES edge variables, when Numba is loaded already (by
-#: an earlier warm start, the compiled path decomposition of a large plan, or a caller that
-#: imported :mod:`._warm_flows` ahead), and from WARM_MIN_EDGES on also when not. Importing
-#: Numba and loading the cached kernels costs about 0.3 s CPU in a new process (1.6 s with an
-#: empty cache): more than the warm start saves on Chicago regional (0.17 -> 0.07 s), less
-#: than on the 200k grid (1.4-1.6 -> 0.65 s). On the 1M grid the polish from the bush's face
-#: was not certified (docs/network_solver.md).
-WARM_MIN_EDGES = 150_000
+#: A cold one-hub solve starts from the bush flows of :mod:`._warm_flows` up to WARM_MAX_EDGES
+#: edge variables: on the 1M grid the polish from the bush's face was not certified
+#: (docs/network_solver.md). Its kernels are compiled at install, so a new process loads them
+#: in about a millisecond (a JIT's start, Numba's, had cost 0.3-0.4 s, more than the warm
+#: start saves on Chicago regional).
 WARM_MAX_EDGES = 250_000
-#: ... and below WARM_MIN_EDGES once this many cold solves of at least AUTO_MIN_EDGES edge
-#: variables ran without it in this process: a process that plans again and again (budget
-#: sweeps, hub siting, a script's loop) earns Numba's load back within a few solves.
-WARM_AFTER_COLD_SOLVES = 2
 _WARM_MODULE = "bimodal.strategies._warm_flows"
-_cold_solves = 0  # cold solves of >= AUTO_MIN_EDGES edge variables without the warm start (approximate under threads)
 
 
 def _warm_start_pays(ne: int) -> bool:
-    """Whether a cold solve of ``ne`` edge variables tries the warm start (see :data:`WARM_MAX_EDGES`
-    and :data:`WARM_AFTER_COLD_SOLVES`)."""
-    if ne > WARM_MAX_EDGES:
-        return False
-    loaded = "numba" in sys.modules or _WARM_MODULE in sys.modules
-    if ne < WARM_MIN_EDGES and not loaded and not (ne >= AUTO_MIN_EDGES and _cold_solves >= WARM_AFTER_COLD_SOLVES):
-        return False
-    return _warm_kernel() is not None
+    """Whether a cold solve of ``ne`` edge variables tries the warm start (see :data:`WARM_MAX_EDGES`)."""
+    return ne <= WARM_MAX_EDGES and _warm_kernel() is not None
 
 
 @functools.cache
 def _warm_kernel():
-    """The warm start's module (:mod:`._warm_flows`) where Numba is installed and imports, else None."""
-    if importlib.util.find_spec("numba") is None:
-        return None
+    """The warm start's module (:mod:`._warm_flows`) where its compiled kernels were built, else None."""
     try:
         # (by name: ``from . import`` would make this module import its package, which imports it)
         return importlib.import_module(_WARM_MODULE)
-    except ImportError:  # (a Numba built for another numpy: the plain cold solve)
+    except ImportError:  # (the kernels not built at install, no C compiler: the plain cold solve)
         return None
 
 
