@@ -1,0 +1,254 @@
+# cython: language_level=3, boundscheck=False, wraparound=False, initializedcheck=False
+"""The path decomposition's walks, compiled (Cython), private to :mod:`bimodal.decomposition`,
+which documents the algorithm (``decompose_flows``) and runs the same walks on lists where this
+module was not built.
+
+The same walks as ``decomposition._peel_paths`` and ``decomposition._cancel_circulations``,
+statement for statement on typed memoryviews: the same paths in the same order with the same
+flows, to the last bit (every subtraction, minimum and sum is the one the list code does, in
+its order; nothing here is reassociated or fused). On the 1M-link grid (57M path entries) the
+list walks take 35.9 s (15.1 s CPU), the compiled ones a few seconds (docs/scaling.md).
+
+Compiled ahead (Cython, when the package is installed: ``setup.py``, an optional extension),
+not on first use: a new process loads this module in about a millisecond, where a JIT (Numba,
+which compiled these walks before) took 0.9 s to import and load its disk cache, 12.5 s with
+an empty cache; so the compiled walks pay at every size. The walks release the GIL (they take
+it back only to grow the path buffers). Node and edge ids are int64 (the path buffer's local
+edge ids int32), flows float64, every array C-contiguous; the caller builds them so.
+"""
+
+from libc.stdint cimport int32_t, int64_t, uint8_t
+
+import numpy as np
+
+__all__ = ["edge_flow", "global_edges", "walk"]
+
+ctypedef int64_t idx_t
+
+
+cdef inline idx_t _next_edge(idx_t u, idx_t[::1] ptr, const idx_t[::1] end_ptr, const idx_t[::1] oe,
+                             const double[::1] r, double eps) noexcept nogil:
+    """Advance ``u``'s current-arc pointer past saturated edges; the edge it points to, or -1."""
+    cdef idx_t p = ptr[u]
+    cdef idx_t q = end_ptr[u]
+    while p < q and r[oe[p]] <= eps:
+        p += 1
+    ptr[u] = p
+    return oe[p] if p < q else -1
+
+
+cdef double _cancel(const idx_t[::1] walk_edges, idx_t start, idx_t stop, double[::1] r,
+                    double[::1] cycle_edge) noexcept nogil:
+    """Cancel the cycle ``walk_edges[start:stop]`` by its bottleneck; returns it."""
+    cdef double c = r[walk_edges[start]], v
+    cdef idx_t i, e
+    for i in range(start + 1, stop):
+        v = r[walk_edges[i]]
+        if v < c:
+            c = v
+    for i in range(start, stop):
+        e = walk_edges[i]
+        r[e] -= c
+        cycle_edge[e] += c
+    return c
+
+
+cdef object _grow(object a, Py_ssize_t need):
+    """``a`` (a numpy array) with room for at least ``need`` entries (doubled), its contents kept."""
+    if need <= a.shape[0]:
+        return a
+    cdef Py_ssize_t cap = a.shape[0]
+    while cap < need:
+        cap *= 2
+    out = np.empty(cap, a.dtype)
+    out[: a.shape[0]] = a
+    return out
+
+
+def walk(double[::1] r, double[::1] s, idx_t[::1] ptr, const idx_t[::1] end_ptr, const idx_t[::1] oe,
+         const idx_t[::1] hd, thr, double eps, idx_t hub, idx_t entries_guess):
+    """Both phases of the decomposition on the support's arrays (changed in place).
+
+    Parameters
+    ----------
+    r : float64 (n_support,)
+        Residual per local edge.
+    s : float64 (n_nodes,)
+        Remaining arrivals per node.
+    ptr, end_ptr : int64 (n_nodes,)
+        Current-arc pointer and end of every node's outgoing local edges in ``oe``.
+    oe : int64 (n_support,)
+        Local edges by tail, then head.
+    hd : int64 (n_support,)
+        Head of every local edge.
+    thr : bool (n_nodes,)
+        Whether trucks may pass through each node.
+    eps : float
+        Residuals at or below it count as 0.
+    hub : int
+        The hub's node index.
+    entries_guess : int
+        First size of the path-entry buffer (doubled when full).
+
+    Returns
+    -------
+    (indptr int64, local edges int32, flows float64, cancelled float, cycle_edge float64)
+        The paths in CSR form over local edge ids, their flows, the cycle flow cancelled
+        (phase 1's, then phase 2's, summed in that order) and its flow per local edge. The
+        first three are views of the grown buffers (no copy of 60M entries at 1M links).
+    """
+    cdef const uint8_t[::1] through = np.ascontiguousarray(thr, dtype=np.bool_).view(np.uint8)
+    cdef idx_t n = s.shape[0]
+    cycle_edge_a = np.zeros(r.shape[0])
+    on_walk_a = np.full(n, -1, np.int64)
+    walk_nodes_a = np.empty(n + 1, np.int64)
+    walk_edges_a = np.empty(n + 1, np.int64)
+    buf_a = np.empty(max(entries_guess, 16), np.int32)
+    ip_a = np.empty(1024, np.int64)
+    flows_a = np.empty(1024, np.float64)
+    cdef double[::1] cycle_edge = cycle_edge_a
+    cdef idx_t[::1] on_walk = on_walk_a
+    cdef idx_t[::1] walk_nodes = walk_nodes_a
+    cdef idx_t[::1] walk_edges = walk_edges_a
+    cdef int32_t[::1] buf = buf_a
+    cdef idx_t[::1] ip = ip_a
+    cdef double[::1] flows = flows_a
+    cdef idx_t n_paths = 0, used = 0, nw, ne, u, v, e, i, j, cut, start, start_node
+    cdef double cancelled = 0.0, b, w
+    if through.shape[0] != n:
+        raise ValueError(f"walk: thr has {through.shape[0]} entries, s {n}")
+    ip[0] = 0
+
+    with nogil:
+        # phase 1: peel hub-rooted paths, cancelling the cycles met on the way
+        walk_nodes[0] = hub
+        nw = 1  # nodes on the walk
+        ne = 0  # edges on the walk
+        on_walk[hub] = 0
+        while True:
+            u = walk_nodes[nw - 1]
+            if u != hub and s[u] > eps:
+                b = r[walk_edges[0]]
+                for i in range(1, ne):
+                    w = r[walk_edges[i]]
+                    if w < b:
+                        b = w
+                if s[u] < b:
+                    b = s[u]
+                if used + ne > buf.shape[0] or n_paths + 2 > ip.shape[0] or n_paths + 1 > flows.shape[0]:
+                    with gil:
+                        buf_a = _grow(buf_a, used + ne)
+                        ip_a = _grow(ip_a, n_paths + 2)
+                        flows_a = _grow(flows_a, n_paths + 1)
+                        buf = buf_a
+                        ip = ip_a
+                        flows = flows_a
+                for i in range(ne):
+                    buf[used + i] = <int32_t>walk_edges[i]
+                used += ne
+                flows[n_paths] = b
+                n_paths += 1
+                ip[n_paths] = used
+                s[u] -= b
+                cut = ne
+                for i in range(ne):
+                    e = walk_edges[i]
+                    r[e] -= b
+                    if r[e] <= eps and i < cut:
+                        cut = i
+                if s[u] <= eps:
+                    s[u] = 0.0
+                for j in range(cut + 1, nw):  # retreat to the first saturated edge (or stay at u)
+                    on_walk[walk_nodes[j]] = -1
+                nw = cut + 1
+                ne = cut
+                continue
+            e = -1
+            if u == hub or through[u]:
+                e = _next_edge(u, ptr, end_ptr, oe, r, eps)
+            if e < 0:
+                if u == hub:
+                    break
+                # dead end with nothing to deliver: round-off; drop the last edge's residual
+                ne -= 1
+                r[walk_edges[ne]] = 0.0
+                nw -= 1
+                on_walk[walk_nodes[nw]] = -1
+                continue
+            v = hd[e]
+            if on_walk[v] >= 0:
+                start = on_walk[v]
+                walk_edges[ne] = e
+                cancelled += _cancel(walk_edges, start, ne + 1, r, cycle_edge)
+                cut = ne  # retreat to the cycle's first saturated edge
+                for i in range(start, ne):
+                    if r[walk_edges[i]] <= eps:
+                        cut = i
+                        break
+                for j in range(cut + 1, nw):
+                    on_walk[walk_nodes[j]] = -1
+                nw = cut + 1
+                ne = cut
+                continue
+            walk_edges[ne] = e
+            ne += 1
+            walk_nodes[nw] = v
+            nw += 1
+            on_walk[v] = nw - 1
+        on_walk[hub] = -1
+
+        # phase 2: the circulations the hub's walks never reached
+        for start_node in range(n):
+            while True:
+                if _next_edge(start_node, ptr, end_ptr, oe, r, eps) < 0:
+                    break
+                walk_nodes[0] = start_node
+                nw = 1
+                ne = 0
+                on_walk[start_node] = 0
+                u = start_node
+                while True:
+                    e = _next_edge(u, ptr, end_ptr, oe, r, eps)
+                    if e < 0:  # round-off leftovers that end nowhere
+                        if ne > 0:
+                            r[walk_edges[ne - 1]] = 0.0
+                        break
+                    v = hd[e]
+                    walk_edges[ne] = e
+                    ne += 1
+                    if on_walk[v] >= 0:
+                        cancelled += _cancel(walk_edges, on_walk[v], ne, r, cycle_edge)
+                        break
+                    walk_nodes[nw] = v
+                    nw += 1
+                    on_walk[v] = nw - 1
+                    u = v
+                for j in range(nw):
+                    on_walk[walk_nodes[j]] = -1
+    return ip_a[: n_paths + 1], buf_a[:used], flows_a[:n_paths], cancelled, cycle_edge_a
+
+
+def global_edges(const idx_t[::1] s_ids, const int32_t[::1] local):
+    """``s_ids[local]`` as int64 (numpy's take with int32 indices is about 6x slower than this)."""
+    out_a = np.empty(local.shape[0], np.int64)
+    cdef idx_t[::1] out = out_a
+    cdef Py_ssize_t i
+    with nogil:
+        for i in range(local.shape[0]):
+            out[i] = s_ids[local[i]]
+    return out_a
+
+
+def edge_flow(const idx_t[::1] indptr, const idx_t[::1] edges, const double[::1] f, idx_t n_edges):
+    """``A f`` summed path by path, entry by entry: what ``np.bincount(edges,
+    weights=np.repeat(f, lengths))`` sums, in its order, without the repeated weights."""
+    out_a = np.zeros(n_edges)
+    cdef double[::1] out = out_a
+    cdef Py_ssize_t p, k
+    cdef double fp
+    with nogil:
+        for p in range(indptr.shape[0] - 1):
+            fp = f[p]
+            for k in range(indptr[p], indptr[p + 1]):
+                out[edges[k]] += fp
+    return out_a
