@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import importlib
+import importlib.util
 import subprocess
 import sys
 
@@ -24,12 +24,11 @@ def pytest_generate_tests(metafunc):
 
 @pytest.fixture(autouse=True)
 def walks(request, monkeypatch):
-    """The walks a test runs on: the Numba kernel, or the list code (no Numba)."""
+    """The walks a test runs on: the compiled module (``bimodal._peel``, Cython), or the list
+    code (where it was not built)."""
     which = getattr(request, "param", None)
-    if which == "compiled":
-        if decomposition._kernel() is None:
-            pytest.skip("numba is not installed (the network extra)")
-        monkeypatch.setattr(decomposition, "_COMPILED_MIN_EDGES", 0)  # compiled at every size
+    if which == "compiled" and decomposition._kernel() is None:
+        pytest.skip("bimodal._peel was not built (setup.py's optional extension)")
     if which == "interpreted":
         monkeypatch.setattr(decomposition, "_kernel", lambda: None)
     return which
@@ -298,11 +297,9 @@ def test_decomposed_path_flows_are_frozen():
 
 
 def decompose_both(monkeypatch, *args, **kw) -> tuple[PathFlows, PathFlows]:
-    """The decomposition by the Numba kernel and by the list code."""
-    pytest.importorskip("numba")
-    kernel = importlib.import_module("bimodal._peel_kernel")
+    """The decomposition by the compiled walks (``bimodal._peel``) and by the list code."""
+    kernel = pytest.importorskip("bimodal._peel", reason="bimodal._peel was not built (setup.py's optional extension)")
     monkeypatch.setattr(decomposition, "_kernel", lambda: kernel)
-    monkeypatch.setattr(decomposition, "_COMPILED_MIN_EDGES", 0)
     compiled = decompose_flows(*args, **kw)
     monkeypatch.setattr(decomposition, "_kernel", lambda: None)
     interpreted = decompose_flows(*args, **kw)
@@ -388,8 +385,7 @@ def test_compiled_walks_equal_the_list_walks_on_the_small_cases(monkeypatch):
 
 @pytest.mark.both_walks
 def test_compiled_edge_flow_sums_as_bincount():
-    pytest.importorskip("numba")
-    kernel = importlib.import_module("bimodal._peel_kernel")
+    kernel = pytest.importorskip("bimodal._peel", reason="bimodal._peel was not built (setup.py's optional extension)")
     rng = np.random.default_rng(3)
     lens = rng.integers(1, 60, 500)
     ip = np.zeros(lens.size + 1, np.int64)
@@ -402,35 +398,53 @@ def test_compiled_edge_flow_sums_as_bincount():
 
 
 @pytest.mark.both_walks
-def test_numba_is_loaded_by_a_large_decomposition_only():
-    # importing the module, or a small decomposition (Sioux Falls' bimodal solve), loads
-    # no Numba: its import costs more than the list walks there
+def test_the_compiled_walks_are_built():
+    """``pip install`` builds :mod:`bimodal._peel` (setup.py; optional there, so that a machine
+    without a C compiler still installs): here, where the suite runs, it must be."""
+    import importlib.machinery
+
+    import bimodal._peel as peel
+
+    assert peel.__file__.endswith(tuple(importlib.machinery.EXTENSION_SUFFIXES))
+    assert decomposition._kernel() is peel
+
+
+@pytest.mark.both_walks
+def test_a_small_decomposition_runs_the_compiled_walks_and_loads_no_numba():
+    # importing the module loads no compiled walks; the first decomposition, even of 2 edges
+    # (they load in a millisecond), loads them where they were built; nothing loads Numba
     code = ("import sys, numpy as np; import bimodal.decomposition as d; from bimodal.network import RoadNetwork; "
-            "print('numba' in sys.modules, 'bimodal._peel_kernel' in sys.modules); "
+            "print('numba' in sys.modules, 'bimodal._peel' in sys.modules); "
             "net = RoadNetwork('c', np.arange(1, 4), np.array([0, 1]), np.array([1, 2]), np.ones(2), "
             "np.zeros(2, np.int64), ('road',), np.zeros(2), np.ones(3, bool)); "
             "pf = d.decompose_flows(net, 0, np.array([2.0, 1.0]), np.array([0.0, 1.0, 1.0])); pf.edge_flow_veh_h(); "
-            "print('numba' in sys.modules, 'bimodal._peel_kernel' in sys.modules); "
-            "print(d._compiled(d._COMPILED_MIN_EDGES) is not None, 'bimodal._peel_kernel' in sys.modules)")
+            "print('numba' in sys.modules, 'bimodal._peel' in sys.modules, d._kernel() is not None)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    assert out[:4] == ["False"] * 4
-    has_numba = str(importlib.util.find_spec("numba") is not None)
-    assert out[4:] == [has_numba, has_numba]
+    built = str(importlib.util.find_spec("bimodal._peel") is not None)
+    assert out == ["False", "False", "False", built, built]
 
 
 @pytest.mark.both_walks
-def test_no_numba_means_the_list_walks(monkeypatch):
-    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else "spec")
-    assert decomposition._kernel.__wrapped__() is None
+def test_without_the_compiled_walks_the_list_walks_run_with_the_same_result(monkeypatch):
+    import functools
 
-
-@pytest.mark.both_walks
-def test_a_numba_that_cannot_be_imported_is_said_and_the_list_walks_run(monkeypatch):
     import bimodal
 
-    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: "spec")
-    monkeypatch.setitem(sys.modules, "numba", None)  # import numba raises ImportError
-    monkeypatch.delitem(sys.modules, "bimodal._peel_kernel", raising=False)
-    monkeypatch.delattr(bimodal, "_peel_kernel", raising=False)
-    with pytest.warns(RuntimeWarning, match="numba is installed but cannot be imported"):
-        assert decomposition._kernel.__wrapped__() is None
+    rng = np.random.default_rng(11)
+    net = grid_net(6, 7, zones=4)
+    x, _ = random_flows(net, 3, 8, rng, 60)
+    y = np.maximum(net.incidence @ x, 0.0)
+    y[3] = 0.0
+    kernel = decomposition._kernel()
+    compiled = decompose_flows(net, 3, x, y) if kernel is not None else None
+    monkeypatch.setitem(sys.modules, "bimodal._peel", None)  # import bimodal._peel raises ImportError
+    monkeypatch.delattr(bimodal, "_peel", raising=False)
+    assert decomposition._kernel.__wrapped__() is None
+    monkeypatch.setattr(decomposition, "_kernel", functools.cache(decomposition._kernel.__wrapped__))
+    peeled = []
+    list_walks = decomposition._peel_paths
+    monkeypatch.setattr(decomposition, "_peel_paths", lambda *a: peeled.append(1) or list_walks(*a))
+    interpreted = decompose_flows(net, 3, x, y)
+    assert peeled == [1] and interpreted.paths.n_paths > 5 and interpreted.cycle_flow_cancelled_veh_h > 0
+    if compiled is not None:
+        assert_same_bits(compiled, interpreted)

@@ -9,10 +9,7 @@ cycles (they carry flow that serves nobody) and reports how much it cancelled.
 from __future__ import annotations
 
 import functools
-import importlib.util
 import math
-import sys
-import warnings
 from dataclasses import dataclass
 from itertools import chain
 from types import ModuleType
@@ -121,7 +118,7 @@ def _no_paths(network: RoadNetwork, hub: int) -> PathSet:
 def _edge_flow(paths: PathSet, f: np.ndarray) -> np.ndarray:
     """``A f`` summed path by path (the order of ``paths.edge_incidence() @ f``, so the same
     to the last bit), without building A."""
-    kernel = _kernel() if _KERNEL_MODULE in sys.modules else None  # loaded by a large decomposition
+    kernel = _kernel()
     if kernel is not None and paths.n_paths:  # the same sums without 60M repeated weights at 1M links
         return kernel.edge_flow(paths.indptr, paths.edges, f, paths.n_edges)
     lengths = paths.indptr[1:] - paths.indptr[:-1]  # (paths.lengths() without np.diff's checks)
@@ -185,7 +182,7 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
         return PathFlows(_no_paths(network, hub), np.zeros(0), 0.0, 0.0, np.zeros(network.n_edges))
     sink = _sinks(network, hub, x, y, slack)
     s_ids = np.flatnonzero(x > 0)  # the edges with flow: the walks' support
-    kernel = _compiled(s_ids.size)
+    kernel = _kernel()
     if kernel is None:  # the same walks in the interpreter
         sup = _Support(network, x, s_ids, sink, snap)
         paths, flows, cancelled = _peel_paths(sup, hub)
@@ -200,42 +197,25 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     return _path_flows(network, hub, s_ids, ip.copy(), local, f.copy(), cancelled, cycle_edge, x_in, kernel)
 
 
-#: Edges with flow from which the compiled walks pay for loading them (Numba's import and
-#: its cache, about 0.4 s CPU in a new process): below, the list walks take less (the
-#: 40k-link grid, 9,208 such edges, 476,000 path entries: 0.08 s CPU; Chicago regional:
-#: milliseconds), and a small plan (Sioux Falls, ``bimodal solve``) keeps its start-up;
-#: the 200k grid, 46,550 edges, costs them about 2 s CPU (docs/scaling.md). Once loaded
-#: they serve every size.
-_COMPILED_MIN_EDGES = 20_000
-_KERNEL_MODULE = "bimodal._peel_kernel"
-
-
-def _compiled(n_support: int) -> ModuleType | None:
-    """The compiled walks for a support of ``n_support`` edges, if they pay there (see
-    :data:`_COMPILED_MIN_EDGES`) and Numba is installed; else None (the list walks)."""
-    if n_support < _COMPILED_MIN_EDGES and _KERNEL_MODULE not in sys.modules:
-        return None
-    return _kernel()
-
-
 @functools.cache
 def _kernel() -> ModuleType | None:
-    """The compiled walks (:mod:`bimodal._peel_kernel`) where Numba is installed, else None.
+    """The compiled walks (:mod:`bimodal._peel`, Cython, built at install by ``setup.py``), or
+    None where they were not built (an install without a C compiler: the extension is
+    optional), and the list walks run: the same paths, more slowly.
 
-    Imported on the first decomposition, not with this module: Numba's import costs about
-    0.5 s, and each walk is compiled on its first call (then loaded from Numba's disk cache).
-    A Numba that is installed but cannot be imported (built for another numpy) is said
-    once, and the list walks run: the same paths, more slowly.
+    Imported on the first decomposition, not with this module. They run at every size: a new
+    process loads them in about a millisecond (its first decomposition of a 3-edge chain
+    1.1-1.6 ms, the list walks' 1.1-5 ms), and they are faster than the list walks from
+    Sioux Falls' plan (19 edges with flow: 0.06 ms, the list walks 0.09 ms) through Chicago
+    regional's (4,322: 1.4 ms against 10.2 ms) and the 40k grid's (9,227: 3.4 ms against
+    68 ms) to the 1M grid's (docs/scaling.md). (Numba, which compiled them before, cost
+    0.9 s to import and load its cache: they ran only from 20,000 edges with flow.)
     """
-    if importlib.util.find_spec("numba") is None:
-        return None
     try:
-        from . import _peel_kernel
-    except ImportError as exc:
-        warnings.warn(f"decompose_flows: numba is installed but cannot be imported ({exc}); the path "
-                      "decomposition runs its list walks (the same paths, more slowly)", RuntimeWarning, stacklevel=3)
+        from . import _peel
+    except ImportError:  # (not built at install: no C compiler)
         return None
-    return _peel_kernel
+    return _peel
 
 
 def _checked_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_trucks_h: np.ndarray, tol: float,
