@@ -44,8 +44,8 @@ TOML with uniform demand; kept in ``--work``, not timed), then stage by stage
 * ``solve``      the strategies with ``--pipeline-solver`` (default ``network``, the fastest:
                  the network solver; ``clarabel`` for Clarabel);
 * ``verify``     ``verified_flows(..., decompose="lazy")``: verification, round-off snapped;
-* ``decompose``  the decomposition into paths that ``decompose="lazy"`` defers (with Numba,
-                 the ``network`` extra: its compiled walks, loaded from Numba's disk cache);
+* ``decompose``  the decomposition into paths that ``decompose="lazy"`` defers (its compiled
+                 walks, ``bimodal._peel``, built at install; the list walks where it was not built);
 * ``plan``       ``plan_of``: metrics, limits, the Plan;
 * ``write``      ``Plan.write(format=--format)`` (default Parquet).
 
@@ -58,8 +58,8 @@ end-to-end time), the decomposition again by the list walks that run without Num
 peer of the compiled walks, ``--no-decompose-peer`` skips it; the two must give the same
 paths, flows and cycles to the bit), and with ``--extras`` the PNG, GMNS folder and HTML
 page that ``bimodal solve --out`` adds. Before the sizes, the compiled walks' first-call
-cost: a fresh process decomposing a small grid with an empty Numba cache (import and
-compilation), then another with that cache (import and load).
+cost: a fresh process decomposing a 3-edge chain twice (the first call loads
+``bimodal._peel``; no cache, no compilation).
 """
 
 from __future__ import annotations
@@ -401,7 +401,7 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
     peer_dec = None
     if decompose_peer:  # the list walks (no Numba) on the same flows: the compiled walks' peer
         mine = p.path_flows
-        compiled = "bimodal._peel_kernel" in sys.modules  # loaded by the decompose stage (if it pays)
+        compiled = "bimodal._peel" in sys.modules  # loaded by the decompose stage (where it was built)
         with mock.patch.object(decomposition, "_kernel", lambda: None):
             _peak_reset()
             t0, c0 = time.perf_counter(), time.process_time()
@@ -450,40 +450,29 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
 
 def kernel_first_call() -> dict:
     """In this fresh process: seconds of a first and a second decomposition of a 3-edge chain
-    (the first imports Numba and compiles the walks, or loads them from ``NUMBA_CACHE_DIR``)."""
-    import importlib.util
-
+    by the compiled walks (the first loads :mod:`bimodal._peel`, compiled at install)."""
     from bimodal import decomposition
     from bimodal.network import RoadNetwork
 
     net = RoadNetwork("chain", np.arange(1, 5), np.array([0, 1, 2]), np.array([1, 2, 3]), np.ones(3),
                       np.zeros(3, np.int64), ("road",), np.zeros(3), np.ones(4, bool))
     x, y = np.array([3.0, 2.0, 1.0]), np.array([0.0, 1.0, 1.0, 1.0])
-    out = {"numba": importlib.util.find_spec("numba") is not None}
-    decomposition._COMPILED_MIN_EDGES = 0  # the compiled walks even on 3 edges
+    out = {}
     for k in ("first_s", "second_s"):
         t0 = time.perf_counter()
         decomposition.decompose_flows(net, 0, x, y)
         out[k] = time.perf_counter() - t0
+    out["built"] = "bimodal._peel" in sys.modules  # (else the list walks ran)
     return out
 
 
 def _kernel_cost() -> dict | None:
-    """The compiled walks' first-call cost: :func:`kernel_first_call` in a process with an
-    empty Numba cache (compiles), then in another with that cache (loads)."""
-    import tempfile
-
-    with tempfile.TemporaryDirectory(prefix="bench_scale_numba_") as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        runs = []
-        for _ in range(2):
-            out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--kernel-case"], capture_output=True,
-                                 text=True, env=env)
-            if out.returncode != 0:
-                return None
-            runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
-    return {"numba": runs[0]["numba"], "compile_s": runs[0]["first_s"], "cached_s": runs[1]["first_s"],
-            "warm_s": runs[1]["second_s"]}
+    """The compiled walks' first-call cost: :func:`kernel_first_call` in a new process."""
+    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--kernel-case"], capture_output=True,
+                         text=True)
+    if out.returncode != 0:
+        return None
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def _growth(rows: list[dict], pick) -> str:
@@ -561,10 +550,9 @@ def _pipeline_table(rows: list[dict], a, kernel: dict | None = None) -> None:
             print("  decompose by the list walks s " + _growth(ok, lambda r: r["decompose_peer"]["s"]))
         print("  peak MB " + _growth(ok, lambda r: r["peak_mb"]))
     if kernel is not None:
-        print(f"compiled walks, first call in a new process: {kernel['compile_s']:.2f} s with an empty Numba cache "
-              f"(import and compilation), {kernel['cached_s']:.2f} s with the cache (import and load); then "
-              f"{kernel['warm_s'] * 1e3:.1f} ms a call" if kernel["numba"] else
-              "Numba is not installed: the list walks")
+        print(f"compiled walks (bimodal._peel), first call in a new process: {kernel['first_s'] * 1e3:.1f} ms "
+              f"(loading the module), second call {kernel['second_s'] * 1e3:.2f} ms" if kernel["built"] else
+              "bimodal._peel was not built: the list walks")
 
 
 def pipeline_main(a) -> None:
