@@ -128,6 +128,22 @@ def test_the_warm_start_solves_builtin_scenarios_without_the_interior_point(warm
     assert "warm start" in sol.backend_status and "interior point" not in sol.backend_status, sol.backend_status
 
 
+@pytest.mark.parametrize("latency", ["paper", "default"])
+def test_the_warm_start_solves_chicago_regional_whether_the_budget_binds_or_not(warm_always, networks_dir, latency):
+    """Under the paper's latency model Chicago regional's budget does not bind (the bush's
+    rounds, BUSH_ROUNDS, then decide the face: 3 left it 142 used edges short); under the
+    default one it binds (the budget's steps decide)."""
+    model = default_latency_model().with_fit_domain("extrapolate")
+    model = model.with_latency("paper") if latency == "paper" else model
+    prob = build_problem(load_scenario("chicago-regional", data_dir=networks_dir), model, gamma=0.5, drones=True,
+                         formulation="link")
+    sol = solve_network(prob)
+    W = wf.warm_flows(nw._network_of(prob))
+    assert (W.w > 0.0) == (latency == "default")
+    assert sol.status == "optimal" and "warm start" in sol.backend_status, sol.backend_status
+    assert "interior point" not in sol.backend_status, sol.backend_status
+
+
 def _useless(kind):
     def warm_flows(N, **kw):
         rng = np.random.default_rng(3)

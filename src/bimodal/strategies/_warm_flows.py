@@ -56,8 +56,12 @@ BUDGET_STEPS = 8
 #: Flows below FLOW_EPS times the total demand count as none (round-off of the shifts).
 FLOW_EPS = 1e-12
 #: Bushes (the first, then rebuilt in the equilibrated order) where the budget does not bind;
-#: where it binds, each of the multiplier's values is one.
-BUSH_ROUNDS = 3
+#: where it binds, each of the multiplier's values is one (so at most as many as BUDGET_STEPS
+#: there too). With 3, Chicago regional under the paper's latency model (its budget does not
+#: bind) left 142 of the optimum's 8,544 used edges out of the face and the polish was not
+#: certified at gamma 0.1, 0.5 and 1 (then the interior point: 0.29-0.32 s CPU in all); with 8,
+#: 1-2 polish steps and 0.10-0.11 s (a scratch script, session 9).
+BUSH_ROUNDS = 8
 
 
 @dataclass(frozen=True)
