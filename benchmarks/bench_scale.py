@@ -458,6 +458,7 @@ def kernel_first_call() -> dict:
                       np.zeros(3, np.int64), ("road",), np.zeros(3), np.ones(4, bool))
     x, y = np.array([3.0, 2.0, 1.0]), np.array([0.0, 1.0, 1.0, 1.0])
     out = {}
+    decomposition._COMPILED_MIN_EDGES = 0  # the compiled walks even on 3 edges
     for k in ("first_s", "second_s"):
         t0 = time.perf_counter()
         decomposition.decompose_flows(net, 0, x, y)

@@ -27,8 +27,10 @@ def walks(request, monkeypatch):
     """The walks a test runs on: the compiled module (``bimodal._peel``, Cython), or the list
     code (where it was not built)."""
     which = getattr(request, "param", None)
-    if which == "compiled" and decomposition._kernel() is None:
-        pytest.skip("bimodal._peel was not built (setup.py's optional extension)")
+    if which == "compiled":
+        if decomposition._kernel() is None:
+            pytest.skip("bimodal._peel was not built (setup.py's optional extension)")
+        monkeypatch.setattr(decomposition, "_COMPILED_MIN_EDGES", 0)  # compiled at every size
     if which == "interpreted":
         monkeypatch.setattr(decomposition, "_kernel", lambda: None)
     return which
@@ -300,6 +302,7 @@ def decompose_both(monkeypatch, *args, **kw) -> tuple[PathFlows, PathFlows]:
     """The decomposition by the compiled walks (``bimodal._peel``) and by the list code."""
     kernel = pytest.importorskip("bimodal._peel", reason="bimodal._peel was not built (setup.py's optional extension)")
     monkeypatch.setattr(decomposition, "_kernel", lambda: kernel)
+    monkeypatch.setattr(decomposition, "_COMPILED_MIN_EDGES", 0)
     compiled = decompose_flows(*args, **kw)
     monkeypatch.setattr(decomposition, "_kernel", lambda: None)
     interpreted = decompose_flows(*args, **kw)
@@ -410,18 +413,20 @@ def test_the_compiled_walks_are_built():
 
 
 @pytest.mark.both_walks
-def test_a_small_decomposition_runs_the_compiled_walks_and_loads_no_numba():
-    # importing the module loads no compiled walks; the first decomposition, even of 2 edges
-    # (they load in a millisecond), loads them where they were built; nothing loads Numba
+def test_the_compiled_walks_are_loaded_by_a_decomposition_that_pays_only():
+    # importing the module, or a small decomposition (Sioux Falls' bimodal solve), loads no
+    # compiled walks: loading them costs more than the list walks take there; one of
+    # _COMPILED_MIN_EDGES edges with flow loads them where they were built; nothing loads Numba
     code = ("import sys, numpy as np; import bimodal.decomposition as d; from bimodal.network import RoadNetwork; "
             "print('numba' in sys.modules, 'bimodal._peel' in sys.modules); "
             "net = RoadNetwork('c', np.arange(1, 4), np.array([0, 1]), np.array([1, 2]), np.ones(2), "
             "np.zeros(2, np.int64), ('road',), np.zeros(2), np.ones(3, bool)); "
             "pf = d.decompose_flows(net, 0, np.array([2.0, 1.0]), np.array([0.0, 1.0, 1.0])); pf.edge_flow_veh_h(); "
-            "print('numba' in sys.modules, 'bimodal._peel' in sys.modules, d._kernel() is not None)")
+            "print('numba' in sys.modules, 'bimodal._peel' in sys.modules); "
+            "print(d._compiled(d._COMPILED_MIN_EDGES) is not None, 'bimodal._peel' in sys.modules, 'numba' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     built = str(importlib.util.find_spec("bimodal._peel") is not None)
-    assert out == ["False", "False", "False", built, built]
+    assert out == ["False"] * 4 + [built, built, "False"]
 
 
 @pytest.mark.both_walks
@@ -435,6 +440,7 @@ def test_without_the_compiled_walks_the_list_walks_run_with_the_same_result(monk
     x, _ = random_flows(net, 3, 8, rng, 60)
     y = np.maximum(net.incidence @ x, 0.0)
     y[3] = 0.0
+    monkeypatch.setattr(decomposition, "_COMPILED_MIN_EDGES", 0)  # (whatever the size)
     kernel = decomposition._kernel()
     compiled = decompose_flows(net, 3, x, y) if kernel is not None else None
     monkeypatch.setitem(sys.modules, "bimodal._peel", None)  # import bimodal._peel raises ImportError

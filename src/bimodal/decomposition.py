@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 from dataclasses import dataclass
 from itertools import chain
 from types import ModuleType
@@ -118,7 +119,7 @@ def _no_paths(network: RoadNetwork, hub: int) -> PathSet:
 def _edge_flow(paths: PathSet, f: np.ndarray) -> np.ndarray:
     """``A f`` summed path by path (the order of ``paths.edge_incidence() @ f``, so the same
     to the last bit), without building A."""
-    kernel = _kernel()
+    kernel = _kernel() if _KERNEL_MODULE in sys.modules else None  # loaded by a decomposition
     if kernel is not None and paths.n_paths:  # the same sums without 60M repeated weights at 1M links
         return kernel.edge_flow(paths.indptr, paths.edges, f, paths.n_edges)
     lengths = paths.indptr[1:] - paths.indptr[:-1]  # (paths.lengths() without np.diff's checks)
@@ -182,7 +183,7 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
         return PathFlows(_no_paths(network, hub), np.zeros(0), 0.0, 0.0, np.zeros(network.n_edges))
     sink = _sinks(network, hub, x, y, slack)
     s_ids = np.flatnonzero(x > 0)  # the edges with flow: the walks' support
-    kernel = _kernel()
+    kernel = _compiled(s_ids.size)
     if kernel is None:  # the same walks in the interpreter
         sup = _Support(network, x, s_ids, sink, snap)
         paths, flows, cancelled = _peel_paths(sup, hub)
@@ -197,19 +198,37 @@ def decompose_flows(network: RoadNetwork, hub: int, x_veh_h: np.ndarray, y_truck
     return _path_flows(network, hub, s_ids, ip.copy(), local, f.copy(), cancelled, cycle_edge, x_in, kernel)
 
 
+#: Edges with flow from which the compiled walks pay for loading them in a new process (about
+#: 0.4 ms: :mod:`bimodal._peel` is compiled at install); below, the list walks take less. In
+#: new processes on bench_scale.py's seeded grids (gamma 0.5, drones, the network solver; a
+#: scratch script, 2026-12-15 21:41 UTC, load about 2, three processes each), the first
+#: decomposition took: 33 such edges 0.59-0.92 ms compiled, 0.32-0.34 ms by the list
+#: walks; 177 edges 0.70-0.83 against 0.61-0.87 ms; 366 edges 0.89-1.15 against 1.35-2.18 ms;
+#: 826 edges 0.88-1.20 against 3.04-4.78 ms (Sioux Falls' plan, 19 edges: 0.60-0.95 against
+#: 0.24-0.34 ms). Once loaded they serve every size (they are faster from the smallest:
+#: Sioux Falls 0.12 against 0.17 ms, Chicago regional, 4,322 edges, 1.9 against 17 ms, the 40k
+#: grid, 9,227 edges, 4.3 against 111 ms). (With Numba, whose import and cache cost 0.9 s in a
+#: new process, the threshold was 20,000.)
+_COMPILED_MIN_EDGES = 200
+_KERNEL_MODULE = "bimodal._peel"
+
+
+def _compiled(n_support: int) -> ModuleType | None:
+    """The compiled walks for a support of ``n_support`` edges, if they pay there (see
+    :data:`_COMPILED_MIN_EDGES`) and were built; else None (the list walks)."""
+    if n_support < _COMPILED_MIN_EDGES and _KERNEL_MODULE not in sys.modules:
+        return None
+    return _kernel()
+
+
 @functools.cache
 def _kernel() -> ModuleType | None:
     """The compiled walks (:mod:`bimodal._peel`, Cython, built at install by ``setup.py``), or
     None where they were not built (an install without a C compiler: the extension is
     optional), and the list walks run: the same paths, more slowly.
 
-    Imported on the first decomposition, not with this module. They run at every size: a new
-    process loads them in about a millisecond (its first decomposition of a 3-edge chain
-    1.1-1.6 ms, the list walks' 1.1-5 ms), and they are faster than the list walks from
-    Sioux Falls' plan (19 edges with flow: 0.06 ms, the list walks 0.09 ms) through Chicago
-    regional's (4,322: 1.4 ms against 10.2 ms) and the 40k grid's (9,227: 3.4 ms against
-    68 ms) to the 1M grid's (docs/scaling.md). (Numba, which compiled them before, cost
-    0.9 s to import and load its cache: they ran only from 20,000 edges with flow.)
+    Imported on the first decomposition that pays for it (:data:`_COMPILED_MIN_EDGES`), not
+    with this module.
     """
     try:
         from . import _peel

@@ -340,6 +340,7 @@ def test_decompose_from_hubs_equals_the_per_path_reference_to_the_bit(seed, walk
     if walks == "compiled":
         if decomposition._kernel() is None:
             pytest.skip("bimodal._peel was not built (setup.py's optional extension)")
+        monkeypatch.setattr(decomposition, "_COMPILED_MIN_EDGES", 0)
     else:
         monkeypatch.setattr(decomposition, "_kernel", lambda: None)
     rng = np.random.default_rng(1400 + seed)
