@@ -7,14 +7,16 @@ The same walks as ``decomposition._peel_paths`` and ``decomposition._cancel_circ
 statement for statement on typed memoryviews: the same paths in the same order with the same
 flows, to the last bit (every subtraction, minimum and sum is the one the list code does, in
 its order; nothing here is reassociated or fused). On the 1M-link grid (57M path entries) the
-list walks take 35.9 s (15.1 s CPU), the compiled ones a few seconds (docs/scaling.md).
+list walks took 22.5 s, these 0.69 s in the same run (docs/scaling.md).
 
 Compiled ahead (Cython, when the package is installed: ``setup.py``, an optional extension),
-not on first use: a new process loads this module in about a millisecond, where a JIT (Numba,
-which compiled these walks before) took 0.9 s to import and load its disk cache, 12.5 s with
-an empty cache; so the compiled walks pay at every size. The walks release the GIL (they take
-it back only to grow the path buffers). Node and edge ids are int64 (the path buffer's local
-edge ids int32), flows float64, every array C-contiguous; the caller builds them so.
+not on first use: a new process loads this module in about a millisecond (0.4 ms of it the
+import), where a JIT (Numba, which compiled these walks before) took 0.9 s to import and load
+its disk cache, 12.5 s with an empty cache; so they pay from about 200 edges with flow
+(``decomposition._COMPILED_MIN_EDGES``), not 20,000. The walks release the GIL (they take it
+back only to raise MemoryError). Node and edge ids are int64 (the path buffer's local edge ids
+int32), flows float64, every array C-contiguous; the caller builds them so. The path buffers
+are malloc'd, grown by realloc and handed to numpy at the end (see :func:`walk`).
 """
 
 from cython.view cimport array as cvarray
