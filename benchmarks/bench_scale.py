@@ -54,8 +54,8 @@ Per stage its seconds, process CPU seconds and the process's peak resident memor
 that stage's peak with what earlier stages keep), then the end-to-end time (read to written
 plan) against the issue's target for 1M links (<= 60 s, <= 6 GB); also the same plan
 written as CSV (the peer of Parquet), written without its paths (``--paths none``: that
-end-to-end time), the decomposition again by the list walks that run without Numba (the
-peer of the compiled walks, ``--no-decompose-peer`` skips it; the two must give the same
+end-to-end time), the decomposition again by the list walks that run where ``bimodal._peel`` was not built
+(the peer of the compiled walks, ``--no-decompose-peer`` skips it; the two must give the same
 paths, flows and cycles to the bit), and with ``--extras`` the PNG, GMNS folder and HTML
 page that ``bimodal solve --out`` adds. Before the sizes, the compiled walks' first-call
 cost: a fresh process decomposing a 3-edge chain twice (the first call loads
@@ -536,7 +536,7 @@ def _pipeline_table(rows: list[dict], a, kernel: dict | None = None) -> None:
             d, c = r["stages"]["decompose"], r["decompose_peer"]
             print(f"{r['problem']}: decomposition ({r['paths']:,} paths, {r.get('path_entries', 0):,} path entries) "
                   f"by the {'compiled' if c['compiled'] else 'list'} walks {d['s']:.2f} s ({d['cpu_s']:.2f} s CPU), "
-                  f"peak {d['peak_mb']:.0f} MB; the peer, the list walks without Numba: {c['s']:.2f} s "
+                  f"peak {d['peak_mb']:.0f} MB; the peer, the list walks (no compiled module): {c['s']:.2f} s "
                   f"({c['cpu_s']:.2f} s CPU), peak {c['peak_mb']:.0f} MB; {c['s'] / d['s']:.1f}x faster "
                   f"({c['cpu_s'] / d['cpu_s']:.1f}x in CPU); same paths, flows and cycles to the bit: {c['same']}")
     ok = [r for r in rows if "error" not in r]
