@@ -198,7 +198,10 @@ def _random_problems(rng, n: int, *, gamma: float | None = None, drones: bool | 
         yield prob
 
 
-def test_equals_clarabel_on_hundreds_of_random_networks():
+@pytest.mark.parametrize("warm_start", [None, False], ids=["default", "interior-point"])
+def test_equals_clarabel_on_hundreds_of_random_networks(warm_start):
+    # (by default a cold solve starts from the bush warm start; False: the interior point from
+    # its start, which the warm start leaves to the cases it does not certify)
     rng = np.random.default_rng(20261215)
     solved = binding = drone_only = no_drones = zones = 0
     kinds = set()
@@ -207,8 +210,9 @@ def test_equals_clarabel_on_hundreds_of_random_networks():
         ref = _clarabel(prob)
         if not ref.found:
             continue
-        sol = solve_network(prob)
+        sol = solve_network(prob, warm_start=warm_start)
         _assert_same(prob, sol, ref, x_atol=1e-4)
+        assert warm_start is None or "warm start" not in sol.backend_status
         solved += 1
         kinds.add(prob.layout.budget)
         if sol.dual_ineq is not None and sol.dual_ineq[0] > 1e-9:
