@@ -107,6 +107,7 @@ class _Bush:
     demand: np.ndarray   # trucks/h taken at each node
     arrival: np.ndarray  # the arrival edges' ids
     n_road: int          # the rows and the hub (the destinations' own nodes come after)
+    by_head: np.ndarray  # every edge's id, sorted by head (stably): the bush's CSR is its part that leads forward
     order: np.ndarray = None   # the bush's nodes reachable from the hub, topologically (the hub first)
     pos: np.ndarray = None     # each node's place in ``order``
     in_ptr: np.ndarray = None  # CSR by head over the bush's edges
@@ -131,8 +132,7 @@ class _Bush:
         keep = (pos[self.tail] < pos[self.head]) & (pos[self.head] < n_nodes)
         if f is not None and np.any((f > 0.0) & ~keep):
             return False
-        ids = np.flatnonzero(keep)
-        ids = ids[np.argsort(self.head[ids], kind="stable")]
+        ids = self.by_head[keep[self.by_head]]  # (by head, then id: no sort per bush)
         in_ptr = np.zeros(n_nodes + 1, dtype=np.int64)
         np.cumsum(np.bincount(self.head[ids], minlength=n_nodes), out=in_ptr[1:])
         self.order, self.pos, self.in_ptr, self.in_edge = order, pos, in_ptr, ids.astype(np.int64)
@@ -166,7 +166,8 @@ def _bush_of(N) -> _Bush | None:
     demand[:nr + 1][~np.isfinite(d)] = 0.0
     if ny:
         demand[nr + 1:][~np.isfinite(d[N.yrow])] = 0.0
-    B = _Bush(tail=tail, head=head, a=a, c=c, demand=demand, arrival=np.arange(ne, ne + ny), n_road=nr + 1)
+    B = _Bush(tail=tail, head=head, a=a, c=c, demand=demand, arrival=np.arange(ne, ne + ny), n_road=nr + 1,
+              by_head=np.argsort(head, kind="stable").astype(np.int64))
     B.reorder(d)
     return B
 
