@@ -188,6 +188,43 @@ def test_interrupted_is_status_130(tmp_path):
     assert lines == ["interrupted; finished points are cached, rerun the same command to resume"], err
 
 
+def _release_unlocked_lock(*args, **kwargs):
+    """What a worker pool's wait raised when SIGTERM's KeyboardInterrupt arrived while threading
+    re-took a condition's lock (a fresh-clone run of test_val_kill): the interrupt as context."""
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        raise RuntimeError("release unlocked lock")
+
+
+@pytest.mark.parametrize("command, module, name, message", [
+    (["validate", "example", "--seeds", "1", "--no-progress"], "bimodal.validation", "validate",
+     "interrupted; finished seeds are cached, rerun the same command to resume"),
+    (["calibrate", "--road", "two-lane", "--grid", "quick", "--no-progress"], "bimodal.calibration", "calibrate",
+     "interrupted; finished points are cached, rerun the same command to resume"),
+])
+def test_an_interrupt_inside_a_pools_wait_is_status_130(command, module, name, message, monkeypatch, capsys):
+    import importlib
+
+    monkeypatch.setattr(importlib.import_module(module), name, _release_unlocked_lock)
+    capsys.readouterr()
+    assert main(command) == 130
+    err = capsys.readouterr().err
+    assert [ln for ln in err.splitlines() if ln.strip()] == [message], err
+
+
+def test_interrupted_sees_an_interrupt_in_the_context_only():
+    assert cli._interrupted(KeyboardInterrupt())
+    with pytest.raises(RuntimeError) as info:
+        _release_unlocked_lock()
+    assert cli._interrupted(info.value)
+    assert not cli._interrupted(RuntimeError("release unlocked lock"))
+    a, b = ValueError("a"), ValueError("b")
+    a.__context__, b.__context__ = b, a  # (a cycle ends the walk)
+    assert not cli._interrupted(a)
+    assert main(["solve", "--bogus"]) == 2  # (a usage error stays one)
+
+
 # ------------------------------------------------------------------------------ the list
 def test_every_status_the_cli_can_return_is_documented():
     documented = documented_statuses()

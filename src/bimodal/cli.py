@@ -35,6 +35,20 @@ app.add_typer(import_app, name="import")
 err_console = Console(stderr=True)
 
 
+def _interrupted(err: BaseException) -> bool:
+    """Whether ``err`` is an interrupt (Ctrl-C, or SIGTERM as the long commands map it), or an
+    error raised while one was handled. An interrupt that arrives while ``threading`` re-takes a
+    condition's lock (the worker pools' waits) leaves that lock released, and the ``with``
+    then raises "release unlocked lock" with the interrupt as its context: still an interrupt."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__context__
+    return False
+
+
 class FormulationOpt(str, Enum):
     path = "path"
     link = "link"
@@ -349,7 +363,9 @@ def calibrate(
             workers=workers, scheduler=scheduler, cache_dir=cache, out=out, plots_dir=plots,
             progress=progress, early_stop=early_stop, shape=shape.value,
         )
-    except KeyboardInterrupt:
+    except BaseException as err:  # (an interrupt; see _interrupted)
+        if not _interrupted(err):
+            raise
         err_console.print("interrupted; finished points are cached, rerun the same command to resume")
         raise typer.Exit(130) from None
     finally:
@@ -418,7 +434,9 @@ def site(
         res = site_hubs(sc, model, k=hubs, candidates=cand, gamma=gamma, drones=drones,
                         exhaustive_limit=exhaustive_limit, workers=workers, scheduler=scheduler, cache_dir=cache,
                         progress=progress)
-    except KeyboardInterrupt:
+    except BaseException as err:  # (an interrupt; see _interrupted)
+        if not _interrupted(err):
+            raise
         err_console.print("interrupted; " + ("evaluated sets are cached, rerun the same command to resume"
                                              if cache is not None else "nothing kept (no --cache)"))
         raise typer.Exit(130) from None
@@ -608,7 +626,9 @@ def validate(
             workers=workers, scheduler=scheduler, cache_dir=cache, out=out, latency_model=latency_model,
             data_dir=data_dir, progress=progress, compare_models=compare_model or (),
         )
-    except KeyboardInterrupt:
+    except BaseException as err:  # (an interrupt; see _interrupted)
+        if not _interrupted(err):
+            raise
         err_console.print("interrupted; finished seeds are cached, rerun the same command to resume")
         raise typer.Exit(130) from None
     finally:
@@ -780,7 +800,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
         _print_error(f"{err.format_message()}{hint}")
         return err.exit_code
-    except KeyboardInterrupt:
+    except BaseException as err:  # (an interrupt elsewhere, e.g. in a sweep's threads; see _interrupted)
+        if not _interrupted(err):
+            raise
         err_console.print("interrupted")
         return 130
     return rc if isinstance(rc, int) else 0
