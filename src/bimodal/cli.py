@@ -548,7 +548,9 @@ def explore(
           + "; Ctrl+C stops", flush=True)
     try:
         server.run()
-    except KeyboardInterrupt:
+    except BaseException as err:  # (Ctrl+C; see _interrupted)
+        if not _interrupted(err):
+            raise
         err_console.print("stopped")
 
 
