@@ -11,7 +11,7 @@ network solver (not timed) and its verified x decomposed alternately by the peer
 ``bimodal.layouts.hubs`` at commit ``--before`` (per-path lists, ``PathSet.from_edge_lists``,
 the residual through ``edge_incidence()``) loaded from git into this process, and by the
 current ``decompose_from_hubs``, ``--repeats`` times each after one untimed call of each
-(which loads Numba's compiled walks). Prints the medians of wall and process CPU seconds,
+(which loads the compiled walks, bimodal._peel). Prints the medians of wall and process CPU seconds,
 their ratios, and whether the two give the same paths, order, flows, cancelled cycle flow
 and residual to the bit.
 """
@@ -89,7 +89,7 @@ def main() -> None:
     print(f"several-hub decomposition, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; {machine()}")
     for side in (int(s) for s in a.sides.split(",")):
         net, hubs, x = hub_flows(side)
-        ref, new = before(net, hubs, x), decompose_from_hubs(net, hubs, x)  # untimed: Numba loaded
+        ref, new = before(net, hubs, x), decompose_from_hubs(net, hubs, x)  # untimed: the compiled walks loaded
         same = same_bits(ref, new)
         del ref, new
         olds, news = [], []

@@ -113,7 +113,7 @@ def main() -> None:
     for name in a.problems.split(","):
         for g in (float(v) for v in a.gammas.split(",")):
             prob = _problem(name, g)
-            _solve(prob, "current")  # (first-call costs out of the timings; Numba's load too)
+            _solve(prob, "current")  # (first-call costs out of the timings)
             _solve(prob, "warm-start")
             cpu = {v: [] for v in VARIANTS}
             sols = {}

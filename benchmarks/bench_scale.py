@@ -399,7 +399,7 @@ def run_pipeline(size: str, gamma: float, *, fmt: str, out_format: str, solver: 
     bare.write(out / "bare", format=out_format)
     no_paths = {"s": time.perf_counter() - t0, "peak_mb": _peak_mb()}
     peer_dec = None
-    if decompose_peer:  # the list walks (no Numba) on the same flows: the compiled walks' peer
+    if decompose_peer:  # the list walks (no compiled module) on the same flows: the compiled walks' peer
         mine = p.path_flows
         compiled = "bimodal._peel" in sys.modules  # loaded by the decompose stage (where it was built)
         with mock.patch.object(decomposition, "_kernel", lambda: None):
