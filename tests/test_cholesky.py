@@ -46,6 +46,7 @@ def only(monkeypatch):
         monkeypatch.setattr(_cholesky, "BACKENDS", names)
         monkeypatch.setattr(_cholesky, "CHOLMOD_MIN_ROWS", 0)
         monkeypatch.setattr(_cholesky, "CHOLMOD_MIN_CYCLES", -1.0)
+        monkeypatch.setattr(_cholesky, "CHOLMOD_FILL_BELOW_ROWS", 0)
 
     return use
 
@@ -76,19 +77,27 @@ def test_a_new_pattern_gets_a_new_analysis(only, backend):
         assert np.allclose(M @ f.solve(rhs), rhs, rtol=1e-10, atol=1e-12)
 
 
-def _grid_laplacian(side: int) -> sp.csc_matrix:
-    """A side x side lattice's Laplacian plus the identity: one independent cycle per node, nearly."""
-    T = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(side, side))
-    eye = sp.identity(side)
-    return (sp.kron(eye, T) + sp.kron(T, eye) + sp.identity(side * side)).tocsc()
+def _grid_laplacian(side: int, *others: int) -> sp.csc_matrix:
+    """A side x side lattice's Laplacian plus the identity: one independent cycle per node,
+    nearly (side x others[0] a strip, side x others[0] x others[1] a block)."""
+    dims = (side, *others) if others else (side, side)
+    L = sp.csc_matrix((1, 1))
+    for k, d in enumerate(dims):
+        T = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(d, d))
+        before = int(np.prod(dims[:k])) if k else 1
+        after = int(np.prod(dims[k + 1:])) if k + 1 < len(dims) else 1
+        term = sp.kron(sp.kron(sp.identity(before), T), sp.identity(after))
+        L = term if k == 0 else L + term
+    return (L + sp.identity(int(np.prod(dims)))).tocsc()
 
 
 def test_cholmod_takes_large_matrices_with_fill_qdldl_small_ones_and_trees():
     if BACKENDS[:2] != ("cholmod", "qdldl"):
         pytest.skip("the network extra (cvxopt, qdldl) is not installed")
-    side = int(np.ceil(np.sqrt(_cholesky.CHOLMOD_MIN_ROWS)))
+    side = int(np.ceil(np.sqrt(_cholesky.CHOLMOD_FILL_BELOW_ROWS)))
+    small = int(np.ceil(np.sqrt(_cholesky.CHOLMOD_MIN_ROWS)))
     cases = [(_grid_laplacian(side), "cholmod"),  # large, ~1 cycle per row
-             (_grid_laplacian(side - 10), "qdldl"),  # below CHOLMOD_MIN_ROWS
+             (_grid_laplacian(small - 10), "qdldl"),  # below CHOLMOD_MIN_ROWS
              (_grounded_laplacian(side * side, 0), "qdldl")]  # large, but a tree (a path)
     for M, backend in cases:
         f = SPDFactor()
@@ -96,6 +105,23 @@ def test_cholmod_takes_large_matrices_with_fill_qdldl_small_ones_and_trees():
         assert f.backend == backend
         rhs = np.ones(M.shape[0])
         assert np.allclose(M @ f.solve(rhs), rhs, rtol=1e-10, atol=1e-10)
+
+
+def test_between_the_row_thresholds_cholmod_takes_the_later_matrices_where_qdldl_showed_fill():
+    if BACKENDS[:2] != ("cholmod", "qdldl"):
+        pytest.skip("the network extra (cvxopt, qdldl) is not installed")
+    lo, hi = _cholesky.CHOLMOD_MIN_ROWS, _cholesky.CHOLMOD_FILL_BELOW_ROWS
+    n3 = int(np.ceil(lo ** (1 / 3)))
+    block = _grid_laplacian(n3, n3, n3)  # a 3-D block: its factor fills (hundreds of entries per row)
+    strip = _grid_laplacian(4, int(np.ceil(lo / 4)))  # a strip, as many cycles per row, a banded factor
+    for M, later in ((block, "cholmod"), (strip, "qdldl")):
+        assert lo <= M.shape[0] < hi
+        f = SPDFactor()
+        rhs = np.ones(M.shape[0])
+        for k, expected in enumerate(("qdldl", later, later)):
+            assert f.factor(sp.triu(M * (1.0 + k)).tocsc())  # (the same pattern, new numbers)
+            assert f.backend == expected, (M.shape, k, f.backend)
+            assert np.allclose((M * (1.0 + k)) @ f.solve(rhs), rhs, rtol=1e-10, atol=1e-10)
 
 
 def test_an_indefinite_matrix_goes_from_cholmod_to_qdldl(only):

@@ -8,7 +8,8 @@ Three backends, tried in the order of :data:`BACKENDS` (those installed):
 
 * ``"cholmod"``: CHOLMOD's supernodal Cholesky through cvxopt (the ``network`` extra),
   for matrices of at least :data:`CHOLMOD_MIN_ROWS` rows whose graph is not nearly a
-  forest (:data:`CHOLMOD_MIN_CYCLES`). Measured on the 1M-link grid's normal matrix
+  forest (:data:`CHOLMOD_MIN_CYCLES`), below :data:`CHOLMOD_FILL_BELOW_ROWS` rows only
+  where QDLDL's first factor showed fill (:data:`CHOLMOD_MIN_FILL`). Measured on the 1M-link grid's normal matrix
   (250,000 rows): 0.26 s CPU per numeric refactorisation against QDLDL's 1.19 s; below
   about 15,000 rows, and for the polish's face Laplacians (nearly trees, factorised
   once), QDLDL is as fast or faster (``benchmarks/bench_cholesky.py``,
@@ -30,7 +31,8 @@ import scipy.sparse.linalg as spla
 
 from .errors import SolverError
 
-__all__ = ["SPDFactor", "BACKENDS", "CHOLMOD_MIN_ROWS", "CHOLMOD_MIN_CYCLES", "available_backends"]
+__all__ = ["SPDFactor", "BACKENDS", "CHOLMOD_MIN_ROWS", "CHOLMOD_MIN_CYCLES", "CHOLMOD_FILL_BELOW_ROWS",
+           "CHOLMOD_MIN_FILL", "available_backends"]
 
 #: The backends in the order they are tried; a factorisation that fails (a non-positive or
 #: zero pivot) goes on to the next.
@@ -49,6 +51,17 @@ CHOLMOD_MIN_ROWS = 15_000
 #: 18 ms CPU against CHOLMOD's 40 ms at 50,000 rows, 0.12 s against 0.24 s at 250,000),
 #: the interior point's normal matrices of the grids 2.0 (and Chicago regional's 0.73).
 CHOLMOD_MIN_CYCLES = 0.5
+
+#: Below this many rows CHOLMOD must also earn it by fill: the first matrix of a pattern is
+#: QDLDL's, and CHOLMOD refactorises the later ones only if QDLDL's factor L has at least
+#: CHOLMOD_MIN_FILL entries per row. A road network's normal matrix fills little, a grid's
+#: much (scratch measurements, session 9, CPU ms per refactorisation, QDLDL against
+#: CHOLMOD, and L's entries per row: Chicago regional's 12,974 rows 3.2 against 6.1, 10.1;
+#: its several-hub matrix's 15,590 rows 3.4 against 7.0, 8.7; the 40k grid's 10,000 5.9
+#: against 5.7, 21.7; the 200k grid's 50,176 123 against 59, 29.5). From this many rows on,
+#: CHOLMOD directly (the test's QDLDL factorisation would cost the 200k grid 0.12 s).
+CHOLMOD_FILL_BELOW_ROWS = 40_000
+CHOLMOD_MIN_FILL = 25.0
 
 # cvxopt's CHOLMOD reads its options from one module-level dict at every call: set and
 # restored under a lock, so that threads (run_grid's chunks) do not see each other's.
@@ -174,6 +187,9 @@ class SPDFactor:
             self._cholmod = self._qdldl = None
             n = M.shape[0]
             self._large = n >= CHOLMOD_MIN_ROWS and M.nnz - 2 * n >= CHOLMOD_MIN_CYCLES * n
+            # (None: undecided until QDLDL's first factor shows the fill)
+            if self._large and n < CHOLMOD_FILL_BELOW_ROWS and "qdldl" in self.backends:
+                self._large = None
         self.backend = self._lu = None
         for name in self.backends:
             if name == "cholmod" and self._large:
@@ -193,6 +209,9 @@ class SPDFactor:
                     else:
                         self._qdldl.update(M, upper=True)
                     self.backend = name
+                    if self._large is None:  # the fill decides the later matrices of this pattern
+                        fill = self._qdldl.factors()[0].nnz / max(M.shape[0], 1)
+                        self._large = fill >= CHOLMOD_MIN_FILL
                     return True
                 except Exception:  # noqa: BLE001 - a zero pivot: SuperLU with pivoting next
                     self._qdldl = None
