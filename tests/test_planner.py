@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -201,8 +203,9 @@ def test_the_default_solver_is_auto_the_network_solver_where_faster():
 
 
 def test_a_sweep_the_network_solver_solves_runs_in_one_chain(monkeypatch):
-    """Where the network solver solves (it holds the GIL), run_grid solves the gammas in this
-    thread, each from its neighbour; elsewhere it splits them over two threads."""
+    """Where the network solver solves one hub, run_grid solves the gammas in this thread,
+    each from its neighbour; elsewhere (Clarabel, or several hubs, whose solves start cold
+    anyway) it splits them over two threads."""
     from bimodal import planner
     from bimodal.latency import default_latency_model
 
@@ -219,3 +222,11 @@ def test_a_sweep_the_network_solver_solves_runs_in_one_chain(monkeypatch):
     assert pools == [] and all(p.strategy.startswith("network") for p in big)
     run_grid(load_scenario("sioux-falls"), m, gammas=(0.4, 0.5), drones=(True,), formulation="link", workers=None)
     assert len(pools) == 1  # Clarabel on Sioux Falls: two threads, as before
+    hubs = run_grid(load_scenario("sioux-falls-hubs"), m, gammas=(0.4, 0.5), drones=(True,), formulation="link",
+                    solver="network")
+    assert all(p.strategy.startswith("network") for p in hubs)
+    if (os.cpu_count() or 1) >= 2:
+        assert len(pools) == 2  # several hubs: two threads
+    one = run_grid(load_scenario("sioux-falls-hubs"), m, gammas=(0.4, 0.5), drones=(True,), formulation="link",
+                   solver="network", workers=1)
+    assert [p.metrics.objective_h for p in one] == [p.metrics.objective_h for p in hubs]

@@ -19,6 +19,7 @@ from .formulation import Formulation
 from .latency import LatencyModel
 from .limits import limit_values
 from .layouts import LinkLayout, PathLayout
+from .layouts.hubs import HubLinkLayout
 from .metrics import compute_metrics
 from .paths import PathSet
 from .problem import DeliveryProblem, build_problem
@@ -187,8 +188,12 @@ def run_grid(
         (with several workers, as each worker's run of gammas completes).
     workers
         Threads; default ``min(2, os.cpu_count())``, or 1 where the network solver solves
-        the problems (it holds the GIL in CHOLMOD, so two threads do not overlap and a
-        second run of gammas only adds a cold start); 1 solves in order, in this thread. Measured with
+        one-hub problems (each gamma polishes from its neighbour's face, so a second run of
+        gammas only adds a cold start; and it holds the GIL in CHOLMOD, so two threads do not
+        overlap there). With several hubs its solves start cold anyway: 2 threads (QDLDL
+        releases the GIL), the 11-gamma sweep of ``chicago-regional-hubs`` 2.86 s wall against
+        4.41 s in one (drones, extrapolating; a scratch measurement, session 9). 1 solves in
+        order, in this thread. Measured with
         Clarabel on the 2-core machine, 11 gammas on Chicago regional: 2.4 s with 2 threads,
         2.7 s with 1 when the machine is otherwise idle; when other processes compete for
         the cores, 2 threads lose (each solve slows down twice).
@@ -217,7 +222,10 @@ def run_grid(
         paths = base.layout.paths if isinstance(base.layout, PathLayout) else None
         problems = [base] + [base.with_gamma(g) for g in gs[1:]]
         if workers is None and NetworkSolver().applies(problems[-1], SolveContext(solver=solver)):
-            n_workers = 1  # (see ``workers``)
+            # one chain (see ``workers``); with several hubs every gamma starts cold, so the
+            # chain buys nothing and the gammas split across the threads
+            cold = isinstance(problems[-1].layout, HubLinkLayout)
+            n_workers = max(1, min(2, os.cpu_count() or 1, len(gs))) if cold else 1
         else:
             n_workers = max(1, min(workers or min(2, os.cpu_count() or 1), len(gs)))
         chunks = [c for c in np.array_split(np.arange(len(gs)), n_workers) if c.size]
