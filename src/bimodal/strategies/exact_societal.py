@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
-import scipy.optimize
 import scipy.sparse as sp
 
 from ..errors import InfeasibleError, InputError, SolverError
@@ -491,6 +490,8 @@ def _hub_vertex(problem: DeliveryProblem, scale: float) -> _Vertex | None:
 
 def _cold_vertex(qp: QP, scale: float) -> _Vertex | None:
     """The LP by ``scipy.optimize.linprog`` (HiGHS's interior point and crossover), or None if it fails."""
+    import scipy.optimize  # (here, not with the module: its import is 0.12 s of every command's start)
+
     try:
         res = scipy.optimize.linprog(
             np.asarray(qp.q) / scale, A_ub=qp.A_ineq, b_ub=qp.b_ineq, A_eq=qp.A_eq, b_eq=qp.b_eq,
