@@ -614,6 +614,8 @@ def test_the_cold_lp_answers_where_the_warm_start_does_not(monkeypatch, warm):
 def test_a_failing_highs_declines_to_the_next_strategies(monkeypatch, how):
     import types
 
+    import scipy.optimize
+
     import bimodal.strategies.exact_societal as es
 
     def broken(*args, **kwargs):
@@ -622,7 +624,7 @@ def test_a_failing_highs_declines_to_the_next_strategies(monkeypatch, how):
         return types.SimpleNamespace(status=1, x=None, nit=7, message="iteration limit")
 
     monkeypatch.setattr(es, "_warm_vertex", lambda problem, scale: None)
-    monkeypatch.setattr(es.scipy.optimize, "linprog", broken)
+    monkeypatch.setattr(scipy.optimize, "linprog", broken)  # (exact_societal imports it where it calls it)
     prob = _bounded(_star((1, 3)))
     assert ExactSocietalOptimum().solve(prob, SolveContext(), None) is None
     out = solve(prob, SolveContext())
