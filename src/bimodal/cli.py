@@ -7,7 +7,9 @@ traceback.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 import sys
 from enum import Enum
 from pathlib import Path
@@ -47,6 +49,26 @@ def _interrupted(err: BaseException) -> bool:
         seen.add(id(err))
         err = err.__context__
     return False
+
+
+@contextlib.contextmanager
+def _interruptible(message: str):
+    """A long command's work (worker pools): SIGTERM taken as Ctrl-C, so that the pools shut
+    down cleanly, and an interrupt (:func:`_interrupted`) told as ``message`` with status 130."""
+
+    def _term(signum, frame):  # SIGTERM -> KeyboardInterrupt
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, _term)
+    try:
+        yield
+    except BaseException as err:
+        if not _interrupted(err):
+            raise
+        err_console.print(message)
+        raise typer.Exit(130) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class FormulationOpt(str, Enum):
@@ -349,27 +371,14 @@ def calibrate(
     session) resumes from --cache without recomputing them. --out, --plots and --cache are
     checked before anything is simulated; the worker processes end with this one.
     """
-    import signal
-
     from .calibration import calibrate as run_calibration
 
-    def _term(signum, frame):  # SIGTERM -> KeyboardInterrupt: the worker pool shuts down cleanly
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, _term)
-    try:
+    with _interruptible("interrupted; finished points are cached, rerun the same command to resume"):
         res = run_calibration(
             road=road.value, grid=grid.value, ratios=ratios, flow_step_veh_h=flow_step, seed=seed,
             workers=workers, scheduler=scheduler, cache_dir=cache, out=out, plots_dir=plots,
             progress=progress, early_stop=early_stop, shape=shape.value,
         )
-    except BaseException as err:  # (an interrupt; see _interrupted)
-        if not _interrupted(err):
-            raise
-        err_console.print("interrupted; finished points are cached, rerun the same command to resume")
-        raise typer.Exit(130) from None
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     for name, c in res.model.classes.items():
         for label, w, fit in (("", c.w, c.fit), (" trucks", c.w_truck, c.fit.get("truck")),
                               (" cars", c.w_car, c.fit.get("car"))):
@@ -411,8 +420,6 @@ def site(
     limits and prices of the scenario's first hub. Evaluated sets are cached as they finish
     (--cache): an interrupted run resumes without solving them again.
     """
-    import signal
-
     from .scenario import load_scenario
     from .siting import parse_candidates, site_hubs
 
@@ -426,22 +433,11 @@ def site(
     model = _load_model(latency_model, latency, fit_domain)
     cand = parse_candidates(sc, candidates)
 
-    def _term(signum, frame):  # SIGTERM -> KeyboardInterrupt: the worker pool shuts down cleanly
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, _term)
-    try:
+    with _interruptible("interrupted; " + ("evaluated sets are cached, rerun the same command to resume"
+                                           if cache is not None else "nothing kept (no --cache)")):
         res = site_hubs(sc, model, k=hubs, candidates=cand, gamma=gamma, drones=drones,
                         exhaustive_limit=exhaustive_limit, workers=workers, scheduler=scheduler, cache_dir=cache,
                         progress=progress)
-    except BaseException as err:  # (an interrupt; see _interrupted)
-        if not _interrupted(err):
-            raise
-        err_console.print("interrupted; " + ("evaluated sets are cached, rerun the same command to resume"
-                                             if cache is not None else "nothing kept (no --cache)"))
-        raise typer.Exit(130) from None
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     if out is not None:
         _write_site(res, out)
     if as_json:
@@ -604,8 +600,6 @@ def validate(
     and parcel latency predicted vs simulated with 95% intervals over seeds. Finished seeds
     are cached: an interrupted run (Ctrl-C, SIGTERM) resumes from --cache.
     """
-    import signal
-
     from .validation import validate as run_validation
     from .validation.report import markdown
 
@@ -617,24 +611,13 @@ def validate(
         raise InputError("target: --gamma, --drones/--no-drones and --latency-model make plans for a scenario; "
                          "a PLAN.json is validated as it is", parameter="target")
 
-    def _term(signum, frame):  # SIGTERM -> KeyboardInterrupt: the worker pool shuts down cleanly
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, _term)
-    try:
+    with _interruptible("interrupted; finished seeds are cached, rerun the same command to resume"):
         res = run_validation(
             target if len(target) > 1 else target[0], gammas=gamma or [0.5], drones=drones, seeds=seeds,
             junctions=junctions.value, warmup_min=warmup_min, measure_min=measure_min, drain_max_min=drain_max_min,
             workers=workers, scheduler=scheduler, cache_dir=cache, out=out, latency_model=latency_model,
             data_dir=data_dir, progress=progress, compare_models=compare_model or (),
         )
-    except BaseException as err:  # (an interrupt; see _interrupted)
-        if not _interrupted(err):
-            raise
-        err_console.print("interrupted; finished seeds are cached, rerun the same command to resume")
-        raise typer.Exit(130) from None
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     if as_json:
         sys.stdout.write(json.dumps(res.document, indent=1, allow_nan=False) + "\n")
         return
