@@ -58,6 +58,10 @@ cdef void _labels_c(const idx_t[::1] order, const idx_t[::1] in_ptr, const idx_t
 cdef double _shift_c(const idx_t[::1] order, const idx_t[::1] pos, const idx_t[::1] tail,
                      const double[::1] a, const double[::1] c, double[::1] cost, double[::1] f,
                      const idx_t[::1] pmin, const idx_t[::1] pmax, double tol, double feps) noexcept nogil:
+    """One Newton flow shift per node, from the last in ``order`` to the first: from the dearest
+    used route's segment to the cheapest's, from where they part (``f`` and ``cost`` in place).
+    Returns the largest cost difference met (the pass's gap). A flow left below ``feps``
+    (round-off) is set to 0."""
     cdef idx_t k, j, u, v, e, i
     cdef double gap = 0.0, c_hi, d_hi, f_hi, c_lo, d_lo, diff, den, dx
     for k in range(order.shape[0] - 1, 0, -1):
@@ -131,19 +135,6 @@ def load_cheapest(const idx_t[::1] order, const idx_t[::1] tail, const idx_t[::1
                 continue
             f[e] += acc[j]
             acc[tail[e]] += acc[j]
-
-
-def shift(const idx_t[::1] order, const idx_t[::1] pos, const idx_t[::1] tail, const double[::1] a,
-          const double[::1] c, double[::1] cost, double[::1] f, const idx_t[::1] pmin, const idx_t[::1] pmax,
-          double tol, double feps):
-    """One Newton flow shift per node, from the last in ``order`` to the first: from the dearest
-    used route's segment to the cheapest's, from where they part (``f`` and ``cost`` in place).
-    Returns the largest cost difference met (the pass's gap). A flow left below ``feps``
-    (round-off) is set to 0."""
-    cdef double gap
-    with nogil:
-        gap = _shift_c(order, pos, tail, a, c, cost, f, pmin, pmax, tol, feps)
-    return gap
 
 
 def equilibrate(const idx_t[::1] order, const idx_t[::1] pos, const idx_t[::1] in_ptr, const idx_t[::1] in_edge,
